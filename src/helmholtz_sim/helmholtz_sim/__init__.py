@@ -1,0 +1,1 @@
+"""The simulated calibration lab: a three-axis Helmholtz coil."""

@@ -1,0 +1,30 @@
+"""Install the helmholtz_sim package (ament_python)."""
+
+from glob import glob
+
+from setuptools import find_packages, setup
+
+package_name = 'helmholtz_sim'
+
+setup(
+    name=package_name,
+    version='0.1.0',
+    packages=find_packages(exclude=['test', 'test.*']),
+    package_data={package_name: ['py.typed']},
+    data_files=[
+        ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
+        ('share/' + package_name, ['package.xml']),
+        ('share/' + package_name + '/config', glob('config/*.yaml')),
+    ],
+    install_requires=['setuptools'],
+    zip_safe=True,
+    maintainer='magcal maintainers',
+    maintainer_email='maintainers@magcal.dev',
+    description='Simulated three-axis Helmholtz coil for magnetometer calibration.',
+    license='Apache-2.0',
+    entry_points={
+        'console_scripts': [
+            'helmholtz_coil = helmholtz_sim.helmholtz_coil:main',
+        ],
+    },
+)

@@ -1,0 +1,17 @@
+# Progress of a calibration node while it accumulates samples.
+
+# Stamp of the status; frame_id: the sensor frame.
+std_msgs/Header header
+# Settled coil steps (or reference epochs) seen so far, and how many the sequence has.
+uint32 steps_seen
+uint32 steps_expected
+# Raw readings accepted and rejected (settling, non-finite, out of order) so far.
+uint32 samples
+uint32 samples_rejected
+# Fraction of an equal-area grid of field directions that holds samples (0..1).
+float64 coverage
+# Residual rms of the latest fit [T], 0 before any fit.
+float64 running_residual
+# 'waiting', 'accumulating', 'fitting', 'done' or 'error'.
+string state
+string message

@@ -1,0 +1,1 @@
+"""magcal: three-axis magnetometer calibration for ROS 2."""

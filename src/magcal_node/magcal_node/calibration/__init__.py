@@ -1,0 +1,1 @@
+"""The calibration library: models, estimators, bounds and files (numpy and scipy only)."""
