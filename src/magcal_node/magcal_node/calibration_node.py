@@ -1,0 +1,431 @@
+"""The calibration node: accumulates magnetometer samples of a coil session and serves the fit.
+
+Thin ROS plumbing around :mod:`magcal_node.step_accumulator` (pairing readings with coil
+commands) and :mod:`magcal_node.calibration` (the fit). Messages are converted to plain numbers
+at this edge (:mod:`magcal_node.ros_conversions`).
+
+Topics (relative names, so the node works under a namespace; all remappable):
+
+- in  ``magnetic_field`` (sensor_msgs/MagneticField, sensor-data QoS or reliable): raw readings.
+- in  ``field_command`` (magcal_msgs/FieldCommand, reliable, transient local): coil steps.
+- in  ``temperature/sensor``, ``temperature/electronics`` (sensor_msgs/Temperature).
+- out ``~/calibration`` (magcal_msgs/Calibration, reliable, transient local): the latest fit.
+- out ``~/status`` (magcal_msgs/CalibrationStatus, reliable): progress.
+- out ``magnetic_field/calibrated`` (sensor_msgs/MagneticField): the live stream corrected with
+  the latest successful calibration.
+
+Services: ``~/get_calibration`` (magcal_msgs/GetCalibration), ``~/reset`` (std_srvs/Trigger),
+``~/save_calibration`` (magcal_msgs/SaveCalibration), ``~/set_method`` (magcal_msgs/SetMethod).
+
+Fits run on a worker thread, never on an executor thread that serves subscriptions; service
+callbacks never raise (they answer ``success: false`` with a message).
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import os
+import pathlib
+import threading
+from typing import Optional
+
+import rclpy
+from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
+                                SetParametersResult)
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import (DurabilityPolicy, QoSProfile, ReliabilityPolicy,
+                       qos_profile_sensor_data)
+from sensor_msgs.msg import MagneticField, Temperature
+from std_srvs.srv import Trigger
+
+from magcal_msgs.msg import Calibration, CalibrationStatus, FieldCommand
+from magcal_msgs.srv import GetCalibration, SaveCalibration, SetMethod
+
+from .calibration import METHODS, MODELS, CalibrationResult, fit, save_calibration
+from .calibration.errors import MagcalError
+from .ros_conversions import (field_command_event, result_to_msg, stamp_to_seconds,
+                              vector3_to_array)
+from .step_accumulator import StepAccumulator
+
+#: Minimum number of settled steps before a fit is attempted, per method.
+MIN_STEPS = {'vector': 6, 'scalar': 12, 'thin_shell_bisection': 12, 'orsted': 12, 'auto': 6}
+
+
+def _descriptor(description: str, *, read_only: bool = False,
+                float_range: Optional[tuple[float, float]] = None,
+                int_range: Optional[tuple[int, int]] = None) -> ParameterDescriptor:
+    """Return a parameter descriptor with a description and an optional range."""
+    descriptor = ParameterDescriptor(description=description, read_only=read_only)
+    if float_range is not None:
+        descriptor.floating_point_range = [
+            FloatingPointRange(from_value=float_range[0], to_value=float_range[1])]
+    if int_range is not None:
+        descriptor.integer_range = [
+            IntegerRange(from_value=int_range[0], to_value=int_range[1], step=1)]
+    return descriptor
+
+
+class CalibrationNode(Node):
+    """Accumulate samples, fit on completion or request, publish and serve the result."""
+
+    def __init__(self, **kwargs) -> None:
+        """Declare parameters, topics and services."""
+        super().__init__('calibration_node', **kwargs)
+        self.declare_parameter('model', 'linear12', _descriptor(
+            f'Inverse model to fit: {", ".join(MODELS)}.'))
+        self.declare_parameter('method', 'auto', _descriptor(
+            f'Estimator: {", ".join(METHODS)}; auto = vector against the coil commands.'))
+        self.declare_parameter('robust', True, _descriptor(
+            'Huber-weight the fit and count rejected samples.'))
+        self.declare_parameter('min_steps', 0, _descriptor(
+            "Settled steps needed before fitting (0: the method's minimum).",
+            int_range=(0, 1_000_000)))
+        self.declare_parameter('extra_settle_s', 0.0, _descriptor(
+            'Readings discarded after the coil reports settled [s].', read_only=True,
+            float_range=(0.0, 3600.0)))
+        self.declare_parameter('outlier_cut', 4.5, _descriptor(
+            'Readings farther than this many robust sigmas from a step median are rejected.',
+            read_only=True, float_range=(2.0, 100.0)))
+        self.declare_parameter('min_readings_per_step', 3, _descriptor(
+            'Usable readings a step needs to give a sample.', read_only=True,
+            int_range=(1, 1_000_000)))
+        self.declare_parameter('frame_id', '', _descriptor(
+            'Accept readings of this sensor frame only (empty: the first frame seen).',
+            read_only=True))
+        self.declare_parameter('autofit', True, _descriptor(
+            'Fit when the coil sequence completes.'))
+        self.declare_parameter('output_dir', '', _descriptor(
+            'Directory calibration files are saved in (empty: the working directory); '
+            'save requests cannot name a file outside it.', read_only=True))
+        self.declare_parameter('output_file', 'calibration.yaml', _descriptor(
+            'Default file name of ~/save_calibration.'))
+        self.declare_parameter('reliable_input', False, _descriptor(
+            'Subscribe to magnetic_field with reliable QoS instead of sensor-data QoS.',
+            read_only=True))
+        self.declare_parameter('fit_timeout_s', 120.0, _descriptor(
+            'Longest a service call waits for a fit [s].', float_range=(0.1, 3600.0)))
+        self.add_on_set_parameters_callback(self._check_parameters)
+
+        self._lock = threading.Lock()
+        self._accumulator = StepAccumulator(
+            extra_settle_s=self._param('extra_settle_s'),
+            outlier_cut=self._param('outlier_cut'),
+            min_readings_per_step=self._param('min_readings_per_step'),
+            frame_id=self._param('frame_id'))
+        self._fitter = concurrent.futures.ThreadPoolExecutor(max_workers=1,
+                                                             thread_name_prefix='fit')
+        self._fit_future: Optional[concurrent.futures.Future] = None
+        self._result: Optional[CalibrationResult] = None
+        self._result_msg: Optional[Calibration] = None
+        self._state = 'waiting'
+        self._state_message = 'no readings yet'
+        self._autofit_done_for: Optional[int] = None
+
+        data_group = MutuallyExclusiveCallbackGroup()
+        service_group = ReentrantCallbackGroup()
+        command_qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
+                                 durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        mag_qos = (QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+                   if self._param('reliable_input') else qos_profile_sensor_data)
+
+        self.create_subscription(MagneticField, 'magnetic_field', self._on_reading, mag_qos,
+                                 callback_group=data_group)
+        self.create_subscription(FieldCommand, 'field_command', self._on_command, command_qos,
+                                 callback_group=data_group)
+        for which in ('sensor', 'electronics'):
+            self.create_subscription(
+                Temperature, f'temperature/{which}',
+                lambda msg, which=which: self._on_temperature(which, msg),
+                qos_profile_sensor_data, callback_group=data_group)
+        self._calibration_pub = self.create_publisher(Calibration, '~/calibration', latched)
+        self._status_pub = self.create_publisher(CalibrationStatus, '~/status', 10)
+        self._corrected_pub = self.create_publisher(MagneticField, 'magnetic_field/calibrated',
+                                                    qos_profile_sensor_data)
+        self.create_service(GetCalibration, '~/get_calibration', self._on_get_calibration,
+                            callback_group=service_group)
+        self.create_service(Trigger, '~/reset', self._on_reset, callback_group=service_group)
+        self.create_service(SaveCalibration, '~/save_calibration', self._on_save,
+                            callback_group=service_group)
+        self.create_service(SetMethod, '~/set_method', self._on_set_method,
+                            callback_group=service_group)
+        self.create_timer(0.5, self._publish_status, callback_group=data_group)
+        self.get_logger().info('calibration node ready: waiting for readings and coil commands')
+
+    # -- parameters -------------------------------------------------------------------------
+
+    def _param(self, name: str):
+        return self.get_parameter(name).value
+
+    def _check_parameters(self, params) -> SetParametersResult:
+        for param in params:
+            if param.name == 'model' and param.value not in MODELS:
+                return SetParametersResult(
+                    successful=False, reason=f'model must be one of {", ".join(MODELS)}')
+            if param.name == 'method' and param.value not in METHODS:
+                return SetParametersResult(
+                    successful=False, reason=f'method must be one of {", ".join(METHODS)}')
+            if param.name == 'output_file' and not _plain_file_name(param.value):
+                return SetParametersResult(
+                    successful=False, reason='output_file must be a plain file name')
+        return SetParametersResult(successful=True)
+
+    # -- subscriptions ----------------------------------------------------------------------
+
+    def _on_reading(self, msg: MagneticField) -> None:
+        stamp = stamp_to_seconds(msg.header.stamp)
+        raw = vector3_to_array(msg.magnetic_field)
+        with self._lock:
+            if not self._accumulator.frame_id and msg.header.frame_id:
+                self._accumulator.frame_id = msg.header.frame_id
+            self._accumulator.add_reading(stamp, raw, msg.header.frame_id)
+            result = self._result
+            if self._state == 'waiting':
+                self._set_state('accumulating', 'readings arriving')
+        if result is not None and result.success:
+            self._publish_corrected(msg, raw, stamp, result)
+
+    def _on_command(self, msg: FieldCommand) -> None:
+        event = field_command_event(msg)
+        with self._lock:
+            before = self._accumulator.sequence_id
+            self._accumulator.add_command(event)
+            if before is not None and before != event.sequence_id:
+                self.get_logger().info(f'sequence {event.sequence_id} started: samples reset')
+            complete = self._accumulator.complete
+            steps = self._accumulator.steps_seen
+        if event.settled or event.completes_sequence:
+            self._publish_status()
+        if complete and self._param('autofit') and self._autofit_done_for != event.sequence_id:
+            self._autofit_done_for = event.sequence_id
+            self.get_logger().info(f'sequence complete with {steps} settled steps: fitting')
+            self._start_fit(None)
+
+    def _on_temperature(self, which: str, msg: Temperature) -> None:
+        with self._lock:
+            self._accumulator.add_temperature(which, stamp_to_seconds(msg.header.stamp),
+                                              msg.temperature)
+
+    def _publish_corrected(self, msg: MagneticField, raw, stamp: float,
+                           result: CalibrationResult) -> None:
+        calibrated = result.calibrate(raw.reshape(1, 3))[0]
+        out = MagneticField()
+        out.header = msg.header
+        out.magnetic_field.x, out.magnetic_field.y, out.magnetic_field.z = (
+            float(v) for v in calibrated)
+        out.magnetic_field_covariance = msg.magnetic_field_covariance
+        self._corrected_pub.publish(out)
+
+    # -- fitting ----------------------------------------------------------------------------
+
+    def _missing(self, method: str) -> Optional[str]:
+        """Say what is missing before a fit makes sense, or None when there is enough."""
+        acc = self._accumulator
+        needed = self._param('min_steps') or MIN_STEPS.get(method, 12)
+        if acc.counts.readings == 0:
+            return ('no magnetometer readings received yet on '
+                    f'{self.resolve_topic_name("magnetic_field")}')
+        if acc.sequence_id is None:
+            return ('no coil field commands received yet on '
+                    f'{self.resolve_topic_name("field_command")}')
+        if acc.steps_seen < needed:
+            expected = f' of {acc.step_count}' if acc.step_count else ''
+            return (f'{acc.steps_seen}{expected} settled steps so far; the {method} fit needs '
+                    f'at least {needed}')
+        return None
+
+    def _start_fit(self, method: Optional[str]) -> concurrent.futures.Future:
+        """Submit a fit unless one is running; return the future of the running one."""
+        with self._lock:
+            if self._fit_future is not None and not self._fit_future.done():
+                return self._fit_future
+            self._fit_future = self._fitter.submit(self._fit, method)
+            return self._fit_future
+
+    def _fit(self, method: Optional[str]) -> tuple[bool, str]:
+        """Fit the accumulated samples (worker thread); publish and keep the result."""
+        method = method or self._param('method')
+        model = self._param('model')
+        with self._lock:
+            missing = self._missing(method)
+            if missing is None:
+                try:
+                    data = self._accumulator.to_calibration_data()
+                except MagcalError as err:
+                    missing = str(err)
+            if missing is not None:
+                return False, missing
+            self._set_state('fitting', f'fitting {model} with {method}')
+        try:
+            result = fit(data, model=model, method=method, robust=self._param('robust'))
+        except MagcalError as err:
+            with self._lock:
+                self._set_state('error', str(err))
+            return False, str(err)
+        except Exception as err:  # noqa: BLE001 - a failed fit must not kill the node
+            self.get_logger().error(f'fit failed: {type(err).__name__}: {err}')
+            with self._lock:
+                self._set_state('error', f'internal error: {err}')
+            return False, f'internal error in the fit: {type(err).__name__}: {err}'
+        msg = result_to_msg(result, self.get_clock().now().to_msg())
+        with self._lock:
+            self._result = result
+            self._result_msg = msg
+            self._set_state('done' if result.success else 'error', result.message)
+        self._calibration_pub.publish(msg)
+        self._publish_status()
+        level = self.get_logger().info if result.success else self.get_logger().warning
+        level(f'fit {result.model}/{result.method}: {result.message}')
+        return result.success, result.message
+
+    def _wait(self, future: concurrent.futures.Future) -> tuple[bool, str]:
+        try:
+            return future.result(timeout=self._param('fit_timeout_s'))
+        except concurrent.futures.TimeoutError:
+            return False, 'the fit is still running; ask again later'
+
+    # -- services ---------------------------------------------------------------------------
+
+    def _on_get_calibration(self, request, response):
+        try:
+            method = request.method or None
+            if method is not None and method not in METHODS:
+                response.success = False
+                response.message = f'unknown method {method!r}: use one of {", ".join(METHODS)}'
+                return response
+            running = self._fit_future is not None and not self._fit_future.done()
+            if request.refit or (self._result_msg is None and not running) or (
+                    method is not None and self._result is not None
+                    and self._result.method != method):
+                ok, message = self._wait(self._start_fit(method))
+            elif running:
+                ok, message = self._wait(self._fit_future)
+            else:
+                ok, message = self._result.success, self._result.message
+            with self._lock:
+                msg = self._result_msg
+            if msg is not None:
+                response.calibration = msg
+            response.success = bool(ok and msg is not None and msg.success)
+            response.message = message
+        except Exception as err:  # noqa: BLE001 - a service callback must never raise
+            response.success = False
+            response.message = f'internal error: {type(err).__name__}: {err}'
+        return response
+
+    def _on_reset(self, request, response):
+        try:
+            with self._lock:
+                self._accumulator.reset()
+                self._result = None
+                self._result_msg = None
+                self._autofit_done_for = None
+                self._set_state('waiting', 'reset: no samples')
+            response.success = True
+            response.message = 'samples and calibration cleared'
+        except Exception as err:  # noqa: BLE001
+            response.success = False
+            response.message = f'internal error: {err}'
+        return response
+
+    def _on_save(self, request, response):
+        try:
+            name = request.filename or self._param('output_file')
+            if not _plain_file_name(name):
+                response.success = False
+                response.message = (f'{name!r} is not a plain file name: files are saved only '
+                                    "in the node's output_dir")
+                return response
+            with self._lock:
+                result = self._result
+            if result is None:
+                response.success = False
+                response.message = 'no calibration to save yet: call ~/get_calibration first'
+                return response
+            directory = pathlib.Path(self._param('output_dir') or os.getcwd())
+            path = directory / name
+            save_calibration(path, result)
+            response.success = True
+            response.path = str(path.resolve())
+            response.message = f'saved {result.model} calibration to {response.path}'
+        except (MagcalError, OSError) as err:
+            response.success = False
+            response.message = f'cannot save: {err}'
+        except Exception as err:  # noqa: BLE001
+            response.success = False
+            response.message = f'internal error: {type(err).__name__}: {err}'
+        return response
+
+    def _on_set_method(self, request, response):
+        try:
+            params = []
+            if request.model:
+                params.append(rclpy.parameter.Parameter('model', value=request.model))
+            if request.method:
+                params.append(rclpy.parameter.Parameter('method', value=request.method))
+            results = self.set_parameters(params)
+            failed = [r.reason for r in results if not r.successful]
+            response.success = not failed
+            response.message = '; '.join(failed) or (
+                f'next fit: {self._param("model")} with {self._param("method")}')
+        except Exception as err:  # noqa: BLE001
+            response.success = False
+            response.message = f'internal error: {type(err).__name__}: {err}'
+        return response
+
+    # -- status -----------------------------------------------------------------------------
+
+    def _set_state(self, state: str, message: str) -> None:
+        """Record the node's state (call with the lock held)."""
+        self._state = state
+        self._state_message = message
+
+    def _publish_status(self) -> None:
+        with self._lock:
+            acc = self._accumulator
+            msg = CalibrationStatus()
+            msg.header.stamp = self.get_clock().now().to_msg()
+            msg.header.frame_id = acc.frame_id
+            msg.steps_seen = acc.steps_seen
+            msg.steps_expected = acc.step_count
+            msg.samples = acc.counts.used
+            msg.samples_rejected = acc.counts.rejected
+            msg.coverage = float(self._result.coverage) if self._result is not None else 0.0
+            msg.running_residual = (float(self._result.residual_rms)
+                                    if self._result is not None else 0.0)
+            msg.state = self._state
+            msg.message = self._state_message
+        self._status_pub.publish(msg)
+
+    def destroy_node(self) -> None:
+        """Stop the fit worker, then the node."""
+        self._fitter.shutdown(wait=False, cancel_futures=True)
+        super().destroy_node()
+
+
+def _plain_file_name(name: str) -> bool:
+    """Whether ``name`` is a file name with no directory part (so it stays in output_dir)."""
+    return bool(name) and name not in ('.', '..') and os.path.basename(name) == name \
+        and '\0' not in name
+
+
+def main(args=None) -> None:
+    """Run the calibration node until shut down."""
+    rclpy.init(args=args)
+    node = CalibrationNode()
+    executor = MultiThreadedExecutor(num_threads=4)
+    executor.add_node(node)
+    try:
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == '__main__':
+    main()

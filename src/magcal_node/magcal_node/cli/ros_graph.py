@@ -1,0 +1,153 @@
+"""What the command line needs of a ROS graph: child node processes, a client node, services.
+
+Node processes are started the way ``ros2 run`` starts them (the executable found through the
+ament index under ``<prefix>/lib/<package>/``), each with its log in a file, and stopped with
+SIGINT, then SIGTERM, then SIGKILL. The client is an ordinary rclpy node on the same domain.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import pathlib
+import signal
+import subprocess
+import time
+from typing import Iterator, Optional, Sequence
+
+from ..calibration.errors import MagcalError
+
+
+class GraphError(MagcalError):
+    """A ROS graph the command line needs did not come up or answer in time."""
+
+
+def executable_path(package: str, executable: str) -> pathlib.Path:
+    """Return ``<prefix>/lib/<package>/<executable>`` as ``ros2 run`` resolves it."""
+    from ament_index_python.packages import PackageNotFoundError, get_package_prefix
+
+    try:
+        prefix = pathlib.Path(get_package_prefix(package))
+    except PackageNotFoundError as err:
+        raise GraphError(f'package {package} is not installed (run make build)') from err
+    path = prefix / 'lib' / package / executable
+    if not os.access(path, os.X_OK):
+        raise GraphError(f'{path} is not an executable')
+    return path
+
+
+def ros_args(node_name: str, namespace: str = '', params: Optional[dict] = None,
+             remaps: Optional[dict] = None) -> list[str]:
+    """Return ``--ros-args`` for a node name, namespace, parameters and remappings."""
+    args = ['--ros-args', '-r', f'__node:={node_name}']
+    if namespace:
+        args += ['-r', f'__ns:={namespace}']
+    for key, value in (params or {}).items():
+        if isinstance(value, bool):
+            text = 'true' if value else 'false'
+        elif isinstance(value, float):
+            text = repr(value)
+        else:
+            text = str(value)
+        args += ['-p', f'{key}:={text}']
+    for key, value in (remaps or {}).items():
+        args += ['-r', f'{key}:={value}']
+    return args
+
+
+class NodeProcess:
+    """One node running as a child process, its output in a log file."""
+
+    def __init__(self, name: str, package: str, executable: str, args: Sequence[str],
+                 log_dir: pathlib.Path, env: Optional[dict] = None) -> None:
+        """Start ``executable`` of ``package`` with ``args``; log to ``log_dir/<name>.log``."""
+        self.name = name
+        self.log_path = log_dir / f'{name}.log'
+        log_dir.mkdir(parents=True, exist_ok=True)
+        self._log = open(self.log_path, 'wb')
+        self.process = subprocess.Popen(
+            [str(executable_path(package, executable)), *args], stdout=self._log,
+            stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env,
+            start_new_session=True)
+
+    def exited(self) -> Optional[int]:
+        """Return the exit status if the process has ended, else None."""
+        return self.process.poll()
+
+    def log_tail(self, lines: int = 5) -> str:
+        """Return the last lines of the process's log."""
+        try:
+            text = self.log_path.read_text(errors='replace').strip().splitlines()
+        except OSError:
+            return ''
+        return '\n'.join(text[-lines:])
+
+    def stop(self, timeout: float = 5.0) -> None:
+        """Stop the process: SIGINT, then SIGTERM, then SIGKILL."""
+        for sig, wait in ((signal.SIGINT, timeout), (signal.SIGTERM, 2.0),
+                          (signal.SIGKILL, 2.0)):
+            if self.process.poll() is not None:
+                break
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(self.process.pid, sig)
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                self.process.wait(timeout=wait)
+        self._log.close()
+
+
+@contextlib.contextmanager
+def client_node(name: str) -> Iterator:
+    """Yield an rclpy node on the environment's domain; shut it down afterwards."""
+    import rclpy
+    from rclpy.signals import SignalHandlerOptions
+
+    # No rclpy signal handler: Ctrl-C raises KeyboardInterrupt, so the caller can stop the
+    # processes it started before it exits.
+    rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
+    node = rclpy.create_node(name)
+    try:
+        yield node
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
+def spin_for(node, seconds: float) -> None:
+    """Process the node's callbacks for ``seconds`` [s] of wall time."""
+    import rclpy
+
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        rclpy.spin_once(node, timeout_sec=min(0.05, max(0.0, end - time.monotonic())))
+
+
+def service_available(node, name: str) -> bool:
+    """Whether a service of this fully qualified ``name`` is on the graph."""
+    return any(found == name for found, _ in node.get_service_names_and_types())
+
+
+def wait_for_service(node, client, name: str, timeout: float) -> None:
+    """Wait until the service behind ``client`` is available, or raise GraphError."""
+    end = time.monotonic() + timeout
+    while not client.wait_for_service(timeout_sec=0.1):
+        if time.monotonic() > end:
+            raise GraphError(f'service {name} is not available after {timeout:.0f} s '
+                             '(is the node running, on this ROS_DOMAIN_ID?)')
+
+
+def call_service(node, srv_type, name: str, request, timeout: float = 10.0):
+    """Call service ``name`` and return its response, or raise GraphError on time-out."""
+    import rclpy
+
+    client = node.create_client(srv_type, name)
+    try:
+        wait_for_service(node, client, name, timeout)
+        future = client.call_async(request)
+        end = time.monotonic() + timeout
+        while not future.done():
+            if time.monotonic() > end:
+                raise GraphError(f'service {name} did not answer within {timeout:.0f} s')
+            rclpy.spin_once(node, timeout_sec=0.05)
+        return future.result()
+    finally:
+        node.destroy_client(client)

@@ -1,0 +1,225 @@
+"""``magcal session``: a simulated Helmholtz-coil calibration session, start to finish.
+
+Starts the three nodes as separate processes on a private ROS domain (the coil simulator, the
+magnetometer driver with the simulated sensor, the calibration node), all on simulated time,
+shows the progress, waits for the sequence to finish and the node's automatic fit, asks the
+node for its coefficients through ``~/get_calibration``, has the node save the YAML file, and
+prints a summary (or ``--json``). Exit status 0 exactly when the fit succeeded.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import pathlib
+import random
+import sys
+import tempfile
+import time
+
+from ..calibration import METHODS, MODELS, format_summary
+from ..calibration.errors import MagcalError
+from ..calibration.units import parse_field
+from .ros_graph import (GraphError, NodeProcess, call_service, client_node, ros_args,
+                        service_available, spin_for)
+
+HELP = 'run a simulated Helmholtz-coil calibration session (coil, sensor, calibration node)'
+
+#: Names of the session's nodes (global namespace) and their packages and executables.
+NODES = {
+    'helmholtz_coil': ('helmholtz_sim', 'helmholtz_coil'),
+    'magnetometer_driver': ('magcal_node', 'magnetometer_driver'),
+    'calibration_node': ('magcal_node', 'calibration_node'),
+}
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add the session's options."""
+    parser.add_argument('--sensor-config', type=pathlib.Path,
+                        help='YAML sensor error model of the simulated magnetometer '
+                             '(default: a LEMI-011B-class fluxgate)')
+    parser.add_argument('--steps', type=int, default=200, help='field vectors (default 200)')
+    parser.add_argument('--field', default='50uT',
+                        help='modulus of the commanded field (default 50uT)')
+    parser.add_argument('--speed', type=float, default=20.0,
+                        help='simulated seconds per wall second (default 20)')
+    parser.add_argument('--seed', type=int, default=0, help='seed of the simulation noise')
+    parser.add_argument('--model', choices=list(MODELS), default='linear12')
+    parser.add_argument('--method', choices=list(METHODS), default='auto')
+    parser.add_argument('--ideal-coil', action='store_true',
+                        help='a coil without constant errors, non-orthogonality or residual '
+                             'field (the commanded field is the field at the sensor)')
+    parser.add_argument('--out', type=pathlib.Path, default=pathlib.Path('calibration.yaml'),
+                        help='calibration file to write (default calibration.yaml)')
+    parser.add_argument('--json', action='store_true',
+                        help='print the result as one JSON object (as magcal fit --json)')
+    parser.add_argument('--domain-id', type=int,
+                        help='ROS domain of the session (default: a random private one)')
+    parser.add_argument('--timeout', type=float, default=600.0,
+                        help='give up after this many wall seconds (default 600)')
+    parser.add_argument('--log-dir', type=pathlib.Path,
+                        help="where the nodes' logs go (default: a temporary directory)")
+
+
+def _validate(args: argparse.Namespace) -> float:
+    """Check the options; return the field modulus [T]."""
+    if args.steps < 6:
+        raise MagcalError(f'--steps must be at least 6, got {args.steps}')
+    if not args.speed > 0:
+        raise MagcalError(f'--speed must be positive, got {args.speed}')
+    field = parse_field(args.field)
+    if not 0 < field < 1e-2:
+        raise MagcalError(f'--field must be between 0 and 10 mT, got {args.field}')
+    if args.sensor_config is not None and not args.sensor_config.is_file():
+        raise MagcalError(f'--sensor-config {args.sensor_config}: no such file')
+    if args.domain_id is not None and not 0 <= args.domain_id <= 101:
+        raise MagcalError(f'--domain-id must be 0..101, got {args.domain_id}')
+    out_dir = args.out.resolve().parent
+    if not out_dir.is_dir():
+        raise MagcalError(f'--out {args.out}: directory {out_dir} does not exist')
+    return field
+
+
+def _progress(status, width: int = 30) -> str:
+    """Return a one-line progress bar for a CalibrationStatus message."""
+    total = max(status.steps_expected, 1)
+    done = min(status.steps_seen, total)
+    bar = '#' * int(width * done / total)
+    return (f'step {status.steps_seen:>4}/{status.steps_expected:<4} [{bar:<{width}}] '
+            f'samples {status.samples:>7}  rejected {status.samples_rejected:>5}  '
+            f'{status.state}')
+
+
+class _Session:
+    """The session's processes and client node."""
+
+    def __init__(self, args: argparse.Namespace, field: float) -> None:
+        self.args = args
+        self.field = field
+        self.processes: list[NodeProcess] = []
+        self.log_dir = args.log_dir or pathlib.Path(tempfile.mkdtemp(prefix='magcal-session-'))
+
+    def start_nodes(self) -> None:
+        args = self.args
+        out = args.out.resolve()
+        params = {
+            'helmholtz_coil': {'use_sim_time': False, 'steps': args.steps,
+                               'field_T': float(self.field), 'speed': float(args.speed),
+                               'seed': args.seed, 'autostart': False,
+                               'ideal': bool(args.ideal_coil)},
+            'magnetometer_driver': {'use_sim_time': True, 'backend': 'sim', 'reliable': True,
+                                    'seed': args.seed + 1,
+                                    'sensor_config': str(args.sensor_config.resolve())
+                                    if args.sensor_config else ''},
+            'calibration_node': {'use_sim_time': True, 'model': args.model,
+                                 'method': args.method, 'reliable_input': True,
+                                 'output_dir': str(out.parent), 'output_file': out.name},
+        }
+        for name, (package, executable) in NODES.items():
+            self.processes.append(NodeProcess(name, package, executable,
+                                              ros_args(name, params=params[name]),
+                                              self.log_dir, env=dict(os.environ)))
+
+    def check_children(self) -> None:
+        for proc in self.processes:
+            code = proc.exited()
+            if code is not None:
+                tail = proc.log_tail(3).replace('\n', ' | ')
+                raise GraphError(f'node {proc.name} exited with status {code} '
+                                 f'(log {proc.log_path}: {tail})')
+
+    def stop(self) -> None:
+        for proc in reversed(self.processes):
+            proc.stop()
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the session; return 0 when the calibration succeeded."""
+    field = _validate(args)
+    domain = args.domain_id if args.domain_id is not None else random.randint(1, 101)
+    os.environ['ROS_DOMAIN_ID'] = str(domain)
+    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    session = _Session(args, field)
+    print(f'magcal session: ROS_DOMAIN_ID={domain}, logs in {session.log_dir}', file=sys.stderr)
+    try:
+        session.start_nodes()
+        return _drive(session)
+    except KeyboardInterrupt:
+        print('\nmagcal session: interrupted: stopping every node it started', file=sys.stderr)
+        return 130
+    except GraphError as err:
+        print(f'\nmagcal session: error: {err}; stopping the other nodes', file=sys.stderr)
+        return 1
+    finally:
+        session.stop()
+
+
+def _drive(session: _Session) -> int:
+    """Start the coil once the graph is up, follow progress, fetch and print the result."""
+    from std_srvs.srv import Trigger
+
+    from magcal_msgs.msg import Calibration, CalibrationStatus
+    from magcal_msgs.srv import GetCalibration, SaveCalibration
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+    from ..ros_conversions import calibration_from_msg
+
+    args = session.args
+    deadline = time.monotonic() + args.timeout
+    interactive = sys.stderr.isatty()
+    with client_node('magcal_session') as node:
+        latest = {}
+        node.create_subscription(CalibrationStatus, '/calibration_node/status',
+                                 lambda m: latest.__setitem__('status', m), 10)
+        latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        node.create_subscription(Calibration, '/calibration_node/calibration',
+                                 lambda m: latest.__setitem__('calibration', m), latched)
+        # The coil waits for the driver and the calibration node: start it once both are up.
+        for service in ('/calibration_node/get_calibration', '/helmholtz_coil/start'):
+            while not service_available(node, service):
+                session.check_children()
+                if time.monotonic() > deadline:
+                    raise GraphError(f'{service} did not come up')
+                spin_for(node, 0.1)
+        while node.count_publishers('/magnetic_field') == 0:
+            session.check_children()
+            if time.monotonic() > deadline:
+                raise GraphError('the magnetometer driver does not publish /magnetic_field')
+            spin_for(node, 0.1)
+        spin_for(node, 0.5)
+        started = call_service(node, Trigger, '/helmholtz_coil/start', Trigger.Request())
+        if not started.success:
+            raise GraphError(f'the coil did not start: {started.message}')
+        last_line = 0.0
+        while 'calibration' not in latest:
+            session.check_children()
+            if time.monotonic() > deadline:
+                raise GraphError(f'no calibration after {args.timeout:.0f} s')
+            spin_for(node, 0.1)
+            status = latest.get('status')
+            if status is not None and time.monotonic() - last_line > (0.2 if interactive
+                                                                      else 5.0):
+                last_line = time.monotonic()
+                end = '\r' if interactive else '\n'
+                print(_progress(status), end=end, file=sys.stderr, flush=True)
+        if interactive:
+            print(file=sys.stderr)
+        response = call_service(node, GetCalibration, '/calibration_node/get_calibration',
+                                GetCalibration.Request(refit=False), timeout=60.0)
+        saved = None
+        if response.calibration.success:
+            saved = call_service(node, SaveCalibration, '/calibration_node/save_calibration',
+                                 SaveCalibration.Request(filename=args.out.resolve().name))
+    result = calibration_from_msg(response.calibration)
+    if args.json:
+        print(json.dumps(result.to_json_dict()))
+    else:
+        print(format_summary(result))
+        if saved is not None:
+            print(saved.message)
+    if saved is not None and not saved.success:
+        print(f'magcal session: error: {saved.message}', file=sys.stderr)
+        return 1
+    return 0 if response.success else 1

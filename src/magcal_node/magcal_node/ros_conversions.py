@@ -1,0 +1,93 @@
+"""Conversions between ROS messages and the calibration library's plain-number types.
+
+The only place where magcal_msgs / geometry_msgs meet numpy: nodes and the command line call
+these at their edge, the library never sees a message.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .calibration import CalibrationResult
+from .step_accumulator import FieldCommandEvent
+
+
+def stamp_to_seconds(stamp) -> float:
+    """Return a builtin_interfaces/Time as seconds [s]."""
+    return stamp.sec + stamp.nanosec * 1e-9
+
+
+def vector3_to_array(vector) -> NDArray[np.float64]:
+    """Return a geometry_msgs/Vector3 as a (3,) array."""
+    return np.array([vector.x, vector.y, vector.z], dtype=float)
+
+
+def field_command_event(msg) -> FieldCommandEvent:
+    """Return a magcal_msgs/FieldCommand as the accumulator's event."""
+    return FieldCommandEvent(
+        stamp=stamp_to_seconds(msg.header.stamp), step_index=int(msg.step_index),
+        step_count=int(msg.step_count),
+        field=(float(msg.field.x), float(msg.field.y), float(msg.field.z)),
+        settled=bool(msg.settled), sequence_id=int(msg.sequence_id))
+
+
+def result_to_msg(result: CalibrationResult, stamp):
+    """Return a magcal_msgs/Calibration carrying ``result``, stamped ``stamp``."""
+    from magcal_msgs.msg import Calibration
+
+    msg = Calibration()
+    msg.header.stamp = stamp
+    msg.header.frame_id = result.frame_id
+    msg.model = result.model
+    msg.method = result.method
+    msg.parameter_names = list(result.parameter_names)
+    msg.parameter_values = [float(v) for v in result.parameters]
+    msg.parameter_units = list(result.parameter_units)
+    msg.covariance = [float(v) for v in np.asarray(result.covariance).ravel()]
+    msg.crlb_std = [float(v) for v in np.asarray(result.crlb_std).ravel()]
+    msg.matrix = [float(v) for v in np.asarray(result.matrix).ravel()]
+    msg.offset = [float(v) for v in np.asarray(result.offset).ravel()]
+    msg.reference_temperature_sensor = float(result.reference_temperature_sensor)
+    msg.reference_temperature_electronics = float(result.reference_temperature_electronics)
+    msg.reference_time = float(result.reference_time)
+    msg.residual_rms = float(result.residual_rms)
+    msg.sigma_eq2 = float(result.sigma_eq2)
+    msg.noise_floor = float(result.noise_floor)
+    msg.samples_used = int(result.n_samples)
+    msg.samples_rejected = int(result.n_rejected)
+    msg.iterations = int(result.iterations)
+    msg.condition_number = float(result.condition_number)
+    msg.coverage = float(result.coverage)
+    msg.unobservable = list(result.unobservable)
+    msg.warnings = list(result.warnings)
+    msg.success = bool(result.success)
+    msg.message = result.message
+    return msg
+
+
+def calibration_from_msg(msg) -> CalibrationResult:
+    """Return the CalibrationResult a magcal_msgs/Calibration carries."""
+    n = len(msg.parameter_names)
+    covariance = np.array(msg.covariance, dtype=float)
+    if covariance.size == n * n:
+        covariance = covariance.reshape(n, n)
+    else:
+        covariance = np.full((n, n), np.nan)
+    return CalibrationResult(
+        success=bool(msg.success), status=0 if msg.success else -1, message=msg.message,
+        model=msg.model, method=msg.method, parameter_names=list(msg.parameter_names),
+        parameters=np.array(msg.parameter_values, dtype=float),
+        parameter_units=list(msg.parameter_units), covariance=covariance,
+        std=np.sqrt(np.clip(np.diag(covariance), 0.0, None)),
+        crlb_std=np.array(msg.crlb_std, dtype=float),
+        matrix=np.array(msg.matrix, dtype=float).reshape(3, 3),
+        offset=np.array(msg.offset, dtype=float),
+        residual_rms=msg.residual_rms, sigma_eq2=msg.sigma_eq2, noise_floor=msg.noise_floor,
+        n_samples=msg.samples_used, n_rejected=msg.samples_rejected,
+        iterations=msg.iterations, converged=bool(msg.success),
+        condition_number=msg.condition_number, unobservable=list(msg.unobservable),
+        coverage=msg.coverage, warnings=list(msg.warnings),
+        reference_temperature_sensor=msg.reference_temperature_sensor,
+        reference_temperature_electronics=msg.reference_temperature_electronics,
+        reference_time=msg.reference_time, frame_id=msg.header.frame_id)

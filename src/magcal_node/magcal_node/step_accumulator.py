@@ -1,0 +1,292 @@
+"""Accumulate magnetometer readings of a coil session into one robust sample per settled step.
+
+This is the calibration node's bookkeeping, kept free of ROS so that the live node, the replay
+of a bag and the offline fit of a bag all go through exactly the same code (the node converts
+messages to plain numbers at its edge and calls :meth:`StepAccumulator.add_command` and
+:meth:`StepAccumulator.add_reading`).
+
+A coil session is a sequence of field commands. The coil announces each step twice: when the
+command changes (``settled=False``) and when its current has settled (``settled=True``). A
+reading belongs to the command active at its stamp. Readings of a step are used only from the
+settled announcement (plus ``extra_settle_s``) until the next command change; the rest are
+counted as settling. Readings are paired by stamp, not by arrival: a reading waits in a pending
+buffer until a later command closes its interval, so messages of the two topics may arrive in
+any order. When a step closes, its readings are reduced to a robust mean (median, then the mean
+of the samples within ``outlier_cut`` robust standard deviations of it) with the standard error
+of that mean, and only those numbers are kept: memory is bounded by one step's readings.
+
+Units: stamps in seconds, fields in tesla (or raw counts), temperatures in degrees Celsius.
+"""
+
+from __future__ import annotations
+
+import bisect
+import dataclasses
+from typing import Optional, Sequence
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .calibration import CalibrationData
+
+#: Scale from the median absolute deviation to the standard deviation of a normal law.
+MAD_TO_STD = 1.4826
+
+
+@dataclasses.dataclass(frozen=True)
+class FieldCommandEvent:
+    """One announcement of the coil: a step's command, before or after it settles."""
+
+    stamp: float
+    step_index: int
+    step_count: int
+    field: tuple[float, float, float]
+    settled: bool
+    sequence_id: int
+
+    @property
+    def completes_sequence(self) -> bool:
+        """Whether this is the coil's end-of-sequence marker (``step_index >= step_count``)."""
+        return self.step_index >= self.step_count
+
+
+@dataclasses.dataclass
+class StepSample:
+    """The robust mean of one settled step [T or counts], with its standard error."""
+
+    step_index: int
+    reference: NDArray[np.float64]
+    raw_mean: NDArray[np.float64]
+    raw_std_of_mean: float
+    time: float
+    n_used: int
+    n_rejected: int
+    temperature_sensor: float = float('nan')
+    temperature_electronics: float = float('nan')
+
+
+@dataclasses.dataclass
+class AccumulatorCounts:
+    """What happened to the readings so far."""
+
+    readings: int = 0
+    used: int = 0
+    settling: int = 0
+    outliers: int = 0
+    nonfinite: int = 0
+    before_sequence: int = 0
+    other_frame: int = 0
+    stale: int = 0
+
+    @property
+    def rejected(self) -> int:
+        """Readings not used for any reason but settling."""
+        return (self.outliers + self.nonfinite + self.before_sequence + self.other_frame
+                + self.stale)
+
+
+def robust_mean(samples: NDArray[np.float64], outlier_cut: float = 4.5
+                ) -> tuple[NDArray[np.float64], float, int]:
+    """Return (mean per axis, standard error of the mean, samples kept) of (n, 3) samples.
+
+    The mean is that of the samples within ``outlier_cut`` robust standard deviations (MAD)
+    of the median on every axis. The standard error is the rms over the axes of each axis's
+    sample standard deviation divided by sqrt(kept); it is 0 for fewer than two samples.
+    """
+    median = np.median(samples, axis=0)
+    scale = MAD_TO_STD * np.median(np.abs(samples - median), axis=0)
+    if np.all(scale > 0):
+        keep = np.all(np.abs(samples - median) <= outlier_cut * scale, axis=1)
+    else:
+        keep = np.ones(len(samples), dtype=bool)
+    kept = samples[keep]
+    n = len(kept)
+    mean = kept.mean(axis=0)
+    if n < 2:
+        return mean, 0.0, n
+    std = kept.std(axis=0, ddof=1)
+    return mean, float(np.sqrt(np.mean(std ** 2) / n)), n
+
+
+class StepAccumulator:
+    """Pair readings with coil commands by stamp and reduce each settled step to one sample."""
+
+    def __init__(self, extra_settle_s: float = 0.0, outlier_cut: float = 4.5,
+                 min_readings_per_step: int = 3, max_readings_per_step: int = 100_000,
+                 frame_id: str = '') -> None:
+        """Set up an empty accumulator.
+
+        ``extra_settle_s`` [s] discards readings for this long after the coil says it settled;
+        a step with fewer than ``min_readings_per_step`` usable readings gives no sample; at
+        most ``max_readings_per_step`` readings of one step are kept (the rest are counted as
+        stale); ``frame_id`` (if not empty) is the only sensor frame accepted.
+        """
+        if extra_settle_s < 0.0:
+            raise ValueError(f'extra_settle_s must be >= 0, got {extra_settle_s}')
+        if min_readings_per_step < 1:
+            raise ValueError(f'min_readings_per_step must be >= 1, got {min_readings_per_step}')
+        self.extra_settle_s = float(extra_settle_s)
+        self.outlier_cut = float(outlier_cut)
+        self.min_readings_per_step = int(min_readings_per_step)
+        self.max_readings_per_step = int(max_readings_per_step)
+        self.frame_id = frame_id
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget every command, reading and sample."""
+        self.counts = AccumulatorCounts()
+        self.samples: list[StepSample] = []
+        self.step_count = 0
+        self.sequence_id: Optional[int] = None
+        self.complete = False
+        self._commands: list[FieldCommandEvent] = []
+        self._command_stamps: list[float] = []
+        self._pending: list[tuple[float, NDArray[np.float64]]] = []
+        self._temperatures: dict[str, list[tuple[float, float]]] = {
+            'sensor': [], 'electronics': []}
+
+    # -- input ------------------------------------------------------------------------------
+
+    def add_command(self, event: FieldCommandEvent) -> None:
+        """Take one coil announcement; close the intervals of the readings it makes final."""
+        if self.sequence_id is not None and event.sequence_id != self.sequence_id:
+            # A restarted sequence: what was gathered belongs to the old one.
+            self.reset()
+        self.sequence_id = event.sequence_id
+        self.step_count = event.step_count
+        index = bisect.bisect_right(self._command_stamps, event.stamp)
+        self._command_stamps.insert(index, event.stamp)
+        self._commands.insert(index, event)
+        if event.completes_sequence:
+            self.complete = True
+        self._flush()
+
+    def add_reading(self, stamp: float, raw: Sequence[float], frame_id: str = '') -> bool:
+        """Take one raw reading [T or counts] stamped ``stamp`` [s]; return whether it is kept.
+
+        A kept reading may still be discarded later as settling or as an outlier of its step.
+        """
+        self.counts.readings += 1
+        value = np.asarray(raw, dtype=float).reshape(3)
+        if not np.all(np.isfinite(value)) or not np.isfinite(stamp):
+            self.counts.nonfinite += 1
+            return False
+        if self.frame_id and frame_id and frame_id != self.frame_id:
+            self.counts.other_frame += 1
+            return False
+        self._pending.append((float(stamp), value))
+        if len(self._pending) > self.max_readings_per_step:
+            self._pending.pop(0)
+            self.counts.stale += 1
+        self._flush()
+        return True
+
+    def add_temperature(self, which: str, stamp: float, celsius: float) -> None:
+        """Take a temperature [degC] of the ``'sensor'`` or the ``'electronics'``."""
+        if np.isfinite(celsius) and np.isfinite(stamp):
+            series = self._temperatures[which]
+            series.append((float(stamp), float(celsius)))
+            if len(series) > 2 * self.max_readings_per_step:
+                del series[: len(series) // 2]
+
+    def finish(self) -> None:
+        """Close the last step even if the coil never sent its end-of-sequence marker."""
+        if self._pending and self._commands:
+            self._close(self._commands[-1], float('inf'), self._pending)
+            self._pending = []
+
+    # -- bookkeeping ------------------------------------------------------------------------
+
+    def _flush(self) -> None:
+        """Assign pending readings whose command interval is closed, then reduce their steps."""
+        if not self._pending or not self._commands:
+            return
+        last_stamp = self._command_stamps[-1]
+        ready = [r for r in self._pending if r[0] < last_stamp]
+        if not ready:
+            return
+        self._pending = [r for r in self._pending if r[0] >= last_stamp]
+        ready.sort(key=lambda r: r[0])
+        by_change: dict[int, list[tuple[float, NDArray[np.float64]]]] = {}
+        for stamp, value in ready:
+            index = bisect.bisect_right(self._command_stamps, stamp) - 1
+            if index < 0:
+                self.counts.before_sequence += 1
+                continue
+            by_change.setdefault(index, []).append((stamp, value))
+        for index, readings in sorted(by_change.items()):
+            end = self._command_stamps[index + 1]
+            self._close(self._commands[index], end, readings)
+
+    def _close(self, command: FieldCommandEvent, end: float,
+               readings: list[tuple[float, NDArray[np.float64]]]) -> None:
+        """Reduce the readings taken under one announcement that ended at ``end`` [s]."""
+        if not command.settled or command.completes_sequence:
+            self.counts.settling += len(readings)
+            return
+        start = command.stamp + self.extra_settle_s
+        usable = [(s, v) for s, v in readings if start <= s < end]
+        self.counts.settling += len(readings) - len(usable)
+        existing = next((s for s in self.samples if s.step_index == command.step_index), None)
+        if existing is not None:
+            # Readings of a step already reduced (a late arrival): do not count them twice.
+            self.counts.stale += len(usable)
+            return
+        if len(usable) < self.min_readings_per_step:
+            self.counts.stale += len(usable)
+            return
+        stamps = np.array([s for s, _ in usable])
+        values = np.array([v for _, v in usable])
+        mean, std_of_mean, kept = robust_mean(values, self.outlier_cut)
+        self.counts.used += kept
+        self.counts.outliers += len(usable) - kept
+        t_mid = float(np.mean(stamps))
+        self.samples.append(StepSample(
+            step_index=command.step_index,
+            reference=np.asarray(command.field, dtype=float),
+            raw_mean=mean, raw_std_of_mean=std_of_mean, time=t_mid, n_used=kept,
+            n_rejected=len(usable) - kept,
+            temperature_sensor=self._mean_temperature('sensor', stamps[0], stamps[-1]),
+            temperature_electronics=self._mean_temperature('electronics', stamps[0],
+                                                           stamps[-1])))
+        self.samples.sort(key=lambda s: s.step_index)
+
+    def _mean_temperature(self, which: str, start: float, end: float) -> float:
+        """Return the mean temperature [degC] reported in [start, end], or the nearest one."""
+        series = self._temperatures[which]
+        if not series:
+            return float('nan')
+        inside = [c for s, c in series if start <= s <= end]
+        if inside:
+            return float(np.mean(inside))
+        nearest = min(series, key=lambda sc: min(abs(sc[0] - start), abs(sc[0] - end)))
+        return nearest[1]
+
+    # -- output -----------------------------------------------------------------------------
+
+    @property
+    def steps_seen(self) -> int:
+        """Number of settled steps reduced to a sample so far."""
+        return len(self.samples)
+
+    def to_calibration_data(self, units: str = 'T', frame_id: str = '') -> CalibrationData:
+        """Return the step samples as the calibration library's input (may raise InputDataError).
+
+        Temperatures are passed only where every step has one.
+        """
+        samples = list(self.samples)
+        raw = np.array([s.raw_mean for s in samples]).reshape(-1, 3)
+        reference = np.array([s.reference for s in samples]).reshape(-1, 3)
+        t_sensor = np.array([s.temperature_sensor for s in samples])
+        t_elec = np.array([s.temperature_electronics for s in samples])
+        std = np.array([s.raw_std_of_mean for s in samples])
+        return CalibrationData(
+            raw=raw,
+            reference_vector=reference,
+            time=np.array([s.time for s in samples]),
+            temperature_sensor=t_sensor if np.all(np.isfinite(t_sensor)) else None,
+            temperature_electronics=t_elec if np.all(np.isfinite(t_elec)) else None,
+            raw_std=std if np.all(std > 0) else None,
+            frame_id=frame_id or self.frame_id,
+            units=units,
+        )

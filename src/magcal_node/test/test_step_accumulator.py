@@ -1,0 +1,162 @@
+"""The step accumulator pairs readings with coil steps by stamp and reduces each step robustly."""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.testing import assert_allclose
+
+from magcal_node.step_accumulator import FieldCommandEvent, StepAccumulator, robust_mean
+
+SETTLE = 0.2
+DWELL = 0.5
+RATE = 100.0
+
+
+def coil_events(fields, sequence_id=1, t0=1.0):
+    """Return the announcements of a coil running ``fields``, then its end marker."""
+    events = []
+    n = len(fields)
+    for k, field in enumerate(fields):
+        start = t0 + k * (SETTLE + DWELL)
+        events.append(FieldCommandEvent(start, k, n, tuple(field), False, sequence_id))
+        events.append(FieldCommandEvent(start + SETTLE, k, n, tuple(field), True, sequence_id))
+    events.append(FieldCommandEvent(t0 + n * (SETTLE + DWELL), n, n, (0.0, 0.0, 0.0), True,
+                                    sequence_id))
+    return events
+
+
+def readings(fields, gain=2.0, noise=0.0, seed=0, t0=1.0):
+    """Return readings at RATE of a sensor with raw = gain * field (+ noise), and stamps."""
+    rng = np.random.default_rng(seed)
+    stamps = np.arange(t0, t0 + len(fields) * (SETTLE + DWELL), 1.0 / RATE) + 1e-4
+    step = np.minimum(((stamps - t0) // (SETTLE + DWELL)).astype(int), len(fields) - 1)
+    values = gain * np.asarray(fields, dtype=float)[step] + noise * rng.standard_normal(
+        (len(stamps), 3))
+    settled = (stamps - t0 - step * (SETTLE + DWELL)) >= SETTLE
+    return stamps, values, step, settled
+
+
+FIELDS = [(50e-6, 0, 0), (0, 50e-6, 0), (0, 0, 50e-6), (-50e-6, 0, 0)]
+
+
+class TestPairingByStamp:
+    def test_each_step_is_the_mean_of_its_settled_readings(self):
+        stamps, values, step, settled = readings(FIELDS, noise=1e-9)
+        acc = StepAccumulator()
+        for event in coil_events(FIELDS):
+            acc.add_command(event)
+        for stamp, value in zip(stamps, values):
+            acc.add_reading(stamp, value)
+        assert acc.complete and acc.steps_seen == len(FIELDS)
+        for k, sample in enumerate(acc.samples):
+            expected = values[(step == k) & settled].mean(axis=0)
+            assert_allclose(sample.raw_mean, expected, rtol=0, atol=1e-18)
+            assert_allclose(sample.reference, FIELDS[k])
+        assert acc.counts.settling == int(np.count_nonzero(~settled))
+        assert acc.counts.used == int(np.count_nonzero(settled))
+
+    def test_arrival_order_does_not_matter(self):
+        stamps, values, _, _ = readings(FIELDS, noise=1e-9, seed=3)
+        ordered = StepAccumulator()
+        for event in coil_events(FIELDS):
+            ordered.add_command(event)
+        for stamp, value in zip(stamps, values):
+            ordered.add_reading(stamp, value)
+        # Readings first, commands after, readings shuffled: the same samples.
+        shuffled = StepAccumulator()
+        order = np.random.default_rng(1).permutation(len(stamps))
+        for i in order:
+            shuffled.add_reading(stamps[i], values[i])
+        for event in coil_events(FIELDS):
+            shuffled.add_command(event)
+        assert shuffled.steps_seen == ordered.steps_seen == len(FIELDS)
+        for a, b in zip(ordered.samples, shuffled.samples):
+            assert_allclose(a.raw_mean, b.raw_mean, rtol=1e-15, atol=0)
+            assert a.n_used == b.n_used
+
+    def test_readings_before_the_first_command_are_not_used(self):
+        acc = StepAccumulator()
+        acc.add_reading(0.5, (1.0, 2.0, 3.0))
+        for event in coil_events(FIELDS):
+            acc.add_command(event)
+        assert acc.counts.before_sequence == 1
+
+
+class TestRobustReduction:
+    def test_an_outlier_in_a_step_is_rejected_and_counted(self):
+        stamps, values, step, settled = readings(FIELDS, noise=1e-9, seed=5)
+        spike = np.flatnonzero((step == 1) & settled)[3]
+        values[spike] += 1e-6
+        acc = StepAccumulator()
+        for event in coil_events(FIELDS):
+            acc.add_command(event)
+        for stamp, value in zip(stamps, values):
+            acc.add_reading(stamp, value)
+        assert acc.counts.outliers == 1
+        clean = values[(step == 1) & settled]
+        clean = np.delete(clean, 3, axis=0)
+        assert_allclose(acc.samples[1].raw_mean, clean.mean(axis=0), rtol=0, atol=1e-18)
+
+    def test_standard_error_of_the_mean(self):
+        rng = np.random.default_rng(11)
+        samples = 2e-9 * rng.standard_normal((40_000, 3))
+        mean, sem, kept = robust_mean(samples)
+        assert kept == 40_000
+        assert_allclose(sem, 2e-9 / np.sqrt(40_000), rtol=0.02)
+        assert_allclose(mean, 0.0, atol=5 * 2e-9 / np.sqrt(40_000))
+
+    def test_non_finite_readings_are_counted_not_used(self):
+        acc = StepAccumulator()
+        assert not acc.add_reading(1.0, (np.nan, 0.0, 0.0))
+        assert not acc.add_reading(np.inf, (0.0, 0.0, 0.0))
+        assert acc.counts.nonfinite == 2
+
+
+class TestSequenceLifecycle:
+    def test_a_restarted_sequence_starts_from_nothing(self):
+        stamps, values, _, _ = readings(FIELDS)
+        acc = StepAccumulator()
+        for event in coil_events(FIELDS, sequence_id=1):
+            acc.add_command(event)
+        for stamp, value in zip(stamps, values):
+            acc.add_reading(stamp, value)
+        assert acc.steps_seen == 4
+        acc.add_command(FieldCommandEvent(100.0, 0, 4, FIELDS[0], False, 2))
+        assert acc.steps_seen == 0 and not acc.complete and acc.sequence_id == 2
+
+    def test_memory_is_one_step_of_readings(self):
+        fields = [tuple(50e-6 * v) for v in np.eye(3)] * 100
+        stamps, values, _, _ = readings(fields)
+        acc = StepAccumulator()
+        events = coil_events(fields)
+        e = 0
+        most_pending = 0
+        for stamp, value in zip(stamps, values):
+            while e < len(events) and events[e].stamp <= stamp:
+                acc.add_command(events[e])
+                e += 1
+            acc.add_reading(stamp, value)
+            most_pending = max(most_pending, len(acc._pending))
+        for event in events[e:]:
+            acc.add_command(event)
+        assert acc.steps_seen == 300
+        assert most_pending <= RATE * (SETTLE + DWELL) + 1
+
+    def test_other_sensor_frames_are_rejected(self):
+        acc = StepAccumulator(frame_id='mag_a')
+        assert acc.add_reading(1.0, (1.0, 0.0, 0.0), 'mag_a')
+        assert not acc.add_reading(1.0, (1.0, 0.0, 0.0), 'mag_b')
+        assert acc.counts.other_frame == 1
+
+    def test_to_calibration_data_carries_references_and_errors(self):
+        stamps, values, _, _ = readings(FIELDS, noise=1e-9, seed=2)
+        acc = StepAccumulator()
+        for event in coil_events(FIELDS):
+            acc.add_command(event)
+        for stamp, value in zip(stamps, values):
+            acc.add_reading(stamp, value)
+        data = acc.to_calibration_data(frame_id='mag')
+        assert data.raw.shape == (4, 3)
+        assert_allclose(data.reference_vector, FIELDS)
+        assert data.raw_std is not None and np.all(data.raw_std > 0)
+        assert data.frame_id == 'mag'
