@@ -16,7 +16,10 @@
   <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>magcal_msgs</exec_depend>
+  <!-- magcal_node.calibration.geometry: the seed's eq. 6 matrix for the coil axes. -->
+  <exec_depend>magcal_node</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-scipy</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

@@ -1,0 +1,120 @@
+"""The session state machine: step timing, settled flags, completion, start/stop/restart."""
+
+from __future__ import annotations
+
+from helmholtz_sim.coil_model import CoilErrors, CoilModel
+from helmholtz_sim.session import CoilSession, State, Timing
+import numpy as np
+from numpy.testing import assert_allclose
+import pytest
+
+TICK_NS = 10_000_000
+SEQ = np.array([[1e-5, 0, 0], [0, 2e-5, 0], [0, 0, 3e-5]])
+
+
+def _session(settle: int = 2, dwell: int = 3, delay: int = 0,
+             start_ns: int = 0) -> CoilSession:
+    coil = CoilModel(CoilErrors.ideal(), tick_s=TICK_NS * 1e-9)
+    return CoilSession(SEQ, coil, Timing(TICK_NS, settle, dwell, delay), start_ns=start_ns)
+
+
+def _run(session: CoilSession, ticks: int):
+    return [session.advance() for _ in range(ticks)]
+
+
+def test_timing_rounds_seconds_to_ticks():
+    t = Timing.from_seconds(0.01, 0.2, 0.5, 1.0)
+    assert (t.tick_ns, t.settle_ticks, t.dwell_ticks, t.start_delay_ticks) == (
+        10_000_000, 20, 50, 100)
+    assert t.step_ticks == 70
+    assert Timing.from_seconds(0.01, 0.0, 0.0).dwell_ticks == 1
+    with pytest.raises(ValueError):
+        Timing.from_seconds(0.0, 0.2, 0.5)
+
+
+def test_full_sequence_events_and_produced_field():
+    session = _session(settle=2, dwell=3, delay=4, start_ns=1_000_000_000)
+    assert session.start()[0]
+    ticks = _run(session, 4 + 3 * 5 + 2)
+    events = [e for t in ticks for e in t.events]
+    stamps = [(e.stamp_ns - 1_000_000_000) // TICK_NS for e in events]
+    assert stamps == [4, 6, 9, 11, 14, 16, 19]
+    assert [(e.step_index, e.settled) for e in events] == [
+        (0, False), (0, True), (1, False), (1, True), (2, False), (2, True), (3, False)]
+    assert all(e.step_count == 3 and e.sequence_id == 1 for e in events)
+    assert events[-1].complete and events[-1].field_T == (0.0, 0.0, 0.0)
+    assert_allclose(events[2].field_T, SEQ[1])
+    assert session.state is State.COMPLETE
+    # Ticks are contiguous in sim time and the ideal coil makes what is commanded.
+    assert [t.stamp_ns for t in ticks] == [1_000_000_000 + n * TICK_NS for n in range(21)]
+    produced = np.array([t.produced_field_T for t in ticks])
+    assert_allclose(produced[:4], 0.0)
+    assert_allclose(produced[4:9], np.tile(SEQ[0], (5, 1)))
+    assert_allclose(produced[14:19], np.tile(SEQ[2], (5, 1)))
+    assert_allclose(produced[19:], 0.0)
+
+
+def test_zero_settle_time_emits_both_events_on_one_tick():
+    session = _session(settle=0, dwell=2)
+    session.start()
+    (first, *_) = _run(session, 3)
+    assert [(e.step_index, e.settled, e.stamp_ns) for e in first.events] == [
+        (0, False, 0), (0, True, 0)]
+
+
+def test_stop_switches_off_and_start_resumes_the_step():
+    session = _session(settle=2, dwell=3)
+    session.start()
+    _run(session, 7)  # step 1 began at tick 5, settling
+    assert session.step_index == 1 and session.state is State.SETTLING
+    ok, message = session.stop()
+    assert ok and 'step 1' in message
+    (tick,) = _run(session, 1)
+    assert [(e.step_index, e.settled, e.field_T, e.stamp_ns) for e in tick.events] == [
+        (1, False, (0.0, 0.0, 0.0), 7 * TICK_NS)]
+    assert_allclose(tick.produced_field_T, 0.0)
+    assert not session.stop()[0]
+    _run(session, 4)
+    assert session.start()[0]
+    ticks = _run(session, 3)
+    events = [e for t in ticks for e in t.events]
+    assert [(e.step_index, e.settled, e.stamp_ns // TICK_NS) for e in events] == [
+        (1, False, 12), (1, True, 14)]
+    assert_allclose(ticks[0].produced_field_T, SEQ[1])
+
+
+def test_restart_begins_step_zero_with_a_new_sequence_id():
+    session = _session()
+    session.start()
+    _run(session, 8)
+    assert session.restart()[0]
+    (tick,) = _run(session, 1)
+    assert [(e.step_index, e.settled, e.sequence_id) for e in tick.events] == [(0, False, 2)]
+    assert session.state is State.SETTLING
+
+
+def test_start_is_refused_while_running_and_after_completion():
+    session = _session(settle=0, dwell=1)
+    assert session.start()[0]
+    assert not session.start()[0]
+    _run(session, 5)
+    assert session.state is State.COMPLETE
+    ok, message = session.start()
+    assert not ok and 'restart' in message
+    assert session.restart()[0]
+
+
+def test_idle_session_commands_nothing():
+    session = _session()
+    ticks = _run(session, 5)
+    assert all(not t.events for t in ticks)
+    assert_allclose([t.produced_field_T for t in ticks], 0.0)
+    assert not session.stop()[0]
+
+
+def test_bad_sequence_raises():
+    coil = CoilModel(CoilErrors.ideal(), 0.01)
+    with pytest.raises(ValueError):
+        CoilSession(np.zeros((0, 3)), coil, Timing(TICK_NS, 1, 1))
+    with pytest.raises(ValueError):
+        CoilSession(np.zeros((4, 2)), coil, Timing(TICK_NS, 1, 1))
