@@ -1,0 +1,313 @@
+"""ROS 2 node ``helmholtz_coil``: the simulated calibration lab and the source of sim time.
+
+Thin plumbing around the pure modules :mod:`.field_sequence` (which fields), :mod:`.coil_model`
+(what the coil makes of them) and :mod:`.session` (when). All quantities SI.
+
+Topics (published):
+- ``field_command`` (magcal_msgs/FieldCommand; reliable, transient local, depth
+  ``2 * steps + 16`` so a late subscriber still gets every step of a run): one message when a
+  step begins (``settled=False``) and one when it has settled (``settled=True``), stamped with
+  the sim time at which that state begins; after the last step a *sequence complete* marker
+  with ``step_index == step_count``, field zero, ``settled=False``. ``stop`` publishes the
+  interrupted step's index with field zero and ``settled=False``.
+- ``sim/produced_field`` (geometry_msgs/Vector3Stamped; reliable, volatile, depth 100):
+  simulation only, the true field at the sensor in the coil frame [T], every tick.
+- ``/clock`` (rosgraph_msgs/Clock; reliable, depth 10): the sim time.
+
+Services (std_srvs/Trigger): ``~/start`` (begin, or resume a stopped step), ``~/stop`` (coil
+off, resumable), ``~/restart`` (step 0 now with a new sequence id).
+
+Sim time: tick ``n`` is at ``start_time_s + n * tick_s``. A steady (wall) timer of period
+``tick_s / speed`` runs the ticks that are due by wall time, at most ``max_ticks_per_wakeup``
+at once (a late wakeup catches up; beyond that sim time slips, so it runs slower than
+``speed`` but stamps stay consistent), then publishes ``/clock`` once with the last tick's
+time. Every stamp comes from the tick counter, never from the wall clock. Run the other nodes
+with ``use_sim_time:=true``; ``start_delay_s`` is in sim seconds.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+
+from builtin_interfaces.msg import Time as TimeMsg
+from geometry_msgs.msg import Vector3Stamped
+from magcal_msgs.msg import FieldCommand
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+import rclpy
+from rclpy.clock import Clock, ClockType
+from rclpy.exceptions import ParameterException
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock as ClockMsg
+from std_srvs.srv import Trigger
+
+from .coil_model import CoilErrors, CoilModel
+from .field_sequence import field_sequence
+from .session import CoilSession, CommandEvent, Timing
+
+_DEFAULTS = CoilErrors()
+
+
+def _stamp(stamp_ns: int) -> TimeMsg:
+    """Return a ``builtin_interfaces/Time`` for ``stamp_ns`` [ns]."""
+    return TimeMsg(sec=stamp_ns // 1_000_000_000, nanosec=stamp_ns % 1_000_000_000)
+
+
+def _double_range(low: float, high: float) -> list[FloatingPointRange]:
+    """Return a closed floating point range for a descriptor."""
+    return [FloatingPointRange(from_value=low, to_value=high, step=0.0)]
+
+
+class HelmholtzCoil(Node):
+    """The simulated three-axis Helmholtz coil (see the module docstring)."""
+
+    def __init__(self) -> None:
+        """Declare the parameters, build the session, create publishers, services, timer."""
+        super().__init__('helmholtz_coil')
+        self._declare_parameters()
+        get = self._value
+        self._frame_id = str(get('frame_id'))
+        self._tick_s = float(get('tick_s'))
+        self._speed = float(get('speed'))
+        self._max_ticks = int(get('max_ticks_per_wakeup'))
+        steps = int(get('steps'))
+        seed = int(get('seed'))
+        sequence = field_sequence(steps, float(get('field_T')), seed,
+                                  bool(get('include_axes_and_diagonals')))
+        errors = CoilErrors.ideal() if get('ideal') else CoilErrors(
+            coil_constant_error_ppm=tuple(get('coil_constant_error_ppm')),
+            coil_nonorthogonality_rad=tuple(get('coil_nonorthogonality_rad')),
+            residual_field_T=tuple(get('residual_field_T')),
+            residual_drift_amplitude_T=tuple(get('residual_drift_amplitude_T')),
+            residual_drift_period_s=float(get('residual_drift_period_s')),
+            residual_random_walk_T_per_sqrt_s=float(get('residual_random_walk_T_per_sqrt_s')),
+            field_noise_T=float(get('field_noise_T')),
+            time_constant_s=float(get('coil_time_constant_s')))
+        timing = Timing.from_seconds(self._tick_s, float(get('settle_time_s')),
+                                     float(get('dwell_time_s')), float(get('start_delay_s')))
+        self._session = CoilSession(sequence, CoilModel(errors, self._tick_s, seed), timing,
+                                    start_ns=int(round(float(get('start_time_s')) * 1e9)))
+
+        command_qos = QoSProfile(depth=2 * steps + 16,
+                                 reliability=ReliabilityPolicy.RELIABLE,
+                                 durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        self._command_pub = self.create_publisher(FieldCommand, 'field_command', command_qos)
+        self._field_pub = self.create_publisher(
+            Vector3Stamped, 'sim/produced_field',
+            QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
+        self._clock_pub = self.create_publisher(ClockMsg, '/clock', 10)
+        self.create_service(Trigger, '~/start', self._on_start)
+        self.create_service(Trigger, '~/stop', self._on_stop)
+        self.create_service(Trigger, '~/restart', self._on_restart)
+        self.add_post_set_parameters_callback(self._on_parameters_set)
+
+        self._run_wall = 0.0
+        self._run_stamp_ns = 0
+        self._slipped_ticks = 0
+        self._ticks_done = 0
+        self._wall_clock = Clock(clock_type=ClockType.STEADY_TIME)
+        self._timer = None
+        self._set_pacing(self._speed)
+        self.get_logger().info(
+            f'{steps} steps of {get("field_T") * 1e6:g} uT, {"ideal" if get("ideal") else "real"}'
+            f' coil, tick {self._tick_s:g} s at {self._speed:g}x wall time')
+        if get('autostart'):
+            self._log_answer('autostart', *self._session.start())
+
+    # -- parameters ----------------------------------------------------------------------
+
+    def _declare_parameters(self) -> None:
+        """Declare every parameter with its descriptor (SI units in the descriptions)."""
+        d = _DEFAULTS
+        ro = True
+        params: list[tuple[str, object, str, dict]] = [
+            ('steps', 200, 'Number of field vectors in the sequence.',
+             {'integer_range': [IntegerRange(from_value=1, to_value=100000, step=1)]}),
+            ('field_T', 50e-6, 'Modulus of every commanded field vector [T].',
+             {'floating_point_range': _double_range(1e-9, 1e-2)}),
+            ('seed', 0, 'Seed of the sequence rotation and of the coil noise.', {}),
+            ('include_axes_and_diagonals', True,
+             'Put +-x, +-y, +-z and the 45 degree diagonals of each coordinate plane in the '
+             'sequence (they expose non-orthogonality most).', {}),
+            ('settle_time_s', 0.2, 'Time from a command change to settled=true [s, sim].',
+             {'floating_point_range': _double_range(0.0, 3600.0)}),
+            ('dwell_time_s', 0.5, 'Time the settled field is held [s, sim].',
+             {'floating_point_range': _double_range(1e-6, 3600.0)}),
+            ('tick_s', 0.01, 'Sim time step: sim/produced_field is published every tick [s].',
+             {'floating_point_range': _double_range(1e-5, 1.0)}),
+            ('speed', 10.0, 'Sim seconds per wall second (may be changed at run time).',
+             {'floating_point_range': _double_range(0.001, 1000.0), 'read_only': False}),
+            ('max_ticks_per_wakeup', 20,
+             'Most ticks one timer wakeup runs to catch up with wall time; beyond that sim '
+             'time slips behind speed.',
+             {'integer_range': [IntegerRange(from_value=1, to_value=10000, step=1)]}),
+            ('start_time_s', 0.0, 'Sim time of the first tick [s].',
+             {'floating_point_range': _double_range(0.0, 1e9)}),
+            ('start_delay_s', 10.0,
+             'Sim seconds from start (autostart: from the first tick) to the first step, so '
+             'subscribers can connect [s, sim].',
+             {'floating_point_range': _double_range(0.0, 1e6)}),
+            ('autostart', True, 'Start the sequence when the node starts.', {}),
+            ('frame_id', 'coil', 'Frame of field_command and sim/produced_field.', {}),
+            ('ideal', False, 'Exact coil: no coil errors, residual field, noise or lag.', {}),
+            ('coil_constant_error_ppm', list(d.coil_constant_error_ppm),
+             'Coil constant error of the x, y, z axes [ppm].', {}),
+            ('coil_nonorthogonality_rad', list(d.coil_nonorthogonality_rad),
+             'Coil axis angles u1, u2, u3 of the seed eq. 6 [rad].', {}),
+            ('residual_field_T', list(d.residual_field_T),
+             'Residual Earth field after compensation, constant part, x y z [T].', {}),
+            ('residual_drift_amplitude_T', list(d.residual_drift_amplitude_T),
+             'Amplitude of the sinusoidal drift of the residual field, x y z [T].', {}),
+            ('residual_drift_period_s', d.residual_drift_period_s,
+             'Period of the residual field drift [s].',
+             {'floating_point_range': _double_range(1e-3, 1e9)}),
+            ('residual_random_walk_T_per_sqrt_s', d.residual_random_walk_T_per_sqrt_s,
+             'Random walk of the residual field per axis [T/sqrt(s)].',
+             {'floating_point_range': _double_range(0.0, 1e-3)}),
+            ('field_noise_T', d.field_noise_T, 'White field noise, rms per axis per tick [T].',
+             {'floating_point_range': _double_range(0.0, 1e-3)}),
+            ('coil_time_constant_s', d.time_constant_s,
+             'Time constant of the coil current loop [s] (0: instant).',
+             {'floating_point_range': _double_range(0.0, 100.0)}),
+        ]
+        for name, default, description, extra in params:
+            options = {'read_only': ro, **extra}
+            self.declare_parameter(name, default, ParameterDescriptor(
+                name=name, description=description, **options))
+
+    def _value(self, name: str) -> object:
+        """Return the value of parameter ``name``."""
+        return self.get_parameter(name).value
+
+    def _on_parameters_set(self, parameters: list[Parameter]) -> None:
+        """Apply a new ``speed`` (the only parameter that may change at run time)."""
+        for parameter in parameters:
+            if parameter.name == 'speed':
+                self._set_pacing(float(parameter.value))
+                self.get_logger().info(f'speed set to {self._speed:g}x wall time')
+
+    def _set_pacing(self, speed: float) -> None:
+        """(Re)create the wall timer for ``speed``; the next tick is due now."""
+        self._speed = speed
+        self._wall_tick = self._tick_s / speed
+        self._wall_origin = time.monotonic() - self._ticks_done * self._wall_tick
+        if self._timer is not None:
+            self.destroy_timer(self._timer)
+        self._timer = self.create_timer(self._wall_tick, self._on_timer, clock=self._wall_clock)
+
+    # -- ticks ---------------------------------------------------------------------------
+
+    def _on_timer(self) -> None:
+        """Run the ticks due by wall time, publish their messages, then ``/clock`` once."""
+        now = time.monotonic()
+        todo = int((now - self._wall_origin) / self._wall_tick) + 1 - self._ticks_done
+        if todo <= 0:
+            return
+        if todo > self._max_ticks:
+            self._slipped_ticks += todo - self._max_ticks
+            self._wall_origin += (todo - self._max_ticks) * self._wall_tick
+            todo = self._max_ticks
+        stamp_ns = 0
+        for _ in range(todo):
+            tick = self._session.advance()
+            self._ticks_done += 1
+            stamp_ns = tick.stamp_ns
+            for event in tick.events:
+                self._publish_command(event, now)
+            msg = Vector3Stamped()
+            msg.header.stamp = _stamp(stamp_ns)
+            msg.header.frame_id = self._frame_id
+            msg.vector.x, msg.vector.y, msg.vector.z = (float(v) for v in tick.produced_field_T)
+            self._field_pub.publish(msg)
+        self._clock_pub.publish(ClockMsg(clock=_stamp(stamp_ns)))
+
+    def _publish_command(self, event: CommandEvent, wall_now: float) -> None:
+        """Publish one FieldCommand and log the sequence's milestones."""
+        msg = FieldCommand()
+        msg.header.stamp = _stamp(event.stamp_ns)
+        msg.header.frame_id = self._frame_id
+        msg.step_index = event.step_index
+        msg.step_count = event.step_count
+        msg.field.x, msg.field.y, msg.field.z = event.field_T
+        msg.settled = event.settled
+        msg.sequence_id = event.sequence_id
+        self._command_pub.publish(msg)
+        log = self.get_logger()
+        if event.step_index == 0 and not event.settled:
+            self._run_wall, self._run_stamp_ns = wall_now, event.stamp_ns
+            self._slipped_ticks = 0
+            log.info(f'sequence {event.sequence_id}: step 0 at sim time '
+                     f'{event.stamp_ns * 1e-9:.3f} s')
+        elif event.complete:
+            sim = (event.stamp_ns - self._run_stamp_ns) * 1e-9
+            wall = max(wall_now - self._run_wall, 1e-9)
+            log.info(f'sequence {event.sequence_id} complete: {event.step_count} steps, '
+                     f'{sim:.2f} s sim in {wall:.2f} s wall ({sim / wall:.1f}x; '
+                     f'{self._slipped_ticks} ticks slipped)')
+        else:
+            log.debug(f'step {event.step_index}/{event.step_count} '
+                      f'{"settled" if event.settled else "commanded"}')
+
+    # -- services ------------------------------------------------------------------------
+
+    def _on_start(self, request: Trigger.Request, response: Trigger.Response
+                  ) -> Trigger.Response:
+        """Begin the sequence, or resume a stopped one."""
+        return self._answer('start', self._session.start, response)
+
+    def _on_stop(self, request: Trigger.Request, response: Trigger.Response
+                 ) -> Trigger.Response:
+        """Switch the coil off; start resumes the interrupted step."""
+        return self._answer('stop', self._session.stop, response)
+
+    def _on_restart(self, request: Trigger.Request, response: Trigger.Response
+                    ) -> Trigger.Response:
+        """Begin step 0 with a new sequence id."""
+        return self._answer('restart', self._session.restart, response)
+
+    def _answer(self, name: str, action, response: Trigger.Response) -> Trigger.Response:
+        """Run a session request; never let it raise out of the service callback."""
+        try:
+            response.success, response.message = action()
+        except Exception as exc:  # a raising callback would take the node down
+            response.success, response.message = False, f'{name} failed: {exc}'
+        self._log_answer(name, response.success, response.message)
+        return response
+
+    def _log_answer(self, name: str, success: bool, message: str) -> None:
+        """Log the outcome of a request."""
+        if success:
+            self.get_logger().info(f'{name}: {message}')
+        else:
+            self.get_logger().warning(f'{name} refused: {message}')
+
+
+def main(args: list[str] | None = None) -> int:
+    """Run the node until shutdown; return a process exit code."""
+    rclpy.init(args=args)
+    try:
+        node = HelmholtzCoil()
+    except (ValueError, ParameterException) as exc:
+        rclpy.logging.get_logger('helmholtz_coil').fatal(f'cannot start: {exc}')
+        rclpy.try_shutdown()
+        return 1
+    try:
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except Exception:
+        # A signal that shuts the context down in the middle of a tick makes that tick's
+        # publish fail; that is a shutdown, not an error. Anything else is.
+        if rclpy.ok():
+            raise
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
