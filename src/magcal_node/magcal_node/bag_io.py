@@ -1,0 +1,617 @@
+"""Read and write rosbag2 bags of calibration sessions with the pure-Python ``rosbags`` library.
+
+No rclpy here: the offline fit of a bag (``magcal fit BAG``) runs without a ROS installation,
+and a bag written by :class:`BagWriter` can be decoded by a reader that has no ``magcal_msgs``
+installed, because the message definitions of every recorded type travel in the bag (MCAP
+schemas, or the ``message_definition`` column of sqlite3 bags).
+
+Bags are what Jazzy's rosbag2 writes: a directory with ``metadata.yaml`` (version 9) and one
+storage file, MCAP (default) or sqlite3. A single ``.mcap`` or ``.db3`` file is read too.
+
+Reading a session (:func:`read_session`) discovers the topics by type: one
+``sensor_msgs/MagneticField`` input (topics ending in ``/calibrated`` are the node's corrected
+output and are ignored), the ``magcal_msgs/FieldCommand`` coil steps, the
+``sensor_msgs/Temperature`` topics ending in ``sensor`` / ``electronics``, and any
+``magcal_msgs/Calibration`` results. MagneticField messages are decoded with a vectorized
+numpy view of their CDR bytes (:func:`decode_magnetic_field`), checked against the rosbags
+deserializer, which stays the reference and the fallback for any message the fast path does
+not recognise. :func:`feed_accumulator` then gives the messages to a
+:class:`~magcal_node.step_accumulator.StepAccumulator` in header-stamp order exactly as the
+calibration node's callbacks do, so the offline fit and the node share one code path.
+
+Units: stamps in integer nanoseconds (``*_ns``) or seconds, fields in tesla, temperatures in
+degrees Celsius.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import pathlib
+import shutil
+import tempfile
+from typing import Iterable, Iterator, Optional, Sequence
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .calibration import CalibrationData
+from .calibration.errors import MagcalError
+from .calibration.units import canonical_unit
+from .step_accumulator import StepAccumulator
+
+MAGNETIC_FIELD = 'sensor_msgs/msg/MagneticField'
+FIELD_COMMAND = 'magcal_msgs/msg/FieldCommand'
+TEMPERATURE = 'sensor_msgs/msg/Temperature'
+SCALAR_FIELD = 'magcal_msgs/msg/ScalarField'
+CALIBRATION = 'magcal_msgs/msg/Calibration'
+CALIBRATION_STATUS = 'magcal_msgs/msg/CalibrationStatus'
+
+#: Types ``magcal record`` records by default (discovered on the graph by type).
+RECORDED_TYPES = (MAGNETIC_FIELD, FIELD_COMMAND, TEMPERATURE, SCALAR_FIELD, CALIBRATION)
+
+#: Suffix of the calibration node's corrected output (a MagneticField topic that is no input).
+CALIBRATED_SUFFIX = '/calibrated'
+
+#: The interface package whose definitions are registered from its ``.msg`` text.
+MSG_PACKAGE = 'magcal_msgs'
+
+STORAGES = ('mcap', 'sqlite3')
+STORAGE_SUFFIX = {'mcap': '.mcap', 'sqlite3': '.db3'}
+_MAGIC = {'.mcap': b'\x89MCAP0\r\n', '.db3': b'SQLite format 3\x00'}
+
+#: CDR encapsulation header of little-endian plain CDR (what rmw_fastrtps writes).
+_CDR_LE = (0, 1)
+
+
+class BagError(MagcalError):
+    """A bag that cannot be read or written (the message names the bag and the problem)."""
+
+
+class NotABagError(BagError):
+    """A path that is not a rosbag2 bag."""
+
+
+class CorruptBagError(BagError):
+    """A bag whose metadata or storage is truncated, corrupted or inconsistent."""
+
+
+class MissingDefinitionError(BagError):
+    """A bag that uses a custom message type without embedding its definition."""
+
+
+class TopicError(BagError):
+    """A bag without the topic a session needs, or with several candidates to choose from."""
+
+
+# -- type store ------------------------------------------------------------------------------
+
+
+def msg_dir() -> pathlib.Path:
+    """Return the directory of the ``magcal_msgs`` ``.msg`` files (installed, else source)."""
+    try:
+        from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
+    except ImportError:  # pragma: no cover - ament_index is part of every ROS environment
+        pass
+    else:
+        try:
+            installed = pathlib.Path(get_package_share_directory(MSG_PACKAGE)) / 'msg'
+        except (PackageNotFoundError, ValueError, KeyError):
+            installed = None
+        if installed is not None and installed.is_dir():
+            return installed
+    source = pathlib.Path(__file__).resolve().parents[2] / MSG_PACKAGE / 'msg'
+    if source.is_dir():
+        return source
+    raise BagError(f'cannot find the {MSG_PACKAGE} message definitions (run make build)')
+
+
+def magcal_typestore():
+    """Return a Jazzy typestore with ``magcal_msgs`` registered from its ``.msg`` text."""
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    typestore = get_typestore(Stores.ROS2_JAZZY)
+    types: dict = {}
+    for path in sorted(msg_dir().glob('*.msg')):
+        types.update(get_types_from_msg(path.read_text(encoding='utf-8'),
+                                        f'{MSG_PACKAGE}/msg/{path.stem}'))
+    typestore.register(types)
+    return typestore
+
+
+def type_definition(typestore, msgtype: str) -> tuple[str, str]:
+    """Return (ros2msg definition with its dependencies, RIHS01 type hash) of ``msgtype``."""
+    msgdef, _ = typestore.generate_msgdef(msgtype, ros_version=2)
+    return msgdef, typestore.hash_rihs01(msgtype)
+
+
+def _typestore_from_connections(connections, where: str):
+    """Return a typestore of the definitions the bag embeds (standard types as fallback).
+
+    A type of a non-standard package without an embedded definition raises
+    MissingDefinitionError: the bag cannot be decoded without it.
+    """
+    from rosbags.interfaces import MessageDefinitionFormat
+    from rosbags.typesys import Stores, get_types_from_idl, get_types_from_msg, get_typestore
+
+    standard = get_typestore(Stores.ROS2_JAZZY)
+    types: dict = {}
+    missing = []
+    for conn in connections:
+        fmt = conn.msgdef.format
+        try:
+            if fmt == MessageDefinitionFormat.MSG and conn.msgdef.data.strip():
+                types.update(get_types_from_msg(conn.msgdef.data, conn.msgtype))
+            elif fmt == MessageDefinitionFormat.IDL and conn.msgdef.data.strip():
+                sep = '=' * 80 + '\n'
+                for part in conn.msgdef.data.split(sep):
+                    if part.startswith('IDL: '):
+                        part = part.split('\n', 1)[1]
+                    if part.strip():
+                        types.update(get_types_from_idl(part))
+            elif conn.msgtype in standard.fielddefs:
+                # A standard type without its definition: take Jazzy's.
+                msgdef, _ = standard.generate_msgdef(conn.msgtype, ros_version=2)
+                types.update(get_types_from_msg(msgdef, conn.msgtype))
+            else:
+                missing.append(f'{conn.msgtype} on {conn.topic}')
+        except Exception as err:  # noqa: BLE001 - the parser raises several kinds
+            raise CorruptBagError(f'{where}: the definition of {conn.msgtype} on {conn.topic} '
+                                  f'does not parse: {err}') from err
+    if missing:
+        raise MissingDefinitionError(
+            f'{where}: custom message types without embedded definitions: '
+            f'{", ".join(sorted(set(missing)))} (the bag cannot be decoded without them)')
+    # Only the types the bag uses: registering all of Jazzy's costs 0.1 s per bag.
+    typestore = get_typestore(Stores.EMPTY)
+    typestore.register(types)
+    return typestore
+
+
+# -- paths -----------------------------------------------------------------------------------
+
+
+def looks_like_bag(path: str | os.PathLike) -> bool:
+    """Whether ``path`` names a bag by its form: a directory with metadata.yaml, .mcap, .db3."""
+    path = pathlib.Path(path)
+    if path.suffix.lower() in STORAGE_SUFFIX.values():
+        return True
+    return path.is_dir() and (path / 'metadata.yaml').is_file()
+
+
+def check_bag_path(path: str | os.PathLike) -> pathlib.Path:
+    """Return ``path`` if it has the form of a readable bag, else raise NotABagError."""
+    path = pathlib.Path(path)
+    if not path.exists():
+        raise NotABagError(f'{path}: no such bag (expected a bag directory, .mcap or .db3)')
+    if path.is_dir():
+        if not (path / 'metadata.yaml').is_file():
+            raise NotABagError(f'{path}: not a rosbag2 bag (a directory without metadata.yaml)')
+        return path
+    suffix = path.suffix.lower()
+    if suffix not in _MAGIC:
+        raise NotABagError(f'{path}: not a rosbag2 bag (expected a bag directory, .mcap or '
+                           '.db3)')
+    try:
+        with open(path, 'rb') as handle:
+            head = handle.read(len(_MAGIC[suffix]))
+    except OSError as err:
+        raise NotABagError(f'{path}: cannot read: {err.strerror}') from err
+    if not head:
+        raise CorruptBagError(f'{path}: is empty (0 bytes)')
+    if head != _MAGIC[suffix]:
+        kind = 'MCAP' if suffix == '.mcap' else 'sqlite3'
+        raise CorruptBagError(f'{path}: not an {kind} file (wrong magic bytes)')
+    return path
+
+
+# -- reading ---------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass
+class Readings:
+    """Decoded sensor_msgs/MagneticField messages of one topic, in bag order.
+
+    ``sec``/``nanosec`` are the header stamps, ``field`` the (n, 3) raw field [T],
+    ``frame_ids`` one string per message (an object array) and ``log_ns`` the bag's receive
+    timestamps [ns].
+    """
+
+    sec: NDArray[np.int64]
+    nanosec: NDArray[np.int64]
+    field: NDArray[np.float64]
+    frame_ids: NDArray[np.object_]
+    log_ns: NDArray[np.int64]
+
+    def __len__(self) -> int:
+        """Return the number of readings."""
+        return len(self.sec)
+
+    @property
+    def stamp_ns(self) -> NDArray[np.int64]:
+        """Return the header stamps [ns]."""
+        return self.sec * 1_000_000_000 + self.nanosec
+
+    @property
+    def stamp_s(self) -> NDArray[np.float64]:
+        """Return the header stamps [s], computed as the node does (sec + nanosec * 1e-9)."""
+        return self.sec.astype(np.float64) + self.nanosec.astype(np.float64) * 1e-9
+
+
+@dataclasses.dataclass
+class Message:
+    """One deserialized message of a low-rate topic, with its header stamp and log time [ns]."""
+
+    topic: str
+    msgtype: str
+    stamp_ns: int
+    log_ns: int
+    msg: object
+
+
+@dataclasses.dataclass
+class Session:
+    """What a bag holds of a calibration session (see :func:`read_session`)."""
+
+    path: pathlib.Path
+    magnetic_topic: str
+    readings: Readings
+    commands: list[Message]
+    temperatures: dict[str, list[Message]]
+    calibrations: list[Message]
+    topics: dict[str, str]
+    message_count: int
+
+    def ordered(self) -> Iterator[tuple[str, object]]:
+        """Yield ('reading', index) / ('command', Message) / ('sensor'|'electronics', Message).
+
+        In header-stamp order; ties keep bag (receive) order.
+        """
+        kinds: list[tuple[str, object]] = []
+        stamps: list[int] = []
+        logs: list[int] = []
+        for which, messages in (('command', self.commands),
+                                *((k, v) for k, v in self.temperatures.items())):
+            for message in messages:
+                kinds.append((which, message))
+                stamps.append(message.stamp_ns)
+                logs.append(message.log_ns)
+        n_read = len(self.readings)
+        all_stamps = np.concatenate([self.readings.stamp_ns,
+                                     np.array(stamps, dtype=np.int64)])
+        all_logs = np.concatenate([self.readings.log_ns, np.array(logs, dtype=np.int64)])
+        order = np.lexsort((np.arange(len(all_stamps)), all_logs, all_stamps))
+        for index in order.tolist():
+            if index < n_read:
+                yield 'reading', index
+            else:
+                yield kinds[index - n_read]
+
+
+def _stamp_ns(msg) -> int:
+    stamp = msg.header.stamp
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+def decode_magnetic_field(raws: Sequence[bytes], typestore=None
+                          ) -> tuple[NDArray, NDArray, NDArray, NDArray]:
+    """Decode serialized sensor_msgs/MagneticField messages: (sec, nanosec, field, frame_ids).
+
+    Little-endian CDR messages are read through a numpy view of their bytes, grouped by size
+    (the layout depends on the length of ``frame_id`` only); any other message (big-endian,
+    inconsistent lengths) goes through ``typestore.deserialize_cdr``, the reference.
+    """
+    n = len(raws)
+    sec = np.zeros(n, dtype=np.int64)
+    nanosec = np.zeros(n, dtype=np.int64)
+    field = np.zeros((n, 3), dtype=np.float64)
+    frame_ids = np.empty(n, dtype=object)
+    sizes = np.fromiter(map(len, raws), dtype=np.int64, count=n)
+    slow: list[int] = []
+    for size in np.unique(sizes).tolist():
+        index = np.flatnonzero(sizes == size)
+        if size < 16 + 1 + 96:
+            slow.extend(index.tolist())
+            continue
+        block = np.frombuffer(b''.join([raws[i] for i in index.tolist()]),
+                              dtype=np.uint8).reshape(len(index), size)
+        length = np.ascontiguousarray(block[:, 12:16]).view('<u4')[:, 0].astype(np.int64)
+        offset = 4 + ((12 + length + 7) // 8) * 8
+        good = ((block[:, 0] == _CDR_LE[0]) & (block[:, 1] == _CDR_LE[1]) & (length >= 1)
+                & (offset == size - 96))
+        if not np.all(good):
+            slow.extend(index[~good].tolist())
+            index, block, length = index[good], block[good], length[good]
+            if not len(index):
+                continue
+        off = size - 96
+        sec[index] = np.ascontiguousarray(block[:, 4:8]).view('<i4')[:, 0]
+        nanosec[index] = np.ascontiguousarray(block[:, 8:12]).view('<u4')[:, 0]
+        field[index] = np.ascontiguousarray(block[:, off:off + 24]).view('<f8')
+        for length_value in np.unique(length).tolist():
+            rows = np.flatnonzero(length == length_value)
+            text = np.ascontiguousarray(block[rows, 16:16 + length_value - 1])
+            keys = text.view(np.dtype((np.void, max(length_value - 1, 1)))).ravel() \
+                if length_value > 1 else np.zeros(len(rows), dtype=np.uint8)
+            unique, inverse = np.unique(keys, return_inverse=True)
+            names = [bytes(u).decode('utf-8', errors='replace') if length_value > 1 else ''
+                     for u in unique]
+            frame_ids[index[rows]] = np.array(names, dtype=object)[inverse.ravel()]
+    if slow:
+        if typestore is None:
+            from rosbags.typesys import Stores, get_typestore
+            typestore = get_typestore(Stores.ROS2_JAZZY)
+        for i in slow:
+            msg = typestore.deserialize_cdr(raws[i], MAGNETIC_FIELD)
+            sec[i] = msg.header.stamp.sec
+            nanosec[i] = msg.header.stamp.nanosec
+            field[i] = (msg.magnetic_field.x, msg.magnetic_field.y, msg.magnetic_field.z)
+            frame_ids[i] = msg.header.frame_id
+    return sec, nanosec, field, frame_ids
+
+
+def _select_magnetic_topic(topics: dict[str, str], topic: Optional[str], where: str) -> str:
+    candidates = sorted(name for name, msgtype in topics.items()
+                        if msgtype == MAGNETIC_FIELD and not name.endswith(CALIBRATED_SUFFIX))
+    if topic is not None:
+        if topics.get(topic) == MAGNETIC_FIELD:
+            return topic
+        listed = ', '.join(candidates) or 'none'
+        if topic in topics:
+            raise TopicError(f'{where}: topic {topic} is {topics[topic]}, not '
+                             f'{MAGNETIC_FIELD} (MagneticField topics: {listed})')
+        raise TopicError(f'{where}: no topic {topic} in the bag (MagneticField topics: '
+                         f'{listed})')
+    if not candidates:
+        found = ', '.join(f'{n} ({t})' for n, t in sorted(topics.items())) or 'no topics'
+        raise TopicError(f'{where}: no {MAGNETIC_FIELD} topic in the bag (it has {found})')
+    if len(candidates) > 1:
+        raise TopicError(f'{where}: several magnetometers in the bag: {", ".join(candidates)}; '
+                         'pick one with --topic')
+    return candidates[0]
+
+
+def _temperature_role(topic: str) -> Optional[str]:
+    last = topic.rstrip('/').rsplit('/', 1)[-1]
+    return last if last in ('sensor', 'electronics') else None
+
+
+def _open_reader(path: pathlib.Path):
+    """Return an open rosbags Reader of ``path`` (errors as CorruptBagError)."""
+    from rosbags.rosbag2 import Reader
+
+    try:
+        reader = Reader(path)
+        reader.open()
+    except Exception as err:  # noqa: BLE001 - rosbags, yaml, sqlite and struct all raise
+        raise CorruptBagError(f'{path}: cannot open the bag: {_reason(err)}') from err
+    return reader
+
+
+def _reason(err: BaseException) -> str:
+    text = str(err).strip().splitlines()
+    return f'{type(err).__name__}: {text[0]}' if text else type(err).__name__
+
+
+def bag_topics(path: str | os.PathLike) -> dict[str, str]:
+    """Return {topic: message type} of the bag at ``path``."""
+    path = check_bag_path(path)
+    reader = _open_reader(path)
+    try:
+        return {conn.topic: conn.msgtype for conn in reader.connections}
+    finally:
+        reader.close()
+
+
+def read_session(path: str | os.PathLike, topic: Optional[str] = None) -> Session:
+    """Read the calibration session a bag holds (``topic``: its MagneticField input).
+
+    Raises NotABagError, CorruptBagError, MissingDefinitionError or TopicError with a
+    one-line message; never modifies the bag.
+    """
+    path = check_bag_path(path)
+    where = str(path)
+    reader = _open_reader(path)
+    try:
+        connections = list(reader.connections)
+        topics = {conn.topic: conn.msgtype for conn in connections}
+        if not connections or reader.message_count == 0:
+            raise TopicError(f'{where}: the bag is empty (no messages)')
+        magnetic = _select_magnetic_topic(topics, topic, where)
+        if FIELD_COMMAND not in topics.values():
+            raise TopicError(f'{where}: no {FIELD_COMMAND} topic in the bag: the coil steps '
+                             'are needed to pair readings with reference fields')
+        wanted = [c for c in connections if c.topic == magnetic or c.msgtype in (
+            FIELD_COMMAND, CALIBRATION) or (c.msgtype == TEMPERATURE
+                                            and _temperature_role(c.topic))]
+        typestore = _typestore_from_connections(wanted, where)
+        raws: list[bytes] = []
+        logs: list[int] = []
+        others: list[tuple[object, int, bytes]] = []
+        count = 0
+        try:
+            for conn, log_ns, data in reader.messages(connections=wanted):
+                count += 1
+                if conn.topic == magnetic:
+                    raws.append(data)
+                    logs.append(log_ns)
+                else:
+                    others.append((conn, log_ns, data))
+        except Exception as err:  # noqa: BLE001 - truncated chunks raise several kinds
+            raise CorruptBagError(f'{where}: cannot read message {count + 1}: '
+                                  f'{_reason(err)}') from err
+        try:
+            sec, nanosec, field, frame_ids = decode_magnetic_field(raws, typestore)
+            commands: list[Message] = []
+            temperatures: dict[str, list[Message]] = {'sensor': [], 'electronics': []}
+            calibrations: list[Message] = []
+            for conn, log_ns, data in others:
+                msg = typestore.deserialize_cdr(data, conn.msgtype)
+                message = Message(conn.topic, conn.msgtype, _stamp_ns(msg), log_ns, msg)
+                if conn.msgtype == FIELD_COMMAND:
+                    commands.append(message)
+                elif conn.msgtype == CALIBRATION:
+                    calibrations.append(message)
+                else:
+                    temperatures[_temperature_role(conn.topic)].append(message)
+        except BagError:
+            raise
+        except Exception as err:  # noqa: BLE001 - a corrupted payload raises several kinds
+            raise CorruptBagError(f'{where}: a message does not decode: {_reason(err)}'
+                                  ) from err
+        if not raws:
+            raise TopicError(f'{where}: topic {magnetic} has no messages')
+        if not commands:
+            raise TopicError(f'{where}: the {FIELD_COMMAND} topic has no messages')
+        return Session(path=path, magnetic_topic=magnetic,
+                       readings=Readings(sec, nanosec, field, frame_ids,
+                                         np.array(logs, dtype=np.int64)),
+                       commands=commands, temperatures=temperatures,
+                       calibrations=calibrations, topics=topics,
+                       message_count=int(reader.message_count))
+    finally:
+        reader.close()
+
+
+def feed_accumulator(session: Session, accumulator: StepAccumulator) -> StepAccumulator:
+    """Give the session's messages to ``accumulator`` in header-stamp order, as the node does.
+
+    For each FieldCommand ``add_command(field_command_event(msg))``; for each MagneticField
+    the node's first-frame rule, then ``add_reading(stamp, raw, frame_id)``; for each
+    temperature ``add_temperature(which, stamp, celsius)``.
+    """
+    from .ros_conversions import field_command_event, stamp_to_seconds
+
+    readings = session.readings
+    stamps = readings.stamp_s.tolist()
+    field = readings.field
+    frame_ids = readings.frame_ids
+    add_reading = accumulator.add_reading
+    for kind, item in session.ordered():
+        if kind == 'reading':
+            frame_id = frame_ids[item]
+            if not accumulator.frame_id and frame_id:
+                accumulator.frame_id = frame_id
+            add_reading(stamps[item], field[item], frame_id)
+        elif kind == 'command':
+            accumulator.add_command(field_command_event(item.msg))
+        else:
+            accumulator.add_temperature(kind, stamp_to_seconds(item.msg.header.stamp),
+                                        item.msg.temperature)
+    return accumulator
+
+
+def session_accumulator(session: Session, **options) -> StepAccumulator:
+    """Return a StepAccumulator (node defaults, or ``options``) fed with the session."""
+    return feed_accumulator(session, StepAccumulator(**options))
+
+
+def load_bag(path: str | os.PathLike, units: str = 'T', topic: Optional[str] = None
+             ) -> CalibrationData:
+    """Return the calibration data of the bag's session (``magcal fit BAG``).
+
+    MagneticField carries tesla: ``units`` must be ``'T'`` (or ``'counts'`` for a driver that
+    publishes raw counts in it).
+    """
+    unit = canonical_unit(units)
+    if unit not in ('T', 'counts'):
+        raise BagError(f'{path}: sensor_msgs/MagneticField is in tesla; units {units!r} do not '
+                       'apply to a bag (use T, or counts)')
+    session = read_session(path, topic)
+    accumulator = session_accumulator(session)
+    if accumulator.steps_seen == 0:
+        raise TopicError(f'{path}: no settled coil step with readings in the bag '
+                         f'({len(session.readings)} readings on {session.magnetic_topic}, '
+                         f'{len(session.commands)} coil commands)')
+    return accumulator.to_calibration_data(units=unit)
+
+
+# -- writing ---------------------------------------------------------------------------------
+
+
+class BagWriter:
+    """Write a rosbag2 bag (metadata version 9) under a temporary name; rename when closed.
+
+    The bag is written to ``.<name>.partial-XXXX/<name>`` next to ``path`` and moved to
+    ``path`` by :meth:`close`, so the final name never holds a half-written bag: a recording
+    that crashes leaves only the hidden partial directory. (Jazzy's rosbag2 writes in place and
+    leaves a bag that ``ros2 bag reindex`` must repair.) Message definitions of every type are
+    embedded from ``typestore`` (default: Jazzy plus ``magcal_msgs``).
+    """
+
+    def __init__(self, path: str | os.PathLike, storage: str = 'mcap', typestore=None) -> None:
+        """Open a new bag at ``path`` ('mcap' or 'sqlite3'); refuse an existing path."""
+        from rosbags.rosbag2 import StoragePlugin, Writer
+
+        if storage not in STORAGES:
+            raise BagError(f'unknown storage {storage!r}: use one of {", ".join(STORAGES)}')
+        self.path = pathlib.Path(path)
+        if self.path.exists() or self.path.is_symlink():
+            raise BagError(f'{self.path}: exists already (a bag is never overwritten)')
+        parent = self.path.resolve().parent
+        if not parent.is_dir():
+            raise BagError(f'{self.path}: directory {parent} does not exist')
+        self.typestore = typestore if typestore is not None else magcal_typestore()
+        self._tmpdir = pathlib.Path(tempfile.mkdtemp(prefix=f'.{self.path.name}.partial-',
+                                                     dir=parent))
+        plugin = StoragePlugin.MCAP if storage == 'mcap' else StoragePlugin.SQLITE3
+        self._writer = Writer(self._tmpdir / self.path.name, version=9, storage_plugin=plugin)
+        self._connections: dict[str, object] = {}
+        self.counts: dict[str, int] = {}
+        try:
+            self._writer.open()
+        except Exception as err:
+            shutil.rmtree(self._tmpdir, ignore_errors=True)
+            raise BagError(f'{self.path}: cannot create the bag: {_reason(err)}') from err
+
+    def add_topic(self, topic: str, msgtype: str, qos: Iterable = ()) -> None:
+        """Declare ``topic`` of ``msgtype`` with the publishers' offered QoS (rosbags Qos)."""
+        if topic in self._connections:
+            return
+        try:
+            msgdef, digest = type_definition(self.typestore, msgtype)
+        except Exception as err:  # noqa: BLE001 - unknown type
+            raise BagError(f'{self.path}: no definition of {msgtype} for {topic}: '
+                           f'{_reason(err)}') from err
+        self._connections[topic] = self._writer.add_connection(
+            topic, msgtype, msgdef=msgdef, rihs01=digest, offered_qos_profiles=list(qos))
+        self.counts[topic] = 0
+
+    def write(self, topic: str, log_ns: int, data: bytes) -> None:
+        """Write one serialized (CDR) message of ``topic`` received at ``log_ns`` [ns]."""
+        self._writer.write(self._connections[topic], int(log_ns), data)
+        self.counts[topic] += 1
+
+    @property
+    def topics(self) -> list[str]:
+        """Return the topics declared so far."""
+        return list(self._connections)
+
+    def close(self) -> pathlib.Path:
+        """Finish the bag (index, metadata.yaml) and move it to its final name."""
+        try:
+            self._writer.close()
+            os.replace(self._tmpdir / self.path.name, self.path)
+        except Exception as err:
+            raise BagError(f'{self.path}: cannot finish the bag: {_reason(err)}') from err
+        finally:
+            shutil.rmtree(self._tmpdir, ignore_errors=True)
+        return self.path
+
+    def abort(self) -> None:
+        """Drop the partial bag."""
+        try:
+            self._writer.abort()
+        finally:
+            shutil.rmtree(self._tmpdir, ignore_errors=True)
+
+    def __enter__(self) -> 'BagWriter':
+        """Return the writer."""
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        """Close on success, abort on an exception."""
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()
