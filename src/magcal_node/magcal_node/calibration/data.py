@@ -1,0 +1,274 @@
+"""Samples to calibrate from: the :class:`CalibrationData` container and the file loaders.
+
+Everything is held as float64 numpy arrays, one row per sample. Raw readings are in tesla, or
+in raw counts when ``units == 'counts'`` (then the fitted matrix carries tesla per count).
+Reference fields are always tesla, temperatures degrees Celsius, times seconds.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import hashlib
+import os
+import stat
+from pathlib import Path
+from typing import Callable, Optional
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from .errors import InputDataError
+from .units import canonical_unit, tesla_per_unit
+
+#: Optional per-sample columns of :class:`CalibrationData` and their expected dimensionality.
+_OPTIONAL_VECTORS = ('reference_vector',)
+_OPTIONAL_SCALARS = ('reference_scalar', 'time', 'temperature_sensor',
+                     'temperature_electronics', 'raw_std')
+
+
+@dataclasses.dataclass
+class CalibrationData:
+    """Raw magnetometer samples with their optional references, temperatures and times.
+
+    Attributes
+    ----------
+    raw : (N, 3) array
+        Raw readings, tesla (or counts when ``units == 'counts'``).
+    reference_vector : (N, 3) array or None
+        The true field of each sample [T] (e.g. a coil's commanded field).
+    reference_scalar : (N,) array or None
+        The true modulus of each sample [T] (e.g. an Overhauser magnetometer).
+    time : (N,) array or None
+        Sample time [s].
+    temperature_sensor, temperature_electronics : (N,) array or None
+        Sensor and electronics temperatures [degC] (T_S and T_A of the seed's eq. 7).
+    raw_std : (N,) array or None
+        Standard deviation of the noise of each raw component of each sample, in the unit of
+        ``raw`` (e.g. a step mean's std / sqrt(n)). None: the fit estimates one noise level.
+    frame_id : str
+        The sensor frame the readings are expressed in.
+    units : str
+        ``'T'`` or ``'counts'``: what ``raw`` holds (the loaders convert other units to tesla).
+    source_units : str or None
+        The unit the raw readings were read in before conversion (e.g. ``'uT'``), if known.
+
+    Rows with a non-finite value in any given column are dropped (``n_dropped`` counts them);
+    more than half of them non-finite is refused with :class:`InputDataError`.
+    """
+
+    raw: NDArray[np.float64]
+    reference_vector: Optional[NDArray[np.float64]] = None
+    reference_scalar: Optional[NDArray[np.float64]] = None
+    time: Optional[NDArray[np.float64]] = None
+    temperature_sensor: Optional[NDArray[np.float64]] = None
+    temperature_electronics: Optional[NDArray[np.float64]] = None
+    raw_std: Optional[NDArray[np.float64]] = None
+    frame_id: str = ''
+    units: str = 'T'
+    source_units: Optional[str] = None
+    n_dropped: int = dataclasses.field(default=0, init=False)
+
+    def __post_init__(self) -> None:
+        """Validate shapes and units, convert to float64 and drop non-finite rows."""
+        self.raw = _as_float(self.raw, 'raw')
+        if self.raw.ndim != 2 or self.raw.shape[1] != 3:
+            raise InputDataError(f'raw must have shape (N, 3), got {self.raw.shape}')
+        n = self.raw.shape[0]
+        if n == 0:
+            raise InputDataError('raw holds no samples')
+        unit = canonical_unit(self.units)
+        if unit not in ('T', 'counts'):
+            raise InputDataError(
+                f"units must be 'T' or 'counts' (convert other units to tesla first), "
+                f'got {self.units!r}')
+        self.units = unit
+        if self.source_units is not None:
+            self.source_units = canonical_unit(self.source_units)
+        finite = np.isfinite(self.raw).all(axis=1)
+        for name in _OPTIONAL_VECTORS + _OPTIONAL_SCALARS:
+            value = getattr(self, name)
+            if value is None:
+                continue
+            value = _as_float(value, name)
+            expected = (n, 3) if name in _OPTIONAL_VECTORS else (n,)
+            if value.shape != expected:
+                raise InputDataError(
+                    f'{name} must have shape {expected} like raw, got {value.shape}')
+            setattr(self, name, value)
+            finite &= np.isfinite(value) if value.ndim == 1 else np.isfinite(value).all(axis=1)
+        if not isinstance(self.frame_id, str):
+            raise InputDataError(f'frame_id must be a string, got {type(self.frame_id).__name__}')
+        n_bad = n - int(np.count_nonzero(finite))
+        if n_bad:
+            if 2 * n_bad > n:
+                raise InputDataError(
+                    f'{n_bad} of {n} samples have non-finite values (more than half): '
+                    'refusing to calibrate from them')
+            for name in ('raw',) + _OPTIONAL_VECTORS + _OPTIONAL_SCALARS:
+                value = getattr(self, name)
+                if value is not None:
+                    setattr(self, name, value[finite])
+        self.n_dropped = n_bad
+        if self.raw_std is not None and not np.all(self.raw_std > 0.0):
+            raise InputDataError('raw_std must be positive for every sample')
+        if self.reference_scalar is not None and not np.all(self.reference_scalar > 0.0):
+            raise InputDataError('reference_scalar must be positive for every sample')
+
+    @classmethod
+    def from_arrays(cls, raw: ArrayLike, **columns) -> 'CalibrationData':
+        """Build from array-likes (lists, arrays); keyword names as the attributes."""
+        return cls(np.asarray(raw, dtype=float), **columns)
+
+    @property
+    def n_samples(self) -> int:
+        """Number of (finite) samples kept."""
+        return int(self.raw.shape[0])
+
+    @property
+    def is_counts(self) -> bool:
+        """True when ``raw`` holds raw counts rather than tesla."""
+        return self.units == 'counts'
+
+    def digest(self) -> str:
+        """Return the sha256 (hex) of the kept arrays, names and units."""
+        sha = hashlib.sha256()
+        sha.update(self.units.encode())
+        for name in ('raw',) + _OPTIONAL_VECTORS + _OPTIONAL_SCALARS:
+            value = getattr(self, name)
+            if value is not None:
+                sha.update(name.encode())
+                sha.update(memoryview(np.ascontiguousarray(value)).cast('B'))
+        return sha.hexdigest()
+
+    def span(self, name: str) -> Optional[tuple[float, float]]:
+        """Return (min, max) of the scalar column ``name``, or None when it is absent."""
+        value = getattr(self, name)
+        if value is None:
+            return None
+        return float(np.min(value)), float(np.max(value))
+
+
+def _as_float(value: ArrayLike, name: str) -> NDArray[np.float64]:
+    try:
+        return np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError) as err:
+        raise InputDataError(f'{name} must be numeric: {err}') from None
+
+
+# --------------------------------------------------------------------------------------------
+# CSV
+
+#: Column names ``read_csv`` understands (lower case), by CalibrationData attribute.
+CSV_COLUMNS = {
+    'raw': ('bx', 'by', 'bz'),
+    'reference_vector': ('ref_x', 'ref_y', 'ref_z'),
+    'reference_scalar': ('ref_f',),
+    'time': ('t',),
+    'temperature_sensor': ('temp_sensor',),
+    'temperature_electronics': ('temp_electronics',),
+}
+
+
+def check_readable_file(path: str | os.PathLike, what: str = 'file') -> Path:
+    """Return ``path`` as a Path if it is a readable regular file, else raise InputDataError."""
+    path = Path(path)
+    try:
+        info = path.stat()
+    except FileNotFoundError:
+        raise InputDataError(f'{path}: no such {what}') from None
+    except OSError as err:
+        raise InputDataError(f'{path}: cannot read: {err.strerror}') from None
+    if stat.S_ISDIR(info.st_mode):
+        raise InputDataError(f'{path}: is a directory, not a {what}')
+    if not stat.S_ISREG(info.st_mode):
+        raise InputDataError(f'{path}: is not a regular file (a device or a pipe?)')
+    if not os.access(path, os.R_OK):
+        raise InputDataError(f'{path}: permission denied')
+    return path
+
+
+def read_csv_header(path: Path) -> list[str]:
+    """Return the lower-cased, stripped column names of the CSV file's first row."""
+    try:
+        with open(path, newline='', encoding='utf-8') as handle:
+            header = next(csv.reader(handle), None)
+    except UnicodeDecodeError:
+        raise InputDataError(f'{path}: not a text CSV file') from None
+    except OSError as err:
+        raise InputDataError(f'{path}: cannot read: {err.strerror}') from None
+    if not header:
+        raise InputDataError(f'{path}: is empty (expected a header row with bx,by,bz)')
+    return [name.strip().lower() for name in header]
+
+
+def read_csv(path: str | os.PathLike, units: str = 'T') -> CalibrationData:
+    """Read samples from a CSV file with a header row.
+
+    Columns by name (case-insensitive, any order, extra columns ignored): ``bx,by,bz`` raw
+    readings in ``units`` (converted to tesla unless ``units='counts'``); optional ``t`` [s],
+    ``ref_x,ref_y,ref_z`` [T], ``ref_f`` [T], ``temp_sensor`` and ``temp_electronics``
+    [degC]. Non-finite rows (``nan`` cells) are dropped as in :class:`CalibrationData`.
+    """
+    unit = canonical_unit(units)
+    path = check_readable_file(path, 'CSV file')
+    header = read_csv_header(path)
+    index = {name: i for i, name in enumerate(header)}
+    columns: dict[str, tuple[int, ...]] = {}
+    for attr, names in CSV_COLUMNS.items():
+        present = [name in index for name in names]
+        if all(present):
+            columns[attr] = tuple(index[name] for name in names)
+        elif any(present):
+            missing = ', '.join(name for name in names if name not in index)
+            raise InputDataError(f'{path}: incomplete columns: missing {missing}')
+    if 'raw' not in columns:
+        found = ', '.join(header) or 'nothing'
+        raise InputDataError(
+            f'{path}: no usable columns: expected a header with bx,by,bz (optional t, '
+            f'ref_x,ref_y,ref_z, ref_f, temp_sensor, temp_electronics); found {found}')
+    usecols = sorted({i for cols in columns.values() for i in cols})
+    try:
+        table = np.loadtxt(path, delimiter=',', skiprows=1, usecols=usecols, ndmin=2,
+                           dtype=np.float64, encoding='utf-8')
+    except ValueError as err:
+        detail = str(err).splitlines()[0] if str(err) else 'unparseable number'
+        raise InputDataError(f'{path}: cannot read numbers: {detail}') from None
+    except OSError as err:
+        raise InputDataError(f'{path}: cannot read: {err}') from None
+    if table.shape[0] == 0:
+        raise InputDataError(f'{path}: has a header but no data rows')
+    position = {col: j for j, col in enumerate(usecols)}
+    arrays = {attr: table[:, [position[c] for c in cols]] for attr, cols in columns.items()}
+    raw = arrays.pop('raw') * tesla_per_unit(unit)
+    kwargs = {attr: (value if attr == 'reference_vector' else value[:, 0])
+              for attr, value in arrays.items()}
+    return CalibrationData(raw, units='counts' if unit == 'counts' else 'T',
+                           source_units=unit, **kwargs)
+
+
+def _refuse_bag(path: str | os.PathLike, units: str = 'T') -> CalibrationData:
+    raise InputDataError(f'{path}: rosbag2 bags are not supported by this loader yet '
+                         '(export the topic to CSV)')
+
+
+#: Loaders by file suffix (lower case). Files with another suffix are read as CSV.
+LOADERS: dict[str, Callable[..., CalibrationData]] = {
+    '.csv': read_csv,
+    '.txt': read_csv,
+    '.mcap': _refuse_bag,
+    '.db3': _refuse_bag,
+}
+
+
+def load_samples(path: str | os.PathLike, units: str = 'T') -> CalibrationData:
+    """Load samples from ``path``, choosing the reader by suffix (CSV unless known otherwise).
+
+    A directory holding ``metadata.yaml`` is a rosbag2 bag. Register new readers in
+    :data:`LOADERS` (``reader(path, units) -> CalibrationData``).
+    """
+    path = Path(path)
+    canonical_unit(units)
+    if path.is_dir() and (path / 'metadata.yaml').is_file():
+        return _refuse_bag(path, units)
+    return LOADERS.get(path.suffix.lower(), read_csv)(path, units)

@@ -1,0 +1,363 @@
+"""Calibration models: parameter names and units, forward and inverse maps, Jacobians.
+
+Common form of every model: ``calibrated = M (raw - b)`` [T].
+
+``linear12`` (seed eq. 1 with B = M, A = -M b)
+    Full 3x3 matrix M and offset b. Parameters ``M_xx, M_xy, ..., M_zz`` (row-major) and
+    ``b_x, b_y, b_z``. The scalar estimator, which cannot see rotations, fits M upper
+    triangular (``M_yx = M_zx = M_zy = 0``, positive diagonal: the QR gauge, in which the
+    sensor's z axis is the calibrated z axis and its y axis lies in the calibrated y-z plane).
+
+``orsted`` (seed eq. 3-8)
+    Forward ``E = S P B + b`` with ``S = diag(S_i)``, ``P`` of eq. 6 and eq. 7::
+
+        S_i = S0_i + SA_i (T_A - Tref_A) + SS_i (T_S - Tref_S) + St_i (t - t_ref)
+        b_i = b0_i + bA_i (T_A - Tref_A) + bt_i (t - t_ref)
+
+    Inverse ``B = P^-1 S^-1 (E - b)``. A fit may drop the temperature and time terms the data
+    cannot determine; ``orsted9`` is the static part alone.
+
+Every function here is vectorized over samples (no Python loop over samples).
+"""
+
+from __future__ import annotations
+
+from typing import Optional, Sequence
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy import linalg
+
+from .geometry import nonorthogonality_matrix
+
+AXES = ('x', 'y', 'z')
+
+LINEAR12_NAMES: tuple[str, ...] = tuple(
+    f'M_{a}{b}' for a in AXES for b in AXES) + tuple(f'b_{a}' for a in AXES)
+
+#: Upper-triangular gauge of the scalar linear12 fit (indices into row-major M).
+UPPER_INDEX = (0, 1, 2, 4, 5, 8)
+SCALAR_LINEAR_NAMES: tuple[str, ...] = tuple(
+    LINEAR12_NAMES[i] for i in UPPER_INDEX) + LINEAR12_NAMES[9:]
+
+_ORSTED_GROUPS = ('b0', 'S0', 'u', 'bA', 'bt', 'SA', 'SS', 'St')
+ORSTED_NAMES: tuple[str, ...] = tuple(f'{g}_{i}' for g in _ORSTED_GROUPS for i in (1, 2, 3))
+ORSTED_STATIC = ORSTED_NAMES[:9]
+
+#: Model name -> the names of all its parameters.
+MODELS: dict[str, tuple[str, ...]] = {
+    'linear12': LINEAR12_NAMES,
+    'orsted': ORSTED_NAMES,
+    'orsted9': ORSTED_STATIC,
+}
+
+#: Estimators ``fit`` knows.
+METHODS: tuple[str, ...] = ('auto', 'vector', 'scalar', 'thin_shell_bisection', 'orsted')
+
+#: The column of CalibrationData each orsted term group multiplies (None: constant term).
+ORSTED_VARIABLE = {'b0': None, 'S0': None, 'u': None, 'bA': 'temperature_electronics',
+                   'bt': 'time', 'SA': 'temperature_electronics',
+                   'SS': 'temperature_sensor', 'St': 'time'}
+
+
+def is_orsted(model: str) -> bool:
+    """Return True for the Ørsted family of models (``orsted``, ``orsted9``)."""
+    return model.startswith('orsted')
+
+
+def parameter_units(names: Sequence[str], counts: bool = False) -> list[str]:
+    """Return the unit of each parameter name (raw in tesla, or in counts)."""
+    raw = 'count' if counts else 'T'
+    gain = 'T/count' if counts else '1'
+    sens = 'count/T' if counts else '1'
+    table = {'M': gain, 'b': raw, 'b0': raw, 'S0': sens, 'u': 'rad', 'bA': f'{raw}/degC',
+             'bt': f'{raw}/s', 'SA': f'{sens}/degC' if counts else '1/degC',
+             'SS': f'{sens}/degC' if counts else '1/degC',
+             'St': f'{sens}/s' if counts else '1/s'}
+    return [table[name.split('_')[0]] for name in names]
+
+
+def describe_parameter(name: str) -> str:
+    """Return a short description of a parameter in words, e.g. 'offset along z'."""
+    group, _, index = name.partition('_')
+    if group == 'b':
+        return f'offset along {index}'
+    if group == 'M':
+        if index[0] == index[1]:
+            return f'scale of axis {index[0]}'
+        return f'cross-axis term {name}'
+    words = {'b0': 'offset of axis {i}', 'S0': 'scale of axis {i}',
+             'u': 'non-orthogonality angle {n}', 'bA': 'electronics-temperature coefficient '
+             'of b_{i}', 'bt': 'drift of b_{i}', 'SA': 'electronics-temperature coefficient '
+             'of S_{i}', 'SS': 'temperature coefficient of S_{i}', 'St': 'drift of S_{i}'}
+    return words[group].format(i=index, n=name) + f' ({name})'
+
+
+# --------------------------------------------------------------------------------------------
+# linear12
+
+def linear_from_parameters(p: NDArray[np.float64], names: Sequence[str] = LINEAR12_NAMES
+                           ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Return (M, b) from parameter values with the given linear12 names (others zero)."""
+    full = dict(zip(names, np.asarray(p, dtype=float)))
+    values = np.array([full.get(n, 0.0) for n in LINEAR12_NAMES])
+    return values[:9].reshape(3, 3), values[9:].copy()
+
+
+def linear_parameters(matrix: NDArray[np.float64], offset: NDArray[np.float64],
+                      names: Sequence[str] = LINEAR12_NAMES) -> NDArray[np.float64]:
+    """Return the parameter vector of (M, b) in the order of ``names``."""
+    full = dict(zip(LINEAR12_NAMES, np.concatenate([np.ravel(matrix), np.ravel(offset)])))
+    return np.array([full[n] for n in names])
+
+
+def scalar_linear_residual(p: NDArray[np.float64], raw: NDArray[np.float64],
+                           field: NDArray[np.float64] | float, jacobian: bool = True):
+    """Residual ``|M (raw - b)| - F`` [T] of the upper-triangular gauge and its derivatives.
+
+    Returns ``(r, J, g)``: r (N,), J (N, 9) in the order of SCALAR_LINEAR_NAMES (None unless
+    ``jacobian``), and g (N,) = |M^T u|, the gain from raw noise to the residual.
+    """
+    matrix = np.zeros(9)
+    matrix[list(UPPER_INDEX)] = p[:6]
+    matrix = matrix.reshape(3, 3)
+    d = raw - p[6:9]
+    y = d @ matrix.T
+    modulus = np.sqrt(np.einsum('ij,ij->i', y, y))
+    u = y / modulus[:, None]
+    grad_raw = u @ matrix
+    g = np.sqrt(np.einsum('ij,ij->i', grad_raw, grad_raw))
+    if not jacobian:
+        return modulus - field, None, g
+    jac = np.empty((raw.shape[0], 9))
+    jac[:, 0] = u[:, 0] * d[:, 0]
+    jac[:, 1] = u[:, 0] * d[:, 1]
+    jac[:, 2] = u[:, 0] * d[:, 2]
+    jac[:, 3] = u[:, 1] * d[:, 1]
+    jac[:, 4] = u[:, 1] * d[:, 2]
+    jac[:, 5] = u[:, 2] * d[:, 2]
+    jac[:, 6:9] = -grad_raw
+    return modulus - field, jac, g
+
+
+def full_linear_scalar_jacobian(matrix: NDArray[np.float64], offset: NDArray[np.float64],
+                                raw: NDArray[np.float64]):
+    """Jacobian of ``|M (raw - b)|`` with respect to all 12 linear12 parameters, and g."""
+    d = raw - offset
+    y = d @ matrix.T
+    u = y / np.linalg.norm(y, axis=1)[:, None]
+    grad_raw = u @ matrix
+    jac = np.concatenate([(u[:, :, None] * d[:, None, :]).reshape(-1, 9), -grad_raw], axis=1)
+    return jac, np.linalg.norm(grad_raw, axis=1)
+
+
+def vector_forward_jacobian(matrix: NDArray[np.float64], reference: NDArray[np.float64]
+                            ) -> NDArray[np.float64]:
+    """Jacobian (N, 3, 12) of the forward model ``raw = M^-1 ref + b`` w.r.t. linear12.
+
+    ``d raw / d M_jk = -A e_j (A ref)_k`` with A = M^-1.
+    """
+    a = linalg.inv(matrix)
+    ar = reference @ a.T
+    jac = np.empty((reference.shape[0], 3, 12))
+    # d raw_l / d M_jk = -A_lj (A ref)_k
+    jac[:, :, :9] = -(a[None, :, :, None] * ar[:, None, None, :]).reshape(-1, 3, 9)
+    jac[:, :, 9:] = np.eye(3)
+    return jac
+
+
+# --------------------------------------------------------------------------------------------
+# orsted
+
+class OrstedInputs:
+    """Per-sample deviations (T_A - Tref_A, T_S - Tref_S, t - t_ref) of an orsted evaluation.
+
+    Each is an (N,) array, or None when the data has no such column (the term is then zero).
+    """
+
+    def __init__(self, d_electronics: Optional[NDArray[np.float64]] = None,
+                 d_sensor: Optional[NDArray[np.float64]] = None,
+                 d_time: Optional[NDArray[np.float64]] = None) -> None:
+        """Store the deviations (degC, degC, s)."""
+        self.values = {'temperature_electronics': d_electronics,
+                       'temperature_sensor': d_sensor, 'time': d_time}
+
+    @classmethod
+    def from_columns(cls, temperature_electronics, temperature_sensor, time,
+                     reference_temperature_electronics: float,
+                     reference_temperature_sensor: float,
+                     reference_time: Optional[float]) -> 'OrstedInputs':
+        """Subtract the reference values from the given columns (None stays None)."""
+        def dev(column, ref):
+            if column is None:
+                return None
+            return np.asarray(column, dtype=float) - (ref if ref is not None else 0.0)
+        return cls(dev(temperature_electronics, reference_temperature_electronics),
+                   dev(temperature_sensor, reference_temperature_sensor),
+                   dev(time, reference_time))
+
+    def column(self, group: str):
+        """Return the deviation the term group multiplies (None for constants or absent)."""
+        variable = ORSTED_VARIABLE[group]
+        return None if variable is None else self.values[variable]
+
+
+def orsted_full(p: NDArray[np.float64], names: Sequence[str]) -> NDArray[np.float64]:
+    """Return the 24-vector of orsted parameters with absent names set to zero."""
+    full = dict(zip(names, np.asarray(p, dtype=float)))
+    missing = [n for n in ORSTED_STATIC if n not in full]
+    if missing:
+        raise ValueError(f'orsted parameters miss the static terms {missing}')
+    return np.array([full.get(n, 0.0) for n in ORSTED_NAMES])
+
+
+def orsted_sensitivity_offset(m24: NDArray[np.float64], inputs: OrstedInputs):
+    """Return (S, b): (N, 3) or (3,) arrays of eq. 7 for each sample."""
+    groups = m24.reshape(8, 3)
+    sens = groups[1].copy()
+    offset = groups[0].copy()
+    for gi, group in enumerate(_ORSTED_GROUPS[3:], start=3):
+        column = inputs.column(group)
+        if column is None or not np.any(groups[gi]):
+            continue
+        term = column[:, None] * groups[gi]
+        if group.startswith('S'):
+            sens = sens + term
+        else:
+            offset = offset + term
+    return sens, offset
+
+
+def orsted_matrix(m24: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Return (M, b) = (P^-1 S0^-1, b0) of the orsted model at the reference conditions."""
+    groups = m24.reshape(8, 3)
+    p_inv = linalg.solve_triangular(nonorthogonality_matrix(groups[2]), np.eye(3), lower=True)
+    return p_inv / groups[1][None, :], groups[0].copy()
+
+
+def orsted_calibrate(m24: NDArray[np.float64], raw: NDArray[np.float64],
+                     inputs: OrstedInputs) -> NDArray[np.float64]:
+    """Return B = P^-1 S^-1 (E - b) [T] for each row of ``raw``."""
+    sens, offset = orsted_sensitivity_offset(m24, inputs)
+    z = (raw - offset) / sens
+    p_inv = linalg.solve_triangular(nonorthogonality_matrix(m24[6:9]), np.eye(3), lower=True)
+    return z @ p_inv.T
+
+
+def _dp_du(u: NDArray[np.float64]) -> list[NDArray[np.float64]]:
+    """Return dP/du_j (3x3 each) of eq. 6."""
+    u1, u2, u3 = u
+    s2, s3 = np.sin(u2), np.sin(u3)
+    root = np.sqrt(1.0 - s2 * s2 - s3 * s3)
+    d1 = np.zeros((3, 3))
+    d1[1, 0], d1[1, 1] = -np.cos(u1), -np.sin(u1)
+    d2 = np.zeros((3, 3))
+    d2[2, 0], d2[2, 2] = np.cos(u2), -s2 * np.cos(u2) / root
+    d3 = np.zeros((3, 3))
+    d3[2, 1], d3[2, 2] = np.cos(u3), -s3 * np.cos(u3) / root
+    return [d1, d2, d3]
+
+
+def _chain(names: Sequence[str], inputs: OrstedInputs, d_sens, d_offset, d_u, n: int):
+    """Assemble the Jacobian columns of the active parameters from dS, db and du parts.
+
+    ``d_sens`` and ``d_offset`` have shape (..., 3) per axis i (the derivative w.r.t. S_i and
+    b_i of sample-wise quantities), ``d_u`` has shape (..., 3).
+    """
+    cols = []
+    for name in names:
+        group, _, index = name.partition('_')
+        i = int(index) - 1
+        if group == 'u':
+            cols.append(d_u[..., i])
+            continue
+        base = d_sens[..., i] if group.startswith('S') else d_offset[..., i]
+        column = inputs.column(group)
+        if column is not None:
+            shape = (n,) + (1,) * (base.ndim - 1)
+            base = base * column.reshape(shape)
+        elif group not in ('S0', 'b0'):
+            base = np.zeros_like(base)
+        cols.append(base)
+    return np.stack(cols, axis=-1)
+
+
+def orsted_scalar_residual(p: NDArray[np.float64], names: Sequence[str],
+                           raw: NDArray[np.float64], field, inputs: OrstedInputs,
+                           jacobian: bool = True):
+    """Residual ``|B_CSC| - F`` [T] (eq. 3) of the active orsted parameters ``names``.
+
+    Returns ``(r, J, g)`` as :func:`scalar_linear_residual` (g = |S^-1 P^-T u|).
+    """
+    m24 = orsted_full(p, names)
+    sens, offset = orsted_sensitivity_offset(m24, inputs)
+    y = raw - offset
+    z = y / sens
+    u_angles = m24[6:9]
+    p_mat = nonorthogonality_matrix(u_angles)
+    p_inv = linalg.solve_triangular(p_mat, np.eye(3), lower=True)
+    field_b = z @ p_inv.T
+    modulus = np.sqrt(np.einsum('ij,ij->i', field_b, field_b))
+    u = field_b / modulus[:, None]
+    g_vec = u @ p_inv                     # d|B|/dz
+    grad_raw = g_vec / sens               # d|B|/dE
+    g = np.sqrt(np.einsum('ij,ij->i', grad_raw, grad_raw))
+    if not jacobian:
+        return modulus - field, None, g
+    d_offset = -grad_raw
+    d_sens = -grad_raw * z
+    d_u = np.stack([-np.einsum('ij,ij->i', g_vec, field_b @ dp.T) for dp in _dp_du(u_angles)],
+                   axis=-1)
+    jac = _chain(names, inputs, d_sens, d_offset, d_u, raw.shape[0])
+    return modulus - field, jac, g
+
+
+def orsted_vector_residual(p: NDArray[np.float64], names: Sequence[str],
+                           raw: NDArray[np.float64], reference: NDArray[np.float64],
+                           inputs: OrstedInputs, jacobian: bool = True):
+    """Residual ``S P ref + b - E`` (N, 3) [raw units] of the forward model and its Jacobian.
+
+    The Jacobian has shape (N, 3, p).
+    """
+    m24 = orsted_full(p, names)
+    sens, offset = orsted_sensitivity_offset(m24, inputs)
+    u_angles = m24[6:9]
+    pref = reference @ nonorthogonality_matrix(u_angles).T
+    resid = sens * pref + offset - raw
+    if not jacobian:
+        return resid, None
+    n = raw.shape[0]
+    eye = np.eye(3)
+    d_offset = np.broadcast_to(eye, (n, 3, 3))           # [sample, residual axis, b_i]
+    d_sens = pref[:, :, None] * eye                     # d r_l / d S_i = delta_li (P ref)_l
+    sens_b = np.broadcast_to(sens, (n, 3))
+    d_u = np.stack([sens_b * (reference @ dp.T) for dp in _dp_du(u_angles)], axis=-1)
+    jac = _chain(names, inputs, d_sens, d_offset, d_u, n)
+    return resid, jac
+
+
+def orsted_from_matrix(matrix: NDArray[np.float64], offset: NDArray[np.float64]
+                       ) -> NDArray[np.float64]:
+    """Return the static orsted parameters whose ``M^T M`` equals that of ``matrix``.
+
+    The Ørsted gauge: L = S P lower triangular with L L^T = (M^T M)^-1.
+    """
+    metric = matrix.T @ matrix
+    lower = linalg.cholesky(linalg.inv(metric), lower=True)
+    sens = np.linalg.norm(lower, axis=1)
+    p_mat = lower / sens[:, None]
+    u1 = np.arcsin(np.clip(-p_mat[1, 0], -1, 1))
+    u2 = np.arcsin(np.clip(p_mat[2, 0], -1, 1))
+    u3 = np.arcsin(np.clip(p_mat[2, 1], -1, 1))
+    return np.concatenate([offset, sens, [u1, u2, u3]])
+
+
+def orsted_from_forward(forward: NDArray[np.float64], offset: NDArray[np.float64]
+                        ) -> NDArray[np.float64]:
+    """Return static orsted parameters from a forward matrix A (raw = A ref + b) ~ S P."""
+    sens = np.linalg.norm(forward, axis=1)
+    p_mat = forward / sens[:, None]
+    u1 = np.arcsin(np.clip(-p_mat[1, 0], -1, 1))
+    u2 = np.arcsin(np.clip(p_mat[2, 0], -1, 1))
+    u3 = np.arcsin(np.clip(p_mat[2, 1], -1, 1))
+    return np.concatenate([offset, sens, [u1, u2, u3]])

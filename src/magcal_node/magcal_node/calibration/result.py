@@ -1,0 +1,146 @@
+"""The outcome of a fit: :class:`CalibrationResult`."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any, Optional
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from .errors import InputDataError
+from .models import is_orsted, orsted_calibrate, orsted_full, OrstedInputs
+
+
+@dataclasses.dataclass
+class CalibrationResult:
+    """Everything a fit reports. ``calibrated = matrix @ (raw - offset)`` [T].
+
+    For the Ørsted models ``matrix`` and ``offset`` hold the model at the reference
+    temperatures and time; :meth:`calibrate` applies the full model. Standard deviations are
+    in the parameters' units (``parameter_units``); ``std`` comes from the fit's covariance
+    with the estimated noise, ``crlb_std`` is the Cramér-Rao bound for this data set with the
+    given noise (``noise_std`` or the samples' ``raw_std``) or else the estimated one.
+    ``noise_std`` is that raw noise level (raw units), ``noise_floor`` the residual rms [T]
+    expected from it. Residual figures are over the accepted (not rejected) samples.
+    """
+
+    success: bool
+    status: int
+    message: str
+    model: str
+    method: str
+    parameter_names: list[str]
+    parameters: NDArray[np.float64]
+    parameter_units: list[str]
+    covariance: Optional[NDArray[np.float64]]
+    std: NDArray[np.float64]
+    crlb_std: NDArray[np.float64]
+    matrix: NDArray[np.float64]
+    offset: NDArray[np.float64]
+    residual_rms: float
+    sigma_eq2: float
+    noise_floor: float
+    n_samples: int
+    n_rejected: int
+    iterations: int
+    converged: bool
+    condition_number: float
+    unobservable: list[str]
+    coverage: float
+    warnings: list[str]
+    reference_temperature_sensor: float = 20.0
+    reference_temperature_electronics: float = 20.0
+    reference_time: Optional[float] = None
+    frame_id: str = ''
+    units: str = 'T'
+    data_hash: str = ''
+    noise_std: float = math.nan
+    field: Optional[float] = None
+    n_dropped: int = 0
+    evaluations: int = 0
+    source_units: Optional[str] = None
+    time_span: Optional[tuple[float, float]] = None
+    temperature_sensor_span: Optional[tuple[float, float]] = None
+    temperature_electronics_span: Optional[tuple[float, float]] = None
+    created: Optional[str] = None
+
+    def parameter(self, name: str) -> float:
+        """Return the value of the parameter ``name``."""
+        try:
+            return float(self.parameters[self.parameter_names.index(name)])
+        except ValueError:
+            raise KeyError(name) from None
+
+    def calibrate(self, raw: ArrayLike, time: Optional[ArrayLike] = None,
+                  temperature_sensor: Optional[ArrayLike] = None,
+                  temperature_electronics: Optional[ArrayLike] = None) -> NDArray[np.float64]:
+        """Return the calibrated field (N, 3) [T] of raw readings in the fit's raw units.
+
+        For the Ørsted models, missing temperatures or times are taken at the reference values
+        (the temperature and time terms then contribute nothing).
+        """
+        raw = np.asarray(raw, dtype=float)
+        single = raw.ndim == 1
+        raw = np.atleast_2d(raw)
+        if raw.ndim != 2 or raw.shape[1] != 3:
+            raise InputDataError(f'raw must have shape (N, 3), got {np.shape(raw)}')
+        if not is_orsted(self.model):
+            out = (raw - self.offset) @ np.asarray(self.matrix).T
+            return out[0] if single else out
+        columns = []
+        for name, value in (('time', time), ('temperature_sensor', temperature_sensor),
+                            ('temperature_electronics', temperature_electronics)):
+            if value is None:
+                columns.append(None)
+                continue
+            value = np.atleast_1d(np.asarray(value, dtype=float))
+            if value.shape != (raw.shape[0],):
+                raise InputDataError(f'{name} must have shape ({raw.shape[0]},), '
+                                     f'got {value.shape}')
+            columns.append(value)
+        inputs = OrstedInputs.from_columns(
+            columns[2], columns[1], columns[0], self.reference_temperature_electronics,
+            self.reference_temperature_sensor, self.reference_time)
+        out = orsted_calibrate(orsted_full(self.parameters, self.parameter_names), raw, inputs)
+        return out[0] if single else out
+
+    def to_json_dict(self) -> dict[str, Any]:
+        """Return the ``magcal fit --json`` object (plain Python types, NaN as None).
+
+        ``offset_T`` is the offset in tesla: ``offset`` itself for tesla readings, the
+        field-equivalent ``matrix @ offset`` for counts (``offset`` keeps the counts).
+        """
+        offset_t = self.offset if self.units == 'T' else np.asarray(self.matrix) @ self.offset
+        return {
+            'success': bool(self.success),
+            'status': int(self.status),
+            'message': self.message,
+            'model': self.model,
+            'method': self.method,
+            'n_samples': int(self.n_samples),
+            'n_rejected': int(self.n_rejected),
+            'n_dropped': int(self.n_dropped),
+            'residual_rms_T': _num(self.residual_rms),
+            'sigma_eq2': _num(self.sigma_eq2),
+            'noise_floor_T': _num(self.noise_floor),
+            'offset_T': [_num(v) for v in offset_t],
+            'offset': [_num(v) for v in self.offset],
+            'matrix': [[_num(v) for v in row] for row in np.asarray(self.matrix)],
+            'parameters': {n: _num(v) for n, v in zip(self.parameter_names, self.parameters)},
+            'std': {n: _num(v) for n, v in zip(self.parameter_names, self.std)},
+            'crlb': {n: _num(v) for n, v in zip(self.parameter_names, self.crlb_std)},
+            'parameter_units': dict(zip(self.parameter_names, self.parameter_units)),
+            'unobservable': list(self.unobservable),
+            'coverage': _num(self.coverage),
+            'warnings': list(self.warnings),
+            'condition_number': _num(self.condition_number),
+            'iterations': int(self.iterations),
+            'units': self.units,
+        }
+
+
+def _num(value) -> Optional[float]:
+    value = float(value)
+    return value if math.isfinite(value) else None

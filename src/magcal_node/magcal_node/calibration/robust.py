@@ -1,0 +1,83 @@
+"""Robust weighting shared by every estimator: Huber IRLS weights, a cut, direction balance.
+
+Residuals are first normalized by their noise standard deviation; a robust scale (MAD) of the
+normalized residuals sets the Huber threshold and the rejection cut:
+
+* ``|z| <= HUBER_K * s``: weight 1;
+* ``HUBER_K * s < |z| <= REJECT_K * s``: Huber weight ``HUBER_K * s / |z|``;
+* ``|z| > REJECT_K * s``: weight 0, the sample is *rejected* (counted in the result).
+
+``HUBER_K = 2.5`` costs 0.2 % of efficiency on Gaussian data; the cut at 5 scales rejects one
+Gaussian sample in two million, so on clean data robust weighting costs practically nothing.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+#: Huber threshold in robust scales.
+HUBER_K = 2.5
+#: Residuals beyond this many robust scales get weight zero (rejected).
+REJECT_K = 5.0
+#: MAD to Gaussian standard deviation.
+MAD_TO_STD = 1.482602218505602
+#: A direction cell may hold at most this many times the median occupied cell's weight.
+BALANCE_CAP = 4.0
+
+
+def robust_scale(z: NDArray[np.float64]) -> float:
+    """Return the MAD-based standard deviation of ``z`` (about zero: residuals are centred)."""
+    if z.size == 0:
+        return 0.0
+    return float(MAD_TO_STD * np.median(np.abs(z)))
+
+
+def huber_weights(z: NDArray[np.float64], scale: float) -> NDArray[np.float64]:
+    """Return Huber IRLS weights (0 beyond the rejection cut) of normalized residuals ``z``."""
+    if not scale > 0.0:
+        return np.ones_like(z)
+    a = np.abs(z)
+    limit = HUBER_K * scale
+    w = np.ones_like(z)
+    big = a > limit
+    w[big] = limit / a[big]
+    w[a > REJECT_K * scale] = 0.0
+    return w
+
+
+def direction_cells(directions: NDArray[np.float64]) -> NDArray[np.intp]:
+    """Return the cell (0..47) of each direction on the 48-cell equal-area grid.
+
+    Six bands uniform in z (equal area on the sphere) times eight azimuth sectors.
+    """
+    norm = np.linalg.norm(directions, axis=1)
+    norm[norm == 0.0] = 1.0
+    z = np.clip(directions[:, 2] / norm, -1.0, 1.0)
+    band = np.minimum(((z + 1.0) * 3.0).astype(np.intp), 5)
+    azimuth = np.arctan2(directions[:, 1], directions[:, 0])
+    sector = np.minimum(((azimuth + np.pi) * (4.0 / np.pi)).astype(np.intp), 7)
+    return band * 8 + sector
+
+
+def coverage(directions: NDArray[np.float64]) -> float:
+    """Return the fraction (0..1) of the 48 equal-area cells holding at least one direction."""
+    if directions.shape[0] == 0:
+        return 0.0
+    counts = np.bincount(direction_cells(directions), minlength=48)
+    return float(np.count_nonzero(counts)) / 48.0
+
+
+def balance_weights(directions: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Return per-sample weights that keep a densely sampled direction from dominating.
+
+    A cell holding more than ``BALANCE_CAP`` times the median occupied cell's count gets its
+    samples down-weighted so that its total equals that cap. Near-uniform data never reaches
+    the cap, so the weights are then all one (no cost on well-spread data).
+    """
+    cells = direction_cells(directions)
+    counts = np.bincount(cells, minlength=48).astype(float)
+    occupied = counts[counts > 0]
+    cap = BALANCE_CAP * float(np.median(occupied))
+    factor = np.where(counts > cap, cap / np.maximum(counts, 1.0), 1.0)
+    return factor[cells]

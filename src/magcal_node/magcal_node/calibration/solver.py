@@ -1,0 +1,213 @@
+"""Linearized robust least squares (seed eq. 9-11), shared by the nonlinear estimators.
+
+The cost minimized at iteration k is::
+
+    C(m) = (d - f(m))^T W_d^k (d - f(m)) + (m - m_p)^T W_p (m - m_p)
+
+whose Gauss-Newton step, with G = df/dm (eq. 11) and dd = d - f(m^k), is::
+
+    dm = [G^T W_d G + W_p]^-1 [G^T W_d dd - W_p (m^k - m_p)]
+
+The seed prints ``+ W_p (m^k - m_p)`` in eq. 10; that sign pushes the model *away* from the
+prior and is not the minimizer of C, so the minus sign is used here (the derivative of the
+prior term is ``2 W_p (m - m_p)``).
+
+W_d^k holds, per residual, ``base / (sigma_i g_i)^2 * huber_i`` with ``sigma_i`` the raw noise
+(given, or robustly estimated), ``g_i`` the gain from raw noise to that residual and
+``huber_i`` the IRLS weight of :mod:`.robust`, re-evaluated at every iteration. A step that
+raises C is damped Levenberg-Marquardt style (``+ lambda diag``) before being taken.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Callable, Optional
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy import linalg
+
+from .robust import huber_weights, robust_scale
+
+#: Status codes of :class:`SolveOutcome` (and of a CalibrationResult).
+STATUS_CONVERGED = 1
+STATUS_MAX_ITERATIONS = 0
+STATUS_SINGULAR = -1
+STATUS_NOT_FINITE = -2
+
+
+@dataclasses.dataclass
+class SolveOutcome:
+    """What :func:`robust_gauss_newton` found (all arrays at the final parameters)."""
+
+    m: NDArray[np.float64]
+    status: int
+    message: str
+    iterations: int
+    resid: NDArray[np.float64]
+    jac: NDArray[np.float64]
+    gain: NDArray[np.float64]
+    weights: NDArray[np.float64]
+    hessian: NDArray[np.float64]
+    covariance: Optional[NDArray[np.float64]]
+    sigma: float
+    scale: float
+
+    @property
+    def converged(self) -> bool:
+        """True when the step fell below the tolerance."""
+        return self.status == STATUS_CONVERGED
+
+
+Residual = Callable[[NDArray[np.float64], bool], tuple]
+
+
+def robust_gauss_newton(fun: Residual, m0: NDArray[np.float64], *,
+                        relative_std: Optional[NDArray[np.float64]] = None,
+                        noise_std: Optional[float] = None,
+                        base_weights: Optional[NDArray[np.float64]] = None,
+                        robust: bool = True,
+                        prior_mean: Optional[NDArray[np.float64]] = None,
+                        prior_weight: Optional[NDArray[np.float64]] = None,
+                        n_parameters_free: Optional[int] = None,
+                        max_iterations: int = 50, tolerance: float = 1e-3) -> SolveOutcome:
+    """Minimize the robust weighted cost of residuals ``fun(m, jacobian) -> (r, J, g)``.
+
+    ``r`` (n,) is model minus data, ``J`` (n, p) its Jacobian, ``g`` (n,) the gain from raw
+    noise to each residual. The raw noise of residual i is ``relative_std[i] * noise_std``;
+    ``noise_std=None`` estimates it (MAD while iterating, rms of accepted residuals at the
+    end). The iteration stops when the step's length in units of the parameters' standard
+    deviations (sqrt(dm^T H dm / p)) is below ``tolerance``.
+    """
+    m = np.array(m0, dtype=float)
+    p = m.size
+    prior_w = np.zeros(p) if prior_weight is None else np.asarray(prior_weight, dtype=float)
+    prior_m = np.zeros(p) if prior_mean is None else np.asarray(prior_mean, dtype=float)
+    r, jac, gain = fun(m, True)
+    n = r.size
+    rel = np.ones(n) if relative_std is None else relative_std
+    base = np.ones(n) if base_weights is None else base_weights
+    dof_p = p if n_parameters_free is None else n_parameters_free
+    status, message = STATUS_MAX_ITERATIONS, 'maximum number of iterations reached'
+    iterations = 0
+    weights = np.ones(n)
+    scale = 1.0
+    hessian = np.zeros((p, p))
+    for iterations in range(1, max_iterations + 1):
+        if not (np.all(np.isfinite(r)) and np.all(np.isfinite(jac))):
+            status, message = STATUS_NOT_FINITE, 'residuals became non-finite'
+            break
+        z = r / (gain * rel)
+        sigma_now = noise_std if noise_std is not None else _estimate(z, weights, dof_p)
+        if not sigma_now > 0.0:
+            sigma_now = 1.0
+        if robust:
+            scale = robust_scale(z / sigma_now) if sigma_now > 0 else 0.0
+            if not scale > 0.0:
+                scale = 1.0
+            robust_w = huber_weights(z / sigma_now, scale)
+        else:
+            robust_w = np.ones(n)
+        weights = robust_w
+        wd = base * robust_w / np.maximum(gain * rel * sigma_now, 1e-300) ** 2
+        jw = jac * wd[:, None]
+        hessian = jw.T @ jac + np.diag(prior_w)
+        grad = jw.T @ r + prior_w * (m - prior_m)
+        cost = float(np.dot(wd, r * r) + np.dot(prior_w, (m - prior_m) ** 2))
+        step = _solve(hessian, -grad)
+        if step is None:
+            status, message = STATUS_SINGULAR, 'normal equations are singular'
+            break
+        decrement = float(step @ hessian @ step)
+        if np.sqrt(max(decrement, 0.0) / p) < tolerance:
+            status, message = STATUS_CONVERGED, 'converged'
+            break
+        damping = 0.0
+        accepted = False
+        for _ in range(12):
+            trial = m + step
+            r_t, jac_t, gain_t = fun(trial, True)
+            cost_t = (float(np.dot(wd, r_t * r_t) + np.dot(prior_w, (trial - prior_m) ** 2))
+                      if np.all(np.isfinite(r_t)) else np.inf)
+            if cost_t <= cost * (1.0 + 1e-12):
+                accepted = True
+                break
+            damping = 1e-3 if damping == 0.0 else damping * 10.0
+            step = _solve(hessian + damping * np.diag(np.diag(hessian)), -grad)
+            if step is None:
+                break
+        if not accepted:
+            if decrement <= 1e-12 * max(cost, 1e-300):
+                status, message = STATUS_CONVERGED, 'converged (no further decrease)'
+            else:
+                status, message = STATUS_SINGULAR, 'no step decreases the cost'
+            break
+        m, r, jac, gain = trial, r_t, jac_t, gain_t
+    z = r / (gain * rel)
+    sigma = _estimate(z, weights, dof_p)
+    covariance = None
+    if status == STATUS_CONVERGED:
+        noise_now = noise_std if noise_std is not None else sigma
+        if noise_now > 0.0:
+            covariance = sandwich_covariance(jac, gain * rel * noise_now, base * weights,
+                                             prior_w, noise_scale=sigma / noise_now)
+        else:
+            covariance = np.zeros((p, p))
+    return SolveOutcome(m=m, status=status, message=message, iterations=iterations,
+                        resid=r, jac=jac, gain=gain, weights=weights, hessian=hessian,
+                        covariance=covariance, sigma=sigma, scale=scale)
+
+
+def _estimate(z: NDArray[np.float64], weights: NDArray[np.float64], p: int) -> float:
+    """Return the rms of the accepted normalized residuals with p degrees of freedom removed."""
+    accepted = weights > 0.0
+    n_acc = int(np.count_nonzero(accepted))
+    if n_acc <= p:
+        return float(np.sqrt(np.mean(z * z))) if z.size else 0.0
+    zz = z[accepted]
+    return float(np.sqrt(np.dot(zz, zz) / (n_acc - p)))
+
+
+def _solve(matrix: NDArray[np.float64], rhs: NDArray[np.float64]):
+    """Solve the symmetric positive system with Jacobi scaling; None when singular."""
+    diag = np.diag(matrix)
+    if not np.all(diag > 0.0) or not np.all(np.isfinite(matrix)):
+        return None
+    d = 1.0 / np.sqrt(diag)
+    try:
+        factor = linalg.cho_factor(matrix * np.outer(d, d), check_finite=False)
+    except linalg.LinAlgError:
+        return None
+    return d * linalg.cho_solve(factor, d * rhs, check_finite=False)
+
+
+def sandwich_covariance(jac: NDArray[np.float64], std: NDArray[np.float64],
+                        weights: NDArray[np.float64], prior_weight: NDArray[np.float64],
+                        noise_scale: float = 1.0) -> Optional[NDArray[np.float64]]:
+    """Return the covariance of a weighted least-squares estimate with fixed weights.
+
+    ``std`` is each residual's noise standard deviation, ``weights`` the extra (robust,
+    balance) factors of the data weights ``weights / std^2``; rejected residuals (weight 0)
+    drop out. With weights all one this is the inverse Fisher information.
+    """
+    wd = weights / std ** 2
+    jw = jac * wd[:, None]
+    bread = jw.T @ jac + np.diag(prior_weight)
+    meat = (jw * (weights[:, None] * noise_scale ** 2)).T @ jac + np.diag(prior_weight)
+    inv = pinv_scaled(bread)
+    if inv is None:
+        return None
+    return inv @ meat @ inv
+
+
+def pinv_scaled(matrix: NDArray[np.float64]) -> Optional[NDArray[np.float64]]:
+    """Return the inverse of a symmetric positive matrix via Jacobi scaling (None if singular)."""
+    diag = np.diag(matrix)
+    if not np.all(diag > 0.0):
+        return None
+    d = 1.0 / np.sqrt(diag)
+    try:
+        inv = linalg.inv(matrix * np.outer(d, d), check_finite=False)
+    except linalg.LinAlgError:
+        return None
+    return inv * np.outer(d, d)

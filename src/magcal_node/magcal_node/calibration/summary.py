@@ -1,0 +1,152 @@
+"""The human-readable summary of a calibration (shared by ``magcal fit``, ``session``, ``get``).
+
+Offsets in nT, scale errors in ppm, non-orthogonality angles in arcsec, each with its 1-sigma
+(propagated from the fit's covariance); the residual rms against the noise floor, also in ppm
+of the modulus. For raw counts, offsets are in counts and scales in nT per count.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Callable
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy import linalg
+from scipy.optimize import approx_fprime
+
+from .models import AXES, is_orsted, linear_from_parameters, orsted_full
+from .result import CalibrationResult
+
+ARCSEC = math.degrees(1.0) * 3600.0
+
+
+def _sensor_axes(matrix: NDArray[np.float64]):
+    """Return (scale of each sensor axis, angle between axis pairs xy, xz, yz [rad])."""
+    forward = linalg.inv(matrix)
+    scale = np.linalg.norm(forward, axis=1)
+    unit = forward / scale[:, None]
+    angles = np.array([np.arcsin(np.clip(unit[i] @ unit[j], -1, 1))
+                       for i, j in ((0, 1), (0, 2), (1, 2))])
+    return scale, angles
+
+
+def derived_quantities(result: CalibrationResult) -> list[tuple[str, str, int, int]]:
+    """Return the summary's quantities: (label, unit, first index, count) and values, std.
+
+    The values come from :func:`_derive`; this lists how the vector is laid out.
+    """
+    counts = result.units == 'counts'
+    if is_orsted(result.model):
+        rows = [('offset b0', 'count' if counts else 'nT', 0, 3),
+                ('scale S0', 'count/uT' if counts else 'ppm', 3, 3),
+                ('non-orthogonality u', 'arcsec', 6, 3)]
+        names = set(result.parameter_names)
+        extra = [('bA', 'count/degC' if counts else 'nT/degC'),
+                 ('bt', 'count/h' if counts else 'nT/h'),
+                 ('SA', 'count/uT/degC' if counts else 'ppm/degC'),
+                 ('SS', 'count/uT/degC' if counts else 'ppm/degC'),
+                 ('St', 'count/uT/h' if counts else 'ppm/h')]
+        start = 9
+        for group, unit in extra:
+            if any(f'{group}_{i}' in names for i in (1, 2, 3)):
+                rows.append((f'coefficient {group}', unit, start, 3))
+            start += 3
+        return rows
+    return [('offset', 'count' if counts else 'nT', 0, 3),
+            ('scale', 'nT/count' if counts else 'ppm', 3, 3),
+            ('non-orthogonality (xy, xz, yz)', 'arcsec', 6, 3)]
+
+
+def _derive(result: CalibrationResult) -> Callable[[NDArray[np.float64]], NDArray[np.float64]]:
+    counts = result.units == 'counts'
+    names = result.parameter_names
+    if is_orsted(result.model):
+        def orsted(p):
+            m = orsted_full(p, names).reshape(8, 3)
+            raw_unit = 1.0 if counts else 1e9
+            sens = 1e-6 if counts else 1e6
+            out = [m[0] * raw_unit, (m[1] * 1e-6) if counts else (m[1] - 1.0) * 1e6,
+                   m[2] * ARCSEC, m[3] * raw_unit, m[4] * raw_unit * 3600.0,
+                   m[5] * sens, m[6] * sens, m[7] * sens * 3600.0]
+            return np.concatenate(out)
+        return orsted
+
+    def linear(p):
+        matrix, offset = linear_from_parameters(p, names)
+        scale, angles = _sensor_axes(matrix)
+        if counts:
+            return np.concatenate([offset, 1e9 / scale, angles * ARCSEC])
+        return np.concatenate([offset * 1e9, (scale - 1.0) * 1e6, angles * ARCSEC])
+    return linear
+
+
+def derived_values(result: CalibrationResult) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Return the derived quantities and their 1-sigma (NaN without a covariance)."""
+    func = _derive(result)
+    p = np.asarray(result.parameters, dtype=float)
+    values = func(p)
+    if result.covariance is None or not np.all(np.isfinite(p)):
+        return values, np.full(values.shape, math.nan)
+    step = np.maximum(np.abs(p), 1e-12) * 1e-7
+    jac = np.atleast_2d(approx_fprime(p, func, step))
+    cov = jac @ np.asarray(result.covariance) @ jac.T
+    return values, np.sqrt(np.clip(np.diag(cov), 0.0, None))
+
+
+def _fmt(value: float, std: float) -> str:
+    if not math.isfinite(value):
+        return 'n/a'
+    if math.isfinite(std):
+        return f'{value:.4g} +- {std:.2g}'
+    return f'{value:.4g}'
+
+
+def _tesla(value: float) -> str:
+    if not math.isfinite(value):
+        return 'n/a'
+    for scale, unit in ((1e-6, 'uT'), (1e-9, 'nT'), (1e-12, 'pT')):
+        if abs(value) >= scale:
+            return f'{value / scale:.4g} {unit}'
+    return f'{value:.3g} T'
+
+
+def format_summary(result: CalibrationResult) -> str:
+    """Return a multi-line human summary of ``result``."""
+    state = 'success' if result.success else 'FAILED'
+    lines = [f'calibration {state}: model {result.model}, method {result.method}: '
+             f'{result.message}']
+    lines.append(f'samples: {result.n_samples} used, {result.n_rejected} rejected as '
+                 f'outliers, {result.n_dropped} non-finite dropped; coverage '
+                 f'{100 * result.coverage:.0f} % of 48 direction cells'
+                 if math.isfinite(result.coverage) else
+                 f'samples: {result.n_samples} used')
+    if result.units == 'counts':
+        lines.append('raw readings are counts: offsets in counts, scales in nT per count')
+    if np.all(np.isfinite(result.parameters)):
+        values, std = derived_values(result)
+        for label, unit, start, count in derived_quantities(result):
+            axes = AXES if count == 3 else [str(i) for i in range(count)]
+            if label.startswith('non-orthogonality ('):
+                axes = ('xy', 'xz', 'yz')
+            elif is_orsted(result.model):
+                axes = ('1', '2', '3')
+            parts = [f'{a} {_fmt(values[start + i], std[start + i])}'
+                     for i, a in enumerate(axes)]
+            lines.append(f'{label} [{unit}]: ' + ', '.join(parts))
+    if math.isfinite(result.residual_rms):
+        text = f'residual rms {_tesla(result.residual_rms)}'
+        if math.isfinite(result.noise_floor):
+            text += f' (noise floor {_tesla(result.noise_floor)})'
+        if result.field:
+            text += f', {1e6 * result.residual_rms / result.field:.4g} ppm of the modulus'
+        text += f'; sigma eq. 2 {result.sigma_eq2:.4g} T^2'
+        lines.append(text)
+    if math.isfinite(result.condition_number):
+        lines.append(f'condition number {result.condition_number:.3g}, '
+                     f'{result.iterations} iterations')
+    if result.unobservable:
+        lines.append('not determined by the data: ' + ', '.join(result.unobservable))
+    for warning in result.warnings:
+        lines.append(f'warning: {warning}')
+    return '\n'.join(lines)
