@@ -12,6 +12,7 @@ import dataclasses
 import hashlib
 import os
 import stat
+import warnings
 from pathlib import Path
 from typing import Callable, Optional
 
@@ -229,8 +230,10 @@ def read_csv(path: str | os.PathLike, units: str = 'T') -> CalibrationData:
             f'ref_x,ref_y,ref_z, ref_f, temp_sensor, temp_electronics); found {found}')
     usecols = sorted({i for cols in columns.values() for i in cols})
     try:
-        table = np.loadtxt(path, delimiter=',', skiprows=1, usecols=usecols, ndmin=2,
-                           dtype=np.float64, encoding='utf-8')
+        with warnings.catch_warnings():
+            warnings.simplefilter('ignore', UserWarning)
+            table = np.loadtxt(path, delimiter=',', skiprows=1, usecols=usecols, ndmin=2,
+                               dtype=np.float64, encoding='utf-8')
     except ValueError as err:
         detail = str(err).splitlines()[0] if str(err) else 'unparseable number'
         raise InputDataError(f'{path}: cannot read numbers: {detail}') from None

@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import warnings as _warnings
 from typing import Any, Mapping, Optional
 
 import numpy as np
@@ -348,8 +349,10 @@ def _wls_axes(design, raw, weights):
     for j in range(3):
         xw = design * weights[:, j:j + 1]
         hess[j] = xw.T @ design
-        theta[:, j] = linalg.solve(hess[j], xw.T @ raw[:, j], assume_a='pos',
-                                   check_finite=False)
+        with _warnings.catch_warnings():
+            _warnings.simplefilter('ignore', linalg.LinAlgWarning)
+            theta[:, j] = linalg.solve(hess[j], xw.T @ raw[:, j], assume_a='pos',
+                                       check_finite=False)
     return theta, hess
 
 
@@ -473,7 +476,9 @@ def ellipsoid_start(raw: NDArray[np.float64], field: NDArray[np.float64],
     w = np.ones(x.shape[0]) if weights is None else weights
     dw = design * w[:, None]
     try:
-        coef = linalg.solve(dw.T @ design, dw.T @ f2, assume_a='sym', check_finite=False)
+        with _warnings.catch_warnings():
+            _warnings.simplefilter('ignore', linalg.LinAlgWarning)
+            coef = linalg.solve(dw.T @ design, dw.T @ f2, assume_a='sym', check_finite=False)
     except (linalg.LinAlgError, ValueError):
         return None
     if not np.all(np.isfinite(coef)):
@@ -497,7 +502,8 @@ def ellipsoid_start(raw: NDArray[np.float64], field: NDArray[np.float64],
 
 def _rough_start(raw, field_value):
     top, bottom = raw.max(axis=0), raw.min(axis=0)
-    half = np.maximum((top - bottom) / 2.0, 1e-300)
+    half = (top - bottom) / 2.0
+    half = np.maximum(half, 1e-3 * max(float(half.max()), 1e-300))
     return np.diag(field_value / half), (top + bottom) / 2.0
 
 
@@ -658,7 +664,7 @@ def _fit_thin_shell(ctx: _Context) -> CalibrationResult:
         message = f'sigma still falling after {outcome.passes} passes'
         status = STATUS_MAX_ITERATIONS
     if outcome.at_edge:
-        ctx.warnings.append('bisection ended at the edge of the interval of '
+        ctx.warnings.append('bisection ended outside the initial interval of '
                             + ', '.join(outcome.at_edge) + ' (widen the intervals)')
     return _assemble(ctx, success=success, status=status, message=message, model='linear12',
                      names=LINEAR12_NAMES, params=params, cov=cov, std=_std(cov, 12),

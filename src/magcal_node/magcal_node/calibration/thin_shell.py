@@ -28,7 +28,7 @@ class ThinShellOutcome:
     passes: int
     evaluations: int
     stopped: bool
-    at_edge: list[str]
+    at_edge: list[str]  # parameters that ended outside their initial intervals
     intervals: NDArray[np.float64]
 
 
@@ -160,8 +160,7 @@ def thin_shell_bisection(raw: NDArray[np.float64], field, intervals: NDArray[np.
             stopped = True
             break
     at_edge = [EQ1_NAMES[k] for k in range(12)
-               if min(abs(mean[k] - start[k, 0]), abs(mean[k] - start[k, 1]))
-               < 1e-6 * width0[k]]
+               if not start[k, 0] <= mean[k] <= start[k, 1]]
     return ThinShellOutcome(matrix=mean[:9].reshape(3, 3).copy(), additive=mean[9:].copy(),
                             sigma=sigma_eq2(cal, field), passes=passes,
                             evaluations=evaluations, stopped=stopped, at_edge=at_edge,

@@ -1,0 +1,94 @@
+"""``magcal apply``: apply a saved calibration to a CSV file of raw samples."""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import io
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from ..calibration import load_calibration
+from ..calibration.data import check_readable_file, CSV_COLUMNS, read_csv_header
+from ..calibration.errors import InputDataError
+from ..calibration.units import canonical_unit, tesla_per_unit
+
+HELP = 'apply a calibration to a CSV file: adds cal_x,cal_y,cal_z,cal_f [T]'
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add the arguments of ``magcal apply``."""
+    parser.add_argument('--calibration', required=True, metavar='CAL.yaml',
+                        help='calibration file written by magcal fit')
+    parser.add_argument('file', metavar='FILE', help='CSV with bx,by,bz columns')
+    parser.add_argument('--out', required=True, metavar='OUT.csv', help='output CSV')
+    parser.add_argument('--units', default=None,
+                        help='unit of bx,by,bz (default: the unit the calibration was fitted '
+                        'from)')
+
+
+def run(args: argparse.Namespace) -> int:
+    """Write the input columns plus the calibrated field; return 0."""
+    cal = load_calibration(args.calibration)
+    unit = canonical_unit(args.units or cal.source_units or cal.units)
+    if (unit == 'counts') != (cal.units == 'counts'):
+        raise InputDataError(f'the calibration was fitted from {cal.units} readings, '
+                             f'not {unit}')
+    path = check_readable_file(args.file, 'CSV file')
+    header = read_csv_header(path)
+    with open(path, newline='', encoding='utf-8') as handle:
+        rows = list(csv.reader(handle))[1:]
+    rows = [row for row in rows if row]
+    if not rows:
+        raise InputDataError(f'{path}: has a header but no data rows')
+    index = {name: i for i, name in enumerate(header)}
+
+    def column(name: str, required: bool):
+        if name not in index:
+            if required:
+                raise InputDataError(f'{path}: no {name} column (expected bx,by,bz)')
+            return None
+        try:
+            return np.array([row[index[name]] for row in rows], dtype=float)
+        except (ValueError, IndexError) as err:
+            raise InputDataError(f'{path}: cannot read column {name}: {err}') from None
+
+    raw = np.stack([column(n, True) for n in CSV_COLUMNS['raw']], axis=1)
+    raw = raw * tesla_per_unit(unit)
+    calibrated = cal.calibrate(raw, time=column('t', False),
+                               temperature_sensor=column('temp_sensor', False),
+                               temperature_electronics=column('temp_electronics', False))
+    modulus = np.linalg.norm(calibrated, axis=1)
+    out = io.StringIO()
+    writer = csv.writer(out, lineterminator='\n')
+    with open(path, newline='', encoding='utf-8') as handle:
+        original_header = next(csv.reader(handle))
+    writer.writerow(original_header + ['cal_x', 'cal_y', 'cal_z', 'cal_f'])
+    for row, c, f in zip(rows, calibrated.tolist(), modulus.tolist()):
+        writer.writerow(row + [repr(c[0]), repr(c[1]), repr(c[2]), repr(f)])
+    _write_atomic(Path(args.out), out.getvalue())
+    print(f'wrote {len(rows)} calibrated rows to {args.out}')
+    return 0
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    directory = path.parent if str(path.parent) else Path('.')
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f'.{path.name}.', suffix='.tmp', dir=directory)
+    except OSError as err:
+        raise InputDataError(f'{path}: cannot write: {err.strerror}') from None
+    try:
+        with os.fdopen(fd, 'w', encoding='utf-8', newline='') as handle:
+            handle.write(text)
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.replace(tmp, path)
+    except OSError as err:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise InputDataError(f'{path}: cannot write: {err.strerror}') from None

@@ -1,0 +1,57 @@
+"""``magcal fit``: fit a calibration to a file of samples and print or save it."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+from ..calibration import fit, format_summary, load_samples, save_calibration
+from ..calibration.errors import InputDataError
+from ..calibration.units import parse_field, TESLA_PER_UNIT
+
+HELP = 'fit a calibration offline to a CSV file of raw samples'
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add the arguments of ``magcal fit``."""
+    parser.add_argument('file', metavar='FILE', help='CSV with t,bx,by,bz[,ref_x,ref_y,ref_z]'
+                        '[,ref_f][,temp_sensor,temp_electronics] columns')
+    parser.add_argument('--model', choices=('linear12', 'orsted', 'orsted9'),
+                        default='linear12', help='calibration model (default linear12)')
+    parser.add_argument('--method', choices=('auto', 'vector', 'scalar',
+                                             'thin_shell_bisection', 'orsted'),
+                        default='auto', help='estimator (default auto: vector with reference '
+                        'vectors, else scalar)')
+    parser.add_argument('--units', default='T', help='unit of bx,by,bz: '
+                        + '|'.join(TESLA_PER_UNIT) + ' (default T)')
+    parser.add_argument('--field', metavar='VALUE',
+                        help='field modulus without reference columns, e.g. 50uT, 48500nT '
+                        '(for counts data use the local field strength, e.g. 50uT)')
+    parser.add_argument('--no-robust', action='store_true',
+                        help='plain least squares (no Huber weights or outlier rejection)')
+    parser.add_argument('--out', metavar='CAL.yaml', help='write the calibration here')
+    parser.add_argument('--json', action='store_true', help='print one JSON object')
+
+
+def run(args: argparse.Namespace) -> int:
+    """Fit, print the summary (or JSON), save on success; return 0 exactly on success."""
+    data = load_samples(args.file, args.units)
+    field = parse_field(args.field) if args.field is not None else None
+    if (field is None and data.reference_vector is None and data.reference_scalar is None):
+        raise InputDataError(f'{args.file}: no reference columns (ref_x,ref_y,ref_z or ref_f): '
+                             'give the field modulus with --field (e.g. --field 50uT)')
+    result = fit(data, model=args.model, method=args.method, robust=not args.no_robust,
+                 field=field)
+    saved = False
+    if args.out and result.success:
+        save_calibration(args.out, result)
+        saved = True
+    if args.json:
+        print(json.dumps(result.to_json_dict(), allow_nan=False))
+    else:
+        print(format_summary(result))
+        if saved:
+            print(f'saved {args.out}')
+        elif args.out:
+            print(f'not saved: the fit failed ({args.out} left unchanged)')
+    return 0 if result.success else 1
