@@ -242,7 +242,8 @@ def _units_check(data: CalibrationData, field: float, warnings: list[str]) -> No
     """Warn when tesla readings look like microtesla, nanotesla or gauss."""
     if data.units != 'T':
         return
-    median = float(np.median(np.linalg.norm(data.raw, axis=1)))
+    sample = data.raw[::max(1, data.n_samples // 10000)]
+    median = float(np.median(np.sqrt(np.einsum('ij,ij->i', sample, sample))))
     for low, high, unit in ((5.0, 1e3, 'uT'), (0.02, 5.0, 'G'), (2e3, 1e6, 'nT')):
         if low <= median < high:
             warnings.append(f'median |raw| = {median:.3g} read as tesla looks like {unit} '
@@ -278,25 +279,30 @@ def _assemble(ctx: _Context, *, success, status, message, model, names, params, 
     warnings = list(ctx.warnings)
     residual_rms = sig2 = floor = math.nan
     if calibrated is not None:
-        cal = calibrated[accepted]
+        all_in = n_acc == d.n_samples
+        cal = calibrated if all_in else calibrated[accepted]
         if vector:
-            ref = d.reference_vector[accepted]
+            ref = d.reference_vector if all_in else d.reference_vector[accepted]
             residual_rms = float(np.sqrt(np.mean((cal - ref) ** 2)))
-            sig2 = sigma_eq2(cal, np.linalg.norm(ref, axis=1))
+            sig2 = sigma_eq2(cal, np.sqrt(np.einsum('ij,ij->i', ref, ref)))
         else:
-            f = ctx.field[accepted]
-            residual_rms = float(np.sqrt(np.mean((np.linalg.norm(cal, axis=1) - f) ** 2)))
-            sig2 = sigma_eq2(cal, f)
+            f = ctx.field if all_in else ctx.field[accepted]
+            c0, c1, c2 = cal[:, 0], cal[:, 1], cal[:, 2]
+            modulus2 = c0 * c0 + c1 * c1 + c2 * c2
+            residual_rms = float(np.sqrt(np.mean((np.sqrt(modulus2) - f) ** 2)))
+            e = modulus2 - f * f
+            sig2 = float(np.sqrt(np.dot(e, e) / max(n_acc - 1, 1)))
         if directions is None:
             directions = calibrated
-    rel = ctx.rel[accepted]
-    if math.isfinite(sigma_raw):
+    rel = ctx.rel[accepted] if d.raw_std is not None else np.ones(1)
+    if math.isfinite(sigma_raw) and calibrated is not None:
         if vector:
             gain2 = np.trace(np.asarray(matrix) @ np.asarray(matrix).T) / 3.0
             sigma_t = sigma_raw * math.sqrt(float(np.mean(rel ** 2)) * gain2)
             floor = sigma_t * math.sqrt(max(1.0 - len(names) / (3.0 * n_acc), 0.0))
         else:
-            sigma_t = sigma_raw * math.sqrt(float(np.mean((rel * gain[accepted]) ** 2)))
+            gain_acc = gain[accepted] * (ctx.rel[accepted] if d.raw_std is not None else 1.0)
+            sigma_t = sigma_raw * math.sqrt(float(np.mean(gain_acc ** 2)))
             floor = sigma_t * math.sqrt(max(1.0 - len(names) / n_acc, 0.0))
     cov_frac = coverage(directions) if directions is not None else math.nan
     if math.isfinite(cov_frac) and cov_frac < 0.25:
@@ -343,16 +349,14 @@ def _undetermined_message(names: list[str], directions) -> str:
 # vector, linear12
 
 def _wls_axes(design, raw, weights):
-    """Solve the weighted least squares of each raw axis; weights (N, 3). Return theta, H."""
-    theta = np.empty((4, 3))
-    hess = np.empty((3, 4, 4))
-    for j in range(3):
-        xw = design * weights[:, j:j + 1]
-        hess[j] = xw.T @ design
-        with _warnings.catch_warnings():
-            _warnings.simplefilter('ignore', linalg.LinAlgWarning)
-            theta[:, j] = linalg.solve(hess[j], xw.T @ raw[:, j], assume_a='pos',
-                                       check_finite=False)
+    """Solve the weighted least squares of each raw axis; weights (N, 3). Return theta, H.
+
+    theta (4, 3) holds (A^T; c), H (3, 4, 4) the normal matrix of each axis.
+    """
+    xw = design[None, :, :] * weights.T[:, :, None]
+    hess = np.matmul(xw.transpose(0, 2, 1), design)
+    rhs = np.einsum('jni,nj->ji', xw, raw)
+    theta = np.linalg.solve(hess, rhs[:, :, None])[:, :, 0].T
     return theta, hess
 
 
@@ -370,7 +374,7 @@ def _fit_vector_linear(ctx: _Context) -> CalibrationResult:
     weights = np.ones((d.n_samples, 3))
     try:
         theta, hess = _wls_axes(design, raw, w0[:, None] * weights)
-    except (linalg.LinAlgError, ValueError):
+    except (np.linalg.LinAlgError, ValueError):
         return _nan_result(ctx, LINEAR12_NAMES, STATUS_SINGULAR,
                            'normal equations are singular', [], condition=condition)
     iterations = 1
@@ -387,7 +391,7 @@ def _fit_vector_linear(ctx: _Context) -> CalibrationResult:
             weights = new_weights
             old = theta
             theta, hess = _wls_axes(design, raw, w0[:, None] * weights)
-            spread = scale * np.sqrt(np.stack([np.diag(linalg.inv(h)) for h in hess], axis=1))
+            spread = scale * np.sqrt(np.diagonal(np.linalg.inv(hess), axis1=1, axis2=2).T)
             if np.all(np.abs(theta - old) <= ctx.tolerance * spread):
                 status, message = STATUS_CONVERGED, 'converged'
                 break
@@ -398,20 +402,24 @@ def _fit_vector_linear(ctx: _Context) -> CalibrationResult:
     sigma = float(np.sqrt(np.sum(z[accepted_c] ** 2) / max(n_comp - 12, 1)))
     forward = theta[:3].T
     try:
-        matrix = linalg.inv(forward)
-    except linalg.LinAlgError:
+        matrix = np.linalg.inv(forward)
+    except np.linalg.LinAlgError:
         return _nan_result(ctx, LINEAR12_NAMES, STATUS_SINGULAR,
                            'the fitted response matrix is singular', [], iterations=iterations)
     offset = theta[3].copy()
     params = linear_parameters(matrix, offset)
     transform = _inversion_jacobian(matrix)
     cov_ac = np.zeros((12, 12))
+    bread = np.linalg.inv(hess)
+    if np.all(weights == 1.0):
+        blocks = sigma ** 2 * bread
+    else:
+        meat = np.matmul((design[None, :, :] * (w0[None, :] * weights.T ** 2)[:, :, None])
+                         .transpose(0, 2, 1), design)
+        blocks = sigma ** 2 * bread @ meat @ bread
     for j in range(3):
-        wj = w0 * weights[:, j]
-        bread = linalg.inv(hess[j])
-        meat = (design * (wj * weights[:, j])[:, None]).T @ design
         idx = [3 * j, 3 * j + 1, 3 * j + 2, 9 + j]
-        cov_ac[np.ix_(idx, idx)] = sigma ** 2 * bread @ meat @ bread
+        cov_ac[np.ix_(idx, idx)] = blocks[j]
     cov = transform @ cov_ac @ transform.T
     noise = ctx.absolute_noise if ctx.absolute_noise is not None else sigma
     crlb = _vector_linear_crlb(matrix, ref[accepted], (rel * noise)[accepted])
@@ -435,7 +443,10 @@ def _inversion_jacobian(matrix: NDArray[np.float64]) -> NDArray[np.float64]:
 def _vector_linear_crlb(matrix, reference, noise) -> NDArray[np.float64]:
     design = np.concatenate([reference, np.ones((reference.shape[0], 1))], axis=1)
     info = (design / noise[:, None] ** 2).T @ design
-    inv = pinv_scaled(info)
+    try:
+        inv = np.linalg.inv(info)
+    except np.linalg.LinAlgError:
+        inv = None
     if inv is None:
         return np.full(12, math.inf)
     cov_ac = np.zeros((12, 12))
@@ -456,29 +467,47 @@ def ellipsoid_start(raw: NDArray[np.float64], field: NDArray[np.float64],
     On centred, scaled data fits ``x^T Q x + 2 g^T x = F^2`` (9 unknowns, linear; with a
     constant term h added when F varies by more than 1 %), then ``b = -Q^-1 g``, rescales Q
     so that the quadric ``(x - b)^T Q (x - b)`` is F^2 at the data, and takes the Cholesky
-    factor ``Q = M^T M``. None when Q is not positive definite.
+    factor ``Q = M^T M``. None when Q is not positive definite. The normal equations are
+    accumulated in blocks of samples, so memory stays a small multiple of the input.
     """
+    n = raw.shape[0]
     centre = raw.mean(axis=0)
-    scale = float(np.sqrt(np.mean(np.sum((raw - centre) ** 2, axis=1))))
-    field = np.broadcast_to(np.asarray(field, dtype=float), (raw.shape[0],))
+    field = np.broadcast_to(np.asarray(field, dtype=float), (n,))
     f0 = float(np.mean(field))
+    w_all = np.ones(n) if weights is None else np.broadcast_to(weights, (n,))
+    varying = float(np.std(field)) > 1e-2 * f0
+    k = 10 if varying else 9
+    gram = np.zeros((k, k))
+    rhs = np.zeros(k)
+    blocks = range(0, n, 65536)
+    sum_sq = 0.0
+    for lo in blocks:
+        d = raw[lo:lo + 65536] - centre
+        sum_sq += float(np.einsum('ij,ij->', d, d))
+    scale = float(np.sqrt(sum_sq / n))
     if not (scale > 0.0 and f0 > 0.0):
         return None
-    x = (raw - centre) / scale
-    f2 = (field / f0) ** 2
-    columns = [x[:, 0] ** 2, x[:, 1] ** 2, x[:, 2] ** 2, 2 * x[:, 0] * x[:, 1],
-               2 * x[:, 0] * x[:, 2], 2 * x[:, 1] * x[:, 2], 2 * x[:, 0], 2 * x[:, 1],
-               2 * x[:, 2]]
-    varying = float(np.std(field)) > 1e-2 * f0
-    if varying:
-        columns.append(np.ones(x.shape[0]))
-    design = np.column_stack(columns)
-    w = np.ones(x.shape[0]) if weights is None else weights
-    dw = design * w[:, None]
+    sum_w = 0.0
+    sum_wf2 = 0.0
+    for lo in blocks:
+        x = ((raw[lo:lo + 65536] - centre) / scale).T
+        f2 = (field[lo:lo + 65536] / f0) ** 2
+        w = w_all[lo:lo + 65536]
+        design = np.empty((k, x.shape[1]))
+        design[0], design[1], design[2] = x[0] * x[0], x[1] * x[1], x[2] * x[2]
+        design[3], design[4], design[5] = 2 * x[0] * x[1], 2 * x[0] * x[2], 2 * x[1] * x[2]
+        design[6:9] = 2 * x
+        if varying:
+            design[9] = 1.0
+        dw = design * w
+        gram += dw @ design.T
+        rhs += dw @ f2
+        sum_w += float(np.sum(w))
+        sum_wf2 += float(np.dot(w, f2))
     try:
         with _warnings.catch_warnings():
             _warnings.simplefilter('ignore', linalg.LinAlgWarning)
-            coef = linalg.solve(dw.T @ design, dw.T @ f2, assume_a='sym', check_finite=False)
+            coef = linalg.solve(gram, rhs, assume_a='sym', check_finite=False)
     except (linalg.LinAlgError, ValueError):
         return None
     if not np.all(np.isfinite(coef)):
@@ -489,7 +518,7 @@ def ellipsoid_start(raw: NDArray[np.float64], field: NDArray[np.float64],
         centre_n = -linalg.solve(q, coef[6:9])
     except (linalg.LinAlgError, ValueError):
         return None
-    mean_f2 = float(np.average(f2, weights=w))
+    mean_f2 = sum_wf2 / sum_w
     level = mean_f2 + centre_n @ q @ centre_n - (coef[9] if varying else 0.0)
     if not level > 0.0:
         return None
@@ -520,14 +549,17 @@ def _scalar_index():
 def _fit_scalar_linear(ctx: _Context) -> CalibrationResult:
     d = ctx.data
     raw, field, rel = d.raw, ctx.field, ctx.rel
+    raw_t = np.ascontiguousarray(raw.T)
     names = SCALAR_LINEAR_NAMES
-    base = np.ones(d.n_samples)
-    start = ellipsoid_start(raw, field, 1.0 / rel ** 2)
+    base = None
+    weights0 = None if d.raw_std is None else 1.0 / rel ** 2
+    start = ellipsoid_start(raw, field, weights0)
     if start is not None and ctx.robust:
-        base = balance_weights((raw - start[1]) @ start[0].T)
-        if np.any(base < 1.0):
-            start = ellipsoid_start(raw, field, base / rel ** 2) or start
-            base = balance_weights((raw - start[1]) @ start[0].T)
+        balance = balance_weights(_rows_calibrated(raw_t, *start).T)
+        if np.any(balance < 1.0):
+            start = ellipsoid_start(raw, field, balance * (1.0 if weights0 is None
+                                                           else weights0)) or start
+            base = balance_weights(_rows_calibrated(raw_t, *start).T)
     if start is None:
         matrix0, offset0 = _rough_start(raw, ctx.field_value)
     else:
@@ -536,24 +568,29 @@ def _fit_scalar_linear(ctx: _Context) -> CalibrationResult:
     m0 = linear_parameters(matrix0, offset0, names)
     scales = _linear_scales(matrix0, ctx.field_value, index)
     rotations = ['rotation about x', 'rotation about y', 'rotation about z']
-    r0, j0, g0 = scalar_linear_residual(m0, raw, field)
-    fisher = obs.normalized_fisher(j0, base / (rel * g0) ** 2, scales, ctx.field_value)
+    # observability at the start, on at most ~20000 samples (geometry, not precision)
+    step = max(1, d.n_samples // 20000)
+    _, j0, g0 = scalar_linear_residual(m0, raw_t[:, ::step], field[::step], transposed=True)
+    w0 = (1.0 if base is None else base[::step]) / (rel[::step] * g0) ** 2
+    fisher = obs.normalized_fisher(j0, np.broadcast_to(w0, g0.shape), scales,
+                                   ctx.field_value)
     fisher = fisher + _prior_information(ctx, names, scales)
     _, _, null, condition = obs.eigen_analysis(fisher, ctx.rcond)
-    directions = (raw - offset0) @ matrix0.T
     if null.shape[1] or start is None:
         undetermined = obs.name_null_space(
             null, obs.linear12_candidates(matrix0, scales, index)) if null.shape[1] else []
-        message = (_undetermined_message(undetermined, directions) if undetermined else
+        message = (_undetermined_message(undetermined, raw - offset0) if undetermined else
                    'the ellipsoid fit is not positive definite: the readings do not lie on '
                    'an ellipsoid around the offset')
         return _nan_result(ctx, names, STATUS_UNDETERMINED, message,
                            rotations + undetermined, condition=condition)
     prior_mean, prior_weight = _prior_arrays(ctx, names)
+    buffer = np.empty((9, d.n_samples))
     outcome = robust_gauss_newton(
-        lambda m, jac: scalar_linear_residual(m, raw, field, jac), m0, relative_std=rel,
-        noise_std=ctx.absolute_noise, base_weights=base, robust=ctx.robust,
-        prior_mean=prior_mean, prior_weight=prior_weight,
+        lambda m, jac: scalar_linear_residual(m, raw_t, field, jac, transposed=True,
+                                              out=buffer), m0,
+        relative_std=rel, noise_std=ctx.absolute_noise, base_weights=base,
+        robust=ctx.robust, prior_mean=prior_mean, prior_weight=prior_weight,
         max_iterations=ctx.max_iterations, tolerance=ctx.tolerance)
     m = outcome.m
     matrix, offset = linear_from_parameters(m, names)
@@ -562,34 +599,48 @@ def _fit_scalar_linear(ctx: _Context) -> CalibrationResult:
     matrix = flip[:, None] * matrix
     m = linear_parameters(matrix, offset, names)
     sign = np.concatenate([[flip[0]] * 3 + [flip[1]] * 2 + [flip[2]], np.ones(3)])
-    cov = None if outcome.covariance is None else outcome.covariance * np.outer(sign, sign)
+    flip2 = np.outer(sign, sign)
+    cov = None if outcome.covariance is None else outcome.covariance * flip2
     accepted = outcome.weights > 0.0
-    fisher = obs.normalized_fisher(outcome.jac[accepted],
-                                   (base / (rel * outcome.gain) ** 2)[accepted],
-                                   _linear_scales(matrix, ctx.field_value, index),
-                                   ctx.field_value)
-    fisher = fisher + _prior_information(ctx, names, scales)
+    fisher_unit = outcome.fisher_unit * flip2
+    scales = _linear_scales(matrix, ctx.field_value, index)
+    unit_sum = float(np.sum(accepted / (rel * outcome.gain) ** 2))
+    fisher = (fisher_unit * np.outer(scales, scales) / ctx.field_value ** 2 / unit_sum
+              + _prior_information(ctx, names, scales))
     _, _, null, condition = obs.eigen_analysis(fisher, ctx.rcond)
     undetermined = obs.name_null_space(
-        null, obs.linear12_candidates(matrix, _linear_scales(matrix, ctx.field_value, index),
-                                      index)) if null.shape[1] else []
+        null, obs.linear12_candidates(matrix, scales, index)) if null.shape[1] else []
     noise = ctx.absolute_noise if ctx.absolute_noise is not None else outcome.sigma
-    crlb = _scalar_crlb(outcome.jac[accepted], (rel * outcome.gain * noise)[accepted],
-                        prior_weight) * np.abs(sign)
+    crlb = _crlb_from_info(fisher_unit / noise ** 2, prior_weight)
+    calibrated = _rows_calibrated(raw_t, matrix, offset).T
     success = outcome.converged and not undetermined
     message = outcome.message if not undetermined else _undetermined_message(
-        undetermined, (raw - offset) @ matrix.T)
+        undetermined, calibrated)
     if success:
         message += '; M upper triangular (rotation not observable from the modulus)'
     return _assemble(ctx, success=success, status=(outcome.status if not undetermined
                                                    else STATUS_UNDETERMINED),
                      message=message, model='linear12', names=names, params=m, cov=cov,
                      std=_std(cov, 9), crlb=crlb, matrix=matrix, offset=offset,
-                     accepted=accepted, calibrated=(raw - offset) @ matrix.T,
+                     accepted=accepted, calibrated=calibrated,
                      directions=d.reference_vector, vector=False, sigma_raw=noise,
                      gain=outcome.gain, iterations=outcome.iterations,
                      converged=outcome.converged, condition=condition,
                      unobservable=rotations + undetermined)
+
+
+def _rows_calibrated(raw_t, matrix, offset) -> NDArray[np.float64]:
+    """Return M (raw - b) as a (3, N) array from raw as (3, N) rows (fast for large N)."""
+    return matrix @ (raw_t - offset[:, None])
+
+
+def _crlb_from_info(info, prior_weight=None) -> NDArray[np.float64]:
+    if prior_weight is not None:
+        info = info + np.diag(prior_weight)
+    inv = pinv_scaled(info)
+    if inv is None:
+        return np.full(info.shape[0], math.inf)
+    return np.sqrt(np.clip(np.diag(inv), 0.0, None))
 
 
 def _scalar_crlb(jac, noise, prior_weight=None) -> NDArray[np.float64]:
@@ -615,7 +666,7 @@ def _prior_arrays(ctx: _Context, names):
 
 
 def _prior_information(ctx: _Context, names, scales) -> NDArray[np.float64]:
-    """A unit of normalized information on every parameter that has a prior."""
+    """Return a unit of normalized information on every parameter that has a prior."""
     return np.diag([1.0 if name in ctx.prior else 0.0 for name in names])
 
 
@@ -721,7 +772,7 @@ def _fit_orsted(ctx: _Context, vector: bool) -> CalibrationResult:
         design = np.concatenate([d.reference_vector, np.ones((d.n_samples, 1))], axis=1)
         try:
             theta, _ = _wls_axes(design, raw, np.ones((d.n_samples, 3)) / rel[:, None] ** 2)
-        except (linalg.LinAlgError, ValueError):
+        except (np.linalg.LinAlgError, ValueError):
             theta = None
         static = None if theta is None else orsted_from_forward(theta[:3].T, theta[3])
         field_raw = float(np.median(np.linalg.norm(d.reference_vector @ theta[:3], axis=1))
@@ -816,9 +867,7 @@ def _fit_orsted(ctx: _Context, vector: bool) -> CalibrationResult:
     weights = outcome.weights.reshape(-1, 3).min(axis=1) if vector else outcome.weights
     accepted = weights > 0.0
     noise = ctx.absolute_noise if ctx.absolute_noise is not None else outcome.sigma
-    noise_res = (np.repeat(rel, 3) if vector else rel * outcome.gain) * noise
-    acc_res = np.repeat(accepted, 3) if vector else accepted
-    crlb = _scalar_crlb(outcome.jac[acc_res], noise_res[acc_res], prior_weight)
+    crlb = _crlb_from_info(outcome.fisher_unit / noise ** 2, prior_weight)
     model = 'orsted9' if len(names) == 9 else 'orsted'
     calibrated = orsted_calibrate(m_full, raw, inputs)
     message = outcome.message

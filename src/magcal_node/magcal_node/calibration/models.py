@@ -112,32 +112,58 @@ def linear_parameters(matrix: NDArray[np.float64], offset: NDArray[np.float64],
 
 
 def scalar_linear_residual(p: NDArray[np.float64], raw: NDArray[np.float64],
-                           field: NDArray[np.float64] | float, jacobian: bool = True):
+                           field: NDArray[np.float64] | float, jacobian: bool = True,
+                           transposed: bool = False,
+                           out: Optional[NDArray[np.float64]] = None):
     """Residual ``|M (raw - b)| - F`` [T] of the upper-triangular gauge and its derivatives.
 
-    Returns ``(r, J, g)``: r (N,), J (N, 9) in the order of SCALAR_LINEAR_NAMES (None unless
+    ``raw`` is (N, 3), or (3, N) with ``transposed=True`` (contiguous rows: the fast layout
+    for large N). Returns ``(r, J, g)``: r (N,), J (N, 9) in the order of
+    SCALAR_LINEAR_NAMES (a view of a (9, N) array, ``out`` if given; None unless
     ``jacobian``), and g (N,) = |M^T u|, the gain from raw noise to the residual.
     """
-    matrix = np.zeros(9)
-    matrix[list(UPPER_INDEX)] = p[:6]
-    matrix = matrix.reshape(3, 3)
-    d = raw - p[6:9]
-    y = d @ matrix.T
-    modulus = np.sqrt(np.einsum('ij,ij->i', y, y))
-    u = y / modulus[:, None]
-    grad_raw = u @ matrix
-    g = np.sqrt(np.einsum('ij,ij->i', grad_raw, grad_raw))
+    rows = raw if transposed else raw.T
+    m = np.asarray(p, dtype=float)
+    n = rows.shape[1]
+    jac = (np.empty((9, n)) if out is None else out) if jacobian else None
+    d0, d1, d2 = rows[0] - m[6], rows[1] - m[7], rows[2] - m[8]
+    y0 = m[0] * d0
+    y0 += m[1] * d1
+    y0 += m[2] * d2
+    y1 = m[3] * d1
+    y1 += m[4] * d2
+    y2 = m[5] * d2
+    modulus = y0 * y0
+    modulus += y1 * y1
+    modulus += y2 * y2
+    np.sqrt(modulus, out=modulus)
+    inv = 1.0 / modulus
+    y0 *= inv                              # y now holds the unit direction u
+    y1 *= inv
+    y2 *= inv
+    r0 = m[0] * y0
+    r1 = m[1] * y0
+    r1 += m[3] * y1
+    r2 = m[2] * y0
+    r2 += m[4] * y1
+    r2 += m[5] * y2
+    g = r0 * r0
+    g += r1 * r1
+    g += r2 * r2
+    np.sqrt(g, out=g)
+    modulus -= field
     if not jacobian:
-        return modulus - field, None, g
-    jac = np.empty((raw.shape[0], 9))
-    jac[:, 0] = u[:, 0] * d[:, 0]
-    jac[:, 1] = u[:, 0] * d[:, 1]
-    jac[:, 2] = u[:, 0] * d[:, 2]
-    jac[:, 3] = u[:, 1] * d[:, 1]
-    jac[:, 4] = u[:, 1] * d[:, 2]
-    jac[:, 5] = u[:, 2] * d[:, 2]
-    jac[:, 6:9] = -grad_raw
-    return modulus - field, jac, g
+        return modulus, None, g
+    np.multiply(y0, d0, out=jac[0])
+    np.multiply(y0, d1, out=jac[1])
+    np.multiply(y0, d2, out=jac[2])
+    np.multiply(y1, d1, out=jac[3])
+    np.multiply(y1, d2, out=jac[4])
+    np.multiply(y2, d2, out=jac[5])
+    np.negative(r0, out=jac[6])
+    np.negative(r1, out=jac[7])
+    np.negative(r2, out=jac[8])
+    return modulus, jac.T, g
 
 
 def full_linear_scalar_jacobian(matrix: NDArray[np.float64], offset: NDArray[np.float64],

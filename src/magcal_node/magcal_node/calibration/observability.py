@@ -36,7 +36,7 @@ def normalized_fisher(jac: NDArray[np.float64], weights: NDArray[np.float64],
 
 def eigen_analysis(fisher: NDArray[np.float64], rcond: float = RCOND):
     """Return (eigenvalues ascending, eigenvectors, near-null basis (p, k), condition)."""
-    values, vectors = linalg.eigh(fisher)
+    values, vectors = np.linalg.eigh(fisher)
     null = vectors[:, values < rcond]
     condition = float(values[-1] / values[0]) if values[0] > 0 else float('inf')
     return values, vectors, null, condition
@@ -87,13 +87,13 @@ def linear12_candidates(matrix: NDArray[np.float64], scales: NDArray[np.float64]
         omega = np.zeros((3, 3))
         i, j = [a for a in range(3) if a != k]
         omega[j, i], omega[i, j] = 1.0, -1.0
-        combos.append((f'rotation about {axis}', np.concatenate([(omega @ matrix).ravel(),
-                                                                  np.zeros(3)])))
+        vec = np.concatenate([(omega @ matrix).ravel(), np.zeros(3)])
+        combos.append((f'rotation about {axis}', vec))
     for k, axis in enumerate(AXES):
         e = np.zeros((3, 3))
         e[k, k] = 1.0
-        combos.append((f'scale of axis {axis}', np.concatenate([(e @ matrix).ravel(),
-                                                                 np.zeros(3)])))
+        vec = np.concatenate([(e @ matrix).ravel(), np.zeros(3)])
+        combos.append((f'scale of axis {axis}', vec))
     combos.append(('overall scale', np.concatenate([matrix.ravel(), np.zeros(3)])))
     for i, name in enumerate(LINEAR12_NAMES):
         vec = np.zeros(12)

@@ -30,7 +30,12 @@ def robust_scale(z: NDArray[np.float64]) -> float:
     """Return the MAD-based standard deviation of ``z`` (about zero: residuals are centred)."""
     if z.size == 0:
         return 0.0
-    return float(MAD_TO_STD * np.median(np.abs(z)))
+    a = np.abs(z).ravel()
+    half = a.size // 2
+    if a.size % 2:
+        return float(MAD_TO_STD * np.partition(a, half)[half])
+    part = np.partition(a, [half - 1, half])
+    return float(MAD_TO_STD * 0.5 * (part[half - 1] + part[half]))
 
 
 def huber_weights(z: NDArray[np.float64], scale: float) -> NDArray[np.float64]:
@@ -51,9 +56,10 @@ def direction_cells(directions: NDArray[np.float64]) -> NDArray[np.intp]:
 
     Six bands uniform in z (equal area on the sphere) times eight azimuth sectors.
     """
-    norm = np.linalg.norm(directions, axis=1)
+    x, y, z = directions[:, 0], directions[:, 1], directions[:, 2]
+    norm = np.sqrt(x * x + y * y + z * z)
     norm[norm == 0.0] = 1.0
-    z = np.clip(directions[:, 2] / norm, -1.0, 1.0)
+    z = np.clip(z / norm, -1.0, 1.0)
     band = np.minimum(((z + 1.0) * 3.0).astype(np.intp), 5)
     azimuth = np.arctan2(directions[:, 1], directions[:, 0])
     sector = np.minimum(((azimuth + np.pi) * (4.0 / np.pi)).astype(np.intp), 7)

@@ -49,6 +49,7 @@ class SolveOutcome:
     gain: NDArray[np.float64]
     weights: NDArray[np.float64]
     hessian: NDArray[np.float64]
+    fisher_unit: NDArray[np.float64]
     covariance: Optional[NDArray[np.float64]]
     sigma: float
     scale: float
@@ -74,8 +75,10 @@ def robust_gauss_newton(fun: Residual, m0: NDArray[np.float64], *,
     """Minimize the robust weighted cost of residuals ``fun(m, jacobian) -> (r, J, g)``.
 
     ``r`` (n,) is model minus data, ``J`` (n, p) its Jacobian, ``g`` (n,) the gain from raw
-    noise to each residual. The raw noise of residual i is ``relative_std[i] * noise_std``;
-    ``noise_std=None`` estimates it (MAD while iterating, rms of accepted residuals at the
+    noise to each residual. ``fun`` may reuse one Jacobian buffer: a Jacobian is only asked
+    for at the point the iteration moves to, after the previous one is no longer needed.
+    The raw noise of residual i is ``relative_std[i] * noise_std``; ``noise_std=None``
+    estimates it (MAD while iterating, rms of accepted residuals at the
     end). The iteration stops when the step's length in units of the parameters' standard
     deviations (sqrt(dm^T H dm / p)) is below ``tolerance``.
     """
@@ -93,6 +96,8 @@ def robust_gauss_newton(fun: Residual, m0: NDArray[np.float64], *,
     weights = np.ones(n)
     scale = 1.0
     hessian = np.zeros((p, p))
+    sigma_h = 1.0
+    current = False
     for iterations in range(1, max_iterations + 1):
         if not (np.all(np.isfinite(r)) and np.all(np.isfinite(jac))):
             status, message = STATUS_NOT_FINITE, 'residuals became non-finite'
@@ -112,6 +117,7 @@ def robust_gauss_newton(fun: Residual, m0: NDArray[np.float64], *,
         wd = base * robust_w / np.maximum(gain * rel * sigma_now, 1e-300) ** 2
         jw = jac * wd[:, None]
         hessian = jw.T @ jac + np.diag(prior_w)
+        sigma_h, current = sigma_now, True
         grad = jw.T @ r + prior_w * (m - prior_m)
         cost = float(np.dot(wd, r * r) + np.dot(prior_w, (m - prior_m) ** 2))
         step = _solve(hessian, -grad)
@@ -126,7 +132,7 @@ def robust_gauss_newton(fun: Residual, m0: NDArray[np.float64], *,
         accepted = False
         for _ in range(12):
             trial = m + step
-            r_t, jac_t, gain_t = fun(trial, True)
+            r_t, _, _ = fun(trial, False)
             cost_t = (float(np.dot(wd, r_t * r_t) + np.dot(prior_w, (trial - prior_m) ** 2))
                       if np.all(np.isfinite(r_t)) else np.inf)
             if cost_t <= cost * (1.0 + 1e-12):
@@ -142,20 +148,32 @@ def robust_gauss_newton(fun: Residual, m0: NDArray[np.float64], *,
             else:
                 status, message = STATUS_SINGULAR, 'no step decreases the cost'
             break
-        m, r, jac, gain = trial, r_t, jac_t, gain_t
+        m = trial
+        r, jac, gain = fun(m, True)
+        current = False
     z = r / (gain * rel)
     sigma = _estimate(z, weights, dof_p)
+    factor = base * weights
+    unit = 1.0 / (gain * rel) ** 2
+    if not current:  # the loop left after a step: the normal matrix is at the old point
+        hessian = (jac * (factor * unit / sigma_h ** 2)[:, None]).T @ jac + np.diag(prior_w)
+    data_unit = (hessian - np.diag(prior_w)) * sigma_h ** 2
+    # rows whose weight is not one (Huber, balance) correct the unit-noise Fisher
+    # information and the sandwich's meat; on clean data they are few
+    sel = (factor != 1.0) & (factor > 0.0)
+    js = jac[sel]
+    fisher_unit = data_unit + (js * ((1.0 - factor) * unit)[sel][:, None]).T @ js
+    meat_unit = data_unit + (js * ((factor ** 2 - factor) * unit)[sel][:, None]).T @ js
     covariance = None
     if status == STATUS_CONVERGED:
-        noise_now = noise_std if noise_std is not None else sigma
-        if noise_now > 0.0:
-            covariance = sandwich_covariance(jac, gain * rel * noise_now, base * weights,
-                                             prior_w, noise_scale=sigma / noise_now)
-        else:
-            covariance = np.zeros((p, p))
+        inv = pinv_scaled(hessian)
+        if inv is not None:
+            meat = meat_unit * (sigma ** 2 / sigma_h ** 4) + np.diag(prior_w)
+            covariance = inv @ meat @ inv
     return SolveOutcome(m=m, status=status, message=message, iterations=iterations,
                         resid=r, jac=jac, gain=gain, weights=weights, hessian=hessian,
-                        covariance=covariance, sigma=sigma, scale=scale)
+                        fisher_unit=fisher_unit, covariance=covariance, sigma=sigma,
+                        scale=scale)
 
 
 def _estimate(z: NDArray[np.float64], weights: NDArray[np.float64], p: int) -> float:
@@ -179,25 +197,6 @@ def _solve(matrix: NDArray[np.float64], rhs: NDArray[np.float64]):
     except linalg.LinAlgError:
         return None
     return d * linalg.cho_solve(factor, d * rhs, check_finite=False)
-
-
-def sandwich_covariance(jac: NDArray[np.float64], std: NDArray[np.float64],
-                        weights: NDArray[np.float64], prior_weight: NDArray[np.float64],
-                        noise_scale: float = 1.0) -> Optional[NDArray[np.float64]]:
-    """Return the covariance of a weighted least-squares estimate with fixed weights.
-
-    ``std`` is each residual's noise standard deviation, ``weights`` the extra (robust,
-    balance) factors of the data weights ``weights / std^2``; rejected residuals (weight 0)
-    drop out. With weights all one this is the inverse Fisher information.
-    """
-    wd = weights / std ** 2
-    jw = jac * wd[:, None]
-    bread = jw.T @ jac + np.diag(prior_weight)
-    meat = (jw * (weights[:, None] * noise_scale ** 2)).T @ jac + np.diag(prior_weight)
-    inv = pinv_scaled(bread)
-    if inv is None:
-        return None
-    return inv @ meat @ inv
 
 
 def pinv_scaled(matrix: NDArray[np.float64]) -> Optional[NDArray[np.float64]]:

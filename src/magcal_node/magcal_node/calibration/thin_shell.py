@@ -6,7 +6,7 @@ It is the benchmark's baseline, not the recommended estimator (use ``scalar``).
 from __future__ import annotations
 
 import dataclasses
-from typing import Mapping, Optional, Sequence
+from typing import Mapping
 
 import numpy as np
 from numpy.typing import NDArray

@@ -18,6 +18,7 @@ except ImportError:  # running from a source checkout without the workspace inst
 REPO_ROOT = os.path.dirname(os.path.dirname(_PACKAGE_ROOT))
 REALDATA = os.path.join(os.path.dirname(REPO_ROOT), 'shared', 'realdata')
 
+
 def _fibonacci(n: int) -> np.ndarray:
     """Return n near-uniform unit vectors (Fibonacci lattice), in index order of z."""
     i = np.arange(n) + 0.5
@@ -51,5 +52,5 @@ def sphere_directions() -> np.ndarray:
 
 @pytest.fixture
 def realdata() -> str:
-    """The shared real data sets (``../shared/realdata`` beside the repository)."""
+    """Return the directory of the shared real data sets (beside the repository)."""
     return REALDATA

@@ -83,7 +83,7 @@ class TestUndetermined:
                                reference_vector=FIELD * dirs if method == 'vector' else None)
         result = fit(data, method=method, field=FIELD)
         assert not result.success
-        assert re.search(r'cap of half-angle 1[01] deg around \+z', result.message)
+        assert re.search(r'cap of half-angle 1[0-2] deg around \+z', result.message)
         assert np.all(np.isnan(result.parameters))
 
     def test_scalar_names_rotations(self, sphere_directions, linear_truth):

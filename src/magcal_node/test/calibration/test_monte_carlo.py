@@ -23,7 +23,7 @@ def _raw_from_field(field_vectors, matrix, offset):
 
 
 def _scalar_truth(matrix, offset):
-    """The upper-triangular (QR gauge) parameters of (M, b)."""
+    """Return the upper-triangular (QR gauge) parameters of (M, b)."""
     _, upper = np.linalg.qr(matrix)
     upper = np.sign(np.diag(upper))[:, None] * upper
     return np.concatenate([upper.ravel()[list(UPPER_INDEX)], offset])
