@@ -17,8 +17,9 @@ Topics (relative names, so the node works under a namespace; all remappable):
 Services: ``~/get_calibration`` (magcal_msgs/GetCalibration), ``~/reset`` (std_srvs/Trigger),
 ``~/save_calibration`` (magcal_msgs/SaveCalibration), ``~/set_method`` (magcal_msgs/SetMethod).
 
-Fits run on a worker thread, never on an executor thread that serves subscriptions; service
-callbacks never raise (they answer ``success: false`` with a message).
+Fits run on a worker thread, never on the executor thread that takes the samples; the services
+are served by a second node (``<name>_services``, same service names) on an executor of their
+own (see :func:`main`); service callbacks never raise (they answer ``success: false``).
 """
 
 from __future__ import annotations
@@ -32,7 +33,7 @@ from typing import Optional
 import rclpy
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
-from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
+from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import (DurabilityPolicy, QoSProfile, ReliabilityPolicy,
@@ -48,6 +49,9 @@ from .calibration.errors import MagcalError
 from .ros_conversions import (field_command_event, result_to_msg, stamp_to_seconds,
                               vector3_to_array)
 from .step_accumulator import StepAccumulator
+
+#: Reader history of reliable magnetometer input (messages; ~20 MB at most when full).
+INPUT_HISTORY_DEPTH = 100_000
 
 #: Minimum number of settled steps before a fit is attempted, per method.
 MIN_STEPS = {'vector': 6, 'scalar': 12, 'thin_shell_bisection': 12, 'orsted': 12, 'auto': 6}
@@ -123,36 +127,28 @@ class CalibrationNode(Node):
         self._state_message = 'no readings yet'
         self._autofit_done_for: Optional[int] = None
 
-        data_group = MutuallyExclusiveCallbackGroup()
-        service_group = ReentrantCallbackGroup()
-        command_qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
+        command_qos = QoSProfile(depth=10_000, reliability=ReliabilityPolicy.RELIABLE,
                                  durability=DurabilityPolicy.TRANSIENT_LOCAL)
         latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
-        mag_qos = (QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+        # Reliable input keeps a deep reader history: DDS acknowledges a sample once it is in
+        # the history, so a burst waits there for this (Python, slower) callback instead of
+        # being overwritten. Measured here: no loss at 2 kHz with depth 1e5, loss with 1e3.
+        mag_qos = (QoSProfile(depth=INPUT_HISTORY_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
                    if self._param('reliable_input') else qos_profile_sensor_data)
 
-        self.create_subscription(MagneticField, 'magnetic_field', self._on_reading, mag_qos,
-                                 callback_group=data_group)
-        self.create_subscription(FieldCommand, 'field_command', self._on_command, command_qos,
-                                 callback_group=data_group)
+        self.create_subscription(MagneticField, 'magnetic_field', self._on_reading, mag_qos)
+        self.create_subscription(FieldCommand, 'field_command', self._on_command, command_qos)
         for which in ('sensor', 'electronics'):
             self.create_subscription(
                 Temperature, f'temperature/{which}',
                 lambda msg, which=which: self._on_temperature(which, msg),
-                qos_profile_sensor_data, callback_group=data_group)
+                qos_profile_sensor_data)
         self._calibration_pub = self.create_publisher(Calibration, '~/calibration', latched)
         self._status_pub = self.create_publisher(CalibrationStatus, '~/status', 10)
         self._corrected_pub = self.create_publisher(MagneticField, 'magnetic_field/calibrated',
                                                     qos_profile_sensor_data)
-        self.create_service(GetCalibration, '~/get_calibration', self._on_get_calibration,
-                            callback_group=service_group)
-        self.create_service(Trigger, '~/reset', self._on_reset, callback_group=service_group)
-        self.create_service(SaveCalibration, '~/save_calibration', self._on_save,
-                            callback_group=service_group)
-        self.create_service(SetMethod, '~/set_method', self._on_set_method,
-                            callback_group=service_group)
-        self.create_timer(0.5, self._publish_status, callback_group=data_group)
+        self.create_timer(0.5, self._publish_status)
         self.get_logger().info('calibration node ready: waiting for readings and coil commands')
 
     # -- parameters -------------------------------------------------------------------------
@@ -185,6 +181,7 @@ class CalibrationNode(Node):
             result = self._result
             if self._state == 'waiting':
                 self._set_state('accumulating', 'readings arriving')
+        self._autofit_if_complete()
         if result is not None and result.success:
             self._publish_corrected(msg, raw, stamp, result)
 
@@ -195,14 +192,24 @@ class CalibrationNode(Node):
             self._accumulator.add_command(event)
             if before is not None and before != event.sequence_id:
                 self.get_logger().info(f'sequence {event.sequence_id} started: samples reset')
-            complete = self._accumulator.complete
-            steps = self._accumulator.steps_seen
         if event.settled or event.completes_sequence:
             self._publish_status()
-        if complete and self._param('autofit') and self._autofit_done_for != event.sequence_id:
-            self._autofit_done_for = event.sequence_id
-            self.get_logger().info(f'sequence complete with {steps} settled steps: fitting')
-            self._start_fit(None)
+        self._autofit_if_complete()
+
+    def _autofit_if_complete(self) -> None:
+        """Start the automatic fit once per sequence, when its last step is reduced."""
+        acc = self._accumulator
+        if not acc.complete or self._autofit_done_for == acc.sequence_id:
+            return
+        if not self._param('autofit'):
+            return
+        with self._lock:
+            if self._autofit_done_for == acc.sequence_id:
+                return
+            self._autofit_done_for = acc.sequence_id
+            steps = acc.steps_seen
+        self.get_logger().info(f'sequence complete with {steps} settled steps: fitting')
+        self._start_fit(None)
 
     def _on_temperature(self, which: str, msg: Temperature) -> None:
         with self._lock:
@@ -257,19 +264,16 @@ class CalibrationNode(Node):
                 except MagcalError as err:
                     missing = str(err)
             if missing is not None:
-                return False, missing
+                return self._fit_failed(model, method, missing)
             self._set_state('fitting', f'fitting {model} with {method}')
         try:
             result = fit(data, model=model, method=method, robust=self._param('robust'))
         except MagcalError as err:
-            with self._lock:
-                self._set_state('error', str(err))
-            return False, str(err)
+            return self._fit_failed(model, method, str(err))
         except Exception as err:  # noqa: BLE001 - a failed fit must not kill the node
             self.get_logger().error(f'fit failed: {type(err).__name__}: {err}')
-            with self._lock:
-                self._set_state('error', f'internal error: {err}')
-            return False, f'internal error in the fit: {type(err).__name__}: {err}'
+            return self._fit_failed(model, method,
+                                    f'internal error in the fit: {type(err).__name__}: {err}')
         msg = result_to_msg(result, self.get_clock().now().to_msg())
         with self._lock:
             self._result = result
@@ -280,6 +284,18 @@ class CalibrationNode(Node):
         level = self.get_logger().info if result.success else self.get_logger().warning
         level(f'fit {result.model}/{result.method}: {result.message}')
         return result.success, result.message
+
+    def _fit_failed(self, model: str, method: str, message: str) -> tuple[bool, str]:
+        """Publish that a fit could not be made (the last good calibration stays in use)."""
+        msg = Calibration(model=model, method=method, success=False, message=message)
+        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.header.frame_id = self._accumulator.frame_id
+        with self._lock:
+            self._set_state('error', message)
+        self._calibration_pub.publish(msg)
+        self._publish_status()
+        self.get_logger().warning(f'no calibration: {message}')
+        return False, message
 
     def _wait(self, future: concurrent.futures.Future) -> tuple[bool, str]:
         try:
@@ -400,6 +416,25 @@ class CalibrationNode(Node):
             msg.message = self._state_message
         self._status_pub.publish(msg)
 
+    def create_service_node(self) -> Node:
+        """Return a node that serves this node's services (see :func:`main` for why).
+
+        The services keep this node's names: ``<namespace>/<this node>/get_calibration``, etc.
+        """
+        services = Node(f'{self.get_name()}_services', namespace=self.get_namespace(),
+                        context=self.context)
+        group = ReentrantCallbackGroup()
+        prefix = self.get_name()
+        services.create_service(GetCalibration, f'{prefix}/get_calibration',
+                                self._on_get_calibration, callback_group=group)
+        services.create_service(Trigger, f'{prefix}/reset', self._on_reset,
+                                callback_group=group)
+        services.create_service(SaveCalibration, f'{prefix}/save_calibration', self._on_save,
+                                callback_group=group)
+        services.create_service(SetMethod, f'{prefix}/set_method', self._on_set_method,
+                                callback_group=group)
+        return services
+
     def destroy_node(self) -> None:
         """Stop the fit worker, then the node."""
         self._fitter.shutdown(wait=False, cancel_futures=True)
@@ -413,16 +448,29 @@ def _plain_file_name(name: str) -> bool:
 
 
 def main(args=None) -> None:
-    """Run the calibration node until shut down."""
+    """Run the calibration node until shut down.
+
+    Two executors: rclpy's multi-threaded executor ingests several times fewer messages per
+    second than the single-threaded one, so the samples are taken by a single-threaded executor
+    on the main thread, and the services, which may wait for a fit, are served by a
+    multi-threaded executor of their own on a second thread. A service call never stalls the
+    ingestion, and two clients calling during a fit are both answered.
+    """
     rclpy.init(args=args)
     node = CalibrationNode()
-    executor = MultiThreadedExecutor(num_threads=4)
-    executor.add_node(node)
+    services = node.create_service_node()
+    service_executor = MultiThreadedExecutor(num_threads=3)
+    service_executor.add_node(services)
+    service_thread = threading.Thread(target=service_executor.spin, name='services',
+                                      daemon=True)
+    service_thread.start()
     try:
-        executor.spin()
+        rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        service_executor.shutdown(timeout_sec=1.0)
+        services.destroy_node()
         node.destroy_node()
         rclpy.try_shutdown()
 

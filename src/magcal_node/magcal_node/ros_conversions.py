@@ -44,13 +44,15 @@ def result_to_msg(result: CalibrationResult, stamp):
     msg.parameter_names = list(result.parameter_names)
     msg.parameter_values = [float(v) for v in result.parameters]
     msg.parameter_units = list(result.parameter_units)
-    msg.covariance = [float(v) for v in np.asarray(result.covariance).ravel()]
+    if result.covariance is not None:
+        msg.covariance = [float(v) for v in np.asarray(result.covariance).ravel()]
     msg.crlb_std = [float(v) for v in np.asarray(result.crlb_std).ravel()]
     msg.matrix = [float(v) for v in np.asarray(result.matrix).ravel()]
     msg.offset = [float(v) for v in np.asarray(result.offset).ravel()]
     msg.reference_temperature_sensor = float(result.reference_temperature_sensor)
     msg.reference_temperature_electronics = float(result.reference_temperature_electronics)
-    msg.reference_time = float(result.reference_time)
+    msg.reference_time = (float(result.reference_time) if result.reference_time is not None
+                          else float('nan'))
     msg.residual_rms = float(result.residual_rms)
     msg.sigma_eq2 = float(result.sigma_eq2)
     msg.noise_floor = float(result.noise_floor)
@@ -73,13 +75,14 @@ def calibration_from_msg(msg) -> CalibrationResult:
     if covariance.size == n * n:
         covariance = covariance.reshape(n, n)
     else:
-        covariance = np.full((n, n), np.nan)
+        covariance = None
     return CalibrationResult(
         success=bool(msg.success), status=0 if msg.success else -1, message=msg.message,
         model=msg.model, method=msg.method, parameter_names=list(msg.parameter_names),
         parameters=np.array(msg.parameter_values, dtype=float),
         parameter_units=list(msg.parameter_units), covariance=covariance,
-        std=np.sqrt(np.clip(np.diag(covariance), 0.0, None)),
+        std=(np.sqrt(np.clip(np.diag(covariance), 0.0, None)) if covariance is not None
+             else np.full(n, np.nan)),
         crlb_std=np.array(msg.crlb_std, dtype=float),
         matrix=np.array(msg.matrix, dtype=float).reshape(3, 3),
         offset=np.array(msg.offset, dtype=float),
@@ -90,4 +93,5 @@ def calibration_from_msg(msg) -> CalibrationResult:
         coverage=msg.coverage, warnings=list(msg.warnings),
         reference_temperature_sensor=msg.reference_temperature_sensor,
         reference_temperature_electronics=msg.reference_temperature_electronics,
-        reference_time=msg.reference_time, frame_id=msg.header.frame_id)
+        reference_time=(None if np.isnan(msg.reference_time) else msg.reference_time),
+        frame_id=msg.header.frame_id)

@@ -9,11 +9,13 @@ A coil session is a sequence of field commands. The coil announces each step twi
 command changes (``settled=False``) and when its current has settled (``settled=True``). A
 reading belongs to the command active at its stamp. Readings of a step are used only from the
 settled announcement (plus ``extra_settle_s``) until the next command change; the rest are
-counted as settling. Readings are paired by stamp, not by arrival: a reading waits in a pending
-buffer until a later command closes its interval, so messages of the two topics may arrive in
-any order. When a step closes, its readings are reduced to a robust mean (median, then the mean
-of the samples within ``outlier_cut`` robust standard deviations of it) with the standard error
-of that mean, and only those numbers are kept: memory is bounded by one step's readings.
+counted as settling. Readings are paired by stamp, not by arrival, so the two topics may arrive
+in any order and with any lag: a reading is held under the announcement active at its stamp
+(and moved if an announcement arrives later that starts before it), and an announcement's
+readings are reduced once a reading stamped past its end has arrived (one sensor's readings come
+in stamp order). Reduction is a robust mean (median, then the mean of the samples within
+``outlier_cut`` robust standard deviations of it) with the standard error of that mean; only
+those numbers are kept, so memory is bounded by the readings in flight.
 
 Units: stamps in seconds, fields in tesla (or raw counts), temperatures in degrees Celsius.
 """
@@ -80,9 +82,8 @@ class AccumulatorCounts:
 
     @property
     def rejected(self) -> int:
-        """Readings not used for any reason but settling."""
-        return (self.outliers + self.nonfinite + self.before_sequence + self.other_frame
-                + self.stale)
+        """Readings rejected: outliers, non-finite, of another frame, or late (stale)."""
+        return self.outliers + self.nonfinite + self.other_frame + self.stale
 
 
 def robust_mean(samples: NDArray[np.float64], outlier_cut: float = 4.5
@@ -138,28 +139,61 @@ class StepAccumulator:
         self.samples: list[StepSample] = []
         self.step_count = 0
         self.sequence_id: Optional[int] = None
-        self.complete = False
+        self._finished = False
         self._commands: list[FieldCommandEvent] = []
         self._command_stamps: list[float] = []
-        self._pending: list[tuple[float, NDArray[np.float64]]] = []
+        # Readings of announcements not yet closed, keyed by the announcement's stamp; and
+        # readings older than every announcement (a command may arrive after its readings).
+        self._open: dict[float, list[tuple[float, NDArray[np.float64]]]] = {}
+        self._early: list[tuple[float, NDArray[np.float64]]] = []
+        self._n_closed = 0
+        self._closed_until = -np.inf
+        self._latest_reading = -np.inf
         self._temperatures: dict[str, list[tuple[float, float]]] = {
             'sensor': [], 'electronics': []}
+
+    @property
+    def complete(self) -> bool:
+        """Whether the sequence has ended and every reading of its steps has been reduced.
+
+        True once the coil's end-of-sequence marker is known and a reading stamped at or after
+        it has arrived (a sensor's readings come in stamp order), or after :meth:`finish`.
+        """
+        end = self._end_stamp()
+        return self._finished or (end is not None and self._closed_until >= end)
+
+    @property
+    def open_readings(self) -> int:
+        """Readings held until their step closes (the accumulator's only unbounded state)."""
+        return len(self._early) + sum(len(r) for r in self._open.values())
 
     # -- input ------------------------------------------------------------------------------
 
     def add_command(self, event: FieldCommandEvent) -> None:
-        """Take one coil announcement; close the intervals of the readings it makes final."""
+        """Take one coil announcement (in any order relative to the readings)."""
         if self.sequence_id is not None and event.sequence_id != self.sequence_id:
             # A restarted sequence: what was gathered belongs to the old one.
             self.reset()
         self.sequence_id = event.sequence_id
         self.step_count = event.step_count
+        if event.stamp in self._open or event in self._commands:
+            return
+        if event.stamp <= self._closed_until:
+            # An announcement of a time already reduced cannot change anything any more.
+            return
         index = bisect.bisect_right(self._command_stamps, event.stamp)
         self._command_stamps.insert(index, event.stamp)
         self._commands.insert(index, event)
-        if event.completes_sequence:
-            self.complete = True
-        self._flush()
+        self._open[event.stamp] = []
+        # Readings held under the previous announcement (or before every announcement) that
+        # are at or after this one's stamp belong to it now.
+        held = self._early if index == 0 else self._open.get(self._command_stamps[index - 1])
+        if held:
+            keep = [r for r in held if r[0] < event.stamp]
+            moved = [r for r in held if r[0] >= event.stamp]
+            held[:] = keep
+            self._place(moved)
+        self._close_passed()
 
     def add_reading(self, stamp: float, raw: Sequence[float], frame_id: str = '') -> bool:
         """Take one raw reading [T or counts] stamped ``stamp`` [s]; return whether it is kept.
@@ -174,11 +208,13 @@ class StepAccumulator:
         if self.frame_id and frame_id and frame_id != self.frame_id:
             self.counts.other_frame += 1
             return False
-        self._pending.append((float(stamp), value))
-        if len(self._pending) > self.max_readings_per_step:
-            self._pending.pop(0)
+        stamp = float(stamp)
+        if stamp < self._closed_until:
             self.counts.stale += 1
-        self._flush()
+            return False
+        self._place([(stamp, value)])
+        self._latest_reading = max(self._latest_reading, stamp)
+        self._close_passed()
         return True
 
     def add_temperature(self, which: str, stamp: float, celsius: float) -> None:
@@ -190,33 +226,47 @@ class StepAccumulator:
                 del series[: len(series) // 2]
 
     def finish(self) -> None:
-        """Close the last step even if the coil never sent its end-of-sequence marker."""
-        if self._pending and self._commands:
-            self._close(self._commands[-1], float('inf'), self._pending)
-            self._pending = []
+        """Reduce every step still open (no more readings will come)."""
+        self._latest_reading = np.inf
+        self._close_passed()
+        self._finished = True
 
     # -- bookkeeping ------------------------------------------------------------------------
 
-    def _flush(self) -> None:
-        """Assign pending readings whose command interval is closed, then reduce their steps."""
-        if not self._pending or not self._commands:
-            return
-        last_stamp = self._command_stamps[-1]
-        ready = [r for r in self._pending if r[0] < last_stamp]
-        if not ready:
-            return
-        self._pending = [r for r in self._pending if r[0] >= last_stamp]
-        ready.sort(key=lambda r: r[0])
-        by_change: dict[int, list[tuple[float, NDArray[np.float64]]]] = {}
-        for stamp, value in ready:
+    def _end_stamp(self) -> Optional[float]:
+        for event in reversed(self._commands):
+            if event.completes_sequence:
+                return event.stamp
+        return None
+
+    def _place(self, readings: list[tuple[float, NDArray[np.float64]]]) -> None:
+        """Put readings under the announcement active at their stamps."""
+        for stamp, value in readings:
             index = bisect.bisect_right(self._command_stamps, stamp) - 1
             if index < 0:
-                self.counts.before_sequence += 1
+                bucket = self._early
+            else:
+                bucket = self._open[self._command_stamps[index]]
+            if len(bucket) >= self.max_readings_per_step:
+                self.counts.stale += 1
                 continue
-            by_change.setdefault(index, []).append((stamp, value))
-        for index, readings in sorted(by_change.items()):
-            end = self._command_stamps[index + 1]
-            self._close(self._commands[index], end, readings)
+            bucket.append((stamp, value))
+
+    def _close_passed(self) -> None:
+        """Reduce, in stamp order, every announcement whose interval the readings have passed."""
+        while self._n_closed < len(self._commands):
+            index = self._n_closed
+            end = (self._command_stamps[index + 1] if index + 1 < len(self._commands)
+                   else np.inf)
+            if not self._latest_reading >= end:
+                return
+            if index == 0 and self._early:
+                self.counts.before_sequence += len(self._early)
+                self._early = []
+            event = self._commands[index]
+            self._close(event, end, self._open.pop(event.stamp))
+            self._n_closed += 1
+            self._closed_until = end
 
     def _close(self, command: FieldCommandEvent, end: float,
                readings: list[tuple[float, NDArray[np.float64]]]) -> None:
@@ -227,25 +277,24 @@ class StepAccumulator:
         start = command.stamp + self.extra_settle_s
         usable = [(s, v) for s, v in readings if start <= s < end]
         self.counts.settling += len(readings) - len(usable)
-        existing = next((s for s in self.samples if s.step_index == command.step_index), None)
-        if existing is not None:
-            # Readings of a step already reduced (a late arrival): do not count them twice.
+        if any(s.step_index == command.step_index for s in self.samples):
+            # A step announced settled twice (e.g. resumed after a stop): keep the first.
             self.counts.stale += len(usable)
             return
         if len(usable) < self.min_readings_per_step:
             self.counts.stale += len(usable)
             return
+        usable.sort(key=lambda r: r[0])
         stamps = np.array([s for s, _ in usable])
         values = np.array([v for _, v in usable])
         mean, std_of_mean, kept = robust_mean(values, self.outlier_cut)
         self.counts.used += kept
         self.counts.outliers += len(usable) - kept
-        t_mid = float(np.mean(stamps))
         self.samples.append(StepSample(
             step_index=command.step_index,
             reference=np.asarray(command.field, dtype=float),
-            raw_mean=mean, raw_std_of_mean=std_of_mean, time=t_mid, n_used=kept,
-            n_rejected=len(usable) - kept,
+            raw_mean=mean, raw_std_of_mean=std_of_mean, time=float(np.mean(stamps)),
+            n_used=kept, n_rejected=len(usable) - kept,
             temperature_sensor=self._mean_temperature('sensor', stamps[0], stamps[-1]),
             temperature_electronics=self._mean_temperature('electronics', stamps[0],
                                                            stamps[-1])))

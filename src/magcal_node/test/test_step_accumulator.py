@@ -28,11 +28,12 @@ def coil_events(fields, sequence_id=1, t0=1.0):
 def readings(fields, gain=2.0, noise=0.0, seed=0, t0=1.0):
     """Return readings at RATE of a sensor with raw = gain * field (+ noise), and stamps."""
     rng = np.random.default_rng(seed)
-    stamps = np.arange(t0, t0 + len(fields) * (SETTLE + DWELL), 1.0 / RATE) + 1e-4
-    step = np.minimum(((stamps - t0) // (SETTLE + DWELL)).astype(int), len(fields) - 1)
-    values = gain * np.asarray(fields, dtype=float)[step] + noise * rng.standard_normal(
-        (len(stamps), 3))
-    settled = (stamps - t0 - step * (SETTLE + DWELL)) >= SETTLE
+    # The sensor runs on a little after the end of the sequence, as a real one does.
+    stamps = np.arange(t0, t0 + len(fields) * (SETTLE + DWELL) + 0.1, 1.0 / RATE) + 1e-4
+    step = ((stamps - t0) // (SETTLE + DWELL)).astype(int)
+    values = gain * np.asarray(fields + [(0.0, 0.0, 0.0)], dtype=float)[step]
+    values += noise * rng.standard_normal((len(stamps), 3))
+    settled = ((stamps - t0 - step * (SETTLE + DWELL)) >= SETTLE) & (step < len(fields))
     return stamps, values, step, settled
 
 
@@ -48,6 +49,7 @@ class TestPairingByStamp:
         for stamp, value in zip(stamps, values):
             acc.add_reading(stamp, value)
         assert acc.complete and acc.steps_seen == len(FIELDS)
+        acc.finish()
         for k, sample in enumerate(acc.samples):
             expected = values[(step == k) & settled].mean(axis=0)
             assert_allclose(sample.raw_mean, expected, rtol=0, atol=1e-18)
@@ -79,7 +81,8 @@ class TestPairingByStamp:
         acc.add_reading(0.5, (1.0, 2.0, 3.0))
         for event in coil_events(FIELDS):
             acc.add_command(event)
-        assert acc.counts.before_sequence == 1
+        acc.finish()
+        assert acc.counts.before_sequence == 1 and acc.steps_seen == 0
 
 
 class TestRobustReduction:
@@ -101,7 +104,8 @@ class TestRobustReduction:
         rng = np.random.default_rng(11)
         samples = 2e-9 * rng.standard_normal((40_000, 3))
         mean, sem, kept = robust_mean(samples)
-        assert kept == 40_000
+        # A 4.5-sigma cut on three axes rejects ~2e-5 of normal samples.
+        assert 40_000 - 10 <= kept <= 40_000
         assert_allclose(sem, 2e-9 / np.sqrt(40_000), rtol=0.02)
         assert_allclose(mean, 0.0, atol=5 * 2e-9 / np.sqrt(40_000))
 
@@ -110,6 +114,48 @@ class TestRobustReduction:
         assert not acc.add_reading(1.0, (np.nan, 0.0, 0.0))
         assert not acc.add_reading(np.inf, (0.0, 0.0, 0.0))
         assert acc.counts.nonfinite == 2
+
+
+class TestCompletion:
+    def test_complete_only_once_the_readings_pass_the_end_marker(self):
+        stamps, values, _, _ = readings(FIELDS)
+        acc = StepAccumulator()
+        for event in coil_events(FIELDS):
+            acc.add_command(event)
+        end = coil_events(FIELDS)[-1].stamp
+        for stamp, value in zip(stamps, values):
+            if stamp >= end:
+                break
+            acc.add_reading(stamp, value)
+        # The marker is known but readings of the last step may still be in flight.
+        assert not acc.complete and acc.steps_seen == len(FIELDS) - 1
+        acc.add_reading(end + 0.01, values[-1])
+        assert acc.complete and acc.steps_seen == len(FIELDS)
+
+    def test_lagging_readings_still_make_whole_steps(self):
+        # Every command arrives before any reading (readings lag by the whole sequence).
+        stamps, values, step, settled = readings(FIELDS, noise=1e-9, seed=4)
+        acc = StepAccumulator()
+        for event in coil_events(FIELDS):
+            acc.add_command(event)
+        for stamp, value in zip(stamps, values):
+            acc.add_reading(stamp, value)
+        assert acc.steps_seen == len(FIELDS)
+        assert [s.n_used for s in acc.samples] == [
+            int(np.count_nonzero((step == k) & settled)) for k in range(len(FIELDS))]
+        assert acc.counts.stale == 0
+
+    def test_late_readings_of_a_closed_step_are_stale(self):
+        stamps, values, _, _ = readings(FIELDS)
+        acc = StepAccumulator()
+        for event in coil_events(FIELDS):
+            acc.add_command(event)
+        for stamp, value in zip(stamps, values):
+            acc.add_reading(stamp, value)
+        before = acc.samples[0].raw_mean.copy()
+        assert not acc.add_reading(1.5, (9.0, 9.0, 9.0))
+        assert acc.counts.stale == 1
+        assert_allclose(acc.samples[0].raw_mean, before)
 
 
 class TestSequenceLifecycle:
@@ -136,11 +182,11 @@ class TestSequenceLifecycle:
                 acc.add_command(events[e])
                 e += 1
             acc.add_reading(stamp, value)
-            most_pending = max(most_pending, len(acc._pending))
+            most_pending = max(most_pending, acc.open_readings)
         for event in events[e:]:
             acc.add_command(event)
         assert acc.steps_seen == 300
-        assert most_pending <= RATE * (SETTLE + DWELL) + 1
+        assert most_pending <= RATE * DWELL + 1
 
     def test_other_sensor_frames_are_rejected(self):
         acc = StepAccumulator(frame_id='mag_a')

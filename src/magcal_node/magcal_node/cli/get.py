@@ -42,8 +42,8 @@ def run(args: argparse.Namespace) -> int:
         response = call_service(node, GetCalibration, name,
                                 GetCalibration.Request(refit=args.refit, method=args.method),
                                 timeout=args.timeout)
-    if not response.calibration.model:
-        # No fit yet: the node says what is missing.
+    if not response.calibration.model or not response.calibration.parameter_names:
+        # No fit: the node says what is missing or what went wrong.
         if args.json:
             print(json.dumps({'success': False, 'message': response.message}))
         else:

@@ -8,6 +8,8 @@ SIGINT, then SIGTERM, then SIGKILL. The client is an ordinary rclpy node on the 
 from __future__ import annotations
 
 import contextlib
+import ctypes
+import json
 import os
 import pathlib
 import signal
@@ -47,12 +49,35 @@ def ros_args(node_name: str, namespace: str = '', params: Optional[dict] = None,
             text = 'true' if value else 'false'
         elif isinstance(value, float):
             text = repr(value)
+        elif isinstance(value, str):
+            # A YAML string, so '' or 'true' or '12' stay strings.
+            text = json.dumps(value)
         else:
             text = str(value)
         args += ['-p', f'{key}:={text}']
     for key, value in (remaps or {}).items():
         args += ['-r', f'{key}:={value}']
     return args
+
+
+def _die_with_parent() -> None:
+    """Ask Linux to send SIGTERM to this child when its parent dies (even by SIGKILL)."""
+    libc = ctypes.CDLL(None, use_errno=True)
+    pr_set_pdeathsig = 1
+    libc.prctl(pr_set_pdeathsig, signal.SIGTERM)
+
+
+@contextlib.contextmanager
+def terminate_as_interrupt() -> Iterator[None]:
+    """Turn SIGTERM into KeyboardInterrupt meanwhile, so cleanup code runs on `kill`."""
+    def interrupt(signum, frame):
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, interrupt)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 class NodeProcess:
@@ -68,7 +93,7 @@ class NodeProcess:
         self.process = subprocess.Popen(
             [str(executable_path(package, executable)), *args], stdout=self._log,
             stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env,
-            start_new_session=True)
+            start_new_session=True, preexec_fn=_die_with_parent)
 
     def exited(self) -> Optional[int]:
         """Return the exit status if the process has ended, else None."""

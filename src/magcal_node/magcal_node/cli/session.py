@@ -22,7 +22,7 @@ from ..calibration import METHODS, MODELS, format_summary
 from ..calibration.errors import MagcalError
 from ..calibration.units import parse_field
 from .ros_graph import (GraphError, NodeProcess, call_service, client_node, ros_args,
-                        service_available, spin_for)
+                        service_available, spin_for, terminate_as_interrupt)
 
 HELP = 'run a simulated Helmholtz-coil calibration session (coil, sensor, calibration node)'
 
@@ -112,7 +112,7 @@ class _Session:
                                     'seed': args.seed + 1,
                                     'sensor_config': str(args.sensor_config.resolve())
                                     if args.sensor_config else ''},
-            'calibration_node': {'use_sim_time': True, 'model': args.model,
+            'calibration_node': {'use_sim_time': False, 'model': args.model,
                                  'method': args.method, 'reliable_input': True,
                                  'output_dir': str(out.parent), 'output_file': out.name},
         }
@@ -143,8 +143,9 @@ def run(args: argparse.Namespace) -> int:
     session = _Session(args, field)
     print(f'magcal session: ROS_DOMAIN_ID={domain}, logs in {session.log_dir}', file=sys.stderr)
     try:
-        session.start_nodes()
-        return _drive(session)
+        with terminate_as_interrupt():
+            session.start_nodes()
+            return _drive(session)
     except KeyboardInterrupt:
         print('\nmagcal session: interrupted: stopping every node it started', file=sys.stderr)
         return 130
@@ -212,6 +213,11 @@ def _drive(session: _Session) -> int:
         if response.calibration.success:
             saved = call_service(node, SaveCalibration, '/calibration_node/save_calibration',
                                  SaveCalibration.Request(filename=args.out.resolve().name))
+    if not response.calibration.parameter_names:
+        if args.json:
+            print(json.dumps({'success': False, 'message': response.message}))
+        print(f'magcal session: no calibration: {response.message}', file=sys.stderr)
+        return 1
     result = calibration_from_msg(response.calibration)
     if args.json:
         print(json.dumps(result.to_json_dict()))
