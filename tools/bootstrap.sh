@@ -43,15 +43,26 @@ venv_inputs=$(cat requirements/*.txt tools/bootstrap.sh tools/fix_wheel_cmake.py
               "$python" -c 'import sys; print(sys.version)')
 venv_hash=$(sha256sum <<<"$venv_inputs" | cut -c1-16)
 
+# The venv is made anew only when the interpreter or the mode changes; a change of the
+# requirements installs into the existing venv (pip skips what is already there).
+venv_kind="$mode $("$python" -c 'import sys; print(sys.version)')"
 if [[ "$(cat "$venv/.magcal-stamp" 2>/dev/null || true)" != "$venv_hash" ]]; then
   start=$SECONDS
-  say "creating .venv ($mode mode, $("$python" --version)); the first run takes about a minute"
-  rm -rf "$venv"
+  if [[ "$(cat "$venv/.magcal-kind" 2>/dev/null || true)" != "$venv_kind" ]]; then
+    say "creating .venv ($mode mode, $("$python" --version)); the first run takes about a minute"
+    rm -rf "$venv"
+    if [[ $mode == wheels ]]; then
+      "$python" -m venv "$venv"
+    else
+      "$python" -m venv --system-site-packages "$venv"
+    fi
+    echo "$venv_kind" > "$venv/.magcal-kind"
+  else
+    say 'requirements changed: updating .venv'
+  fi
   if [[ $mode == wheels ]]; then
-    "$python" -m venv "$venv"
     reqs=requirements/requirements.txt
   else
-    "$python" -m venv --system-site-packages "$venv"
     reqs=requirements/requirements-extras.txt
   fi
   "$venv/bin/python" -m pip install --quiet --disable-pip-version-check \
