@@ -17,10 +17,12 @@ helmholtz_coil:
     start_time_s: 0.0
     start_delay_s: 10.0
     autostart: true
-    # Sim time: a 10 ms tick, 10 sim seconds per wall second (140 s sim in 14 s wall).
+    # Sim time: a 10 ms tick, 10 sim seconds per wall second (140 s sim in 14 s wall);
+    # the tick timer wakes (and publishes /clock) every 5 ms of wall time.
     tick_s: 0.01
     speed: 10.0
-    max_ticks_per_wakeup: 20
+    wakeup_period_s: 0.005
+    max_ticks_per_wakeup: 50
     frame_id: coil
     # Coil imperfections (ideal: true switches them all off).
     ideal: false

@@ -10,19 +10,22 @@ Topics (published):
   the sim time at which that state begins; after the last step a *sequence complete* marker
   with ``step_index == step_count``, field zero, ``settled=False``. ``stop`` publishes the
   interrupted step's index with field zero and ``settled=False``.
-- ``sim/produced_field`` (geometry_msgs/Vector3Stamped; reliable, volatile, depth 100):
+- ``sim/produced_field`` (geometry_msgs/Vector3Stamped; reliable, volatile, depth 1000):
   simulation only, the true field at the sensor in the coil frame [T], every tick.
 - ``/clock`` (rosgraph_msgs/Clock; reliable, depth 10): the sim time.
 
 Services (std_srvs/Trigger): ``~/start`` (begin, or resume a stopped step), ``~/stop`` (coil
 off, resumable), ``~/restart`` (step 0 now with a new sequence id).
 
-Sim time: tick ``n`` is at ``start_time_s + n * tick_s``. A steady (wall) timer of period
-``tick_s / speed`` runs the ticks that are due by wall time, at most ``max_ticks_per_wakeup``
-at once (a late wakeup catches up; beyond that sim time slips, so it runs slower than
-``speed`` but stamps stay consistent), then publishes ``/clock`` once with the last tick's
-time. Every stamp comes from the tick counter, never from the wall clock. Run the other nodes
-with ``use_sim_time:=true``; ``start_delay_s`` is in sim seconds.
+Sim time: tick ``n`` is at ``start_time_s + n * tick_s``, and sim time runs at ``speed``
+times wall time. A steady (wall) timer wakes every ``wakeup_period_s`` (or every
+``tick_s / speed`` if that is longer), runs the ticks that are due by then (publishing
+``sim/produced_field`` for each) and publishes ``/clock`` once, with the last tick's time. So
+``/clock`` costs every sim-time node at most ``1 / wakeup_period_s`` callbacks per wall second
+whatever the speed. A wakeup runs at most ``max_ticks_per_wakeup`` ticks; beyond that (an
+overloaded machine) sim time slips: it runs slower than ``speed`` but stamps stay consistent.
+Every stamp comes from the tick counter, never from the wall clock. Run the other nodes with
+``use_sim_time:=true``; ``start_delay_s`` is in sim seconds.
 """
 
 from __future__ import annotations
@@ -73,6 +76,7 @@ class HelmholtzCoil(Node):
         self._tick_s = float(get('tick_s'))
         self._speed = float(get('speed'))
         self._max_ticks = int(get('max_ticks_per_wakeup'))
+        self._wakeup_s = float(get('wakeup_period_s'))
         steps = int(get('steps'))
         seed = int(get('seed'))
         sequence = field_sequence(steps, float(get('field_T')), seed,
@@ -97,7 +101,7 @@ class HelmholtzCoil(Node):
         self._command_pub = self.create_publisher(FieldCommand, 'field_command', command_qos)
         self._field_pub = self.create_publisher(
             Vector3Stamped, 'sim/produced_field',
-            QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
+            QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
         self._clock_pub = self.create_publisher(ClockMsg, '/clock', 10)
         self.create_service(Trigger, '~/start', self._on_start)
         self.create_service(Trigger, '~/stop', self._on_stop)
@@ -140,10 +144,14 @@ class HelmholtzCoil(Node):
              {'floating_point_range': _double_range(1e-5, 1.0)}),
             ('speed', 10.0, 'Sim seconds per wall second (may be changed at run time).',
              {'floating_point_range': _double_range(0.001, 1000.0), 'read_only': False}),
-            ('max_ticks_per_wakeup', 20,
+            ('wakeup_period_s', 0.005,
+             'Wall time between two wakeups of the tick timer, and so between two /clock '
+             'messages (at least tick_s / speed) [s, wall].',
+             {'floating_point_range': _double_range(1e-4, 1.0)}),
+            ('max_ticks_per_wakeup', 50,
              'Most ticks one timer wakeup runs to catch up with wall time; beyond that sim '
              'time slips behind speed.',
-             {'integer_range': [IntegerRange(from_value=1, to_value=10000, step=1)]}),
+             {'integer_range': [IntegerRange(from_value=1, to_value=100000, step=1)]}),
             ('start_time_s', 0.0, 'Sim time of the first tick [s].',
              {'floating_point_range': _double_range(0.0, 1e9)}),
             ('start_delay_s', 10.0,
@@ -196,7 +204,8 @@ class HelmholtzCoil(Node):
         self._wall_origin = time.monotonic() - self._ticks_done * self._wall_tick
         if self._timer is not None:
             self.destroy_timer(self._timer)
-        self._timer = self.create_timer(self._wall_tick, self._on_timer, clock=self._wall_clock)
+        self._timer = self.create_timer(max(self._wall_tick, self._wakeup_s), self._on_timer,
+                                        clock=self._wall_clock)
 
     # -- ticks ---------------------------------------------------------------------------
 
