@@ -344,19 +344,23 @@ class SampleGrid:
 
     The sample at grid time ``g`` takes the latest input value whose stamp is ``<= g``. Each
     :meth:`push` returns the grid samples that the new input completes: those after the
-    previous input up to and including the new stamp. A stamp earlier than the previous one
-    (sim time restarted) starts the grid afresh; a gap longer than ``max_hold`` samples is
-    skipped rather than filled.
+    previous input up to and including the new stamp.
+
+    Holding is only right when no input is missing, so a gap between two inputs longer than
+    1.5 times the shortest gap seen so far counts as lost input: the grid times strictly
+    inside it get no sample (counted in :attr:`dropped`) rather than a stale value. A stamp
+    earlier than the previous one (sim time restarted) starts the grid afresh (counted in
+    :attr:`restarts`).
     """
 
-    def __init__(self, period_ns: int, max_hold: int = 1000) -> None:
+    def __init__(self, period_ns: int) -> None:
         """Resample onto multiples of ``period_ns`` [ns]."""
         if period_ns <= 0:
             raise ValueError(f'the sample period must be positive, not {period_ns} ns')
         self.period_ns = int(period_ns)
-        self.max_hold = int(max_hold)
-        self.skipped = 0
+        self.dropped = 0
         self.restarts = 0
+        self._min_gap: int | None = None
         self._last_stamp: int | None = None
         self._last_value: Any = None
         self._next = 0
@@ -364,15 +368,17 @@ class SampleGrid:
     def push(self, stamp_ns: int, value: Any) -> list[tuple[int, Any]]:
         """Feed an input sampled at ``stamp_ns`` [ns]; return ``[(grid_ns, value), ...]``."""
         p = self.period_ns
+        first_at_or_after = -(-stamp_ns // p) * p
         if self._last_stamp is None or stamp_ns < self._last_stamp:
             if self._last_stamp is not None:
                 self.restarts += 1
-            self._next = -(-stamp_ns // p) * p
-            self._last_stamp, self._last_value = stamp_ns, value
-        if (stamp_ns - self._next) // p > self.max_hold:
-            skip_to = -(-stamp_ns // p) * p - self.max_hold * p
-            self.skipped += (skip_to - self._next) // p
-            self._next = skip_to
+            self._next = first_at_or_after
+        elif stamp_ns > self._last_stamp:
+            gap = stamp_ns - self._last_stamp
+            if self._min_gap is not None and 2 * gap > 3 * self._min_gap:
+                self.dropped += max(0, (first_at_or_after - self._next) // p)
+                self._next = first_at_or_after
+            self._min_gap = gap if self._min_gap is None else min(self._min_gap, gap)
         out = []
         while self._next <= stamp_ns:
             out.append((self._next, value if self._next == stamp_ns else self._last_value))

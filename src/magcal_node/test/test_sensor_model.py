@@ -199,17 +199,27 @@ def test_sample_grid_decimates_on_sim_time():
                    [(80, 800)], []]
 
 
-def test_sample_grid_holds_the_last_value_over_gaps():
+def test_sample_grid_holds_the_last_value_between_slower_inputs():
     grid = SampleGrid(period_ns=10)
     assert grid.push(5, 'a') == []
-    assert grid.push(37, 'b') == [(10, 'a'), (20, 'a'), (30, 'a')]
-    assert grid.push(40, 'c') == [(40, 'c')]
+    assert grid.push(35, 'b') == [(10, 'a'), (20, 'a'), (30, 'a')]
+    assert grid.push(65, 'c') == [(40, 'b'), (50, 'b'), (60, 'b')]
+    assert grid.dropped == 0
 
 
-def test_sample_grid_restarts_when_time_goes_back_and_skips_long_gaps():
-    grid = SampleGrid(period_ns=10, max_hold=3)
+def test_sample_grid_drops_samples_over_lost_inputs_instead_of_holding_stale_values():
+    grid = SampleGrid(period_ns=10)
+    for stamp in (0, 10, 20):
+        grid.push(stamp, stamp)
+    # The inputs of 30..60 were lost: 70 arrives after a gap of 5 input periods.
+    assert grid.push(70, 70) == [(70, 70)]
+    assert grid.dropped == 4
+    assert grid.push(80, 80) == [(80, 80)]
+
+
+def test_sample_grid_restarts_when_time_goes_back():
+    grid = SampleGrid(period_ns=10)
     grid.push(100, 'a')
     assert grid.push(50, 'b') == [(50, 'b')]
     assert grid.restarts == 1
-    assert grid.push(200, 'c') == [(170, 'b'), (180, 'b'), (190, 'b'), (200, 'c')]
-    assert grid.skipped == 11
+    assert grid.push(60, 'c') == [(60, 'c')]
