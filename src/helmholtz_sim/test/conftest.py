@@ -47,6 +47,7 @@ class RosHarness:
         self.executor.add_node(self.node)
         self.processes: list[subprocess.Popen] = []
         self._logs: dict[int, Any] = {}
+        self._clients: dict[str, Any] = {}
 
     def launch(self, module: str, params: dict[str, Any]) -> subprocess.Popen:
         """Run ``python -m module --ros-args -p ...`` in the test's domain."""
@@ -69,13 +70,15 @@ class RosHarness:
             self.executor.spin_once(timeout_sec=0.02)
         return True
 
-    def call(self, srv_type: Any, name: str, timeout_s: float = 20.0) -> Any:
-        """Call a service with an empty request; return the response (fail on timeout)."""
-        client = self.node.create_client(srv_type, name)
+    def call(self, srv_type: Any, name: str, request: Any = None,
+             timeout_s: float = 20.0) -> Any:
+        """Call a service (empty request by default); return the response."""
+        if name not in self._clients:
+            self._clients[name] = self.node.create_client(srv_type, name)
+        client = self._clients[name]
         assert self.spin_until(client.service_is_ready, timeout_s), f'{name} not available'
-        future = client.call_async(srv_type.Request())
+        future = client.call_async(srv_type.Request() if request is None else request)
         assert self.spin_until(future.done, timeout_s), f'{name} did not answer'
-        self.node.destroy_client(client)
         return future.result()
 
     def output(self, process: subprocess.Popen) -> str:

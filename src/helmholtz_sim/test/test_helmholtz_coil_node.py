@@ -8,6 +8,8 @@ from magcal_msgs.msg import FieldCommand
 from magcal_node.sensor_model import SensorConfig, SensorModel
 import numpy as np
 from numpy.testing import assert_allclose
+from rcl_interfaces.srv import SetParameters
+from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.time import Time
 from rosgraph_msgs.msg import Clock
@@ -17,9 +19,10 @@ import yaml
 
 COIL = 'helmholtz_sim.helmholtz_coil'
 TICK_NS = 10_000_000
-#: 6 steps of 5 settle ticks and 10 dwell ticks, 10 ms each, 20x wall time.
+#: 6 steps of 5 settle ticks and 10 dwell ticks, 10 ms each, at 5x wall time: 500 ticks
+#: per second, which a driver and this test keep up with even on a busy 2-core machine.
 SHORT = {'steps': 6, 'settle_time_s': 0.05, 'dwell_time_s': 0.1, 'tick_s': 0.01,
-         'speed': 20.0, 'start_delay_s': 0.0, 'autostart': False, 'ideal': True}
+         'speed': 5.0, 'start_delay_s': 0.0, 'autostart': False, 'ideal': True}
 RELIABLE = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 LATCHED = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -103,7 +106,17 @@ def test_coil_services_start_stop_restart(ros):
     assert restarted.success and 'sequence 2' in restarted.message
     assert ros.spin_until(lambda: commands[-1].sequence_id == 2)
     assert (commands[-1].step_index, commands[-1].settled) in ((0, False), (0, True))
+
+    # speed may change at run time; the sequence parameters may not.
+    request = SetParameters.Request(parameters=[
+        Parameter('speed', value=2.0).to_parameter_msg()])
+    assert ros.call(SetParameters, '/helmholtz_coil/set_parameters', request).results[
+        0].successful
+    request = SetParameters.Request(parameters=[Parameter('steps', value=7).to_parameter_msg()])
+    result = ros.call(SetParameters, '/helmholtz_coil/set_parameters', request).results[0]
+    assert not result.successful and 'read-only' in result.reason
     assert ros.stop(coil) == 0
+    assert 'speed set to 2x' in ros.output(coil)
 
 
 def test_coil_drives_the_simulated_magnetometer(ros, tmp_path):

@@ -1,0 +1,216 @@
+"""The magnetometer_driver node, sim backend, in its own process, fed by a fake coil of ours.
+
+The test publishes ``/clock`` and ``sim/produced_field`` itself, so it knows every field and
+stamp the driver sees; replaying them through a :class:`SensorModel` of the same config, in
+the driver's order, gives the exact readings the driver must publish, noise included.
+"""
+
+from __future__ import annotations
+
+import itertools
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+
+from magcal_node.sensor_model import SampleGrid, SensorConfig, SensorModel
+import numpy as np
+from numpy.testing import assert_allclose
+import pytest
+import yaml
+
+_domains = itertools.count()
+TICK_NS = 10_000_000
+START_NS = 1_000_000_000
+
+
+class Harness:
+    """The driver in its own process, and a test node of ours, on a private domain."""
+
+    def __init__(self, params: dict) -> None:
+        import rclpy
+        from rclpy.context import Context
+        from rclpy.executors import SingleThreadedExecutor
+
+        self.domain = 10 + (os.getpid() * 13 + 5 * next(_domains) + 2) % 90
+        env = dict(os.environ, ROS_DOMAIN_ID=str(self.domain),
+                   ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', PYTHONUNBUFFERED='1')
+        os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+        args = [sys.executable, '-m', 'magcal_node.magnetometer_driver', '--ros-args']
+        for name, value in params.items():
+            args += ['-p', f'{name}:={value}']
+        self.log = tempfile.TemporaryFile(mode='w+')
+        self.process = subprocess.Popen(args, env=env, stdout=self.log,
+                                        stderr=subprocess.STDOUT, text=True)
+        self.context = Context()
+        rclpy.init(context=self.context, domain_id=self.domain)
+        self.node = rclpy.create_node('driver_test', context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+
+    def spin_until(self, condition, timeout_s: float = 20.0) -> bool:
+        deadline = time.monotonic() + timeout_s
+        while not condition():
+            if time.monotonic() > deadline:
+                return False
+            self.executor.spin_once(timeout_sec=0.02)
+        return True
+
+    def output(self) -> str:
+        self.stop()
+        self.log.seek(0)
+        return self.log.read()
+
+    def stop(self) -> int:
+        if self.process.poll() is None:
+            self.process.send_signal(signal.SIGINT)
+            try:
+                self.process.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                self.process.kill()
+                self.process.wait()
+        return self.process.returncode
+
+    def close(self) -> None:
+        import rclpy
+
+        self.stop()
+        self.log.close()
+        self.executor.shutdown()
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.context)
+
+
+@pytest.fixture
+def harness_factory():
+    made: list[Harness] = []
+
+    def make(params: dict) -> Harness:
+        made.append(Harness(params))
+        return made[-1]
+
+    yield make
+    for harness in made:
+        harness.close()
+
+
+def _field_at(stamp_ns: int) -> np.ndarray:
+    """Return a field of 50 uT turning about z, a different one on every tick."""
+    angle = 0.7 * stamp_ns * 1e-9
+    return 50e-6 * np.array([np.cos(angle) * 0.8, np.sin(angle) * 0.8, 0.6])
+
+
+def _write_config(path, config: SensorConfig) -> None:
+    path.write_text(yaml.safe_dump({k: list(v) if isinstance(v, tuple) else v
+                                    for k, v in config.__dict__.items()}))
+
+
+def _ns(stamp) -> int:
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
+def test_sim_driver_samples_the_produced_field_through_the_sensor_model(
+        harness_factory, tmp_path):
+    from geometry_msgs.msg import Vector3Stamped
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from rclpy.time import Time
+    from rosgraph_msgs.msg import Clock
+    from sensor_msgs.msg import MagneticField, Temperature
+
+    config = SensorConfig(noise_T=0.3e-9, quantization_T=1e-11, temperature_noise_C=0.05,
+                          temperature_C=15.0, temperature_time_constant_s=30.0,
+                          electronics_temperature_drift_C_per_s=0.2, seed=42)
+    path = tmp_path / 'sensor.yaml'
+    _write_config(path, config)
+    h = harness_factory({'use_sim_time': 'true', 'sensor_config': str(path),
+                         'rate_hz': '50.0', 'temperature_rate_hz': '10.0',
+                         'reliable': 'true', 'frame_id': 'mag0'})
+    reliable = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+    samples: list[MagneticField] = []
+    temps: dict[str, list[Temperature]] = {'sensor': [], 'electronics': []}
+    node = h.node
+    node.create_subscription(MagneticField, 'magnetic_field', samples.append, reliable)
+    for which in temps:
+        node.create_subscription(Temperature, f'temperature/{which}', temps[which].append,
+                                 reliable)
+    field_pub = node.create_publisher(Vector3Stamped, 'sim/produced_field', reliable)
+    clock_pub = node.create_publisher(Clock, '/clock', 10)
+    assert h.spin_until(lambda: field_pub.get_subscription_count() == 1
+                        and node.count_publishers('magnetic_field') == 1), h.output()
+    info = node.get_publishers_info_by_topic('magnetic_field')[0]
+    assert info.qos_profile.reliability == ReliabilityPolicy.RELIABLE
+
+    stamps = [START_NS + n * TICK_NS for n in range(100)]  # 1.00 s .. 1.99 s of sim time
+    for stamp_ns in stamps:
+        msg = Vector3Stamped()
+        msg.header.stamp = Time(nanoseconds=stamp_ns).to_msg()
+        msg.header.frame_id = 'coil'
+        msg.vector.x, msg.vector.y, msg.vector.z = (float(v) for v in _field_at(stamp_ns))
+        field_pub.publish(msg)
+        clock_pub.publish(Clock(clock=msg.header.stamp))
+    assert h.spin_until(lambda: len(samples) >= 50 and len(temps['electronics']) >= 10), (
+        len(samples), h.output())
+    h.spin_until(lambda: False, timeout_s=0.3)  # spin a little longer: nothing more comes
+    assert len(samples) == 50 and len(temps['sensor']) == 10
+
+    # Replay the driver's work: per produced field, its field samples, then temperatures.
+    model = SensorModel(config)
+    fields_grid, temps_grid = SampleGrid(20_000_000), SampleGrid(100_000_000)
+    want_raw, want_stamps, want_temps = [], [], []
+    for stamp_ns in stamps:
+        for grid_ns, held in fields_grid.push(stamp_ns, _field_at(stamp_ns)):
+            want_stamps.append(grid_ns)
+            want_raw.append(model.raw(held, grid_ns * 1e-9))
+        for grid_ns, _ in temps_grid.push(stamp_ns, None):
+            reading = model.temperatures(grid_ns * 1e-9)
+            want_temps.append((grid_ns, reading.sensor_C, reading.electronics_C))
+
+    assert [_ns(s.header.stamp) for s in samples] == want_stamps
+    assert want_stamps == list(range(START_NS, START_NS + 100 * TICK_NS, 2 * TICK_NS))
+    raw = np.array([[s.magnetic_field.x, s.magnetic_field.y, s.magnetic_field.z]
+                    for s in samples])
+    assert_allclose(raw, np.array(want_raw), rtol=0, atol=0)
+    # Consistent with the field through the sensor's truth, to the noise level.
+    matrix, offset = model.effective_calibration(1.5)
+    calibrated = (matrix @ (raw - offset).T).T
+    truth = np.array([_field_at(t) for t in want_stamps])
+    assert np.max(np.abs(calibrated - truth)) < 3e-9
+    variance = 0.3e-9 ** 2 + 1e-22 / 12
+    assert_allclose(np.array(samples[0].magnetic_field_covariance).reshape(3, 3),
+                    np.eye(3) * variance, rtol=1e-12)
+    assert {s.header.frame_id for s in samples} == {'mag0'}
+
+    got_temps = [(_ns(a.header.stamp), a.temperature, b.temperature)
+                 for a, b in zip(temps['sensor'], temps['electronics'])]
+    assert got_temps == want_temps
+    assert temps['sensor'][0].variance == pytest.approx(0.05 ** 2, rel=1e-12)
+    assert h.stop() == 0
+
+
+def test_sim_driver_defaults_to_sensor_data_qos_and_reports_waiting(harness_factory):
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+    from rclpy.qos import ReliabilityPolicy
+
+    h = harness_factory({'use_sim_time': 'true', 'diagnostics_period_s': '0.1'})
+    status: list = []
+    h.node.create_subscription(DiagnosticArray, '/diagnostics',
+                               lambda m: status.append(m.status[0]), 10)
+    assert h.spin_until(lambda: bool(status)), h.output()
+    assert status[-1].level == DiagnosticStatus.WARN
+    assert 'waiting for sim/produced_field' in status[-1].message
+    (info,) = h.node.get_publishers_info_by_topic('magnetic_field')
+    assert info.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT
+    assert 'built-in LEMI-011B-class defaults' in h.output()
+
+
+@pytest.mark.parametrize('text, fragment', [('noise_Tesla: 1.0e-9\n', "unknown key 'noise_Tesla'"),
+                                            ('offset_T: [1.0, 2.0]\n', 'must have 3 values')])
+def test_sim_driver_refuses_a_bad_sensor_config(harness_factory, tmp_path, text, fragment):
+    path = tmp_path / 'bad.yaml'
+    path.write_text(text)
+    h = harness_factory({'sensor_config': str(path)})
+    assert h.process.wait(timeout=30) == 1
+    log = h.output()
+    assert fragment in log and 'cannot start' in log
