@@ -49,9 +49,10 @@ class RosHarness:
         self._logs: dict[int, Any] = {}
         self._clients: dict[str, Any] = {}
 
-    def launch(self, module: str, params: dict[str, Any]) -> subprocess.Popen:
-        """Run ``python -m module --ros-args -p ...`` in the test's domain."""
-        args = [sys.executable, '-m', module, '--ros-args']
+    def launch(self, module: str, params: dict[str, Any],
+               ros_args: tuple[str, ...] = ()) -> subprocess.Popen:
+        """Run ``python -m module --ros-args [ros_args] -p ...`` in the test's domain."""
+        args = [sys.executable, '-m', module, '--ros-args', *ros_args]
         for name, value in params.items():
             args += ['-p', f'{name}:={_ros_value(value)}']
         log = tempfile.TemporaryFile(mode='w+')
@@ -80,6 +81,15 @@ class RosHarness:
         future = client.call_async(srv_type.Request() if request is None else request)
         assert self.spin_until(future.done, timeout_s), f'{name} did not answer'
         return future.result()
+
+    def parameters(self, node_name: str, names: list[str]) -> dict[str, Any]:
+        """Return the values of parameters of a running node."""
+        from rcl_interfaces.srv import GetParameters
+        from rclpy.parameter import parameter_value_to_python
+
+        response = self.call(GetParameters, f'/{node_name}/get_parameters',
+                             GetParameters.Request(names=names))
+        return {n: parameter_value_to_python(v) for n, v in zip(names, response.values)}
 
     def output(self, process: subprocess.Popen) -> str:
         """Stop ``process`` if needed and return everything it printed."""

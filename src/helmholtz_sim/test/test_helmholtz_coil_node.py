@@ -8,7 +8,7 @@ from magcal_msgs.msg import FieldCommand
 from magcal_node.sensor_model import SensorConfig, SensorModel
 import numpy as np
 from numpy.testing import assert_allclose
-from rcl_interfaces.srv import SetParameters
+from rcl_interfaces.srv import ListParameters, SetParameters
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.time import Time
@@ -156,3 +156,21 @@ def test_coil_drives_the_simulated_magnetometer(ros, tmp_path):
     covariance = np.array(samples[-1].magnetic_field_covariance).reshape(3, 3)
     assert_allclose(covariance, np.eye(3) * 1e-24 / 12, rtol=1e-12)
     assert {s.header.frame_id for s in samples} == {'magnetometer'}
+
+
+def test_params_file_is_installed_and_matches_the_node(ros):
+    from ament_index_python.packages import get_package_share_directory
+
+    path = f'{get_package_share_directory("helmholtz_sim")}/config/helmholtz_coil.yaml'
+    with open(path) as stream:
+        values = yaml.safe_load(stream)['helmholtz_coil']['ros__parameters']
+    coil = ros.launch(COIL, {'autostart': False}, ros_args=('--params-file', path))
+    got = ros.parameters('helmholtz_coil', list(values))
+    assert got == {**values, 'autostart': False}, ros.output(coil)
+    listed = ros.call(ListParameters, '/helmholtz_coil/list_parameters').result.names
+    assert set(listed) == set(values) | {'start_type_description_service'}
+    # Every value is the node's own default (the file documents them).
+    assert ros.stop(coil) == 0
+    default = ros.launch(COIL, {'autostart': False})
+    assert ros.parameters('helmholtz_coil', list(values)) == {
+        **values, 'autostart': False}, ros.output(default)

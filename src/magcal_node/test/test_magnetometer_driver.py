@@ -29,7 +29,7 @@ START_NS = 1_000_000_000
 class Harness:
     """The driver in its own process, and a test node of ours, on a private domain."""
 
-    def __init__(self, params: dict) -> None:
+    def __init__(self, params: dict, ros_args: tuple[str, ...] = ()) -> None:
         import rclpy
         from rclpy.context import Context
         from rclpy.executors import SingleThreadedExecutor
@@ -38,7 +38,8 @@ class Harness:
         env = dict(os.environ, ROS_DOMAIN_ID=str(self.domain),
                    ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', PYTHONUNBUFFERED='1')
         os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-        args = [sys.executable, '-m', 'magcal_node.magnetometer_driver', '--ros-args']
+        args = [sys.executable, '-m', 'magcal_node.magnetometer_driver', '--ros-args',
+                *ros_args]
         for name, value in params.items():
             args += ['-p', f'{name}:={value}']
         self.log = tempfile.TemporaryFile(mode='w+')
@@ -87,8 +88,8 @@ class Harness:
 def harness_factory():
     made: list[Harness] = []
 
-    def make(params: dict) -> Harness:
-        made.append(Harness(params))
+    def make(params: dict, ros_args: tuple[str, ...] = ()) -> Harness:
+        made.append(Harness(params, ros_args))
         return made[-1]
 
     yield make
@@ -189,11 +190,17 @@ def test_sim_driver_samples_the_produced_field_through_the_sensor_model(
     assert h.stop() == 0
 
 
-def test_sim_driver_defaults_to_sensor_data_qos_and_reports_waiting(harness_factory):
+def test_params_file_defaults_sensor_data_qos_and_waiting_diagnostics(harness_factory):
+    from ament_index_python.packages import get_package_share_directory
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+    from rcl_interfaces.srv import GetParameters, ListParameters
+    from rclpy.parameter import parameter_value_to_python
     from rclpy.qos import ReliabilityPolicy
 
-    h = harness_factory({'use_sim_time': 'true', 'diagnostics_period_s': '0.1'})
+    path = f'{get_package_share_directory("magcal_node")}/config/magnetometer_driver.yaml'
+    with open(path) as stream:
+        values = yaml.safe_load(stream)['magnetometer_driver']['ros__parameters']
+    h = harness_factory({'diagnostics_period_s': '0.1'}, ros_args=('--params-file', path))
     status: list = []
     h.node.create_subscription(DiagnosticArray, '/diagnostics',
                                lambda m: status.append(m.status[0]), 10)
@@ -202,6 +209,18 @@ def test_sim_driver_defaults_to_sensor_data_qos_and_reports_waiting(harness_fact
     assert 'waiting for sim/produced_field' in status[-1].message
     (info,) = h.node.get_publishers_info_by_topic('magnetic_field')
     assert info.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT
+    # The file holds every parameter, and its values are the node's defaults.
+    client = h.node.create_client(GetParameters, '/magnetometer_driver/get_parameters')
+    assert h.spin_until(client.service_is_ready)
+    future = client.call_async(GetParameters.Request(names=list(values)))
+    assert h.spin_until(future.done)
+    got = {n: parameter_value_to_python(v) for n, v in zip(values, future.result().values)}
+    assert got == {**values, 'diagnostics_period_s': 0.1}
+    declared = h.node.create_client(ListParameters, '/magnetometer_driver/list_parameters')
+    assert h.spin_until(declared.service_is_ready)
+    future = declared.call_async(ListParameters.Request())
+    assert h.spin_until(future.done)
+    assert set(future.result().result.names) == set(values) | {'start_type_description_service'}
     assert 'built-in LEMI-011B-class defaults' in h.output()
 
 
