@@ -263,9 +263,10 @@ class CalibrationNode(Node):
                     data = self._accumulator.to_calibration_data()
                 except MagcalError as err:
                     missing = str(err)
-            if missing is not None:
-                return self._fit_failed(model, method, missing)
-            self._set_state('fitting', f'fitting {model} with {method}')
+            if missing is None:
+                self._set_state('fitting', f'fitting {model} with {method}')
+        if missing is not None:
+            return self._fit_failed(model, method, missing)
         try:
             result = fit(data, model=model, method=method, robust=self._param('robust'))
         except MagcalError as err:
@@ -279,7 +280,8 @@ class CalibrationNode(Node):
             self._result = result
             self._result_msg = msg
             self._set_state('done' if result.success else 'error', result.message)
-        self._calibration_pub.publish(msg)
+        if result.success:
+            self._calibration_pub.publish(msg)
         self._publish_status()
         level = self.get_logger().info if result.success else self.get_logger().warning
         level(f'fit {result.model}/{result.method}: {result.message}')
@@ -287,12 +289,10 @@ class CalibrationNode(Node):
 
     def _fit_failed(self, model: str, method: str, message: str) -> tuple[bool, str]:
         """Publish that a fit could not be made (the last good calibration stays in use)."""
-        msg = Calibration(model=model, method=method, success=False, message=message)
-        msg.header.stamp = self.get_clock().now().to_msg()
-        msg.header.frame_id = self._accumulator.frame_id
         with self._lock:
             self._set_state('error', message)
-        self._calibration_pub.publish(msg)
+        # The latched ~/calibration keeps the last good calibration; the failure goes out on
+        # ~/status and in the service answer.
         self._publish_status()
         self.get_logger().warning(f'no calibration: {message}')
         return False, message
@@ -413,7 +413,12 @@ class CalibrationNode(Node):
             msg.running_residual = (float(self._result.residual_rms)
                                     if self._result is not None else 0.0)
             msg.state = self._state
-            msg.message = self._state_message
+            counts = acc.counts
+            msg.message = (f'{self._state_message} (readings {counts.readings}: used '
+                           f'{counts.used}, settling {counts.settling}, outliers '
+                           f'{counts.outliers}, late {counts.stale}, before the sequence '
+                           f'{counts.before_sequence}, other frame {counts.other_frame}, '
+                           f'non-finite {counts.nonfinite})')
         self._status_pub.publish(msg)
 
     def create_service_node(self) -> Node:
@@ -421,8 +426,10 @@ class CalibrationNode(Node):
 
         The services keep this node's names: ``<namespace>/<this node>/get_calibration``, etc.
         """
+        # Without the process's global arguments: a `-r __node:=...` remap would otherwise
+        # give this node the calibration node's name too.
         services = Node(f'{self.get_name()}_services', namespace=self.get_namespace(),
-                        context=self.context)
+                        context=self.context, use_global_arguments=False)
         group = ReentrantCallbackGroup()
         prefix = self.get_name()
         services.create_service(GetCalibration, f'{prefix}/get_calibration',

@@ -195,6 +195,9 @@ def _drive(session: _Session) -> int:
             raise GraphError(f'the coil did not start: {started.message}')
         last_line = 0.0
         while 'calibration' not in latest:
+            status = latest.get('status')
+            if status is not None and status.state == 'error':
+                break
             session.check_children()
             if time.monotonic() > deadline:
                 raise GraphError(f'no calibration after {args.timeout:.0f} s')

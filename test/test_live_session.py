@@ -1,0 +1,294 @@
+"""End to end: the simulated coil, the driver and the calibration node as separate processes.
+
+Each test runs real node processes on this test run's private ROS domain and checks what a user
+sees: the session's JSON against the sensor's known truth, the service before and after data,
+two sensors calibrated at once in two namespaces.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import pathlib
+import subprocess
+import threading
+import time
+
+import numpy as np
+import pytest
+import yaml
+
+from magcal_node.calibration import CalibrationData, cramer_rao_bound, default_parameter_names
+from magcal_node.sensor_model import SensorConfig, calibration_truth
+
+from helmholtz_sim.field_sequence import field_sequence
+
+REPO = pathlib.Path(__file__).resolve().parents[1]
+
+#: A linear sensor with known errors (no non-linearity, quantization or thermal terms), so that
+#: the 12-parameter model is exact and the truth is known.
+SENSOR = {
+    'offset_T': [212.0e-9, -148.0e-9, 75.0e-9],
+    'sensitivity': [1.0021, 0.9978, 1.0009],
+    'nonorthogonality_rad': [1.5e-3, -0.9e-3, 0.6e-3],
+    'misalignment_rad': [0.8e-3, -1.2e-3, 2.0e-3],
+    'noise_T': 0.5e-9,
+    'nonlinearity_T': 0.0,
+    'quantization_T': 0.0,
+    'offset_tempco_T_per_C': [0.0, 0.0, 0.0],
+    'sensitivity_tempco_per_C': [0.0, 0.0, 0.0],
+    'sensitivity_tempco_electronics_per_C': [0.0, 0.0, 0.0],
+    'temperature_noise_C': 0.0,
+}
+STEPS = 200
+FIELD_T = 50e-6
+#: Readings per settled step: 0.5 s dwell at 100 Hz (the coil's and driver's defaults).
+READINGS_PER_STEP = 50
+
+
+def write_sensor(path: pathlib.Path, **changes) -> pathlib.Path:
+    path.write_text(yaml.safe_dump({**SENSOR, **changes}))
+    return path
+
+
+def truth_vector(config: dict) -> np.ndarray:
+    """Return the linear12 truth (M row-major, then b) of a sensor config."""
+    truth = calibration_truth(SensorConfig.from_mapping(config))
+    return np.concatenate([truth.matrix.ravel(), truth.offset])
+
+
+class TestSession:
+    """`./magcal session` with a known sensor and an ideal coil recovers the sensor's truth."""
+
+    @pytest.fixture(scope='class')
+    @classmethod
+    def session(cls, tmp_path_factory):
+        tmp = tmp_path_factory.mktemp('session')
+        sensor = write_sensor(tmp / 'sensor.yaml')
+        out = subprocess.run(
+            [str(REPO / 'magcal'), 'session', '--sensor-config', str(sensor), '--ideal-coil',
+             '--steps', str(STEPS), '--json', '--out', str(tmp / 'cal.yaml'),
+             '--domain-id', os.environ['ROS_DOMAIN_ID'], '--log-dir', str(tmp / 'logs')],
+            capture_output=True, text=True, timeout=300, cwd=tmp)
+        return out, tmp
+
+    def test_exits_zero_with_json_and_writes_the_file(self, session):
+        out, tmp = session
+        assert out.returncode == 0, out.stderr
+        result = json.loads(out.stdout)
+        assert result['success'] and result['model'] == 'linear12'
+        assert result['method'] == 'vector'
+        assert result['n_samples'] == STEPS
+        saved = yaml.safe_load((tmp / 'cal.yaml').read_text())
+        assert saved['model'] == 'linear12'
+
+    def test_parameters_within_four_sigma_of_truth(self, session):
+        result = json.loads(session[0].stdout)
+        names = default_parameter_names('linear12', 'vector')
+        estimate = np.array([result['parameters'][n] for n in names])
+        sigma = np.array([result['std'][n] for n in names])
+        error = np.abs(estimate - truth_vector(SENSOR))
+        assert np.all(error <= 4.0 * sigma), dict(zip(names, error / sigma))
+
+    def test_reported_sigma_within_one_and_a_half_of_the_bound(self, session):
+        result = json.loads(session[0].stdout)
+        names = default_parameter_names('linear12', 'vector')
+        sigma = np.array([result['std'][n] for n in names])
+        truth = truth_vector(SENSOR)
+        reference = field_sequence(STEPS, FIELD_T, seed=0)
+        matrix, offset = truth[:9].reshape(3, 3), truth[9:]
+        raw = np.linalg.solve(matrix, reference.T).T + offset
+        design = CalibrationData(raw=raw, reference_vector=reference)
+        bound = cramer_rao_bound(design, 'linear12', 'vector', truth,
+                                 noise_std=SENSOR['noise_T'] / np.sqrt(READINGS_PER_STEP))
+        ratio = sigma / bound
+        assert np.all((ratio > 1 / 1.5) & (ratio < 1.5)), dict(zip(names, ratio))
+
+    def test_residual_matches_the_simulated_noise_floor(self, session):
+        result = json.loads(session[0].stdout)
+        floor = (SENSOR['noise_T'] / np.sqrt(READINGS_PER_STEP)
+                 * np.sqrt(1.0 - 12.0 / (3.0 * STEPS)))
+        assert abs(result['residual_rms_T'] / floor - 1.0) < 0.2
+
+
+class Graph:
+    """Node processes of one test, stopped at teardown."""
+
+    def __init__(self, log_dir: pathlib.Path) -> None:
+        self.log_dir = log_dir
+        self.processes = []
+
+    def start(self, name, package, executable, namespace='', params=None, remaps=None):
+        from magcal_node.cli.ros_graph import NodeProcess, ros_args
+
+        proc = NodeProcess(f'{namespace.strip("/")}_{name}', package, executable,
+                           ros_args(name, namespace, params, remaps), self.log_dir,
+                           env=dict(os.environ))
+        self.processes.append(proc)
+        return proc
+
+    def coil(self, steps):
+        return self.start('helmholtz_coil', 'helmholtz_sim', 'helmholtz_coil', params={
+            'steps': steps, 'ideal': True, 'autostart': False, 'speed': 20.0,
+            'start_delay_s': 1.0})
+
+    def driver(self, namespace='', sensor=None):
+        return self.start('magnetometer_driver', 'magcal_node', 'magnetometer_driver',
+                          namespace, params={'use_sim_time': True, 'reliable': True,
+                                             'sensor_config': str(sensor or '')},
+                          remaps={'sim/produced_field': '/sim/produced_field'})
+
+    def calibration_node(self, namespace='', **params):
+        return self.start('calibration_node', 'magcal_node', 'calibration_node', namespace,
+                          params={'reliable_input': True, **params},
+                          remaps={'field_command': '/field_command'})
+
+    def stop(self):
+        for proc in reversed(self.processes):
+            proc.stop()
+
+
+@pytest.fixture
+def graph(tmp_path):
+    graph = Graph(tmp_path / 'logs')
+    yield graph
+    graph.stop()
+
+
+def wait_for(node, predicate, timeout, what):
+    from magcal_node.cli.ros_graph import spin_for
+
+    end = time.monotonic() + timeout
+    while not predicate():
+        assert time.monotonic() < end, f'timed out waiting for {what}'
+        spin_for(node, 0.1)
+
+
+def start_coil(node):
+    from std_srvs.srv import Trigger
+
+    from magcal_node.cli.ros_graph import call_service, service_available
+
+    wait_for(node, lambda: service_available(node, '/helmholtz_coil/start'), 60, 'the coil')
+    assert call_service(node, Trigger, '/helmholtz_coil/start', Trigger.Request()).success
+
+
+def latched_calibrations(node, names):
+    """Subscribe to each node's ~/calibration; return the dict the messages land in."""
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+    from magcal_msgs.msg import Calibration
+
+    got = {}
+    qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    for name in names:
+        node.create_subscription(Calibration, f'{name}/calibration',
+                                 lambda msg, name=name: got.__setitem__(name, msg), qos)
+    return got
+
+
+def last_status(node, name):
+    """Return the latest ~/status of calibration node ``name`` (for failure messages)."""
+    from magcal_msgs.msg import CalibrationStatus
+
+    got = []
+    node.create_subscription(CalibrationStatus, f'{name}/status', got.append, 10)
+    return got
+
+
+def test_service_answers_before_data_and_after(graph, tmp_path):
+    from magcal_msgs.srv import GetCalibration
+
+    from magcal_node.cli.ros_graph import call_service, client_node, service_available
+
+    graph.calibration_node(method='vector')
+    with client_node('test_client') as node:
+        wait_for(node, lambda: service_available(node, '/calibration_node/get_calibration'),
+                 60, 'the calibration node')
+        before = call_service(node, GetCalibration, '/calibration_node/get_calibration',
+                              GetCalibration.Request(refit=True))
+        assert not before.success
+        assert 'no magnetometer readings' in before.message
+        assert not before.calibration.parameter_names
+
+        got = latched_calibrations(node, ['/calibration_node'])
+        status = last_status(node, '/calibration_node')
+        graph.coil(steps=24)
+        graph.driver(sensor=write_sensor(tmp_path / 'sensor.yaml'))
+        start_coil(node)
+        wait_for(node, lambda: '/calibration_node' in got, 120, 'the automatic fit')
+        assert status and 'readings' in status[-1].message
+        after = call_service(node, GetCalibration, '/calibration_node/get_calibration',
+                             GetCalibration.Request(refit=False))
+    assert after.success and after.calibration.success
+    assert after.calibration.samples_used == 24
+    offset = np.array(after.calibration.offset)
+    assert np.allclose(offset, SENSOR['offset_T'], atol=2e-10)
+
+
+def test_two_clients_during_a_slow_fit_both_get_answers(graph, tmp_path):
+    from magcal_msgs.srv import GetCalibration
+
+    from magcal_node.cli.ros_graph import client_node
+
+    graph.calibration_node(method='vector')
+    with client_node('test_client') as node:
+        got = latched_calibrations(node, ['/calibration_node'])
+        graph.coil(steps=24)
+        graph.driver(sensor=write_sensor(tmp_path / 'sensor.yaml'))
+        start_coil(node)
+        wait_for(node, lambda: '/calibration_node' in got, 120, 'the automatic fit')
+    answers = {}
+
+    def ask(who):
+        # Each client is its own process-level rclpy participant in a thread of this test.
+        import rclpy
+        from rclpy.context import Context
+
+        context = Context()
+        rclpy.init(context=context)
+        try:
+            client = rclpy.create_node(f'client_{who}', context=context)
+            cli = client.create_client(GetCalibration, '/calibration_node/get_calibration')
+            assert cli.wait_for_service(timeout_sec=30)
+            future = cli.call_async(GetCalibration.Request(refit=True,
+                                                           method='thin_shell_bisection'))
+            executor = rclpy.executors.SingleThreadedExecutor(context=context)
+            executor.add_node(client)
+            executor.spin_until_future_complete(future, timeout_sec=120)
+            answers[who] = future.result()
+            client.destroy_node()
+        finally:
+            rclpy.try_shutdown(context=context)
+
+    threads = [threading.Thread(target=ask, args=(who,)) for who in ('a', 'b')]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join(timeout=180)
+    assert set(answers) == {'a', 'b'}
+    for answer in answers.values():
+        assert answer.success, answer.message
+        assert answer.calibration.method == 'thin_shell_bisection'
+    assert answers['a'].calibration.parameter_values == answers['b'].calibration.parameter_values
+
+
+def test_two_sensors_in_two_namespaces_do_not_mix(graph, tmp_path):
+    from magcal_node.cli.ros_graph import client_node
+
+    offsets = {'/mag_a': [300e-9, -200e-9, 100e-9], '/mag_b': [-150e-9, 250e-9, -50e-9]}
+    for ns, offset in offsets.items():
+        sensor = write_sensor(tmp_path / f'{ns.strip("/")}.yaml', offset_T=offset)
+        graph.driver(ns, sensor)
+        graph.calibration_node(ns, method='vector')
+    with client_node('test_client') as node:
+        got = latched_calibrations(node, [f'{ns}/calibration_node' for ns in offsets])
+        graph.coil(steps=24)
+        start_coil(node)
+        wait_for(node, lambda: len(got) == 2, 120, 'both automatic fits')
+    for ns, offset in offsets.items():
+        msg = got[f'{ns}/calibration_node']
+        assert msg.success and msg.samples_used + msg.samples_rejected == 24, (
+            msg.samples_used, msg.samples_rejected, msg.message)
+        assert np.allclose(msg.offset, offset, atol=2e-10), (ns, list(msg.offset))
