@@ -22,7 +22,8 @@ time and is stamped with it. Sampling is driven by the produced field's stamps, 
 timer, so no sample is late or doubled when /clock arrives irregularly; where produced fields
 were lost (an overloaded machine) the samples in the gap are left out, never filled with a
 stale field. Temperatures are sampled the same way at ``temperature_rate_hz``. Run with
-``use_sim_time:=true``.
+``use_sim_time:=true``. The ``seed`` parameter, when not -1, replaces the sensor config's
+seed (one config, several noise realisations).
 
 ``backend:=serial`` reads lines from ``port`` on a reader thread (which owns the port and
 reopens it with capped exponential backoff when it goes away); each line is stamped with the
@@ -33,6 +34,7 @@ and skipped.
 
 from __future__ import annotations
 
+from dataclasses import replace
 import queue
 import sys
 from typing import Sequence
@@ -117,6 +119,8 @@ class MagnetometerDriver(Node):
             ('sensor_config', '',
              "sim: sensor YAML file (magcal_node/sensor_model.py keys); '' for the built-in "
              'LEMI-011B-class defaults (= config/sensor_lemi011b.yaml).', {}),
+            ('seed', -1, "sim: seed of the sensor noise; -1 keeps the sensor config's seed.",
+             _int_range(-1, 2 ** 31 - 1)),
             ('rate_hz', 100.0, 'sim: magnetic_field samples per second of sim time [Hz].',
              _range(0.001, 100000.0)),
             ('temperature_rate_hz', 10.0, 'sim: temperature samples per sim second [Hz].',
@@ -202,7 +206,11 @@ class SimBackend:
         """Load the sensor config and subscribe to the produced field."""
         self._node = node
         path = str(node.get_parameter('sensor_config').value)
-        self.model = SensorModel(load_sensor_config(path))
+        config = load_sensor_config(path)
+        seed = int(node.get_parameter('seed').value)
+        if seed >= 0:
+            config = replace(config, seed=seed)
+        self.model = SensorModel(config)
         self._field_grid = SampleGrid(int(round(1e9 / node.get_parameter('rate_hz').value)))
         self._temp_grid = SampleGrid(
             int(round(1e9 / node.get_parameter('temperature_rate_hz').value)))

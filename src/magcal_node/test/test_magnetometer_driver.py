@@ -7,6 +7,7 @@ the driver's order, gives the exact readings the driver must publish, noise incl
 
 from __future__ import annotations
 
+from dataclasses import replace
 import itertools
 import os
 import signal
@@ -124,8 +125,8 @@ def test_sim_driver_samples_the_produced_field_through_the_sensor_model(
                           temperature_C=15.0, temperature_time_constant_s=30.0,
                           electronics_temperature_drift_C_per_s=0.2, seed=42)
     path = tmp_path / 'sensor.yaml'
-    _write_config(path, config)
-    h = harness_factory({'use_sim_time': 'true', 'sensor_config': str(path),
+    _write_config(path, replace(config, seed=3))  # the seed parameter overrides it
+    h = harness_factory({'use_sim_time': 'true', 'sensor_config': str(path), 'seed': '42',
                          'rate_hz': '50.0', 'temperature_rate_hz': '10.0',
                          'reliable': 'true', 'frame_id': 'mag0'})
     reliable = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
