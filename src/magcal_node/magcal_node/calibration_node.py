@@ -25,6 +25,7 @@ own (see :func:`main`); service callbacks never raise (they answer ``success: fa
 from __future__ import annotations
 
 import concurrent.futures
+import dataclasses
 import os
 import pathlib
 import threading
@@ -41,7 +42,7 @@ from rclpy.qos import (DurabilityPolicy, QoSProfile, ReliabilityPolicy,
 from sensor_msgs.msg import MagneticField, Temperature
 from std_srvs.srv import Trigger
 
-from magcal_msgs.msg import Calibration, CalibrationStatus, FieldCommand
+from magcal_msgs.msg import Calibration, CalibrationStatus, FieldCommand, ScalarField
 from magcal_msgs.srv import GetCalibration, SaveCalibration, SetMethod
 
 from .calibration import METHODS, MODELS, CalibrationResult, fit, save_calibration
@@ -81,6 +82,13 @@ class CalibrationNode(Node):
             f'Inverse model to fit: {", ".join(MODELS)}.'))
         self.declare_parameter('method', 'auto', _descriptor(
             f'Estimator: {", ".join(METHODS)}; auto = vector against the coil commands.'))
+        self.declare_parameter('reference', 'vector', _descriptor(
+            "What the readings are calibrated against: 'vector' (the coil's commanded field "
+            "of each step), 'scalar' (the scalar_field topic: an absolute scalar "
+            "magnetometer) or 'field' (a known constant modulus, field_T).", read_only=True))
+        self.declare_parameter('field_T', 0.0, _descriptor(
+            "The field modulus at the site [T] for reference 'field' (e.g. from IGRF).",
+            read_only=True, float_range=(0.0, 1e-2)))
         self.declare_parameter('robust', True, _descriptor(
             'Huber-weight the fit and count rejected samples.'))
         self.declare_parameter('min_steps', 0, _descriptor(
@@ -139,6 +147,7 @@ class CalibrationNode(Node):
 
         self.create_subscription(MagneticField, 'magnetic_field', self._on_reading, mag_qos)
         self.create_subscription(FieldCommand, 'field_command', self._on_command, command_qos)
+        self.create_subscription(ScalarField, 'scalar_field', self._on_scalar, command_qos)
         for which in ('sensor', 'electronics'):
             self.create_subscription(
                 Temperature, f'temperature/{which}',
@@ -211,6 +220,10 @@ class CalibrationNode(Node):
         self.get_logger().info(f'sequence complete with {steps} settled steps: fitting')
         self._start_fit(None)
 
+    def _on_scalar(self, msg: ScalarField) -> None:
+        with self._lock:
+            self._accumulator.add_scalar(stamp_to_seconds(msg.header.stamp), msg.field)
+
     def _on_temperature(self, which: str, msg: Temperature) -> None:
         with self._lock:
             self._accumulator.add_temperature(which, stamp_to_seconds(msg.header.stamp),
@@ -238,6 +251,9 @@ class CalibrationNode(Node):
         if acc.sequence_id is None:
             return ('no coil field commands received yet on '
                     f'{self.resolve_topic_name("field_command")}')
+        if self._param('reference') == 'scalar' and acc.counts.scalar == 0:
+            return ('no scalar reference readings received yet on '
+                    f'{self.resolve_topic_name("scalar_field")}')
         if acc.steps_seen < needed:
             expected = f' of {acc.step_count}' if acc.step_count else ''
             return (f'{acc.steps_seen}{expected} settled steps so far; the {method} fit needs '
@@ -258,23 +274,36 @@ class CalibrationNode(Node):
         model = self._param('model')
         with self._lock:
             missing = self._missing(method)
+            reference = self._param('reference')
+            field = self._param('field_T') if reference == 'field' else None
+            if missing is None and reference == 'field' and not field:
+                missing = "reference 'field' needs the parameter field_T (the modulus, T)"
             if missing is None:
                 try:
-                    data = self._accumulator.to_calibration_data()
+                    data = self._accumulator.to_calibration_data(
+                        'scalar' if reference == 'scalar' else 'vector')
+                    if reference == 'field':
+                        data = dataclasses.replace(data, reference_vector=None)
                 except MagcalError as err:
                     missing = str(err)
+            no_scalar = list(self._accumulator.steps_without_scalar)
             if missing is None:
                 self._set_state('fitting', f'fitting {model} with {method}')
         if missing is not None:
             return self._fit_failed(model, method, missing)
         try:
-            result = fit(data, model=model, method=method, robust=self._param('robust'))
+            result = fit(data, model=model, method=method, robust=self._param('robust'),
+                         field=field)
         except MagcalError as err:
             return self._fit_failed(model, method, str(err))
         except Exception as err:  # noqa: BLE001 - a failed fit must not kill the node
             self.get_logger().error(f'fit failed: {type(err).__name__}: {err}')
             return self._fit_failed(model, method,
                                     f'internal error in the fit: {type(err).__name__}: {err}')
+        if reference == 'scalar' and no_scalar:
+            result.warnings.append(
+                f'the scalar reference sent nothing during {len(no_scalar)} steps '
+                f'(first: step {no_scalar[0]}): they are left out')
         msg = result_to_msg(result, self.get_clock().now().to_msg())
         with self._lock:
             self._result = result

@@ -31,6 +31,9 @@ from numpy.typing import NDArray
 
 from .calibration import CalibrationData
 
+#: A temperature this close [s] to a step stands for the step when none falls inside it.
+TEMPERATURE_NEAREST_S = 10.0
+
 #: Scale from the median absolute deviation to the standard deviation of a normal law.
 MAD_TO_STD = 1.4826
 
@@ -65,6 +68,8 @@ class StepSample:
     n_rejected: int
     temperature_sensor: float = float('nan')
     temperature_electronics: float = float('nan')
+    #: Mean of the scalar reference [T] over the step's usable readings (nan: none came).
+    reference_scalar: float = float('nan')
 
 
 @dataclasses.dataclass
@@ -79,6 +84,8 @@ class AccumulatorCounts:
     before_sequence: int = 0
     other_frame: int = 0
     stale: int = 0
+    #: Readings of the scalar reference magnetometer taken.
+    scalar: int = 0
 
     @property
     def rejected(self) -> int:
@@ -146,11 +153,13 @@ class StepAccumulator:
         # readings older than every announcement (a command may arrive after its readings).
         self._open: dict[float, list[tuple[float, NDArray[np.float64]]]] = {}
         self._early: list[tuple[float, NDArray[np.float64]]] = []
+        self.steps_without_scalar: list[int] = []
         self._n_closed = 0
         self._closed_until = -np.inf
         self._latest_reading = -np.inf
-        self._temperatures: dict[str, list[tuple[float, float]]] = {
-            'sensor': [], 'electronics': []}
+        # Stamped side channels: the two temperatures [degC] and the scalar reference [T].
+        self._series: dict[str, list[tuple[float, float]]] = {
+            'sensor': [], 'electronics': [], 'scalar': []}
 
     @property
     def complete(self) -> bool:
@@ -219,11 +228,25 @@ class StepAccumulator:
 
     def add_temperature(self, which: str, stamp: float, celsius: float) -> None:
         """Take a temperature [degC] of the ``'sensor'`` or the ``'electronics'``."""
-        if np.isfinite(celsius) and np.isfinite(stamp):
-            series = self._temperatures[which]
-            series.append((float(stamp), float(celsius)))
-            if len(series) > 2 * self.max_readings_per_step:
-                del series[: len(series) // 2]
+        if which not in ('sensor', 'electronics'):
+            raise ValueError(f"which must be 'sensor' or 'electronics', got {which!r}")
+        self._add_series(which, stamp, celsius)
+
+    def add_scalar(self, stamp: float, field: float) -> None:
+        """Take a reading [T] of the absolute scalar reference magnetometer."""
+        if field > 0.0 and np.isfinite(field) and np.isfinite(stamp):
+            self.counts.scalar += 1
+            self._add_series('scalar', stamp, field)
+
+    def _add_series(self, name: str, stamp: float, value: float) -> None:
+        if not (np.isfinite(value) and np.isfinite(stamp)):
+            return
+        series = self._series[name]
+        bisect.insort(series, (float(stamp), float(value)))
+        if len(series) > 2 * self.max_readings_per_step:
+            # Only values near open steps are still needed.
+            keep = bisect.bisect_left(series, (self._closed_until - 60.0, -np.inf))
+            del series[:keep]
 
     def finish(self) -> None:
         """Reduce every step still open (no more readings will come)."""
@@ -295,21 +318,31 @@ class StepAccumulator:
             reference=np.asarray(command.field, dtype=float),
             raw_mean=mean, raw_std_of_mean=std_of_mean, time=float(np.mean(stamps)),
             n_used=kept, n_rejected=len(usable) - kept,
-            temperature_sensor=self._mean_temperature('sensor', stamps[0], stamps[-1]),
-            temperature_electronics=self._mean_temperature('electronics', stamps[0],
-                                                           stamps[-1])))
+            temperature_sensor=self._series_mean('sensor', stamps[0], stamps[-1],
+                                                 TEMPERATURE_NEAREST_S),
+            temperature_electronics=self._series_mean('electronics', stamps[0], stamps[-1],
+                                                      TEMPERATURE_NEAREST_S),
+            reference_scalar=self._series_mean('scalar', stamps[0], stamps[-1])))
         self.samples.sort(key=lambda s: s.step_index)
 
-    def _mean_temperature(self, which: str, start: float, end: float) -> float:
-        """Return the mean temperature [degC] reported in [start, end], or the nearest one."""
-        series = self._temperatures[which]
-        if not series:
+    def _series_mean(self, name: str, start: float, end: float,
+                     nearest_within: float = 0.0) -> float:
+        """Return the mean of a side channel over [start, end] [s].
+
+        With none inside, the value nearest to the window if it is within ``nearest_within``
+        seconds of it, else nan.
+        """
+        series = self._series[name]
+        lo = bisect.bisect_left(series, (start, -np.inf))
+        hi = bisect.bisect_right(series, (end, np.inf))
+        if hi > lo:
+            return float(np.mean([v for _, v in series[lo:hi]]))
+        candidates = [series[i] for i in (lo - 1, lo) if 0 <= i < len(series)]
+        if not candidates:
             return float('nan')
-        inside = [c for s, c in series if start <= s <= end]
-        if inside:
-            return float(np.mean(inside))
-        nearest = min(series, key=lambda sc: min(abs(sc[0] - start), abs(sc[0] - end)))
-        return nearest[1]
+        distance = [min(abs(stamp - start), abs(stamp - end)) for stamp, _ in candidates]
+        best = int(np.argmin(distance))
+        return candidates[best][1] if distance[best] <= nearest_within else float('nan')
 
     # -- output -----------------------------------------------------------------------------
 
@@ -318,20 +351,32 @@ class StepAccumulator:
         """Number of settled steps reduced to a sample so far."""
         return len(self.samples)
 
-    def to_calibration_data(self, units: str = 'T', frame_id: str = '') -> CalibrationData:
+    def to_calibration_data(self, reference: str = 'vector', units: str = 'T',
+                            frame_id: str = '') -> CalibrationData:
         """Return the step samples as the calibration library's input (may raise InputDataError).
 
-        Temperatures are passed only where every step has one.
+        ``reference`` is ``'vector'`` (the coil's commanded field of each step) or ``'scalar'``
+        (the mean of the scalar reference magnetometer over each step; steps during which it
+        sent nothing are left out and listed in :attr:`steps_without_scalar`). Temperatures
+        are passed only where every step has one.
         """
+        if reference not in ('vector', 'scalar'):
+            raise ValueError(f"reference must be 'vector' or 'scalar', got {reference!r}")
         samples = list(self.samples)
+        if reference == 'scalar':
+            self.steps_without_scalar = [s.step_index for s in samples
+                                         if not np.isfinite(s.reference_scalar)]
+            samples = [s for s in samples if np.isfinite(s.reference_scalar)]
         raw = np.array([s.raw_mean for s in samples]).reshape(-1, 3)
-        reference = np.array([s.reference for s in samples]).reshape(-1, 3)
         t_sensor = np.array([s.temperature_sensor for s in samples])
         t_elec = np.array([s.temperature_electronics for s in samples])
         std = np.array([s.raw_std_of_mean for s in samples])
+        vectors = np.array([s.reference for s in samples]).reshape(-1, 3)
+        scalars = np.array([s.reference_scalar for s in samples])
         return CalibrationData(
             raw=raw,
-            reference_vector=reference,
+            reference_vector=vectors if reference == 'vector' else None,
+            reference_scalar=scalars if reference == 'scalar' else None,
             time=np.array([s.time for s in samples]),
             temperature_sensor=t_sensor if np.all(np.isfinite(t_sensor)) else None,
             temperature_electronics=t_elec if np.all(np.isfinite(t_elec)) else None,

@@ -206,3 +206,41 @@ class TestSequenceLifecycle:
         assert_allclose(data.reference_vector, FIELDS)
         assert data.raw_std is not None and np.all(data.raw_std > 0)
         assert data.frame_id == 'mag'
+
+
+class TestSideChannels:
+    def run(self, scalar_until=None):
+        stamps, values, _, _ = readings(FIELDS, noise=1e-9, seed=8)
+        acc = StepAccumulator()
+        for event in coil_events(FIELDS):
+            acc.add_command(event)
+        for stamp in np.arange(0.0, 5.0, 0.1):
+            acc.add_temperature('sensor', stamp, 20.0 + stamp)
+            acc.add_temperature('electronics', stamp, 30.0)
+            if scalar_until is None or stamp < scalar_until:
+                acc.add_scalar(stamp, 50e-6 + 1e-9 * stamp)
+        for stamp, value in zip(stamps, values):
+            acc.add_reading(stamp, value)
+        return acc
+
+    def test_step_temperatures_are_the_means_over_the_step(self):
+        acc = self.run()
+        data = acc.to_calibration_data()
+        for sample, t_s in zip(acc.samples, data.temperature_sensor):
+            inside = np.arange(0.0, 5.0, 0.1)
+            window = inside[(inside >= sample.time - 0.25) & (inside <= sample.time + 0.25)]
+            assert_allclose(t_s, np.mean(20.0 + window), atol=0.06)
+        assert_allclose(data.temperature_electronics, 30.0)
+
+    def test_scalar_reference_replaces_the_vector(self):
+        data = self.run().to_calibration_data(reference='scalar')
+        assert data.reference_vector is None
+        assert data.reference_scalar.shape == (len(FIELDS),)
+        assert np.all(np.abs(data.reference_scalar - 50e-6) < 5e-9)
+
+    def test_steps_without_a_scalar_reference_are_left_out_and_named(self):
+        acc = self.run(scalar_until=2.2)
+        data = acc.to_calibration_data(reference='scalar')
+        # Steps start every 0.7 s from t = 1 s: steps 2 and 3 settle after 2.6 s.
+        assert acc.steps_without_scalar == [2, 3]
+        assert data.raw.shape == (2, 3)
