@@ -1,0 +1,93 @@
+"""``magcal report``: figures and an HTML page of a calibration, for a file of samples.
+
+Without ``--calibration`` the file is fitted exactly as ``magcal fit`` fits it (same options,
+same defaults, :func:`load_and_fit`); with it, that calibration is applied to the file.
+"""
+
+from __future__ import annotations
+
+import argparse
+from typing import Optional
+
+from ..calibration import (CalibrationData, CalibrationResult, fit, load_calibration,
+                           load_samples, METHODS, MODELS)
+from ..calibration.errors import InputDataError, MagcalError
+from ..calibration.units import parse_field, TESLA_PER_UNIT
+
+HELP = 'write PNG figures and an HTML page (index.html) of a calibration of a file'
+
+DEFAULT_MODEL = 'linear12'
+DEFAULT_METHOD = 'auto'
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add the arguments of ``magcal report``."""
+    parser.add_argument('file', metavar='FILE', help='samples: a CSV (t,bx,by,bz[,ref_x,ref_y,'
+                        'ref_z][,ref_f][,temp_sensor,temp_electronics]) or whatever else '
+                        '`magcal fit` reads')
+    parser.add_argument('--calibration', metavar='CAL.yaml',
+                        help='report this calibration applied to FILE (default: fit FILE as '
+                        '`magcal fit` does)')
+    parser.add_argument('--out', metavar='DIR', default='report',
+                        help='output folder, created if needed (default report/)')
+    parser.add_argument('--model', choices=tuple(MODELS), default=None,
+                        help=f'calibration model when fitting (default {DEFAULT_MODEL})')
+    parser.add_argument('--method', choices=METHODS, default=None,
+                        help=f'estimator when fitting (default {DEFAULT_METHOD}: vector with '
+                        'reference vectors, else scalar)')
+    parser.add_argument('--units', default='T', help='unit of bx,by,bz: '
+                        + '|'.join(TESLA_PER_UNIT) + ' (default T)')
+    parser.add_argument('--field', metavar='VALUE',
+                        help='field modulus without reference columns, e.g. 50uT')
+    parser.add_argument('--no-robust', action='store_true',
+                        help='plain least squares when fitting (as `magcal fit --no-robust`)')
+    parser.add_argument('--dpi', type=int, default=100,
+                        help='resolution of the PNG figures (default 100)')
+
+
+def load_and_fit(file: str, units: str = 'T', field: Optional[str] = None,
+                 model: str = DEFAULT_MODEL, method: str = DEFAULT_METHOD,
+                 robust: bool = True) -> tuple[CalibrationData, CalibrationResult]:
+    """Load ``file`` and fit it as ``magcal fit`` does; return (data, result).
+
+    ``field`` is the text of ``--field`` (e.g. ``'50uT'``). Data without reference columns
+    and without ``field`` raise :class:`InputDataError` with ``magcal fit``'s message.
+    (``magcal fit`` could share this function; today it inlines the same steps.)
+    """
+    data = load_samples(file, units)
+    value = parse_field(field) if field is not None else None
+    if value is None and data.reference_vector is None and data.reference_scalar is None:
+        raise InputDataError(f'{file}: no reference columns (ref_x,ref_y,ref_z or ref_f): '
+                             'give the field modulus with --field (e.g. --field 50uT)')
+    return data, fit(data, model=model, method=method, robust=robust, field=value)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Fit (or load the calibration), write the report; 0 unless the fit failed."""
+    from .. import report  # matplotlib loads only for this subcommand
+
+    if args.dpi < 10 or args.dpi > 600:
+        raise MagcalError(f'--dpi must be between 10 and 600, got {args.dpi}')
+    report.prepare_output_dir(args.out)   # refuse a bad --out before the work
+    if args.calibration:
+        if args.model is not None or args.method is not None or args.no_robust:
+            raise MagcalError('--model, --method and --no-robust choose a fit: with '
+                              '--calibration that calibration is used as it is')
+        result = load_calibration(args.calibration)
+        data = load_samples(args.file, args.units)
+    else:
+        data, result = load_and_fit(args.file, args.units, args.field,
+                                    args.model or DEFAULT_MODEL,
+                                    args.method or DEFAULT_METHOD, not args.no_robust)
+    field = parse_field(args.field) if args.field is not None else None
+    built = report.build_report(data, result, field=field, source=str(args.file),
+                                calibration_source=args.calibration)
+    written = report.write_report(built, args.out, dpi=args.dpi)
+    for name, figure in built.figures.items():
+        if figure is None:
+            print(f'{name}: {built.captions[name]}')
+    print(f'wrote {len(written)} files to {args.out}: open {written[-1]}')
+    if not result.success:
+        print(f'the calibration FAILED: {result.message}')
+        return 1
+    return 0
