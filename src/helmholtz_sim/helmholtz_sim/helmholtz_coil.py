@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import sys
 import time
+from typing import Callable
 
 from builtin_interfaces.msg import Time as TimeMsg
 from geometry_msgs.msg import Vector3Stamped
@@ -216,6 +217,10 @@ class HelmholtzCoil(Node):
         if todo <= 0:
             return
         if todo > self._max_ticks:
+            if self._slipped_ticks == 0:
+                self.get_logger().warning(
+                    f'{todo} ticks due at once: sim time slips behind {self._speed:g}x wall '
+                    'time (machine too busy for this speed)')
             self._slipped_ticks += todo - self._max_ticks
             self._wall_origin += (todo - self._max_ticks) * self._wall_tick
             todo = self._max_ticks
@@ -277,7 +282,8 @@ class HelmholtzCoil(Node):
         """Begin step 0 with a new sequence id."""
         return self._answer('restart', self._session.restart, response)
 
-    def _answer(self, name: str, action, response: Trigger.Response) -> Trigger.Response:
+    def _answer(self, name: str, action: Callable[[], tuple[bool, str]],
+                response: Trigger.Response) -> Trigger.Response:
         """Run a session request; never let it raise out of the service callback."""
         try:
             response.success, response.message = action()
