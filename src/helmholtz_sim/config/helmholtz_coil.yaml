@@ -4,7 +4,9 @@
 # SI units: tesla, seconds, radians; ppm for the coil constants. Doubles need a decimal point.
 helmholtz_coil:
   ros__parameters:
-    # The coil is the source of /clock; its stamps come from its own tick counter.
+    # The coil is the source of /clock; its stamps come from its own tick counter and its
+    # timer runs on the steady clock, so it never reads its node clock (true works as well:
+    # the node clock then follows the /clock it publishes, at the cost of a subscription).
     use_sim_time: false
     # Sequence: F'SATI-like, 200 vectors of 50 uT over the sphere, axes and diagonals in.
     steps: 200
