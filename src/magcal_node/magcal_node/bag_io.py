@@ -213,8 +213,8 @@ class Readings:
     """Decoded sensor_msgs/MagneticField messages of one topic, in bag order.
 
     ``sec``/``nanosec`` are the header stamps, ``field`` the (n, 3) raw field [T],
-    ``frame_ids`` one string per message (an object array) and ``log_ns`` the bag's receive
-    timestamps [ns].
+    ``frame_ids`` one string per message (an object array), ``log_ns`` the bag's receive
+    timestamps [ns] and ``raw`` the serialized messages (for replay).
     """
 
     sec: NDArray[np.int64]
@@ -222,6 +222,7 @@ class Readings:
     field: NDArray[np.float64]
     frame_ids: NDArray[np.object_]
     log_ns: NDArray[np.int64]
+    raw: list[bytes] = dataclasses.field(default_factory=list, repr=False)
 
     def __len__(self) -> int:
         """Return the number of readings."""
@@ -247,6 +248,7 @@ class Message:
     stamp_ns: int
     log_ns: int
     msg: object
+    data: bytes = dataclasses.field(default=b'', repr=False)
 
 
 @dataclasses.dataclass
@@ -447,7 +449,7 @@ def read_session(path: str | os.PathLike, topic: Optional[str] = None) -> Sessio
             calibrations: list[Message] = []
             for conn, log_ns, data in others:
                 msg = typestore.deserialize_cdr(data, conn.msgtype)
-                message = Message(conn.topic, conn.msgtype, _stamp_ns(msg), log_ns, msg)
+                message = Message(conn.topic, conn.msgtype, _stamp_ns(msg), log_ns, msg, data)
                 if conn.msgtype == FIELD_COMMAND:
                     commands.append(message)
                 elif conn.msgtype == CALIBRATION:
@@ -465,7 +467,7 @@ def read_session(path: str | os.PathLike, topic: Optional[str] = None) -> Sessio
             raise TopicError(f'{where}: the {FIELD_COMMAND} topic has no messages')
         return Session(path=path, magnetic_topic=magnetic,
                        readings=Readings(sec, nanosec, field, frame_ids,
-                                         np.array(logs, dtype=np.int64)),
+                                         np.array(logs, dtype=np.int64), raws),
                        commands=commands, temperatures=temperatures,
                        calibrations=calibrations, topics=topics,
                        message_count=int(reader.message_count))
@@ -473,31 +475,46 @@ def read_session(path: str | os.PathLike, topic: Optional[str] = None) -> Sessio
         reader.close()
 
 
-def feed_accumulator(session: Session, accumulator: StepAccumulator) -> StepAccumulator:
-    """Give the session's messages to ``accumulator`` in header-stamp order, as the node does.
+class SessionFeeder:
+    """Give a session's messages to a StepAccumulator one at a time, as the node's callbacks do.
 
-    For each FieldCommand ``add_command(field_command_event(msg))``; for each MagneticField
-    the node's first-frame rule, then ``add_reading(stamp, raw, frame_id)``; for each
-    temperature ``add_temperature(which, stamp, celsius)``.
+    For a FieldCommand ``add_command(field_command_event(msg))``; for a MagneticField the
+    node's first-frame rule, then ``add_reading(stamp, raw, frame_id)``; for a temperature
+    ``add_temperature(which, stamp, celsius)``. The replay feeds its shadow accumulator through
+    this too, so offline fit, replay and node share one path.
     """
-    from .ros_conversions import field_command_event, stamp_to_seconds
 
-    readings = session.readings
-    stamps = readings.stamp_s.tolist()
-    field = readings.field
-    frame_ids = readings.frame_ids
-    add_reading = accumulator.add_reading
-    for kind, item in session.ordered():
+    def __init__(self, session: Session, accumulator: StepAccumulator) -> None:
+        """Feed ``accumulator`` from ``session``."""
+        from .ros_conversions import field_command_event, stamp_to_seconds
+
+        self._command_event = field_command_event
+        self._seconds = stamp_to_seconds
+        self.accumulator = accumulator
+        self._stamps = session.readings.stamp_s.tolist()
+        self._field = session.readings.field
+        self._frame_ids = session.readings.frame_ids
+
+    def __call__(self, kind: str, item) -> None:
+        """Take one item of :meth:`Session.ordered`."""
+        accumulator = self.accumulator
         if kind == 'reading':
-            frame_id = frame_ids[item]
+            frame_id = self._frame_ids[item]
             if not accumulator.frame_id and frame_id:
                 accumulator.frame_id = frame_id
-            add_reading(stamps[item], field[item], frame_id)
+            accumulator.add_reading(self._stamps[item], self._field[item], frame_id)
         elif kind == 'command':
-            accumulator.add_command(field_command_event(item.msg))
+            accumulator.add_command(self._command_event(item.msg))
         else:
-            accumulator.add_temperature(kind, stamp_to_seconds(item.msg.header.stamp),
+            accumulator.add_temperature(kind, self._seconds(item.msg.header.stamp),
                                         item.msg.temperature)
+
+
+def feed_accumulator(session: Session, accumulator: StepAccumulator) -> StepAccumulator:
+    """Give every message of the session to ``accumulator`` in header-stamp order."""
+    feed = SessionFeeder(session, accumulator)
+    for kind, item in session.ordered():
+        feed(kind, item)
     return accumulator
 
 
