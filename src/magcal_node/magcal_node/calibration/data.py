@@ -250,17 +250,19 @@ def read_csv(path: str | os.PathLike, units: str = 'T') -> CalibrationData:
                            source_units=unit, **kwargs)
 
 
-def _refuse_bag(path: str | os.PathLike, units: str = 'T') -> CalibrationData:
-    raise InputDataError(f'{path}: rosbag2 bags are not supported by this loader yet '
-                         '(export the topic to CSV)')
+def _read_bag(path: str | os.PathLike, units: str = 'T') -> CalibrationData:
+    """Read a rosbag2 session bag through the calibration node's accumulator (magcal_node)."""
+    from ..bag_io import load_bag
+
+    return load_bag(path, units)
 
 
 #: Loaders by file suffix (lower case). Files with another suffix are read as CSV.
 LOADERS: dict[str, Callable[..., CalibrationData]] = {
     '.csv': read_csv,
     '.txt': read_csv,
-    '.mcap': _refuse_bag,
-    '.db3': _refuse_bag,
+    '.mcap': _read_bag,
+    '.db3': _read_bag,
 }
 
 
@@ -273,5 +275,5 @@ def load_samples(path: str | os.PathLike, units: str = 'T') -> CalibrationData:
     path = Path(path)
     canonical_unit(units)
     if path.is_dir() and (path / 'metadata.yaml').is_file():
-        return _refuse_bag(path, units)
+        return _read_bag(path, units)
     return LOADERS.get(path.suffix.lower(), read_csv)(path, units)
