@@ -112,6 +112,11 @@ class Residuals:
     directions: NDArray[np.float64]
 
     @property
+    def usable(self) -> bool:
+        """True when the calibration gave a finite field for every sample."""
+        return bool(np.all(np.isfinite(self.calibrated)))
+
+    @property
     def flat(self) -> NDArray[np.float64]:
         """Every residual value as one 1-D array [T] (3N components for a vector fit)."""
         return np.ravel(self.values)
@@ -125,6 +130,8 @@ def compute_residuals(data: CalibrationData, result: CalibrationResult,
     sensor's rotation, so comparing its output with reference vectors would show that
     rotation). The reference modulus F is, first to last: ``field`` [T], the data's
     ``reference_scalar``, the modulus of its ``reference_vector``, the field the fit used.
+    A failed fit (NaN parameters) gives NaN calibrated values (``usable`` False) and the
+    directions of the reference vectors, or else of the raw readings.
     """
     if data.units != result.units:
         raise InputDataError(
@@ -149,12 +156,20 @@ def compute_residuals(data: CalibrationData, result: CalibrationResult,
         return Residuals('vector', calibrated - data.reference_vector, calibrated, modulus,
                          data.reference_vector)
     values = np.linalg.norm(calibrated, axis=1) - modulus
-    return Residuals('scalar', values, calibrated, modulus, calibrated)
+    directions = calibrated
+    if not np.all(np.isfinite(calibrated)):
+        directions = data.reference_vector if data.reference_vector is not None else data.raw
+    return Residuals('scalar', values, calibrated, modulus, directions)
 
 
 def _stride(n: int, max_points: int = MAX_POINTS) -> slice:
     """Return the slice taking at most ``max_points`` of ``n`` samples, evenly spread."""
     return slice(None, None, max(1, int(math.ceil(n / max_points))))
+
+
+def _marker_size(n: int) -> float:
+    """Return a marker size [points] that keeps 20 samples visible and 20000 readable."""
+    return float(np.clip(6.0 - 1.2 * math.log10(max(n, 1)), 1.5, 5.0))
 
 
 def _view_limit(values: NDArray[np.float64], floor: float) -> float:
@@ -190,20 +205,23 @@ def figure_sphere(data: CalibrationData, residuals: Residuals, result: Calibrati
 
     Raw readings are in uT (or counts), the calibrated field in uT; the calibrated projections
     carry the circle of the median reference modulus, the raw ones the fitted offset (+).
+    Without a usable calibration only the raw row is drawn.
     """
     factor, unit = _raw_scale(data)
     take = _stride(data.n_samples, max_points)
-    rows = (('raw', data.raw[take] * factor, unit),
-            ('calibrated', residuals.calibrated[take] * UT, 'uT'))
+    rows = [('raw', data.raw[take] * factor, unit)]
+    if residuals.usable:
+        rows.append(('calibrated', residuals.calibrated[take] * UT, 'uT'))
     radius = float(np.median(residuals.field)) * UT
     offset = np.asarray(result.offset, float) * factor
-    figure = _figure(13.0, 6.6)
+    size = _marker_size(len(rows[0][1]))
+    figure = _figure(13.0, 3.3 * len(rows))
     pairs = ((0, 1), (0, 2), (1, 2))
     names = 'xyz'
     for r, (label, points, u) in enumerate(rows):
         for c, (i, j) in enumerate(pairs):
-            ax = figure.add_subplot(2, 4, 4 * r + c + 1)
-            ax.plot(points[:, i], points[:, j], '.', ms=1.5, alpha=0.5,
+            ax = figure.add_subplot(len(rows), 4, 4 * r + c + 1)
+            ax.plot(points[:, i], points[:, j], '.', ms=size, alpha=0.5,
                     color='tab:red' if r == 0 else 'tab:blue', label=f'{label} samples')
             if r == 0 and np.all(np.isfinite(offset)):
                 ax.plot([offset[i]], [offset[j]], '+', ms=12, mew=2, color='k',
@@ -217,8 +235,8 @@ def figure_sphere(data: CalibrationData, residuals: Residuals, result: Calibrati
             ax.set_aspect('equal', adjustable='datalim')
             ax.set_title(f'{label}: {names[i]}-{names[j]}', fontsize=10)
             ax.grid(True, lw=0.3)
-        ax3 = figure.add_subplot(2, 4, 4 * r + 4, projection='3d')
-        ax3.scatter(points[:, 0], points[:, 1], points[:, 2], s=1,
+        ax3 = figure.add_subplot(len(rows), 4, 4 * r + 4, projection='3d')
+        ax3.scatter(points[:, 0], points[:, 1], points[:, 2], s=size ** 2 * 0.5,
                     color='tab:red' if r == 0 else 'tab:blue', alpha=0.4, depthshade=False)
         centre = 0.5 * (np.nanmax(points, axis=0) + np.nanmin(points, axis=0))
         half = 0.5 * float(np.nanmax(np.nanmax(points, axis=0) - np.nanmin(points, axis=0)))
@@ -232,13 +250,15 @@ def figure_sphere(data: CalibrationData, residuals: Residuals, result: Calibrati
         ax3.set_zlabel(f'z [{u}]', fontsize=8)
         ax3.tick_params(labelsize=6)
         ax3.set_title(f'{label}: 3-D', fontsize=10)
-    handles = [Line2D([], [], ls='', marker='.', ms=8, color='tab:red', label='raw samples'),
-               Line2D([], [], ls='', marker='+', ms=8, mew=2, color='k',
-                      label='fitted offset'),
-               Line2D([], [], ls='', marker='.', ms=8, color='tab:blue',
-                      label='calibrated samples'),
-               Line2D([], [], ls='-', lw=1, color='k',
-                      label=f'reference modulus |F| = {radius:.4g} uT')]
+    handles = [Line2D([], [], ls='', marker='.', ms=8, color='tab:red', label='raw samples')]
+    if np.all(np.isfinite(offset)):
+        handles.append(Line2D([], [], ls='', marker='+', ms=8, mew=2, color='k',
+                              label='fitted offset'))
+    if residuals.usable:
+        handles += [Line2D([], [], ls='', marker='.', ms=8, color='tab:blue',
+                           label='calibrated samples'),
+                    Line2D([], [], ls='-', lw=1, color='k',
+                           label=f'reference modulus |F| = {radius:.4g} uT')]
     figure.legend(handles=handles, loc='outside lower center', ncols=4, fontsize=8)
     shown = len(range(data.n_samples)[take])
     figure.suptitle(f'samples on the sphere ({shown} of {data.n_samples} shown)', fontsize=11)
@@ -258,31 +278,39 @@ def figure_modulus(data: CalibrationData, residuals: Residuals,
 
     The bottom panel carries the reference modulus F. Titles give the spread: the raw
     modulus's std in % of its mean, the calibrated modulus's rms error in nT and ppm of F.
+    Without a usable calibration only the raw panel is drawn.
     """
     factor, unit = _raw_scale(data)
     x, xlabel = _abscissa(data)
     take = _stride(data.n_samples, max_points)
     raw_modulus = np.linalg.norm(data.raw, axis=1) * factor
     cal_modulus = np.linalg.norm(residuals.calibrated, axis=1) * UT
-    figure = _figure(10.0, 5.6)
-    top, bottom = figure.subplots(2, 1, sharex=True)
+    figure = _figure(10.0, 5.6 if residuals.usable else 3.0)
+    panels = figure.subplots(2 if residuals.usable else 1, 1, sharex=True, squeeze=False)
+    top = panels[0, 0]
     spread = 100.0 * float(np.std(raw_modulus) / np.mean(raw_modulus))
-    top.plot(x[take], raw_modulus[take], '.', ms=2, color='tab:red', label='raw |B|')
+    size = _marker_size(len(x[take]))
+    top.plot(x[take], raw_modulus[take], '.', ms=size, color='tab:red', label='raw |B|')
     top.set_ylabel(f'raw modulus [{unit}]')
     top.set_title(f'before: std {spread:.3g} % of the mean', fontsize=10)
+    top.grid(True, lw=0.3)
+    top.legend(fontsize=8, loc='upper right', markerscale=6.0 / size)
+    if not residuals.usable:
+        top.set_xlabel(xlabel)
+        return figure
+    bottom = panels[1, 0]
     error = np.linalg.norm(residuals.calibrated, axis=1) - residuals.field
     rms = float(np.sqrt(np.mean(error ** 2)))
     ppm = 1e6 * rms / float(np.median(residuals.field))
-    bottom.plot(x[take], cal_modulus[take], '.', ms=2, color='tab:blue',
+    bottom.plot(x[take], cal_modulus[take], '.', ms=size, color='tab:blue',
                 label='calibrated |B|')
     bottom.plot(x[take], residuals.field[take] * UT, '-', lw=1, color='k',
                 label='reference F')
     bottom.set_ylabel('calibrated modulus [uT]')
     bottom.set_xlabel(xlabel)
     bottom.set_title(f'after: rms error {rms * NT:.4g} nT ({ppm:.4g} ppm of F)', fontsize=10)
-    for ax in (top, bottom):
-        ax.grid(True, lw=0.3)
-        ax.legend(fontsize=8, loc='upper right', markerscale=4)
+    bottom.grid(True, lw=0.3)
+    bottom.legend(fontsize=8, loc='upper right', markerscale=6.0 / size)
     return figure
 
 
@@ -338,14 +366,15 @@ def figure_residual_against(x: NDArray[np.float64], xlabel: str, residuals: Resi
     take = _stride(len(x), max_points)
     values = residuals.values * NT
     floor = noise_floor * NT
+    size = _marker_size(len(x[take]))
     figure = _figure(10.0, 4.0)
     ax = figure.subplots()
     if residuals.kind == 'vector':
         for i, (axis, colour) in enumerate(zip('xyz', ('tab:red', 'tab:green', 'tab:blue'))):
-            ax.plot(x[take], values[take, i], '.', ms=2, color=colour, alpha=0.6,
+            ax.plot(x[take], values[take, i], '.', ms=size, color=colour, alpha=0.6,
                     label=f'{axis} component')
     else:
-        ax.plot(x[take], values[take], '.', ms=2, color='tab:blue', alpha=0.6,
+        ax.plot(x[take], values[take], '.', ms=size, color='tab:blue', alpha=0.6,
                 label='|calibrated| - F')
     if math.isfinite(floor) and floor > 0.0:
         for sign in (1.0, -1.0):
@@ -356,7 +385,7 @@ def figure_residual_against(x: NDArray[np.float64], xlabel: str, residuals: Resi
     ax.set_xlabel(xlabel)
     ax.set_ylabel(_residual_label(residuals))
     ax.grid(True, lw=0.3)
-    ax.legend(fontsize=8, loc='upper right', markerscale=4)
+    ax.legend(fontsize=8, loc='upper right', markerscale=6.0 / size)
     return figure
 
 
@@ -604,6 +633,8 @@ def render_html(data: CalibrationData, result: CalibrationResult, residuals: Res
              else '<span class="failed">FAILED</span>')
     if calibration_source:
         origin = f'calibration read from <code>{html.escape(calibration_source)}</code>'
+        if result.data_hash and result.data_hash != data.digest():
+            origin += ' (fitted to other samples: these residuals test it on new data)'
     else:
         origin = 'calibration fitted to these data'
     created = datetime.datetime.now(datetime.timezone.utc).isoformat(timespec='seconds')
@@ -648,56 +679,65 @@ def build_report(data: CalibrationData, result: CalibrationResult,
     whose column is absent are None and their caption says "not in this data".
     """
     residuals = compute_residuals(data, result, field)
-    if not np.all(np.isfinite(residuals.calibrated)):
-        raise InputDataError(f'the calibration gives non-finite fields ({result.message}): '
-                             'nothing to report')
     floor = float(result.noise_floor)
     figures: dict[str, Optional[Figure]] = {}
     captions: dict[str, str] = {}
     unit = 'counts' if data.is_counts else 'uT'
+    usable = residuals.usable
+    failed = f'no usable calibration (the fit failed: {result.message})'
     figures['sphere.png'] = figure_sphere(data, residuals, result)
     captions['sphere.png'] = (
         f'Raw readings ({unit}, red) and the calibrated field (uT, blue) in the x-y, x-z and '
         'y-z planes and in 3-D. A good calibration turns the raw ellipsoid into a sphere of '
-        'radius F centred on zero (black circle).')
+        'radius F centred on zero (black circle).' if usable else
+        f'Raw readings ({unit}) in the x-y, x-z and y-z planes and in 3-D; {failed}.')
     figures['modulus.png'] = figure_modulus(data, residuals)
     captions['modulus.png'] = ('Field modulus of each sample before (raw units) and after '
-                               'calibration, against the reference modulus F.')
-    figures['residual_histogram.png'] = figure_residual_histogram(residuals, floor)
-    captions['residual_histogram.png'] = (
-        'Distribution of the residuals; the curve is the normal distribution of the noise '
-        'floor (the residual rms the sensor noise alone would give). Residuals much wider '
-        'than the curve mean model error or disturbed data.')
-    x, xlabel = _abscissa(data)
-    if data.time is not None:
-        figures['residual_time.png'] = figure_residual_against(x, xlabel, residuals, floor)
-        captions['residual_time.png'] = ('Residuals against time: drifts or steps show up as '
-                                         'trends; dashed lines at plus/minus the noise floor.')
+                               'calibration, against the reference modulus F.' if usable else
+                               f'Modulus of the raw readings; {failed}.')
+    if usable:
+        figures['residual_histogram.png'] = figure_residual_histogram(residuals, floor)
+        captions['residual_histogram.png'] = (
+            'Distribution of the residuals; the curve is the normal distribution of the noise '
+            'floor (the residual rms the sensor noise alone would give). Residuals much wider '
+            'than the curve mean model error or disturbed data.')
     else:
-        figures['residual_time.png'] = None
-        captions['residual_time.png'] = ('Residual against time: time not in this data (in a '
-                                         'CSV: no t column).')
-    for attr, stem, label, column in TEMPERATURES:
+        figures['residual_histogram.png'] = None
+        captions['residual_histogram.png'] = f'Residuals: {failed}.'
+    columns = [('time', 'residual_time', 'time', 't')] + list(TEMPERATURES)
+    for attr, stem, label, column in columns:
         name = f'{stem}.png'
         values = getattr(data, attr)
         if values is None:
             figures[name] = None
             captions[name] = (f'Residual against {label}: {label} not in this data (in a '
                               f'CSV: no {column} column).')
+        elif not usable:
+            figures[name] = None
+            captions[name] = f'Residual against {label}: {failed}.'
         else:
-            figures[name] = figure_residual_against(values, f'{label} [degC]', residuals,
-                                                    floor)
-            captions[name] = (f'Residuals against the {label}: a slope means a temperature '
-                              'coefficient the model does not carry.')
+            xlabel = 'time [s]' if attr == 'time' else f'{label} [degC]'
+            figures[name] = figure_residual_against(values, xlabel, residuals, floor)
+            captions[name] = (
+                'Residuals against time: drifts or steps show up as trends; dashed lines at '
+                'plus/minus the noise floor.' if attr == 'time' else
+                f'Residuals against the {label}: a slope means a temperature coefficient the '
+                'model does not carry.')
     figures['coverage.png'] = figure_coverage(residuals.directions)
     captions['coverage.png'] = (
         'Field directions on the 48 equal-area cells the fit counts (6 latitude bands equal '
         'in z times 8 longitude sectors), with the samples in each cell; grey cells are '
         'empty. Empty cells leave scale and cross-axis terms poorly determined.')
-    figures['correlation.png'] = figure_correlation(result)
+    if not usable:
+        captions['coverage.png'] += (' Without a calibration these are the directions of '
+                                     'the reference vectors or else of the raw readings '
+                                     '(offsets included).')
+    has_cov = (result.covariance is not None
+               and bool(np.all(np.isfinite(np.diag(result.covariance)))))
+    figures['correlation.png'] = figure_correlation(result) if has_cov else None
     captions['correlation.png'] = (
         'Correlation of the fitted parameters (from the covariance): values near +-1 mean '
-        'the data cannot tell those parameters apart.' if result.covariance is not None else
+        'the data cannot tell those parameters apart.' if has_cov else
         'Parameter correlation: no covariance in this calibration.')
     page = render_html(data, result, residuals, figures, captions, source, calibration_source)
     return Report(figures, captions, page, residuals)
@@ -749,12 +789,21 @@ def write_report(report: Report, out_dir: str | os.PathLike,
                  dpi: int = DEFAULT_DPI) -> list[Path]:
     """Write every figure of ``report`` as PNG and then ``index.html`` into ``out_dir``.
 
-    The folder is created if needed. Returns the paths written, ``index.html`` last.
+    The folder is created if needed. A figure this report does not have (None) is removed if
+    an earlier report left it there, so the folder holds what the page shows. Returns the
+    paths written, ``index.html`` last.
     """
     out = prepare_output_dir(out_dir)
     written = []
     for name, figure in report.figures.items():
         if figure is None:
+            try:
+                (out / name).unlink()
+            except FileNotFoundError:
+                pass
+            except OSError as err:
+                raise ReportError(f'{out / name}: cannot remove a stale figure: '
+                                  f'{err.strerror}') from None
             continue
         path = out / name
         write_atomic(path, lambda handle, fig=figure: fig.savefig(handle, format='png',

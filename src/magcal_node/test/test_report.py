@@ -343,14 +343,35 @@ class TestCommandLine:
         out = tmp_path / 'report'
         out.mkdir()
         (out / 'index.html').write_text('an older report')
+        (out / 'residual_temperature_sensor.png').write_bytes(b'stale')
+        (out / 'notes.txt').write_text('mine')
         assert main(['report', path, '--units', 'uT', '--calibration', str(cal),
                      '--out', str(out), '--dpi', '20']) == 0
         text, _ = _check_page(out)
         assert text.startswith('<!DOCTYPE html>')   # replaced
+        assert not (out / 'residual_temperature_sensor.png').exists()   # not in this data
+        assert (out / 'notes.txt').read_text() == 'mine'
+        assert 'fitted to other samples' in text   # vector_case had temperature columns
         assert 'calibration read from' in text and str(cal) in text
         assert main(['report', path, '--calibration', str(cal), '--model', 'orsted',
                      '--out', str(out)]) == 1
         assert 'with --calibration' in capsys.readouterr().err
+
+    def test_a_failed_fit_still_shows_the_raw_data(self, tmp_path, capsys):
+        rng = np.random.default_rng(1)
+        cap = np.column_stack([0.05 * rng.standard_normal((40, 2)), np.ones(40)])
+        cap *= 50.0 / np.linalg.norm(cap, axis=1)[:, None]
+        path = tmp_path / 'cap.csv'
+        np.savetxt(path, np.column_stack([np.arange(40.0), cap]), delimiter=',',
+                   header='t,bx,by,bz', comments='')
+        out = tmp_path / 'report'
+        code = main(['report', str(path), '--units', 'uT', '--field', '50uT', '--out',
+                     str(out), '--dpi', '20'])
+        assert code == 1
+        assert 'FAILED' in capsys.readouterr().out
+        text, parsed = _check_page(out)
+        assert set(parsed.links) == {'sphere.png', 'modulus.png', 'coverage.png'}
+        assert 'no usable calibration' in text and 'FAILED' in text
 
     @pytest.mark.parametrize('case', ['missing', 'directory', 'garbage', 'no_field'])
     def test_bad_file_is_a_one_line_error(self, tmp_path, capsys, case):
