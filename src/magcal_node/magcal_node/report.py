@@ -747,11 +747,17 @@ def build_report(data: CalibrationData, result: CalibrationResult,
 # writing
 
 
-def prepare_output_dir(path: str | os.PathLike) -> Path:
-    """Create the folder ``path`` (and parents) if needed; refuse an existing non-directory."""
+def check_output_dir(path: str | os.PathLike) -> Path:
+    """Refuse an output folder ``path`` that exists as something else (creates nothing)."""
     path = Path(path)
     if path.exists() and not path.is_dir():
         raise ReportError(f'{path}: exists and is not a directory (give --out a folder)')
+    return path
+
+
+def prepare_output_dir(path: str | os.PathLike) -> Path:
+    """Create the folder ``path`` (and parents) if needed; refuse an existing non-directory."""
+    path = check_output_dir(path)
     try:
         path.mkdir(parents=True, exist_ok=True)
     except OSError as err:

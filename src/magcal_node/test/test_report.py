@@ -388,7 +388,7 @@ class TestCommandLine:
         assert main(['report', path, '--units', 'uT', '--out', str(out)]) == 1
         err = capsys.readouterr().err
         assert err.startswith('magcal report: error: ') and err.count('\n') == 1
-        assert not (out / 'index.html').exists()
+        assert not out.exists()   # nothing created for a report that was not written
 
     def test_out_is_a_file_is_a_one_line_error(self, tmp_path, capsys):
         path = _csv(tmp_path / 'samples.csv', n=30)
@@ -398,6 +398,9 @@ class TestCommandLine:
         err = capsys.readouterr().err
         assert 'not a directory' in err and err.count('\n') == 1
         assert out.read_text() == 'not a folder'
+        assert main(['report', path, '--units', 'uT', '--out', str(out / 'sub')]) == 1
+        err = capsys.readouterr().err
+        assert 'cannot create the folder' in err and err.count('\n') == 1
 
     def test_bad_calibration_file_is_a_one_line_error(self, tmp_path, capsys):
         path = _csv(tmp_path / 'samples.csv', n=30)

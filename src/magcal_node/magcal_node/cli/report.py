@@ -68,7 +68,7 @@ def run(args: argparse.Namespace) -> int:
 
     if args.dpi < 10 or args.dpi > 600:
         raise MagcalError(f'--dpi must be between 10 and 600, got {args.dpi}')
-    report.prepare_output_dir(args.out)   # refuse a bad --out before the work
+    report.check_output_dir(args.out)   # refuse a bad --out before the work
     if args.calibration:
         if args.model is not None or args.method is not None or args.no_robust:
             raise MagcalError('--model, --method and --no-robust choose a fit: with '
