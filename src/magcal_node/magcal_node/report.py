@@ -324,7 +324,8 @@ def figure_residual_histogram(residuals: Residuals, noise_floor: float) -> Figur
     """Plot the residuals' histogram (density per nT) with N(0, noise floor) over it.
 
     The axis spans the bulk of the residuals (+-6 robust scales or noise floors); residuals
-    beyond it are counted in the title. Without a finite noise floor no curve is drawn.
+    beyond it are counted in the title (and not in the bars: their area is the fraction
+    drawn). Without a finite noise floor no curve is drawn.
     """
     values = residuals.flat * NT
     floor = noise_floor * NT
@@ -333,7 +334,10 @@ def figure_residual_histogram(residuals: Residuals, noise_floor: float) -> Figur
     figure = _figure(8.0, 4.6)
     ax = figure.subplots()
     bins = int(np.clip(np.sqrt(np.count_nonzero(inside)), 10, 120))
-    ax.hist(values[inside], bins=bins, range=(-limit, limit), density=True,
+    # density over all residuals: those beyond the axis keep their share of the area
+    width = 2.0 * limit / bins
+    ax.hist(values[inside], bins=bins, range=(-limit, limit),
+            weights=np.full(int(np.count_nonzero(inside)), 1.0 / (values.size * width)),
             color='tab:blue', alpha=0.6, label=f'residuals ({values.size})')
     rms = float(np.sqrt(np.mean(values ** 2)))
     if math.isfinite(floor) and floor > 0.0:

@@ -202,8 +202,19 @@ class TestFigures:
         assert_allclose(curve[:, 1].max(), 1 / (floor * math.sqrt(2 * math.pi)), rtol=1e-3)
         heights = np.array([p.get_height() for p in ax.patches])
         widths = np.array([p.get_width() for p in ax.patches])
-        assert_allclose(np.sum(heights * widths), 1.0, rtol=1e-9)   # a density
+        assert_allclose(np.sum(heights * widths), 1.0, rtol=1e-9)   # a density, all drawn
         assert str(3 * data.n_samples) in ax.get_legend().get_texts()[0].get_text()
+
+    def test_histogram_area_is_the_fraction_drawn(self, vector_case):
+        data, result = vector_case
+        res = report.compute_residuals(data, result)
+        values = res.values.copy()
+        values[:6, 0] = 1e-6   # six wild residuals of 1000 nT
+        wild = report.Residuals('vector', values, res.calibrated, res.field, res.directions)
+        ax = report.figure_residual_histogram(wild, result.noise_floor).axes[0]
+        area = sum(p.get_height() * p.get_width() for p in ax.patches)
+        assert_allclose(area, 1.0 - 6 / values.size, rtol=1e-9)
+        assert '6 beyond' in ax.get_title()
 
     def test_histogram_without_noise_floor_draws_no_curve(self, scalar_case):
         data, result = scalar_case

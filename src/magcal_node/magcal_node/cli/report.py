@@ -22,9 +22,9 @@ DEFAULT_METHOD = 'auto'
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the arguments of ``magcal report``."""
-    parser.add_argument('file', metavar='FILE', help='samples: a CSV (t,bx,by,bz[,ref_x,ref_y,'
-                        'ref_z][,ref_f][,temp_sensor,temp_electronics]) or whatever else '
-                        '`magcal fit` reads')
+    parser.add_argument('file', metavar='FILE', help='samples, as `magcal fit` reads them: a '
+                        'rosbag2 session bag (directory, .mcap, .db3) or a CSV with t,bx,by,bz'
+                        '[,ref_x,ref_y,ref_z][,ref_f][,temp_sensor,temp_electronics] columns')
     parser.add_argument('--calibration', metavar='CAL.yaml',
                         help='report this calibration applied to FILE (default: fit FILE as '
                         '`magcal fit` does)')
