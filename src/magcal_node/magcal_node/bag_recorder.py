@@ -76,7 +76,7 @@ class BagRecorder(Node):
         self._wanted_names = ([self.resolve_topic_name(t) for t in topics]
                               if topics else None)
         self._types = set(types)
-        self._subscriptions: dict[str, object] = {}
+        self._recorded: dict[str, object] = {}
         self._on_subscribed = on_subscribed
         self.received = 0
         self.discover()
@@ -85,11 +85,11 @@ class BagRecorder(Node):
     @property
     def recording(self) -> list[str]:
         """Return the topics subscribed so far."""
-        return list(self._subscriptions)
+        return list(self._recorded)
 
     def missing(self) -> list[str]:
         """Return the topics asked for by name that are not subscribed yet."""
-        return [t for t in (self._wanted_names or []) if t not in self._subscriptions]
+        return [t for t in (self._wanted_names or []) if t not in self._recorded]
 
     def _wants(self, name: str, msgtype: str) -> bool:
         if self._wanted_names is not None:
@@ -99,7 +99,7 @@ class BagRecorder(Node):
     def discover(self) -> None:
         """Subscribe to every wanted topic that has a publisher and no subscription yet."""
         for name, type_names in self.get_topic_names_and_types():
-            if name in self._subscriptions or len(type_names) != 1:
+            if name in self._recorded or len(type_names) != 1:
                 continue
             msgtype = type_names[0]
             if not self._wants(name, msgtype):
@@ -111,10 +111,10 @@ class BagRecorder(Node):
                 cls = message_class(msgtype)
             except BagError as err:
                 self.get_logger().warning(f'{name}: {err}: not recorded')
-                self._subscriptions[name] = None
+                self._recorded[name] = None
                 continue
             self.writer.add_topic(name, msgtype, [_rosbags_qos(p) for p in offered])
-            self._subscriptions[name] = self.create_subscription(
+            self._recorded[name] = self.create_subscription(
                 cls, name, lambda data, name=name: self._write(name, data),
                 subscription_qos(offered), raw=True)
             self.get_logger().info(f'recording {name} ({msgtype})')

@@ -12,10 +12,13 @@ so BAG never names a half-written bag.
 from __future__ import annotations
 
 import argparse
+import os
 import pathlib
 import signal
+import subprocess
 import sys
 import time
+from typing import Callable, Sequence
 
 from ..bag_io import STORAGES, BagWriter
 from ..calibration.errors import MagcalError
@@ -54,6 +57,7 @@ class _StopFlag:
 def run(args: argparse.Namespace) -> int:
     """Record until stopped; return 0 when the bag was closed and renamed."""
     import rclpy
+    from rclpy.executors import SingleThreadedExecutor
     from rclpy.signals import SignalHandlerOptions
 
     from ..bag_recorder import BagRecorder
@@ -68,12 +72,16 @@ def run(args: argparse.Namespace) -> int:
     closed = False
     try:
         recorder = BagRecorder(writer, topics=args.topics)
+        # One executor for the whole recording: rclpy.spin_once adds and removes the node on
+        # every call, which rebuilds the wait set per message and loses bursts.
+        executor = SingleThreadedExecutor()
+        executor.add_node(recorder)
         print(f'magcal record: recording into {args.bag} ({args.storage}); Ctrl-C stops',
               file=sys.stderr)
         end = time.monotonic() + args.duration if args.duration else None
         ready = args.ready_file is None
         while not stop.set and (end is None or time.monotonic() < end):
-            rclpy.spin_once(recorder, timeout_sec=0.05)
+            executor.spin_once(timeout_sec=0.05)
             if not ready and not recorder.missing():
                 args.ready_file.touch()
                 ready = True
@@ -81,7 +89,7 @@ def run(args: argparse.Namespace) -> int:
         # that are on the wire.
         drain_end = time.monotonic() + DRAIN_S
         while time.monotonic() < drain_end:
-            rclpy.spin_once(recorder, timeout_sec=0.02)
+            executor.spin_once(timeout_sec=0.02)
         path = writer.close()
         closed = True
         counts = ', '.join(f'{t} {n}' for t, n in writer.counts.items()) or 'no topics'
@@ -98,3 +106,60 @@ def run(args: argparse.Namespace) -> int:
         if recorder is not None:
             recorder.destroy_node()
         rclpy.try_shutdown()
+
+
+#: What ``magcal session --record`` records: the calibration node's inputs and its result.
+SESSION_TOPICS = ('/magnetic_field', '/field_command', '/temperature/sensor',
+                  '/temperature/electronics', '/calibration_node/calibration',
+                  '/calibration_node/status')
+
+
+class RecorderProcess:
+    """``magcal record`` as a child process, for a script that drives a session."""
+
+    def __init__(self, bag: pathlib.Path, topics: Sequence[str], log_dir: pathlib.Path,
+                 storage: str = 'mcap') -> None:
+        """Start recording ``topics`` into ``bag``; its output goes to log_dir/recorder.log."""
+        if bag.exists():
+            raise MagcalError(f'--record {bag}: exists already (a bag is never overwritten)')
+        log_dir.mkdir(parents=True, exist_ok=True)
+        self.bag = bag
+        self.log_path = log_dir / 'recorder.log'
+        self._ready = log_dir / 'recorder.ready'
+        self._ready.unlink(missing_ok=True)
+        self._log = open(self.log_path, 'wb')
+        self.process = subprocess.Popen(
+            [sys.executable, '-m', 'magcal_node.cli', 'record', str(bag), '--storage', storage,
+             '--ready-file', str(self._ready), '--topics', *topics],
+            stdout=self._log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+            env=dict(os.environ), start_new_session=True)
+
+    def _failed(self) -> MagcalError:
+        tail = ' | '.join(self.log_path.read_text(errors='replace').strip().splitlines()[-2:])
+        return MagcalError(f'the recorder exited with status {self.process.returncode} '
+                           f'(log {self.log_path}: {tail})')
+
+    def wait_ready(self, deadline: float, idle: Callable[[], None]) -> None:
+        """Call ``idle`` until every topic is subscribed (monotonic ``deadline`` [s])."""
+        while not self._ready.exists():
+            if self.process.poll() is not None:
+                raise self._failed()
+            if time.monotonic() > deadline:
+                raise MagcalError(f'the recorder did not subscribe to its topics in time (log '
+                                  f'{self.log_path})')
+            idle()
+
+    def stop(self, timeout: float = 20.0) -> None:
+        """Stop recording (SIGINT: the bag is closed and renamed); raise if that failed."""
+        try:
+            if self.process.poll() is None:
+                self.process.send_signal(signal.SIGINT)
+                try:
+                    self.process.wait(timeout=timeout)
+                except subprocess.TimeoutExpired:
+                    self.process.kill()
+                    self.process.wait()
+        finally:
+            self._log.close()
+        if self.process.returncode != 0 or not self.bag.is_dir():
+            raise self._failed()
