@@ -60,6 +60,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='give up after this many wall seconds (default 600)')
     parser.add_argument('--log-dir', type=pathlib.Path,
                         help="where the nodes' logs go (default: a temporary directory)")
+    parser.add_argument('--record', type=pathlib.Path, metavar='BAG',
+                        help='record the session (readings, coil steps, temperatures, result) '
+                             'into this new bag (see magcal record)')
 
 
 def _validate(args: argparse.Namespace) -> float:
@@ -98,10 +101,14 @@ class _Session:
         self.args = args
         self.field = field
         self.processes: list[NodeProcess] = []
+        self.recorder = None
         self.log_dir = args.log_dir or pathlib.Path(tempfile.mkdtemp(prefix='magcal-session-'))
 
     def start_nodes(self) -> None:
         args = self.args
+        if args.record is not None:
+            from .record import SESSION_TOPICS, RecorderProcess
+            self.recorder = RecorderProcess(args.record, SESSION_TOPICS, self.log_dir)
         out = args.out.resolve()
         params = {
             'helmholtz_coil': {'use_sim_time': False, 'steps': args.steps,
@@ -130,8 +137,12 @@ class _Session:
                                  f'(log {proc.log_path}: {tail})')
 
     def stop(self) -> None:
-        for proc in reversed(self.processes):
-            proc.stop()
+        try:
+            if self.recorder is not None:
+                self.recorder.stop()
+        finally:
+            for proc in reversed(self.processes):
+                proc.stop()
 
 
 def run(args: argparse.Namespace) -> int:
@@ -190,6 +201,8 @@ def _drive(session: _Session) -> int:
                 raise GraphError('the magnetometer driver does not publish /magnetic_field')
             spin_for(node, 0.1)
         spin_for(node, 0.5)
+        if session.recorder is not None:
+            session.recorder.wait_ready(deadline, lambda: spin_for(node, 0.1))
         started = call_service(node, Trigger, '/helmholtz_coil/start', Trigger.Request())
         if not started.success:
             raise GraphError(f'the coil did not start: {started.message}')
