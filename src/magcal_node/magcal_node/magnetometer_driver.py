@@ -5,8 +5,9 @@ Thin plumbing: the sensor physics is :mod:`magcal_node.sensor_model`, the line p
 
 Published topics (both backends), QoS ``qos_profile_sensor_data`` (best effort, keep last 5)
 or, with ``reliable:=true``, reliable keep-last 1000 (lossless only if the subscriber asks for
-reliable too and lags by less than 1000 messages; a best-effort subscriber, like the
-calibration node's, matches either):
+reliable too and lags by less than 1000 messages; a best-effort subscriber matches either).
+Measured on a 2-core machine in a simulated session at 10x: a subscriber with sensor-data
+QoS (keep last 5) lost 2-12 % of the samples, one with best effort and keep last 1000 none.
 
 - ``magnetic_field`` (sensor_msgs/MagneticField): raw, uncalibrated readings [T] in
   ``frame_id``; ``magnetic_field_covariance`` diagonal, the per-axis variance [T^2].
