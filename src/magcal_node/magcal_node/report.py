@@ -244,7 +244,7 @@ def figure_sphere(data: CalibrationData, residuals: Residuals, result: Calibrati
         ax3.set_xlim(centre[0] - half, centre[0] + half)
         ax3.set_ylim(centre[1] - half, centre[1] + half)
         ax3.set_zlim(centre[2] - half, centre[2] + half)
-        ax3.set_box_aspect((1.0, 1.0, 1.0))
+        ax3.set_box_aspect((1.0, 1.0, 1.0), zoom=0.85)   # room for the z label
         ax3.set_xlabel(f'x [{u}]', fontsize=8)
         ax3.set_ylabel(f'y [{u}]', fontsize=8)
         ax3.set_zlabel(f'z [{u}]', fontsize=8)
@@ -620,6 +620,32 @@ def _derived_table(result: CalibrationResult) -> str:
             + '</tbody></table>')
 
 
+def _data_table(data: CalibrationData, residuals: Residuals) -> str:
+    """List the samples and which optional columns the data has, with their ranges."""
+    rows = [('samples', f'{data.n_samples} kept, {data.n_dropped} non-finite dropped'),
+            ('raw readings', f'read in {data.source_units or data.units}'
+             + (' (raw counts: the matrix carries tesla per count)' if data.is_counts else '')),
+            ('residuals', 'calibrated - reference vector (per component)'
+             if residuals.kind == 'vector' else '|calibrated| - reference modulus F')]
+    f_lo, f_hi = float(np.min(residuals.field)), float(np.max(residuals.field))
+    constant = f_hi - f_lo <= 1e-9 * abs(f_hi)
+    rows.append(('reference modulus F', f'{f_lo * UT:.6g} uT' if constant else
+                 f'{f_lo * UT:.6g} .. {f_hi * UT:.6g} uT'))
+    spans = (('time', 'time', 's'), ('temperature_sensor', 'sensor temperature', 'degC'),
+             ('temperature_electronics', 'electronics temperature', 'degC'))
+    for attr, label, unit in spans:
+        span = data.span(attr)
+        rows.append((label, 'not in this data' if span is None else
+                     f'{span[0]:.6g} .. {span[1]:.6g} {unit}'))
+    for attr, label in (('reference_vector', 'reference vectors'),
+                        ('reference_scalar', 'reference modulus column')):
+        rows.append((label, 'present' if getattr(data, attr) is not None else
+                     'not in this data'))
+    body = ''.join(f'<tr><td class="name">{html.escape(k)}</td>'
+                   f'<td class="name">{html.escape(v)}</td></tr>' for k, v in rows)
+    return f'<h2>Data</h2><table><tbody>{body}</tbody></table>'
+
+
 def _figure_block(name: str, caption: str, title: str) -> str:
     src = html.escape(name, quote=True)
     return (f'<figure><a href="{src}"><img src="{src}" alt="{html.escape(title, quote=True)}">'
@@ -659,6 +685,7 @@ def render_html(data: CalibrationData, result: CalibrationResult, residuals: Res
     if result.warnings:
         parts.append('<ul class="warnings">' + ''.join(
             f'<li>{html.escape(w)}</li>' for w in result.warnings) + '</ul>')
+    parts.append(_data_table(data, residuals))
     parts.append('<h2>Summary</h2><pre>' + html.escape(format_summary(result)) + '</pre>')
     parts.append('<h2>Coefficients</h2>' + _table(result) + _derived_table(result))
     parts.append('<h2>Figures</h2>')

@@ -328,27 +328,13 @@ class TestCommandLine:
         for name in FIGURES:
             assert (out / name).read_bytes()[:8] == b'\x89PNG\r\n\x1a\n', name
             assert name in parsed.links
-        assert 'not in this data' not in text
+        assert 'class="absent"' not in text   # every figure drawn
         assert 'nT' in text and 'ppm' in text and 'CRLB' in text
         assert 'method <b>vector</b>' in text
+        assert '0 .. 119.5 s' in text   # the data table: the time span of 240 samples at 2 Hz
 
-    def test_no_temperatures_says_so(self, tmp_path, capsys):
-        path = _csv(tmp_path / 'samples.csv', reference=False, temperatures=False, n=120)
-        out = tmp_path / 'report'
-        code = main(['report', path, '--units', 'uT', '--field', '50uT', '--out', str(out),
-                     '--dpi', '20'])
-        assert code == 0
-        printed = capsys.readouterr().out
-        text, parsed = _check_page(out)
-        for name in ('residual_temperature_sensor.png', 'residual_temperature_electronics.png'):
-            assert not (out / name).exists() and name not in parsed.links
-        assert text.count('not in this data') == 2
-        assert 'sensor temperature not in this data' in text
-        assert 'electronics temperature not in this data' in printed
-        assert (out / 'residual_time.png').is_file()
-
-    def test_with_a_calibration_file(self, tmp_path, capsys, vector_case):
-        path = _csv(tmp_path / 'samples.csv', temperatures=False)
+    def test_calibration_file_and_no_temperatures(self, tmp_path, capsys, vector_case):
+        path = _csv(tmp_path / 'samples.csv', temperatures=False, n=120)
         cal = tmp_path / 'cal.yaml'
         save_calibration(cal, vector_case[1])
         out = tmp_path / 'report'
@@ -358,9 +344,16 @@ class TestCommandLine:
         (out / 'notes.txt').write_text('mine')
         assert main(['report', path, '--units', 'uT', '--calibration', str(cal),
                      '--out', str(out), '--dpi', '20']) == 0
-        text, _ = _check_page(out)
+        printed = capsys.readouterr().out
+        text, parsed = _check_page(out)
         assert text.startswith('<!DOCTYPE html>')   # replaced
-        assert not (out / 'residual_temperature_sensor.png').exists()   # not in this data
+        for name in ('residual_temperature_sensor.png', 'residual_temperature_electronics.png'):
+            assert not (out / name).exists() and name not in parsed.links
+        assert text.count('<p class="absent">') == 2
+        assert 'sensor temperature not in this data' in text
+        assert 'electronics temperature not in this data' in printed
+        assert (out / 'residual_time.png').is_file()
+        assert not (out / 'residual_temperature_sensor.png').exists()   # stale: removed
         assert (out / 'notes.txt').read_text() == 'mine'
         assert 'fitted to other samples' in text   # vector_case had temperature columns
         assert 'calibration read from' in text and str(cal) in text
@@ -449,6 +442,6 @@ class TestRealData:
         assert main(['report', CAVE, '--units', 'uT', '--field', '50uT', '--out', str(out),
                      '--dpi', '20']) == 0
         text, parsed = _check_page(out)
-        assert text.count('not in this data') == 3   # no t, no temperatures
+        assert text.count('<p class="absent">') == 3   # no t, no temperatures
         assert {'sphere.png', 'modulus.png', 'residual_histogram.png', 'coverage.png',
                 'correlation.png'} <= set(parsed.links)
