@@ -43,7 +43,7 @@ from numpy.typing import NDArray
 from . import coverage_map
 from .calibration import CalibrationData, CalibrationResult, format_summary
 from .calibration.errors import InputDataError, MagcalError
-from .calibration.models import describe_parameter, is_orsted
+from .calibration.models import describe_parameter, is_orsted, linear_from_parameters
 from .calibration.robust import robust_scale
 from .calibration.summary import derived_quantities, derived_values
 
@@ -600,6 +600,34 @@ def _table(result: CalibrationResult) -> str:
             + ''.join(body) + '</tbody></table>')
 
 
+def offset_field_equivalent(result: CalibrationResult
+                            ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Return the offset as a field, ``M b`` [T], and its 1-sigma [T] (linear models).
+
+    For raw counts this is the offset in tesla (``offset_T`` of ``magcal fit --json``); the
+    1-sigma is propagated from the covariance (NaN without one).
+    """
+    p = np.asarray(result.parameters, dtype=float)
+    names = result.parameter_names
+
+    def field(q: NDArray[np.float64]) -> NDArray[np.float64]:
+        matrix, offset = linear_from_parameters(q, names)
+        return matrix @ offset
+
+    value = field(p)
+    if result.covariance is None:
+        return value, np.full(3, math.nan)
+    jac = np.empty((3, p.size))
+    for k in range(p.size):   # exact: M b is bilinear, so central differences are exact
+        step = max(abs(p[k]), 1e-30) * 1e-6
+        up, down = p.copy(), p.copy()
+        up[k] += step
+        down[k] -= step
+        jac[:, k] = (field(up) - field(down)) / (2.0 * step)
+    cov = jac @ np.asarray(result.covariance, dtype=float) @ jac.T
+    return value, np.sqrt(np.clip(np.diag(cov), 0.0, None))
+
+
 def _derived_table(result: CalibrationResult) -> str:
     """Sensor-axis scales and non-orthogonality angles of a linear model (1-sigma only)."""
     if is_orsted(result.model) or not np.all(np.isfinite(result.parameters)):
@@ -613,6 +641,12 @@ def _derived_table(result: CalibrationResult) -> str:
             body.append(f'<tr><td class="name">{html.escape(label)} {axes[i]}</td>'
                         f'<td>{_num(values[start + i])}</td><td>{_num(std[start + i], 3)}</td>'
                         f'<td class="name">{html.escape(unit)}</td></tr>')
+    if result.units == 'counts':
+        value, std = offset_field_equivalent(result)
+        for i, axis in enumerate('xyz'):
+            body.append(f'<tr><td class="name">offset as field (M b) {axis}</td>'
+                        f'<td>{_num(value[i] * NT)}</td><td>{_num(std[i] * NT, 3)}</td>'
+                        '<td class="name">nT</td></tr>')
     return ('<h3>Sensor axes (derived from M and b as in <code>magcal fit</code>; 1-sigma '
             'from the covariance)</h3><table><thead><tr>'
             '<th class="name">quantity</th><th>value</th><th>1-sigma</th>'

@@ -292,6 +292,18 @@ class TestCoefficients:
         assert_allclose(rows['M_xx'].human_value, (result.parameter('M_xx') - 1) * 1e6)
         assert_allclose(rows['M_xy'].human_std, rows['M_xy'].std * 1e6)
 
+    def test_counts_offset_as_a_field(self):
+        data = _data(reference=False, temperatures=False)
+        counts = CalibrationData(data.raw / 1e-8, units='counts')   # 10 nT per count
+        result = fit(counts, field=FIELD)
+        value, std = report.offset_field_equivalent(result)
+        assert_allclose(value, np.asarray(result.to_json_dict()['offset_T']), rtol=1e-12)
+        assert_allclose(np.linalg.norm(value), np.linalg.norm(MATRIX @ OFFSET), rtol=0.1)
+        assert np.all(std > 0) and np.all(std < 5e-9)
+        rows = {row.name: row for row in report.coefficient_rows(result)}
+        assert rows['b_x'].human_unit == 'count' and rows['M_xx'].human_unit == 'nT/count'
+        assert_allclose(rows['M_xx'].human_value, 10.0, rtol=0.01)
+
     def test_orsted_angles_in_arcsec(self):
         data = _data()
         result = fit(data, model='orsted9')
