@@ -31,6 +31,7 @@ import pathlib
 import threading
 from typing import Optional
 
+import numpy as np
 import rclpy
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
@@ -47,6 +48,7 @@ from magcal_msgs.srv import GetCalibration, SaveCalibration, SetMethod
 
 from .calibration import METHODS, MODELS, CalibrationResult, fit, save_calibration
 from .calibration.errors import MagcalError
+from .calibration.robust import coverage
 from .ros_conversions import (field_command_event, result_to_msg, stamp_to_seconds,
                               vector3_to_array)
 from .step_accumulator import StepAccumulator
@@ -438,7 +440,7 @@ class CalibrationNode(Node):
             msg.steps_expected = acc.step_count
             msg.samples = acc.counts.used
             msg.samples_rejected = acc.counts.rejected
-            msg.coverage = float(self._result.coverage) if self._result is not None else 0.0
+            msg.coverage = coverage(np.array([s.reference for s in acc.samples]).reshape(-1, 3))
             msg.running_residual = (float(self._result.residual_rms)
                                     if self._result is not None else 0.0)
             msg.state = self._state

@@ -18,9 +18,12 @@ import sys
 import tempfile
 import time
 
+import numpy as np
+
 from ..calibration import METHODS, MODELS, format_summary
 from ..calibration.errors import MagcalError
 from ..calibration.units import parse_field
+from ..coverage_map import coverage_map_text
 from .ros_graph import (GraphError, NodeProcess, call_service, client_node, ros_args,
                         service_available, spin_for, terminate_as_interrupt)
 
@@ -42,8 +45,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--steps', type=int, default=200, help='field vectors (default 200)')
     parser.add_argument('--field', default='50uT',
                         help='modulus of the commanded field (default 50uT)')
-    parser.add_argument('--speed', type=float, default=20.0,
-                        help='simulated seconds per wall second (default 20)')
+    parser.add_argument('--speed', type=float, default=10.0,
+                        help='simulated seconds per wall second (default 10: what this '
+                             'kind of 2-core machine sustains without losing samples)')
     parser.add_argument('--seed', type=int, default=0, help='seed of the simulation noise')
     parser.add_argument('--model', choices=list(MODELS), default='linear12')
     parser.add_argument('--method', choices=list(METHODS), default='auto')
@@ -90,8 +94,40 @@ def _progress(status, width: int = 30) -> str:
     done = min(status.steps_seen, total)
     bar = '#' * int(width * done / total)
     return (f'step {status.steps_seen:>4}/{status.steps_expected:<4} [{bar:<{width}}] '
-            f'samples {status.samples:>7}  rejected {status.samples_rejected:>5}  '
-            f'{status.state}')
+            f'coverage {100 * status.coverage:3.0f} %  samples {status.samples:>7}  '
+            f'rejected {status.samples_rejected:>5}  {status.state}')
+
+
+class _Display:
+    """The progress display: a bar and, on a terminal, the sphere coverage map redrawn."""
+
+    def __init__(self, interactive: bool) -> None:
+        self.interactive = interactive
+        self.directions: list[tuple[float, float, float]] = []
+        self._lines = 0
+        self._last = 0.0
+
+    def on_command(self, msg) -> None:
+        """Note the direction of every settled coil step (what the coverage map shows)."""
+        if msg.settled and msg.step_index < msg.step_count:
+            self.directions.append((msg.field.x, msg.field.y, msg.field.z))
+
+    def show(self, status, force: bool = False) -> None:
+        """Redraw (a terminal, at most 5 times a second) or print a line (every 5 s)."""
+        now = time.monotonic()
+        if not force and now - self._last < (0.2 if self.interactive else 5.0):
+            return
+        self._last = now
+        if not self.interactive:
+            print(_progress(status), file=sys.stderr, flush=True)
+            return
+        text = coverage_map_text(np.array(self.directions).reshape(-1, 3)) + '\n' + \
+            _progress(status)
+        # Move up over the previous drawing and overwrite it.
+        up = f'\x1b[{self._lines}F' if self._lines else ''
+        print(up + '\n'.join(line + '\x1b[K' for line in text.splitlines()),
+              file=sys.stderr, flush=True)
+        self._lines = text.count('\n') + 1
 
 
 class _Session:
@@ -171,7 +207,7 @@ def _drive(session: _Session) -> int:
     """Start the coil once the graph is up, follow progress, fetch and print the result."""
     from std_srvs.srv import Trigger
 
-    from magcal_msgs.msg import Calibration, CalibrationStatus
+    from magcal_msgs.msg import Calibration, CalibrationStatus, FieldCommand
     from magcal_msgs.srv import GetCalibration, SaveCalibration
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
@@ -179,9 +215,12 @@ def _drive(session: _Session) -> int:
 
     args = session.args
     deadline = time.monotonic() + args.timeout
-    interactive = sys.stderr.isatty()
+    display = _Display(sys.stderr.isatty())
     with client_node('magcal_session') as node:
         latest = {}
+        node.create_subscription(FieldCommand, '/field_command', display.on_command,
+                                 QoSProfile(depth=10_000, reliability=ReliabilityPolicy.RELIABLE,
+                                            durability=DurabilityPolicy.TRANSIENT_LOCAL))
         node.create_subscription(CalibrationStatus, '/calibration_node/status',
                                  lambda m: latest.__setitem__('status', m), 10)
         latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
@@ -206,7 +245,6 @@ def _drive(session: _Session) -> int:
         started = call_service(node, Trigger, '/helmholtz_coil/start', Trigger.Request())
         if not started.success:
             raise GraphError(f'the coil did not start: {started.message}')
-        last_line = 0.0
         while 'calibration' not in latest:
             status = latest.get('status')
             if status is not None and status.state == 'error':
@@ -215,14 +253,10 @@ def _drive(session: _Session) -> int:
             if time.monotonic() > deadline:
                 raise GraphError(f'no calibration after {args.timeout:.0f} s')
             spin_for(node, 0.1)
-            status = latest.get('status')
-            if status is not None and time.monotonic() - last_line > (0.2 if interactive
-                                                                      else 5.0):
-                last_line = time.monotonic()
-                end = '\r' if interactive else '\n'
-                print(_progress(status), end=end, file=sys.stderr, flush=True)
-        if interactive:
-            print(file=sys.stderr)
+            if latest.get('status') is not None:
+                display.show(latest['status'])
+        if latest.get('status') is not None:
+            display.show(latest['status'], force=True)
         response = call_service(node, GetCalibration, '/calibration_node/get_calibration',
                                 GetCalibration.Request(refit=False), timeout=60.0)
         saved = None
