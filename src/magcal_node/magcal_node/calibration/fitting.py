@@ -49,6 +49,7 @@ from .models import (
     orsted_calibrate, orsted_from_forward, orsted_from_matrix, orsted_full, orsted_matrix,
     orsted_scalar_residual, orsted_vector_residual, OrstedInputs, parameter_units,
     SCALAR_LINEAR_NAMES, scalar_linear_residual, UPPER_INDEX, vector_forward_jacobian)
+from .models import BlockScalarJacobian
 from .result import CalibrationResult
 from .robust import balance_weights, coverage, huber_weights, robust_scale
 from .solver import (
@@ -460,6 +461,10 @@ def _vector_linear_crlb(matrix, reference, noise) -> NDArray[np.float64]:
 # --------------------------------------------------------------------------------------------
 # scalar, linear12
 
+#: Samples per block of the quadric fit's normal equations.
+_QUADRIC_BLOCK = 8192
+
+
 def ellipsoid_start(raw: NDArray[np.float64], field: NDArray[np.float64],
                     weights: Optional[NDArray[np.float64]] = None):
     """Return (M upper triangular, b) of a linear least-squares quadric fit, or None.
@@ -474,36 +479,50 @@ def ellipsoid_start(raw: NDArray[np.float64], field: NDArray[np.float64],
     centre = raw.mean(axis=0)
     field = np.broadcast_to(np.asarray(field, dtype=float), (n,))
     f0 = float(np.mean(field))
-    w_all = np.ones(n) if weights is None else np.broadcast_to(weights, (n,))
+    w_all = None if weights is None else np.broadcast_to(weights, (n,))
     varying = float(np.std(field)) > 1e-2 * f0
     k = 10 if varying else 9
     gram = np.zeros((k, k))
     rhs = np.zeros(k)
-    blocks = range(0, n, 65536)
+    blocks = range(0, n, _QUADRIC_BLOCK)
     sum_sq = 0.0
     for lo in blocks:
-        d = raw[lo:lo + 65536] - centre
+        d = raw[lo:lo + _QUADRIC_BLOCK] - centre
         sum_sq += float(np.einsum('ij,ij->', d, d))
     scale = float(np.sqrt(sum_sq / n))
     if not (scale > 0.0 and f0 > 0.0):
         return None
     sum_w = 0.0
     sum_wf2 = 0.0
+    design = np.empty((k, min(n, _QUADRIC_BLOCK)))
     for lo in blocks:
-        x = ((raw[lo:lo + 65536] - centre) / scale).T
-        f2 = (field[lo:lo + 65536] / f0) ** 2
-        w = w_all[lo:lo + 65536]
-        design = np.empty((k, x.shape[1]))
-        design[0], design[1], design[2] = x[0] * x[0], x[1] * x[1], x[2] * x[2]
-        design[3], design[4], design[5] = 2 * x[0] * x[1], 2 * x[0] * x[2], 2 * x[1] * x[2]
-        design[6:9] = 2 * x
+        # one block of centred, scaled samples as contiguous (3, B) rows, in the CPU cache
+        x = np.ascontiguousarray(((raw[lo:lo + _QUADRIC_BLOCK] - centre) / scale).T)
+        b = x.shape[1]
+        f2 = (field[lo:lo + _QUADRIC_BLOCK] / f0) ** 2
+        dsg = design[:, :b]
+        np.multiply(x[0], x[0], out=dsg[0])
+        np.multiply(x[1], x[1], out=dsg[1])
+        np.multiply(x[2], x[2], out=dsg[2])
+        np.multiply(x[0], x[1], out=dsg[3])
+        np.multiply(x[0], x[2], out=dsg[4])
+        np.multiply(x[1], x[2], out=dsg[5])
+        dsg[3:6] *= 2.0
+        np.multiply(x, 2.0, out=dsg[6:9])
         if varying:
-            design[9] = 1.0
-        dw = design * w
-        gram += dw @ design.T
-        rhs += dw @ f2
-        sum_w += float(np.sum(w))
-        sum_wf2 += float(np.dot(w, f2))
+            dsg[9] = 1.0
+        if w_all is None:
+            gram += dsg @ dsg.T
+            rhs += dsg @ f2
+            sum_w += float(b)
+            sum_wf2 += float(np.sum(f2))
+        else:
+            w = w_all[lo:lo + _QUADRIC_BLOCK]
+            dw = dsg * w
+            gram += dw @ dsg.T
+            rhs += dw @ f2
+            sum_w += float(np.sum(w))
+            sum_wf2 += float(np.dot(w, f2))
     try:
         with _warnings.catch_warnings():
             _warnings.simplefilter('ignore', linalg.LinAlgWarning)
@@ -546,6 +565,10 @@ def _scalar_index():
     return list(UPPER_INDEX) + [9, 10, 11]
 
 
+#: Largest N for which the scalar fit stores its (9, N) Jacobian (beyond: block operator).
+_STORED_JACOBIAN_MAX = 32768
+
+
 def _fit_scalar_linear(ctx: _Context) -> CalibrationResult:
     d = ctx.data
     raw, field, rel = d.raw, ctx.field, ctx.rel
@@ -560,6 +583,7 @@ def _fit_scalar_linear(ctx: _Context) -> CalibrationResult:
             start = ellipsoid_start(raw, field, balance * (1.0 if weights0 is None
                                                            else weights0)) or start
             base = balance_weights(_rows_calibrated(raw_t, *start).T)
+        balance = None
     if start is None:
         matrix0, offset0 = _rough_start(raw, ctx.field_value)
     else:
@@ -585,13 +609,28 @@ def _fit_scalar_linear(ctx: _Context) -> CalibrationResult:
         return _nan_result(ctx, names, STATUS_UNDETERMINED, message,
                            rotations + undetermined, condition=condition)
     prior_mean, prior_weight = _prior_arrays(ctx, names)
-    buffer = np.empty((9, d.n_samples))
+    if d.n_samples > _STORED_JACOBIAN_MAX:
+        # large N: the Jacobian is evaluated block by block into the normal equations
+        def residual(m, jac):
+            r, _, g = scalar_linear_residual(m, raw_t, field, False, transposed=True)
+            if not jac:
+                return r, None, g
+            finite = bool(np.all(np.isfinite(g)) and np.all(np.isfinite(m)))
+            return r, BlockScalarJacobian(m, raw_t, field, finite), g
+    else:
+        buffer = np.empty((9, d.n_samples))
+
+        def residual(m, jac):
+            return scalar_linear_residual(m, raw_t, field, jac, transposed=True, out=buffer)
     outcome = robust_gauss_newton(
-        lambda m, jac: scalar_linear_residual(m, raw_t, field, jac, transposed=True,
-                                              out=buffer), m0,
-        relative_std=rel, noise_std=ctx.absolute_noise, base_weights=base,
-        robust=ctx.robust, prior_mean=prior_mean, prior_weight=prior_weight,
-        max_iterations=ctx.max_iterations, tolerance=ctx.tolerance)
+        residual, m0,
+        relative_std=None if d.raw_std is None else rel, noise_std=ctx.absolute_noise,
+        base_weights=base, robust=ctx.robust, prior_mean=prior_mean,
+        prior_weight=prior_weight, max_iterations=ctx.max_iterations,
+        tolerance=ctx.tolerance)
+    # the Jacobian (9 N numbers, the largest array of the fit) is not needed any more
+    residual = None
+    outcome.jac = None
     m = outcome.m
     matrix, offset = linear_from_parameters(m, names)
     flip = np.sign(np.diag(matrix))
@@ -613,6 +652,7 @@ def _fit_scalar_linear(ctx: _Context) -> CalibrationResult:
     noise = ctx.absolute_noise if ctx.absolute_noise is not None else outcome.sigma
     crlb = _crlb_from_info(fisher_unit / noise ** 2, prior_weight)
     calibrated = _rows_calibrated(raw_t, matrix, offset).T
+    raw_t = None                           # the transposed copy of raw is not needed any more
     success = outcome.converged and not undetermined
     message = outcome.message if not undetermined else _undetermined_message(
         undetermined, calibrated)

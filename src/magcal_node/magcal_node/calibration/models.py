@@ -111,6 +111,11 @@ def linear_parameters(matrix: NDArray[np.float64], offset: NDArray[np.float64],
     return np.array([full[n] for n in names])
 
 
+#: Samples per block of the vectorized residuals: the temporaries of one block (a few dozen
+#: arrays of this length) stay in the CPU cache and in the allocator's reused memory.
+BLOCK = 4096
+
+
 def scalar_linear_residual(p: NDArray[np.float64], raw: NDArray[np.float64],
                            field: NDArray[np.float64] | float, jacobian: bool = True,
                            transposed: bool = False,
@@ -121,11 +126,28 @@ def scalar_linear_residual(p: NDArray[np.float64], raw: NDArray[np.float64],
     for large N). Returns ``(r, J, g)``: r (N,), J (N, 9) in the order of
     SCALAR_LINEAR_NAMES (a view of a (9, N) array, ``out`` if given; None unless
     ``jacobian``), and g (N,) = |M^T u|, the gain from raw noise to the residual.
+
+    Evaluated in blocks of :data:`BLOCK` samples (element-wise, so the values do not depend
+    on the blocking): the temporaries stay small whatever N.
     """
     rows = raw if transposed else raw.T
     m = np.asarray(p, dtype=float)
     n = rows.shape[1]
     jac = (np.empty((9, n)) if out is None else out) if jacobian else None
+    modulus = np.empty(n)
+    g = np.empty(n)
+    field_arr = np.asarray(field, dtype=float)
+    per_sample = field_arr.ndim > 0
+    for lo in range(0, n, BLOCK):
+        hi = min(lo + BLOCK, n)
+        _scalar_linear_block(m, rows[:, lo:hi], field_arr[lo:hi] if per_sample else field_arr,
+                             modulus[lo:hi], g[lo:hi],
+                             None if jac is None else jac[:, lo:hi])
+    return modulus, None if jac is None else jac.T, g
+
+
+def _scalar_linear_block(m, rows, field, modulus, g, jac) -> None:
+    """Fill modulus (the residual), g and, unless None, jac (9, B) for one block of rows."""
     d0, d1, d2 = rows[0] - m[6], rows[1] - m[7], rows[2] - m[8]
     y0 = m[0] * d0
     y0 += m[1] * d1
@@ -133,7 +155,7 @@ def scalar_linear_residual(p: NDArray[np.float64], raw: NDArray[np.float64],
     y1 = m[3] * d1
     y1 += m[4] * d2
     y2 = m[5] * d2
-    modulus = y0 * y0
+    np.multiply(y0, y0, out=modulus)
     modulus += y1 * y1
     modulus += y2 * y2
     np.sqrt(modulus, out=modulus)
@@ -147,13 +169,13 @@ def scalar_linear_residual(p: NDArray[np.float64], raw: NDArray[np.float64],
     r2 = m[2] * y0
     r2 += m[4] * y1
     r2 += m[5] * y2
-    g = r0 * r0
+    np.multiply(r0, r0, out=g)
     g += r1 * r1
     g += r2 * r2
     np.sqrt(g, out=g)
     modulus -= field
-    if not jacobian:
-        return modulus, None, g
+    if jac is None:
+        return
     np.multiply(y0, d0, out=jac[0])
     np.multiply(y0, d1, out=jac[1])
     np.multiply(y0, d2, out=jac[2])
@@ -163,7 +185,63 @@ def scalar_linear_residual(p: NDArray[np.float64], raw: NDArray[np.float64],
     np.negative(r0, out=jac[6])
     np.negative(r1, out=jac[7])
     np.negative(r2, out=jac[8])
-    return modulus, jac.T, g
+
+
+class BlockScalarJacobian:
+    """The (N, 9) Jacobian of :func:`scalar_linear_residual`, never stored whole.
+
+    For large N: the normal equations ``J^T W J`` and ``J^T W r`` are accumulated block by
+    block (:data:`BLOCK` samples), each block's Jacobian evaluated by the same element-wise
+    code as :func:`scalar_linear_residual` (so its values are the same) while it is in the
+    CPU cache. Memory: one block instead of 9 N numbers.
+    """
+
+    def __init__(self, p: NDArray[np.float64], rows: NDArray[np.float64],
+                 field: NDArray[np.float64] | float, finite: bool) -> None:
+        """Hold the parameters, the (3, N) raw rows and the field (scalar or (N,)).
+
+        ``finite``: whether the Jacobian is finite, which the caller knows from the residual
+        evaluation at the same point (J holds u d and M^T u: finite with finite
+        parameters and raw readings exactly when the gain |M^T u| is).
+        """
+        self.m = np.asarray(p, dtype=float)
+        self.rows = rows
+        self.field = np.asarray(field, dtype=float)
+        self.shape = (rows.shape[1], 9)
+        self.finite = bool(finite)
+
+    def _blocks(self):
+        n = self.shape[0]
+        per_sample = self.field.ndim > 0
+        jac = np.empty((9, min(BLOCK, n)))
+        modulus, g = np.empty(jac.shape[1]), np.empty(jac.shape[1])
+        for lo in range(0, n, BLOCK):
+            hi = min(lo + BLOCK, n)
+            k = hi - lo
+            _scalar_linear_block(self.m, self.rows[:, lo:hi],
+                                 self.field[lo:hi] if per_sample else self.field,
+                                 modulus[:k], g[:k], jac[:, :k])
+            yield lo, hi, jac[:, :k]
+
+    def normal(self, weights: NDArray[np.float64], r: Optional[NDArray[np.float64]] = None):
+        """Return ``(J^T W J, J^T W r)`` (the second None without ``r``)."""
+        hessian = np.zeros((9, 9))
+        grad = None if r is None else np.zeros(9)
+        for lo, hi, jac in self._blocks():
+            jw = jac * weights[lo:hi]
+            hessian += jw @ jac.T
+            if grad is not None:
+                grad += jw @ r[lo:hi]
+        return hessian, grad
+
+    def take_rows(self, mask: NDArray[np.bool_]) -> NDArray[np.float64]:
+        """Return the rows of J where ``mask`` is true, as a (k, 9) array."""
+        parts = [jac[:, mask[lo:hi]].T for lo, hi, jac in self._blocks()]
+        return np.concatenate(parts, axis=0) if parts else np.empty((0, 9))
+
+    def all_finite(self) -> bool:
+        """Return whether every element of J is finite (as told at construction)."""
+        return self.finite
 
 
 def full_linear_scalar_jacobian(matrix: NDArray[np.float64], offset: NDArray[np.float64],

@@ -30,12 +30,13 @@ def robust_scale(z: NDArray[np.float64]) -> float:
     """Return the MAD-based standard deviation of ``z`` (about zero: residuals are centred)."""
     if z.size == 0:
         return 0.0
-    a = np.abs(z).ravel()
+    a = np.abs(z).ravel()                  # a fresh array: partitioned in place
     half = a.size // 2
     if a.size % 2:
-        return float(MAD_TO_STD * np.partition(a, half)[half])
-    part = np.partition(a, [half - 1, half])
-    return float(MAD_TO_STD * 0.5 * (part[half - 1] + part[half]))
+        a.partition(half)
+        return float(MAD_TO_STD * a[half])
+    a.partition([half - 1, half])
+    return float(MAD_TO_STD * 0.5 * (a[half - 1] + a[half]))
 
 
 def huber_weights(z: NDArray[np.float64], scale: float) -> NDArray[np.float64]:
@@ -51,11 +52,25 @@ def huber_weights(z: NDArray[np.float64], scale: float) -> NDArray[np.float64]:
     return w
 
 
+#: Samples per block of :func:`direction_cells` (keeps its temporaries small for any N).
+CELL_BLOCK = 65536
+
+
 def direction_cells(directions: NDArray[np.float64]) -> NDArray[np.intp]:
     """Return the cell (0..47) of each direction on the 48-cell equal-area grid.
 
     Six bands uniform in z (equal area on the sphere) times eight azimuth sectors.
     """
+    n = directions.shape[0]
+    if n <= CELL_BLOCK:
+        return _cells(directions)
+    cells = np.empty(n, dtype=np.intp)
+    for lo in range(0, n, CELL_BLOCK):
+        cells[lo:lo + CELL_BLOCK] = _cells(directions[lo:lo + CELL_BLOCK])
+    return cells
+
+
+def _cells(directions: NDArray[np.float64]) -> NDArray[np.intp]:
     x, y, z = directions[:, 0], directions[:, 1], directions[:, 2]
     norm = np.sqrt(x * x + y * y + z * z)
     norm[norm == 0.0] = 1.0

@@ -74,9 +74,10 @@ def robust_gauss_newton(fun: Residual, m0: NDArray[np.float64], *,
                         max_iterations: int = 50, tolerance: float = 1e-3) -> SolveOutcome:
     """Minimize the robust weighted cost of residuals ``fun(m, jacobian) -> (r, J, g)``.
 
-    ``r`` (n,) is model minus data, ``J`` (n, p) its Jacobian, ``g`` (n,) the gain from raw
-    noise to each residual. ``fun`` may reuse one Jacobian buffer: a Jacobian is only asked
-    for at the point the iteration moves to, after the previous one is no longer needed.
+    ``r`` (n,) is model minus data, ``J`` (n, p) its Jacobian (an array, or an operator as
+    :func:`weighted_normal` takes), ``g`` (n,) the gain from raw noise to each residual.
+    ``fun`` may reuse one Jacobian buffer: a Jacobian is only asked for at the point the
+    iteration moves to, after the previous one is no longer needed.
     The raw noise of residual i is ``relative_std[i] * noise_std``; ``noise_std=None``
     estimates it (MAD while iterating, rms of accepted residuals at the
     end). The iteration stops when the step's length in units of the parameters' standard
@@ -88,8 +89,9 @@ def robust_gauss_newton(fun: Residual, m0: NDArray[np.float64], *,
     prior_m = np.zeros(p) if prior_mean is None else np.asarray(prior_mean, dtype=float)
     r, jac, gain = fun(m, True)
     n = r.size
-    rel = np.ones(n) if relative_std is None else relative_std
-    base = np.ones(n) if base_weights is None else base_weights
+    # absent per-residual factors are the scalar 1.0 (broadcast: same values, no N arrays)
+    rel = 1.0 if relative_std is None else relative_std
+    base = 1.0 if base_weights is None else base_weights
     dof_p = p if n_parameters_free is None else n_parameters_free
     status, message = STATUS_MAX_ITERATIONS, 'maximum number of iterations reached'
     iterations = 0
@@ -99,26 +101,37 @@ def robust_gauss_newton(fun: Residual, m0: NDArray[np.float64], *,
     sigma_h = 1.0
     current = False
     for iterations in range(1, max_iterations + 1):
-        if not (np.all(np.isfinite(r)) and np.all(np.isfinite(jac))):
+        if not (np.all(np.isfinite(r)) and _all_finite(jac)):
             status, message = STATUS_NOT_FINITE, 'residuals became non-finite'
             break
-        z = r / (gain * rel)
+        # N-sized temporaries are built in place (same values as the plain expressions)
+        z = gain * rel
+        np.divide(r, z, out=z)
         sigma_now = noise_std if noise_std is not None else _estimate(z, weights, dof_p)
         if not sigma_now > 0.0:
             sigma_now = 1.0
         if robust:
-            scale = robust_scale(z / sigma_now) if sigma_now > 0 else 0.0
+            z_scaled = z / sigma_now
+            scale = robust_scale(z_scaled) if sigma_now > 0 else 0.0
             if not scale > 0.0:
                 scale = 1.0
-            robust_w = huber_weights(z / sigma_now, scale)
+            robust_w = huber_weights(z_scaled, scale)
+            del z_scaled
         else:
             robust_w = np.ones(n)
+        del z
         weights = robust_w
-        wd = base * robust_w / np.maximum(gain * rel * sigma_now, 1e-300) ** 2
-        jw = jac * wd[:, None]
-        hessian = jw.T @ jac + np.diag(prior_w)
+        noise_r = gain * rel
+        noise_r *= sigma_now
+        np.maximum(noise_r, 1e-300, out=noise_r)
+        np.square(noise_r, out=noise_r)
+        wd = base * robust_w
+        wd /= noise_r
+        del noise_r
+        data_h, data_g = weighted_normal(jac, wd, r)
+        hessian = data_h + np.diag(prior_w)
         sigma_h, current = sigma_now, True
-        grad = jw.T @ r + prior_w * (m - prior_m)
+        grad = data_g + prior_w * (m - prior_m)
         cost = float(np.dot(wd, r * r) + np.dot(prior_w, (m - prior_m) ** 2))
         step = _solve(hessian, -grad)
         if step is None:
@@ -132,9 +145,10 @@ def robust_gauss_newton(fun: Residual, m0: NDArray[np.float64], *,
         accepted = False
         for _ in range(12):
             trial = m + step
-            r_t, _, _ = fun(trial, False)
+            r_t = fun(trial, False)[0]
             cost_t = (float(np.dot(wd, r_t * r_t) + np.dot(prior_w, (trial - prior_m) ** 2))
                       if np.all(np.isfinite(r_t)) else np.inf)
+            del r_t
             if cost_t <= cost * (1.0 + 1e-12):
                 accepted = True
                 break
@@ -149,6 +163,7 @@ def robust_gauss_newton(fun: Residual, m0: NDArray[np.float64], *,
                 status, message = STATUS_SINGULAR, 'no step decreases the cost'
             break
         m = trial
+        del r, jac, gain, wd
         r, jac, gain = fun(m, True)
         current = False
     z = r / (gain * rel)
@@ -156,12 +171,12 @@ def robust_gauss_newton(fun: Residual, m0: NDArray[np.float64], *,
     factor = base * weights
     unit = 1.0 / (gain * rel) ** 2
     if not current:  # the loop left after a step: the normal matrix is at the old point
-        hessian = (jac * (factor * unit / sigma_h ** 2)[:, None]).T @ jac + np.diag(prior_w)
+        hessian = weighted_normal(jac, factor * unit / sigma_h ** 2)[0] + np.diag(prior_w)
     data_unit = (hessian - np.diag(prior_w)) * sigma_h ** 2
     # rows whose weight is not one (Huber, balance) correct the unit-noise Fisher
     # information and the sandwich's meat; on clean data they are few
     sel = (factor != 1.0) & (factor > 0.0)
-    js = jac[sel]
+    js = jac.take_rows(sel) if hasattr(jac, 'take_rows') else jac[sel]
     fisher_unit = data_unit + (js * ((1.0 - factor) * unit)[sel][:, None]).T @ js
     meat_unit = data_unit + (js * ((factor ** 2 - factor) * unit)[sel][:, None]).T @ js
     covariance = None
@@ -174,6 +189,43 @@ def robust_gauss_newton(fun: Residual, m0: NDArray[np.float64], *,
                         resid=r, jac=jac, gain=gain, weights=weights, hessian=hessian,
                         fisher_unit=fisher_unit, covariance=covariance, sigma=sigma,
                         scale=scale)
+
+
+#: Rows per block when accumulating the normal equations of a large problem.
+NORMAL_BLOCK = 32768
+
+
+def weighted_normal(jac: NDArray[np.float64], weights: NDArray[np.float64],
+                    r: Optional[NDArray[np.float64]] = None):
+    """Return ``(J^T W J, J^T W r)`` (the second None without ``r``) for diagonal W.
+
+    Up to :data:`NORMAL_BLOCK` rows in one product; beyond, accumulated over blocks of rows
+    so that the weighted copy of the Jacobian never exceeds one block (the sums then differ
+    from the one-product ones by rounding only). ``jac`` may also be a Jacobian operator
+    that is never stored whole (an object with ``normal(weights, r)``, ``take_rows(mask)``
+    and ``all_finite()``, e.g. :class:`.models.BlockScalarJacobian`).
+    """
+    if hasattr(jac, 'normal'):
+        return jac.normal(weights, r)
+    n, p = jac.shape
+    if n <= NORMAL_BLOCK:
+        jw = jac * weights[:, None]
+        return jw.T @ jac, (None if r is None else jw.T @ r)
+    hessian = np.zeros((p, p))
+    grad = None if r is None else np.zeros(p)
+    for lo in range(0, n, NORMAL_BLOCK):
+        block = jac[lo:lo + NORMAL_BLOCK]
+        jw = block * weights[lo:lo + NORMAL_BLOCK, None]
+        hessian += jw.T @ block
+        if grad is not None:
+            grad += jw.T @ r[lo:lo + NORMAL_BLOCK]
+    return hessian, grad
+
+
+def _all_finite(jac) -> bool:
+    if hasattr(jac, 'all_finite'):
+        return bool(jac.all_finite())
+    return bool(np.all(np.isfinite(jac)))
 
 
 def _estimate(z: NDArray[np.float64], weights: NDArray[np.float64], p: int) -> float:
