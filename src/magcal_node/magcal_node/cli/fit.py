@@ -4,18 +4,20 @@ from __future__ import annotations
 
 import argparse
 import json
+from typing import Optional
 
-from ..calibration import fit, format_summary, load_samples, save_calibration
+from ..calibration import (CalibrationData, CalibrationResult, fit, format_summary,
+                           load_samples, save_calibration)
 from ..calibration.errors import InputDataError
 from ..calibration.units import parse_field, TESLA_PER_UNIT
 
-HELP = 'fit a calibration offline to a CSV file of raw samples'
+HELP = 'fit a calibration offline to a CSV file or a recorded bag of raw samples'
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the arguments of ``magcal fit``."""
     parser.add_argument('file', metavar='FILE', help='CSV with t,bx,by,bz[,ref_x,ref_y,ref_z]'
-                        '[,ref_f][,temp_sensor,temp_electronics] columns')
+                        '[,ref_f][,temp_sensor,temp_electronics] columns, or a rosbag2 bag')
     parser.add_argument('--model', choices=('linear12', 'orsted', 'orsted9'),
                         default='linear12', help='calibration model (default linear12)')
     parser.add_argument('--method', choices=('auto', 'vector', 'scalar',
@@ -33,15 +35,26 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--json', action='store_true', help='print one JSON object')
 
 
+def load_and_fit(file, units: str = 'T', field: Optional[str] = None,
+                 model: str = 'linear12', method: str = 'auto',
+                 robust: bool = True) -> tuple[CalibrationData, CalibrationResult]:
+    """Load ``file`` (CSV or bag) and fit it; return (data, result). Shared with ``report``.
+
+    ``field`` is the text of ``--field`` (e.g. ``'50uT'``). Data without reference columns
+    and without ``field`` raise :class:`InputDataError`.
+    """
+    data = load_samples(file, units)
+    value = parse_field(field) if field is not None else None
+    if value is None and data.reference_vector is None and data.reference_scalar is None:
+        raise InputDataError(f'{file}: no reference columns (ref_x,ref_y,ref_z or ref_f): '
+                             'give the field modulus with --field (e.g. --field 50uT)')
+    return data, fit(data, model=model, method=method, robust=robust, field=value)
+
+
 def run(args: argparse.Namespace) -> int:
     """Fit, print the summary (or JSON), save on success; return 0 exactly on success."""
-    data = load_samples(args.file, args.units)
-    field = parse_field(args.field) if args.field is not None else None
-    if (field is None and data.reference_vector is None and data.reference_scalar is None):
-        raise InputDataError(f'{args.file}: no reference columns (ref_x,ref_y,ref_z or ref_f): '
-                             'give the field modulus with --field (e.g. --field 50uT)')
-    result = fit(data, model=args.model, method=args.method, robust=not args.no_robust,
-                 field=field)
+    _, result = load_and_fit(args.file, args.units, args.field, args.model, args.method,
+                             not args.no_robust)
     saved = False
     if args.out and result.success:
         save_calibration(args.out, result)

@@ -7,12 +7,11 @@ same defaults, :func:`load_and_fit`); with it, that calibration is applied to th
 from __future__ import annotations
 
 import argparse
-from typing import Optional
 
-from ..calibration import (CalibrationData, CalibrationResult, fit, load_calibration,
-                           load_samples, METHODS, MODELS)
-from ..calibration.errors import InputDataError, MagcalError
+from ..calibration import load_calibration, load_samples, METHODS, MODELS
+from ..calibration.errors import MagcalError
 from ..calibration.units import parse_field, TESLA_PER_UNIT
+from .fit import load_and_fit
 
 HELP = 'write PNG figures and an HTML page (index.html) of a calibration of a file'
 
@@ -43,23 +42,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='plain least squares when fitting (as `magcal fit --no-robust`)')
     parser.add_argument('--dpi', type=int, default=100,
                         help='resolution of the PNG figures (default 100)')
-
-
-def load_and_fit(file: str, units: str = 'T', field: Optional[str] = None,
-                 model: str = DEFAULT_MODEL, method: str = DEFAULT_METHOD,
-                 robust: bool = True) -> tuple[CalibrationData, CalibrationResult]:
-    """Load ``file`` and fit it as ``magcal fit`` does; return (data, result).
-
-    ``field`` is the text of ``--field`` (e.g. ``'50uT'``). Data without reference columns
-    and without ``field`` raise :class:`InputDataError` with ``magcal fit``'s message.
-    (``magcal fit`` could share this function; today it inlines the same steps.)
-    """
-    data = load_samples(file, units)
-    value = parse_field(field) if field is not None else None
-    if value is None and data.reference_vector is None and data.reference_scalar is None:
-        raise InputDataError(f'{file}: no reference columns (ref_x,ref_y,ref_z or ref_f): '
-                             'give the field modulus with --field (e.g. --field 50uT)')
-    return data, fit(data, model=model, method=method, robust=robust, field=value)
 
 
 def run(args: argparse.Namespace) -> int:
