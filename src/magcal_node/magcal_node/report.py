@@ -28,7 +28,6 @@ import datetime
 import html
 import math
 import os
-import tempfile
 from pathlib import Path
 from typing import Callable, Optional
 
@@ -41,7 +40,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from . import coverage_map
-from .calibration import CalibrationData, CalibrationResult, format_summary
+from .calibration import atomic_file, CalibrationData, CalibrationResult, format_summary
 from .calibration.errors import InputDataError, MagcalError
 from .calibration.models import describe_parameter, is_orsted, linear_from_parameters
 from .calibration.robust import robust_scale
@@ -834,26 +833,7 @@ def prepare_output_dir(path: str | os.PathLike) -> Path:
 
 def write_atomic(path: Path, write: Callable[[object], None], binary: bool = True) -> None:
     """Write a file through ``write(handle)`` into a temporary file beside it, then rename."""
-    try:
-        fd, tmp = tempfile.mkstemp(prefix=f'.{path.name}.', suffix='.tmp', dir=path.parent)
-    except OSError as err:
-        raise ReportError(f'{path}: cannot write: {err.strerror}') from None
-    try:
-        with os.fdopen(fd, 'wb' if binary else 'w', **({} if binary else
-                                                       {'encoding': 'utf-8'})) as handle:
-            write(handle)
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException as err:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        if isinstance(err, OSError):
-            raise ReportError(f'{path}: cannot write: {err.strerror or err}') from None
-        raise
+    atomic_file.write_atomic(path, write, binary=binary, error=ReportError)
 
 
 def write_report(report: Report, out_dir: str | os.PathLike,

@@ -10,13 +10,13 @@ from __future__ import annotations
 import datetime
 import math
 import os
-import tempfile
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import yaml
 
+from .atomic_file import write_text_atomic
 from .errors import CalibrationFileError
 from .models import MODELS
 from .result import CalibrationResult
@@ -72,33 +72,7 @@ def save_calibration(path: str | os.PathLike, result: CalibrationResult) -> None
     path = Path(path)
     text = yaml.safe_dump(calibration_to_dict(result), sort_keys=False,
                           default_flow_style=None, width=99, allow_unicode=True)
-    directory = path.parent if str(path.parent) else Path('.')
-    try:
-        fd, tmp = tempfile.mkstemp(prefix=f'.{path.name}.', suffix='.tmp', dir=directory)
-    except OSError as err:
-        raise CalibrationFileError(f'{path}: cannot write: {err.strerror}') from None
-    try:
-        with os.fdopen(fd, 'w', encoding='utf-8') as handle:
-            handle.write(text)
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(tmp, path)
-    except OSError as err:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise CalibrationFileError(f'{path}: cannot write: {err.strerror}') from None
-    try:
-        dir_fd = os.open(directory, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(dir_fd)
-    except OSError:
-        pass
-    finally:
-        os.close(dir_fd)
+    write_text_atomic(path, text, error=CalibrationFileError)
 
 
 def load_calibration(path: str | os.PathLike) -> CalibrationResult:

@@ -5,13 +5,11 @@ from __future__ import annotations
 import argparse
 import csv
 import io
-import os
-import tempfile
-from pathlib import Path
 
 import numpy as np
 
 from ..calibration import load_calibration
+from ..calibration.atomic_file import write_text_atomic
 from ..calibration.data import check_readable_file, CSV_COLUMNS, read_csv_header
 from ..calibration.errors import InputDataError
 from ..calibration.units import canonical_unit, tesla_per_unit
@@ -69,26 +67,6 @@ def run(args: argparse.Namespace) -> int:
     writer.writerow(original_header + ['cal_x', 'cal_y', 'cal_z', 'cal_f'])
     for row, c, f in zip(rows, calibrated.tolist(), modulus.tolist()):
         writer.writerow(row + [repr(c[0]), repr(c[1]), repr(c[2]), repr(f)])
-    _write_atomic(Path(args.out), out.getvalue())
+    write_text_atomic(args.out, out.getvalue(), error=InputDataError)
     print(f'wrote {len(rows)} calibrated rows to {args.out}')
     return 0
-
-
-def _write_atomic(path: Path, text: str) -> None:
-    directory = path.parent if str(path.parent) else Path('.')
-    try:
-        fd, tmp = tempfile.mkstemp(prefix=f'.{path.name}.', suffix='.tmp', dir=directory)
-    except OSError as err:
-        raise InputDataError(f'{path}: cannot write: {err.strerror}') from None
-    try:
-        with os.fdopen(fd, 'w', encoding='utf-8', newline='') as handle:
-            handle.write(text)
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(tmp, path)
-    except OSError as err:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise InputDataError(f'{path}: cannot write: {err.strerror}') from None
