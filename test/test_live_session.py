@@ -129,7 +129,7 @@ class Graph:
 
     def coil(self, steps):
         return self.start('helmholtz_coil', 'helmholtz_sim', 'helmholtz_coil', params={
-            'steps': steps, 'ideal': True, 'autostart': False, 'speed': 20.0,
+            'steps': steps, 'ideal': True, 'autostart': False, 'speed': 10.0,
             'start_delay_s': 1.0})
 
     def driver(self, namespace='', sensor=None):
