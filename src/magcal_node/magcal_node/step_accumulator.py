@@ -86,11 +86,16 @@ class AccumulatorCounts:
     stale: int = 0
     #: Readings of the scalar reference magnetometer taken.
     scalar: int = 0
+    #: Readings with the stamp of a reading already held (a duplicated message).
+    duplicate: int = 0
+    #: Readings stamped more than ``max_time_jump_s`` away from the latest one (a clock jump).
+    time_jump: int = 0
 
     @property
     def rejected(self) -> int:
-        """Readings rejected: outliers, non-finite, of another frame, or late (stale)."""
-        return self.outliers + self.nonfinite + self.other_frame + self.stale
+        """Readings rejected: outliers, non-finite, other frame, late, duplicate, time jump."""
+        return (self.outliers + self.nonfinite + self.other_frame + self.stale
+                + self.duplicate + self.time_jump)
 
 
 def robust_mean(samples: NDArray[np.float64], outlier_cut: float = 4.5
@@ -121,13 +126,17 @@ class StepAccumulator:
 
     def __init__(self, extra_settle_s: float = 0.0, outlier_cut: float = 4.5,
                  min_readings_per_step: int = 3, max_readings_per_step: int = 100_000,
-                 frame_id: str = '') -> None:
+                 frame_id: str = '', max_time_jump_s: Optional[float] = 60.0) -> None:
         """Set up an empty accumulator.
 
         ``extra_settle_s`` [s] discards readings for this long after the coil says it settled;
         a step with fewer than ``min_readings_per_step`` usable readings gives no sample; at
         most ``max_readings_per_step`` readings of one step are kept (the rest are counted as
-        stale); ``frame_id`` (if not empty) is the only sensor frame accepted.
+        stale); ``frame_id`` (if not empty) is the only sensor frame accepted. A reading
+        stamped more than ``max_time_jump_s`` [s] after (or before) the latest reading is a
+        jump of the sensor's clock: it is counted in ``time_jump`` and never closes a step
+        (else one bad stamp would close every step and make every later reading late); None
+        or 0 turns the check off.
         """
         if extra_settle_s < 0.0:
             raise ValueError(f'extra_settle_s must be >= 0, got {extra_settle_s}')
@@ -138,6 +147,7 @@ class StepAccumulator:
         self.min_readings_per_step = int(min_readings_per_step)
         self.max_readings_per_step = int(max_readings_per_step)
         self.frame_id = frame_id
+        self.max_time_jump_s = float(max_time_jump_s) if max_time_jump_s else None
         self.reset()
 
     def reset(self) -> None:
@@ -157,6 +167,10 @@ class StepAccumulator:
         self._n_closed = 0
         self._closed_until = -np.inf
         self._latest_reading = -np.inf
+        # Stamps of the readings held in open steps (to recognise duplicated messages).
+        self._held_stamps: set[float] = set()
+        #: (latest stamp before, stamp) of the first time jump seen [s], or None.
+        self.first_time_jump: Optional[tuple[float, float]] = None
         # Stamped side channels: the two temperatures [degC] and the scalar reference [T].
         self._series: dict[str, list[tuple[float, float]]] = {
             'sensor': [], 'electronics': [], 'scalar': []}
@@ -218,8 +232,18 @@ class StepAccumulator:
             self.counts.other_frame += 1
             return False
         stamp = float(stamp)
+        latest = self._latest_reading
+        if (self.max_time_jump_s is not None and np.isfinite(latest)
+                and abs(stamp - latest) > self.max_time_jump_s):
+            self.counts.time_jump += 1
+            if self.first_time_jump is None:
+                self.first_time_jump = (latest, stamp)
+            return False
         if stamp < self._closed_until:
             self.counts.stale += 1
+            return False
+        if stamp in self._held_stamps:
+            self.counts.duplicate += 1
             return False
         self._place([(stamp, value)])
         self._latest_reading = max(self._latest_reading, stamp)
@@ -274,6 +298,7 @@ class StepAccumulator:
                 self.counts.stale += 1
                 continue
             bucket.append((stamp, value))
+            self._held_stamps.add(stamp)
 
     def _close_passed(self) -> None:
         """Reduce, in stamp order, every announcement whose interval the readings have passed."""
@@ -285,9 +310,12 @@ class StepAccumulator:
                 return
             if index == 0 and self._early:
                 self.counts.before_sequence += len(self._early)
+                self._held_stamps.difference_update(s for s, _ in self._early)
                 self._early = []
             event = self._commands[index]
-            self._close(event, end, self._open.pop(event.stamp))
+            readings = self._open.pop(event.stamp)
+            self._held_stamps.difference_update(s for s, _ in readings)
+            self._close(event, end, readings)
             self._n_closed += 1
             self._closed_until = end
 
