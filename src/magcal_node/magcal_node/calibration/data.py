@@ -257,12 +257,20 @@ def _read_bag(path: str | os.PathLike, units: str = 'T') -> CalibrationData:
     return load_bag(path, units)
 
 
+def _read_journal(path: str | os.PathLike, units: str = 'T') -> CalibrationData:
+    """Read a calibration node's sample journal through its accumulator (magcal_node)."""
+    from ..sample_journal import load_journal
+
+    return load_journal(path, units)
+
+
 #: Loaders by file suffix (lower case). Files with another suffix are read as CSV.
 LOADERS: dict[str, Callable[..., CalibrationData]] = {
     '.csv': read_csv,
     '.txt': read_csv,
     '.mcap': _read_bag,
     '.db3': _read_bag,
+    '.journal': _read_journal,
 }
 
 
@@ -276,4 +284,12 @@ def load_samples(path: str | os.PathLike, units: str = 'T') -> CalibrationData:
     canonical_unit(units)
     if path.is_dir() and (path / 'metadata.yaml').is_file():
         return _read_bag(path, units)
+    # Before any reader opens it: a FIFO with no writer would block open(), a device such
+    # as /dev/zero would never end (missing paths and directories: the reader's message).
+    try:
+        mode = path.stat().st_mode
+    except OSError:
+        mode = None
+    if mode is not None and not (stat.S_ISDIR(mode) or stat.S_ISREG(mode)):
+        raise InputDataError(f'{path}: is not a regular file (a device or a pipe?)')
     return LOADERS.get(path.suffix.lower(), read_csv)(path, units)
