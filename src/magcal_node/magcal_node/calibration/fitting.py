@@ -670,8 +670,19 @@ def _fit_scalar_linear(ctx: _Context) -> CalibrationResult:
 
 
 def _rows_calibrated(raw_t, matrix, offset) -> NDArray[np.float64]:
-    """Return M (raw - b) as a (3, N) array from raw as (3, N) rows (fast for large N)."""
-    return matrix @ (raw_t - offset[:, None])
+    """Return M (raw - b) as a (3, N) array from raw as (3, N) rows (fast for large N).
+
+    In blocks of columns beyond :data:`_QUADRIC_BLOCK` samples (each column is its own
+    3-term product, so the blocking does not change the values).
+    """
+    n = raw_t.shape[1]
+    if n <= _QUADRIC_BLOCK:
+        return matrix @ (raw_t - offset[:, None])
+    out = np.empty((3, n))
+    for lo in range(0, n, _QUADRIC_BLOCK):
+        np.matmul(matrix, raw_t[:, lo:lo + _QUADRIC_BLOCK] - offset[:, None],
+                  out=out[:, lo:lo + _QUADRIC_BLOCK])
+    return out
 
 
 def _crlb_from_info(info, prior_weight=None) -> NDArray[np.float64]:

@@ -235,9 +235,21 @@ class BlockScalarJacobian:
         return hessian, grad
 
     def take_rows(self, mask: NDArray[np.bool_]) -> NDArray[np.float64]:
-        """Return the rows of J where ``mask`` is true, as a (k, 9) array."""
-        parts = [jac[:, mask[lo:hi]].T for lo, hi, jac in self._blocks()]
-        return np.concatenate(parts, axis=0) if parts else np.empty((0, 9))
+        """Return the rows of J where ``mask`` is true, as a (k, 9) array.
+
+        Evaluated on the selected samples only (element-wise: the same values as in the
+        full Jacobian), so a few selected rows cost a few rows' work.
+        """
+        index = np.flatnonzero(mask)
+        k = index.size
+        jac = np.empty((9, k))
+        field = self.field[index] if self.field.ndim > 0 else self.field
+        for lo in range(0, k, BLOCK):
+            hi = min(lo + BLOCK, k)
+            _scalar_linear_block(self.m, self.rows[:, index[lo:hi]],
+                                 field[lo:hi] if self.field.ndim > 0 else field,
+                                 np.empty(hi - lo), np.empty(hi - lo), jac[:, lo:hi])
+        return jac.T
 
     def all_finite(self) -> bool:
         """Return whether every element of J is finite (as told at construction)."""
