@@ -22,7 +22,12 @@ depth 1000, from ``helmholtz_coil``) and samples it on a sim-time grid: the samp
 time and is stamped with it. Sampling is driven by the produced field's stamps, not by a
 timer, so no sample is late or doubled when /clock arrives irregularly; where produced fields
 were lost (an overloaded machine) the samples in the gap are left out, never filled with a
-stale field. Temperatures are sampled the same way at ``temperature_rate_hz``. Run with
+stale field. Temperatures are sampled the same way at ``temperature_rate_hz``. A thermal
+chamber (``rotating_platform``) drives them through ``sim/chamber_temperature``
+(sensor_msgs/Temperature, reliable, transient local): each message sets the air of the zone
+named by its frame_id (``sensor`` or ``electronics``) from its stamp on, and that zone's
+temperature follows it with the sensor config's time constant
+(:meth:`~magcal_node.sensor_model.SensorModel.set_chamber`). Run with
 ``use_sim_time:=true``. The ``seed`` parameter, when not -1, replaces the sensor config's
 seed (one config, several noise realisations).
 
@@ -49,7 +54,8 @@ from rclpy.clock import Clock, ClockType
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
-from rclpy.qos import qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
+from rclpy.qos import (DurabilityPolicy, qos_profile_sensor_data, QoSProfile,
+                       ReliabilityPolicy)
 from rclpy.time import Time
 from sensor_msgs.msg import MagneticField, Temperature
 
@@ -218,6 +224,10 @@ class SimBackend:
         self._received = 0
         node.create_subscription(Vector3Stamped, 'sim/produced_field', self._on_field,
                                  QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
+        node.create_subscription(
+            Temperature, 'sim/chamber_temperature', self._on_chamber,
+            QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
+                       durability=DurabilityPolicy.TRANSIENT_LOCAL))
         if not node.get_parameter('use_sim_time').value:
             node.get_logger().warning('backend sim without use_sim_time:=true: samples are '
                                       'stamped with sim time all the same')
@@ -241,6 +251,18 @@ class SimBackend:
             variance_c = self.model.temperature_variance_C2
             node.publish_temperature('sensor', stamp, temps.sensor_C, variance_c)
             node.publish_temperature('electronics', stamp, temps.electronics_C, variance_c)
+
+    def _on_chamber(self, msg: Temperature) -> None:
+        """Take a chamber setpoint: the air of zone frame_id from the message's stamp on."""
+        zone = msg.header.frame_id
+        stamp_s = Time.from_msg(msg.header.stamp).nanoseconds * 1e-9
+        try:
+            self.model.set_chamber(zone, stamp_s, msg.temperature)
+        except ValueError as err:
+            self._node.get_logger().warning(f'sim/chamber_temperature ignored: {err}')
+            return
+        self._node.get_logger().info(
+            f'chamber {zone} air {msg.temperature:g} degC from sim time {stamp_s:g} s')
 
     def diagnostics(self) -> tuple[bytes, str, dict]:
         """Return level, message and values for /diagnostics."""

@@ -33,6 +33,13 @@ for ``S_i`` near 1 is the same as relative. The cubic non-linearity is ``nonline
 at a full-scale component. The temperature readings are ``T_S`` and ``T_A`` plus white noise
 of ``temperature_noise_C`` [degC] rms.
 
+Thermal chamber: :meth:`SensorModel.set_chamber` gives a zone (``'sensor'`` or
+``'electronics'``) a program of chamber air setpoints, each from its stamp on. That zone's
+temperature then approaches the piecewise-constant air temperature with its time constant,
+starting from the config's start value at ``t = 0`` (the air before the first setpoint is
+``T_amb``), instead of the fixed ``T_amb``; the linear drift is still added. A time constant of
+0 keeps the zone decoupled (constant), as without a chamber.
+
 The calibration truth (:func:`calibration_truth`) is the inverse in the calibration's form
 ``calibrated = M (raw - b)`` at the reference conditions (``t = 0``, ``T_S = T_A =
 reference_temperature_C``), without noise and non-linearity::
@@ -266,6 +273,8 @@ class SensorModel:
         self._b0 = np.array(c.offset_T)
         self._ba = np.array(c.offset_tempco_T_per_C)
         self._bt = np.array(c.offset_drift_T_per_s)
+        #: Chamber programs per zone: sorted (stamp [s], air setpoint [degC]).
+        self._chamber: dict[str, list[tuple[float, float]]] = {'sensor': [], 'electronics': []}
 
     @property
     def field_variance_T2(self) -> float:
@@ -278,14 +287,27 @@ class SensorModel:
         """Return the variance of a temperature reading [degC^2]."""
         return self.config.temperature_noise_C ** 2
 
+    def set_chamber(self, zone: str, stamp_s: float, setpoint_C: float) -> None:
+        """Set the chamber air of ``zone`` ('sensor' or 'electronics') [degC] from ``stamp_s``.
+
+        Setpoints may come in any order; one at an existing stamp replaces it.
+        """
+        if zone not in self._chamber:
+            raise ValueError(f"zone must be 'sensor' or 'electronics', not {zone!r}")
+        program = [(t, v) for t, v in self._chamber[zone] if t != float(stamp_s)]
+        program.append((float(stamp_s), float(setpoint_C)))
+        program.sort()
+        self._chamber[zone] = program
+
     def true_temperatures(self, t_s: float) -> Temperatures:
         """Return the true sensor and electronics temperatures at sim time ``t_s`` [s]."""
         c = self.config
         return Temperatures(
-            _approach(c.temperature_C, c.ambient_temperature_C, c.temperature_time_constant_s,
-                      t_s) + c.temperature_drift_C_per_s * t_s,
-            _approach(c.electronics_temperature_C, c.ambient_temperature_C,
-                      c.electronics_temperature_time_constant_s, t_s)
+            _follow(c.temperature_C, c.ambient_temperature_C, c.temperature_time_constant_s,
+                    self._chamber['sensor'], t_s) + c.temperature_drift_C_per_s * t_s,
+            _follow(c.electronics_temperature_C, c.ambient_temperature_C,
+                    c.electronics_temperature_time_constant_s, self._chamber['electronics'],
+                    t_s)
             + c.electronics_temperature_drift_C_per_s * t_s)
 
     def sensitivity(self, t_s: float) -> NDArray[np.float64]:
@@ -337,6 +359,27 @@ def _approach(start: float, ambient: float, tau: float, t_s: float) -> float:
     if tau == 0.0:
         return start
     return ambient + (start - ambient) * math.exp(-t_s / tau)
+
+
+def _follow(start: float, ambient: float, tau: float, program: list[tuple[float, float]],
+            t_s: float) -> float:
+    """Return a first-order approach to a piecewise-constant air temperature at ``t_s``.
+
+    The air is ``ambient`` until the first setpoint of ``program`` and each setpoint from its
+    stamp on; the temperature is ``start`` at ``t = 0``. Without a program (or ``tau = 0``)
+    this is :func:`_approach`.
+    """
+    if not program or tau == 0.0:
+        return _approach(start, ambient, tau, t_s)
+    temperature, since, air = start, 0.0, ambient
+    for stamp, setpoint in program:
+        if stamp >= t_s:
+            break
+        if stamp > since:
+            temperature = air + (temperature - air) * math.exp(-(stamp - since) / tau)
+            since = stamp
+        air = setpoint
+    return air + (temperature - air) * math.exp(-max(t_s - since, 0.0) / tau)
 
 
 class SampleGrid:

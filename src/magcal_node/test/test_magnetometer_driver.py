@@ -234,3 +234,60 @@ def test_sim_driver_refuses_a_bad_sensor_config(harness_factory, tmp_path, text,
     assert h.process.wait(timeout=30) == 1
     log = h.output()
     assert fragment in log and 'cannot start' in log
+
+
+def test_sim_driver_temperatures_follow_the_chamber_program(harness_factory, tmp_path):
+    from geometry_msgs.msg import Vector3Stamped
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from rclpy.time import Time
+    from sensor_msgs.msg import Temperature
+
+    config = SensorConfig(temperature_noise_C=0.0, temperature_time_constant_s=0.5,
+                          electronics_temperature_time_constant_s=0.2)
+    path = tmp_path / 'sensor.yaml'
+    _write_config(path, config)
+    h = harness_factory({'use_sim_time': 'true', 'sensor_config': str(path),
+                         'reliable': 'true', 'temperature_rate_hz': '10.0'})
+    reliable = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+    temps: dict[str, list[Temperature]] = {'sensor': [], 'electronics': []}
+    node = h.node
+    for which in temps:
+        node.create_subscription(Temperature, f'temperature/{which}', temps[which].append,
+                                 reliable)
+    chamber = node.create_publisher(
+        Temperature, 'sim/chamber_temperature',
+        QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                   durability=DurabilityPolicy.TRANSIENT_LOCAL))
+    program = [(1_200_000_000, 'sensor', 35.0), (1_200_000_000, 'electronics', 5.0),
+               (1_600_000_000, 'sensor', 10.0)]
+    for stamp_ns, zone, celsius in program:
+        msg = Temperature()
+        msg.header.stamp = Time(nanoseconds=stamp_ns).to_msg()
+        msg.header.frame_id = zone
+        msg.temperature = celsius
+        chamber.publish(msg)
+    field_pub = node.create_publisher(Vector3Stamped, 'sim/produced_field', reliable)
+    assert h.spin_until(lambda: field_pub.get_subscription_count() == 1
+                        and chamber.get_subscription_count() == 1), h.output()
+    # give the driver's executor a moment to take the latched program before the fields
+    # (they are two topics: DDS does not order them)
+    h.spin_until(lambda: False, timeout_s=0.5)
+    for n in range(100):
+        msg = Vector3Stamped()
+        msg.header.stamp = Time(nanoseconds=START_NS + n * TICK_NS).to_msg()
+        msg.vector.x, msg.vector.y, msg.vector.z = (float(v) for v in _field_at(n))
+        field_pub.publish(msg)
+    assert h.spin_until(lambda: len(temps['electronics']) >= 10), h.output()
+
+    model = SensorModel(config)
+    for stamp_ns, zone, celsius in program:
+        model.set_chamber(zone, stamp_ns * 1e-9, celsius)
+    grid = [START_NS + k * 100_000_000 for k in range(10)]
+    want = [(ns, model.true_temperatures(ns * 1e-9)) for ns in grid]
+    got = [(_ns(a.header.stamp), a.temperature, b.temperature)
+           for a, b in zip(temps['sensor'], temps['electronics'])]
+    assert got == [(ns, t.sensor_C, t.electronics_C) for ns, t in want]
+    assert got[0][1:] == (20.0, 20.0) and got[4][1] > 24.0 and got[4][2] < 11.0
+    assert got[9][1] < got[6][1]  # the sensor zone's second setpoint cools it again
+    out = h.output()
+    assert 'chamber sensor air 35 degC from sim time 1.2 s' in out

@@ -223,3 +223,41 @@ def test_sample_grid_restarts_when_time_goes_back():
     assert grid.push(50, 'b') == [(50, 'b')]
     assert grid.restarts == 1
     assert grid.push(60, 'c') == [(60, 'c')]
+
+
+def test_chamber_program_drives_each_zone_with_its_own_time_constant():
+    config = SensorConfig(temperature_C=20.0, electronics_temperature_C=22.0,
+                          ambient_temperature_C=20.0, temperature_time_constant_s=30.0,
+                          electronics_temperature_time_constant_s=10.0,
+                          electronics_temperature_drift_C_per_s=0.01)
+    model = SensorModel(config)
+    # without a program: the config's closed form (approach to the ambient)
+    before = model.true_temperatures(5.0)
+    assert before.electronics_C == pytest.approx(20.0 + 2.0 * np.exp(-0.5) + 0.05)
+    model.set_chamber('electronics', 100.0, 40.0)   # out of order on purpose
+    model.set_chamber('sensor', 10.0, 10.0)
+    model.set_chamber('electronics', 10.0, 30.0)
+    model.set_chamber('sensor', 100.0, 40.0)
+    assert model.true_temperatures(5.0) == before    # the program starts at 10 s
+    t = model.true_temperatures(60.0)
+    assert t.sensor_C == pytest.approx(10.0 + 10.0 * np.exp(-50.0 / 30.0))
+    start_a = 20.0 + 2.0 * np.exp(-1.0)
+    assert t.electronics_C == pytest.approx(30.0 + (start_a - 30.0) * np.exp(-5.0) + 0.6)
+    s100 = 10.0 + 10.0 * np.exp(-90.0 / 30.0)
+    later = model.true_temperatures(130.0)
+    assert later.sensor_C == pytest.approx(40.0 + (s100 - 40.0) * np.exp(-1.0))
+    # the eq. 7 terms follow the chamber-driven temperatures
+    ref = config.reference_temperature_C
+    assert_allclose(model.sensitivity(130.0), np.array(config.sensitivity)
+                    + np.array(config.sensitivity_tempco_per_C) * (later.sensor_C - ref)
+                    + np.array(config.sensitivity_tempco_electronics_per_C)
+                    * (later.electronics_C - ref))
+    # a setpoint at a known stamp replaces it; a zone of time constant 0 stays decoupled
+    model.set_chamber('sensor', 100.0, 10.0)
+    assert model.true_temperatures(130.0).sensor_C == pytest.approx(
+        10.0 + (s100 - 10.0) * np.exp(-1.0))
+    frozen = SensorModel(SensorConfig(temperature_C=15.0))
+    frozen.set_chamber('sensor', 0.0, 40.0)
+    assert frozen.true_temperatures(50.0).sensor_C == 15.0
+    with pytest.raises(ValueError):
+        model.set_chamber('lid', 0.0, 1.0)
