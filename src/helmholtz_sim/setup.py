@@ -20,11 +20,14 @@ setup(
     zip_safe=True,
     maintainer='magcal maintainers',
     maintainer_email='maintainers@magcal.dev',
-    description='Simulated three-axis Helmholtz coil for magnetometer calibration.',
+    description='Simulated calibration labs: a three-axis Helmholtz coil, and a rotating '
+                "platform in the Earth's field with a scalar reference (Orsted).",
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
             'helmholtz_coil = helmholtz_sim.helmholtz_coil:main',
+            'rotating_platform = helmholtz_sim.rotating_platform:main',
+            'scalar_reference = helmholtz_sim.scalar_reference:main',
         ],
     },
 )

@@ -1,0 +1,271 @@
+"""ROS 2 node ``rotating_platform``: the Ørsted calibration site and the source of sim time.
+
+Thin plumbing around :mod:`.platform` (attitudes, plateaus, timeline) and :mod:`.geomagnetic`
+(the site's field from IGRF-14, crustal field, diurnal variation). No coil: the sensor sits on
+a platform that turns it in the Earth's field, inside a two-zone thermal chamber.
+
+Topics (published), the coil's contract where the names are the same:
+
+- ``field_command`` (magcal_msgs/FieldCommand; reliable, transient local, depth
+  ``2 * steps + 16``): each attitude step announced when the platform turns
+  (``settled=False``) and when it has settled (``settled=True``), then the end marker
+  (``step_index == step_count``). ``field`` is the field the attitude puts on the sensor
+  mount at that stamp: for coverage displays only, a scalar calibration ignores it.
+- ``sim/produced_field`` (geometry_msgs/Vector3Stamped; reliable, depth 1000): the true field
+  at the sensor, platform frame [T], every tick (what ``magnetometer_driver`` samples).
+- ``sim/site_field`` (geometry_msgs/Vector3Stamped; reliable, depth 1000): the true field at
+  the site, NED frame [T], every ``site_field_period_s`` of sim time (what ``scalar_reference``
+  samples; turning the platform does not change its modulus).
+- ``sim/chamber_temperature`` (sensor_msgs/Temperature; reliable, transient local): the
+  chamber program, published at start: one message per zone and plateau, frame_id the zone
+  (``sensor`` or ``electronics``), stamp the sim time the setpoint takes effect.
+- ``/clock`` (rosgraph_msgs/Clock).
+
+Service ``~/start`` (std_srvs/Trigger): schedule the run (once per node).
+
+Sim time as in ``helmholtz_coil``: tick ``n`` is at ``start_time_s + n * tick_s``; a steady
+timer runs the ticks due by wall time at ``speed`` and publishes ``/clock`` once per wakeup;
+beyond ``max_ticks_per_wakeup`` ticks per wakeup sim time slips rather than stamps bending.
+"""
+
+from __future__ import annotations
+
+import datetime
+import sys
+import time
+
+from builtin_interfaces.msg import Time as TimeMsg
+from geometry_msgs.msg import Vector3Stamped
+from magcal_msgs.msg import FieldCommand
+from rcl_interfaces.msg import ParameterDescriptor
+import rclpy
+from rclpy.clock import Clock, ClockType
+from rclpy.exceptions import ParameterException
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock as ClockMsg
+from sensor_msgs.msg import Temperature
+from std_srvs.srv import Trigger
+
+from .geomagnetic import AmbientField, DEFAULT_SITE, igrf_ned, parse_date, Site
+from .platform import attitudes, Plateau, PlatformSession, PlatformTiming
+
+#: Parameters: name, default, description.
+PARAMETERS: list[tuple[str, object, str]] = [
+    ('site_latitude_deg', DEFAULT_SITE.latitude_deg, 'Geodetic latitude of the site [deg].'),
+    ('site_longitude_deg', DEFAULT_SITE.longitude_deg, 'Longitude of the site [deg, east].'),
+    ('site_altitude_m', DEFAULT_SITE.altitude_m, 'Altitude of the site [m].'),
+    ('date', '', "Date of the IGRF evaluation, YYYY-MM-DD ('': today, UTC)."),
+    ('crustal_field_T', [120.0e-9, -40.0e-9, 230.0e-9],
+     'Crustal field of the site, not in IGRF, north east down [T].'),
+    ('diurnal_amplitude_T', [20.0e-9, 8.0e-9, -12.0e-9],
+     'Amplitude of the diurnal variation, north east down [T].'),
+    ('diurnal_period_s', 86400.0, 'Period of the diurnal variation [s].'),
+    ('time_of_day_s', 36000.0, 'Time of day at sim time 0 [s] (the diurnal phase).'),
+    ('attitudes', 84, 'Attitudes per plateau, spread over the sphere.'),
+    ('seed', 0, 'Seed of the attitude set (rotation of the spiral, rolls).'),
+    ('include_axes_and_diagonals', True,
+     'Put the field along +-x, +-y, +-z and the plane diagonals among the attitudes.'),
+    ('chamber_sensor_C', [10.0, 25.0, 40.0],
+     "Chamber setpoints of the sensor head's zone, one per plateau [degC]."),
+    ('chamber_electronics_C', [30.0, 15.0, 40.0],
+     "Chamber setpoints of the electronics' zone, one per plateau [degC]."),
+    ('plateau_settle_s', 40.0,
+     'Thermal settling at the start of each plateau, before its first step settles [s].'),
+    ('settle_time_s', 0.25, 'Time from a turn to settled=true [s, sim].'),
+    ('dwell_time_s', 0.5, 'Time an attitude is held once settled [s, sim].'),
+    ('start_delay_s', 5.0, 'Sim seconds from start to the first step (at least) [s].'),
+    ('align_s', 1.0, 'The first step begins on a whole multiple of this sim time [s].'),
+    ('site_field_period_s', 0.25,
+     'Period of sim/site_field [s, sim] (the scalar reference samples it: 4 Hz by default).'),
+    ('start_time_s', 0.0, 'Sim time of the first tick [s].'),
+    ('autostart', False, 'Start the run when the node starts.'),
+    ('tick_s', 0.01, 'Sim time step: sim/produced_field is published every tick [s].'),
+    ('speed', 10.0, 'Sim seconds per wall second.'),
+    ('wakeup_period_s', 0.005, 'Wall time between two wakeups of the tick timer [s].'),
+    ('max_ticks_per_wakeup', 50, 'Most ticks one wakeup runs before sim time slips.'),
+    ('frame_id', 'platform', 'Frame of field_command and sim/produced_field.'),
+]
+
+
+def _stamp(stamp_ns: int) -> TimeMsg:
+    """Return a ``builtin_interfaces/Time`` for ``stamp_ns`` [ns]."""
+    return TimeMsg(sec=stamp_ns // 1_000_000_000, nanosec=stamp_ns % 1_000_000_000)
+
+
+def _vector(stamp_ns: int, frame_id: str, values) -> Vector3Stamped:
+    msg = Vector3Stamped()
+    msg.header.stamp = _stamp(stamp_ns)
+    msg.header.frame_id = frame_id
+    msg.vector.x, msg.vector.y, msg.vector.z = (float(v) for v in values)
+    return msg
+
+
+class RotatingPlatform(Node):
+    """The simulated platform, site and chamber (see the module docstring)."""
+
+    def __init__(self) -> None:
+        """Declare parameters, build the session, create publishers, service and timer."""
+        super().__init__('rotating_platform')
+        for name, default, description in PARAMETERS:
+            self.declare_parameter(name, default, ParameterDescriptor(
+                name=name, description=description, read_only=True))
+
+        def get(name):
+            return self.get_parameter(name).value
+        site = Site(float(get('site_latitude_deg')), float(get('site_longitude_deg')),
+                    float(get('site_altitude_m')))
+        date = (parse_date(get('date')) if get('date')
+                else datetime.datetime.now(datetime.timezone.utc).date())
+        main = igrf_ned(site, date)
+        ambient = AmbientField(main_T=tuple(main), crustal_T=tuple(get('crustal_field_T')),
+                               diurnal_amplitude_T=tuple(get('diurnal_amplitude_T')),
+                               diurnal_period_s=float(get('diurnal_period_s')),
+                               time_of_day_s=float(get('time_of_day_s')))
+        sensor_c, electronics_c = get('chamber_sensor_C'), get('chamber_electronics_C')
+        if len(sensor_c) != len(electronics_c) or not len(sensor_c):
+            raise ValueError('chamber_sensor_C and chamber_electronics_C need one setpoint '
+                             'per plateau each (the same number, at least one)')
+        plateaus = [Plateau(float(s), float(e)) for s, e in zip(sensor_c, electronics_c)]
+        count = int(get('attitudes'))
+        if count < 1:
+            raise ValueError(f'attitudes must be at least 1, not {count}')
+        self._tick_s = float(get('tick_s'))
+        timing = PlatformTiming.from_seconds(
+            self._tick_s, float(get('settle_time_s')), float(get('dwell_time_s')),
+            float(get('plateau_settle_s')), float(get('start_delay_s')), float(get('align_s')))
+        self._session = PlatformSession(
+            attitudes(count, ambient.static_T, int(get('seed')),
+                      bool(get('include_axes_and_diagonals'))),
+            ambient, plateaus, timing, start_ns=int(round(float(get('start_time_s')) * 1e9)))
+        self._frame_id = str(get('frame_id'))
+        self._site_every = max(1, int(round(float(get('site_field_period_s')) / self._tick_s)))
+        self._speed = float(get('speed'))
+        self._max_ticks = int(get('max_ticks_per_wakeup'))
+        steps = self._session.step_count
+        self._command_pub = self.create_publisher(
+            FieldCommand, 'field_command',
+            QoSProfile(depth=2 * steps + 16, reliability=ReliabilityPolicy.RELIABLE,
+                       durability=DurabilityPolicy.TRANSIENT_LOCAL))
+        reliable = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+        self._field_pub = self.create_publisher(Vector3Stamped, 'sim/produced_field', reliable)
+        self._site_pub = self.create_publisher(Vector3Stamped, 'sim/site_field', reliable)
+        self._chamber_pub = self.create_publisher(
+            Temperature, 'sim/chamber_temperature',
+            QoSProfile(depth=2 * len(plateaus) + 8, reliability=ReliabilityPolicy.RELIABLE,
+                       durability=DurabilityPolicy.TRANSIENT_LOCAL))
+        self._clock_pub = self.create_publisher(ClockMsg, '/clock', 10)
+        self.create_service(Trigger, '~/start', self._on_start)
+        self._ticks_done = 0
+        self._wall_tick = self._tick_s / self._speed
+        self._wall_origin = time.monotonic()
+        self._slipped = 0
+        self.create_timer(max(self._wall_tick, float(get('wakeup_period_s'))), self._on_timer,
+                          clock=Clock(clock_type=ClockType.STEADY_TIME))
+        modulus = float((main ** 2).sum() ** 0.5)
+        self.get_logger().info(
+            f'site {site.latitude_deg:g} N {site.longitude_deg:g} E {site.altitude_m:g} m on '
+            f'{date.isoformat()}: IGRF-14 |B| = {modulus * 1e9:.1f} nT (N E D '
+            f'{main[0] * 1e9:.1f} {main[1] * 1e9:.1f} {main[2] * 1e9:.1f} nT); {count} '
+            f'attitudes x {len(plateaus)} plateaus, {self._session.duration_s():g} s of sim '
+            f'time at {self._speed:g}x')
+        if get('autostart'):
+            self._start()
+
+    def _start(self) -> tuple[bool, str]:
+        """Schedule the run and publish the chamber program."""
+        ok, message = self._session.start()
+        if ok:
+            for setpoint in self._session.setpoints:
+                msg = Temperature()
+                msg.header.stamp = _stamp(setpoint.stamp_ns)
+                msg.header.frame_id = setpoint.zone
+                msg.temperature = setpoint.celsius
+                self._chamber_pub.publish(msg)
+            self.get_logger().info(f'start: {message}')
+        else:
+            self.get_logger().warning(f'start refused: {message}')
+        return ok, message
+
+    def _on_start(self, request: Trigger.Request, response: Trigger.Response
+                  ) -> Trigger.Response:
+        """Start the run (never raises out of the callback)."""
+        try:
+            response.success, response.message = self._start()
+        except Exception as exc:  # a raising callback would take the node down
+            response.success, response.message = False, f'start failed: {exc}'
+        return response
+
+    def _on_timer(self) -> None:
+        """Run the ticks due by wall time, publish their messages, then ``/clock`` once."""
+        todo = int((time.monotonic() - self._wall_origin) / self._wall_tick) + 1 \
+            - self._ticks_done
+        if todo <= 0:
+            return
+        if todo > self._max_ticks:
+            if self._slipped == 0:
+                self.get_logger().warning(f'{todo} ticks due at once: sim time slips behind '
+                                          f'{self._speed:g}x wall time')
+            self._slipped += todo - self._max_ticks
+            self._wall_origin += (todo - self._max_ticks) * self._wall_tick
+            todo = self._max_ticks
+        stamp_ns = 0
+        for _ in range(todo):
+            index = self._ticks_done
+            tick = self._session.advance()
+            self._ticks_done += 1
+            stamp_ns = tick.stamp_ns
+            for event in tick.events:
+                self._publish_command(event)
+            self._field_pub.publish(_vector(stamp_ns, self._frame_id, tick.produced_field_T))
+            if index % self._site_every == 0:
+                self._site_pub.publish(_vector(stamp_ns, 'ned',
+                                               self._session.ambient.at(stamp_ns * 1e-9)))
+        self._clock_pub.publish(ClockMsg(clock=_stamp(stamp_ns)))
+
+    def _publish_command(self, event) -> None:
+        """Publish one FieldCommand; log the start and the end."""
+        msg = FieldCommand()
+        msg.header.stamp = _stamp(event.stamp_ns)
+        msg.header.frame_id = self._frame_id
+        msg.step_index = event.step_index
+        msg.step_count = event.step_count
+        msg.field.x, msg.field.y, msg.field.z = event.field_T
+        msg.settled = event.settled
+        msg.sequence_id = event.sequence_id
+        self._command_pub.publish(msg)
+        if event.complete:
+            self.get_logger().info(f'sequence {event.sequence_id} complete: '
+                                   f'{event.step_count} steps ({self._slipped} ticks slipped)')
+        elif event.step_index % len(self._session.rotations) == 0 and not event.settled:
+            plateau = self._session.plateaus[event.step_index // len(self._session.rotations)]
+            self.get_logger().info(
+                f'plateau: chamber sensor {plateau.sensor_C:g} degC, electronics '
+                f'{plateau.electronics_C:g} degC at sim time {event.stamp_ns * 1e-9:.2f} s')
+
+
+def main(args: list[str] | None = None) -> int:
+    """Run the node until shutdown; return a process exit code."""
+    rclpy.init(args=args)
+    try:
+        node = RotatingPlatform()
+    except (ValueError, ParameterException) as exc:
+        rclpy.logging.get_logger('rotating_platform').fatal(f'cannot start: {exc}')
+        rclpy.try_shutdown()
+        return 1
+    try:
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except Exception:
+        if rclpy.ok():
+            raise
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
