@@ -12,7 +12,19 @@ Topics (relative names, so the node works under a namespace; all remappable):
 - out ``~/calibration`` (magcal_msgs/Calibration, reliable, transient local): the latest fit.
 - out ``~/status`` (magcal_msgs/CalibrationStatus, reliable): progress.
 - out ``magnetic_field/calibrated`` (sensor_msgs/MagneticField): the live stream corrected with
-  the latest successful calibration.
+  the calibration in use.
+
+The calibration in use (the corrected stream, ``~/save_calibration``) changes only through an
+explicit service call: ``~/get_calibration`` puts the fit it answers with in use (``~/reset``
+clears it). A fit made because a topic message completed the coil sequence (``autofit``) is a
+candidate: it is published on ``~/calibration`` and in ``~/status``, and is what the next
+``~/get_calibration`` answers with, but a flood of topic messages cannot change the coefficients
+in use.
+
+Parameter ``journal`` (a path): every input is appended to a crash-safe journal
+(:mod:`magcal_node.sample_journal`), flushed to the file before each ``~/status`` that counts
+it, so a node killed with SIGKILL and started again with the same journal resumes with every
+reading its last status acknowledged.
 
 Services: ``~/get_calibration`` (magcal_msgs/GetCalibration), ``~/reset`` (std_srvs/Trigger),
 ``~/save_calibration`` (magcal_msgs/SaveCalibration), ``~/set_method`` (magcal_msgs/SetMethod).
@@ -51,7 +63,13 @@ from .calibration.errors import MagcalError
 from .calibration.robust import coverage
 from .ros_conversions import (field_command_event, result_to_msg, stamp_to_seconds,
                               vector3_to_array)
+from .sample_journal import JournalWriter, replay
 from .step_accumulator import StepAccumulator
+
+#: How often buffered journal records are written to the file [s] (and before every status).
+JOURNAL_FLUSH_PERIOD_S = 0.2
+#: How often the journal is fsynced [s] (on a thread of its own, never the ingestion thread).
+JOURNAL_SYNC_PERIOD_S = 1.0
 
 #: Reader history of reliable magnetometer input (messages; ~20 MB at most when full).
 INPUT_HISTORY_DEPTH = 100_000
@@ -120,6 +138,13 @@ class CalibrationNode(Node):
             read_only=True))
         self.declare_parameter('fit_timeout_s', 120.0, _descriptor(
             'Longest a service call waits for a fit [s].', float_range=(0.1, 3600.0)))
+        self.declare_parameter('journal', '', _descriptor(
+            'Append every reading, coil step, temperature and scalar reference to this '
+            'journal file, and resume from it when it exists (empty: no journal).',
+            read_only=True))
+        self.declare_parameter('max_time_jump_s', 60.0, _descriptor(
+            'A reading stamped this much [s] away from the latest one is a clock jump and '
+            'is rejected (0: no check).', read_only=True, float_range=(0.0, 1e9)))
         self.add_on_set_parameters_callback(self._check_parameters)
 
         self._lock = threading.Lock()
@@ -127,12 +152,18 @@ class CalibrationNode(Node):
             extra_settle_s=self._param('extra_settle_s'),
             outlier_cut=self._param('outlier_cut'),
             min_readings_per_step=self._param('min_readings_per_step'),
-            frame_id=self._param('frame_id'))
+            frame_id=self._param('frame_id'),
+            max_time_jump_s=self._param('max_time_jump_s') or None)
         self._fitter = concurrent.futures.ThreadPoolExecutor(max_workers=1,
                                                              thread_name_prefix='fit')
         self._fit_future: Optional[concurrent.futures.Future] = None
+        # The latest fit (a candidate, published on ~/calibration), and the calibration in
+        # use (the corrected stream, saved files): only a ~/get_calibration call commits the
+        # fit it answers with; no topic message ever changes the coefficients in use.
         self._result: Optional[CalibrationResult] = None
         self._result_msg: Optional[Calibration] = None
+        self._committed: Optional[CalibrationResult] = None
+        self._warned_jump = False
         self._state = 'waiting'
         self._state_message = 'no readings yet'
         self._autofit_done_for: Optional[int] = None
@@ -159,8 +190,55 @@ class CalibrationNode(Node):
         self._status_pub = self.create_publisher(CalibrationStatus, '~/status', 10)
         self._corrected_pub = self.create_publisher(MagneticField, 'magnetic_field/calibrated',
                                                     qos_profile_sensor_data)
+        self._journal: Optional[JournalWriter] = None
+        self._journal_stop = threading.Event()
+        if self._param('journal'):
+            self._open_journal(self._param('journal'))
         self.create_timer(0.5, self._publish_status)
         self.get_logger().info('calibration node ready: waiting for readings and coil commands')
+
+    # -- journal ----------------------------------------------------------------------------
+
+    def _open_journal(self, path: str) -> None:
+        """Open the journal; replay what it holds into the accumulator (a restart resumes)."""
+        acc = self._accumulator
+        header = {'extra_settle_s': acc.extra_settle_s, 'outlier_cut': acc.outlier_cut,
+                  'min_readings_per_step': acc.min_readings_per_step,
+                  'frame_id': self._param('frame_id'),
+                  'node': self.get_fully_qualified_name()}
+        self._journal = JournalWriter(path, header)
+        resumed = self._journal.resumed
+        if resumed is not None:
+            for _ in replay(resumed.records, acc):
+                pass
+            if acc.counts.readings:
+                self._set_state('accumulating', 'resumed from the journal')
+            torn = (f'; dropped {resumed.dropped_bytes} bytes of a frame cut short'
+                    if resumed.dropped_bytes else '')
+            self.get_logger().info(
+                f'resumed from journal {path}: {len(resumed.records)} records, '
+                f'{acc.counts.readings} readings, {acc.steps_seen} steps{torn}')
+        else:
+            self.get_logger().info(f'journal {path}: new')
+        self.create_timer(JOURNAL_FLUSH_PERIOD_S, self._flush_journal)
+        threading.Thread(target=self._sync_journal, name='journal-sync', daemon=True).start()
+
+    def _flush_journal(self) -> None:
+        with self._lock:
+            if self._journal is not None:
+                self._journal.flush()
+
+    def _sync_journal(self) -> None:
+        """Fsync the journal now and then (a thread: fsync may take long on a busy disk)."""
+        journal = self._journal
+        while not self._journal_stop.wait(JOURNAL_SYNC_PERIOD_S):
+            try:
+                fd = journal._fd
+                if fd is None:
+                    return
+                os.fsync(fd)
+            except OSError as err:
+                self.get_logger().warning(f'journal fsync failed: {err}')
 
     # -- parameters -------------------------------------------------------------------------
 
@@ -188,10 +266,18 @@ class CalibrationNode(Node):
         with self._lock:
             if not self._accumulator.frame_id and msg.header.frame_id:
                 self._accumulator.frame_id = msg.header.frame_id
+            if self._journal is not None:
+                self._journal.reading(stamp, raw, msg.header.frame_id)
             self._accumulator.add_reading(stamp, raw, msg.header.frame_id)
-            result = self._result
+            result = self._committed
             if self._state == 'waiting':
                 self._set_state('accumulating', 'readings arriving')
+            jump = self._accumulator.first_time_jump
+        if jump is not None and not self._warned_jump:
+            self._warned_jump = True
+            self.get_logger().warning(
+                f'the sensor clock jumped from {jump[0]:.3f} s to {jump[1]:.3f} s: readings '
+                'this far from the latest are rejected (counted as time jumps)')
         self._autofit_if_complete()
         if result is not None and result.success:
             self._publish_corrected(msg, raw, stamp, result)
@@ -200,6 +286,8 @@ class CalibrationNode(Node):
         event = field_command_event(msg)
         with self._lock:
             before = self._accumulator.sequence_id
+            if self._journal is not None:
+                self._journal.command(event)
             self._accumulator.add_command(event)
             if before is not None and before != event.sequence_id:
                 self.get_logger().info(f'sequence {event.sequence_id} started: samples reset')
@@ -224,12 +312,16 @@ class CalibrationNode(Node):
 
     def _on_scalar(self, msg: ScalarField) -> None:
         with self._lock:
+            if self._journal is not None:
+                self._journal.scalar(stamp_to_seconds(msg.header.stamp), msg.field)
             self._accumulator.add_scalar(stamp_to_seconds(msg.header.stamp), msg.field)
 
     def _on_temperature(self, which: str, msg: Temperature) -> None:
         with self._lock:
-            self._accumulator.add_temperature(which, stamp_to_seconds(msg.header.stamp),
-                                              msg.temperature)
+            stamp = stamp_to_seconds(msg.header.stamp)
+            if self._journal is not None:
+                self._journal.temperature(which, stamp, msg.temperature)
+            self._accumulator.add_temperature(which, stamp, msg.temperature)
 
     def _publish_corrected(self, msg: MagneticField, raw, stamp: float,
                            result: CalibrationResult) -> None:
@@ -289,6 +381,8 @@ class CalibrationNode(Node):
                 except MagcalError as err:
                     missing = str(err)
             no_scalar = list(self._accumulator.steps_without_scalar)
+            counts = dataclasses.replace(self._accumulator.counts)
+            jump = self._accumulator.first_time_jump
             if missing is None:
                 self._set_state('fitting', f'fitting {model} with {method}')
         if missing is not None:
@@ -306,6 +400,17 @@ class CalibrationNode(Node):
             result.warnings.append(
                 f'the scalar reference sent nothing during {len(no_scalar)} steps '
                 f'(first: step {no_scalar[0]}): they are left out')
+        if counts.other_frame:
+            result.warnings.append(
+                f'{counts.other_frame} readings of another sensor frame than '
+                f'{data.frame_id!r} were left out (did the frame_id change mid-run?)')
+        if counts.time_jump:
+            result.warnings.append(
+                f'{counts.time_jump} readings were left out: the sensor clock jumped from '
+                f'{jump[0]:.3f} s to {jump[1]:.3f} s')
+        if counts.duplicate:
+            result.warnings.append(
+                f'{counts.duplicate} readings repeated the stamp of another and were left out')
         msg = result_to_msg(result, self.get_clock().now().to_msg())
         with self._lock:
             self._result = result
@@ -354,9 +459,13 @@ class CalibrationNode(Node):
                 ok, message = self._result.success, self._result.message
             with self._lock:
                 msg = self._result_msg
+                result = self._result
+                response.success = bool(ok and msg is not None and msg.success)
+                if response.success:
+                    # The explicit call: the fit it answers with is the calibration in use.
+                    self._committed = result
             if msg is not None:
                 response.calibration = msg
-            response.success = bool(ok and msg is not None and msg.success)
             response.message = message
         except Exception as err:  # noqa: BLE001 - a service callback must never raise
             response.success = False
@@ -369,7 +478,10 @@ class CalibrationNode(Node):
                 self._accumulator.reset()
                 self._result = None
                 self._result_msg = None
+                self._committed = None
                 self._autofit_done_for = None
+                if self._journal is not None:
+                    self._journal.reset()
                 self._set_state('waiting', 'reset: no samples')
             response.success = True
             response.message = 'samples and calibration cleared'
@@ -387,13 +499,19 @@ class CalibrationNode(Node):
                                     "in the node's output_dir")
                 return response
             with self._lock:
-                result = self._result
+                result = self._committed
             if result is None:
                 response.success = False
-                response.message = 'no calibration to save yet: call ~/get_calibration first'
+                response.message = ('no calibration in use to save yet: call '
+                                    '~/get_calibration first (it puts the latest fit in use)')
                 return response
             directory = pathlib.Path(self._param('output_dir') or os.getcwd())
             path = directory / name
+            if path.is_symlink():
+                response.success = False
+                response.message = (f'{name!r} is a symbolic link in the output_dir: not '
+                                    'overwritten (files are saved only in the output_dir)')
+                return response
             save_calibration(path, result)
             response.success = True
             response.path = str(path.resolve())
@@ -432,6 +550,9 @@ class CalibrationNode(Node):
 
     def _publish_status(self) -> None:
         with self._lock:
+            if self._journal is not None:
+                # Whatever this status counts is in the journal file first (acknowledged).
+                self._journal.flush()
             acc = self._accumulator
             msg = CalibrationStatus()
             msg.header.stamp = self.get_clock().now().to_msg()
@@ -449,7 +570,8 @@ class CalibrationNode(Node):
                            f'{counts.used}, settling {counts.settling}, outliers '
                            f'{counts.outliers}, late {counts.stale}, before the sequence '
                            f'{counts.before_sequence}, other frame {counts.other_frame}, '
-                           f'non-finite {counts.nonfinite})')
+                           f'non-finite {counts.nonfinite}, duplicate {counts.duplicate}, '
+                           f'time jump {counts.time_jump})')
         self._status_pub.publish(msg)
 
     def create_service_node(self) -> Node:
@@ -476,6 +598,11 @@ class CalibrationNode(Node):
     def destroy_node(self) -> None:
         """Stop the fit worker, then the node."""
         self._fitter.shutdown(wait=False, cancel_futures=True)
+        self._journal_stop.set()
+        with self._lock:
+            if self._journal is not None:
+                self._journal.close()
+                self._journal = None
         super().destroy_node()
 
 
@@ -495,7 +622,13 @@ def main(args=None) -> None:
     ingestion, and two clients calling during a fit are both answered.
     """
     rclpy.init(args=args)
-    node = CalibrationNode()
+    try:
+        node = CalibrationNode()
+    except MagcalError as err:
+        # A bad journal path, say: one line, not a traceback.
+        print(f'calibration_node: error: {err}', flush=True)
+        rclpy.try_shutdown()
+        raise SystemExit(1) from None
     services = node.create_service_node()
     service_executor = MultiThreadedExecutor(num_threads=3)
     service_executor.add_node(services)
