@@ -14,6 +14,7 @@ import json
 import os
 import pathlib
 import random
+import signal
 import sys
 import tempfile
 import time
@@ -157,20 +158,32 @@ class _Session:
                                     if args.sensor_config else ''},
             'calibration_node': {'use_sim_time': False, 'model': args.model,
                                  'method': args.method, 'reliable_input': True,
-                                 'output_dir': str(out.parent), 'output_file': out.name},
+                                 'output_dir': str(out.parent), 'output_file': out.name,
+                                 'journal': str(self.journal)},
         }
         for name, (package, executable) in NODES.items():
             self.processes.append(NodeProcess(name, package, executable,
                                               ros_args(name, params=params[name]),
                                               self.log_dir, env=dict(os.environ)))
 
+    @property
+    def journal(self) -> pathlib.Path:
+        """Where the calibration node journals its samples; kept when the session fails."""
+        return self.log_dir / 'calibration_node.journal'
+
     def check_children(self) -> None:
         for proc in self.processes:
             code = proc.exited()
             if code is not None:
                 tail = proc.log_tail(3).replace('\n', ' | ')
-                raise GraphError(f'node {proc.name} exited with status {code} '
-                                 f'(log {proc.log_path}: {tail})')
+                how = (f'was killed by {signal.Signals(-code).name}' if code < 0
+                       else f'exited with status {code}')
+                kept = ''
+                if self.journal.is_file():
+                    kept = (f'; the samples taken so far are kept in {self.journal} '
+                            f'(magcal fit {self.journal} fits them)')
+                raise GraphError(f'node {proc.name} {how} (log {proc.log_path}: {tail})'
+                                 f'{kept}')
 
     def stop(self) -> None:
         try:
