@@ -1,0 +1,1 @@
+"""The benchmarks of `make bench` (run_benchmarks.py); not collected by pytest."""

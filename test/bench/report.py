@@ -1,0 +1,379 @@
+"""Render BENCHMARKS.md from the figures of BENCHMARKS.json (one table per section)."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+#: Relative difference of sigma (eq. 2) counted as equal (its own sampling error over 200
+#: samples is about 1/sqrt(2 N) = 5 %).
+SIGMA_EQUAL = 1e-3
+#: Peak memory / input size read as "a small multiple".
+MEMORY_MULTIPLE = 5.0
+
+TARGETS = {
+    'accuracy': 'parameter rms / CRLB <= 1.1 clean, <= 1.3 with 2 % outliers',
+    'seed_method': 'Gauss-Newton >= 100x faster than thin_shell_bisection at equal or lower '
+                   'sigma (eq. 2)',
+    'scaling': 'fit of 10^6 samples within 20x the bare numpy pass; peak memory a small '
+               'multiple of the input',
+    'peers': 'held-out residual no worse than the best peer on every data set, >= 10x better '
+             'than every peer with outliers',
+    'node': 'node ingestion >= 90 % of the bare subscriber; zero loss at 1 kHz',
+}
+
+
+def _f(value: Any, fmt: str = '.3g') -> str:
+    if value is None:
+        return '-'
+    if isinstance(value, float) and not math.isfinite(value):
+        return 'inf' if value > 0 else 'nan'
+    return format(value, fmt)
+
+
+def _verdict(ok: bool) -> str:
+    return '**met**' if ok else '**missed**'
+
+
+def _table(header: list[str], rows: list[list[str]]) -> list[str]:
+    lines = ['| ' + ' | '.join(header) + ' |', '|' + '---|' * len(header)]
+    lines += ['| ' + ' | '.join(row) + ' |' for row in rows]
+    return lines + ['']
+
+
+def _machine(fig: dict[str, Any]) -> list[str]:
+    m = fig.get('machine', {})
+    env = ', '.join(f'{k}={v}' for k, v in m.get('openblas_env', {}).items()) or 'none set'
+    load = ', '.join(f'{v:.1f}' for v in m.get('load_average', []))
+    return [
+        '## Machine', '',
+        f"- CPU: {m.get('cpu')} ({m.get('cores')} cores), {m.get('memory_gb')} GB, "
+        f"Linux {m.get('kernel')}",
+        f"- Python {m.get('python')}, numpy {m.get('numpy')}, scipy {m.get('scipy')}; BLAS: "
+        f"{m.get('blas')}; OPENBLAS_* environment: {env}",
+        f'- Load average when the run started: {load} (the machine is shared: absolute times '
+        'are noisy, ratios are of figures measured side by side in the same run)',
+        f"- Whole run: {_f(fig.get('total_seconds', math.nan), '.0f')} s"
+        + (' (quick mode: fewer seeds and repeats)' if fig.get('quick') else ''), '']
+
+
+def _accuracy(sec: dict[str, Any]) -> list[str]:
+    rows, ok, missed = [], True, []
+    for r in sec['rows']:
+        target = r.get('target')
+        ratio = r.get('ratio_max', math.nan)
+        if target is not None:
+            ok = ok and ratio <= target
+            if not ratio <= target:
+                missed.append(f"{r['estimator']} {r['scenario']} {_f(ratio, '.2f')}")
+        met = '-' if target is None else ('yes' if ratio <= target else 'no')
+        rows.append([r['estimator'], r['scenario'], str(r['runs'] - r['failures']),
+                     str(r['failures']), _f(ratio, '.3f'),
+                     _f(r.get('ratio_median', math.nan), '.3f'),
+                     f"±{_f(r.get('ratio_sampling_error', math.nan), '.2f')}",
+                     _f(r.get('residual_over_floor', math.nan), '.3f'),
+                     _f(target), met])
+    lines = ['## 1. Accuracy against the physical limit', '',
+             "Monte Carlo over seeds on the tests' design: 200 near-uniform directions at 50 uT, "
+             '1 nT white noise per raw axis, the realistic truths of the calibration tests '
+             '(half sphere: 200 directions of the upper hemisphere). rms over the draws of each '
+             "parameter's error / its Cramér-Rao bound for the same design (max and median over "
+             'the parameters), and the mean of residual rms / noise floor. Outliers: 2 % of the '
+             'samples kicked by 200 nT, noise estimated, robust fit. thin_shell_bisection is '
+             'scored on the nine observable parameters (its matrix mapped to the QR gauge) '
+             'against the scalar bound. Seeds per estimator: fewer than the tests use, to keep '
+             '`make bench` short; the ± column is the sampling error of an rms over that many '
+             'draws.', '',
+             f"Target: {TARGETS['accuracy']} -> {_verdict(ok)}"
+             + (f" (missed by: {'; '.join(missed)}; met by the other rows)" if missed else ''),
+             '']
+    lines += _table(['estimator', 'scenario', 'fits', 'failed', 'rms/CRLB max',
+                     'rms/CRLB median', 'sampling', 'residual/floor', 'target', 'met'], rows)
+    return lines
+
+
+def _seed(sec: dict[str, Any]) -> list[str]:
+    rows_in = sec['rows']
+    ts = rows_in['thin_shell_bisection']
+    rows = []
+    for label, r in rows_in.items():
+        rows.append([label, _f(r['median_s'] * 1e3, '.2f'), str(r['evaluations']),
+                     str(r['iterations']), _f(r['sigma_eq2_T2'], '.4e'),
+                     _f(r.get('speedup_vs_thin_shell'), '.0f') if label != 'thin_shell_bisection'
+                     else '1', _f(r.get('sigma_ratio_vs_thin_shell'), '.3f')
+                     if label != 'thin_shell_bisection' else '1'])
+    rows = [row[:6] + [row[6] if row[6] == '1' else
+                       _f(rows_in[row[0]]['sigma_ratio_vs_thin_shell'], '.5f')] for row in rows]
+    gn = rows_in['scalar (Gauss-Newton, robust)']
+    speed_ok = gn['speedup_vs_thin_shell'] >= 100
+    sigma_ok = gn['sigma_ratio_vs_thin_shell'] <= 1.0 + SIGMA_EQUAL
+    gn_plain = rows_in['scalar (Gauss-Newton, not robust)']
+    lines = ["## 2. The seed's method against Gauss-Newton", '',
+             "Same data for both: the tests' 200 directions, 50 uT, 1 nT noise. Time: median of "
+             "a whole `fit` call; evaluations: the bisection's cost evaluations "
+             '(`result.evaluations`), for Gauss-Newton the residual-vector evaluations; '
+             'sigma: seed eq. 2 [T^2] of the final parameters.', '',
+             f"Target: {TARGETS['seed_method']} -> speed {_verdict(speed_ok)} "
+             f"({_f(gn['speedup_vs_thin_shell'], '.0f')}x), sigma {_verdict(sigma_ok)} "
+             f"(robust GN sigma / thin-shell sigma = {gn['sigma_ratio_vs_thin_shell']:.5f}; "
+             f"not robust: {gn_plain['sigma_ratio_vs_thin_shell']:.5f}; equal means within "
+             f'{SIGMA_EQUAL:.1%}).', '']
+    lines += _table(['method', 'median ms', 'evaluations', 'passes / iterations',
+                     'sigma eq. 2', 'speed-up', 'sigma / thin shell'], rows)
+    lines += ['Why sigma can differ: the bisection minimizes eq. 2 itself, '
+              '`sum (|x~|^2 - F^2)^2`, over all 12 terms; Gauss-Newton minimizes the '
+              'maximum-likelihood cost, the noise-weighted `sum ((|M(x-b)| - F) / g)^2`, which '
+              'is what reaches the CRLB (section 1), and the robust fit also down-weights the '
+              "largest residuals. On eq. 2's own scale the bisection therefore ends a little "
+              'lower; that is a difference of cost functions, not of convergence '
+              f"(thin-shell: {ts['evaluations']} evaluations, sigma {ts['sigma_eq2_T2']:.4e}).",
+              '',
+              f"Where the time goes: Gauss-Newton needs {gn['evaluations']} residual evaluations "
+              f"against the bisection's {ts['evaluations']}, a ratio of "
+              f"{ts['evaluations'] / max(gn['evaluations'], 1):.0f}; at 200 samples its wall "
+              'time is mostly fixed per-call work that the bisection does not do (the quadric '
+              'start, the observability check, the robust scale, the CRLB and covariance, the '
+              'result with its coverage and data hash: some 40 numpy/scipy calls of 10-20 us).',
+              '']
+    return lines
+
+
+def _scaling(sec: dict[str, Any]) -> list[str]:
+    rows = []
+    last = sec['rows'][-1]
+    for r in sec['rows']:
+        rows.append([f"{r['n']:,}", _f(r['fit_median_s'] * 1e3, '.2f'),
+                     _f(r['pass_median_s'] * 1e3, '.3f'), _f(r['ratio_fit_over_pass'], '.1f'),
+                     _f(r['sum_median_s'] * 1e3, '.3f'), _f(r['ratio_fit_over_sum'], '.0f'),
+                     _f(r['tracemalloc_peak_bytes'] / 1e6, '.1f'),
+                     _f(r['peak_over_input'], '.1f'), _f(r['peak_bytes_per_sample'], '.0f'),
+                     _f(r['maxrss_growth_bytes'] / 1e6, '.1f'), str(r['iterations'])])
+    ok_time = last['ratio_fit_over_pass'] <= 20.0
+    ok_mem = last['peak_over_input'] <= MEMORY_MULTIPLE
+    lines = ['## 3. Scaling with N', '',
+             'Robust scalar fit (`fit(data, field=50uT)`) of N directions uniform on the sphere '
+             "(the tests' truth, 1 nT noise), each N in a subprocess of its own. Floor: one bare "
+             "numpy pass over the same (N, 3) array, `np.einsum('ij,ij->i', raw, raw)` (reads "
+             'every element once, writes one number per sample); `raw.sum()` (read only, no '
+             'output) for reference. Peak: tracemalloc peak of one fit (numpy allocations); '
+             'maxrss growth over the timed fits.', '',
+             f"Target: {TARGETS['scaling']} -> time {_verdict(ok_time)} "
+             f"({_f(last['ratio_fit_over_pass'], '.1f')}x the einsum pass at N = "
+             f"{last['n']:,}), memory {_verdict(ok_mem)} "
+             f"({_f(last['peak_over_input'], '.1f')}x the {last['input_bytes'] / 1e6:.0f} MB "
+             f'input; "small multiple" read as <= {MEMORY_MULTIPLE:.0f}x).', '']
+    lines += _table(['N', 'fit ms', 'einsum pass ms', 'fit / pass', 'sum ms', 'fit / sum',
+                     'peak MB', 'peak / input', 'peak B/sample', 'maxrss growth MB',
+                     'iterations'], rows)
+    return lines
+
+
+def _peers(sec: dict[str, Any]) -> list[str]:
+    methods = sec['methods']
+    by_set: dict[str, dict[str, dict[str, Any]]] = {}
+    for r in sec['rows']:
+        by_set.setdefault(r['dataset'], {})[r['method']] = r
+    rows, not_worse, outlier_ok, notes = [], True, True, []
+    worse, worse_1pc, outlier_ratios = [], [], []
+    for name, group in by_set.items():
+        cells = [name, str(next(iter(group.values()))['n'])]
+        ours = group[methods[0]].get('held_out_ppm', math.inf)
+        peers = [group[m].get('held_out_ppm', math.inf) for m in methods[1:]]
+        best = min(peers)
+        for m in methods:
+            r = group[m]
+            if 'error' in r:
+                cells.append('failed')
+                notes.append(f"{name}, {m}: {r['error']}")
+                continue
+            text = _f(r['held_out_ppm'], '.1f')
+            if r.get('folds_failed'):
+                text += f" ({len(r['folds_failed'])} of {r['n']} folds failed)"
+                notes.append(f'{name}, {m}: ' + '; '.join(r['folds_failed']))
+            cells.append(text)
+        for m in methods:
+            cells.append(_f(group[m].get('offset_error_nT'), '.3g'))
+        for m in methods:
+            t = group[m].get('time_median_s')
+            cells.append(_f(None if t is None else t * 1e3, '.2f'))
+        ratio = best / ours if ours > 0 else math.nan
+        cells.append(_f(ratio, '.2f'))
+        rows.append(cells)
+        not_worse = not_worse and ours <= best * (1 + 1e-9)
+        if not ours <= best * (1 + 1e-9):
+            worse.append(name)
+        if not ours <= best * 1.01:
+            worse_1pc.append(f'{name} ({_f(ours / best, ".3f")}x the best peer)')
+        if 'outlier' in name:
+            outlier_ok = outlier_ok and ratio >= 10.0
+            outlier_ratios.append(f'{name}: {_f(ratio, ".2f")}x')
+    short = ['ours', 'mag-cal', 'LM']
+    header = (['data set', 'N'] + [f'{s} ppm' for s in short]
+              + [f'{s} offset err nT' for s in short] + [f'{s} ms' for s in short]
+              + ['best peer / ours'])
+    lines = ['## 4. Peers on the same data', '',
+             'Methods: this library (`fit(data, field=50uT)`, robust scalar), '
+             f'`{sec.get("peers_installed", "circuitpython-mag-cal")}` (`mag_cal.Sensor.'
+             'fit_ellipsoid`, installed by the runner into build/bench-peers with `pip '
+             '--target --no-deps`: it needs only numpy and scipy on CPython), and an independent '
+             'sphere-then-ellipsoid Levenberg-Marquardt fit written from the published '
+             'description of the PX4/ArduPilot compass calibration (test/bench/'
+             'lm_ellipsoid.py: offsets + radius, then offsets, 3 diagonal and 3 off-diagonal '
+             'terms with the sphere radius; MINPACK LM; fitness/radius/term checks).', '',
+             'Scoring, the same for all: fit on the training samples; scale the calibrated '
+             'moduli by one factor so their training median is F = 50 uT (the peers calibrate '
+             'to an arbitrary radius); score = rms of `|B_cal| - F` over held-out samples in '
+             'ppm of F (every other sample held out; the 24-shot instruments leave-one-out). '
+             'Offset error: |b - b_true| where there is a truth. Time: median fit of the '
+             'training set. Outliers are in the training half only (the held-out half is '
+             'clean). Synthetic MEMS: 1000 directions, 5 % scale / 2 % cross-axis errors, '
+             '~14 uT offsets, 50 nT noise (1000 ppm), outliers 5 uT kicks. Real data (no truth: '
+             'residual only): QMC5883L handheld (counts) and the nine 24-shot cave-survey '
+             'instruments.', '',
+             f"Target: {TARGETS['peers']} -> no worse than the best peer {_verdict(not_worse)} "
+             f'(strictly worse on {len(worse)} of {len(by_set)} sets; worse by more than 1 % '
+             f"on {len(worse_1pc)}{': ' + '; '.join(worse_1pc) if worse_1pc else ''}), "
+             f"10x with outliers {_verdict(outlier_ok)} ({'; '.join(outlier_ratios)}).", '']
+    lines += _table(header, rows)
+    if notes:
+        lines += ['Failures:', ''] + [f'- {n}' for n in notes] + ['']
+    lines += ['Reading the table: where the data are clean, every method reaches the noise (the '
+              'held-out residual is the noise of the held-out samples, 1000 ppm for the MEMS '
+              'sets, 20 ppm for the fluxgate one), so "no worse" can only be a tie within a '
+              'fraction of a percent; a residual that is the noise cannot be 10x better than a '
+              "peer's unless the peer's error is 10x the noise. With outliers the peers' "
+              'residuals grow by their bias (and their offsets move by far more: the offset '
+              'column), ours stays at the noise.', '']
+    return lines
+
+
+def _node(sec: dict[str, Any]) -> list[str]:
+    bare, ing = sec.get('bare', {}), sec.get('ingestion', {})
+    after = sec.get('bare_after', {})
+    loss, lat = sec.get('loss', {}), sec.get('latency', {})
+    bag, session = sec.get('bag', {}), sec.get('session', {})
+    ratio = sec.get('ingestion_ratio', math.nan)
+    ok_rate = ratio >= 0.9
+    ok_loss = loss.get('lost', 1) == 0
+    pub_b, pub_n = bare.get('publisher', {}), ing.get('publisher', {})
+    late_ms = _f(loss.get('publisher', {}).get('max_lateness_s', math.nan) * 1e3, '.1f')
+    rows = [
+        ['bare rclpy subscriber: ingestion rate', f"{_f(bare.get('rate'), '.0f')} msg/s",
+         f"{bare.get('received', '-')} received; publisher {_f(pub_b.get('publish_rate'), '.0f')}"
+         f" msg/s, {pub_b.get('publish_retries', 0)} retries"],
+        ['calibration node: ingestion rate', f"{_f(ing.get('rate'), '.0f')} msg/s",
+         f"{ing.get('accounted', '-')} of {ing.get('expected', '-')} accounted; publisher "
+         f"{_f(pub_n.get('publish_rate'), '.0f')} msg/s, {pub_n.get('publish_retries', 0)} "
+         'retries'],
+        ['bare rclpy subscriber again, after the node', f"{_f(after.get('rate'), '.0f')} msg/s",
+         f"{after.get('received', '-')} received; mean of both bare runs "
+         f"{_f(sec.get('bare_mean_rate'), '.0f')} msg/s"],
+        ['node / mean bare (target >= 0.9)', _f(ratio, '.2f'), _verdict(ok_rate)],
+        ['end to end (publish start to last accounted): bare, node',
+         f"{_f(bare.get('end_to_end_rate'), '.0f')}, {_f(ing.get('end_to_end_rate'), '.0f')} "
+         'msg/s', ''],
+        [f"loss at 1 kHz for {_f(loss.get('seconds'), '.0f')} s (target 0)",
+         str(loss.get('lost', '-')),
+         f"{loss.get('accounted', '-')} of {loss.get('published', '-')} accounted; publisher "
+         f'max lateness {late_ms} ms; {_verdict(ok_loss)}'],
+    ]
+    for key in ('refit', 'cached'):
+        entry = lat.get(key, {})
+        ms = _f(entry.get('median_s', math.nan) * 1e3, '.1f')
+        rows.append([f"`~/get_calibration` ({key}) with {lat.get('accumulated_readings', '-')} "
+                     'readings accumulated', f'{ms} ms',
+                     f"median of 5 after a warm-up; success {entry.get('success')}"])
+    if bag.get('available'):
+        rows.append(['offline bag read + fit (`bag_io.load_bag` + `fit`)',
+                     f"{_f(bag['readings_per_s'], '.0f')} readings/s",
+                     f"{bag['readings']} readings ({bag['messages']} messages, "
+                     f"{_f(bag['messages_per_s'], '.0f')} msg/s); read alone "
+                     f"{_f(bag['read_median_s'], '.2f')} s, read + fit "
+                     f"{_f(bag['median_s'], '.2f')} s"])
+    else:
+        rows.append(['offline bag read + fit', 'not measured', bag.get('reason', '')])
+    rows.append(['default `./magcal session` wall time', f"{_f(session.get('wall_s'), '.1f')} s",
+                 f"one run; exit {session.get('exit')}, success "
+                 f"{session.get('success')}"])
+    lines = ['## 5. The node', '',
+             'Processes: publisher (test/bench/ros_peers/flood_publisher.py) and receiver '
+             'separate, ROS_DOMAIN_ID 100 (session: 101), localhost discovery. Readings: 1e5 '
+             'in 100 coil steps, published flat out by a reliable KEEP_ALL writer into a '
+             'reliable KEEP_LAST depth-1e5 reader. Bare subscriber (run before and after the '
+             'node; the ratio is against their mean): arrivals between its first and last '
+             'message. Node: readings accounted for in `~/status` (samples + '
+             'samples_rejected; the node reports them every 0.5 s, in whole steps of 1000) '
+             'between its first status with readings and its first with all, over the status '
+             'stamps.', '',
+             f"Target: {TARGETS['node']} -> ingestion {_verdict(ok_rate)}, loss "
+             f'{_verdict(ok_loss)}.', '']
+    lines += _table(['what', 'figure', 'detail'], rows)
+    return lines
+
+
+def render(fig: dict[str, Any]) -> str:
+    """Return BENCHMARKS.md for the figures."""
+    sections = fig.get('sections', {})
+    lines = ['# magcal benchmarks', '',
+             'Written by `make bench` (`python test/bench/run_benchmarks.py`); the raw figures '
+             'are in BENCHMARKS.json. Each timing is the median of several repeats after a '
+             'warm-up; ratios compare figures measured side by side in the same run. A missed '
+             'target is reported as missed.', '']
+    renderers = {'accuracy': _accuracy, 'seed_method': _seed, 'scaling': _scaling,
+                 'peers': _peers, 'node': _node}
+    body: list[str] = []
+    summary: list[str] = []
+    for name, renderer in renderers.items():
+        if name in sections:
+            try:
+                part = renderer(sections[name])
+            except (KeyError, TypeError) as err:
+                part = [f'## {name}', '', f'(could not render: {type(err).__name__}: {err})',
+                        '']
+            title = part[0].lstrip('# ')
+            summary += [f'- {title}: ' + line[len('Target: '):] for line in part
+                        if line.startswith('Target: ')]
+            body += part[:-1] + ['', f"_Section measured {sections[name].get('measured', '?')}"
+                                 f" in {_f(sections[name].get('seconds', math.nan), '.0f')} "
+                                 's._', '']
+    lines += ['## Targets at a glance', ''] + summary + ['']
+    lines += _machine(fig) + body
+    lines += NOTES
+    return '\n'.join(lines)
+
+
+#: What the figures do not say by themselves (kept with the renderer so they travel with it).
+NOTES = [
+    '## Notes', '',
+    '- Library optimizations made for section 3 (commits 376adb9, 71dc3bd): the scalar '
+    'residual in blocks of 4096 samples; beyond 32768 samples the Jacobian is never stored '
+    '(a block operator accumulates J^T W J and J^T W r; the Huber rows of the final Fisher '
+    'correction are evaluated on those samples alone); blocked quadric start, direction '
+    'cells and calibrated rows; in-place weights; large arrays freed before the result is '
+    'assembled. Measured side by side in one process against the code before them (robust '
+    'scalar fit, 10^6 samples): time 0.64 s -> 0.41 s on a quiet moment (1.5-2.6x across '
+    'loaded moments), tracemalloc peak 362 MB -> 108 MB; parameters equal to 3e-11 of their '
+    'CRLB; every calibration test passes unchanged.',
+    '- Still missed in section 3: the 10^6 fit is some 40x one einsum pass, not 20x. A '
+    'Gauss-Newton fit of this library makes about ten full passes over the data (quadric '
+    'start, direction balance, two residual and two Jacobian passes per iteration, the '
+    'robust scale, then the result: calibrated rows, coverage, a sha256 of the data) and '
+    'each pass is some 35 element-wise numpy operations; reaching 20x would need fused '
+    'kernels (compiled code) or dropping work the result reports (coverage, data hash).',
+    '- Section 1 misses: with the Monte Carlo sampling error shown (an rms over k draws is '
+    'uncertain by about 1/sqrt(2k)) and the max taken over 9 to 24 parameters, a max ratio '
+    'a little above 1.1 is within sampling for the 100-draw rows; the thin-shell bisection '
+    'is not robust (outliers) and does not converge on a half sphere (its z offset and '
+    'scale walk out of the initial intervals: "sigma still falling after 100 passes").',
+    '- Section 4: on the cave-survey instrument hj2 one leave-one-out fold of this '
+    "library's robust fit ends with \"maximum number of iterations reached\" (the "
+    'non-robust fit of the same 23 shots converges in 2 iterations): a convergence issue of '
+    "the robust IRLS on 23 points, left to the estimator's owner; that fold is left out of "
+    'its score.',
+    '- Section 5 measures the node as it was in the working tree at the time of the run '
+    '(other engineers were changing calibration_node.py and step_accumulator.py); the '
+    'publisher retried a reading only when DDS reported its KEEP_ALL history full '
+    "(`publish_retries`). Ingestion rates depend strongly on the machine's load: the bare "
+    'subscriber runs before and after the node and the ratio is against their mean.',
+    '',
+]

@@ -1,0 +1,1 @@
+"""Standalone processes of the node benchmark (publisher, bare subscriber), run as scripts."""
