@@ -390,6 +390,73 @@ def test_a_crash_while_saving_leaves_the_old_file_intact(tmp_path):
     assert all(name.startswith('.calibration.yaml.') for name in leftovers), leftovers
 
 
+def _children(pid: int) -> dict:
+    """Return {pid: command line} of the live child processes of ``pid``."""
+    found = {}
+    for entry in pathlib.Path('/proc').iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            ppid = int((entry / 'stat').read_text().rsplit(')', 1)[1].split()[1])
+            cmdline = (entry / 'cmdline').read_bytes().replace(b'\0', b' ').decode()
+        except (OSError, IndexError, ValueError):
+            continue
+        if ppid == pid:
+            found[int(entry.name)] = cmdline
+    return found
+
+
+def _settled_steps(journal: pathlib.Path) -> int:
+    from magcal_node.sample_journal import JournalError, read_journal
+
+    try:
+        records = read_journal(journal).records
+    except JournalError:
+        return 0
+    return sum(1 for r in records if r[0] == 'c' and r[7] and r[2] < r[3])
+
+
+def test_session_with_a_child_killed_names_it_stops_the_rest_and_keeps_the_journal(tmp_path):
+    logs = tmp_path / 'logs'
+    journal = logs / 'calibration_node.journal'
+    proc = subprocess.Popen(
+        [str(REPO / 'magcal'), 'session', '--steps', '400', '--speed', '5', '--out',
+         str(tmp_path / 'cal.yaml'), '--domain-id', os.environ['ROS_DOMAIN_ID'],
+         '--log-dir', str(logs)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        cwd=tmp_path)
+    try:
+        end = time.monotonic() + 300
+        while _settled_steps(journal) < 150:
+            assert proc.poll() is None, proc.communicate()
+            assert time.monotonic() < end, 'the session did not get to step 150'
+            time.sleep(0.5)
+        children = _children(proc.pid)
+        victim = [pid for pid, cmd in children.items() if '__node:=calibration_node' in cmd]
+        assert len(victim) == 1 and len(children) == 3, children
+        os.kill(victim[0], signal.SIGKILL)
+        out, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == 1, err
+    assert 'Traceback' not in err
+    assert 'node calibration_node was killed by SIGKILL' in err, err
+    assert f'kept in {journal}' in err and f'magcal fit {journal}' in err, err
+    deadline = time.monotonic() + 30
+    while any(pathlib.Path(f'/proc/{pid}').exists() for pid in children):
+        assert time.monotonic() < deadline, 'the other nodes were not stopped'
+        time.sleep(0.2)
+    assert not (tmp_path / 'cal.yaml').exists()
+    fitted = subprocess.run([str(REPO / 'magcal'), 'fit', str(journal), '--json'],
+                            capture_output=True, text=True, timeout=300)
+    assert fitted.returncode == 0, fitted.stderr
+    result = json.loads(fitted.stdout)
+    # Every step the journal holds, less the last one or two cut short by the kill and the few
+    # the robust fit rejects.
+    assert result['success'] and result['n_samples'] + result['n_rejected'] >= 140, result
+
+
 # -- no one let in ---------------------------------------------------------------------------
 
 
