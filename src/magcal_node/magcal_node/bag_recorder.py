@@ -124,3 +124,25 @@ class BagRecorder(Node):
     def _write(self, topic: str, data: bytes) -> None:
         self.writer.write(topic, time.time_ns(), data)
         self.received += 1
+
+    def drain(self) -> int:
+        """Take every message waiting in the subscriptions' queues; return how many.
+
+        Taking in a loop costs a few microseconds a message where the executor costs a hundred
+        or more: the recorder keeps up with a session's bursts (a lagging reader lets a
+        publisher's bounded history drop messages before they are acknowledged).
+        """
+        taken = 0
+        busy = True
+        while busy:
+            busy = False
+            for topic, subscription in self._recorded.items():
+                if subscription is None:
+                    continue
+                with subscription.handle:
+                    result = subscription.handle.take_message(subscription.msg_type, True)
+                if result is not None:
+                    self._write(topic, result[0])
+                    taken += 1
+                    busy = True
+        return taken

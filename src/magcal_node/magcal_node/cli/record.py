@@ -25,8 +25,10 @@ from ..calibration.errors import MagcalError
 
 HELP = "record a session's topics (readings, coil steps, temperatures, results) into a bag"
 
-#: Time spent after the stop request taking what is already on the wire [s].
+#: After the stop request, messages are taken until none came for DRAIN_S [s] (at most
+#: DRAIN_MAX_S [s]).
 DRAIN_S = 0.3
+DRAIN_MAX_S = 10.0
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -81,15 +83,19 @@ def run(args: argparse.Namespace) -> int:
         end = time.monotonic() + args.duration if args.duration else None
         ready = args.ready_file is None
         while not stop.set and (end is None or time.monotonic() < end):
-            executor.spin_once(timeout_sec=0.05)
+            executor.spin_once(timeout_sec=0.01)
+            recorder.drain()
             if not ready and not recorder.missing():
                 args.ready_file.touch()
                 ready = True
         # Take what already arrived before closing: a stop request does not lose messages
-        # that are on the wire.
-        drain_end = time.monotonic() + DRAIN_S
-        while time.monotonic() < drain_end:
+        # that are on the wire. Until nothing came for DRAIN_S (at most DRAIN_MAX_S).
+        quiet_since = time.monotonic()
+        drain_end = quiet_since + DRAIN_MAX_S
+        while time.monotonic() - quiet_since < DRAIN_S and time.monotonic() < drain_end:
             executor.spin_once(timeout_sec=0.02)
+            if recorder.drain():
+                quiet_since = time.monotonic()
         path = writer.close()
         closed = True
         counts = ', '.join(f'{t} {n}' for t, n in writer.counts.items()) or 'no topics'
