@@ -386,7 +386,8 @@ def _open_reader(path: pathlib.Path):
         reader = Reader(path)
         reader.open()
     except Exception as err:  # noqa: BLE001 - rosbags, yaml, sqlite and struct all raise
-        raise CorruptBagError(f'{path}: cannot open the bag: {_reason(err)}') from err
+        raise CorruptBagError(f'{path}: cannot open the bag, it is truncated or corrupted '
+                              f'({_reason(err)})') from err
     return reader
 
 
@@ -431,17 +432,27 @@ def read_session(path: str | os.PathLike, topic: Optional[str] = None) -> Sessio
         logs: list[int] = []
         others: list[tuple[object, int, bytes]] = []
         count = 0
+        per_connection: dict[int, int] = {}
         try:
             for conn, log_ns, data in reader.messages(connections=wanted):
                 count += 1
+                per_connection[conn.id] = per_connection.get(conn.id, 0) + 1
                 if conn.topic == magnetic:
                     raws.append(data)
                     logs.append(log_ns)
                 else:
                     others.append((conn, log_ns, data))
         except Exception as err:  # noqa: BLE001 - truncated chunks raise several kinds
-            raise CorruptBagError(f'{where}: cannot read message {count + 1}: '
-                                  f'{_reason(err)}') from err
+            raise CorruptBagError(f'{where}: the storage is truncated or corrupted: message '
+                                  f'{count + 1} does not read ({_reason(err)})') from err
+        # rosbags' MCAP writer stores no chunk checksums: a damaged chunk shows as messages
+        # that the bag's index (metadata.yaml or the MCAP summary) counts but that do not read.
+        for conn in wanted:
+            got = per_connection.get(conn.id, 0)
+            if conn.msgcount and got != conn.msgcount:
+                raise CorruptBagError(f'{where}: {conn.topic} has {conn.msgcount} messages by '
+                                      f'its index but {got} could be read: the storage '
+                                      'is truncated or corrupted')
         try:
             sec, nanosec, field, frame_ids = decode_magnetic_field(raws, typestore)
             commands: list[Message] = []

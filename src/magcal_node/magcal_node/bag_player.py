@@ -119,23 +119,35 @@ def default_topics(node_fqn: str) -> TargetTopics:
                                       for w in ('sensor', 'electronics')})
 
 
-def discover_topics(node, node_fqn: str) -> TargetTopics:
-    """Return the input topics a running calibration node subscribes to (found by type)."""
+def discover_topics(node, node_fqn: str, timeout: float = 10.0) -> TargetTopics:
+    """Return the input topics a running calibration node subscribes to (found by type).
+
+    Waits up to ``timeout`` [s] for the node and its two input subscriptions to be discovered.
+    """
+    import rclpy
+
     namespace, _, name = node_fqn.rpartition('/')
-    try:
-        subscribed = node.get_subscriber_names_and_types_by_node(name, namespace or '/')
-    except Exception as err:  # noqa: BLE001 - rclpy raises NodeNameNonExistentError
-        raise ReplayError(f'no node {node_fqn} on the graph') from err
-    by_type: dict[str, list[str]] = {}
-    for topic, types in subscribed:
-        for msgtype in types:
-            by_type.setdefault(msgtype, []).append(topic)
-    magnetic = by_type.get(MAGNETIC_FIELD, [])
-    commands = by_type.get(FIELD_COMMAND, [])
-    if len(magnetic) != 1 or len(commands) != 1:
-        raise ReplayError(f'{node_fqn} does not subscribe to one {MAGNETIC_FIELD} and one '
-                          f'{FIELD_COMMAND} topic (it has {magnetic or "none"} and '
-                          f'{commands or "none"}): is it a calibration node?')
+    end = time.monotonic() + timeout
+    while True:
+        try:
+            subscribed = node.get_subscriber_names_and_types_by_node(name, namespace or '/')
+        except Exception:  # noqa: BLE001 - rclpy raises NodeNameNonExistentError
+            subscribed = None
+        by_type: dict[str, list[str]] = {}
+        for topic, types in subscribed or []:
+            for msgtype in types:
+                by_type.setdefault(msgtype, []).append(topic)
+        magnetic = by_type.get(MAGNETIC_FIELD, [])
+        commands = by_type.get(FIELD_COMMAND, [])
+        if len(magnetic) == 1 and len(commands) == 1:
+            break
+        if time.monotonic() > end:
+            if subscribed is None:
+                raise ReplayError(f'no node {node_fqn} on the graph')
+            raise ReplayError(f'{node_fqn} does not subscribe to one {MAGNETIC_FIELD} and one '
+                              f'{FIELD_COMMAND} topic (it has {magnetic or "none"} and '
+                              f'{commands or "none"}): is it a calibration node?')
+        rclpy.spin_once(node, timeout_sec=0.05)
     temperatures = {}
     for topic in by_type.get(TEMPERATURE, []):
         role = topic.rstrip('/').rsplit('/', 1)[-1]
