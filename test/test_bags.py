@@ -1,0 +1,234 @@
+"""Recorded sessions end to end: the shipped bags, record, replay over DDS and offline fit.
+
+Live session, replay and offline fit of the same data must give the same coefficients (to
+1e-9 relative): all three reduce the readings with the node's StepAccumulator in stamp order.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import pathlib
+import re
+import tempfile
+
+import numpy as np
+import pytest
+import yaml
+
+from magcal_node import bag_io
+from magcal_node.calibration import fit, load_samples
+from magcal_node.cli import main
+from magcal_node.ros_conversions import calibration_from_msg
+
+REPO = pathlib.Path(__file__).resolve().parents[1]
+BAGS = REPO / 'bags'
+SHIPPED = ('helmholtz_default', 'outliers_drift')
+
+#: Agreement asked of live, replay and offline coefficients (relative to the largest entry).
+SAME = 1e-9
+#: Tolerance of a shipped bag's fit against its truth. The simulated sensor has a cubic
+#: non-linearity of 2 nT at full scale (about 0.9 nT, 18 ppm, at the 50 uT of the sequence),
+#: and the default coil a residual field drifting by 1 nT and random-walking: both bias the
+#: fit by more than its statistical sigma (about 1 ppm, 0.03 nT), so 4 sigma would not hold.
+MATRIX_TOLERANCE = 40e-6
+OFFSET_TOLERANCE_T = 3e-9
+
+
+def _relative(a, b) -> float:
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    return float(np.max(np.abs(a - b)) / np.max(np.abs(b)))
+
+
+def _fit(path) -> object:
+    return fit(load_samples(path), model='linear12', method='auto', robust=True)
+
+
+def _replay_counts(err: str) -> tuple[str, str]:
+    """Return the (node, bag) counts of replay's summary line."""
+    found = re.search(r'node: ([^;]+); bag: (.+)$', err, re.MULTILINE)
+    assert found, err
+    return found.group(1), found.group(2)
+
+
+@pytest.fixture(scope='module')
+def info() -> dict:
+    return {name: json.loads((BAGS / f'{name}.json').read_text()) for name in SHIPPED}
+
+
+class TestShippedBags:
+    def test_they_are_small_version_9_and_open_with_mcap_and_rosbags(self):
+        from mcap.reader import make_reader
+        from rosbags.rosbag2 import Reader
+
+        total = 0
+        for name in SHIPPED:
+            path = BAGS / name
+            total += sum(p.stat().st_size for p in path.iterdir())
+            meta = yaml.safe_load((path / 'metadata.yaml').read_text())
+            meta = meta['rosbag2_bagfile_information']
+            assert meta['version'] == 9 and meta['storage_identifier'] == 'mcap'
+            with open(path / f'{name}.mcap', 'rb') as handle:
+                count = sum(1 for _ in make_reader(handle).iter_messages())
+            assert count == meta['message_count'] > 0
+            with Reader(path) as reader:
+                assert sum(1 for _ in reader.messages()) == count
+        assert total < 5_000_000
+
+    def test_each_fits_its_truth(self, info):
+        for name in SHIPPED:
+            truth = info[name]['truth']
+            result = _fit(BAGS / name)
+            assert result.success, name
+            assert np.max(np.abs(result.matrix - np.array(truth['matrix']))) < MATRIX_TOLERANCE
+            assert np.max(np.abs(result.offset - np.array(truth['offset_T']))) \
+                < OFFSET_TOLERANCE_T, name
+
+    def test_the_injected_spikes_are_rejected_as_outliers(self, info):
+        spikes = info['outliers_drift']['spikes_injected']
+        assert spikes > 20
+        acc = bag_io.session_accumulator(bag_io.read_session(BAGS / 'outliers_drift'))
+        assert acc.counts.outliers >= spikes
+
+    def test_offline_fit_equals_the_live_calibration_recorded_in_the_bag(self):
+        from rosbags.rosbag2 import Reader
+
+        session = bag_io.read_session(BAGS / 'helmholtz_default')
+        assert len(session.calibrations) == 1
+        # The live node reduced exactly what the bag holds (its last recorded status).
+        store = bag_io.magcal_typestore()
+        with Reader(BAGS / 'helmholtz_default') as reader:
+            statuses = [store.deserialize_cdr(data, conn.msgtype)
+                        for conn, _, data in reader.messages()
+                        if conn.msgtype == bag_io.CALIBRATION_STATUS]
+        acc = bag_io.session_accumulator(session)
+        last = statuses[-1]
+        assert (last.steps_seen, last.samples, last.samples_rejected) == (
+            acc.steps_seen, acc.counts.used, acc.counts.rejected)
+        live = calibration_from_msg(session.calibrations[0].msg)
+        result = _fit(BAGS / 'helmholtz_default')
+        assert _relative(result.matrix, live.matrix) < SAME
+        assert _relative(result.offset, live.offset) < SAME
+
+
+def test_replay_at_rate_0_loses_nothing_and_equals_offline_and_live(capsys):
+    bag = BAGS / 'helmholtz_default'
+    code = main(['replay', str(bag), '--json', '--namespace', 'replay0'])
+    captured = capsys.readouterr()
+    assert code == 0, captured.err
+    node, expected = _replay_counts(captured.err)
+    # The zero-loss proof: the node reduced exactly the steps, samples and rejections that the
+    # bag holds (a lost or late reading changes one of these counts).
+    assert node == expected
+    replayed = json.loads(captured.out)
+    offline = _fit(bag)
+    live = calibration_from_msg(bag_io.read_session(bag).calibrations[0].msg)
+    for result in (offline, live):
+        assert _relative(replayed['matrix'], result.matrix) < SAME
+        assert _relative(replayed['offset_T'], result.offset) < SAME
+
+
+def _write_plain_rosbags_session(path: pathlib.Path, steps: int = 12) -> None:
+    """Write a session with plain rosbags calls (its own typestore and Writer, sqlite3)."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    store = get_typestore(Stores.ROS2_JAZZY)
+    msg_dir = REPO / 'src' / 'magcal_msgs' / 'msg'
+    store.register(get_types_from_msg((msg_dir / 'FieldCommand.msg').read_text(),
+                                      'magcal_msgs/msg/FieldCommand'))
+    T = store.types
+    rng = np.random.default_rng(11)
+    gain = np.array([[0.99, 0.01, 0.0], [0.0, 1.01, -0.02], [0.0, 0.0, 1.005]])
+    fields = 40e-6 * np.linalg.qr(rng.standard_normal((3, 3)))[0]
+    fields = np.vstack([fields, -fields, 40e-6 * rng.standard_normal((steps - 6, 3)) / 1.7])
+
+    def header(ns: int, frame: str):
+        return T['std_msgs/msg/Header'](
+            stamp=T['builtin_interfaces/msg/Time'](sec=ns // 10**9, nanosec=ns % 10**9),
+            frame_id=frame)
+
+    with Writer(path, version=9, storage_plugin=StoragePlugin.SQLITE3) as writer:
+        cmd = writer.add_connection('/field_command', 'magcal_msgs/msg/FieldCommand',
+                                    typestore=store)
+        mag = writer.add_connection('/magnetic_field', 'sensor_msgs/msg/MagneticField',
+                                    typestore=store)
+        t0 = 10 * 10**9
+        for k in range(steps + 1):
+            start = t0 + k * 600_000_000
+            field = fields[k] if k < steps else np.zeros(3)
+            for settled, stamp in ((False, start), (True, start + 100_000_000)):
+                if k == steps and settled:
+                    continue
+                msg = T['magcal_msgs/msg/FieldCommand'](
+                    header=header(stamp, 'coil'), step_index=k, step_count=steps,
+                    field=T['geometry_msgs/msg/Vector3'](x=field[0], y=field[1], z=field[2]),
+                    settled=settled, sequence_id=3)
+                writer.write(cmd, stamp, store.serialize_cdr(msg, 'magcal_msgs/msg/FieldCommand'))
+        for i in range(steps * 60 + 20):
+            stamp = t0 + i * 10_000_000
+            k = min(i // 60, steps - 1)
+            raw = gain @ fields[k] + np.array([1e-7, 2e-7, -1e-7]) + 1e-9 * rng.standard_normal(3)
+            msg = T['sensor_msgs/msg/MagneticField'](
+                header=header(stamp, 'mag'),
+                magnetic_field=T['geometry_msgs/msg/Vector3'](x=raw[0], y=raw[1], z=raw[2]),
+                magnetic_field_covariance=np.zeros(9))
+            writer.write(mag, stamp + 1000,
+                         store.serialize_cdr(msg, 'sensor_msgs/msg/MagneticField'))
+
+
+def test_a_bag_written_by_plain_rosbags_replays_into_a_running_node_and_fits(
+        tmp_path, capsys):
+    from magcal_node.cli.ros_graph import NodeProcess, ros_args
+
+    bag = tmp_path / 'plain'
+    _write_plain_rosbags_session(bag)
+    assert main(['fit', str(bag), '--json']) == 0
+    offline = json.loads(capsys.readouterr().out)
+    assert offline['n_samples'] == 12
+    node = NodeProcess('calibration_node', 'magcal_node', 'calibration_node',
+                       ros_args('calibration_node', namespace='/target',
+                                params={'reliable_input': True}),
+                       tmp_path / 'logs', env=dict(os.environ))
+    try:
+        code = main(['replay', str(bag), '--json', '--target', '/target/calibration_node'])
+    finally:
+        node.stop()
+    captured = capsys.readouterr()
+    assert code == 0, captured.err + node.log_tail()
+    node_counts, bag_counts = _replay_counts(captured.err)
+    assert node_counts == bag_counts
+    replayed = json.loads(captured.out)
+    assert _relative(replayed['matrix'], offline['matrix']) < SAME
+    assert _relative(replayed['offset_T'], offline['offset_T']) < SAME
+
+
+def test_session_record_gives_a_bag_whose_offline_fit_is_the_live_fit(tmp_path, capsys):
+    bag = tmp_path / 'recorded'
+    domain = str(int(os.environ['ROS_DOMAIN_ID']))
+    code = main(['session', '--steps', '8', '--seed', '5', '--record', str(bag), '--json',
+                 '--out', str(tmp_path / 'cal.yaml'), '--domain-id', domain,
+                 '--log-dir', str(tmp_path / 'logs')])
+    captured = capsys.readouterr()
+    assert code == 0, captured.err
+    live = json.loads(captured.out)
+    assert not [p for p in tmp_path.iterdir() if '.partial-' in p.name]
+    assert main(['fit', str(bag), '--json']) == 0
+    offline = json.loads(capsys.readouterr().out)
+    assert offline['n_samples'] == live['n_samples'] == 8
+    assert _relative(offline['matrix'], live['matrix']) < SAME
+    assert _relative(offline['offset_T'], live['offset_T']) < SAME
+
+
+def test_replay_of_a_bag_with_two_magnetometers_asks_for_a_topic(capsys):
+    spec_path = BAGS / 'make_bags.py'
+    import importlib.util
+    spec = importlib.util.spec_from_file_location('make_bags', spec_path)
+    make_bags = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(make_bags)
+    with tempfile.TemporaryDirectory() as tmp:
+        bag = pathlib.Path(tmp) / 'two'
+        make_bags.write_synthetic_session(bag, steps=6, magnetic_topics=('/a/mag', '/b/mag'))
+        assert main(['replay', str(bag)]) == 1
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and '/a/mag, /b/mag' in err[0] and '--topic' in err[0]
