@@ -124,26 +124,140 @@ def write_synthetic_session(path: pathlib.Path, *, steps: int = 30, field: float
             'fields': fields, 'messages': len(events)}
 
 
+#: The shipped sessions: extra ``magcal session`` options, and whether spikes are injected.
+SHIPPED = {
+    'helmholtz_default': {'options': ['--seed', '1', '--speed', '5'], 'spikes': False,
+                          'config': None},
+    'outliers_drift': {'options': ['--seed', '2', '--speed', '5'], 'spikes': True,
+                       'config': HERE / 'configs' / 'outliers_drift.yaml'},
+}
+#: Steps of the shipped sessions (small bags: about 2 MB each).
+SHIPPED_STEPS = 40
+#: Every SPIKE_EVERY-th settled reading gets a spike reading 1 ms after it.
+SPIKE_EVERY = 40
+SPIKE_T = np.array([3.0e-6, -2.0e-6, 2.5e-6])
+#: Readings received this long [s] before the first coil command are kept in a rewritten bag.
+TRIM_S = 2.0
+
+
+def effective_truth(config_path: Optional[pathlib.Path], t_mid_s: float) -> dict:
+    """Return what a linear12 fit against the default (non-ideal) coil's commands finds.
+
+    The sensor reads ``raw = S0 P R B + b(t)`` of the field ``B = A c + r0 (+ drift)`` the coil
+    makes of a command ``c``, so the fit's ``calibrated = M (raw - offset) = c`` has
+    ``M = (S0 P R A)^-1`` and ``offset = b0 + bt t_mid + S0 P R r0``.
+    """
+    from helmholtz_sim.coil_model import CoilErrors, CoilModel
+    from magcal_node.sensor_model import SensorConfig, calibration_truth, load_sensor_config
+
+    config = load_sensor_config(config_path) if config_path else SensorConfig()
+    truth = calibration_truth(config)
+    coil = CoilErrors()
+    forward = np.linalg.inv(truth.matrix)
+    matrix = np.linalg.inv(forward @ CoilModel(coil, 0.01).matrix)
+    offset = (truth.offset + np.asarray(config.offset_drift_T_per_s) * t_mid_s
+              + forward @ np.asarray(coil.residual_field_T))
+    return {'matrix': matrix.tolist(), 'offset_T': offset.tolist(), 't_mid_s': t_mid_s}
+
+
+def inject_spikes(src: pathlib.Path, dst: pathlib.Path) -> int:
+    """Copy bag ``src`` to ``dst`` (plain rosbags calls), adding spike readings; return count.
+
+    A spike is an extra MagneticField message 1 ms after every SPIKE_EVERY-th reading stamped
+    in a settled interval (and 1 ms or more before its end), offset by SPIKE_T: the robust
+    step mean must reject it. Readings and temperatures received more than TRIM_S before the
+    first coil command are left out (they only count as before the sequence), which keeps
+    the bag small.
+    """
+    from rosbags.rosbag2 import Reader, StoragePlugin, Writer
+
+    from magcal_node.bag_io import FIELD_COMMAND, MAGNETIC_FIELD, TEMPERATURE, magcal_typestore
+
+    typestore = magcal_typestore()
+    with Reader(src) as reader:
+        messages = list(reader.messages())
+        connections = list(reader.connections)
+    commands = [(log_ns, typestore.deserialize_cdr(data, FIELD_COMMAND))
+                for conn, log_ns, data in messages if conn.msgtype == FIELD_COMMAND]
+    first_log = min(log_ns for log_ns, _ in commands)
+    stamps = sorted((c.header.stamp.sec * 10**9 + c.header.stamp.nanosec, c.settled)
+                    for _, c in commands)
+    intervals = [(start, end) for (start, settled), (end, _) in zip(stamps, stamps[1:])
+                 if settled]
+    out = []
+    n_settled = 0
+    spikes = 0
+    for conn, log_ns, data in messages:
+        if conn.msgtype in (MAGNETIC_FIELD, TEMPERATURE) and log_ns < first_log - TRIM_S * 1e9:
+            continue
+        out.append((conn, log_ns, data))
+        if conn.msgtype != MAGNETIC_FIELD:
+            continue
+        msg = typestore.deserialize_cdr(data, MAGNETIC_FIELD)
+        stamp = msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
+        if not any(start <= stamp and stamp + 1_000_000 < end for start, end in intervals):
+            continue
+        n_settled += 1
+        if n_settled % SPIKE_EVERY:
+            continue
+        stamp += 1_000_000
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp, 10**9)
+        msg.magnetic_field.x += SPIKE_T[0]
+        msg.magnetic_field.y += SPIKE_T[1]
+        msg.magnetic_field.z += SPIKE_T[2]
+        out.append((conn, log_ns + 1000, bytes(typestore.serialize_cdr(msg, MAGNETIC_FIELD))))
+        spikes += 1
+    with Writer(dst, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
+        new = {}
+        for conn in connections:
+            new[conn.id] = writer.add_connection(
+                conn.topic, conn.msgtype, msgdef=conn.msgdef.data, rihs01=conn.digest,
+                offered_qos_profiles=conn.ext.offered_qos_profiles)
+        for conn, log_ns, data in sorted(out, key=lambda m: m[1]):
+            writer.write(new[conn.id], log_ns, data)
+    return spikes
+
+
 def record_shipped(out: pathlib.Path) -> None:
     """Record the shipped bags with ``magcal session --record`` (see bags/README.md)."""
+    import json
+    import shutil
+    import tempfile
+
+    from magcal_node.bag_io import read_session
+
     root = HERE.parent
-    configs = {
-        'helmholtz_default': [],
-        'outliers_drift': ['--sensor-config', str(HERE / 'configs' / 'outliers_drift.yaml')],
-    }
-    for name, extra in configs.items():
+    for name, spec in SHIPPED.items():
         target = out / name
         if target.exists():
             print(f'{target} exists: skipped', file=sys.stderr)
             continue
-        cmd = [str(root / 'magcal'), 'session', '--steps', '60', '--seed', '3', '--record',
-               str(target), '--out', str(out / f'{name}.calibration.yaml'), '--json',
-               *extra]
+        work = pathlib.Path(tempfile.mkdtemp(prefix=f'make-bags-{name}-'))
+        recorded = work / name
+        cmd = [str(root / 'magcal'), 'session', '--steps', str(SHIPPED_STEPS), '--record',
+               str(recorded), '--out', str(work / 'calibration.yaml'), '--json',
+               *spec['options']]
+        if spec['config']:
+            cmd += ['--sensor-config', str(spec['config'])]
         print(' '.join(cmd), file=sys.stderr)
         result = subprocess.run(cmd, check=False, capture_output=True, text=True)
-        (out / f'{name}.session.json').write_text(result.stdout)
         if result.returncode != 0:
             raise SystemExit(f'{name}: session failed: {result.stderr.strip()}')
+        spikes = 0
+        if spec['spikes']:
+            spikes = inject_spikes(recorded, target)
+        else:
+            shutil.move(str(recorded), target)
+        session = read_session(target)
+        settled = [c.stamp_ns * 1e-9 for c in session.commands
+                   if c.msg.settled and c.msg.step_index < c.msg.step_count]
+        truth = effective_truth(spec['config'], float(np.mean(settled)) + 0.25)
+        info = {'session': ' '.join(cmd[1:]).replace(str(work) + '/', ''),
+                'sensor_config': spec['config'].name if spec['config'] else 'default',
+                'spikes_injected': spikes, 'truth': truth,
+                'live_result': json.loads(result.stdout)}
+        (out / f'{name}.json').write_text(json.dumps(info, indent=1) + '\n')
+        shutil.rmtree(work, ignore_errors=True)
 
 
 def main() -> int:
