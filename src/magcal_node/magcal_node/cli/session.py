@@ -1,7 +1,13 @@
-"""``magcal session``: a simulated Helmholtz-coil calibration session, start to finish.
+"""``magcal session``: a simulated calibration session, start to finish.
 
-Starts the three nodes as separate processes on a private ROS domain (the coil simulator, the
-magnetometer driver with the simulated sensor, the calibration node), all on simulated time,
+``--scenario helmholtz`` (default) starts three nodes as separate processes on a private ROS
+domain (the coil simulator, the magnetometer driver with the simulated sensor, the calibration
+node); ``--scenario orsted`` starts the Ørsted scalar calibration instead: the rotating
+platform in the Earth's field at ``--site`` on ``--date`` (IGRF-14) with its two-zone thermal
+chamber, the driver (default sensor ``config/sensor_orsted.yaml``), the ``scalar_reference``
+Overhauser magnetometer and the calibration node fitting the 24-parameter ``orsted`` model
+against it (``--field igrf``: no scalar magnetometer, the IGRF modulus at the site as a
+constant reference; ``--field 50.1uT``: that constant). All run on simulated time,
 shows the progress, waits for the sequence to finish and the node's automatic fit, asks the
 node for its coefficients through ``~/get_calibration``, has the node save the YAML file, and
 prints a summary (or ``--json``). Exit status 0 exactly when the fit succeeded.
@@ -28,7 +34,10 @@ from ..coverage_map import coverage_map_text
 from .ros_graph import (GraphError, NodeProcess, call_service, client_node, ros_args,
                         service_available, spin_for, terminate_as_interrupt)
 
-HELP = 'run a simulated Helmholtz-coil calibration session (coil, sensor, calibration node)'
+HELP = ('run a simulated calibration session: a Helmholtz coil, or the Orsted scalar '
+        'calibration on a rotating platform (--scenario orsted)')
+
+SCENARIOS = ('helmholtz', 'orsted')
 
 #: Names of the session's nodes (global namespace) and their packages and executables.
 NODES = {
@@ -37,6 +46,20 @@ NODES = {
     'calibration_node': ('magcal_node', 'calibration_node'),
 }
 
+#: The Ørsted scenario's nodes: the platform replaces the coil, plus the scalar reference.
+ORSTED_NODES = {
+    'rotating_platform': ('helmholtz_sim', 'rotating_platform'),
+    'magnetometer_driver': ('magcal_node', 'magnetometer_driver'),
+    'scalar_reference': ('helmholtz_sim', 'scalar_reference'),
+    'calibration_node': ('magcal_node', 'calibration_node'),
+}
+
+#: Defaults of the Ørsted scenario: 84 attitudes at 4 chamber plateaus (sensor zone /
+#: electronics zone, degC). Four, returning to 10 degC, because with three plateaus that rise
+#: with time the temperature and time terms are collinear at the plateau level.
+ORSTED_ATTITUDES = 84
+ORSTED_PLATEAUS = '10/30,40/15,25/40,10/20'
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the session's options."""
@@ -44,8 +67,29 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='YAML sensor error model of the simulated magnetometer '
                              '(default: a LEMI-011B-class fluxgate)')
     parser.add_argument('--steps', type=int, default=200, help='field vectors (default 200)')
-    parser.add_argument('--field', default='50uT',
-                        help='modulus of the commanded field (default 50uT)')
+    parser.add_argument('--scenario', choices=SCENARIOS, default='helmholtz',
+                        help='helmholtz (default): the coil session; orsted: the Orsted '
+                             "scalar calibration on a rotating platform in the Earth's field")
+    parser.add_argument('--field',
+                        help='helmholtz: modulus of the commanded field (default 50uT); '
+                             'orsted: the scalar reference, default the simulated Overhauser '
+                             'magnetometer, "igrf" the IGRF-14 modulus at the site as a '
+                             'constant (no scalar magnetometer; good to ~1e-3..1e-2 in '
+                             'scale), or a constant modulus such as 50.2uT')
+    parser.add_argument('--site', default=None, metavar='LAT,LON[,ALT]',
+                        help='orsted: the site, degrees and metres (default 55.625,11.672,80: '
+                             'Brorfelde, Denmark)')
+    parser.add_argument('--date', default=None, metavar='YYYY-MM-DD',
+                        help='orsted: date of the IGRF-14 evaluation (default today, UTC)')
+    parser.add_argument('--attitudes', type=int, default=ORSTED_ATTITUDES,
+                        help=f'orsted: platform attitudes per plateau (default '
+                             f'{ORSTED_ATTITUDES})')
+    parser.add_argument('--plateaus', default=ORSTED_PLATEAUS, metavar='TS/TA,...',
+                        help='orsted: chamber plateaus, sensor-zone/electronics-zone degC '
+                             f'(default {ORSTED_PLATEAUS}; "25" for 25/25)')
+    parser.add_argument('--plateau-settle', type=float, default=30.0, metavar='S',
+                        help='orsted: thermal settling at each plateau [s of sim time] '
+                             '(default 30)')
     parser.add_argument('--speed', type=float, default=10.0,
                         help='simulated seconds per wall second (default 10: what this '
                              'kind of 2-core machine sustains without losing samples)')
@@ -70,15 +114,64 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              'into this new bag (see magcal record)')
 
 
-def _validate(args: argparse.Namespace) -> float:
-    """Check the options; return the field modulus [T]."""
-    if args.steps < 6:
-        raise MagcalError(f'--steps must be at least 6, got {args.steps}')
-    if not args.speed > 0:
-        raise MagcalError(f'--speed must be positive, got {args.speed}')
+def parse_plateaus(text: str) -> tuple[list[float], list[float]]:
+    """Parse ``'TS/TA,TS/TA,...'`` (or ``'T'`` for ``T/T``) into two setpoint lists [degC]."""
+    sensor, electronics = [], []
+    for item in str(text).split(','):
+        parts = item.strip().split('/')
+        try:
+            values = [float(v) for v in parts]
+        except ValueError:
+            values = []
+        if len(values) not in (1, 2) or not all(-80.0 <= v <= 150.0 for v in values):
+            raise MagcalError(f'--plateaus: {item.strip()!r} is not TS/TA or T in degC '
+                              '(-80..150)')
+        sensor.append(values[0])
+        electronics.append(values[-1])
+    return sensor, electronics
+
+
+def _validate_orsted(args: argparse.Namespace) -> float:
+    """Check the Ørsted options; return the constant reference modulus [T] (0: scalar)."""
+    from helmholtz_sim.geomagnetic import DEFAULT_SITE, igrf_modulus, parse_date, parse_site
+
+    try:
+        args.site_value = parse_site(args.site) if args.site else DEFAULT_SITE
+        args.date_value = parse_date(args.date) if args.date else None
+    except ValueError as err:
+        raise MagcalError(f'--site/--date: {err}') from None
+    if args.attitudes < 12:
+        raise MagcalError(f'--attitudes must be at least 12, got {args.attitudes}')
+    if not args.plateau_settle >= 0.0:
+        raise MagcalError(f'--plateau-settle must not be negative, got {args.plateau_settle}')
+    args.plateau_values = parse_plateaus(args.plateaus)
+    if args.field is None:
+        return 0.0
+    if args.field.strip().lower() == 'igrf':
+        import datetime
+
+        date = args.date_value or datetime.datetime.now(datetime.timezone.utc).date()
+        return igrf_modulus(args.site_value, date)
     field = parse_field(args.field)
     if not 0 < field < 1e-2:
-        raise MagcalError(f'--field must be between 0 and 10 mT, got {args.field}')
+        raise MagcalError(f'--field must be igrf or between 0 and 10 mT, got {args.field}')
+    return field
+
+
+def _validate(args: argparse.Namespace) -> float:
+    """Check the options; return the field modulus [T] (orsted: the constant reference)."""
+    if not args.speed > 0:
+        raise MagcalError(f'--speed must be positive, got {args.speed}')
+    if args.scenario == 'orsted':
+        field = _validate_orsted(args)
+    else:
+        if args.steps < 6:
+            raise MagcalError(f'--steps must be at least 6, got {args.steps}')
+        if args.site is not None or args.date is not None:
+            raise MagcalError('--site and --date belong to --scenario orsted')
+        field = parse_field(args.field if args.field is not None else '50uT')
+        if not 0 < field < 1e-2:
+            raise MagcalError(f'--field must be between 0 and 10 mT, got {args.field}')
     if args.sensor_config is not None and not args.sensor_config.is_file():
         raise MagcalError(f'--sensor-config {args.sensor_config}: no such file')
     if args.domain_id is not None and not 0 <= args.domain_id <= 101:
@@ -161,10 +254,46 @@ class _Session:
                                  'output_dir': str(out.parent), 'output_file': out.name,
                                  'journal': str(self.journal)},
         }
-        for name, (package, executable) in NODES.items():
+        nodes = NODES
+        if args.scenario == 'orsted':
+            params = self._orsted_params(params)
+            nodes = {k: v for k, v in ORSTED_NODES.items() if k in params}
+        for name, (package, executable) in nodes.items():
             self.processes.append(NodeProcess(name, package, executable,
                                               ros_args(name, params=params[name]),
                                               self.log_dir, env=dict(os.environ)))
+
+    def _orsted_params(self, params: dict) -> dict:
+        """Return the Ørsted scenario's node parameters (the driver's and node's adapted)."""
+        from ament_index_python.packages import get_package_share_directory
+
+        args = self.args
+        site = args.site_value
+        sensor_c, electronics_c = args.plateau_values
+        platform = {'use_sim_time': False, 'speed': float(args.speed), 'seed': args.seed,
+                    'site_latitude_deg': float(site.latitude_deg),
+                    'site_longitude_deg': float(site.longitude_deg),
+                    'site_altitude_m': float(site.altitude_m),
+                    'date': args.date_value.isoformat() if args.date_value else '',
+                    'attitudes': args.attitudes, 'chamber_sensor_C': sensor_c,
+                    'chamber_electronics_C': electronics_c,
+                    'plateau_settle_s': float(args.plateau_settle), 'autostart': False}
+        driver = dict(params['magnetometer_driver'])
+        if not args.sensor_config:
+            driver['sensor_config'] = str(pathlib.Path(get_package_share_directory(
+                'magcal_node')) / 'config' / 'sensor_orsted.yaml')
+        node = dict(params['calibration_node'])
+        model = args.model if args.model != 'linear12' else 'orsted'
+        method = args.method if args.method != 'auto' else 'orsted'
+        node.update(model=model, method=method)
+        out = {'rotating_platform': platform, 'magnetometer_driver': driver}
+        if self.field:
+            node.update(reference='field', field_T=float(self.field))
+        else:
+            node['reference'] = 'scalar'
+            out['scalar_reference'] = {'use_sim_time': True, 'seed': args.seed + 2}
+        out['calibration_node'] = node
+        return out
 
     @property
     def journal(self) -> pathlib.Path:
@@ -241,13 +370,16 @@ def _drive(session: _Session) -> int:
         node.create_subscription(Calibration, '/calibration_node/calibration',
                                  lambda m: latest.__setitem__('calibration', m), latched)
         # The coil waits for the driver and the calibration node: start it once both are up.
-        for service in ('/calibration_node/get_calibration', '/helmholtz_coil/start'):
+        source = 'rotating_platform' if args.scenario == 'orsted' else 'helmholtz_coil'
+        for service in ('/calibration_node/get_calibration', f'/{source}/start'):
             while not service_available(node, service):
                 session.check_children()
                 if time.monotonic() > deadline:
                     raise GraphError(f'{service} did not come up')
                 spin_for(node, 0.1)
-        while node.count_publishers('/magnetic_field') == 0:
+        while node.count_publishers('/magnetic_field') == 0 or (
+                'scalar_reference' in (p.name for p in session.processes)
+                and node.count_publishers('/scalar_field') == 0):
             session.check_children()
             if time.monotonic() > deadline:
                 raise GraphError('the magnetometer driver does not publish /magnetic_field')
@@ -255,9 +387,9 @@ def _drive(session: _Session) -> int:
         spin_for(node, 0.5)
         if session.recorder is not None:
             session.recorder.wait_ready(deadline, lambda: spin_for(node, 0.1))
-        started = call_service(node, Trigger, '/helmholtz_coil/start', Trigger.Request())
+        started = call_service(node, Trigger, f'/{source}/start', Trigger.Request())
         if not started.success:
-            raise GraphError(f'the coil did not start: {started.message}')
+            raise GraphError(f'the {source} did not start: {started.message}')
         while 'calibration' not in latest:
             status = latest.get('status')
             if status is not None and status.state == 'error':
