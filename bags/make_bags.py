@@ -252,7 +252,8 @@ def record_shipped(out: pathlib.Path) -> None:
         settled = [c.stamp_ns * 1e-9 for c in session.commands
                    if c.msg.settled and c.msg.step_index < c.msg.step_count]
         truth = effective_truth(spec['config'], float(np.mean(settled)) + 0.25)
-        info = {'session': ' '.join(cmd[1:]).replace(str(work) + '/', ''),
+        info = {'session': ' '.join(cmd[1:]).replace(str(work) + '/', '').replace(
+                    str(HERE) + '/', 'bags/'),
                 'sensor_config': spec['config'].name if spec['config'] else 'default',
                 'spikes_injected': spikes, 'truth': truth,
                 'live_result': json.loads(result.stdout)}
