@@ -179,6 +179,11 @@ def _write_plain_rosbags_session(path: pathlib.Path, steps: int = 12) -> None:
 
 def test_a_bag_written_by_plain_rosbags_replays_into_a_running_node_and_fits(
         tmp_path, capsys):
+    """Also: magcal record (discovery by type, sqlite3) of the replay, and --rate 4."""
+    import signal
+    import subprocess
+    import sys
+
     from magcal_node.cli.ros_graph import NodeProcess, ros_args
 
     bag = tmp_path / 'plain'
@@ -190,17 +195,37 @@ def test_a_bag_written_by_plain_rosbags_replays_into_a_running_node_and_fits(
                        ros_args('calibration_node', namespace='/target',
                                 params={'reliable_input': True}),
                        tmp_path / 'logs', env=dict(os.environ))
+    recorded = tmp_path / 'recorded'
+    recorder = subprocess.Popen([sys.executable, '-m', 'magcal_node.cli', 'record',
+                                 str(recorded), '--storage', 'sqlite3'],
+                                stderr=subprocess.PIPE, text=True)
     try:
-        code = main(['replay', str(bag), '--json', '--target', '/target/calibration_node'])
+        results = []
+        for rate in ('0', '4'):
+            code = main(['replay', str(bag), '--json', '--target', '/target/calibration_node',
+                         '--rate', rate])
+            captured = capsys.readouterr()
+            assert code == 0, captured.err + node.log_tail()
+            node_counts, bag_counts = _replay_counts(captured.err)
+            assert node_counts == bag_counts
+            results.append(json.loads(captured.out))
     finally:
+        recorder.send_signal(signal.SIGINT)
+        recorder_err = recorder.communicate(timeout=30)[1]
         node.stop()
-    captured = capsys.readouterr()
-    assert code == 0, captured.err + node.log_tail()
-    node_counts, bag_counts = _replay_counts(captured.err)
-    assert node_counts == bag_counts
-    replayed = json.loads(captured.out)
-    assert _relative(replayed['matrix'], offline['matrix']) < SAME
-    assert _relative(replayed['offset_T'], offline['offset_T']) < SAME
+    for replayed in results:
+        assert _relative(replayed['matrix'], offline['matrix']) < SAME
+        assert _relative(replayed['offset_T'], offline['offset_T']) < SAME
+    assert recorder.returncode == 0, recorder_err
+    assert [p.name for p in tmp_path.iterdir() if 'partial' in p.name] == []
+    meta = yaml.safe_load((recorded / 'metadata.yaml').read_text())
+    meta = meta['rosbag2_bagfile_information']
+    assert meta['version'] == 9 and meta['storage_identifier'] == 'sqlite3'
+    counts = {t['topic_metadata']['name']: t['message_count']
+              for t in meta['topics_with_message_count']}
+    assert counts['/target/field_command'] > 0 and counts['/target/magnetic_field'] > 0
+    assert counts['/target/calibration_node/calibration'] >= 1
+    assert '/target/magnetic_field/calibrated' not in counts
 
 
 def test_session_record_gives_a_bag_whose_offline_fit_is_the_live_fit(tmp_path, capsys):
