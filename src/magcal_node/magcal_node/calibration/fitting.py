@@ -180,6 +180,9 @@ def _prepare(data, model, method, robust, field, noise_std, prior, intervals, tr
         if not (math.isfinite(noise_std) and noise_std > 0.0):
             raise InputDataError(f'noise_std must be positive and finite, got {noise_std}')
     warnings: list[str] = []
+    _sanity_check(data)
+    if has_vector and (method == 'vector' or (field is None and data.reference_scalar is None)):
+        data = _drop_modulus_mismatches(data, warnings)
     n = data.n_samples
     field_arr: Optional[NDArray[np.float64]] = None
     if method != 'vector':
@@ -237,6 +240,85 @@ def _prepare(data, model, method, robust, field, noise_std, prior, intervals, tr
                     tolerance=float(tolerance), tref_sensor=float(tref_s),
                     tref_electronics=float(tref_a), tref_time=tref_t, intervals=intervals,
                     warnings=warnings)
+
+
+#: An axis whose spread is below this fraction of the largest axis spread is stuck.
+STUCK_FRACTION = 1e-6
+#: This many samples (or this fraction of them) at exactly an axis's extreme is saturation.
+SATURATED_MIN, SATURATED_FRACTION = 3, 0.02
+#: A sample whose measured modulus is this far from the commanded one, as a fraction of the
+#: median commanded modulus (after the overall scale), contradicts its reference.
+MODULUS_MISMATCH = 0.3
+#: More mismatched samples than this fraction: the references as a whole are wrong.
+MODULUS_MISMATCH_MAX_FRACTION = 0.1
+
+
+def _sanity_check(data: CalibrationData) -> None:
+    """Refuse raw data with a stuck (constant) axis or readings clipped at the sensor's range."""
+    raw = data.raw
+    n = data.n_samples
+    spread = np.ptp(raw, axis=0)
+    # Without reference vectors that vary on every axis, a constant axis may be a planar
+    # rotation: the fit then reports the axis unobservable.
+    ref = data.reference_vector
+    ref_spread = np.ptp(ref, axis=0) if ref is not None and n >= 3 else np.zeros(3)
+    if n >= 3 and spread.max() > 0.0 and ref_spread.min() > 0.1 * ref_spread.max():
+        for axis, name in enumerate('xyz'):
+            if spread[axis] <= STUCK_FRACTION * spread.max():
+                raise InputDataError(
+                    f'axis {name} of the raw readings is stuck at {raw[0, axis]:.6g} (constant '
+                    f'over all {n} samples while the others vary): a dead or disconnected '
+                    'sensor axis cannot be calibrated')
+    limit = max(SATURATED_MIN, int(np.ceil(SATURATED_FRACTION * n)))
+    for axis, name in enumerate('xyz'):
+        extremes = ((raw[:, axis].max(), 'largest'), (raw[:, axis].min(), 'smallest'))
+        for extreme, which in extremes:
+            count = int(np.count_nonzero(raw[:, axis] == extreme))
+            if count >= limit and spread[axis] > 0.0:
+                raise InputDataError(
+                    f'{count} of {n} samples of axis {name} sit at exactly {extreme:.6g}, the '
+                    f'{which} reading: saturated at the sensor range? Calibrate in a field '
+                    'within the range, or leave those samples out')
+
+
+def _drop_modulus_mismatches(data: CalibrationData, warnings: list[str]) -> CalibrationData:
+    """Leave out samples whose reference modulus contradicts the measured one (a bad command).
+
+    The measured modulus ``|raw|`` should be the reference modulus times one overall scale
+    (units, sensitivity) up to offsets: a sample off by more than ``MODULUS_MISMATCH`` of the
+    median reference modulus has a wrong reference (e.g. a coil step commanded as 5 uT among
+    50 uT ones while the coil made 50 uT). A few are left out with a warning; more than
+    ``MODULUS_MISMATCH_MAX_FRACTION`` of them is refused.
+    """
+    measured = np.linalg.norm(data.raw, axis=1)
+    commanded = np.linalg.norm(data.reference_vector, axis=1)
+    if data.n_samples < 5 or not np.all(commanded > 0.0):
+        return data
+    scale = float(np.median(measured / commanded))
+    if not scale > 0.0:
+        return data
+    typical = float(np.median(commanded))
+    bad = np.abs(measured / scale - commanded) > MODULUS_MISMATCH * typical
+    n_bad = int(np.count_nonzero(bad))
+    if not n_bad:
+        return data
+    first = int(np.flatnonzero(bad)[0])
+    detail = (f'sample {first}: reference {commanded[first]:.4g} T, measured '
+              f'{measured[first] / scale:.4g} T')
+    if n_bad > MODULUS_MISMATCH_MAX_FRACTION * data.n_samples:
+        raise InputDataError(
+            f'{n_bad} of {data.n_samples} samples have a reference modulus that contradicts '
+            f'the measured one ({detail}): the reference fields are wrong')
+    warnings.append(f'{n_bad} samples left out: their reference modulus contradicts the '
+                    f'measured one ({detail})')
+    keep = ~bad
+    columns = {}
+    for name in ('reference_vector', 'reference_scalar', 'time', 'temperature_sensor',
+                 'temperature_electronics', 'raw_std'):
+        value = getattr(data, name)
+        columns[name] = None if value is None else value[keep]
+    return CalibrationData(data.raw[keep], frame_id=data.frame_id, units=data.units,
+                           source_units=data.source_units, **columns)
 
 
 def _units_check(data: CalibrationData, field: float, warnings: list[str]) -> None:
