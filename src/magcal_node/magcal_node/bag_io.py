@@ -30,7 +30,8 @@ import os
 import pathlib
 import shutil
 import tempfile
-from typing import Iterable, Iterator, Optional, Sequence
+from types import SimpleNamespace
+from typing import Callable, Iterable, Iterator, Optional, Sequence
 
 import numpy as np
 from numpy.typing import NDArray
@@ -295,24 +296,27 @@ def _stamp_ns(msg) -> int:
     return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
 
 
-def decode_magnetic_field(raws: Sequence[bytes], typestore=None
-                          ) -> tuple[NDArray, NDArray, NDArray, NDArray]:
-    """Decode serialized sensor_msgs/MagneticField messages: (sec, nanosec, field, frame_ids).
+def decode_stamped(raws: Sequence[bytes], n_float64: int, msgtype: str,
+                   reference: Callable[[object], Sequence[float]], typestore=None
+                   ) -> tuple[NDArray, NDArray, NDArray, NDArray]:
+    """Decode messages laid out as a std_msgs/Header then ``n_float64`` float64 values.
 
-    Little-endian CDR messages are read through a numpy view of their bytes, grouped by size
-    (the layout depends on the length of ``frame_id`` only); any other message (big-endian,
-    inconsistent lengths) goes through ``typestore.deserialize_cdr``, the reference.
+    Returns (sec, nanosec, values (n, n_float64), frame_ids). Little-endian CDR messages are
+    read through a numpy view of their bytes, grouped by size (the layout depends on the
+    length of ``frame_id`` only); any other message (big-endian, inconsistent lengths) goes
+    through ``typestore.deserialize_cdr`` and ``reference(msg)``, the reference path.
     """
     n = len(raws)
+    tail = 8 * n_float64
     sec = np.zeros(n, dtype=np.int64)
     nanosec = np.zeros(n, dtype=np.int64)
-    field = np.zeros((n, 3), dtype=np.float64)
+    values = np.zeros((n, n_float64), dtype=np.float64)
     frame_ids = np.empty(n, dtype=object)
     sizes = np.fromiter(map(len, raws), dtype=np.int64, count=n)
     slow: list[int] = []
     for size in np.unique(sizes).tolist():
         index = np.flatnonzero(sizes == size)
-        if size < 16 + 1 + 96:
+        if size < 16 + 1 + tail:
             slow.extend(index.tolist())
             continue
         block = np.frombuffer(b''.join([raws[i] for i in index.tolist()]),
@@ -320,36 +324,63 @@ def decode_magnetic_field(raws: Sequence[bytes], typestore=None
         length = np.ascontiguousarray(block[:, 12:16]).view('<u4')[:, 0].astype(np.int64)
         offset = 4 + ((12 + length + 7) // 8) * 8
         good = ((block[:, 0] == _CDR_LE[0]) & (block[:, 1] == _CDR_LE[1]) & (length >= 1)
-                & (offset == size - 96))
+                & (offset == size - tail))
         if not np.all(good):
             slow.extend(index[~good].tolist())
             index, block, length = index[good], block[good], length[good]
             if not len(index):
                 continue
-        off = size - 96
+        off = size - tail
         sec[index] = np.ascontiguousarray(block[:, 4:8]).view('<i4')[:, 0]
         nanosec[index] = np.ascontiguousarray(block[:, 8:12]).view('<u4')[:, 0]
-        field[index] = np.ascontiguousarray(block[:, off:off + 24]).view('<f8')
+        values[index] = np.ascontiguousarray(block[:, off:]).view('<f8')
         for length_value in np.unique(length).tolist():
             rows = np.flatnonzero(length == length_value)
+            if length_value == 1:
+                frame_ids[index[rows]] = ''
+                continue
             text = np.ascontiguousarray(block[rows, 16:16 + length_value - 1])
-            keys = text.view(np.dtype((np.void, max(length_value - 1, 1)))).ravel() \
-                if length_value > 1 else np.zeros(len(rows), dtype=np.uint8)
+            keys = text.view(np.dtype((np.void, length_value - 1))).ravel()
             unique, inverse = np.unique(keys, return_inverse=True)
-            names = [bytes(u).decode('utf-8', errors='replace') if length_value > 1 else ''
-                     for u in unique]
+            names = [bytes(u).decode('utf-8', errors='replace') for u in unique]
             frame_ids[index[rows]] = np.array(names, dtype=object)[inverse.ravel()]
     if slow:
         if typestore is None:
             from rosbags.typesys import Stores, get_typestore
             typestore = get_typestore(Stores.ROS2_JAZZY)
         for i in slow:
-            msg = typestore.deserialize_cdr(raws[i], MAGNETIC_FIELD)
+            msg = typestore.deserialize_cdr(raws[i], msgtype)
             sec[i] = msg.header.stamp.sec
             nanosec[i] = msg.header.stamp.nanosec
-            field[i] = (msg.magnetic_field.x, msg.magnetic_field.y, msg.magnetic_field.z)
+            values[i] = reference(msg)
             frame_ids[i] = msg.header.frame_id
-    return sec, nanosec, field, frame_ids
+    return sec, nanosec, values, frame_ids
+
+
+def decode_magnetic_field(raws: Sequence[bytes], typestore=None
+                          ) -> tuple[NDArray, NDArray, NDArray, NDArray]:
+    """Decode serialized sensor_msgs/MagneticField: (sec, nanosec, field (n, 3), frame_ids)."""
+    sec, nanosec, values, frame_ids = decode_stamped(
+        raws, 12, MAGNETIC_FIELD, lambda m: (m.magnetic_field.x, m.magnetic_field.y,
+                                             m.magnetic_field.z,
+                                             *m.magnetic_field_covariance), typestore)
+    return sec, nanosec, np.ascontiguousarray(values[:, :3]), frame_ids
+
+
+def decode_temperatures(raws: Sequence[bytes], typestore=None) -> list:
+    """Decode serialized sensor_msgs/Temperature into light objects with the message's fields.
+
+    Each has ``header.stamp.sec``, ``header.stamp.nanosec``, ``header.frame_id``,
+    ``temperature`` [degC] and ``variance``, as the deserialized message has.
+    """
+    sec, nanosec, values, frame_ids = decode_stamped(
+        raws, 2, TEMPERATURE, lambda m: (m.temperature, m.variance), typestore)
+    out = []
+    for s, ns, (celsius, variance), frame in zip(sec.tolist(), nanosec.tolist(),
+                                                 values.tolist(), frame_ids.tolist()):
+        header = SimpleNamespace(stamp=SimpleNamespace(sec=s, nanosec=ns), frame_id=frame)
+        out.append(SimpleNamespace(header=header, temperature=celsius, variance=variance))
+    return out
 
 
 def _select_magnetic_topic(topics: dict[str, str], topic: Optional[str], where: str) -> str:
@@ -378,12 +409,36 @@ def _temperature_role(topic: str) -> Optional[str]:
     return last if last in ('sensor', 'electronics') else None
 
 
+def _storage_file(path: pathlib.Path) -> Optional[pathlib.Path]:
+    """Return the single uncompressed MCAP file of bag directory ``path``, if it has one.
+
+    Reading it directly skips rosbags' YAML parser (a tenth of a second per bag); anything
+    else (sqlite3, several files, compression, an unreadable metadata.yaml) returns None and
+    goes through rosbags' directory reader, which reports the problem.
+    """
+    import yaml
+
+    try:
+        text = (path / 'metadata.yaml').read_text(encoding='utf-8')
+        info = yaml.load(text, Loader=getattr(yaml, 'CSafeLoader', yaml.SafeLoader))
+        info = info['rosbag2_bagfile_information']
+        files = info['relative_file_paths']
+        if (info['storage_identifier'] != 'mcap' or len(files) != 1 or info['version'] > 9
+                or info.get('compression_mode') or info.get('compression_format')):
+            return None
+        storage = path / files[0]
+    except (OSError, UnicodeDecodeError, yaml.YAMLError, KeyError, TypeError):
+        return None
+    return storage if storage.suffix == '.mcap' and storage.is_file() else None
+
+
 def _open_reader(path: pathlib.Path):
     """Return an open rosbags Reader of ``path`` (errors as CorruptBagError)."""
     from rosbags.rosbag2 import Reader
 
+    target = (_storage_file(path) if path.is_dir() else None) or path
     try:
-        reader = Reader(path)
+        reader = Reader(target)
         reader.open()
     except Exception as err:  # noqa: BLE001 - rosbags, yaml, sqlite and struct all raise
         raise CorruptBagError(f'{path}: cannot open the bag, it is truncated or corrupted '
@@ -458,15 +513,22 @@ def read_session(path: str | os.PathLike, topic: Optional[str] = None) -> Sessio
             commands: list[Message] = []
             temperatures: dict[str, list[Message]] = {'sensor': [], 'electronics': []}
             calibrations: list[Message] = []
+            for which in temperatures:
+                temps = [o for o in others
+                         if o[0].msgtype == TEMPERATURE and _temperature_role(o[0].topic) == which]
+                decoded = decode_temperatures([o[2] for o in temps], typestore)
+                temperatures[which] = [
+                    Message(conn.topic, conn.msgtype, _stamp_ns(msg), log_ns, msg, data)
+                    for (conn, log_ns, data), msg in zip(temps, decoded)]
             for conn, log_ns, data in others:
+                if conn.msgtype == TEMPERATURE:
+                    continue
                 msg = typestore.deserialize_cdr(data, conn.msgtype)
                 message = Message(conn.topic, conn.msgtype, _stamp_ns(msg), log_ns, msg, data)
                 if conn.msgtype == FIELD_COMMAND:
                     commands.append(message)
-                elif conn.msgtype == CALIBRATION:
-                    calibrations.append(message)
                 else:
-                    temperatures[_temperature_role(conn.topic)].append(message)
+                    calibrations.append(message)
         except BagError:
             raise
         except Exception as err:  # noqa: BLE001 - a corrupted payload raises several kinds

@@ -78,6 +78,23 @@ class TestFastDecoder:
         assert_array_equal(field, [vector3_to_array(m.magnetic_field) for m in msgs])
         assert list(frame_ids) == [m.header.frame_id for m in msgs]
 
+    def test_temperatures_decode_as_the_rosbags_deserializer_does(self, typestore):
+        types = typestore.types
+
+        def header(i):
+            return types['std_msgs/msg/Header'](
+                stamp=types['builtin_interfaces/msg/Time'](sec=i, nanosec=7 * i),
+                frame_id='t' * (i % 9))
+
+        msgs = [types[bag_io.TEMPERATURE](header=header(i), temperature=20.0 + i / 7,
+                                          variance=i * 1e-3) for i in range(50)]
+        raws = [bytes(typestore.serialize_cdr(m, bag_io.TEMPERATURE, little_endian=i % 4 != 0))
+                for i, m in enumerate(msgs)]
+        for ref, got in zip(msgs, bag_io.decode_temperatures(raws, typestore)):
+            assert stamp_to_seconds(got.header.stamp) == stamp_to_seconds(ref.header.stamp)
+            assert (got.temperature, got.variance, got.header.frame_id) == (
+                ref.temperature, ref.variance, ref.header.frame_id)
+
     def test_stamps_in_seconds_are_the_nodes_to_the_last_bit(self, session_bag, typestore):
         path, _ = session_bag
         session = bag_io.read_session(path)
