@@ -222,8 +222,12 @@ class SimBackend:
         self._temp_grid = SampleGrid(
             int(round(1e9 / node.get_parameter('temperature_rate_hz').value)))
         self._received = 0
+        # A deep reader history: DDS acknowledges a sample once it is in the history, so a
+        # burst waits there for this (Python) callback instead of being overwritten, which
+        # would leave a gap of samples (counted as lost input) on a loaded machine.
         node.create_subscription(Vector3Stamped, 'sim/produced_field', self._on_field,
-                                 QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
+                                 QoSProfile(depth=100_000,
+                                            reliability=ReliabilityPolicy.RELIABLE))
         node.create_subscription(
             Temperature, 'sim/chamber_temperature', self._on_chamber,
             QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,

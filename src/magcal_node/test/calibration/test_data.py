@@ -9,7 +9,7 @@ from numpy.testing import assert_allclose, assert_array_equal
 import pytest
 
 from magcal_node.calibration import (
-    CalibrationData, InputDataError, load_samples, read_csv, UnitsError)
+    CalibrationData, InputDataError, load_samples, MagcalError, read_csv, UnitsError)
 
 
 def _raw(n=20):
@@ -119,8 +119,9 @@ class TestReadCsv:
         path = tmp_path / 'a.dat'
         path.write_text('bx,by,bz\n1,2,3\n')
         assert load_samples(path).n_samples == 1
+        # A directory with metadata.yaml is taken for a rosbag2 bag and read by bag_io.
         bag = tmp_path / 'bag'
         bag.mkdir()
         (bag / 'metadata.yaml').write_text('x: 1\n')
-        with pytest.raises(InputDataError, match='bags are not supported'):
+        with pytest.raises(MagcalError, match='cannot open the bag'):
             load_samples(bag)
