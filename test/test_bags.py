@@ -51,6 +51,18 @@ def _replay_counts(err: str) -> tuple[str, str]:
     return found.group(1), found.group(2)
 
 
+def _last_status(bag: pathlib.Path):
+    """Return the last magcal_msgs/CalibrationStatus recorded in ``bag``."""
+    from rosbags.rosbag2 import Reader
+
+    store = bag_io.magcal_typestore()
+    with Reader(bag) as reader:
+        statuses = [store.deserialize_cdr(data, conn.msgtype)
+                    for conn, _, data in reader.messages()
+                    if conn.msgtype == bag_io.CALIBRATION_STATUS]
+    return statuses[-1]
+
+
 @pytest.fixture(scope='module')
 def info() -> dict:
     return {name: json.loads((BAGS / f'{name}.json').read_text()) for name in SHIPPED}
@@ -91,18 +103,11 @@ class TestShippedBags:
         assert acc.counts.outliers >= spikes
 
     def test_offline_fit_equals_the_live_calibration_recorded_in_the_bag(self):
-        from rosbags.rosbag2 import Reader
-
         session = bag_io.read_session(BAGS / 'helmholtz_default')
         assert len(session.calibrations) == 1
         # The live node reduced exactly what the bag holds (its last recorded status).
-        store = bag_io.magcal_typestore()
-        with Reader(BAGS / 'helmholtz_default') as reader:
-            statuses = [store.deserialize_cdr(data, conn.msgtype)
-                        for conn, _, data in reader.messages()
-                        if conn.msgtype == bag_io.CALIBRATION_STATUS]
         acc = bag_io.session_accumulator(session)
-        last = statuses[-1]
+        last = _last_status(BAGS / 'helmholtz_default')
         assert (last.steps_seen, last.samples, last.samples_rejected) == (
             acc.steps_seen, acc.counts.used, acc.counts.rejected)
         live = calibration_from_msg(session.calibrations[0].msg)
@@ -231,13 +236,20 @@ def test_a_bag_written_by_plain_rosbags_replays_into_a_running_node_and_fits(
 def test_session_record_gives_a_bag_whose_offline_fit_is_the_live_fit(tmp_path, capsys):
     bag = tmp_path / 'recorded'
     domain = str(int(os.environ['ROS_DOMAIN_ID']))
-    code = main(['session', '--steps', '8', '--seed', '5', '--record', str(bag), '--json',
-                 '--out', str(tmp_path / 'cal.yaml'), '--domain-id', domain,
-                 '--log-dir', str(tmp_path / 'logs')])
+    # --speed 5: a busy machine can make the live node itself drop readings at 20x.
+    code = main(['session', '--steps', '8', '--seed', '5', '--speed', '5', '--record',
+                 str(bag), '--json', '--out', str(tmp_path / 'cal.yaml'), '--domain-id',
+                 domain, '--log-dir', str(tmp_path / 'logs')])
     captured = capsys.readouterr()
     assert code == 0, captured.err
     live = json.loads(captured.out)
     assert not [p for p in tmp_path.iterdir() if '.partial-' in p.name]
+    # The recorder took every reading the live node reduced: same counts as its last status.
+    session = bag_io.read_session(bag)
+    acc = bag_io.session_accumulator(session)
+    status = _last_status(bag)
+    assert (status.steps_seen, status.samples, status.samples_rejected) == (
+        acc.steps_seen, acc.counts.used, acc.counts.rejected)
     assert main(['fit', str(bag), '--json']) == 0
     offline = json.loads(capsys.readouterr().out)
     assert offline['n_samples'] == live['n_samples'] == 8
