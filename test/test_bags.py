@@ -269,3 +269,23 @@ def test_replay_of_a_bag_with_two_magnetometers_asks_for_a_topic(capsys):
         assert main(['replay', str(bag)]) == 1
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and '/a/mag, /b/mag' in err[0] and '--topic' in err[0]
+
+
+def test_a_killed_recorder_leaves_no_bag_under_the_final_name(tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    bag = tmp_path / 'crashed'
+    recorder = subprocess.Popen([sys.executable, '-m', 'magcal_node.cli', 'record', str(bag)],
+                                stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 30
+    while not [p for p in tmp_path.iterdir() if p.name.startswith('.crashed.partial-')]:
+        assert recorder.poll() is None and time.monotonic() < deadline
+        time.sleep(0.05)
+    recorder.send_signal(signal.SIGKILL)
+    recorder.communicate(timeout=10)
+    assert not bag.exists()
+    with pytest.raises(bag_io.NotABagError):
+        bag_io.read_session(bag)
