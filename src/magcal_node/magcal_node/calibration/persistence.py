@@ -10,6 +10,7 @@ from __future__ import annotations
 import datetime
 import math
 import os
+import stat
 from pathlib import Path
 from typing import Any
 
@@ -78,6 +79,13 @@ def save_calibration(path: str | os.PathLike, result: CalibrationResult) -> None
 def load_calibration(path: str | os.PathLike) -> CalibrationResult:
     """Read a calibration file written by :func:`save_calibration`."""
     path = Path(path)
+    try:
+        mode = path.stat().st_mode
+    except OSError:
+        mode = None
+    if mode is not None and not (stat.S_ISREG(mode) or stat.S_ISDIR(mode)):
+        # Before open(): a FIFO with no writer blocks it, /dev/zero never ends.
+        raise CalibrationFileError(f'{path}: is not a regular file (a device or a pipe?)')
     try:
         text = path.read_text(encoding='utf-8')
     except FileNotFoundError:

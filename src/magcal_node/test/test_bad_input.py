@@ -1,0 +1,308 @@
+"""Bad input through the command line, as a user sees it.
+
+One clear line and exit 1, or a fit that says it failed; never a traceback, a hang, or a
+calibration that is silently wrong.
+
+(The stream-level cases, through the calibration node's service, are in test/test_reliability.)
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import pathlib
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from magcal_node.calibration import CalibrationData, fit, save_calibration
+from magcal_node.cli import main
+
+MATRIX = np.array([[1.002, 0.001, -0.002], [0.0, 0.998, 0.001], [0.0, 0.0, 1.001]])
+OFFSET = np.array([210e-9, -150e-9, 80e-9])
+FIELD = 50e-6
+
+
+def directions(n, seed=0):
+    rng = np.random.default_rng(seed)
+    v = rng.normal(size=(n, 3))
+    return v / np.linalg.norm(v, axis=1)[:, None]
+
+
+def raw_of(ref, seed=1):
+    rng = np.random.default_rng(seed)
+    return np.linalg.solve(MATRIX, ref.T).T + OFFSET + rng.normal(scale=1e-9, size=ref.shape)
+
+
+def write_csv(path, raw, ref=None, scale=1.0):
+    names = ['bx', 'by', 'bz'] + (['ref_x', 'ref_y', 'ref_z'] if ref is not None else [])
+    with open(path, 'w', newline='') as handle:
+        writer = csv.writer(handle)
+        writer.writerow(names)
+        for i, row in enumerate(raw):
+            values = [repr(float(v) * scale) for v in row]
+            if ref is not None:
+                values += [repr(float(v)) for v in ref[i]]
+            writer.writerow(values)
+    return str(path)
+
+
+def run(args, capsys):
+    """Run magcal in-process; return (exit code, stdout, stderr)."""
+    code = main(args)
+    out, err = capsys.readouterr()
+    assert 'Traceback' not in err and 'internal error' not in err, err
+    return code, out, err
+
+
+def one_error_line(err, command='fit'):
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f'magcal {command}: error: '), err
+    return lines[0]
+
+
+@pytest.fixture
+def sphere():
+    ref = FIELD * directions(100)
+    return ref, raw_of(ref)
+
+
+# -- data-level checks -----------------------------------------------------------------------
+
+
+def test_a_few_non_finite_rows_are_dropped_and_said(tmp_path, sphere, capsys):
+    ref, raw = sphere
+    raw = raw.copy()
+    raw[5] = np.nan
+    raw[6, 1] = np.inf
+    raw[7, 2] = -np.inf
+    code, out, _ = run(['fit', write_csv(tmp_path / 'nan.csv', raw, ref), '--json'], capsys)
+    result = json.loads(out)
+    assert code == 0 and result['n_dropped'] == 3 and result['n_samples'] == 97
+
+
+def test_mostly_non_finite_rows_are_refused(tmp_path, sphere, capsys):
+    ref, raw = sphere
+    raw = raw.copy()
+    raw[:60, 0] = np.nan
+    code, _, err = run(['fit', write_csv(tmp_path / 'nan.csv', raw, ref)], capsys)
+    assert code == 1 and 'non-finite' in one_error_line(err)
+
+
+def test_a_stuck_axis_is_refused(tmp_path, sphere, capsys):
+    ref, raw = sphere
+    raw = raw.copy()
+    raw[:, 2] = raw[0, 2]
+    code, _, err = run(['fit', write_csv(tmp_path / 'stuck.csv', raw, ref)], capsys)
+    assert code == 1 and 'axis z of the raw readings is stuck' in one_error_line(err)
+
+
+def test_a_stuck_axis_without_references_fails_as_unobservable(tmp_path, sphere, capsys):
+    _, raw = sphere
+    raw = raw.copy()
+    raw[:, 1] = raw[0, 1]
+    code, out, _ = run(['fit', write_csv(tmp_path / 'stuck.csv', raw), '--field', '50uT',
+                        '--json'], capsys)
+    result = json.loads(out)
+    assert code == 1 and not result['success'] and 'scale of axis y' in result['unobservable']
+
+
+@pytest.mark.parametrize('with_reference', [True, False])
+def test_readings_clipped_at_the_range_limit_are_refused(tmp_path, sphere, capsys,
+                                                         with_reference):
+    ref, raw = sphere
+    clipped = np.clip(raw, -42e-6, 42e-6)
+    args = ['fit', write_csv(tmp_path / 'sat.csv', clipped, ref if with_reference else None)]
+    code, _, err = run(args + ([] if with_reference else ['--field', '50uT']), capsys)
+    line = one_error_line(err)
+    assert code == 1 and 'saturated at the sensor range' in line and '4.2e-05' in line
+
+
+@pytest.mark.parametrize('scale, unit', [(1e6, 'uT'), (1e4, 'G'), (1e9, 'nT')])
+def test_microtesla_or_gauss_given_as_tesla_are_named(tmp_path, sphere, capsys, scale, unit):
+    # Offline the fit maps the raw numbers to tesla all the same (the references are tesla), so
+    # it is usable, but the summary says which unit the numbers look like and how to say so.
+    ref, raw = sphere
+    path = write_csv(tmp_path / 'units.csv', raw, ref, scale=scale)
+    code, out, _ = run(['fit', path], capsys)
+    assert f'looks like {unit}' in out and f'--units {unit}' in out
+    code, out, _ = run(['fit', path, '--units', unit, '--json'], capsys)
+    result = json.loads(out)
+    assert code == 0 and not any('looks like' in w for w in result['warnings'])
+    assert np.allclose([result['parameters'][f'b_{a}'] for a in 'xyz'], OFFSET, atol=2e-9)
+
+
+def test_all_directions_in_one_plane_fail(tmp_path, capsys):
+    d = directions(100)
+    d[:, 2] = 0.0
+    ref = FIELD * d / np.linalg.norm(d, axis=1)[:, None]
+    code, out, _ = run(['fit', write_csv(tmp_path / 'plane.csv', raw_of(ref), ref), '--json'],
+                       capsys)
+    result = json.loads(out)
+    assert code == 1 and not result['success']
+    assert 'plane' in result['message'] and result['unobservable']
+
+
+def cap(n=100, half_angle_deg=30.0):
+    d = directions(4000, seed=3)
+    return d[d[:, 2] > np.cos(np.radians(half_angle_deg))][:n]
+
+
+def test_directions_in_a_30_degree_cap_fail_the_scalar_fit(tmp_path, capsys):
+    ref = FIELD * cap()
+    code, out, _ = run(['fit', write_csv(tmp_path / 'cap.csv', raw_of(ref)), '--field', '50uT',
+                        '--json'], capsys)
+    result = json.loads(out)
+    assert code == 1 and not result['success'] and 'cap of half-angle' in result['message']
+
+
+def test_directions_in_a_30_degree_cap_give_an_honest_vector_fit(tmp_path, capsys):
+    # With a reference vector per sample every parameter is determined even in a cap; the
+    # fit says how little of the sphere it saw, and its standard deviations grow to match.
+    ref = FIELD * cap()
+    code, out, _ = run(['fit', write_csv(tmp_path / 'cap.csv', raw_of(ref), ref), '--json'],
+                       capsys)
+    result = json.loads(out)
+    assert code == 0 and any('cover only' in w for w in result['warnings'])
+    names = [f'b_{a}' for a in 'xyz']
+    error = np.abs(np.array([result['parameters'][n] for n in names]) - OFFSET)
+    assert np.all(error <= 4 * np.array([result['std'][n] for n in names]))
+
+
+def test_fewer_samples_than_parameters_are_refused(tmp_path, sphere, capsys):
+    ref, raw = sphere
+    code, _, err = run(['fit', write_csv(tmp_path / 'few.csv', raw[:3], ref[:3])], capsys)
+    assert code == 1 and 'too few samples: 3' in one_error_line(err)
+
+
+@pytest.mark.parametrize('factor', [0.1, 10.0])
+def test_a_step_commanded_with_the_wrong_modulus_is_left_out_and_said(
+        tmp_path, sphere, capsys, factor):
+    ref, raw = sphere
+    commanded = ref.copy()
+    commanded[10] *= factor  # the coil made 50 uT, the command says 5 (or 500) uT
+    code, out, _ = run(['fit', write_csv(tmp_path / 'cmd.csv', raw, commanded), '--json',
+                        '--no-robust'], capsys)
+    result = json.loads(out)
+    assert code == 0 and result['n_samples'] == 99
+    assert any('reference modulus contradicts the measured one (sample 10' in w
+               for w in result['warnings'])
+    assert np.allclose([result['parameters'][f'b_{a}'] for a in 'xyz'], OFFSET, atol=2e-9)
+
+
+def test_many_wrong_references_are_refused(tmp_path, sphere, capsys):
+    ref, raw = sphere
+    commanded = ref.copy()
+    commanded[:20] *= 10.0
+    code, _, err = run(['fit', write_csv(tmp_path / 'cmd.csv', raw, commanded)], capsys)
+    assert code == 1 and 'the reference fields are wrong' in one_error_line(err)
+
+
+# -- calibration files -----------------------------------------------------------------------
+
+
+@pytest.fixture
+def good_calibration(tmp_path, sphere):
+    ref, raw = sphere
+    path = tmp_path / 'good.yaml'
+    save_calibration(path, fit(CalibrationData(raw=raw, reference_vector=ref)))
+    return path
+
+
+@pytest.mark.parametrize('content, words', [
+    ('', 'is empty'),
+    ('   \n\n', 'is empty'),
+    ('schema_version: 1\nmodel: linear12\nparameters: [1, 2', 'malformed YAML'),
+    ('- just\n- a list\n', 'expected a mapping'),
+    ('schema_version: 99\n', 'unsupported schema_version'),
+    ('schema_version: 1\nmodel: linear12\n', 'missing keys'),
+])
+def test_broken_calibration_files_are_refused(tmp_path, sphere, capsys, content, words):
+    ref, raw = sphere
+    data = write_csv(tmp_path / 'in.csv', raw)
+    bad = tmp_path / 'bad.yaml'
+    bad.write_text(content)
+    code, _, err = run(['apply', '--calibration', str(bad), data, '--out',
+                        str(tmp_path / 'out.csv')], capsys)
+    assert code == 1 and words in one_error_line(err, 'apply')
+    assert not (tmp_path / 'out.csv').exists()
+
+
+def test_a_truncated_calibration_file_is_refused(tmp_path, sphere, good_calibration, capsys):
+    _, raw = sphere
+    text = good_calibration.read_text()
+    truncated = tmp_path / 'truncated.yaml'
+    truncated.write_text(text[: len(text) // 2])
+    code, _, err = run(['apply', '--calibration', str(truncated),
+                        write_csv(tmp_path / 'in.csv', raw), '--out',
+                        str(tmp_path / 'out.csv')], capsys)
+    assert code == 1
+    one_error_line(err, 'apply')
+
+
+@pytest.mark.parametrize('payload', [
+    '!!python/object/apply:os.system ["touch {marker}"]',
+    'schema_version: 1\nmodel: !!python/object/apply:os.system ["touch {marker}"]\n',
+    '!!python/object/new:subprocess.Popen [["touch", "{marker}"]]',
+])
+def test_a_malicious_calibration_file_runs_nothing(tmp_path, sphere, capsys, payload):
+    _, raw = sphere
+    marker = tmp_path / 'pwned'
+    evil = tmp_path / 'evil.yaml'
+    evil.write_text(payload.format(marker=marker))
+    code, _, err = run(['apply', '--calibration', str(evil), write_csv(tmp_path / 'in.csv', raw),
+                        '--out', str(tmp_path / 'out.csv')], capsys)
+    assert code == 1 and 'not a magcal calibration' in one_error_line(err, 'apply')
+    assert not marker.exists()
+
+
+# -- paths that are not data files (in a subprocess: a hang must fail, not block the run) ----
+
+
+def magcal_subprocess(*args, timeout=60):
+    return subprocess.run([sys.executable, '-m', 'magcal_node.cli', *args],
+                          capture_output=True, text=True, timeout=timeout,
+                          stdin=subprocess.DEVNULL)
+
+
+def special_paths(tmp_path):
+    fifo = tmp_path / 'fifo.csv'
+    os.mkfifo(fifo)
+    fifo_bag = tmp_path / 'fifo.mcap'
+    os.mkfifo(fifo_bag)
+    fifo_journal = tmp_path / 'fifo.journal'
+    os.mkfifo(fifo_journal)
+    plain = tmp_path / 'plain.csv'
+    plain.write_text('bx,by,bz\n')
+    directory = tmp_path / 'dir.csv'
+    directory.mkdir()
+    return {'a directory': str(directory), 'a bag-like directory': str(tmp_path),
+            '/dev/null': '/dev/null', '/dev/zero': '/dev/zero',
+            'a FIFO with no writer': str(fifo), 'a FIFO named .mcap': str(fifo_bag),
+            'a FIFO named .journal': str(fifo_journal),
+            'a path under a file': str(plain / 'x.csv'), 'a missing file': str(tmp_path / 'no')}
+
+
+def test_fit_of_paths_that_are_no_data_files(tmp_path):
+    for what, path in special_paths(tmp_path).items():
+        done = magcal_subprocess('fit', path, '--field', '50uT')
+        assert done.returncode == 1, (what, done.stderr)
+        line = one_error_line(done.stderr)
+        assert 'Traceback' not in done.stderr, (what, done.stderr)
+        assert path in line, (what, line)
+
+
+def test_apply_with_paths_that_are_no_files(tmp_path, sphere, good_calibration):
+    _, raw = sphere
+    data = write_csv(tmp_path / 'in.csv', raw)
+    for what, path in special_paths(tmp_path).items():
+        for args in (['--calibration', path, data], ['--calibration', str(good_calibration),
+                                                     path]):
+            done = magcal_subprocess('apply', *args, '--out', str(tmp_path / 'out.csv'))
+            assert done.returncode == 1, (what, args, done.stderr)
+            one_error_line(done.stderr, 'apply')
+    assert not (tmp_path / 'out.csv').exists()
+    assert isinstance(pathlib.Path(data), pathlib.Path)
