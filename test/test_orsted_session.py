@@ -229,3 +229,22 @@ def test_igrf_modulus_as_reference_is_off_by_the_crustal_field(tmp_path, constan
     scale = np.array([result['parameters'][n] for n in names]) / static_truth(config, names)
     assert 3e-3 < true / igrf - 1.0 < 1e-2
     assert np.all(np.abs(scale - true / igrf) < 2e-5), (scale, true / igrf)
+
+
+def test_session_options_of_the_orsted_scenario_are_checked_before_any_node_starts(tmp_path):
+    from magcal_node.calibration.errors import MagcalError
+    from magcal_node.cli.session import parse_plateaus
+
+    assert parse_plateaus('10/30,40/15, 25') == ([10.0, 40.0, 25.0], [30.0, 15.0, 25.0])
+    for bad in ('10/20/30', 'warm', '500'):
+        with pytest.raises(MagcalError):
+            parse_plateaus(bad)
+    for args, message in ((['--site', '95,0'], 'latitude'), (['--date', '2040-01-01'], '2030'),
+                          (['--field', '1T'], 'igrf or between'),
+                          (['--attitudes', '4'], 'at least 12')):
+        out = subprocess.run([str(REPO / 'magcal'), 'session', '--scenario', 'orsted', *args],
+                             capture_output=True, text=True, timeout=60, cwd=tmp_path)
+        assert out.returncode != 0 and message in out.stderr, (args, out.stderr)
+    out = subprocess.run([str(REPO / 'magcal'), 'session', '--site', '55,11'],
+                         capture_output=True, text=True, timeout=60, cwd=tmp_path)
+    assert out.returncode != 0 and 'belong to --scenario orsted' in out.stderr
