@@ -6,6 +6,7 @@ Live session, replay and offline fit of the same data must give the same coeffic
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import os
 import pathlib
@@ -269,6 +270,21 @@ def test_replay_of_a_bag_with_two_magnetometers_asks_for_a_topic(capsys):
         assert main(['replay', str(bag)]) == 1
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and '/a/mag, /b/mag' in err[0] and '--topic' in err[0]
+
+
+def test_fit_of_a_bag_with_two_magnetometers_takes_the_topic_named(tmp_path, capsys):
+    spec = importlib.util.spec_from_file_location('make_bags', BAGS / 'make_bags.py')
+    make_bags = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(make_bags)
+    bag = tmp_path / 'two'
+    make_bags.write_synthetic_session(bag, steps=8, magnetic_topics=('/a/mag', '/b/mag'))
+    assert main(['fit', str(bag), '--json']) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and '/a/mag, /b/mag' in err[0]
+    assert main(['fit', str(bag), '--topic', '/b/mag', '--json']) == 0
+    assert json.loads(capsys.readouterr().out)['n_samples'] == 8
+    assert main(['fit', str(tmp_path / 'x.csv'), '--topic', '/b/mag']) == 1
+    assert 'applies to a bag' in capsys.readouterr().err
 
 
 def test_a_killed_recorder_leaves_no_bag_under_the_final_name(tmp_path):

@@ -31,19 +31,28 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         '(for counts data use the local field strength, e.g. 50uT)')
     parser.add_argument('--no-robust', action='store_true',
                         help='plain least squares (no Huber weights or outlier rejection)')
+    parser.add_argument('--topic', help='the MagneticField topic of a bag with several')
     parser.add_argument('--out', metavar='CAL.yaml', help='write the calibration here')
     parser.add_argument('--json', action='store_true', help='print one JSON object')
 
 
 def load_and_fit(file, units: str = 'T', field: Optional[str] = None,
-                 model: str = 'linear12', method: str = 'auto',
-                 robust: bool = True) -> tuple[CalibrationData, CalibrationResult]:
+                 model: str = 'linear12', method: str = 'auto', robust: bool = True,
+                 topic: Optional[str] = None) -> tuple[CalibrationData, CalibrationResult]:
     """Load ``file`` (CSV or bag) and fit it; return (data, result). Shared with ``report``.
 
-    ``field`` is the text of ``--field`` (e.g. ``'50uT'``). Data without reference columns
-    and without ``field`` raise :class:`InputDataError`.
+    ``field`` is the text of ``--field`` (e.g. ``'50uT'``); ``topic`` picks the
+    MagneticField topic of a bag that has several. Data without reference columns and
+    without ``field`` raise :class:`InputDataError`.
     """
-    data = load_samples(file, units)
+    if topic is not None:
+        from ..bag_io import load_bag, looks_like_bag
+
+        if not looks_like_bag(file):
+            raise InputDataError(f'--topic applies to a bag, and {file} is not one')
+        data = load_bag(file, units, topic)
+    else:
+        data = load_samples(file, units)
     value = parse_field(field) if field is not None else None
     if value is None and data.reference_vector is None and data.reference_scalar is None:
         raise InputDataError(f'{file}: no reference columns (ref_x,ref_y,ref_z or ref_f): '
@@ -54,7 +63,7 @@ def load_and_fit(file, units: str = 'T', field: Optional[str] = None,
 def run(args: argparse.Namespace) -> int:
     """Fit, print the summary (or JSON), save on success; return 0 exactly on success."""
     _, result = load_and_fit(args.file, args.units, args.field, args.model, args.method,
-                             not args.no_robust)
+                             not args.no_robust, args.topic)
     saved = False
     if args.out and result.success:
         save_calibration(args.out, result)
