@@ -298,7 +298,8 @@ def session_time(workdir: pathlib.Path) -> dict[str, Any]:
     try:
         result = json.loads(proc.stdout)
         out['success'] = result.get('success')
-        out['residual_rms'] = result.get('residual_rms')
+        out['residual_rms_T'] = result.get('residual_rms_T')
+        out['noise_floor_T'] = result.get('noise_floor_T')
     except json.JSONDecodeError:
         out['stderr_tail'] = proc.stderr[-500:]
     return out
@@ -338,4 +339,45 @@ def run(quick: bool = False) -> dict[str, Any]:
         out['bag'] = bag_rate(work, quick)
         print('  node: ./magcal session', flush=True)
         out['session'] = session_time(work)
+    return out
+
+
+def run_small(quick: bool = False) -> dict[str, Any]:
+    """Diagnose the ingestion ratio: 2e4 readings, 200 and 1000 per step, against bare.
+
+    Tells a backlog that grows with the number of messages in flight apart from a cost that
+    grows with the readings held per coil step.
+    """
+    count = 20_000
+    out: dict[str, Any] = {'count': count}
+    with tempfile.TemporaryDirectory(prefix='magcal-bench-') as tmp:
+        work = pathlib.Path(tmp)
+        client = _Client()
+        try:
+            out['bare'] = bare_subscriber(count)
+            for steps in (100, 20):
+                with _node_process(work / f'small-{steps}'):
+                    client.wait_service()
+                    client.status.clear()
+                    pub = _publisher(['--count', str(count), '--steps', str(steps),
+                                      '--commands'])
+                    try:
+                        report, _ = _drive(client, pub, count, 300)
+                    finally:
+                        _kill(pub)
+                    rate = _status_rate(client.status, count)
+                    out[f'node_{steps}_steps'] = {'publisher': report, 'per_step': count // steps,
+                                                  'accounted': client.accounted(), **rate}
+            out['bare_after'] = bare_subscriber(count)
+        finally:
+            client.close()
+    rates = [b['rate'] for b in (out['bare'], out['bare_after']) if 'rate' in b]
+    if rates:
+        out['bare_mean_rate'] = statistics.mean(rates)
+    for steps in (100, 20):
+        entry = out[f'node_{steps}_steps']
+        if rates and 'rate' in entry:
+            entry['ratio'] = entry['rate'] / out['bare_mean_rate']
+        print(f"  node small: {count // steps} per step: {entry.get('rate', 0):.0f}/s, ratio "
+              f"{entry.get('ratio', float('nan')):.2f}", flush=True)
     return out

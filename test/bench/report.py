@@ -81,9 +81,10 @@ def _accuracy(sec: dict[str, Any]) -> list[str]:
              'the parameters), and the mean of residual rms / noise floor. Outliers: 2 % of the '
              'samples kicked by 200 nT, noise estimated, robust fit. thin_shell_bisection is '
              'scored on the nine observable parameters (its matrix mapped to the QR gauge) '
-             'against the scalar bound. Seeds per estimator: fewer than the tests use, to keep '
-             '`make bench` short; the ± column is the sampling error of an rms over that many '
-             'draws.', '',
+             'against the scalar bound. Draws per estimator: 400 for the linear12 estimators (as '
+             'the tests), 100 for the 24-term Ørsted fit (tests: 300) and the bisection, to '
+             'keep `make bench` short; the ± column is the sampling error of an rms over that '
+             'many draws.', '',
              f"Target: {TARGETS['accuracy']} -> {_verdict(ok)}"
              + (f" (missed by: {'; '.join(missed)}; met by the other rows)" if missed else ''),
              '']
@@ -294,7 +295,8 @@ def _node(sec: dict[str, Any]) -> list[str]:
         rows.append(['offline bag read + fit', 'not measured', bag.get('reason', '')])
     rows.append(['default `./magcal session` wall time', f"{_f(session.get('wall_s'), '.1f')} s",
                  f"one run; exit {session.get('exit')}, success "
-                 f"{session.get('success')}"])
+                 f"{session.get('success')}, residual "
+                 f"{_f((session.get('residual_rms_T') or math.nan) * 1e9, '.3g')} nT"])
     lines = ['## 5. The node', '',
              'Processes: publisher (test/bench/ros_peers/flood_publisher.py) and receiver '
              'separate, ROS_DOMAIN_ID 100 (session: 101), localhost discovery. Readings: 1e5 '
@@ -309,6 +311,24 @@ def _node(sec: dict[str, Any]) -> list[str]:
              f'{_verdict(ok_loss)}.', '']
     lines += _table(['what', 'figure', 'detail'], rows)
     return lines
+
+
+def _node_small(sec: dict[str, Any]) -> list[str]:
+    rows = [['bare subscriber (before, after)',
+             f"{_f(sec['bare'].get('rate'), '.0f')}, {_f(sec['bare_after'].get('rate'), '.0f')}"
+             ' msg/s', '']]
+    for steps in (100, 20):
+        entry = sec.get(f'node_{steps}_steps', {})
+        rows.append([f"node, {entry.get('per_step', '-')} readings per step",
+                     f"{_f(entry.get('rate'), '.0f')} msg/s",
+                     f"ratio to the mean bare rate {_f(entry.get('ratio'), '.2f')}; "
+                     'publisher retries '
+                     f"{entry.get('publisher', {}).get('publish_retries', '-')}"])
+    return ['### Ingestion with fewer messages in flight', '',
+            f"Diagnostic run: {sec.get('count')} readings (a fifth of the main run), with 200 "
+            'and with 1000 readings per coil step, against the bare subscriber run before and '
+            f"after (measured {sec.get('measured', '?')}).", ''] + _table(
+                ['what', 'figure', 'detail'], rows)
 
 
 def render(fig: dict[str, Any]) -> str:
@@ -336,6 +356,8 @@ def render(fig: dict[str, Any]) -> str:
             body += part[:-1] + ['', f"_Section measured {sections[name].get('measured', '?')}"
                                  f" in {_f(sections[name].get('seconds', math.nan), '.0f')} "
                                  's._', '']
+    if 'node_small' in sections and 'node' in renderers:
+        body[-1:] = _node_small(sections['node_small']) + ['']
     lines += ['## Targets at a glance', ''] + summary + ['']
     lines += _machine(fig) + body
     lines += NOTES

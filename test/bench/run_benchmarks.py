@@ -26,15 +26,17 @@ sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
 
 from bench import common, report  # noqa: E402
 
-SECTIONS = ('accuracy', 'seed_method', 'scaling', 'peers', 'node')
+SECTIONS = ('accuracy', 'seed_method', 'scaling', 'peers', 'node', 'node_small')
 
 
 #: Section name -> module of test/bench that measures it.
 MODULES = {'accuracy': 'accuracy', 'seed_method': 'seed_method', 'scaling': 'scaling',
-           'peers': 'peers', 'node': 'node_bench'}
+           'peers': 'peers', 'node': 'node_bench', 'node_small': 'node_bench'}
 
 
 def _section(name: str):
+    if name == 'node_small':
+        return importlib.import_module('bench.node_bench').run_small
     return importlib.import_module(f'bench.{MODULES[name]}').run
 
 

@@ -8,6 +8,8 @@ by wrapping the residual function), and the final sigma of seed eq. 2.
 
 from __future__ import annotations
 
+import statistics
+import time
 from typing import Any
 
 import numpy as np
@@ -47,10 +49,20 @@ def run(quick: bool = False) -> dict[str, Any]:
     variants = {'thin_shell_bisection': dict(method='thin_shell_bisection'),
                 'scalar (Gauss-Newton, robust)': dict(method='scalar', robust=True),
                 'scalar (Gauss-Newton, not robust)': dict(method='scalar', robust=False)}
-    # in turns, so that the time ratio sees the same machine load on both sides
-    medians, all_times, results = common.interleaved_medians(
-        [lambda kwargs=kwargs: fit(data, field=common.FIELD, **kwargs)
-         for kwargs in variants.values()], repeats=repeats, min_total=1.0)
+    # in turns, so that the time ratio sees the same machine load on both sides; per turn
+    # one bisection and ten of each Gauss-Newton fit (each call timed on its own)
+    calls = [lambda kwargs=kwargs: fit(data, field=common.FIELD, **kwargs)
+             for kwargs in variants.values()]
+    per_turn = [1, 10, 10]
+    all_times: list[list[float]] = [[] for _ in calls]
+    results = [call() for call in calls]                    # warm-up
+    for _ in range(repeats):
+        for i, call in enumerate(calls):
+            for _ in range(per_turn[i]):
+                t0 = time.perf_counter()
+                results[i] = call()
+                all_times[i].append(time.perf_counter() - t0)
+    medians = [statistics.median(t) for t in all_times]
     for (label, kwargs), median, times, result in zip(variants.items(), medians, all_times,
                                                       results):
         with _Counter() as counter:
