@@ -20,6 +20,9 @@ from .result import CalibrationResult
 
 ARCSEC = math.degrees(1.0) * 3600.0
 
+#: A residual rms above this many noise floors is pointed out in the summary.
+EXCESS_RESIDUAL = 2.0
+
 
 def _sensor_axes(matrix: NDArray[np.float64]):
     """Return (scale of each sensor axis, angle between axis pairs xy, xz, yz [rad])."""
@@ -142,6 +145,12 @@ def format_summary(result: CalibrationResult) -> str:
             text += f', {1e6 * result.residual_rms / result.field:.4g} ppm of the modulus'
         text += f'; sigma eq. 2 {result.sigma_eq2:.4g} T^2'
         lines.append(text)
+        excess = result.residual_rms / result.noise_floor if result.noise_floor > 0 else 0.0
+        if excess > EXCESS_RESIDUAL:
+            lines.append(
+                f'note: the residual is {excess:.3g} x the noise floor: errors the model does '
+                'not describe (non-linearity, a drifting field or reference, misaligned steps) '
+                'dominate; the 1-sigma above come from the residual, not the noise floor')
     if math.isfinite(result.condition_number):
         lines.append(f'condition number {result.condition_number:.3g}, '
                      f'{result.iterations} iterations')
