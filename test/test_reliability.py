@@ -541,6 +541,108 @@ def test_topic_messages_never_change_the_coefficients_in_use(client, nodes, tmp_
     flood.close()
 
 
+# -- bad input through the node, as a user sees it in ~/status and ~/get_calibration ---------
+
+
+def _readings(session):
+    return [msg for kind, msg in session._events if kind == 'r']
+
+
+def _nan(session):
+    for i, msg in enumerate(_readings(session)):
+        if i % 7 == 3:
+            msg.magnetic_field.y = float('nan') if i % 2 else float('inf')
+
+
+def _duplicated_and_out_of_order(session):
+    events = []
+    for kind, msg in session._events:
+        events.append((kind, msg))
+        if kind == 'r':
+            events.append((kind, msg))  # every reading twice
+    # Swap neighbouring readings (stamps 1 ms apart): out of order within a step.
+    for i in range(0, len(events) - 3, 4):
+        if all(k == 'r' for k, _ in events[i:i + 4]):
+            events[i:i + 4] = [events[i + 2], events[i + 3], events[i], events[i + 1]]
+    session._events = events
+
+
+def _time_jump(session):
+    reading = _readings(session)[200]
+    bad = session.reading_msg(reading.header.stamp.sec + 3600.0, (1e-6, 1e-6, 1e-6))
+    index = session._events.index(('r', reading))
+    session._events.insert(index, ('r', bad))
+
+
+def _frame_change(session):
+    # Readings 200-299 (steps 10-14) come from another frame: those steps get no sample.
+    for msg in _readings(session)[200:300]:
+        msg.header.frame_id = 'another_sensor'
+
+
+def _microtesla(session):
+    for msg in _readings(session):
+        msg.magnetic_field.x *= 1e6
+        msg.magnetic_field.y *= 1e6
+        msg.magnetic_field.z *= 1e6
+
+
+def _wrong_modulus(session):
+    for kind, msg in session._events:
+        if kind == 'c' and msg.step_index == 5:
+            msg.field.x, msg.field.y, msg.field.z = (
+                0.1 * msg.field.x, 0.1 * msg.field.y, 0.1 * msg.field.z)
+
+
+def _stuck(session):
+    for msg in _readings(session):
+        msg.magnetic_field.z = 12.5e-6
+
+
+BAD_STREAMS = {
+    # case: (mutation, fit succeeds, words in the answer or its warnings, words in ~/status)
+    'non-finite components': (_nan, True, '', 'non-finite 69'),
+    'duplicate and out-of-order stamps': (_duplicated_and_out_of_order, True, '',
+                                          'duplicate 481'),
+    'a time jump': (_time_jump, True, 'the sensor clock jumped', 'time jump 1'),
+    'a frame id that changes mid-run': (_frame_change, True, 'another sensor frame',
+                                        'other frame 100'),
+    'microtesla published as tesla': (_microtesla, False,
+                                      'sensor_msgs/MagneticField carries tesla', ''),
+    'a command of the wrong modulus': (_wrong_modulus, True,
+                                       'reference modulus contradicts the measured', ''),
+    'a stuck axis': (_stuck, False, 'axis z of the raw readings is stuck', ''),
+}
+
+
+@pytest.mark.parametrize('case', list(BAD_STREAMS))
+def test_bad_streams_give_a_clear_answer(client, nodes, case):
+    mutate, succeeds, words, status_words = BAD_STREAMS[case]
+    ns = '/bad_' + re.sub(r'\W+', '_', case)
+    proc, session, got = start_and_match(client, nodes, namespace=ns)
+    mutate(session)
+    run_session(client, session, got, proc=proc)
+    wait_for(client, lambda: got['calibration'] or got['status'][-1].state == 'error', 120,
+             'the automatic fit', proc)
+    answer = get_calibration(client, f'{ns}/calibration_node')
+    text = ' | '.join([answer.message, *answer.calibration.warnings])
+    assert answer.success is succeeds, text
+    assert words in text, text
+    if succeeds:
+        # Never silently wrong: the steps are all there and the offset is the sensor's.
+        cal = answer.calibration
+        expected = {'a command of the wrong modulus': 23,
+                    'a frame id that changes mid-run': 19}.get(case, session.steps)
+        assert cal.samples_used + cal.samples_rejected == expected, text
+        assert np.allclose(cal.offset, OFFSET_A, atol=5e-10), (text, list(cal.offset))
+    else:
+        assert not answer.calibration.parameter_names or not answer.calibration.success
+        assert 'Traceback' not in proc.log_tail(50)
+    wait_for(client, lambda: status_words in got['status'][-1].message, 30,
+             f'{status_words!r} in ~/status', proc)
+    session.close()
+
+
 # -- the publisher as a script (test_load.py) ------------------------------------------------
 
 

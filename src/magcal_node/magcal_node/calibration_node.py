@@ -396,6 +396,14 @@ class CalibrationNode(Node):
             self.get_logger().error(f'fit failed: {type(err).__name__}: {err}')
             return self._fit_failed(model, method,
                                     f'internal error in the fit: {type(err).__name__}: {err}')
+        units = [w for w in result.warnings if 'read as tesla looks like' in w]
+        if units:
+            # sensor_msgs/MagneticField is tesla by definition: a driver that publishes
+            # microtesla or gauss in it is broken, and a calibration of it would be labelled
+            # wrong; refuse it rather than put it in use.
+            return self._fit_failed(model, method, f'{units[0].split(":")[0]}: '
+                                    'sensor_msgs/MagneticField carries tesla; fix the '
+                                    "driver's units (no calibration made)")
         if reference == 'scalar' and no_scalar:
             result.warnings.append(
                 f'the scalar reference sent nothing during {len(no_scalar)} steps '
