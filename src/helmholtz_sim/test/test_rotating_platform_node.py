@@ -74,3 +74,18 @@ def test_platform_announces_attitudes_publishes_program_and_site_field(ros):
     assert np.min(np.linalg.norm(np.diff(fields, axis=0), axis=1)) > 1e-6
     out = ros.output(platform)
     assert 'IGRF-14 |B|' in out and 'sequence 1 complete: 24 steps' in out
+
+
+def test_config_files_spell_out_every_default():
+    import pathlib
+
+    from helmholtz_sim.rotating_platform import PARAMETERS
+    import yaml
+
+    config = pathlib.Path(__file__).resolve().parents[1] / 'config'
+    values = yaml.safe_load((config / 'rotating_platform.yaml').read_text())
+    params = values['rotating_platform']['ros__parameters']
+    assert params == {name: default for name, default, _ in PARAMETERS}
+    reference = yaml.safe_load((config / 'scalar_reference.yaml').read_text())
+    assert set(reference['scalar_reference']['ros__parameters']) == {
+        'use_sim_time', 'rate_hz', 'noise_T', 'offset_T', 'seed', 'frame_id'}

@@ -1,0 +1,11 @@
+# Parameters of the simulated Overhauser-class scalar magnetometer, the defaults spelled out:
+#   ros2 run helmholtz_sim scalar_reference --ros-args --params-file <this file>
+scalar_reference:
+  ros__parameters:
+    use_sim_time: true
+    # Readings per second of sim time [Hz], white noise rms [T], absolute error [T].
+    rate_hz: 4.0
+    noise_T: 0.1e-9
+    offset_T: 0.0
+    seed: 0
+    frame_id: overhauser
