@@ -56,8 +56,13 @@ class SyntheticSession:
 
     def __init__(self, node, namespace: str = '', steps: int = 24, per_step: int = 20,
                  offset=OFFSET_A, sequence_id: int = 1, seed: int = 0, t0: float = 1000.0,
-                 dt: float = 0.001, settle: int = 4, frame_id: str = 'mag') -> None:
-        """Create the publishers on ``node`` under ``namespace``."""
+                 dt: float = 0.001, settle: int = 4, frame_id: str = 'mag',
+                 lazy: bool = False) -> None:
+        """Create the publishers on ``node`` under ``namespace``.
+
+        ``lazy``: make the messages as they are published (long sessions), instead of all up
+        front (which the tests may change, and rewind).
+        """
         from rclpy.event_handler import PublisherEventCallbacks
         from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
         from sensor_msgs.msg import MagneticField
@@ -87,7 +92,8 @@ class SyntheticSession:
             MagneticField, f'{namespace}/magnetic_field',
             QoSProfile(depth=100_000, reliability=ReliabilityPolicy.RELIABLE),
             event_callbacks=on_match('r'))
-        self._events = list(self._generate())
+        self._lazy = self._generate() if lazy else None
+        self._events = [] if lazy else list(self._generate())
         self._position = 0
         self.readings_published = 0
         self.done = False
@@ -143,11 +149,16 @@ class SyntheticSession:
         """Publish the next ``n`` messages; return how many readings they held."""
         readings = 0
         for _ in range(n):
-            if self._position >= len(self._events):
+            if self._lazy is not None:
+                event = next(self._lazy, None)
+            else:
+                event = (self._events[self._position] if self._position < len(self._events)
+                         else None)
+                self._position += 1
+            if event is None:
                 self.done = True
                 break
-            kind, msg = self._events[self._position]
-            self._position += 1
+            kind, msg = event
             if kind == 'c':
                 self.command_pub.publish(msg)
             else:
@@ -660,7 +671,7 @@ def _main(argv=None) -> int:
     namespaces = args.namespace or ['']
     with client_node('synthetic_publisher') as node:
         sessions = [SyntheticSession(node, ns, steps=args.steps, per_step=args.per_step,
-                                     offset=OFFSET_A * (1 + i), seed=i)
+                                     offset=OFFSET_A * (1 + i), seed=i, lazy=True)
                     for i, ns in enumerate(namespaces)]
         end = time.monotonic() + args.wait
         while not all(s.matched() for s in sessions):
