@@ -626,6 +626,53 @@ BAD_STREAMS = {
 }
 
 
+def test_a_scalar_reference_silent_for_a_stretch_leaves_those_steps_out(client, nodes):
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+    from magcal_msgs.msg import ScalarField
+
+    ns = '/scalar_gap'
+    steps = 40
+    proc, session, got = start_and_match(client, nodes, {'steps': steps}, namespace=ns,
+                                         reference='scalar', method='scalar')
+    scalar_pub = client.create_publisher(
+        ScalarField, f'{ns}/scalar_field',
+        QoSProfile(depth=10_000, reliability=ReliabilityPolicy.RELIABLE,
+                   durability=DurabilityPolicy.TRANSIENT_LOCAL))
+    wait_for(client, lambda: scalar_pub.get_subscription_count() > 0, 60, 'the node', proc)
+    # The scalar magnetometer sends one reading per reading of the sensor, except during
+    # steps 10-17.
+    events = []
+    step = -1
+    for kind, msg in session._events:
+        events.append((kind, msg))
+        if kind == 'c':
+            step = msg.step_index
+        elif not 10 <= step < 18 and step < steps:
+            scalar = ScalarField()
+            scalar.header = msg.header
+            scalar.field = float(np.linalg.norm(session.refs[step]))
+            events.append(('s', scalar))
+    publish = session.reading_pub.publish
+    for kind, msg in events:
+        if kind == 'c':
+            session.command_pub.publish(msg)
+        elif kind == 'r':
+            publish(msg)
+        else:
+            scalar_pub.publish(msg)
+    wait_for(client, lambda: got['calibration'] or (
+        got['status'] and got['status'][-1].state == 'error'), 120, 'the automatic fit', proc)
+    answer = get_calibration(client, f'{ns}/calibration_node')
+    text = ' | '.join([answer.message, *answer.calibration.warnings])
+    assert answer.success, text
+    assert 'the scalar reference sent nothing during 8 steps (first: step 10)' in text, text
+    cal = answer.calibration
+    assert cal.samples_used + cal.samples_rejected == steps - 8, text
+    client.destroy_publisher(scalar_pub)
+    session.close()
+
+
 @pytest.mark.parametrize('case', list(BAD_STREAMS))
 def test_bad_streams_give_a_clear_answer(client, nodes, case):
     mutate, succeeds, words, status_words = BAD_STREAMS[case]
