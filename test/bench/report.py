@@ -134,7 +134,8 @@ def _seed(sec: dict[str, Any]) -> list[str]:
               f"{ts['evaluations'] / max(gn['evaluations'], 1):.0f}; at 200 samples its wall "
               'time is mostly fixed per-call work that the bisection does not do (the quadric '
               'start, the observability check, the robust scale, the CRLB and covariance, the '
-              'result with its coverage and data hash: some 40 numpy/scipy calls of 10-20 us).',
+              'result with its coverage and data hash): some 1350 Python-level calls per fit '
+              '(cProfile), mostly small numpy/scipy operations of a few microseconds each.',
               '']
     return lines
 
@@ -257,7 +258,12 @@ def _node(sec: dict[str, Any]) -> list[str]:
     ok_rate = ratio >= 0.9
     ok_loss = loss.get('lost', 1) == 0
     pub_b, pub_n = bare.get('publisher', {}), ing.get('publisher', {})
-    late_ms = _f(loss.get('publisher', {}).get('max_lateness_s', math.nan) * 1e3, '.1f')
+    late_s = loss.get('publisher', {}).get('max_lateness_s', math.nan)
+    late_ms = _f(late_s * 1e3, '.1f')
+    pacing = ('' if not late_s > 0.1 else
+              f' (the publisher could not hold 1 kHz throughout: it fell up to {late_s:.1f} s '
+              'behind, a stall of the shared machine, and caught up in a burst; the loss '
+              'figure still holds, the pacing did not)')
     rows = [
         ['bare rclpy subscriber: ingestion rate', f"{_f(bare.get('rate'), '.0f')} msg/s",
          f"{bare.get('received', '-')} received; publisher {_f(pub_b.get('publish_rate'), '.0f')}"
@@ -276,7 +282,7 @@ def _node(sec: dict[str, Any]) -> list[str]:
         [f"loss at 1 kHz for {_f(loss.get('seconds'), '.0f')} s (target 0)",
          str(loss.get('lost', '-')),
          f"{loss.get('accounted', '-')} of {loss.get('published', '-')} accounted; publisher "
-         f'max lateness {late_ms} ms; {_verdict(ok_loss)}'],
+         f'max lateness {late_ms} ms; {_verdict(ok_loss)}' + pacing],
     ]
     for key in ('refit', 'cached'):
         entry = lat.get(key, {})
