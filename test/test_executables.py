@@ -18,6 +18,8 @@ EXECUTABLES = [
     ('magcal_node', 'magnetometer_driver'),
     ('magcal_node', 'magcal'),
     ('helmholtz_sim', 'helmholtz_coil'),
+    ('helmholtz_sim', 'rotating_platform'),
+    ('helmholtz_sim', 'scalar_reference'),
 ]
 
 

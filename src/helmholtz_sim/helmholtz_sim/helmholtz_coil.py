@@ -38,10 +38,7 @@ from builtin_interfaces.msg import Time as TimeMsg
 from geometry_msgs.msg import Vector3Stamped
 from magcal_msgs.msg import FieldCommand
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
-import rclpy
 from rclpy.clock import Clock, ClockType
-from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
@@ -51,6 +48,7 @@ from std_srvs.srv import Trigger
 from .coil_model import CoilErrors, CoilModel
 from .field_sequence import field_sequence
 from .session import CoilSession, CommandEvent, Timing
+from magcal_node.node_main import run_node
 
 _DEFAULTS = CoilErrors()
 
@@ -302,26 +300,7 @@ class HelmholtzCoil(Node):
 
 def main(args: list[str] | None = None) -> int:
     """Run the node until shutdown; return a process exit code."""
-    rclpy.init(args=args)
-    try:
-        node = HelmholtzCoil()
-    except (ValueError, ParameterException) as exc:
-        rclpy.logging.get_logger('helmholtz_coil').fatal(f'cannot start: {exc}')
-        rclpy.try_shutdown()
-        return 1
-    try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except Exception:
-        # A signal that shuts the context down in the middle of a tick makes that tick's
-        # publish fail; that is a shutdown, not an error. Anything else is.
-        if rclpy.ok():
-            raise
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_node(HelmholtzCoil, 'helmholtz_coil', args)
 
 
 if __name__ == '__main__':

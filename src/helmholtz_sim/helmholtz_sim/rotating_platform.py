@@ -38,10 +38,7 @@ from builtin_interfaces.msg import Time as TimeMsg
 from geometry_msgs.msg import Vector3Stamped
 from magcal_msgs.msg import FieldCommand
 from rcl_interfaces.msg import ParameterDescriptor
-import rclpy
 from rclpy.clock import Clock, ClockType
-from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock as ClockMsg
@@ -50,6 +47,7 @@ from std_srvs.srv import Trigger
 
 from .geomagnetic import AmbientField, DEFAULT_SITE, igrf_ned, parse_date, Site
 from .platform import attitudes, Plateau, PlatformSession, PlatformTiming
+from magcal_node.node_main import run_node
 
 #: Parameters: name, default, description.
 PARAMETERS: list[tuple[str, object, str]] = [
@@ -247,24 +245,7 @@ class RotatingPlatform(Node):
 
 def main(args: list[str] | None = None) -> int:
     """Run the node until shutdown; return a process exit code."""
-    rclpy.init(args=args)
-    try:
-        node = RotatingPlatform()
-    except (ValueError, ParameterException) as exc:
-        rclpy.logging.get_logger('rotating_platform').fatal(f'cannot start: {exc}')
-        rclpy.try_shutdown()
-        return 1
-    try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except Exception:
-        if rclpy.ok():
-            raise
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_node(RotatingPlatform, 'rotating_platform', args)
 
 
 if __name__ == '__main__':

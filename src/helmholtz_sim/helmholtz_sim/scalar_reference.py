@@ -26,13 +26,12 @@ from magcal_msgs.msg import ScalarField
 import numpy as np
 from numpy.typing import ArrayLike
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
-import rclpy
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.time import Time
 
 from magcal_node.sensor_model import SampleGrid
+from magcal_node.node_main import run_node
 
 
 class ScalarReferenceModel:
@@ -109,24 +108,7 @@ class ScalarReference(Node):
 
 def main(args: list[str] | None = None) -> int:
     """Run the node until shutdown; return a process exit code."""
-    rclpy.init(args=args)
-    try:
-        node = ScalarReference()
-    except ValueError as exc:
-        rclpy.logging.get_logger('scalar_reference').fatal(f'cannot start: {exc}')
-        rclpy.try_shutdown()
-        return 1
-    try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except Exception:
-        if rclpy.ok():
-            raise
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_node(ScalarReference, 'scalar_reference', args)
 
 
 if __name__ == '__main__':

@@ -49,10 +49,7 @@ from builtin_interfaces.msg import Time as TimeMsg
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Vector3Stamped
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
-import rclpy
 from rclpy.clock import Clock, ClockType
-from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import (DurabilityPolicy, qos_profile_sensor_data, QoSProfile,
                        ReliabilityPolicy)
@@ -63,6 +60,7 @@ from .calibration.errors import MagcalError
 from .sensor_model import load_sensor_config, SampleGrid, SensorModel
 from .serial_port import SerialLineReader
 from .serial_protocol import ExponentialBackoff, LineFormat, LineParseError
+from .node_main import run_node
 
 BACKENDS = ('sim', 'serial')
 #: Bad lines logged one by one before the log only counts them.
@@ -418,26 +416,7 @@ class SerialBackend:
 
 def main(args: list[str] | None = None) -> int:
     """Run the node until shutdown; return a process exit code."""
-    rclpy.init(args=args)
-    try:
-        node = MagnetometerDriver()
-    except (MagcalError, ParameterException) as exc:
-        rclpy.logging.get_logger('magnetometer_driver').fatal(f'cannot start: {exc}')
-        rclpy.try_shutdown()
-        return 1
-    try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except Exception:
-        # A signal that shuts the context down in the middle of a callback makes its
-        # publish fail; that is a shutdown, not an error. Anything else is.
-        if rclpy.ok():
-            raise
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_node(MagnetometerDriver, 'magnetometer_driver', args)
 
 
 if __name__ == '__main__':
