@@ -323,12 +323,43 @@ class _Session:
                 proc.stop()
 
 
+#: How long [s] a domain is watched for other participants before a session takes it.
+DOMAIN_CHECK_S = 1.5
+
+
+def _nodes_on_domain(domain: int) -> list[str]:
+    """Return the names of the nodes already on ROS domain ``domain`` (watched briefly)."""
+    os.environ['ROS_DOMAIN_ID'] = str(domain)
+    with client_node('magcal_session_probe') as node:
+        spin_for(node, DOMAIN_CHECK_S)
+        names = node.get_node_names_and_namespaces()
+    return sorted(f'{ns.rstrip("/")}/{name}' for name, ns in names
+                  if name != 'magcal_session_probe')
+
+
+def _private_domain(requested: int | None, attempts: int = 5) -> int:
+    """Return a ROS domain with no other nodes on it and put it in the environment.
+
+    A session's samples must not mix with another graph's (another session, a benchmark, a
+    lab's robots): a requested domain that is in use is an error; a random one is drawn again.
+    """
+    for _ in range(attempts):
+        domain = requested if requested is not None else random.randint(1, 101)
+        others = _nodes_on_domain(domain)
+        if not others:
+            return domain
+        if requested is not None:
+            raise MagcalError(f'ROS domain {domain} is in use by {", ".join(others[:4])}'
+                              f'{" ..." if len(others) > 4 else ""}: choose another '
+                              '--domain-id (a session needs a domain of its own)')
+    raise MagcalError(f'{attempts} random ROS domains were all in use: give --domain-id')
+
+
 def run(args: argparse.Namespace) -> int:
     """Run the session; return 0 when the calibration succeeded."""
     field = _validate(args)
-    domain = args.domain_id if args.domain_id is not None else random.randint(1, 101)
-    os.environ['ROS_DOMAIN_ID'] = str(domain)
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    domain = _private_domain(args.domain_id)
     session = _Session(args, field)
     print(f'magcal session: ROS_DOMAIN_ID={domain}, logs in {session.log_dir}', file=sys.stderr)
     try:
