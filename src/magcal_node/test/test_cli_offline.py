@@ -80,6 +80,9 @@ class TestFit:
         assert doc['success'] is True and doc['method'] == 'vector'
         assert_allclose(doc['offset_T'], [3e-7, -2e-7, 1e-7], atol=1e-9)
         assert len(doc['parameters']) == 12 and doc['coverage'] == 1.0
+        # The references the parameters are given at (eq. 7 terms) travel with them.
+        assert doc['reference_temperature_sensor_C'] == 20.0
+        assert 'reference_time_s' in doc and 'field_T' in doc
 
     def test_counts_real_data(self, capsys):
         path = os.path.join(REALDATA, 'qmc5883l_handheld', 'filtered.csv')

@@ -138,6 +138,11 @@ class CalibrationResult:
             'condition_number': _num(self.condition_number),
             'iterations': int(self.iterations),
             'units': self.units,
+            'field_T': None if self.field is None else _num(self.field),
+            'reference_time_s': None if self.reference_time is None
+            else _num(self.reference_time),
+            'reference_temperature_sensor_C': _num(self.reference_temperature_sensor),
+            'reference_temperature_electronics_C': _num(self.reference_temperature_electronics),
         }
 
 
