@@ -159,6 +159,11 @@ class StepAccumulator:
         self._finished = False
         self._commands: list[FieldCommandEvent] = []
         self._command_stamps: list[float] = []
+        # Lookups that every reading or announcement needs, kept so they cost O(1) however
+        # long the sequence (a 1 kHz, 12 000-step session must not slow down as it goes).
+        self._command_set: set[FieldCommandEvent] = set()
+        self._end: Optional[float] = None
+        self._sampled_steps: set[int] = set()
         # Readings of announcements not yet closed, keyed by the announcement's stamp; and
         # readings older than every announcement (a command may arrive after its readings).
         self._open: dict[float, list[tuple[float, NDArray[np.float64]]]] = {}
@@ -199,7 +204,7 @@ class StepAccumulator:
             self.reset()
         self.sequence_id = event.sequence_id
         self.step_count = event.step_count
-        if event.stamp in self._open or event in self._commands:
+        if event.stamp in self._open or event in self._command_set:
             return
         if event.stamp <= self._closed_until:
             # An announcement of a time already reduced cannot change anything any more.
@@ -207,6 +212,9 @@ class StepAccumulator:
         index = bisect.bisect_right(self._command_stamps, event.stamp)
         self._command_stamps.insert(index, event.stamp)
         self._commands.insert(index, event)
+        self._command_set.add(event)
+        if event.completes_sequence and (self._end is None or event.stamp > self._end):
+            self._end = event.stamp
         self._open[event.stamp] = []
         # Readings held under the previous announcement (or before every announcement) that
         # are at or after this one's stamp belong to it now.
@@ -281,10 +289,8 @@ class StepAccumulator:
     # -- bookkeeping ------------------------------------------------------------------------
 
     def _end_stamp(self) -> Optional[float]:
-        for event in reversed(self._commands):
-            if event.completes_sequence:
-                return event.stamp
-        return None
+        """Return the stamp of the latest end-of-sequence marker, or None."""
+        return self._end
 
     def _place(self, readings: list[tuple[float, NDArray[np.float64]]]) -> None:
         """Put readings under the announcement active at their stamps."""
@@ -328,7 +334,7 @@ class StepAccumulator:
         start = command.stamp + self.extra_settle_s
         usable = [(s, v) for s, v in readings if start <= s < end]
         self.counts.settling += len(readings) - len(usable)
-        if any(s.step_index == command.step_index for s in self.samples):
+        if command.step_index in self._sampled_steps:
             # A step announced settled twice (e.g. resumed after a stop): keep the first.
             self.counts.stale += len(usable)
             return
@@ -351,7 +357,9 @@ class StepAccumulator:
             temperature_electronics=self._series_mean('electronics', stamps[0], stamps[-1],
                                                       TEMPERATURE_NEAREST_S),
             reference_scalar=self._series_mean('scalar', stamps[0], stamps[-1])))
-        self.samples.sort(key=lambda s: s.step_index)
+        self._sampled_steps.add(command.step_index)
+        if len(self.samples) > 1 and self.samples[-2].step_index > command.step_index:
+            self.samples.sort(key=lambda s: s.step_index)
 
     def _series_mean(self, name: str, start: float, end: float,
                      nearest_within: float = 0.0) -> float:
