@@ -28,8 +28,6 @@ REALDATA = os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(_PACKAGE
                         'shared', 'realdata')
 QMC = os.path.join(REALDATA, 'qmc5883l_handheld', 'filtered.csv')
 CAVE = os.path.join(REALDATA, 'cave_survey_24shot', 'ab.csv')
-needs_realdata = pytest.mark.skipif(not os.path.isfile(CAVE) or not os.path.isfile(QMC),
-                                    reason='shared real data not present')
 
 FIELD = 50e-6
 NOISE = 2e-9
@@ -430,7 +428,6 @@ class TestCommandLine:
 # real data
 
 
-@needs_realdata
 class TestRealData:
 
     def test_every_figure_of_the_handheld_qmc5883l(self):
