@@ -190,7 +190,7 @@ def _drive(client: _Client, pub: subprocess.Popen, count: int,
             last_change, last_value = time.monotonic(), value
         if value >= count:
             break
-        if pub.poll() is not None and time.monotonic() - last_change > 15.0:
+        if pub.poll() is not None and time.monotonic() - last_change > 30.0:
             break
     report = _finish(pub, 60)
     client.spin(1.0)

@@ -261,9 +261,11 @@ def _node(sec: dict[str, Any]) -> list[str]:
     late_s = loss.get('publisher', {}).get('max_lateness_s', math.nan)
     late_ms = _f(late_s * 1e3, '.1f')
     pacing = ('' if not late_s > 0.1 else
-              f' (the publisher could not hold 1 kHz throughout: it fell up to {late_s:.1f} s '
-              'behind, a stall of the shared machine, and caught up in a burst; the loss '
-              'figure still holds, the pacing did not)')
+              f' (but the publisher could not hold 1 kHz: it fell up to {late_s:.1f} s '
+              'behind, which is the reliable KEEP_ALL writer waiting for a reader slower '
+              'than 1 kHz (flow control; a machine stall would look the same): nothing was '
+              'lost, but the node did not keep up in real time, and a sensor that cannot '
+              'be made to wait would not get this guarantee)')
     rows = [
         ['bare rclpy subscriber: ingestion rate', f"{_f(bare.get('rate'), '.0f')} msg/s",
          f"{bare.get('received', '-')} received; publisher {_f(pub_b.get('publish_rate'), '.0f')}"
@@ -399,7 +401,12 @@ NOTES = [
     "the robust IRLS on 23 points, left to the estimator's owner; that fold is left out of "
     'its score.',
     '- Section 5 measures the node as it was in the working tree at the time of the run '
-    '(other engineers were changing calibration_node.py and step_accumulator.py); the '
+    '(other engineers were changing calibration_node.py and step_accumulator.py during this '
+    'session). Earlier runs of this session: 0.39, 0.48 and 0.67 of the bare rate with 10^5 '
+    'readings, and at 20:41 UTC a node that had accounted for only 9859 of 10^5 flat-out '
+    'readings when it stopped making progress, consistent with the end-of-sequence scan '
+    'over every command on every reading that commit a535b2d (20:48 UTC) removed; the '
+    'figures above come from a run started after that commit. The '
     'publisher retried a reading only when DDS reported its KEEP_ALL history full '
     "(`publish_retries`). Ingestion rates depend strongly on the machine's load: the bare "
     'subscriber runs before and after the node and the ratio is against their mean.',
