@@ -197,9 +197,9 @@ class SyntheticSession:
 # -- fixtures --------------------------------------------------------------------------------
 
 
-@pytest.fixture(scope='module')
+@pytest.fixture
 def client():
-    """One rclpy client node for the module (rclpy is initialised once per process)."""
+    """Yield an rclpy client node for one test (none is left on the domain after it)."""
     from magcal_node.cli.ros_graph import client_node
 
     with client_node('reliability_test') as node:
