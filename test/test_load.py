@@ -21,8 +21,10 @@ import pytest
 
 HERE = pathlib.Path(__file__).resolve().parent
 
-#: The long run: 1 kHz for 600 s, 50 readings per step (12 000 steps).
-RATE_HZ, DURATION_S, PER_STEP = 1000.0, 600.0, 50
+#: The long run: 1 kHz for 600 s, 50 readings per step (12 000 steps). MAGCAL_LOAD_SECONDS
+#: shortens it for a quick look on a workstation (CI runs the ten minutes).
+RATE_HZ, PER_STEP = 1000.0, 50
+DURATION_S = float(os.environ.get('MAGCAL_LOAD_SECONDS', '600'))
 #: RSS the node may gain from minute 1 to the end [MB]. What it keeps per step (one sample and
 #: two announcements, ~1 kB) is 12 MB for 12 000 steps; a leak per reading (600 000 of them)
 #: of even 50 bytes would be 30 MB more.
@@ -127,8 +129,9 @@ def test_one_kilohertz_for_ten_minutes_memory_flat_nothing_lost_service_prompt(t
             while publisher.poll() is None:
                 assert node_proc.exited() is None, node_proc.log_tail(20)
                 elapsed = time.monotonic() - start
-                for mark, at in (('start', 60.0), ('middle', DURATION_S / 2),
-                                 ('end', DURATION_S - 30.0)):
+                for mark, at in (('start', min(60.0, 0.1 * DURATION_S)),
+                                 ('middle', DURATION_S / 2),
+                                 ('end', DURATION_S - min(30.0, 0.1 * DURATION_S))):
                     if mark not in rss and elapsed >= at:
                         rss[mark] = rss_mb(node_proc.process.pid)
                 if time.monotonic() >= next_call:
@@ -140,9 +143,12 @@ def test_one_kilohertz_for_ten_minutes_memory_flat_nothing_lost_service_prompt(t
                 assert elapsed < 3 * DURATION_S, 'the publisher never finished'
             done = finish(publisher)
             published = done['readings'][0]
-            spin_until(node, lambda: readings_counted(latest['/calibration_node']) >= published,
-                       300, 'every reading counted', [node_proc])
-            final = latest['/calibration_node']
+            try:
+                spin_until(node, lambda: readings_counted(latest['/calibration_node']) >= (
+                    published), 300, 'every reading counted', [node_proc])
+            finally:
+                final = latest['/calibration_node']
+                print('load: last status:', final.message, flush=True)
     finally:
         if publisher.poll() is None:
             publisher.kill()
