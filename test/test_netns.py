@@ -118,13 +118,16 @@ class Lab:
 @pytest.fixture
 def lab():
     if os.geteuid() != 0 or shutil.which('ip') is None:
+        # A developer's unprivileged make test cannot create hosts; CI runs as root.
         pytest.skip('network namespaces need root and iproute2')
     lab = Lab(str(os.getpid() % 100_000))
     try:
         try:
             lab.build()
         except subprocess.CalledProcessError as err:
-            pytest.skip(f'cannot create network namespaces here: {err.stderr.strip()}')
+            # As root with iproute2 this must work (it does on this kind of machine and CI):
+            # a failure here is a failure of the test, not a reason to skip it.
+            pytest.fail(f'cannot create network namespaces: {err.stderr.strip()}')
         yield lab
     finally:
         lab.close()
