@@ -8,13 +8,6 @@ the driver's order, gives the exact readings the driver must publish, noise incl
 from __future__ import annotations
 
 from dataclasses import replace
-import itertools
-import os
-import signal
-import subprocess
-import sys
-import tempfile
-import time
 
 from magcal_node.sensor_model import SampleGrid, SensorConfig, SensorModel
 import numpy as np
@@ -22,80 +15,8 @@ from numpy.testing import assert_allclose
 import pytest
 import yaml
 
-_domains = itertools.count()
 TICK_NS = 10_000_000
 START_NS = 1_000_000_000
-
-
-class Harness:
-    """The driver in its own process, and a test node of ours, on a private domain."""
-
-    def __init__(self, params: dict, ros_args: tuple[str, ...] = ()) -> None:
-        import rclpy
-        from rclpy.context import Context
-        from rclpy.executors import SingleThreadedExecutor
-
-        self.domain = 10 + (os.getpid() * 13 + 5 * next(_domains) + 2) % 90
-        env = dict(os.environ, ROS_DOMAIN_ID=str(self.domain),
-                   ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', PYTHONUNBUFFERED='1')
-        os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-        args = [sys.executable, '-m', 'magcal_node.magnetometer_driver', '--ros-args',
-                *ros_args]
-        for name, value in params.items():
-            args += ['-p', f'{name}:={value}']
-        self.log = tempfile.TemporaryFile(mode='w+')
-        self.process = subprocess.Popen(args, env=env, stdout=self.log,
-                                        stderr=subprocess.STDOUT, text=True)
-        self.context = Context()
-        rclpy.init(context=self.context, domain_id=self.domain)
-        self.node = rclpy.create_node('driver_test', context=self.context)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-
-    def spin_until(self, condition, timeout_s: float = 20.0) -> bool:
-        deadline = time.monotonic() + timeout_s
-        while not condition():
-            if time.monotonic() > deadline:
-                return False
-            self.executor.spin_once(timeout_sec=0.02)
-        return True
-
-    def output(self) -> str:
-        self.stop()
-        self.log.seek(0)
-        return self.log.read()
-
-    def stop(self) -> int:
-        if self.process.poll() is None:
-            self.process.send_signal(signal.SIGINT)
-            try:
-                self.process.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                self.process.kill()
-                self.process.wait()
-        return self.process.returncode
-
-    def close(self) -> None:
-        import rclpy
-
-        self.stop()
-        self.log.close()
-        self.executor.shutdown()
-        self.node.destroy_node()
-        rclpy.try_shutdown(context=self.context)
-
-
-@pytest.fixture
-def harness_factory():
-    made: list[Harness] = []
-
-    def make(params: dict, ros_args: tuple[str, ...] = ()) -> Harness:
-        made.append(Harness(params, ros_args))
-        return made[-1]
-
-    yield make
-    for harness in made:
-        harness.close()
 
 
 def _field_at(stamp_ns: int) -> np.ndarray:

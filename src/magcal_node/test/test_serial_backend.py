@@ -6,14 +6,9 @@ for the stable device path (like a udev name) that is pointed at a new pty to "r
 
 from __future__ import annotations
 
-import itertools
 import os
 import pathlib
 import queue
-import signal
-import subprocess
-import sys
-import tempfile
 import time
 import tty
 
@@ -25,10 +20,9 @@ import numpy as np
 from numpy.testing import assert_allclose
 import pytest
 
-_domains = itertools.count()
-
 
 # -- line parser ---------------------------------------------------------------------------
+
 
 def test_default_format_reads_nanotesla_csv():
     reading = LineFormat().parse('12034.5,-3302.25,45011.0\r\n')
@@ -202,70 +196,13 @@ def test_reader_retries_a_missing_port_with_backoff(tmp_path):
 
 # -- the driver node on a pty --------------------------------------------------------------
 
-class DriverProcess:
-    """The driver in its own process, and a test node of ours, on a private domain."""
-
-    def __init__(self, params: dict) -> None:
-        import rclpy
-        from rclpy.context import Context
-        from rclpy.executors import SingleThreadedExecutor
-
-        self.domain = 10 + (os.getpid() * 11 + 5 * next(_domains) + 1) % 90
-        env = dict(os.environ, ROS_DOMAIN_ID=str(self.domain),
-                   ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', PYTHONUNBUFFERED='1')
-        os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-        args = [sys.executable, '-m', 'magcal_node.magnetometer_driver', '--ros-args']
-        for name, value in params.items():
-            args += ['-p', f'{name}:={value}']
-        self.log = tempfile.TemporaryFile(mode='w+')
-        self.process = subprocess.Popen(args, env=env, stdout=self.log,
-                                        stderr=subprocess.STDOUT, text=True)
-        self.context = Context()
-        rclpy.init(context=self.context, domain_id=self.domain)
-        self.node = rclpy.create_node('serial_test', context=self.context)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-
-    def spin_until(self, condition, timeout_s: float = 20.0) -> bool:
-        deadline = time.monotonic() + timeout_s
-        while not condition():
-            if time.monotonic() > deadline:
-                return False
-            self.executor.spin_once(timeout_sec=0.02)
-        return True
-
-    def output(self) -> str:
-        self.stop()
-        self.log.seek(0)
-        return self.log.read()
-
-    def stop(self) -> int:
-        if self.process.poll() is None:
-            self.process.send_signal(signal.SIGINT)
-            try:
-                self.process.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                self.process.kill()
-                self.process.wait()
-        return self.process.returncode
-
-    def close(self) -> None:
-        import rclpy
-
-        self.stop()
-        self.log.close()
-        self.executor.shutdown()
-        self.node.destroy_node()
-        rclpy.try_shutdown(context=self.context)
-
-
-def test_driver_parses_a_noisy_stream_and_resumes_after_a_replug(tmp_path):
+def test_driver_parses_a_noisy_stream_and_resumes_after_a_replug(tmp_path, harness_factory):
     from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import MagneticField, Temperature
 
     sensor = FakeSensor(tmp_path / 'magnetometer')
-    driver = DriverProcess({
+    driver = harness_factory({
         'backend': 'serial', 'port': str(sensor.link), 'baud': 57600,
         'fields': '[skip, bx, by, bz, temp_sensor]', 'units': 'nT', 'reliable': 'true',
         'frame_id': 'fluxgate', 'measurement_noise_T': '2.0e-10', 'temperature_noise_C': '0.1',
@@ -328,15 +265,11 @@ def test_driver_parses_a_noisy_stream_and_resumes_after_a_replug(tmp_path):
         log = driver.output()
         assert 'skipped a bad line' in log and 'port lost' in log
     finally:
-        driver.close()
         sensor.close()
 
 
-def test_driver_refuses_a_bad_line_format(tmp_path):
-    driver = DriverProcess({'backend': 'serial', 'port': str(tmp_path / 'tty'),
-                            'fields': '[bx, by]'})
-    try:
-        assert driver.process.wait(timeout=30) == 1
-        assert 'bz exactly once' in driver.output()
-    finally:
-        driver.close()
+def test_driver_refuses_a_bad_line_format(tmp_path, harness_factory):
+    driver = harness_factory({'backend': 'serial', 'port': str(tmp_path / 'tty'),
+                              'fields': '[bx, by]'})
+    assert driver.process.wait(timeout=30) == 1
+    assert 'bz exactly once' in driver.output()
