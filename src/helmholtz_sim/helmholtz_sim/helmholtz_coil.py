@@ -34,7 +34,6 @@ import sys
 import time
 from typing import Callable
 
-from builtin_interfaces.msg import Time as TimeMsg
 from geometry_msgs.msg import Vector3Stamped
 from magcal_msgs.msg import FieldCommand
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
@@ -49,13 +48,9 @@ from .coil_model import CoilErrors, CoilModel
 from .field_sequence import field_sequence
 from .session import CoilSession, CommandEvent, Timing
 from magcal_node.node_main import run_node
+from .messages import field_command_msg, time_msg
 
 _DEFAULTS = CoilErrors()
-
-
-def _stamp(stamp_ns: int) -> TimeMsg:
-    """Return a ``builtin_interfaces/Time`` for ``stamp_ns`` [ns]."""
-    return TimeMsg(sec=stamp_ns // 1_000_000_000, nanosec=stamp_ns % 1_000_000_000)
 
 
 def _double_range(low: float, high: float) -> list[FloatingPointRange]:
@@ -230,22 +225,15 @@ class HelmholtzCoil(Node):
             for event in tick.events:
                 self._publish_command(event, now)
             msg = Vector3Stamped()
-            msg.header.stamp = _stamp(stamp_ns)
+            msg.header.stamp = time_msg(stamp_ns)
             msg.header.frame_id = self._frame_id
             msg.vector.x, msg.vector.y, msg.vector.z = (float(v) for v in tick.produced_field_T)
             self._field_pub.publish(msg)
-        self._clock_pub.publish(ClockMsg(clock=_stamp(stamp_ns)))
+        self._clock_pub.publish(ClockMsg(clock=time_msg(stamp_ns)))
 
     def _publish_command(self, event: CommandEvent, wall_now: float) -> None:
         """Publish one FieldCommand and log the sequence's milestones."""
-        msg = FieldCommand()
-        msg.header.stamp = _stamp(event.stamp_ns)
-        msg.header.frame_id = self._frame_id
-        msg.step_index = event.step_index
-        msg.step_count = event.step_count
-        msg.field.x, msg.field.y, msg.field.z = event.field_T
-        msg.settled = event.settled
-        msg.sequence_id = event.sequence_id
+        msg = field_command_msg(event, self._frame_id)
         self._command_pub.publish(msg)
         log = self.get_logger()
         if event.step_index == 0 and not event.settled:

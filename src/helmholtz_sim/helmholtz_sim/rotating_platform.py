@@ -34,7 +34,6 @@ import datetime
 import sys
 import time
 
-from builtin_interfaces.msg import Time as TimeMsg
 from geometry_msgs.msg import Vector3Stamped
 from magcal_msgs.msg import FieldCommand
 from rcl_interfaces.msg import ParameterDescriptor
@@ -48,6 +47,7 @@ from std_srvs.srv import Trigger
 from .geomagnetic import AmbientField, DEFAULT_SITE, igrf_ned, parse_date, Site
 from .platform import attitudes, Plateau, PlatformSession, PlatformTiming
 from magcal_node.node_main import run_node
+from .messages import field_command_msg, time_msg
 
 #: Parameters: name, default, description.
 PARAMETERS: list[tuple[str, object, str]] = [
@@ -87,14 +87,9 @@ PARAMETERS: list[tuple[str, object, str]] = [
 ]
 
 
-def _stamp(stamp_ns: int) -> TimeMsg:
-    """Return a ``builtin_interfaces/Time`` for ``stamp_ns`` [ns]."""
-    return TimeMsg(sec=stamp_ns // 1_000_000_000, nanosec=stamp_ns % 1_000_000_000)
-
-
 def _vector(stamp_ns: int, frame_id: str, values) -> Vector3Stamped:
     msg = Vector3Stamped()
-    msg.header.stamp = _stamp(stamp_ns)
+    msg.header.stamp = time_msg(stamp_ns)
     msg.header.frame_id = frame_id
     msg.vector.x, msg.vector.y, msg.vector.z = (float(v) for v in values)
     return msg
@@ -177,7 +172,7 @@ class RotatingPlatform(Node):
         if ok:
             for setpoint in self._session.setpoints:
                 msg = Temperature()
-                msg.header.stamp = _stamp(setpoint.stamp_ns)
+                msg.header.stamp = time_msg(setpoint.stamp_ns)
                 msg.header.frame_id = setpoint.zone
                 msg.temperature = setpoint.celsius
                 self._chamber_pub.publish(msg)
@@ -220,18 +215,11 @@ class RotatingPlatform(Node):
             if index % self._site_every == 0:
                 self._site_pub.publish(_vector(stamp_ns, 'ned',
                                                self._session.ambient.at(stamp_ns * 1e-9)))
-        self._clock_pub.publish(ClockMsg(clock=_stamp(stamp_ns)))
+        self._clock_pub.publish(ClockMsg(clock=time_msg(stamp_ns)))
 
     def _publish_command(self, event) -> None:
         """Publish one FieldCommand; log the start and the end."""
-        msg = FieldCommand()
-        msg.header.stamp = _stamp(event.stamp_ns)
-        msg.header.frame_id = self._frame_id
-        msg.step_index = event.step_index
-        msg.step_count = event.step_count
-        msg.field.x, msg.field.y, msg.field.z = event.field_T
-        msg.settled = event.settled
-        msg.sequence_id = event.sequence_id
+        msg = field_command_msg(event, self._frame_id)
         self._command_pub.publish(msg)
         if event.complete:
             self.get_logger().info(f'sequence {event.sequence_id} complete: '

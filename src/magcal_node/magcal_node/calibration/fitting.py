@@ -156,14 +156,19 @@ def fit(data: CalibrationData, model: str = 'linear12', method: str = 'auto',
 # --------------------------------------------------------------------------------------------
 # input checks
 
-def _prepare(data, model, method, robust, field, noise_std, prior, intervals, tref_s, tref_a,
-             tref_t, rcond, max_iterations, tolerance) -> _Context:
+def _check_arguments(data, model: str, method: str) -> None:
+    """Refuse arguments of the wrong kind with an error naming the argument."""
     if not isinstance(data, CalibrationData):
         raise InputDataError(f'data must be a CalibrationData, got {type(data).__name__}')
     if model not in MODELS:
         raise InputDataError(f'model must be one of {", ".join(MODELS)}, got {model!r}')
     if method not in METHODS:
         raise InputDataError(f'method must be one of {", ".join(METHODS)}, got {method!r}')
+
+
+def _prepare(data, model, method, robust, field, noise_std, prior, intervals, tref_s, tref_a,
+             tref_t, rcond, max_iterations, tolerance) -> _Context:
+    _check_arguments(data, model, method)
     if method == 'orsted':
         model = 'orsted' if model == 'linear12' else model
         method = 'scalar'
@@ -1051,12 +1056,7 @@ def cramer_rao_bound(data: CalibrationData, model: str, method: str, parameters,
     * thin_shell_bisection: the same modulus model for all 12 linear12 parameters, inverted
       in the minimum-norm gauge (rotations are unobservable; their bound is infinite).
     """
-    if not isinstance(data, CalibrationData):
-        raise InputDataError(f'data must be a CalibrationData, got {type(data).__name__}')
-    if model not in MODELS:
-        raise InputDataError(f'model must be one of {", ".join(MODELS)}, got {model!r}')
-    if method not in METHODS:
-        raise InputDataError(f'method must be one of {", ".join(METHODS)}, got {method!r}')
+    _check_arguments(data, model, method)
     if method == 'orsted':
         method = 'scalar'
     if method == 'auto':
