@@ -68,6 +68,7 @@ class TestSession:
         out = subprocess.run(
             [str(REPO / 'magcal'), 'session', '--sensor-config', str(sensor), '--ideal-coil',
              '--steps', str(STEPS), '--json', '--out', str(tmp / 'cal.yaml'),
+             '--report', str(tmp / 'report'),
              '--domain-id', os.environ['ROS_DOMAIN_ID'], '--log-dir', str(tmp / 'logs')],
             capture_output=True, text=True, timeout=300, cwd=tmp)
         return out, tmp
@@ -81,6 +82,13 @@ class TestSession:
         assert result['n_samples'] == STEPS
         saved = yaml.safe_load((tmp / 'cal.yaml').read_text())
         assert saved['model'] == 'linear12'
+
+    def test_writes_the_report_of_the_session(self, session):
+        report = session[1] / 'report'
+        page = (report / 'index.html').read_text()
+        for figure in ('sphere.png', 'residual_histogram.png', 'coverage.png'):
+            assert (report / figure).read_bytes()[:4] == b'\x89PNG'
+            assert figure in page
 
     def test_parameters_within_four_sigma_of_truth(self, session):
         result = json.loads(session[0].stdout)

@@ -109,6 +109,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='give up after this many wall seconds (default 600)')
     parser.add_argument('--log-dir', type=pathlib.Path,
                         help="where the nodes' logs go (default: a temporary directory)")
+    parser.add_argument('--report', type=pathlib.Path, metavar='DIR',
+                        help='write the calibration report (PNG figures and index.html, as '
+                             'magcal report) of the session into this folder at the end')
     parser.add_argument('--record', type=pathlib.Path, metavar='BAG',
                         help='record the session (readings, coil steps, temperatures, result) '
                              'into this new bag (see magcal record)')
@@ -179,6 +182,10 @@ def _validate(args: argparse.Namespace) -> float:
     out_dir = args.out.resolve().parent
     if not out_dir.is_dir():
         raise MagcalError(f'--out {args.out}: directory {out_dir} does not exist')
+    if args.report is not None:
+        from ..report import check_output_dir
+
+        check_output_dir(args.report)   # refuse a bad --report before the session runs
     return field
 
 
@@ -376,6 +383,17 @@ def run(args: argparse.Namespace) -> int:
         session.stop()
 
 
+def _write_report(journal: pathlib.Path, result, out: pathlib.Path) -> None:
+    """Write the report of the session's samples (its journal) and its calibration."""
+    from .. import report
+    from ..calibration import load_samples
+
+    data = load_samples(journal)
+    built = report.build_report(data, result, source=str(journal))
+    report.write_report(built, out)
+    print(f'magcal session: report in {out / "index.html"}', file=sys.stderr)
+
+
 def _drive(session: _Session) -> int:
     """Start the coil once the graph is up, follow progress, fetch and print the result."""
     from std_srvs.srv import Trigger
@@ -451,6 +469,8 @@ def _drive(session: _Session) -> int:
         print(format_summary(result))
         if saved is not None:
             print(saved.message)
+    if args.report is not None:
+        _write_report(session.journal, result, args.report)
     if saved is not None and not saved.success:
         print(f'magcal session: error: {saved.message}', file=sys.stderr)
         return 1
