@@ -245,7 +245,11 @@ class _Session:
         args = self.args
         if args.record is not None:
             from .record import SESSION_TOPICS, RecorderProcess
-            self.recorder = RecorderProcess(args.record, SESSION_TOPICS, self.log_dir)
+            topics = SESSION_TOPICS
+            if args.scenario == 'orsted':
+                # The scalar reference is what an Ørsted session is calibrated against.
+                topics = topics + ('/scalar_field',)
+            self.recorder = RecorderProcess(args.record, topics, self.log_dir)
         out = args.out.resolve()
         params = {
             'helmholtz_coil': {'use_sim_time': False, 'steps': args.steps,
