@@ -10,7 +10,7 @@ Topics (published):
   the sim time at which that state begins; after the last step a *sequence complete* marker
   with ``step_index == step_count``, field zero, ``settled=False``. ``stop`` publishes the
   interrupted step's index with field zero and ``settled=False``.
-- ``sim/produced_field`` (geometry_msgs/Vector3Stamped; reliable, volatile, depth 1000):
+- ``sim/produced_field`` (geometry_msgs/Vector3Stamped; reliable, volatile, depth 100 000):
   simulation only, the true field at the sensor in the coil frame [T], every tick.
 - ``/clock`` (rosgraph_msgs/Clock; reliable, depth 10): the sim time.
 
@@ -93,9 +93,10 @@ class HelmholtzCoil(Node):
                                  reliability=ReliabilityPolicy.RELIABLE,
                                  durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self._command_pub = self.create_publisher(FieldCommand, 'field_command', command_qos)
+        # A deep writer history, so a sample a starved driver missed can still be resent.
         self._field_pub = self.create_publisher(
             Vector3Stamped, 'sim/produced_field',
-            QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
+            QoSProfile(depth=100_000, reliability=ReliabilityPolicy.RELIABLE))
         self._clock_pub = self.create_publisher(ClockMsg, '/clock', 10)
         self.create_service(Trigger, '~/start', self._on_start)
         self.create_service(Trigger, '~/stop', self._on_stop)

@@ -4,7 +4,7 @@ Thin plumbing: the sensor physics is :mod:`magcal_node.sensor_model`, the line p
 :mod:`magcal_node.serial_protocol` and the port handling :mod:`magcal_node.serial_port`.
 
 Published topics (both backends), QoS ``qos_profile_sensor_data`` (best effort, keep last 5)
-or, with ``reliable:=true``, reliable keep-last 1000 (lossless only if the subscriber asks for
+or, with ``reliable:=true``, reliable keep-last 100 000 (lossless only if the subscriber asks for
 reliable too and lags by less than 1000 messages; a best-effort subscriber matches either).
 Measured on a 2-core machine in a simulated session at 10x: a subscriber with sensor-data
 QoS (keep last 5) lost 2-12 % of the samples, one with best effort and keep last 1000 none.
@@ -63,6 +63,9 @@ from .serial_protocol import ExponentialBackoff, LineFormat, LineParseError
 from .node_main import run_node
 
 BACKENDS = ('sim', 'serial')
+
+#: History of the reliable publishers [messages]: ~100 s at 1 kHz, for retransmissions.
+RELIABLE_HISTORY_DEPTH = 100_000
 #: Bad lines logged one by one before the log only counts them.
 _BAD_LINES_LOGGED = 5
 
@@ -91,7 +94,9 @@ class MagnetometerDriver(Node):
                               f'not {self.backend!r}')
         self.frame_id = str(self._value('frame_id'))
         if self._value('reliable'):
-            qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+            # A deep writer history: a sample a starved reader missed can still be resent.
+            qos = QoSProfile(depth=RELIABLE_HISTORY_DEPTH,
+                             reliability=ReliabilityPolicy.RELIABLE)
         else:
             qos = qos_profile_sensor_data
         self._field_pub = self.create_publisher(MagneticField, 'magnetic_field', qos)
@@ -117,7 +122,7 @@ class MagnetometerDriver(Node):
              {'additional_constraints': 'sim | serial'}),
             ('frame_id', 'magnetometer', 'frame_id of the published messages.', {}),
             ('reliable', False,
-             'Publish with reliable QoS (keep last 1000) instead of sensor-data QoS, for '
+             'Publish with reliable QoS (keep last 100 000) instead of sensor-data QoS, for '
              'lossless sessions with a reliable subscriber.', {}),
             ('diagnostics_period_s', 1.0, 'Period of /diagnostics [s, wall].',
              _range(0.01, 3600.0)),
