@@ -172,12 +172,20 @@ def wait_for(node, predicate, timeout, what):
         spin_for(node, 0.1)
 
 
-def start_coil(node):
+def start_coil(node, namespaces=('',)):
+    """Start the coil once each namespace's driver and calibration node hear what they need."""
     from std_srvs.srv import Trigger
 
-    from magcal_node.cli.ros_graph import call_service, service_available
+    from magcal_node.cli.ros_graph import call_service, service_available, wait_for_links
 
     wait_for(node, lambda: service_available(node, '/helmholtz_coil/start'), 60, 'the coil')
+    links = [('/field_command', '/helmholtz_coil', f'{ns}/calibration_node')
+             for ns in namespaces]
+    links += [('/sim/produced_field', '/helmholtz_coil', f'{ns}/magnetometer_driver')
+              for ns in namespaces]
+    links += [(f'{ns}/magnetic_field', f'{ns}/magnetometer_driver', f'{ns}/calibration_node')
+              for ns in namespaces]
+    wait_for_links(node, links, 60)
     assert call_service(node, Trigger, '/helmholtz_coil/start', Trigger.Request()).success
 
 
@@ -230,7 +238,7 @@ def test_service_answers_before_data_and_after(graph, tmp_path):
         after = call_service(node, GetCalibration, '/calibration_node/get_calibration',
                              GetCalibration.Request(refit=False))
     assert after.success and after.calibration.success
-    assert after.calibration.samples_used == 24
+    assert after.calibration.samples_used == 24, status[-1].message
     offset = np.array(after.calibration.offset)
     assert np.allclose(offset, SENSOR['offset_T'], atol=2e-10)
 
@@ -293,7 +301,7 @@ def test_two_sensors_in_two_namespaces_do_not_mix(graph, tmp_path):
     with client_node('test_client') as node:
         got = latched_calibrations(node, [f'{ns}/calibration_node' for ns in offsets])
         graph.coil(steps=24)
-        start_coil(node)
+        start_coil(node, tuple(offsets))
         wait_for(node, lambda: len(got) == 2, 120, 'both automatic fits')
     for ns, offset in offsets.items():
         msg = got[f'{ns}/calibration_node']

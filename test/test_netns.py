@@ -193,8 +193,8 @@ def _client() -> int:
     from magcal_msgs.msg import Calibration
     from magcal_msgs.srv import GetCalibration
 
-    from magcal_node.cli.ros_graph import (call_service, client_node, service_available,
-                                           spin_for)
+    from magcal_node.cli.ros_graph import (GraphError, call_service, client_node,
+                                           service_available, spin_for, wait_for_links)
 
     with client_node('netns_client') as node:
         got = []
@@ -208,12 +208,15 @@ def _client() -> int:
                     print(json.dumps({'success': False, 'message': f'no {service}'}))
                     return 1
                 spin_for(node, 0.2)
-        while node.count_publishers('/magnetic_field') == 0:
-            if time.monotonic() > end:
-                print(json.dumps({'success': False, 'message': 'no driver'}))
-                return 1
-            spin_for(node, 0.2)
-        spin_for(node, 2.0)
+        try:
+            wait_for_links(node, [
+                ('/sim/produced_field', '/helmholtz_coil', '/magnetometer_driver'),
+                ('/magnetic_field', '/magnetometer_driver', '/calibration_node'),
+                ('/field_command', '/helmholtz_coil', '/calibration_node')],
+                max(end - time.monotonic(), 0.0), settle_s=2.0)
+        except GraphError as err:
+            print(json.dumps({'success': False, 'message': str(err)}))
+            return 1
         assert call_service(node, Trigger, '/helmholtz_coil/start', Trigger.Request(),
                             timeout=30).success
         end = time.monotonic() + 200

@@ -15,7 +15,7 @@ import pathlib
 import signal
 import subprocess
 import time
-from typing import Iterator, Optional, Sequence
+from typing import Callable, Iterator, Optional, Sequence
 
 from ..calibration.errors import MagcalError
 
@@ -149,6 +149,50 @@ def spin_for(node, seconds: float) -> None:
 def service_available(node, name: str) -> bool:
     """Whether a service of this fully qualified ``name`` is on the graph."""
     return any(found == name for found, _ in node.get_service_names_and_types())
+
+
+#: A topic link: (topic, fully qualified publishing node, fully qualified subscribing node).
+Link = tuple[str, str, str]
+
+
+def _node_names(infos) -> set[str]:
+    """Return the fully qualified node names of a list of TopicEndpointInfo."""
+    return {f'{i.node_namespace.rstrip("/")}/{i.node_name}' for i in infos}
+
+
+def missing_links(node, links: Sequence[Link]) -> list[Link]:
+    """Return the links of ``links`` that the graph does not show yet, as seen by ``node``."""
+    missing = []
+    for topic, publisher, subscriber in links:
+        if (publisher not in _node_names(node.get_publishers_info_by_topic(topic))
+                or subscriber not in _node_names(node.get_subscriptions_info_by_topic(topic))):
+            missing.append((topic, publisher, subscriber))
+    return missing
+
+
+def wait_for_links(node, links: Sequence[Link], timeout: float, settle_s: float = 1.0,
+                   check: Optional[Callable[[], None]] = None) -> None:
+    """Wait until every link is on the graph, then ``settle_s`` [s] more; else GraphError.
+
+    A node started moments ago is up before its endpoints are matched with its peers', and a
+    coil started then would command steps that nobody hears. The graph seen by ``node``
+    follows the same discovery traffic as the peers' matching, and the settle time covers
+    the gap between the two. ``check`` (if given) is called while waiting, e.g. to raise when
+    a child process died.
+    """
+    end = time.monotonic() + timeout
+    while True:
+        missing = missing_links(node, links)
+        if not missing:
+            break
+        if check is not None:
+            check()
+        if time.monotonic() > end:
+            topic, publisher, subscriber = missing[0]
+            raise GraphError(f'{subscriber} does not receive {topic} from {publisher} after '
+                             f'{timeout:.0f} s (is each node running, on this ROS_DOMAIN_ID?)')
+        spin_for(node, 0.1)
+    spin_for(node, settle_s)
 
 
 def wait_for_service(node, client, name: str, timeout: float) -> None:

@@ -31,8 +31,8 @@ from ..calibration import METHODS, MODELS, format_summary
 from ..calibration.errors import MagcalError
 from ..calibration.units import parse_field
 from ..coverage_map import coverage_map_text
-from .ros_graph import (GraphError, NodeProcess, call_service, client_node, ros_args,
-                        service_available, spin_for, terminate_as_interrupt)
+from .ros_graph import (GraphError, Link, NodeProcess, call_service, client_node, ros_args,
+                        service_available, spin_for, terminate_as_interrupt, wait_for_links)
 
 HELP = ('run a simulated calibration session: a Helmholtz coil, or the Orsted scalar '
         'calibration on a rotating platform (--scenario orsted)')
@@ -274,6 +274,16 @@ class _Session:
                                               ros_args(name, params=params[name]),
                                               self.log_dir, env=dict(os.environ)))
 
+    def links(self, source: str) -> list[Link]:
+        """Return the topic links that must be matched before ``source`` may start."""
+        links = [('/sim/produced_field', f'/{source}', '/magnetometer_driver'),
+                 ('/magnetic_field', '/magnetometer_driver', '/calibration_node'),
+                 ('/field_command', f'/{source}', '/calibration_node')]
+        if any(p.name == 'scalar_reference' for p in self.processes):
+            links += [('/sim/site_field', f'/{source}', '/scalar_reference'),
+                      ('/scalar_field', '/scalar_reference', '/calibration_node')]
+        return links
+
     def _orsted_params(self, params: dict) -> dict:
         """Return the Ørsted scenario's node parameters (the driver's and node's adapted)."""
         from ament_index_python.packages import get_package_share_directory
@@ -430,14 +440,8 @@ def _drive(session: _Session) -> int:
                 if time.monotonic() > deadline:
                     raise GraphError(f'{service} did not come up')
                 spin_for(node, 0.1)
-        while node.count_publishers('/magnetic_field') == 0 or (
-                'scalar_reference' in (p.name for p in session.processes)
-                and node.count_publishers('/scalar_field') == 0):
-            session.check_children()
-            if time.monotonic() > deadline:
-                raise GraphError('the magnetometer driver does not publish /magnetic_field')
-            spin_for(node, 0.1)
-        spin_for(node, 0.5)
+        wait_for_links(node, session.links(source), max(deadline - time.monotonic(), 0.0),
+                       check=session.check_children)
         if session.recorder is not None:
             session.recorder.wait_ready(deadline, lambda: spin_for(node, 0.1))
         started = call_service(node, Trigger, f'/{source}/start', Trigger.Request())
