@@ -91,6 +91,18 @@ class _Context:
         return d.raw_std if d.raw_std is not None else np.ones(d.n_samples)
 
     @property
+    def rounding_floor(self) -> float:
+        """The lowest noise level the fit believes, in the units of ``raw / rel``.
+
+        1e-12 of the raw readings' size: double precision resolves them to about 1e-16, so
+        the residuals of exact data are rounding, while no magnetometer comes near 1e-12 (a
+        fluxgate's 10 pT in 50 uT is 2e-7).
+        """
+        d = self.data
+        return 1e-12 * float(np.median(np.linalg.norm(d.raw, axis=1))
+                             / np.median(self.rel))
+
+    @property
     def absolute_noise(self) -> Optional[float]:
         """The common noise level when it is known (raw_std counts as known with level 1)."""
         if self.noise_std is not None:
@@ -471,7 +483,7 @@ def _fit_vector_linear(ctx: _Context) -> CalibrationResult:
         status, message = STATUS_MAX_ITERATIONS, 'robust iteration did not settle'
         for iterations in range(2, ctx.max_iterations + 2):
             z = (design @ theta - raw) / rel[:, None]
-            scale = robust_scale(z.ravel())
+            scale = max(robust_scale(z.ravel()), ctx.rounding_floor)
             new_weights = huber_weights(z, scale)
             if np.array_equal(new_weights, weights):
                 status, message = STATUS_CONVERGED, 'converged'
@@ -621,7 +633,9 @@ def ellipsoid_start(raw: NDArray[np.float64], field: NDArray[np.float64],
     q = np.array([[coef[0], coef[3], coef[4]], [coef[3], coef[1], coef[5]],
                   [coef[4], coef[5], coef[2]]])
     try:
-        centre_n = -linalg.solve(q, coef[6:9])
+        with _warnings.catch_warnings():
+            _warnings.simplefilter('ignore', linalg.LinAlgWarning)
+            centre_n = -linalg.solve(q, coef[6:9])
     except (linalg.LinAlgError, ValueError):
         return None
     mean_f2 = sum_wf2 / sum_w
@@ -714,7 +728,7 @@ def _fit_scalar_linear(ctx: _Context) -> CalibrationResult:
         relative_std=None if d.raw_std is None else rel, noise_std=ctx.absolute_noise,
         base_weights=base, robust=ctx.robust, prior_mean=prior_mean,
         prior_weight=prior_weight, max_iterations=ctx.max_iterations,
-        tolerance=ctx.tolerance)
+        tolerance=ctx.tolerance, noise_floor=ctx.rounding_floor)
     # the Jacobian (9 N numbers, the largest array of the fit) is not needed any more
     residual = None
     outcome.jac = None
@@ -998,7 +1012,8 @@ def _fit_orsted(ctx: _Context, vector: bool) -> CalibrationResult:
         noise_std=ctx.absolute_noise,
         base_weights=np.repeat(base, 3) if vector else base, robust=ctx.robust,
         prior_mean=prior_mean, prior_weight=prior_weight,
-        max_iterations=ctx.max_iterations, tolerance=ctx.tolerance)
+        max_iterations=ctx.max_iterations, tolerance=ctx.tolerance,
+        noise_floor=ctx.rounding_floor)
     m = outcome.m
     m_full = orsted_full(m, names)
     matrix, offset = orsted_matrix(m_full)

@@ -71,7 +71,8 @@ def robust_gauss_newton(fun: Residual, m0: NDArray[np.float64], *,
                         prior_mean: Optional[NDArray[np.float64]] = None,
                         prior_weight: Optional[NDArray[np.float64]] = None,
                         n_parameters_free: Optional[int] = None,
-                        max_iterations: int = 50, tolerance: float = 1e-3) -> SolveOutcome:
+                        max_iterations: int = 50, tolerance: float = 1e-3,
+                        noise_floor: float = 0.0) -> SolveOutcome:
     """Minimize the robust weighted cost of residuals ``fun(m, jacobian) -> (r, J, g)``.
 
     ``r`` (n,) is model minus data, ``J`` (n, p) its Jacobian (an array, or an operator as
@@ -81,7 +82,9 @@ def robust_gauss_newton(fun: Residual, m0: NDArray[np.float64], *,
     The raw noise of residual i is ``relative_std[i] * noise_std``; ``noise_std=None``
     estimates it (MAD while iterating, rms of accepted residuals at the
     end). The iteration stops when the step's length in units of the parameters' standard
-    deviations (sqrt(dm^T H dm / p)) is below ``tolerance``.
+    deviations (sqrt(dm^T H dm / p)) is below ``tolerance``. ``noise_floor`` bounds the noise
+    level (and the robust scale) from below, in the units of ``r / (g * relative_std)``:
+    residuals of exact data are rounding, and in units of rounding every step looks long.
     """
     m = np.array(m0, dtype=float)
     p = m.size
@@ -108,11 +111,12 @@ def robust_gauss_newton(fun: Residual, m0: NDArray[np.float64], *,
         z = gain * rel
         np.divide(r, z, out=z)
         sigma_now = noise_std if noise_std is not None else _estimate(z, weights, dof_p)
+        sigma_now = max(sigma_now, noise_floor)
         if not sigma_now > 0.0:
             sigma_now = 1.0
         if robust:
             z_scaled = z / sigma_now
-            scale = robust_scale(z_scaled) if sigma_now > 0 else 0.0
+            scale = max(robust_scale(z_scaled), noise_floor / sigma_now)
             if not scale > 0.0:
                 scale = 1.0
             robust_w = huber_weights(z_scaled, scale)

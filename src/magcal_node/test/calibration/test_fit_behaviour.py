@@ -128,6 +128,38 @@ class TestOrstedTerms:
         assert result.success and result.method == 'vector'
 
 
+class TestExactData:
+    """Noise-free data is a fit's best case, not a failure: residuals at rounding level."""
+
+    @pytest.mark.parametrize('model,method,robust', [
+        ('linear12', 'vector', True), ('linear12', 'vector', False),
+        ('linear12', 'scalar', True), ('linear12', 'scalar', False),
+        ('orsted9', 'orsted', True), ('orsted', 'orsted', True)])
+    def test_exact_data_converges_to_the_truth(self, sphere_directions, linear_truth, model,
+                                               method, robust):
+        matrix, offset = linear_truth
+        n = len(sphere_directions)
+        reference = FIELD * sphere_directions
+        raw = reference @ np.linalg.inv(matrix).T + offset
+        extra = {}
+        if model == 'orsted':
+            # Temperatures that vary but, with no tempco in the truth, change nothing.
+            extra = {'time': np.linspace(0.0, 3600.0, n),
+                     'temperature_sensor': 20.0 + 5.0 * np.sin(np.arange(n)),
+                     'temperature_electronics': 25.0 + 5.0 * np.cos(0.3 * np.arange(n))}
+        if method == 'vector':
+            data = CalibrationData(raw, reference_vector=reference)
+        else:
+            data = CalibrationData(raw, reference_scalar=np.full(n, FIELD), **extra)
+        result = fit(data, model=model, method=method, robust=robust)
+        assert result.success, result.message
+        assert_allclose(result.offset, offset, rtol=0, atol=1e-16)
+        calibrated = (raw - result.offset) @ result.matrix.T
+        assert_allclose(np.linalg.norm(calibrated, axis=1), FIELD, rtol=1e-12)
+        if method == 'vector':
+            assert_allclose(result.matrix, matrix, rtol=0, atol=1e-12)
+
+
 class TestPrior:
     """Eq. 10 with the corrected sign: a tight prior pulls the estimate onto m_p."""
 
