@@ -70,6 +70,9 @@ class StepSample:
     temperature_electronics: float = float('nan')
     #: Mean of the scalar reference [T] over the step's usable readings (nan: none came).
     reference_scalar: float = float('nan')
+    #: Stamps of the step's first and last usable reading [s] (the side channels' window).
+    first_stamp: float = float('nan')
+    last_stamp: float = float('nan')
 
 
 @dataclasses.dataclass
@@ -179,6 +182,8 @@ class StepAccumulator:
         # Stamped side channels: the two temperatures [degC] and the scalar reference [T].
         self._series: dict[str, list[tuple[float, float]]] = {
             'sensor': [], 'electronics': [], 'scalar': []}
+        # Per side channel, the stamp [s] before which its values were dropped to bound memory.
+        self._series_dropped_before: dict[str, float] = {k: -np.inf for k in self._series}
 
     @property
     def complete(self) -> bool:
@@ -278,6 +283,9 @@ class StepAccumulator:
         if len(series) > 2 * self.max_readings_per_step:
             # Only values near open steps are still needed.
             keep = bisect.bisect_left(series, (self._closed_until - 60.0, -np.inf))
+            if keep:
+                self._series_dropped_before[name] = (series[keep][0] if keep < len(series)
+                                                     else np.inf)
             del series[:keep]
 
     def finish(self) -> None:
@@ -352,14 +360,43 @@ class StepAccumulator:
             reference=np.asarray(command.field, dtype=float),
             raw_mean=mean, raw_std_of_mean=std_of_mean, time=float(np.mean(stamps)),
             n_used=kept, n_rejected=len(usable) - kept,
-            temperature_sensor=self._series_mean('sensor', stamps[0], stamps[-1],
-                                                 TEMPERATURE_NEAREST_S),
-            temperature_electronics=self._series_mean('electronics', stamps[0], stamps[-1],
-                                                      TEMPERATURE_NEAREST_S),
-            reference_scalar=self._series_mean('scalar', stamps[0], stamps[-1])))
+            first_stamp=float(stamps[0]), last_stamp=float(stamps[-1]),
+            **self._side_channels(float(stamps[0]), float(stamps[-1]))))
         self._sampled_steps.add(command.step_index)
         if len(self.samples) > 1 and self.samples[-2].step_index > command.step_index:
             self.samples.sort(key=lambda s: s.step_index)
+
+    #: The StepSample field of each side channel, and how far off a value may stand for it [s].
+    _SIDE_CHANNELS = {'sensor': ('temperature_sensor', TEMPERATURE_NEAREST_S),
+                      'electronics': ('temperature_electronics', TEMPERATURE_NEAREST_S),
+                      'scalar': ('reference_scalar', 0.0)}
+
+    def _side_channels(self, start: float, end: float,
+                       names: Sequence[str] = ('sensor', 'electronics', 'scalar')
+                       ) -> dict[str, float]:
+        """Return the StepSample side-channel fields for a step's window [start, end] [s]."""
+        out = {}
+        for name in names:
+            field, nearest = self._SIDE_CHANNELS[name]
+            out[field] = self._series_mean(name, start, end, nearest)
+        return out
+
+    def _refresh_side_channels(self) -> None:
+        """Recompute every sample's temperatures and scalar reference from the series.
+
+        A temperature or scalar message may arrive after the step it belongs to was reduced
+        (it comes on its own topic), so the values computed when the step closed can miss it.
+        Recomputing from the stamped series makes the result independent of arrival order.
+        Steps whose window predates values dropped to bound memory keep their values.
+        """
+        for sample in self.samples:
+            if not np.isfinite(sample.first_stamp):
+                continue
+            names = [name for name, (_, nearest) in self._SIDE_CHANNELS.items()
+                     if sample.first_stamp - nearest >= self._series_dropped_before[name]]
+            for field, value in self._side_channels(sample.first_stamp, sample.last_stamp,
+                                                    names).items():
+                setattr(sample, field, value)
 
     def _series_mean(self, name: str, start: float, end: float,
                      nearest_within: float = 0.0) -> float:
@@ -398,6 +435,7 @@ class StepAccumulator:
         """
         if reference not in ('vector', 'scalar'):
             raise ValueError(f"reference must be 'vector' or 'scalar', got {reference!r}")
+        self._refresh_side_channels()
         samples = list(self.samples)
         if reference == 'scalar':
             self.steps_without_scalar = [s.step_index for s in samples

@@ -244,3 +244,23 @@ class TestSideChannels:
         # Steps start every 0.7 s from t = 1 s: steps 2 and 3 settle after 2.6 s.
         assert acc.steps_without_scalar == [2, 3]
         assert data.raw.shape == (2, 3)
+
+    def test_side_channel_values_arriving_after_their_step_closed_still_count(self):
+        # The readings first, then temperatures and scalar readings (their own topics lag):
+        # the result must equal that of the side channels arriving first.
+        stamps, values, _, _ = readings(FIELDS, noise=1e-9, seed=8)
+        late = StepAccumulator()
+        for event in coil_events(FIELDS):
+            late.add_command(event)
+        for stamp, value in zip(stamps, values):
+            late.add_reading(stamp, value)
+        for stamp in np.arange(0.0, 5.0, 0.1):
+            late.add_temperature('sensor', stamp, 20.0 + stamp)
+            late.add_temperature('electronics', stamp, 30.0)
+            late.add_scalar(stamp, 50e-6 + 1e-9 * stamp)
+        assert late.complete
+        got = late.to_calibration_data(reference='scalar')
+        want = self.run().to_calibration_data(reference='scalar')
+        assert late.steps_without_scalar == []
+        assert_allclose(got.reference_scalar, want.reference_scalar, rtol=0, atol=0)
+        assert_allclose(got.temperature_sensor, want.temperature_sensor, rtol=0, atol=0)
