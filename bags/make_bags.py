@@ -54,10 +54,15 @@ def write_synthetic_session(path: pathlib.Path, *, steps: int = 30, field: float
                             frame_id: str = 'magnetometer', with_commands: bool = True,
                             with_end_marker: bool = True, outlier_fraction: float = 0.0,
                             t0: float = 100.0, typestore=None,
-                            skip_readings: Optional[set] = None) -> dict:
-    """Write a synthetic session bag at ``path``; return its truth and message counts."""
-    from magcal_node.bag_io import (BagWriter, FIELD_COMMAND, MAGNETIC_FIELD, TEMPERATURE,
-                                    magcal_typestore)
+                            skip_readings: Optional[set] = None,
+                            scalar_rate: float = 0.0) -> dict:
+    """Write a synthetic session bag at ``path``; return its truth and message counts.
+
+    ``scalar_rate`` [Hz] > 0 adds ``/scalar_field``: an absolute scalar magnetometer reading
+    the modulus of the true field (``field`` [T]) over the sequence, as in an Ørsted session.
+    """
+    from magcal_node.bag_io import (BagWriter, FIELD_COMMAND, MAGNETIC_FIELD, SCALAR_FIELD,
+                                    TEMPERATURE, magcal_typestore)
 
     rng = np.random.default_rng(seed)
     typestore = typestore or magcal_typestore()
@@ -110,9 +115,14 @@ def write_synthetic_session(path: pathlib.Path, *, steps: int = 30, field: float
                                      variance=0.01)
             events.append((stamp, 9, f'/temperature/{which}',
                            typestore.serialize_cdr(msg, TEMPERATURE)))
+    if scalar_rate > 0:
+        for stamp in range(t0_ns, end_ns, int(round(1e9 / scalar_rate))):
+            msg = types[SCALAR_FIELD](header=_header(typestore, stamp, 'overhauser'),
+                                      field=field, variance=1e-20)
+            events.append((stamp, 8, '/scalar_field', typestore.serialize_cdr(msg, SCALAR_FIELD)))
     events.sort(key=lambda e: (e[0], e[1]))
     topic_types = {'/field_command': FIELD_COMMAND, '/temperature/sensor': TEMPERATURE,
-                   '/temperature/electronics': TEMPERATURE,
+                   '/temperature/electronics': TEMPERATURE, '/scalar_field': SCALAR_FIELD,
                    **{t: MAGNETIC_FIELD for t in magnetic_topics}}
     with BagWriter(path, storage=storage, typestore=typestore) as writer:
         for topic in sorted({e[2] for e in events}):

@@ -264,16 +264,23 @@ class Session:
     calibrations: list[Message]
     topics: dict[str, str]
     message_count: int
+    #: ScalarField messages of the absolute scalar reference (an Ørsted session), if any.
+    scalars: list[Message] = dataclasses.field(default_factory=list)
+
+    @property
+    def reference(self) -> str:
+        """``'scalar'`` when the bag holds a scalar reference, else ``'vector'`` (the coil)."""
+        return 'scalar' if self.scalars else 'vector'
 
     def ordered(self) -> Iterator[tuple[str, object]]:
-        """Yield ('reading', index) / ('command', Message) / ('sensor'|'electronics', Message).
+        """Yield ('reading', index), or ('command'|'scalar'|'sensor'|'electronics', Message).
 
         In header-stamp order; ties keep bag (receive) order.
         """
         kinds: list[tuple[str, object]] = []
         stamps: list[int] = []
         logs: list[int] = []
-        for which, messages in (('command', self.commands),
+        for which, messages in (('command', self.commands), ('scalar', self.scalars),
                                 *((k, v) for k, v in self.temperatures.items())):
             for message in messages:
                 kinds.append((which, message))
@@ -479,9 +486,9 @@ def read_session(path: str | os.PathLike, topic: Optional[str] = None) -> Sessio
         if FIELD_COMMAND not in topics.values():
             raise TopicError(f'{where}: no {FIELD_COMMAND} topic in the bag: the coil steps '
                              'are needed to pair readings with reference fields')
-        wanted = [c for c in connections if c.topic == magnetic or c.msgtype in (
-            FIELD_COMMAND, CALIBRATION) or (c.msgtype == TEMPERATURE
-                                            and _temperature_role(c.topic))]
+        wanted = [c for c in connections
+                  if c.topic == magnetic or c.msgtype in (FIELD_COMMAND, CALIBRATION, SCALAR_FIELD)
+                  or (c.msgtype == TEMPERATURE and _temperature_role(c.topic))]
         typestore = _typestore_from_connections(wanted, where)
         raws: list[bytes] = []
         logs: list[int] = []
@@ -513,6 +520,7 @@ def read_session(path: str | os.PathLike, topic: Optional[str] = None) -> Sessio
             commands: list[Message] = []
             temperatures: dict[str, list[Message]] = {'sensor': [], 'electronics': []}
             calibrations: list[Message] = []
+            scalars: list[Message] = []
             for which in temperatures:
                 temps = [o for o in others
                          if o[0].msgtype == TEMPERATURE and _temperature_role(o[0].topic) == which]
@@ -527,6 +535,8 @@ def read_session(path: str | os.PathLike, topic: Optional[str] = None) -> Sessio
                 message = Message(conn.topic, conn.msgtype, _stamp_ns(msg), log_ns, msg, data)
                 if conn.msgtype == FIELD_COMMAND:
                     commands.append(message)
+                elif conn.msgtype == SCALAR_FIELD:
+                    scalars.append(message)
                 else:
                     calibrations.append(message)
         except BagError:
@@ -543,7 +553,7 @@ def read_session(path: str | os.PathLike, topic: Optional[str] = None) -> Sessio
                                          np.array(logs, dtype=np.int64), raws),
                        commands=commands, temperatures=temperatures,
                        calibrations=calibrations, topics=topics,
-                       message_count=int(reader.message_count))
+                       message_count=int(reader.message_count), scalars=scalars)
     finally:
         reader.close()
 
@@ -553,8 +563,9 @@ class SessionFeeder:
 
     For a FieldCommand ``add_command(field_command_event(msg))``; for a MagneticField the
     node's first-frame rule, then ``add_reading(stamp, raw, frame_id)``; for a temperature
-    ``add_temperature(which, stamp, celsius)``. The replay feeds its shadow accumulator through
-    this too, so offline fit, replay and node share one path.
+    ``add_temperature(which, stamp, celsius)``; for a ScalarField ``add_scalar(stamp, T)``.
+    The replay feeds its shadow accumulator through this too, so offline fit, replay and
+    node share one path.
     """
 
     def __init__(self, session: Session, accumulator: StepAccumulator) -> None:
@@ -578,6 +589,8 @@ class SessionFeeder:
             accumulator.add_reading(self._stamps[item], self._field[item], frame_id)
         elif kind == 'command':
             accumulator.add_command(self._command_event(item.msg))
+        elif kind == 'scalar':
+            accumulator.add_scalar(self._seconds(item.msg.header.stamp), item.msg.field)
         else:
             accumulator.add_temperature(kind, self._seconds(item.msg.header.stamp),
                                         item.msg.temperature)
@@ -601,7 +614,9 @@ def load_bag(path: str | os.PathLike, units: str = 'T', topic: Optional[str] = N
     """Return the calibration data of the bag's session (``magcal fit BAG``).
 
     MagneticField carries tesla: ``units`` must be ``'T'`` (or ``'counts'`` for a driver that
-    publishes raw counts in it).
+    publishes raw counts in it). A bag with ScalarField messages (an Ørsted session) gives
+    data against the scalar reference, as the live node's ``reference: scalar``; any other
+    gives data against the coil's commanded vectors.
     """
     unit = canonical_unit(units)
     if unit not in ('T', 'counts'):
@@ -613,7 +628,7 @@ def load_bag(path: str | os.PathLike, units: str = 'T', topic: Optional[str] = N
         raise TopicError(f'{path}: no settled coil step with readings in the bag '
                          f'({len(session.readings)} readings on {session.magnetic_topic}, '
                          f'{len(session.commands)} coil commands)')
-    return accumulator.to_calibration_data(units=unit)
+    return accumulator.to_calibration_data(reference=session.reference, units=unit)
 
 
 # -- writing ---------------------------------------------------------------------------------

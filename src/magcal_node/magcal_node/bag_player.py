@@ -33,7 +33,8 @@ from typing import Callable, Optional
 
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from .bag_io import FIELD_COMMAND, MAGNETIC_FIELD, TEMPERATURE, Session, SessionFeeder
+from .bag_io import (FIELD_COMMAND, MAGNETIC_FIELD, SCALAR_FIELD, TEMPERATURE, Session,
+                     SessionFeeder)
 from .bag_recorder import message_class
 from .calibration.errors import MagcalError
 from .step_accumulator import StepAccumulator
@@ -98,6 +99,8 @@ class TargetTopics:
     magnetic_field: str
     field_command: str
     temperatures: dict[str, str]
+    #: The ScalarField topic of the absolute scalar reference ('' if the node has none).
+    scalar_field: str = ''
 
     @property
     def status(self) -> str:
@@ -116,7 +119,8 @@ def default_topics(node_fqn: str) -> TargetTopics:
     return TargetTopics(node=node_fqn, magnetic_field=f'{namespace}/magnetic_field',
                         field_command=f'{namespace}/field_command',
                         temperatures={w: f'{namespace}/temperature/{w}'
-                                      for w in ('sensor', 'electronics')})
+                                      for w in ('sensor', 'electronics')},
+                        scalar_field=f'{namespace}/scalar_field')
 
 
 def discover_topics(node, node_fqn: str, timeout: float = 10.0) -> TargetTopics:
@@ -153,7 +157,9 @@ def discover_topics(node, node_fqn: str, timeout: float = 10.0) -> TargetTopics:
         role = topic.rstrip('/').rsplit('/', 1)[-1]
         if role in ('sensor', 'electronics'):
             temperatures[role] = topic
-    return TargetTopics(node_fqn, magnetic[0], commands[0], temperatures)
+    scalars = by_type.get(SCALAR_FIELD, [])
+    return TargetTopics(node_fqn, magnetic[0], commands[0], temperatures,
+                        scalars[0] if len(scalars) == 1 else '')
 
 
 class BagPlayer:
@@ -184,6 +190,14 @@ class BagPlayer:
                                           topics.magnetic_field, reliable)
         self._cmd = node.create_publisher(message_class(FIELD_COMMAND), topics.field_command,
                                           latched)
+        self._scalar = None
+        if session.scalars:
+            if not topics.scalar_field:
+                raise ReplayError(f'the bag holds a scalar reference, but {topics.node} '
+                                  f'subscribes to no {SCALAR_FIELD} topic')
+            # The node takes the scalar reference as it takes the coil commands.
+            self._scalar = node.create_publisher(message_class(SCALAR_FIELD),
+                                                 topics.scalar_field, latched)
         self._temp = {}
         for which, messages in session.temperatures.items():
             if messages and which in topics.temperatures:
@@ -208,7 +222,8 @@ class BagPlayer:
     def wait_matched(self, timeout: float) -> None:
         """Wait until the node's subscriptions match the player's publishers and status."""
         end = time.monotonic() + timeout
-        publishers = [self._mag, self._cmd, *self._temp.values()]
+        publishers = [self._mag, self._cmd, *self._temp.values(),
+                      *([self._scalar] if self._scalar is not None else [])]
         while True:
             self._check()
             unmatched = [p.topic_name for p in publishers if p.get_subscription_count() == 0]
@@ -269,6 +284,8 @@ class BagPlayer:
                 n_readings += 1
             elif kind == 'command':
                 self._cmd.publish(item.data)
+            elif kind == 'scalar':
+                self._scalar.publish(item.data)
             elif kind in self._temp:
                 self._temp[kind].publish(item.data)
             self._feed(kind, item)

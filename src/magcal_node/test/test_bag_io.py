@@ -9,7 +9,7 @@ import pathlib
 import shutil
 
 import numpy as np
-from numpy.testing import assert_array_equal
+from numpy.testing import assert_allclose, assert_array_equal
 import pytest
 import yaml
 
@@ -136,6 +136,24 @@ class TestOfflineFit:
         assert_array_equal(data.reference_vector, expected.reference_vector)
         assert_array_equal(data.raw_std, expected.raw_std)
         assert_array_equal(data.temperature_sensor, expected.temperature_sensor)
+
+    def test_a_bag_with_a_scalar_reference_fits_against_the_scalar(self, tmp_path):
+        path = tmp_path / 'scalar_session'
+        truth = make_bags.write_synthetic_session(path, steps=30, noise=1e-9, seed=6,
+                                                  scalar_rate=4.0)
+        session = bag_io.read_session(path)
+        assert session.reference == 'scalar' and len(session.scalars) > 0
+        data = load_samples(path)
+        assert data.reference_vector is None
+        assert_allclose(data.reference_scalar, 50e-6, rtol=0, atol=1e-15)
+        result = fit(data, model='linear12', method='auto', robust=True)
+        assert result.success and result.method == 'scalar'
+        # A scalar fit fixes the offset and |M (raw - b)|, not the rotation of M.
+        sigma = dict(zip(result.parameter_names, result.std))
+        for axis, value, true in zip('xyz', result.offset, truth['offset']):
+            assert abs(value - true) < 4 * sigma[f'b_{axis}'], axis
+        modulus = np.linalg.norm((data.raw - result.offset) @ result.matrix.T, axis=1)
+        assert_allclose(modulus, 50e-6, rtol=1e-4)
 
     def test_fit_of_a_synthetic_bag_finds_its_truth_within_4_sigma(self, session_bag):
         path, truth = session_bag

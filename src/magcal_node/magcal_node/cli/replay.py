@@ -107,8 +107,9 @@ def run(args: argparse.Namespace) -> int:
         namespace = _namespace(args.namespace)
         fqn = f'{namespace}/calibration_node'
         log_dir = args.log_dir or pathlib.Path(tempfile.mkdtemp(prefix='magcal-replay-'))
+        # A bag with a scalar reference (an Ørsted session) is fitted against it, as offline.
         params = {'use_sim_time': False, 'reliable_input': True, 'model': args.model,
-                  'method': args.method}
+                  'method': args.method, 'reference': session.reference}
         process = NodeProcess('calibration_node', 'magcal_node', 'calibration_node',
                               ros_args('calibration_node', namespace=namespace, params=params),
                               log_dir, env=dict(os.environ))
