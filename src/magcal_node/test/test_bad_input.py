@@ -306,3 +306,26 @@ def test_apply_with_paths_that_are_no_files(tmp_path, sphere, good_calibration):
             one_error_line(done.stderr, 'apply')
     assert not (tmp_path / 'out.csv').exists()
     assert isinstance(pathlib.Path(data), pathlib.Path)
+
+
+@pytest.mark.parametrize('content,words', [
+    ('residual_drift_period: 60.0\n', 'unknown parameter(s) residual_drift_period'),
+    ('residual_field_T: [1.0e-9, 2.0e-9]\n', 'residual_field_T must be a list of 3 numbers'),
+    ('field_noise_T: -1.0e-9\n', 'field_noise_T must be a finite non-negative number'),
+    ('residual_drift_period_s: fast\n', 'could not convert string to float'),
+    ('- 1\n- 2\n', 'expected a mapping of coil parameters'),
+    ('a: [\n', 'cannot read it'),
+])
+def test_a_bad_coil_config_is_refused_before_any_node_starts(tmp_path, capsys, content, words):
+    path = tmp_path / 'coil.yaml'
+    path.write_text(content)
+    code, _, err = run(['session', '--coil-config', str(path), '--domain-id', '3'], capsys)
+    line = one_error_line(err, 'session')
+    assert code == 1 and words in line and str(path) in line
+
+
+def test_coil_config_contradicting_the_ideal_coil_is_refused(tmp_path, capsys):
+    path = tmp_path / 'coil.yaml'
+    path.write_text('residual_drift_period_s: 60.0\n')
+    code, _, err = run(['session', '--coil-config', str(path), '--ideal-coil'], capsys)
+    assert code == 1 and 'contradict' in one_error_line(err, 'session')

@@ -54,6 +54,15 @@ ORSTED_NODES = {
     'calibration_node': ('magcal_node', 'calibration_node'),
 }
 
+#: The coil node parameters a ``--coil-config`` may set: x, y, z vectors, then numbers.
+COIL_VECTOR_PARAMETERS = ('coil_constant_error_ppm', 'coil_nonorthogonality_rad',
+                          'residual_field_T', 'residual_drift_amplitude_T')
+COIL_SCALAR_PARAMETERS = ('residual_drift_period_s', 'residual_random_walk_T_per_sqrt_s',
+                          'field_noise_T', 'coil_time_constant_s', 'settle_time_s',
+                          'dwell_time_s')
+#: Coil node parameters named differently in helmholtz_sim.coil_model.CoilErrors.
+COIL_ERROR_FIELDS = {'coil_time_constant_s': 'time_constant_s'}
+
 #: Defaults of the Ørsted scenario: 84 attitudes at 4 chamber plateaus (sensor zone /
 #: electronics zone, degC). Four, returning to 10 degC, because with three plateaus that rise
 #: with time the temperature and time terms are collinear at the plateau level.
@@ -99,6 +108,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--ideal-coil', action='store_true',
                         help='a coil without constant errors, non-orthogonality or residual '
                              'field (the commanded field is the field at the sensor)')
+    parser.add_argument('--coil-config', type=pathlib.Path, metavar='YAML',
+                        help='helmholtz: errors of the simulated coil, a mapping of the coil '
+                             "node's parameters (" + ', '.join(COIL_VECTOR_PARAMETERS
+                                                               + COIL_SCALAR_PARAMETERS)
+                             + '; SI units, ppm for the constants); unset ones keep their '
+                             'defaults')
     parser.add_argument('--out', type=pathlib.Path, default=pathlib.Path('calibration.yaml'),
                         help='calibration file to write (default calibration.yaml)')
     parser.add_argument('--json', action='store_true',
@@ -161,6 +176,42 @@ def _validate_orsted(args: argparse.Namespace) -> float:
     return field
 
 
+def load_coil_config(path: pathlib.Path) -> dict:
+    """Return the coil node parameters of a ``--coil-config`` file (checked as the coil does)."""
+    import dataclasses
+
+    import yaml
+
+    from helmholtz_sim.coil_model import CoilErrors
+
+    try:
+        loaded = yaml.safe_load(path.read_text())
+    except (OSError, UnicodeDecodeError, yaml.YAMLError) as err:
+        raise MagcalError(f'--coil-config {path}: cannot read it ({err})'.splitlines()[0]
+                          ) from None
+    if not isinstance(loaded, dict) or not loaded:
+        raise MagcalError(f'--coil-config {path}: expected a mapping of coil parameters')
+    unknown = sorted(set(loaded) - set(COIL_VECTOR_PARAMETERS + COIL_SCALAR_PARAMETERS))
+    if unknown:
+        raise MagcalError(f'--coil-config {path}: unknown parameter(s) {", ".join(unknown)}')
+    params = {}
+    try:
+        for name, value in loaded.items():
+            if name in COIL_VECTOR_PARAMETERS:
+                if not (isinstance(value, list) and len(value) == 3):
+                    raise ValueError(f'{name} must be a list of 3 numbers')
+                params[name] = [float(v) for v in value]
+            else:
+                params[name] = float(value)
+        # The coil's own checks (finite, non-negative where it must be).
+        CoilErrors(**{COIL_ERROR_FIELDS.get(k, k): v for k, v in params.items()
+                      if COIL_ERROR_FIELDS.get(k, k) in
+                      {f.name for f in dataclasses.fields(CoilErrors)}})
+    except (TypeError, ValueError) as err:
+        raise MagcalError(f'--coil-config {path}: {err}') from None
+    return params
+
+
 def _validate(args: argparse.Namespace) -> float:
     """Check the options; return the field modulus [T] (orsted: the constant reference)."""
     if not args.speed > 0:
@@ -175,6 +226,14 @@ def _validate(args: argparse.Namespace) -> float:
         field = parse_field(args.field if args.field is not None else '50uT')
         if not 0 < field < 1e-2:
             raise MagcalError(f'--field must be between 0 and 10 mT, got {args.field}')
+    if args.coil_config is not None:
+        if args.scenario == 'orsted':
+            raise MagcalError('--coil-config belongs to --scenario helmholtz')
+        if args.ideal_coil:
+            raise MagcalError('--coil-config and --ideal-coil contradict each other')
+        args.coil_params = load_coil_config(args.coil_config)
+    else:
+        args.coil_params = {}
     if args.sensor_config is not None and not args.sensor_config.is_file():
         raise MagcalError(f'--sensor-config {args.sensor_config}: no such file')
     if args.domain_id is not None and not 0 <= args.domain_id <= 101:
@@ -255,7 +314,7 @@ class _Session:
             'helmholtz_coil': {'use_sim_time': False, 'steps': args.steps,
                                'field_T': float(self.field), 'speed': float(args.speed),
                                'seed': args.seed, 'autostart': False,
-                               'ideal': bool(args.ideal_coil)},
+                               'ideal': bool(args.ideal_coil), **args.coil_params},
             'magnetometer_driver': {'use_sim_time': True, 'backend': 'sim', 'reliable': True,
                                     'seed': args.seed + 1,
                                     'sensor_config': str(args.sensor_config.resolve())
