@@ -42,6 +42,29 @@ def test_calibration_fixed_size_arrays_and_statistics():
         assert hasattr(msg, name), name
 
 
+def test_a_calibration_crosses_the_message_and_back_unchanged():
+    from builtin_interfaces.msg import Time
+
+    from magcal_node.calibration import CalibrationData, fit
+    from magcal_node.ros_conversions import calibration_from_msg, result_to_msg
+
+    rng = np.random.default_rng(3)
+    directions = rng.standard_normal((60, 3))
+    directions /= np.linalg.norm(directions, axis=1)[:, None]
+    raw = 48e-6 * directions / np.array([1.001, 0.999, 1.002]) + np.array([1e-7, -2e-7, 3e-8])
+    raw += 1e-9 * rng.standard_normal(raw.shape)
+    for result in (fit(CalibrationData(raw), field=48e-6),
+                   fit(CalibrationData(raw, reference_scalar=np.full(60, 48e-6)))):
+        back = calibration_from_msg(result_to_msg(result, Time(sec=5)))
+        assert back.field == result.field
+        assert back.parameter_names == list(result.parameter_names)
+        assert_allclose(back.parameters, result.parameters, rtol=0, atol=0)
+        assert_allclose(back.covariance, result.covariance, rtol=0, atol=0)
+        assert (back.n_samples, back.model, back.method) == (
+            result.n_samples, result.model, result.method)
+    assert fit(CalibrationData(raw), field=48e-6).field == 48e-6
+
+
 def test_calibration_status_fields():
     from magcal_msgs.msg import CalibrationStatus
 

@@ -29,6 +29,9 @@ float64[3] offset
 float64 reference_temperature_sensor
 float64 reference_temperature_electronics
 float64 reference_time
+# The constant field modulus the fit was made against [T]; NaN when every sample had its own
+# reference (the coil's vectors or the scalar magnetometer's readings).
+float64 field
 
 # Root mean square of the residuals [T].
 float64 residual_rms

@@ -6,6 +6,8 @@ these at their edge, the library never sees a message.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -53,6 +55,7 @@ def result_to_msg(result: CalibrationResult, stamp):
     msg.reference_temperature_electronics = float(result.reference_temperature_electronics)
     msg.reference_time = (float(result.reference_time) if result.reference_time is not None
                           else float('nan'))
+    msg.field = float(result.field) if result.field is not None else float('nan')
     msg.residual_rms = float(result.residual_rms)
     msg.sigma_eq2 = float(result.sigma_eq2)
     msg.noise_floor = float(result.noise_floor)
@@ -94,4 +97,6 @@ def calibration_from_msg(msg) -> CalibrationResult:
         reference_temperature_sensor=msg.reference_temperature_sensor,
         reference_temperature_electronics=msg.reference_temperature_electronics,
         reference_time=(None if np.isnan(msg.reference_time) else msg.reference_time),
+        # Bags recorded before the message had a field modulus decode without it.
+        field=(None if np.isnan(getattr(msg, 'field', math.nan)) else float(msg.field)),
         frame_id=msg.header.frame_id)
