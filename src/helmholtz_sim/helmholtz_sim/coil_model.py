@@ -29,6 +29,7 @@ exact coil: ``B(t) = command``.
 from __future__ import annotations
 
 from dataclasses import dataclass, fields
+from typing import Any, Mapping
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -36,6 +37,15 @@ from numpy.typing import ArrayLike, NDArray
 from magcal_node.calibration.geometry import nonorthogonality_matrix
 
 Vector3 = tuple[float, float, float]
+
+
+#: The coil node's parameters of its errors: x, y, z vectors, then numbers.
+ERROR_VECTOR_PARAMETERS = ('coil_constant_error_ppm', 'coil_nonorthogonality_rad',
+                           'residual_field_T', 'residual_drift_amplitude_T')
+ERROR_SCALAR_PARAMETERS = ('residual_drift_period_s', 'residual_random_walk_T_per_sqrt_s',
+                           'field_noise_T', 'coil_time_constant_s')
+#: Coil node parameters whose CoilErrors field has another name.
+NODE_PARAMETER_FIELDS = {'coil_time_constant_s': 'time_constant_s'}
 
 
 @dataclass(frozen=True)
@@ -69,6 +79,21 @@ class CoilErrors:
                    residual_random_walk_T_per_sqrt_s=0.0,
                    field_noise_T=0.0,
                    time_constant_s=0.0)
+
+    @classmethod
+    def from_parameters(cls, parameters: Mapping[str, Any]) -> CoilErrors:
+        """Return the errors the coil node's parameters of these names give (others: default).
+
+        The node's names are the field names, except ``coil_time_constant_s`` for
+        ``time_constant_s``; names of other parameters (timing, seed, ...) are ignored.
+        """
+        names = {f.name for f in fields(cls)}
+        chosen = {}
+        for name, value in parameters.items():
+            field_name = NODE_PARAMETER_FIELDS.get(name, name)
+            if field_name in names:
+                chosen[field_name] = tuple(value) if isinstance(value, (list, tuple)) else value
+        return cls(**chosen)
 
     def __post_init__(self) -> None:
         """Check lengths and signs, and store the vectors as float tuples."""

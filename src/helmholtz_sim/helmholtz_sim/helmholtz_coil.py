@@ -44,7 +44,7 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_srvs.srv import Trigger
 
-from .coil_model import CoilErrors, CoilModel
+from .coil_model import CoilErrors, CoilModel, ERROR_SCALAR_PARAMETERS, ERROR_VECTOR_PARAMETERS
 from .field_sequence import field_sequence
 from .session import CoilSession, CommandEvent, Timing
 from magcal_node.node_main import run_node
@@ -75,15 +75,8 @@ class HelmholtzCoil(Node):
         seed = int(get('seed'))
         sequence = field_sequence(steps, float(get('field_T')), seed,
                                   bool(get('include_axes_and_diagonals')))
-        errors = CoilErrors.ideal() if get('ideal') else CoilErrors(
-            coil_constant_error_ppm=tuple(get('coil_constant_error_ppm')),
-            coil_nonorthogonality_rad=tuple(get('coil_nonorthogonality_rad')),
-            residual_field_T=tuple(get('residual_field_T')),
-            residual_drift_amplitude_T=tuple(get('residual_drift_amplitude_T')),
-            residual_drift_period_s=float(get('residual_drift_period_s')),
-            residual_random_walk_T_per_sqrt_s=float(get('residual_random_walk_T_per_sqrt_s')),
-            field_noise_T=float(get('field_noise_T')),
-            time_constant_s=float(get('coil_time_constant_s')))
+        errors = CoilErrors.ideal() if get('ideal') else CoilErrors.from_parameters(
+            {name: get(name) for name in ERROR_VECTOR_PARAMETERS + ERROR_SCALAR_PARAMETERS})
         timing = Timing.from_seconds(self._tick_s, float(get('settle_time_s')),
                                      float(get('dwell_time_s')), float(get('start_delay_s')))
         self._session = CoilSession(sequence, CoilModel(errors, self._tick_s, seed), timing,

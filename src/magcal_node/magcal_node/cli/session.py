@@ -54,14 +54,8 @@ ORSTED_NODES = {
     'calibration_node': ('magcal_node', 'calibration_node'),
 }
 
-#: The coil node parameters a ``--coil-config`` may set: x, y, z vectors, then numbers.
-COIL_VECTOR_PARAMETERS = ('coil_constant_error_ppm', 'coil_nonorthogonality_rad',
-                          'residual_field_T', 'residual_drift_amplitude_T')
-COIL_SCALAR_PARAMETERS = ('residual_drift_period_s', 'residual_random_walk_T_per_sqrt_s',
-                          'field_noise_T', 'coil_time_constant_s', 'settle_time_s',
-                          'dwell_time_s')
-#: Coil node parameters named differently in helmholtz_sim.coil_model.CoilErrors.
-COIL_ERROR_FIELDS = {'coil_time_constant_s': 'time_constant_s'}
+#: Coil node parameters of its timing that a ``--coil-config`` may set besides its errors.
+COIL_TIMING_PARAMETERS = ('settle_time_s', 'dwell_time_s')
 
 #: Defaults of the Ørsted scenario: 84 attitudes at 4 chamber plateaus (sensor zone /
 #: electronics zone, degC). Four, returning to 10 degC, because with three plateaus that rise
@@ -109,11 +103,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='a coil without constant errors, non-orthogonality or residual '
                              'field (the commanded field is the field at the sensor)')
     parser.add_argument('--coil-config', type=pathlib.Path, metavar='YAML',
-                        help='helmholtz: errors of the simulated coil, a mapping of the coil '
-                             "node's parameters (" + ', '.join(COIL_VECTOR_PARAMETERS
-                                                               + COIL_SCALAR_PARAMETERS)
-                             + '; SI units, ppm for the constants); unset ones keep their '
-                             'defaults')
+                        help="helmholtz: the simulated coil's errors and timing, a mapping of "
+                             "the coil node's parameters (e.g. residual_drift_amplitude_T: "
+                             '[5e-9, -4e-9, 3e-9]; SI units, ppm for the constants); unset '
+                             'ones keep their defaults')
     parser.add_argument('--out', type=pathlib.Path, default=pathlib.Path('calibration.yaml'),
                         help='calibration file to write (default calibration.yaml)')
     parser.add_argument('--json', action='store_true',
@@ -178,11 +171,10 @@ def _validate_orsted(args: argparse.Namespace) -> float:
 
 def load_coil_config(path: pathlib.Path) -> dict:
     """Return the coil node parameters of a ``--coil-config`` file (checked as the coil does)."""
-    import dataclasses
-
     import yaml
 
-    from helmholtz_sim.coil_model import CoilErrors
+    from helmholtz_sim.coil_model import (CoilErrors, ERROR_SCALAR_PARAMETERS,
+                                          ERROR_VECTOR_PARAMETERS)
 
     try:
         loaded = yaml.safe_load(path.read_text())
@@ -191,22 +183,20 @@ def load_coil_config(path: pathlib.Path) -> dict:
                           ) from None
     if not isinstance(loaded, dict) or not loaded:
         raise MagcalError(f'--coil-config {path}: expected a mapping of coil parameters')
-    unknown = sorted(set(loaded) - set(COIL_VECTOR_PARAMETERS + COIL_SCALAR_PARAMETERS))
+    scalars = ERROR_SCALAR_PARAMETERS + COIL_TIMING_PARAMETERS
+    unknown = sorted(set(loaded) - set(ERROR_VECTOR_PARAMETERS + scalars))
     if unknown:
         raise MagcalError(f'--coil-config {path}: unknown parameter(s) {", ".join(unknown)}')
     params = {}
     try:
         for name, value in loaded.items():
-            if name in COIL_VECTOR_PARAMETERS:
+            if name in ERROR_VECTOR_PARAMETERS:
                 if not (isinstance(value, list) and len(value) == 3):
                     raise ValueError(f'{name} must be a list of 3 numbers')
                 params[name] = [float(v) for v in value]
             else:
                 params[name] = float(value)
-        # The coil's own checks (finite, non-negative where it must be).
-        CoilErrors(**{COIL_ERROR_FIELDS.get(k, k): v for k, v in params.items()
-                      if COIL_ERROR_FIELDS.get(k, k) in
-                      {f.name for f in dataclasses.fields(CoilErrors)}})
+        CoilErrors.from_parameters(params)  # the coil's own checks (finite, signs)
     except (TypeError, ValueError) as err:
         raise MagcalError(f'--coil-config {path}: {err}') from None
     return params
@@ -395,12 +385,18 @@ class _Session:
                                  f'{kept}')
 
     def stop(self) -> None:
+        """Stop the nodes, then the recorder.
+
+        In this order the recorder's drain (it closes the bag once nothing came for a
+        moment) ends as soon as the nodes are gone, instead of recording a driver that runs
+        on for its full drain limit.
+        """
         try:
-            if self.recorder is not None:
-                self.recorder.stop()
-        finally:
             for proc in reversed(self.processes):
                 proc.stop()
+        finally:
+            if self.recorder is not None:
+                self.recorder.stop()
 
 
 #: How long [s] a domain is watched for other participants before a session takes it.
