@@ -134,7 +134,8 @@ class CalibrationNode(Node):
         self.declare_parameter('output_file', 'calibration.yaml', _descriptor(
             'Default file name of ~/save_calibration.'))
         self.declare_parameter('reliable_input', False, _descriptor(
-            'Subscribe to magnetic_field with reliable QoS instead of sensor-data QoS.',
+            'Subscribe to magnetic_field and the temperatures with reliable QoS (a deep '
+            'history) instead of sensor-data QoS.',
             read_only=True))
         self.declare_parameter('fit_timeout_s', 120.0, _descriptor(
             'Longest a service call waits for a fit [s].', float_range=(0.1, 3600.0)))
@@ -184,8 +185,7 @@ class CalibrationNode(Node):
         for which in ('sensor', 'electronics'):
             self.create_subscription(
                 Temperature, f'temperature/{which}',
-                lambda msg, which=which: self._on_temperature(which, msg),
-                qos_profile_sensor_data)
+                lambda msg, which=which: self._on_temperature(which, msg), mag_qos)
         self._calibration_pub = self.create_publisher(Calibration, '~/calibration', latched)
         self._status_pub = self.create_publisher(CalibrationStatus, '~/status', 10)
         self._corrected_pub = self.create_publisher(MagneticField, 'magnetic_field/calibrated',
