@@ -23,6 +23,8 @@ from typing import Optional, Sequence
 import numpy as np
 
 HERE = pathlib.Path(__file__).resolve().parent
+#: The Ørsted-class sensor of the scalar session (its eq. 7 temperature and time terms).
+ORSTED_SENSOR = HERE.parent / 'src' / 'magcal_node' / 'config' / 'sensor_orsted.yaml'
 
 #: The truth of the synthetic sensor: calibrated = M @ (raw - b).
 TRUTH_MATRIX = np.array([[1.02, 0.004, -0.003],
@@ -134,15 +136,19 @@ def write_synthetic_session(path: pathlib.Path, *, steps: int = 30, field: float
             'fields': fields, 'messages': len(events)}
 
 
-#: The shipped sessions: extra ``magcal session`` options, and whether spikes are injected.
+#: The shipped sessions: ``magcal session`` options, spikes injected or not, the sensor and
+#: coil configs (None: defaults). Each bag is small: a couple of MB at most.
 SHIPPED = {
-    'helmholtz_default': {'options': ['--seed', '1', '--speed', '5'], 'spikes': False,
-                          'config': None},
-    'outliers_drift': {'options': ['--seed', '2', '--speed', '5'], 'spikes': True,
-                       'config': HERE / 'configs' / 'outliers_drift.yaml'},
+    'helmholtz_default': {'options': ['--steps', '40', '--seed', '1', '--speed', '5'],
+                          'spikes': False, 'sensor': None, 'coil': None},
+    'outliers_drift': {'options': ['--steps', '40', '--seed', '2', '--speed', '5'],
+                       'spikes': True, 'sensor': None,
+                       'coil': HERE / 'configs' / 'drifting_coil.yaml'},
+    'orsted_scalar': {'options': ['--scenario', 'orsted', '--attitudes', '24',
+                                  '--plateau-settle', '5', '--date', '2026-12-14',
+                                  '--seed', '3', '--speed', '5'],
+                      'spikes': False, 'sensor': ORSTED_SENSOR, 'coil': None},
 }
-#: Steps of the shipped sessions (small bags: about 2 MB each).
-SHIPPED_STEPS = 40
 #: Every SPIKE_EVERY-th settled reading gets a spike reading 1 ms after it.
 SPIKE_EVERY = 40
 SPIKE_T = np.array([3.0e-6, -2.0e-6, 2.5e-6])
@@ -150,39 +156,95 @@ SPIKE_T = np.array([3.0e-6, -2.0e-6, 2.5e-6])
 TRIM_S = 2.0
 
 
-def effective_truth(config_path: Optional[pathlib.Path], t_mid_s: float) -> dict:
-    """Return what a linear12 fit against the default (non-ideal) coil's commands finds.
+def expected_fit(sensor_path: Optional[pathlib.Path], coil_path: Optional[pathlib.Path],
+                 seed: int, commands: Sequence, samples: Sequence) -> dict:
+    """Return what a linear12 fit against the (non-ideal) coil's commands should find.
 
-    The sensor reads ``raw = S0 P R B + b(t)`` of the field ``B = A c + r0 (+ drift)`` the coil
-    makes of a command ``c``, so the fit's ``calibrated = M (raw - offset) = c`` has
-    ``M = (S0 P R A)^-1`` and ``offset = b0 + bt t_mid + S0 P R r0``.
+    The session again without the sensor's noise: the coil model, seeded as the session's
+    coil was, is stepped tick by tick from sim time 0 under the bag's commands (``commands``:
+    its FieldCommand messages), so its residual field, drift, random walk and lag are the
+    ones the sensor saw. The sensor reads that field with every deterministic error (offset
+    drift, cubic non-linearity) at each tick of each step sample's readings (``samples``: the
+    accumulator's, with their first and last reading stamps). The vector fit of those step
+    means is what the recorded fit must find up to the sensor's noise. ``matrix_linear`` and
+    ``offset_linear_T`` are the first-order closed form ``M = (S0 P R A)^-1``, ``b0 + S0 P R
+    mean(r)``, for comparison: it leaves out the non-linearity and the drift's effect on M.
     """
+    import dataclasses
+
     from helmholtz_sim.coil_model import CoilErrors, CoilModel
-    from magcal_node.sensor_model import SensorConfig, calibration_truth, load_sensor_config
+    from magcal_node.calibration import CalibrationData, fit
+    from magcal_node.cli.session import load_coil_config
+    from magcal_node.sensor_model import (SensorConfig, SensorModel, calibration_truth,
+                                          load_sensor_config)
 
-    config = load_sensor_config(config_path) if config_path else SensorConfig()
+    tick_ns = 10_000_000
+    config = load_sensor_config(sensor_path) if sensor_path else SensorConfig()
+    quiet = SensorModel(dataclasses.replace(config, noise_T=0.0, quantization_T=0.0))
+    coil = CoilModel(CoilErrors.from_parameters(load_coil_config(coil_path) if coil_path
+                                                else {}), tick_ns * 1e-9, seed)
+    changes = sorted((c.stamp_ns, tuple(vector3(c.msg.field))) for c in commands
+                     if not c.msg.settled)
+    end_ns = max(int(round(s.last_stamp * 1e9)) for s in samples)
+    field_at, command, k = {}, (0.0, 0.0, 0.0), 0
+    for n in range(end_ns // tick_ns + 1):
+        while k < len(changes) and changes[k][0] <= n * tick_ns:
+            command = changes[k][1]
+            k += 1
+        field_at[n] = coil.step(command, n * tick_ns * 1e-9)
+    raw, reference = [], []
+    for sample in samples:
+        ticks = range(int(round(sample.first_stamp * 1e9)) // tick_ns,
+                      int(round(sample.last_stamp * 1e9)) // tick_ns + 1)
+        raw.append(np.mean([quiet.raw(field_at[n], n * tick_ns * 1e-9) for n in ticks],
+                           axis=0))
+        reference.append(sample.reference)
+    result = fit(CalibrationData(np.array(raw), reference_vector=np.array(reference)),
+                 model='linear12', method='vector', robust=False)
     truth = calibration_truth(config)
-    coil = CoilErrors()
     forward = np.linalg.inv(truth.matrix)
-    matrix = np.linalg.inv(forward @ CoilModel(coil, 0.01).matrix)
-    offset = (truth.offset + np.asarray(config.offset_drift_T_per_s) * t_mid_s
-              + forward @ np.asarray(coil.residual_field_T))
-    return {'matrix': matrix.tolist(), 'offset_T': offset.tolist(), 't_mid_s': t_mid_s}
+    mean_time = float(np.mean([s.time for s in samples]))
+    residual = np.mean([coil.residual_deterministic(s.time) for s in samples], axis=0)
+    return {'matrix': result.matrix.tolist(), 'offset_T': result.offset.tolist(),
+            'matrix_linear': np.linalg.inv(forward @ coil.matrix).tolist(),
+            'offset_linear_T': (truth.offset + np.asarray(config.offset_drift_T_per_s)
+                                * mean_time + forward @ residual).tolist()}
 
 
-def inject_spikes(src: pathlib.Path, dst: pathlib.Path) -> int:
-    """Copy bag ``src`` to ``dst`` (plain rosbags calls), adding spike readings; return count.
+def vector3(v) -> np.ndarray:
+    """Return a geometry_msgs/Vector3 as an array."""
+    return np.array([v.x, v.y, v.z])
 
-    A spike is an extra MagneticField message 1 ms after every SPIKE_EVERY-th reading stamped
-    in a settled interval (and 1 ms or more before its end), offset by SPIKE_T: the robust
-    step mean must reject it. Readings and temperatures received more than TRIM_S before the
-    first coil command are left out (they only count as before the sequence), which keeps
-    the bag small.
+
+def orsted_truth(sensor_path: pathlib.Path, reference_time_s: float) -> dict:
+    """Return the 24 eq. 8 parameters of the Ørsted sensor at the fit's reference epoch."""
+    from magcal_node.calibration import default_parameter_names
+    from magcal_node.sensor_model import calibration_truth, load_sensor_config
+
+    names = default_parameter_names('orsted', 'orsted')
+    values = calibration_truth(load_sensor_config(sensor_path)).parameters_at(
+        names, reference_time_s)
+    return {'parameters': dict(zip(names, values.tolist())),
+            'reference_time_s': reference_time_s}
+
+
+def rewrite_bag(src: pathlib.Path, dst: pathlib.Path, spikes: bool) -> int:
+    """Copy bag ``src`` to ``dst`` (plain rosbags calls), trimmed; return the spikes added.
+
+    Readings, temperatures and scalar readings received more than TRIM_S before the first
+    coil command or after the last are left out: they only count as before the sequence or
+    as settling after it, and they would be most of a small bag (the driver runs while the
+    session waits for the graph and for the nodes to stop). With
+    ``spikes``, an extra MagneticField message comes 1 ms after every SPIKE_EVERY-th reading
+    stamped in a settled interval (and 1 ms or more before its end), offset by SPIKE_T: the
+    robust step mean must reject it.
     """
     from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 
-    from magcal_node.bag_io import FIELD_COMMAND, MAGNETIC_FIELD, TEMPERATURE, magcal_typestore
+    from magcal_node.bag_io import (FIELD_COMMAND, MAGNETIC_FIELD, SCALAR_FIELD, TEMPERATURE,
+                                    magcal_typestore)
 
+    trimmed = (MAGNETIC_FIELD, TEMPERATURE, SCALAR_FIELD)
     typestore = magcal_typestore()
     with Reader(src) as reader:
         messages = list(reader.messages())
@@ -190,18 +252,20 @@ def inject_spikes(src: pathlib.Path, dst: pathlib.Path) -> int:
     commands = [(log_ns, typestore.deserialize_cdr(data, FIELD_COMMAND))
                 for conn, log_ns, data in messages if conn.msgtype == FIELD_COMMAND]
     first_log = min(log_ns for log_ns, _ in commands)
+    last_log = max(log_ns for log_ns, _ in commands)
     stamps = sorted((c.header.stamp.sec * 10**9 + c.header.stamp.nanosec, c.settled)
                     for _, c in commands)
     intervals = [(start, end) for (start, settled), (end, _) in zip(stamps, stamps[1:])
                  if settled]
     out = []
     n_settled = 0
-    spikes = 0
+    added = 0
     for conn, log_ns, data in messages:
-        if conn.msgtype in (MAGNETIC_FIELD, TEMPERATURE) and log_ns < first_log - TRIM_S * 1e9:
+        if conn.msgtype in trimmed and not (first_log - TRIM_S * 1e9 <= log_ns
+                                            <= last_log + TRIM_S * 1e9):
             continue
         out.append((conn, log_ns, data))
-        if conn.msgtype != MAGNETIC_FIELD:
+        if not spikes or conn.msgtype != MAGNETIC_FIELD:
             continue
         msg = typestore.deserialize_cdr(data, MAGNETIC_FIELD)
         stamp = msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
@@ -216,7 +280,7 @@ def inject_spikes(src: pathlib.Path, dst: pathlib.Path) -> int:
         msg.magnetic_field.y += SPIKE_T[1]
         msg.magnetic_field.z += SPIKE_T[2]
         out.append((conn, log_ns + 1000, bytes(typestore.serialize_cdr(msg, MAGNETIC_FIELD))))
-        spikes += 1
+        added += 1
     with Writer(dst, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
         new = {}
         for conn in connections:
@@ -225,48 +289,55 @@ def inject_spikes(src: pathlib.Path, dst: pathlib.Path) -> int:
                 offered_qos_profiles=conn.ext.offered_qos_profiles)
         for conn, log_ns, data in sorted(out, key=lambda m: m[1]):
             writer.write(new[conn.id], log_ns, data)
-    return spikes
+    return added
 
 
-def record_shipped(out: pathlib.Path) -> None:
+def session_seed(options: Sequence[str]) -> int:
+    """Return the ``--seed`` of ``magcal session`` options (its default 0 if not given)."""
+    return int(options[list(options).index('--seed') + 1]) if '--seed' in options else 0
+
+
+def record_shipped(out: pathlib.Path, names: Sequence[str] = ()) -> None:
     """Record the shipped bags with ``magcal session --record`` (see bags/README.md)."""
     import json
     import shutil
     import tempfile
 
-    from magcal_node.bag_io import read_session
+    from magcal_node.bag_io import read_session, session_accumulator
 
     root = HERE.parent
     for name, spec in SHIPPED.items():
         target = out / name
+        if names and name not in names:
+            continue
         if target.exists():
             print(f'{target} exists: skipped', file=sys.stderr)
             continue
         work = pathlib.Path(tempfile.mkdtemp(prefix=f'make-bags-{name}-'))
         recorded = work / name
-        cmd = [str(root / 'magcal'), 'session', '--steps', str(SHIPPED_STEPS), '--record',
-               str(recorded), '--out', str(work / 'calibration.yaml'), '--json',
-               *spec['options']]
-        if spec['config']:
-            cmd += ['--sensor-config', str(spec['config'])]
+        cmd = [str(root / 'magcal'), 'session', '--record', str(recorded),
+               '--out', str(work / 'calibration.yaml'), '--json', *spec['options']]
+        if spec['sensor']:
+            cmd += ['--sensor-config', str(spec['sensor'])]
+        if spec['coil']:
+            cmd += ['--coil-config', str(spec['coil'])]
         print(' '.join(cmd), file=sys.stderr)
         result = subprocess.run(cmd, check=False, capture_output=True, text=True)
         if result.returncode != 0:
             raise SystemExit(f'{name}: session failed: {result.stderr.strip()}')
-        spikes = 0
-        if spec['spikes']:
-            spikes = inject_spikes(recorded, target)
-        else:
-            shutil.move(str(recorded), target)
+        spikes = rewrite_bag(recorded, target, spec['spikes'])
+        live = json.loads(result.stdout)
         session = read_session(target)
-        settled = [c.stamp_ns * 1e-9 for c in session.commands
-                   if c.msg.settled and c.msg.step_index < c.msg.step_count]
-        truth = effective_truth(spec['config'], float(np.mean(settled)) + 0.25)
+        if session.reference == 'scalar':
+            truth = orsted_truth(spec['sensor'], live['reference_time_s'])
+        else:
+            truth = expected_fit(spec['sensor'], spec['coil'], session_seed(spec['options']),
+                                 session.commands, session_accumulator(session).samples)
         info = {'session': ' '.join(cmd[1:]).replace(str(work) + '/', '').replace(
-                    str(HERE) + '/', 'bags/'),
-                'sensor_config': spec['config'].name if spec['config'] else 'default',
-                'spikes_injected': spikes, 'truth': truth,
-                'live_result': json.loads(result.stdout)}
+                    str(HERE) + '/', 'bags/').replace(str(root) + '/', ''),
+                'sensor_config': spec['sensor'].name if spec['sensor'] else 'default',
+                'coil_config': spec['coil'].name if spec['coil'] else 'default',
+                'spikes_injected': spikes, 'truth': truth, 'live_result': live}
         (out / f'{name}.json').write_text(json.dumps(info, indent=1) + '\n')
         shutil.rmtree(work, ignore_errors=True)
 
@@ -274,13 +345,14 @@ def record_shipped(out: pathlib.Path) -> None:
 def main() -> int:
     """Write a synthetic bag (default) or record the shipped ones (``--record``)."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument('--record', action='store_true', help='record the shipped bags')
+    parser.add_argument('--record', nargs='*', metavar='NAME',
+                        help='record the shipped bags (default: every one that is missing)')
     parser.add_argument('--synthetic', type=pathlib.Path, help='write one synthetic bag here')
     parser.add_argument('--steps', type=int, default=30)
     parser.add_argument('--storage', choices=('mcap', 'sqlite3'), default='mcap')
     args = parser.parse_args()
-    if args.record:
-        record_shipped(HERE)
+    if args.record is not None:
+        record_shipped(HERE, args.record)
     if args.synthetic:
         info = write_synthetic_session(args.synthetic, steps=args.steps, storage=args.storage)
         print(f'{args.synthetic}: {info["messages"]} messages')

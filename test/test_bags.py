@@ -14,6 +14,7 @@ import re
 import tempfile
 
 import numpy as np
+from numpy.testing import assert_allclose
 import pytest
 import yaml
 
@@ -24,16 +25,13 @@ from magcal_node.ros_conversions import calibration_from_msg
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 BAGS = REPO / 'bags'
-SHIPPED = ('helmholtz_default', 'outliers_drift')
+#: Sessions against the coil's commanded vectors, and the Ørsted session against the scalar.
+VECTOR_BAGS = ('helmholtz_default', 'outliers_drift')
+SCALAR_BAG = 'orsted_scalar'
+SHIPPED = VECTOR_BAGS + (SCALAR_BAG,)
 
 #: Agreement asked of live, replay and offline coefficients (relative to the largest entry).
 SAME = 1e-9
-#: Tolerance of a shipped bag's fit against its truth. The simulated sensor has a cubic
-#: non-linearity of 2 nT at full scale (about 0.9 nT, 18 ppm, at the 50 uT of the sequence),
-#: and the default coil a residual field drifting by 1 nT and random-walking: both bias the
-#: fit by more than its statistical sigma (about 1 ppm, 0.03 nT), so 4 sigma would not hold.
-MATRIX_TOLERANCE = 40e-6
-OFFSET_TOLERANCE_T = 3e-9
 
 
 def _relative(a, b) -> float:
@@ -42,7 +40,11 @@ def _relative(a, b) -> float:
 
 
 def _fit(path) -> object:
-    return fit(load_samples(path), model='linear12', method='auto', robust=True)
+    """Fit a bag as its session did: linear12 against the coil, orsted against the scalar."""
+    data = load_samples(path)
+    if data.reference_scalar is not None:
+        return fit(data, model='orsted', method='orsted', robust=True)
+    return fit(data, model='linear12', method='auto', robust=True)
 
 
 def _replay_counts(err: str) -> tuple[str, str]:
@@ -88,14 +90,17 @@ class TestShippedBags:
                 assert sum(1 for _ in reader.messages()) == count
         assert total < 5_000_000
 
-    def test_each_fits_its_truth(self, info):
-        for name in SHIPPED:
+    def test_each_coil_session_fits_its_truth_within_4_sigma(self, info):
+        # The truth is the noise-free session (bags/make_bags.py expected_fit): the same coil
+        # residual field, drift and random walk, the sensor's non-linearity, no sensor noise.
+        for name in VECTOR_BAGS:
             truth = info[name]['truth']
             result = _fit(BAGS / name)
             assert result.success, name
-            assert np.max(np.abs(result.matrix - np.array(truth['matrix']))) < MATRIX_TOLERANCE
-            assert np.max(np.abs(result.offset - np.array(truth['offset_T']))) \
-                < OFFSET_TOLERANCE_T, name
+            expected = np.concatenate([np.ravel(truth['matrix']), truth['offset_T']])
+            error = result.parameters - expected
+            assert np.all(np.abs(error) <= 4.0 * result.std), (name, dict(
+                zip(result.parameter_names, error / result.std)))
 
     def test_the_injected_spikes_are_rejected_as_outliers(self, info):
         spikes = info['outliers_drift']['spikes_injected']
@@ -103,18 +108,31 @@ class TestShippedBags:
         acc = bag_io.session_accumulator(bag_io.read_session(BAGS / 'outliers_drift'))
         assert acc.counts.outliers >= spikes
 
-    def test_offline_fit_equals_the_live_calibration_recorded_in_the_bag(self):
-        session = bag_io.read_session(BAGS / 'helmholtz_default')
+    def test_the_orsted_session_fits_its_24_parameters_within_4_sigma(self, info):
+        truth = info[SCALAR_BAG]['truth']
+        result = _fit(BAGS / SCALAR_BAG)
+        live = info[SCALAR_BAG]['live_result']
+        assert result.success
+        assert (result.model, result.method) == (live['model'], live['method'])
+        assert result.reference_time == truth['reference_time_s']
+        assert list(result.parameter_names) == list(truth['parameters'])
+        error = result.parameters - np.array(list(truth['parameters'].values()))
+        assert np.all(np.abs(error) <= 4.0 * result.std), dict(
+            zip(result.parameter_names, error / result.std))
+
+    @pytest.mark.parametrize('name', ['helmholtz_default', SCALAR_BAG])
+    def test_offline_fit_equals_the_live_calibration_recorded_in_the_bag(self, name):
+        session = bag_io.read_session(BAGS / name)
         assert len(session.calibrations) == 1
         # The live node reduced exactly what the bag holds (its last recorded status).
         acc = bag_io.session_accumulator(session)
-        last = _last_status(BAGS / 'helmholtz_default')
+        last = _last_status(BAGS / name)
         assert (last.steps_seen, last.samples, last.samples_rejected) == (
             acc.steps_seen, acc.counts.used, acc.counts.rejected)
         live = calibration_from_msg(session.calibrations[0].msg)
-        result = _fit(BAGS / 'helmholtz_default')
-        assert _relative(result.matrix, live.matrix) < SAME
-        assert _relative(result.offset, live.offset) < SAME
+        result = _fit(BAGS / name)
+        assert result.model == live.model
+        assert_allclose(result.parameters, live.parameters, rtol=SAME, atol=0)
 
 
 def test_replay_at_rate_0_loses_nothing_and_equals_offline_and_live(capsys):
@@ -132,6 +150,22 @@ def test_replay_at_rate_0_loses_nothing_and_equals_offline_and_live(capsys):
     for result in (offline, live):
         assert _relative(replayed['matrix'], result.matrix) < SAME
         assert _relative(replayed['offset_T'], result.offset) < SAME
+
+
+def test_replay_of_the_orsted_bag_plays_the_scalar_reference_and_equals_offline(capsys):
+    bag = BAGS / SCALAR_BAG
+    code = main(['replay', str(bag), '--json', '--model', 'orsted', '--method', 'orsted',
+                 '--namespace', 'replay_orsted'])
+    captured = capsys.readouterr()
+    assert code == 0, captured.err
+    node, expected = _replay_counts(captured.err)
+    assert node == expected
+    replayed = json.loads(captured.out)
+    offline = _fit(bag)
+    assert replayed['model'] == 'orsted' and replayed['n_samples'] == offline.n_samples
+    names = list(offline.parameter_names)
+    assert_allclose([replayed['parameters'][n] for n in names], offline.parameters, rtol=SAME,
+                    atol=0)
 
 
 def _write_plain_rosbags_session(path: pathlib.Path, steps: int = 12) -> None:

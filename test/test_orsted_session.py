@@ -107,17 +107,7 @@ def design(config, reference_time: float, plateaus=PLATEAUS) -> CalibrationData:
 
 def truth_at(config, names, reference_time: float) -> np.ndarray:
     """Return the truth of ``names`` at the fit's reference epoch (temperatures: 20 degC)."""
-    truth = calibration_truth(config).parameters
-    values = []
-    for name in names:
-        group, axis = name.split('_')
-        value = truth[name]
-        if group == 'b0':
-            value += truth[f'bt_{axis}'] * reference_time
-        elif group == 'S0':
-            value += truth[f'St_{axis}'] * reference_time
-        values.append(value)
-    return np.array(values)
+    return calibration_truth(config).parameters_at(names, reference_time)
 
 
 class TestOrstedSession:

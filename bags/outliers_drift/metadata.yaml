@@ -3,20 +3,20 @@ rosbag2_bagfile_information:
   compression_mode: ''
   custom_data: null
   duration:
-    nanoseconds: 19793145087
+    nanoseconds: 10498987270
   files:
   - duration:
-      nanoseconds: 19793145087
-    message_count: 10834
+      nanoseconds: 10498987270
+    message_count: 5038
     path: outliers_drift.mcap
     starting_time:
-      nanoseconds_since_epoch: 1797279599103436862
-  message_count: 10834
+      nanoseconds_since_epoch: 1797287840360456063
+  message_count: 5038
   relative_file_paths:
   - outliers_drift.mcap
   ros_distro: rosbags
   starting_time:
-    nanoseconds_since_epoch: 1797279599103436862
+    nanoseconds_since_epoch: 1797287840360456063
   storage_identifier: mcap
   topics_with_message_count:
   - message_count: 1
@@ -41,8 +41,8 @@ rosbag2_bagfile_information:
       serialization_format: cdr
       type: magcal_msgs/msg/Calibration
       type_description_hash: 
-        RIHS01_5ee636b6dbb6928bbd6a10220b58d4d4381a19392b3427ec9b3b43c2320f9327
-  - message_count: 82
+        RIHS01_b85a9035c51487977618ee534dbf248ea891d3b37c7cc82d448a6fc287dc3dda
+  - message_count: 63
     topic_metadata:
       name: /calibration_node/status
       offered_qos_profiles:
@@ -88,7 +88,7 @@ rosbag2_bagfile_information:
       type: magcal_msgs/msg/FieldCommand
       type_description_hash: 
         RIHS01_70f81f6203a8d84dea0b03d77cca37a8a88bb8fd8a3f8346045a487c2e80568a
-  - message_count: 8900
+  - message_count: 4085
     topic_metadata:
       name: /magnetic_field
       offered_qos_profiles:
@@ -111,7 +111,7 @@ rosbag2_bagfile_information:
       type: sensor_msgs/msg/MagneticField
       type_description_hash: 
         RIHS01_e80f32f56a20486c9923008fc1a1db07bbb273cbbf6a5b3bfa00835ee00e4dff
-  - message_count: 885
+  - message_count: 404
     topic_metadata:
       name: /temperature/electronics
       offered_qos_profiles:
@@ -134,7 +134,7 @@ rosbag2_bagfile_information:
       type: sensor_msgs/msg/Temperature
       type_description_hash: 
         RIHS01_72514a14126ab9f8a9abec974c78e5610a367b59db5da355ff1fb982d5bad4b8
-  - message_count: 885
+  - message_count: 404
     topic_metadata:
       name: /temperature/sensor
       offered_qos_profiles:

@@ -56,7 +56,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field, fields, replace
 import math
 import pathlib
-from typing import Any, Mapping
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -227,6 +227,23 @@ class CalibrationTruth:
     #: The eq. 8 model vector by name (b0_i [T], S0_i [1], u_i [rad], bA_i [T/degC],
     #: bt_i [T/s], SA_i [1/degC], SS_i [1/degC], St_i [1/s]), i = 1..3.
     parameters: dict[str, float]
+
+    def parameters_at(self, names: Sequence[str], reference_time_s: float) -> NDArray[np.float64]:
+        """Return the eq. 8 parameters ``names`` referred to the epoch ``reference_time_s`` [s].
+
+        A fit refers b0 and S0 to its own reference epoch, where the linear drifts bt and St
+        have moved them (the temperature reference stays the sensor's).
+        """
+        values = []
+        for name in names:
+            group, axis = name.split('_')
+            value = self.parameters[name]
+            if group in ('b0', 'S0'):
+                drift = 'bt' if group == 'b0' else 'St'
+                value += self.parameters[f'{drift}_{axis}'] * (reference_time_s
+                                                               - self.reference_time_s)
+            values.append(value)
+        return np.array(values)
 
 
 def calibration_truth(config: SensorConfig) -> CalibrationTruth:
