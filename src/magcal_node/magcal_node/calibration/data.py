@@ -25,7 +25,7 @@ from .units import canonical_unit, tesla_per_unit
 #: Optional per-sample columns of :class:`CalibrationData` and their expected dimensionality.
 _OPTIONAL_VECTORS = ('reference_vector',)
 _OPTIONAL_SCALARS = ('reference_scalar', 'time', 'temperature_sensor',
-                     'temperature_electronics', 'raw_std')
+                     'temperature_electronics', 'raw_std', 'reference_std')
 
 
 @dataclasses.dataclass
@@ -47,6 +47,10 @@ class CalibrationData:
     raw_std : (N,) array or None
         Standard deviation of the noise of each raw component of each sample, in the unit of
         ``raw`` (e.g. a step mean's std / sqrt(n)). None: the fit estimates one noise level.
+    reference_std : (N,) array or None
+        Standard deviation of ``reference_scalar`` [T] (e.g. the scalar magnetometer's
+        variance / n, for a step mean of n of its readings). With ``raw_std``, a scalar fit
+        weighs each residual by both noises and bounds the parameters (CRLB) with them.
     frame_id : str
         The sensor frame the readings are expressed in.
     units : str
@@ -65,6 +69,7 @@ class CalibrationData:
     temperature_sensor: Optional[NDArray[np.float64]] = None
     temperature_electronics: Optional[NDArray[np.float64]] = None
     raw_std: Optional[NDArray[np.float64]] = None
+    reference_std: Optional[NDArray[np.float64]] = None
     frame_id: str = ''
     units: str = 'T'
     source_units: Optional[str] = None
@@ -113,6 +118,12 @@ class CalibrationData:
         self.n_dropped = n_bad
         if self.raw_std is not None and not np.all(self.raw_std > 0.0):
             raise InputDataError('raw_std must be positive for every sample')
+        if self.reference_std is not None:
+            if self.reference_scalar is None:
+                raise InputDataError('reference_std is the std of reference_scalar, which is '
+                                     'not given')
+            if not np.all(self.reference_std >= 0.0):
+                raise InputDataError('reference_std must not be negative')
         if self.reference_scalar is not None and not np.all(self.reference_scalar > 0.0):
             raise InputDataError('reference_scalar must be positive for every sample')
 

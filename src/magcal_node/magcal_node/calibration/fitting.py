@@ -83,12 +83,22 @@ class _Context:
     tref_time: Optional[float]
     intervals: Any
     warnings: list[str]
+    #: Per-sample std of the scalar reference in raw units, when it adds to ``raw_std``.
+    reference_raw_std: Optional[NDArray[np.float64]] = None
 
     @property
     def rel(self) -> NDArray[np.float64]:
-        """Per-sample raw noise std up to the common level (``raw_std`` or ones)."""
+        """Per-sample residual noise std up to the common level (``raw_std`` or ones).
+
+        With ``raw_std`` and a scalar reference of known std, both noises: the reference's
+        enters a modulus residual with gain 1, the raw noise with a gain near 1.
+        """
         d = self.data
-        return d.raw_std if d.raw_std is not None else np.ones(d.n_samples)
+        if d.raw_std is None:
+            return np.ones(d.n_samples)
+        if self.reference_raw_std is None:
+            return d.raw_std
+        return np.sqrt(d.raw_std ** 2 + self.reference_raw_std ** 2)
 
     @property
     def rounding_floor(self) -> float:
@@ -251,12 +261,19 @@ def _prepare(data, model, method, robust, field, noise_std, prior, intervals, tr
     if data.time is not None and tref_t is None:
         tref_t = float(data.time[0])
     _units_check(data, field_value, warnings)
+    reference_raw_std = None
+    if (method != 'vector' and field is None and data.raw_std is not None
+            and data.reference_scalar is not None and data.reference_std is not None):
+        # The reference's std in raw units: tesla, or counts by the data's own scale.
+        raw_per_tesla = 1.0 if not data.is_counts else float(
+            np.median(np.linalg.norm(data.raw - data.raw.mean(axis=0), axis=1)) / field_value)
+        reference_raw_std = data.reference_std * raw_per_tesla
     return _Context(data=data, model=model, method=method, robust=bool(robust),
                     field=field_arr, field_value=field_value, noise_std=noise_std,
                     prior=prior_dict, rcond=float(rcond), max_iterations=int(max_iterations),
                     tolerance=float(tolerance), tref_sensor=float(tref_s),
                     tref_electronics=float(tref_a), tref_time=tref_t, intervals=intervals,
-                    warnings=warnings)
+                    warnings=warnings, reference_raw_std=reference_raw_std)
 
 
 #: An axis whose spread is below this fraction of the largest axis spread is stuck.

@@ -123,6 +123,35 @@ class TestScalarLinear12:
         assert np.all(rms / crlb <= 1.3), rms / crlb
 
 
+class TestScalarReferenceNoise:
+    """A noisy scalar reference of stated std is weighed in and bounds the parameters."""
+
+    def test_reported_bound_includes_the_reference_noise(self, sphere_directions,
+                                                         linear_truth):
+        matrix, offset = linear_truth
+        clean = _raw_from_field(FIELD * sphere_directions, matrix, offset)
+        truth = _scalar_truth(matrix, offset)
+        n = len(clean)
+        reference_noise = 3.0 * NOISE
+        # A modulus residual carries both noises with gain ~1: its std is their quadrature.
+        crlb = cramer_rao_bound(CalibrationData(clean), 'linear12', 'scalar', truth,
+                                np.hypot(NOISE, reference_noise), field=FIELD)
+        rng = np.random.default_rng(5)
+        errors, bounds = [], []
+        for _ in range(RUNS):
+            data = CalibrationData(
+                clean + NOISE * rng.standard_normal(clean.shape),
+                reference_scalar=FIELD + reference_noise * rng.standard_normal(n),
+                raw_std=np.full(n, NOISE), reference_std=np.full(n, reference_noise))
+            result = fit(data, model='linear12', method='scalar')
+            assert result.success, result.message
+            errors.append(result.parameters - truth)
+            bounds.append(result.crlb_std)
+        rms = np.sqrt(np.mean(np.square(errors), axis=0))
+        assert np.all(rms / crlb <= 1.1), rms / crlb
+        assert_allclose(np.mean(bounds, axis=0), crlb, rtol=0.01)
+
+
 class TestOrsted:
     """The 24-parameter Ørsted model with temperatures and time varying independently."""
 
