@@ -563,9 +563,9 @@ class SessionFeeder:
 
     For a FieldCommand ``add_command(field_command_event(msg))``; for a MagneticField the
     node's first-frame rule, then ``add_reading(stamp, raw, frame_id)``; for a temperature
-    ``add_temperature(which, stamp, celsius)``; for a ScalarField ``add_scalar(stamp, T)``.
-    The replay feeds its shadow accumulator through this too, so offline fit, replay and
-    node share one path.
+    ``add_temperature(which, stamp, celsius)``; for a ScalarField
+    ``add_scalar(stamp, T, variance)``. The replay feeds its shadow accumulator through this
+    too, so offline fit, replay and node share one path.
     """
 
     def __init__(self, session: Session, accumulator: StepAccumulator) -> None:
@@ -590,7 +590,8 @@ class SessionFeeder:
         elif kind == 'command':
             accumulator.add_command(self._command_event(item.msg))
         elif kind == 'scalar':
-            accumulator.add_scalar(self._seconds(item.msg.header.stamp), item.msg.field)
+            accumulator.add_scalar(self._seconds(item.msg.header.stamp), item.msg.field,
+                                   item.msg.variance)
         else:
             accumulator.add_temperature(kind, self._seconds(item.msg.header.stamp),
                                         item.msg.temperature)

@@ -312,9 +312,11 @@ class CalibrationNode(Node):
 
     def _on_scalar(self, msg: ScalarField) -> None:
         with self._lock:
+            stamp = stamp_to_seconds(msg.header.stamp)
             if self._journal is not None:
-                self._journal.scalar(stamp_to_seconds(msg.header.stamp), msg.field)
-            self._accumulator.add_scalar(stamp_to_seconds(msg.header.stamp), msg.field)
+                self._journal.scalar(stamp, msg.field, msg.variance)
+            self._accumulator.add_scalar(stamp, msg.field, msg.variance)
+        self._autofit_if_complete()
 
     def _on_temperature(self, which: str, msg: Temperature) -> None:
         with self._lock:
@@ -322,6 +324,7 @@ class CalibrationNode(Node):
             if self._journal is not None:
                 self._journal.temperature(which, stamp, msg.temperature)
             self._accumulator.add_temperature(which, stamp, msg.temperature)
+        self._autofit_if_complete()
 
     def _publish_corrected(self, msg: MagneticField, raw, stamp: float,
                            result: CalibrationResult) -> None:
@@ -569,6 +572,8 @@ class CalibrationNode(Node):
             msg.steps_expected = acc.step_count
             msg.samples = acc.counts.used
             msg.samples_rejected = acc.counts.rejected
+            msg.temperature_readings = acc.counts.temperature
+            msg.scalar_readings = acc.counts.scalar
             msg.coverage = coverage(np.array([s.reference for s in acc.samples]).reshape(-1, 3))
             msg.running_residual = (float(self._result.residual_rms)
                                     if self._result is not None else 0.0)

@@ -21,7 +21,8 @@ The first frame holds one header record ``["magcal-journal", 1, {...}]``. Record
   again on replay),
 - ``["c", stamp, step_index, step_count, fx, fy, fz, settled, sequence_id]`` a coil announcement,
 - ``["t", which, stamp, celsius]`` a temperature (``which``: sensor or electronics),
-- ``["s", stamp, field]`` a scalar reference reading [T],
+- ``["s", stamp, field, variance]`` a scalar reference reading [T] and its variance [T^2]
+  (journals written before the variance was kept have ``["s", stamp, field]``),
 - ``["x"]`` a reset (the ``~/reset`` service): what came before is forgotten on replay.
 
 Floats are written with ``repr`` (JSON), so they read back exactly. A frame is written with a
@@ -188,9 +189,9 @@ class JournalWriter:
         """Buffer a temperature."""
         self._buffer.append(['t', which, stamp, float(celsius)])
 
-    def scalar(self, stamp: float, field: float) -> None:
-        """Buffer a scalar reference reading."""
-        self._buffer.append(['s', stamp, float(field)])
+    def scalar(self, stamp: float, field: float, variance: float = float('nan')) -> None:
+        """Buffer a scalar reference reading [T] and its variance [T^2]."""
+        self._buffer.append(['s', stamp, float(field), float(variance)])
 
     def reset(self) -> None:
         """Buffer a reset marker and flush it."""
@@ -246,7 +247,7 @@ def replay(records: Sequence, accumulator: StepAccumulator) -> Iterator[str]:
         elif kind == 't':
             accumulator.add_temperature(record[1], record[2], record[3])
         elif kind == 's':
-            accumulator.add_scalar(record[1], record[2])
+            accumulator.add_scalar(*record[1:4])
         elif kind == 'x':
             accumulator.reset()
         else:

@@ -34,6 +34,9 @@ from .calibration import CalibrationData
 #: A temperature this close [s] to a step stands for the step when none falls inside it.
 TEMPERATURE_NEAREST_S = 10.0
 
+#: A side channel silent this long [s] before the end of the sequence has stopped.
+SIDE_CHANNEL_STALE_S = 5.0
+
 #: Scale from the median absolute deviation to the standard deviation of a normal law.
 MAD_TO_STD = 1.4826
 
@@ -70,6 +73,8 @@ class StepSample:
     temperature_electronics: float = float('nan')
     #: Mean of the scalar reference [T] over the step's usable readings (nan: none came).
     reference_scalar: float = float('nan')
+    #: Standard error of that mean [T], from the readings' variances (nan: not given).
+    reference_scalar_std: float = float('nan')
     #: Stamps of the step's first and last usable reading [s] (the side channels' window).
     first_stamp: float = float('nan')
     last_stamp: float = float('nan')
@@ -89,6 +94,8 @@ class AccumulatorCounts:
     stale: int = 0
     #: Readings of the scalar reference magnetometer taken.
     scalar: int = 0
+    #: Temperatures (sensor and electronics) taken.
+    temperature: int = 0
     #: Readings with the stamp of a reading already held (a duplicated message).
     duplicate: int = 0
     #: Readings stamped more than ``max_time_jump_s`` away from the latest one (a clock jump).
@@ -181,7 +188,7 @@ class StepAccumulator:
         self.first_time_jump: Optional[tuple[float, float]] = None
         # Stamped side channels: the two temperatures [degC] and the scalar reference [T].
         self._series: dict[str, list[tuple[float, float]]] = {
-            'sensor': [], 'electronics': [], 'scalar': []}
+            'sensor': [], 'electronics': [], 'scalar': [], 'scalar_variance': []}
         # Per side channel, the stamp [s] before which its values were dropped to bound memory.
         self._series_dropped_before: dict[str, float] = {k: -np.inf for k in self._series}
 
@@ -189,11 +196,21 @@ class StepAccumulator:
     def complete(self) -> bool:
         """Whether the sequence has ended and every reading of its steps has been reduced.
 
-        True once the coil's end-of-sequence marker is known and a reading stamped at or after
-        it has arrived (a sensor's readings come in stamp order), or after :meth:`finish`.
+        True once the coil's end-of-sequence marker is known, a reading stamped at or after
+        it has arrived (a sensor's readings come in stamp order), and each side channel
+        (temperatures, scalar reference) has sent a value stamped at or after it too, since
+        those come on their own topics and may lag; a side channel silent for
+        :data:`SIDE_CHANNEL_STALE_S` before the marker has stopped and is not waited for.
+        Also True after :meth:`finish`.
         """
+        if self._finished:
+            return True
         end = self._end_stamp()
-        return self._finished or (end is not None and self._closed_until >= end)
+        if end is None or self._closed_until < end:
+            return False
+        return all(not series or series[-1][0] >= end
+                   or series[-1][0] < end - SIDE_CHANNEL_STALE_S
+                   for series in self._series.values())
 
     @property
     def open_readings(self) -> int:
@@ -267,13 +284,21 @@ class StepAccumulator:
         """Take a temperature [degC] of the ``'sensor'`` or the ``'electronics'``."""
         if which not in ('sensor', 'electronics'):
             raise ValueError(f"which must be 'sensor' or 'electronics', got {which!r}")
-        self._add_series(which, stamp, celsius)
+        if np.isfinite(celsius) and np.isfinite(stamp):
+            self.counts.temperature += 1
+            self._add_series(which, stamp, celsius)
 
-    def add_scalar(self, stamp: float, field: float) -> None:
-        """Take a reading [T] of the absolute scalar reference magnetometer."""
+    def add_scalar(self, stamp: float, field: float, variance: float = float('nan')) -> None:
+        """Take a reading [T] of the absolute scalar reference magnetometer.
+
+        ``variance`` [T^2] is the reading's noise variance (the ScalarField message's), when
+        the instrument states one.
+        """
         if field > 0.0 and np.isfinite(field) and np.isfinite(stamp):
             self.counts.scalar += 1
             self._add_series('scalar', stamp, field)
+            if np.isfinite(variance) and variance >= 0.0:
+                self._add_series('scalar_variance', stamp, variance)
 
     def _add_series(self, name: str, stamp: float, value: float) -> None:
         if not (np.isfinite(value) and np.isfinite(stamp)):
@@ -369,17 +394,31 @@ class StepAccumulator:
     #: The StepSample field of each side channel, and how far off a value may stand for it [s].
     _SIDE_CHANNELS = {'sensor': ('temperature_sensor', TEMPERATURE_NEAREST_S),
                       'electronics': ('temperature_electronics', TEMPERATURE_NEAREST_S),
-                      'scalar': ('reference_scalar', 0.0)}
+                      'scalar': ('reference_scalar', 0.0),
+                      'scalar_variance': ('reference_scalar_std', 0.0)}
 
     def _side_channels(self, start: float, end: float,
-                       names: Sequence[str] = ('sensor', 'electronics', 'scalar')
+                       names: Sequence[str] = ('sensor', 'electronics', 'scalar',
+                                               'scalar_variance')
                        ) -> dict[str, float]:
         """Return the StepSample side-channel fields for a step's window [start, end] [s]."""
         out = {}
         for name in names:
             field, nearest = self._SIDE_CHANNELS[name]
-            out[field] = self._series_mean(name, start, end, nearest)
+            if name == 'scalar_variance':
+                out[field] = self._std_of_mean(name, start, end)
+            else:
+                out[field] = self._series_mean(name, start, end, nearest)
         return out
+
+    def _std_of_mean(self, name: str, start: float, end: float) -> float:
+        """Return sqrt(mean variance / n) of the n variances in [start, end] [s], or nan."""
+        series = self._series[name]
+        lo = bisect.bisect_left(series, (start, -np.inf))
+        hi = bisect.bisect_right(series, (end, np.inf))
+        if hi == lo:
+            return float('nan')
+        return float(np.sqrt(np.mean([v for _, v in series[lo:hi]]) / (hi - lo)))
 
     def _refresh_side_channels(self) -> None:
         """Recompute every sample's temperatures and scalar reference from the series.
@@ -447,10 +486,13 @@ class StepAccumulator:
         std = np.array([s.raw_std_of_mean for s in samples])
         vectors = np.array([s.reference for s in samples]).reshape(-1, 3)
         scalars = np.array([s.reference_scalar for s in samples])
+        scalar_std = np.array([s.reference_scalar_std for s in samples])
         return CalibrationData(
             raw=raw,
             reference_vector=vectors if reference == 'vector' else None,
             reference_scalar=scalars if reference == 'scalar' else None,
+            reference_std=(scalar_std if reference == 'scalar' and samples
+                           and np.all(np.isfinite(scalar_std)) else None),
             time=np.array([s.time for s in samples]),
             temperature_sensor=t_sensor if np.all(np.isfinite(t_sensor)) else None,
             temperature_electronics=t_elec if np.all(np.isfinite(t_elec)) else None,

@@ -42,7 +42,7 @@ def session_events(steps=24, per_step=20, seed=0, field=50e-6, sequence_id=7):
                 noisy[1] = float('nan')
             yield 'r', stamp, noisy, 'mag'
         yield 't', 'sensor', t + 0.05, 21.0 + 0.01 * i
-        yield 's', t + 0.15, field
+        yield 's', t + 0.15, field, (0.1e-9) ** 2
         t += per_step * 0.01
     yield 'c', FieldCommandEvent(t, steps, steps, (0.0, 0.0, 0.0), False, sequence_id)
     yield 'r', t + 0.01, raw, 'mag'
@@ -67,8 +67,8 @@ def feed(events, accumulator, journal=None):
             accumulator.add_temperature(event[1], event[2], event[3])
         else:
             if journal:
-                journal.scalar(event[1], event[2])
-            accumulator.add_scalar(event[1], event[2])
+                journal.scalar(*event[1:])
+            accumulator.add_scalar(*event[1:])
 
 
 def same_state(a: StepAccumulator, b: StepAccumulator) -> None:
@@ -79,6 +79,7 @@ def same_state(a: StepAccumulator, b: StepAccumulator) -> None:
         assert np.array_equal(x.raw_mean, y.raw_mean)
         assert x.temperature_sensor == y.temperature_sensor
         assert x.reference_scalar == y.reference_scalar
+        assert x.reference_scalar_std == y.reference_scalar_std
 
 
 def test_replay_rebuilds_the_accumulator_bit_for_bit(tmp_path):

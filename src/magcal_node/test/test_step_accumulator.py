@@ -264,3 +264,50 @@ class TestSideChannels:
         assert late.steps_without_scalar == []
         assert_allclose(got.reference_scalar, want.reference_scalar, rtol=0, atol=0)
         assert_allclose(got.temperature_sensor, want.temperature_sensor, rtol=0, atol=0)
+
+    def test_the_scalar_reference_std_is_its_stated_noise_over_root_n(self):
+        # Two readings of 0.1 nT noise inside each step's settled window (the readings run
+        # from 0.2 s after a step's start to its end, 0.5 s later).
+        stamps, values, _, _ = readings(FIELDS, noise=1e-9, seed=8)
+        acc = StepAccumulator()
+        for event in coil_events(FIELDS):
+            acc.add_command(event)
+        for k in range(len(FIELDS)):
+            start = 1.0 + k * (SETTLE + DWELL) + SETTLE
+            for stamp in (start + 0.1, start + 0.35):
+                acc.add_scalar(stamp, 50e-6, (0.1e-9) ** 2)
+        for stamp, value in zip(stamps, values):
+            acc.add_reading(stamp, value)
+        data = acc.to_calibration_data(reference='scalar')
+        assert_allclose(data.reference_std, 0.1e-9 / np.sqrt(2.0), rtol=1e-12)
+        # Without stated variances there is no reference std (the fit estimates the noise).
+        plain = StepAccumulator()
+        for event in coil_events(FIELDS):
+            plain.add_command(event)
+        for k in range(len(FIELDS)):
+            plain.add_scalar(1.0 + k * (SETTLE + DWELL) + SETTLE + 0.1, 50e-6)
+        for stamp, value in zip(stamps, values):
+            plain.add_reading(stamp, value)
+        assert plain.to_calibration_data(reference='scalar').reference_std is None
+
+    def test_complete_waits_for_lagging_side_channels_but_not_for_stopped_ones(self):
+        stamps, values, _, _ = readings(FIELDS, noise=1e-9, seed=8)
+        end = 1.0 + len(FIELDS) * (SETTLE + DWELL)
+        acc = StepAccumulator()
+        for event in coil_events(FIELDS):
+            acc.add_command(event)
+        for stamp in np.arange(0.0, end - 1.0, 0.1):
+            acc.add_temperature('sensor', stamp, 20.0)
+        for stamp, value in zip(stamps, values):
+            acc.add_reading(stamp, value)
+        # Every reading is in, but the temperatures have not reached the end yet.
+        assert not acc.complete
+        acc.add_temperature('sensor', end + 0.05, 20.0)
+        assert acc.complete
+        stopped = StepAccumulator()
+        for event in coil_events(FIELDS):
+            stopped.add_command(event)
+        stopped.add_temperature('electronics', end - 6.0, 30.0)
+        for stamp, value in zip(stamps, values):
+            stopped.add_reading(stamp, value)
+        assert stopped.complete
