@@ -119,6 +119,10 @@ class TestShippedBags:
         error = result.parameters - np.array(list(truth['parameters'].values()))
         assert np.all(np.abs(error) <= 4.0 * result.std), dict(
             zip(result.parameter_names, error / result.std))
+        # The bound counts the reference's stated noise (0.1 nT, two readings per step),
+        # which is most of a step's noise here: the sigma must sit near it, not 4x above.
+        ratio = result.std / result.crlb_std
+        assert np.all((ratio > 1 / 1.5) & (ratio < 1.5)), ratio
 
     @pytest.mark.parametrize('name', ['helmholtz_default', SCALAR_BAG])
     def test_offline_fit_equals_the_live_calibration_recorded_in_the_bag(self, name):

@@ -3,45 +3,22 @@ rosbag2_bagfile_information:
   compression_mode: ''
   custom_data: null
   duration:
-    nanoseconds: 22933861947
+    nanoseconds: 21165333941
   files:
   - duration:
-      nanoseconds: 22933861947
-    message_count: 13545
+      nanoseconds: 21165333941
+    message_count: 13457
     path: orsted_scalar.mcap
     starting_time:
-      nanoseconds_since_epoch: 1797287857384529444
-  message_count: 13545
+      nanoseconds_since_epoch: 1797288457605054101
+  message_count: 13457
   relative_file_paths:
   - orsted_scalar.mcap
   ros_distro: rosbags
   starting_time:
-    nanoseconds_since_epoch: 1797287857384529444
+    nanoseconds_since_epoch: 1797288457605054101
   storage_identifier: mcap
   topics_with_message_count:
-  - message_count: 193
-    topic_metadata:
-      name: /field_command
-      offered_qos_profiles:
-      - avoid_ros_namespace_conventions: false
-        deadline:
-          nsec: 854775807
-          sec: 9223372036
-        depth: 0
-        durability: transient_local
-        history: unknown
-        lifespan:
-          nsec: 854775807
-          sec: 9223372036
-        liveliness: automatic
-        liveliness_lease_duration:
-          nsec: 854775807
-          sec: 9223372036
-        reliability: reliable
-      serialization_format: cdr
-      type: magcal_msgs/msg/FieldCommand
-      type_description_hash: 
-        RIHS01_70f81f6203a8d84dea0b03d77cca37a8a88bb8fd8a3f8346045a487c2e80568a
   - message_count: 1
     topic_metadata:
       name: /calibration_node/calibration
@@ -65,7 +42,7 @@ rosbag2_bagfile_information:
       type: magcal_msgs/msg/Calibration
       type_description_hash: 
         RIHS01_b85a9035c51487977618ee534dbf248ea891d3b37c7cc82d448a6fc287dc3dda
-  - message_count: 143
+  - message_count: 140
     topic_metadata:
       name: /calibration_node/status
       offered_qos_profiles:
@@ -88,7 +65,7 @@ rosbag2_bagfile_information:
       type: magcal_msgs/msg/CalibrationStatus
       type_description_hash: 
         RIHS01_7ba37cfe77bb15168ddca31c033373043bc416f3123e249decb92a4bf909fb8a
-  - message_count: 10655
+  - message_count: 10585
     topic_metadata:
       name: /magnetic_field
       offered_qos_profiles:
@@ -111,7 +88,7 @@ rosbag2_bagfile_information:
       type: sensor_msgs/msg/MagneticField
       type_description_hash: 
         RIHS01_e80f32f56a20486c9923008fc1a1db07bbb273cbbf6a5b3bfa00835ee00e4dff
-  - message_count: 421
+  - message_count: 420
     topic_metadata:
       name: /scalar_field
       offered_qos_profiles:
@@ -134,7 +111,7 @@ rosbag2_bagfile_information:
       type: magcal_msgs/msg/ScalarField
       type_description_hash: 
         RIHS01_657531deca04cc40c7d6f5b2513056b02c8a5323056fe130cdb2d73f4fd26a61
-  - message_count: 1066
+  - message_count: 1059
     topic_metadata:
       name: /temperature/electronics
       offered_qos_profiles:
@@ -157,7 +134,7 @@ rosbag2_bagfile_information:
       type: sensor_msgs/msg/Temperature
       type_description_hash: 
         RIHS01_72514a14126ab9f8a9abec974c78e5610a367b59db5da355ff1fb982d5bad4b8
-  - message_count: 1066
+  - message_count: 1059
     topic_metadata:
       name: /temperature/sensor
       offered_qos_profiles:
@@ -180,4 +157,27 @@ rosbag2_bagfile_information:
       type: sensor_msgs/msg/Temperature
       type_description_hash: 
         RIHS01_72514a14126ab9f8a9abec974c78e5610a367b59db5da355ff1fb982d5bad4b8
+  - message_count: 193
+    topic_metadata:
+      name: /field_command
+      offered_qos_profiles:
+      - avoid_ros_namespace_conventions: false
+        deadline:
+          nsec: 854775807
+          sec: 9223372036
+        depth: 0
+        durability: transient_local
+        history: unknown
+        lifespan:
+          nsec: 854775807
+          sec: 9223372036
+        liveliness: automatic
+        liveliness_lease_duration:
+          nsec: 854775807
+          sec: 9223372036
+        reliability: reliable
+      serialization_format: cdr
+      type: magcal_msgs/msg/FieldCommand
+      type_description_hash: 
+        RIHS01_70f81f6203a8d84dea0b03d77cca37a8a88bb8fd8a3f8346045a487c2e80568a
   version: 9

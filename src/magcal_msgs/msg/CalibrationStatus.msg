@@ -8,6 +8,10 @@ uint32 steps_expected
 # Raw readings accepted and rejected (settling, non-finite, out of order) so far.
 uint32 samples
 uint32 samples_rejected
+# Side-channel messages taken: temperatures (sensor and electronics) and scalar reference
+# readings (what a replay waits for before it asks for the fit).
+uint32 temperature_readings
+uint32 scalar_readings
 # Fraction of an equal-area grid of field directions that holds samples (0..1).
 float64 coverage
 # Residual rms of the latest fit [T], 0 before any fit.

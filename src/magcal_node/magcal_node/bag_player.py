@@ -59,21 +59,28 @@ class Counts:
     steps_seen: int
     samples: int
     samples_rejected: int
+    #: Side-channel messages taken (temperatures, scalar reference readings).
+    temperatures: int = 0
+    scalars: int = 0
 
     @classmethod
     def of_accumulator(cls, acc: StepAccumulator) -> 'Counts':
         """Return the counts the node would publish with this accumulator."""
-        return cls(acc.steps_seen, acc.counts.used, acc.counts.rejected)
+        c = acc.counts
+        return cls(acc.steps_seen, c.used, c.rejected, c.temperature, c.scalar)
 
     @classmethod
     def of_status(cls, status) -> 'Counts':
         """Return the counts of a magcal_msgs/CalibrationStatus."""
-        return cls(int(status.steps_seen), int(status.samples), int(status.samples_rejected))
+        return cls(int(status.steps_seen), int(status.samples), int(status.samples_rejected),
+                   int(status.temperature_readings), int(status.scalar_readings))
 
     def __str__(self) -> str:
         """Return the counts in words."""
+        side = (f', {self.temperatures} temperatures' if self.temperatures else '') + (
+            f', {self.scalars} scalar readings' if self.scalars else '')
         return (f'{self.steps_seen} steps, {self.samples} samples used, '
-                f'{self.samples_rejected} rejected')
+                f'{self.samples_rejected} rejected{side}')
 
 
 @dataclasses.dataclass

@@ -136,8 +136,12 @@ def run(args: argparse.Namespace) -> int:
             player = BagPlayer(node, session, topics, shadow=shadow, check=check)
             player.wait_matched(args.timeout)
             report = player.play(args.rate)
+            # A fit of everything the node took: its automatic fit may have come before the
+            # last temperatures and scalar readings, which travel on their own topics (the
+            # lossless check has waited until the node counts every one of them).
             response = call_service(node, GetCalibration, topics.get_calibration,
-                                    GetCalibration.Request(refit=False), timeout=120.0)
+                                    GetCalibration.Request(refit=report.lossless),
+                                    timeout=120.0)
     finally:
         if process is not None:
             process.stop()
