@@ -25,6 +25,38 @@ def ros_private_domain() -> int:
     return domain
 
 
+class NodeGroup:
+    """Node processes one test starts (found as ``ros2 run`` finds them), stopped at teardown."""
+
+    def __init__(self, log_dir: pathlib.Path) -> None:
+        self.log_dir = log_dir
+        self.processes: list = []
+
+    def start(self, name: str, package: str, executable: str, namespace: str = '',
+              params: dict | None = None, remaps: dict | None = None, tag: str = ''):
+        """Start node ``name`` of ``executable``; its log is ``<namespace>_<name><tag>.log``."""
+        from magcal_node.cli.ros_graph import NodeProcess, ros_args
+
+        proc = NodeProcess(f'{namespace.strip("/")}_{name}{tag}', package, executable,
+                           ros_args(name, namespace, params, remaps), self.log_dir,
+                           env=dict(os.environ))
+        self.processes.append(proc)
+        return proc
+
+    def stop(self) -> None:
+        """Stop every process, the last started first."""
+        for proc in reversed(self.processes):
+            proc.stop()
+
+
+@pytest.fixture
+def node_group(tmp_path):
+    """Yield a NodeGroup logging under ``tmp_path/logs``; stop its processes afterwards."""
+    group = NodeGroup(tmp_path / 'logs')
+    yield group
+    group.stop()
+
+
 @pytest.fixture
 def repo_root() -> pathlib.Path:
     """Return the workspace root (the folder holding src/, test/ and bags/)."""

@@ -55,14 +55,18 @@ def _replay_counts(err: str) -> tuple[str, str]:
 
 
 def _last_status(bag: pathlib.Path):
-    """Return the last magcal_msgs/CalibrationStatus recorded in ``bag``."""
-    from rosbags.rosbag2 import Reader
+    """Return the last magcal_msgs/CalibrationStatus recorded in ``bag``.
 
-    store = bag_io.magcal_typestore()
-    with Reader(bag) as reader:
-        statuses = [store.deserialize_cdr(data, conn.msgtype)
-                    for conn, _, data in reader.messages()
-                    if conn.msgtype == bag_io.CALIBRATION_STATUS]
+    Decoded with the definition embedded in the bag (AnyReader), which may be older than
+    the workspace's: a bag must stay readable after the message gains fields.
+    """
+    from rosbags.highlevel import AnyReader
+
+    with AnyReader([bag]) as reader:
+        connections = [c for c in reader.connections
+                       if c.msgtype == bag_io.CALIBRATION_STATUS]
+        statuses = [reader.deserialize(data, conn.msgtype)
+                    for conn, _, data in reader.messages(connections=connections)]
     return statuses[-1]
 
 
@@ -139,16 +143,21 @@ class TestShippedBags:
         assert_allclose(result.parameters, live.parameters, rtol=SAME, atol=0)
 
 
-def test_replay_at_rate_0_loses_nothing_and_equals_offline_and_live(capsys):
-    bag = BAGS / 'helmholtz_default'
-    code = main(['replay', str(bag), '--json', '--namespace', 'replay0'])
+def _lossless_replay(capsys, *args) -> dict:
+    """Run ``magcal replay ARGS --json``; check it lost nothing; return its JSON result."""
+    code = main(['replay', *args, '--json'])
     captured = capsys.readouterr()
     assert code == 0, captured.err
     node, expected = _replay_counts(captured.err)
-    # The zero-loss proof: the node reduced exactly the steps, samples and rejections that the
-    # bag holds (a lost or late reading changes one of these counts).
+    # The zero-loss proof: the node took exactly the steps, samples, rejections,
+    # temperatures and scalar readings the bag holds (a lost or late message changes one).
     assert node == expected
-    replayed = json.loads(captured.out)
+    return json.loads(captured.out)
+
+
+def test_replay_at_rate_0_loses_nothing_and_equals_offline_and_live(capsys):
+    bag = BAGS / 'helmholtz_default'
+    replayed = _lossless_replay(capsys, str(bag), '--namespace', 'replay0')
     offline = _fit(bag)
     live = calibration_from_msg(bag_io.read_session(bag).calibrations[0].msg)
     for result in (offline, live):
@@ -158,13 +167,8 @@ def test_replay_at_rate_0_loses_nothing_and_equals_offline_and_live(capsys):
 
 def test_replay_of_the_orsted_bag_plays_the_scalar_reference_and_equals_offline(capsys):
     bag = BAGS / SCALAR_BAG
-    code = main(['replay', str(bag), '--json', '--model', 'orsted', '--method', 'orsted',
-                 '--namespace', 'replay_orsted'])
-    captured = capsys.readouterr()
-    assert code == 0, captured.err
-    node, expected = _replay_counts(captured.err)
-    assert node == expected
-    replayed = json.loads(captured.out)
+    replayed = _lossless_replay(capsys, str(bag), '--model', 'orsted', '--method', 'orsted',
+                                '--namespace', 'replay_orsted')
     offline = _fit(bag)
     assert replayed['model'] == 'orsted' and replayed['n_samples'] == offline.n_samples
     names = list(offline.parameter_names)

@@ -12,13 +12,13 @@ import os
 import pathlib
 import subprocess
 import threading
-import time
 
 import numpy as np
 import pytest
 import yaml
 
 from magcal_node.calibration import CalibrationData, cramer_rao_bound, default_parameter_names
+from magcal_node.cli.ros_graph import spin_until
 from magcal_node.sensor_model import SensorConfig, calibration_truth
 
 from helmholtz_sim.field_sequence import field_sequence
@@ -120,20 +120,10 @@ class TestSession:
 
 
 class Graph:
-    """Node processes of one test, stopped at teardown."""
+    """The coil, driver and calibration node processes of one test."""
 
-    def __init__(self, log_dir: pathlib.Path) -> None:
-        self.log_dir = log_dir
-        self.processes = []
-
-    def start(self, name, package, executable, namespace='', params=None, remaps=None):
-        from magcal_node.cli.ros_graph import NodeProcess, ros_args
-
-        proc = NodeProcess(f'{namespace.strip("/")}_{name}', package, executable,
-                           ros_args(name, namespace, params, remaps), self.log_dir,
-                           env=dict(os.environ))
-        self.processes.append(proc)
-        return proc
+    def __init__(self, group) -> None:
+        self.start = group.start
 
     def coil(self, steps):
         return self.start('helmholtz_coil', 'helmholtz_sim', 'helmholtz_coil', params={
@@ -151,25 +141,10 @@ class Graph:
                           params={'reliable_input': True, **params},
                           remaps={'field_command': '/field_command'})
 
-    def stop(self):
-        for proc in reversed(self.processes):
-            proc.stop()
-
 
 @pytest.fixture
-def graph(tmp_path):
-    graph = Graph(tmp_path / 'logs')
-    yield graph
-    graph.stop()
-
-
-def wait_for(node, predicate, timeout, what):
-    from magcal_node.cli.ros_graph import spin_for
-
-    end = time.monotonic() + timeout
-    while not predicate():
-        assert time.monotonic() < end, f'timed out waiting for {what}'
-        spin_for(node, 0.1)
+def graph(node_group):
+    return Graph(node_group)
 
 
 def start_coil(node, namespaces=('',)):
@@ -178,7 +153,7 @@ def start_coil(node, namespaces=('',)):
 
     from magcal_node.cli.ros_graph import call_service, service_available, wait_for_links
 
-    wait_for(node, lambda: service_available(node, '/helmholtz_coil/start'), 60, 'the coil')
+    spin_until(node, lambda: service_available(node, '/helmholtz_coil/start'), 60, 'the coil')
     links = [('/field_command', '/helmholtz_coil', f'{ns}/calibration_node')
              for ns in namespaces]
     links += [('/sim/produced_field', '/helmholtz_coil', f'{ns}/magnetometer_driver')
@@ -220,8 +195,8 @@ def test_service_answers_before_data_and_after(graph, tmp_path):
 
     graph.calibration_node(method='vector')
     with client_node('test_client') as node:
-        wait_for(node, lambda: service_available(node, '/calibration_node/get_calibration'),
-                 60, 'the calibration node')
+        spin_until(node, lambda: service_available(node, '/calibration_node/get_calibration'),
+                   60, 'the calibration node')
         before = call_service(node, GetCalibration, '/calibration_node/get_calibration',
                               GetCalibration.Request(refit=True))
         assert not before.success
@@ -233,7 +208,7 @@ def test_service_answers_before_data_and_after(graph, tmp_path):
         graph.coil(steps=24)
         graph.driver(sensor=write_sensor(tmp_path / 'sensor.yaml'))
         start_coil(node)
-        wait_for(node, lambda: '/calibration_node' in got, 120, 'the automatic fit')
+        spin_until(node, lambda: '/calibration_node' in got, 120, 'the automatic fit')
         assert status and 'readings' in status[-1].message
         after = call_service(node, GetCalibration, '/calibration_node/get_calibration',
                              GetCalibration.Request(refit=False))
@@ -254,7 +229,7 @@ def test_two_clients_during_a_slow_fit_both_get_answers(graph, tmp_path):
         graph.coil(steps=24)
         graph.driver(sensor=write_sensor(tmp_path / 'sensor.yaml'))
         start_coil(node)
-        wait_for(node, lambda: '/calibration_node' in got, 120, 'the automatic fit')
+        spin_until(node, lambda: '/calibration_node' in got, 120, 'the automatic fit')
     answers = {}
 
     def ask(who):
@@ -302,7 +277,7 @@ def test_two_sensors_in_two_namespaces_do_not_mix(graph, tmp_path):
         got = latched_calibrations(node, [f'{ns}/calibration_node' for ns in offsets])
         graph.coil(steps=24)
         start_coil(node, tuple(offsets))
-        wait_for(node, lambda: len(got) == 2, 120, 'both automatic fits')
+        spin_until(node, lambda: len(got) == 2, 120, 'both automatic fits')
     for ns, offset in offsets.items():
         msg = got[f'{ns}/calibration_node']
         assert msg.success and msg.samples_used + msg.samples_rejected == 24, (

@@ -207,44 +207,27 @@ def client():
 
 
 class Nodes:
-    """Calibration node processes of one test, stopped at teardown."""
+    """Calibration node processes of one test."""
 
-    def __init__(self, log_dir: pathlib.Path) -> None:
-        self.log_dir = log_dir
-        self.processes = []
+    def __init__(self, group) -> None:
+        self.group = group
 
     def calibration_node(self, namespace: str = '', tag: str = '', **params):
-        from magcal_node.cli.ros_graph import NodeProcess, ros_args
-
-        proc = NodeProcess(f'{namespace.strip("/")}_calibration_node{tag}', 'magcal_node',
-                           'calibration_node',
-                           ros_args('calibration_node', namespace,
-                                    {'reliable_input': True, 'method': 'vector', **params}),
-                           self.log_dir, env=dict(os.environ))
-        self.processes.append(proc)
-        return proc
-
-    def stop(self):
-        for proc in reversed(self.processes):
-            proc.stop()
+        return self.group.start('calibration_node', 'magcal_node', 'calibration_node',
+                                namespace, {'reliable_input': True, 'method': 'vector',
+                                            **params}, tag=tag)
 
 
 @pytest.fixture
-def nodes(tmp_path):
-    nodes = Nodes(tmp_path / 'logs')
-    yield nodes
-    nodes.stop()
+def nodes(node_group):
+    return Nodes(node_group)
 
 
 def wait_for(node, predicate, timeout, what, proc=None):
-    from magcal_node.cli.ros_graph import spin_for
+    """Spin until ``predicate()``; fail early, with its log, if ``proc`` has ended."""
+    from magcal_node.cli.ros_graph import spin_until
 
-    end = time.monotonic() + timeout
-    while not predicate():
-        if proc is not None and proc.exited() is not None:
-            raise AssertionError(f'{proc.name} exited ({proc.exited()}): {proc.log_tail(10)}')
-        assert time.monotonic() < end, f'timed out waiting for {what}'
-        spin_for(node, 0.05)
+    spin_until(node, predicate, timeout, what, None if proc is None else proc.check_running)
 
 
 def watch(node, name: str = '/calibration_node') -> dict:

@@ -48,6 +48,7 @@ import rclpy
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
 from rclpy.callback_groups import ReentrantCallbackGroup
+from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import (DurabilityPolicy, QoSProfile, ReliabilityPolicy,
@@ -73,6 +74,9 @@ JOURNAL_SYNC_PERIOD_S = 1.0
 
 #: Reader history of reliable magnetometer input (messages; ~20 MB at most when full).
 INPUT_HISTORY_DEPTH = 100_000
+#: Longest wall time [s] the automatic fit waits, once the readings of a sequence are all in,
+#: for temperatures and scalar readings still on their way.
+SIDE_CHANNEL_WAIT_S = 2.0
 
 #: Minimum number of settled steps before a fit is attempted, per method.
 MIN_STEPS = {'vector': 6, 'scalar': 12, 'thin_shell_bisection': 12, 'orsted': 12, 'auto': 6}
@@ -168,6 +172,8 @@ class CalibrationNode(Node):
         self._state = 'waiting'
         self._state_message = 'no readings yet'
         self._autofit_done_for: Optional[int] = None
+        self._side_channel_timer = None
+        self._wall = Clock(clock_type=ClockType.STEADY_TIME)
 
         command_qos = QoSProfile(depth=10_000, reliability=ReliabilityPolicy.RELIABLE,
                                  durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -295,13 +301,25 @@ class CalibrationNode(Node):
             self._publish_status()
         self._autofit_if_complete()
 
-    def _autofit_if_complete(self) -> None:
-        """Start the automatic fit once per sequence, when its last step is reduced."""
+    def _autofit_if_complete(self, waited: bool = False) -> None:
+        """Start the automatic fit once per sequence, when its last step is reduced.
+
+        When the readings are complete but a side channel (temperatures, scalar reference)
+        has not passed the end yet, the fit waits for it at most SIDE_CHANNEL_WAIT_S of wall
+        time (a one-shot timer calls back with ``waited``): a channel that stopped at the
+        end must not hold the fit back for ever.
+        """
         acc = self._accumulator
-        if not acc.complete or self._autofit_done_for == acc.sequence_id:
+        if self._autofit_done_for == acc.sequence_id or not self._param('autofit'):
             return
-        if not self._param('autofit'):
-            return
+        if not acc.complete:
+            if not acc.readings_complete:
+                return
+            if not waited:
+                if self._side_channel_timer is None:
+                    self._side_channel_timer = self.create_timer(
+                        SIDE_CHANNEL_WAIT_S, self._on_side_channel_wait, clock=self._wall)
+                return
         with self._lock:
             if self._autofit_done_for == acc.sequence_id:
                 return
@@ -309,6 +327,13 @@ class CalibrationNode(Node):
             steps = acc.steps_seen
         self.get_logger().info(f'sequence complete with {steps} settled steps: fitting')
         self._start_fit(None)
+
+    def _on_side_channel_wait(self) -> None:
+        """Fit after waiting SIDE_CHANNEL_WAIT_S for side channels that did not come."""
+        if self._side_channel_timer is not None:
+            self.destroy_timer(self._side_channel_timer)
+            self._side_channel_timer = None
+        self._autofit_if_complete(waited=True)
 
     def _on_scalar(self, msg: ScalarField) -> None:
         with self._lock:

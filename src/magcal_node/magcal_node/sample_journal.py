@@ -47,6 +47,7 @@ import re
 import zlib
 from typing import Iterator, Optional, Sequence
 
+from .calibration.data import check_readable_file
 from .calibration.errors import InputDataError
 from .step_accumulator import FieldCommandEvent, StepAccumulator
 
@@ -77,26 +78,9 @@ class JournalContents:
     dropped_bytes: int
 
 
-def _check_path(path: pathlib.Path) -> None:
-    """Refuse paths that are not regular files before opening (a FIFO would block open)."""
-    import stat
-
-    try:
-        info = path.stat()
-    except FileNotFoundError:
-        raise JournalError(f'{path}: no such journal') from None
-    except OSError as err:
-        raise JournalError(f'{path}: cannot read: {err.strerror}') from None
-    if stat.S_ISDIR(info.st_mode):
-        raise JournalError(f'{path}: is a directory, not a journal')
-    if not stat.S_ISREG(info.st_mode):
-        raise JournalError(f'{path}: is not a regular file (a device or a pipe?)')
-
-
 def read_journal(path: str | os.PathLike) -> JournalContents:
     """Read every valid frame of the journal at ``path`` (stopping at a torn last frame)."""
-    path = pathlib.Path(path)
-    _check_path(path)
+    path = check_readable_file(path, 'journal', JournalError)
     try:
         data = path.read_bytes()
     except OSError as err:

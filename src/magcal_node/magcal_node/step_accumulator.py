@@ -205,12 +205,22 @@ class StepAccumulator:
         """
         if self._finished:
             return True
-        end = self._end_stamp()
-        if end is None or self._closed_until < end:
+        if not self.readings_complete:
             return False
+        end = self._end
         return all(not series or series[-1][0] >= end
                    or series[-1][0] < end - SIDE_CHANNEL_STALE_S
                    for series in self._series.values())
+
+    @property
+    def readings_complete(self) -> bool:
+        """Whether the end-of-sequence marker is known and the readings have passed it.
+
+        Every step is then reduced; only side-channel values still on their way may change
+        a step's temperatures or scalar reference (see :attr:`complete`).
+        """
+        end = self._end_stamp()
+        return self._finished or (end is not None and self._closed_until >= end)
 
     @property
     def open_readings(self) -> int:

@@ -40,14 +40,26 @@ def readings(fields, gain=2.0, noise=0.0, seed=0, t0=1.0):
 FIELDS = [(50e-6, 0, 0), (0, 50e-6, 0), (0, 0, 50e-6), (-50e-6, 0, 0)]
 
 
+def session(stamps, values, fields=FIELDS, sequence_id=1, side=None, **options):
+    """Return a StepAccumulator given the coil's announcements, ``side``, then the readings.
+
+    ``side(acc)`` (if given) adds side-channel values (temperatures, scalar readings) before
+    the readings; ``options`` configure the accumulator.
+    """
+    acc = StepAccumulator(**options)
+    for event in coil_events(fields, sequence_id):
+        acc.add_command(event)
+    if side is not None:
+        side(acc)
+    for stamp, value in zip(stamps, values):
+        acc.add_reading(stamp, value)
+    return acc
+
+
 class TestPairingByStamp:
     def test_each_step_is_the_mean_of_its_settled_readings(self):
         stamps, values, step, settled = readings(FIELDS, noise=1e-9)
-        acc = StepAccumulator()
-        for event in coil_events(FIELDS):
-            acc.add_command(event)
-        for stamp, value in zip(stamps, values):
-            acc.add_reading(stamp, value)
+        acc = session(stamps, values)
         assert acc.complete and acc.steps_seen == len(FIELDS)
         acc.finish()
         for k, sample in enumerate(acc.samples):
@@ -59,11 +71,7 @@ class TestPairingByStamp:
 
     def test_arrival_order_does_not_matter(self):
         stamps, values, _, _ = readings(FIELDS, noise=1e-9, seed=3)
-        ordered = StepAccumulator()
-        for event in coil_events(FIELDS):
-            ordered.add_command(event)
-        for stamp, value in zip(stamps, values):
-            ordered.add_reading(stamp, value)
+        ordered = session(stamps, values)
         # Readings first, commands after, readings shuffled: the same samples.
         shuffled = StepAccumulator()
         order = np.random.default_rng(1).permutation(len(stamps))
@@ -90,11 +98,7 @@ class TestRobustReduction:
         stamps, values, step, settled = readings(FIELDS, noise=1e-9, seed=5)
         spike = np.flatnonzero((step == 1) & settled)[3]
         values[spike] += 1e-6
-        acc = StepAccumulator()
-        for event in coil_events(FIELDS):
-            acc.add_command(event)
-        for stamp, value in zip(stamps, values):
-            acc.add_reading(stamp, value)
+        acc = session(stamps, values)
         assert acc.counts.outliers == 1
         clean = values[(step == 1) & settled]
         clean = np.delete(clean, 3, axis=0)
@@ -135,11 +139,7 @@ class TestCompletion:
     def test_lagging_readings_still_make_whole_steps(self):
         # Every command arrives before any reading (readings lag by the whole sequence).
         stamps, values, step, settled = readings(FIELDS, noise=1e-9, seed=4)
-        acc = StepAccumulator()
-        for event in coil_events(FIELDS):
-            acc.add_command(event)
-        for stamp, value in zip(stamps, values):
-            acc.add_reading(stamp, value)
+        acc = session(stamps, values)
         assert acc.steps_seen == len(FIELDS)
         assert [s.n_used for s in acc.samples] == [
             int(np.count_nonzero((step == k) & settled)) for k in range(len(FIELDS))]
@@ -147,11 +147,7 @@ class TestCompletion:
 
     def test_late_readings_of_a_closed_step_are_stale(self):
         stamps, values, _, _ = readings(FIELDS)
-        acc = StepAccumulator()
-        for event in coil_events(FIELDS):
-            acc.add_command(event)
-        for stamp, value in zip(stamps, values):
-            acc.add_reading(stamp, value)
+        acc = session(stamps, values)
         before = acc.samples[0].raw_mean.copy()
         assert not acc.add_reading(1.5, (9.0, 9.0, 9.0))
         assert acc.counts.stale == 1
@@ -161,11 +157,7 @@ class TestCompletion:
 class TestSequenceLifecycle:
     def test_a_restarted_sequence_starts_from_nothing(self):
         stamps, values, _, _ = readings(FIELDS)
-        acc = StepAccumulator()
-        for event in coil_events(FIELDS, sequence_id=1):
-            acc.add_command(event)
-        for stamp, value in zip(stamps, values):
-            acc.add_reading(stamp, value)
+        acc = session(stamps, values)
         assert acc.steps_seen == 4
         acc.add_command(FieldCommandEvent(100.0, 0, 4, FIELDS[0], False, 2))
         assert acc.steps_seen == 0 and not acc.complete and acc.sequence_id == 2
@@ -196,11 +188,7 @@ class TestSequenceLifecycle:
 
     def test_to_calibration_data_carries_references_and_errors(self):
         stamps, values, _, _ = readings(FIELDS, noise=1e-9, seed=2)
-        acc = StepAccumulator()
-        for event in coil_events(FIELDS):
-            acc.add_command(event)
-        for stamp, value in zip(stamps, values):
-            acc.add_reading(stamp, value)
+        acc = session(stamps, values)
         data = acc.to_calibration_data(frame_id='mag')
         assert data.raw.shape == (4, 3)
         assert_allclose(data.reference_vector, FIELDS)
@@ -209,19 +197,19 @@ class TestSequenceLifecycle:
 
 
 class TestSideChannels:
-    def run(self, scalar_until=None):
-        stamps, values, _, _ = readings(FIELDS, noise=1e-9, seed=8)
-        acc = StepAccumulator()
-        for event in coil_events(FIELDS):
-            acc.add_command(event)
+    @staticmethod
+    def side_channels(acc, scalar_until=None):
+        """Add 10 Hz temperatures and scalar readings over the whole sequence."""
         for stamp in np.arange(0.0, 5.0, 0.1):
             acc.add_temperature('sensor', stamp, 20.0 + stamp)
             acc.add_temperature('electronics', stamp, 30.0)
             if scalar_until is None or stamp < scalar_until:
                 acc.add_scalar(stamp, 50e-6 + 1e-9 * stamp)
-        for stamp, value in zip(stamps, values):
-            acc.add_reading(stamp, value)
-        return acc
+
+    def run(self, scalar_until=None):
+        stamps, values, _, _ = readings(FIELDS, noise=1e-9, seed=8)
+        return session(stamps, values,
+                       side=lambda acc: self.side_channels(acc, scalar_until))
 
     def test_step_temperatures_are_the_means_over_the_step(self):
         acc = self.run()
@@ -249,15 +237,8 @@ class TestSideChannels:
         # The readings first, then temperatures and scalar readings (their own topics lag):
         # the result must equal that of the side channels arriving first.
         stamps, values, _, _ = readings(FIELDS, noise=1e-9, seed=8)
-        late = StepAccumulator()
-        for event in coil_events(FIELDS):
-            late.add_command(event)
-        for stamp, value in zip(stamps, values):
-            late.add_reading(stamp, value)
-        for stamp in np.arange(0.0, 5.0, 0.1):
-            late.add_temperature('sensor', stamp, 20.0 + stamp)
-            late.add_temperature('electronics', stamp, 30.0)
-            late.add_scalar(stamp, 50e-6 + 1e-9 * stamp)
+        late = session(stamps, values)
+        self.side_channels(late)
         assert late.complete
         got = late.to_calibration_data(reference='scalar')
         want = self.run().to_calibration_data(reference='scalar')
@@ -269,45 +250,29 @@ class TestSideChannels:
         # Two readings of 0.1 nT noise inside each step's settled window (the readings run
         # from 0.2 s after a step's start to its end, 0.5 s later).
         stamps, values, _, _ = readings(FIELDS, noise=1e-9, seed=8)
-        acc = StepAccumulator()
-        for event in coil_events(FIELDS):
-            acc.add_command(event)
-        for k in range(len(FIELDS)):
-            start = 1.0 + k * (SETTLE + DWELL) + SETTLE
-            for stamp in (start + 0.1, start + 0.35):
-                acc.add_scalar(stamp, 50e-6, (0.1e-9) ** 2)
-        for stamp, value in zip(stamps, values):
-            acc.add_reading(stamp, value)
-        data = acc.to_calibration_data(reference='scalar')
+
+        def two_per_step(acc, *variance):
+            for k in range(len(FIELDS)):
+                start = 1.0 + k * (SETTLE + DWELL) + SETTLE
+                for stamp in (start + 0.1, start + 0.35):
+                    acc.add_scalar(stamp, 50e-6, *variance)
+        stated = session(stamps, values, side=lambda acc: two_per_step(acc, (0.1e-9) ** 2))
+        data = stated.to_calibration_data(reference='scalar')
         assert_allclose(data.reference_std, 0.1e-9 / np.sqrt(2.0), rtol=1e-12)
         # Without stated variances there is no reference std (the fit estimates the noise).
-        plain = StepAccumulator()
-        for event in coil_events(FIELDS):
-            plain.add_command(event)
-        for k in range(len(FIELDS)):
-            plain.add_scalar(1.0 + k * (SETTLE + DWELL) + SETTLE + 0.1, 50e-6)
-        for stamp, value in zip(stamps, values):
-            plain.add_reading(stamp, value)
+        plain = session(stamps, values, side=two_per_step)
         assert plain.to_calibration_data(reference='scalar').reference_std is None
 
     def test_complete_waits_for_lagging_side_channels_but_not_for_stopped_ones(self):
         stamps, values, _, _ = readings(FIELDS, noise=1e-9, seed=8)
         end = 1.0 + len(FIELDS) * (SETTLE + DWELL)
-        acc = StepAccumulator()
-        for event in coil_events(FIELDS):
-            acc.add_command(event)
-        for stamp in np.arange(0.0, end - 1.0, 0.1):
-            acc.add_temperature('sensor', stamp, 20.0)
-        for stamp, value in zip(stamps, values):
-            acc.add_reading(stamp, value)
+        early = np.arange(0.0, end - 1.0, 0.1)
+        acc = session(stamps, values, side=lambda acc: [
+            acc.add_temperature('sensor', stamp, 20.0) for stamp in early])
         # Every reading is in, but the temperatures have not reached the end yet.
         assert not acc.complete
         acc.add_temperature('sensor', end + 0.05, 20.0)
         assert acc.complete
-        stopped = StepAccumulator()
-        for event in coil_events(FIELDS):
-            stopped.add_command(event)
-        stopped.add_temperature('electronics', end - 6.0, 30.0)
-        for stamp, value in zip(stamps, values):
-            stopped.add_reading(stamp, value)
+        stopped = session(stamps, values,
+                          side=lambda acc: acc.add_temperature('electronics', end - 6.0, 30.0))
         assert stopped.complete

@@ -182,21 +182,25 @@ CSV_COLUMNS = {
 }
 
 
-def check_readable_file(path: str | os.PathLike, what: str = 'file') -> Path:
-    """Return ``path`` as a Path if it is a readable regular file, else raise InputDataError."""
+def check_readable_file(path: str | os.PathLike, what: str = 'file',
+                        error: type[InputDataError] = InputDataError) -> Path:
+    """Return ``path`` as a Path if it is a readable regular file, else raise ``error``.
+
+    Checked before anything opens it: a FIFO with no writer would block ``open``.
+    """
     path = Path(path)
     try:
         info = path.stat()
     except FileNotFoundError:
-        raise InputDataError(f'{path}: no such {what}') from None
+        raise error(f'{path}: no such {what}') from None
     except OSError as err:
-        raise InputDataError(f'{path}: cannot read: {err.strerror}') from None
+        raise error(f'{path}: cannot read: {err.strerror}') from None
     if stat.S_ISDIR(info.st_mode):
-        raise InputDataError(f'{path}: is a directory, not a {what}')
+        raise error(f'{path}: is a directory, not a {what}')
     if not stat.S_ISREG(info.st_mode):
-        raise InputDataError(f'{path}: is not a regular file (a device or a pipe?)')
+        raise error(f'{path}: is not a regular file (a device or a pipe?)')
     if not os.access(path, os.R_OK):
-        raise InputDataError(f'{path}: permission denied')
+        raise error(f'{path}: permission denied')
     return path
 
 

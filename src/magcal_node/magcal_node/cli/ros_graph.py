@@ -24,6 +24,10 @@ class GraphError(MagcalError):
     """A ROS graph the command line needs did not come up or answer in time."""
 
 
+class GraphTimeoutError(GraphError):
+    """What :func:`spin_until` waited for did not happen in time."""
+
+
 def executable_path(package: str, executable: str) -> pathlib.Path:
     """Return ``<prefix>/lib/<package>/<executable>`` as ``ros2 run`` resolves it."""
     from ament_index_python.packages import PackageNotFoundError, get_package_prefix
@@ -99,6 +103,15 @@ class NodeProcess:
         """Return the exit status if the process has ended, else None."""
         return self.process.poll()
 
+    def check_running(self) -> None:
+        """Raise GraphError naming the process, how it ended and its log, if it has ended."""
+        code = self.exited()
+        if code is not None:
+            tail = self.log_tail(3).replace('\n', ' | ')
+            how = (f'was killed by {signal.Signals(-code).name}' if code < 0
+                   else f'exited with status {code}')
+            raise GraphError(f'node {self.name} {how} (log {self.log_path}: {tail})')
+
     def log_tail(self, lines: int = 5) -> str:
         """Return the last lines of the process's log."""
         try:
@@ -146,6 +159,22 @@ def spin_for(node, seconds: float) -> None:
         rclpy.spin_once(node, timeout_sec=min(0.05, max(0.0, end - time.monotonic())))
 
 
+def spin_until(node, predicate: Callable[[], bool], timeout: float, what: str,
+               check: Optional[Callable[[], None]] = None) -> None:
+    """Spin ``node`` until ``predicate()`` holds; raise GraphError after ``timeout`` [s].
+
+    ``what`` names what is awaited in the error; ``check`` (if given) is called while waiting,
+    e.g. to raise when a child process died.
+    """
+    end = time.monotonic() + timeout
+    while not predicate():
+        if check is not None:
+            check()
+        if time.monotonic() > end:
+            raise GraphTimeoutError(f'timed out after {timeout:.0f} s waiting for {what}')
+        spin_for(node, 0.05)
+
+
 def service_available(node, name: str) -> bool:
     """Whether a service of this fully qualified ``name`` is on the graph."""
     return any(found == name for found, _ in node.get_service_names_and_types())
@@ -180,18 +209,19 @@ def wait_for_links(node, links: Sequence[Link], timeout: float, settle_s: float 
     the gap between the two. ``check`` (if given) is called while waiting, e.g. to raise when
     a child process died.
     """
-    end = time.monotonic() + timeout
-    while True:
-        missing = missing_links(node, links)
-        if not missing:
-            break
-        if check is not None:
-            check()
-        if time.monotonic() > end:
-            topic, publisher, subscriber = missing[0]
-            raise GraphError(f'{subscriber} does not receive {topic} from {publisher} after '
-                             f'{timeout:.0f} s (is each node running, on this ROS_DOMAIN_ID?)')
-        spin_for(node, 0.1)
+    missing: list[Link] = list(links)
+
+    def connected() -> bool:
+        missing[:] = missing_links(node, links)
+        return not missing
+
+    try:
+        spin_until(node, connected, timeout, 'the graph', check)
+    except GraphTimeoutError:
+        topic, publisher, subscriber = missing[0]
+        raise GraphError(f'{subscriber} does not receive {topic} from {publisher} after '
+                         f'{timeout:.0f} s (is each node running, on this ROS_DOMAIN_ID?)'
+                         ) from None
     spin_for(node, settle_s)
 
 

@@ -20,7 +20,6 @@ import json
 import os
 import pathlib
 import random
-import signal
 import sys
 import tempfile
 import time
@@ -32,7 +31,8 @@ from ..calibration.errors import MagcalError
 from ..calibration.units import parse_field
 from ..coverage_map import coverage_map_text
 from .ros_graph import (GraphError, Link, NodeProcess, call_service, client_node, ros_args,
-                        service_available, spin_for, terminate_as_interrupt, wait_for_links)
+                        service_available, spin_for, spin_until, terminate_as_interrupt,
+                        wait_for_links)
 
 HELP = ('run a simulated calibration session: a Helmholtz coil, or the Orsted scalar '
         'calibration on a rotating platform (--scenario orsted)')
@@ -371,18 +371,16 @@ class _Session:
         return self.log_dir / 'calibration_node.journal'
 
     def check_children(self) -> None:
+        """Raise GraphError if a node has ended, saying where its samples are kept."""
         for proc in self.processes:
-            code = proc.exited()
-            if code is not None:
-                tail = proc.log_tail(3).replace('\n', ' | ')
-                how = (f'was killed by {signal.Signals(-code).name}' if code < 0
-                       else f'exited with status {code}')
+            try:
+                proc.check_running()
+            except GraphError as err:
                 kept = ''
                 if self.journal.is_file():
                     kept = (f'; the samples taken so far are kept in {self.journal} '
                             f'(magcal fit {self.journal} fits them)')
-                raise GraphError(f'node {proc.name} {how} (log {proc.log_path}: {tail})'
-                                 f'{kept}')
+                raise GraphError(f'{err}{kept}') from None
 
     def stop(self) -> None:
         """Stop the nodes, then the recorder.
@@ -490,11 +488,8 @@ def _drive(session: _Session) -> int:
         # The coil waits for the driver and the calibration node: start it once both are up.
         source = 'rotating_platform' if args.scenario == 'orsted' else 'helmholtz_coil'
         for service in ('/calibration_node/get_calibration', f'/{source}/start'):
-            while not service_available(node, service):
-                session.check_children()
-                if time.monotonic() > deadline:
-                    raise GraphError(f'{service} did not come up')
-                spin_for(node, 0.1)
+            spin_until(node, lambda: service_available(node, service),
+                       max(deadline - time.monotonic(), 0.0), service, session.check_children)
         wait_for_links(node, session.links(source), max(deadline - time.monotonic(), 0.0),
                        check=session.check_children)
         if session.recorder is not None:
