@@ -498,9 +498,10 @@ def _fit_vector_linear(ctx: _Context) -> CalibrationResult:
     status, message = STATUS_CONVERGED, 'converged (closed form)'
     if ctx.robust:
         status, message = STATUS_MAX_ITERATIONS, 'robust iteration did not settle'
+        rounding = ctx.rounding_floor
         for iterations in range(2, ctx.max_iterations + 2):
             z = (design @ theta - raw) / rel[:, None]
-            scale = max(robust_scale(z.ravel()), ctx.rounding_floor)
+            scale = max(robust_scale(z.ravel()), rounding)
             new_weights = huber_weights(z, scale)
             if np.array_equal(new_weights, weights):
                 status, message = STATUS_CONVERGED, 'converged'
