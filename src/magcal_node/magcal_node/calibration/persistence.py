@@ -28,7 +28,8 @@ _SCALARS = ('success', 'status', 'message', 'model', 'method', 'residual_rms', '
             'noise_floor', 'noise_std', 'n_samples', 'n_rejected', 'n_dropped', 'iterations',
             'evaluations', 'converged', 'condition_number', 'coverage',
             'reference_temperature_sensor', 'reference_temperature_electronics',
-            'reference_time', 'frame_id', 'units', 'source_units', 'data_hash', 'field')
+            'reference_time', 'frame_id', 'reference_frame_id', 'units', 'source_units',
+            'data_hash', 'field')
 _SPANS = ('time_span', 'temperature_sensor_span', 'temperature_electronics_span')
 _REQUIRED = ('model', 'method', 'parameter_names', 'parameters', 'matrix', 'offset', 'units')
 
@@ -178,4 +179,5 @@ def _from_dict(doc: dict[str, Any]) -> CalibrationResult:
         evaluations=int(opt('evaluations', 0)), source_units=opt('source_units', None, str),
         time_span=span('time_span'), temperature_sensor_span=span('temperature_sensor_span'),
         temperature_electronics_span=span('temperature_electronics_span'),
-        created=opt('created', None, str))
+        created=opt('created', None, str),
+        reference_frame_id=str(opt('reference_frame_id', '')))

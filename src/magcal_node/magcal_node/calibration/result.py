@@ -65,6 +65,8 @@ class CalibrationResult:
     temperature_sensor_span: Optional[tuple[float, float]] = None
     temperature_electronics_span: Optional[tuple[float, float]] = None
     created: Optional[str] = None
+    #: The reference (coil) frame a vector fit's ``matrix`` maps into ('' when unknown).
+    reference_frame_id: str = ''
 
     def parameter(self, name: str) -> float:
         """Return the value of the parameter ``name``."""
