@@ -1,7 +1,8 @@
-"""Fixtures of the magcal_node tests: the magnetometer driver in a process of its own."""
+"""Fixtures of the magcal_node tests: the driver in a process of its own, an Ørsted calibration."""
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import os
 import signal
@@ -10,6 +11,7 @@ import sys
 import tempfile
 import time
 
+import numpy as np
 import pytest
 
 _domains = itertools.count()
@@ -84,3 +86,37 @@ def harness_factory():
     yield make
     for harness in made:
         harness.close()
+
+
+@pytest.fixture
+def orsted_calibration():
+    """Return an Ørsted calibration with every eq. 7 term and a correlated covariance."""
+    from magcal_node.calibration import CalibrationData, fit
+    from magcal_node.calibration.models import ORSTED_NAMES, orsted_matrix
+
+    values = np.array([
+        120e-9, -80e-9, 40e-9,            # b0 [T]
+        1.0012, 0.9991, 1.0004,           # S0
+        1.1e-3, -0.7e-3, 0.4e-3,          # u [rad]
+        0.4e-9, -0.3e-9, 0.5e-9,          # bA [T/degC]
+        2e-12, -1e-12, 3e-12,             # bt [T/s]
+        8e-6, -5e-6, 12e-6,               # SA [1/degC]
+        30e-6, 22e-6, -18e-6,             # SS [1/degC]
+        1e-9, -2e-9, 5e-10])              # St [1/s]
+    std = np.repeat([0.1e-9, 1e-6, 2e-6, 0.01e-9, 1e-13, 2e-7, 2e-7, 1e-11], 3)
+    rng = np.random.default_rng(11)
+    a = rng.normal(size=(24, 24))
+    corr = np.corrcoef(a @ a.T + 24 * np.eye(24))
+    cov = corr * np.outer(std, std)
+    reference = rng.normal(size=(60, 3))
+    reference *= 50e-6 / np.linalg.norm(reference, axis=1)[:, None]
+    base = fit(CalibrationData(raw=reference + rng.normal(scale=1e-9, size=(60, 3)),
+                               reference_vector=reference, frame_id='mag0'),
+               model='linear12', method='vector')
+    matrix, offset = orsted_matrix(values)
+    return dataclasses.replace(
+        base, model='orsted', method='orsted', parameter_names=list(ORSTED_NAMES),
+        parameters=values, covariance=cov, std=std, crlb_std=std, matrix=matrix,
+        offset=offset, reference_temperature_sensor=20.0,
+        reference_temperature_electronics=25.0, reference_time=1000.0,
+        parameter_units=[''] * 24, unobservable=[], reference_frame_id='')

@@ -22,7 +22,7 @@ Every function here is vectorized over samples (no Python loop over samples).
 
 from __future__ import annotations
 
-from typing import Optional, Sequence
+from typing import NamedTuple, Optional, Sequence
 
 import numpy as np
 from numpy.typing import NDArray
@@ -360,8 +360,54 @@ def orsted_calibrate(m24: NDArray[np.float64], raw: NDArray[np.float64],
     return z @ p_inv.T
 
 
-def _dp_du(u: NDArray[np.float64]) -> list[NDArray[np.float64]]:
-    """Return dP/du_j (3x3 each) of eq. 6."""
+class OrstedJacobian(NamedTuple):
+    """The calibrated field of the Ørsted inverse model and its derivatives, per sample."""
+
+    #: (N, 3) calibrated field B [T].
+    field: NDArray[np.float64]
+    #: (N, 3, p) dB / d(active parameters), in the order of the names asked for.
+    parameters: NDArray[np.float64]
+    #: (N, 3, 3) dB / dE, the raw reading [T/raw unit].
+    raw: NDArray[np.float64]
+    #: (N, 3) dB / dT_S [T/degC] and dB / dT_A [T/degC].
+    temperature_sensor: NDArray[np.float64]
+    temperature_electronics: NDArray[np.float64]
+
+
+def orsted_calibrate_jacobian(p: NDArray[np.float64], names: Sequence[str],
+                              raw: NDArray[np.float64], inputs: OrstedInputs,
+                              p_inv: Optional[NDArray[np.float64]] = None) -> OrstedJacobian:
+    """Return B = P^-1 S^-1 (E - b) of each row of ``raw`` with its derivatives (closed form).
+
+    With z = S^-1 (E - b): dB/db_i = -P^-1 e_i / S_i, dB/dS_i = -P^-1 e_i z_i / S_i,
+    dB/du_j = -P^-1 (dP/du_j) B; the temperature and time terms scale those by their
+    deviation (eq. 7), and dB/dT is their sum weighted by the coefficients. ``p_inv``:
+    P^-1 of these parameters when the caller has it (it depends on ``u`` alone).
+    """
+    m24 = orsted_full(p, names)
+    n = raw.shape[0]
+    sens, offset = orsted_sensitivity_offset(m24, inputs)
+    sens = np.broadcast_to(sens, (n, 3))
+    z = (raw - offset) / sens
+    u_angles = m24[6:9]
+    if p_inv is None:
+        p_inv = linalg.solve_triangular(nonorthogonality_matrix(u_angles), np.eye(3),
+                                        lower=True)
+    field_b = z @ p_inv.T
+    d_raw = p_inv[None, :, :] / sens[:, None, :]          # [sample, B axis, E axis i]
+    d_offset = -d_raw
+    d_sens = d_offset * z[:, None, :]
+    d_u = np.stack([(field_b @ dp.T) @ -p_inv.T
+                    for dp in nonorthogonality_derivative(u_angles)], axis=-1)
+    jac = _chain(names, inputs, d_sens, d_offset, d_u, n)
+    groups = m24.reshape(8, 3)
+    d_sensor = d_sens @ groups[6]
+    d_electronics = d_sens @ groups[5] + d_offset @ groups[3]
+    return OrstedJacobian(field_b, jac, d_raw, d_sensor, d_electronics)
+
+
+def nonorthogonality_derivative(u: NDArray[np.float64]) -> list[NDArray[np.float64]]:
+    """Return dP/du_j (3x3 each) of eq. 6 [1/rad]."""
     u1, u2, u3 = u
     s2, s3 = np.sin(u2), np.sin(u3)
     root = np.sqrt(1.0 - s2 * s2 - s3 * s3)
@@ -422,7 +468,8 @@ def orsted_scalar_residual(p: NDArray[np.float64], names: Sequence[str],
         return modulus - field, None, g
     d_offset = -grad_raw
     d_sens = -grad_raw * z
-    d_u = np.stack([-np.einsum('ij,ij->i', g_vec, field_b @ dp.T) for dp in _dp_du(u_angles)],
+    d_u = np.stack([-np.einsum('ij,ij->i', g_vec, field_b @ dp.T)
+                    for dp in nonorthogonality_derivative(u_angles)],
                    axis=-1)
     jac = _chain(names, inputs, d_sens, d_offset, d_u, raw.shape[0])
     return modulus - field, jac, g
@@ -447,7 +494,8 @@ def orsted_vector_residual(p: NDArray[np.float64], names: Sequence[str],
     d_offset = np.broadcast_to(eye, (n, 3, 3))           # [sample, residual axis, b_i]
     d_sens = pref[:, :, None] * eye                     # d r_l / d S_i = delta_li (P ref)_l
     sens_b = np.broadcast_to(sens, (n, 3))
-    d_u = np.stack([sens_b * (reference @ dp.T) for dp in _dp_du(u_angles)], axis=-1)
+    d_u = np.stack([sens_b * (reference @ dp.T)
+                    for dp in nonorthogonality_derivative(u_angles)], axis=-1)
     jac = _chain(names, inputs, d_sens, d_offset, d_u, n)
     return resid, jac
 
