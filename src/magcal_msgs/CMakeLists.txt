@@ -12,6 +12,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/Calibration.msg"
   "msg/CalibrationStatus.msg"
   "srv/GetCalibration.srv"
+  "srv/LoadCalibration.srv"
   "srv/SaveCalibration.srv"
   "srv/SetMethod.srv"
   DEPENDENCIES std_msgs geometry_msgs

@@ -15,6 +15,7 @@ setup(
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
         ('share/' + package_name + '/config', glob('config/*.yaml')),
+        ('share/' + package_name + '/launch', glob('launch/*.launch.py')),
     ],
     install_requires=['setuptools'],
     zip_safe=True,
@@ -26,6 +27,7 @@ setup(
         'console_scripts': [
             'calibration_node = magcal_node.calibration_node:main',
             'magnetometer_driver = magcal_node.magnetometer_driver:main',
+            'magnetometer_corrector = magcal_node.magnetometer_corrector:main',
             'magcal = magcal_node.cli:main',
         ],
     },

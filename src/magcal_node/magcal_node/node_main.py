@@ -1,4 +1,4 @@
-"""The Jazzy ``main()`` of a single-executor node, shared by the suite's nodes.
+"""The Jazzy ``main()`` of a single-executor node and parameter descriptors, shared by the nodes.
 
 ``rclpy.init()``; build the node (a configuration error is one fatal log line and exit 1);
 ``rclpy.spin`` until Ctrl-C or an external shutdown; ``finally`` destroy the node and
@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from typing import Callable, Optional, Sequence
 
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 import rclpy
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
@@ -18,6 +19,20 @@ from .calibration.errors import MagcalError
 
 #: Errors a node's constructor raises for a bad configuration (parameters, config files).
 STARTUP_ERRORS = (ValueError, MagcalError, ParameterException)
+
+
+def descriptor(description: str, *, read_only: bool = False,
+               float_range: Optional[tuple[float, float]] = None,
+               int_range: Optional[tuple[int, int]] = None) -> ParameterDescriptor:
+    """Return a parameter descriptor with a description and an optional range."""
+    out = ParameterDescriptor(description=description, read_only=read_only)
+    if float_range is not None:
+        out.floating_point_range = [
+            FloatingPointRange(from_value=float_range[0], to_value=float_range[1])]
+    if int_range is not None:
+        out.integer_range = [
+            IntegerRange(from_value=int_range[0], to_value=int_range[1], step=1)]
+    return out
 
 
 def run_node(make_node: Callable[[], Node], name: str,

@@ -1,0 +1,249 @@
+"""ROS 2 node ``magnetometer_corrector``: a saved calibration applied to the live stream.
+
+What a robot runs every day. The math is :mod:`magcal_node.correction` (shared with the
+calibration node and ``magcal apply``); this is the plumbing.
+
+- parameter ``calibration_file`` (read at start-up; a missing, malformed or unusable file is
+  one fatal line and exit 1), ``output_frame`` (``sensor``: b and K, the readings' frame;
+  ``reference``: all of M, stamped with the calibration's ``reference_frame_id``),
+  ``temperature_timeout_s``, ``temperature_std_C``, ``reliable_input``,
+  ``diagnostics_period_s``.
+- in  ``magnetic_field`` (sensor_msgs/MagneticField, sensor-data QoS, or reliable with
+  ``reliable_input``): raw readings [T].
+- in  ``temperature/sensor``, ``temperature/electronics`` (sensor_msgs/Temperature) [degC]:
+  used by an Ørsted calibration only, the latest of each within ``temperature_timeout_s``
+  of the reading (by message stamps).
+- out ``magnetic_field/calibrated`` (sensor_msgs/MagneticField, reliable): corrected field
+  [T], covariance ``A Σ A^T + J P J^T`` [T^2], the input's stamp.
+- out ``/diagnostics``: the calibration file in use and its age, temperature freshness.
+- service ``~/load_calibration`` (magcal_msgs/LoadCalibration): swap the file at run time;
+  a refused file leaves the old calibration in use.
+
+Readings of another frame than the calibration's ``frame_id`` are not corrected (counted,
+and a warning on ``/diagnostics``); so are non-finite readings.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+from typing import Optional
+
+import numpy as np
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from rclpy.qos import qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import MagneticField, Temperature
+
+from magcal_msgs.srv import LoadCalibration
+
+from .calibration.errors import MagcalError
+from .calibration.persistence import load_calibration
+from .correction import (Correction, CorrectionError, LatestTemperatures, OUTPUT_FRAMES,
+                         TEMPERATURE_STD_C, TEMPERATURE_TIMEOUT_S, TEMPERATURES)
+from .diagnostics import age_s, describe_age, DiagnosticsPublisher, ERROR, OK, WARN
+from .node_main import descriptor, run_node
+from .ros_conversions import stamp_to_seconds, vector3_to_array
+
+#: History of the reliable subscriptions and of the corrected stream [messages].
+RELIABLE_DEPTH = 1000
+
+
+@dataclasses.dataclass
+class InUse:
+    """The calibration in use: its correction, file and when it was loaded."""
+
+    correction: Correction
+    path: str
+
+
+class MagnetometerCorrector(Node):
+    """The corrector node (see the module docstring)."""
+
+    def __init__(self, **kwargs) -> None:
+        """Declare parameters, load the calibration file, create topics and the service."""
+        super().__init__('magnetometer_corrector', **kwargs)
+        self.declare_parameter('calibration_file', '', descriptor(
+            'The calibration YAML to apply (required; ~/load_calibration swaps it).',
+            read_only=True))
+        self.declare_parameter('output_frame', 'sensor', descriptor(
+            "'sensor': apply b and K (M = R K), keep the readings' frame_id and axes; "
+            "'reference': apply all of M, stamp the calibration's reference_frame_id.",
+            read_only=True))
+        self.declare_parameter('temperature_timeout_s', TEMPERATURE_TIMEOUT_S, descriptor(
+            'Ørsted: a temperature more than this [s] from the reading (message stamps) is '
+            'stale; the reference temperature is used instead.', read_only=True,
+            float_range=(0.0, 1e9)))
+        self.declare_parameter('temperature_std_C', TEMPERATURE_STD_C, descriptor(
+            'Ørsted: 1-sigma uncertainty [degC] of a stale or missing temperature about the '
+            'reference temperature; widens the output covariance.', read_only=True,
+            float_range=(0.0, 1000.0)))
+        self.declare_parameter('reliable_input', False, descriptor(
+            'Subscribe with reliable QoS instead of sensor-data QoS.', read_only=True))
+        self.declare_parameter('diagnostics_period_s', 1.0, descriptor(
+            'Period of /diagnostics [s, wall].', read_only=True, float_range=(0.01, 3600.0)))
+        self._output_frame = str(self._param('output_frame'))
+        if self._output_frame not in OUTPUT_FRAMES:
+            raise CorrectionError(f'output_frame must be one of {", ".join(OUTPUT_FRAMES)}, '
+                                  f'not {self._output_frame!r}')
+        path = str(self._param('calibration_file'))
+        if not path:
+            raise CorrectionError('the parameter calibration_file is not set (the '
+                                  'calibration YAML to apply)')
+        self._in_use = self._prepare(path)
+        self._frame_seen = ''
+        self._loads = 1
+        self._counts = {'readings_corrected': 0, 'readings_other_frame': 0,
+                        'readings_nonfinite': 0, 'readings_temperature_substituted': 0}
+        self._temperatures = LatestTemperatures(float(self._param('temperature_timeout_s')))
+        self._last_stamp: Optional[float] = None
+
+        in_qos = (QoSProfile(depth=RELIABLE_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
+                  if self._param('reliable_input') else qos_profile_sensor_data)
+        self.create_subscription(MagneticField, 'magnetic_field', self._on_reading, in_qos)
+        for which in TEMPERATURES:
+            self.create_subscription(
+                Temperature, f'temperature/{which}',
+                lambda msg, which=which: self._on_temperature(which, msg), in_qos)
+        self._pub = self.create_publisher(
+            MagneticField, 'magnetic_field/calibrated',
+            QoSProfile(depth=RELIABLE_DEPTH, reliability=ReliabilityPolicy.RELIABLE))
+        self.create_service(LoadCalibration, '~/load_calibration', self._on_load)
+        self._diagnostics = DiagnosticsPublisher(self)
+        self.create_timer(float(self._param('diagnostics_period_s')), self._publish_diagnostics,
+                          clock=Clock(clock_type=ClockType.STEADY_TIME))
+        result = self._in_use.correction.result
+        self.get_logger().info(
+            f'correcting with {path} ({result.model}/{result.method}, frame '
+            f'{result.frame_id or "(any)"}, output_frame {self._output_frame})')
+
+    def _param(self, name: str):
+        return self.get_parameter(name).value
+
+    def _prepare(self, path: str) -> InUse:
+        """Load ``path`` and prepare it for the output frame (raises MagcalError)."""
+        result = load_calibration(path)
+        return InUse(Correction(result, self._output_frame,
+                                float(self._param('temperature_std_C'))), path)
+
+    # -- stream -----------------------------------------------------------------------------
+
+    def _on_temperature(self, which: str, msg: Temperature) -> None:
+        self._temperatures.update(which, stamp_to_seconds(msg.header.stamp), msg.temperature)
+
+    def _on_reading(self, msg: MagneticField) -> None:
+        raw = vector3_to_array(msg.magnetic_field)
+        if not np.all(np.isfinite(raw)):
+            self._counts['readings_nonfinite'] += 1
+            return
+        frame = msg.header.frame_id
+        self._frame_seen = frame
+        correction = self._in_use.correction
+        expected = correction.result.frame_id
+        if expected and frame and frame != expected:
+            self._counts['readings_other_frame'] += 1
+            return
+        stamp = stamp_to_seconds(msg.header.stamp)
+        self._last_stamp = stamp
+        temps = {which: self._temperatures.fresh(which, stamp) for which in TEMPERATURES}
+        if any(correction.uses_temperature[w] and temps[w] is None for w in TEMPERATURES):
+            self._counts['readings_temperature_substituted'] += 1
+        covariance = np.asarray(msg.magnetic_field_covariance, dtype=float).reshape(3, 3)
+        out = correction.correct(raw, covariance, time_s=stamp,
+                                 temperature_sensor_C=temps['sensor'],
+                                 temperature_electronics_C=temps['electronics'])
+        corrected = MagneticField()
+        corrected.header.stamp = msg.header.stamp
+        corrected.header.frame_id = correction.frame_id or frame
+        corrected.magnetic_field.x, corrected.magnetic_field.y, corrected.magnetic_field.z = (
+            float(v) for v in out.field[0])
+        corrected.magnetic_field_covariance = [float(v) for v in out.covariance[0].ravel()]
+        self._pub.publish(corrected)
+        self._counts['readings_corrected'] += 1
+
+    # -- service ----------------------------------------------------------------------------
+
+    def _on_load(self, request, response):
+        try:
+            path = request.path
+            if not path:
+                response.success = False
+                response.message = 'no path given: the calibration file to load'
+                return response
+            candidate = self._prepare(path)
+            new_frame = candidate.correction.result.frame_id
+            current = self._frame_seen or self._in_use.correction.result.frame_id
+            if new_frame and current and new_frame != current:
+                response.success = False
+                response.message = (f'{path}: a calibration of sensor frame {new_frame!r}, '
+                                    f'the readings are of {current!r}: refused, '
+                                    f'{self._in_use.path} stays in use')
+                return response
+            self._in_use = candidate
+            self._loads += 1
+            result = candidate.correction.result
+            response.success = True
+            response.message = (f'{path} in use ({result.model}/{result.method}, frame '
+                                f'{new_frame or "(any)"})')
+            self.get_logger().info(response.message)
+        except MagcalError as err:
+            response.success = False
+            response.message = f'{err}: refused, {self._in_use.path} stays in use'
+        except Exception as err:  # noqa: BLE001 - a service callback must never raise
+            response.success = False
+            response.message = (f'internal error: {type(err).__name__}: {err}; '
+                                f'{self._in_use.path} stays in use')
+        if not response.success:
+            self.get_logger().warning(f'load_calibration: {response.message}')
+        return response
+
+    # -- diagnostics ------------------------------------------------------------------------
+
+    def _publish_diagnostics(self) -> None:
+        correction = self._in_use.correction
+        result = correction.result
+        age = age_s(result.created)
+        values: dict[str, object] = {
+            'calibration_file': self._in_use.path, 'calibration_created': result.created or '',
+            'calibration_age_s': '' if age is None else age, 'model': result.model,
+            'method': result.method, 'calibration_frame_id': result.frame_id,
+            'output_frame': self._output_frame,
+            'output_frame_id': correction.frame_id or self._frame_seen,
+            'calibrations_loaded': self._loads, **self._counts}
+        problems = []
+        level = OK
+        for which in TEMPERATURES:
+            key = f'temperature_{which}_age_s'
+            if not correction.uses_temperature[which]:
+                values[key] = 'not used'
+                continue
+            stamp = self._last_stamp
+            age = None if stamp is None else self._temperatures.age_s(which, stamp)
+            values[key] = 'none received' if age is None else age
+            if stamp is not None and self._temperatures.fresh(which, stamp) is None:
+                ref = (result.reference_temperature_sensor if which == 'sensor'
+                       else result.reference_temperature_electronics)
+                what = 'missing' if age is None else f'stale ({age:.1f} s)'
+                problems.append(f'temperature/{which} {what}: reference {ref:g} degC used, '
+                                f'covariance widened for {correction.temperature_std_C:g} '
+                                'degC')
+                level = WARN
+        if self._counts['readings_other_frame']:
+            problems.append(f'{self._counts["readings_other_frame"]} readings of another frame '
+                            f'than {result.frame_id!r} not corrected')
+            level = ERROR if not self._counts['readings_corrected'] else WARN
+        if self._last_stamp is None and not problems:
+            problems.append('waiting for magnetic_field')
+            level = WARN
+        message = '; '.join(problems) or (
+            f'correcting with {self._in_use.path} ({describe_age(age)} old)')
+        self._diagnostics.publish(level, message, values, hardware_id=self._frame_seen)
+
+
+def main(args: list[str] | None = None) -> int:
+    """Run the node until shutdown; return a process exit code."""
+    return run_node(MagnetometerCorrector, 'magnetometer_corrector', args)
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,239 @@
+"""The magnetometer corrector node: frames, the load service, diagnostics, start-up errors.
+
+The nodes run in this process on a private context (no process start-up per case); the
+start-up errors run the executable as a process, as a robot would.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import subprocess
+import sys
+import time
+
+import numpy as np
+from numpy.testing import assert_allclose
+import pytest
+from scipy.spatial.transform import Rotation
+
+from magcal_node.calibration import CalibrationData, fit, save_calibration
+from magcal_node.correction import Correction
+
+FIELD_T = 50e-6
+SIGMA_T2 = 1e-20
+
+
+def mounted_fit(mount_deg: float = 90.0, frame_id: str = 'mag0', seed: int = 4):
+    """Return a vector fit of a sensor turned ``mount_deg`` about z in the coil frame 'coil'."""
+    rng = np.random.default_rng(seed)
+    reference = rng.normal(size=(120, 3))
+    reference *= FIELD_T / np.linalg.norm(reference, axis=1)[:, None]
+    matrix = Rotation.from_euler('z', mount_deg, degrees=True).as_matrix() @ np.array(
+        [[1.002, 0.0006, 0.0], [0.0006, 0.999, -0.0008], [0.0, -0.0008, 1.0011]])
+    offset = np.array([250e-9, -120e-9, 60e-9])
+    noise = rng.normal(scale=1e-9, size=(120, 3))
+    raw = np.linalg.solve(matrix, reference.T).T + offset + noise
+    result = fit(CalibrationData(raw=raw, reference_vector=reference, frame_id=frame_id),
+                 model='linear12', method='vector')
+    assert result.success, result.message
+    return dataclasses.replace(result, reference_frame_id='coil')
+
+
+class Graph:
+    """Corrector nodes and a test node on one private context and executor."""
+
+    def __init__(self) -> None:
+        import rclpy
+        from rclpy.context import Context
+        from rclpy.executors import SingleThreadedExecutor
+
+        self.context = Context()
+        domain = 10 + (os.getpid() * 7 + 3) % 90
+        rclpy.init(context=self.context, domain_id=domain)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.node = rclpy.create_node('corrector_test', context=self.context)
+        self.executor.add_node(self.node)
+        self.nodes = [self.node]
+
+    def corrector(self, namespace: str, **params):
+        from rclpy.parameter import Parameter
+
+        from magcal_node.magnetometer_corrector import MagnetometerCorrector
+
+        node = MagnetometerCorrector(
+            context=self.context, namespace=namespace,
+            parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
+        self.executor.add_node(node)
+        self.nodes.append(node)
+        return node
+
+    def spin_until(self, condition, timeout_s: float = 20.0) -> bool:
+        deadline = time.monotonic() + timeout_s
+        while not condition():
+            if time.monotonic() > deadline:
+                return False
+            self.executor.spin_once(timeout_sec=0.02)
+        return True
+
+    def close(self) -> None:
+        import rclpy
+
+        self.executor.shutdown()
+        for node in self.nodes:
+            node.destroy_node()
+        rclpy.try_shutdown(context=self.context)
+
+
+@pytest.fixture
+def graph():
+    g = Graph()
+    yield g
+    g.close()
+
+
+def reading(raw, frame_id='mag0', stamp_s=100.0):
+    from sensor_msgs.msg import MagneticField
+
+    msg = MagneticField()
+    msg.header.frame_id = frame_id
+    msg.header.stamp.sec = int(stamp_s)
+    msg.header.stamp.nanosec = int(round((stamp_s % 1) * 1e9))
+    msg.magnetic_field.x, msg.magnetic_field.y, msg.magnetic_field.z = (float(v) for v in raw)
+    msg.magnetic_field_covariance = list((np.eye(3) * SIGMA_T2).ravel())
+    return msg
+
+
+def stream(graph, namespace):
+    """Return (publisher of raw readings, list the corrected readings land in)."""
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import MagneticField
+
+    got = []
+    graph.node.create_subscription(MagneticField, f'{namespace}/magnetic_field/calibrated',
+                                   got.append,
+                                   QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
+    pub = graph.node.create_publisher(MagneticField, f'{namespace}/magnetic_field', 10)
+    assert graph.spin_until(lambda: pub.get_subscription_count() == 1
+                            and graph.node.count_publishers(
+                                f'{namespace}/magnetic_field/calibrated') == 1)
+    return pub, got
+
+
+def publish_until(graph, pub, got, msg, count):
+    assert graph.spin_until(lambda: (pub.publish(msg), len(got) >= count)[1]), len(got)
+
+
+def test_mounted_90_deg_sensor_frame_keeps_axes_reference_frame_gives_the_coil_field(
+        graph, tmp_path):
+    result = mounted_fit(90.0)
+    path = tmp_path / 'cal.yaml'
+    save_calibration(path, result)
+    graph.corrector('/s', calibration_file=str(path))
+    graph.corrector('/r', calibration_file=str(path), output_frame='reference')
+    # The coil's field along its +x: the sensor, turned +90 deg about z, sees it along -y.
+    raw = np.array([0.0, -FIELD_T, 0.0]) + result.offset
+    for namespace, frame, want, output_frame in (
+            ('/s', 'mag0', [0.0, -FIELD_T, 0.0], 'sensor'),
+            ('/r', 'coil', [FIELD_T, 0.0, 0.0], 'reference')):
+        pub, got = stream(graph, namespace)
+        publish_until(graph, pub, got, reading(raw), 1)
+        msg = got[0]
+        field = np.array([msg.magnetic_field.x, msg.magnetic_field.y, msg.magnetic_field.z])
+        assert msg.header.frame_id == frame
+        assert (msg.header.stamp.sec, msg.header.stamp.nanosec) == (100, 0)
+        assert_allclose(field, want, atol=FIELD_T * 3e-3)
+        expected = Correction(result, output_frame).correct(raw, np.eye(3) * SIGMA_T2)
+        assert_allclose(field, expected.field[0], rtol=0, atol=1e-20)
+        assert_allclose(np.array(msg.magnetic_field_covariance).reshape(3, 3),
+                        expected.covariance[0], rtol=1e-12)
+
+
+def test_load_calibration_refuses_bad_files_and_keeps_the_old_one(graph, tmp_path):
+    from magcal_msgs.srv import LoadCalibration
+
+    first, second = mounted_fit(0.0, seed=4), mounted_fit(0.0, seed=5)
+    other_frame = mounted_fit(0.0, frame_id='mag1', seed=6)
+    paths = {}
+    for name, result in (('first', first), ('second', second), ('other', other_frame)):
+        paths[name] = tmp_path / f'{name}.yaml'
+        save_calibration(paths[name], result)
+    (tmp_path / 'bad.yaml').write_text('model: [linear12\n')
+    graph.corrector('/c', calibration_file=str(paths['first']))
+    pub, got = stream(graph, '/c')
+    raw = np.array([20e-6, -30e-6, 33e-6])
+    client = graph.node.create_client(LoadCalibration, '/c/magnetometer_corrector/'
+                                      'load_calibration')
+    assert graph.spin_until(client.service_is_ready)
+
+    def load(path):
+        future = client.call_async(LoadCalibration.Request(path=str(path)))
+        assert graph.spin_until(future.done)
+        return future.result()
+
+    def corrected():
+        got.clear()
+        publish_until(graph, pub, got, reading(raw), 1)
+        return np.array([got[0].magnetic_field.x, got[0].magnetic_field.y,
+                         got[0].magnetic_field.z])
+
+    want_first = Correction(first).correct(raw).field[0]
+    assert_allclose(corrected(), want_first, rtol=0, atol=1e-20)
+    for path, fragment in ((tmp_path / 'absent.yaml', 'no such calibration file'),
+                           (tmp_path / 'bad.yaml', 'malformed YAML at line'),
+                           (tmp_path, 'is a directory'),
+                           (paths['other'], "sensor frame 'mag1', the readings are of 'mag0'"),
+                           ('', 'no path given')):
+        answer = load(path)
+        assert not answer.success and fragment in answer.message, answer.message
+        assert '\n' not in answer.message
+        assert_allclose(corrected(), want_first, rtol=0, atol=1e-20)
+    answer = load(paths['second'])
+    assert answer.success, answer.message
+    assert_allclose(corrected(), Correction(second).correct(raw).field[0], rtol=0, atol=1e-20)
+
+
+def test_diagnostics_name_the_node_and_say_a_missing_temperature_costs(
+        graph, tmp_path, orsted_calibration):
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+
+    path = tmp_path / 'orsted.yaml'
+    save_calibration(path, orsted_calibration)
+    graph.corrector('/o', calibration_file=str(path), diagnostics_period_s=0.2)
+    status = []
+    graph.node.create_subscription(DiagnosticArray, '/diagnostics',
+                                   lambda m: status.extend(m.status), 10)
+    pub, got = stream(graph, '/o')
+    publish_until(graph, pub, got, reading([20e-6, -30e-6, 33e-6], stamp_s=1500.0), 1)
+    assert graph.spin_until(lambda: any('missing' in s.message for s in status))
+    last = [s for s in status if 'missing' in s.message][-1]
+    assert last.name == '/o/magnetometer_corrector' and last.level == DiagnosticStatus.WARN
+    assert 'temperature/sensor missing: reference 20 degC used, covariance widened for ' \
+        '10 degC' in last.message
+    values = {kv.key: kv.value for kv in last.values}
+    assert values['calibration_file'] == str(path)
+    assert float(values['calibration_age_s']) >= 0.0
+    assert values['temperature_sensor_age_s'] == 'none received'
+
+
+@pytest.mark.parametrize('params, fragment', [
+    ({'calibration_file': '/nonexistent/cal.yaml'}, 'no such calibration file'),
+    ({}, 'calibration_file is not set'),
+    ({'output_frame': 'reference'}, 'has none (reference_frame_id)'),
+    ({'output_frame': 'body'}, 'output_frame must be one of sensor, reference'),
+])
+def test_a_bad_configuration_is_one_line_and_exit_1(params, fragment, tmp_path):
+    from magcal_node.cli.ros_graph import ros_args
+
+    path = tmp_path / 'cal.yaml'
+    save_calibration(path, dataclasses.replace(mounted_fit(), reference_frame_id=''))
+    if 'calibration_file' not in params and 'not set' not in fragment:
+        params = {**params, 'calibration_file': str(path)}
+    out = subprocess.run([sys.executable, '-m', 'magcal_node.magnetometer_corrector',
+                          *ros_args('magnetometer_corrector', params=params)],
+                         capture_output=True, text=True, timeout=120,
+                         env=dict(os.environ, ROS_DOMAIN_ID=str(10 + os.getpid() % 90),
+                                  ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST'))
+    assert out.returncode == 1
+    lines = [line for line in (out.stdout + out.stderr).splitlines() if line.strip()]
+    assert len(lines) == 1 and fragment in lines[0], lines
