@@ -13,6 +13,10 @@ magnetometer_driver:
     # sessions when the subscriber asks for reliable too.
     reliable: false
     diagnostics_period_s: 1.0
+    # /diagnostics: the sample rate expected [Hz, by stamps] (0: rate_hz for sim, not
+    # checked for serial) and how long without a sample is stale [s, wall].
+    expected_rate_hz: 0.0
+    stale_timeout_s: 2.0
 
     # sim backend. sensor_config: a sensor YAML (see sensor_lemi011b.yaml, installed next to
     # this file); '' uses the same LEMI-011B-class values built in.

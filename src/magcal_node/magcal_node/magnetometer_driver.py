@@ -13,7 +13,11 @@ QoS (keep last 5) lost 2-12 % of the samples, one with best effort and keep last
   ``frame_id``; ``magnetic_field_covariance`` diagonal, the per-axis variance [T^2].
 - ``temperature/sensor`` and ``temperature/electronics`` (sensor_msgs/Temperature) [degC].
 - ``/diagnostics`` (diagnostic_msgs/DiagnosticArray, reliable, every
-  ``diagnostics_period_s`` of wall time): counters of samples, rejected lines, port state.
+  ``diagnostics_period_s`` of wall time; status named with the node's fully qualified name):
+  the rate measured over the period (by sample stamps) against ``expected_rate_hz`` (WARN
+  below 90 % of it), stale data (WARN: no sample for ``stale_timeout_s`` of wall time), the
+  fraction of serial lines rejected (WARN for any in the period, ERROR for half or more: a
+  port that sends only garbage), the port state (ERROR when closed) and the counters.
 
 ``backend:=sim`` subscribes ``sim/produced_field`` (geometry_msgs/Vector3Stamped, reliable,
 depth 1000, from ``helmholtz_coil``) and samples it on a sim-time grid: the sample at
@@ -46,7 +50,7 @@ import sys
 from typing import Sequence
 
 from builtin_interfaces.msg import Time as TimeMsg
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import Vector3Stamped
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.clock import Clock, ClockType
@@ -57,6 +61,7 @@ from rclpy.time import Time
 from sensor_msgs.msg import MagneticField, Temperature
 
 from .calibration.errors import MagcalError
+from .diagnostics import DiagnosticsPublisher
 from .sensor_model import load_sensor_config, SampleGrid, SensorModel
 from .serial_port import SerialLineReader
 from .serial_protocol import ExponentialBackoff, LineFormat, LineParseError
@@ -68,6 +73,10 @@ BACKENDS = ('sim', 'serial')
 RELIABLE_HISTORY_DEPTH = 100_000
 #: Bad lines logged one by one before the log only counts them.
 _BAD_LINES_LOGGED = 5
+#: A measured rate below this fraction of ``expected_rate_hz`` is a WARN.
+RATE_TOLERANCE = 0.9
+#: A period in which at least this fraction of the serial lines was rejected is an ERROR.
+REJECTED_ERROR_FRACTION = 0.5
 
 
 def _range(low: float, high: float) -> dict:
@@ -104,9 +113,13 @@ class MagnetometerDriver(Node):
             'sensor': self.create_publisher(Temperature, 'temperature/sensor', qos),
             'electronics': self.create_publisher(Temperature, 'temperature/electronics', qos),
         }
-        self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self._diagnostics = DiagnosticsPublisher(self)
         self.counters = {'samples_published': 0, 'temperatures_published': 0}
         self._wall = Clock(clock_type=ClockType.STEADY_TIME)
+        #: Stamps [ns] of the first and last sample of the current diagnostics period, the
+        #: samples in it, and the wall time [ns] of the latest sample.
+        self._period: list = [None, None, 0]
+        self._last_sample_wall_ns: int | None = None
         if self.backend == 'sim':
             self._impl: SimBackend | SerialBackend = SimBackend(self)
         else:
@@ -126,6 +139,12 @@ class MagnetometerDriver(Node):
              'lossless sessions with a reliable subscriber.', {}),
             ('diagnostics_period_s', 1.0, 'Period of /diagnostics [s, wall].',
              _range(0.01, 3600.0)),
+            ('expected_rate_hz', 0.0,
+             'Sample rate /diagnostics expects [Hz, by sample stamps]; 0: rate_hz for the '
+             'sim backend, not checked for serial.', _range(0.0, 100000.0)),
+            ('stale_timeout_s', 2.0,
+             'No sample for this long [s, wall] is stale data on /diagnostics.',
+             _range(0.001, 3600.0)),
             ('sensor_config', '',
              "sim: sensor YAML file (magcal_node/sensor_model.py keys); '' for the built-in "
              'LEMI-011B-class defaults (= config/sensor_lemi011b.yaml).', {}),
@@ -178,6 +197,13 @@ class MagnetometerDriver(Node):
                                          0.0, 0.0, variance_T2]
         self._field_pub.publish(msg)
         self.counters['samples_published'] += 1
+        stamp_ns = stamp.sec * 1_000_000_000 + stamp.nanosec
+        period = self._period
+        if period[0] is None:
+            period[0] = stamp_ns
+        period[1] = stamp_ns
+        period[2] += 1
+        self._last_sample_wall_ns = self._wall.now().nanoseconds
 
     def publish_temperature(self, which: str, stamp: TimeMsg, value_C: float,
                             variance_C2: float) -> None:
@@ -191,15 +217,28 @@ class MagnetometerDriver(Node):
         self.counters['temperatures_published'] += 1
 
     def _publish_diagnostics(self) -> None:
-        """Publish the counters and the backend's state on /diagnostics."""
+        """Publish rate, staleness and the backend's state on /diagnostics."""
         level, message, values = self._impl.diagnostics()
-        status = DiagnosticStatus(level=level, name=f'{self.get_name()}: {self.backend}',
-                                  message=message, hardware_id=self._impl.hardware_id)
-        status.values = [KeyValue(key=k, value=str(v))
-                         for k, v in {**self.counters, **values}.items()]
-        array = DiagnosticArray(status=[status])
-        array.header.stamp = self.get_clock().now().to_msg()
-        self._diag_pub.publish(array)
+        problems = [message] if level != DiagnosticStatus.OK else []
+        first, last, count = self._period
+        self._period = [None, None, 0]
+        rate = (count - 1) * 1e9 / (last - first) if count > 1 and last > first else None
+        expected = float(self._value('expected_rate_hz'))
+        if not expected and self.backend == 'sim':
+            expected = float(self._value('rate_hz'))
+        values = {**self.counters, **values, 'rate_hz': '' if rate is None else rate,
+                  'expected_rate_hz': expected or 'not checked'}
+        if self._last_sample_wall_ns is not None:
+            quiet = (self._wall.now().nanoseconds - self._last_sample_wall_ns) * 1e-9
+            values['seconds_since_last_sample'] = quiet
+            if quiet > float(self._value('stale_timeout_s')):
+                problems.append(f'stale: no sample for {quiet:.1f} s')
+                level = max(level, DiagnosticStatus.WARN)
+        if rate is not None and expected and rate < RATE_TOLERANCE * expected:
+            problems.append(f'rate {rate:.3g} Hz, expected {expected:.3g} Hz')
+            level = max(level, DiagnosticStatus.WARN)
+        self._diagnostics.publish(level, '; '.join(problems) or message, values,
+                                  hardware_id=self._impl.hardware_id)
 
     def destroy_node(self) -> None:
         """Stop the backend (the serial reader thread) before the node goes."""
@@ -306,6 +345,8 @@ class SerialBackend:
                        'open_failures': 0}
         self.port_open = False
         self._last_problem = ''
+        #: lines_received and lines_rejected at the start of the diagnostics period.
+        self._period_start = (0, 0)
         self._logged_rejected = 0
         self._warned_open_failure = False
         self._queue: queue.Queue = queue.Queue(maxsize=10000)
@@ -408,10 +449,24 @@ class SerialBackend:
                 f'{rejected} of {self.counts["lines_received"]} lines rejected so far '
                 f'(last: {self._last_problem})')
             self._logged_rejected = rejected
+        lines = self.counts['lines_received'] - self._period_start[0]
+        bad = rejected - self._period_start[1]
+        self._period_start = (self.counts['lines_received'], rejected)
+        total = self.counts['lines_received']
         values = {**self.counts, 'port_open': str(self.port_open).lower(),
-                  'last_problem': self._last_problem}
+                  'last_problem': self._last_problem,
+                  'rejected_fraction': rejected / total if total else 0.0,
+                  'rejected_fraction_in_period': bad / lines if lines else 0.0}
         if not self.port_open:
             return DiagnosticStatus.ERROR, f'port closed: {self._last_problem}', values
+        if lines and bad >= REJECTED_ERROR_FRACTION * lines:
+            return (DiagnosticStatus.ERROR, f'{bad} of {lines} lines rejected in the last '
+                    f'period (last: {self._last_problem})', values)
+        if bad:
+            return (DiagnosticStatus.WARN, f'{bad} of {lines} lines rejected in the last '
+                    f'period (last: {self._last_problem})', values)
+        if not total:
+            return DiagnosticStatus.WARN, 'port open, no lines yet', values
         return DiagnosticStatus.OK, 'reading', values
 
     def close(self) -> None:

@@ -273,3 +273,36 @@ def test_driver_refuses_a_bad_line_format(tmp_path, harness_factory):
                               'fields': '[bx, by]'})
     assert driver.process.wait(timeout=30) == 1
     assert 'bz exactly once' in driver.output()
+
+
+def test_a_port_that_sends_only_garbage_is_an_error_within_two_seconds(tmp_path,
+                                                                       harness_factory):
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+
+    sensor = FakeSensor(tmp_path / 'magnetometer')
+    driver = harness_factory({'backend': 'serial', 'port': str(sensor.link)},
+                             ros_args=('-r', '__ns:=/rig1'))
+    status: list = []
+    driver.node.create_subscription(DiagnosticArray, '/diagnostics',
+                                    lambda m: status.extend(m.status), 10)
+    try:
+        assert driver.spin_until(lambda: any(s.level == DiagnosticStatus.WARN
+                                             and 'no lines yet' in s.message
+                                             for s in status)), driver.output()
+        assert status[-1].name == '/rig1/magnetometer_driver'
+        start = time.monotonic()
+        errors: list = []
+
+        def garbage_until_error() -> bool:
+            sensor.write(b'\x00\xfe#?! no numbers here\r\n')
+            errors.extend(s for s in status if s.level == DiagnosticStatus.ERROR)
+            return bool(errors)
+
+        assert driver.spin_until(garbage_until_error, timeout_s=10.0), status[-3:]
+        assert time.monotonic() - start < 2.0, time.monotonic() - start
+        values = {kv.key: kv.value for kv in errors[0].values}
+        assert 'lines rejected in the last period' in errors[0].message
+        assert float(values['rejected_fraction_in_period']) == 1.0
+        assert values['port_open'] == 'true'
+    finally:
+        sensor.close()
