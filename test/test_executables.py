@@ -16,6 +16,7 @@ import pytest
 EXECUTABLES = [
     ('magcal_node', 'calibration_node'),
     ('magcal_node', 'magnetometer_driver'),
+    ('magcal_node', 'magnetometer_corrector'),
     ('magcal_node', 'magcal'),
     ('helmholtz_sim', 'helmholtz_coil'),
     ('helmholtz_sim', 'rotating_platform'),

@@ -74,7 +74,7 @@ def test_calibration_status_fields():
 
 
 def test_services_request_and_response():
-    from magcal_msgs.srv import GetCalibration, SaveCalibration, SetMethod
+    from magcal_msgs.srv import GetCalibration, LoadCalibration, SaveCalibration, SetMethod
 
     req = GetCalibration.Request(refit=True, method='scalar')
     assert req.refit and req.method == 'scalar'
@@ -82,3 +82,6 @@ def test_services_request_and_response():
     assert resp.calibration.model == '' and not resp.success
     assert SaveCalibration.Response(path='/x').path == '/x'
     assert SetMethod.Request(model='linear12', method='vector').model == 'linear12'
+    assert LoadCalibration.Request(path='/x/cal.yaml').path == '/x/cal.yaml'
+    answer = LoadCalibration.Response(success=False, message='no such calibration file')
+    assert not answer.success and answer.message == 'no such calibration file'
