@@ -480,6 +480,7 @@ def probe(client, session, outputs, raw) -> np.ndarray:
 
 
 def test_topic_messages_never_change_the_coefficients_in_use(client, nodes, tmp_path):
+    from magcal_node.correction import Correction
     from magcal_node.ros_conversions import calibration_from_msg
 
     out_dir = tmp_path / 'out'
@@ -494,7 +495,9 @@ def test_topic_messages_never_change_the_coefficients_in_use(client, nodes, tmp_
     assert save(client, 'a.yaml', f'{ns}/calibration_node').success
     in_use = calibration_from_msg(committed.calibration)
     raw = session.raw(np.array([20e-6, -30e-6, 35e-6]))
-    assert np.allclose(probe(client, session, outputs, raw), in_use.calibrate(raw), atol=1e-15)
+    # The stream is corrected as the corrector does by default: b and K, the sensor's frame.
+    assert np.allclose(probe(client, session, outputs, raw),
+                       Correction(in_use).correct(raw).field[0], atol=1e-15)
 
     # A flood of topic messages: a whole new coil sequence of a sensor with other errors. Its
     # automatic fit is published as the candidate; the coefficients in use stay.
@@ -503,7 +506,8 @@ def test_topic_messages_never_change_the_coefficients_in_use(client, nodes, tmp_
     run_session(client, flood, got, batch=50, proc=proc)
     wait_for(client, lambda: np.allclose(got['calibration'][-1].offset, OFFSET_B, atol=5e-10),
              120, 'the candidate fit of the flood', proc)
-    assert np.allclose(probe(client, session, outputs, raw), in_use.calibrate(raw), atol=1e-15)
+    assert np.allclose(probe(client, session, outputs, raw),
+                       Correction(in_use).correct(raw).field[0], atol=1e-15)
     assert save(client, 'after_flood.yaml', f'{ns}/calibration_node').success
     saved = yaml.safe_load((out_dir / 'after_flood.yaml').read_text())
     assert np.allclose(saved['offset'], OFFSET_A, atol=5e-10)
@@ -512,7 +516,8 @@ def test_topic_messages_never_change_the_coefficients_in_use(client, nodes, tmp_
     candidate = get_calibration(client, f'{ns}/calibration_node')
     assert candidate.success and np.allclose(candidate.calibration.offset, OFFSET_B, atol=5e-10)
     new = calibration_from_msg(candidate.calibration)
-    assert np.allclose(probe(client, session, outputs, raw), new.calibrate(raw), atol=1e-15)
+    assert np.allclose(probe(client, session, outputs, raw),
+                       Correction(new).correct(raw).field[0], atol=1e-15)
 
     # Save requests cannot name files outside the output directory.
     outside = tmp_path / 'outside.yaml'

@@ -11,7 +11,11 @@ Topics (relative names, so the node works under a namespace; all remappable):
 - in  ``temperature/sensor``, ``temperature/electronics`` (sensor_msgs/Temperature).
 - out ``~/calibration`` (magcal_msgs/Calibration, reliable, transient local): the latest fit.
 - out ``~/status`` (magcal_msgs/CalibrationStatus, reliable): progress.
-- out ``magnetic_field/calibrated`` (sensor_msgs/MagneticField): the live stream corrected with
+- out ``magnetic_field/calibrated`` (sensor_msgs/MagneticField, reliable): the live stream
+  corrected with the calibration in use by :mod:`magcal_node.correction`, as
+  ``magnetometer_corrector`` with ``output_frame: sensor`` does (b and K, the readings' frame,
+  the propagated covariance, Ørsted temperature terms).
+- out ``/diagnostics``: state, steps, coverage, residual against the noise floor, the age of
   the calibration in use.
 
 The calibration in use (the corrected stream, ``~/save_calibration``) changes only through an
@@ -41,12 +45,12 @@ import dataclasses
 import os
 import pathlib
 import threading
+import time
 from typing import Optional
 
 import numpy as np
 import rclpy
-from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
-                                SetParametersResult)
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
@@ -62,6 +66,9 @@ from magcal_msgs.srv import GetCalibration, SaveCalibration, SetMethod
 from .calibration import METHODS, MODELS, CalibrationResult, fit, save_calibration
 from .calibration.errors import MagcalError
 from .calibration.robust import coverage
+from .correction import Correction, CorrectionError, LatestTemperatures, TEMPERATURES
+from .diagnostics import calibration_node_status, DiagnosticsPublisher
+from .node_main import descriptor as _descriptor
 from .ros_conversions import (field_command_event, result_to_msg, stamp_to_seconds,
                               vector3_to_array)
 from .sample_journal import JournalWriter, replay
@@ -80,20 +87,6 @@ SIDE_CHANNEL_WAIT_S = 2.0
 
 #: Minimum number of settled steps before a fit is attempted, per method.
 MIN_STEPS = {'vector': 6, 'scalar': 12, 'thin_shell_bisection': 12, 'orsted': 12, 'auto': 6}
-
-
-def _descriptor(description: str, *, read_only: bool = False,
-                float_range: Optional[tuple[float, float]] = None,
-                int_range: Optional[tuple[int, int]] = None) -> ParameterDescriptor:
-    """Return a parameter descriptor with a description and an optional range."""
-    descriptor = ParameterDescriptor(description=description, read_only=read_only)
-    if float_range is not None:
-        descriptor.floating_point_range = [
-            FloatingPointRange(from_value=float_range[0], to_value=float_range[1])]
-    if int_range is not None:
-        descriptor.integer_range = [
-            IntegerRange(from_value=int_range[0], to_value=int_range[1], step=1)]
-    return descriptor
 
 
 class CalibrationNode(Node):
@@ -168,6 +161,9 @@ class CalibrationNode(Node):
         self._result: Optional[CalibrationResult] = None
         self._result_msg: Optional[Calibration] = None
         self._committed: Optional[CalibrationResult] = None
+        self._correction: Optional[Correction] = None
+        self._committed_wall: Optional[float] = None
+        self._temperatures = LatestTemperatures()
         self._warned_jump = False
         self._state = 'waiting'
         self._state_message = 'no readings yet'
@@ -194,8 +190,11 @@ class CalibrationNode(Node):
                 lambda msg, which=which: self._on_temperature(which, msg), mag_qos)
         self._calibration_pub = self.create_publisher(Calibration, '~/calibration', latched)
         self._status_pub = self.create_publisher(CalibrationStatus, '~/status', 10)
-        self._corrected_pub = self.create_publisher(MagneticField, 'magnetic_field/calibrated',
-                                                    qos_profile_sensor_data)
+        self._corrected_pub = self.create_publisher(
+            MagneticField, 'magnetic_field/calibrated',
+            QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
+        self._diagnostics = DiagnosticsPublisher(self)
+        self.create_timer(1.0, self._publish_diagnostics, clock=self._wall)
         self._journal: Optional[JournalWriter] = None
         self._journal_stop = threading.Event()
         if self._param('journal'):
@@ -275,7 +274,7 @@ class CalibrationNode(Node):
             if self._journal is not None:
                 self._journal.reading(stamp, raw, msg.header.frame_id)
             self._accumulator.add_reading(stamp, raw, msg.header.frame_id)
-            result = self._committed
+            correction = self._correction
             if self._state == 'waiting':
                 self._set_state('accumulating', 'readings arriving')
             jump = self._accumulator.first_time_jump
@@ -285,8 +284,10 @@ class CalibrationNode(Node):
                 f'the sensor clock jumped from {jump[0]:.3f} s to {jump[1]:.3f} s: readings '
                 'this far from the latest are rejected (counted as time jumps)')
         self._autofit_if_complete()
-        if result is not None and result.success:
-            self._publish_corrected(msg, raw, stamp, result)
+        if correction is not None and np.all(np.isfinite(raw)) and (
+                msg.header.frame_id == correction.result.frame_id
+                or not correction.result.frame_id):
+            self._publish_corrected(msg, raw, stamp, correction)
 
     def _on_command(self, msg: FieldCommand) -> None:
         event = field_command_event(msg)
@@ -349,17 +350,32 @@ class CalibrationNode(Node):
             if self._journal is not None:
                 self._journal.temperature(which, stamp, msg.temperature)
             self._accumulator.add_temperature(which, stamp, msg.temperature)
+            self._temperatures.update(which, stamp, msg.temperature)
         self._autofit_if_complete()
 
     def _publish_corrected(self, msg: MagneticField, raw, stamp: float,
-                           result: CalibrationResult) -> None:
-        calibrated = result.calibrate(raw.reshape(1, 3))[0]
-        out = MagneticField()
-        out.header = msg.header
-        out.magnetic_field.x, out.magnetic_field.y, out.magnetic_field.z = (
-            float(v) for v in calibrated)
-        out.magnetic_field_covariance = msg.magnetic_field_covariance
-        self._corrected_pub.publish(out)
+                           correction: Correction) -> None:
+        temps = {w: self._temperatures.fresh(w, stamp) for w in TEMPERATURES}
+        out = correction.correct(
+            raw, np.asarray(msg.magnetic_field_covariance, dtype=float).reshape(3, 3),
+            time_s=stamp, temperature_sensor_C=temps['sensor'],
+            temperature_electronics_C=temps['electronics'])
+        corrected = MagneticField()
+        corrected.header = msg.header
+        corrected.magnetic_field.x, corrected.magnetic_field.y, corrected.magnetic_field.z = (
+            float(v) for v in out.field[0])
+        corrected.magnetic_field_covariance = [float(v) for v in out.covariance[0].ravel()]
+        self._corrected_pub.publish(corrected)
+
+    def _commit(self, result: CalibrationResult) -> None:
+        """Put ``result`` in use (call with the lock held); the stream stops if it cannot."""
+        self._committed = result
+        self._committed_wall = time.monotonic()
+        try:
+            self._correction = Correction(result, 'sensor')
+        except CorrectionError as err:
+            self._correction = None
+            self.get_logger().warning(f'magnetic_field/calibrated stays silent: {err}')
 
     # -- fitting ----------------------------------------------------------------------------
 
@@ -499,7 +515,7 @@ class CalibrationNode(Node):
                 response.success = bool(ok and msg is not None and msg.success)
                 if response.success:
                     # The explicit call: the fit it answers with is the calibration in use.
-                    self._committed = result
+                    self._commit(result)
             if msg is not None:
                 response.calibration = msg
             response.message = message
@@ -515,6 +531,7 @@ class CalibrationNode(Node):
                 self._result = None
                 self._result_msg = None
                 self._committed = None
+                self._correction = None
                 self._autofit_done_for = None
                 if self._journal is not None:
                     self._journal.reset()
@@ -611,6 +628,18 @@ class CalibrationNode(Node):
                            f'non-finite {counts.nonfinite}, duplicate {counts.duplicate}, '
                            f'time jump {counts.time_jump})')
         self._status_pub.publish(msg)
+
+    def _publish_diagnostics(self) -> None:
+        with self._lock:
+            acc = self._accumulator
+            level, message, values = calibration_node_status(
+                self._state, self._state_message, acc.steps_seen, acc.step_count,
+                coverage(np.array([s.reference for s in acc.samples]).reshape(-1, 3)),
+                self._result, self._committed,
+                None if self._committed_wall is None
+                else time.monotonic() - self._committed_wall,
+                self._correction is not None)
+        self._diagnostics.publish(level, message, values, hardware_id=acc.frame_id)
 
     def create_service_node(self) -> Node:
         """Return a node that serves this node's services (see :func:`main` for why).

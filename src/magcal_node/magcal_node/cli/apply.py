@@ -13,6 +13,7 @@ from ..calibration.atomic_file import write_text_atomic
 from ..calibration.data import check_readable_file, CSV_COLUMNS, read_csv_header
 from ..calibration.errors import InputDataError
 from ..calibration.units import canonical_unit, tesla_per_unit
+from ..correction import Correction, OUTPUT_FRAMES
 
 HELP = 'apply a calibration to a CSV file: adds cal_x,cal_y,cal_z,cal_f [T]'
 
@@ -23,6 +24,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='calibration file written by magcal fit')
     parser.add_argument('file', metavar='FILE', help='CSV with bx,by,bz columns')
     parser.add_argument('--out', required=True, metavar='OUT.csv', help='output CSV')
+    parser.add_argument('--output-frame', choices=OUTPUT_FRAMES, default='reference',
+                        help='reference (default): M (raw - b), the frame the fit maps into '
+                        '(the coil frame of a vector fit); sensor: b and K only (M = R K), '
+                        'the axes of the sensor, as the default of magnetometer_corrector')
     parser.add_argument('--units', default=None,
                         help='unit of bx,by,bz (default: the unit the calibration was fitted '
                         'from)')
@@ -56,9 +61,14 @@ def run(args: argparse.Namespace) -> int:
 
     raw = np.stack([column(n, True) for n in CSV_COLUMNS['raw']], axis=1)
     raw = raw * tesla_per_unit(unit)
-    calibrated = cal.calibrate(raw, time=column('t', False),
-                               temperature_sensor=column('temp_sensor', False),
-                               temperature_electronics=column('temp_electronics', False))
+    columns = {'time': column('t', False), 'temperature_sensor': column('temp_sensor', False),
+               'temperature_electronics': column('temp_electronics', False)}
+    if args.output_frame == 'sensor':
+        calibrated = Correction(cal, 'sensor').correct(
+            raw, time_s=columns['time'], temperature_sensor_C=columns['temperature_sensor'],
+            temperature_electronics_C=columns['temperature_electronics']).field
+    else:
+        calibrated = cal.calibrate(raw, **columns)
     modulus = np.linalg.norm(calibrated, axis=1)
     out = io.StringIO()
     writer = csv.writer(out, lineterminator='\n')
