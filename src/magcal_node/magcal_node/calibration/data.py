@@ -153,6 +153,21 @@ class CalibrationData:
                 sha.update(memoryview(np.ascontiguousarray(value)).cast('B'))
         return sha.hexdigest()
 
+    def subset(self, keep: ArrayLike) -> 'CalibrationData':
+        """Return the samples selected by ``keep`` (a boolean mask or indices), every column kept.
+
+        Per-sample columns are indexed; everything else (frame, units, the count of non-finite
+        rows dropped on construction) is carried over unchanged.
+        """
+        index = np.asarray(keep)
+        if index.dtype == bool and index.shape != (self.n_samples,):
+            raise InputDataError(f'subset: a mask of {index.shape} for {self.n_samples} samples')
+        out = dataclasses.replace(self, **{
+            name: None if getattr(self, name) is None else getattr(self, name)[index]
+            for name in ('raw',) + _OPTIONAL_VECTORS + _OPTIONAL_SCALARS})
+        out.n_dropped = self.n_dropped
+        return out
+
     def span(self, name: str) -> Optional[tuple[float, float]]:
         """Return (min, max) of the scalar column ``name``, or None when it is absent."""
         value = getattr(self, name)

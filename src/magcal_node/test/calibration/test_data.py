@@ -29,6 +29,25 @@ class TestCalibrationData:
         assert data.n_dropped == 2
         assert_array_equal(data.temperature_sensor, np.delete(temp, [3, 7]))
 
+    def test_subset_keeps_every_column_and_the_dropped_count(self):
+        raw = _raw()
+        raw[3, 1] = np.nan
+        columns = {'reference_vector': _raw(), 'reference_scalar': np.linspace(1, 2, 20),
+                   'reference_std': np.linspace(0.1, 0.2, 20), 'raw_std': np.full(20, 1e-9),
+                   'time': np.arange(20.0), 'temperature_sensor': np.linspace(10, 30, 20),
+                   'temperature_electronics': np.linspace(30, 10, 20)}
+        data = CalibrationData(raw, frame_id='imu', units='counts', source_units='counts',
+                               **columns)
+        keep = np.arange(data.n_samples) % 3 != 0
+        sub = data.subset(keep)
+        assert sub.n_samples == int(np.count_nonzero(keep)) and sub.n_dropped == 1
+        assert (sub.frame_id, sub.units, sub.source_units) == ('imu', 'counts', 'counts')
+        for name in ('raw', *columns):
+            assert_array_equal(getattr(sub, name), getattr(data, name)[keep])
+        assert_array_equal(data.subset(np.flatnonzero(keep)).raw, sub.raw)
+        with pytest.raises(InputDataError, match='subset: a mask'):
+            data.subset(np.ones(3, dtype=bool))
+
     def test_more_than_half_non_finite_refused(self):
         raw = _raw()
         raw[:11] = np.nan
