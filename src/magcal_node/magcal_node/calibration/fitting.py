@@ -41,6 +41,7 @@ from numpy.typing import NDArray
 from scipy import linalg
 
 from . import observability as obs
+from . import screening
 from .data import CalibrationData
 from .errors import InputDataError
 from .models import (
@@ -51,7 +52,8 @@ from .models import (
     SCALAR_LINEAR_NAMES, scalar_linear_residual, UPPER_INDEX, vector_forward_jacobian)
 from .models import BlockScalarJacobian
 from .result import CalibrationResult
-from .robust import balance_weights, coverage, huber_weights, robust_scale
+from .robust import (
+    balance_weights, coverage, huber_weights, REJECT_K, rejection_cut, robust_scale)
 from .solver import (
     pinv_scaled, robust_gauss_newton, STATUS_CONVERGED, STATUS_MAX_ITERATIONS,
     STATUS_SINGULAR)
@@ -60,6 +62,8 @@ from .units import parse_field
 
 #: Status of a fit refused because the data do not determine the parameters.
 STATUS_UNDETERMINED = -3
+#: Times the inliers of a robust fit's plain refit are re-judged at most.
+_REJUDGE_MAX = 3
 
 _VARIABLE_LABEL = {'temperature_sensor': 'sensor temperature',
                    'temperature_electronics': 'electronics temperature', 'time': 'time'}
@@ -85,6 +89,8 @@ class _Context:
     warnings: list[str]
     #: Per-sample std of the scalar reference in raw units, when it adds to ``raw_std``.
     reference_raw_std: Optional[NDArray[np.float64]] = None
+    #: True when the modulus is the constant ``field`` argument, not per-sample references.
+    field_given: bool = False
 
     @property
     def rel(self) -> NDArray[np.float64]:
@@ -166,6 +172,24 @@ def fit(data: CalibrationData, model: str = 'linear12', method: str = 'auto',
     ctx = _prepare(data, model, method, robust, field, noise_std, prior, intervals,
                    reference_temperature_sensor, reference_temperature_electronics,
                    reference_time, rcond, max_iterations, tolerance)
+    return _screened(ctx)
+
+
+def resolve_model_method(model: str, method: str, has_vector: bool) -> tuple[str, str]:
+    """Return the (model, method) a request fits: one resolution for fit() and the CRLB.
+
+    ``orsted`` is the Ørsted estimator, the scalar fit of an Ørsted model (``orsted`` when
+    the model is linear12); ``auto`` is vector with reference vectors, else scalar.
+    """
+    if method == 'orsted':
+        model = 'orsted' if model == 'linear12' else model
+        method = 'scalar'
+    if method == 'auto':
+        method = 'vector' if has_vector else 'scalar'
+    return model, method
+
+
+def _dispatch(ctx: _Context) -> CalibrationResult:
     if ctx.method == 'thin_shell_bisection':
         return _fit_thin_shell(ctx)
     if is_orsted(ctx.model):
@@ -173,6 +197,44 @@ def fit(data: CalibrationData, model: str = 'linear12', method: str = 'auto',
     if ctx.method == 'vector':
         return _fit_vector_linear(ctx)
     return _fit_scalar_linear(ctx)
+
+
+def _screened(ctx: _Context) -> CalibrationResult:
+    """Fit robustly, leave out the samples whose reference the model contradicts, refit.
+
+    The references are judged when they vary per sample (reference vectors, or a reference
+    modulus column); a constant ``field`` cannot be wrong for one sample. A robust request
+    with nothing contradicted returns the screening fit itself.
+    """
+    d = ctx.data
+    vector = ctx.method == 'vector'
+    if not vector and ctx.field_given:
+        return _dispatch(ctx)
+    method = 'scalar' if ctx.method == 'thin_shell_bisection' else ctx.method
+    screen_ctx = dataclasses.replace(ctx, robust=True, method=method,
+                                     warnings=list(ctx.warnings))
+    first = _dispatch(screen_ctx)
+    if not first.success:
+        return first if screen_ctx.method == ctx.method and ctx.robust else _dispatch(ctx)
+    calibrated = first.calibrate(d.raw, d.time, d.temperature_sensor,
+                                 d.temperature_electronics)
+    gain = math.sqrt(float(np.sum(np.asarray(first.matrix) ** 2)) / 3.0)
+    noise_t = first.noise_std * gain * ctx.rel
+    cut = rejection_cut(d.n_samples * (3 if vector else 1))
+    if vector:
+        found = screening.screen_vectors(calibrated, d.reference_vector, noise_t, cut)
+    else:
+        found = screening.screen_moduli(calibrated, ctx.field, noise_t, cut)
+    if not found.count:
+        return first if screen_ctx.method == ctx.method and ctx.robust else _dispatch(ctx)
+    if found.count > screening.MAX_FRACTION * d.n_samples:
+        raise InputDataError(found.refusal(d.n_samples))
+    keep = ~found.contradicted
+    return _dispatch(dataclasses.replace(
+        ctx, data=d.subset(keep), field=None if ctx.field is None else ctx.field[keep],
+        reference_raw_std=(None if ctx.reference_raw_std is None
+                           else ctx.reference_raw_std[keep]),
+        warnings=ctx.warnings + found.warnings()))
 
 
 # --------------------------------------------------------------------------------------------
@@ -191,12 +253,8 @@ def _check_arguments(data, model: str, method: str) -> None:
 def _prepare(data, model, method, robust, field, noise_std, prior, intervals, tref_s, tref_a,
              tref_t, rcond, max_iterations, tolerance) -> _Context:
     _check_arguments(data, model, method)
-    if method == 'orsted':
-        model = 'orsted' if model == 'linear12' else model
-        method = 'scalar'
     has_vector = data.reference_vector is not None
-    if method == 'auto':
-        method = 'vector' if has_vector else 'scalar'
+    model, method = resolve_model_method(model, method, has_vector)
     if method == 'thin_shell_bisection' and is_orsted(model):
         raise InputDataError('method thin_shell_bisection fits the linear12 model only')
     if method == 'vector' and not has_vector:
@@ -208,8 +266,6 @@ def _prepare(data, model, method, robust, field, noise_std, prior, intervals, tr
             raise InputDataError(f'noise_std must be positive and finite, got {noise_std}')
     warnings: list[str] = []
     _sanity_check(data)
-    if has_vector and (method == 'vector' or (field is None and data.reference_scalar is None)):
-        data = _drop_modulus_mismatches(data, warnings)
     n = data.n_samples
     field_arr: Optional[NDArray[np.float64]] = None
     if method != 'vector':
@@ -273,18 +329,14 @@ def _prepare(data, model, method, robust, field, noise_std, prior, intervals, tr
                     prior=prior_dict, rcond=float(rcond), max_iterations=int(max_iterations),
                     tolerance=float(tolerance), tref_sensor=float(tref_s),
                     tref_electronics=float(tref_a), tref_time=tref_t, intervals=intervals,
-                    warnings=warnings, reference_raw_std=reference_raw_std)
+                    warnings=warnings, reference_raw_std=reference_raw_std,
+                    field_given=field is not None)
 
 
 #: An axis whose spread is below this fraction of the largest axis spread is stuck.
 STUCK_FRACTION = 1e-6
 #: This many samples (or this fraction of them) at exactly an axis's extreme is saturation.
 SATURATED_MIN, SATURATED_FRACTION = 3, 0.02
-#: A sample whose measured modulus is this far from the commanded one, as a fraction of the
-#: median commanded modulus (after the overall scale), contradicts its reference.
-MODULUS_MISMATCH = 0.3
-#: More mismatched samples than this fraction: the references as a whole are wrong.
-MODULUS_MISMATCH_MAX_FRACTION = 0.1
 
 
 def _sanity_check(data: CalibrationData) -> None:
@@ -313,46 +365,6 @@ def _sanity_check(data: CalibrationData) -> None:
                     f'{count} of {n} samples of axis {name} sit at exactly {extreme:.6g}, the '
                     f'{which} reading: saturated at the sensor range? Calibrate in a field '
                     'within the range, or leave those samples out')
-
-
-def _drop_modulus_mismatches(data: CalibrationData, warnings: list[str]) -> CalibrationData:
-    """Leave out samples whose reference modulus contradicts the measured one (a bad command).
-
-    The measured modulus ``|raw|`` should be the reference modulus times one overall scale
-    (units, sensitivity) up to offsets: a sample off by more than ``MODULUS_MISMATCH`` of the
-    median reference modulus has a wrong reference (e.g. a coil step commanded as 5 uT among
-    50 uT ones while the coil made 50 uT). A few are left out with a warning; more than
-    ``MODULUS_MISMATCH_MAX_FRACTION`` of them is refused.
-    """
-    measured = np.linalg.norm(data.raw, axis=1)
-    commanded = np.linalg.norm(data.reference_vector, axis=1)
-    if data.n_samples < 5 or not np.all(commanded > 0.0):
-        return data
-    scale = float(np.median(measured / commanded))
-    if not scale > 0.0:
-        return data
-    typical = float(np.median(commanded))
-    bad = np.abs(measured / scale - commanded) > MODULUS_MISMATCH * typical
-    n_bad = int(np.count_nonzero(bad))
-    if not n_bad:
-        return data
-    first = int(np.flatnonzero(bad)[0])
-    detail = (f'sample {first}: reference {commanded[first]:.4g} T, measured '
-              f'{measured[first] / scale:.4g} T')
-    if n_bad > MODULUS_MISMATCH_MAX_FRACTION * data.n_samples:
-        raise InputDataError(
-            f'{n_bad} of {data.n_samples} samples have a reference modulus that contradicts '
-            f'the measured one ({detail}): the reference fields are wrong')
-    warnings.append(f'{n_bad} samples left out: their reference modulus contradicts the '
-                    f'measured one ({detail})')
-    keep = ~bad
-    columns = {}
-    for name in ('reference_vector', 'reference_scalar', 'time', 'temperature_sensor',
-                 'temperature_electronics', 'raw_std'):
-        value = getattr(data, name)
-        columns[name] = None if value is None else value[keep]
-    return CalibrationData(data.raw[keep], frame_id=data.frame_id, units=data.units,
-                           source_units=data.source_units, **columns)
 
 
 def _units_check(data: CalibrationData, field: float, warnings: list[str]) -> None:
@@ -497,22 +509,55 @@ def _fit_vector_linear(ctx: _Context) -> CalibrationResult:
     iterations = 1
     status, message = STATUS_CONVERGED, 'converged (closed form)'
     if ctx.robust:
+        # Huber IRLS finds the outliers (at most half the iterations); then the inliers are
+        # refit plainly (0/1 weights), re-judged on that fit's own noise until they settle.
         status, message = STATUS_MAX_ITERATIONS, 'robust iteration did not settle'
         rounding = ctx.rounding_floor
-        for iterations in range(2, ctx.max_iterations + 2):
+        cut = rejection_cut(3 * d.n_samples)
+        # The start weighs every sample alike in leverage, (F / |ref|)^2: a reference
+        # commanded ten times too large would otherwise pull the least squares onto itself
+        # and mask its own residual.
+        modulus = np.linalg.norm(ref, axis=1)
+        level = (ctx.field_value / np.maximum(modulus, 1e-3 * ctx.field_value)) ** 2
+        try:
+            theta, hess = _wls_axes(design, raw, (w0 * level)[:, None] * weights)
+        except (np.linalg.LinAlgError, ValueError):
+            pass
+        # Each raw axis is its own regression, and a wrong reference may pull one axis only:
+        # residuals are judged per axis, on that axis's own robust scale.
+        for iterations in range(2, max(ctx.max_iterations // 2, 1) + 2):
             z = (design @ theta - raw) / rel[:, None]
-            scale = max(robust_scale(z.ravel()), rounding)
-            new_weights = huber_weights(z, scale)
+            scale = _axis_scales(z, rounding)
+            new_weights = huber_weights(z / scale, 1.0)
             if np.array_equal(new_weights, weights):
-                status, message = STATUS_CONVERGED, 'converged'
                 break
-            weights = new_weights
             old = theta
-            theta, hess = _wls_axes(design, raw, w0[:, None] * weights)
+            try:
+                theta, hess = _wls_axes(design, raw, w0[:, None] * new_weights)
+            except (np.linalg.LinAlgError, ValueError):
+                break                      # too few samples left: the inliers decide
+            weights = new_weights
             spread = scale * np.sqrt(np.diagonal(np.linalg.inv(hess), axis1=1, axis2=2).T)
             if np.all(np.abs(theta - old) <= ctx.tolerance * spread):
+                break
+        z = (design @ theta - raw) / rel[:, None]
+        weights = (np.abs(z) <= cut * _axis_scales(z, rounding)).astype(float)
+        for _ in range(_REJUDGE_MAX + 1):
+            iterations += 1
+            try:
+                theta, hess = _wls_axes(design, raw, w0[:, None] * weights)
+            except (np.linalg.LinAlgError, ValueError):
+                return _nan_result(ctx, LINEAR12_NAMES, STATUS_SINGULAR,
+                                   'normal equations of the inliers are singular', [],
+                                   condition=condition)
+            z = (design @ theta - raw) / rel[:, None]
+            level = np.sqrt(np.sum(weights * z ** 2, axis=0)
+                            / np.maximum(np.sum(weights, axis=0) - 4.0, 1.0))
+            again = (np.abs(z) <= cut * np.maximum(level, rounding)).astype(float)
+            if np.array_equal(again, weights):
                 status, message = STATUS_CONVERGED, 'converged'
                 break
+            weights = again
     accepted_c = weights > 0.0
     accepted = accepted_c.all(axis=1)
     z = (design @ theta - raw) / rel[:, None]
@@ -549,6 +594,11 @@ def _fit_vector_linear(ctx: _Context) -> CalibrationResult:
                      sigma_raw=noise, gain=None, iterations=iterations,
                      converged=status == STATUS_CONVERGED, condition=condition,
                      unobservable=[])
+
+
+def _axis_scales(z: NDArray[np.float64], floor: float) -> NDArray[np.float64]:
+    """Return the robust scale of each column of ``z`` (N, 3), at least ``floor``."""
+    return np.array([max(robust_scale(z[:, j]), floor) for j in range(z.shape[1])])
 
 
 def _inversion_jacobian(matrix: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -667,6 +717,46 @@ def ellipsoid_start(raw: NDArray[np.float64], field: NDArray[np.float64],
     return upper * (f0 / scale), centre + scale * centre_n
 
 
+def robust_ellipsoid_start(raw: NDArray[np.float64], field: NDArray[np.float64],
+                           weights: Optional[NDArray[np.float64]], start):
+    """Return (start or None, kept): an ellipsoid start a few wrong moduli cannot spoil.
+
+    The quadric fit is linear in F^2, so one sample whose reference says 500 uT among 50 uT
+    ones can leave it not positive definite or far off. Without a start, the median modulus
+    stands in for every reference (also when that start is much tighter than the plain one:
+    wrong moduli pull the quadric's scale to a compromise); then samples whose relative
+    modulus residual is beyond ``REJECT_K`` robust scales are left out of the start and it
+    is fit again (at most three times). On clean data nothing is beyond and the start is the
+    plain one. ``kept`` marks the samples the start was fit on.
+    """
+    field = np.broadcast_to(np.asarray(field, dtype=float), (raw.shape[0],))
+
+    def spread(candidate):
+        e = np.linalg.norm((raw - candidate[1]) @ candidate[0].T, axis=1) / field - 1.0
+        return robust_scale(e)
+
+    if np.ptp(field) > 0.0:
+        # wrong moduli pull the plain quadric's scale to a compromise of both groups
+        median = ellipsoid_start(raw, float(np.median(field)), weights)
+        if start is None or (median is not None and spread(median) < 0.5 * spread(start)):
+            start = median
+    keep = np.ones(raw.shape[0], dtype=bool)
+    for _ in range(_REJUDGE_MAX):
+        if start is None:
+            return None, keep
+        e = np.linalg.norm((raw - start[1]) @ start[0].T, axis=1) / field - 1.0
+        out = np.abs(e) > REJECT_K * max(robust_scale(e[keep]), 1e-12)
+        if np.array_equal(~out, keep) or np.count_nonzero(~out) < 10:
+            break
+        keep = ~out
+        again = ellipsoid_start(raw[keep], field[keep],
+                                None if weights is None else weights[keep])
+        if again is None:
+            break
+        start = again
+    return start, keep
+
+
 def _rough_start(raw, field_value):
     top, bottom = raw.max(axis=0), raw.min(axis=0)
     half = (top - bottom) / 2.0
@@ -696,11 +786,13 @@ def _fit_scalar_linear(ctx: _Context) -> CalibrationResult:
     base = None
     weights0 = None if d.raw_std is None else 1.0 / rel ** 2
     start = ellipsoid_start(raw, field, weights0)
+    if ctx.robust:
+        start, kept = robust_ellipsoid_start(raw, field, weights0, start)
     if start is not None and ctx.robust:
         balance = balance_weights(_rows_calibrated(raw_t, *start).T)
         if np.any(balance < 1.0):
-            start = ellipsoid_start(raw, field, balance * (1.0 if weights0 is None
-                                                           else weights0)) or start
+            start = ellipsoid_start(raw, field, balance * kept * (1.0 if weights0 is None
+                                                                  else weights0)) or start
             base = balance_weights(_rows_calibrated(raw_t, *start).T)
         balance = None
     if start is None:
@@ -883,6 +975,16 @@ def _fit_thin_shell(ctx: _Context) -> CalibrationResult:
         status = STATUS_CONVERGED
     else:
         message = f'sigma still falling after {outcome.passes} passes'
+        walked = [name for name in outcome.moving if name in outcome.at_edge]
+        if walked:
+            message += (': ' + ', '.join(walked) + ' walked out of their initial intervals '
+                        'and were still moving')
+        elif outcome.moving:
+            message += ': ' + ', '.join(outcome.moving[:3]) + ' were still moving'
+        geometry = obs.describe_geometry(d.reference_vector if d.reference_vector is not None
+                                         else (raw - offset) @ matrix.T)
+        if geometry:
+            message += f' ({geometry})'
         status = STATUS_MAX_ITERATIONS
     if outcome.at_edge:
         ctx.warnings.append('bisection ended outside the initial interval of '
@@ -949,6 +1051,8 @@ def _fit_orsted(ctx: _Context, vector: bool) -> CalibrationResult:
                           ) if theta is not None else 1.0
     else:
         start = ellipsoid_start(raw, ctx.field, 1.0 / rel ** 2)
+        if ctx.robust:
+            start, _ = robust_ellipsoid_start(raw, ctx.field, 1.0 / rel ** 2, start)
         static = None
         if start is not None:
             try:
@@ -1090,10 +1194,7 @@ def cramer_rao_bound(data: CalibrationData, model: str, method: str, parameters,
       in the minimum-norm gauge (rotations are unobservable; their bound is infinite).
     """
     _check_arguments(data, model, method)
-    if method == 'orsted':
-        method = 'scalar'
-    if method == 'auto':
-        method = 'vector' if data.reference_vector is not None else 'scalar'
+    model, method = resolve_model_method(model, method, data.reference_vector is not None)
     names = (list(parameter_names) if parameter_names is not None
              else list(default_parameter_names(model, method)))
     p = np.asarray(parameters, dtype=float)

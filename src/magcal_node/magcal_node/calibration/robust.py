@@ -7,19 +7,24 @@ normalized residuals sets the Huber threshold and the rejection cut:
 * ``HUBER_K * s < |z| <= REJECT_K * s``: Huber weight ``HUBER_K * s / |z|``;
 * ``|z| > REJECT_K * s``: weight 0, the sample is *rejected* (counted in the result).
 
-``HUBER_K = 2.5`` costs 0.2 % of efficiency on Gaussian data; the cut at 5 scales rejects one
-Gaussian sample in two million, so on clean data robust weighting costs practically nothing.
+The Huber iteration only finds the outliers. The estimators then refit the inliers plainly
+(weight 1 inside :func:`rejection_cut`, 0 beyond it, re-judged on the plain fit's own noise
+level until the set of inliers settles), so on clean data the robust fit *is* the plain fit,
+with its full efficiency, and with outliers it is the plain fit of the clean samples.
 """
 
 from __future__ import annotations
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy import special
 
 #: Huber threshold in robust scales.
 HUBER_K = 2.5
 #: Residuals beyond this many robust scales get weight zero (rejected).
 REJECT_K = 5.0
+#: On clean Gaussian data, the chance that a fit loses any residual to the final cut.
+REJECT_ALPHA = 0.01
 #: MAD to Gaussian standard deviation.
 MAD_TO_STD = 1.482602218505602
 #: A direction cell may hold at most this many times the median occupied cell's weight.
@@ -37,6 +42,17 @@ def robust_scale(z: NDArray[np.float64]) -> float:
         return float(MAD_TO_STD * a[half])
     a.partition([half - 1, half])
     return float(MAD_TO_STD * 0.5 * (a[half - 1] + a[half]))
+
+
+def rejection_cut(n: int) -> float:
+    """Return the final rejection cut, in noise standard deviations, for ``n`` residuals.
+
+    ``REJECT_K``, raised for large ``n`` so that the chance that any of ``n`` clean Gaussian
+    residuals falls beyond it stays below ``REJECT_ALPHA`` (5.0 up to about 10^4 residuals,
+    5.7 at 3 10^6). A fit whose residuals all fall inside it is the plain fit.
+    """
+    tail = float(-special.ndtri(REJECT_ALPHA / (2.0 * max(int(n), 1))))
+    return max(REJECT_K, tail)
 
 
 def huber_weights(z: NDArray[np.float64], scale: float) -> NDArray[np.float64]:

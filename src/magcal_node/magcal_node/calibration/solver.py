@@ -27,7 +27,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import linalg
 
-from .robust import huber_weights, robust_scale
+from .robust import huber_weights, rejection_cut, robust_scale
 
 #: Status codes of :class:`SolveOutcome` (and of a CalibrationResult).
 STATUS_CONVERGED = 1
@@ -103,6 +103,13 @@ def robust_gauss_newton(fun: Residual, m0: NDArray[np.float64], *,
     hessian = np.zeros((p, p))
     sigma_h = 1.0
     current = False
+    # Robust: Huber IRLS finds the outliers (at most half the iterations), then the inliers
+    # are refit plainly with 0/1 weights, re-judged on that fit until they settle.
+    huber = robust
+    huber_budget = max(max_iterations // 2, 1)
+    inliers: Optional[NDArray[np.float64]] = None
+    cut = rejection_cut(n)
+    rejudged = 0
     for iterations in range(1, max_iterations + 1):
         if not (np.all(np.isfinite(r)) and _all_finite(jac)):
             status, message = STATUS_NOT_FINITE, 'residuals became non-finite'
@@ -114,16 +121,22 @@ def robust_gauss_newton(fun: Residual, m0: NDArray[np.float64], *,
         sigma_now = max(sigma_now, noise_floor)
         if not sigma_now > 0.0:
             sigma_now = 1.0
-        if robust:
+        if huber:
             z_scaled = z / sigma_now
             scale = max(robust_scale(z_scaled), noise_floor / sigma_now)
             if not scale > 0.0:
                 scale = 1.0
-            robust_w = huber_weights(z_scaled, scale)
+            if iterations > huber_budget:
+                # the Huber weights did not settle: the plain refit of the inliers decides
+                huber, inliers = False, _inside(z_scaled, cut * scale)
+                robust_w = inliers
+            else:
+                robust_w = huber_weights(z_scaled, scale)
             del z_scaled
+        elif inliers is not None:
+            robust_w = inliers
         else:
             robust_w = np.ones(n)
-        del z
         weights = robust_w
         noise_r = gain * rel
         noise_r *= sigma_now
@@ -142,7 +155,19 @@ def robust_gauss_newton(fun: Residual, m0: NDArray[np.float64], *,
             status, message = STATUS_SINGULAR, 'normal equations are singular'
             break
         decrement = float(step @ hessian @ step)
-        if np.sqrt(max(decrement, 0.0) / p) < tolerance:
+        settled = np.sqrt(max(decrement, 0.0) / p) < tolerance
+        if settled and huber:
+            huber, inliers = False, _inside(z / sigma_now, cut * scale)
+            del z
+            continue
+        if settled and inliers is not None and rejudged < _REJUDGE_MAX:
+            again = _inside(z, cut * max(_estimate(z, inliers, dof_p), noise_floor))
+            if not np.array_equal(again, inliers):
+                inliers, rejudged = again, rejudged + 1
+                del z
+                continue
+        del z
+        if settled:
             status, message = STATUS_CONVERGED, 'converged'
             break
         damping = 0.0
@@ -161,6 +186,11 @@ def robust_gauss_newton(fun: Residual, m0: NDArray[np.float64], *,
             if step is None:
                 break
         if not accepted:
+            if decrement <= 1e-12 * max(cost, 1e-300) and huber:
+                # the Huber phase cannot improve: judge the inliers and refit them plainly
+                huber = False
+                inliers = _inside((r / (gain * rel)) / sigma_now, cut * scale)
+                continue
             if decrement <= 1e-12 * max(cost, 1e-300):
                 status, message = STATUS_CONVERGED, 'converged (no further decrease)'
             else:
@@ -224,6 +254,15 @@ def weighted_normal(jac: NDArray[np.float64], weights: NDArray[np.float64],
         if grad is not None:
             grad += jw.T @ r[lo:lo + NORMAL_BLOCK]
     return hessian, grad
+
+
+#: Times the inliers of the plain refit are re-judged on its own noise level at most.
+_REJUDGE_MAX = 3
+
+
+def _inside(z: NDArray[np.float64], limit: float) -> NDArray[np.float64]:
+    """Return 1.0 where ``|z| <= limit`` (an inlier), else 0.0."""
+    return (np.abs(z) <= limit).astype(float)
 
 
 def _all_finite(jac) -> bool:

@@ -30,6 +30,8 @@ class ThinShellOutcome:
     stopped: bool
     at_edge: list[str]  # parameters that ended outside their initial intervals
     intervals: NDArray[np.float64]
+    #: Parameters still moving in the last pass, the fastest first.
+    moving: list[str] = dataclasses.field(default_factory=list)
 
 
 def sigma_eq2(calibrated: NDArray[np.float64], field) -> float:
@@ -108,10 +110,29 @@ def thin_shell_bisection(raw: NDArray[np.float64], field, intervals: NDArray[np.
     undo the coupling between parameters, and a collapsed interval could not move any more).
     Passes repeat until sigma (at the current values, one evaluation per pass) stops falling:
     a relative decrease below ``rtol``, or ``max_passes``.
+
+    The search runs on the readings centred on their mid-range ``c`` and divided by their
+    half-range ``h`` per axis, ``x = (raw - c) / h``: eq. 1 is the same model there,
+    ``x~ = B' x + A'`` with ``B' = B diag(h)`` and ``A' = A + B c``, and each interval maps to
+    one that holds it (``B'`` exactly, ``A'`` by interval arithmetic). Without it, a sensor
+    whose offset is large against its range (hard iron) has ``A`` and ``B`` so correlated that
+    one parameter at a time crawls: hundreds of passes instead of tens. B and A are mapped
+    back exactly; ``at_edge`` is judged against the given intervals, and ``moving`` names the
+    parameters still moving in the last pass (by more than ``rtol`` of their interval).
     """
     field = np.asarray(field, dtype=float)
+    given = np.array(intervals, dtype=float)
+    top, bottom = raw.max(axis=0), raw.min(axis=0)
+    centre = (top + bottom) / 2.0
+    half = (top - bottom) / 2.0
+    half = np.where(half > 0.0, half, 1.0)
+    raw = (raw - centre) / half
+    start = given.copy()
+    start[:9] = given[:9] * np.tile(half, 3)[:, None]
+    for i in range(3):
+        ends = given[3 * i:3 * i + 3] * centre[:, None]
+        start[9 + i] = given[9 + i] + (ends.min(axis=1).sum(), ends.max(axis=1).sum())
     f2 = field ** 2
-    start = np.array(intervals, dtype=float)
     width0 = start[:, 1] - start[:, 0]
     bounds = start.copy()
     mean = bounds.mean(axis=1)
@@ -122,7 +143,9 @@ def thin_shell_bisection(raw: NDArray[np.float64], field, intervals: NDArray[np.
     evaluations = 1
     passes = 0
     stopped = False
+    before = mean.copy()
     for passes in range(1, max_passes + 1):
+        before = mean.copy()
         if passes > 1:
             bounds = np.stack([mean - width0 / 2.0, mean + width0 / 2.0], axis=1)
         for k in range(12):
@@ -159,9 +182,15 @@ def thin_shell_bisection(raw: NDArray[np.float64], field, intervals: NDArray[np.
         if not falling:
             stopped = True
             break
+    matrix = mean[:9].reshape(3, 3) / half[None, :]
+    additive = mean[9:] - matrix @ centre
+    found = np.concatenate([matrix.ravel(), additive])
     at_edge = [EQ1_NAMES[k] for k in range(12)
-               if not start[k, 0] <= mean[k] <= start[k, 1]]
-    return ThinShellOutcome(matrix=mean[:9].reshape(3, 3).copy(), additive=mean[9:].copy(),
-                            sigma=sigma_eq2(cal, field), passes=passes,
-                            evaluations=evaluations, stopped=stopped, at_edge=at_edge,
-                            intervals=bounds)
+               if not given[k, 0] <= found[k] <= given[k, 1]]
+    moved = np.abs(mean - before) / width0
+    moving = [EQ1_NAMES[k] for k in np.argsort(-moved) if moved[k] > rtol]
+    bounds[:9] /= np.tile(half, 3)[:, None]
+    bounds[9:] -= (matrix @ centre)[:, None]
+    return ThinShellOutcome(matrix=matrix, additive=additive, sigma=sigma_eq2(cal, field),
+                            passes=passes, evaluations=evaluations, stopped=stopped,
+                            at_edge=at_edge, intervals=bounds, moving=moving)

@@ -8,7 +8,8 @@ import numpy as np
 from numpy.testing import assert_allclose
 import pytest
 
-from magcal_node.calibration import CalibrationData, fit, InputDataError, METHODS, MODELS
+from magcal_node.calibration import (
+    CalibrationData, cramer_rao_bound, fit, InputDataError, METHODS, MODELS)
 from magcal_node.calibration.thin_shell import EQ1_NAMES
 
 FIELD = 50e-6
@@ -215,3 +216,52 @@ class TestUnits:
         result = fit(CalibrationData(raw), field=FIELD)
         assert any('looks like uT' in w for w in result.warnings)
         assert_allclose(np.linalg.norm(result.calibrate(raw), axis=1), FIELD, rtol=1e-3)
+
+
+class TestRoughEdges:
+    """Reported and fixed: each test failed before its fix."""
+
+    @staticmethod
+    def _clean(seed=11, n=300):
+        rng = np.random.default_rng(seed)
+        ref = rng.normal(size=(n, 3))
+        ref *= FIELD / np.linalg.norm(ref, axis=1)[:, None]
+        forward = np.array([[1.01, 0.002, 0.0], [0.0, 0.99, -0.003], [0.001, 0.0, 1.02]])
+        raw = ref @ forward.T + [1e-6, -2e-6, 5e-7] + rng.normal(scale=2e-9, size=ref.shape)
+        return CalibrationData(raw, reference_vector=ref)
+
+    @pytest.mark.parametrize('method', ['vector', 'scalar', 'orsted'])
+    def test_on_clean_data_the_robust_fit_is_the_plain_fit(self, method):
+        # Huber weights on the Gaussian tails moved the estimates by 0.09-0.16 sigma
+        data = self._clean()
+        robust, plain = fit(data, method=method), fit(data, method=method, robust=False)
+        assert robust.success and plain.success and robust.n_rejected == 0
+        assert np.all(np.abs(robust.parameters - plain.parameters) <= 1e-3 * plain.std)
+        assert_allclose(robust.std, plain.std, rtol=1e-3)
+
+    def test_the_bound_of_method_orsted_is_the_bound_of_the_model_fitted(self):
+        data = self._clean()
+        result = fit(data, method='orsted', noise_std=2e-9)
+        assert result.model == 'orsted9'
+        bound = cramer_rao_bound(data, 'linear12', 'orsted', result.parameters, 2e-9,
+                                 parameter_names=result.parameter_names)
+        assert_allclose(bound, result.crlb_std, rtol=1e-6)
+        same = cramer_rao_bound(data, 'orsted', 'scalar', result.parameters, 2e-9,
+                                parameter_names=result.parameter_names)
+        assert_allclose(bound, same, rtol=0)
+
+    def test_thin_shell_on_a_half_sphere_names_what_walked_away(self, fibonacci):
+        rng = np.random.default_rng(1)
+        directions = fibonacci(200)
+        directions[:, 2] = np.abs(directions[:, 2])
+        forward = np.diag([4.2, 0.78, 0.55]) @ np.array(
+            [[0.6, 0.8, 0.0], [-0.8, 0.6, 0.0], [0.0, 0.0, 1.0]])
+        raw = FIELD * directions @ forward.T + [3e-6, 135e-6, -107e-6]
+        raw += rng.normal(scale=5e-12, size=raw.shape)
+        result = fit(CalibrationData(raw), field=FIELD, method='thin_shell_bisection')
+        assert not result.success
+        match = re.search(r'sigma still falling after 100 passes: (.+?) (walked out of their '
+                          r'initial intervals and were|were) still moving', result.message)
+        assert match, result.message
+        named = match.group(1).split(', ')
+        assert named and set(named) <= set(EQ1_NAMES)

@@ -50,3 +50,14 @@ def test_cave_survey_24_shots(realdata):
         assert 1e6 * result.residual_rms / 50e-6 < 6000, path
         assert_allclose(np.median(np.linalg.norm(result.calibrate(data.raw), axis=1)), 50e-6,
                         rtol=0.01)
+
+
+def test_a_robust_fit_converges_on_every_leave_one_out_fold_of_cave_hj2(realdata):
+    # fold 5 ran out of iterations in the Huber IRLS while the plain fit took 2 iterations
+    data = load_samples(os.path.join(realdata, 'cave_survey_24shot', 'hj2.csv'), 'uT')
+    for k in range(data.n_samples):
+        fold = data.subset(np.arange(data.n_samples) != k)
+        plain = fit(fold, field='50uT', robust=False)
+        robust = fit(fold, field='50uT', robust=True)
+        assert plain.success, (k, plain.message)
+        assert robust.success, (k, robust.message)
