@@ -43,6 +43,8 @@ from . import coverage_map
 from .calibration import atomic_file, CalibrationData, CalibrationResult, format_summary
 from .calibration.errors import InputDataError, MagcalError
 from .calibration.models import describe_parameter, is_orsted, linear_from_parameters
+from .calibration.precision import (angle_unit, estimate_parts, format_sigma, format_value,
+                                    NOT_AVAILABLE)
 from .calibration.robust import robust_scale
 from .calibration.summary import derived_quantities, derived_values
 
@@ -526,13 +528,19 @@ def _human(name: str, counts: bool) -> tuple[float, float, str]:
 
 
 def coefficient_rows(result: CalibrationResult) -> list[CoefficientRow]:
-    """Return the coefficient table: each parameter, its 1-sigma and CRLB, SI and human."""
+    """Return the coefficient table: each parameter, its 1-sigma and CRLB, SI and human.
+
+    Angles are in arcsec, in degrees when above about 1 degree.
+    """
     counts = result.units == 'counts'
     rows = []
     for k, name in enumerate(result.parameter_names):
         factor, shift, unit = _human(name, counts)
         value, std, crlb = (float(result.parameters[k]), float(result.std[k]),
                             float(result.crlb_std[k]))
+        if unit == 'arcsec':
+            scale, unit = angle_unit([value * factor])
+            factor *= scale
         rows.append(CoefficientRow(
             name=name, description=describe_parameter(name), value=value, std=std, crlb=crlb,
             unit=result.parameter_units[k] if k < len(result.parameter_units) else '',
@@ -555,10 +563,20 @@ class Report:
     residuals: Residuals
 
 
-def _num(value: float, digits: int = 6) -> str:
-    if not math.isfinite(value):
-        return '&ndash;'
-    return html.escape(f'{value:.{digits}g}')
+def _cells(value: float, std: float, scientific: bool = False) -> str:
+    """Return the value and 1-sigma cells, rounded together (:mod:`.calibration.precision`)."""
+    value_text, std_text = estimate_parts(value, std, scientific)
+    return f'<td>{_dash(value_text)}</td><td>{_dash(std_text)}</td>'
+
+
+def _dash(text: str) -> str:
+    return '&ndash;' if text in ('', NOT_AVAILABLE) else html.escape(text)
+
+
+def _crlb(bound: float, scientific: bool = False) -> str:
+    if scientific and math.isfinite(bound) and bound > 0.0:
+        return _dash(f'{bound:.1e}')
+    return _dash(format_sigma(bound))
 
 
 _CSS = """
@@ -588,12 +606,12 @@ def _table(result: CalibrationResult) -> str:
         body.append(
             f'<tr><td class="name">{html.escape(row.name)}</td>'
             f'<td class="name">{html.escape(row.description)}</td>'
-            f'<td>{_num(row.value, 9)}</td><td>{_num(row.std, 3)}</td>'
-            f'<td>{_num(row.crlb, 3)}</td><td class="name">{html.escape(row.unit)}</td>'
-            f'<td>{_num(row.human_value)}</td><td>{_num(row.human_std, 3)}</td>'
-            f'<td>{_num(row.human_crlb, 3)}</td>'
+            f'{_cells(row.value, row.std, scientific=True)}'
+            f'<td>{_crlb(row.crlb, scientific=True)}</td>'
+            f'<td class="name">{html.escape(row.unit)}</td>'
+            f'{_cells(row.human_value, row.human_std)}<td>{_crlb(row.human_crlb)}</td>'
             f'<td class="name">{html.escape(row.human_unit)}</td>'
-            f'<td>{_num(ratio, 3)}</td></tr>')
+            f'<td>{_dash(format_value(ratio, 3))}</td></tr>')
     return ('<table><thead><tr><th colspan="2"></th><th colspan="4">SI</th>'
             '<th colspan="4">human units</th><th></th></tr>' + head + '</thead><tbody>'
             + ''.join(body) + '</tbody></table>')
@@ -636,16 +654,18 @@ def _derived_table(result: CalibrationResult) -> str:
     for label, unit, start, count in derived_quantities(result):
         axes = ('xy', 'xz', 'yz') if label.startswith('non-orthogonality') else 'xyz'
         label = label.split(' (')[0]
+        factor = 1.0
+        if unit == 'arcsec':
+            factor, unit = angle_unit(values[start:start + count])
         for i in range(count):
             body.append(f'<tr><td class="name">{html.escape(label)} {axes[i]}</td>'
-                        f'<td>{_num(values[start + i])}</td><td>{_num(std[start + i], 3)}</td>'
+                        f'{_cells(values[start + i] * factor, std[start + i] * factor)}'
                         f'<td class="name">{html.escape(unit)}</td></tr>')
     if result.units == 'counts':
         value, std = offset_field_equivalent(result)
         for i, axis in enumerate('xyz'):
             body.append(f'<tr><td class="name">offset as field (M b) {axis}</td>'
-                        f'<td>{_num(value[i] * NT)}</td><td>{_num(std[i] * NT, 3)}</td>'
-                        '<td class="name">nT</td></tr>')
+                        f'{_cells(value[i] * NT, std[i] * NT)}<td class="name">nT</td></tr>')
     return ('<h3>Sensor axes (derived from M and b as in <code>magcal fit</code>; 1-sigma '
             'from the covariance)</h3><table><thead><tr>'
             '<th class="name">quantity</th><th>value</th><th>1-sigma</th>'
@@ -703,7 +723,8 @@ def render_html(data: CalibrationData, result: CalibrationResult, residuals: Res
     created = datetime.datetime.now(datetime.timezone.utc).isoformat(timespec='seconds')
     rms_ppm = ''
     if math.isfinite(result.residual_rms):
-        rms_ppm = f', {1e6 * result.residual_rms / float(np.median(residuals.field)):.4g} ppm'
+        ppm = 1e6 * result.residual_rms / float(np.median(residuals.field))
+        rms_ppm = f', {format_value(ppm, 4)} ppm'
     parts = [
         '<!DOCTYPE html>', '<html lang="en"><head><meta charset="utf-8">',
         f'<title>magcal report: {html.escape(source or "calibration")}</title>',
@@ -712,8 +733,9 @@ def render_html(data: CalibrationData, result: CalibrationResult, residuals: Res
         f'<p>Calibration {state}: model <b>{html.escape(result.model)}</b>, method '
         f'<b>{html.escape(result.method)}</b>; {origin}. {data.n_samples} samples '
         f'({html.escape(data.source_units or data.units)}), {residuals.kind} residuals; '
-        f'residual rms {_num(result.residual_rms * NT, 4)} nT{rms_ppm} against a noise floor '
-        f'of {_num(result.noise_floor * NT, 4)} nT. Written {html.escape(created)}.</p>',
+        f'residual rms {_dash(format_value(result.residual_rms * NT, 4))} nT{rms_ppm} against '
+        f'a noise floor of {_dash(format_value(result.noise_floor * NT, 4))} nT. '
+        f'Written {html.escape(created)}.</p>',
     ]
     if result.warnings:
         parts.append('<ul class="warnings">' + ''.join(

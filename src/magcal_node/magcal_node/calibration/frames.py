@@ -16,10 +16,12 @@ decomposition; its ``R`` is a gauge choice, not a measurement.
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy import linalg
+from scipy.optimize import linear_sum_assignment
 from scipy.spatial.transform import Rotation
 
 
@@ -59,6 +61,23 @@ class PolarSplit:
         """Return the rotation angle of ``rotation`` [rad] (of ``-rotation`` when improper)."""
         proper = self.rotation if self.proper else -self.rotation
         return float(Rotation.from_matrix(proper).magnitude())
+
+
+def nearest_axis_permutation(rotation: ArrayLike) -> tuple[NDArray[np.float64], float]:
+    """Return the signed axis permutation ``P`` nearest an orthogonal matrix, and the angle [rad].
+
+    ``P`` has one entry of +-1 in each row and column (column i: where sensor axis i points
+    in the reference frame); the angle is that of the rotation ``R P^T`` between them, so an
+    improper ``R`` is matched with an improper ``P`` when it is near one.
+    """
+    r = np.asarray(rotation, dtype=float)
+    rows, cols = linear_sum_assignment(-np.abs(r))
+    permutation = np.zeros((3, 3))
+    permutation[rows, cols] = np.where(r[rows, cols] < 0.0, -1.0, 1.0)
+    between = r @ permutation.T
+    if np.linalg.det(between) < 0.0:   # R and P of opposite handedness: never "near"
+        return permutation, math.pi
+    return permutation, float(Rotation.from_matrix(between).magnitude())
 
 
 def polar_split(matrix: ArrayLike) -> PolarSplit:

@@ -1,8 +1,13 @@
 """The human-readable summary of a calibration (shared by ``magcal fit``, ``session``, ``get``).
 
-Offsets in nT, scale errors in ppm, non-orthogonality angles in arcsec, each with its 1-sigma
-(propagated from the fit's covariance); the residual rms against the noise floor, also in ppm
-of the modulus. For raw counts, offsets are in counts and scales in nT per count.
+Offsets in nT, scale errors in ppm, non-orthogonality angles in arcsec (in degrees when one of
+a line is above about 1 degree), each with its 1-sigma (propagated from the fit's covariance)
+and rounded to the precision the 1-sigma supports (:mod:`.precision`); the residual rms against
+the noise floor, also in ppm of the modulus. For raw counts, offsets are in counts and scales
+in nT per count. The scales and angles are those of the sensor's own axes (the rows of
+``M^-1``), which the mounting rotation does not change: they are the same from the soft-iron
+part ``K`` of ``M = R K``. A vector fit whose mounting ``R`` is more than about 1 degree from
+the identity gets a ``mounting:`` line; a modulus fit has no observable rotation and none.
 """
 
 from __future__ import annotations
@@ -15,13 +20,19 @@ from numpy.typing import NDArray
 from scipy import linalg
 from scipy.optimize import approx_fprime
 
+from .frames import nearest_axis_permutation, polar_split
 from .models import AXES, is_orsted, linear_from_parameters, orsted_full
+from .precision import angle_unit, format_estimate, format_value, NOT_AVAILABLE
 from .result import CalibrationResult
 
 ARCSEC = math.degrees(1.0) * 3600.0
 
 #: A residual rms above this many noise floors is pointed out in the summary.
 EXCESS_RESIDUAL = 2.0
+#: A mounting rotation of at most this angle [deg] is not printed.
+MOUNTING_SMALL_DEG = 1.0
+#: A mounting within this angle [deg] of a signed axis permutation is named as one.
+PERMUTATION_WITHIN_DEG = 5.0
 
 
 def _sensor_axes(matrix: NDArray[np.float64]):
@@ -84,9 +95,10 @@ def _derive(result: CalibrationResult) -> Callable[[NDArray[np.float64]], NDArra
     return linear
 
 
-def derived_values(result: CalibrationResult) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Return the derived quantities and their 1-sigma (NaN without a covariance)."""
-    func = _derive(result)
+def _propagate(result: CalibrationResult,
+               func: Callable[[NDArray[np.float64]], NDArray[np.float64]]
+               ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Return ``func(parameters)`` and its 1-sigma from the covariance (NaN without one)."""
     p = np.asarray(result.parameters, dtype=float)
     values = func(p)
     if result.covariance is None or not np.all(np.isfinite(p)):
@@ -97,21 +109,73 @@ def derived_values(result: CalibrationResult) -> tuple[NDArray[np.float64], NDAr
     return values, np.sqrt(np.clip(np.diag(cov), 0.0, None))
 
 
-def _fmt(value: float, std: float) -> str:
-    if not math.isfinite(value):
-        return 'n/a'
-    if math.isfinite(std):
-        return f'{value:.4g} +- {std:.2g}'
-    return f'{value:.4g}'
+def derived_values(result: CalibrationResult) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Return the derived quantities and their 1-sigma (NaN without a covariance)."""
+    return _propagate(result, _derive(result))
 
 
 def _tesla(value: float) -> str:
     if not math.isfinite(value):
-        return 'n/a'
+        return NOT_AVAILABLE
     for scale, unit in ((1e-6, 'uT'), (1e-9, 'nT'), (1e-12, 'pT')):
         if abs(value) >= scale:
-            return f'{value / scale:.4g} {unit}'
+            return f'{format_value(value / scale, 4)} {unit}'
     return f'{value:.3g} T'
+
+
+def _axis_name(sign: float, axis: int) -> str:
+    return ('-' if sign < 0 else '') + AXES[axis]
+
+
+def mounting_line(result: CalibrationResult) -> str | None:
+    """Return the ``mounting:`` line of a vector fit whose rotation is not small, else None.
+
+    ``M = R K`` (:func:`.frames.polar_split`): ``R`` takes sensor axes to reference axes.
+    Within :data:`PERMUTATION_WITHIN_DEG` of a signed axis permutation ``P`` it is named
+    (``sensor x -> reference -y, y -> x, z -> z``, with "an axis wired reversed" when
+    ``det R = -1``), followed by the roll, pitch, yaw [deg] of the rest ``R P^T`` when that is
+    above :data:`MOUNTING_SMALL_DEG`. Otherwise roll, pitch, yaw [deg] (ROS fixed axes xyz) of
+    ``R``, or of ``R`` with sensor z negated when it is improper. A modulus fit (scalar,
+    thin-shell, Ørsted) does not observe ``R``: None.
+    """
+    if result.method != 'vector' or is_orsted(result.model):
+        return None
+    names = result.parameter_names
+    try:
+        split = polar_split(linear_from_parameters(result.parameters, names)[0])
+    except ValueError:
+        return None
+    reversed_axis = not split.proper
+    if not reversed_axis and math.degrees(split.angle) <= MOUNTING_SMALL_DEG:
+        return None
+    permutation, rest = nearest_axis_permutation(split.rotation)
+    named = (math.degrees(rest) <= PERMUTATION_WITHIN_DEG
+             and (reversed_axis or not np.allclose(permutation, np.eye(3))))
+    if named:
+        right = permutation.T
+    else:
+        right = np.diag([1.0, 1.0, -1.0]) if reversed_axis else np.eye(3)
+
+    def rpy(p: NDArray[np.float64]) -> NDArray[np.float64]:
+        rotation = polar_split(linear_from_parameters(p, names)[0]).rotation @ right
+        return np.degrees(polar_split(rotation).roll_pitch_yaw)
+
+    value, std = _propagate(result, rpy)
+    angles = ', '.join(f'{label} {format_estimate(value[i], std[i])}'
+                       for i, label in enumerate(('roll', 'pitch', 'yaw')))
+    convention = '(ROS fixed axes xyz, sensor to reference)'
+    reversal = ': an axis wired reversed (det R = -1)' if reversed_axis else ''
+    if not named:
+        if reversed_axis:
+            return (f'mounting [deg]{reversal}; with sensor z negated, {angles} {convention}')
+        return f'mounting [deg]: {angles} {convention}'
+    target = [int(np.flatnonzero(permutation[:, i])[0]) for i in range(3)]
+    parts = [f'{AXES[i]} -> {_axis_name(permutation[target[i], i], target[i])}'
+             for i in range(3)]
+    text = f'mounting: sensor {parts[0].replace("-> ", "-> reference ")}, ' + ', '.join(parts[1:])
+    if math.degrees(rest) > MOUNTING_SMALL_DEG:
+        text += f', then [deg] {angles} {convention}'
+    return text + reversal
 
 
 def format_summary(result: CalibrationResult) -> str:
@@ -134,25 +198,33 @@ def format_summary(result: CalibrationResult) -> str:
                 axes = ('xy', 'xz', 'yz')
             elif is_orsted(result.model):
                 axes = ('1', '2', '3')
-            parts = [f'{a} {_fmt(values[start + i], std[start + i])}'
-                     for i, a in enumerate(axes)]
+            value, sigma = values[start:start + count], std[start:start + count]
+            if unit == 'arcsec':
+                factor, unit = angle_unit(value)
+                value, sigma = value * factor, sigma * factor
+            parts = [f'{a} {format_estimate(value[i], sigma[i])}' for i, a in enumerate(axes)]
             lines.append(f'{label} [{unit}]: ' + ', '.join(parts))
+        mounting = mounting_line(result)
+        if mounting is not None:
+            lines.append(mounting)
     if math.isfinite(result.residual_rms):
         text = f'residual rms {_tesla(result.residual_rms)}'
         if math.isfinite(result.noise_floor):
             text += f' (noise floor {_tesla(result.noise_floor)})'
         if result.field:
-            text += f', {1e6 * result.residual_rms / result.field:.4g} ppm of the modulus'
+            ppm = format_value(1e6 * result.residual_rms / result.field, 4)
+            text += f', {ppm} ppm of the modulus'
         text += f'; sigma eq. 2 {result.sigma_eq2:.4g} T^2'
         lines.append(text)
         excess = result.residual_rms / result.noise_floor if result.noise_floor > 0 else 0.0
         if excess > EXCESS_RESIDUAL:
             lines.append(
-                f'note: the residual is {excess:.3g} x the noise floor: errors the model does '
-                'not describe (non-linearity, a drifting field or reference, misaligned steps) '
-                'dominate; the 1-sigma above come from the residual, not the noise floor')
+                f'note: the residual is {format_value(excess, 3)} x the noise floor: errors the '
+                'model does not describe (non-linearity, a drifting field or reference, '
+                'misaligned steps) dominate; the 1-sigma above come from the residual, not the '
+                'noise floor')
     if math.isfinite(result.condition_number):
-        lines.append(f'condition number {result.condition_number:.3g}, '
+        lines.append(f'condition number {format_value(result.condition_number, 3)}, '
                      f'{result.iterations} iterations')
     if result.unobservable:
         lines.append('not determined by the data: ' + ', '.join(result.unobservable))
