@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import json
 import os
+import re
 import sys
 
 import numpy as np
@@ -68,6 +69,31 @@ class TestFit:
         assert 'noise floor' in text and 'ppm of the modulus' in text
         assert f'saved {out}' in text
         assert out.read_text().startswith('schema_version: 1')
+
+    def test_human_output_rounds_to_sigma_and_names_the_mounting(self, tmp_path, capsys):
+        """A sensor turned 90 degrees about z with a 40 uT offset, fitted by vector and scalar."""
+        rng = np.random.default_rng(7)
+        sensed = 50e-6 * _directions()
+        turn = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])   # x -> y
+        field = sensed @ turn.T
+        raw = sensed + np.array([40e-6, 3e-7, -2e-7]) + 1e-9 * rng.standard_normal((200, 3))
+        cols = {'t': np.arange(200) * 0.1, 'bx': raw[:, 0] * 1e6, 'by': raw[:, 1] * 1e6,
+                'bz': raw[:, 2] * 1e6}
+        scalar = _write(tmp_path / 'scalar.csv', cols)
+        assert main(['fit', scalar, '--units', 'uT', '--field', '50uT']) == 0
+        text = capsys.readouterr().out
+        offset = [line for line in text.splitlines() if line.startswith('offset [nT]')][0]
+        x = re.match(r'offset \[nT\]: x (\d+\.(\d+)) ± (\d\.(\d+)), ', offset)
+        assert x and len(x.group(2)) == len(x.group(4)), offset   # '39999.78 ± 0.12'
+        assert abs(float(x.group(1)) - 40000.0) < 5 * float(x.group(3))
+        assert 'mounting' not in text
+        cols.update(ref_x=field[:, 0], ref_y=field[:, 1], ref_z=field[:, 2])
+        # The vector fit's modulus check refuses a 40 uT offset (issue 12): a small one here.
+        cols.update(bx=(raw[:, 0] - 39.7e-6) * 1e6)
+        vector = _write(tmp_path / 'vector.csv', cols)
+        assert main(['fit', vector, '--units', 'uT', '--method', 'vector']) == 0
+        text = capsys.readouterr().out
+        assert 'mounting: sensor x -> reference y, y -> -x, z -> z' in text.splitlines()
 
     def test_vector_json(self, tmp_path, capsys):
         path = _sample(tmp_path, reference=True)

@@ -6,6 +6,7 @@ import csv
 from html.parser import HTMLParser
 import math
 import os
+import re
 import sys
 
 import numpy as np
@@ -309,6 +310,28 @@ class TestCoefficients:
         assert rows['u_1'].unit == 'rad' and rows['u_1'].human_unit == 'arcsec'
         assert_allclose(rows['u_1'].human_value, result.parameter('u_1') * 206264.80624709636)
         assert rows['S0_1'].human_unit == 'ppm (S-1)'
+
+    def test_tables_round_each_value_to_its_sigma(self):
+        """A 40 uT offset: fixed-point nT in the human columns, exponent form in the SI ones."""
+        data = _data(reference=False, temperatures=False)
+        shifted = CalibrationData(data.raw + np.array([40e-6, -25e-6, 0.0]))
+        result = fit(shifted, field=FIELD)
+        assert result.success, result.message
+        for table, name in ((report._table(result), 'b_x'),
+                            (report._derived_table(result), 'offset x')):
+            row = table.split(f'<td class="name">{name}</td>')[1].split('</tr>')[0]
+            cells = [c.split('</td>')[0] for c in row.split('<td>')[1:]]
+            human = cells[3:5] if name == 'b_x' else cells[0:2]
+            value, sigma = human
+            assert 'e' not in value and '.' in sigma
+            assert len(value.split('.')[1]) == len(sigma.split('.')[1])
+            assert len(sigma.replace('.', '').lstrip('0')) == 2
+            unit = 10.0 ** -len(sigma.split('.')[1])
+            assert abs(float(value) - result.parameter('b_x') * 1e9) <= 0.5 * unit + 1e-9
+            assert abs(float(value) - (40e-6 + OFFSET[0]) * 1e9) < 5.0
+            if name == 'b_x':   # SI: tesla, the mantissa ending at the sigma's second digit
+                assert re.fullmatch(r'\d\.\de-10', cells[1])   # sigma 0.1 nT .. 1 nT
+                assert re.fullmatch(r'4\.03\d{4}e-05', cells[0])   # to 1e-11 T, as sigma
 
 
 # --------------------------------------------------------------------------------------------
