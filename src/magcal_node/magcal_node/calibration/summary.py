@@ -160,7 +160,13 @@ def mounting_line(result: CalibrationResult) -> str | None:
         rotation = polar_split(linear_from_parameters(p, names)[0]).rotation @ right
         return np.degrees(polar_split(rotation).roll_pitch_yaw)
 
-    value, std = _propagate(result, rpy)
+    nominal = rpy(np.asarray(result.parameters, dtype=float))
+
+    def unwrapped(p: NDArray[np.float64]) -> NDArray[np.float64]:
+        # Near +-180 deg a finite difference must not jump by a turn.
+        return nominal + (rpy(p) - nominal + 180.0) % 360.0 - 180.0
+
+    value, std = _propagate(result, unwrapped)
     angles = ', '.join(f'{label} {format_estimate(value[i], std[i])}'
                        for i, label in enumerate(('roll', 'pitch', 'yaw')))
     convention = '(ROS fixed axes xyz, sensor to reference)'

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import re
 
 import numpy as np
@@ -10,6 +11,7 @@ from scipy.spatial.transform import Rotation
 
 from magcal_node.calibration import CalibrationData, fit, format_summary
 from magcal_node.calibration.frames import nearest_axis_permutation
+from magcal_node.calibration.models import linear_parameters
 
 NOISE = 0.1e-9   # T per axis
 FIELD = 50e-6    # T
@@ -60,6 +62,19 @@ def test_a_general_rotation_prints_roll_pitch_yaw_in_degrees():
     assert [name for name, *_ in found] == ['roll', 'pitch', 'yaw']
     for (_, value, sigma), truth in zip(found, (10.0, -20.0, 30.0)):
         assert abs(float(value) - truth) < 4 * float(sigma) + 1e-6
+
+
+@pytest.mark.parametrize('roll', [180.0 - 1e-8, -180.0 + 1e-8])
+def test_a_roll_at_180_degrees_keeps_a_small_sigma(roll):
+    """The finite differences of roll/pitch/yaw must not jump a turn at +-180 degrees."""
+    rotation = Rotation.from_euler('xyz', [roll, 20.0, -30.0], degrees=True).as_matrix()
+    result = fit(mounted_data(rotation), method='vector')
+    # The fitted roll is 180 deg within its noise; put it on the edge exactly.
+    exact = linear_parameters(rotation @ SOFT_IRON, result.offset, result.parameter_names)
+    (line,) = mounting(format_summary(dataclasses.replace(result, parameters=exact)))
+    found = re.search(r'roll (-?[\d.]+) ± ([\d.]+)', line)
+    assert float(found.group(1)) == pytest.approx(roll, abs=1e-5)
+    assert float(found.group(2)) < 1e-3
 
 
 def test_a_small_mounting_prints_nothing():
