@@ -160,28 +160,32 @@ def mounting_line(result: CalibrationResult) -> str | None:
         rotation = polar_split(linear_from_parameters(p, names)[0]).rotation @ right
         return np.degrees(polar_split(rotation).roll_pitch_yaw)
 
-    nominal = rpy(np.asarray(result.parameters, dtype=float))
+    def angles() -> str:
+        nominal = rpy(np.asarray(result.parameters, dtype=float))
 
-    def unwrapped(p: NDArray[np.float64]) -> NDArray[np.float64]:
-        # Near +-180 deg a finite difference must not jump by a turn.
-        return nominal + (rpy(p) - nominal + 180.0) % 360.0 - 180.0
+        def unwrapped(p: NDArray[np.float64]) -> NDArray[np.float64]:
+            # Near +-180 deg a finite difference must not jump by a turn.
+            return nominal + (rpy(p) - nominal + 180.0) % 360.0 - 180.0
 
-    value, std = _propagate(result, unwrapped)
-    angles = ', '.join(f'{label} {format_estimate(value[i], std[i])}'
-                       for i, label in enumerate(('roll', 'pitch', 'yaw')))
-    convention = '(ROS fixed axes xyz, sensor to reference)'
-    reversal = ': an axis wired reversed (det R = -1)' if reversed_axis else ''
+        value, std = _propagate(result, unwrapped)
+        text = ', '.join(f'{label} {format_estimate(value[i], std[i])}'
+                         for i, label in enumerate(('roll', 'pitch', 'yaw')))
+        return f'{text} (ROS fixed axes xyz, sensor to reference)'
+
+    reversal = 'an axis wired reversed (det R = -1)'
     if not named:
         if reversed_axis:
-            return (f'mounting [deg]{reversal}; with sensor z negated, {angles} {convention}')
-        return f'mounting [deg]: {angles} {convention}'
+            return f'mounting [deg]: {reversal}; with sensor z negated, {angles()}'
+        return f'mounting [deg]: {angles()}'
     target = [int(np.flatnonzero(permutation[:, i])[0]) for i in range(3)]
     parts = [f'{AXES[i]} -> {_axis_name(permutation[target[i], i], target[i])}'
              for i in range(3)]
     text = f'mounting: sensor {parts[0].replace("-> ", "-> reference ")}, ' + ', '.join(parts[1:])
+    if reversed_axis:
+        text += f': {reversal}'
     if math.degrees(rest) > MOUNTING_SMALL_DEG:
-        text += f', then [deg] {angles} {convention}'
-    return text + reversal
+        text += f'; then [deg] {angles()}'
+    return text
 
 
 def format_summary(result: CalibrationResult) -> str:

@@ -53,6 +53,17 @@ def test_permuted_and_reversed_axes_say_an_axis_is_wired_reversed():
         '(det R = -1)']
 
 
+def test_a_permutation_tilted_by_3_degrees_prints_the_rest():
+    tilt = Rotation.from_euler('x', 3.0, degrees=True).as_matrix()
+    (line,) = mounting(format_summary(fit(mounted_data(tilt @ PERMUTED_REVERSED),
+                                          method='vector')))
+    named, rest = line.split('; then [deg] ')
+    assert named == ('mounting: sensor x -> reference -y, y -> x, z -> -z: an axis wired '
+                     'reversed (det R = -1)')
+    roll = re.match(r'roll (-?[\d.]+) ± ([\d.]+)', rest)
+    assert abs(float(roll.group(1)) - 3.0) < 4 * float(roll.group(2))
+
+
 def test_a_general_rotation_prints_roll_pitch_yaw_in_degrees():
     rotation = Rotation.from_euler('xyz', [10.0, -20.0, 30.0], degrees=True).as_matrix()
     result = fit(mounted_data(rotation), method='vector')
