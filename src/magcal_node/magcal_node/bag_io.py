@@ -617,12 +617,17 @@ def load_bag(path: str | os.PathLike, units: str = 'T', topic: Optional[str] = N
     MagneticField carries tesla: ``units`` must be ``'T'`` (or ``'counts'`` for a driver that
     publishes raw counts in it). A bag with ScalarField messages (an Ørsted session) gives
     data against the scalar reference, as the live node's ``reference: scalar``; any other
-    gives data against the coil's commanded vectors.
+    with coil steps gives data against the coil's commanded vectors; a bag without them
+    gives every reading as a sample (:mod:`magcal_node.free_bag`).
     """
     unit = canonical_unit(units)
     if unit not in ('T', 'counts'):
         raise BagError(f'{path}: sensor_msgs/MagneticField is in tesla; units {units!r} do not '
                        'apply to a bag (use T, or counts)')
+    if FIELD_COMMAND not in bag_topics(path).values():
+        from .free_bag import load_free_bag  # no coil steps: every reading is a sample
+
+        return load_free_bag(path, unit, topic)
     session = read_session(path, topic)
     accumulator = session_accumulator(session)
     if accumulator.steps_seen == 0:

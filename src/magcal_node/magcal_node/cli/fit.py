@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from typing import Optional
 
 from ..calibration import (CalibrationData, CalibrationResult, fit, format_summary,
                            load_samples, save_calibration)
 from ..calibration.errors import InputDataError
-from ..calibration.units import parse_field, TESLA_PER_UNIT
+from ..calibration.units import TESLA_PER_UNIT
+from .reference_field import add_site_arguments, FIELD_HELP, reference_modulus
 
 HELP = 'fit a calibration offline to a CSV file or a recorded bag of raw samples'
 
@@ -17,7 +19,9 @@ HELP = 'fit a calibration offline to a CSV file or a recorded bag of raw samples
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the arguments of ``magcal fit``."""
     parser.add_argument('file', metavar='FILE', help='CSV with t,bx,by,bz[,ref_x,ref_y,ref_z]'
-                        '[,ref_f][,temp_sensor,temp_electronics] columns, or a rosbag2 bag')
+                        '[,ref_f][,temp_sensor,temp_electronics] columns, or a rosbag2 bag '
+                        '(a coil session, or any bag with sensor_msgs/MagneticField and '
+                        '--field)')
     parser.add_argument('--model', choices=('linear12', 'orsted', 'orsted9'),
                         default='linear12', help='calibration model (default linear12)')
     parser.add_argument('--method', choices=('auto', 'vector', 'scalar',
@@ -26,9 +30,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         'vectors, else scalar)')
     parser.add_argument('--units', default='T', help='unit of bx,by,bz: '
                         + '|'.join(TESLA_PER_UNIT) + ' (default T)')
-    parser.add_argument('--field', metavar='VALUE',
-                        help='field modulus without reference columns, e.g. 50uT, 48500nT '
-                        '(for counts data use the local field strength, e.g. 50uT)')
+    parser.add_argument('--field', metavar='VALUE|igrf', help=FIELD_HELP)
+    add_site_arguments(parser)
     parser.add_argument('--no-robust', action='store_true',
                         help='plain least squares (no Huber weights or outlier rejection)')
     parser.add_argument('--topic', help='the MagneticField topic of a bag with several')
@@ -36,24 +39,32 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--json', action='store_true', help='print one JSON object')
 
 
+def load_file(file, units: str = 'T', topic: Optional[str] = None) -> CalibrationData:
+    """Load ``file`` (CSV, journal or bag); ``topic`` picks a bag's MagneticField topic."""
+    if topic is None:
+        return load_samples(file, units)
+    from ..bag_io import load_bag, looks_like_bag
+
+    if not looks_like_bag(file):
+        raise InputDataError(f'--topic applies to a bag, and {file} is not one')
+    return load_bag(file, units, topic)
+
+
 def load_and_fit(file, units: str = 'T', field: Optional[str] = None,
                  model: str = 'linear12', method: str = 'auto', robust: bool = True,
-                 topic: Optional[str] = None) -> tuple[CalibrationData, CalibrationResult]:
+                 topic: Optional[str] = None, site: Optional[str] = None,
+                 date: Optional[str] = None) -> tuple[CalibrationData, CalibrationResult]:
     """Load ``file`` (CSV or bag) and fit it; return (data, result). Shared with ``report``.
 
-    ``field`` is the text of ``--field`` (e.g. ``'50uT'``); ``topic`` picks the
-    MagneticField topic of a bag that has several. Data without reference columns and
-    without ``field`` raise :class:`InputDataError`.
+    ``field`` is the text of ``--field`` (e.g. ``'50uT'``, or ``'igrf'`` with ``site`` and
+    ``date``, whose modulus is said on stderr); ``topic`` picks the MagneticField topic of
+    a bag that has several. Data without reference columns and without ``field`` raise
+    :class:`InputDataError`.
     """
-    if topic is not None:
-        from ..bag_io import load_bag, looks_like_bag
-
-        if not looks_like_bag(file):
-            raise InputDataError(f'--topic applies to a bag, and {file} is not one')
-        data = load_bag(file, units, topic)
-    else:
-        data = load_samples(file, units)
-    value = parse_field(field) if field is not None else None
+    data = load_file(file, units, topic)
+    value, note = reference_modulus(field, site, date, data.time)
+    if note:
+        print(note, file=sys.stderr)
     if value is None and data.reference_vector is None and data.reference_scalar is None:
         raise InputDataError(f'{file}: no reference columns (ref_x,ref_y,ref_z or ref_f): '
                              'give the field modulus with --field (e.g. --field 50uT)')
@@ -63,7 +74,7 @@ def load_and_fit(file, units: str = 'T', field: Optional[str] = None,
 def run(args: argparse.Namespace) -> int:
     """Fit, print the summary (or JSON), save on success; return 0 exactly on success."""
     _, result = load_and_fit(args.file, args.units, args.field, args.model, args.method,
-                             not args.no_robust, args.topic)
+                             not args.no_robust, args.topic, args.site, args.date)
     saved = False
     if args.out and result.success:
         save_calibration(args.out, result)

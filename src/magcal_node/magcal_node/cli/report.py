@@ -8,10 +8,11 @@ from __future__ import annotations
 
 import argparse
 
-from ..calibration import load_calibration, load_samples, METHODS, MODELS
+from ..calibration import load_calibration, METHODS, MODELS
 from ..calibration.errors import MagcalError
-from ..calibration.units import parse_field, TESLA_PER_UNIT
-from .fit import load_and_fit
+from ..calibration.units import TESLA_PER_UNIT
+from .fit import load_and_fit, load_file
+from .reference_field import add_site_arguments, FIELD_HELP, reference_modulus
 
 HELP = 'write PNG figures and an HTML page (index.html) of a calibration of a file'
 
@@ -36,8 +37,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         'reference vectors, else scalar)')
     parser.add_argument('--units', default='T', help='unit of bx,by,bz: '
                         + '|'.join(TESLA_PER_UNIT) + ' (default T)')
-    parser.add_argument('--field', metavar='VALUE',
-                        help='field modulus without reference columns, e.g. 50uT')
+    parser.add_argument('--field', metavar='VALUE|igrf', help=FIELD_HELP)
+    add_site_arguments(parser)
+    parser.add_argument('--topic', help='the MagneticField topic of a bag with several')
     parser.add_argument('--no-robust', action='store_true',
                         help='plain least squares when fitting (as `magcal fit --no-robust`)')
     parser.add_argument('--dpi', type=int, default=100,
@@ -56,12 +58,14 @@ def run(args: argparse.Namespace) -> int:
             raise MagcalError('--model, --method and --no-robust choose a fit: with '
                               '--calibration that calibration is used as it is')
         result = load_calibration(args.calibration)
-        data = load_samples(args.file, args.units)
+        data = load_file(args.file, args.units, args.topic)
+        field, _ = reference_modulus(args.field, args.site, args.date, data.time)
     else:
         data, result = load_and_fit(args.file, args.units, args.field,
                                     args.model or DEFAULT_MODEL,
-                                    args.method or DEFAULT_METHOD, not args.no_robust)
-    field = parse_field(args.field) if args.field is not None else None
+                                    args.method or DEFAULT_METHOD, not args.no_robust,
+                                    args.topic, args.site, args.date)
+        field, _ = reference_modulus(args.field, args.site, args.date, data.time)
     built = report.build_report(data, result, field=field, source=str(args.file),
                                 calibration_source=args.calibration)
     written = report.write_report(built, args.out, dpi=args.dpi)
