@@ -342,17 +342,77 @@ def record_shipped(out: pathlib.Path, names: Sequence[str] = ()) -> None:
         shutil.rmtree(work, ignore_errors=True)
 
 
+#: The real hand-turned QMC5883L data set (bags/README.md, handheld_qmc5883l) and its bag.
+REALDATA = HERE.parent.parent / 'shared' / 'realdata'
+HANDHELD = 'handheld_qmc5883l'
+#: The QMC5883L's nominal gain at +-2 G: 12000 LSB/G, so one count is 1e-4 / 12000 T.
+QMC5883L_TESLA_PER_COUNT = 1e-4 / 12000.0
+HANDHELD_TOPIC = '/imu/mag'
+HANDHELD_FRAME = 'imu_link'
+
+
+def handheld_samples(csv_path: pathlib.Path) -> tuple[np.ndarray, np.ndarray]:
+    """Return (stamps [ns] from the ``t`` column, readings [T] at the nominal gain)."""
+    table = np.loadtxt(csv_path, delimiter=',', skiprows=1, usecols=(0, 1, 2, 3), ndmin=2)
+    stamps = np.rint(table[:, 0] * 1e9).astype(np.int64)
+    return stamps, table[:, 1:4] * QMC5883L_TESLA_PER_COUNT
+
+
+def write_handheld_bag(csv_path: pathlib.Path, dst: pathlib.Path) -> int:
+    """Write the hand-turned QMC5883L readings as a robot's ``/imu/mag`` bag; return its size.
+
+    sensor_msgs/MagneticField in tesla at the nominal gain, header stamps from the CSV's
+    ``t`` column (receive times the same), covariance zero (unknown), frame ``imu_link``;
+    MCAP with zstd-compressed chunks, written with plain rosbags calls.
+    """
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.rosbag2.enums import CompressionFormat, CompressionMode
+    from rosbags.typesys import get_typestore, Stores
+
+    from magcal_node.bag_io import MAGNETIC_FIELD, type_definition
+
+    typestore = get_typestore(Stores.ROS2_JAZZY)
+    types = typestore.types
+    stamps, field = handheld_samples(csv_path)
+    zero9 = np.zeros(9)
+    msgdef, digest = type_definition(typestore, MAGNETIC_FIELD)
+    writer = Writer(dst, version=9, storage_plugin=StoragePlugin.MCAP)
+    writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
+    with writer:
+        conn = writer.add_connection(HANDHELD_TOPIC, MAGNETIC_FIELD, msgdef=msgdef,
+                                     rihs01=digest)
+        for stamp, (x, y, z) in zip(stamps.tolist(), field.tolist()):
+            msg = types[MAGNETIC_FIELD](
+                header=_header(typestore, stamp, HANDHELD_FRAME),
+                magnetic_field=types['geometry_msgs/msg/Vector3'](x=x, y=y, z=z),
+                magnetic_field_covariance=zero9)
+            writer.write(conn, stamp, bytes(typestore.serialize_cdr(msg, MAGNETIC_FIELD)))
+    return sum(p.stat().st_size for p in dst.iterdir())
+
+
 def main() -> int:
     """Write a synthetic bag (default) or record the shipped ones (``--record``)."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--record', nargs='*', metavar='NAME',
                         help='record the shipped bags (default: every one that is missing)')
     parser.add_argument('--synthetic', type=pathlib.Path, help='write one synthetic bag here')
+    parser.add_argument('--handheld', action='store_true',
+                        help=f'write bags/{HANDHELD} from the real data set (if missing)')
+    parser.add_argument('--realdata', type=pathlib.Path, default=REALDATA,
+                        help=f'folder of the real data sets (default {REALDATA})')
     parser.add_argument('--steps', type=int, default=30)
     parser.add_argument('--storage', choices=('mcap', 'sqlite3'), default='mcap')
     args = parser.parse_args()
     if args.record is not None:
         record_shipped(HERE, args.record)
+    if args.handheld:
+        target = HERE / HANDHELD
+        if target.exists():
+            print(f'{target} exists: skipped', file=sys.stderr)
+        else:
+            size = write_handheld_bag(args.realdata / 'qmc5883l_handheld' / 'filtered.csv',
+                                      target)
+            print(f'{target}: {size} bytes')
     if args.synthetic:
         info = write_synthetic_session(args.synthetic, steps=args.steps, storage=args.storage)
         print(f'{args.synthetic}: {info["messages"]} messages')

@@ -14,6 +14,9 @@ SHIPPED = sorted(p.name for p in BAGS.iterdir() if (p / 'metadata.yaml').is_file
 FIGURES = ('sphere.png', 'modulus.png', 'residual_histogram.png', 'residual_time.png',
            'residual_temperature_sensor.png', 'residual_temperature_electronics.png',
            'coverage.png', 'correlation.png')
+#: Shipped bags of free readings (no coil, no reference, no temperatures): their --field.
+FREE_FIELD = {'handheld_qmc5883l': '50uT'}
+TEMPERATURE_FIGURES = ('residual_temperature_sensor.png', 'residual_temperature_electronics.png')
 
 
 class Links(HTMLParser):
@@ -32,12 +35,19 @@ def test_bags_are_shipped():
 @pytest.mark.parametrize('bag', SHIPPED)
 def test_report_of_a_shipped_bag(bag, tmp_path, capsys):
     out = tmp_path / 'report'
-    assert main(['report', str(BAGS / bag), '--out', str(out), '--dpi', '20']) == 0
-    capsys.readouterr()
-    for name in FIGURES:
+    field = ['--field', FREE_FIELD[bag]] if bag in FREE_FIELD else []
+    assert main(['report', str(BAGS / bag), '--out', str(out), '--dpi', '20', *field]) == 0
+    printed = capsys.readouterr().out
+    figures = FIGURES
+    if bag in FREE_FIELD:
+        figures = tuple(f for f in FIGURES if f not in TEMPERATURE_FIGURES)
+        for name in TEMPERATURE_FIGURES:
+            assert f'{name}: ' in printed and 'temperature not in this data' in printed
+            assert not (out / name).exists()
+    for name in figures:
         assert (out / name).read_bytes()[:8] == b'\x89PNG\r\n\x1a\n', name
     parser = Links()
     parser.feed((out / 'index.html').read_text())
-    assert set(FIGURES) <= set(parser.links)
+    assert set(figures) <= set(parser.links)
     for link in parser.links:
         assert (out / link).is_file(), link
