@@ -51,7 +51,7 @@ def _readings(n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
 
 def write_robot_bag(path: pathlib.Path, topics=('/imu/mag',), n: int = 600, seed: int = 0,
                     storage: str = 'mcap', images: int = 0, variance: float = 0.0,
-                    custom_topic: bool = False) -> None:
+                    custom_topic: bool = False, frames=('imu_link',)) -> None:
     """Write a robot's bag with plain rosbags calls: MagneticField topics, maybe Images."""
     from rosbags.rosbag2 import StoragePlugin, Writer
     from rosbags.typesys import get_typestore, Stores
@@ -71,9 +71,9 @@ def write_robot_bag(path: pathlib.Path, topics=('/imu/mag',), n: int = 600, seed
             conn = writer.add_connection(topic, bag_io.MAGNETIC_FIELD, typestore=typestore)
             stamps, raw = _readings(n, seed + k)
             cov = np.diag([variance] * 3).ravel()
-            for stamp, (x, y, z) in zip(stamps.tolist(), raw.tolist()):
+            for i, (stamp, (x, y, z)) in enumerate(zip(stamps.tolist(), raw.tolist())):
                 msg = types[bag_io.MAGNETIC_FIELD](
-                    header=header(stamp, 'imu_link'),
+                    header=header(stamp, frames[i % len(frames)]),
                     magnetic_field=types['geometry_msgs/msg/Vector3'](x=x, y=y, z=z),
                     magnetic_field_covariance=cov)
                 messages.append((stamp, conn, typestore.serialize_cdr(msg,
@@ -218,3 +218,11 @@ def test_field_igrf_takes_the_date_of_wall_clock_stamps_and_needs_a_site(tmp_pat
     assert json.loads(captured.out)['n_samples'] == 100
     assert main(['fit', str(bag), '--field', '48uT', '--site', '55.6,11.7']) == 1
     assert 'apply to --field igrf only' in capsys.readouterr().err
+
+
+def test_readings_in_several_frames_are_refused_in_one_line(tmp_path, capsys):
+    bag = tmp_path / 'robot'
+    write_robot_bag(bag, n=60, frames=('imu_link', 'base_link'))
+    assert main(['fit', str(bag), '--field', '48uT']) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "2 frames ('base_link', 'imu_link')" in err[0]
