@@ -115,7 +115,7 @@ class SampleSet:
     def nbytes(self) -> int:
         """Return the bytes of the preallocated arrays (constant: the memory bound)."""
         return (self.raw.nbytes + self.stamp.nbytes + self.rate.nbytes
-                + self._slot_cell.nbytes + self._noise.nbytes)
+                + self._slot_cell.nbytes + self._cell_slot.nbytes + self._noise.nbytes)
 
     def add(self, raw: ArrayLike, stamp_s: float) -> bool:
         """Take one reading (raw (3,) [T], header stamp [s]); return whether it was kept."""
