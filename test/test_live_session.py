@@ -119,6 +119,42 @@ class TestSession:
         assert abs(result['residual_rms_T'] / floor - 1.0) < 0.2
 
 
+class TestHardIronSession:
+    """`./magcal session` calibrates a MEMS compass with tens of uT of hard iron.
+
+    The shipped config/sensor_mems_hard_iron.yaml, the default (non-ideal) coil: the
+    offsets land within 20 nT of the sensor's and ``M D`` within 300 ppm of the identity
+    (D the sensor's distortion; the coil's own constants and residual field, of 120 ppm and
+    5 nT, are part of what a vector calibration is relative to).
+    """
+
+    CONFIG = REPO / 'src' / 'magcal_node' / 'config' / 'sensor_mems_hard_iron.yaml'
+
+    @pytest.fixture(scope='class')
+    @classmethod
+    def session(cls, tmp_path_factory):
+        tmp = tmp_path_factory.mktemp('hard_iron')
+        out = subprocess.run(
+            [str(REPO / 'magcal'), 'session', '--sensor-config', str(cls.CONFIG),
+             '--json', '--out', str(tmp / 'cal.yaml'),
+             '--domain-id', os.environ['ROS_DOMAIN_ID'], '--log-dir', str(tmp / 'logs')],
+            capture_output=True, text=True, timeout=300, cwd=tmp)
+        return out
+
+    def test_the_hard_iron_sensor_calibrates(self, session):
+        assert session.returncode == 0, session.stderr[-2000:]
+        result = json.loads(session.stdout)
+        assert result['success'] and result['method'] == 'vector', result['message']
+        assert result['n_samples'] == STEPS
+        assert not [w for w in result['warnings'] if 'left out' in w], result['warnings']
+        truth = calibration_truth(SensorConfig.from_mapping(
+            yaml.safe_load(self.CONFIG.read_text())))
+        assert np.all(np.abs(np.array(result['offset_T']) - truth.offset) < 20e-9), (
+            np.array(result['offset_T']) - truth.offset)
+        product = np.array(result['matrix']) @ np.linalg.inv(truth.matrix)
+        assert np.max(np.abs(product - np.eye(3))) < 300e-6, product - np.eye(3)
+
+
 class Graph:
     """The coil, driver and calibration node processes of one test."""
 

@@ -12,8 +12,8 @@ sensitivity: [1.082, 0.915, 1.037]
 nonorthogonality_rad: [0.015, -0.011, 0.019]
 # Mounted a few degrees off the coil axes, R = Rz(rz) Ry(ry) Rx(rx) of (rx, ry, rz) [rad].
 misalignment_rad: [0.035, -0.052, 0.087]
-# White noise per axis per sample, rms [T] (3.2 mGauss rms at 80 Hz output).
-noise_T: 0.3e-6
+# White noise per axis per sample, rms [T] (1 mGauss rms, a quiet MEMS at 100 Hz).
+noise_T: 0.1e-6
 # Cubic non-linearity at a full-scale component [T], and the +-4 G range.
 nonlinearity_T: 20.0e-9
 full_scale_T: 400.0e-6
