@@ -439,6 +439,28 @@ def _storage_file(path: pathlib.Path) -> Optional[pathlib.Path]:
     return storage if storage.suffix == '.mcap' and storage.is_file() else None
 
 
+def open_magnetic(path: str | os.PathLike, topic: Optional[str]):
+    """Open a bag and choose its MagneticField topic (``topic``, or its only one).
+
+    Returns ``(where, reader, connections, topics, magnetic)``: the caller closes the reader.
+    Raises NotABagError, CorruptBagError or TopicError (an empty bag, a topic not there or
+    not MagneticField, several candidates) with a one-line message, the reader closed.
+    """
+    path = check_bag_path(path)
+    where = str(path)
+    reader = _open_reader(path)
+    try:
+        connections = list(reader.connections)
+        topics = {conn.topic: conn.msgtype for conn in connections}
+        if not connections or reader.message_count == 0:
+            raise TopicError(f'{where}: the bag is empty (no messages)')
+        magnetic = _select_magnetic_topic(topics, topic, where)
+    except BaseException:
+        reader.close()
+        raise
+    return where, reader, connections, topics, magnetic
+
+
 def _open_reader(path: pathlib.Path):
     """Return an open rosbags Reader of ``path`` (errors as CorruptBagError)."""
     from rosbags.rosbag2 import Reader
@@ -474,15 +496,8 @@ def read_session(path: str | os.PathLike, topic: Optional[str] = None) -> Sessio
     Raises NotABagError, CorruptBagError, MissingDefinitionError or TopicError with a
     one-line message; never modifies the bag.
     """
-    path = check_bag_path(path)
-    where = str(path)
-    reader = _open_reader(path)
+    where, reader, connections, topics, magnetic = open_magnetic(path, topic)
     try:
-        connections = list(reader.connections)
-        topics = {conn.topic: conn.msgtype for conn in connections}
-        if not connections or reader.message_count == 0:
-            raise TopicError(f'{where}: the bag is empty (no messages)')
-        magnetic = _select_magnetic_topic(topics, topic, where)
         if FIELD_COMMAND not in topics.values():
             raise TopicError(f'{where}: no {FIELD_COMMAND} topic in the bag: the coil steps '
                              'are needed to pair readings with reference fields')

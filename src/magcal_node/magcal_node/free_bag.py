@@ -22,9 +22,8 @@ from typing import Callable, Optional, TextIO
 import numpy as np
 from numpy.typing import NDArray
 
-from .bag_io import (_open_reader, _reason, _select_magnetic_topic,
-                     _typestore_from_connections, check_bag_path, CorruptBagError,
-                     decode_stamped, MAGNETIC_FIELD, Readings, TopicError)
+from .bag_io import (_reason, _typestore_from_connections, CorruptBagError, decode_stamped,
+                     MAGNETIC_FIELD, open_magnetic, Readings, TopicError)
 from .calibration import CalibrationData
 from .calibration.units import canonical_unit
 
@@ -87,15 +86,8 @@ def read_free_readings(path: str | os.PathLike, topic: Optional[str] = None,
     topic not in the bag, not MagneticField, or several candidates name the MagneticField
     topics there are.
     """
-    path = check_bag_path(path)
-    where = str(path)
-    reader = _open_reader(path)
+    where, reader, connections, topics, magnetic = open_magnetic(path, topic)
     try:
-        connections = list(reader.connections)
-        topics = {conn.topic: conn.msgtype for conn in connections}
-        if not connections or reader.message_count == 0:
-            raise TopicError(f'{where}: the bag is empty (no messages)')
-        magnetic = _select_magnetic_topic(topics, topic, where)
         wanted = [c for c in connections if c.topic == magnetic]
         typestore = _typestore_from_connections(wanted, where)
         total = sum(c.msgcount for c in wanted)
