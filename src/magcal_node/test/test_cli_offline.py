@@ -187,3 +187,29 @@ class TestApply:
         assert main(['apply', '--calibration', str(cal), path, '--out',
                      str(tmp_path / 'o.csv')]) == 1
         assert 'not a magcal calibration' in capsys.readouterr().err
+
+
+@pytest.mark.parametrize('method', ['vector', 'scalar', 'orsted', 'thin_shell_bisection'])
+def test_fit_calibrates_a_hard_iron_mems_csv(tmp_path, capsys, method):
+    # tens of uT of hard iron and 2-8 % scale errors: refused before ("the reference fields
+    # are wrong") because |raw| was compared with the commanded modulus
+    rng = np.random.default_rng(4)
+    field = 50e-6 * _directions()
+    forward = np.array([[1.05, 0.012, -0.017], [0.0, 0.93, 0.015], [0.0, 0.0, 1.08]])
+    offset = np.array([32e-6, -24e-6, 38e-6])
+    raw = field @ forward.T + offset + 5e-9 * rng.standard_normal(field.shape)
+    path = _write(tmp_path / 'cal.csv', {'bx': raw[:, 0], 'by': raw[:, 1], 'bz': raw[:, 2],
+                                         'ref_x': field[:, 0], 'ref_y': field[:, 1],
+                                         'ref_z': field[:, 2]})
+    code = main(['fit', path, '--method', method, '--json', '--out', str(tmp_path / 'c.yaml')])
+    result = json.loads(capsys.readouterr().out)
+    assert code == 0 and result['success'], result['message']
+    assert result['n_samples'] == 200
+    error = np.array(result['offset_T']) - offset
+    assert np.all(np.abs(error) < 5e-9), error
+    if method == 'vector':
+        truth = np.concatenate([np.linalg.inv(forward).ravel(), offset])
+        names = list(result['parameters'])
+        estimate = np.array([result['parameters'][n] for n in names])
+        sigma = np.array([result['std'][n] for n in names])
+        assert np.all(np.abs(estimate - truth) <= 4.0 * sigma)
