@@ -83,6 +83,14 @@ class TestSession:
         saved = yaml.safe_load((tmp / 'cal.yaml').read_text())
         assert saved['model'] == 'linear12'
 
+    def test_the_live_fit_carries_the_coils_frame_and_its_polar_split(self, session):
+        """The node's file names the frame the coil stamps FieldCommand with ('coil')."""
+        saved = yaml.safe_load((session[1] / 'cal.yaml').read_text())
+        assert saved['reference_frame_id'] == 'coil'
+        rotation, soft_iron = np.array(saved['rotation']), np.array(saved['soft_iron'])
+        assert np.allclose(rotation @ soft_iron, saved['matrix'], rtol=0, atol=1e-14)
+        assert len(saved['rotation_quaternion_xyzw']) == 4
+
     def test_writes_the_report_of_the_session(self, session):
         report = session[1] / 'report'
         page = (report / 'index.html').read_text()

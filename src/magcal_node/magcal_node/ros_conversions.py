@@ -31,7 +31,8 @@ def field_command_event(msg) -> FieldCommandEvent:
         stamp=stamp_to_seconds(msg.header.stamp), step_index=int(msg.step_index),
         step_count=int(msg.step_count),
         field=(float(msg.field.x), float(msg.field.y), float(msg.field.z)),
-        settled=bool(msg.settled), sequence_id=int(msg.sequence_id))
+        settled=bool(msg.settled), sequence_id=int(msg.sequence_id),
+        frame_id=str(msg.header.frame_id))
 
 
 def result_to_msg(result: CalibrationResult, stamp):

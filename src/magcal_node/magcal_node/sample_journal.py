@@ -19,7 +19,8 @@ The first frame holds one header record ``["magcal-journal", 1, {...}]``. Record
 - ``["r", stamp, x, y, z, frame_id]`` a magnetometer reading (stamp [s], field [T or counts];
   NaN and infinities are kept as JSON ``NaN``/``Infinity``, so non-finite readings are counted
   again on replay),
-- ``["c", stamp, step_index, step_count, fx, fy, fz, settled, sequence_id]`` a coil announcement,
+- ``["c", stamp, step_index, step_count, fx, fy, fz, settled, sequence_id, frame_id]`` a coil
+  announcement (journals written before the frame was kept end at ``sequence_id``),
 - ``["t", which, stamp, celsius]`` a temperature (``which``: sensor or electronics),
 - ``["s", stamp, field, variance]`` a scalar reference reading [T] and its variance [T^2]
   (journals written before the variance was kept have ``["s", stamp, field]``),
@@ -167,7 +168,8 @@ class JournalWriter:
     def command(self, event: FieldCommandEvent) -> None:
         """Buffer a coil announcement."""
         self._buffer.append(['c', event.stamp, event.step_index, event.step_count,
-                             *map(float, event.field), bool(event.settled), event.sequence_id])
+                             *map(float, event.field), bool(event.settled), event.sequence_id,
+                             event.frame_id])
 
     def temperature(self, which: str, stamp: float, celsius: float) -> None:
         """Buffer a temperature."""
@@ -224,10 +226,11 @@ def replay(records: Sequence, accumulator: StepAccumulator) -> Iterator[str]:
                 accumulator.frame_id = frame_id
             accumulator.add_reading(stamp, (x, y, z), frame_id)
         elif kind == 'c':
-            _, stamp, index, count, fx, fy, fz, settled, sequence = record
+            _, stamp, index, count, fx, fy, fz, settled, sequence = record[:9]
             accumulator.add_command(FieldCommandEvent(
                 stamp=stamp, step_index=index, step_count=count, field=(fx, fy, fz),
-                settled=settled, sequence_id=sequence))
+                settled=settled, sequence_id=sequence,
+                frame_id=str(record[9]) if len(record) > 9 else ''))
         elif kind == 't':
             accumulator.add_temperature(record[1], record[2], record[3])
         elif kind == 's':

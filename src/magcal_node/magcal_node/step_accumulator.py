@@ -51,6 +51,8 @@ class FieldCommandEvent:
     field: tuple[float, float, float]
     settled: bool
     sequence_id: int
+    #: The frame the commanded ``field`` is expressed in (the coil's header frame_id).
+    frame_id: str = ''
 
     @property
     def completes_sequence(self) -> bool:
@@ -166,6 +168,8 @@ class StepAccumulator:
         self.samples: list[StepSample] = []
         self.step_count = 0
         self.sequence_id: Optional[int] = None
+        #: The frame of the coil's commanded fields (the latest announcement's frame_id).
+        self.reference_frame_id = ''
         self._finished = False
         self._commands: list[FieldCommandEvent] = []
         self._command_stamps: list[float] = []
@@ -236,6 +240,8 @@ class StepAccumulator:
             self.reset()
         self.sequence_id = event.sequence_id
         self.step_count = event.step_count
+        if event.frame_id:
+            self.reference_frame_id = event.frame_id
         if event.stamp in self._open or event in self._command_set:
             return
         if event.stamp <= self._closed_until:
@@ -508,5 +514,6 @@ class StepAccumulator:
             temperature_electronics=t_elec if np.all(np.isfinite(t_elec)) else None,
             raw_std=std if np.all(std > 0) else None,
             frame_id=frame_id or self.frame_id,
+            reference_frame_id=self.reference_frame_id if reference == 'vector' else '',
             units=units,
         )

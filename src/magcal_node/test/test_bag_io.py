@@ -166,6 +166,12 @@ class TestOfflineFit:
         for axis, value, true in zip('xyz', result.offset, truth['offset']):
             assert abs(value - true) < 4 * std[f'b_{axis}'], axis
 
+    def test_a_bag_fit_carries_the_frame_of_the_coils_commands(self, session_bag):
+        """The synthetic bag and the recorded session stamp FieldCommand with 'coil'."""
+        for path in (session_bag[0], REPO / 'bags' / 'helmholtz_default'):
+            result = fit(load_samples(path), model='linear12', method='vector', robust=True)
+            assert result.success and result.reference_frame_id == 'coil', path
+
     def test_sqlite3_and_mcap_bags_of_one_session_fit_alike(self, tmp_path):
         mcap, db3 = tmp_path / 'a', tmp_path / 'b'
         make_bags.write_synthetic_session(mcap, steps=12, seed=2)

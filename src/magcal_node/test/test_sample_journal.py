@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import pathlib
@@ -264,3 +265,24 @@ def test_journal_without_reset_record_keeps_kinds_unknown_to_an_older_reader(tmp
     acc = StepAccumulator()
     assert list(replay(read_journal(path).records, acc)) == ['r']
     assert isinstance(pathlib.Path(path), pathlib.Path)
+
+
+def test_the_coils_frame_id_survives_the_journal_and_older_journals_still_load(tmp_path):
+    """A 'c' record keeps the coil's frame; one written before it did (9 fields) still loads."""
+    events = [(e[0], FieldCommandEvent(*dataclasses.astuple(e[1])[:6], frame_id='coil'))
+              if e[0] == 'c' else e for e in session_events()]
+    path = tmp_path / 'node.journal'
+    journal = JournalWriter(path)
+    feed(events, StepAccumulator(), journal)
+    journal.close()
+    data = load_journal(path)
+    assert data.reference_frame_id == 'coil'
+    records = read_journal(path).records
+    assert all(len(r) == 10 and r[9] == 'coil' for r in records if r[0] == 'c')
+    old = tmp_path / 'old.journal'
+    writer = JournalWriter(old)
+    writer._buffer.extend(r[:9] if r[0] == 'c' else r for r in records)
+    writer.close()
+    old_data = load_journal(old)
+    assert old_data.reference_frame_id == ''
+    assert np.array_equal(old_data.raw, data.raw)

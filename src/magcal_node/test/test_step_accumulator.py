@@ -195,6 +195,33 @@ class TestSequenceLifecycle:
         assert data.raw_std is not None and np.all(data.raw_std > 0)
         assert data.frame_id == 'mag'
 
+    def test_the_fit_carries_the_frame_the_coil_stamps_its_commands_in(self):
+        """The reference frame comes from FieldCommand.header.frame_id through the event."""
+        from types import SimpleNamespace
+
+        from magcal_node.calibration import fit
+        from magcal_node.ros_conversions import field_command_event
+
+        directions = np.vstack([np.eye(3), -np.eye(3), np.ones((1, 3)) / np.sqrt(3)])
+        fields = [tuple(50e-6 * v) for v in directions]
+        stamps, values, _, _ = readings(fields, noise=1e-9, seed=3)
+        acc = StepAccumulator()
+        for e in coil_events(fields):
+            sec, nanosec = divmod(round(e.stamp * 1e9), 10**9)
+            header = SimpleNamespace(stamp=SimpleNamespace(sec=sec, nanosec=nanosec),
+                                     frame_id='coil_a')
+            field = SimpleNamespace(x=e.field[0], y=e.field[1], z=e.field[2])
+            acc.add_command(field_command_event(SimpleNamespace(
+                header=header, step_index=e.step_index, step_count=e.step_count, field=field,
+                settled=e.settled, sequence_id=e.sequence_id)))
+        for stamp, value in zip(stamps, values):
+            acc.add_scalar(stamp, 50e-6, 1e-20)
+            acc.add_reading(stamp, value, 'mag')
+        result = fit(acc.to_calibration_data(), method='vector')
+        assert result.success and result.reference_frame_id == 'coil_a'
+        # Against a scalar reference the coil's frame is no frame of the result.
+        assert acc.to_calibration_data(reference='scalar').reference_frame_id == ''
+
 
 class TestSideChannels:
     @staticmethod

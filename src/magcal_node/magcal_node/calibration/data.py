@@ -53,6 +53,9 @@ class CalibrationData:
         weighs each residual by both noises and bounds the parameters (CRLB) with them.
     frame_id : str
         The sensor frame the readings are expressed in.
+    reference_frame_id : str
+        The frame the reference vectors are expressed in (the coil's ``FieldCommand`` frame),
+        '' when unknown or when there are none.
     units : str
         ``'T'`` or ``'counts'``: what ``raw`` holds (the loaders convert other units to tesla).
     source_units : str or None
@@ -71,6 +74,7 @@ class CalibrationData:
     raw_std: Optional[NDArray[np.float64]] = None
     reference_std: Optional[NDArray[np.float64]] = None
     frame_id: str = ''
+    reference_frame_id: str = ''
     units: str = 'T'
     source_units: Optional[str] = None
     n_dropped: int = dataclasses.field(default=0, init=False)
@@ -103,8 +107,10 @@ class CalibrationData:
                     f'{name} must have shape {expected} like raw, got {value.shape}')
             setattr(self, name, value)
             finite &= np.isfinite(value) if value.ndim == 1 else np.isfinite(value).all(axis=1)
-        if not isinstance(self.frame_id, str):
-            raise InputDataError(f'frame_id must be a string, got {type(self.frame_id).__name__}')
+        for name in ('frame_id', 'reference_frame_id'):
+            if not isinstance(getattr(self, name), str):
+                raise InputDataError(f'{name} must be a string, '
+                                     f'got {type(getattr(self, name)).__name__}')
         n_bad = n - int(np.count_nonzero(finite))
         if n_bad:
             if 2 * n_bad > n:

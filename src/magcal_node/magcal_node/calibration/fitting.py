@@ -444,7 +444,8 @@ def _assemble(ctx: _Context, *, success, status, message, model, names, params, 
         field=ctx.field_value if ctx.field is not None else None, n_dropped=d.n_dropped,
         evaluations=int(evaluations), source_units=d.source_units,
         time_span=d.span('time'), temperature_sensor_span=d.span('temperature_sensor'),
-        temperature_electronics_span=d.span('temperature_electronics'))
+        temperature_electronics_span=d.span('temperature_electronics'),
+        reference_frame_id=d.reference_frame_id)
 
 
 def _std(cov: Optional[NDArray[np.float64]], p: int) -> NDArray[np.float64]:
