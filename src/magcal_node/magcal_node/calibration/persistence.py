@@ -3,6 +3,11 @@
 Floats are written by PyYAML's ``repr``-based representer, so they read back bit for bit;
 NaN and infinities as ``.nan`` / ``.inf``. Files are read with ``yaml.safe_load``: Python tags
 and other arbitrary objects are refused.
+
+The frames keys (``soft_iron``, ``rotation``, ``rotation_quaternion_xyzw``, ``rotation_rpy_rad``,
+``rotation_note``: the polar split ``matrix = R K``, see :meth:`CalibrationResult.frames`) are
+written for the people and tools that read the file; the reader derives them from ``matrix``
+again, so a file without them (written before them) loads the same.
 """
 
 from __future__ import annotations
@@ -61,6 +66,8 @@ def calibration_to_dict(result: CalibrationResult) -> dict[str, Any]:
                          else _plain(np.asarray(result.covariance, float)))
     out['matrix'] = _plain(np.asarray(result.matrix, float))
     out['offset'] = _plain(np.asarray(result.offset, float))
+    # Derived from matrix (read back from it, never from these keys), for URDFs and tf.
+    out.update(result.frames())
     out['unobservable'] = list(result.unobservable)
     out['warnings'] = list(result.warnings)
     for name in _SPANS:

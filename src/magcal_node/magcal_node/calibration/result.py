@@ -10,6 +10,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .errors import InputDataError
+from .frames import polar_split
 from .models import is_orsted, orsted_calibrate, orsted_full, OrstedInputs
 
 
@@ -145,6 +146,42 @@ class CalibrationResult:
             else _num(self.reference_time),
             'reference_temperature_sensor_C': _num(self.reference_temperature_sensor),
             'reference_temperature_electronics_C': _num(self.reference_temperature_electronics),
+            'frame_id': self.frame_id,
+            'reference_frame_id': self.reference_frame_id,
+            **self.frames(),
+        }
+
+    def frames(self) -> dict[str, Any]:
+        """Return the polar split ``matrix = R K`` as the calibration file writes it.
+
+        ``soft_iron`` is ``K`` (symmetric, sensor frame; dimensionless, or tesla per count
+        for counts), ``rotation`` is ``R`` (sensor to ``reference_frame_id``), also as a unit
+        quaternion (x, y, z, w) and as roll, pitch, yaw [rad] (ROS fixed-axis xyz); those two
+        are None when ``R`` is improper, and ``rotation_note`` says why (or that a scalar
+        fit's ``R`` is no measurement). Every value is None for a matrix that is not finite
+        or singular (a failed fit).
+        """
+        try:
+            split = polar_split(self.matrix)
+        except ValueError as err:
+            return {'soft_iron': None, 'rotation': None, 'rotation_quaternion_xyzw': None,
+                    'rotation_rpy_rad': None, 'rotation_note': f'no polar split: {err}'}
+        quaternion, rpy = split.quaternion_xyzw, split.roll_pitch_yaw
+        notes = []
+        if not split.proper:
+            notes.append('the rotation is improper (determinant -1: an axis is reversed '
+                         'relative to the reference frame): it has no quaternion and no '
+                         'roll/pitch/yaw')
+        if self.method != 'vector':
+            notes.append(f'a {self.method} fit does not determine the rotation: R is a gauge '
+                         'choice, not the mounting')
+        return {
+            'soft_iron': [[_num(v) for v in row] for row in split.soft_iron],
+            'rotation': [[_num(v) for v in row] for row in split.rotation],
+            'rotation_quaternion_xyzw': None if quaternion is None
+            else [_num(v) for v in quaternion],
+            'rotation_rpy_rad': None if rpy is None else [_num(v) for v in rpy],
+            'rotation_note': '; '.join(notes),
         }
 
 
