@@ -25,6 +25,7 @@ SUBCOMMANDS: dict[str, str] = {
     'record': 'record',
     'replay': 'replay',
     'report': 'report',
+    'export': 'export',
 }
 
 #: Exit status for bad input or a failed calibration, and for an internal error.

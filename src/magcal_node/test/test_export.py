@@ -1,0 +1,256 @@
+"""magcal export: each format's numbers, applied as that format applies them, give K (raw - b)."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+from numpy.testing import assert_allclose
+import pytest
+from scipy.spatial.transform import Rotation
+import yaml
+
+from magcal_node.calibration import CalibrationData, fit, load_calibration, save_calibration
+from magcal_node.calibration.frames import polar_split
+from magcal_node.cli import main as magcal
+from magcal_node.export import export, ExportError, heading_error_deg, rotation_matrix
+
+SOFT = np.array([[1.004, 0.002, -0.001], [0.002, 0.997, 0.0015], [-0.001, 0.0015, 1.001]])
+OFFSET = np.array([1.2e-6, -2.3e-6, 0.4e-6])
+YAW_90 = rotation_matrix('YAW_90')
+
+
+def directions(n=200, seed=5):
+    d = np.random.default_rng(seed).normal(size=(n, 3))
+    return d / np.linalg.norm(d, axis=1)[:, None]
+
+
+def vector_result(mounting=np.eye(3), units='T', gain=1.0):
+    """Return a noise-free vector fit of a sensor with soft iron SOFT, offset OFFSET."""
+    ref = 50e-6 * directions()
+    raw = ref @ np.linalg.inv(mounting @ SOFT).T + OFFSET
+    data = CalibrationData(raw / gain, reference_vector=ref, frame_id='mag',
+                           reference_frame_id='coil', units=units)
+    result = fit(data, method='vector', robust=False)
+    assert result.success
+    return result
+
+
+def raw_readings(n=50, seed=9):
+    return 60e-6 * np.random.default_rng(seed).normal(size=(n, 3))
+
+
+def sensor_frame_truth(result, raw):
+    """K (raw - b) [T] from the result's own polar split (the format-independent answer)."""
+    split = polar_split(result.matrix)
+    return (raw - result.offset) @ split.soft_iron.T
+
+
+def ardupilot_params(text):
+    """Read a Mission Planner .param file: NAME,VALUE lines, '#' comments."""
+    lines = [line for line in text.splitlines() if line and not line.startswith('#')]
+    return {name: float(value) for name, value in (line.split(',') for line in lines)}
+
+
+def ardupilot_apply(params, mag_mgauss, orient_matrix=np.eye(3)):
+    """AP_Compass_Backend::accumulate_sample: rotate_field, then correct_field.
+
+    correct_field (libraries/AP_Compass/AP_Compass_Backend.cpp): ``mag += offsets``,
+    ``mag *= scale_factor`` (when COMPASS_SCALE is a valid scale), then
+    ``mag = mat * mag`` with mat(DIA_X, ODI_X, ODI_Y / ODI_X, DIA_Y, ODI_Z /
+    ODI_Y, ODI_Z, DIA_Z); the offsets are added, not subtracted.
+    """
+    p = params
+    mat = np.array([[p['COMPASS_DIA_X'], p['COMPASS_ODI_X'], p['COMPASS_ODI_Y']],
+                    [p['COMPASS_ODI_X'], p['COMPASS_DIA_Y'], p['COMPASS_ODI_Z']],
+                    [p['COMPASS_ODI_Y'], p['COMPASS_ODI_Z'], p['COMPASS_DIA_Z']]])
+    ofs = np.array([p['COMPASS_OFS_X'], p['COMPASS_OFS_Y'], p['COMPASS_OFS_Z']])
+    rotated = mag_mgauss @ orient_matrix.T
+    return ((rotated + ofs) * p['COMPASS_SCALE']) @ mat.T
+
+
+def px4_params(text):
+    """Read a QGroundControl .params file: vehicle, component, name, value, type by tabs."""
+    rows = [line.split('\t') for line in text.splitlines() if line and line[0] != '#']
+    assert all(len(row) == 5 and row[:2] == ['1', '1'] for row in rows)
+    return {row[2]: float(row[3]) for row in rows}
+
+
+def px4_apply(params, data_gauss, rotation=np.eye(3)):
+    """calibration::Magnetometer::Correct: ``_rotation * (_scale * (data - _offset))``.
+
+    src/lib/sensor_calibration/Magnetometer.hpp (Correct, power compensation 0);
+    Magnetometer.cpp set_scale puts XSCALE.. on the diagonal, set_offdiagonal puts
+    XODIAG at (0,1)/(1,0), YODIAG at (0,2)/(2,0), ZODIAG at (1,2)/(2,1).
+    """
+    p = params
+    scale = np.array([[p['CAL_MAG0_XSCALE'], p['CAL_MAG0_XODIAG'], p['CAL_MAG0_YODIAG']],
+                      [p['CAL_MAG0_XODIAG'], p['CAL_MAG0_YSCALE'], p['CAL_MAG0_ZODIAG']],
+                      [p['CAL_MAG0_YODIAG'], p['CAL_MAG0_ZODIAG'], p['CAL_MAG0_ZSCALE']]])
+    offset = np.array([p['CAL_MAG0_XOFF'], p['CAL_MAG0_YOFF'], p['CAL_MAG0_ZOFF']])
+    return (data_gauss - offset) @ scale.T @ rotation.T
+
+
+class TestRoundTrips:
+    def test_ardupilot(self, tmp_path):
+        result = vector_result(YAW_90)
+        out = export(result, 'ardupilot', tmp_path / 'cal.yaml')
+        params = ardupilot_params(out.text)
+        raw = raw_readings()
+        got = ardupilot_apply(params, raw * 1e7) / 1e7
+        assert_allclose(got, sensor_frame_truth(result, raw), rtol=1e-9, atol=0)
+        assert_allclose([params[f'COMPASS_OFS_{a}'] for a in 'XYZ'], -OFFSET * 1e7, rtol=1e-6)
+        assert_allclose([params[f'COMPASS_DIA_{a}'] for a in 'XYZ'], np.diag(SOFT), rtol=1e-6)
+        assert any('COMPASS_ORIENT = 2 (YAW_90)' in note for note in out.notes)
+
+    def test_ardupilot_with_its_orientation_corrects_in_the_rotated_frame(self, tmp_path):
+        result = vector_result(YAW_90)
+        out = export(result, 'ardupilot', tmp_path / 'cal.yaml', orientation=2)
+        params = ardupilot_params(out.text)
+        assert params['COMPASS_ORIENT'] == 2
+        raw = raw_readings()
+        got = ardupilot_apply(params, raw * 1e7, YAW_90) / 1e7
+        # With the mounting exactly YAW_90, that is the whole model M (raw - b).
+        assert_allclose(got, result.calibrate(raw), rtol=1e-9, atol=0)
+
+    def test_px4(self, tmp_path):
+        result = vector_result(YAW_90)
+        out = export(result, 'px4', tmp_path / 'cal.yaml')
+        params = px4_params(out.text)
+        raw = raw_readings()
+        got = px4_apply(params, raw * 1e4) / 1e4
+        assert_allclose(got, sensor_frame_truth(result, raw), rtol=1e-9, atol=0)
+        assert any('CAL_MAG0_ROT = 2 (YAW_90)' in note for note in out.notes)
+        with_rot = px4_params(export(result, 'px4', 'cal.yaml', orientation=2).text)
+        assert with_rot['CAL_MAG0_ROT'] == 2
+        assert_allclose(px4_apply(with_rot, raw * 1e4, YAW_90) / 1e4, result.calibrate(raw),
+                        rtol=1e-9, atol=0)
+
+    def test_madgwick_subtracts_the_offset_and_says_what_it_drops(self, tmp_path):
+        result = vector_result()
+        out = export(result, 'madgwick', tmp_path / 'cal.yaml')
+        doc = yaml.safe_load(out.text)
+        assert set(doc) == {'/**/imu_filter_madgwick', '/**/imu_filter'}
+        params = doc['/**/imu_filter']['ros__parameters']
+        bias = np.array([params[f'mag_bias_{a}'] for a in 'xyz'])
+        raw = raw_readings()
+        # imu_filter_ros.cpp: mag_compensated = mag_fld - mag_bias_ (per axis, tesla).
+        assert_allclose(raw - bias, raw - result.offset, rtol=0, atol=1e-21)
+        soft = polar_split(result.matrix).soft_iron
+        ppm = np.linalg.norm(np.linalg.inv(soft) - np.eye(3), 2) * 1e6
+        (lost,) = out.lost
+        assert f'{ppm:.0f} ppm' in lost
+        assert f'{heading_error_deg(soft):.3g} deg' in lost
+
+    def test_ros_params_names_the_file_the_corrector_loads(self, tmp_path):
+        result = vector_result(YAW_90)
+        path = tmp_path / 'cal.yaml'
+        save_calibration(path, result)
+        out = export(result, 'ros-params', tmp_path / '.' / 'cal.yaml')
+        doc = yaml.safe_load(out.text)
+        assert list(doc) == ['/**/magnetometer_corrector']
+        params = doc['/**/magnetometer_corrector']['ros__parameters']
+        assert params == {'calibration_file': str(path), 'output_frame': 'sensor'}
+        raw = raw_readings()
+        back = load_calibration(params['calibration_file'])
+        assert_allclose(back.calibrate(raw), result.calibrate(raw), rtol=0, atol=0)
+        assert out.lost == []
+
+    def test_counts_export_under_the_fits_mean_gain_and_say_so(self, tmp_path):
+        gain = 1.5e-7  # T per count of the simulated driver
+        result = vector_result(units='counts', gain=gain)
+        out = export(result, 'px4', tmp_path / 'cal.yaml')
+        soft = polar_split(result.matrix).soft_iron  # T per count
+        assumed = np.cbrt(np.linalg.det(soft))
+        assert any(f'{assumed * 1e9:.6g} nT per count' in line for line in out.lost)
+        counts = raw_readings() / gain
+        truth = (counts - result.offset) @ soft.T
+        # A driver that converts with the assumed gain gets K (counts - b) back.
+        got = px4_apply(px4_params(out.text), counts * assumed * 1e4) / 1e4
+        assert_allclose(got, truth, rtol=1e-9, atol=0)
+
+
+class TestHeadingError:
+    """The madgwick warning's heading error, against a closed form."""
+
+    @pytest.mark.parametrize('turn', [0.0, 0.7])
+    def test_two_scales_in_the_plane(self, turn):
+        # K = Rz diag(a, c, 1) Rz^T: a level sensor sees K^-1 B, whose heading is
+        # atan((a/c) tan(theta)); its largest error, at tan(theta) = sqrt(c/a), is
+        # atan(sqrt(a/c)) - atan(sqrt(c/a)).
+        a, c = 1.003, 0.996
+        rz = Rotation.from_euler('z', turn).as_matrix()
+        soft = rz @ np.diag([a, c, 1.0]) @ rz.T
+        expected = math.degrees(math.atan(math.sqrt(a / c)) - math.atan(math.sqrt(c / a)))
+        assert heading_error_deg(soft) == pytest.approx(expected, rel=1e-9)
+
+    def test_no_soft_iron_no_heading_error(self):
+        assert heading_error_deg(np.eye(3)) == pytest.approx(0.0, abs=1e-12)
+
+
+class TestWhatIsLost:
+    def test_orsted_terms_are_named_and_the_export_still_succeeds(self, tmp_path):
+        n = 200
+        rng = np.random.default_rng(8)
+        raw = 50e-6 * directions(n) + 1e-7 + 1e-9 * rng.standard_normal((n, 3))
+        data = CalibrationData(raw, time=np.arange(n) * 0.1,
+                               temperature_sensor=20 + rng.standard_normal(n) * 5,
+                               temperature_electronics=25 + rng.standard_normal(n) * 5)
+        result = fit(data, model='orsted', field=50e-6)
+        assert result.success and len(result.parameter_names) > 9
+        out = export(result, 'ardupilot', tmp_path / 'cal.yaml')
+        (lost,) = out.lost
+        assert 'temperature and time terms' in lost and 'SS_1' in lost
+        # The static part holds exactly: the model at the reference temperatures and time.
+        raw = raw_readings()
+        got = ardupilot_apply(ardupilot_params(out.text), raw * 1e7) / 1e7
+        assert_allclose(got, sensor_frame_truth(result, raw), rtol=1e-9, atol=0)
+
+    def test_an_improper_rotation_is_reported_lost(self, tmp_path):
+        result = vector_result(np.diag([1.0, 1.0, -1.0]))
+        out = export(result, 'px4', tmp_path / 'cal.yaml')
+        assert any('improper' in line for line in out.lost)
+
+
+class TestCommandLine:
+    def test_out_json_and_stderr(self, tmp_path, capsys):
+        cal = tmp_path / 'cal.yaml'
+        save_calibration(cal, vector_result(YAW_90))
+        out = tmp_path / 'vehicle.param'
+        assert magcal(['export', str(cal), '--format', 'ardupilot', '--out', str(out),
+                       '--json']) == 0
+        captured = capsys.readouterr()
+        doc = json.loads(captured.out)
+        assert doc['success'] and doc['out'] == str(out) and 'text' not in doc
+        assert ardupilot_params(out.read_text()) == doc['parameters']
+        assert 'COMPASS_ORIENT = 2' in captured.err
+        assert magcal(['export', str(cal), '--format', 'madgwick']) == 0
+        captured = capsys.readouterr()
+        assert '/**/imu_filter' in captured.out and 'warning: lost:' in captured.err
+
+    @pytest.mark.parametrize('content, args, message', [
+        (None, ['--format', 'px4'], 'no such calibration file'),
+        ('a: [1, 2\n', ['--format', 'px4'], 'malformed YAML'),
+        ('good', ['--format', 'madgwick', '--orientation', '2'], 'applies to ardupilot'),
+        ('good', ['--format', 'ardupilot', '--orientation', '38'], 'no ArduPilot rotation'),
+        ('failed', ['--format', 'px4'], 'failed fit'),
+    ])
+    def test_bad_input_is_one_line_and_non_zero(self, tmp_path, capsys, content, args,
+                                                message):
+        cal = tmp_path / 'cal.yaml'
+        if content == 'good':
+            save_calibration(cal, vector_result())
+        elif content == 'failed':
+            result = vector_result()
+            result.success, result.message = False, 'too few samples'
+            save_calibration(cal, result)
+        elif content is not None:
+            cal.write_text(content)
+        assert magcal(['export', str(cal), *args]) == 1
+        err = capsys.readouterr().err.strip()
+        assert message in err and '\n' not in err and err.startswith('magcal export: error:')
+
+    def test_formats_are_a_closed_list(self, tmp_path):
+        with pytest.raises(ExportError, match='unknown format'):
+            export(vector_result(), 'betaflight', tmp_path / 'cal.yaml')
