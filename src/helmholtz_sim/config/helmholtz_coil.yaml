@@ -2,7 +2,8 @@
 #   ros2 run helmholtz_sim helmholtz_coil --ros-args --params-file <this file>
 # (in this workspace: install/helmholtz_sim/lib/helmholtz_sim/helmholtz_coil --ros-args ...).
 # SI units: tesla, seconds, radians; ppm for the coil constants. Doubles need a decimal point.
-helmholtz_coil:
+# The wildcard applies them whatever the node's namespace (-r __ns:=/ns1).
+/**/helmholtz_coil:
   ros__parameters:
     # The coil is the source of /clock; its stamps come from its own tick counter and its
     # timer runs on the steady clock, so it never reads its node clock (true works as well:

@@ -2,7 +2,8 @@
 # spelled out:
 #   ros2 run helmholtz_sim rotating_platform --ros-args --params-file <this file>
 # SI units: tesla, seconds, degrees Celsius; site in degrees and metres. Doubles need a point.
-rotating_platform:
+# The wildcard applies them whatever the node's namespace (-r __ns:=/ns1).
+/**/rotating_platform:
   ros__parameters:
     # The site (default: Brorfelde, Denmark) and the date of the IGRF-14 evaluation
     # ('' = today, UTC).

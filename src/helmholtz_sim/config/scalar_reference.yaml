@@ -1,6 +1,7 @@
 # Parameters of the simulated Overhauser-class scalar magnetometer, the defaults spelled out:
 #   ros2 run helmholtz_sim scalar_reference --ros-args --params-file <this file>
-scalar_reference:
+# The wildcard applies them whatever the node's namespace (-r __ns:=/ns1).
+/**/scalar_reference:
   ros__parameters:
     use_sim_time: true
     # Readings per second of sim time [Hz], white noise rms [T], absolute error [T].

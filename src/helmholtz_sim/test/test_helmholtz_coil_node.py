@@ -163,7 +163,7 @@ def test_params_file_is_installed_and_matches_the_node(ros):
 
     path = f'{get_package_share_directory("helmholtz_sim")}/config/helmholtz_coil.yaml'
     with open(path) as stream:
-        values = yaml.safe_load(stream)['helmholtz_coil']['ros__parameters']
+        values = yaml.safe_load(stream)['/**/helmholtz_coil']['ros__parameters']
     coil = ros.launch(COIL, {'autostart': False}, ros_args=('--params-file', path))
     got = ros.parameters('helmholtz_coil', list(values))
     assert got == {**values, 'autostart': False}, ros.output(coil)

@@ -84,8 +84,8 @@ def test_config_files_spell_out_every_default():
 
     config = pathlib.Path(__file__).resolve().parents[1] / 'config'
     values = yaml.safe_load((config / 'rotating_platform.yaml').read_text())
-    params = values['rotating_platform']['ros__parameters']
+    params = values['/**/rotating_platform']['ros__parameters']
     assert params == {name: default for name, default, _ in PARAMETERS}
     reference = yaml.safe_load((config / 'scalar_reference.yaml').read_text())
-    assert set(reference['scalar_reference']['ros__parameters']) == {
+    assert set(reference['/**/scalar_reference']['ros__parameters']) == {
         'use_sim_time', 'rate_hz', 'noise_T', 'offset_T', 'seed', 'frame_id'}

@@ -2,7 +2,8 @@
 #   ros2 run magcal_node magnetometer_driver --ros-args --params-file <this file>
 # (in this workspace: install/magcal_node/lib/magcal_node/magnetometer_driver --ros-args ...).
 # SI units. All parameters are read once at start-up.
-magnetometer_driver:
+# The wildcard applies them whatever the node's namespace (-r __ns:=/ns1).
+/**/magnetometer_driver:
   ros__parameters:
     # In a simulated session every node runs on the coil's /clock.
     use_sim_time: true

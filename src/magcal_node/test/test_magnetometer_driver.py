@@ -121,7 +121,7 @@ def test_params_file_defaults_sensor_data_qos_and_waiting_diagnostics(harness_fa
 
     path = f'{get_package_share_directory("magcal_node")}/config/magnetometer_driver.yaml'
     with open(path) as stream:
-        values = yaml.safe_load(stream)['magnetometer_driver']['ros__parameters']
+        values = yaml.safe_load(stream)['/**/magnetometer_driver']['ros__parameters']
     h = harness_factory({'diagnostics_period_s': '0.1'}, ros_args=('--params-file', path))
     status: list = []
     h.node.create_subscription(DiagnosticArray, '/diagnostics',
