@@ -26,10 +26,10 @@ def directions(n=200, seed=5):
     return d / np.linalg.norm(d, axis=1)[:, None]
 
 
-def vector_result(mounting=np.eye(3), units='T', gain=1.0):
-    """Return a noise-free vector fit of a sensor with soft iron SOFT, offset OFFSET."""
+def vector_result(mounting=np.eye(3), units='T', gain=1.0, soft=SOFT):
+    """Return a noise-free vector fit of a sensor with soft iron ``soft``, offset OFFSET."""
     ref = 50e-6 * directions()
-    raw = ref @ np.linalg.inv(mounting @ SOFT).T + OFFSET
+    raw = ref @ np.linalg.inv(mounting @ soft).T + OFFSET
     data = CalibrationData(raw / gain, reference_vector=ref, frame_id='mag',
                            reference_frame_id='coil', units=units)
     result = fit(data, method='vector', robust=False)
@@ -128,7 +128,13 @@ class TestRoundTrips:
                         rtol=1e-9, atol=0)
 
     def test_madgwick_subtracts_the_offset_and_says_what_it_drops(self, tmp_path):
-        result = vector_result()
+        # Two scales in the horizontal plane, turned 0.7 rad about z: a level sensor that
+        # reads K^-1 B has heading atan((a/c) tan(theta)) in the scales' axes, whose largest
+        # error (at tan(theta) = sqrt(c/a)) is atan(sqrt(a/c)) - atan(sqrt(c/a)); the largest
+        # field distortion is |1/c - 1|.
+        a, c = 1.003, 0.996
+        turn = Rotation.from_euler('z', 0.7).as_matrix()
+        result = vector_result(soft=turn @ np.diag([a, c, 1.0]) @ turn.T)
         out = export(result, 'madgwick', tmp_path / 'cal.yaml')
         doc = yaml.safe_load(out.text)
         assert set(doc) == {'/**/imu_filter_madgwick', '/**/imu_filter'}
@@ -137,11 +143,10 @@ class TestRoundTrips:
         raw = raw_readings()
         # imu_filter_ros.cpp: mag_compensated = mag_fld - mag_bias_ (per axis, tesla).
         assert_allclose(raw - bias, raw - result.offset, rtol=0, atol=1e-21)
-        soft = polar_split(result.matrix).soft_iron
-        ppm = np.linalg.norm(np.linalg.inv(soft) - np.eye(3), 2) * 1e6
+        heading = math.degrees(math.atan(math.sqrt(a / c)) - math.atan(math.sqrt(c / a)))
         (lost,) = out.lost
-        assert f'{ppm:.0f} ppm' in lost
-        assert f'{heading_error_deg(soft):.3g} deg' in lost
+        assert f'{(1 / c - 1) * 1e6:.0f} ppm' in lost
+        assert f'heading by up to {heading:.3g} deg' in lost
 
     def test_ros_params_names_the_file_the_corrector_loads(self, tmp_path):
         result = vector_result(YAW_90)
@@ -207,6 +212,14 @@ class TestWhatIsLost:
         got = ardupilot_apply(ardupilot_params(out.text), raw * 1e7) / 1e7
         assert_allclose(got, sensor_frame_truth(result, raw), rtol=1e-9, atol=0)
 
+    def test_a_mounting_that_is_no_standard_rotation_is_named_so(self, tmp_path):
+        result = vector_result(rotation_matrix('YAW_30'))  # 15 deg from YAW_45
+        for fmt, parameter in (('ardupilot', 'COMPASS_ORIENT'), ('px4', 'CAL_MAG0_ROT')):
+            notes = export(result, fmt, tmp_path / 'cal.yaml').notes
+            assert any(f'no standard {parameter} rotation (the nearest, 1 YAW_45, is 15.0 deg'
+                       in note for note in notes), notes
+            assert any('30.000 deg about [0.0000, 0.0000, 1.0000]' in n for n in notes)
+
     def test_an_improper_rotation_is_reported_lost(self, tmp_path):
         result = vector_result(np.diag([1.0, 1.0, -1.0]))
         out = export(result, 'px4', tmp_path / 'cal.yaml')
@@ -228,6 +241,15 @@ class TestCommandLine:
         assert magcal(['export', str(cal), '--format', 'madgwick']) == 0
         captured = capsys.readouterr()
         assert '/**/imu_filter' in captured.out and 'warning: lost:' in captured.err
+
+    def test_out_never_overwrites_the_calibration(self, tmp_path, capsys):
+        cal = tmp_path / 'cal.yaml'
+        save_calibration(cal, vector_result())
+        before = cal.read_bytes()
+        assert magcal(['export', str(cal), '--format', 'px4', '--out',
+                       str(tmp_path / '.' / 'cal.yaml')]) == 1
+        assert 'is the calibration file itself' in capsys.readouterr().err
+        assert cal.read_bytes() == before
 
     @pytest.mark.parametrize('content, args, message', [
         (None, ['--format', 'px4'], 'no such calibration file'),

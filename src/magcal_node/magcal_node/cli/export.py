@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+from pathlib import Path
 import sys
 
 from ..calibration import load_calibration
@@ -32,6 +33,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Export, write or print the file, report what the format lost; return 0."""
+    if args.out and Path(args.out).resolve() == Path(args.calibration).resolve():
+        raise ExportError(f'--out {args.out} is the calibration file itself: refusing to '
+                          'overwrite it')
     result = load_calibration(args.calibration)
     out = export(result, args.format, args.calibration, args.orientation)
     if args.out:
