@@ -1,4 +1,4 @@
-"""Workspace-level test fixtures: a private ROS domain per test run, paths of the workspace."""
+"""Workspace-level test fixtures: the run's private ROS domain, paths of the workspace."""
 
 from __future__ import annotations
 
@@ -11,15 +11,14 @@ REPO_ROOT = pathlib.Path(__file__).resolve().parents[1]
 SHARED = REPO_ROOT.parent / 'shared'
 
 
-def private_domain_id() -> int:
-    """Return a ROS domain id (10..99) private to this test process, derived from its pid."""
-    return 10 + os.getpid() % 90
-
-
 @pytest.fixture(scope='session', autouse=True)
-def ros_private_domain() -> int:
-    """Put every ROS participant of this test run on its own domain, on localhost only."""
-    domain = private_domain_id()
+def ros_private_domain(run_domain: int) -> int:
+    """Put every ROS participant of this test run on its own domain, on localhost only.
+
+    ``run_domain`` (the workspace's conftest.py) is locked for this process and was checked
+    free, so each xdist worker has a domain of its own.
+    """
+    domain = run_domain
     os.environ['ROS_DOMAIN_ID'] = str(domain)
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     return domain

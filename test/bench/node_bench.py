@@ -1,6 +1,7 @@
 """Section 5: the calibration node's ingestion, loss at 1 kHz, service latency, bags, session.
 
-Every run here is its own set of processes on ROS_DOMAIN_ID 100 (the session: 101), localhost
+Every run here is its own set of processes on a ROS domain of the benchmark's own (the session
+on another), locked and checked free as the tests' are (test/ros_domains.py), localhost
 discovery only, stopped before the next starts. The publisher
 (:mod:`.ros_peers.flood_publisher`) is a separate process with a reliable KEEP_ALL writer;
 the receivers have a reliable KEEP_LAST reader of depth 1e5 (the node's ``reliable_input``).
@@ -31,10 +32,21 @@ import tempfile
 import time
 from typing import Any, Optional
 
+import ros_domains  # test/ is on the path (run_benchmarks.py)
+
 from . import common
 
-DOMAIN = 100
-SESSION_DOMAIN = 101
+#: The reservations of this run's domains, by use ('node', 'session'): held until it exits.
+_RESERVED: dict[str, ros_domains.Reservation] = {}
+
+
+def _domain(use: str) -> int:
+    """Return the ROS domain of ``use`` ('node' or 'session'), reserved on first use."""
+    if use not in _RESERVED:
+        _RESERVED[use] = ros_domains.reserve()
+    return _RESERVED[use].domain
+
+
 PEERS = pathlib.Path(__file__).resolve().parent / 'ros_peers'
 NODE = 'calibration_node'
 
@@ -49,7 +61,7 @@ def _env(domain: int) -> dict[str, str]:
 def _publisher(args: list[str]) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, str(PEERS / 'flood_publisher.py'), *args],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env=_env(DOMAIN), start_new_session=True)
+                            env=_env(_domain('node')), start_new_session=True)
 
 
 def _finish(proc: subprocess.Popen, timeout: float) -> dict[str, Any]:
@@ -80,7 +92,7 @@ def bare_subscriber(count: int) -> dict[str, Any]:
     """Measure the bare subscriber's ingestion of ``count`` readings published flat out."""
     sub = subprocess.Popen([sys.executable, str(PEERS / 'bare_subscriber.py'),
                             '--count', str(count + 1)], stdout=subprocess.PIPE,
-                           stderr=subprocess.PIPE, text=True, env=_env(DOMAIN),
+                           stderr=subprocess.PIPE, text=True, env=_env(_domain('node')),
                            start_new_session=True)
     pub = _publisher(['--count', str(count), '--steps', '100'])
     try:
@@ -109,7 +121,7 @@ class _Client:
 
         from magcal_msgs.msg import CalibrationStatus
 
-        os.environ.update(_env(DOMAIN))
+        os.environ.update(_env(_domain('node')))
         self.rclpy = rclpy
         rclpy.init()
         self.node = rclpy.create_node('bench_client')
@@ -171,7 +183,7 @@ def _node_process(log_dir: pathlib.Path):
     proc = NodeProcess(NODE, 'magcal_node', 'calibration_node',
                        ros_args(NODE, params={'reliable_input': True, 'autofit': False,
                                               'output_dir': str(log_dir)}),
-                       log_dir, env=_env(DOMAIN))
+                       log_dir, env=_env(_domain('node')))
     try:
         yield proc
     finally:
@@ -288,10 +300,11 @@ def bag_rate(workdir: pathlib.Path, quick: bool) -> dict[str, Any]:
 def session_time(workdir: pathlib.Path) -> dict[str, Any]:
     """Wall time of the default ``./magcal session`` (one run: it takes about a minute)."""
     t0 = time.perf_counter()
+    domain = _domain('session')
     proc = subprocess.run([str(common.REPO_ROOT / 'magcal'), 'session', '--domain-id',
-                           str(SESSION_DOMAIN), '--out', str(workdir / 'calibration.yaml'),
+                           str(domain), '--out', str(workdir / 'calibration.yaml'),
                            '--log-dir', str(workdir / 'session-logs'), '--json'],
-                          capture_output=True, text=True, env=_env(SESSION_DOMAIN),
+                          capture_output=True, text=True, env=_env(domain),
                           timeout=900, cwd=workdir)
     elapsed = time.perf_counter() - t0
     out: dict[str, Any] = {'wall_s': elapsed, 'exit': proc.returncode}

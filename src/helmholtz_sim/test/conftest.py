@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import itertools
 import os
 import signal
 import subprocess
@@ -12,8 +11,6 @@ import time
 from typing import Any, Callable
 
 import pytest
-
-_domains = itertools.count()
 
 
 def _ros_value(value: Any) -> str:
@@ -122,10 +119,9 @@ class RosHarness:
 
 
 @pytest.fixture
-def ros() -> RosHarness:
-    """Yield a harness on a ROS domain of this test's own, chosen from the pid."""
-    domain = 10 + (os.getpid() * 7 + 3 * next(_domains)) % 90
-    harness = RosHarness(domain)
+def ros(fresh_domain) -> RosHarness:
+    """Yield a harness on a ROS domain of this test's own (locked, and checked free)."""
+    harness = RosHarness(fresh_domain())
     try:
         yield harness
     finally:

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import itertools
 import os
 import signal
 import subprocess
@@ -12,18 +11,16 @@ import time
 
 import pytest
 
-_domains = itertools.count()
-
 
 class Harness:
     """The driver in its own process, and a test node of ours, on a private domain."""
 
-    def __init__(self, params: dict, ros_args: tuple[str, ...] = ()) -> None:
+    def __init__(self, domain: int, params: dict, ros_args: tuple[str, ...] = ()) -> None:
         import rclpy
         from rclpy.context import Context
         from rclpy.executors import SingleThreadedExecutor
 
-        self.domain = 10 + (os.getpid() * 13 + 5 * next(_domains) + 2) % 90
+        self.domain = domain
         env = dict(os.environ, ROS_DOMAIN_ID=str(self.domain),
                    ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', PYTHONUNBUFFERED='1')
         os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
@@ -74,11 +71,12 @@ class Harness:
 
 
 @pytest.fixture
-def harness_factory():
+def harness_factory(fresh_domain):
     made: list[Harness] = []
 
     def make(params: dict, ros_args: tuple[str, ...] = ()) -> Harness:
-        made.append(Harness(params, ros_args))
+        # Each harness on a domain of its own (locked, and checked free).
+        made.append(Harness(fresh_domain(), params, ros_args))
         return made[-1]
 
     yield make
