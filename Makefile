@@ -1,15 +1,20 @@
-# The workspace's commands. `make test` is what CI runs (.ci/run).
+# The workspace's commands. CI (.ci/run) runs `make test`, then `make soak`.
 SHELL := /bin/bash
 .SHELLFLAGS := -euo pipefail -c
 ENV := set +u; . tools/env.sh; set -u;
-LINT_PATHS := src test tools
+LINT_PATHS := src test tools conftest.py
+# pytest's exit status 5 is "no test selected": not a failure of a target whose markers
+# happen to select none.
+NONE_SELECTED_OK := || [[ $$? -eq 5 ]]
 
-.PHONY: build lint test bench clean help
+.PHONY: build lint test test-fast soak bench clean help
 
 help:
 	@echo 'make build   bootstrap .venv and colcon build (only what changed)'
 	@echo 'make lint    flake8 at 99 columns with pep257 docstrings, as ament does'
-	@echo 'make test    build, lint, then every test of the workspace (what CI runs)'
+	@echo 'make test    build, lint, then every test but the soak runs, on 2 workers (CI)'
+	@echo 'make test-fast  the pure tests: no ROS graph, nothing slow (a quick loop)'
+	@echo 'make soak    the long runs (marker slow: the ten-minute load test; CI)'
 	@echo 'make bench   the benchmarks: writes BENCHMARKS.md and bench-out/benchmarks.json'
 	@echo 'make clean   remove build/, install/, log/ (keeps .venv)'
 
@@ -19,8 +24,16 @@ build:
 lint: build
 	@$(ENV) python -m flake8 $(LINT_PATHS) && echo 'lint: flake8 + pep257 clean'
 
+# Test files go to the workers whole (--dist loadfile), so that a module's or a class's
+# fixture (a whole session, say) runs once. Every worker holds a ROS domain of its own.
 test: lint
-	@$(ENV) python -m pytest
+	@$(ENV) python -m pytest -m 'not slow' -n 2 --dist loadfile $(NONE_SELECTED_OK)
+
+test-fast: build
+	@$(ENV) python -m pytest -m 'not ros and not slow' $(NONE_SELECTED_OK)
+
+soak: build
+	@$(ENV) python -m pytest -m slow $(NONE_SELECTED_OK)
 
 bench: build
 	@$(ENV) python test/bench/run_benchmarks.py

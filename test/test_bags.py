@@ -155,6 +155,7 @@ def _lossless_replay(capsys, *args) -> dict:
     return json.loads(captured.out)
 
 
+@pytest.mark.ros
 def test_replay_at_rate_0_loses_nothing_and_equals_offline_and_live(capsys):
     bag = BAGS / 'helmholtz_default'
     replayed = _lossless_replay(capsys, str(bag), '--namespace', 'replay0')
@@ -165,6 +166,7 @@ def test_replay_at_rate_0_loses_nothing_and_equals_offline_and_live(capsys):
         assert _relative(replayed['offset_T'], result.offset) < SAME
 
 
+@pytest.mark.ros
 def test_replay_of_the_orsted_bag_plays_the_scalar_reference_and_equals_offline(capsys):
     bag = BAGS / SCALAR_BAG
     replayed = _lossless_replay(capsys, str(bag), '--model', 'orsted', '--method', 'orsted',
@@ -225,6 +227,7 @@ def _write_plain_rosbags_session(path: pathlib.Path, steps: int = 12) -> None:
                          store.serialize_cdr(msg, 'sensor_msgs/msg/MagneticField'))
 
 
+@pytest.mark.ros
 def test_a_bag_written_by_plain_rosbags_replays_into_a_running_node_and_fits(
         tmp_path, capsys):
     """Also: magcal record (discovery by type, sqlite3) of the replay, and --rate 4."""
@@ -276,6 +279,7 @@ def test_a_bag_written_by_plain_rosbags_replays_into_a_running_node_and_fits(
     assert '/target/magnetic_field/calibrated' not in counts
 
 
+@pytest.mark.ros
 def test_session_record_gives_a_bag_whose_offline_fit_is_the_live_fit(tmp_path, capsys):
     bag = tmp_path / 'recorded'
     domain = str(int(os.environ['ROS_DOMAIN_ID']))
@@ -329,6 +333,7 @@ def test_fit_of_a_bag_with_two_magnetometers_takes_the_topic_named(tmp_path, cap
     assert 'applies to a bag' in capsys.readouterr().err
 
 
+@pytest.mark.ros
 def test_a_killed_recorder_leaves_no_bag_under_the_final_name(tmp_path):
     import signal
     import subprocess

@@ -8,6 +8,11 @@ import sys
 import textwrap
 import time
 
+import pytest
+
+#: Every test here runs nodes or an rclpy context on the graph.
+pytestmark = pytest.mark.ros
+
 PUBLISHER = textwrap.dedent("""
     import time
     import rclpy

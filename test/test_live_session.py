@@ -23,6 +23,9 @@ from magcal_node.sensor_model import SensorConfig, calibration_truth
 
 from helmholtz_sim.field_sequence import field_sequence
 
+#: Every test here runs nodes or an rclpy context on the graph.
+pytestmark = pytest.mark.ros
+
 REPO = pathlib.Path(__file__).resolve().parents[1]
 
 #: A linear sensor with known errors (no non-linearity, quantization or thermal terms), so that

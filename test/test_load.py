@@ -1,4 +1,4 @@
-"""Load: the calibration node at 1 kHz for ten minutes, and three sensors at once on one domain.
+"""Load: the calibration node at 1 kHz (a minute; ten in the soak run), three sensors at once.
 
 The synthetic publisher (test_reliability.py run as a script) is a separate process, so the
 test's own client measures the service as any other client would. What is asserted is
@@ -19,12 +19,17 @@ import time
 import numpy as np
 import pytest
 
+#: Every test here runs nodes or an rclpy context on the graph.
+pytestmark = pytest.mark.ros
+
 HERE = pathlib.Path(__file__).resolve().parent
 
-#: The long run: 1 kHz for 600 s, 50 readings per step (12 000 steps). MAGCAL_LOAD_SECONDS
-#: shortens it for a quick look on a workstation (CI runs the ten minutes).
+#: 1 kHz, 50 readings per step. `make test` runs one minute (1 200 steps); the soak run
+#: (marker slow, `make soak`, CI) ten minutes (12 000 steps). MAGCAL_LOAD_SECONDS sets the
+#: soak run's length for a look on a workstation.
 RATE_HZ, PER_STEP = 1000.0, 50
-DURATION_S = float(os.environ.get('MAGCAL_LOAD_SECONDS', '600'))
+SHORT_S = 60.0
+SOAK_S = float(os.environ.get('MAGCAL_LOAD_SECONDS', '600'))
 #: RSS the node may gain from minute 1 to the end [MB]. What it keeps per step (one sample and
 #: two announcements, ~1 kB) is 12 MB for 12 000 steps; a leak per reading (600 000 of them)
 #: of even 50 bytes would be 30 MB more.
@@ -94,14 +99,17 @@ def finish(publisher):
     return json.loads(out.strip().splitlines()[-1])
 
 
-def test_one_kilohertz_for_ten_minutes_memory_flat_nothing_lost_service_prompt(tmp_path):
+@pytest.mark.parametrize('duration_s', [
+    pytest.param(SHORT_S, id='one_minute'),
+    pytest.param(SOAK_S, id='soak', marks=pytest.mark.slow)])
+def test_one_kilohertz_memory_flat_nothing_lost_service_prompt(tmp_path, duration_s):
     import rclpy
 
     from magcal_msgs.srv import GetCalibration
 
     from magcal_node.cli.ros_graph import client_node
 
-    steps = int(RATE_HZ * DURATION_S / PER_STEP)
+    steps = int(RATE_HZ * duration_s / PER_STEP)
     node_proc = start_node(tmp_path)
     publisher = start_publisher([''], RATE_HZ, steps)
     try:
@@ -129,9 +137,9 @@ def test_one_kilohertz_for_ten_minutes_memory_flat_nothing_lost_service_prompt(t
             while publisher.poll() is None:
                 assert node_proc.exited() is None, node_proc.log_tail(20)
                 elapsed = time.monotonic() - start
-                for mark, at in (('start', min(60.0, 0.1 * DURATION_S)),
-                                 ('middle', DURATION_S / 2),
-                                 ('end', DURATION_S - min(30.0, 0.1 * DURATION_S))):
+                for mark, at in (('start', min(60.0, 0.1 * duration_s)),
+                                 ('middle', duration_s / 2),
+                                 ('end', duration_s - min(30.0, 0.1 * duration_s))):
                     if mark not in rss and elapsed >= at:
                         rss[mark] = rss_mb(node_proc.process.pid)
                 if time.monotonic() >= next_call:
@@ -140,7 +148,7 @@ def test_one_kilohertz_for_ten_minutes_memory_flat_nothing_lost_service_prompt(t
                     latencies.append(latency)
                     next_call += 1.0
                 rclpy.spin_once(node, timeout_sec=0.05)
-                assert elapsed < 3 * DURATION_S, 'the publisher never finished'
+                assert elapsed < 3 * duration_s, 'the publisher never finished'
             done = finish(publisher)
             published = done['readings'][0]
             try:
@@ -171,7 +179,7 @@ def test_one_kilohertz_for_ten_minutes_memory_flat_nothing_lost_service_prompt(t
     assert set(rss) == {'start', 'middle', 'end'}, report
     assert rss['end'] - rss['start'] < RSS_GROWTH_BOUND_MB, report
     # Service prompt throughout.
-    assert len(latencies) >= DURATION_S / 2, report
+    assert len(latencies) >= duration_s / 2, report
     slow = int(np.count_nonzero(latencies > LATENCY_BOUND_S))
     assert slow <= LATENCY_SLACK_FRACTION * len(latencies), report
     assert latencies.max() < 1.0, report

@@ -30,6 +30,9 @@ import numpy as np
 import pytest
 import yaml
 
+#: Every test here runs nodes or an rclpy context on the graph.
+pytestmark = pytest.mark.ros
+
 HERE = pathlib.Path(__file__).resolve().parent
 SUBNET = '10.213.0'
 HOSTS = {'coil': 11, 'driver': 12, 'calib': 13, 'client': 14}

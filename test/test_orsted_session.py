@@ -110,6 +110,7 @@ def truth_at(config, names, reference_time: float) -> np.ndarray:
     return calibration_truth(config).parameters_at(names, reference_time)
 
 
+@pytest.mark.ros
 class TestOrstedSession:
     """The default Ørsted session recovers the 24 parameters at the bound of its design."""
 
@@ -187,6 +188,7 @@ def static_truth(config, names) -> np.ndarray:
 SHORT = ('--plateaus', '25', '--plateau-settle', '5')
 
 
+@pytest.mark.ros
 def test_constant_temperatures_leave_the_temperature_terms_undetermined(
         tmp_path, constant_sensor):
     result = run_session(tmp_path, *SHORT, sensor=constant_sensor)
@@ -204,6 +206,7 @@ def test_constant_temperatures_leave_the_temperature_terms_undetermined(
     assert np.all(np.abs(error) <= 4.0 * sigma), dict(zip(static, error / sigma))
 
 
+@pytest.mark.ros
 def test_igrf_modulus_as_reference_is_off_by_the_crustal_field(tmp_path, constant_sensor):
     result = run_session(tmp_path, *SHORT, '--field', 'igrf', sensor=constant_sensor)
     assert result['success'], result['message']

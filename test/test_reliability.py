@@ -293,6 +293,7 @@ def start_and_match(client, nodes, session_kwargs=None, namespace='', **params):
 # -- nothing lost ----------------------------------------------------------------------------
 
 
+@pytest.mark.ros
 def test_node_killed_with_sigkill_mid_sequence_resumes_every_acknowledged_reading(
         client, nodes, tmp_path):
     from magcal_node.cli.ros_graph import spin_for
@@ -410,6 +411,7 @@ def _settled_steps(journal: pathlib.Path) -> int:
     return sum(1 for r in records if r[0] == 'c' and r[7] and r[2] < r[3])
 
 
+@pytest.mark.ros
 def test_session_with_a_child_killed_names_it_stops_the_rest_and_keeps_the_journal(tmp_path):
     logs = tmp_path / 'logs'
     journal = logs / 'calibration_node.journal'
@@ -479,6 +481,7 @@ def probe(client, session, outputs, raw) -> np.ndarray:
     raise AssertionError('no corrected reading came back')
 
 
+@pytest.mark.ros
 def test_topic_messages_never_change_the_coefficients_in_use(client, nodes, tmp_path):
     from magcal_node.ros_conversions import calibration_from_msg
 
@@ -609,6 +612,7 @@ BAD_STREAMS = {
 }
 
 
+@pytest.mark.ros
 def test_a_scalar_reference_silent_for_a_stretch_leaves_those_steps_out(client, nodes):
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
@@ -656,6 +660,7 @@ def test_a_scalar_reference_silent_for_a_stretch_leaves_those_steps_out(client, 
     session.close()
 
 
+@pytest.mark.ros
 @pytest.mark.parametrize('case', list(BAD_STREAMS))
 def test_bad_streams_give_a_clear_answer(client, nodes, case):
     mutate, succeeds, words, status_words = BAD_STREAMS[case]

@@ -8,6 +8,7 @@ from magcal_msgs.msg import FieldCommand
 from magcal_node.sensor_model import SensorConfig, SensorModel
 import numpy as np
 from numpy.testing import assert_allclose
+import pytest
 from rcl_interfaces.srv import ListParameters, SetParameters
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
@@ -16,6 +17,9 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import MagneticField
 from std_srvs.srv import Trigger
 import yaml
+
+#: Every test here runs nodes or an rclpy context on the graph.
+pytestmark = pytest.mark.ros
 
 COIL = 'helmholtz_sim.helmholtz_coil'
 TICK_NS = 10_000_000

@@ -6,6 +6,7 @@ from geometry_msgs.msg import Vector3Stamped
 from magcal_msgs.msg import FieldCommand
 import numpy as np
 from numpy.testing import assert_allclose
+import pytest
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.time import Time
 from sensor_msgs.msg import Temperature
@@ -25,6 +26,7 @@ def _ns(stamp) -> int:
     return Time.from_msg(stamp).nanoseconds
 
 
+@pytest.mark.ros
 def test_platform_announces_attitudes_publishes_program_and_site_field(ros):
     commands: list[FieldCommand] = []
     chamber: list[Temperature] = []

@@ -26,6 +26,7 @@ def test_model_reads_the_modulus_with_the_stated_noise_and_offset():
         ScalarReferenceModel(noise_T=-1.0)
 
 
+@pytest.mark.ros
 def test_node_samples_the_site_field_on_its_sim_time_grid(ros):
     got: list[ScalarField] = []
     latched = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,

@@ -15,6 +15,9 @@ from numpy.testing import assert_allclose
 import pytest
 import yaml
 
+#: Every test here runs nodes or an rclpy context on the graph.
+pytestmark = pytest.mark.ros
+
 TICK_NS = 10_000_000
 START_NS = 1_000_000_000
 

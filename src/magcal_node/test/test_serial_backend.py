@@ -196,6 +196,7 @@ def test_reader_retries_a_missing_port_with_backoff(tmp_path):
 
 # -- the driver node on a pty --------------------------------------------------------------
 
+@pytest.mark.ros
 def test_driver_parses_a_noisy_stream_and_resumes_after_a_replug(tmp_path, harness_factory):
     from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -268,6 +269,7 @@ def test_driver_parses_a_noisy_stream_and_resumes_after_a_replug(tmp_path, harne
         sensor.close()
 
 
+@pytest.mark.ros
 def test_driver_refuses_a_bad_line_format(tmp_path, harness_factory):
     driver = harness_factory({'backend': 'serial', 'port': str(tmp_path / 'tty'),
                               'fields': '[bx, by]'})
