@@ -15,9 +15,12 @@ import subprocess
 
 import numpy as np
 from numpy.testing import assert_allclose
+import pytest
 
 from magcal_node.calibration import load_calibration
 from magcal_node.cli.ros_graph import spin_until
+
+pytestmark = pytest.mark.ros
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 #: Variance [T^2] of each axis of the published raw readings (0.2 nT rms).

@@ -8,7 +8,10 @@ from __future__ import annotations
 
 import os
 
+import pytest
 import yaml
+
+pytestmark = pytest.mark.ros
 
 #: (package, executable = node name, a parameter, a value that is not its default).
 NODES = [

@@ -20,6 +20,8 @@ import numpy as np
 import pytest
 import yaml
 
+pytestmark = pytest.mark.ros
+
 PACKAGE = pathlib.Path(__file__).resolve().parents[1]
 SRC = PACKAGE.parent
 LAUNCH_FILES = sorted((PACKAGE / 'launch').glob('*.launch.py'))

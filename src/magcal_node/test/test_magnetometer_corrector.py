@@ -20,6 +20,8 @@ from scipy.spatial.transform import Rotation
 from magcal_node.calibration import CalibrationData, fit, save_calibration
 from magcal_node.correction import Correction
 
+pytestmark = pytest.mark.ros
+
 FIELD_T = 50e-6
 SIGMA_T2 = 1e-20
 
