@@ -20,7 +20,22 @@ NODES = [
     ('helmholtz_sim', 'helmholtz_coil', 'seed', 7),
     ('helmholtz_sim', 'rotating_platform', 'seed', 7),
     ('helmholtz_sim', 'scalar_reference', 'seed', 7),
+    ('magcal_node', 'magnetometer_corrector', 'temperature_timeout_s', 7.5),
 ]
+
+
+def _calibration_file(path):
+    """Write a small vector calibration for the corrector, which needs one to start."""
+    import numpy as np
+
+    from magcal_node.calibration import CalibrationData, fit, save_calibration
+
+    rng = np.random.default_rng(0)
+    ref = rng.normal(size=(50, 3))
+    ref *= 50e-6 / np.linalg.norm(ref, axis=1)[:, None]
+    raw = ref + 1e-7 + rng.normal(scale=1e-9, size=ref.shape)
+    save_calibration(path, fit(CalibrationData(raw, reference_vector=ref)))
+    return str(path)
 
 
 def _start(group, package, node, params_file, namespace):
@@ -58,6 +73,8 @@ def test_each_nodes_params_file_applies_in_a_namespace(tmp_path, node_group, rep
         params = doc[f'/**/{node}']['ros__parameters']
         assert params[name] != value, (node, name)
         params[name] = value
+        if node == 'magnetometer_corrector':
+            params['calibration_file'] = _calibration_file(tmp_path / 'cal.yaml')
         path = tmp_path / f'{node}.yaml'
         path.write_text(yaml.safe_dump(doc))
         procs.append(_start(node_group, package, node, path, '/ns1'))

@@ -509,21 +509,30 @@ def _fit_vector_linear(ctx: _Context) -> CalibrationResult:
                            'normal equations are singular', [], condition=condition)
     iterations = 1
     status, message = STATUS_CONVERGED, 'converged (closed form)'
+    clean = True
     if ctx.robust:
-        # Huber IRLS finds the outliers (at most half the iterations); then the inliers are
-        # refit plainly (0/1 weights), re-judged on that fit's own noise until they settle.
-        status, message = STATUS_MAX_ITERATIONS, 'robust iteration did not settle'
         rounding = ctx.rounding_floor
         cut = rejection_cut(3 * d.n_samples)
-        # The start weighs every sample alike in leverage, (F / |ref|)^2: a reference
+        # The robust start weighs every sample alike in leverage, (F / |ref|)^2: a reference
         # commanded ten times too large would otherwise pull the least squares onto itself
         # and mask its own residual.
         modulus = np.linalg.norm(ref, axis=1)
         level = (ctx.field_value / np.maximum(modulus, 1e-3 * ctx.field_value)) ** 2
         try:
-            theta, hess = _wls_axes(design, raw, (w0 * level)[:, None] * weights)
+            theta_start, _ = _wls_axes(design, raw, (w0 * level)[:, None] * weights)
         except (np.linalg.LinAlgError, ValueError):
-            pass
+            theta_start = theta
+        # clean data cost nothing: the plain fit stands when every residual of the robust
+        # start and of the plain fit is inside the cut
+        for candidate in (theta_start, theta):
+            z = (design @ candidate - raw) / rel[:, None]
+            clean = clean and bool(np.all(np.abs(z) <= cut * _axis_scales(z, rounding)))
+        if not clean:
+            theta = theta_start
+    if not clean:
+        # Huber IRLS finds the outliers (at most half the iterations); then the inliers are
+        # refit plainly (0/1 weights), re-judged on that fit's own noise until they settle.
+        status, message = STATUS_MAX_ITERATIONS, 'robust iteration did not settle'
         # Each raw axis is its own regression, and a wrong reference may pull one axis only:
         # residuals are judged per axis, on that axis's own robust scale.
         for iterations in range(2, max(ctx.max_iterations // 2, 1) + 2):

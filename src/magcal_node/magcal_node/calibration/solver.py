@@ -86,6 +86,18 @@ def robust_gauss_newton(fun: Residual, m0: NDArray[np.float64], *,
     level (and the robust scale) from below, in the units of ``r / (g * relative_std)``:
     residuals of exact data are rounding, and in units of rounding every step looks long.
     """
+    if robust:
+        # Clean data cost nothing: the plain fit, kept when every residual is inside the cut.
+        plain = robust_gauss_newton(
+            fun, m0, relative_std=relative_std, noise_std=noise_std, base_weights=base_weights,
+            robust=False, prior_mean=prior_mean, prior_weight=prior_weight,
+            n_parameters_free=n_parameters_free, max_iterations=max_iterations,
+            tolerance=tolerance, noise_floor=noise_floor)
+        if plain.converged:
+            z = plain.resid / (plain.gain * (1.0 if relative_std is None else relative_std))
+            level = max(robust_scale(z), noise_floor)
+            if np.all(np.abs(z) <= rejection_cut(z.size) * level):
+                return plain
     m = np.array(m0, dtype=float)
     p = m.size
     prior_w = np.zeros(p) if prior_weight is None else np.asarray(prior_weight, dtype=float)
