@@ -8,18 +8,22 @@ fit), half-sphere coverage (the upper hemisphere of directions).
 
 thin_shell_bisection fits all 12 linear12 terms, of which the modulus cannot see the three
 rotations: its (M, b) are mapped to the upper-triangular QR gauge and compared with the scalar
-bound, so it is scored on the same nine observable parameters as the scalar estimator.
+bound, so it is scored on the same nine observable parameters as the scalar estimator; its
+reported sigma is compared on the three offsets only (its covariance is in the 12-term
+minimum-norm gauge, where only the offsets mean the same as in the QR gauge).
 """
 
 from __future__ import annotations
 
 import math
+import pathlib
 import time
 from typing import Any, Callable
 
 import numpy as np
 
 from magcal_node.calibration import CalibrationData, cramer_rao_bound, fit
+from magcal_node.sensor_model import calibration_truth, load_sensor_config
 
 from . import common
 
@@ -27,7 +31,24 @@ from . import common
 #: for the 24-term Ørsted fit (tests: 300) and the bisection, to keep make bench short.
 SEEDS = {'vector linear12': 400, 'scalar linear12': 400, 'orsted (scalar, 24 terms)': 100,
          'thin_shell_bisection': 100}
-SCENARIOS = ('clean', '2% outliers', 'half sphere')
+SCENARIOS = ('clean', '2% outliers', 'half sphere', 'hard-iron MEMS')
+#: The sensor of the hard-iron scenario (its offsets, gains, skew, mounting and noise).
+HARD_IRON_CONFIG = (common.REPO_ROOT / 'src' / 'magcal_node' / 'config'
+                    / 'sensor_mems_hard_iron.yaml')
+#: Estimators without a hard-iron row (the Ørsted case has its own, fluxgate truth).
+NO_HARD_IRON = ('orsted (scalar, 24 terms)',)
+
+
+def hard_iron_truth(path: pathlib.Path = HARD_IRON_CONFIG
+                    ) -> tuple[np.ndarray, np.ndarray, float]:
+    """Return (M, b [T], noise [T]) of the hard-iron sensor config, B = M (raw - b).
+
+    Only the linear part of the sensor model is used (no non-linearity, quantization or
+    temperature): the row compares the estimators with the Gaussian-noise CRLB.
+    """
+    config = load_sensor_config(path)
+    truth = calibration_truth(config)
+    return truth.matrix, truth.offset, float(config.noise_T)
 
 
 def _qr_gauge(matrix: np.ndarray, offset: np.ndarray) -> np.ndarray:
@@ -35,14 +56,21 @@ def _qr_gauge(matrix: np.ndarray, offset: np.ndarray) -> np.ndarray:
 
 
 def _problem(estimator: str, scenario: str):
-    """Return (make(rng) -> CalibrationData, truth, crlb, fit kwargs, to_params)."""
+    """Return (make(rng) -> data, truth, crlb, fit kwargs, to_params, to_sigma).
+
+    ``to_sigma(result)`` returns (reported sigma, the CRLB of the same parameters).
+    """
     dirs = (common.half_sphere_directions() if scenario == 'half sphere'
             else common.sphere_directions())
-    matrix, offset = common.linear_truth()
-    noise = None if scenario == '2% outliers' else common.NOISE
+    if scenario == 'hard-iron MEMS':
+        matrix, offset, sensor_noise = hard_iron_truth()
+    else:
+        matrix, offset = common.linear_truth()
+        sensor_noise = common.NOISE
+    noise = None if scenario in ('2% outliers', 'hard-iron MEMS') else sensor_noise
 
     def perturb(clean, rng):
-        raw = clean + common.NOISE * rng.standard_normal(clean.shape)
+        raw = clean + sensor_noise * rng.standard_normal(clean.shape)
         return common.add_outliers(raw, rng) if scenario == '2% outliers' else raw
 
     if estimator == 'orsted (scalar, 24 terms)':
@@ -53,29 +81,34 @@ def _problem(estimator: str, scenario: str):
                                 common.NOISE, field=common.FIELD)
         return (lambda rng: CalibrationData(perturb(clean, rng), **columns), truth, crlb,
                 dict(model='orsted', field=common.FIELD, noise_std=noise),
-                lambda r: r.parameters)
+                lambda r: r.parameters, lambda r: (r.std, crlb))
     ref = common.FIELD * dirs
     clean = common.raw_from_field(ref, matrix, offset)
     if estimator == 'vector linear12':
         truth = np.concatenate([matrix.ravel(), offset])
         crlb = cramer_rao_bound(CalibrationData(clean, reference_vector=ref), 'linear12',
-                                'vector', truth, common.NOISE)
+                                'vector', truth, sensor_noise)
         return (lambda rng: CalibrationData(perturb(clean, rng), reference_vector=ref),
-                truth, crlb, dict(method='vector', noise_std=noise), lambda r: r.parameters)
+                truth, crlb, dict(method='vector', noise_std=noise), lambda r: r.parameters,
+                lambda r: (r.std, crlb))
     truth = common.scalar_truth(matrix, offset)
     crlb = cramer_rao_bound(CalibrationData(clean), 'linear12', 'scalar', truth,
-                            common.NOISE, field=common.FIELD)
+                            sensor_noise, field=common.FIELD)
     method = 'scalar' if estimator == 'scalar linear12' else 'thin_shell_bisection'
-    to_params = ((lambda r: r.parameters) if method == 'scalar'
-                 else (lambda r: _qr_gauge(r.matrix, r.offset)))
+    if method == 'scalar':
+        to_params, to_sigma = (lambda r: r.parameters), (lambda r: (r.std, crlb))
+    else:
+        # offsets: the last three of both the 12-term and the QR-gauge (scalar) names
+        to_params = (lambda r: _qr_gauge(r.matrix, r.offset))
+        to_sigma = (lambda r: (r.std[-3:], crlb[-3:]))
     return (lambda rng: CalibrationData(perturb(clean, rng)), truth, crlb,
-            dict(method=method, field=common.FIELD, noise_std=noise), to_params)
+            dict(method=method, field=common.FIELD, noise_std=noise), to_params, to_sigma)
 
 
-def _monte_carlo(make: Callable, truth, crlb, kwargs, to_params, seeds: int,
+def _monte_carlo(make: Callable, truth, crlb, kwargs, to_params, to_sigma, seeds: int,
                  seed: int) -> dict[str, Any]:
     rng = np.random.default_rng(seed)
-    errors, floors, failures = [], [], 0
+    errors, floors, sigmas, failures = [], [], [], 0
     for _ in range(seeds):
         result = fit(make(rng), **kwargs)
         if not result.success:
@@ -83,16 +116,27 @@ def _monte_carlo(make: Callable, truth, crlb, kwargs, to_params, seeds: int,
             continue
         errors.append(to_params(result) - truth)
         floors.append(result.residual_rms / result.noise_floor)
+        sigma, bound = to_sigma(result)
+        sigmas.append(np.asarray(sigma) / bound)
     if not errors:
         return {'failures': failures, 'runs': seeds}
     rms = np.sqrt(np.mean(np.array(errors) ** 2, axis=0))
     ratio = rms / crlb
+    # reported sigma / CRLB per parameter, mean over the draws, and the sampling error of
+    # that mean (the largest over the parameters)
+    sigma_ratio = np.array(sigmas)
+    sigma_mean = np.mean(sigma_ratio, axis=0)
+    sigma_error = np.std(sigma_ratio, axis=0) / math.sqrt(len(sigmas))
     return {'runs': seeds, 'failures': failures, 'ratio_max': float(np.max(ratio)),
             'ratio_median': float(np.median(ratio)),
             'ratio_per_parameter': [float(v) for v in ratio],
             'residual_over_floor': float(np.mean(floors)),
             # sampling error of an rms over k draws: about 1/sqrt(2k) relative
-            'ratio_sampling_error': 1.0 / math.sqrt(2.0 * len(errors))}
+            'ratio_sampling_error': 1.0 / math.sqrt(2.0 * len(errors)),
+            'sigma_over_crlb_min': float(np.min(sigma_mean)),
+            'sigma_over_crlb_max': float(np.max(sigma_mean)),
+            'sigma_over_crlb_per_parameter': [float(v) for v in sigma_mean],
+            'sigma_sampling_error': float(np.max(sigma_error))}
 
 
 def run(quick: bool = False) -> dict[str, Any]:
@@ -100,13 +144,17 @@ def run(quick: bool = False) -> dict[str, Any]:
     rows = []
     for i, (estimator, seeds) in enumerate(SEEDS.items()):
         for j, scenario in enumerate(SCENARIOS):
+            if scenario == 'hard-iron MEMS' and estimator in NO_HARD_IRON:
+                continue
             n = max(10, seeds // 5) if quick else seeds
             t0 = time.perf_counter()
-            make, truth, crlb, kwargs, to_params = _problem(estimator, scenario)
-            row = _monte_carlo(make, truth, crlb, kwargs, to_params, n, 100 + 10 * i + j)
+            make, truth, crlb, kwargs, to_params, to_sigma = _problem(estimator, scenario)
+            row = _monte_carlo(make, truth, crlb, kwargs, to_params, to_sigma, n,
+                               100 + 10 * i + j)
             row.update(estimator=estimator, scenario=scenario,
                        seconds=time.perf_counter() - t0,
-                       target={'clean': 1.1, '2% outliers': 1.3}.get(scenario))
+                       target={'clean': 1.1, '2% outliers': 1.3,
+                               'hard-iron MEMS': 1.1}.get(scenario))
             rows.append(row)
             print(f'  accuracy {estimator:28s} {scenario:12s} rms/CRLB max '
                   f"{row.get('ratio_max', math.nan):.3f} ({row['seconds']:.1f} s)", flush=True)

@@ -12,7 +12,8 @@ SIGMA_EQUAL = 1e-3
 MEMORY_MULTIPLE = 5.0
 
 TARGETS = {
-    'accuracy': 'parameter rms / CRLB <= 1.1 clean, <= 1.3 with 2 % outliers',
+    'accuracy': 'parameter rms / CRLB <= 1.1 clean (the hard-iron sensor included), '
+                '<= 1.3 with 2 % outliers',
     'seed_method': 'Gauss-Newton >= 100x faster than thin_shell_bisection at equal or lower '
                    'sigma (eq. 2)',
     'scaling': 'fit of 10^6 samples within 20x the bare numpy pass; peak memory a small '
@@ -57,6 +58,14 @@ def _machine(fig: dict[str, Any]) -> list[str]:
         + (' (quick mode: fewer seeds and repeats)' if fig.get('quick') else ''), '']
 
 
+def _sigma_range(row: dict[str, Any]) -> str:
+    """Return 'min-max ±error' of a row's reported sigma / CRLB ('-' if not measured)."""
+    if 'sigma_over_crlb_min' not in row:
+        return '-'
+    return (f"{_f(row['sigma_over_crlb_min'], '.3f')}-{_f(row['sigma_over_crlb_max'], '.3f')}"
+            f" ±{_f(row.get('sigma_sampling_error', math.nan), '.3f')}")
+
+
 def _accuracy(sec: dict[str, Any]) -> list[str]:
     rows, ok, missed = [], True, []
     for r in sec['rows']:
@@ -71,17 +80,27 @@ def _accuracy(sec: dict[str, Any]) -> list[str]:
                      str(r['failures']), _f(ratio, '.3f'),
                      _f(r.get('ratio_median', math.nan), '.3f'),
                      f"±{_f(r.get('ratio_sampling_error', math.nan), '.2f')}",
-                     _f(r.get('residual_over_floor', math.nan), '.3f'),
+                     _sigma_range(r), _f(r.get('residual_over_floor', math.nan), '.3f'),
                      _f(target), met])
     lines = ['## 1. Accuracy against the physical limit', '',
              "Monte Carlo over seeds on the tests' design: 200 near-uniform directions at 50 uT, "
              '1 nT white noise per raw axis, the realistic truths of the calibration tests '
-             '(half sphere: 200 directions of the upper hemisphere). rms over the draws of each '
+             '(half sphere: 200 directions of the upper hemisphere). Hard-iron MEMS: the same '
+             'directions, the linear part of config/sensor_mems_hard_iron.yaml (offsets 32/-24/38 '
+             'uT, gains 0.915-1.082, about 1 deg of skew, 2-5 deg of mounting) with its 0.3 uT '
+             'noise, noise estimated, default (robust) fit; the Ørsted row has no hard-iron '
+             "variant (its truth is the tests' fluxgate). rms over the draws of each "
              "parameter's error / its Cramér-Rao bound for the same design (max and median over "
-             'the parameters), and the mean of residual rms / noise floor. Outliers: 2 % of the '
+             "the parameters), the fit's reported sigma / CRLB (mean over the draws; min-max "
+             'over the parameters, ± the largest sampling error of those means), and the mean of '
+             'residual rms / noise floor. The reported sigma is the covariance scaled by the '
+             "fit's own residual, so it follows residual/floor even where the noise is given. "
+             'Outliers: 2 % of the '
              'samples kicked by 200 nT, noise estimated, robust fit. thin_shell_bisection is '
              'scored on the nine observable parameters (its matrix mapped to the QR gauge) '
-             'against the scalar bound. Draws per estimator: 400 for the linear12 estimators (as '
+             'against the scalar bound, its reported sigma on the three offsets only (its '
+             'covariance is in the 12-term minimum-norm gauge). Draws per estimator: 400 for the '
+             'linear12 estimators (as '
              'the tests), 100 for the 24-term Ørsted fit (tests: 300) and the bisection, to '
              'keep `make bench` short; the ± column is the sampling error of an rms over that '
              'many draws.', '',
@@ -89,7 +108,8 @@ def _accuracy(sec: dict[str, Any]) -> list[str]:
              + (f" (missed by: {'; '.join(missed)}; met by the other rows)" if missed else ''),
              '']
     lines += _table(['estimator', 'scenario', 'fits', 'failed', 'rms/CRLB max',
-                     'rms/CRLB median', 'sampling', 'residual/floor', 'target', 'met'], rows)
+                     'rms/CRLB median', 'sampling', 'reported sigma/CRLB', 'residual/floor',
+                     'target', 'met'], rows)
     return lines
 
 
