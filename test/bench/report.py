@@ -52,8 +52,10 @@ def _machine(fig: dict[str, Any]) -> list[str]:
         f"Linux {m.get('kernel')}",
         f"- Python {m.get('python')}, numpy {m.get('numpy')}, scipy {m.get('scipy')}; BLAS: "
         f"{m.get('blas')}; OPENBLAS_* environment: {env}",
-        f'- Load average when the run started: {load} (the machine is shared: absolute times '
-        'are noisy, ratios are of figures measured side by side in the same run)',
+        f'- Load average when the latest run started: {load} (the machine is shared: absolute '
+        'times are noisy, ratios are of figures measured side by side in the same run; each '
+        'section carries the date it was measured, and sections not re-run keep their figures '
+        'from a run on a differently loaded machine)',
         f"- Whole run: {_f(fig.get('total_seconds', math.nan), '.0f')} s"
         + (' (quick mode: fewer seeds and repeats)' if fig.get('quick') else ''), '']
 
@@ -144,9 +146,10 @@ def _seed(sec: dict[str, Any]) -> list[str]:
     lines += ['Why sigma can differ: the bisection minimizes eq. 2 itself, '
               '`sum (|x~|^2 - F^2)^2`, over all 12 terms; Gauss-Newton minimizes the '
               'maximum-likelihood cost, the noise-weighted `sum ((|M(x-b)| - F) / g)^2`, which '
-              'is what reaches the CRLB (section 1), and the robust fit also down-weights the '
-              "largest residuals. On eq. 2's own scale the bisection therefore ends a little "
-              'lower; that is a difference of cost functions, not of convergence '
+              'is what reaches the CRLB (section 1); the robust fit finds outliers with Huber '
+              'weights and then refits the inliers plainly, so on these clean data it is the '
+              "plain fit. On eq. 2's own scale the bisection can end a little lower; that is a "
+              'difference of cost functions, not of convergence '
               f"(thin-shell: {ts['evaluations']} evaluations, sigma {ts['sigma_eq2_T2']:.4e}).",
               '',
               f"Where the time goes: Gauss-Newton needs {gn['evaluations']} residual evaluations "
@@ -154,8 +157,11 @@ def _seed(sec: dict[str, Any]) -> list[str]:
               f"{ts['evaluations'] / max(gn['evaluations'], 1):.0f}; at 200 samples its wall "
               'time is mostly fixed per-call work that the bisection does not do (the quadric '
               'start, the observability check, the robust scale, the CRLB and covariance, the '
-              'result with its coverage and data hash): some 1350 Python-level calls per fit '
-              '(cProfile), mostly small numpy/scipy operations of a few microseconds each.',
+              'result with its coverage and data hash): 1824 Python-level calls per robust fit '
+              'and 1177 per plain fit (cProfile, 2026-12-16; the robust fit adds the Huber '
+              'search and the plain refit of its inliers), mostly small numpy/scipy operations '
+              'of a few microseconds each. Times here are from a shared machine under load '
+              '(see Machine): the speed-up is a ratio of medians taken in the same run.',
               '']
     return lines
 
@@ -412,14 +418,38 @@ NOTES = [
     'kernels (compiled code) or dropping work the result reports (coverage, data hash).',
     '- Section 1 misses: with the Monte Carlo sampling error shown (an rms over k draws is '
     'uncertain by about 1/sqrt(2k)) and the max taken over 9 to 24 parameters, a max ratio '
-    'a little above 1.1 is within sampling for the 100-draw rows; the thin-shell bisection '
-    'is not robust (outliers) and does not converge on a half sphere (its z offset and '
-    'scale walk out of the initial intervals: "sigma still falling after 100 passes").',
-    '- Section 4: on the cave-survey instrument hj2 one leave-one-out fold of this '
-    "library's robust fit ends with \"maximum number of iterations reached\" (the "
-    'non-robust fit of the same 23 shots converges in 2 iterations): a convergence issue of '
-    "the robust IRLS on 23 points, left to the estimator's owner; that fold is left out of "
-    'its score.',
+    'a little above 1.1 is within sampling for the 100-draw rows (the Ørsted clean row at '
+    '1.18 and the thin-shell hard-iron row at 1.17, medians 1.01 and 1.00); the thin-shell '
+    'bisection is not robust (outliers: about 17x the bound) and still does not converge on '
+    'a half sphere. Since the bisection searches centred, scaled readings every half-sphere '
+    'draw runs all 100 passes (some 115 000 cost evaluations) and ends "sigma still falling '
+    'after 100 passes: B_z, A_z walked out of their initial intervals and were still '
+    'moving": 100 of 100 draws in the run of 2026-12-16, 470 s for that row on the loaded '
+    'machine (the whole section took 59 s on 2026-12-14, when those draws stopped early).',
+    '- Hard-iron MEMS (section 1, added 2026-12-16): the sensor that the old wrong-reference '
+    'check refused fits in all 400 / 400 / 100 draws of the vector, scalar and thin-shell '
+    'estimators, with the noise estimated from each draw: rms/CRLB max 1.04, 1.07 and 1.17 '
+    '(medians 1.02, 1.00, 1.00), reported sigma / CRLB 1.000, 0.999 and 1.001 (offsets, for '
+    'the thin shell), residual / floor 1.00.',
+    '- Section 2 (run of 2026-12-16, machine under load, load average 12-15 on 2 cores): the '
+    "robust fit now ends at the plain fit's sigma (ratio 1.00000, was 1.00009) but takes "
+    "2.1x the plain fit's time (21.3 ms against 10.3 ms, medians taken in turns; 8 residual "
+    'evaluations against 2): the Huber search and the plain refit of its inliers. The '
+    'speed-up over the bisection is therefore 22x (robust) and 45x (plain), against 30x and '
+    '45x on 2026-12-14; absolute times of this run are 7-10x those of that quieter run.',
+    '- Section 4 (run of 2026-12-16, after the estimator fixes): every leave-one-out fold of '
+    'every set now fits; the hj2 fold 5 that ended "maximum number of iterations reached" '
+    'converges and is scored (its held-out shot misses by about 9000 ppm for every method, '
+    'which raises every hj2 score alike). Strictly worse than the best peer on 8 of 16 sets '
+    '(was 12), by more than 1 % on 2 (was 3): ai 1.013x and hj2 1.076x. On clean data the '
+    'robust fit now costs nothing: a one-off run of the same scoring with '
+    '`fit(..., robust=False)` gives the same held-out residual to 0.03 % on 13 of the 14 '
+    'clean sets (with outliers: robust 963.6 against plain 1308.3 ppm, 22.7 against 99.9). '
+    'The exception is hj2: with shot 10 held out the robust fit rejects one of the 23 '
+    'training shots and shot 10 then misses by 11 300 ppm instead of 8200, so hj2 scores '
+    '4898.9 ppm robust against 4630.3 plain (1.058x). The plain maximum-likelihood fit '
+    'itself is 1.013x mag-cal on ai and 1.017x on hj2: what remains there is the cost '
+    'function on 24 real shots whose residuals are thousands of ppm, not the robust fit.',
     '- Section 5 measures the node as it was in the working tree at the time of the run '
     '(other engineers were changing calibration_node.py and step_accumulator.py during this '
     'session). Earlier runs of this session: 0.39, 0.48 and 0.67 of the bare rate with 10^5 '
