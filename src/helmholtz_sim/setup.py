@@ -21,13 +21,15 @@ setup(
     maintainer='magcal maintainers',
     maintainer_email='maintainers@magcal.dev',
     description='Simulated calibration labs: a three-axis Helmholtz coil, and a rotating '
-                "platform in the Earth's field with a scalar reference (Orsted).",
+                "platform in the Earth's field with a scalar reference (Orsted), and a robot "
+                'turned by hand (tumbling_robot).',
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
             'helmholtz_coil = helmholtz_sim.helmholtz_coil:main',
             'rotating_platform = helmholtz_sim.rotating_platform:main',
             'scalar_reference = helmholtz_sim.scalar_reference:main',
+            'tumbling_robot = helmholtz_sim.tumble:main',
         ],
     },
 )
