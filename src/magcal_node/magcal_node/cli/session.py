@@ -11,6 +11,8 @@ constant reference; ``--field 50.1uT``: that constant). All run on simulated tim
 shows the progress, waits for the sequence to finish and the node's automatic fit, asks the
 node for its coefficients through ``~/get_calibration``, has the node save the YAML file, and
 prints a summary (or ``--json``). Exit status 0 exactly when the fit succeeded.
+``--scenario tumble`` (:mod:`.session_tumble`) starts only a robot turned by hand and runs
+``magcal calibrate`` against it.
 """
 
 from __future__ import annotations
@@ -37,7 +39,7 @@ from .ros_graph import (GraphError, Link, NodeProcess, call_service, client_node
 HELP = ('run a simulated calibration session: a Helmholtz coil, or the Orsted scalar '
         'calibration on a rotating platform (--scenario orsted)')
 
-SCENARIOS = ('helmholtz', 'orsted')
+SCENARIOS = ('helmholtz', 'orsted', 'tumble')
 
 #: Names of the session's nodes (global namespace) and their packages and executables.
 NODES = {
@@ -72,7 +74,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--steps', type=int, default=200, help='field vectors (default 200)')
     parser.add_argument('--scenario', choices=SCENARIOS, default='helmholtz',
                         help='helmholtz (default): the coil session; orsted: the Orsted '
-                             "scalar calibration on a rotating platform in the Earth's field")
+                             "scalar calibration on a rotating platform in the Earth's field; "
+                             'tumble: a robot turned by hand, calibrated by magcal calibrate')
     parser.add_argument('--field',
                         help='helmholtz: modulus of the commanded field (default 50uT); '
                              'orsted: the scalar reference, default the simulated Overhauser '
@@ -80,10 +83,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              'constant (no scalar magnetometer; good to ~1e-3..1e-2 in '
                              'scale), or a constant modulus such as 50.2uT')
     parser.add_argument('--site', default=None, metavar='LAT,LON[,ALT]',
-                        help='orsted: the site, degrees and metres (default 55.625,11.672,80: '
-                             'Brorfelde, Denmark)')
+                        help='orsted, tumble: the site, degrees and metres (default '
+                             '55.625,11.672,80: Brorfelde, Denmark)')
     parser.add_argument('--date', default=None, metavar='YYYY-MM-DD',
-                        help='orsted: date of the IGRF-14 evaluation (default today, UTC)')
+                        help='orsted, tumble: date of the IGRF-14 evaluation (default today, UTC)')
     parser.add_argument('--attitudes', type=int, default=ORSTED_ATTITUDES,
                         help=f'orsted: platform attitudes per plateau (default '
                              f'{ORSTED_ATTITUDES})')
@@ -93,9 +96,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--plateau-settle', type=float, default=30.0, metavar='S',
                         help='orsted: thermal settling at each plateau [s of sim time] '
                              '(default 30)')
-    parser.add_argument('--speed', type=float, default=10.0,
+    parser.add_argument('--duration', type=float, metavar='S',
+                        help='tumble: sim time the robot is turned for [s] (default 45)')
+    parser.add_argument('--speed', type=float,
                         help='simulated seconds per wall second (default 10: what this '
-                             'kind of 2-core machine sustains without losing samples)')
+                             'kind of 2-core machine sustains without losing samples; '
+                             'tumble: 5)')
     parser.add_argument('--seed', type=int, default=0, help='seed of the simulation noise')
     parser.add_argument('--model', choices=list(MODELS), default='linear12')
     parser.add_argument('--method', choices=list(METHODS), default='auto')
@@ -204,10 +210,20 @@ def load_coil_config(path: pathlib.Path) -> dict:
 
 def _validate(args: argparse.Namespace) -> float:
     """Check the options; return the field modulus [T] (orsted: the constant reference)."""
+    if args.scenario == 'tumble':
+        from .session_tumble import validate
+
+        validate(args)
+    elif args.duration is not None:
+        raise MagcalError('--duration belongs to --scenario tumble')
+    if args.speed is None:
+        args.speed = 10.0
     if not args.speed > 0:
         raise MagcalError(f'--speed must be positive, got {args.speed}')
     if args.scenario == 'orsted':
         field = _validate_orsted(args)
+    elif args.scenario == 'tumble':
+        field = 0.0
     else:
         if args.steps < 6:
             raise MagcalError(f'--steps must be at least 6, got {args.steps}')
@@ -434,6 +450,10 @@ def run(args: argparse.Namespace) -> int:
     field = _validate(args)
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     domain = _private_domain(args.domain_id)
+    if args.scenario == 'tumble':
+        from .session_tumble import run as run_tumble
+
+        return run_tumble(args, domain)
     session = _Session(args, field)
     print(f'magcal session: ROS_DOMAIN_ID={domain}, logs in {session.log_dir}', file=sys.stderr)
     try:

@@ -1,0 +1,160 @@
+"""``magcal session --scenario tumble``: a robot turned by hand, calibrated as a user would.
+
+Starts one node, ``tumbling_robot`` (helmholtz_sim), on a private ROS domain: a robot whose
+IMU publishes only ``/imu/mag`` (sensor_msgs/MagneticField) and ``/temperature/sensor``, its
+sensor (``--sensor-config``, default the LEMI-011B-class defaults) turned by hand for
+``--duration`` seconds of sim time at ``--site`` (IGRF-14, crustal field, diurnal variation).
+Then it runs ``magcal calibrate --topic /imu/mag --field igrf --site ... --json`` against it
+as a separate process on that domain, as a user runs it against a real robot: the robot waits
+for its subscriber before it begins to turn; when the robot has stopped, ``calibrate`` gets
+``CALIBRATE_GRACE_S`` to finish on its own and is then interrupted (Ctrl-C: it fits with what
+it has). Its JSON line is printed and its exit status is the session's.
+
+Where ``magcal calibrate`` is not built, the robot runs for its duration and the session ends
+with the one-line error ``magcal calibrate is not available in this build`` (exit 1).
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import os
+import pathlib
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+
+from ..calibration.errors import MagcalError
+from .ros_graph import GraphError, NodeProcess, ros_args, terminate_as_interrupt
+
+#: Sim seconds per wall second of the robot unless --speed says otherwise (100 Hz: 500/s).
+TUMBLE_SPEED = 5.0
+#: Default sim time the robot is turned for [s].
+TUMBLE_DURATION_S = 45.0
+#: Wall seconds ``magcal calibrate`` may take to finish after the robot stopped [s].
+CALIBRATE_GRACE_S = 5.0
+
+
+def calibrate_available() -> bool:
+    """Whether this build has ``magcal calibrate`` (``magcal_node.cli.calibrate``)."""
+    return importlib.util.find_spec('magcal_node.cli.calibrate') is not None
+
+
+def validate(args: argparse.Namespace) -> None:
+    """Check the tumble scenario's options (MagcalError naming the bad one)."""
+    from helmholtz_sim.geomagnetic import DEFAULT_SITE, parse_date, parse_site
+
+    try:
+        args.site_value = parse_site(args.site) if args.site else DEFAULT_SITE
+        args.date_value = parse_date(args.date) if args.date else None
+    except ValueError as err:
+        raise MagcalError(f'--site/--date: {err}') from None
+    if args.duration is None:
+        args.duration = TUMBLE_DURATION_S
+    if not 1.0 <= args.duration <= 3600.0:
+        raise MagcalError(f'--duration must be 1..3600 s, got {args.duration:g}')
+    if args.speed is None:
+        args.speed = TUMBLE_SPEED
+    if args.field is not None and args.field.strip().lower() != 'igrf':
+        raise MagcalError('--scenario tumble calibrates against --field igrf at --site '
+                          f'(a robot has no other reference), not {args.field}')
+    for name in ('coil_config', 'record', 'report'):
+        if getattr(args, name) is not None:
+            raise MagcalError(f'--{name.replace("_", "-")} does not belong to --scenario '
+                              'tumble')
+
+
+def robot_parameters(args: argparse.Namespace) -> dict:
+    """Return the tumbling_robot node's parameters for the session's options."""
+    site = args.site_value
+    return {'site_latitude_deg': float(site.latitude_deg),
+            'site_longitude_deg': float(site.longitude_deg),
+            'site_altitude_m': float(site.altitude_m),
+            'date': args.date_value.isoformat() if args.date_value else '',
+            'sensor_config': str(args.sensor_config.resolve()) if args.sensor_config else '',
+            'seed': args.seed, 'duration_s': float(args.duration), 'speed': float(args.speed),
+            'wait_for_subscribers': 1 if calibrate_available() else 0, 'exit_at_end': True}
+
+
+def calibrate_command(args: argparse.Namespace) -> list[str]:
+    """Return the ``magcal calibrate`` command the session runs against the robot."""
+    site = args.site_value
+    command = [sys.executable, '-m', 'magcal_node.cli', 'calibrate', '--topic', '/imu/mag',
+               '--field', 'igrf', '--site',
+               f'{site.latitude_deg!r},{site.longitude_deg!r},{site.altitude_m!r}',
+               '--out', str(args.out.resolve()), '--json']
+    if args.date_value is not None:
+        command += ['--date', args.date_value.isoformat()]
+    return command
+
+
+def run(args: argparse.Namespace, domain: int) -> int:
+    """Run the robot (and ``magcal calibrate`` against it) on ``domain``; return the status."""
+    log_dir = args.log_dir or pathlib.Path(tempfile.mkdtemp(prefix='magcal-session-'))
+    print(f'magcal session: ROS_DOMAIN_ID={domain}, logs in {log_dir}', file=sys.stderr)
+    deadline = time.monotonic() + args.timeout
+    robot = None
+    calibrate = None
+    try:
+        with terminate_as_interrupt():
+            robot = NodeProcess('tumbling_robot', 'helmholtz_sim', 'tumbling_robot',
+                                ros_args('tumbling_robot', params=robot_parameters(args)),
+                                log_dir, env=dict(os.environ))
+            if calibrate_available():
+                calibrate = subprocess.Popen(
+                    calibrate_command(args), stdout=subprocess.PIPE, text=True,
+                    stdin=subprocess.DEVNULL, env=dict(os.environ))
+            _wait_for_robot(robot, calibrate, deadline)
+            if calibrate is None:
+                raise MagcalError('magcal calibrate is not available in this build (the '
+                                  'robot ran; fit a recording of /imu/mag with magcal fit)')
+            return _finish_calibrate(calibrate)
+    except KeyboardInterrupt:
+        print('\nmagcal session: interrupted: stopping every process it started',
+              file=sys.stderr)
+        return 130
+    except GraphError as err:
+        print(f'magcal session: error: {err}', file=sys.stderr)
+        return 1
+    finally:
+        if calibrate is not None and calibrate.poll() is None:
+            calibrate.kill()
+            calibrate.wait()
+        if robot is not None:
+            robot.stop()
+
+
+def _wait_for_robot(robot: NodeProcess, calibrate, deadline: float) -> None:
+    """Wait until the robot has turned for its duration and exited; GraphError otherwise."""
+    while robot.exited() is None:
+        if calibrate is not None and calibrate.poll() is not None:
+            out = (calibrate.stdout.read() or '').strip()
+            if out:
+                print(out)
+            raise GraphError(f'magcal calibrate ended with status {calibrate.returncode} '
+                             'before the robot had been turned')
+        if time.monotonic() > deadline:
+            raise GraphError('the robot did not finish before --timeout')
+        time.sleep(0.1)
+    if robot.exited() != 0:
+        robot.check_running()
+
+
+def _finish_calibrate(calibrate: subprocess.Popen) -> int:
+    """Let ``magcal calibrate`` end (Ctrl-C after the grace time); print its JSON."""
+    try:
+        out, _ = calibrate.communicate(timeout=CALIBRATE_GRACE_S)
+    except subprocess.TimeoutExpired:
+        calibrate.send_signal(signal.SIGINT)
+        try:
+            out, _ = calibrate.communicate(timeout=60.0)
+        except subprocess.TimeoutExpired:
+            calibrate.kill()
+            calibrate.communicate()
+            raise GraphError('magcal calibrate did not fit within 60 s of Ctrl-C') from None
+    if out.strip():
+        print(out.strip())
+    code = calibrate.returncode
+    return code if code >= 0 else 1

@@ -1,0 +1,74 @@
+"""``magcal session --scenario tumble``: the robot alone on a private domain, then calibrate."""
+
+from __future__ import annotations
+
+import json
+import os
+import pathlib
+import subprocess
+import sys
+import time
+
+import pytest
+
+from magcal_node.cli import main
+from magcal_node.cli.session_tumble import calibrate_available, calibrate_command
+
+HARD_IRON = (pathlib.Path(__file__).resolve().parents[1] / 'src' / 'magcal_node' / 'config'
+             / 'sensor_mems_hard_iron.yaml')
+
+
+@pytest.mark.parametrize('extra, words', [
+    (['--duration', '0'], '--duration must be 1..3600 s, got 0'),
+    (['--field', '50uT'], 'calibrates against --field igrf at --site'),
+    (['--site', '91,0'], 'latitude must be in -90..90 deg'),
+    (['--record', 'x.bag'], '--record does not belong to --scenario tumble'),
+])
+def test_bad_tumble_options_are_one_line_errors_before_any_node_starts(extra, words, capsys):
+    assert main(['session', '--scenario', 'tumble', *extra]) == 1
+    err = capsys.readouterr().err.strip()
+    assert err.startswith('magcal session: error: ') and words in err
+    assert '\n' not in err
+
+
+def test_duration_belongs_to_the_tumble_scenario(capsys):
+    assert main(['session', '--duration', '10']) == 1
+    assert '--duration belongs to --scenario tumble' in capsys.readouterr().err
+
+
+def test_calibrate_runs_against_the_robot_on_the_site_with_igrf(tmp_path):
+    import argparse
+
+    from helmholtz_sim.geomagnetic import parse_date, parse_site
+
+    args = argparse.Namespace(site_value=parse_site('48.1,11.6,520'),
+                              date_value=parse_date('2026-06-01'), out=tmp_path / 'c.yaml')
+    command = calibrate_command(args)
+    assert command[:4] == [sys.executable, '-m', 'magcal_node.cli', 'calibrate']
+    text = ' '.join(command[4:])
+    assert ('--topic /imu/mag --field igrf --site 48.1,11.6,520.0' in text
+            and '--json' in text and '--date 2026-06-01' in text)
+
+
+@pytest.mark.ros
+def test_the_tumble_session_runs_the_robot_and_calibrates_or_says_calibrate_is_missing(
+        tmp_path):
+    start = time.monotonic()
+    out = subprocess.run(
+        [sys.executable, '-m', 'magcal_node.cli', 'session', '--scenario', 'tumble',
+         '--sensor-config', str(HARD_IRON), '--seed', '4', '--duration', '20',
+         '--out', str(tmp_path / 'cal.yaml'), '--domain-id', os.environ['ROS_DOMAIN_ID'],
+         '--log-dir', str(tmp_path / 'logs')],
+        capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    wall = time.monotonic() - start
+    log = (tmp_path / 'logs' / 'tumbling_robot.log').read_text()
+    assert 'tumble complete: 2000 readings in 20 s of sim time' in log, out.stderr
+    assert 'truth: calibrated = M (raw - b), b = 32000.000 -24000.000 38000.000 nT' in log
+    assert wall < 60.0
+    if calibrate_available():
+        assert out.returncode == 0, out.stderr[-3000:]
+        assert json.loads(out.stdout.strip().splitlines()[-1])['success'] is True
+    else:
+        assert out.returncode == 1
+        assert out.stderr.strip().splitlines()[-1].startswith(
+            'magcal session: error: magcal calibrate is not available in this build')
