@@ -96,3 +96,13 @@ def test_robot_publishes_only_the_distorted_site_field_and_the_temperature(ros, 
     assert 3 <= len(temps) <= 4
     assert_allclose(temp_t, np.round(temp_t), atol=1e-9)
     assert_array_equal([m.temperature for m in temps], 20.0)
+
+
+def test_the_config_file_spells_out_every_default():
+    import pathlib
+
+    from helmholtz_sim.tumble import PARAMETERS
+
+    config = pathlib.Path(__file__).resolve().parents[1] / 'config' / 'tumbling_robot.yaml'
+    params = yaml.safe_load(config.read_text())['/**/tumbling_robot']['ros__parameters']
+    assert params == {name: default for name, default, _ in PARAMETERS}
