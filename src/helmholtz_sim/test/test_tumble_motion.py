@@ -114,3 +114,37 @@ def test_the_motion_steps_like_the_trajectory():
     motion = TumbleMotion(c)
     stepped = np.array([motion.advance() for _ in range(c.ticks)])
     assert_array_equal(stepped, trajectory(c).attitudes)
+
+
+def test_a_tumble_of_a_hard_iron_sensor_determines_its_offsets_against_igrf():
+    """The issue's criterion for the robot, offline: offsets within 4 sigma, noise at the noise.
+
+    The MEMS compass of tens of uT hard iron, turned for the default 45 s at 100 Hz at
+    Brorfelde, fitted (scalar, 9 parameters) against IGRF's modulus alone, though the robot's
+    field has the crustal field and the diurnal variation too (as a user's would).
+    """
+    import datetime
+    import pathlib
+
+    from helmholtz_sim.geomagnetic import AmbientField, DEFAULT_SITE, igrf_ned
+    from magcal_node.calibration import CalibrationData, fit
+    from magcal_node.sensor_model import calibration_truth, load_sensor_config, SensorModel
+
+    config = load_sensor_config(pathlib.Path(__file__).resolve().parents[2] / 'magcal_node'
+                                / 'config' / 'sensor_mems_hard_iron.yaml')
+    main = igrf_ned(DEFAULT_SITE, datetime.date(2026, 12, 14))
+    ambient = AmbientField(tuple(main), (120e-9, -40e-9, 230e-9), (20e-9, 8e-9, -12e-9),
+                           86400.0, 36000.0)
+    run = trajectory(TumbleConfig(seed=0))
+    sensor = SensorModel(config)
+    raw = np.array([sensor.raw(r.T @ ambient.at(t), t) for r, t in zip(run.attitudes, run.t_s)])
+    result = fit(CalibrationData(raw=raw, time=run.t_s), method='scalar',
+                 field=float(np.linalg.norm(main)))
+    assert result.success, result.message
+    names = list(result.parameter_names)
+    std = np.array([result.std[names.index(f'b_{a}')] for a in 'xyz'])
+    error = result.offset - calibration_truth(config).offset
+    assert np.all(np.abs(error) < 4.0 * std), (error, std)
+    assert np.all(std < 30e-9)                       # tens of nT out of tens of uT
+    assert abs(result.noise_std / config.noise_T - 1.0) < 0.05
+    assert abs(result.noise_floor / config.noise_T - 1.0) < 0.05
