@@ -20,6 +20,7 @@ EXECUTABLES = [
     ('helmholtz_sim', 'helmholtz_coil'),
     ('helmholtz_sim', 'rotating_platform'),
     ('helmholtz_sim', 'scalar_reference'),
+    ('helmholtz_sim', 'tumbling_robot'),
 ]
 
 
