@@ -14,6 +14,10 @@ uint32 temperature_readings
 uint32 scalar_readings
 # Fraction of an equal-area grid of field directions that holds samples (0..1).
 float64 coverage
+# Samples kept per cell of that grid (48 cells: six bands uniform in z, south first, times
+# eight azimuth sectors from -180 deg); empty before any sample. Filled in free mode, where the
+# kept samples are the readings themselves (their directions seen from the running centre).
+uint32[] coverage_cells
 # Residual rms of the latest fit [T], 0 before any fit.
 float64 running_residual
 # 'waiting', 'accumulating', 'fitting', 'done' or 'error'.

@@ -17,3 +17,9 @@
     output_file: calibration.yaml
     reliable_input: false      # reliable QoS on magnetic_field instead of sensor-data QoS
     fit_timeout_s: 120.0
+    steps: coil                # coil: samples are coil steps; free: a sensor turned by hand
+    # free mode: the modulus is field_T [T] (reference: field), or IGRF-14 at a site with
+    # site_latitude_deg, site_longitude_deg [deg], site_altitude_m [m], date (YYYY-MM-DD),
+    # or the scalar_field topic (reference: scalar); inclination_deg [deg] names the missing
+    # directions up or down for a constant field_T.
+    max_rate_rad_s: 2.0        # free mode: readings turning faster [rad/s] are left out

@@ -62,6 +62,7 @@ from magcal_msgs.srv import GetCalibration, SaveCalibration, SetMethod
 from .calibration import METHODS, MODELS, CalibrationResult, fit, save_calibration
 from .calibration.errors import MagcalError
 from .calibration.robust import coverage
+from .free_node import FreeModeMixin
 from .ros_conversions import (field_command_event, result_to_msg, stamp_to_seconds,
                               vector3_to_array)
 from .sample_journal import JournalWriter, replay
@@ -96,7 +97,7 @@ def _descriptor(description: str, *, read_only: bool = False,
     return descriptor
 
 
-class CalibrationNode(Node):
+class CalibrationNode(FreeModeMixin, Node):
     """Accumulate samples, fit on completion or request, publish and serve the result."""
 
     def __init__(self, **kwargs) -> None:
@@ -150,6 +151,7 @@ class CalibrationNode(Node):
         self.declare_parameter('max_time_jump_s', 60.0, _descriptor(
             'A reading stamped this much [s] away from the latest one is a clock jump and '
             'is rejected (0: no check).', read_only=True, float_range=(0.0, 1e9)))
+        self._declare_free_parameters()
         self.add_on_set_parameters_callback(self._check_parameters)
 
         self._lock = threading.Lock()
@@ -174,6 +176,7 @@ class CalibrationNode(Node):
         self._autofit_done_for: Optional[int] = None
         self._side_channel_timer = None
         self._wall = Clock(clock_type=ClockType.STEADY_TIME)
+        self._free = self._make_free_samples()
 
         command_qos = QoSProfile(depth=10_000, reliability=ReliabilityPolicy.RELIABLE,
                                  durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -269,6 +272,9 @@ class CalibrationNode(Node):
     def _on_reading(self, msg: MagneticField) -> None:
         stamp = stamp_to_seconds(msg.header.stamp)
         raw = vector3_to_array(msg.magnetic_field)
+        if self._free is not None:
+            self._on_free_reading(msg, raw, stamp)
+            return
         with self._lock:
             if not self._accumulator.frame_id and msg.header.frame_id:
                 self._accumulator.frame_id = msg.header.frame_id
@@ -338,6 +344,9 @@ class CalibrationNode(Node):
     def _on_scalar(self, msg: ScalarField) -> None:
         with self._lock:
             stamp = stamp_to_seconds(msg.header.stamp)
+            if self._free is not None:
+                self._free.scalar.add(stamp, msg.field)
+                return
             if self._journal is not None:
                 self._journal.scalar(stamp, msg.field, msg.variance)
             self._accumulator.add_scalar(stamp, msg.field, msg.variance)
@@ -394,6 +403,8 @@ class CalibrationNode(Node):
         """Fit the accumulated samples (worker thread); publish and keep the result."""
         method = method or self._param('method')
         model = self._param('model')
+        if self._free is not None:
+            return self._fit_free(model, method)
         with self._lock:
             missing = self._missing(method)
             reference = self._param('reference')
@@ -415,6 +426,11 @@ class CalibrationNode(Node):
                 self._set_state('fitting', f'fitting {model} with {method}')
         if missing is not None:
             return self._fit_failed(model, method, missing)
+        return self._fit_data(data, model, method, field, reference, no_scalar, counts, jump)
+
+    def _fit_data(self, data, model: str, method: str, field: Optional[float], reference: str,
+                  no_scalar: list, counts, jump) -> tuple[bool, str]:
+        """Fit ``data`` (worker thread); publish and keep the result."""
         try:
             result = fit(data, model=model, method=method, robust=self._param('robust'),
                          field=field)
@@ -512,6 +528,8 @@ class CalibrationNode(Node):
         try:
             with self._lock:
                 self._accumulator.reset()
+                if self._free is not None:
+                    self._free = self._make_free_samples()
                 self._result = None
                 self._result_msg = None
                 self._committed = None
@@ -610,6 +628,7 @@ class CalibrationNode(Node):
                            f'{counts.before_sequence}, other frame {counts.other_frame}, '
                            f'non-finite {counts.nonfinite}, duplicate {counts.duplicate}, '
                            f'time jump {counts.time_jump})')
+            msg.message = self._mode_status(msg, msg.message)
         self._status_pub.publish(msg)
 
     def create_service_node(self) -> Node:

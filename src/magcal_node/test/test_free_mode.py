@@ -1,0 +1,66 @@
+"""The calibration node's free mode without ROS: reference, samples, scalar series, coil hint."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from magcal_node.calibration import fit, MagcalError
+from magcal_node.free_mode import (CoilWatch, free_reference, FreeReference, FreeSamples,
+                                   ScalarSeries)
+
+NAN = math.nan
+
+
+def test_a_constant_modulus_or_a_site_or_an_error():
+    ref = free_reference('field', 50e-6, NAN, NAN, 0.0, '', 65.0)
+    assert (ref.kind, ref.field_T, ref.inclination_deg) == ('field', 50e-6, 65.0)
+    igrf = free_reference('field', 0.0, 55.625, 11.672, 80.0, '2026-06-01', NAN)
+    assert 49e-6 < igrf.field_T < 52e-6          # IGRF-14 in Denmark: ~50.5 uT
+    assert 65.0 < igrf.inclination_deg < 75.0    # dip ~70 deg down there
+    with pytest.raises(MagcalError, match='field_T'):
+        free_reference('field', 0.0, NAN, NAN, 0.0, '', NAN)
+
+
+def test_the_scalar_series_interpolates_one_mean_per_second_and_stays_bounded():
+    series = ScalarSeries(max_bins=100)
+    for k in range(1000):
+        series.add(0.1 * k, 50e-6 + 1e-9 * 0.1 * k)    # 1 nT/s drift over 100 s
+    assert series.count == 1000
+    assert series.at(np.array([50.0]))[0] == pytest.approx(50e-6 + 50e-9, abs=1e-12)
+    for k in range(1000, 30000):
+        series.add(0.1 * k, 50e-6)
+    assert len(series._bins) <= 100
+
+
+def test_free_samples_fit_a_turned_sensor_at_its_offset():
+    rng = np.random.default_rng(5)
+    offset = np.array([3e-6, -2e-6, 1e-6])
+    free = FreeSamples(FreeReference('field', 50e-6))
+    assert 'no magnetometer readings' in free.missing()
+    u = rng.normal(size=(4000, 3))
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    # Slowly: consecutive directions are close (a smooth path), stamps 10 ms apart.
+    path = np.cumsum(0.02 * u, axis=0)
+    path = path / np.linalg.norm(path, axis=1, keepdims=True)
+    walk = np.array([np.cos(np.arange(4000) * 0.004), np.sin(np.arange(4000) * 0.004),
+                     np.sin(np.arange(4000) * 0.0011)]).T + 0.3 * path
+    walk /= np.linalg.norm(walk, axis=1, keepdims=True)
+    for k, v in enumerate(walk):
+        free.add(50e-6 * v + offset + rng.normal(scale=20e-9, size=3), 0.01 * k, 'imu')
+    free.add(np.zeros(3), 100.0, 'other')
+    assert free.other_frame == 1 and free.missing() is None
+    result = fit(free.data(), method='scalar', field=50e-6)
+    assert np.allclose(result.offset, offset, atol=5 * max(result.std[-3:]))
+    assert 'kept' in free.status_text()
+
+
+def test_the_coil_hint_comes_after_readings_without_a_command_publisher():
+    watch = CoilWatch(after_s=10.0)
+    assert watch.hint(0.0, 100, 0, False) == ''
+    assert watch.hint(9.0, 200, 0, False) == ''
+    assert 'steps:=free' in watch.hint(10.5, 300, 0, False)
+    assert watch.hint(11.0, 300, 1, False) == ''           # a coil appeared
+    assert watch.hint(30.0, 300, 0, True) == ''            # commands were seen
