@@ -19,6 +19,7 @@ from ..calibration.errors import MagcalError
 #: Subcommands in the order ``--help`` lists them, with the module that implements each.
 SUBCOMMANDS: dict[str, str] = {
     'session': 'session',
+    'calibrate': 'calibrate',
     'get': 'get',
     'fit': 'fit',
     'apply': 'apply',

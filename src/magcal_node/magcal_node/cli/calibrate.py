@@ -1,0 +1,297 @@
+"""``magcal calibrate``: calibrate a robot's magnetometer live, turned by hand, no coil.
+
+Joins the user's own ROS domain (``ROS_DOMAIN_ID`` and the discovery settings as they are),
+checks that ``--topic`` is a ``sensor_msgs/msg/MagneticField`` topic, starts a calibration
+node with ``steps:=free`` on it as a child process, and shows the coverage (a map and a bar on
+a terminal, plain lines otherwise) with the direction to turn next. It fits once the coverage
+reaches ``--coverage``, on Enter, or on Ctrl-C with what it has; commits the fit through
+``~/get_calibration``, has the node save the YAML (``--out``) and prints the coefficients with
+their sigma and the expected heading error in degrees
+(:mod:`magcal_node.calibration.heading`) at the site's inclination (IGRF-14 at ``--site``, or
+``--inclination``; without either it cannot be given). Exit 0 exactly when a calibration was
+committed and written.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import pathlib
+import select
+import sys
+import tempfile
+import time
+from typing import Optional
+
+import numpy as np
+
+from ..calibration import format_summary
+from ..calibration.errors import MagcalError
+from ..calibration.heading import heading_error_deg, heading_noise_deg
+from ..coverage_map import AZIMUTH_EDGES_DEG, coverage_map_text, Z_EDGES
+from .reference_field import add_site_arguments, FIELD_HELP, reference_modulus
+from .ros_graph import (call_service, client_node, GraphError, NodeProcess, ros_args,
+                        service_available, spin_for, spin_until, terminate_as_interrupt)
+
+HELP = ("calibrate a robot's magnetometer live: turn it by hand in the Earth's field "
+        '(no coil; any sensor_msgs/MagneticField topic)')
+
+MAGNETIC_FIELD = 'sensor_msgs/msg/MagneticField'
+#: Wall seconds the graph is watched for the topic before it is called missing.
+TOPIC_WAIT_S = 3.0
+#: Name of the calibration node this command starts.
+NODE = 'magcal_calibrate'
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add the options of ``calibrate``."""
+    parser.add_argument('--topic', default='/imu/mag',
+                        help='the sensor_msgs/MagneticField topic (default /imu/mag)')
+    parser.add_argument('--field', help=FIELD_HELP + ' (required)')
+    add_site_arguments(parser)
+    parser.add_argument('--inclination', type=float, metavar='DEG',
+                        help='with a constant --field: the inclination (dip) at the site '
+                             '[deg, positive down], for the heading error and the words '
+                             'up/down (with --field igrf IGRF gives it)')
+    parser.add_argument('--namespace', default='',
+                        help='namespace of the calibration node it starts (default: global)')
+    parser.add_argument('--coverage', type=float, default=0.9,
+                        help='fit once this fraction of the 48 direction cells holds samples '
+                             '(default 0.9)')
+    parser.add_argument('--out', type=pathlib.Path, default=pathlib.Path('calibration.yaml'),
+                        help='calibration file to write (default calibration.yaml)')
+    parser.add_argument('--json', action='store_true',
+                        help="print one JSON object (the fit's, plus heading_error_deg and "
+                             'coverage)')
+    parser.add_argument('--timeout', type=float, default=1800.0,
+                        help='fit with what it has after this many wall seconds (default 1800)')
+    parser.add_argument('--log-dir', type=pathlib.Path,
+                        help="where the calibration node's log goes (default: a temporary "
+                             'directory)')
+
+
+def _reference(args: argparse.Namespace) -> tuple[float, Optional[float], Optional[str]]:
+    """Return (modulus [T], inclination [deg] or None, the IGRF note) of the options."""
+    if args.field is None:
+        raise MagcalError('give the field modulus: --field 50uT, or --field igrf --site '
+                          'LAT,LON[,ALT] (the fit scales the sensor to it)')
+    modulus, note = reference_modulus(args.field, args.site, args.date)
+    if not (modulus is not None and 0.0 < modulus < 1e-2):
+        raise MagcalError(f'--field must be igrf or between 0 and 10 mT, got {args.field}')
+    inclination = args.inclination
+    if inclination is not None and not abs(inclination) <= 90.0:
+        raise MagcalError(f'--inclination must be within -90..90 deg, got {inclination}')
+    if note is not None:
+        import datetime
+
+        from helmholtz_sim.geomagnetic import igrf_ned, parse_date, parse_site
+
+        when = (parse_date(args.date) if args.date
+                else datetime.datetime.now(datetime.timezone.utc).date())
+        ned = igrf_ned(parse_site(args.site), when)
+        inclination = math.degrees(math.atan2(ned[2], math.hypot(ned[0], ned[1])))
+    return modulus, inclination, note
+
+
+def _validate(args: argparse.Namespace) -> tuple[float, Optional[float], Optional[str]]:
+    if not 0.0 < args.coverage <= 1.0:
+        raise MagcalError(f'--coverage must be in (0, 1], got {args.coverage}')
+    if not args.timeout > 0.0:
+        raise MagcalError(f'--timeout must be positive, got {args.timeout}')
+    out_dir = args.out.resolve().parent
+    if not out_dir.is_dir():
+        raise MagcalError(f'--out {args.out}: directory {out_dir} does not exist')
+    args.topic = '/' + args.topic.strip().lstrip('/')
+    return _reference(args)
+
+
+def check_topic(node, topic: str, wait_s: float = TOPIC_WAIT_S) -> None:
+    """Raise MagcalError (one line) unless ``topic`` is on the graph as MagneticField."""
+    end = time.monotonic() + wait_s
+    types: dict[str, list[str]] = {}
+    while True:
+        types = dict(node.get_topic_names_and_types())
+        if MAGNETIC_FIELD in types.get(topic, []) or time.monotonic() > end:
+            break
+        spin_for(node, 0.1)
+    if MAGNETIC_FIELD in types.get(topic, []):
+        return
+    seen = sorted(t for t, kinds in types.items() if MAGNETIC_FIELD in kinds)
+    listed = ', '.join(seen) if seen else 'none'
+    domain = os.environ.get('ROS_DOMAIN_ID', '0')
+    what = (f'is {", ".join(types[topic])}, not {MAGNETIC_FIELD}' if topic in types
+            else f'is not on the graph (ROS_DOMAIN_ID={domain})')
+    raise MagcalError(f'topic {topic} {what}; MagneticField topics seen: {listed}')
+
+
+def _cell_directions(cells) -> np.ndarray:
+    """Return one direction per kept sample at the centre of its cell of the 48-cell grid."""
+    z = 0.5 * (Z_EDGES[:-1] + Z_EDGES[1:])
+    az = np.radians(0.5 * (AZIMUTH_EDGES_DEG[:-1] + AZIMUTH_EDGES_DEG[1:]))
+    zz, aa = np.meshgrid(z, az, indexing='ij')
+    r = np.sqrt(1.0 - zz * zz)
+    centres = np.column_stack([(r * np.cos(aa)).ravel(), (r * np.sin(aa)).ravel(), zz.ravel()])
+    counts = np.asarray(list(cells), dtype=np.intp)
+    if counts.shape != (48,):
+        return np.zeros((0, 3))
+    return np.repeat(centres, counts, axis=0)
+
+
+def _next_turn(status) -> str:
+    return status.message.split('next: ', 1)[1] if 'next: ' in status.message else ''
+
+
+class _Display:
+    """The live coverage: a redrawn map and bar on a terminal, a line every 2 s otherwise."""
+
+    def __init__(self, interactive: bool, target: float) -> None:
+        self.interactive = interactive
+        self.target = target
+        self._lines = 0
+        self._last = 0.0
+
+    def show(self, status, force: bool = False) -> None:
+        now = time.monotonic()
+        if not force and now - self._last < (0.2 if self.interactive else 2.0):
+            return
+        self._last = now
+        done = min(status.coverage / self.target, 1.0)
+        bar = '#' * int(30 * done)
+        line = (f'coverage {100 * status.coverage:3.0f} % of {100 * self.target:.0f} % '
+                f'[{bar:<30}] samples {status.samples}  {status.state}')
+        turn = _next_turn(status)
+        if not self.interactive:
+            print(line + (f'; next: {turn}' if turn else ''), file=sys.stderr, flush=True)
+            return
+        text = (coverage_map_text(_cell_directions(status.coverage_cells)) + '\n' + line
+                + '\n' + (f'next: {turn}' if turn else 'every direction has samples')
+                + '\n(Enter: fit now; Ctrl-C: fit with what there is)')
+        up = f'\x1b[{self._lines}F' if self._lines else ''
+        print(up + '\n'.join(row + '\x1b[K' for row in text.splitlines()),
+              file=sys.stderr, flush=True)
+        self._lines = text.count('\n') + 1
+
+
+def _enter_pressed() -> bool:
+    """Whether a line was typed on a terminal's stdin (never blocks)."""
+    if not sys.stdin.isatty():
+        return False
+    ready, _, _ = select.select([sys.stdin], [], [], 0.0)
+    if ready:
+        sys.stdin.readline()
+        return True
+    return False
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the live calibration; return 0 when a calibration was committed and written."""
+    field, inclination, note = _validate(args)
+    if note and not args.json:
+        print(f'magcal calibrate: {note}', file=sys.stderr)
+    log_dir = args.log_dir or pathlib.Path(tempfile.mkdtemp(prefix='magcal-calibrate-'))
+    out = args.out.resolve()
+    params = {'steps': 'free', 'reference': 'field', 'field_T': float(field),
+              'output_dir': str(out.parent), 'output_file': out.name}
+    if inclination is not None:
+        params['inclination_deg'] = float(inclination)
+    ns = '/' + args.namespace.strip('/') if args.namespace.strip('/') else ''
+    with client_node('magcal_calibrate_client') as node:
+        check_topic(node, args.topic)
+        names = {f'{n_ns.rstrip("/")}/{n}' for n, n_ns in node.get_node_names_and_namespaces()}
+        if f'{ns}/{NODE}' in names:
+            raise MagcalError(f'a node {ns}/{NODE} is already running on this domain: give '
+                              'another --namespace')
+        proc = NodeProcess(NODE, 'magcal_node', 'calibration_node',
+                           ros_args(NODE, ns, params, {'magnetic_field': args.topic}),
+                           log_dir, env=dict(os.environ))
+        try:
+            with terminate_as_interrupt():
+                status = _follow(node, proc, args, ns)
+                result, saved = _commit(node, proc, ns, out)
+        except KeyboardInterrupt:
+            print('\nmagcal calibrate: interrupted: no calibration', file=sys.stderr)
+            return 130
+        except GraphError as err:
+            raise MagcalError(str(err)) from None
+        finally:
+            proc.stop()
+    return _print(args, result, saved, status, field, inclination)
+
+
+def _follow(node, proc: NodeProcess, args: argparse.Namespace, ns: str):
+    """Show the coverage until it is reached, Enter, Ctrl-C or the time-out; return status."""
+    from magcal_msgs.msg import CalibrationStatus
+
+    latest = {}
+    node.create_subscription(CalibrationStatus, f'{ns}/{NODE}/status',
+                             lambda m: latest.__setitem__('status', m), 10)
+    service = f'{ns}/{NODE}/get_calibration'
+    spin_until(node, lambda: service_available(node, service), 30.0, service,
+               proc.check_running)
+    display = _Display(sys.stderr.isatty() and not args.json, args.coverage)
+    deadline = time.monotonic() + args.timeout
+    try:
+        while time.monotonic() < deadline:
+            proc.check_running()
+            spin_for(node, 0.1)
+            status = latest.get('status')
+            if status is None:
+                continue
+            display.show(status)
+            if status.coverage >= args.coverage - 1e-9 or _enter_pressed():
+                break
+    except KeyboardInterrupt:
+        print('\nmagcal calibrate: fitting with the samples so far', file=sys.stderr)
+    status = latest.get('status')
+    if status is not None:
+        display.show(status, force=True)
+    return status
+
+
+def _commit(node, proc: NodeProcess, ns: str, out: pathlib.Path):
+    """Fit and commit through ~/get_calibration, save the YAML; return (result, saved)."""
+    from magcal_msgs.srv import GetCalibration, SaveCalibration
+
+    from ..ros_conversions import calibration_from_msg
+
+    response = call_service(node, GetCalibration, f'{ns}/{NODE}/get_calibration',
+                            GetCalibration.Request(refit=True), timeout=120.0)
+    if not response.success or not response.calibration.parameter_names:
+        raise MagcalError(f'no calibration: {response.message}')
+    saved = call_service(node, SaveCalibration, f'{ns}/{NODE}/save_calibration',
+                         SaveCalibration.Request(filename=out.name))
+    if not saved.success:
+        raise MagcalError(f'the calibration was not saved: {saved.message}')
+    return calibration_from_msg(response.calibration), saved
+
+
+def _print(args, result, saved, status, field: float, inclination: Optional[float]) -> int:
+    heading = noise = None
+    why = ''
+    if inclination is None:
+        why = ('no heading error: the inclination is unknown (give --inclination DEG, or '
+               '--field igrf --site)')
+    else:
+        try:
+            heading = heading_error_deg(result, field, inclination)
+            noise = heading_noise_deg(result, field, inclination)
+        except MagcalError as err:
+            why = f'no heading error: {err}'
+    cells = [int(c) for c in status.coverage_cells] if status is not None else []
+    if args.json:
+        out = result.to_json_dict()
+        out.update(heading_error_deg=heading, heading_noise_deg=noise,
+                   inclination_deg=inclination, coverage_cells=cells, path=saved.path,
+                   live_coverage=None if status is None else float(status.coverage))
+        print(json.dumps(out))
+    else:
+        print(format_summary(result))
+        if heading is not None:
+            print(f'heading error at inclination {inclination:.1f} deg: {heading:.2f} deg '
+                  f'(1-sigma, from the calibration; one reading scatters {noise:.2f} deg)')
+        else:
+            print(why)
+        print(saved.message)
+    return 0 if result.success else 1

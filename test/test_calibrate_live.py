@@ -1,0 +1,134 @@
+"""``magcal calibrate`` end to end: a hand-turned hard-iron sensor's stream, a separate process.
+
+The sensor is an in-test generator (no ROS node): a 50 uT field turned smoothly at random,
+with pauses, through a known soft iron ``SOFT`` and hard iron ``OFFSET`` plus white noise,
+published as ``sensor_msgs/MagneticField`` on ``/imu/mag``. Stamps run ``SPEED`` times faster
+than the wall clock (what the node sees is the stamps: turning rate and noise come from them).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+pytestmark = pytest.mark.ros
+
+FIELD = 50e-6
+OFFSET = np.array([12e-6, -7e-6, 20e-6])
+SOFT = np.array([[1.04, 0.02, -0.01], [0.02, 0.97, 0.015], [-0.01, 0.015, 1.01]])
+NOISE = 30e-9
+SPEED = 5.0
+RATE_HZ = 100.0
+
+
+class HandTurned:
+    """Readings of a sensor turned by hand: smooth random angular velocity, pauses."""
+
+    def __init__(self, seed: int) -> None:
+        self.rng = np.random.default_rng(seed)
+        self.attitude = Rotation.identity()
+        self.omega = np.zeros(3)
+        self.t = 1000.0
+
+    def next(self, dt: float) -> tuple[float, np.ndarray]:
+        """Advance ``dt`` [s of stamp time]; return (stamp [s], raw [T])."""
+        self.t += dt
+        moving = (self.t % 3.0) < 2.4            # 2.4 s of turning, then a 0.6 s pause
+        # Ornstein-Uhlenbeck angular velocity, ~1 rad/s rms while moving.
+        self.omega += -self.omega * dt / 0.5 + self.rng.normal(scale=math.sqrt(dt), size=3)
+        omega = self.omega if moving else np.zeros(3)
+        self.attitude = Rotation.from_rotvec(omega * dt) * self.attitude
+        field = self.attitude.inv().apply([FIELD * 0.4, 0.0, FIELD * math.sqrt(0.84)])
+        raw = SOFT @ field + OFFSET + self.rng.normal(scale=NOISE, size=3)
+        return self.t, raw
+
+
+def _free_domain() -> int:
+    from magcal_node.cli.session import _private_domain
+
+    return _private_domain(None)
+
+
+def _calibrate(args, env) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, '-m', 'magcal_node.cli', 'calibrate', *args],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env,
+                            stdin=subprocess.DEVNULL, text=True)
+
+
+def test_calibrate_commits_a_fit_of_a_hand_turned_hard_iron_sensor(tmp_path):
+    import rclpy
+    from sensor_msgs.msg import MagneticField
+
+    from magcal_node.cli.ros_graph import client_node
+
+    domain = _free_domain()
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain))
+    out = tmp_path / 'cal.yaml'
+    sensor = HandTurned(seed=7)
+    with client_node('hand_turned_sensor') as node:
+        pub = node.create_publisher(MagneticField, '/imu/mag', 100)
+        proc = _calibrate(['--topic', '/imu/mag', '--field', '50uT', '--inclination', '70',
+                           '--coverage', '0.8', '--json', '--out', str(out),
+                           '--timeout', '40'], env)
+        try:
+            next_at = time.monotonic()
+            end = next_at + 55.0
+            while proc.poll() is None and time.monotonic() < end:
+                stamp, raw = sensor.next(SPEED / RATE_HZ)
+                msg = MagneticField()
+                msg.header.frame_id = 'imu_link'
+                msg.header.stamp.sec = int(stamp)
+                msg.header.stamp.nanosec = int(round((stamp % 1.0) * 1e9)) % 1_000_000_000
+                msg.magnetic_field.x, msg.magnetic_field.y, msg.magnetic_field.z = (
+                    float(v) for v in raw)
+                pub.publish(msg)
+                next_at += 1.0 / RATE_HZ
+                rclpy.spin_once(node, timeout_sec=max(0.0, next_at - time.monotonic()))
+            stdout, stderr = proc.communicate(timeout=30)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+    assert proc.returncode == 0, stderr
+    result = json.loads(stdout)
+    assert result['success'] and result['method'] == 'scalar'
+    assert result['live_coverage'] >= 0.8 and sum(result['coverage_cells']) > 100
+    offset = np.array(result['offset_T'])
+    sigma = np.array([result['std'][f'b_{a}'] for a in 'xyz'])
+    assert np.all(np.abs(offset - OFFSET) < 4.0 * sigma), (offset - OFFSET, sigma)
+    assert 0.0 < result['heading_error_deg'] < 1.0
+    assert out.is_file() and result['path'] == str(out.resolve())
+    from magcal_node.calibration import load_calibration
+    assert np.allclose(load_calibration(out).offset, offset, rtol=0, atol=1e-15)
+
+
+def test_a_topic_that_is_not_magnetic_field_gets_one_line_naming_those_there_are():
+    import rclpy
+    from sensor_msgs.msg import MagneticField
+    from std_msgs.msg import String
+
+    from magcal_node.cli.ros_graph import client_node
+
+    domain = _free_domain()
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain))
+    with client_node('other_topics') as node:
+        node.create_publisher(String, '/imu/mag', 10)
+        node.create_publisher(MagneticField, '/robot/mag', 10)
+        started = time.monotonic()
+        proc = _calibrate(['--topic', '/imu/mag', '--field', '50uT'], env)
+        while proc.poll() is None and time.monotonic() - started < 30.0:
+            rclpy.spin_once(node, timeout_sec=0.1)
+        stdout, stderr = proc.communicate(timeout=10)
+    assert proc.returncode == 1
+    lines = stderr.strip().splitlines()
+    assert len(lines) == 1, stderr
+    assert 'std_msgs/msg/String, not sensor_msgs/msg/MagneticField' in lines[0]
+    assert 'MagneticField topics seen: /robot/mag' in lines[0]
+    assert time.monotonic() - started < 20.0
