@@ -132,3 +132,34 @@ def test_a_topic_that_is_not_magnetic_field_gets_one_line_naming_those_there_are
     assert 'std_msgs/msg/String, not sensor_msgs/msg/MagneticField' in lines[0]
     assert 'MagneticField topics seen: /robot/mag' in lines[0]
     assert time.monotonic() - started < 20.0
+
+
+def test_a_coil_mode_node_with_readings_but_no_coil_suggests_free_mode(node_group):
+    import rclpy
+    from sensor_msgs.msg import MagneticField
+
+    from magcal_msgs.msg import CalibrationStatus
+    from magcal_node.cli.ros_graph import client_node
+
+    node_group.start('calibration_node', 'magcal_node', 'calibration_node')
+    sensor = HandTurned(seed=3)
+    statuses = []
+    with client_node('no_coil_sensor') as node:
+        pub = node.create_publisher(MagneticField, '/magnetic_field', 100)
+        node.create_subscription(CalibrationStatus, '/calibration_node/status',
+                                 statuses.append, 10)
+        end = time.monotonic() + 40.0
+        while time.monotonic() < end and not any(
+                'steps:=free' in s.message for s in statuses):
+            stamp, raw = sensor.next(0.02)
+            msg = MagneticField()
+            msg.header.stamp.sec = int(stamp)
+            msg.header.stamp.nanosec = int((stamp % 1.0) * 1e9) % 1_000_000_000
+            msg.magnetic_field.x, msg.magnetic_field.y, msg.magnetic_field.z = (
+                float(v) for v in raw)
+            pub.publish(msg)
+            rclpy.spin_once(node, timeout_sec=0.02)
+    hinted = [s for s in statuses if 'steps:=free' in s.message]
+    assert hinted, statuses[-1].message if statuses else 'no status'
+    assert 'nothing has published field_command' in hinted[0].message
+    assert not any('steps:=free' in s.message for s in statuses[:10])   # not at once
