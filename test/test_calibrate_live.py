@@ -163,3 +163,47 @@ def test_a_coil_mode_node_with_readings_but_no_coil_suggests_free_mode(node_grou
     assert hinted, statuses[-1].message if statuses else 'no status'
     assert 'nothing has published field_command' in hinted[0].message
     assert not any('steps:=free' in s.message for s in statuses[:10])   # not at once
+
+
+def test_ctrl_c_fits_with_what_there_is_and_prints_the_heading_error(tmp_path):
+    import signal
+
+    import rclpy
+    from sensor_msgs.msg import MagneticField
+
+    from magcal_msgs.msg import CalibrationStatus
+    from magcal_node.cli.ros_graph import client_node
+
+    env = dict(os.environ, ROS_DOMAIN_ID=str(_free_domain()))
+    out = tmp_path / 'cal.yaml'
+    sensor = HandTurned(seed=11)
+    with client_node('hand_turned_sensor') as node:
+        pub = node.create_publisher(MagneticField, '/imu/mag', 100)
+        kept = []
+        node.create_subscription(CalibrationStatus, '/magcal_calibrate/status',
+                                 lambda m: kept.append(m.samples), 10)
+        proc = _calibrate(['--field', '50uT', '--inclination', '60', '--coverage', '1.0',
+                           '--out', str(out)], env)
+        interrupted = False
+        end = time.monotonic() + 55.0
+        try:
+            while proc.poll() is None and time.monotonic() < end:
+                if not interrupted and kept and kept[-1] >= 100:    # Ctrl-C mid-way
+                    proc.send_signal(signal.SIGINT)
+                    interrupted = True
+                stamp, raw = sensor.next(SPEED / RATE_HZ)
+                msg = MagneticField()
+                msg.header.stamp.sec = int(stamp)
+                msg.header.stamp.nanosec = int((stamp % 1.0) * 1e9) % 1_000_000_000
+                msg.magnetic_field.x, msg.magnetic_field.y, msg.magnetic_field.z = (
+                    float(v) for v in raw)
+                pub.publish(msg)
+                rclpy.spin_once(node, timeout_sec=1.0 / RATE_HZ)
+            stdout, stderr = proc.communicate(timeout=30)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+    assert proc.returncode == 0, stderr
+    assert 'fitting with the samples so far' in stderr
+    assert 'heading error at inclination 60.0 deg:' in stdout
+    assert out.is_file() and str(out.resolve()) in stdout

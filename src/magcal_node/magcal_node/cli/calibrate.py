@@ -209,7 +209,12 @@ def run(args: argparse.Namespace) -> int:
         try:
             with terminate_as_interrupt():
                 status = _follow(node, proc, args, ns)
-                result, saved = _commit(node, proc, ns, out)
+                try:
+                    result, saved = _commit(node, proc, ns, out)
+                except MagcalError as err:
+                    if args.json:   # scripts get an object either way
+                        print(json.dumps({'success': False, 'message': str(err)}))
+                    raise
         except KeyboardInterrupt:
             print('\nmagcal calibrate: interrupted: no calibration', file=sys.stderr)
             return 130
