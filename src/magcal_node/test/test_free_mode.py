@@ -64,3 +64,18 @@ def test_the_coil_hint_comes_after_readings_without_a_command_publisher():
     assert 'steps:=free' in watch.hint(10.5, 300, 0, False)
     assert watch.hint(11.0, 300, 1, False) == ''           # a coil appeared
     assert watch.hint(30.0, 300, 0, True) == ''            # commands were seen
+
+
+@pytest.mark.parametrize('argv, words', [
+    (['calibrate'], 'give the field modulus'),
+    (['calibrate', '--field', '50uT', '--coverage', '1.5'], '--coverage must be in (0, 1]'),
+    (['calibrate', '--field', 'igrf'], '--field igrf needs the site'),
+    (['calibrate', '--field', '50uT', '--site', '55,11'], 'apply to --field igrf only'),
+    (['calibrate', '--field', '50uT', '--inclination', '95'], 'within -90..90'),
+])
+def test_calibrate_refuses_bad_options_in_one_line_before_it_joins_ros(argv, words, capsys):
+    from magcal_node.cli import main
+
+    assert main(argv) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and words in err[0], err
