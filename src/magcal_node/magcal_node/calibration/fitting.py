@@ -513,11 +513,12 @@ def _fit_vector_linear(ctx: _Context) -> CalibrationResult:
     if ctx.robust:
         rounding = ctx.rounding_floor
         cut = rejection_cut(3 * d.n_samples)
-        # The robust start weighs every sample alike in leverage, (F / |ref|)^2: a reference
-        # commanded ten times too large would otherwise pull the least squares onto itself
-        # and mask its own residual.
+        # The robust start takes the leverage of a large reference down to a typical one's,
+        # min(1, (F / |ref|)^2): a reference commanded ten times too large would otherwise
+        # pull the least squares onto itself and mask its own residual (a small one has
+        # little leverage, and up-weighting it would let a wrong one lead).
         modulus = np.linalg.norm(ref, axis=1)
-        level = (ctx.field_value / np.maximum(modulus, 1e-3 * ctx.field_value)) ** 2
+        level = np.minimum(1.0, (ctx.field_value / np.maximum(modulus, 1e-300)) ** 2)
         try:
             theta_start, _ = _wls_axes(design, raw, (w0 * level)[:, None] * weights)
         except (np.linalg.LinAlgError, ValueError):
