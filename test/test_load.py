@@ -49,16 +49,22 @@ def rss_mb(pid: int) -> float:
 
 
 def readings_counted(status) -> int:
-    return int(re.search(r'readings (\d+):', status.message).group(1))
+    """Return the readings the node has counted (coil: 'readings N:', free: 'readings N,')."""
+    return int(re.search(r'readings (\d+)[:,]', status.message).group(1))
 
 
-def start_node(tmp_path, namespace=''):
+#: The node's parameters per mode: coil steps, or free mode (every reading into the bounded
+#: sample set, a constant modulus as the reference).
+MODES = {'coil': {'method': 'vector'}, 'free': {'steps': 'free', 'field_T': 50e-6}}
+
+
+def start_node(tmp_path, namespace='', mode='coil'):
     from magcal_node.cli.ros_graph import NodeProcess, ros_args
 
     return NodeProcess(f'{namespace.strip("/")}_calibration_node', 'magcal_node',
                        'calibration_node',
                        ros_args('calibration_node', namespace, {
-                           'reliable_input': True, 'method': 'vector',
+                           'reliable_input': True, **MODES[mode],
                            'journal': str(tmp_path / f'{namespace.strip("/")}node.journal')}),
                        tmp_path / 'logs', env=dict(os.environ))
 
@@ -99,10 +105,11 @@ def finish(publisher):
     return json.loads(out.strip().splitlines()[-1])
 
 
-@pytest.mark.parametrize('duration_s', [
-    pytest.param(SHORT_S, id='one_minute'),
-    pytest.param(SOAK_S, id='soak', marks=pytest.mark.slow)])
-def test_one_kilohertz_memory_flat_nothing_lost_service_prompt(tmp_path, duration_s):
+@pytest.mark.parametrize('mode, duration_s', [
+    pytest.param('coil', SHORT_S, id='one_minute'),
+    pytest.param('coil', SOAK_S, id='soak', marks=pytest.mark.slow),
+    pytest.param('free', SOAK_S, id='free_soak', marks=pytest.mark.slow)])
+def test_one_kilohertz_memory_flat_nothing_lost_service_prompt(tmp_path, mode, duration_s):
     import rclpy
 
     from magcal_msgs.srv import GetCalibration
@@ -110,7 +117,7 @@ def test_one_kilohertz_memory_flat_nothing_lost_service_prompt(tmp_path, duratio
     from magcal_node.cli.ros_graph import client_node
 
     steps = int(RATE_HZ * duration_s / PER_STEP)
-    node_proc = start_node(tmp_path)
+    node_proc = start_node(tmp_path, mode=mode)
     publisher = start_publisher([''], RATE_HZ, steps)
     try:
         with client_node('load_test') as node:
@@ -127,8 +134,8 @@ def test_one_kilohertz_memory_flat_nothing_lost_service_prompt(tmp_path, duratio
                     assert time.monotonic() - start < 120, 'no answer'
                 return time.monotonic() - start, future.result()
 
-            spin_until(node, lambda: latest['/calibration_node'].steps_seen >= 100, 120,
-                       'the first 100 steps', [node_proc, publisher])
+            spin_until(node, lambda: readings_counted(latest['/calibration_node']) >= (
+                100 * PER_STEP), 120, 'the first 100 steps', [node_proc, publisher])
             _, first = call(True)
             assert first.success, first.message
             rss, latencies = {}, []
@@ -174,7 +181,11 @@ def test_one_kilohertz_memory_flat_nothing_lost_service_prompt(tmp_path, duratio
     (tmp_path / 'load.json').write_text(json.dumps(report))
     # Nothing lost: every reading published is counted once (the session is one sequence).
     assert readings_counted(final) == published == steps * PER_STEP + 1, report
-    assert final.steps_seen == steps, report
+    if mode == 'coil':
+        assert final.steps_seen == steps, report
+    else:
+        # the bounded set: what it keeps does not grow with the readings
+        assert 0 < final.samples <= 800 and final.coverage > 0.5, report
     # Memory flat.
     assert set(rss) == {'start', 'middle', 'end'}, report
     assert rss['end'] - rss['start'] < RSS_GROWTH_BOUND_MB, report
