@@ -231,8 +231,11 @@ def orsted_truth(sensor_path: pathlib.Path, reference_time_s: float) -> dict:
 def rewrite_bag(src: pathlib.Path, dst: pathlib.Path, spikes: bool) -> int:
     """Copy bag ``src`` to ``dst`` (plain rosbags calls), trimmed; return the spikes added.
 
-    Readings, temperatures and scalar readings received more than TRIM_S before the first
-    coil command or after the last are left out: they only count as before the sequence or
+    Readings, temperatures and scalar readings stamped (header, sim time) more than TRIM_S
+    before the first coil command or after the last are left out (by stamp, not by the time
+    the recorder received them: a driver lagging behind the coil on a busy machine delivers
+    the last steps' readings seconds after the end marker, and a receipt-time cut lost those
+    steps from the bag while the live node had them); they only count as before the sequence or
     as settling after it, and they would be most of a small bag (the driver runs while the
     session waits for the graph and for the nodes to stop). With
     ``spikes``, an extra MagneticField message comes 1 ms after every SPIKE_EVERY-th reading
@@ -251,19 +254,20 @@ def rewrite_bag(src: pathlib.Path, dst: pathlib.Path, spikes: bool) -> int:
         connections = list(reader.connections)
     commands = [(log_ns, typestore.deserialize_cdr(data, FIELD_COMMAND))
                 for conn, log_ns, data in messages if conn.msgtype == FIELD_COMMAND]
-    first_log = min(log_ns for log_ns, _ in commands)
-    last_log = max(log_ns for log_ns, _ in commands)
     stamps = sorted((c.header.stamp.sec * 10**9 + c.header.stamp.nanosec, c.settled)
                     for _, c in commands)
+    first_stamp, last_stamp = stamps[0][0], stamps[-1][0]
     intervals = [(start, end) for (start, settled), (end, _) in zip(stamps, stamps[1:])
                  if settled]
     out = []
     n_settled = 0
     added = 0
     for conn, log_ns, data in messages:
-        if conn.msgtype in trimmed and not (first_log - TRIM_S * 1e9 <= log_ns
-                                            <= last_log + TRIM_S * 1e9):
-            continue
+        if conn.msgtype in trimmed:
+            header = typestore.deserialize_cdr(data, conn.msgtype).header.stamp
+            stamp = header.sec * 10**9 + header.nanosec
+            if not first_stamp - TRIM_S * 1e9 <= stamp <= last_stamp + TRIM_S * 1e9:
+                continue
         out.append((conn, log_ns, data))
         if not spikes or conn.msgtype != MAGNETIC_FIELD:
             continue

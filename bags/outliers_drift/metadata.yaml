@@ -3,68 +3,22 @@ rosbag2_bagfile_information:
   compression_mode: ''
   custom_data: null
   duration:
-    nanoseconds: 10498987270
+    nanoseconds: 19066302207
   files:
   - duration:
-      nanoseconds: 10498987270
-    message_count: 5038
+      nanoseconds: 19066302207
+    message_count: 4054
     path: outliers_drift.mcap
     starting_time:
-      nanoseconds_since_epoch: 1797287840360456063
-  message_count: 5038
+      nanoseconds_since_epoch: 1797432910572738538
+  message_count: 4054
   relative_file_paths:
   - outliers_drift.mcap
   ros_distro: rosbags
   starting_time:
-    nanoseconds_since_epoch: 1797287840360456063
+    nanoseconds_since_epoch: 1797432910572738538
   storage_identifier: mcap
   topics_with_message_count:
-  - message_count: 1
-    topic_metadata:
-      name: /calibration_node/calibration
-      offered_qos_profiles:
-      - avoid_ros_namespace_conventions: false
-        deadline:
-          nsec: 854775807
-          sec: 9223372036
-        depth: 0
-        durability: transient_local
-        history: unknown
-        lifespan:
-          nsec: 854775807
-          sec: 9223372036
-        liveliness: automatic
-        liveliness_lease_duration:
-          nsec: 854775807
-          sec: 9223372036
-        reliability: reliable
-      serialization_format: cdr
-      type: magcal_msgs/msg/Calibration
-      type_description_hash: 
-        RIHS01_b85a9035c51487977618ee534dbf248ea891d3b37c7cc82d448a6fc287dc3dda
-  - message_count: 63
-    topic_metadata:
-      name: /calibration_node/status
-      offered_qos_profiles:
-      - avoid_ros_namespace_conventions: false
-        deadline:
-          nsec: 854775807
-          sec: 9223372036
-        depth: 0
-        durability: volatile
-        history: unknown
-        lifespan:
-          nsec: 854775807
-          sec: 9223372036
-        liveliness: automatic
-        liveliness_lease_duration:
-          nsec: 854775807
-          sec: 9223372036
-        reliability: reliable
-      serialization_format: cdr
-      type: magcal_msgs/msg/CalibrationStatus
-      type_description_hash: 
-        RIHS01_7ba37cfe77bb15168ddca31c033373043bc416f3123e249decb92a4bf909fb8a
   - message_count: 81
     topic_metadata:
       name: /field_command
@@ -88,7 +42,7 @@ rosbag2_bagfile_information:
       type: magcal_msgs/msg/FieldCommand
       type_description_hash: 
         RIHS01_70f81f6203a8d84dea0b03d77cca37a8a88bb8fd8a3f8346045a487c2e80568a
-  - message_count: 4085
+  - message_count: 3251
     topic_metadata:
       name: /magnetic_field
       offered_qos_profiles:
@@ -111,7 +65,7 @@ rosbag2_bagfile_information:
       type: sensor_msgs/msg/MagneticField
       type_description_hash: 
         RIHS01_e80f32f56a20486c9923008fc1a1db07bbb273cbbf6a5b3bfa00835ee00e4dff
-  - message_count: 404
+  - message_count: 320
     topic_metadata:
       name: /temperature/electronics
       offered_qos_profiles:
@@ -134,7 +88,7 @@ rosbag2_bagfile_information:
       type: sensor_msgs/msg/Temperature
       type_description_hash: 
         RIHS01_72514a14126ab9f8a9abec974c78e5610a367b59db5da355ff1fb982d5bad4b8
-  - message_count: 404
+  - message_count: 320
     topic_metadata:
       name: /temperature/sensor
       offered_qos_profiles:
@@ -157,4 +111,50 @@ rosbag2_bagfile_information:
       type: sensor_msgs/msg/Temperature
       type_description_hash: 
         RIHS01_72514a14126ab9f8a9abec974c78e5610a367b59db5da355ff1fb982d5bad4b8
+  - message_count: 1
+    topic_metadata:
+      name: /calibration_node/calibration
+      offered_qos_profiles:
+      - avoid_ros_namespace_conventions: false
+        deadline:
+          nsec: 854775807
+          sec: 9223372036
+        depth: 0
+        durability: transient_local
+        history: unknown
+        lifespan:
+          nsec: 854775807
+          sec: 9223372036
+        liveliness: automatic
+        liveliness_lease_duration:
+          nsec: 854775807
+          sec: 9223372036
+        reliability: reliable
+      serialization_format: cdr
+      type: magcal_msgs/msg/Calibration
+      type_description_hash: 
+        RIHS01_b85a9035c51487977618ee534dbf248ea891d3b37c7cc82d448a6fc287dc3dda
+  - message_count: 81
+    topic_metadata:
+      name: /calibration_node/status
+      offered_qos_profiles:
+      - avoid_ros_namespace_conventions: false
+        deadline:
+          nsec: 854775807
+          sec: 9223372036
+        depth: 0
+        durability: volatile
+        history: unknown
+        lifespan:
+          nsec: 854775807
+          sec: 9223372036
+        liveliness: automatic
+        liveliness_lease_duration:
+          nsec: 854775807
+          sec: 9223372036
+        reliability: reliable
+      serialization_format: cdr
+      type: magcal_msgs/msg/CalibrationStatus
+      type_description_hash: 
+        RIHS01_d5ef5df5a761d8e59558dc30b38b852338853ee7c03ce9f3b1530bd8ef2f4b48
   version: 9
