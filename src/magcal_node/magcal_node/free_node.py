@@ -73,11 +73,11 @@ class FreeModeMixin:
         """Take a reading into the sample set; correct it with the calibration in use."""
         with self._lock:
             self._free.add(raw, stamp, msg.header.frame_id)
-            result = self._committed
+            correction = self._correction
             if self._state == 'waiting':
                 self._set_state('accumulating', 'readings arriving')
-        if result is not None and result.success:
-            self._publish_corrected(msg, raw, stamp, result)
+        if correction is not None and np.all(np.isfinite(raw)):
+            self._publish_corrected(msg, raw, stamp, correction)
 
     def _fit_free(self, model: str, method: str) -> tuple[bool, str]:
         """Fit the kept samples against the modulus (worker thread)."""

@@ -266,7 +266,7 @@ def _commit(node, proc: NodeProcess, ns: str, out: pathlib.Path):
     if not response.success or not response.calibration.parameter_names:
         raise MagcalError(f'no calibration: {response.message}')
     saved = call_service(node, SaveCalibration, f'{ns}/{NODE}/save_calibration',
-                         SaveCalibration.Request(filename=out.name))
+                         SaveCalibration.Request(filename=out.name), timeout=60.0)
     if not saved.success:
         raise MagcalError(f'the calibration was not saved: {saved.message}')
     return calibration_from_msg(response.calibration), saved
