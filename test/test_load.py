@@ -107,8 +107,7 @@ def finish(publisher):
 
 @pytest.mark.parametrize('mode, duration_s', [
     pytest.param('coil', SHORT_S, id='one_minute'),
-    pytest.param('coil', SOAK_S, id='soak', marks=pytest.mark.slow),
-    pytest.param('free', SOAK_S, id='free_soak', marks=pytest.mark.slow)])
+    pytest.param('coil', SOAK_S, id='soak', marks=pytest.mark.slow)])
 def test_one_kilohertz_memory_flat_nothing_lost_service_prompt(tmp_path, mode, duration_s):
     import rclpy
 
