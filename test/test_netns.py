@@ -121,8 +121,11 @@ class Lab:
 @pytest.fixture
 def lab():
     if os.geteuid() != 0 or shutil.which('ip') is None:
-        # A developer's unprivileged make test cannot create hosts; CI runs as root.
-        pytest.skip('network namespaces need root and iproute2')
+        # A developer's unprivileged make test cannot create hosts. CI runs as root and
+        # .ci/run installs iproute2, so there a missing one is a failure, not a skip.
+        if os.environ.get('CI'):
+            pytest.fail('CI: network namespaces need root and iproute2 (.ci/run installs it)')
+        pytest.skip('network namespaces need root and iproute2 (run as root to test them)')
     lab = Lab(str(os.getpid() % 100_000))
     try:
         try:
