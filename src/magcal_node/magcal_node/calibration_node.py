@@ -69,7 +69,7 @@ from .calibration.robust import coverage
 from .correction import Correction, CorrectionError, LatestTemperatures, TEMPERATURES
 from .diagnostics import calibration_node_status, DiagnosticsPublisher
 from .free_node import FreeModeMixin
-from .node_main import descriptor as _descriptor
+from .node_main import batch_subscription, descriptor as _descriptor
 from .ros_conversions import (field_command_event, result_to_msg, stamp_to_seconds,
                               vector3_to_array)
 from .sample_journal import JournalWriter, replay
@@ -184,7 +184,7 @@ class CalibrationNode(FreeModeMixin, Node):
         mag_qos = (QoSProfile(depth=INPUT_HISTORY_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
                    if self._param('reliable_input') else qos_profile_sensor_data)
 
-        self.create_subscription(MagneticField, 'magnetic_field', self._on_reading, mag_qos)
+        batch_subscription(self, MagneticField, 'magnetic_field', self._on_reading, mag_qos)
         self.create_subscription(FieldCommand, 'field_command', self._on_command, command_qos)
         self.create_subscription(ScalarField, 'scalar_field', self._on_scalar, command_qos)
         for which in ('sensor', 'electronics'):

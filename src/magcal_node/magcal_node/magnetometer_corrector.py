@@ -42,7 +42,7 @@ from .calibration.persistence import load_calibration
 from .correction import (Correction, CorrectionError, LatestTemperatures, OUTPUT_FRAMES,
                          TEMPERATURE_STD_C, TEMPERATURE_TIMEOUT_S, TEMPERATURES)
 from .diagnostics import age_s, describe_age, DiagnosticsPublisher, ERROR, OK, WARN
-from .node_main import descriptor, run_node
+from .node_main import batch_subscription, descriptor, run_node
 from .ros_conversions import stamp_to_seconds, vector3_to_array
 
 #: History of the reliable subscriptions and of the corrected stream [messages].
@@ -100,7 +100,7 @@ class MagnetometerCorrector(Node):
 
         in_qos = (QoSProfile(depth=RELIABLE_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
                   if self._param('reliable_input') else qos_profile_sensor_data)
-        self.create_subscription(MagneticField, 'magnetic_field', self._on_reading, in_qos)
+        batch_subscription(self, MagneticField, 'magnetic_field', self._on_reading, in_qos)
         for which in TEMPERATURES:
             self.create_subscription(
                 Temperature, f'temperature/{which}',

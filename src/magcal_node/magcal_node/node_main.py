@@ -7,15 +7,20 @@
 
 from __future__ import annotations
 
-from typing import Callable, Optional, Sequence
+from typing import Any, Callable, Optional, Sequence
 
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 import rclpy
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
+from rclpy.qos import QoSProfile
+from rclpy.subscription import Subscription
 
 from .calibration.errors import MagcalError
+
+#: Most messages one callback of a :func:`batch_subscription` takes after the one it was given.
+BATCH_MAX = 100
 
 #: Errors a node's constructor raises for a bad configuration (parameters, config files).
 STARTUP_ERRORS = (ValueError, MagcalError, ParameterException)
@@ -33,6 +38,35 @@ def descriptor(description: str, *, read_only: bool = False,
         out.integer_range = [
             IntegerRange(from_value=int_range[0], to_value=int_range[1], step=1)]
     return out
+
+
+def batch_subscription(node: Node, msg_type: Any, topic: str,
+                       callback: Callable[[Any], None], qos: QoSProfile,
+                       batch_max: int = BATCH_MAX) -> Subscription:
+    """Subscribe ``callback`` to ``topic`` so that one executor wake-up takes up to a batch.
+
+    rclpy's executor rebuilds its wait set for every message it takes, which here costs more
+    than the message (on two cores a node fell behind a 1 kHz stream at about 700 messages/s).
+    So the callback the executor runs takes, after the message it was given, every message
+    already waiting in the reader, up to ``batch_max`` of them, with the same ``take_message``
+    the executor uses, and hands each to ``callback`` in arrival order. Messages of other
+    topics may then be taken up to a batch later than they would be; the callbacks must not
+    depend on the interleaving of topics (the step accumulator orders by stamp).
+    """
+    subscription: Optional[Subscription] = None
+
+    def on_message(msg: Any) -> None:
+        callback(msg)
+        for _ in range(batch_max):
+            with subscription.handle:
+                taken = subscription.handle.take_message(subscription.msg_type,
+                                                         subscription.raw)
+            if taken is None:
+                return
+            callback(taken[0])
+
+    subscription = node.create_subscription(msg_type, topic, on_message, qos)
+    return subscription
 
 
 def run_node(make_node: Callable[[], Node], name: str,
