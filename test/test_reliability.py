@@ -408,7 +408,10 @@ def _settled_steps(journal: pathlib.Path) -> int:
         records = read_journal(journal).records
     except JournalError:
         return 0
-    return sum(1 for r in records if r[0] == 'c' and r[7] and r[2] < r[3])
+    # A step counts once the node has journaled a reading past its announcement: commands
+    # (reliable, few) arrive ahead of the readings, which a busy node takes later.
+    latest = max((r[1] for r in records if r[0] == 'r'), default=float('-inf'))
+    return sum(1 for r in records if r[0] == 'c' and r[7] and r[2] < r[3] and r[1] < latest)
 
 
 @pytest.mark.ros

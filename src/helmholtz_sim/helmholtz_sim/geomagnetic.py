@@ -23,6 +23,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 import datetime
 import math
+from typing import Any, Callable
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -118,3 +119,55 @@ class AmbientField:
         t = np.asarray(t_s, dtype=float)
         phase = np.sin(2.0 * math.pi * (t + self.time_of_day_s) / self.diurnal_period_s)
         return self.static_T + np.multiply.outer(phase, np.asarray(self.diurnal_amplitude_T))
+
+
+#: The site's parameters of a simulator node (name, default, description): where, when, and
+#: the field IGRF leaves out. :func:`site_field` builds the site's field from them.
+SITE_PARAMETERS: list[tuple[str, object, str]] = [
+    ('site_latitude_deg', DEFAULT_SITE.latitude_deg, 'Geodetic latitude of the site [deg].'),
+    ('site_longitude_deg', DEFAULT_SITE.longitude_deg, 'Longitude of the site [deg, east].'),
+    ('site_altitude_m', DEFAULT_SITE.altitude_m, 'Altitude of the site [m].'),
+    ('date', '', "Date of the IGRF evaluation, YYYY-MM-DD ('': today, UTC)."),
+    ('crustal_field_T', [120.0e-9, -40.0e-9, 230.0e-9],
+     'Crustal field of the site, not in IGRF, north east down [T].'),
+    ('diurnal_amplitude_T', [20.0e-9, 8.0e-9, -12.0e-9],
+     'Amplitude of the diurnal variation, north east down [T].'),
+    ('diurnal_period_s', 86400.0, 'Period of the diurnal variation [s].'),
+    ('time_of_day_s', 36000.0, 'Time of day at sim time 0 [s] (the diurnal phase).'),
+]
+
+
+@dataclass(frozen=True)
+class SiteField:
+    """A site, the date of its IGRF field, and the field there as a function of sim time."""
+
+    site: Site
+    date: datetime.date
+    ambient: AmbientField
+
+    @property
+    def main_T(self) -> NDArray[np.float64]:
+        """Return the IGRF main field at the site (NED) [T]."""
+        return np.asarray(self.ambient.main_T)
+
+    def describe(self) -> str:
+        """Return the log line of the site: where, when, and the IGRF field [nT]."""
+        main = self.main_T
+        return (f'site {self.site.latitude_deg:g} N {self.site.longitude_deg:g} E '
+                f'{self.site.altitude_m:g} m on {self.date.isoformat()}: IGRF-14 |B| = '
+                f'{float(np.linalg.norm(main)) * 1e9:.1f} nT (N E D {main[0] * 1e9:.1f} '
+                f'{main[1] * 1e9:.1f} {main[2] * 1e9:.1f} nT)')
+
+
+def site_field(get: Callable[[str], Any]) -> SiteField:
+    """Return the site's field from the :data:`SITE_PARAMETERS` values ``get(name)`` gives."""
+    site = Site(float(get('site_latitude_deg')), float(get('site_longitude_deg')),
+                float(get('site_altitude_m')))
+    date = (parse_date(get('date')) if get('date')
+            else datetime.datetime.now(datetime.timezone.utc).date())
+    ambient = AmbientField(main_T=tuple(igrf_ned(site, date)),
+                           crustal_T=tuple(get('crustal_field_T')),
+                           diurnal_amplitude_T=tuple(get('diurnal_amplitude_T')),
+                           diurnal_period_s=float(get('diurnal_period_s')),
+                           time_of_day_s=float(get('time_of_day_s')))
+    return SiteField(site, date, ambient)

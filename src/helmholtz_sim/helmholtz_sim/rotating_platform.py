@@ -30,13 +30,11 @@ beyond ``max_ticks_per_wakeup`` ticks per wakeup sim time slips rather than stam
 
 from __future__ import annotations
 
-import datetime
 import sys
 import time
 
 from geometry_msgs.msg import Vector3Stamped
 from magcal_msgs.msg import FieldCommand
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
@@ -44,23 +42,14 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import Temperature
 from std_srvs.srv import Trigger
 
-from .geomagnetic import AmbientField, DEFAULT_SITE, igrf_ned, parse_date, Site
+from .geomagnetic import site_field, SITE_PARAMETERS
 from .platform import attitudes, Plateau, PlatformSession, PlatformTiming
-from magcal_node.node_main import run_node
+from magcal_node.node_main import declare_table, run_node
 from .messages import field_command_msg, time_msg
 
 #: Parameters: name, default, description.
 PARAMETERS: list[tuple[str, object, str]] = [
-    ('site_latitude_deg', DEFAULT_SITE.latitude_deg, 'Geodetic latitude of the site [deg].'),
-    ('site_longitude_deg', DEFAULT_SITE.longitude_deg, 'Longitude of the site [deg, east].'),
-    ('site_altitude_m', DEFAULT_SITE.altitude_m, 'Altitude of the site [m].'),
-    ('date', '', "Date of the IGRF evaluation, YYYY-MM-DD ('': today, UTC)."),
-    ('crustal_field_T', [120.0e-9, -40.0e-9, 230.0e-9],
-     'Crustal field of the site, not in IGRF, north east down [T].'),
-    ('diurnal_amplitude_T', [20.0e-9, 8.0e-9, -12.0e-9],
-     'Amplitude of the diurnal variation, north east down [T].'),
-    ('diurnal_period_s', 86400.0, 'Period of the diurnal variation [s].'),
-    ('time_of_day_s', 36000.0, 'Time of day at sim time 0 [s] (the diurnal phase).'),
+    *SITE_PARAMETERS,
     ('attitudes', 84, 'Attitudes per plateau, spread over the sphere.'),
     ('seed', 0, 'Seed of the attitude set (rotation of the spiral, rolls).'),
     ('include_axes_and_diagonals', True,
@@ -101,21 +90,9 @@ class RotatingPlatform(Node):
     def __init__(self) -> None:
         """Declare parameters, build the session, create publishers, service and timer."""
         super().__init__('rotating_platform')
-        for name, default, description in PARAMETERS:
-            self.declare_parameter(name, default, ParameterDescriptor(
-                name=name, description=description, read_only=True))
-
-        def get(name):
-            return self.get_parameter(name).value
-        site = Site(float(get('site_latitude_deg')), float(get('site_longitude_deg')),
-                    float(get('site_altitude_m')))
-        date = (parse_date(get('date')) if get('date')
-                else datetime.datetime.now(datetime.timezone.utc).date())
-        main = igrf_ned(site, date)
-        ambient = AmbientField(main_T=tuple(main), crustal_T=tuple(get('crustal_field_T')),
-                               diurnal_amplitude_T=tuple(get('diurnal_amplitude_T')),
-                               diurnal_period_s=float(get('diurnal_period_s')),
-                               time_of_day_s=float(get('time_of_day_s')))
+        get = declare_table(self, PARAMETERS)
+        field = site_field(get)
+        ambient = field.ambient
         sensor_c, electronics_c = get('chamber_sensor_C'), get('chamber_electronics_C')
         if len(sensor_c) != len(electronics_c) or not len(sensor_c):
             raise ValueError('chamber_sensor_C and chamber_electronics_C need one setpoint '
@@ -156,13 +133,9 @@ class RotatingPlatform(Node):
         self._slipped = 0
         self.create_timer(max(self._wall_tick, float(get('wakeup_period_s'))), self._on_timer,
                           clock=Clock(clock_type=ClockType.STEADY_TIME))
-        modulus = float((main ** 2).sum() ** 0.5)
         self.get_logger().info(
-            f'site {site.latitude_deg:g} N {site.longitude_deg:g} E {site.altitude_m:g} m on '
-            f'{date.isoformat()}: IGRF-14 |B| = {modulus * 1e9:.1f} nT (N E D '
-            f'{main[0] * 1e9:.1f} {main[1] * 1e9:.1f} {main[2] * 1e9:.1f} nT); {count} '
-            f'attitudes x {len(plateaus)} plateaus, {self._session.duration_s():g} s of sim '
-            f'time at {self._speed:g}x')
+            f'{field.describe()}; {count} attitudes x {len(plateaus)} plateaus, '
+            f'{self._session.duration_s():g} s of sim time at {self._speed:g}x')
         if get('autostart'):
             self._start()
 

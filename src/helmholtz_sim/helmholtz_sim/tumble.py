@@ -29,36 +29,25 @@ logged at start; a test computes it from the sensor config
 from __future__ import annotations
 
 from dataclasses import replace
-import datetime
 import sys
 import time
 
 from builtin_interfaces.msg import Time as TimeMsg
 import numpy as np
-from rcl_interfaces.msg import ParameterDescriptor
 import rclpy
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import MagneticField, Temperature
 
-from magcal_node.node_main import run_node
+from magcal_node.node_main import declare_table, run_node
 from magcal_node.sensor_model import calibration_truth, load_sensor_config, SensorModel
-from .geomagnetic import AmbientField, DEFAULT_SITE, igrf_ned, parse_date, Site
+from .geomagnetic import site_field, SITE_PARAMETERS
 from .tumble_motion import TumbleConfig, TumbleMotion
 
 #: Parameters: name, default, description.
 PARAMETERS: list[tuple[str, object, str]] = [
-    ('site_latitude_deg', DEFAULT_SITE.latitude_deg, 'Geodetic latitude of the site [deg].'),
-    ('site_longitude_deg', DEFAULT_SITE.longitude_deg, 'Longitude of the site [deg, east].'),
-    ('site_altitude_m', DEFAULT_SITE.altitude_m, 'Altitude of the site [m].'),
-    ('date', '', "Date of the IGRF evaluation, YYYY-MM-DD ('': today, UTC)."),
-    ('crustal_field_T', [120.0e-9, -40.0e-9, 230.0e-9],
-     'Crustal field of the site, not in IGRF, north east down [T].'),
-    ('diurnal_amplitude_T', [20.0e-9, 8.0e-9, -12.0e-9],
-     'Amplitude of the diurnal variation, north east down [T].'),
-    ('diurnal_period_s', 86400.0, 'Period of the diurnal variation [s].'),
-    ('time_of_day_s', 36000.0, 'Time of day when the motion begins [s] (the diurnal phase).'),
+    *SITE_PARAMETERS,
     ('sensor_config', '', "Sensor YAML file (magcal_node's keys; '': LEMI-011B defaults)."),
     ('sensor_seed', -1, "Seed of the sensor's noise (-1: the sensor config's seed)."),
     ('seed', 0, 'Seed of the motion (heading, random walk, pauses).'),
@@ -98,21 +87,9 @@ class TumblingRobot(Node):
     def __init__(self) -> None:
         """Declare parameters, build the site, sensor and motion, create publishers, timer."""
         super().__init__('tumbling_robot')
-        for name, default, description in PARAMETERS:
-            self.declare_parameter(name, default, ParameterDescriptor(
-                name=name, description=description, read_only=True))
-
-        def get(name):
-            return self.get_parameter(name).value
-        site = Site(float(get('site_latitude_deg')), float(get('site_longitude_deg')),
-                    float(get('site_altitude_m')))
-        date = (parse_date(get('date')) if get('date')
-                else datetime.datetime.now(datetime.timezone.utc).date())
-        main = igrf_ned(site, date)
-        self.ambient = AmbientField(main_T=tuple(main), crustal_T=tuple(get('crustal_field_T')),
-                                    diurnal_amplitude_T=tuple(get('diurnal_amplitude_T')),
-                                    diurnal_period_s=float(get('diurnal_period_s')),
-                                    time_of_day_s=float(get('time_of_day_s')))
+        get = declare_table(self, PARAMETERS)
+        field = site_field(get)
+        self.ambient = field.ambient
         config = load_sensor_config(str(get('sensor_config')))
         if int(get('sensor_seed')) >= 0:
             config = replace(config, seed=int(get('sensor_seed')))
@@ -148,10 +125,8 @@ class TumblingRobot(Node):
         self.create_timer(max(tick_s / self._speed, float(get('wakeup_period_s'))),
                           self._on_timer, clock=Clock(clock_type=ClockType.STEADY_TIME))
         truth = calibration_truth(config)
-        modulus = float(np.linalg.norm(main))
         self.get_logger().info(
-            f'site {site.latitude_deg:g} N {site.longitude_deg:g} E {site.altitude_m:g} m on '
-            f'{date.isoformat()}: IGRF-14 |B| = {modulus * 1e9:.1f} nT; '
+            f'{field.describe()}; '
             f'{self.motion.config.duration_s:g} s of sim time at {rate_hz:g} Hz, '
             f'{self._speed:g}x; gap: {self.motion.config.gap_half_angle_deg:g} deg around down')
         self.get_logger().info(

@@ -40,6 +40,28 @@ def descriptor(description: str, *, read_only: bool = False,
     return out
 
 
+def declare_table(node: Node, table: Sequence[tuple], read_only: bool = True
+                  ) -> Callable[[str], Any]:
+    """Declare the parameters of ``table`` on ``node``; return ``get(name) -> value``.
+
+    Each row is ``(name, default, description)`` or ``(name, default, description, range)``
+    with ``range`` a ``(low, high)`` pair of floats (or of ints, for an integer parameter), in
+    the shape of rclpy's ``declare_parameters``, with a descriptor for every parameter.
+    """
+    for row in table:
+        name, default, description = row[:3]
+        bounds = row[3] if len(row) > 3 else None
+        integer = bounds is not None and all(isinstance(v, int) for v in bounds)
+        node.declare_parameter(name, default, descriptor(
+            description, read_only=read_only,
+            float_range=None if bounds is None or integer else bounds,
+            int_range=bounds if integer else None))
+
+    def get(name: str) -> Any:
+        return node.get_parameter(name).value
+    return get
+
+
 def batch_subscription(node: Node, msg_type: Any, topic: str,
                        callback: Callable[[Any], None], qos: QoSProfile,
                        batch_max: int = BATCH_MAX) -> Subscription:
