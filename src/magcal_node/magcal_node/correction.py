@@ -132,6 +132,26 @@ class Correction:
             and self._orsted}
         self.uses_time = self._orsted and result.reference_time is not None and any(
             f'{g}_{i}' in present for g in ('bt', 'St') for i in (1, 2, 3))
+        if not self._orsted:
+            self._prepare_linear()
+
+    def _prepare_linear(self) -> None:
+        """Tabulate the linear model's output Jacobian, affine in d = raw - b.
+
+        The Jacobian of the output with respect to the parameters is ``J0 + G d`` and the
+        gain ``T M`` is constant, so both are found once from the general terms at d = 0 and
+        at the unit vectors; a reading then costs two small products (1 kHz streams).
+        """
+        offset = np.asarray(self.result.offset, dtype=float)
+        probe = offset + np.vstack([np.zeros(3), np.eye(3)])
+        field, d_p, d_raw, _ = self._linear_terms(probe)
+        jac = np.einsum('ab,nbp->nap', self._to_output, d_p)
+        if self._d_to_output is not None:
+            jac += np.einsum('pab,nb->nap', self._d_to_output, field)
+        self._jac0 = jac[0]
+        self._jac_d = np.moveaxis(jac[1:] - jac[0], 0, -1)
+        self._gain = self._to_output @ d_raw[0]
+        self._offset = offset
 
     @property
     def frame_id(self) -> str:
@@ -174,13 +194,12 @@ class Correction:
         n = raw.shape[0]
         if raw.ndim != 2 or raw.shape[1] != 3:
             raise CorrectionError(f'raw must have shape (N, 3), got {raw.shape}')
+        if not self._orsted:
+            return self._correct_linear(raw, covariance)
         sigma = (np.zeros((n, 3, 3)) if covariance is None
                  else np.broadcast_to(np.asarray(covariance, dtype=float), (n, 3, 3)))
-        if self._orsted:
-            field, d_p, d_raw, d_temps = self._orsted_terms(
-                raw, time_s, temperature_sensor_C, temperature_electronics_C)
-        else:
-            field, d_p, d_raw, d_temps = self._linear_terms(raw)
+        field, d_p, d_raw, d_temps = self._orsted_terms(
+            raw, time_s, temperature_sensor_C, temperature_electronics_C)
         out = field @ self._to_output.T
         jac = np.einsum('ab,nbp->nap', self._to_output, d_p)
         if self._d_to_output is not None:
@@ -192,6 +211,20 @@ class Correction:
             d_out = d_temp @ self._to_output.T
             cov += self.temperature_std_C ** 2 * d_out[:, :, None] * d_out[:, None, :]
         return Corrected(out, 0.5 * (cov + cov.transpose(0, 2, 1)))
+
+    def _correct_linear(self, raw: NDArray[np.float64], covariance) -> Corrected:
+        """Correct with the tabulated linear terms (see :meth:`_prepare_linear`)."""
+        d = raw - self._offset
+        jac = self._jac0 + np.einsum('apc,nc->nap', self._jac_d, d)
+        n, p = d.shape[0], self._covariance.shape[0]
+        spread = (jac.reshape(3 * n, p) @ self._covariance).reshape(n, 3, p)
+        cov = np.einsum('nap,nbp->nab', spread, jac)
+        if covariance is not None:
+            sigma = np.asarray(covariance, dtype=float)
+            gain = self._gain
+            cov += (gain @ sigma @ gain.T if sigma.ndim == 2
+                    else np.einsum('ab,nbc,dc->nad', gain, sigma, gain))
+        return Corrected(d @ self._gain.T, 0.5 * (cov + cov.transpose(0, 2, 1)))
 
     def _linear_terms(self, raw):
         """Return B = M (raw - b), dB/dp, dB/draw and no temperature terms."""
