@@ -7,12 +7,12 @@ import os
 import pathlib
 import subprocess
 import sys
-import time
 
+import numpy as np
 import pytest
 
 from magcal_node.cli import main
-from magcal_node.cli.session_tumble import calibrate_available, calibrate_command
+from magcal_node.cli.session_tumble import calibrate_command
 
 HARD_IRON = (pathlib.Path(__file__).resolve().parents[1] / 'src' / 'magcal_node' / 'config'
              / 'sensor_mems_hard_iron.yaml')
@@ -51,24 +51,39 @@ def test_calibrate_runs_against_the_robot_on_the_site_with_igrf(tmp_path):
 
 
 @pytest.mark.ros
-def test_the_tumble_session_runs_the_robot_and_calibrates_or_says_calibrate_is_missing(
-        tmp_path):
-    start = time.monotonic()
+def test_the_tumble_session_recovers_a_hard_iron_at_the_noise(tmp_path):
     out = subprocess.run(
         [sys.executable, '-m', 'magcal_node.cli', 'session', '--scenario', 'tumble',
          '--sensor-config', str(HARD_IRON), '--seed', '4', '--duration', '20',
          '--out', str(tmp_path / 'cal.yaml'), '--domain-id', os.environ['ROS_DOMAIN_ID'],
          '--log-dir', str(tmp_path / 'logs')],
         capture_output=True, text=True, timeout=120, cwd=tmp_path)
-    wall = time.monotonic() - start
     log = (tmp_path / 'logs' / 'tumbling_robot.log').read_text()
     assert 'tumble complete: 2000 readings in 20 s of sim time' in log, out.stderr
     assert 'truth: calibrated = M (raw - b), b = 32000.000 -24000.000 38000.000 nT' in log
-    assert wall < 60.0
-    if calibrate_available():
-        assert out.returncode == 0, out.stderr[-3000:]
-        assert json.loads(out.stdout.strip().splitlines()[-1])['success'] is True
-    else:
-        assert out.returncode == 1
-        assert out.stderr.strip().splitlines()[-1].startswith(
-            'magcal session: error: magcal calibrate is not available in this build')
+    assert out.returncode == 0, out.stderr[-3000:]
+    result = json.loads(out.stdout.strip().splitlines()[-1])
+    assert result['success'] is True
+    # The hard iron recovered: every offset within 4 sigma of the robot's truth.
+    truth = np.array([32000.0, -24000.0, 38000.0]) * 1e-9
+    std = np.array([result['std'][f'b_{axis}'] for axis in 'xyz'])
+    assert np.all(np.abs(np.array(result['offset_T']) - truth) < 4.0 * std), (
+        result['offset_T'], std)
+    # The modulus residual at the noise: its rms over the noise floor, within three
+    # times the sampling spread of an rms of n samples, 1/sqrt(2n).
+    spread = 1.0 / np.sqrt(2.0 * result['n_samples'])
+    assert abs(result['residual_rms_T'] / result['noise_floor_T'] - 1.0) < 3.0 * spread, (
+        result['residual_rms_T'], result['noise_floor_T'])
+
+
+@pytest.mark.ros
+def test_the_default_tumble_session_calibrates(tmp_path):
+    # Its wall time (the issue asks under 60 s) is measured by make bench, not asserted here.
+    out = subprocess.run(
+        [sys.executable, '-m', 'magcal_node.cli', 'session', '--scenario', 'tumble', '--json',
+         '--out', str(tmp_path / 'cal.yaml'), '--domain-id', os.environ['ROS_DOMAIN_ID'],
+         '--log-dir', str(tmp_path / 'logs')],
+        capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    assert out.returncode == 0, out.stderr[-3000:]
+    result = json.loads(out.stdout.strip().splitlines()[-1])
+    assert result['success'] is True and (tmp_path / 'cal.yaml').exists()

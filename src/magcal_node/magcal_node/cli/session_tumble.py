@@ -17,7 +17,6 @@ with the one-line error ``magcal calibrate is not available in this build`` (exi
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import os
 import pathlib
 import signal
@@ -35,11 +34,6 @@ TUMBLE_SPEED = 5.0
 TUMBLE_DURATION_S = 45.0
 #: Wall seconds ``magcal calibrate`` may take to finish after the robot stopped [s].
 CALIBRATE_GRACE_S = 5.0
-
-
-def calibrate_available() -> bool:
-    """Whether this build has ``magcal calibrate`` (``magcal_node.cli.calibrate``)."""
-    return importlib.util.find_spec('magcal_node.cli.calibrate') is not None
 
 
 def validate(args: argparse.Namespace) -> None:
@@ -75,7 +69,7 @@ def robot_parameters(args: argparse.Namespace) -> dict:
             'date': args.date_value.isoformat() if args.date_value else '',
             'sensor_config': str(args.sensor_config.resolve()) if args.sensor_config else '',
             'seed': args.seed, 'duration_s': float(args.duration), 'speed': float(args.speed),
-            'wait_for_subscribers': 1 if calibrate_available() else 0, 'exit_at_end': True}
+            'wait_for_subscribers': 1, 'exit_at_end': True}
 
 
 def calibrate_command(args: argparse.Namespace) -> list[str]:
@@ -102,14 +96,10 @@ def run(args: argparse.Namespace, domain: int) -> int:
             robot = NodeProcess('tumbling_robot', 'helmholtz_sim', 'tumbling_robot',
                                 ros_args('tumbling_robot', params=robot_parameters(args)),
                                 log_dir, env=dict(os.environ))
-            if calibrate_available():
-                calibrate = subprocess.Popen(
-                    calibrate_command(args), stdout=subprocess.PIPE, text=True,
-                    stdin=subprocess.DEVNULL, env=dict(os.environ))
+            calibrate = subprocess.Popen(
+                calibrate_command(args), stdout=subprocess.PIPE, text=True,
+                stdin=subprocess.DEVNULL, env=dict(os.environ))
             _wait_for_robot(robot, calibrate, deadline)
-            if calibrate is None:
-                raise MagcalError('magcal calibrate is not available in this build (the '
-                                  'robot ran; fit a recording of /imu/mag with magcal fit)')
             return _finish_calibrate(calibrate)
     except KeyboardInterrupt:
         print('\nmagcal session: interrupted: stopping every process it started',
