@@ -4,10 +4,14 @@ from __future__ import annotations
 
 import os
 import pathlib
+import sys
 
 import pytest
 
 REPO_ROOT = pathlib.Path(__file__).resolve().parents[1]
+# The test modules import the harness modules beside them (synthetic_session.py); with
+# --import-mode=importlib pytest does not put this directory on sys.path itself.
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 SHARED = REPO_ROOT.parent / 'shared'
 
 

@@ -1,6 +1,6 @@
 """Load: the calibration node at 1 kHz (a minute; ten in the soak run), three sensors at once.
 
-The synthetic publisher (test_reliability.py run as a script) is a separate process, so the
+The synthetic publisher (synthetic_session.py run as a script) is a separate process, so the
 test's own client measures the service as any other client would. What is asserted is
 behaviour: every message accounted for in the node's counts, memory that does not grow with
 the readings, service answers within the issue's 100 ms. (Speed lives in the benchmark.)
@@ -70,7 +70,7 @@ def start_node(tmp_path, namespace='', mode='coil'):
 
 
 def start_publisher(namespaces, rate, steps):
-    args = [sys.executable, str(HERE / 'test_reliability.py'), '--rate', str(rate), '--steps',
+    args = [sys.executable, str(HERE / 'synthetic_session.py'), '--rate', str(rate), '--steps',
             str(steps), '--per-step', str(PER_STEP)]
     for ns in namespaces:
         args += ['--namespace', ns]
