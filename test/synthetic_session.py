@@ -34,6 +34,18 @@ def status_readings(status) -> int:
     return int(re.search(r'readings (\d+):', status.message).group(1))
 
 
+#: Angular rates [rad/s] of the turning field's azimuth and elevation: below the free mode's
+#: 2 rad/s limit (at most 1.3 together), and in 5 s the elevation swings pole to pole.
+TURN_RATES_RAD_S = (0.9, 0.6)
+
+
+def turned_direction(t: float) -> np.ndarray:
+    """Return the unit direction of the turning field ``t`` [s] after its start."""
+    azimuth, elevation = TURN_RATES_RAD_S[0] * t, np.sin(TURN_RATES_RAD_S[1] * t) * np.pi / 2
+    return np.array([np.cos(azimuth) * np.cos(elevation), np.sin(azimuth) * np.cos(elevation),
+                     np.sin(elevation)])
+
+
 class SyntheticSession:
     """Publish a coil session: per step, an announcement, its settled one, then readings.
 
@@ -46,11 +58,14 @@ class SyntheticSession:
     def __init__(self, node, namespace: str = '', steps: int = 24, per_step: int = 20,
                  offset=OFFSET_A, sequence_id: int = 1, seed: int = 0, t0: float = 1000.0,
                  dt: float = 0.001, settle: int = 4, frame_id: str = 'mag',
-                 lazy: bool = False) -> None:
+                 lazy: bool = False, turning: bool = False) -> None:
         """Create the publishers on ``node`` under ``namespace``.
 
         ``lazy``: make the messages as they are published (long sessions), instead of all up
-        front (which the tests may change, and rewind).
+        front (which the tests may change, and rewind). ``turning``: the field turns smoothly
+        over the sphere (:data:`TURN_RATES_RAD_S`), as a hand-turned sensor sees it, instead
+        of standing still in each step (the free mode keeps readings taken while turning
+        slowly); the announcements and the count of readings stay the same.
         """
         from rclpy.event_handler import PublisherEventCallbacks
         from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
@@ -63,6 +78,7 @@ class SyntheticSession:
         self.offset = np.asarray(offset, dtype=float)
         self.sequence_id, self.t0, self.dt, self.frame_id = sequence_id, t0, dt, frame_id
         self.refs = FIELD_T * directions(steps, seed)
+        self.turning = turning
         self.rng = np.random.default_rng(seed + 1)
         commands = QoSProfile(depth=10_000, reliability=ReliabilityPolicy.RELIABLE,
                               durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -126,6 +142,8 @@ class SyntheticSession:
             for k in range(self.per_step):
                 if k == self.settle:
                     yield self._command(t + (k - 0.5) * self.dt, i, ref, True)
+                if self.turning:
+                    raw = self.raw(FIELD_T * turned_direction(t + k * self.dt - self.t0))
                 noisy = raw + self.rng.normal(scale=0.5e-9, size=3)
                 yield 'r', self.reading_msg(t + k * self.dt, noisy)
             t += self.per_step * self.dt
@@ -197,13 +215,16 @@ def _main(argv=None) -> int:
     parser.add_argument('--steps', type=int, default=100)
     parser.add_argument('--per-step', type=int, default=50)
     parser.add_argument('--wait', type=float, default=60.0, help='wait for the nodes [s]')
+    parser.add_argument('--turning', action='store_true',
+                        help='the field turns smoothly instead of standing in steps')
     args = parser.parse_args(argv)
     from magcal_node.cli.ros_graph import client_node, spin_for
 
     namespaces = args.namespace or ['']
     with client_node('synthetic_publisher') as node:
         sessions = [SyntheticSession(node, ns, steps=args.steps, per_step=args.per_step,
-                                     offset=OFFSET_A * (1 + i), seed=i, lazy=True)
+                                     offset=OFFSET_A * (1 + i), seed=i, lazy=True,
+                                     turning=args.turning)
                     for i, ns in enumerate(namespaces)]
         end = time.monotonic() + args.wait
         while not all(s.matched() for s in sessions):

@@ -69,9 +69,9 @@ def start_node(tmp_path, namespace='', mode='coil'):
                        tmp_path / 'logs', env=dict(os.environ))
 
 
-def start_publisher(namespaces, rate, steps):
+def start_publisher(namespaces, rate, steps, turning=False):
     args = [sys.executable, str(HERE / 'synthetic_session.py'), '--rate', str(rate), '--steps',
-            str(steps), '--per-step', str(PER_STEP)]
+            str(steps), '--per-step', str(PER_STEP)] + (['--turning'] if turning else [])
     for ns in namespaces:
         args += ['--namespace', ns]
     return subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -107,7 +107,8 @@ def finish(publisher):
 
 @pytest.mark.parametrize('mode, duration_s', [
     pytest.param('coil', SHORT_S, id='one_minute'),
-    pytest.param('coil', SOAK_S, id='soak', marks=pytest.mark.slow)])
+    pytest.param('coil', SOAK_S, id='soak', marks=pytest.mark.slow),
+    pytest.param('free', SOAK_S, id='free_soak', marks=pytest.mark.slow)])
 def test_one_kilohertz_memory_flat_nothing_lost_service_prompt(tmp_path, mode, duration_s):
     import rclpy
 
@@ -117,7 +118,7 @@ def test_one_kilohertz_memory_flat_nothing_lost_service_prompt(tmp_path, mode, d
 
     steps = int(RATE_HZ * duration_s / PER_STEP)
     node_proc = start_node(tmp_path, mode=mode)
-    publisher = start_publisher([''], RATE_HZ, steps)
+    publisher = start_publisher([''], RATE_HZ, steps, turning=mode == 'free')
     try:
         with client_node('load_test') as node:
             latest = watch_status(node, ['/calibration_node'])
@@ -133,8 +134,10 @@ def test_one_kilohertz_memory_flat_nothing_lost_service_prompt(tmp_path, mode, d
                     assert time.monotonic() - start < 120, 'no answer'
                 return time.monotonic() - start, future.result()
 
+            # The turning field of the free mode needs about 15 s to show every coefficient.
+            first_steps = 100 if mode == 'coil' else 300
             spin_until(node, lambda: readings_counted(latest['/calibration_node']) >= (
-                100 * PER_STEP), 120, 'the first 100 steps', [node_proc, publisher])
+                first_steps * PER_STEP), 120, 'the first steps', [node_proc, publisher])
             _, first = call(True)
             assert first.success, first.message
             rss, latencies = {}, []
