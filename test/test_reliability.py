@@ -181,6 +181,37 @@ def test_node_killed_with_sigkill_mid_sequence_resumes_every_acknowledged_readin
     session.close()
 
 
+@pytest.mark.ros
+def test_free_mode_node_killed_with_sigkill_resumes_its_sample_set(client, nodes, tmp_path):
+    from magcal_node.cli.ros_graph import spin_for
+
+    journal = tmp_path / 'calibration_node.journal'
+    params = {'steps': 'free', 'field_T': 50e-6, 'journal': str(journal)}
+    proc, session, got = start_and_match(
+        client, nodes, {'steps': 400, 'per_step': 50, 'turning': True}, **params)
+    while not got['status'] or got['status'][-1].samples < 40:
+        session.publish(50)
+        spin_for(client, 0.02)
+        assert not session.done, 'the free-mode node never kept 40 samples'
+    # The status after the last reading published: what the node had taken when killed.
+    spin_for(client, 1.5)
+    before = got['status'][-1]
+    os.kill(proc.process.pid, signal.SIGKILL)
+    proc.process.wait(timeout=30)
+    unwatch(client, got)
+
+    restarted = nodes.calibration_node(tag='_restarted', **params)
+    got = watch(client)
+    wait_for(client, lambda: got['status'], 60, 'the restarted node', restarted)
+    first = got['status'][0]
+    assert 'resumed from the journal' in first.message, first.message
+    # The journal held every reading the dead node counted, so the same set comes back.
+    assert first.samples == before.samples and first.coverage == before.coverage, (
+        first.message, before.message)
+    assert f'readings {session.readings_published}' in first.message, first.message
+    session.close()
+
+
 SAVE_KILLED = textwrap.dedent("""
     import os, sys
     import numpy as np

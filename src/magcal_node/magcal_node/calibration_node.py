@@ -217,15 +217,20 @@ class CalibrationNode(FreeModeMixin, Node):
         self._journal = JournalWriter(path, header)
         resumed = self._journal.resumed
         if resumed is not None:
-            for _ in replay(resumed.records, acc):
-                pass
-            if acc.counts.readings:
+            if self._free is not None:
+                readings, kept = self._replay_free(resumed.records), (
+                    f'{len(self._free.samples)} samples kept')
+            else:
+                for _ in replay(resumed.records, acc):
+                    pass
+                readings, kept = acc.counts.readings, f'{acc.steps_seen} steps'
+            if readings:
                 self._set_state('accumulating', 'resumed from the journal')
             torn = (f'; dropped {resumed.dropped_bytes} bytes of a frame cut short'
                     if resumed.dropped_bytes else '')
             self.get_logger().info(
                 f'resumed from journal {path}: {len(resumed.records)} records, '
-                f'{acc.counts.readings} readings, {acc.steps_seen} steps{torn}')
+                f'{readings} readings, {kept}{torn}')
         else:
             self.get_logger().info(f'journal {path}: new')
         self.create_timer(JOURNAL_FLUSH_PERIOD_S, self._flush_journal)
@@ -345,11 +350,11 @@ class CalibrationNode(FreeModeMixin, Node):
     def _on_scalar(self, msg: ScalarField) -> None:
         with self._lock:
             stamp = stamp_to_seconds(msg.header.stamp)
+            if self._journal is not None:
+                self._journal.scalar(stamp, msg.field, msg.variance)
             if self._free is not None:
                 self._free.scalar.add(stamp, msg.field)
                 return
-            if self._journal is not None:
-                self._journal.scalar(stamp, msg.field, msg.variance)
             self._accumulator.add_scalar(stamp, msg.field, msg.variance)
         self._autofit_if_complete()
 
