@@ -377,7 +377,14 @@ class CalibrationNode(FreeModeMixin, Node):
         self._corrected_pub.publish(corrected)
 
     def _commit(self, result: CalibrationResult) -> None:
-        """Put ``result`` in use (call with the lock held); the stream stops if it cannot."""
+        """Put ``result`` in use (call with the lock held); the stream stops if it cannot.
+
+        Committing the result already in use changes nothing: a polled cached answer neither
+        rebuilds the Correction (a polar decomposition and a Sylvester solve, under the lock
+        the ingestion takes) nor restarts the in-use age of ``/diagnostics``.
+        """
+        if result is self._committed:
+            return
         self._committed = result
         self._committed_wall = time.monotonic()
         try:
