@@ -14,7 +14,8 @@ the receivers have a reliable KEEP_LAST reader of depth 1e5 (the node's ``reliab
   ``samples_rejected``, published every 0.5 s) between its first status with readings and the
   first with all of them, over the status stamps' interval.
 * loss: 60 000 readings paced at 1 kHz (60 s, 60 steps), counted by the node's status.
-* latency of ``~/get_calibration`` with the 10^5 readings accumulated (refit and cached).
+* latency of ``~/get_calibration`` with the 10^5 readings accumulated (refit and cached),
+  median and p99 of 50 calls through one client, idle.
 * offline bag read + fit (``bag_io.load_bag`` + ``fit``) of a synthetic 10^5-reading bag.
 * the wall time of the default ``./magcal session``.
 """
@@ -49,6 +50,8 @@ def _domain(use: str) -> int:
 
 PEERS = pathlib.Path(__file__).resolve().parent / 'ros_peers'
 NODE = 'calibration_node'
+#: Timed ``~/get_calibration`` calls of each kind (refit, cached), after one warm-up call.
+LATENCY_CALLS = 50
 
 
 def _env(domain: int) -> dict[str, str]:
@@ -126,6 +129,7 @@ class _Client:
         rclpy.init()
         self.node = rclpy.create_node('bench_client')
         self.status: list[tuple[float, int, int]] = []
+        self._service_client = None
         self.node.create_subscription(
             CalibrationStatus, f'/{NODE}/status', self._on_status,
             QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
@@ -155,20 +159,32 @@ class _Client:
         self.node.destroy_client(client)
 
     def get_calibration(self, refit: bool) -> tuple[float, bool, str]:
-        """Call ``~/get_calibration``; return (seconds, success, message)."""
+        """Call ``~/get_calibration``; return (seconds, success, message).
+
+        One client serves every call, as a user who polls keeps one: a client made for each
+        call would time DDS discovery, not the node (rmw_fastrtps holds the answer up to
+        100 ms until the new client's response reader is matched, and an answer that comes
+        back at once, as a cached one does, is the one that waits).
+        """
         from magcal_msgs.srv import GetCalibration
-        client = self.node.create_client(GetCalibration, f'/{NODE}/get_calibration')
-        try:
-            client.wait_for_service(timeout_sec=10.0)
-            t0 = time.perf_counter()
-            future = client.call_async(GetCalibration.Request(refit=refit))
-            while not future.done():
-                self.rclpy.spin_once(self.node, timeout_sec=0.001)
-            elapsed = time.perf_counter() - t0
-            response = future.result()
-            return elapsed, bool(response.success), response.message
-        finally:
-            self.node.destroy_client(client)
+        if self._service_client is None:
+            self._service_client = self.node.create_client(
+                GetCalibration, f'/{NODE}/get_calibration')
+        client = self._service_client
+        client.wait_for_service(timeout_sec=10.0)
+        t0 = time.perf_counter()
+        future = client.call_async(GetCalibration.Request(refit=refit))
+        while not future.done():
+            self.rclpy.spin_once(self.node, timeout_sec=0.001)
+        elapsed = time.perf_counter() - t0
+        response = future.result()
+        return elapsed, bool(response.success), response.message
+
+    def forget_service(self) -> None:
+        """Drop the service client (the node it talks to is stopping)."""
+        if self._service_client is not None:
+            self.node.destroy_client(self._service_client)
+            self._service_client = None
 
     def close(self) -> None:
         """Shut the client down."""
@@ -209,6 +225,12 @@ def _drive(client: _Client, pub: subprocess.Popen, count: int,
     return report, None
 
 
+def _p99(times: list[float]) -> float:
+    """Return the 99th percentile of ``times`` (nearest rank)."""
+    ordered = sorted(times)
+    return ordered[min(len(ordered) - 1, round(0.99 * (len(ordered) - 1)))]
+
+
 def _status_rate(status: list[tuple[float, int, int]], count: int) -> dict[str, Any]:
     points = [(t, u + r) for t, u, r in status]
     started = [p for p in points if p[1] > 0]
@@ -240,13 +262,14 @@ def node_ingestion(client: _Client, count: int, log_dir: pathlib.Path) -> dict[s
         for refit in (True, False):
             client.get_calibration(refit)                      # warm-up
             times, ok, message = [], True, ''
-            for _ in range(5):
+            for _ in range(LATENCY_CALLS):
                 elapsed, success, message = client.get_calibration(refit)
                 times.append(elapsed)
                 ok = ok and success
             latencies['refit' if refit else 'cached'] = {
-                'median_s': statistics.median(times), 'times_s': times, 'success': ok,
-                'message': message}
+                'median_s': statistics.median(times), 'p99_s': _p99(times), 'times_s': times,
+                'calls': len(times), 'success': ok, 'message': message}
+        client.forget_service()
         out['latency'] = {'accumulated_readings': client.accounted(), **latencies}
         if proc.exited() is not None:
             out['node_exit'] = proc.log_tail()

@@ -315,9 +315,12 @@ def _node(sec: dict[str, Any]) -> list[str]:
     for key in ('refit', 'cached'):
         entry = lat.get(key, {})
         ms = _f(entry.get('median_s', math.nan) * 1e3, '.1f')
+        p99 = _f(entry.get('p99_s', math.nan) * 1e3, '.1f')
+        target = ' (target median <= 10 ms, p99 <= 50 ms)' if key == 'cached' else ''
         rows.append([f"`~/get_calibration` ({key}) with {lat.get('accumulated_readings', '-')} "
-                     'readings accumulated', f'{ms} ms',
-                     f"median of 5 after a warm-up; success {entry.get('success')}"])
+                     f'readings accumulated{target}', f'{ms} ms (p99 {p99} ms)',
+                     f"median of {entry.get('calls', 5)} calls through one client after a "
+                     f"warm-up, idle; success {entry.get('success')}"])
     if bag.get('available'):
         rows.append(['offline bag read + fit (`bag_io.load_bag` + `fit`)',
                      f"{_f(bag['readings_per_s'], '.0f')} readings/s",
