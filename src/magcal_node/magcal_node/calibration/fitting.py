@@ -115,8 +115,10 @@ class _Context:
         fluxgate's 10 pT in 50 uT is 2e-7).
         """
         d = self.data
-        return 1e-12 * float(np.median(np.linalg.norm(d.raw, axis=1))
-                             / np.median(self.rel))
+        size = float(np.median(np.linalg.norm(d.raw, axis=1)))
+        if d.raw_std is None:
+            return 1e-12 * size                  # rel is all ones: its median is exactly 1
+        return 1e-12 * float(size / np.median(self.rel))
 
     @property
     def absolute_noise(self) -> Optional[float]:
@@ -596,7 +598,12 @@ def _fit_vector_linear(ctx: _Context) -> CalibrationResult:
         cov_ac[np.ix_(idx, idx)] = blocks[j]
     cov = transform @ cov_ac @ transform.T
     noise = ctx.absolute_noise if ctx.absolute_noise is not None else sigma
-    crlb = _vector_linear_crlb(matrix, ref[accepted], (rel * noise)[accepted])
+    if np.all(weights == 1.0) and d.raw_std is None and ctx.absolute_noise is None:
+        # Unit weights at the estimated noise: the bound's information matrix is the
+        # covariance's inverse (same design, same noise), so the bound is its diagonal.
+        crlb = _std(cov, 12)
+    else:
+        crlb = _vector_linear_crlb(matrix, ref[accepted], (rel * noise)[accepted])
     calibrated = (raw - offset) @ matrix.T
     return _assemble(ctx, success=status == STATUS_CONVERGED, status=status, message=message,
                      model='linear12', names=LINEAR12_NAMES, params=params, cov=cov,
@@ -701,22 +708,21 @@ def ellipsoid_start(raw: NDArray[np.float64], field: NDArray[np.float64],
             rhs += dw @ f2
             sum_w += float(np.sum(w))
             sum_wf2 += float(np.dot(w, f2))
-    try:
-        with _warnings.catch_warnings():
-            _warnings.simplefilter('ignore', linalg.LinAlgWarning)
+    # one warnings context for both solves (entering one costs as much as a 3x3 solve)
+    with _warnings.catch_warnings():
+        _warnings.simplefilter('ignore', linalg.LinAlgWarning)
+        try:
             coef = linalg.solve(gram, rhs, assume_a='sym', check_finite=False)
-    except (linalg.LinAlgError, ValueError):
-        return None
-    if not np.all(np.isfinite(coef)):
-        return None
-    q = np.array([[coef[0], coef[3], coef[4]], [coef[3], coef[1], coef[5]],
-                  [coef[4], coef[5], coef[2]]])
-    try:
-        with _warnings.catch_warnings():
-            _warnings.simplefilter('ignore', linalg.LinAlgWarning)
+        except (linalg.LinAlgError, ValueError):
+            return None
+        if not np.all(np.isfinite(coef)):
+            return None
+        q = np.array([[coef[0], coef[3], coef[4]], [coef[3], coef[1], coef[5]],
+                      [coef[4], coef[5], coef[2]]])
+        try:
             centre_n = -linalg.solve(q, coef[6:9])
-    except (linalg.LinAlgError, ValueError):
-        return None
+        except (linalg.LinAlgError, ValueError):
+            return None
     mean_f2 = sum_wf2 / sum_w
     level = mean_f2 + centre_n @ q @ centre_n - (coef[9] if varying else 0.0)
     if not level > 0.0:
@@ -872,7 +878,13 @@ def _fit_scalar_linear(ctx: _Context) -> CalibrationResult:
     undetermined = obs.name_null_space(
         null, obs.linear12_candidates(matrix, scales, index)) if null.shape[1] else []
     noise = ctx.absolute_noise if ctx.absolute_noise is not None else outcome.sigma
-    crlb = _crlb_from_info(fisher_unit / noise ** 2, prior_weight)
+    if (cov is not None and prior_weight is None and base is None and ctx.absolute_noise is None
+            and np.all(outcome.weights == 1.0)):
+        # Unit weights at the estimated noise: the sandwich collapses to the inverse of the
+        # Fisher information the bound inverts, so the bound is the covariance's diagonal.
+        crlb = _std(cov, 9)
+    else:
+        crlb = _crlb_from_info(fisher_unit / noise ** 2, prior_weight)
     calibrated = _rows_calibrated(raw_t, matrix, offset).T
     raw_t = None                           # the transposed copy of raw is not needed any more
     success = outcome.converged and not undetermined
