@@ -88,6 +88,25 @@ class TestVectorLinear12:
         result = fit(CalibrationData(clean + 1e-15, reference_vector=ref), noise_std=NOISE)
         assert_allclose(result.crlb_std, crlb, rtol=1e-6)
 
+    def test_bound_at_the_estimated_noise_is_the_crlb_at_that_noise(
+            self, sphere_directions, linear_truth):
+        """Without noise_std the reported bound is the CRLB at the noise the fit estimated.
+
+        (With unit weights the fit reads it off the covariance; this holds it to the bound.)
+        """
+        matrix, offset = linear_truth
+        ref = FIELD * sphere_directions
+        rng = np.random.default_rng(11)
+        raw = _raw_from_field(ref, matrix, offset) + NOISE * rng.standard_normal(ref.shape)
+        for method, data, field in (
+                ('vector', CalibrationData(raw, reference_vector=ref), None),
+                ('scalar', CalibrationData(raw), FIELD)):
+            result = fit(data, method=method, field=field)
+            assert result.success and result.n_rejected == 0, result.message
+            bound = cramer_rao_bound(data, 'linear12', method, result.parameters,
+                                     result.noise_std, field=field)
+            assert_allclose(result.crlb_std, bound, rtol=1e-6, err_msg=method)
+
 
 class TestScalarLinear12:
     """Gauss-Newton on the modulus: the 9 parameters of the QR gauge at their CRLB."""
