@@ -315,12 +315,19 @@ def _node(sec: dict[str, Any]) -> list[str]:
     for key in ('refit', 'cached'):
         entry = lat.get(key, {})
         ms = _f(entry.get('median_s', math.nan) * 1e3, '.1f')
-        p99 = _f(entry.get('p99_s', math.nan) * 1e3, '.1f')
-        target = ' (target median <= 10 ms, p99 <= 50 ms)' if key == 'cached' else ''
-        rows.append([f"`~/get_calibration` ({key}) with {lat.get('accumulated_readings', '-')} "
-                     f'readings accumulated{target}', f'{ms} ms (p99 {p99} ms)',
-                     f"median of {entry.get('calls', 5)} calls through one client after a "
-                     f"warm-up, idle; success {entry.get('success')}"])
+        label = (f"`~/get_calibration` ({key}) with {lat.get('accumulated_readings', '-')} "
+                 'readings accumulated')
+        if 'calls' not in entry:             # measured before the harness kept one client
+            rows.append([label, f'{ms} ms', 'median of 5 after a warm-up, a new client per '
+                         f"call; success {entry.get('success')}"])
+            continue
+        p99 = entry['p99_s'] * 1e3
+        detail = (f"median of {entry['calls']} calls through one client after a warm-up, "
+                  f"idle; success {entry.get('success')}")
+        if key == 'cached':
+            label += ' (target median <= 10 ms, p99 <= 50 ms)'
+            detail += '; ' + _verdict(entry['median_s'] <= 0.010 and p99 <= 50.0)
+        rows.append([label, f"{ms} ms (p99 {_f(p99, '.1f')} ms)", detail])
     if bag.get('available'):
         rows.append(['offline bag read + fit (`bag_io.load_bag` + `fit`)',
                      f"{_f(bag['readings_per_s'], '.0f')} readings/s",
