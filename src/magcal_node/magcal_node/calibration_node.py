@@ -541,9 +541,8 @@ class CalibrationNode(FreeModeMixin, Node):
                 msg = self._result_msg
                 result = self._result
                 response.success = bool(ok and msg is not None and msg.success)
-                if response.success and result is not self._committed:
-                    # The explicit call: the fit it answers with is the calibration in use
-                    # (prepared once per fit, not on every poll of the same one).
+                if response.success:
+                    # The explicit call: the fit it answers with is the calibration in use.
                     self._commit(result)
             if msg is not None:
                 response.calibration = msg
