@@ -21,3 +21,7 @@ class UnitsError(InputDataError):
 
 class CalibrationFileError(MagcalError):
     """A calibration YAML file that is missing, malformed or of an unknown schema version."""
+
+
+class CertificateError(MagcalError, ValueError):
+    """A reference certificate (coil or scalar) that is missing, malformed or inconsistent."""

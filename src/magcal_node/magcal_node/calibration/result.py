@@ -112,11 +112,17 @@ class CalibrationResult:
     def to_json_dict(self) -> dict[str, Any]:
         """Return the ``magcal fit --json`` object (plain Python types, NaN as None).
 
+        ``note`` says what the coefficients are relative to (no reference certificate: the
+        callers that build a budget replace it).
+
         ``offset_T`` is the offset in tesla: ``offset`` itself for tesla readings, the
         field-equivalent ``matrix @ offset`` for counts (``offset`` keeps the counts).
         """
+        from .budget import relative_note
+
         offset_t = self.offset if self.units == 'T' else np.asarray(self.matrix) @ self.offset
         return {
+            'note': relative_note(self),
             'success': bool(self.success),
             'status': int(self.status),
             'message': self.message,

@@ -13,7 +13,7 @@ the identity gets a ``mounting:`` line; a modulus fit has no observable rotation
 from __future__ import annotations
 
 import math
-from typing import Callable
+from typing import Callable, Optional, TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
@@ -24,6 +24,9 @@ from .frames import nearest_axis_permutation, polar_split
 from .models import AXES, is_orsted, linear_from_parameters, orsted_full
 from .precision import angle_unit, format_estimate, format_value, NOT_AVAILABLE
 from .result import CalibrationResult
+
+if TYPE_CHECKING:
+    from .budget import Budget
 
 ARCSEC = math.degrees(1.0) * 3600.0
 
@@ -93,6 +96,12 @@ def _derive(result: CalibrationResult) -> Callable[[NDArray[np.float64]], NDArra
             return np.concatenate([offset, 1e9 / scale, angles * ARCSEC])
         return np.concatenate([offset * 1e9, (scale - 1.0) * 1e6, angles * ARCSEC])
     return linear
+
+
+def derived_function(result: CalibrationResult
+                     ) -> Callable[[NDArray[np.float64]], NDArray[np.float64]]:
+    """Return parameters -> the derived quantities of :func:`derived_quantities`."""
+    return _derive(result)
 
 
 def _propagate(result: CalibrationResult,
@@ -188,8 +197,14 @@ def mounting_line(result: CalibrationResult) -> str | None:
     return text
 
 
-def format_summary(result: CalibrationResult) -> str:
-    """Return a multi-line human summary of ``result``."""
+def format_summary(result: CalibrationResult, budget: Optional['Budget'] = None) -> str:
+    """Return a multi-line human summary of ``result``.
+
+    With an uncertainty ``budget`` (:mod:`.budget`), each derived quantity gets a line of its
+    budget; without one, a note says what the coefficients are relative to.
+    """
+    from .budget import format_budget, relative_note
+
     state = 'success' if result.success else 'FAILED'
     lines = [f'calibration {state}: model {result.model}, method {result.method}: '
              f'{result.message}']
@@ -200,7 +215,12 @@ def format_summary(result: CalibrationResult) -> str:
                  f'samples: {result.n_samples} used')
     if result.units == 'counts':
         lines.append('raw readings are counts: offsets in counts, scales in nT per count')
-    if np.all(np.isfinite(result.parameters)):
+    if budget is not None and np.all(np.isfinite(result.parameters)):
+        lines.extend(format_budget(result, budget))
+        mounting = mounting_line(result)
+        if mounting is not None:
+            lines.append(mounting)
+    elif np.all(np.isfinite(result.parameters)):
         values, std = derived_values(result)
         for label, unit, start, count in derived_quantities(result):
             axes = AXES if count == 3 else [str(i) for i in range(count)]
@@ -240,4 +260,7 @@ def format_summary(result: CalibrationResult) -> str:
         lines.append('not determined by the data: ' + ', '.join(result.unobservable))
     for warning in result.warnings:
         lines.append(f'warning: {warning}')
+    if budget is None and result.success:
+        lines.append(f'note: {relative_note(result)} (--reference-certificate gives the '
+                     'uncertainty budget)')
     return '\n'.join(lines)

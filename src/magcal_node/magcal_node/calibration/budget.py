@@ -1,0 +1,274 @@
+"""The uncertainty budget of a calibration (GUM, JCGM 100): Type A, Type B, expanded.
+
+A calibration is relative to its reference. A vector fit against a coil sees the field the coil
+was *commanded* to make; the coil really makes ``B_true = (I + E) B_cmd + r`` with ``E`` its
+coil-constant and non-orthogonality errors and ``r`` its residual field. The sensor
+``raw = A B_true + b`` is then fitted as ``A_fit = A (I + E)`` and ``b_fit = b + A r``, so to
+first order
+
+- a coil-constant or axis-angle error moves ``M = A^-1`` one for one: ``dM = -E M``;
+- a residual field moves the offset through ``M^-1``: ``db = M^-1 r``;
+- a residual that drifts at ``d`` [T/s] over a session of ``T`` s moves the offset by its mean
+  change, ``M^-1 d T / 2``.
+
+A modulus fit against a scalar reference that reads ``F + a`` scales every gain: ``dM = M a / F``
+(``linear12``), ``dS = -S a / F`` for the Ørsted sensitivities and their temperature and time
+coefficients; the offsets and angles do not move. The modulus difference between the scalar
+and the vector sensor positions (the gradient) acts the same way.
+
+Each Type B quantity ``q`` of standard uncertainty ``u(q)`` adds ``u(q)^2 J J^T`` (``J =
+dp/dq``, closed form) to the parameters' covariance. The fit's own covariance (Type A) is split
+in two: the statistical part at the noise floor, and the residual's excess over that floor
+(model inadequacy: non-linearity, a drifting field, steps that did not settle), which is its own
+line. The combined covariance is their sum; the expanded uncertainty is ``k`` times the combined
+standard uncertainty, ``k = 2`` (about 95 % for a normal distribution).
+
+The statistical noise of the reference (the coil's field noise, the scalar magnetometer's) is in
+the fit's residual already and is not added again.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any, Optional
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.optimize import approx_fprime
+
+from .certificate import Certificate, CoilCertificate, ScalarCertificate
+from .errors import CertificateError
+from .geometry import nonorthogonality_matrix
+from .models import AXES, is_orsted, linear_from_parameters, nonorthogonality_derivative
+from .precision import angle_unit, estimate_parts, format_sigma, PLUS_MINUS
+from .result import CalibrationResult
+from .summary import derived_function, derived_quantities
+
+#: GUM coverage factor of the expanded uncertainty (about 95 % for a normal distribution).
+COVERAGE_FACTOR = 2.0
+
+STAT = 'stat'
+INADEQUACY = 'model inadequacy'
+COIL_CONSTANT = 'coil constant'
+COIL_ANGLES = 'coil non-orthogonality'
+COIL_RESIDUAL = 'coil residual field'
+COIL_DRIFT = 'coil residual drift'
+REFERENCE_ACCURACY = 'reference accuracy'
+REFERENCE_GRADIENT = 'reference gradient'
+
+#: What the coefficients are relative to when no certificate is given, by reference kind.
+RELATIVE_NOTE = {
+    'coil': "offsets include the coil's residual field; scales are relative to the coil "
+            'constants',
+    'scalar': "scales are relative to the reference's accuracy (the scalar magnetometer's "
+              'absolute error, or the field modulus given)',
+}
+
+_MODULUS_METHODS = ('scalar', 'thin_shell_bisection', 'orsted')
+
+
+def reference_kind(result: CalibrationResult) -> str:
+    """Return ``'coil'`` for a vector fit, ``'scalar'`` for a modulus fit."""
+    return 'scalar' if result.method in _MODULUS_METHODS else 'coil'
+
+
+def relative_note(result: CalibrationResult) -> str:
+    """Return the plain statement of what an uncertified calibration is relative to."""
+    return ('the coefficients are relative to the reference: '
+            + RELATIVE_NOTE[reference_kind(result)])
+
+
+@dataclasses.dataclass
+class Budget:
+    """The uncertainty budget of the parameters of a fit (SI, the fit's parameter units).
+
+    ``contributions`` maps each line of the budget to its covariance of the parameters, in
+    the order they are printed; ``combined_covariance`` is their sum.
+    """
+
+    parameter_names: list[str]
+    contributions: dict[str, NDArray[np.float64]]
+    coverage_factor: float = COVERAGE_FACTOR
+    notes: list[str] = dataclasses.field(default_factory=list)
+
+    @property
+    def combined_covariance(self) -> NDArray[np.float64]:
+        """Return the combined covariance of the parameters (every line summed)."""
+        return sum(self.contributions.values())  # type: ignore[return-value]
+
+    @property
+    def combined_std(self) -> NDArray[np.float64]:
+        """Return the combined standard uncertainty of each parameter."""
+        return _std(self.combined_covariance)
+
+    @property
+    def expanded_uncertainty(self) -> NDArray[np.float64]:
+        """Return ``k`` times the combined standard uncertainty of each parameter."""
+        return self.coverage_factor * self.combined_std
+
+    def to_json_dict(self) -> dict[str, Any]:
+        """Return the JSON keys ``budget``, ``combined_std``, ``expanded_uncertainty``..."""
+        names = self.parameter_names
+        per_line = {line: _std(cov) for line, cov in self.contributions.items()}
+        combined, expanded = self.combined_std, self.expanded_uncertainty
+        return {
+            'budget': {n: {line: float(std[i]) for line, std in per_line.items()}
+                       for i, n in enumerate(names)},
+            'combined_std': {n: float(combined[i]) for i, n in enumerate(names)},
+            'expanded_uncertainty': {n: float(expanded[i]) for i, n in enumerate(names)},
+            'coverage_factor': float(self.coverage_factor),
+            'budget_notes': list(self.notes),
+        }
+
+
+def _std(cov: NDArray[np.float64]) -> NDArray[np.float64]:
+    return np.sqrt(np.clip(np.diag(cov), 0.0, None))
+
+
+def coil_sensitivities(matrix: NDArray[np.float64]) -> dict[str, NDArray[np.float64]]:
+    """Return dp/dq of a vector linear12 fit (p: ``M`` row-major, then ``b``) per coil term.
+
+    Keys: :data:`COIL_CONSTANT`, :data:`COIL_ANGLES`, :data:`COIL_RESIDUAL`; each value is a
+    (12, 3) array whose column j is the change of the fitted parameters per unit of the
+    coil's quantity j (coil-constant fraction, axis angle u_j [rad], residual field [T]).
+    """
+    matrix = np.asarray(matrix, dtype=float)
+    inverse = np.linalg.inv(matrix)
+    out = {key: np.zeros((12, 3)) for key in (COIL_CONSTANT, COIL_ANGLES, COIL_RESIDUAL)}
+    # The coil makes P_c(u)^T diag(1 + e) per commanded tesla; its derivatives at the nominal.
+    angle_terms = [d.T for d in nonorthogonality_derivative(np.zeros(3))]
+    for j in range(3):
+        constant = np.zeros((3, 3))
+        constant[j, j] = 1.0
+        out[COIL_CONSTANT][:9, j] = -(constant @ matrix).ravel()
+        out[COIL_ANGLES][:9, j] = -(angle_terms[j] @ matrix).ravel()
+        out[COIL_RESIDUAL][9:, j] = inverse[:, j]
+    return out
+
+
+def scalar_sensitivity(result: CalibrationResult) -> NDArray[np.float64]:
+    """Return dp/da [1/T] of a modulus fit for a reference modulus read ``a`` too high."""
+    field = result.field
+    if field is None or not math.isfinite(field) or field <= 0.0:
+        raise CertificateError("a scalar certificate needs the fit's field modulus, and "
+                               'this calibration has none')
+    p = np.asarray(result.parameters, dtype=float)
+    names = result.parameter_names
+    if is_orsted(result.model):
+        scaled = [i for i, n in enumerate(names) if n.split('_')[0] in ('S0', 'SA', 'SS', 'St')]
+        sign = -1.0
+    else:
+        scaled = [i for i, n in enumerate(names) if n.startswith('M_')]
+        sign = 1.0
+    jac = np.zeros(p.size)
+    jac[scaled] = sign * p[scaled] / field
+    return jac
+
+
+def build_budget(result: CalibrationResult, certificate: Certificate,
+                 duration_s: Optional[float] = None,
+                 coverage_factor: float = COVERAGE_FACTOR) -> Budget:
+    """Return the budget of a successful fit with a covariance and its reference certificate.
+
+    ``duration_s`` [s] is the session's length for the residual drift (default: the fit's
+    ``time_span``; without either the drift line is left out and a note says so). Raises
+    :class:`CertificateError` when the certificate does not belong to the kind of fit (a coil
+    for a vector fit, a scalar reference for a modulus fit).
+    """
+    if not result.success or result.covariance is None:
+        raise CertificateError('a budget needs a successful fit with a covariance')
+    kind = reference_kind(result)
+    if kind != certificate.kind:
+        fit_kind = 'vector' if kind == 'coil' else 'modulus'
+        raise CertificateError(f'a {certificate.kind} certificate does not apply to a '
+                               f'{fit_kind} fit (method {result.method}): give a '
+                               f'{kind} certificate')
+    cov = np.asarray(result.covariance, dtype=float)
+    lines = dict(_type_a(result, cov))
+    notes: list[str] = []
+    if isinstance(certificate, CoilCertificate):
+        if result.model != 'linear12':
+            raise CertificateError(f'a coil budget is for the linear12 model, not {result.model}')
+        matrix, _ = linear_from_parameters(np.asarray(result.parameters), result.parameter_names)
+        sens = coil_sensitivities(matrix)
+        stds = {COIL_CONSTANT: certificate.coil_constant_std,
+                COIL_ANGLES: certificate.nonorthogonality_std_rad,
+                COIL_RESIDUAL: certificate.residual_field_std_T}
+        if duration_s is None and result.time_span is not None:
+            duration_s = float(result.time_span[1] - result.time_span[0])
+        if duration_s is not None and math.isfinite(duration_s):
+            stds[COIL_DRIFT] = certificate.residual_drift_std_T_per_s * abs(duration_s) / 2.0
+            sens[COIL_DRIFT] = sens[COIL_RESIDUAL]
+        elif np.any(certificate.residual_drift_std_T_per_s > 0.0):
+            notes.append('the coil residual drift is left out: the session length is unknown')
+        for line, std in stds.items():
+            jac = sens[line] * std[None, :]
+            lines[line] = jac @ jac.T
+    elif isinstance(certificate, ScalarCertificate):
+        jac = scalar_sensitivity(result)
+        for line, std in ((REFERENCE_ACCURACY, certificate.accuracy_std_T),
+                          (REFERENCE_GRADIENT, certificate.gradient_std_T)):
+            lines[line] = np.outer(jac, jac) * std ** 2
+    return Budget(list(result.parameter_names), lines, coverage_factor, notes)
+
+
+def _type_a(result: CalibrationResult, cov: NDArray[np.float64]):
+    """Yield the fit covariance split into the noise floor's part and the excess's part."""
+    floor, rms = result.noise_floor, result.residual_rms
+    share = 1.0
+    if math.isfinite(floor) and math.isfinite(rms) and 0.0 < floor < rms:
+        share = (floor / rms) ** 2
+    yield STAT, cov * share
+    yield INADEQUACY, cov * (1.0 - share)
+
+
+def derived_budget(result: CalibrationResult, budget: Budget
+                   ) -> tuple[NDArray[np.float64], dict[str, NDArray[np.float64]]]:
+    """Return the summary's derived quantities and each budget line's 1-sigma of them.
+
+    The quantities are those of :func:`.summary.derived_quantities` (offsets in nT, scales in
+    ppm, angles in arcsec, ...), propagated by the Jacobian of their definition.
+    """
+    func = derived_function(result)
+    p = np.asarray(result.parameters, dtype=float)
+    step = np.maximum(np.abs(p), 1e-12) * 1e-7
+    jac = np.atleast_2d(approx_fprime(p, func, step))
+    return func(p), {line: _std(jac @ cov @ jac.T) for line, cov in budget.contributions.items()}
+
+
+def format_budget(result: CalibrationResult, budget: Budget) -> list[str]:
+    """Return one human line per derived quantity: each budget line, then k=1 and k=k.
+
+    e.g. ``offset x 153.5 nT ± 0.021 (stat) ± 3.0 (coil residual field) → ± 3.0 nT (k=1),
+    ± 6.0 (k=2)``. Lines of zero contribution are left out. Rounded by :mod:`.precision`.
+    """
+    values, parts = derived_budget(result, budget)
+    combined = np.sqrt(sum(std ** 2 for std in parts.values()))
+    k = budget.coverage_factor
+    lines = []
+    for label, unit, start, count in derived_quantities(result):
+        axes: tuple[str, ...] = AXES if count == 3 else tuple(str(i) for i in range(count))
+        if label.startswith('non-orthogonality ('):
+            label, axes = 'non-orthogonality', ('xy', 'xz', 'yz')
+        elif is_orsted(result.model):
+            axes = ('1', '2', '3')
+        factor = 1.0
+        if unit == 'arcsec':
+            factor, unit = angle_unit(values[start:start + count])
+        for i, axis in enumerate(axes):
+            j = start + i
+            value_text, _ = estimate_parts(values[j] * factor, combined[j] * factor)
+            terms = ''.join(f' {PLUS_MINUS} {format_sigma(std[j] * factor)} ({line})'
+                            for line, std in parts.items() if std[j] > 0.0)
+            lines.append(f'{label} {axis} {value_text} {unit}{terms} → '
+                         f'{PLUS_MINUS} {format_sigma(combined[j] * factor)} {unit} (k=1), '
+                         f'{PLUS_MINUS} {format_sigma(k * combined[j] * factor)} '
+                         f'(k={k:g})')
+    return lines + [f'note: {note}' for note in budget.notes]
+
+
+def coil_matrix(constants: NDArray[np.float64], angles: NDArray[np.float64]
+                ) -> NDArray[np.float64]:
+    """Return the field [T] a coil makes per commanded tesla: ``P_c(u)^T diag(1 + e)``."""
+    return nonorthogonality_matrix(angles).T @ np.diag(1.0 + np.asarray(constants))
