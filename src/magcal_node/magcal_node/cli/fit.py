@@ -11,6 +11,7 @@ from ..calibration import (CalibrationData, CalibrationResult, fit, format_summa
                            load_samples, save_calibration)
 from ..calibration.errors import InputDataError
 from ..calibration.units import TESLA_PER_UNIT
+from ..certificate_file import budget_outputs, load_certificate
 from .reference_field import add_site_arguments, FIELD_HELP, reference_modulus
 
 HELP = 'fit a calibration offline to a CSV file or a recorded bag of raw samples'
@@ -35,8 +36,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--no-robust', action='store_true',
                         help='plain least squares (no Huber weights or outlier rejection)')
     parser.add_argument('--topic', help='the MagneticField topic of a bag with several')
+    add_certificate_argument(parser)
     parser.add_argument('--out', metavar='CAL.yaml', help='write the calibration here')
     parser.add_argument('--json', action='store_true', help='print one JSON object')
+
+
+def add_certificate_argument(parser: argparse.ArgumentParser) -> None:
+    """Add ``--reference-certificate`` (shared with ``magcal session``)."""
+    parser.add_argument('--reference-certificate', metavar='CERT.yaml',
+                        help="the reference's certificate (kind: coil or scalar; standard "
+                             'uncertainties, SI): adds the uncertainty budget, Type A and B, '
+                             'expanded at k=2')
 
 
 def load_file(file, units: str = 'T', topic: Optional[str] = None) -> CalibrationData:
@@ -73,16 +83,20 @@ def load_and_fit(file, units: str = 'T', field: Optional[str] = None,
 
 def run(args: argparse.Namespace) -> int:
     """Fit, print the summary (or JSON), save on success; return 0 exactly on success."""
+    certificate = None
+    if args.reference_certificate:
+        certificate = load_certificate(args.reference_certificate)
     _, result = load_and_fit(args.file, args.units, args.field, args.model, args.method,
                              not args.no_robust, args.topic, args.site, args.date)
+    budget, keys = budget_outputs(result, certificate, args.reference_certificate or '')
     saved = False
     if args.out and result.success:
         save_calibration(args.out, result)
         saved = True
     if args.json:
-        print(json.dumps(result.to_json_dict(), allow_nan=False))
+        print(json.dumps({**result.to_json_dict(), **keys}, allow_nan=False))
     else:
-        print(format_summary(result))
+        print(format_summary(result, budget))
         if saved:
             print(f'saved {args.out}')
         elif args.out:

@@ -31,7 +31,9 @@ import numpy as np
 from ..calibration import METHODS, MODELS, format_summary
 from ..calibration.errors import MagcalError
 from ..calibration.units import parse_field
+from ..certificate_file import budget_outputs, load_certificate
 from ..coverage_map import coverage_map_text
+from .fit import add_certificate_argument
 from .ros_graph import (GraphError, Link, NodeProcess, call_service, client_node, ros_args,
                         service_available, spin_for, spin_until, terminate_as_interrupt,
                         wait_for_links)
@@ -58,6 +60,9 @@ ORSTED_NODES = {
 
 #: Coil node parameters of its timing that a ``--coil-config`` may set besides its errors.
 COIL_TIMING_PARAMETERS = ('settle_time_s', 'dwell_time_s')
+#: The coil node's defaults of them [s] (helmholtz_coil.yaml).
+COIL_SETTLE_S = 0.2
+COIL_DWELL_S = 0.5
 
 #: Defaults of the Ørsted scenario: 84 attitudes at 4 chamber plateaus (sensor zone /
 #: electronics zone, degC). Four, returning to 10 degC, because with three plateaus that rise
@@ -113,6 +118,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "the coil node's parameters (e.g. residual_drift_amplitude_T: "
                              '[5e-9, -4e-9, 3e-9]; SI units, ppm for the constants); unset '
                              'ones keep their defaults')
+    add_certificate_argument(parser)
     parser.add_argument('--out', type=pathlib.Path, default=pathlib.Path('calibration.yaml'),
                         help='calibration file to write (default calibration.yaml)')
     parser.add_argument('--json', action='store_true',
@@ -240,6 +246,12 @@ def _validate(args: argparse.Namespace) -> float:
         args.coil_params = load_coil_config(args.coil_config)
     else:
         args.coil_params = {}
+    args.certificate = None
+    if args.reference_certificate:
+        if args.scenario == 'tumble':
+            raise MagcalError('--reference-certificate belongs to --scenario helmholtz or '
+                              'orsted')
+        args.certificate = load_certificate(args.reference_certificate)
     if args.sensor_config is not None and not args.sensor_config.is_file():
         raise MagcalError(f'--sensor-config {args.sensor_config}: no such file')
     if args.domain_id is not None and not 0 <= args.domain_id <= 101:
@@ -470,6 +482,14 @@ def run(args: argparse.Namespace) -> int:
         session.stop()
 
 
+def _sequence_length(args: argparse.Namespace) -> float | None:
+    """Return the coil sequence's length [s of sim time] (the residual drift's span)."""
+    if args.scenario != 'helmholtz':
+        return None
+    timing = {'settle_time_s': COIL_SETTLE_S, 'dwell_time_s': COIL_DWELL_S, **args.coil_params}
+    return args.steps * (timing['settle_time_s'] + timing['dwell_time_s'])
+
+
 def _write_report(journal: pathlib.Path, result, out: pathlib.Path) -> None:
     """Write the report of the session's samples (its journal) and its calibration."""
     from .. import report
@@ -541,10 +561,12 @@ def _drive(session: _Session) -> int:
         print(f'magcal session: no calibration: {response.message}', file=sys.stderr)
         return 1
     result = calibration_from_msg(response.calibration)
+    budget, keys = budget_outputs(result, args.certificate, args.reference_certificate or '',
+                                  _sequence_length(args))
     if args.json:
-        print(json.dumps(result.to_json_dict()))
+        print(json.dumps({**result.to_json_dict(), **keys}))
     else:
-        print(format_summary(result))
+        print(format_summary(result, budget))
         if saved is not None:
             print(saved.message)
     if args.report is not None:

@@ -1,0 +1,56 @@
+"""Read a reference certificate YAML file (``--reference-certificate``) into the library's type.
+
+The schema is :mod:`magcal_node.calibration.certificate`'s (examples in
+``config/coil_certificate.yaml`` and ``config/scalar_certificate.yaml``). YAML is read with
+``safe_load``; every failure is one :class:`CertificateError` line naming the file.
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Any, Optional
+
+import yaml
+
+from .calibration import CalibrationResult
+from .calibration.budget import Budget, build_budget, relative_note
+from .calibration.certificate import Certificate, certificate_from_mapping
+from .calibration.data import check_readable_file
+from .calibration.errors import CertificateError, InputDataError
+
+
+def load_certificate(path: str | os.PathLike) -> Certificate:
+    """Return the certificate in ``path``; raise :class:`CertificateError` (one line)."""
+    try:
+        check_readable_file(path, 'reference certificate')
+        with open(path, encoding='utf-8') as stream:
+            doc = yaml.safe_load(stream)
+    except InputDataError as err:
+        raise CertificateError(str(err)) from err
+    except (OSError, UnicodeDecodeError) as err:
+        raise CertificateError(f'{path}: cannot read it ({err})') from err
+    except yaml.YAMLError as err:
+        mark = getattr(err, 'problem_mark', None)
+        where = f' at line {mark.line + 1}' if mark is not None else ''
+        raise CertificateError(f'{path}: malformed YAML{where}') from err
+    try:
+        return certificate_from_mapping(doc)
+    except CertificateError as err:
+        raise CertificateError(f'{path}: {err}') from err
+
+
+def budget_outputs(result: CalibrationResult, certificate: Optional[Certificate],
+                   source: str = '', duration_s: Optional[float] = None
+                   ) -> tuple[Optional[Budget], dict[str, Any]]:
+    """Return (budget or None, JSON keys to merge into ``result.to_json_dict()``).
+
+    Without a certificate, or for a fit that failed, there is no budget and ``note`` says what
+    the coefficients are relative to.
+    """
+    if certificate is None or not result.success or result.covariance is None:
+        return None, {'note': relative_note(result)}
+    budget = build_budget(result, certificate, duration_s)
+    keys = budget.to_json_dict()
+    keys['note'] = (f'uncertainties include the {certificate.kind} reference certificate '
+                    f'{source} (Type B); expanded at k = {budget.coverage_factor:g}')
+    return budget, keys

@@ -1,0 +1,95 @@
+"""``magcal fit --reference-certificate``: the budget in JSON and text, and bad certificates."""
+
+from __future__ import annotations
+
+import json
+import os
+import pathlib
+import sys
+
+import numpy as np
+import pytest
+
+_PACKAGE_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+try:
+    import magcal_node  # noqa: F401
+except ImportError:  # a source checkout without the workspace installed
+    sys.path.insert(0, _PACKAGE_ROOT)
+
+from magcal_node.calibration.budget import coil_matrix  # noqa: E402
+from magcal_node.cli import main  # noqa: E402
+
+CONFIG = pathlib.Path(_PACKAGE_ROOT) / 'config'
+COIL_CERT = str(CONFIG / 'coil_certificate.yaml')
+SCALAR_CERT = str(CONFIG / 'scalar_certificate.yaml')
+OFFSET = np.array([150e-9, -90e-9, 60e-9])
+
+
+def _coil_csv(tmp_path) -> str:
+    """Write a coil session whose coil has the default simulated errors; return the path."""
+    i = np.arange(200) + 0.5
+    z = 1.0 - 2.0 * i / 200
+    phi = np.pi * (1.0 + 5.0 ** 0.5) * i
+    command = 50e-6 * np.stack([np.sqrt(1 - z * z) * np.cos(phi),
+                                np.sqrt(1 - z * z) * np.sin(phi), z], axis=1)
+    produced = (command @ coil_matrix(np.array([120e-6, -80e-6, 50e-6]),
+                                      np.array([2e-4, -1e-4, 1.5e-4])).T
+                + np.array([3e-9, -2e-9, 5e-9]))
+    raw = produced + OFFSET + 0.05e-9 * np.random.default_rng(4).standard_normal(produced.shape)
+    path = tmp_path / 'coil.csv'
+    rows = np.column_stack([0.7 * np.arange(200), raw, command])
+    np.savetxt(path, rows, delimiter=',', header='t,bx,by,bz,ref_x,ref_y,ref_z', comments='')
+    return str(path)
+
+
+def test_fit_json_budget_covers_the_truth(tmp_path, capsys):
+    assert main(['fit', _coil_csv(tmp_path), '--reference-certificate', COIL_CERT,
+                 '--json']) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc['coverage_factor'] == 2.0
+    assert 'coil reference certificate' in doc['note']
+    for axis, true in zip('xyz', OFFSET):
+        name = f'b_{axis}'
+        error = doc['parameters'][name] - true
+        # the residual field biases the offset far beyond its statistical 1-sigma...
+        assert abs(error) > 20 * doc['budget'][name]['stat']
+        # ...and inside the expanded uncertainty of the budget
+        assert abs(error) < doc['expanded_uncertainty'][name]
+        assert doc['budget'][name]['coil residual field'] > 0.0
+    assert doc['budget']['M_xx']['coil constant'] > 0.0
+
+
+def test_fit_text_has_one_budget_line_per_quantity(tmp_path, capsys):
+    assert main(['fit', _coil_csv(tmp_path), '--reference-certificate', COIL_CERT]) == 0
+    out = capsys.readouterr().out
+    offset_y = next(line for line in out.splitlines() if line.startswith('offset y '))
+    assert offset_y.endswith('(k=2)') and '(coil residual field)' in offset_y
+    assert 'relative to the reference' not in out
+
+
+def test_fit_without_certificate_says_coefficients_are_relative(tmp_path, capsys):
+    path = _coil_csv(tmp_path)
+    wording = "offsets include the coil's residual field; scales are relative to the coil"
+    assert main(['fit', path]) == 0
+    assert wording in capsys.readouterr().out
+    assert main(['fit', path, '--json']) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert wording in doc['note'] and 'budget' not in doc
+
+
+@pytest.mark.parametrize('text, message', [
+    ('kind: coil\n  x: [\n', 'malformed YAML at line 2'),
+    ('kind: coil\ncoil_constant_std_ppm: [1, 2, 3]\n', 'missing key'),
+    ('- 1\n', 'a certificate is a mapping'),
+])
+def test_bad_certificate_is_one_line_and_exit_1(tmp_path, capsys, text, message):
+    cert = tmp_path / 'cert.yaml'
+    cert.write_text(text)
+    assert main(['fit', _coil_csv(tmp_path), '--reference-certificate', str(cert)]) == 1
+    err = capsys.readouterr().err.strip()
+    assert message in err and len(err.splitlines()) == 1 and str(cert) in err
+
+
+def test_scalar_certificate_for_a_vector_fit_is_refused(tmp_path, capsys):
+    assert main(['fit', _coil_csv(tmp_path), '--reference-certificate', SCALAR_CERT]) == 1
+    assert 'does not apply to a vector fit' in capsys.readouterr().err
