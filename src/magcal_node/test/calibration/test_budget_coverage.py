@@ -1,0 +1,132 @@
+"""Is the budget honest? Seeded Monte Carlo coverage of the k=2 expanded uncertainty.
+
+Each draw takes a sensor from the envelope of the README (offsets up to 3x the field, gains
+0.2 to 5, non-orthogonality up to 5 degrees, any rotation) and a reference drawn from its
+certificate's distribution, fits it with the library's ``fit()`` and builds the budget from
+the same certificate. The true sensor quantity (offset, scale and non-orthogonality of each
+axis, as the summary prints them, and the diagonal of ``M``) must lie inside the k=2
+expanded uncertainty in 95.45 % of the cases, within three binomial standard errors.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from magcal_node.calibration import CalibrationData, fit
+from magcal_node.calibration.budget import build_budget, coil_matrix, derived_budget
+from magcal_node.calibration.certificate import certificate_from_mapping
+from magcal_node.calibration.geometry import nonorthogonality_matrix
+from magcal_node.calibration.models import LINEAR12_NAMES, linear_parameters
+from magcal_node.calibration.summary import derived_function
+
+FIELD = 50e-6
+DRAWS = 400
+STEPS = 200
+STEP_S = 0.7
+#: Noise of one step's mean reading, per raw axis [T].
+NOISE = 0.1e-9
+#: The normal probability of |z| <= 2.
+INSIDE_K2 = math.erf(2.0 / math.sqrt(2.0))
+
+COIL = {'kind': 'coil', 'coil_constant_std_ppm': [100.0, 60.0, 150.0],
+        'nonorthogonality_std_rad': [2e-4, 1e-4, 3e-4],
+        'residual_field_std_T': [4e-9, 2e-9, 6e-9],
+        'residual_drift_std_T_per_s': [2e-11, 2e-11, 2e-11], 'field_noise_T': 2e-11}
+SCALAR = {'kind': 'scalar', 'accuracy_std_T': 0.5e-9, 'gradient_std_T': 1.0e-9,
+          'noise_T': 0.1e-9}
+GROUPS = {'offsets': slice(0, 3), 'scales': slice(3, 6), 'angles': slice(6, 9)}
+
+
+def _directions(rng) -> np.ndarray:
+    """Return STEPS random unit vectors (each draw its own coil sequence)."""
+    v = rng.standard_normal((STEPS, 3))
+    return v / np.linalg.norm(v, axis=1)[:, None]
+
+
+def _sensor(rng) -> tuple[np.ndarray, np.ndarray]:
+    """Return (A, b): raw = A B + b, a sensor drawn from the README's envelope [T]."""
+    gains = np.exp(rng.uniform(np.log(0.2), np.log(5.0), 3))
+    angles = np.radians(rng.uniform(-5.0, 5.0, 3))
+    rotation = Rotation.random(random_state=rng).as_matrix()
+    forward = np.diag(gains) @ nonorthogonality_matrix(angles) @ rotation
+    return forward, rng.uniform(-3.0, 3.0, 3) * FIELD
+
+
+def _covered(errors: np.ndarray, expanded: np.ndarray) -> dict[str, float]:
+    """Return the fraction of |error| <= expanded per group of derived quantities."""
+    inside = np.abs(errors) <= expanded
+    return {group: float(np.mean(inside[:, cols])) for group, cols in GROUPS.items()}
+
+
+def _assert_coverage(fractions: dict[str, float], n_per_group: int) -> None:
+    tolerance = 3.0 * math.sqrt(INSIDE_K2 * (1.0 - INSIDE_K2) / n_per_group)
+    for group, fraction in fractions.items():
+        assert abs(fraction - INSIDE_K2) <= tolerance, (group, fraction, fractions)
+
+
+def _truth(result, forward, offset) -> np.ndarray:
+    """Return the derived quantities (as the summary prints them) of the true sensor.
+
+    They are those of the sensor's own axes (the rows of ``M^-1``), the same in the scalar
+    fit's gauge; computed from the full 12 parameters of the true ``(M, b)``.
+    """
+    full = dataclasses.replace(result, parameter_names=list(LINEAR12_NAMES))
+    return derived_function(full)(linear_parameters(np.linalg.inv(forward), offset))
+
+
+def test_coil_budget_covers_the_truth_at_k2():
+    rng = np.random.default_rng(20261216)
+    certificate = certificate_from_mapping(COIL)
+    t = STEP_S * np.arange(STEPS)
+    errors, expanded, diagonal = [], [], []
+    for _ in range(DRAWS):
+        forward, offset = _sensor(rng)
+        constants = rng.normal(0.0, certificate.coil_constant_std)
+        angles = rng.normal(0.0, certificate.nonorthogonality_std_rad)
+        residual = rng.normal(0.0, certificate.residual_field_std_T)
+        drift = rng.normal(0.0, certificate.residual_drift_std_T_per_s)
+        command = FIELD * _directions(rng)
+        produced = command @ coil_matrix(constants, angles).T + residual + t[:, None] * drift
+        raw = produced @ forward.T + offset + NOISE * rng.standard_normal((STEPS, 3))
+        data = CalibrationData(raw, reference_vector=command, time=t,
+                               raw_std=np.full(STEPS, NOISE))
+        result = fit(data, method='vector')
+        assert result.success, result.message
+        budget = build_budget(result, certificate)
+        values, lines = derived_budget(result, budget)
+        combined = np.sqrt(sum(std ** 2 for std in lines.values()))
+        errors.append(values - _truth(result, forward, offset))
+        expanded.append(budget.coverage_factor * combined)
+        true_m = np.diag(np.linalg.inv(forward))
+        diagonal.append(np.abs(np.diag(result.matrix) - true_m)
+                        <= budget.expanded_uncertainty[[0, 4, 8]])
+    fractions = _covered(np.array(errors), np.array(expanded))
+    fractions['M diagonal'] = float(np.mean(diagonal))
+    _assert_coverage(fractions, 3 * DRAWS)
+
+
+def test_scalar_budget_covers_the_truth_at_k2():
+    rng = np.random.default_rng(15)
+    certificate = certificate_from_mapping(SCALAR)
+    errors, expanded = [], []
+    for _ in range(DRAWS):
+        forward, offset = _sensor(rng)
+        field = FIELD * _directions(rng)
+        raw = field @ forward.T + offset + NOISE * rng.standard_normal((STEPS, 3))
+        # the reference reads the modulus with its absolute error and the gradient's
+        reading = FIELD + rng.normal(0.0, certificate.accuracy_std_T) + rng.normal(
+            0.0, certificate.gradient_std_T)
+        data = CalibrationData(raw, reference_scalar=np.full(STEPS, reading),
+                               raw_std=np.full(STEPS, NOISE))
+        result = fit(data, method='scalar')
+        assert result.success, result.message
+        budget = build_budget(result, certificate)
+        values, lines = derived_budget(result, budget)
+        combined = np.sqrt(sum(std ** 2 for std in lines.values()))
+        errors.append(values - _truth(result, forward, offset))
+        expanded.append(budget.coverage_factor * combined)
+    _assert_coverage(_covered(np.array(errors), np.array(expanded)), 3 * DRAWS)
