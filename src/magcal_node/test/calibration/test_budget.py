@@ -19,6 +19,7 @@ from magcal_node.calibration.budget import (
 from magcal_node.calibration.certificate import (certificate_from_mapping, CoilCertificate,
                                                  ScalarCertificate)
 from magcal_node.calibration.errors import CertificateError, MagcalError
+from magcal_node.calibration.geometry import nonorthogonality_matrix
 
 FIELD = 50e-6
 NOISE = 0.2e-9
@@ -195,3 +196,25 @@ def test_malformed_certificate_is_one_line_error(doc, message):
 def test_certificate_stores_ppm_as_fraction():
     cert = _coil_certificate()
     assert_allclose(cert.coil_constant_std, [1e-4, 1e-4, 1e-4])
+
+
+def test_orsted_accuracy_sensitivity_matches_finite_difference(sphere_directions):
+    gains = np.array([1.0012, 0.9991, 1.0005])
+    forward = np.diag(gains) @ nonorthogonality_matrix([3e-4, -2e-4, 1e-4])
+    offset = np.array([150e-9, -90e-9, 60e-9])
+    raw = FIELD * sphere_directions @ forward.T + offset
+    raw = raw + NOISE * np.random.default_rng(6).standard_normal(raw.shape)
+    step = 1e-9
+
+    def fitted(reading):
+        data = CalibrationData(raw, reference_scalar=np.full(len(raw), reading))
+        result = fit(data, model='orsted9', method='orsted')
+        assert result.success, result.message
+        return result
+
+    base, moved = fitted(FIELD), fitted(FIELD + step)
+    numeric = (moved.parameters - base.parameters) / step
+    closed = scalar_sensitivity(base)
+    sensitivities = [i for i, n in enumerate(base.parameter_names) if n.startswith('S0_')]
+    assert np.all(closed[sensitivities] < 0.0)    # a reading too high: gains too small
+    assert_allclose(numeric, closed, rtol=0, atol=1e-3 * np.max(np.abs(closed)))
