@@ -12,7 +12,7 @@ from typing import Any, Optional
 
 import yaml
 
-from .calibration import CalibrationResult
+from .calibration import CalibrationData, CalibrationResult
 from .calibration.budget import Budget, build_budget, relative_note
 from .calibration.certificate import Certificate, certificate_from_mapping
 from .calibration.data import check_readable_file
@@ -40,16 +40,18 @@ def load_certificate(path: str | os.PathLike) -> Certificate:
 
 
 def budget_outputs(result: CalibrationResult, certificate: Optional[Certificate],
-                   source: str = '', duration_s: Optional[float] = None
+                   source: str = '', duration_s: Optional[float] = None,
+                   data: Optional[CalibrationData] = None
                    ) -> tuple[Optional[Budget], dict[str, Any]]:
     """Return (budget or None, JSON keys to merge into ``result.to_json_dict()``).
 
-    Without a certificate, or for a fit that failed, there is no budget and ``note`` says what
-    the coefficients are relative to.
+    ``data`` (the fitted samples) and ``duration_s`` go to :func:`build_budget` for the
+    residual drift. Without a certificate, or for a fit that failed, there is no budget and
+    ``note`` says what the coefficients are relative to.
     """
     if certificate is None or not result.success or result.covariance is None:
         return None, {'note': relative_note(result)}
-    budget = build_budget(result, certificate, duration_s)
+    budget = build_budget(result, certificate, duration_s, data=data)
     keys = budget.to_json_dict()
     keys['note'] = (f'uncertainties include the {certificate.kind} reference certificate '
                     f'{source} (Type B); expanded at k = {budget.coverage_factor:g}')

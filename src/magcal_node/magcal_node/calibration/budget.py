@@ -37,6 +37,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.optimize import approx_fprime
 
+from .data import CalibrationData
 from .certificate import Certificate, CoilCertificate, ScalarCertificate
 from .errors import CertificateError
 from .geometry import nonorthogonality_matrix
@@ -147,6 +148,31 @@ def coil_sensitivities(matrix: NDArray[np.float64]) -> dict[str, NDArray[np.floa
     return out
 
 
+def drift_sensitivity(matrix: NDArray[np.float64], reference: NDArray[np.float64],
+                      time: NDArray[np.float64],
+                      weights: Optional[NDArray[np.float64]] = None) -> NDArray[np.float64]:
+    """Return dp/dd (12, 3) of a vector linear12 fit for a residual drifting at ``d`` [T/s].
+
+    The residual ``d (t - t0)`` from the first sample's time ``t0`` reaches the sensor as
+    ``M^-1 d (t - t0)``; the fit regresses it on ``[reference, 1]`` like the readings, so it
+    moves the offset by its mean and ``M`` by whatever of it the field sequence's order
+    correlates with a direction (``dM = -M dF M`` for the forward matrix ``F = M^-1``).
+    ``weights`` are the samples' least-squares weights (default equal).
+    """
+    matrix = np.asarray(matrix, dtype=float)
+    forward = np.linalg.inv(matrix)
+    t = np.asarray(time, dtype=float)
+    design = np.concatenate([np.asarray(reference, dtype=float), np.ones((t.size, 1))], axis=1)
+    root = np.ones(t.size) if weights is None else np.sqrt(np.asarray(weights, dtype=float))
+    out = np.zeros((12, 3))
+    for j in range(3):
+        seen = np.outer(t - t.min(), forward[:, j])
+        coef = np.linalg.lstsq(design * root[:, None], seen * root[:, None], rcond=None)[0]
+        out[:9, j] = (-matrix @ coef[:3].T @ matrix).ravel()
+        out[9:, j] = coef[3]
+    return out
+
+
 def scalar_sensitivity(result: CalibrationResult) -> NDArray[np.float64]:
     """Return dp/da [1/T] of a modulus fit for a reference modulus read ``a`` too high."""
     field = result.field
@@ -168,11 +194,14 @@ def scalar_sensitivity(result: CalibrationResult) -> NDArray[np.float64]:
 
 def build_budget(result: CalibrationResult, certificate: Certificate,
                  duration_s: Optional[float] = None,
-                 coverage_factor: float = COVERAGE_FACTOR) -> Budget:
+                 coverage_factor: float = COVERAGE_FACTOR,
+                 data: Optional[CalibrationData] = None) -> Budget:
     """Return the budget of a successful fit with a covariance and its reference certificate.
 
-    ``duration_s`` [s] is the session's length for the residual drift (default: the fit's
-    ``time_span``; without either the drift line is left out and a note says so). Raises
+    The residual drift line comes from ``data`` (the fitted samples, with their times and
+    reference vectors: :func:`drift_sensitivity`, offsets and ``M``) when given; else from
+    ``duration_s`` [s], the session's length (default: the fit's ``time_span``), as the
+    offsets' mean change only, with a note; without either it is left out, with a note. Raises
     :class:`CertificateError` when the certificate does not belong to the kind of fit (a coil
     for a vector fit, a scalar reference for a modulus fit).
     """
@@ -197,7 +226,18 @@ def build_budget(result: CalibrationResult, certificate: Certificate,
                 COIL_RESIDUAL: certificate.residual_field_std_T}
         if duration_s is None and result.time_span is not None:
             duration_s = float(result.time_span[1] - result.time_span[0])
-        if duration_s is not None and math.isfinite(duration_s):
+        drift = certificate.residual_drift_std_T_per_s
+        if data is not None and data.time is not None and data.reference_vector is not None:
+            # all the samples given: the few a robust fit leaves out barely change it
+            weights = None if data.raw_std is None else 1.0 / data.raw_std ** 2
+            stds[COIL_DRIFT] = drift
+            sens[COIL_DRIFT] = drift_sensitivity(matrix, data.reference_vector, data.time,
+                                                 weights)
+        elif duration_s is not None and math.isfinite(duration_s):
+            if np.any(drift > 0.0):
+                notes.append('the coil residual drift moves only the offsets here (the '
+                             "samples' times are not at hand): the field sequence's order "
+                             'may carry it into M as well')
             stds[COIL_DRIFT] = certificate.residual_drift_std_T_per_s * abs(duration_s) / 2.0
             sens[COIL_DRIFT] = sens[COIL_RESIDUAL]
         elif np.any(certificate.residual_drift_std_T_per_s > 0.0):

@@ -86,9 +86,10 @@ def run(args: argparse.Namespace) -> int:
     certificate = None
     if args.reference_certificate:
         certificate = load_certificate(args.reference_certificate)
-    _, result = load_and_fit(args.file, args.units, args.field, args.model, args.method,
-                             not args.no_robust, args.topic, args.site, args.date)
-    budget, keys = budget_outputs(result, certificate, args.reference_certificate or '')
+    data, result = load_and_fit(args.file, args.units, args.field, args.model, args.method,
+                                not args.no_robust, args.topic, args.site, args.date)
+    budget, keys = budget_outputs(result, certificate, args.reference_certificate or '',
+                                  data=data)
     saved = False
     if args.out and result.success:
         save_calibration(args.out, result)

@@ -482,6 +482,20 @@ def run(args: argparse.Namespace) -> int:
         session.stop()
 
 
+def _session_samples(session: _Session):
+    """Return the samples of a coil session's journal for the budget's drift line, or None."""
+    if session.args.certificate is None or session.args.scenario != 'helmholtz':
+        return None
+    from ..calibration import load_samples
+
+    try:
+        return load_samples(session.journal)
+    except MagcalError as err:
+        print(f'magcal session: warning: the journal does not load ({err}): the residual '
+              'drift moves only the offsets in the budget', file=sys.stderr)
+        return None
+
+
 def _sequence_length(args: argparse.Namespace) -> float | None:
     """Return the coil sequence's length [s of sim time] (the residual drift's span)."""
     if args.scenario != 'helmholtz':
@@ -562,7 +576,7 @@ def _drive(session: _Session) -> int:
         return 1
     result = calibration_from_msg(response.calibration)
     budget, keys = budget_outputs(result, args.certificate, args.reference_certificate or '',
-                                  _sequence_length(args))
+                                  _sequence_length(args), _session_samples(session))
     if args.json:
         print(json.dumps({**result.to_json_dict(), **keys}))
     else:

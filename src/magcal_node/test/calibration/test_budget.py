@@ -14,8 +14,8 @@ from numpy.testing import assert_allclose
 from magcal_node.calibration import CalibrationData, fit, format_summary
 from magcal_node.calibration.budget import (
     build_budget, COIL_ANGLES, COIL_CONSTANT, COIL_DRIFT, COIL_RESIDUAL, coil_matrix,
-    coil_sensitivities, INADEQUACY, REFERENCE_ACCURACY, REFERENCE_GRADIENT, scalar_sensitivity,
-    STAT)
+    coil_sensitivities, drift_sensitivity, INADEQUACY, REFERENCE_ACCURACY, REFERENCE_GRADIENT,
+    scalar_sensitivity, STAT)
 from magcal_node.calibration.certificate import (certificate_from_mapping, CoilCertificate,
                                                  ScalarCertificate)
 from magcal_node.calibration.errors import CertificateError, MagcalError
@@ -218,3 +218,30 @@ def test_orsted_accuracy_sensitivity_matches_finite_difference(sphere_directions
     sensitivities = [i for i, n in enumerate(base.parameter_names) if n.startswith('S0_')]
     assert np.all(closed[sensitivities] < 0.0)    # a reading too high: gains too small
     assert_allclose(numeric, closed, rtol=0, atol=1e-3 * np.max(np.abs(closed)))
+
+
+def test_drift_sensitivity_matches_finite_difference(linear_truth, fibonacci):
+    matrix, offset = linear_truth
+    command = FIELD * fibonacci(200)          # ordered pole to pole: drift aliases into M
+    t = 0.7 * np.arange(200)
+    noise = NOISE * np.random.default_rng(9).standard_normal((200, 3))
+
+    def fitted(drift):
+        raw = (command + t[:, None] * drift) @ np.linalg.inv(matrix).T + offset + noise
+        result = fit(CalibrationData(raw, reference_vector=command, time=t), method='vector')
+        assert result.success, result.message
+        return result
+
+    base = fitted(np.zeros(3))
+    closed = drift_sensitivity(base.matrix, command, t)
+    step = 1e-12
+    for j in range(3):
+        drift = np.zeros(3)
+        drift[j] = step
+        numeric = (fitted(drift).parameters - base.parameters) / step
+        assert_allclose(numeric, closed[:, j], rtol=0, atol=1e-3 * np.max(np.abs(closed[:, j])))
+    # the mean change moves the offset by M^-1 d T / 2 (T: from the first to the mean time)
+    assert_allclose(closed[9:, 0], np.linalg.inv(base.matrix)[:, 0] * t.mean(), rtol=1e-6)
+    # and the sequence stepped along z carries a z drift into M: a ramp of d T over the
+    # session moves M_zz by a fair share of d T / F, which an offset-only line would miss
+    assert abs(closed[8, 2]) > 0.3 * t[-1] / FIELD

@@ -2,10 +2,12 @@
 
 Each draw takes a sensor from the envelope of the README (offsets up to 3x the field, gains
 0.2 to 5, non-orthogonality up to 5 degrees, any rotation) and a reference drawn from its
-certificate's distribution, fits it with the library's ``fit()`` and builds the budget from
-the same certificate. The true sensor quantity (offset, scale and non-orthogonality of each
-axis, as the summary prints them, and the diagonal of ``M``) must lie inside the k=2
-expanded uncertainty in 95.45 % of the cases, within three binomial standard errors.
+certificate's distribution (a coil whose residual drifts through a sequence ordered along
+one axis, so that the drift reaches ``M`` too), fits it with the library's ``fit()`` and
+builds the budget from the same certificate. The true sensor quantity (offset, scale and
+non-orthogonality of each axis, as the summary prints them, and the diagonal of ``M``) must
+lie inside the k=2 expanded uncertainty in 95.45 % of the cases, within three binomial
+standard errors.
 """
 
 from __future__ import annotations
@@ -42,9 +44,17 @@ GROUPS = {'offsets': slice(0, 3), 'scales': slice(3, 6), 'angles': slice(6, 9)}
 
 
 def _directions(rng) -> np.ndarray:
-    """Return STEPS random unit vectors (each draw its own coil sequence)."""
-    v = rng.standard_normal((STEPS, 3))
-    return v / np.linalg.norm(v, axis=1)[:, None]
+    """Return a coil sequence of STEPS directions whose order follows one axis, as a coil's.
+
+    A Fibonacci lattice stepped from one pole to the other, turned at random: a drifting
+    residual then correlates with one direction of the field and reaches ``M``.
+    """
+    i = np.arange(STEPS) + 0.5
+    z = 1.0 - 2.0 * i / STEPS
+    phi = np.pi * (1.0 + 5.0 ** 0.5) * i
+    r = np.sqrt(1.0 - z * z)
+    lattice = np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=1)
+    return lattice @ Rotation.random(random_state=rng).as_matrix().T
 
 
 def _sensor(rng) -> tuple[np.ndarray, np.ndarray]:
@@ -96,7 +106,7 @@ def test_coil_budget_covers_the_truth_at_k2():
                                raw_std=np.full(STEPS, NOISE))
         result = fit(data, method='vector')
         assert result.success, result.message
-        budget = build_budget(result, certificate)
+        budget = build_budget(result, certificate, data=data)
         values, lines = derived_budget(result, budget)
         combined = np.sqrt(sum(std ** 2 for std in lines.values()))
         errors.append(values - _truth(result, forward, offset))
