@@ -5,7 +5,7 @@ Synthetic bags are what the tests use to exercise the reader without a ROS graph
 session (FieldCommand steps of ``settle`` + ``dwell`` seconds, the end-of-sequence marker) and a
 linear sensor, ``raw = inv(M) @ B + b + noise`` (so that ``M @ (raw - b) = B``), sampled at
 ``rate`` Hz on ``/magnetic_field``, with temperatures at 1 Hz. They are written with
-:class:`magcal_node.bag_io.BagWriter` (the recorder's writer) and serialized with the rosbags
+:class:`magcal_node.ingest.bags.BagWriter` (the recorder's writer) and serialized with the rosbags
 typestore, so no rclpy is needed.
 
 Usage: ``python bags/make_bags.py --record`` records the shipped bags with ``magcal session
@@ -63,8 +63,8 @@ def write_synthetic_session(path: pathlib.Path, *, steps: int = 30, field: float
     ``scalar_rate`` [Hz] > 0 adds ``/scalar_field``: an absolute scalar magnetometer reading
     the modulus of the true field (``field`` [T]) over the sequence, as in an Ørsted session.
     """
-    from magcal_node.bag_io import (BagWriter, FIELD_COMMAND, MAGNETIC_FIELD, SCALAR_FIELD,
-                                    TEMPERATURE, magcal_typestore)
+    from magcal_node.ingest.bags import (BagWriter, FIELD_COMMAND, MAGNETIC_FIELD,
+                                         SCALAR_FIELD, TEMPERATURE, magcal_typestore)
 
     rng = np.random.default_rng(seed)
     typestore = typestore or magcal_typestore()
@@ -244,8 +244,8 @@ def rewrite_bag(src: pathlib.Path, dst: pathlib.Path, spikes: bool) -> int:
     """
     from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 
-    from magcal_node.bag_io import (FIELD_COMMAND, MAGNETIC_FIELD, SCALAR_FIELD, TEMPERATURE,
-                                    magcal_typestore)
+    from magcal_node.ingest.bags import (FIELD_COMMAND, MAGNETIC_FIELD, SCALAR_FIELD,
+                                         TEMPERATURE, magcal_typestore)
 
     trimmed = (MAGNETIC_FIELD, TEMPERATURE, SCALAR_FIELD)
     typestore = magcal_typestore()
@@ -307,7 +307,7 @@ def record_shipped(out: pathlib.Path, names: Sequence[str] = ()) -> None:
     import shutil
     import tempfile
 
-    from magcal_node.bag_io import read_session, session_accumulator
+    from magcal_node.ingest.bags import read_session, session_accumulator
 
     root = HERE.parent
     for name, spec in SHIPPED.items():
@@ -373,7 +373,7 @@ def write_handheld_bag(csv_path: pathlib.Path, dst: pathlib.Path) -> int:
     from rosbags.rosbag2.enums import CompressionFormat, CompressionMode
     from rosbags.typesys import get_typestore, Stores
 
-    from magcal_node.bag_io import MAGNETIC_FIELD, type_definition
+    from magcal_node.ingest.bags import MAGNETIC_FIELD, type_definition
 
     typestore = get_typestore(Stores.ROS2_JAZZY)
     types = typestore.types

@@ -18,8 +18,9 @@ from numpy.testing import assert_allclose
 import pytest
 import yaml
 
-from magcal_node import bag_io
-from magcal_node.calibration import fit, load_samples
+from magcal_node.ingest import bags as bag_io
+from magcal_node.calibration import fit
+from magcal_node.ingest import load_samples
 from magcal_node.cli import main
 from magcal_node.ros_conversions import calibration_from_msg
 

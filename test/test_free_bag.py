@@ -15,7 +15,7 @@ import numpy as np
 from numpy.testing import assert_allclose
 import pytest
 
-from magcal_node import bag_io, free_bag
+from magcal_node.ingest import bags as bag_io, free_bag, sources
 from magcal_node.cli import main
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
@@ -143,7 +143,7 @@ def test_a_bag_with_only_imu_mag_fits_the_simulated_hard_iron(tmp_path, capsys, 
     for name, i, j in zip(names, rows, cols):
         assert abs(matrix[i, j] - MATRIX[i, j]) < 4 * std[name], name
     # The covariance the messages carry is the noise the fit was given.
-    data = bag_io.load_bag(bag)
+    data = sources.load_bag(bag)
     assert_allclose(data.raw_std, NOISE, rtol=1e-12)
     assert data.frame_id == 'imu_link' and data.time[1] - data.time[0] == pytest.approx(0.01)
 

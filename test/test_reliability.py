@@ -402,7 +402,7 @@ def _children(pid: int) -> dict:
 
 
 def _settled_steps(journal: pathlib.Path) -> int:
-    from magcal_node.sample_journal import JournalError, read_journal
+    from magcal_node.ingest.journal import JournalError, read_journal
 
     try:
         records = read_journal(journal).records

@@ -15,7 +15,7 @@ the receivers have a reliable KEEP_LAST reader of depth 1e5 (the node's ``reliab
   first with all of them, over the status stamps' interval.
 * loss: 60 000 readings paced at 1 kHz (60 s, 60 steps), counted by the node's status.
 * latency of ``~/get_calibration`` with the 10^5 readings accumulated (refit and cached).
-* offline bag read + fit (``bag_io.load_bag`` + ``fit``) of a synthetic 10^5-reading bag.
+* offline bag read + fit (``ingest.sources.load_bag`` + ``fit``) of a synthetic 10^5-reading bag.
 * the wall time of the default ``./magcal session``.
 """
 
@@ -272,14 +272,12 @@ def node_loss(client: _Client, loss_seconds: float, log_dir: pathlib.Path) -> di
 
 
 def bag_rate(workdir: pathlib.Path, quick: bool) -> dict[str, Any]:
-    """Offline read + fit of a synthetic 10^5-reading bag (if bag_io offers load_bag)."""
+    """Offline read + fit of a synthetic 10^5-reading bag (ingest.sources.load_bag + fit)."""
     try:
-        from magcal_node import bag_io
         from magcal_node.calibration import fit
+        from magcal_node.ingest import sources
     except ImportError as err:
-        return {'available': False, 'reason': f'bag_io not importable: {err}'}
-    if not hasattr(bag_io, 'load_bag'):
-        return {'available': False, 'reason': 'bag_io has no load_bag yet'}
+        return {'available': False, 'reason': f'ingest.sources not importable: {err}'}
     make_bags = common._load('bench_make_bags', common.REPO_ROOT / 'bags' / 'make_bags.py')
     path = workdir / 'bench_session'
     steps = 20 if quick else 100
@@ -288,9 +286,9 @@ def bag_rate(workdir: pathlib.Path, quick: bool) -> dict[str, Any]:
     readings = sum(info['counts'].values())
 
     def read_and_fit():
-        return fit(bag_io.load_bag(path))
+        return fit(sources.load_bag(path))
     median, times, result = common.median_time(read_and_fit, repeats=3)
-    read_median, _, _ = common.median_time(lambda: bag_io.load_bag(path), repeats=3)
+    read_median, _, _ = common.median_time(lambda: sources.load_bag(path), repeats=3)
     return {'available': True, 'readings': readings, 'messages': info['messages'],
             'median_s': median, 'read_median_s': read_median,
             'readings_per_s': readings / median, 'messages_per_s': info['messages'] / median,

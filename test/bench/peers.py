@@ -24,7 +24,8 @@ from typing import Any, Callable
 
 import numpy as np
 
-from magcal_node.calibration import CalibrationData, fit, load_samples
+from magcal_node.calibration import CalibrationData, fit
+from magcal_node.ingest import load_samples
 
 from . import common, lm_ellipsoid
 

@@ -319,7 +319,7 @@ def _node(sec: dict[str, Any]) -> list[str]:
                      'readings accumulated', f'{ms} ms',
                      f"median of 5 after a warm-up; success {entry.get('success')}"])
     if bag.get('available'):
-        rows.append(['offline bag read + fit (`bag_io.load_bag` + `fit`)',
+        rows.append(['offline bag read + fit (`ingest.sources.load_bag` + `fit`)',
                      f"{_f(bag['readings_per_s'], '.0f')} readings/s",
                      f"{bag['readings']} readings ({bag['messages']} messages, "
                      f"{_f(bag['messages_per_s'], '.0f')} msg/s); read alone "

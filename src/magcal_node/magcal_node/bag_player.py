@@ -2,8 +2,8 @@
 
 The player publishes the bag's serialized messages as they are (``Publisher.publish(bytes)``)
 on the topics the calibration node subscribes to, in header-stamp order (the order
-:func:`magcal_node.bag_io.feed_accumulator` uses offline). Alongside it keeps a *shadow*
-:class:`~magcal_node.step_accumulator.StepAccumulator` fed with the same messages, which says
+:func:`magcal_node.ingest.bags.feed_accumulator` uses offline). Alongside it keeps a *shadow*
+:class:`~magcal_node.ingest.accumulator.StepAccumulator` fed with the same messages, which says
 what the node's ``~/status`` counts (settled steps, samples used, samples rejected) must be
 after each coil command.
 
@@ -33,11 +33,11 @@ from typing import Callable, Optional
 
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from .bag_io import (FIELD_COMMAND, MAGNETIC_FIELD, SCALAR_FIELD, TEMPERATURE, Session,
-                     SessionFeeder)
 from .bag_recorder import message_class
 from .calibration.errors import MagcalError
-from .step_accumulator import StepAccumulator
+from .ingest.accumulator import StepAccumulator
+from .ingest.bags import (FIELD_COMMAND, MAGNETIC_FIELD, SCALAR_FIELD, TEMPERATURE, Session,
+                          SessionFeeder)
 
 #: Readings the player may be ahead of the node at rate 0 (the node's reliable history of
 #: readings holds 100 000; a DDS shared-memory segment a few thousand).

@@ -3,7 +3,7 @@
 :class:`BagRecorder` is a node that finds its topics on the graph (by type, or by name when
 given), subscribes to each with ``raw=True`` so the serialized CDR bytes go into the bag as
 they came off the wire (nothing is re-encoded), and writes them through
-:class:`magcal_node.bag_io.BagWriter`. QoS follows rosbag2's rule: reliable when every
+:class:`magcal_node.ingest.bags.BagWriter`. QoS follows rosbag2's rule: reliable when every
 publisher offers reliable (else best effort, which matches any publisher), transient local when
 every publisher offers it (so a late recorder still gets the coil's latched steps). The receive
 timestamp of each message is the system clock [ns], as ``ros2 bag record`` without sim time.
@@ -18,7 +18,8 @@ from typing import Callable, Optional, Sequence
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from .bag_io import CALIBRATED_SUFFIX, RECORDED_TYPES, BagError, BagWriter
+from .ingest.bags import CALIBRATED_SUFFIX, RECORDED_TYPES, BagWriter
+from .ingest.errors import BagError
 
 #: History depth of the recorder's subscriptions: room for bursts while the bag is written.
 DEPTH = 1000

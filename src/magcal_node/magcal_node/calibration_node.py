@@ -1,6 +1,6 @@
 """The calibration node: accumulates magnetometer samples of a coil session and serves the fit.
 
-Thin ROS plumbing around :mod:`magcal_node.step_accumulator` (pairing readings with coil
+Thin ROS plumbing around :mod:`magcal_node.ingest.accumulator` (pairing readings with coil
 commands) and :mod:`magcal_node.calibration` (the fit). Messages are converted to plain numbers
 at this edge (:mod:`magcal_node.ros_conversions`).
 
@@ -26,7 +26,7 @@ candidate: it is published on ``~/calibration`` and in ``~/status``, and is what
 in use.
 
 Parameter ``journal`` (a path): every input is appended to a crash-safe journal
-(:mod:`magcal_node.sample_journal`), flushed to the file before each ``~/status`` that counts
+(:mod:`magcal_node.ingest.journal`), flushed to the file before each ``~/status`` that counts
 it, so a node killed with SIGKILL and started again with the same journal resumes with every
 reading its last status acknowledged.
 
@@ -70,10 +70,10 @@ from .correction import Correction, CorrectionError, LatestTemperatures, TEMPERA
 from .diagnostics import calibration_node_status, DiagnosticsPublisher
 from .free_node import FreeModeMixin
 from .node_main import batch_subscription, descriptor as _descriptor
-from .ros_conversions import (field_command_event, result_to_msg, stamp_to_seconds,
-                              vector3_to_array)
-from .sample_journal import JournalWriter, replay
-from .step_accumulator import StepAccumulator
+from .ingest.accumulator import StepAccumulator
+from .ingest.journal import JournalWriter, replay
+from .ingest.messages import field_command_event, stamp_to_seconds
+from .ros_conversions import result_to_msg, vector3_to_array
 
 #: How often buffered journal records are written to the file [s] (and before every status).
 JOURNAL_FLUSH_PERIOD_S = 0.2

@@ -97,7 +97,7 @@ def free_reference(reference: str, field_T: float, latitude_deg: float, longitud
     if reference not in ('field', 'vector'):
         raise MagcalError(f"free mode: reference {reference!r} must be 'field' or 'scalar'")
     if math.isfinite(latitude_deg) and math.isfinite(longitude_deg):
-        from .cli.reference_field import reference_modulus
+        from .reference_field import reference_modulus
         from helmholtz_sim.geomagnetic import igrf_ned, parse_date, parse_site
 
         site = f'{latitude_deg},{longitude_deg},{altitude_m}'

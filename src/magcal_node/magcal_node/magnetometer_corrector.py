@@ -43,7 +43,8 @@ from .correction import (Correction, CorrectionError, LatestTemperatures, OUTPUT
                          TEMPERATURE_STD_C, TEMPERATURE_TIMEOUT_S, TEMPERATURES)
 from .diagnostics import age_s, describe_age, DiagnosticsPublisher, ERROR, OK, WARN
 from .node_main import batch_subscription, descriptor, run_node
-from .ros_conversions import stamp_to_seconds, vector3_to_array
+from .ingest.messages import stamp_to_seconds
+from .ros_conversions import vector3_to_array
 
 #: History of the reliable subscriptions and of the corrected stream [messages].
 RELIABLE_DEPTH = 1000

@@ -1,7 +1,8 @@
 """Conversions between ROS messages and the calibration library's plain-number types.
 
 The only place where magcal_msgs / geometry_msgs meet numpy: nodes and the command line call
-these at their edge, the library never sees a message.
+these at their edge, the library never sees a message. The input side converts its
+messages to the accumulator's events in :mod:`magcal_node.ingest.messages`.
 """
 
 from __future__ import annotations
@@ -12,27 +13,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .calibration import CalibrationResult
-from .step_accumulator import FieldCommandEvent
-
-
-def stamp_to_seconds(stamp) -> float:
-    """Return a builtin_interfaces/Time as seconds [s]."""
-    return stamp.sec + stamp.nanosec * 1e-9
 
 
 def vector3_to_array(vector) -> NDArray[np.float64]:
     """Return a geometry_msgs/Vector3 as a (3,) array."""
     return np.array([vector.x, vector.y, vector.z], dtype=float)
-
-
-def field_command_event(msg) -> FieldCommandEvent:
-    """Return a magcal_msgs/FieldCommand as the accumulator's event."""
-    return FieldCommandEvent(
-        stamp=stamp_to_seconds(msg.header.stamp), step_index=int(msg.step_index),
-        step_count=int(msg.step_count),
-        field=(float(msg.field.x), float(msg.field.y), float(msg.field.z)),
-        settled=bool(msg.settled), sequence_id=int(msg.sequence_id),
-        frame_id=str(msg.header.frame_id))
 
 
 def result_to_msg(result: CalibrationResult, stamp):

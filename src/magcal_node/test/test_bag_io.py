@@ -13,11 +13,13 @@ from numpy.testing import assert_allclose, assert_array_equal
 import pytest
 import yaml
 
-from magcal_node import bag_io
-from magcal_node.calibration import fit, load_samples
+from magcal_node.ingest import bags as bag_io
+from magcal_node.calibration import fit
+from magcal_node.ingest import load_samples
 from magcal_node.cli import main
-from magcal_node.ros_conversions import field_command_event, stamp_to_seconds, vector3_to_array
-from magcal_node.step_accumulator import StepAccumulator
+from magcal_node.ingest.messages import field_command_event, stamp_to_seconds
+from magcal_node.ros_conversions import vector3_to_array
+from magcal_node.ingest.accumulator import StepAccumulator
 
 REPO = pathlib.Path(__file__).resolve().parents[3]
 

@@ -20,7 +20,8 @@ except ImportError:  # a source checkout without the workspace installed
     sys.path.insert(0, _PACKAGE_ROOT)
 
 from magcal_node import report  # noqa: E402
-from magcal_node.calibration import CalibrationData, fit, load_samples  # noqa: E402
+from magcal_node.calibration import CalibrationData, fit  # noqa: E402
+from magcal_node.ingest import load_samples  # noqa: E402
 from magcal_node.calibration import save_calibration  # noqa: E402
 from magcal_node.cli import main  # noqa: E402
 from magcal_node.coverage_map import cell_counts  # noqa: E402

@@ -15,11 +15,11 @@ import time
 import numpy as np
 import pytest
 
-from magcal_node.calibration import load_samples
+from magcal_node.ingest import load_samples
 from magcal_node.cli import main as magcal
-from magcal_node.sample_journal import (JournalError, JournalWriter, load_journal, read_journal,
+from magcal_node.ingest.journal import (JournalError, JournalWriter, load_journal, read_journal,
                                         replay)
-from magcal_node.step_accumulator import FieldCommandEvent, StepAccumulator
+from magcal_node.ingest.accumulator import FieldCommandEvent, StepAccumulator
 
 MATRIX = np.array([[1.002, 0.001, -0.002], [0.0, 0.998, 0.001], [0.0, 0.0, 1.001]])
 OFFSET = np.array([210e-9, -150e-9, 80e-9])
@@ -157,7 +157,7 @@ def test_reset_marker_forgets_what_came_before(tmp_path):
 
 WRITER = textwrap.dedent("""
     import sys
-    from magcal_node.sample_journal import JournalWriter
+    from magcal_node.ingest.journal import JournalWriter
     journal = JournalWriter(sys.argv[1])
     i = 0
     while True:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.testing import assert_allclose
 
-from magcal_node.step_accumulator import FieldCommandEvent, StepAccumulator, robust_mean
+from magcal_node.ingest.accumulator import FieldCommandEvent, StepAccumulator, robust_mean
 
 SETTLE = 0.2
 DWELL = 0.5
@@ -200,7 +200,7 @@ class TestSequenceLifecycle:
         from types import SimpleNamespace
 
         from magcal_node.calibration import fit
-        from magcal_node.ros_conversions import field_command_event
+        from magcal_node.ingest.messages import field_command_event
 
         directions = np.vstack([np.eye(3), -np.eye(3), np.ones((1, 3)) / np.sqrt(3)])
         fields = [tuple(50e-6 * v) for v in directions]

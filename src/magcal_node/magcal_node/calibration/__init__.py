@@ -1,6 +1,6 @@
 """The calibration library: models, estimators, bounds and files (numpy and scipy only)."""
 
-from .data import CalibrationData, load_samples, read_csv
+from .data import CalibrationData
 from .errors import CalibrationFileError, InputDataError, MagcalError, UnitsError
 from .fitting import cramer_rao_bound, default_parameter_names, fit
 from .models import METHODS, MODELS
@@ -11,6 +11,5 @@ from .summary import format_summary
 __all__ = [
     'CalibrationData', 'CalibrationFileError', 'CalibrationResult', 'InputDataError',
     'MagcalError', 'METHODS', 'MODELS', 'UnitsError', 'cramer_rao_bound',
-    'default_parameter_names', 'fit', 'format_summary', 'load_calibration', 'load_samples',
-    'read_csv', 'save_calibration',
+    'default_parameter_names', 'fit', 'format_summary', 'load_calibration', 'save_calibration',
 ]

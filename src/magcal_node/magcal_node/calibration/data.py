@@ -1,26 +1,22 @@
-"""Samples to calibrate from: the :class:`CalibrationData` container and the file loaders.
+"""Samples to calibrate from: the :class:`CalibrationData` container.
 
 Everything is held as float64 numpy arrays, one row per sample. Raw readings are in tesla, or
 in raw counts when ``units == 'counts'`` (then the fitted matrix carries tesla per count).
-Reference fields are always tesla, temperatures degrees Celsius, times seconds.
+Reference fields are always tesla, temperatures degrees Celsius, times seconds. The file
+readers (CSV, bag, journal) are in :mod:`magcal_node.ingest.sources`.
 """
 
 from __future__ import annotations
 
-import csv
 import dataclasses
 import hashlib
-import os
-import stat
-import warnings
-from pathlib import Path
-from typing import Callable, Optional
+from typing import Optional
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .errors import InputDataError
-from .units import canonical_unit, tesla_per_unit
+from .units import canonical_unit
 
 #: Optional per-sample columns of :class:`CalibrationData` and their expected dimensionality.
 _OPTIONAL_VECTORS = ('reference_vector',)
@@ -187,145 +183,3 @@ def _as_float(value: ArrayLike, name: str) -> NDArray[np.float64]:
         return np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError) as err:
         raise InputDataError(f'{name} must be numeric: {err}') from None
-
-
-# --------------------------------------------------------------------------------------------
-# CSV
-
-#: Column names ``read_csv`` understands (lower case), by CalibrationData attribute.
-CSV_COLUMNS = {
-    'raw': ('bx', 'by', 'bz'),
-    'reference_vector': ('ref_x', 'ref_y', 'ref_z'),
-    'reference_scalar': ('ref_f',),
-    'time': ('t',),
-    'temperature_sensor': ('temp_sensor',),
-    'temperature_electronics': ('temp_electronics',),
-}
-
-
-def check_readable_file(path: str | os.PathLike, what: str = 'file',
-                        error: type[InputDataError] = InputDataError) -> Path:
-    """Return ``path`` as a Path if it is a readable regular file, else raise ``error``.
-
-    Checked before anything opens it: a FIFO with no writer would block ``open``.
-    """
-    path = Path(path)
-    try:
-        info = path.stat()
-    except FileNotFoundError:
-        raise error(f'{path}: no such {what}') from None
-    except OSError as err:
-        raise error(f'{path}: cannot read: {err.strerror}') from None
-    if stat.S_ISDIR(info.st_mode):
-        raise error(f'{path}: is a directory, not a {what}')
-    if not stat.S_ISREG(info.st_mode):
-        raise error(f'{path}: is not a regular file (a device or a pipe?)')
-    if not os.access(path, os.R_OK):
-        raise error(f'{path}: permission denied')
-    return path
-
-
-def read_csv_header(path: Path) -> list[str]:
-    """Return the lower-cased, stripped column names of the CSV file's first row."""
-    try:
-        with open(path, newline='', encoding='utf-8') as handle:
-            header = next(csv.reader(handle), None)
-    except UnicodeDecodeError:
-        raise InputDataError(f'{path}: not a text CSV file') from None
-    except OSError as err:
-        raise InputDataError(f'{path}: cannot read: {err.strerror}') from None
-    if not header:
-        raise InputDataError(f'{path}: is empty (expected a header row with bx,by,bz)')
-    return [name.strip().lower() for name in header]
-
-
-def read_csv(path: str | os.PathLike, units: str = 'T') -> CalibrationData:
-    """Read samples from a CSV file with a header row.
-
-    Columns by name (case-insensitive, any order, extra columns ignored): ``bx,by,bz`` raw
-    readings in ``units`` (converted to tesla unless ``units='counts'``); optional ``t`` [s],
-    ``ref_x,ref_y,ref_z`` [T], ``ref_f`` [T], ``temp_sensor`` and ``temp_electronics``
-    [degC]. Non-finite rows (``nan`` cells) are dropped as in :class:`CalibrationData`.
-    """
-    unit = canonical_unit(units)
-    path = check_readable_file(path, 'CSV file')
-    header = read_csv_header(path)
-    index = {name: i for i, name in enumerate(header)}
-    columns: dict[str, tuple[int, ...]] = {}
-    for attr, names in CSV_COLUMNS.items():
-        present = [name in index for name in names]
-        if all(present):
-            columns[attr] = tuple(index[name] for name in names)
-        elif any(present):
-            missing = ', '.join(name for name in names if name not in index)
-            raise InputDataError(f'{path}: incomplete columns: missing {missing}')
-    if 'raw' not in columns:
-        found = ', '.join(header) or 'nothing'
-        raise InputDataError(
-            f'{path}: no usable columns: expected a header with bx,by,bz (optional t, '
-            f'ref_x,ref_y,ref_z, ref_f, temp_sensor, temp_electronics); found {found}')
-    usecols = sorted({i for cols in columns.values() for i in cols})
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter('ignore', UserWarning)
-            table = np.loadtxt(path, delimiter=',', skiprows=1, usecols=usecols, ndmin=2,
-                               dtype=np.float64, encoding='utf-8')
-    except ValueError as err:
-        detail = str(err).splitlines()[0] if str(err) else 'unparseable number'
-        raise InputDataError(f'{path}: cannot read numbers: {detail}') from None
-    except OSError as err:
-        raise InputDataError(f'{path}: cannot read: {err}') from None
-    if table.shape[0] == 0:
-        raise InputDataError(f'{path}: has a header but no data rows')
-    position = {col: j for j, col in enumerate(usecols)}
-    arrays = {attr: table[:, [position[c] for c in cols]] for attr, cols in columns.items()}
-    raw = arrays.pop('raw') * tesla_per_unit(unit)
-    kwargs = {attr: (value if attr == 'reference_vector' else value[:, 0])
-              for attr, value in arrays.items()}
-    return CalibrationData(raw, units='counts' if unit == 'counts' else 'T',
-                           source_units=unit, **kwargs)
-
-
-def _read_bag(path: str | os.PathLike, units: str = 'T') -> CalibrationData:
-    """Read a rosbag2 session bag through the calibration node's accumulator (magcal_node)."""
-    from ..bag_io import load_bag
-
-    return load_bag(path, units)
-
-
-def _read_journal(path: str | os.PathLike, units: str = 'T') -> CalibrationData:
-    """Read a calibration node's sample journal through its accumulator (magcal_node)."""
-    from ..sample_journal import load_journal
-
-    return load_journal(path, units)
-
-
-#: Loaders by file suffix (lower case). Files with another suffix are read as CSV.
-LOADERS: dict[str, Callable[..., CalibrationData]] = {
-    '.csv': read_csv,
-    '.txt': read_csv,
-    '.mcap': _read_bag,
-    '.db3': _read_bag,
-    '.journal': _read_journal,
-}
-
-
-def load_samples(path: str | os.PathLike, units: str = 'T') -> CalibrationData:
-    """Load samples from ``path``, choosing the reader by suffix (CSV unless known otherwise).
-
-    A directory holding ``metadata.yaml`` is a rosbag2 bag. Register new readers in
-    :data:`LOADERS` (``reader(path, units) -> CalibrationData``).
-    """
-    path = Path(path)
-    canonical_unit(units)
-    if path.is_dir() and (path / 'metadata.yaml').is_file():
-        return _read_bag(path, units)
-    # Before any reader opens it: a FIFO with no writer would block open(), a device such
-    # as /dev/zero would never end (missing paths and directories: the reader's message).
-    try:
-        mode = path.stat().st_mode
-    except OSError:
-        mode = None
-    if mode is not None and not (stat.S_ISDIR(mode) or stat.S_ISREG(mode)):
-        raise InputDataError(f'{path}: is not a regular file (a device or a pipe?)')
-    return LOADERS.get(path.suffix.lower(), read_csv)(path, units)

@@ -10,10 +10,11 @@ import numpy as np
 
 from ..calibration import load_calibration
 from ..calibration.atomic_file import write_text_atomic
-from ..calibration.data import check_readable_file, CSV_COLUMNS, read_csv_header
 from ..calibration.errors import InputDataError
 from ..calibration.units import canonical_unit, tesla_per_unit
 from ..correction import Correction, OUTPUT_FRAMES
+from ..ingest.files import check_readable_file
+from ..ingest.sources import CSV_COLUMNS, read_csv_header
 
 HELP = 'apply a calibration to a CSV file: adds cal_x,cal_y,cal_z,cal_f [T]'
 

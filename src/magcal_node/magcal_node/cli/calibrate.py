@@ -31,7 +31,7 @@ from ..calibration import format_summary
 from ..calibration.errors import MagcalError
 from ..calibration.heading import heading_error_deg, heading_noise_deg
 from ..coverage_map import AZIMUTH_EDGES_DEG, coverage_map_text, Z_EDGES
-from .reference_field import add_site_arguments, FIELD_HELP, reference_modulus
+from ..reference_field import add_site_arguments, FIELD_HELP, reference_modulus
 from .ros_graph import (call_service, client_node, GraphError, NodeProcess, ros_args,
                         service_available, spin_for, spin_until, terminate_as_interrupt)
 

@@ -8,10 +8,11 @@ import sys
 from typing import Optional
 
 from ..calibration import (CalibrationData, CalibrationResult, fit, format_summary,
-                           load_samples, save_calibration)
+                           save_calibration)
 from ..calibration.errors import InputDataError
 from ..calibration.units import TESLA_PER_UNIT
-from .reference_field import add_site_arguments, FIELD_HELP, reference_modulus
+from ..ingest import load_samples
+from ..reference_field import add_site_arguments, FIELD_HELP, reference_modulus
 
 HELP = 'fit a calibration offline to a CSV file or a recorded bag of raw samples'
 
@@ -43,7 +44,8 @@ def load_file(file, units: str = 'T', topic: Optional[str] = None) -> Calibratio
     """Load ``file`` (CSV, journal or bag); ``topic`` picks a bag's MagneticField topic."""
     if topic is None:
         return load_samples(file, units)
-    from ..bag_io import load_bag, looks_like_bag
+    from ..ingest.bags import looks_like_bag
+    from ..ingest.sources import load_bag
 
     if not looks_like_bag(file):
         raise InputDataError(f'--topic applies to a bag, and {file} is not one')

@@ -20,7 +20,7 @@ import sys
 import time
 from typing import Callable, Sequence
 
-from ..bag_io import STORAGES, BagWriter
+from ..ingest.bags import STORAGES, BagWriter
 from ..calibration.errors import MagcalError
 
 HELP = "record a session's topics (readings, coil steps, temperatures, results) into a bag"

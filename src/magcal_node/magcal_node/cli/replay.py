@@ -19,7 +19,7 @@ import sys
 import tempfile
 import time
 
-from ..bag_io import read_session
+from ..ingest.bags import read_session
 from ..calibration import METHODS, MODELS, format_summary
 from ..calibration.errors import MagcalError
 from .ros_graph import GraphError, NodeProcess, call_service, client_node, ros_args
@@ -78,7 +78,7 @@ def _target_accumulator(node, fqn: str):
     """Return a StepAccumulator configured like the running node's (its parameters)."""
     from rcl_interfaces.srv import GetParameters
 
-    from ..step_accumulator import StepAccumulator
+    from ..ingest.accumulator import StepAccumulator
 
     response = call_service(node, GetParameters, f'{fqn}/get_parameters',
                             GetParameters.Request(names=list(ACCUMULATOR_PARAMETERS)))

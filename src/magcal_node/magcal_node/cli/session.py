@@ -473,7 +473,7 @@ def run(args: argparse.Namespace) -> int:
 def _write_report(journal: pathlib.Path, result, out: pathlib.Path) -> None:
     """Write the report of the session's samples (its journal) and its calibration."""
     from .. import report
-    from ..calibration import load_samples
+    from ..ingest import load_samples
 
     data = load_samples(journal)
     built = report.build_report(data, result, source=str(journal))

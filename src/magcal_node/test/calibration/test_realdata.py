@@ -13,7 +13,8 @@ import numpy as np
 from numpy.testing import assert_allclose
 import pytest
 
-from magcal_node.calibration import fit, load_samples
+from magcal_node.calibration import fit
+from magcal_node.ingest import load_samples
 
 
 @pytest.mark.parametrize('name, max_ppm', [('filtered', 3.0e4), ('noisy', 6.5e4)])

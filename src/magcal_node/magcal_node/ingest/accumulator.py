@@ -29,7 +29,7 @@ from typing import Optional, Sequence
 import numpy as np
 from numpy.typing import NDArray
 
-from .calibration import CalibrationData
+from ..calibration import CalibrationData
 
 #: A temperature this close [s] to a step stands for the step when none falls inside it.
 TEMPERATURE_NEAREST_S = 10.0

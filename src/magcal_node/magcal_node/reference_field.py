@@ -1,6 +1,7 @@
 """``--field 50uT | igrf --site LAT,LON[,ALT] [--date D]``: the constant field modulus [T].
 
-Shared by the offline commands (``magcal fit``, ``magcal report``). ``igrf`` is the IGRF-14
+Shared by the offline commands (``magcal fit``, ``magcal report``) and the calibration
+node's free mode. ``igrf`` is the IGRF-14
 main field's modulus at the site (``helmholtz_sim.geomagnetic``, ppigrf): good to ~1e-3 of
 the site's true field, ~1e-2 with its crustal field, so a fit against it gets the sensor's
 shape (offsets, non-orthogonality) and its scale only to that.
@@ -14,8 +15,8 @@ from typing import Optional
 
 import numpy as np
 
-from ..calibration.errors import MagcalError
-from ..calibration.units import parse_field
+from .calibration.errors import MagcalError
+from .calibration.units import parse_field
 
 #: Header stamps after this [s since 1970] are read as wall-clock time (2000-01-01 UTC).
 EPOCH_STAMPS_FROM_S = 946684800.0

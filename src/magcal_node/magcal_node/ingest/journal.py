@@ -6,7 +6,7 @@ Why not a rosbag2 bag: rosbags' writers (MCAP and sqlite3) only become readable 
 (the MCAP summary and ``metadata.yaml`` are written at close), so a bag of a node killed with
 SIGKILL needs a repair step, and the bag would hold the raw CDR of each message (the node
 converts messages to numbers at its edge). The journal instead holds exactly the numbers the
-node gave its :class:`~magcal_node.step_accumulator.StepAccumulator`, in the order it gave them,
+node gave its :class:`~magcal_node.ingest.accumulator.StepAccumulator`, in the order it gave them,
 so replaying the journal into a fresh accumulator rebuilds the same state (samples and every
 count) bit for bit.
 
@@ -48,18 +48,14 @@ import re
 import zlib
 from typing import Iterator, Optional, Sequence
 
-from .calibration.data import check_readable_file
-from .calibration.errors import InputDataError
-from .step_accumulator import FieldCommandEvent, StepAccumulator
+from .accumulator import FieldCommandEvent, StepAccumulator
+from .errors import JournalError
+from .files import check_readable_file
 
 MAGIC = 'magcal-journal'
 VERSION = 1
 #: Suffix of journal files (``magcal fit`` recognises it).
 SUFFIX = '.journal'
-
-
-class JournalError(InputDataError):
-    """A journal that cannot be read or written (the message names the file)."""
 
 
 def _frame(records: Sequence) -> bytes:
@@ -254,7 +250,7 @@ def load_journal(path: str | os.PathLike, units: str = 'T'):
     The accumulator is rebuilt with the options the node had; steps still open when the
     journal ends (a node that was killed) are reduced as if the sequence had ended there.
     """
-    from .calibration.units import canonical_unit
+    from ..calibration.units import canonical_unit
 
     unit = canonical_unit(units)
     if unit not in ('T', 'counts'):

@@ -16,7 +16,7 @@ output and are ignored), the ``magcal_msgs/FieldCommand`` coil steps, the
 numpy view of their CDR bytes (:func:`decode_magnetic_field`), checked against the rosbags
 deserializer, which stays the reference and the fallback for any message the fast path does
 not recognise. :func:`feed_accumulator` then gives the messages to a
-:class:`~magcal_node.step_accumulator.StepAccumulator` in header-stamp order exactly as the
+:class:`~magcal_node.ingest.accumulator.StepAccumulator` in header-stamp order exactly as the
 calibration node's callbacks do, so the offline fit and the node share one code path.
 
 Units: stamps in integer nanoseconds (``*_ns``) or seconds, fields in tesla, temperatures in
@@ -36,10 +36,9 @@ from typing import Callable, Iterable, Iterator, Optional, Sequence
 import numpy as np
 from numpy.typing import NDArray
 
-from .calibration import CalibrationData
-from .calibration.errors import MagcalError
-from .calibration.units import canonical_unit
-from .step_accumulator import StepAccumulator
+from .accumulator import StepAccumulator
+from .errors import BagError, CorruptBagError, MissingDefinitionError, NotABagError, TopicError
+from .messages import field_command_event, stamp_to_seconds
 
 MAGNETIC_FIELD = 'sensor_msgs/msg/MagneticField'
 FIELD_COMMAND = 'magcal_msgs/msg/FieldCommand'
@@ -63,26 +62,6 @@ _MAGIC = {'.mcap': b'\x89MCAP0\r\n', '.db3': b'SQLite format 3\x00'}
 
 #: CDR encapsulation header of little-endian plain CDR (what rmw_fastrtps writes).
 _CDR_LE = (0, 1)
-
-
-class BagError(MagcalError):
-    """A bag that cannot be read or written (the message names the bag and the problem)."""
-
-
-class NotABagError(BagError):
-    """A path that is not a rosbag2 bag."""
-
-
-class CorruptBagError(BagError):
-    """A bag whose metadata or storage is truncated, corrupted or inconsistent."""
-
-
-class MissingDefinitionError(BagError):
-    """A bag that uses a custom message type without embedding its definition."""
-
-
-class TopicError(BagError):
-    """A bag without the topic a session needs, or with several candidates to choose from."""
 
 
 # -- type store ------------------------------------------------------------------------------
@@ -585,8 +564,6 @@ class SessionFeeder:
 
     def __init__(self, session: Session, accumulator: StepAccumulator) -> None:
         """Feed ``accumulator`` from ``session``."""
-        from .ros_conversions import field_command_event, stamp_to_seconds
-
         self._command_event = field_command_event
         self._seconds = stamp_to_seconds
         self.accumulator = accumulator
@@ -623,33 +600,6 @@ def feed_accumulator(session: Session, accumulator: StepAccumulator) -> StepAccu
 def session_accumulator(session: Session, **options) -> StepAccumulator:
     """Return a StepAccumulator (node defaults, or ``options``) fed with the session."""
     return feed_accumulator(session, StepAccumulator(**options))
-
-
-def load_bag(path: str | os.PathLike, units: str = 'T', topic: Optional[str] = None
-             ) -> CalibrationData:
-    """Return the calibration data of the bag's session (``magcal fit BAG``).
-
-    MagneticField carries tesla: ``units`` must be ``'T'`` (or ``'counts'`` for a driver that
-    publishes raw counts in it). A bag with ScalarField messages (an Ørsted session) gives
-    data against the scalar reference, as the live node's ``reference: scalar``; any other
-    with coil steps gives data against the coil's commanded vectors; a bag without them
-    gives every reading as a sample (:mod:`magcal_node.free_bag`).
-    """
-    unit = canonical_unit(units)
-    if unit not in ('T', 'counts'):
-        raise BagError(f'{path}: sensor_msgs/MagneticField is in tesla; units {units!r} do not '
-                       'apply to a bag (use T, or counts)')
-    if FIELD_COMMAND not in bag_topics(path).values():
-        from .free_bag import load_free_bag  # no coil steps: every reading is a sample
-
-        return load_free_bag(path, unit, topic)
-    session = read_session(path, topic)
-    accumulator = session_accumulator(session)
-    if accumulator.steps_seen == 0:
-        raise TopicError(f'{path}: no settled coil step with readings in the bag '
-                         f'({len(session.readings)} readings on {session.magnetic_topic}, '
-                         f'{len(session.commands)} coil commands)')
-    return accumulator.to_calibration_data(reference=session.reference, units=unit)
 
 
 # -- writing ---------------------------------------------------------------------------------

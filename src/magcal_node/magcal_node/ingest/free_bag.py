@@ -22,10 +22,11 @@ from typing import Callable, Optional, TextIO
 import numpy as np
 from numpy.typing import NDArray
 
-from .bag_io import (_reason, _typestore_from_connections, CorruptBagError, decode_stamped,
-                     MAGNETIC_FIELD, open_magnetic, Readings, TopicError)
-from .calibration import CalibrationData
-from .calibration.units import canonical_unit
+from ..calibration import CalibrationData
+from ..calibration.units import canonical_unit
+from .bags import (_reason, _typestore_from_connections, decode_stamped, MAGNETIC_FIELD,
+                   open_magnetic, Readings)
+from .errors import CorruptBagError, TopicError
 
 #: Seconds between two redraws of the progress line.
 PROGRESS_PERIOD_S = 0.1
