@@ -11,7 +11,7 @@ NONE_SELECTED_OK := || [[ $$? -eq 5 ]]
 
 help:
 	@echo 'make build   bootstrap .venv and colcon build (only what changed)'
-	@echo 'make lint    flake8 at 99 columns with pep257 docstrings, as ament does'
+	@echo 'make lint    flake8 at 99 columns with pep257 docstrings, as ament does; import contracts'
 	@echo 'make test    build, lint, then every test but the soak runs (pure ones on 2 workers; CI)'
 	@echo 'make test-fast  the pure tests: no ROS graph, nothing slow (a quick loop)'
 	@echo 'make soak    the long runs (marker slow: the ten-minute load test; CI)'
@@ -21,8 +21,11 @@ help:
 build:
 	@tools/bootstrap.sh
 
+# Then the import contracts of .importlinter: the layers cli -> nodes -> ingest -> calibration,
+# calibration a leaf, no cycles.
 lint: build
 	@$(ENV) python -m flake8 $(LINT_PATHS) && echo 'lint: flake8 + pep257 clean'
+	@$(ENV) lint-imports --no-cache --no-logo .importlinter
 
 # The pure tests on two workers (test files whole, --dist loadfile, so that a module's or a
 # class's fixture runs once), then the ROS-graph tests one at a time: two simulated sessions
