@@ -77,7 +77,7 @@ from .ros_conversions import result_to_msg, vector3_to_array
 
 #: How often buffered journal records are written to the file [s] (and before every status).
 JOURNAL_FLUSH_PERIOD_S = 0.2
-#: How often the journal is fsynced [s] (on a thread of its own, never the ingestion thread).
+#: How often the journal is fsynced [s] (on the journal's own thread, never the ingestion one).
 JOURNAL_SYNC_PERIOD_S = 1.0
 
 #: Reader history of reliable magnetometer input (messages; ~20 MB at most when full).
@@ -199,7 +199,6 @@ class CalibrationNode(FreeModeMixin, Node):
         self._diagnostics = DiagnosticsPublisher(self)
         self.create_timer(1.0, self._publish_diagnostics, clock=self._wall)
         self._journal: Optional[JournalWriter] = None
-        self._journal_stop = threading.Event()
         if self._param('journal'):
             self._open_journal(self._param('journal'))
         self.create_timer(0.5, self._publish_status)
@@ -229,24 +228,16 @@ class CalibrationNode(FreeModeMixin, Node):
         else:
             self.get_logger().info(f'journal {path}: new')
         self.create_timer(JOURNAL_FLUSH_PERIOD_S, self._flush_journal)
-        threading.Thread(target=self._sync_journal, name='journal-sync', daemon=True).start()
+        self._journal.start_syncing(JOURNAL_SYNC_PERIOD_S, self._journal_sync_failed)
 
     def _flush_journal(self) -> None:
         with self._lock:
             if self._journal is not None:
                 self._journal.flush()
 
-    def _sync_journal(self) -> None:
-        """Fsync the journal now and then (a thread: fsync may take long on a busy disk)."""
-        journal = self._journal
-        while not self._journal_stop.wait(JOURNAL_SYNC_PERIOD_S):
-            try:
-                fd = journal._fd
-                if fd is None:
-                    return
-                os.fsync(fd)
-            except OSError as err:
-                self.get_logger().warning(f'journal fsync failed: {err}')
+    def _journal_sync_failed(self, err: OSError) -> None:
+        """Say that the journal's periodic fsync failed (its thread goes on)."""
+        self.get_logger().warning(f'journal fsync failed: {err}')
 
     # -- parameters -------------------------------------------------------------------------
 
@@ -684,7 +675,6 @@ class CalibrationNode(FreeModeMixin, Node):
     def destroy_node(self) -> None:
         """Stop the fit worker, then the node."""
         self._fitter.shutdown(wait=False, cancel_futures=True)
-        self._journal_stop.set()
         with self._lock:
             if self._journal is not None:
                 self._journal.close()

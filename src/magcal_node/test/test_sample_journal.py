@@ -10,16 +10,17 @@ import signal
 import subprocess
 import sys
 import textwrap
+import threading
 import time
 
 import numpy as np
 import pytest
 
-from magcal_node.ingest import load_samples
 from magcal_node.cli import main as magcal
+from magcal_node.ingest import journal as journal_module, load_samples
+from magcal_node.ingest.accumulator import FieldCommandEvent, StepAccumulator
 from magcal_node.ingest.journal import (JournalError, JournalWriter, load_journal, read_journal,
                                         replay)
-from magcal_node.ingest.accumulator import FieldCommandEvent, StepAccumulator
 
 MATRIX = np.array([[1.002, 0.001, -0.002], [0.0, 0.998, 0.001], [0.0, 0.0, 1.001]])
 OFFSET = np.array([210e-9, -150e-9, 80e-9])
@@ -286,3 +287,47 @@ def test_the_coils_frame_id_survives_the_journal_and_older_journals_still_load(t
     old_data = load_journal(old)
     assert old_data.reference_frame_id == ''
     assert np.array_equal(old_data.raw, data.raw)
+
+
+def test_the_writer_owns_its_fsync_thread_and_close_stops_it(tmp_path, monkeypatch):
+    journal = JournalWriter(tmp_path / 'synced.journal')
+    synced = threading.Event()
+    real_fsync = os.fsync
+
+    def fsync(fd):
+        real_fsync(fd)
+        synced.set()
+
+    monkeypatch.setattr(journal_module.os, 'fsync', fsync)
+    journal.start_syncing(0.01, on_error=lambda err: None)
+    thread = next(t for t in threading.enumerate() if t.name == 'journal-sync')
+    journal.reading(1.0, (1e-6, 2e-6, 3e-6), 'mag')
+    journal.flush()
+    assert synced.wait(timeout=30), 'the sync thread never fsynced'
+    with pytest.raises(JournalError, match='synced already'):
+        journal.start_syncing(0.01, on_error=lambda err: None)
+    journal.close()
+    assert not thread.is_alive()
+    assert read_journal(tmp_path / 'synced.journal').records == [
+        ['r', 1.0, 1e-6, 2e-6, 3e-6, 'mag']]
+
+
+def test_a_failed_fsync_goes_to_on_error_and_the_thread_goes_on(tmp_path, monkeypatch):
+    journal = JournalWriter(tmp_path / 'failing.journal')
+    errors: list[OSError] = []
+    two = threading.Event()
+
+    def fsync(fd):
+        raise OSError(5, 'Input/output error')
+
+    def on_error(err):
+        errors.append(err)
+        if len(errors) >= 2:
+            two.set()
+
+    monkeypatch.setattr(journal_module.os, 'fsync', fsync)
+    journal.start_syncing(0.01, on_error=on_error)
+    assert two.wait(timeout=30), 'the sync thread stopped after a failed fsync'
+    monkeypatch.undo()
+    journal.close()
+    assert all(isinstance(err, OSError) and err.errno == 5 for err in errors)

@@ -33,9 +33,10 @@ and :class:`JournalWriter` truncates them before it appends.
 
 Durability: :meth:`JournalWriter.flush` hands the buffered records to the kernel (``write``);
 from then on they survive the death of the process (SIGKILL, a crash, the OOM killer).
-:meth:`JournalWriter.sync` also ``fsync``s, which makes them survive a power cut; the node
-flushes before it publishes any count and every 0.2 s, and syncs at most once a second (see
-:mod:`magcal_node.calibration_node`).
+:meth:`JournalWriter.sync` also ``fsync``s, which makes them survive a power cut. The node
+flushes before it publishes any count and every 0.2 s; :meth:`JournalWriter.start_syncing`
+fsyncs once a second on a thread the writer owns (fsync may take long on a busy disk, and
+the thread that takes the samples must not wait for it), stopped by :meth:`~JournalWriter.close`.
 """
 
 from __future__ import annotations
@@ -45,8 +46,9 @@ import json
 import os
 import pathlib
 import re
+import threading
 import zlib
-from typing import Iterator, Optional, Sequence
+from typing import Callable, Iterator, Optional, Sequence
 
 from .accumulator import FieldCommandEvent, StepAccumulator
 from .errors import JournalError
@@ -140,7 +142,12 @@ class JournalWriter:
         except OSError as err:
             raise JournalError(f'{self.path}: cannot open the journal: {err.strerror}'
                                ) from None
-        self._fd = fd
+        self._fd: Optional[int] = fd
+        # Held around every fsync of the sync thread and by close, so that the thread never
+        # fsyncs a descriptor closed (or reused) under it.
+        self._fd_lock = threading.Lock()
+        self._stop_syncing = threading.Event()
+        self._syncer: Optional[threading.Thread] = None
         if self.resumed is not None and self.resumed.valid_bytes:
             # Drop a torn last frame, then continue after the last whole one.
             os.ftruncate(fd, self.resumed.valid_bytes)
@@ -200,15 +207,42 @@ class JournalWriter:
         self.flush()
         os.fsync(self._fd)
 
+    def start_syncing(self, period_s: float, on_error: Callable[[OSError], None]) -> None:
+        """Fsync the file every ``period_s`` [s] on a thread of its own, until :meth:`close`.
+
+        Only what :meth:`flush` handed to the kernel is synced (the buffer is the caller's,
+        under the caller's lock). A failed fsync is given to ``on_error`` and the thread
+        goes on.
+        """
+        if self._syncer is not None:
+            raise JournalError(f'{self.path}: the journal is synced already')
+        self._syncer = threading.Thread(target=self._sync_loop, args=(period_s, on_error),
+                                        name='journal-sync', daemon=True)
+        self._syncer.start()
+
+    def _sync_loop(self, period_s: float, on_error: Callable[[OSError], None]) -> None:
+        while not self._stop_syncing.wait(period_s):
+            try:
+                with self._fd_lock:
+                    if self._fd is None:
+                        return
+                    os.fsync(self._fd)
+            except OSError as err:
+                on_error(err)
+
     def close(self) -> None:
-        """Flush, fsync and close."""
-        if self._fd is None:
-            return
-        try:
-            self.sync()
-        finally:
-            os.close(self._fd)
-            self._fd = None
+        """Stop the sync thread; flush, fsync and close."""
+        self._stop_syncing.set()
+        with self._fd_lock:
+            if self._fd is None:
+                return
+            try:
+                self.sync()
+            finally:
+                os.close(self._fd)
+                self._fd = None
+        if self._syncer is not None and self._syncer is not threading.current_thread():
+            self._syncer.join()
 
 
 def replay(records: Sequence, accumulator: StepAccumulator) -> Iterator[str]:
