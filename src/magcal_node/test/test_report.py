@@ -21,9 +21,11 @@ except ImportError:  # a source checkout without the workspace installed
 
 from magcal_node import report  # noqa: E402
 from magcal_node.calibration import CalibrationData, fit  # noqa: E402
+from magcal_node.calibration.errors import MagcalError  # noqa: E402
 from magcal_node.ingest import load_samples  # noqa: E402
 from magcal_node.calibration import save_calibration  # noqa: E402
 from magcal_node.cli import main  # noqa: E402
+from magcal_node.report import page  # noqa: E402
 from magcal_node.coverage_map import cell_counts  # noqa: E402
 
 REALDATA = os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(_PACKAGE_ROOT))),
@@ -145,7 +147,7 @@ class TestResiduals:
     def test_units_mismatch_is_an_error(self, scalar_case):
         data, result = scalar_case
         counts = CalibrationData(data.raw * 1e9, units='counts')
-        with pytest.raises(report.MagcalError, match='counts'):
+        with pytest.raises(MagcalError, match='counts'):
             report.compute_residuals(counts, result)
 
 
@@ -318,8 +320,8 @@ class TestCoefficients:
         shifted = CalibrationData(data.raw + np.array([40e-6, -25e-6, 0.0]))
         result = fit(shifted, field=FIELD)
         assert result.success, result.message
-        for table, name in ((report._table(result), 'b_x'),
-                            (report._derived_table(result), 'offset x')):
+        for table, name in ((page._table(result), 'b_x'),
+                            (page._derived_table(result), 'offset x')):
             row = table.split(f'<td class="name">{name}</td>')[1].split('</tr>')[0]
             cells = [c.split('</td>')[0] for c in row.split('<td>')[1:]]
             human = cells[3:5] if name == 'b_x' else cells[0:2]
