@@ -21,7 +21,7 @@ from magcal_node.ingest.messages import field_command_event, stamp_to_seconds
 from magcal_node.ros_conversions import vector3_to_array
 from magcal_node.ingest.accumulator import StepAccumulator
 
-REPO = pathlib.Path(__file__).resolve().parents[3]
+REPO = pathlib.Path(__file__).resolve().parents[4]
 
 
 def _make_bags():
