@@ -1,4 +1,4 @@
-"""bag_io reads and writes session bags without ROS, and refuses bad bags with one line."""
+"""ingest.bags reads and writes session bags without ROS, and refuses bad bags with one line."""
 
 from __future__ import annotations
 

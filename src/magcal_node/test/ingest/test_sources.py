@@ -70,7 +70,7 @@ class TestReadCsv:
         path = tmp_path / 'a.dat'
         path.write_text('bx,by,bz\n1,2,3\n')
         assert load_samples(path).n_samples == 1
-        # A directory with metadata.yaml is taken for a rosbag2 bag and read by bag_io.
+        # A directory with metadata.yaml is taken for a rosbag2 bag and read by ingest.bags.
         bag = tmp_path / 'bag'
         bag.mkdir()
         (bag / 'metadata.yaml').write_text('x: 1\n')
