@@ -329,7 +329,7 @@ def _node(sec: dict[str, Any]) -> list[str]:
             detail += '; ' + _verdict(entry['median_s'] <= 0.010 and p99 <= 50.0)
         rows.append([label, f"{ms} ms (p99 {_f(p99, '.1f')} ms)", detail])
     if bag.get('available'):
-        rows.append(['offline bag read + fit (`bag_io.load_bag` + `fit`)',
+        rows.append(['offline bag read + fit (`ingest.sources.load_bag` + `fit`)',
                      f"{_f(bag['readings_per_s'], '.0f')} readings/s",
                      f"{bag['readings']} readings ({bag['messages']} messages, "
                      f"{_f(bag['messages_per_s'], '.0f')} msg/s); read alone "

@@ -6,7 +6,7 @@ kept samples against the field's modulus:
 
 - ``reference: field``: a constant modulus, ``field_T`` [T], or IGRF-14 at the site
   (``site_latitude_deg``, ``site_longitude_deg``, ``site_altitude_m``, ``date``; computed once
-  by :func:`magcal_node.cli.reference_field.reference_modulus`, as ``magcal fit --field igrf``
+  by :func:`magcal_node.reference_field.reference_modulus`, as ``magcal fit --field igrf``
   does), whose inclination then names the missing directions up/down.
 - ``reference: scalar``: the ``scalar_field`` topic; each kept sample takes the scalar
   reference interpolated at its stamp from :class:`ScalarSeries` (one mean per second, so its
@@ -97,7 +97,7 @@ def free_reference(reference: str, field_T: float, latitude_deg: float, longitud
     if reference not in ('field', 'vector'):
         raise MagcalError(f"free mode: reference {reference!r} must be 'field' or 'scalar'")
     if math.isfinite(latitude_deg) and math.isfinite(longitude_deg):
-        from .cli.reference_field import reference_modulus
+        from .reference_field import reference_modulus
         from helmholtz_sim.geomagnetic import igrf_ned, parse_date, parse_site
 
         site = f'{latitude_deg},{longitude_deg},{altitude_m}'

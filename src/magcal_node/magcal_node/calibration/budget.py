@@ -35,16 +35,13 @@ from typing import Any, Optional
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.optimize import approx_fprime
 
 from .data import CalibrationData
 from .certificate import Certificate, CoilCertificate, ScalarCertificate
 from .errors import CertificateError
 from .geometry import nonorthogonality_matrix
-from .models import AXES, is_orsted, linear_from_parameters, nonorthogonality_derivative
-from .precision import angle_unit, estimate_parts, format_sigma, PLUS_MINUS
-from .result import CalibrationResult
-from .summary import derived_function, derived_quantities
+from .models import is_orsted, linear_from_parameters, nonorthogonality_derivative
+from .result import CalibrationResult, reference_kind, relative_note  # noqa: F401
 
 #: GUM coverage factor of the expanded uncertainty (about 95 % for a normal distribution).
 COVERAGE_FACTOR = 2.0
@@ -57,27 +54,6 @@ COIL_RESIDUAL = 'coil residual field'
 COIL_DRIFT = 'coil residual drift'
 REFERENCE_ACCURACY = 'reference accuracy'
 REFERENCE_GRADIENT = 'reference gradient'
-
-#: What the coefficients are relative to when no certificate is given, by reference kind.
-RELATIVE_NOTE = {
-    'coil': "offsets include the coil's residual field; scales are relative to the coil "
-            'constants',
-    'scalar': "scales are relative to the reference's accuracy (the scalar magnetometer's "
-              'absolute error, or the field modulus given)',
-}
-
-_MODULUS_METHODS = ('scalar', 'thin_shell_bisection', 'orsted')
-
-
-def reference_kind(result: CalibrationResult) -> str:
-    """Return ``'coil'`` for a vector fit, ``'scalar'`` for a modulus fit."""
-    return 'scalar' if result.method in _MODULUS_METHODS else 'coil'
-
-
-def relative_note(result: CalibrationResult) -> str:
-    """Return the plain statement of what an uncertified calibration is relative to."""
-    return ('the coefficients are relative to the reference: '
-            + RELATIVE_NOTE[reference_kind(result)])
 
 
 @dataclasses.dataclass
@@ -261,51 +237,6 @@ def _type_a(result: CalibrationResult, cov: NDArray[np.float64]):
         share = (floor / rms) ** 2
     yield STAT, cov * share
     yield INADEQUACY, cov * (1.0 - share)
-
-
-def derived_budget(result: CalibrationResult, budget: Budget
-                   ) -> tuple[NDArray[np.float64], dict[str, NDArray[np.float64]]]:
-    """Return the summary's derived quantities and each budget line's 1-sigma of them.
-
-    The quantities are those of :func:`.summary.derived_quantities` (offsets in nT, scales in
-    ppm, angles in arcsec, ...), propagated by the Jacobian of their definition.
-    """
-    func = derived_function(result)
-    p = np.asarray(result.parameters, dtype=float)
-    step = np.maximum(np.abs(p), 1e-12) * 1e-7
-    jac = np.atleast_2d(approx_fprime(p, func, step))
-    return func(p), {line: _std(jac @ cov @ jac.T) for line, cov in budget.contributions.items()}
-
-
-def format_budget(result: CalibrationResult, budget: Budget) -> list[str]:
-    """Return one human line per derived quantity: each budget line, then k=1 and k=k.
-
-    e.g. ``offset x 153.5 nT ± 0.021 (stat) ± 3.0 (coil residual field) → ± 3.0 nT (k=1),
-    ± 6.0 (k=2)``. Lines of zero contribution are left out. Rounded by :mod:`.precision`.
-    """
-    values, parts = derived_budget(result, budget)
-    combined = np.sqrt(sum(std ** 2 for std in parts.values()))
-    k = budget.coverage_factor
-    lines = []
-    for label, unit, start, count in derived_quantities(result):
-        axes: tuple[str, ...] = AXES if count == 3 else tuple(str(i) for i in range(count))
-        if label.startswith('non-orthogonality ('):
-            label, axes = 'non-orthogonality', ('xy', 'xz', 'yz')
-        elif is_orsted(result.model):
-            axes = ('1', '2', '3')
-        factor = 1.0
-        if unit == 'arcsec':
-            factor, unit = angle_unit(values[start:start + count])
-        for i, axis in enumerate(axes):
-            j = start + i
-            value_text, _ = estimate_parts(values[j] * factor, combined[j] * factor)
-            terms = ''.join(f' {PLUS_MINUS} {format_sigma(std[j] * factor)} ({line})'
-                            for line, std in parts.items() if std[j] > 0.0)
-            lines.append(f'{label} {axis} {value_text} {unit}{terms} → '
-                         f'{PLUS_MINUS} {format_sigma(combined[j] * factor)} {unit} (k=1), '
-                         f'{PLUS_MINUS} {format_sigma(k * combined[j] * factor)} '
-                         f'(k={k:g})')
-    return lines + [f'note: {note}' for note in budget.notes]
 
 
 def coil_matrix(constants: NDArray[np.float64], angles: NDArray[np.float64]

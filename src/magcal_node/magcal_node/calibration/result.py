@@ -118,8 +118,6 @@ class CalibrationResult:
         ``offset_T`` is the offset in tesla: ``offset`` itself for tesla readings, the
         field-equivalent ``matrix @ offset`` for counts (``offset`` keeps the counts).
         """
-        from .budget import relative_note
-
         offset_t = self.offset if self.units == 'T' else np.asarray(self.matrix) @ self.offset
         return {
             'note': relative_note(self),
@@ -194,3 +192,25 @@ class CalibrationResult:
 def _num(value) -> Optional[float]:
     value = float(value)
     return value if math.isfinite(value) else None
+
+
+#: What the coefficients are relative to when no certificate is given, by reference kind.
+RELATIVE_NOTE = {
+    'coil': "offsets include the coil's residual field; scales are relative to the coil "
+            'constants',
+    'scalar': "scales are relative to the reference's accuracy (the scalar magnetometer's "
+              'absolute error, or the field modulus given)',
+}
+
+_MODULUS_METHODS = ('scalar', 'thin_shell_bisection', 'orsted')
+
+
+def reference_kind(result: CalibrationResult) -> str:
+    """Return ``'coil'`` for a vector fit, ``'scalar'`` for a modulus fit."""
+    return 'scalar' if result.method in _MODULUS_METHODS else 'coil'
+
+
+def relative_note(result: CalibrationResult) -> str:
+    """Return the plain statement of what an uncertified calibration is relative to."""
+    return ('the coefficients are relative to the reference: '
+            + RELATIVE_NOTE[reference_kind(result)])

@@ -22,8 +22,9 @@ from scipy.optimize import approx_fprime
 
 from .frames import nearest_axis_permutation, polar_split
 from .models import AXES, is_orsted, linear_from_parameters, orsted_full
-from .precision import angle_unit, format_estimate, format_value, NOT_AVAILABLE
-from .result import CalibrationResult
+from .precision import (angle_unit, estimate_parts, format_estimate, format_sigma, format_value,
+                        NOT_AVAILABLE, PLUS_MINUS)
+from .result import CalibrationResult, relative_note
 
 if TYPE_CHECKING:
     from .budget import Budget
@@ -203,8 +204,6 @@ def format_summary(result: CalibrationResult, budget: Optional['Budget'] = None)
     With an uncertainty ``budget`` (:mod:`.budget`), each derived quantity gets a line of its
     budget; without one, a note says what the coefficients are relative to.
     """
-    from .budget import format_budget, relative_note
-
     state = 'success' if result.success else 'FAILED'
     lines = [f'calibration {state}: model {result.model}, method {result.method}: '
              f'{result.message}']
@@ -264,3 +263,49 @@ def format_summary(result: CalibrationResult, budget: Optional['Budget'] = None)
         lines.append(f'note: {relative_note(result)} (--reference-certificate gives the '
                      'uncertainty budget)')
     return '\n'.join(lines)
+
+
+def derived_budget(result: CalibrationResult, budget: 'Budget'
+                   ) -> tuple[NDArray[np.float64], dict[str, NDArray[np.float64]]]:
+    """Return the summary's derived quantities and each budget line's 1-sigma of them.
+
+    The quantities are those of :func:`.summary.derived_quantities` (offsets in nT, scales in
+    ppm, angles in arcsec, ...), propagated by the Jacobian of their definition.
+    """
+    func = derived_function(result)
+    p = np.asarray(result.parameters, dtype=float)
+    step = np.maximum(np.abs(p), 1e-12) * 1e-7
+    jac = np.atleast_2d(approx_fprime(p, func, step))
+    return func(p), {line: np.sqrt(np.clip(np.diag(jac @ cov @ jac.T), 0.0, None))
+                     for line, cov in budget.contributions.items()}
+
+
+def format_budget(result: CalibrationResult, budget: 'Budget') -> list[str]:
+    """Return one human line per derived quantity: each budget line, then k=1 and k=k.
+
+    e.g. ``offset x 153.5 nT ± 0.021 (stat) ± 3.0 (coil residual field) → ± 3.0 nT (k=1),
+    ± 6.0 (k=2)``. Lines of zero contribution are left out. Rounded by :mod:`.precision`.
+    """
+    values, parts = derived_budget(result, budget)
+    combined = np.sqrt(sum(std ** 2 for std in parts.values()))
+    k = budget.coverage_factor
+    lines = []
+    for label, unit, start, count in derived_quantities(result):
+        axes: tuple[str, ...] = AXES if count == 3 else tuple(str(i) for i in range(count))
+        if label.startswith('non-orthogonality ('):
+            label, axes = 'non-orthogonality', ('xy', 'xz', 'yz')
+        elif is_orsted(result.model):
+            axes = ('1', '2', '3')
+        factor = 1.0
+        if unit == 'arcsec':
+            factor, unit = angle_unit(values[start:start + count])
+        for i, axis in enumerate(axes):
+            j = start + i
+            value_text, _ = estimate_parts(values[j] * factor, combined[j] * factor)
+            terms = ''.join(f' {PLUS_MINUS} {format_sigma(std[j] * factor)} ({line})'
+                            for line, std in parts.items() if std[j] > 0.0)
+            lines.append(f'{label} {axis} {value_text} {unit}{terms} → '
+                         f'{PLUS_MINUS} {format_sigma(combined[j] * factor)} {unit} (k=1), '
+                         f'{PLUS_MINUS} {format_sigma(k * combined[j] * factor)} '
+                         f'(k={k:g})')
+    return lines + [f'note: {note}' for note in budget.notes]

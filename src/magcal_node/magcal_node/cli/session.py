@@ -486,7 +486,7 @@ def _session_samples(session: _Session):
     """Return the samples of a coil session's journal for the budget's drift line, or None."""
     if session.args.certificate is None or session.args.scenario != 'helmholtz':
         return None
-    from ..calibration import load_samples
+    from ..ingest import load_samples
 
     try:
         return load_samples(session.journal)
@@ -507,7 +507,7 @@ def _sequence_length(args: argparse.Namespace) -> float | None:
 def _write_report(journal: pathlib.Path, result, out: pathlib.Path) -> None:
     """Write the report of the session's samples (its journal) and its calibration."""
     from .. import report
-    from ..calibration import load_samples
+    from ..ingest import load_samples
 
     data = load_samples(journal)
     built = report.build_report(data, result, source=str(journal))

@@ -19,7 +19,8 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from magcal_node.calibration import CalibrationData, fit
-from magcal_node.calibration.budget import build_budget, coil_matrix, derived_budget
+from magcal_node.calibration.budget import build_budget, coil_matrix
+from magcal_node.calibration.summary import derived_budget
 from magcal_node.calibration.certificate import certificate_from_mapping
 from magcal_node.calibration.geometry import nonorthogonality_matrix
 from magcal_node.calibration.models import LINEAR12_NAMES, linear_parameters
