@@ -15,7 +15,7 @@ import yaml
 from .calibration import CalibrationData, CalibrationResult
 from .calibration.budget import Budget, build_budget, relative_note
 from .calibration.certificate import Certificate, certificate_from_mapping
-from .calibration.data import check_readable_file
+from .ingest.files import check_readable_file
 from .calibration.errors import CertificateError, InputDataError
 
 
