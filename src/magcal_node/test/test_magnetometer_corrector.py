@@ -173,11 +173,21 @@ def test_load_calibration_refuses_bad_files_and_keeps_the_old_one(graph, tmp_pat
         assert graph.spin_until(future.done)
         return future.result()
 
+    stamps = iter(range(100, 1000))
+
     def corrected():
+        # A fresh stamp per call: the output of a reading an earlier call sent, still in
+        # flight, must not be taken for the answer to this one.
+        stamp = next(stamps)
+        msg = reading(raw, stamp_s=stamp)
+
+        def answered():
+            pub.publish(msg)
+            return any(m.header.stamp.sec == stamp for m in got)
+        assert graph.spin_until(answered)
+        out = next(m for m in got if m.header.stamp.sec == stamp)
         got.clear()
-        publish_until(graph, pub, got, reading(raw), 1)
-        return np.array([got[0].magnetic_field.x, got[0].magnetic_field.y,
-                         got[0].magnetic_field.z])
+        return np.array([out.magnetic_field.x, out.magnetic_field.y, out.magnetic_field.z])
 
     want_first = Correction(first).correct(raw).field[0]
     assert_allclose(corrected(), want_first, rtol=0, atol=1e-20)
