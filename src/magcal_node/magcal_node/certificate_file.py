@@ -13,7 +13,8 @@ from typing import Any, Optional
 import yaml
 
 from .calibration import CalibrationData, CalibrationResult
-from .calibration.budget import Budget, build_budget, relative_note
+from .calibration.budget import Budget, build_budget
+from .calibration.result import relative_note
 from .calibration.certificate import Certificate, certificate_from_mapping
 from .ingest.files import check_readable_file
 from .calibration.errors import CertificateError, InputDataError

@@ -41,7 +41,7 @@ from .certificate import Certificate, CoilCertificate, ScalarCertificate
 from .errors import CertificateError
 from .geometry import nonorthogonality_matrix
 from .models import is_orsted, linear_from_parameters, nonorthogonality_derivative
-from .result import CalibrationResult, reference_kind, relative_note  # noqa: F401
+from .result import CalibrationResult, reference_kind
 
 #: GUM coverage factor of the expanded uncertainty (about 95 % for a normal distribution).
 COVERAGE_FACTOR = 2.0
