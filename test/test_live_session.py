@@ -198,7 +198,8 @@ def start_coil(node, namespaces=('',)):
     """Start the coil once each namespace's driver and calibration node hear what they need."""
     from std_srvs.srv import Trigger
 
-    from magcal_node.cli.ros_graph import call_service, service_available, wait_for_links
+    from magcal_node.cli.ros_graph import (call_service, service_available, wait_for_links,
+                                           wait_for_readings)
 
     spin_until(node, lambda: service_available(node, '/helmholtz_coil/start'), 60, 'the coil')
     links = [('/field_command', '/helmholtz_coil', f'{ns}/calibration_node')
@@ -208,6 +209,7 @@ def start_coil(node, namespaces=('',)):
     links += [(f'{ns}/magnetic_field', f'{ns}/magnetometer_driver', f'{ns}/calibration_node')
               for ns in namespaces]
     wait_for_links(node, links, 60)
+    wait_for_readings(node, [f'{ns}/calibration_node' for ns in namespaces], 60)
     assert call_service(node, Trigger, '/helmholtz_coil/start', Trigger.Request()).success
 
 

@@ -200,7 +200,8 @@ def _client() -> int:
     from magcal_msgs.srv import GetCalibration
 
     from magcal_node.cli.ros_graph import (GraphError, call_service, client_node,
-                                           service_available, spin_for, wait_for_links)
+                                           service_available, spin_for, wait_for_links,
+                                           wait_for_readings)
 
     with client_node('netns_client') as node:
         got = []
@@ -220,6 +221,7 @@ def _client() -> int:
                 ('/magnetic_field', '/magnetometer_driver', '/calibration_node'),
                 ('/field_command', '/helmholtz_coil', '/calibration_node')],
                 max(end - time.monotonic(), 0.0), settle_s=2.0)
+            wait_for_readings(node, ['/calibration_node'], max(end - time.monotonic(), 0.0))
         except GraphError as err:
             print(json.dumps({'success': False, 'message': str(err)}))
             return 1

@@ -439,16 +439,18 @@ class CalibrationNode(FreeModeMixin, Node):
                 except MagcalError as err:
                     missing = str(err)
             no_scalar = list(self._accumulator.steps_without_scalar)
+            short = list(self._accumulator.steps_short)
             counts = dataclasses.replace(self._accumulator.counts)
             jump = self._accumulator.first_time_jump
             if missing is None:
                 self._set_state('fitting', f'fitting {model} with {method}')
         if missing is not None:
             return self._fit_failed(model, method, missing)
-        return self._fit_data(data, model, method, field, reference, no_scalar, counts, jump)
+        return self._fit_data(data, model, method, field, reference, no_scalar, counts, jump,
+                              short)
 
     def _fit_data(self, data, model: str, method: str, field: Optional[float], reference: str,
-                  no_scalar: list, counts, jump) -> tuple[bool, str]:
+                  no_scalar: list, counts, jump, short: list) -> tuple[bool, str]:
         """Fit ``data`` (worker thread); publish and keep the result."""
         try:
             result = fit(data, model=model, method=method, robust=self._param('robust'),
@@ -471,6 +473,11 @@ class CalibrationNode(FreeModeMixin, Node):
             result.warnings.append(
                 f'the scalar reference sent nothing during {len(no_scalar)} steps '
                 f'(first: step {no_scalar[0]}): they are left out')
+        if short:
+            result.warnings.append(
+                f'{len(short)} settled steps had fewer than '
+                f'{self._accumulator.min_readings_per_step} readings (first: step {short[0]}) '
+                'and are left out: readings were lost on the way, or the dwell is too short')
         if counts.other_frame:
             result.warnings.append(
                 f'{counts.other_frame} readings of another sensor frame than '

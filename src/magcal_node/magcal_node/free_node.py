@@ -116,7 +116,7 @@ class FreeModeMixin:
         reference = free.reference
         return self._fit_data(data, model, method, reference.field_T,
                               'scalar' if reference.kind == 'scalar' else 'field', [],
-                              counts, None)
+                              counts, None, [])
 
     def _mode_status(self, msg, coil_text: str) -> str:
         """Fill the free-mode status fields; return the status message (lock held)."""

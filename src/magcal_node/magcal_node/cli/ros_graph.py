@@ -225,6 +225,50 @@ def wait_for_links(node, links: Sequence[Link], timeout: float, settle_s: float 
     spin_for(node, settle_s)
 
 
+def wait_for_readings(node, calibration_nodes: Sequence[str], timeout: float,
+                      side_channels: Sequence[str] = (),
+                      check: Optional[Callable[[], None]] = None) -> None:
+    """Wait until each calibration node's ``~/status`` counts readings; else GraphError.
+
+    Links on the graph do not prove that the data path is matched end to end: on a loaded
+    machine a coil started one second after its links showed lost the readings of its first
+    six steps (the driver's had not yet reached the calibration node), and the fit used 18 of
+    24 steps. A simulated source publishes its field from launch, so readings reach the
+    calibration nodes before the sequence starts. ``side_channels`` names the other counts
+    of the status that must be non-zero too: ``'temperature'`` and ``'scalar'``.
+    ``calibration_nodes`` are fully qualified names; ``check`` is as for :func:`spin_until`.
+    """
+    from magcal_msgs.msg import CalibrationStatus
+
+    latest: dict = {}
+    subscriptions = [
+        node.create_subscription(CalibrationStatus, f'{name}/status',
+                                 lambda msg, name=name: latest.__setitem__(name, msg), 10)
+        for name in calibration_nodes]
+
+    def lacking(name: str) -> Optional[str]:
+        status = latest.get(name)
+        if status is None:
+            return 'no status'
+        if status.state == 'waiting':
+            return 'no magnetometer readings'
+        for channel in side_channels:
+            if not getattr(status, f'{channel}_readings'):
+                return f'no {channel} readings'
+        return None
+
+    try:
+        spin_until(node, lambda: not any(lacking(n) for n in calibration_nodes), timeout,
+                   'readings', check)
+    except GraphTimeoutError:
+        name = next(n for n in calibration_nodes if lacking(n))
+        raise GraphError(f'{name} has {lacking(name)} after {timeout:.0f} s (is the driver '
+                         'running and publishing?)') from None
+    finally:
+        for subscription in subscriptions:
+            node.destroy_subscription(subscription)
+
+
 def wait_for_service(node, client, name: str, timeout: float) -> None:
     """Wait until the service behind ``client`` is available, or raise GraphError."""
     end = time.monotonic() + timeout

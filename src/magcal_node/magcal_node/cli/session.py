@@ -36,7 +36,7 @@ from ..coverage_map import coverage_map_text
 from .fit import add_certificate_argument
 from .ros_graph import (GraphError, Link, NodeProcess, call_service, client_node, ros_args,
                         service_available, spin_for, spin_until, terminate_as_interrupt,
-                        wait_for_links)
+                        wait_for_links, wait_for_readings)
 
 HELP = ('run a simulated calibration session: a Helmholtz coil, or the Orsted scalar '
         'calibration on a rotating platform (--scenario orsted)')
@@ -351,6 +351,12 @@ class _Session:
                                               ros_args(name, params=params[name]),
                                               self.log_dir, env=dict(os.environ)))
 
+    def side_channels(self) -> tuple[str, ...]:
+        """Return the status counts besides readings that must flow before the start."""
+        if any(p.name == 'scalar_reference' for p in self.processes):
+            return ('temperature', 'scalar')
+        return ()
+
     def links(self, source: str) -> list[Link]:
         """Return the topic links that must be matched before ``source`` may start."""
         links = [('/sim/produced_field', f'/{source}', '/magnetometer_driver'),
@@ -546,6 +552,8 @@ def _drive(session: _Session) -> int:
                        max(deadline - time.monotonic(), 0.0), service, session.check_children)
         wait_for_links(node, session.links(source), max(deadline - time.monotonic(), 0.0),
                        check=session.check_children)
+        wait_for_readings(node, ['/calibration_node'], max(deadline - time.monotonic(), 0.0),
+                          session.side_channels(), check=session.check_children)
         if session.recorder is not None:
             session.recorder.wait_ready(deadline, lambda: spin_for(node, 0.1))
         started = call_service(node, Trigger, f'/{source}/start', Trigger.Request())

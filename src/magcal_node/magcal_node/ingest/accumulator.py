@@ -183,6 +183,9 @@ class StepAccumulator:
         self._open: dict[float, list[tuple[float, NDArray[np.float64]]]] = {}
         self._early: list[tuple[float, NDArray[np.float64]]] = []
         self.steps_without_scalar: list[int] = []
+        #: Settled steps closed with fewer usable readings than ``min_readings_per_step``
+        #: (readings lost on the way, or a dwell too short for the rate): left out.
+        self.steps_short: list[int] = []
         self._n_closed = 0
         self._closed_until = -np.inf
         self._latest_reading = -np.inf
@@ -389,6 +392,7 @@ class StepAccumulator:
             return
         if len(usable) < self.min_readings_per_step:
             self.counts.stale += len(usable)
+            self.steps_short.append(command.step_index)
             return
         usable.sort(key=lambda r: r[0])
         stamps = np.array([s for s, _ in usable])

@@ -92,6 +92,14 @@ class TestPairingByStamp:
         acc.finish()
         assert acc.counts.before_sequence == 1 and acc.steps_seen == 0
 
+    def test_a_step_whose_readings_were_lost_is_listed_short(self):
+        stamps, values, step, _ = readings(FIELDS)
+        kept = (step != 1) & (step != 2)
+        acc = session(stamps[kept], values[kept])
+        assert acc.complete
+        assert [s.step_index for s in acc.samples] == [0, 3]
+        assert acc.steps_short == [1, 2]
+
 
 class TestRobustReduction:
     def test_an_outlier_in_a_step_is_rejected_and_counted(self):
