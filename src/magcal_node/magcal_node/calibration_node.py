@@ -66,14 +66,14 @@ from magcal_msgs.srv import GetCalibration, SaveCalibration, SetMethod
 from .calibration import METHODS, MODELS, CalibrationResult, fit, save_calibration
 from .calibration.errors import MagcalError
 from .calibration.robust import coverage
-from .correction import Correction, CorrectionError, LatestTemperatures, TEMPERATURES
+from .correction import correct_stream, Correction, CorrectionError, LatestTemperatures
 from .diagnostics import calibration_node_status, DiagnosticsPublisher
 from .free_node import FreeModeMixin
 from .node_main import batch_subscription, descriptor as _descriptor
 from .ingest.accumulator import StepAccumulator
 from .ingest.journal import JournalWriter, replay
 from .ingest.messages import field_command_event, stamp_to_seconds
-from .ros_conversions import result_to_msg, vector3_to_array
+from .ros_conversions import field_msg, field_readings, result_to_msg
 
 #: How often buffered journal records are written to the file [s] (and before every status).
 JOURNAL_FLUSH_PERIOD_S = 0.2
@@ -184,7 +184,7 @@ class CalibrationNode(FreeModeMixin, Node):
         mag_qos = (QoSProfile(depth=INPUT_HISTORY_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
                    if self._param('reliable_input') else qos_profile_sensor_data)
 
-        batch_subscription(self, MagneticField, 'magnetic_field', self._on_reading, mag_qos)
+        batch_subscription(self, MagneticField, 'magnetic_field', self._on_readings, mag_qos)
         self.create_subscription(FieldCommand, 'field_command', self._on_command, command_qos)
         self.create_subscription(ScalarField, 'scalar_field', self._on_scalar, command_qos)
         for which in ('sensor', 'electronics'):
@@ -264,32 +264,37 @@ class CalibrationNode(FreeModeMixin, Node):
 
     # -- subscriptions ----------------------------------------------------------------------
 
-    def _on_reading(self, msg: MagneticField) -> None:
-        stamp = stamp_to_seconds(msg.header.stamp)
-        raw = vector3_to_array(msg.magnetic_field)
+    def _on_readings(self, msgs: list) -> None:
+        """Take a batch of readings (see :func:`~magcal_node.node_main.batch_subscription`)."""
+        stamps, raw, covariance = field_readings(msgs)
         if self._free is not None:
-            self._on_free_reading(msg, raw, stamp)
+            self._on_free_readings(msgs, stamps, raw, covariance)
             return
+        acc = self._accumulator
         with self._lock:
-            if not self._accumulator.frame_id and msg.header.frame_id:
-                self._accumulator.frame_id = msg.header.frame_id
-            if self._journal is not None:
-                self._journal.reading(stamp, raw, msg.header.frame_id)
-            self._accumulator.add_reading(stamp, raw, msg.header.frame_id)
+            for msg, stamp, value in zip(msgs, stamps, raw):
+                frame_id = msg.header.frame_id
+                if not acc.frame_id and frame_id:
+                    acc.frame_id = frame_id
+                if self._journal is not None:
+                    self._journal.reading(stamp, value, frame_id)
+                acc.add_reading(stamp, value, frame_id)
             correction = self._correction
             if self._state == 'waiting':
                 self._set_state('accumulating', 'readings arriving')
-            jump = self._accumulator.first_time_jump
+            jump = acc.first_time_jump
         if jump is not None and not self._warned_jump:
             self._warned_jump = True
             self.get_logger().warning(
                 f'the sensor clock jumped from {jump[0]:.3f} s to {jump[1]:.3f} s: readings '
                 'this far from the latest are rejected (counted as time jumps)')
         self._autofit_if_complete()
-        if correction is not None and np.all(np.isfinite(raw)) and (
-                msg.header.frame_id == correction.result.frame_id
-                or not correction.result.frame_id):
-            self._publish_corrected(msg, raw, stamp, correction)
+        if correction is not None:
+            expected = correction.result.frame_id
+            keep = np.isfinite(raw).all(axis=1)
+            if expected:
+                keep &= np.array([msg.header.frame_id == expected for msg in msgs])
+            self._publish_corrected(msgs, stamps, raw, covariance, keep, correction)
 
     def _on_command(self, msg: FieldCommand) -> None:
         event = field_command_event(msg)
@@ -358,19 +363,22 @@ class CalibrationNode(FreeModeMixin, Node):
             self._temperatures.update(which, stamp, msg.temperature)
         self._autofit_if_complete()
 
-    def _publish_corrected(self, msg: MagneticField, raw, stamp: float,
+    def _publish_corrected(self, msgs: list, stamps, raw, covariance, keep,
                            correction: Correction) -> None:
-        temps = {w: self._temperatures.fresh(w, stamp) for w in TEMPERATURES}
-        out = correction.correct(
-            raw, np.asarray(msg.magnetic_field_covariance, dtype=float).reshape(3, 3),
-            time_s=stamp, temperature_sensor_C=temps['sensor'],
-            temperature_electronics_C=temps['electronics'])
-        corrected = MagneticField()
-        corrected.header = msg.header
-        corrected.magnetic_field.x, corrected.magnetic_field.y, corrected.magnetic_field.z = (
-            float(v) for v in out.field[0])
-        corrected.magnetic_field_covariance = [float(v) for v in out.covariance[0].ravel()]
-        self._corrected_pub.publish(corrected)
+        """Publish the readings of a batch marked ``keep`` corrected, with their covariance.
+
+        The corrected topic is volatile: with no subscriber nothing would be delivered, so
+        nothing is computed either.
+        """
+        if not np.any(keep) or self._corrected_pub.get_subscription_count() == 0:
+            return
+        index = np.flatnonzero(keep)
+        out, _ = correct_stream(correction, raw[index], covariance[index], stamps[index],
+                                self._temperatures)
+        for k, i in enumerate(index):
+            header = msgs[i].header
+            self._corrected_pub.publish(
+                field_msg(header.stamp, header.frame_id, out.field[k], out.covariance[k]))
 
     def _commit(self, result: CalibrationResult) -> None:
         """Put ``result`` in use (call with the lock held); the stream stops if it cannot.

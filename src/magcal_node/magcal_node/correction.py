@@ -297,6 +297,31 @@ class LatestTemperatures:
         return latest[1]
 
 
+def correct_stream(correction: Correction, raw: NDArray[np.float64],
+                   covariance: NDArray[np.float64], stamps: NDArray[np.float64],
+                   temperatures: LatestTemperatures
+                   ) -> tuple[Corrected, NDArray[np.bool_]]:
+    """Correct a batch of a stream's readings with the temperatures fresh at each stamp.
+
+    ``raw`` (N, 3) [T], ``covariance`` (N, 3, 3) [T^2], ``stamps`` (N,) [s]. Return the
+    corrected batch and, per reading, whether a temperature the model uses was missing (the
+    reference value stood in for it and the covariance is widened). One call for the batch:
+    the correction's cost is mostly per call, not per reading.
+    """
+    columns: dict[str, Optional[NDArray[np.float64]]] = dict.fromkeys(TEMPERATURES)
+    substituted = np.zeros(len(stamps), dtype=bool)
+    for which in TEMPERATURES:
+        if correction.uses_temperature[which]:
+            fresh = [temperatures.fresh(which, float(s)) for s in stamps]
+            column = np.array([np.nan if t is None else t for t in fresh], dtype=float)
+            columns[which] = column
+            substituted |= np.isnan(column)
+    out = correction.correct(raw, covariance, time_s=stamps,
+                             temperature_sensor_C=columns['sensor'],
+                             temperature_electronics_C=columns['electronics'])
+    return out, substituted
+
+
 def _column(value, n: int) -> NDArray[np.float64]:
     """Return ``value`` as an (n,) float column (None: all NaN, i.e. missing)."""
     if value is None:

@@ -69,17 +69,19 @@ class FreeModeMixin:
                            max_rate_rad_s=float(self._param('max_rate_rad_s')))
         return free
 
-    def _on_free_reading(self, msg, raw: np.ndarray, stamp: float) -> None:
-        """Take a reading into the sample set; correct it with the calibration in use."""
+    def _on_free_readings(self, msgs: list, stamps, raw, covariance) -> None:
+        """Take a batch of readings into the sample set; correct it with the calibration."""
         with self._lock:
-            if self._journal is not None:
-                self._journal.reading(stamp, raw, msg.header.frame_id)
-            self._free.add(raw, stamp, msg.header.frame_id)
+            for msg, stamp, value in zip(msgs, stamps, raw):
+                if self._journal is not None:
+                    self._journal.reading(stamp, value, msg.header.frame_id)
+                self._free.add(value, stamp, msg.header.frame_id)
             correction = self._correction
             if self._state == 'waiting':
                 self._set_state('accumulating', 'readings arriving')
-        if correction is not None and np.all(np.isfinite(raw)):
-            self._publish_corrected(msg, raw, stamp, correction)
+        if correction is not None:
+            keep = np.isfinite(raw).all(axis=1)
+            self._publish_corrected(msgs, stamps, raw, covariance, keep, correction)
 
     def _replay_free(self, records) -> int:
         """Take a journal's readings and scalar readings into the sample set; return readings.

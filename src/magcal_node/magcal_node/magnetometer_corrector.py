@@ -39,12 +39,12 @@ from magcal_msgs.srv import LoadCalibration
 
 from .calibration.errors import MagcalError
 from .calibration.persistence import load_calibration
-from .correction import (Correction, CorrectionError, LatestTemperatures, OUTPUT_FRAMES,
-                         TEMPERATURE_STD_C, TEMPERATURE_TIMEOUT_S, TEMPERATURES)
+from .correction import (correct_stream, Correction, CorrectionError, LatestTemperatures,
+                         OUTPUT_FRAMES, TEMPERATURE_STD_C, TEMPERATURE_TIMEOUT_S, TEMPERATURES)
 from .diagnostics import age_s, describe_age, DiagnosticsPublisher, ERROR, OK, WARN
 from .node_main import batch_subscription, descriptor, run_node
 from .ingest.messages import stamp_to_seconds
-from .ros_conversions import vector3_to_array
+from .ros_conversions import field_msg, field_readings
 
 #: History of the reliable subscriptions and of the corrected stream [messages].
 RELIABLE_DEPTH = 1000
@@ -101,7 +101,7 @@ class MagnetometerCorrector(Node):
 
         in_qos = (QoSProfile(depth=RELIABLE_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
                   if self._param('reliable_input') else qos_profile_sensor_data)
-        batch_subscription(self, MagneticField, 'magnetic_field', self._on_reading, in_qos)
+        batch_subscription(self, MagneticField, 'magnetic_field', self._on_readings, in_qos)
         for which in TEMPERATURES:
             self.create_subscription(
                 Temperature, f'temperature/{which}',
@@ -132,35 +132,35 @@ class MagnetometerCorrector(Node):
     def _on_temperature(self, which: str, msg: Temperature) -> None:
         self._temperatures.update(which, stamp_to_seconds(msg.header.stamp), msg.temperature)
 
-    def _on_reading(self, msg: MagneticField) -> None:
-        raw = vector3_to_array(msg.magnetic_field)
-        if not np.all(np.isfinite(raw)):
-            self._counts['readings_nonfinite'] += 1
-            return
-        frame = msg.header.frame_id
-        self._frame_seen = frame
+    def _on_readings(self, msgs: list) -> None:
+        """Correct a batch of readings (see :func:`~magcal_node.node_main.batch_subscription`)."""
+        stamps, raw, covariance = field_readings(msgs)
         correction = self._in_use.correction
         expected = correction.result.frame_id
-        if expected and frame and frame != expected:
-            self._counts['readings_other_frame'] += 1
+        kept = []
+        for i, (msg, value) in enumerate(zip(msgs, raw)):
+            if not np.all(np.isfinite(value)):
+                self._counts['readings_nonfinite'] += 1
+                continue
+            frame = msg.header.frame_id
+            self._frame_seen = frame
+            if expected and frame and frame != expected:
+                self._counts['readings_other_frame'] += 1
+                continue
+            kept.append(i)
+        index = np.array(kept, dtype=int)
+        if not index.size:
             return
-        stamp = stamp_to_seconds(msg.header.stamp)
-        self._last_stamp = stamp
-        temps = {which: self._temperatures.fresh(which, stamp) for which in TEMPERATURES}
-        if any(correction.uses_temperature[w] and temps[w] is None for w in TEMPERATURES):
-            self._counts['readings_temperature_substituted'] += 1
-        covariance = np.asarray(msg.magnetic_field_covariance, dtype=float).reshape(3, 3)
-        out = correction.correct(raw, covariance, time_s=stamp,
-                                 temperature_sensor_C=temps['sensor'],
-                                 temperature_electronics_C=temps['electronics'])
-        corrected = MagneticField()
-        corrected.header.stamp = msg.header.stamp
-        corrected.header.frame_id = correction.frame_id or frame
-        corrected.magnetic_field.x, corrected.magnetic_field.y, corrected.magnetic_field.z = (
-            float(v) for v in out.field[0])
-        corrected.magnetic_field_covariance = [float(v) for v in out.covariance[0].ravel()]
-        self._pub.publish(corrected)
-        self._counts['readings_corrected'] += 1
+        self._last_stamp = float(stamps[index[-1]])
+        out, substituted = correct_stream(correction, raw[index], covariance[index],
+                                          stamps[index], self._temperatures)
+        self._counts['readings_temperature_substituted'] += int(np.count_nonzero(substituted))
+        output_frame = correction.frame_id
+        for k, i in enumerate(index):
+            header = msgs[i].header
+            self._pub.publish(field_msg(header.stamp, output_frame or header.frame_id,
+                                        out.field[k], out.covariance[k]))
+        self._counts['readings_corrected'] += len(index)
 
     # -- service ----------------------------------------------------------------------------
 

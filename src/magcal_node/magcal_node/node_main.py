@@ -63,7 +63,7 @@ def declare_table(node: Node, table: Sequence[tuple], read_only: bool = True
 
 
 def batch_subscription(node: Node, msg_type: Any, topic: str,
-                       callback: Callable[[Any], None], qos: QoSProfile,
+                       callback: Callable[[list], None], qos: QoSProfile,
                        batch_max: int = BATCH_MAX) -> Subscription:
     """Subscribe ``callback`` to ``topic`` so that one executor wake-up takes up to a batch.
 
@@ -71,21 +71,24 @@ def batch_subscription(node: Node, msg_type: Any, topic: str,
     than the message (on two cores a node fell behind a 1 kHz stream at about 700 messages/s).
     So the callback the executor runs takes, after the message it was given, every message
     already waiting in the reader, up to ``batch_max`` of them, with the same ``take_message``
-    the executor uses, and hands each to ``callback`` in arrival order. Messages of other
-    topics may then be taken up to a batch later than they would be; the callbacks must not
-    depend on the interleaving of topics (the step accumulator orders by stamp).
+    the executor uses, and hands them to ``callback`` as one list in arrival order: the work
+    done per call (a lock, a correction, a status check) is then shared by the batch.
+    Messages of other topics may be taken up to a batch later than they would be; the
+    callbacks must not depend on the interleaving of topics (the step accumulator orders by
+    stamp).
     """
     subscription: Optional[Subscription] = None
 
     def on_message(msg: Any) -> None:
-        callback(msg)
+        batch = [msg]
         for _ in range(batch_max):
             with subscription.handle:
                 taken = subscription.handle.take_message(subscription.msg_type,
                                                          subscription.raw)
             if taken is None:
-                return
-            callback(taken[0])
+                break
+            batch.append(taken[0])
+        callback(batch)
 
     subscription = node.create_subscription(msg_type, topic, on_message, qos)
     return subscription

@@ -8,6 +8,7 @@ messages to the accumulator's events in :mod:`magcal_node.ingest.messages`.
 from __future__ import annotations
 
 import math
+from typing import Sequence
 
 import numpy as np
 from numpy.typing import NDArray
@@ -18,6 +19,39 @@ from .calibration import CalibrationResult
 def vector3_to_array(vector) -> NDArray[np.float64]:
     """Return a geometry_msgs/Vector3 as a (3,) array."""
     return np.array([vector.x, vector.y, vector.z], dtype=float)
+
+
+def field_readings(msgs: Sequence) -> tuple[NDArray[np.float64], NDArray[np.float64],
+                                            NDArray[np.float64]]:
+    """Return the stamps, fields and covariances of sensor_msgs/MagneticField messages.
+
+    Stamps (N,) [s], fields (N, 3) [T], covariances (N, 3, 3) [T^2], of a batch the
+    subscription took at once.
+    """
+    n = len(msgs)
+    stamps = np.empty(n)
+    raw = np.empty((n, 3))
+    covariance = np.empty((n, 9))
+    for i, msg in enumerate(msgs):
+        stamp, field = msg.header.stamp, msg.magnetic_field
+        stamps[i] = stamp.sec + stamp.nanosec * 1e-9
+        raw[i] = (field.x, field.y, field.z)
+        covariance[i] = msg.magnetic_field_covariance
+    return stamps, raw, covariance.reshape(n, 3, 3)
+
+
+def field_msg(stamp, frame_id: str, field: NDArray[np.float64],
+              covariance: NDArray[np.float64]):
+    """Return a sensor_msgs/MagneticField of ``field`` (3,) [T] and ``covariance`` (3, 3)."""
+    from sensor_msgs.msg import MagneticField
+
+    msg = MagneticField()
+    msg.header.stamp = stamp
+    msg.header.frame_id = frame_id
+    vector = msg.magnetic_field
+    vector.x, vector.y, vector.z = float(field[0]), float(field[1]), float(field[2])
+    msg.magnetic_field_covariance = np.ascontiguousarray(covariance, dtype=np.float64).ravel()
+    return msg
 
 
 def result_to_msg(result: CalibrationResult, stamp):

@@ -199,3 +199,28 @@ def test_unusable_calibrations_are_refused_saying_why(change, frame, fragment):
     with pytest.raises(CorrectionError) as info:
         Correction(dataclasses.replace(result, **change), frame)
     assert fragment in str(info.value)
+
+
+def test_a_stream_batch_is_corrected_as_each_reading_with_its_fresh_temperatures(
+        orsted_calibration):
+    from magcal_node.correction import correct_stream, LatestTemperatures
+
+    correction = Correction(orsted_calibration, 'sensor')
+    rng = np.random.default_rng(3)
+    raw = rng.uniform(-40e-6, 40e-6, (6, 3))
+    covariance = np.broadcast_to(np.eye(3) * 1e-18, (6, 3, 3))
+    stamps = 4000.0 + np.array([0.0, 0.5, 1.0, 1.5, 9.0, 9.5])
+    temperatures = LatestTemperatures(timeout_s=5.0)
+    temperatures.update('sensor', 4008.5, 31.0)
+    temperatures.update('electronics', 4005.0, 12.0)
+    out, substituted = correct_stream(correction, raw, covariance, stamps, temperatures)
+    for i, stamp in enumerate(stamps):
+        fresh = {w: temperatures.fresh(w, stamp) for w in ('sensor', 'electronics')}
+        one = correction.correct(raw[i], covariance[i], time_s=stamp,
+                                 temperature_sensor_C=fresh['sensor'],
+                                 temperature_electronics_C=fresh['electronics'])
+        assert_allclose(out.field[i], one.field[0], rtol=0, atol=1e-18)
+        assert_allclose(out.covariance[i], one.covariance[0], rtol=1e-12, atol=0)
+        assert substituted[i] == (None in fresh.values())
+    # the electronics temperature is fresh for every reading, the sensor's for the last two
+    assert substituted.tolist() == [True] * 4 + [False] * 2
