@@ -7,7 +7,8 @@ one axis, so that the drift reaches ``M`` too), fits it with the library's ``fit
 builds the budget from the same certificate. The true sensor quantity (offset, scale and
 non-orthogonality of each axis, as the summary prints them, and the diagonal of ``M``) must
 lie inside the k=2 expanded uncertainty in 95.45 % of the cases, within three binomial
-standard errors.
+standard errors. The Ørsted case (method ``orsted``, all 24 terms of seed eq. 3-8 against a
+scalar reference) checks every group of terms the same way.
 """
 
 from __future__ import annotations
@@ -23,7 +24,8 @@ from magcal_node.calibration.budget import build_budget, coil_matrix
 from magcal_node.calibration.summary import derived_budget
 from magcal_node.calibration.certificate import certificate_from_mapping
 from magcal_node.calibration.geometry import nonorthogonality_matrix
-from magcal_node.calibration.models import LINEAR12_NAMES, linear_parameters
+from magcal_node.calibration.models import (LINEAR12_NAMES, linear_parameters, ORSTED_NAMES,
+                                            orsted_sensitivity_offset, OrstedInputs)
 from magcal_node.calibration.summary import derived_function
 
 FIELD = 50e-6
@@ -141,3 +143,67 @@ def test_scalar_budget_covers_the_truth_at_k2():
         errors.append(values - _truth(result, forward, offset))
         expanded.append(budget.coverage_factor * combined)
     _assert_coverage(_covered(np.array(errors), np.array(expanded)), 3 * DRAWS)
+
+
+#: Seconds between the Ørsted case's steps, and its temperatures' cycles [s] and swing [degC].
+ORSTED_STEP_S = 10.0
+THERMAL_PERIODS_S = (1500.0, 950.0)
+THERMAL_SWING = 15.0
+
+
+def _orsted_sensor(rng) -> np.ndarray:
+    """Return the 24 Ørsted parameters (seed eq. 7) of a fluxgate whose output is in tesla.
+
+    Sensitivities within 5 % of one (the summary prints ``S0 - 1`` in ppm), the envelope's
+    offsets and angles, and temperature and time coefficients of a few times a real one's.
+    """
+    sens = 1.0 + rng.uniform(-0.05, 0.05, 3)
+    return np.concatenate([
+        rng.uniform(-3.0, 3.0, 3) * FIELD, sens, np.radians(rng.uniform(-5.0, 5.0, 3)),
+        rng.uniform(-1.0, 1.0, 3) * 0.5e-9,          # bA [T/degC]
+        rng.uniform(-1.0, 1.0, 3) * 2e-12,           # bt [T/s]
+        rng.uniform(-1.0, 1.0, (3, 3)).ravel() * np.repeat([30e-6, 30e-6, 2e-9], 3)])
+
+
+def test_orsted_budget_covers_the_truth_at_k2():
+    """The 24-term Ørsted fit against a noisy scalar reference drawn from its certificate.
+
+    The directions come in a random order and the two temperatures cycle with periods of
+    their own, so that no term is confounded with another (each draw must fit all 24). The
+    reference reads the modulus with its drawn absolute error and gradient, plus its noise
+    of ``noise_T`` per step, which the data carry as ``reference_std`` (as a session does).
+    """
+    rng = np.random.default_rng(24)
+    certificate = certificate_from_mapping(SCALAR)
+    t = ORSTED_STEP_S * np.arange(STEPS)
+    errors, expanded = [], []
+    for _ in range(DRAWS):
+        truth = _orsted_sensor(rng)
+        phases = rng.uniform(0.0, 2.0 * np.pi, 2)
+        electronics, sensor = (20.0 + THERMAL_SWING * np.sin(2.0 * np.pi * t / period + phase)
+                               for period, phase in zip(THERMAL_PERIODS_S, phases))
+        inputs = OrstedInputs.from_columns(electronics, sensor, t, 20.0, 20.0, 0.0)
+        sens, offset = orsted_sensitivity_offset(truth, inputs)
+        field = FIELD * rng.permutation(_directions(rng))
+        raw = sens * (field @ nonorthogonality_matrix(truth[6:9]).T) + offset
+        raw = raw + NOISE * rng.standard_normal((STEPS, 3))
+        reading = (FIELD + rng.normal(0.0, certificate.accuracy_std_T)
+                   + rng.normal(0.0, certificate.gradient_std_T)
+                   + certificate.noise_T * rng.standard_normal(STEPS))
+        data = CalibrationData(raw, reference_scalar=reading, time=t,
+                               temperature_electronics=electronics, temperature_sensor=sensor,
+                               raw_std=np.full(STEPS, NOISE),
+                               reference_std=np.full(STEPS, certificate.noise_T))
+        result = fit(data, method='orsted')
+        assert result.success, result.message
+        assert result.parameter_names == list(ORSTED_NAMES), result.unobservable
+        budget = build_budget(result, certificate)
+        values, lines = derived_budget(result, budget)
+        combined = np.sqrt(sum(std ** 2 for std in lines.values()))
+        errors.append(values - derived_function(result)(truth))
+        expanded.append(budget.coverage_factor * combined)
+    inside = np.abs(np.array(errors)) <= np.array(expanded)
+    groups = [name[:-2] for name in ORSTED_NAMES[::3]]
+    fractions = {group: float(np.mean(inside[:, 3 * g:3 * g + 3]))
+                 for g, group in enumerate(groups)}
+    _assert_coverage(fractions, 3 * DRAWS)
