@@ -7,14 +7,18 @@ The schema is :mod:`magcal_node.calibration.certificate`'s (examples in
 
 from __future__ import annotations
 
+import math
 import os
 from typing import Any, Optional
 
+import numpy as np
 import yaml
 
 from .calibration import CalibrationData, CalibrationResult
 from .calibration.budget import Budget, build_budget
+from .calibration.models import AXES, is_orsted
 from .calibration.result import relative_note
+from .calibration.summary import derived_budget, derived_quantities
 from .calibration.certificate import Certificate, certificate_from_mapping
 from .ingest.files import check_readable_file
 from .calibration.errors import CertificateError, InputDataError
@@ -54,6 +58,41 @@ def budget_outputs(result: CalibrationResult, certificate: Optional[Certificate]
         return None, {'note': relative_note(result)}
     budget = build_budget(result, certificate, duration_s, data=data)
     keys = budget.to_json_dict()
+    keys['quantities'] = quantity_budget(result, budget)
     keys['note'] = (f'uncertainties include the {certificate.kind} reference certificate '
                     f'{source} (Type B); expanded at k = {budget.coverage_factor:g}')
     return budget, keys
+
+
+#: The summary's units of its derived quantities -> (factor to SI, SI unit).
+_SI_UNITS = {'nT': (1e-9, 'T'), 'ppm': (1e-6, '1'), 'arcsec': (math.radians(1.0 / 3600.0), 'rad'),
+             'nT/count': (1e-9, 'T/count'), 'nT/degC': (1e-9, 'T/degC'),
+             'nT/h': (1e-9 / 3600.0, 'T/s'), 'ppm/degC': (1e-6, '1/degC'),
+             'ppm/h': (1e-6 / 3600.0, '1/s')}
+
+
+def quantity_budget(result: CalibrationResult, budget: Budget) -> dict[str, dict[str, Any]]:
+    """Return the JSON ``quantities``: the summary's derived quantities with their budget.
+
+    Keyed as the summary's budget lines (``offset x``, ``scale y``, ``non-orthogonality xz``;
+    Ørsted ``scale S0 2``...): ``value``, ``unit``, ``combined_std`` and
+    ``expanded_uncertainty``, in SI (offsets in T, scale errors as fractions, angles in rad;
+    counts stay counts).
+    """
+    values, lines = derived_budget(result, budget)
+    combined = np.sqrt(sum(std ** 2 for std in lines.values()))
+    out: dict[str, dict[str, Any]] = {}
+    for label, unit, start, count in derived_quantities(result):
+        axes: tuple[str, ...] = AXES if count == 3 else tuple(str(i) for i in range(count))
+        if label.startswith('non-orthogonality ('):
+            label, axes = 'non-orthogonality', ('xy', 'xz', 'yz')
+        elif is_orsted(result.model):
+            axes = ('1', '2', '3')
+        factor, si_unit = _SI_UNITS.get(unit, (1.0, unit))
+        for i, axis in enumerate(axes):
+            j = start + i
+            out[f'{label} {axis}'] = {
+                'value': float(values[j] * factor), 'unit': si_unit,
+                'combined_std': float(combined[j] * factor),
+                'expanded_uncertainty': float(budget.coverage_factor * combined[j] * factor)}
+    return out

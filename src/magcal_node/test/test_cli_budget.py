@@ -59,6 +59,26 @@ def test_fit_json_budget_covers_the_truth(tmp_path, capsys):
     assert doc['budget']['M_xx']['coil constant'] > 0.0
 
 
+def test_fit_json_quantities_cover_the_sensors_offsets_scales_and_angles(tmp_path, capsys):
+    """The sensor is ideal but for its offset: true scale errors and angles are zero."""
+    assert main(['fit', _coil_csv(tmp_path), '--reference-certificate', COIL_CERT,
+                 '--json']) == 0
+    quantities = json.loads(capsys.readouterr().out)['quantities']
+    assert len(quantities) == 9
+    for axis, true in zip('xyz', OFFSET):
+        offset = quantities[f'offset {axis}']
+        assert offset['unit'] == 'T'
+        assert offset['expanded_uncertainty'] == pytest.approx(2.0 * offset['combined_std'])
+        assert abs(offset['value'] - true) <= offset['expanded_uncertainty']
+        scale = quantities[f'scale {axis}']
+        # the coil's 120, -80, 50 ppm are in the fitted scale, inside its expanded uncertainty
+        assert scale['unit'] == '1' and abs(scale['value']) > 30e-6
+        assert abs(scale['value']) <= scale['expanded_uncertainty']
+    for pair in ('xy', 'xz', 'yz'):
+        angle = quantities[f'non-orthogonality {pair}']
+        assert angle['unit'] == 'rad' and abs(angle['value']) <= angle['expanded_uncertainty']
+
+
 def test_fit_text_has_one_budget_line_per_quantity(tmp_path, capsys):
     assert main(['fit', _coil_csv(tmp_path), '--reference-certificate', COIL_CERT]) == 0
     out = capsys.readouterr().out
