@@ -87,10 +87,11 @@ def session(tmp_path_factory):
          '--domain-id', os.environ['ROS_DOMAIN_ID'], '--log-dir', str(tmp / 'logs')],
         capture_output=True, text=True, timeout=600, cwd=tmp)
     assert out.returncode == 0, out.stderr[-3000:]
-    return json.loads(out.stdout)
+    return json.loads(out.stdout), yaml.safe_load((tmp / 'cal.yaml').read_text())
 
 
 def test_session_reports_a_budget_that_covers_the_sensor_truth(session):
+    session = session[0]
     assert session['success'] and session['method'] == 'vector'
     assert session['coverage_factor'] == 2.0
     assert 'coil reference certificate' in session['note']
@@ -110,3 +111,36 @@ def test_session_reports_a_budget_that_covers_the_sensor_truth(session):
     for axis in 'xyz':
         error = abs(quantities[f'offset {axis}']['value'] - truth[f'offset {axis}'])
         assert error > 5.0 * session['budget'][f'b_{axis}']['stat']
+
+
+def test_the_node_saves_the_budget_with_the_calibration(session):
+    """The session gives the node its certificate: ~/save_calibration writes the budget."""
+    doc, saved = session
+    names = saved['parameter_names']
+    combined = np.array(saved['combined_covariance'])
+    statistical = np.array(saved['covariance'])
+    assert combined.shape == statistical.shape == (len(names), len(names))
+    assert np.all(np.diag(combined) > np.diag(statistical))
+    assert 'coil reference certificate' in saved['uncertainty_note']
+    offsets = calibration_truth(SensorConfig.from_mapping(SENSOR)).offset
+    for i, axis in enumerate('xyz'):
+        name = f'b_{axis}'
+        k = names.index(name)
+        assert saved['expanded_uncertainty'][name] == pytest.approx(
+            2.0 * np.sqrt(combined[k, k]), rel=1e-9)
+        assert abs(saved['parameters'][k] - offsets[i]) <= saved['expanded_uncertainty'][name]
+        # the same fit and certificate as the session's JSON: the residual field's line,
+        # which depends on M alone, is the same number
+        assert saved['budget'][name]['coil residual field'] == pytest.approx(
+            doc['budget'][name]['coil residual field'], rel=1e-9)
+
+
+def test_a_node_with_a_certificate_that_does_not_load_stops_with_one_line(tmp_path):
+    bad = tmp_path / 'cert.yaml'
+    bad.write_text('kind: helmholtz\n')
+    node = REPO / 'install' / 'magcal_node' / 'lib' / 'magcal_node' / 'calibration_node'
+    out = subprocess.run([str(node), '--ros-args', '-p', f'reference_certificate:={bad}'],
+                         capture_output=True, text=True, timeout=60, cwd=tmp_path)
+    assert out.returncode == 1
+    lines = [line for line in (out.stdout + out.stderr).splitlines() if line.strip()]
+    assert len(lines) == 1 and 'kind must be coil or scalar' in lines[0], lines

@@ -30,6 +30,12 @@ Parameter ``journal`` (a path): every input is appended to a crash-safe journal
 it, so a node killed with SIGKILL and started again with the same journal resumes with every
 reading its last status acknowledged.
 
+Parameter ``reference_certificate`` (a path, ``''``: none): the reference's certificate
+(:mod:`magcal_node.calibration.certificate`); each fit gets its uncertainty budget, logged
+line by line and written by ``~/save_calibration`` beside the statistical covariance
+(``combined_covariance``, ``expanded_uncertainty``...). ``Calibration.msg`` is unchanged. A
+certificate that does not load stops the node at start with a one-line error.
+
 Services: ``~/get_calibration`` (magcal_msgs/GetCalibration), ``~/reset`` (std_srvs/Trigger),
 ``~/save_calibration`` (magcal_msgs/SaveCalibration), ``~/set_method`` (magcal_msgs/SetMethod).
 
@@ -66,6 +72,8 @@ from magcal_msgs.srv import GetCalibration, SaveCalibration, SetMethod
 from .calibration import METHODS, MODELS, CalibrationResult, fit, save_calibration
 from .calibration.errors import MagcalError
 from .calibration.robust import coverage
+from .calibration.summary import format_budget
+from .certificate_file import budget_file_keys, budget_outputs, load_certificate
 from .correction import Correction, CorrectionError, LatestTemperatures, TEMPERATURES
 from .diagnostics import calibration_node_status, DiagnosticsPublisher
 from .free_node import FreeModeMixin
@@ -144,8 +152,16 @@ class CalibrationNode(FreeModeMixin, Node):
         self.declare_parameter('max_time_jump_s', 60.0, _descriptor(
             'A reading stamped this much [s] away from the latest one is a clock jump and '
             'is rejected (0: no check).', read_only=True, float_range=(0.0, 1e9)))
+        self.declare_parameter('reference_certificate', '', _descriptor(
+            "Path of the reference's certificate (YAML, kind coil or scalar): every fit gets "
+            'its uncertainty budget, logged and saved with the calibration (empty: none).',
+            read_only=True))
         self._declare_free_parameters()
         self.add_on_set_parameters_callback(self._check_parameters)
+        certificate_path = self._param('reference_certificate')
+        self._certificate = load_certificate(certificate_path) if certificate_path else None
+        # The latest fit's budget, as the calibration file's keys: (that fit, keys).
+        self._budget: Optional[tuple[CalibrationResult, dict]] = None
 
         self._lock = threading.Lock()
         self._accumulator = StepAccumulator(
@@ -489,8 +505,10 @@ class CalibrationNode(FreeModeMixin, Node):
         if counts.duplicate:
             result.warnings.append(
                 f'{counts.duplicate} readings repeated the stamp of another and were left out')
+        budget_keys = self._budget_of(result, data)
         msg = result_to_msg(result, self.get_clock().now().to_msg())
         with self._lock:
+            self._budget = None if budget_keys is None else (result, budget_keys)
             self._result = result
             self._result_msg = msg
             self._set_state('done' if result.success else 'error', result.message)
@@ -500,6 +518,26 @@ class CalibrationNode(FreeModeMixin, Node):
         level = self.get_logger().info if result.success else self.get_logger().warning
         level(f'fit {result.model}/{result.method}: {result.message}')
         return result.success, result.message
+
+    def _budget_of(self, result: CalibrationResult, data) -> Optional[dict]:
+        """Return the file keys of the budget of ``result`` (logged), or None without one.
+
+        A certificate that does not fit the fit (a coil's for a modulus fit) is a warning of
+        the result, not a failed fit.
+        """
+        if self._certificate is None or not result.success:
+            return None
+        source = self._param('reference_certificate')
+        try:
+            budget, keys = budget_outputs(result, self._certificate, source, data=data)
+        except MagcalError as err:
+            result.warnings.append(f'no uncertainty budget: {err}')
+            return None
+        if budget is None:
+            return None
+        for line in format_budget(result, budget):
+            self.get_logger().info(f'budget: {line}')
+        return budget_file_keys(budget, keys)
 
     def _fit_failed(self, model: str, method: str, message: str) -> tuple[bool, str]:
         """Publish that a fit could not be made (the last good calibration stays in use)."""
@@ -581,6 +619,7 @@ class CalibrationNode(FreeModeMixin, Node):
                 return response
             with self._lock:
                 result = self._committed
+                budget = self._budget
             if result is None:
                 response.success = False
                 response.message = ('no calibration in use to save yet: call '
@@ -593,7 +632,8 @@ class CalibrationNode(FreeModeMixin, Node):
                 response.message = (f'{name!r} is a symbolic link in the output_dir: not '
                                     'overwritten (files are saved only in the output_dir)')
                 return response
-            save_calibration(path, result)
+            save_calibration(path, result,
+                             budget[1] if budget is not None and budget[0] is result else None)
             response.success = True
             response.path = str(path.resolve())
             response.message = f'saved {result.model} calibration to {response.path}'

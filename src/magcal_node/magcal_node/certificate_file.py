@@ -96,3 +96,17 @@ def quantity_budget(result: CalibrationResult, budget: Budget) -> dict[str, dict
                 'combined_std': float(combined[j] * factor),
                 'expanded_uncertainty': float(budget.coverage_factor * combined[j] * factor)}
     return out
+
+
+def budget_file_keys(budget: Budget, keys: dict[str, Any]) -> dict[str, Any]:
+    """Return the keys a calibration file carries of a budget (``save_calibration(extra=)``).
+
+    Those of the JSON (``budget``, ``combined_std``, ``expanded_uncertainty``,
+    ``coverage_factor``, ``budget_notes``, ``quantities``; the ``note`` as
+    ``uncertainty_note``) and the ``combined_covariance`` beside the file's statistical
+    ``covariance`` (SI, the fit's parameter order).
+    """
+    out = {key: value for key, value in keys.items() if key != 'note'}
+    out['uncertainty_note'] = keys.get('note', '')
+    out['combined_covariance'] = np.asarray(budget.combined_covariance, dtype=float).tolist()
+    return out

@@ -9,6 +9,7 @@ import sys
 
 import numpy as np
 import pytest
+import yaml
 
 _PACKAGE_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 try:
@@ -16,7 +17,12 @@ try:
 except ImportError:  # a source checkout without the workspace installed
     sys.path.insert(0, _PACKAGE_ROOT)
 
+from magcal_node.calibration import fit  # noqa: E402
 from magcal_node.calibration.budget import coil_matrix  # noqa: E402
+from magcal_node.calibration.persistence import load_calibration, save_calibration  # noqa: E402
+from magcal_node.certificate_file import (budget_file_keys, budget_outputs,  # noqa: E402
+                                          load_certificate)
+from magcal_node.ingest import load_samples  # noqa: E402
 from magcal_node.cli import main  # noqa: E402
 
 CONFIG = pathlib.Path(_PACKAGE_ROOT) / 'config'
@@ -113,3 +119,20 @@ def test_bad_certificate_is_one_line_and_exit_1(tmp_path, capsys, text, message)
 def test_scalar_certificate_for_a_vector_fit_is_refused(tmp_path, capsys):
     assert main(['fit', _coil_csv(tmp_path), '--reference-certificate', SCALAR_CERT]) == 1
     assert 'does not apply to a vector fit' in capsys.readouterr().err
+
+
+def test_calibration_file_carries_the_budget_and_reads_back_the_same(tmp_path):
+    data = load_samples(_coil_csv(tmp_path))
+    result = fit(data, method='vector')
+    budget, keys = budget_outputs(result, load_certificate(COIL_CERT), COIL_CERT, data=data)
+    path = tmp_path / 'cal.yaml'
+    save_calibration(path, result, budget_file_keys(budget, keys))
+    doc = yaml.safe_load(path.read_text())
+    assert np.array_equal(doc['combined_covariance'], budget.combined_covariance)
+    assert doc['expanded_uncertainty'] == keys['expanded_uncertainty']
+    assert 'coil reference certificate' in doc['uncertainty_note']
+    back = load_calibration(path)
+    assert np.array_equal(back.parameters, result.parameters)
+    assert np.array_equal(back.covariance, result.covariance)
+    with pytest.raises(ValueError, match='would replace the calibration'):
+        save_calibration(path, result, {'covariance': budget.combined_covariance})

@@ -17,7 +17,7 @@ import math
 import os
 import stat
 from pathlib import Path
-from typing import Any
+from typing import Any, Mapping, Optional
 
 import numpy as np
 import yaml
@@ -76,10 +76,21 @@ def calibration_to_dict(result: CalibrationResult) -> dict[str, Any]:
     return out
 
 
-def save_calibration(path: str | os.PathLike, result: CalibrationResult) -> None:
-    """Write ``result`` to ``path`` atomically (temp file, flush, fsync, rename)."""
+def save_calibration(path: str | os.PathLike, result: CalibrationResult,
+                     extra: Optional[Mapping[str, Any]] = None) -> None:
+    """Write ``result`` to ``path`` atomically (temp file, flush, fsync, rename).
+
+    ``extra``: keys written after the calibration's own (the uncertainty budget), which the
+    reader ignores; one that names a calibration key raises ValueError.
+    """
     path = Path(path)
-    text = yaml.safe_dump(calibration_to_dict(result), sort_keys=False,
+    doc = calibration_to_dict(result)
+    if extra:
+        clash = sorted(set(extra) & set(doc))
+        if clash:
+            raise ValueError(f'extra keys would replace the calibration\'s: {", ".join(clash)}')
+        doc.update({key: _plain(value) for key, value in extra.items()})
+    text = yaml.safe_dump(doc, sort_keys=False,
                           default_flow_style=None, width=99, allow_unicode=True)
     write_text_atomic(path, text, error=CalibrationFileError)
 

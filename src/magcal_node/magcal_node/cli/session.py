@@ -340,7 +340,10 @@ class _Session:
             'calibration_node': {'use_sim_time': False, 'model': args.model,
                                  'method': args.method, 'reliable_input': True,
                                  'output_dir': str(out.parent), 'output_file': out.name,
-                                 'journal': str(self.journal)},
+                                 'journal': str(self.journal),
+                                 'reference_certificate': str(pathlib.Path(
+                                     args.reference_certificate).resolve())
+                                 if args.reference_certificate else ''},
         }
         nodes = NODES
         if args.scenario == 'orsted':
