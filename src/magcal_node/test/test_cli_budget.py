@@ -9,6 +9,7 @@ import sys
 
 import numpy as np
 import pytest
+import yaml
 
 _PACKAGE_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 try:
@@ -16,7 +17,12 @@ try:
 except ImportError:  # a source checkout without the workspace installed
     sys.path.insert(0, _PACKAGE_ROOT)
 
+from magcal_node.calibration import fit  # noqa: E402
 from magcal_node.calibration.budget import coil_matrix  # noqa: E402
+from magcal_node.calibration.persistence import load_calibration, save_calibration  # noqa: E402
+from magcal_node.certificate_file import (budget_file_keys, budget_outputs,  # noqa: E402
+                                          load_certificate)
+from magcal_node.ingest import load_samples  # noqa: E402
 from magcal_node.cli import main  # noqa: E402
 
 CONFIG = pathlib.Path(_PACKAGE_ROOT) / 'config'
@@ -59,6 +65,26 @@ def test_fit_json_budget_covers_the_truth(tmp_path, capsys):
     assert doc['budget']['M_xx']['coil constant'] > 0.0
 
 
+def test_fit_json_quantities_cover_the_sensors_offsets_scales_and_angles(tmp_path, capsys):
+    """The sensor is ideal but for its offset: true scale errors and angles are zero."""
+    assert main(['fit', _coil_csv(tmp_path), '--reference-certificate', COIL_CERT,
+                 '--json']) == 0
+    quantities = json.loads(capsys.readouterr().out)['quantities']
+    assert len(quantities) == 9
+    for axis, true in zip('xyz', OFFSET):
+        offset = quantities[f'offset {axis}']
+        assert offset['unit'] == 'T'
+        assert offset['expanded_uncertainty'] == pytest.approx(2.0 * offset['combined_std'])
+        assert abs(offset['value'] - true) <= offset['expanded_uncertainty']
+        scale = quantities[f'scale {axis}']
+        # the coil's 120, -80, 50 ppm are in the fitted scale, inside its expanded uncertainty
+        assert scale['unit'] == '1' and abs(scale['value']) > 30e-6
+        assert abs(scale['value']) <= scale['expanded_uncertainty']
+    for pair in ('xy', 'xz', 'yz'):
+        angle = quantities[f'non-orthogonality {pair}']
+        assert angle['unit'] == 'rad' and abs(angle['value']) <= angle['expanded_uncertainty']
+
+
 def test_fit_text_has_one_budget_line_per_quantity(tmp_path, capsys):
     assert main(['fit', _coil_csv(tmp_path), '--reference-certificate', COIL_CERT]) == 0
     out = capsys.readouterr().out
@@ -93,3 +119,20 @@ def test_bad_certificate_is_one_line_and_exit_1(tmp_path, capsys, text, message)
 def test_scalar_certificate_for_a_vector_fit_is_refused(tmp_path, capsys):
     assert main(['fit', _coil_csv(tmp_path), '--reference-certificate', SCALAR_CERT]) == 1
     assert 'does not apply to a vector fit' in capsys.readouterr().err
+
+
+def test_calibration_file_carries_the_budget_and_reads_back_the_same(tmp_path):
+    data = load_samples(_coil_csv(tmp_path))
+    result = fit(data, method='vector')
+    budget, keys = budget_outputs(result, load_certificate(COIL_CERT), COIL_CERT, data=data)
+    path = tmp_path / 'cal.yaml'
+    save_calibration(path, result, budget_file_keys(budget, keys))
+    doc = yaml.safe_load(path.read_text())
+    assert np.array_equal(doc['combined_covariance'], budget.combined_covariance)
+    assert doc['expanded_uncertainty'] == keys['expanded_uncertainty']
+    assert 'coil reference certificate' in doc['uncertainty_note']
+    back = load_calibration(path)
+    assert np.array_equal(back.parameters, result.parameters)
+    assert np.array_equal(back.covariance, result.covariance)
+    with pytest.raises(ValueError, match='would replace the calibration'):
+        save_calibration(path, result, {'covariance': budget.combined_covariance})
