@@ -54,8 +54,7 @@ def readings_counted(status) -> int:
 
 
 #: The node's parameters per mode: coil steps, or free mode (every reading into the bounded
-#: sample set, a constant modulus as the reference). The free-mode soak is not among the
-#: runs yet: a ten-minute run of it has not been seen to pass on this machine (see README).
+#: sample set, a constant modulus as the reference; the field turns smoothly over the sphere).
 MODES = {'coil': {'method': 'vector'}, 'free': {'steps': 'free', 'field_T': 50e-6}}
 
 
@@ -108,7 +107,8 @@ def finish(publisher):
 
 @pytest.mark.parametrize('mode, duration_s', [
     pytest.param('coil', SHORT_S, id='one_minute'),
-    pytest.param('coil', SOAK_S, id='soak', marks=pytest.mark.slow)])
+    pytest.param('coil', SOAK_S, id='soak', marks=pytest.mark.slow),
+    pytest.param('free', SOAK_S, id='free_soak', marks=pytest.mark.slow)])
 def test_one_kilohertz_memory_flat_nothing_lost_service_prompt(tmp_path, mode, duration_s):
     import rclpy
 
