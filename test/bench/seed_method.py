@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from magcal_node.calibration import CalibrationData, fit
-from magcal_node.calibration import fitting as fitting_module
+from magcal_node.calibration import scalar as scalar_module
 
 from . import common
 
@@ -25,17 +25,17 @@ class _Counter:
 
     def __init__(self) -> None:
         self.calls = 0
-        self._original = fitting_module.scalar_linear_residual
+        self._original = scalar_module.scalar_linear_residual
 
     def __enter__(self) -> '_Counter':
         def counted(*args, **kwargs):
             self.calls += 1
             return self._original(*args, **kwargs)
-        fitting_module.scalar_linear_residual = counted
+        scalar_module.scalar_linear_residual = counted
         return self
 
     def __exit__(self, *exc) -> None:
-        fitting_module.scalar_linear_residual = self._original
+        scalar_module.scalar_linear_residual = self._original
 
 
 def run(quick: bool = False) -> dict[str, Any]:

@@ -65,6 +65,29 @@ def is_orsted(model: str) -> bool:
     return model.startswith('orsted')
 
 
+def default_parameter_names(model: str, method: str) -> tuple[str, ...]:
+    """Return the parameter names a method estimates for a model (before any dropping)."""
+    if is_orsted(model):
+        return MODELS[model]
+    if method == 'scalar':
+        return SCALAR_LINEAR_NAMES
+    return LINEAR12_NAMES
+
+
+def resolve_model_method(model: str, method: str, has_vector: bool) -> tuple[str, str]:
+    """Return the (model, method) a request fits: one resolution for fit() and the CRLB.
+
+    ``orsted`` is the Ørsted estimator, the scalar fit of an Ørsted model (``orsted`` when
+    the model is linear12); ``auto`` is vector with reference vectors, else scalar.
+    """
+    if method == 'orsted':
+        model = 'orsted' if model == 'linear12' else model
+        method = 'scalar'
+    if method == 'auto':
+        method = 'vector' if has_vector else 'scalar'
+    return model, method
+
+
 def parameter_units(names: Sequence[str], counts: bool = False) -> list[str]:
     """Return the unit of each parameter name (raw in tesla, or in counts)."""
     raw = 'count' if counts else 'T'

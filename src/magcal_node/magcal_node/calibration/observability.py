@@ -73,6 +73,16 @@ def name_null_space(null: NDArray[np.float64],
     return names
 
 
+def linear_scales(matrix, field_value, index=None):
+    """Return the typical size of each linear12 parameter (or of those at ``index``).
+
+    The matrix entries scale as M's rms, the offsets as the field [T] over it (raw units).
+    """
+    s_m = float(np.sqrt(np.sum(matrix ** 2) / 3.0))
+    scales = np.concatenate([np.full(9, s_m), np.full(3, field_value / s_m)])
+    return scales if index is None else scales[list(index)]
+
+
 def linear12_candidates(matrix: NDArray[np.float64], scales: NDArray[np.float64],
                         index: Optional[Sequence[int]] = None
                         ) -> list[tuple[str, NDArray[np.float64]]]:
@@ -150,6 +160,20 @@ def describe_geometry(directions: NDArray[np.float64]) -> str:
         parts.append(f'field directions lie in a plane normal to '
                      f'{format_direction(vectors[:, 0])}')
     return '; '.join(parts)
+
+
+def undetermined_message(names: Sequence[str],
+                         directions: Optional[NDArray[np.float64]]) -> str:
+    """Return the failure message naming what the data cannot determine, with the geometry.
+
+    ``directions`` (N, 3) are the field directions behind the fit (None: no geometry).
+    """
+    text = 'cannot determine ' + ', '.join(names)
+    if directions is not None:
+        geometry = describe_geometry(directions)
+        if geometry:
+            text += f' ({geometry})'
+    return text
 
 
 def vector_design_analysis(reference: NDArray[np.float64], weights: NDArray[np.float64],

@@ -1,6 +1,8 @@
 """The F'SATI thin-shell interval-bisection procedure (seed section 2), kept as written.
 
 It is the benchmark's baseline, not the recommended estimator (use ``scalar``).
+:func:`fit_thin_shell` is its estimator: the bisection, then the covariance, bound and
+observability of the result in the minimum-norm gauge of the rotations.
 """
 
 from __future__ import annotations
@@ -10,8 +12,15 @@ from typing import Mapping
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy import linalg
 
+from . import observability as obs
+from .context import FitContext
+from .crlb import pinv_gauge
 from .errors import InputDataError
+from .estimate import Estimate, failed, STATUS_UNDETERMINED
+from .models import full_linear_scalar_jacobian, LINEAR12_NAMES, linear_parameters
+from .solver import STATUS_CONVERGED, STATUS_MAX_ITERATIONS, STATUS_SINGULAR
 
 #: The 12 parameters of seed eq. 1, ``x~ = B x + A``, in the order of one pass.
 EQ1_NAMES: tuple[str, ...] = ('B_x', 'B_xy', 'B_xz', 'B_yx', 'B_y', 'B_yz',
@@ -194,3 +203,69 @@ def thin_shell_bisection(raw: NDArray[np.float64], field, intervals: NDArray[np.
     return ThinShellOutcome(matrix=matrix, additive=additive, sigma=sigma_eq2(cal, field),
                             passes=passes, evaluations=evaluations, stopped=stopped,
                             at_edge=at_edge, intervals=bounds, moving=moving)
+
+
+def fit_thin_shell(ctx: FitContext) -> Estimate:
+    """Fit linear12 by :func:`thin_shell_bisection` to the modulus ``ctx.field`` [T]."""
+    d = ctx.data
+    raw, field = d.raw, ctx.field
+    bounds = parse_intervals(ctx.intervals, raw, ctx.field_value)
+    outcome = thin_shell_bisection(raw, field, bounds)
+    b_mat, a_vec = outcome.matrix, outcome.additive
+    try:
+        offset = -linalg.solve(b_mat, a_vec)
+    except (linalg.LinAlgError, ValueError):
+        return failed(ctx, LINEAR12_NAMES, STATUS_SINGULAR,
+                      'bisection ended with a singular matrix', [],
+                      iterations=outcome.passes, evaluations=outcome.evaluations)
+    matrix = b_mat
+    params = linear_parameters(matrix, offset)
+    jac, gain = full_linear_scalar_jacobian(matrix, offset, raw)
+    rel = ctx.rel
+    resid = np.linalg.norm((raw - offset) @ matrix.T, axis=1) - field
+    z = resid / (gain * rel)
+    sigma = float(np.sqrt(np.dot(z, z) / max(d.n_samples - 9, 1))) or 1e-300
+    noise = ctx.absolute_noise if ctx.absolute_noise is not None else sigma
+    scales = obs.linear_scales(matrix, ctx.field_value)
+    fisher = obs.normalized_fisher(jac, 1.0 / (rel * gain) ** 2, scales, ctx.field_value)
+    _, _, null, condition = obs.eigen_analysis(fisher, ctx.rcond)
+    unobservable = obs.name_null_space(null, obs.linear12_candidates(matrix, scales))
+    info = (jac / (rel * gain * sigma)[:, None] ** 2).T @ jac
+    cov = pinv_gauge(info)
+    info_crlb = (jac / (rel * gain * noise)[:, None] ** 2).T @ jac
+    crlb = np.sqrt(np.clip(np.diag(pinv_gauge(info_crlb)), 0.0, None))
+    rotations = {'rotation about x', 'rotation about y', 'rotation about z'}
+    extra = [u for u in unobservable if u not in rotations]
+    success = outcome.stopped and not extra
+    if extra:
+        message = obs.undetermined_message(extra, (raw - offset) @ matrix.T)
+        status = STATUS_UNDETERMINED
+    elif outcome.stopped:
+        message = (f'sigma (eq. 2) stopped falling after {outcome.passes} passes '
+                   f'({outcome.evaluations} cost evaluations)')
+        status = STATUS_CONVERGED
+    else:
+        message = f'sigma still falling after {outcome.passes} passes'
+        walked = [name for name in outcome.moving if name in outcome.at_edge]
+        if walked:
+            message += (': ' + ', '.join(walked) + ' walked out of their initial intervals '
+                        'and were still moving')
+        elif outcome.moving:
+            message += ': ' + ', '.join(outcome.moving[:3]) + ' were still moving'
+        geometry = obs.describe_geometry(d.reference_vector if d.reference_vector is not None
+                                         else (raw - offset) @ matrix.T)
+        if geometry:
+            message += f' ({geometry})'
+        status = STATUS_MAX_ITERATIONS
+    warnings = []
+    if outcome.at_edge:
+        warnings.append('bisection ended outside the initial interval of '
+                        + ', '.join(outcome.at_edge) + ' (widen the intervals)')
+    return Estimate(success=success, status=status, message=message, model='linear12',
+                    names=list(LINEAR12_NAMES), params=params, cov=cov, crlb=crlb,
+                    matrix=matrix, offset=offset, accepted=np.ones(d.n_samples, dtype=bool),
+                    calibrated=(raw - offset) @ matrix.T, directions=d.reference_vector,
+                    vector=False, sigma_raw=noise, gain=gain, iterations=outcome.passes,
+                    converged=outcome.stopped, condition=condition,
+                    unobservable=sorted(set(unobservable) & rotations) + extra,
+                    evaluations=outcome.evaluations, warnings=warnings)

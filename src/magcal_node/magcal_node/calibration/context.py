@@ -1,0 +1,100 @@
+"""The resolved request one estimator works on: :class:`FitContext`."""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Optional
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .data import CalibrationData
+
+
+@dataclasses.dataclass
+class FitContext:
+    """A validated fit request: data, model and method resolved, references in tesla.
+
+    ``field`` is the per-sample modulus [T] a modulus fit matches (None for a vector fit),
+    ``field_value`` its median [T] (or the median reference-vector modulus); ``noise_std``
+    the given raw noise std (raw units) or None; ``prior`` maps a parameter name to its
+    (value, std) in the parameter's units; the three ``tref_*`` are eq. 7's reference
+    temperatures [degC] and time [s]; ``warnings`` the input's warnings so far.
+    """
+
+    data: CalibrationData
+    model: str
+    method: str
+    robust: bool
+    field: Optional[NDArray[np.float64]]
+    field_value: float
+    noise_std: Optional[float]
+    prior: dict[str, tuple[float, float]]
+    rcond: float
+    max_iterations: int
+    tolerance: float
+    tref_sensor: float
+    tref_electronics: float
+    tref_time: Optional[float]
+    intervals: Any
+    warnings: list[str]
+    #: Per-sample std of the scalar reference in raw units, when it adds to ``raw_std``.
+    reference_raw_std: Optional[NDArray[np.float64]] = None
+    #: True when the modulus is the constant ``field`` argument, not per-sample references.
+    field_given: bool = False
+
+    @property
+    def rel(self) -> NDArray[np.float64]:
+        """Per-sample residual noise std up to the common level (``raw_std`` or ones).
+
+        With ``raw_std`` and a scalar reference of known std, both noises: the reference's
+        enters a modulus residual with gain 1, the raw noise with a gain near 1.
+        """
+        d = self.data
+        if d.raw_std is None:
+            return np.ones(d.n_samples)
+        if self.reference_raw_std is None:
+            return d.raw_std
+        return np.sqrt(d.raw_std ** 2 + self.reference_raw_std ** 2)
+
+    @property
+    def rounding_floor(self) -> float:
+        """The lowest noise level the fit believes, in the units of ``raw / rel``.
+
+        1e-12 of the raw readings' size: double precision resolves them to about 1e-16, so
+        the residuals of exact data are rounding, while no magnetometer comes near 1e-12 (a
+        fluxgate's 10 pT in 50 uT is 2e-7).
+        """
+        d = self.data
+        size = float(np.median(np.linalg.norm(d.raw, axis=1)))
+        if d.raw_std is None:
+            return 1e-12 * size                  # rel is all ones: its median is exactly 1
+        return 1e-12 * float(size / np.median(self.rel))
+
+    @property
+    def absolute_noise(self) -> Optional[float]:
+        """The common noise level when it is known (raw_std counts as known with level 1)."""
+        if self.noise_std is not None:
+            return self.noise_std
+        return 1.0 if self.data.raw_std is not None else None
+
+    def prior_arrays(self, names) -> tuple[Optional[NDArray[np.float64]],
+                                           Optional[NDArray[np.float64]]]:
+        """Return the prior means and weights ``1 / std^2`` of ``names`` (None, None: none).
+
+        A parameter without a prior has mean and weight 0 (parameter units, and their
+        inverse square).
+        """
+        if not self.prior:
+            return None, None
+        mean = np.zeros(len(names))
+        weight = np.zeros(len(names))
+        for i, name in enumerate(names):
+            if name in self.prior:
+                mean[i], std = self.prior[name]
+                weight[i] = 1.0 / std ** 2
+        return mean, weight
+
+    def prior_information(self, names) -> NDArray[np.float64]:
+        """Return a unit of normalized information on every parameter that has a prior."""
+        return np.diag([1.0 if name in self.prior else 0.0 for name in names])

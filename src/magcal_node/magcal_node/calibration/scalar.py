@@ -1,0 +1,295 @@
+"""The scalar estimator of linear12: Gauss-Newton on the modulus, from an ellipsoid start.
+
+Gauss-Newton on ``r_i = |M (raw_i - b)| - F_i`` weighted by ``1 / (sigma_i |M^T u_i|)^2``
+(the modulus measurement model: the noise of |M x| is ``sigma |M^T u|`` with u the unit
+calibrated direction), started from a linear least-squares quadric (ellipsoid) fit. The
+modulus cannot see a rotation of M, so M is parametrized upper triangular with a positive
+diagonal (the QR gauge); the three rotations are reported as unobservable.
+"""
+
+from __future__ import annotations
+
+import warnings as _warnings
+from typing import Optional
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy import linalg
+
+from . import observability as obs
+from .context import FitContext
+from .crlb import crlb_from_info
+from .estimate import Estimate, failed, REJUDGE_MAX, std_of, STATUS_UNDETERMINED
+from .models import (
+    BlockScalarJacobian, linear_from_parameters, linear_parameters, SCALAR_LINEAR_NAMES,
+    scalar_linear_residual, UPPER_INDEX)
+from .robust import balance_weights, REJECT_K, robust_scale
+from .solver import robust_gauss_newton
+
+#: Samples per block of the quadric fit's normal equations.
+_QUADRIC_BLOCK = 8192
+
+
+def ellipsoid_start(raw: NDArray[np.float64], field: NDArray[np.float64],
+                    weights: Optional[NDArray[np.float64]] = None):
+    """Return (M upper triangular, b) of a linear least-squares quadric fit, or None.
+
+    On centred, scaled data fits ``x^T Q x + 2 g^T x = F^2`` (9 unknowns, linear; with a
+    constant term h added when F varies by more than 1 %), then ``b = -Q^-1 g``, rescales Q
+    so that the quadric ``(x - b)^T Q (x - b)`` is F^2 at the data, and takes the Cholesky
+    factor ``Q = M^T M``. None when Q is not positive definite. The normal equations are
+    accumulated in blocks of samples, so memory stays a small multiple of the input.
+    """
+    n = raw.shape[0]
+    centre = raw.mean(axis=0)
+    field = np.broadcast_to(np.asarray(field, dtype=float), (n,))
+    f0 = float(np.mean(field))
+    w_all = None if weights is None else np.broadcast_to(weights, (n,))
+    varying = float(np.std(field)) > 1e-2 * f0
+    k = 10 if varying else 9
+    gram = np.zeros((k, k))
+    rhs = np.zeros(k)
+    blocks = range(0, n, _QUADRIC_BLOCK)
+    sum_sq = 0.0
+    for lo in blocks:
+        d = raw[lo:lo + _QUADRIC_BLOCK] - centre
+        sum_sq += float(np.einsum('ij,ij->', d, d))
+    scale = float(np.sqrt(sum_sq / n))
+    if not (scale > 0.0 and f0 > 0.0):
+        return None
+    sum_w = 0.0
+    sum_wf2 = 0.0
+    design = np.empty((k, min(n, _QUADRIC_BLOCK)))
+    for lo in blocks:
+        # one block of centred, scaled samples as contiguous (3, B) rows, in the CPU cache
+        x = np.ascontiguousarray(((raw[lo:lo + _QUADRIC_BLOCK] - centre) / scale).T)
+        b = x.shape[1]
+        f2 = (field[lo:lo + _QUADRIC_BLOCK] / f0) ** 2
+        dsg = design[:, :b]
+        np.multiply(x[0], x[0], out=dsg[0])
+        np.multiply(x[1], x[1], out=dsg[1])
+        np.multiply(x[2], x[2], out=dsg[2])
+        np.multiply(x[0], x[1], out=dsg[3])
+        np.multiply(x[0], x[2], out=dsg[4])
+        np.multiply(x[1], x[2], out=dsg[5])
+        dsg[3:6] *= 2.0
+        np.multiply(x, 2.0, out=dsg[6:9])
+        if varying:
+            dsg[9] = 1.0
+        if w_all is None:
+            gram += dsg @ dsg.T
+            rhs += dsg @ f2
+            sum_w += float(b)
+            sum_wf2 += float(np.sum(f2))
+        else:
+            w = w_all[lo:lo + _QUADRIC_BLOCK]
+            dw = dsg * w
+            gram += dw @ dsg.T
+            rhs += dw @ f2
+            sum_w += float(np.sum(w))
+            sum_wf2 += float(np.dot(w, f2))
+    # one warnings context for both solves (entering one costs as much as a 3x3 solve)
+    with _warnings.catch_warnings():
+        _warnings.simplefilter('ignore', linalg.LinAlgWarning)
+        try:
+            coef = linalg.solve(gram, rhs, assume_a='sym', check_finite=False)
+        except (linalg.LinAlgError, ValueError):
+            return None
+        if not np.all(np.isfinite(coef)):
+            return None
+        q = np.array([[coef[0], coef[3], coef[4]], [coef[3], coef[1], coef[5]],
+                      [coef[4], coef[5], coef[2]]])
+        try:
+            centre_n = -linalg.solve(q, coef[6:9])
+        except (linalg.LinAlgError, ValueError):
+            return None
+    mean_f2 = sum_wf2 / sum_w
+    level = mean_f2 + centre_n @ q @ centre_n - (coef[9] if varying else 0.0)
+    if not level > 0.0:
+        return None
+    try:
+        upper = linalg.cholesky(q * (mean_f2 / level), lower=False)
+    except linalg.LinAlgError:
+        return None
+    return upper * (f0 / scale), centre + scale * centre_n
+
+
+def robust_ellipsoid_start(raw: NDArray[np.float64], field: NDArray[np.float64],
+                           weights: Optional[NDArray[np.float64]], start):
+    """Return (start or None, kept): an ellipsoid start a few wrong moduli cannot spoil.
+
+    The quadric fit is linear in F^2, so one sample whose reference says 500 uT among 50 uT
+    ones can leave it not positive definite or far off. Without a start, the median modulus
+    stands in for every reference (also when that start is much tighter than the plain one:
+    wrong moduli pull the quadric's scale to a compromise); then samples whose relative
+    modulus residual is beyond ``REJECT_K`` robust scales are left out of the start and it
+    is fit again (at most three times). On clean data nothing is beyond and the start is the
+    plain one. ``kept`` marks the samples the start was fit on.
+    """
+    field = np.broadcast_to(np.asarray(field, dtype=float), (raw.shape[0],))
+
+    def spread(candidate):
+        e = np.linalg.norm((raw - candidate[1]) @ candidate[0].T, axis=1) / field - 1.0
+        return robust_scale(e)
+
+    if np.ptp(field) > 0.0:
+        # wrong moduli pull the plain quadric's scale to a compromise of both groups
+        median = ellipsoid_start(raw, float(np.median(field)), weights)
+        if start is None or (median is not None and spread(median) < 0.5 * spread(start)):
+            start = median
+    keep = np.ones(raw.shape[0], dtype=bool)
+    for _ in range(REJUDGE_MAX):
+        if start is None:
+            return None, keep
+        e = np.linalg.norm((raw - start[1]) @ start[0].T, axis=1) / field - 1.0
+        out = np.abs(e) > REJECT_K * max(robust_scale(e[keep]), 1e-12)
+        if np.array_equal(~out, keep) or np.count_nonzero(~out) < 10:
+            break
+        keep = ~out
+        again = ellipsoid_start(raw[keep], field[keep],
+                                None if weights is None else weights[keep])
+        if again is None:
+            break
+        start = again
+    return start, keep
+
+
+def _rough_start(raw, field_value):
+    """Return a diagonal (M, b) from the readings' extremes: the start without an ellipsoid."""
+    top, bottom = raw.max(axis=0), raw.min(axis=0)
+    half = (top - bottom) / 2.0
+    half = np.maximum(half, 1e-3 * max(float(half.max()), 1e-300))
+    return np.diag(field_value / half), (top + bottom) / 2.0
+
+
+def _scalar_index():
+    """Return the indices of the scalar fit's nine parameters among linear12's twelve."""
+    return list(UPPER_INDEX) + [9, 10, 11]
+
+
+#: Largest N for which the scalar fit stores its (9, N) Jacobian (beyond: block operator).
+_STORED_JACOBIAN_MAX = 32768
+
+
+def fit_scalar(ctx: FitContext) -> Estimate:
+    """Fit linear12 (M upper triangular) to the modulus ``ctx.field`` [T]."""
+    d = ctx.data
+    raw, field, rel = d.raw, ctx.field, ctx.rel
+    raw_t = np.ascontiguousarray(raw.T)
+    names = SCALAR_LINEAR_NAMES
+    base = None
+    weights0 = None if d.raw_std is None else 1.0 / rel ** 2
+    start = ellipsoid_start(raw, field, weights0)
+    if ctx.robust:
+        start, kept = robust_ellipsoid_start(raw, field, weights0, start)
+    if start is not None and ctx.robust:
+        balance = balance_weights(rows_calibrated(raw_t, *start).T)
+        if np.any(balance < 1.0):
+            start = ellipsoid_start(raw, field, balance * kept * (1.0 if weights0 is None
+                                                                  else weights0)) or start
+            base = balance_weights(rows_calibrated(raw_t, *start).T)
+        balance = None
+    if start is None:
+        matrix0, offset0 = _rough_start(raw, ctx.field_value)
+    else:
+        matrix0, offset0 = start
+    index = _scalar_index()
+    m0 = linear_parameters(matrix0, offset0, names)
+    scales = obs.linear_scales(matrix0, ctx.field_value, index)
+    rotations = ['rotation about x', 'rotation about y', 'rotation about z']
+    # observability at the start, on at most ~20000 samples (geometry, not precision)
+    step = max(1, d.n_samples // 20000)
+    _, j0, g0 = scalar_linear_residual(m0, raw_t[:, ::step], field[::step], transposed=True)
+    w0 = (1.0 if base is None else base[::step]) / (rel[::step] * g0) ** 2
+    fisher = obs.normalized_fisher(j0, np.broadcast_to(w0, g0.shape), scales,
+                                   ctx.field_value)
+    fisher = fisher + ctx.prior_information(names)
+    _, _, null, condition = obs.eigen_analysis(fisher, ctx.rcond)
+    if null.shape[1] or start is None:
+        undetermined = obs.name_null_space(
+            null, obs.linear12_candidates(matrix0, scales, index)) if null.shape[1] else []
+        message = (obs.undetermined_message(undetermined, raw - offset0) if undetermined else
+                   'the ellipsoid fit is not positive definite: the readings do not lie on '
+                   'an ellipsoid around the offset')
+        return failed(ctx, names, STATUS_UNDETERMINED, message,
+                      rotations + undetermined, condition=condition)
+    prior_mean, prior_weight = ctx.prior_arrays(names)
+    if d.n_samples > _STORED_JACOBIAN_MAX:
+        # large N: the Jacobian is evaluated block by block into the normal equations
+        def residual(m, jac):
+            r, _, g = scalar_linear_residual(m, raw_t, field, False, transposed=True)
+            if not jac:
+                return r, None, g
+            finite = bool(np.all(np.isfinite(g)) and np.all(np.isfinite(m)))
+            return r, BlockScalarJacobian(m, raw_t, field, finite), g
+    else:
+        buffer = np.empty((9, d.n_samples))
+
+        def residual(m, jac):
+            return scalar_linear_residual(m, raw_t, field, jac, transposed=True, out=buffer)
+    outcome = robust_gauss_newton(
+        residual, m0,
+        relative_std=None if d.raw_std is None else rel, noise_std=ctx.absolute_noise,
+        base_weights=base, robust=ctx.robust, prior_mean=prior_mean,
+        prior_weight=prior_weight, max_iterations=ctx.max_iterations,
+        tolerance=ctx.tolerance, noise_floor=ctx.rounding_floor)
+    # the Jacobian (9 N numbers, the largest array of the fit) is not needed any more
+    residual = None
+    outcome.jac = None
+    m = outcome.m
+    matrix, offset = linear_from_parameters(m, names)
+    flip = np.sign(np.diag(matrix))
+    flip[flip == 0] = 1.0
+    matrix = flip[:, None] * matrix
+    m = linear_parameters(matrix, offset, names)
+    sign = np.concatenate([[flip[0]] * 3 + [flip[1]] * 2 + [flip[2]], np.ones(3)])
+    flip2 = np.outer(sign, sign)
+    cov = None if outcome.covariance is None else outcome.covariance * flip2
+    accepted = outcome.weights > 0.0
+    fisher_unit = outcome.fisher_unit * flip2
+    scales = obs.linear_scales(matrix, ctx.field_value, index)
+    unit_sum = float(np.sum(accepted / (rel * outcome.gain) ** 2))
+    fisher = (fisher_unit * np.outer(scales, scales) / ctx.field_value ** 2 / unit_sum
+              + ctx.prior_information(names))
+    _, _, null, condition = obs.eigen_analysis(fisher, ctx.rcond)
+    undetermined = obs.name_null_space(
+        null, obs.linear12_candidates(matrix, scales, index)) if null.shape[1] else []
+    noise = ctx.absolute_noise if ctx.absolute_noise is not None else outcome.sigma
+    if (cov is not None and prior_weight is None and base is None and ctx.absolute_noise is None
+            and np.all(outcome.weights == 1.0)):
+        # Unit weights at the estimated noise: the sandwich collapses to the inverse of the
+        # Fisher information the bound inverts, so the bound is the covariance's diagonal.
+        crlb = std_of(cov, 9)
+    else:
+        crlb = crlb_from_info(fisher_unit / noise ** 2, prior_weight)
+    calibrated = rows_calibrated(raw_t, matrix, offset).T
+    raw_t = None                           # the transposed copy of raw is not needed any more
+    success = outcome.converged and not undetermined
+    message = outcome.message if not undetermined else obs.undetermined_message(
+        undetermined, calibrated)
+    if success:
+        message += '; M upper triangular (rotation not observable from the modulus)'
+    return Estimate(success=success,
+                    status=outcome.status if not undetermined else STATUS_UNDETERMINED,
+                    message=message, model='linear12', names=list(names), params=m, cov=cov,
+                    crlb=crlb, matrix=matrix, offset=offset, accepted=accepted,
+                    calibrated=calibrated, directions=d.reference_vector, vector=False,
+                    sigma_raw=noise, gain=outcome.gain, iterations=outcome.iterations,
+                    converged=outcome.converged, condition=condition,
+                    unobservable=rotations + undetermined)
+
+
+def rows_calibrated(raw_t, matrix, offset) -> NDArray[np.float64]:
+    """Return M (raw - b) as a (3, N) array from raw as (3, N) rows (fast for large N).
+
+    In blocks of columns beyond :data:`_QUADRIC_BLOCK` samples (each column is its own
+    3-term product, so the blocking does not change the values).
+    """
+    n = raw_t.shape[1]
+    if n <= _QUADRIC_BLOCK:
+        return matrix @ (raw_t - offset[:, None])
+    out = np.empty((3, n))
+    for lo in range(0, n, _QUADRIC_BLOCK):
+        np.matmul(matrix, raw_t[:, lo:lo + _QUADRIC_BLOCK] - offset[:, None],
+                  out=out[:, lo:lo + _QUADRIC_BLOCK])
+    return out
