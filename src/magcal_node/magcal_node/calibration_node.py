@@ -461,7 +461,8 @@ class CalibrationNode(FreeModeMixin, Node):
             self.get_logger().error(f'fit failed: {type(err).__name__}: {err}')
             return self._fit_failed(model, method,
                                     f'internal error in the fit: {type(err).__name__}: {err}')
-        units = [w for w in result.warnings if 'read as tesla looks like' in w]
+        units = [w for w, code in zip(result.warnings, result.warning_codes)
+                 if code == 'units_suspect']
         if units:
             # sensor_msgs/MagneticField is tesla by definition: a driver that publishes
             # microtesla or gauss in it is broken, and a calibration of it would be labelled

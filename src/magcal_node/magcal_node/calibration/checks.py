@@ -17,6 +17,7 @@ from .data import CalibrationData
 from .errors import InputDataError
 from .models import default_parameter_names, is_orsted, METHODS, MODELS, ORSTED_STATIC
 from .units import parse_field
+from .warning_codes import FitWarning, warning
 
 
 def check_arguments(data, model: str, method: str) -> None:
@@ -49,7 +50,7 @@ def prepare(data: CalibrationData, model: str, method: str, robust: bool, field,
         noise_std = float(noise_std)
         if not (math.isfinite(noise_std) and noise_std > 0.0):
             raise InputDataError(f'noise_std must be positive and finite, got {noise_std}')
-    warnings: list[str] = []
+    warnings: list[FitWarning] = []
     sanity_check(data)
     n = data.n_samples
     field_arr: Optional[NDArray[np.float64]] = None
@@ -59,7 +60,7 @@ def prepare(data: CalibrationData, model: str, method: str, robust: bool, field,
             if not (math.isfinite(value) and value > 0.0):
                 raise InputDataError(f'field must be positive and finite, got {field!r}')
             if data.reference_scalar is not None:
-                warnings.append('field overrides the reference_scalar column')
+                warnings.append(warning('field_overrides_reference'))
             field_arr = np.full(n, value)
         elif data.reference_scalar is not None:
             field_arr = data.reference_scalar
@@ -152,15 +153,16 @@ def sanity_check(data: CalibrationData) -> None:
                     'within the range, or leave those samples out')
 
 
-def units_check(data: CalibrationData, field: float, warnings: list[str]) -> None:
-    """Warn when tesla readings look like microtesla, nanotesla or gauss."""
+def units_check(data: CalibrationData, field: float, warnings: list[FitWarning]) -> None:
+    """Warn (``units_suspect``) when tesla readings look like microtesla, nanotesla or gauss.
+
+    ``field`` is the expected modulus [T].
+    """
     if data.units != 'T':
         return
     sample = data.raw[::max(1, data.n_samples // 10000)]
     median = float(np.median(np.sqrt(np.einsum('ij,ij->i', sample, sample))))
     for low, high, unit in ((5.0, 1e3, 'uT'), (0.02, 5.0, 'G'), (2e3, 1e6, 'nT')):
         if low <= median < high:
-            warnings.append(f'median |raw| = {median:.3g} read as tesla looks like {unit} '
-                            f'(the expected field is {field:.3g} T): check the units '
-                            f'(e.g. --units {unit})')
+            warnings.append(warning('units_suspect', median=median, unit=unit, field=field))
             return

@@ -9,6 +9,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .data import CalibrationData
+from .warning_codes import FitWarning
 
 
 @dataclasses.dataclass
@@ -37,7 +38,7 @@ class FitContext:
     tref_electronics: float
     tref_time: Optional[float]
     intervals: Any
-    warnings: list[str]
+    warnings: list[FitWarning]
     #: Per-sample std of the scalar reference in raw units, when it adds to ``raw_std``.
     reference_raw_std: Optional[NDArray[np.float64]] = None
     #: True when the modulus is the constant ``field`` argument, not per-sample references.

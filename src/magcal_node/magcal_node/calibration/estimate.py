@@ -10,6 +10,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .context import FitContext
+from .warning_codes import FitWarning
 
 #: Status of a fit refused because the data do not determine the parameters.
 STATUS_UNDETERMINED = -3
@@ -52,7 +53,7 @@ class Estimate:
     condition: float
     unobservable: list[str]
     evaluations: int = 0
-    warnings: list[str] = dataclasses.field(default_factory=list)
+    warnings: list[FitWarning] = dataclasses.field(default_factory=list)
 
     @property
     def std(self) -> NDArray[np.float64]:
@@ -62,7 +63,7 @@ class Estimate:
 
 def failed(ctx: FitContext, names: Sequence[str], status: int, message: str,
            unobservable: list[str], *, iterations: int = 0, condition: float = math.inf,
-           evaluations: int = 0, warnings: Sequence[str] = ()) -> Estimate:
+           evaluations: int = 0, warnings: Sequence[FitWarning] = ()) -> Estimate:
     """Return the estimate of a fit that determined nothing: every number NaN."""
     p = len(names)
     nan = np.full(p, math.nan)

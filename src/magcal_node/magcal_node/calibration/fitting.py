@@ -47,6 +47,7 @@ from .robust import coverage, rejection_cut
 from .scalar import ellipsoid_start, fit_scalar
 from .thin_shell import fit_thin_shell, sigma_eq2
 from .vector import fit_vector
+from .warning_codes import warning
 
 __all__ = ['cramer_rao_bound', 'default_parameter_names', 'ellipsoid_start', 'fit',
            'resolve_model_method', 'STATUS_UNDETERMINED']
@@ -142,7 +143,7 @@ def _screened(ctx: FitContext) -> CalibrationResult:
         ctx, data=d.subset(keep), field=None if ctx.field is None else ctx.field[keep],
         reference_raw_std=(None if ctx.reference_raw_std is None
                            else ctx.reference_raw_std[keep]),
-        warnings=ctx.warnings + found.warnings()))
+        warnings=ctx.warnings + found.fit_warnings()))
 
 
 def _assemble(ctx: FitContext, est: Estimate) -> CalibrationResult:
@@ -185,10 +186,10 @@ def _assemble(ctx: FitContext, est: Estimate) -> CalibrationResult:
             floor = sigma_t * math.sqrt(max(1.0 - len(names) / n_acc, 0.0))
     cov_frac = coverage(directions) if directions is not None else math.nan
     if math.isfinite(cov_frac) and cov_frac < 0.25:
-        warnings.append(f'field directions cover only {100 * cov_frac:.0f} % of the sphere')
+        warnings.append(warning('low_coverage', percent=100 * cov_frac))
     n_rejected = d.n_samples - n_acc
     if n_rejected > 0.1 * d.n_samples:
-        warnings.append(f'{n_rejected} of {d.n_samples} samples rejected as outliers')
+        warnings.append(warning('many_rejected', rejected=n_rejected, total=d.n_samples))
     return CalibrationResult(
         success=bool(est.success), status=int(est.status), message=est.message,
         model=est.model, method=ctx.method, parameter_names=list(names),
@@ -199,7 +200,8 @@ def _assemble(ctx: FitContext, est: Estimate) -> CalibrationResult:
         residual_rms=residual_rms, sigma_eq2=sig2, noise_floor=floor, n_samples=d.n_samples,
         n_rejected=n_rejected, iterations=int(est.iterations), converged=bool(est.converged),
         condition_number=float(est.condition), unobservable=list(est.unobservable),
-        coverage=cov_frac, warnings=warnings,
+        coverage=cov_frac, warnings=[w.text for w in warnings],
+        warning_codes=[w.code for w in warnings],
         reference_temperature_sensor=ctx.tref_sensor,
         reference_temperature_electronics=ctx.tref_electronics,
         reference_time=ctx.tref_time, frame_id=d.frame_id, units=d.units,

@@ -26,6 +26,7 @@ from .robust import balance_weights
 from .scalar import ellipsoid_start, robust_ellipsoid_start
 from .solver import robust_gauss_newton
 from .vector import wls_axes
+from .warning_codes import FitWarning, warning
 
 VARIABLE_LABEL = {'temperature_sensor': 'sensor temperature',
                   'temperature_electronics': 'electronics temperature', 'time': 'time'}
@@ -59,10 +60,10 @@ def fit_orsted(ctx: FitContext, vector: bool) -> Estimate:
             absent.setdefault(variable, []).append(name)
         else:
             active.append(name)
-    warnings = []
+    warnings: list[FitWarning] = []
     for variable, names_absent in absent.items():
-        warnings.append(f'no {VARIABLE_LABEL[variable]} in the data: dropped '
-                        + ', '.join(names_absent))
+        warnings.append(warning('variable_absent', variable=VARIABLE_LABEL[variable],
+                                names=', '.join(names_absent)))
     # start: the static model from a linear fit
     if vector:
         design = np.concatenate([d.reference_vector, np.ones((d.n_samples, 1))], axis=1)
@@ -148,8 +149,8 @@ def fit_orsted(ctx: FitContext, vector: bool) -> Estimate:
         others = [active[keep[j]] for j in np.argsort(-np.abs(vec))
                   if j != k and abs(vec[j]) > 0.3][:2]
         unobservable.append(obs.describe_parameter(name))
-        warnings.append(f'dropped {obs.describe_parameter(name)}: '
-                        + _drop_reason(d, name, others))
+        warnings.append(warning('term_dropped', term=obs.describe_parameter(name),
+                                reason=_drop_reason(d, name, others)))
         keep.pop(k)
     names = [active[k] for k in keep]
     m0 = m_active[keep]

@@ -68,6 +68,9 @@ class CalibrationResult:
     created: Optional[str] = None
     #: The reference (coil) frame a vector fit's ``matrix`` maps into ('' when unknown).
     reference_frame_id: str = ''
+    #: The code of each of the fit's own ``warnings``, in order (:mod:`.warning_codes`):
+    #: warnings added after the fit (by a node) have none, nor a result read from a file.
+    warning_codes: list[str] = dataclasses.field(default_factory=list)
 
     def parameter(self, name: str) -> float:
         """Return the value of the parameter ``name``."""
@@ -142,6 +145,7 @@ class CalibrationResult:
             'unobservable': list(self.unobservable),
             'coverage': _num(self.coverage),
             'warnings': list(self.warnings),
+            'warning_codes': list(self.warning_codes),
             'condition_number': _num(self.condition_number),
             'iterations': int(self.iterations),
             'units': self.units,

@@ -21,6 +21,8 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
+from .warning_codes import FitWarning, warning
+
 #: A reference this far from the calibrated field (fraction of the typical modulus) is wrong.
 GROSS_FRACTION = 0.02
 #: More contradicted samples than this fraction: the references as a whole are wrong.
@@ -53,11 +55,16 @@ class Screening:
 
     def warnings(self) -> list[str]:
         """Return one warning per kind found, naming its count and its first sample."""
+        return [w.text for w in self.fit_warnings()]
+
+    def fit_warnings(self) -> list[FitWarning]:
+        """Return :meth:`warnings` with their codes (``reference_<kind>_contradicted``)."""
         out = []
         for kind, text in KINDS.items():
             found = sorted(i for i, k in self.kinds.items() if k == kind)
             if found:
-                out.append(f'{len(found)} samples left out: {text} ({self.details[found[0]]})')
+                out.append(warning(f'reference_{kind}_contradicted', count=len(found),
+                                   kind=text, detail=self.details[found[0]]))
         return out
 
     def refusal(self, n_samples: int) -> str:

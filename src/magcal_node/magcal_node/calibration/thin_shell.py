@@ -21,6 +21,7 @@ from .errors import InputDataError
 from .estimate import Estimate, failed, STATUS_UNDETERMINED
 from .models import full_linear_scalar_jacobian, LINEAR12_NAMES, linear_parameters
 from .solver import STATUS_CONVERGED, STATUS_MAX_ITERATIONS, STATUS_SINGULAR
+from .warning_codes import FitWarning, warning
 
 #: The 12 parameters of seed eq. 1, ``x~ = B x + A``, in the order of one pass.
 EQ1_NAMES: tuple[str, ...] = ('B_x', 'B_xy', 'B_xz', 'B_yx', 'B_y', 'B_yz',
@@ -257,10 +258,9 @@ def fit_thin_shell(ctx: FitContext) -> Estimate:
         if geometry:
             message += f' ({geometry})'
         status = STATUS_MAX_ITERATIONS
-    warnings = []
+    warnings: list[FitWarning] = []
     if outcome.at_edge:
-        warnings.append('bisection ended outside the initial interval of '
-                        + ', '.join(outcome.at_edge) + ' (widen the intervals)')
+        warnings.append(warning('interval_edge', names=', '.join(outcome.at_edge)))
     return Estimate(success=success, status=status, message=message, model='linear12',
                     names=list(LINEAR12_NAMES), params=params, cov=cov, crlb=crlb,
                     matrix=matrix, offset=offset, accepted=np.ones(d.n_samples, dtype=bool),

@@ -1,0 +1,39 @@
+"""The warnings a fit can carry: code -> message template (like scipy's TERMINATION_MESSAGES).
+
+A result's ``warnings`` are the texts, ``warning_codes`` their codes in the same order: a
+caller tests a code, never a text. :func:`warning` fills a template; the fields are named in
+each template (tesla, degrees Celsius and seconds where they carry a unit).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+#: Code -> message template (``str.format`` fields).
+WARNING_MESSAGES: dict[str, str] = {
+    'field_overrides_reference': 'field overrides the reference_scalar column',
+    'units_suspect': ('median |raw| = {median:.3g} read as tesla looks like {unit} (the '
+                      'expected field is {field:.3g} T): check the units (e.g. --units {unit})'),
+    'reference_modulus_contradicted': '{count} samples left out: {kind} ({detail})',
+    'reference_sign_contradicted': '{count} samples left out: {kind} ({detail})',
+    'reference_field_contradicted': '{count} samples left out: {kind} ({detail})',
+    'variable_absent': 'no {variable} in the data: dropped {names}',
+    'term_dropped': 'dropped {term}: {reason}',
+    'interval_edge': ('bisection ended outside the initial interval of {names} (widen the '
+                      'intervals)'),
+    'low_coverage': 'field directions cover only {percent:.0f} % of the sphere',
+    'many_rejected': '{rejected} of {total} samples rejected as outliers',
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class FitWarning:
+    """One warning of a fit: its code (a key of :data:`WARNING_MESSAGES`) and its text."""
+
+    code: str
+    text: str
+
+
+def warning(code: str, **fields) -> FitWarning:
+    """Return the warning ``code`` with its template filled from ``fields``."""
+    return FitWarning(code, WARNING_MESSAGES[code].format(**fields))
