@@ -13,7 +13,8 @@ Reading a session (:func:`read_session`) discovers the topics by type: one
 output and are ignored), the ``magcal_msgs/FieldCommand`` coil steps, the
 ``sensor_msgs/Temperature`` topics ending in ``sensor`` / ``electronics``, and any
 ``magcal_msgs/Calibration`` results. MagneticField messages are decoded with a vectorized
-numpy view of their CDR bytes (:func:`decode_magnetic_field`), checked against the rosbags
+numpy view of their CDR bytes (:func:`~.bag_types.decode_magnetic_field`, with the types and
+typestores in :mod:`.bag_types`), checked against the rosbags
 deserializer, which stays the reference and the fallback for any message the fast path does
 not recognise. :func:`feed_accumulator` then gives the messages to a
 :class:`~magcal_node.ingest.accumulator.StepAccumulator` in header-stamp order exactly as the
@@ -30,22 +31,19 @@ import os
 import pathlib
 import shutil
 import tempfile
-from types import SimpleNamespace
-from typing import Callable, Iterable, Iterator, Optional, Sequence
+from typing import Iterable, Iterator, Optional
 
 import numpy as np
 from numpy.typing import NDArray
 
 from .accumulator import StepAccumulator
-from .errors import BagError, CorruptBagError, MissingDefinitionError, NotABagError, TopicError
+from .bag_types import (
+    CALIBRATION, decode_magnetic_field, decode_temperatures, FIELD_COMMAND, MAGNETIC_FIELD,
+    magcal_typestore, SCALAR_FIELD, stamp_ns, TEMPERATURE, type_definition,
+    typestore_from_connections)
+from .bag_types import CALIBRATION_STATUS  # noqa: F401 - named with the other bag types
+from .errors import BagError, CorruptBagError, NotABagError, TopicError
 from .messages import field_command_event, stamp_to_seconds
-
-MAGNETIC_FIELD = 'sensor_msgs/msg/MagneticField'
-FIELD_COMMAND = 'magcal_msgs/msg/FieldCommand'
-TEMPERATURE = 'sensor_msgs/msg/Temperature'
-SCALAR_FIELD = 'magcal_msgs/msg/ScalarField'
-CALIBRATION = 'magcal_msgs/msg/Calibration'
-CALIBRATION_STATUS = 'magcal_msgs/msg/CalibrationStatus'
 
 #: Types ``magcal record`` records by default (discovered on the graph by type).
 RECORDED_TYPES = (MAGNETIC_FIELD, FIELD_COMMAND, TEMPERATURE, SCALAR_FIELD, CALIBRATION)
@@ -53,99 +51,9 @@ RECORDED_TYPES = (MAGNETIC_FIELD, FIELD_COMMAND, TEMPERATURE, SCALAR_FIELD, CALI
 #: Suffix of the calibration node's corrected output (a MagneticField topic that is no input).
 CALIBRATED_SUFFIX = '/calibrated'
 
-#: The interface package whose definitions are registered from its ``.msg`` text.
-MSG_PACKAGE = 'magcal_msgs'
-
 STORAGES = ('mcap', 'sqlite3')
 STORAGE_SUFFIX = {'mcap': '.mcap', 'sqlite3': '.db3'}
 _MAGIC = {'.mcap': b'\x89MCAP0\r\n', '.db3': b'SQLite format 3\x00'}
-
-#: CDR encapsulation header of little-endian plain CDR (what rmw_fastrtps writes).
-_CDR_LE = (0, 1)
-
-
-# -- type store ------------------------------------------------------------------------------
-
-
-def msg_dir() -> pathlib.Path:
-    """Return the directory of the ``magcal_msgs`` ``.msg`` files (installed, else source)."""
-    try:
-        from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
-    except ImportError:  # pragma: no cover - ament_index is part of every ROS environment
-        pass
-    else:
-        try:
-            installed = pathlib.Path(get_package_share_directory(MSG_PACKAGE)) / 'msg'
-        except (PackageNotFoundError, ValueError, KeyError):
-            installed = None
-        if installed is not None and installed.is_dir():
-            return installed
-    source = pathlib.Path(__file__).resolve().parents[2] / MSG_PACKAGE / 'msg'
-    if source.is_dir():
-        return source
-    raise BagError(f'cannot find the {MSG_PACKAGE} message definitions (run make build)')
-
-
-def magcal_typestore():
-    """Return a Jazzy typestore with ``magcal_msgs`` registered from its ``.msg`` text."""
-    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
-
-    typestore = get_typestore(Stores.ROS2_JAZZY)
-    types: dict = {}
-    for path in sorted(msg_dir().glob('*.msg')):
-        types.update(get_types_from_msg(path.read_text(encoding='utf-8'),
-                                        f'{MSG_PACKAGE}/msg/{path.stem}'))
-    typestore.register(types)
-    return typestore
-
-
-def type_definition(typestore, msgtype: str) -> tuple[str, str]:
-    """Return (ros2msg definition with its dependencies, RIHS01 type hash) of ``msgtype``."""
-    msgdef, _ = typestore.generate_msgdef(msgtype, ros_version=2)
-    return msgdef, typestore.hash_rihs01(msgtype)
-
-
-def _typestore_from_connections(connections, where: str):
-    """Return a typestore of the definitions the bag embeds (standard types as fallback).
-
-    A type of a non-standard package without an embedded definition raises
-    MissingDefinitionError: the bag cannot be decoded without it.
-    """
-    from rosbags.interfaces import MessageDefinitionFormat
-    from rosbags.typesys import Stores, get_types_from_idl, get_types_from_msg, get_typestore
-
-    standard = get_typestore(Stores.ROS2_JAZZY)
-    types: dict = {}
-    missing = []
-    for conn in connections:
-        fmt = conn.msgdef.format
-        try:
-            if fmt == MessageDefinitionFormat.MSG and conn.msgdef.data.strip():
-                types.update(get_types_from_msg(conn.msgdef.data, conn.msgtype))
-            elif fmt == MessageDefinitionFormat.IDL and conn.msgdef.data.strip():
-                sep = '=' * 80 + '\n'
-                for part in conn.msgdef.data.split(sep):
-                    if part.startswith('IDL: '):
-                        part = part.split('\n', 1)[1]
-                    if part.strip():
-                        types.update(get_types_from_idl(part))
-            elif conn.msgtype in standard.fielddefs:
-                # A standard type without its definition: take Jazzy's.
-                msgdef, _ = standard.generate_msgdef(conn.msgtype, ros_version=2)
-                types.update(get_types_from_msg(msgdef, conn.msgtype))
-            else:
-                missing.append(f'{conn.msgtype} on {conn.topic}')
-        except Exception as err:  # noqa: BLE001 - the parser raises several kinds
-            raise CorruptBagError(f'{where}: the definition of {conn.msgtype} on {conn.topic} '
-                                  f'does not parse: {err}') from err
-    if missing:
-        raise MissingDefinitionError(
-            f'{where}: custom message types without embedded definitions: '
-            f'{", ".join(sorted(set(missing)))} (the bag cannot be decoded without them)')
-    # Only the types the bag uses: registering all of Jazzy's costs 0.1 s per bag.
-    typestore = get_typestore(Stores.EMPTY)
-    typestore.register(types)
-    return typestore
 
 
 # -- paths -----------------------------------------------------------------------------------
@@ -277,98 +185,6 @@ class Session:
                 yield kinds[index - n_read]
 
 
-def _stamp_ns(msg) -> int:
-    stamp = msg.header.stamp
-    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
-
-
-def decode_stamped(raws: Sequence[bytes], n_float64: int, msgtype: str,
-                   reference: Callable[[object], Sequence[float]], typestore=None
-                   ) -> tuple[NDArray, NDArray, NDArray, NDArray]:
-    """Decode messages laid out as a std_msgs/Header then ``n_float64`` float64 values.
-
-    Returns (sec, nanosec, values (n, n_float64), frame_ids). Little-endian CDR messages are
-    read through a numpy view of their bytes, grouped by size (the layout depends on the
-    length of ``frame_id`` only); any other message (big-endian, inconsistent lengths) goes
-    through ``typestore.deserialize_cdr`` and ``reference(msg)``, the reference path.
-    """
-    n = len(raws)
-    tail = 8 * n_float64
-    sec = np.zeros(n, dtype=np.int64)
-    nanosec = np.zeros(n, dtype=np.int64)
-    values = np.zeros((n, n_float64), dtype=np.float64)
-    frame_ids = np.empty(n, dtype=object)
-    sizes = np.fromiter(map(len, raws), dtype=np.int64, count=n)
-    slow: list[int] = []
-    for size in np.unique(sizes).tolist():
-        index = np.flatnonzero(sizes == size)
-        if size < 16 + 1 + tail:
-            slow.extend(index.tolist())
-            continue
-        block = np.frombuffer(b''.join([raws[i] for i in index.tolist()]),
-                              dtype=np.uint8).reshape(len(index), size)
-        length = np.ascontiguousarray(block[:, 12:16]).view('<u4')[:, 0].astype(np.int64)
-        offset = 4 + ((12 + length + 7) // 8) * 8
-        good = ((block[:, 0] == _CDR_LE[0]) & (block[:, 1] == _CDR_LE[1]) & (length >= 1)
-                & (offset == size - tail))
-        if not np.all(good):
-            slow.extend(index[~good].tolist())
-            index, block, length = index[good], block[good], length[good]
-            if not len(index):
-                continue
-        off = size - tail
-        sec[index] = np.ascontiguousarray(block[:, 4:8]).view('<i4')[:, 0]
-        nanosec[index] = np.ascontiguousarray(block[:, 8:12]).view('<u4')[:, 0]
-        values[index] = np.ascontiguousarray(block[:, off:]).view('<f8')
-        for length_value in np.unique(length).tolist():
-            rows = np.flatnonzero(length == length_value)
-            if length_value == 1:
-                frame_ids[index[rows]] = ''
-                continue
-            text = np.ascontiguousarray(block[rows, 16:16 + length_value - 1])
-            keys = text.view(np.dtype((np.void, length_value - 1))).ravel()
-            unique, inverse = np.unique(keys, return_inverse=True)
-            names = [bytes(u).decode('utf-8', errors='replace') for u in unique]
-            frame_ids[index[rows]] = np.array(names, dtype=object)[inverse.ravel()]
-    if slow:
-        if typestore is None:
-            from rosbags.typesys import Stores, get_typestore
-            typestore = get_typestore(Stores.ROS2_JAZZY)
-        for i in slow:
-            msg = typestore.deserialize_cdr(raws[i], msgtype)
-            sec[i] = msg.header.stamp.sec
-            nanosec[i] = msg.header.stamp.nanosec
-            values[i] = reference(msg)
-            frame_ids[i] = msg.header.frame_id
-    return sec, nanosec, values, frame_ids
-
-
-def decode_magnetic_field(raws: Sequence[bytes], typestore=None
-                          ) -> tuple[NDArray, NDArray, NDArray, NDArray]:
-    """Decode serialized sensor_msgs/MagneticField: (sec, nanosec, field (n, 3), frame_ids)."""
-    sec, nanosec, values, frame_ids = decode_stamped(
-        raws, 12, MAGNETIC_FIELD, lambda m: (m.magnetic_field.x, m.magnetic_field.y,
-                                             m.magnetic_field.z,
-                                             *m.magnetic_field_covariance), typestore)
-    return sec, nanosec, np.ascontiguousarray(values[:, :3]), frame_ids
-
-
-def decode_temperatures(raws: Sequence[bytes], typestore=None) -> list:
-    """Decode serialized sensor_msgs/Temperature into light objects with the message's fields.
-
-    Each has ``header.stamp.sec``, ``header.stamp.nanosec``, ``header.frame_id``,
-    ``temperature`` [degC] and ``variance``, as the deserialized message has.
-    """
-    sec, nanosec, values, frame_ids = decode_stamped(
-        raws, 2, TEMPERATURE, lambda m: (m.temperature, m.variance), typestore)
-    out = []
-    for s, ns, (celsius, variance), frame in zip(sec.tolist(), nanosec.tolist(),
-                                                 values.tolist(), frame_ids.tolist()):
-        header = SimpleNamespace(stamp=SimpleNamespace(sec=s, nanosec=ns), frame_id=frame)
-        out.append(SimpleNamespace(header=header, temperature=celsius, variance=variance))
-    return out
-
-
 def _select_magnetic_topic(topics: dict[str, str], topic: Optional[str], where: str) -> str:
     candidates = sorted(name for name, msgtype in topics.items()
                         if msgtype == MAGNETIC_FIELD and not name.endswith(CALIBRATED_SUFFIX))
@@ -483,7 +299,7 @@ def read_session(path: str | os.PathLike, topic: Optional[str] = None) -> Sessio
         wanted = [c for c in connections
                   if c.topic == magnetic or c.msgtype in (FIELD_COMMAND, CALIBRATION, SCALAR_FIELD)
                   or (c.msgtype == TEMPERATURE and _temperature_role(c.topic))]
-        typestore = _typestore_from_connections(wanted, where)
+        typestore = typestore_from_connections(wanted, where)
         raws: list[bytes] = []
         logs: list[int] = []
         others: list[tuple[object, int, bytes]] = []
@@ -520,13 +336,13 @@ def read_session(path: str | os.PathLike, topic: Optional[str] = None) -> Sessio
                          if o[0].msgtype == TEMPERATURE and _temperature_role(o[0].topic) == which]
                 decoded = decode_temperatures([o[2] for o in temps], typestore)
                 temperatures[which] = [
-                    Message(conn.topic, conn.msgtype, _stamp_ns(msg), log_ns, msg, data)
+                    Message(conn.topic, conn.msgtype, stamp_ns(msg), log_ns, msg, data)
                     for (conn, log_ns, data), msg in zip(temps, decoded)]
             for conn, log_ns, data in others:
                 if conn.msgtype == TEMPERATURE:
                     continue
                 msg = typestore.deserialize_cdr(data, conn.msgtype)
-                message = Message(conn.topic, conn.msgtype, _stamp_ns(msg), log_ns, msg, data)
+                message = Message(conn.topic, conn.msgtype, stamp_ns(msg), log_ns, msg, data)
                 if conn.msgtype == FIELD_COMMAND:
                     commands.append(message)
                 elif conn.msgtype == SCALAR_FIELD:

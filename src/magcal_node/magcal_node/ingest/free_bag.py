@@ -24,8 +24,8 @@ from numpy.typing import NDArray
 
 from ..calibration import CalibrationData
 from ..calibration.units import canonical_unit
-from .bags import (_reason, _typestore_from_connections, decode_stamped, MAGNETIC_FIELD,
-                   open_magnetic, Readings)
+from .bag_types import decode_stamped, MAGNETIC_FIELD, typestore_from_connections
+from .bags import _reason, open_magnetic, Readings
 from .errors import CorruptBagError, TopicError
 
 #: Seconds between two redraws of the progress line.
@@ -90,7 +90,7 @@ def read_free_readings(path: str | os.PathLike, topic: Optional[str] = None,
     where, reader, connections, topics, magnetic = open_magnetic(path, topic)
     try:
         wanted = [c for c in connections if c.topic == magnetic]
-        typestore = _typestore_from_connections(wanted, where)
+        typestore = typestore_from_connections(wanted, where)
         total = sum(c.msgcount for c in wanted)
         display = (progress or Progress)(magnetic, total)
         raws: list[bytes] = []
