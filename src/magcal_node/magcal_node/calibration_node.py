@@ -48,8 +48,6 @@ from __future__ import annotations
 
 import concurrent.futures
 import dataclasses
-import os
-import pathlib
 import threading
 import time
 from typing import Optional
@@ -57,28 +55,26 @@ from typing import Optional
 import numpy as np
 import rclpy
 from rcl_interfaces.msg import SetParametersResult
-from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import (DurabilityPolicy, QoSProfile, ReliabilityPolicy,
                        qos_profile_sensor_data)
 from sensor_msgs.msg import MagneticField, Temperature
-from std_srvs.srv import Trigger
 
 from magcal_msgs.msg import Calibration, CalibrationStatus, FieldCommand, ScalarField
-from magcal_msgs.srv import GetCalibration, SaveCalibration, SetMethod
 
-from .calibration import METHODS, MODELS, CalibrationResult, fit, save_calibration
+from .calibration import METHODS, MODELS, CalibrationResult, fit
 from .calibration.errors import MagcalError
-from .calibration.robust import coverage
 from .calibration.summary import format_budget
 from .certificate_file import budget_file_keys, budget_outputs, load_certificate
+from .calibration_services import plain_file_name, CalibrationServices
+from .calibration_status import CalibrationStatusMixin
 from .correction import correct_stream, Correction, CorrectionError, LatestTemperatures
-from .diagnostics import calibration_node_status, DiagnosticsPublisher
+from .diagnostics import DiagnosticsPublisher
 from .free_node import FreeModeMixin
-from .node_main import batch_subscription, descriptor as _descriptor
-from .ingest.accumulator import StepAccumulator
+from .node_main import batch_subscription, declare_table
+from .ingest.accumulator import left_out_warnings, StepAccumulator
 from .ingest.journal import JournalWriter, replay
 from .ingest.messages import field_command_event, stamp_to_seconds
 from .ros_conversions import field_msg, field_readings, result_to_msg
@@ -98,64 +94,58 @@ SIDE_CHANNEL_WAIT_S = 2.0
 MIN_STEPS = {'vector': 6, 'scalar': 12, 'thin_shell_bisection': 12, 'orsted': 12, 'auto': 6}
 
 
-class CalibrationNode(FreeModeMixin, Node):
+#: The node's parameters: (name, default, description, range, read_only), as declare_table.
+PARAMETERS = (
+    ('model', 'linear12', f'Inverse model to fit: {", ".join(MODELS)}.', None, False),
+    ('method', 'auto',
+     f'Estimator: {", ".join(METHODS)}; auto = vector against the coil commands.', None, False),
+    ('reference', 'vector',
+     "What the readings are calibrated against: 'vector' (the coil's commanded field of each "
+     "step), 'scalar' (the scalar_field topic: an absolute scalar magnetometer) or 'field' (a "
+     'known constant modulus, field_T).'),
+    ('field_T', 0.0, "The field modulus at the site [T] for reference 'field' (e.g. from IGRF).",
+     (0.0, 1e-2)),
+    ('robust', True, 'Huber-weight the fit and count rejected samples.', None, False),
+    ('min_steps', 0, "Settled steps needed before fitting (0: the method's minimum).",
+     (0, 1_000_000), False),
+    ('extra_settle_s', 0.0, 'Readings discarded after the coil reports settled [s].',
+     (0.0, 3600.0)),
+    ('outlier_cut', 4.5,
+     'Readings farther than this many robust sigmas from a step median are rejected.',
+     (2.0, 100.0)),
+    ('min_readings_per_step', 3, 'Usable readings a step needs to give a sample.',
+     (1, 1_000_000)),
+    ('frame_id', '', 'Accept readings of this sensor frame only (empty: the first frame seen).'),
+    ('autofit', True, 'Fit when the coil sequence completes.', None, False),
+    ('output_dir', '',
+     'Directory calibration files are saved in (empty: the working directory); save requests '
+     'cannot name a file outside it.'),
+    ('output_file', 'calibration.yaml', 'Default file name of ~/save_calibration.', None,
+     False),
+    ('reliable_input', False,
+     'Subscribe to magnetic_field and the temperatures with reliable QoS (a deep history) '
+     'instead of sensor-data QoS.'),
+    ('fit_timeout_s', 120.0, 'Longest a service call waits for a fit [s].', (0.1, 3600.0),
+     False),
+    ('journal', '',
+     'Append every reading, coil step, temperature and scalar reference to this journal '
+     'file, and resume from it when it exists (empty: no journal).'),
+    ('max_time_jump_s', 60.0,
+     'A reading stamped this much [s] away from the latest one is a clock jump and is '
+     'rejected (0: no check).', (0.0, 1e9)),
+    ('reference_certificate', '',
+     "Path of the reference's certificate (YAML, kind coil or scalar): every fit gets its "
+     'uncertainty budget, logged and saved with the calibration (empty: none).'),
+)
+
+
+class CalibrationNode(CalibrationServices, CalibrationStatusMixin, FreeModeMixin, Node):
     """Accumulate samples, fit on completion or request, publish and serve the result."""
 
     def __init__(self, **kwargs) -> None:
         """Declare parameters, topics and services."""
         super().__init__('calibration_node', **kwargs)
-        self.declare_parameter('model', 'linear12', _descriptor(
-            f'Inverse model to fit: {", ".join(MODELS)}.'))
-        self.declare_parameter('method', 'auto', _descriptor(
-            f'Estimator: {", ".join(METHODS)}; auto = vector against the coil commands.'))
-        self.declare_parameter('reference', 'vector', _descriptor(
-            "What the readings are calibrated against: 'vector' (the coil's commanded field "
-            "of each step), 'scalar' (the scalar_field topic: an absolute scalar "
-            "magnetometer) or 'field' (a known constant modulus, field_T).", read_only=True))
-        self.declare_parameter('field_T', 0.0, _descriptor(
-            "The field modulus at the site [T] for reference 'field' (e.g. from IGRF).",
-            read_only=True, float_range=(0.0, 1e-2)))
-        self.declare_parameter('robust', True, _descriptor(
-            'Huber-weight the fit and count rejected samples.'))
-        self.declare_parameter('min_steps', 0, _descriptor(
-            "Settled steps needed before fitting (0: the method's minimum).",
-            int_range=(0, 1_000_000)))
-        self.declare_parameter('extra_settle_s', 0.0, _descriptor(
-            'Readings discarded after the coil reports settled [s].', read_only=True,
-            float_range=(0.0, 3600.0)))
-        self.declare_parameter('outlier_cut', 4.5, _descriptor(
-            'Readings farther than this many robust sigmas from a step median are rejected.',
-            read_only=True, float_range=(2.0, 100.0)))
-        self.declare_parameter('min_readings_per_step', 3, _descriptor(
-            'Usable readings a step needs to give a sample.', read_only=True,
-            int_range=(1, 1_000_000)))
-        self.declare_parameter('frame_id', '', _descriptor(
-            'Accept readings of this sensor frame only (empty: the first frame seen).',
-            read_only=True))
-        self.declare_parameter('autofit', True, _descriptor(
-            'Fit when the coil sequence completes.'))
-        self.declare_parameter('output_dir', '', _descriptor(
-            'Directory calibration files are saved in (empty: the working directory); '
-            'save requests cannot name a file outside it.', read_only=True))
-        self.declare_parameter('output_file', 'calibration.yaml', _descriptor(
-            'Default file name of ~/save_calibration.'))
-        self.declare_parameter('reliable_input', False, _descriptor(
-            'Subscribe to magnetic_field and the temperatures with reliable QoS (a deep '
-            'history) instead of sensor-data QoS.',
-            read_only=True))
-        self.declare_parameter('fit_timeout_s', 120.0, _descriptor(
-            'Longest a service call waits for a fit [s].', float_range=(0.1, 3600.0)))
-        self.declare_parameter('journal', '', _descriptor(
-            'Append every reading, coil step, temperature and scalar reference to this '
-            'journal file, and resume from it when it exists (empty: no journal).',
-            read_only=True))
-        self.declare_parameter('max_time_jump_s', 60.0, _descriptor(
-            'A reading stamped this much [s] away from the latest one is a clock jump and '
-            'is rejected (0: no check).', read_only=True, float_range=(0.0, 1e9)))
-        self.declare_parameter('reference_certificate', '', _descriptor(
-            "Path of the reference's certificate (YAML, kind coil or scalar): every fit gets "
-            'its uncertainty budget, logged and saved with the calibration (empty: none).',
-            read_only=True))
+        declare_table(self, PARAMETERS)
         self._declare_free_parameters()
         self.add_on_set_parameters_callback(self._check_parameters)
         certificate_path = self._param('reference_certificate')
@@ -273,7 +263,7 @@ class CalibrationNode(FreeModeMixin, Node):
             if param.name == 'method' and param.value not in METHODS:
                 return SetParametersResult(
                     successful=False, reason=f'method must be one of {", ".join(METHODS)}')
-            if param.name == 'output_file' and not _plain_file_name(param.value):
+            if param.name == 'output_file' and not plain_file_name(param.value):
                 return SetParametersResult(
                     successful=False, reason='output_file must be a plain file name')
         return SetParametersResult(successful=True)
@@ -494,26 +484,10 @@ class CalibrationNode(FreeModeMixin, Node):
             return self._fit_failed(model, method, f'{units[0].split(":")[0]}: '
                                     'sensor_msgs/MagneticField carries tesla; fix the '
                                     "driver's units (no calibration made)")
-        if reference == 'scalar' and no_scalar:
-            result.warnings.append(
-                f'the scalar reference sent nothing during {len(no_scalar)} steps '
-                f'(first: step {no_scalar[0]}): they are left out')
-        if short:
-            result.warnings.append(
-                f'{len(short)} settled steps had fewer than '
-                f'{self._accumulator.min_readings_per_step} readings (first: step {short[0]}) '
-                'and are left out: readings were lost on the way, or the dwell is too short')
-        if counts.other_frame:
-            result.warnings.append(
-                f'{counts.other_frame} readings of another sensor frame than '
-                f'{data.frame_id!r} were left out (did the frame_id change mid-run?)')
-        if counts.time_jump:
-            result.warnings.append(
-                f'{counts.time_jump} readings were left out: the sensor clock jumped from '
-                f'{jump[0]:.3f} s to {jump[1]:.3f} s')
-        if counts.duplicate:
-            result.warnings.append(
-                f'{counts.duplicate} readings repeated the stamp of another and were left out')
+        for item in left_out_warnings(counts, jump, short, no_scalar,
+                                      self._accumulator.min_readings_per_step, data.frame_id,
+                                      reference == 'scalar'):
+            result.add_warning(item)
         budget_keys = self._budget_of(result, data)
         msg = result_to_msg(result, self.get_clock().now().to_msg())
         with self._lock:
@@ -564,182 +538,6 @@ class CalibrationNode(FreeModeMixin, Node):
         except concurrent.futures.TimeoutError:
             return False, 'the fit is still running; ask again later'
 
-    # -- services ---------------------------------------------------------------------------
-
-    def _on_get_calibration(self, request, response):
-        try:
-            method = request.method or None
-            if method is not None and method not in METHODS:
-                response.success = False
-                response.message = f'unknown method {method!r}: use one of {", ".join(METHODS)}'
-                return response
-            running = self._fit_future is not None and not self._fit_future.done()
-            if request.refit or (self._result_msg is None and not running) or (
-                    method is not None and self._result is not None
-                    and self._result.method != method):
-                ok, message = self._wait(self._start_fit(method))
-            elif running:
-                ok, message = self._wait(self._fit_future)
-            else:
-                ok, message = self._result.success, self._result.message
-            with self._lock:
-                msg = self._result_msg
-                result = self._result
-                response.success = bool(ok and msg is not None and msg.success)
-                if response.success:
-                    # The explicit call: the fit it answers with is the calibration in use.
-                    self._commit(result)
-            if msg is not None:
-                response.calibration = msg
-            response.message = message
-        except Exception as err:  # noqa: BLE001 - a service callback must never raise
-            response.success = False
-            response.message = f'internal error: {type(err).__name__}: {err}'
-        return response
-
-    def _on_reset(self, request, response):
-        try:
-            with self._lock:
-                self._accumulator.reset()
-                if self._free is not None:
-                    self._free = self._make_free_samples()
-                self._result = None
-                self._result_msg = None
-                self._committed = None
-                self._correction = None
-                self._autofit_done_for = None
-                if self._journal is not None:
-                    self._journal.reset()
-                self._set_state('waiting', 'reset: no samples')
-            response.success = True
-            response.message = 'samples and calibration cleared'
-        except Exception as err:  # noqa: BLE001
-            response.success = False
-            response.message = f'internal error: {err}'
-        return response
-
-    def _on_save(self, request, response):
-        try:
-            name = request.filename or self._param('output_file')
-            if not _plain_file_name(name):
-                response.success = False
-                response.message = (f'{name!r} is not a plain file name: files are saved only '
-                                    "in the node's output_dir")
-                return response
-            with self._lock:
-                result = self._committed
-                budget = self._budget
-            if result is None:
-                response.success = False
-                response.message = ('no calibration in use to save yet: call '
-                                    '~/get_calibration first (it puts the latest fit in use)')
-                return response
-            directory = pathlib.Path(self._param('output_dir') or os.getcwd())
-            path = directory / name
-            if path.is_symlink():
-                response.success = False
-                response.message = (f'{name!r} is a symbolic link in the output_dir: not '
-                                    'overwritten (files are saved only in the output_dir)')
-                return response
-            save_calibration(path, result,
-                             budget[1] if budget is not None and budget[0] is result else None)
-            response.success = True
-            response.path = str(path.resolve())
-            response.message = f'saved {result.model} calibration to {response.path}'
-        except (MagcalError, OSError) as err:
-            response.success = False
-            response.message = f'cannot save: {err}'
-        except Exception as err:  # noqa: BLE001
-            response.success = False
-            response.message = f'internal error: {type(err).__name__}: {err}'
-        return response
-
-    def _on_set_method(self, request, response):
-        try:
-            params = []
-            if request.model:
-                params.append(rclpy.parameter.Parameter('model', value=request.model))
-            if request.method:
-                params.append(rclpy.parameter.Parameter('method', value=request.method))
-            results = self.set_parameters(params)
-            failed = [r.reason for r in results if not r.successful]
-            response.success = not failed
-            response.message = '; '.join(failed) or (
-                f'next fit: {self._param("model")} with {self._param("method")}')
-        except Exception as err:  # noqa: BLE001
-            response.success = False
-            response.message = f'internal error: {type(err).__name__}: {err}'
-        return response
-
-    # -- status -----------------------------------------------------------------------------
-
-    def _set_state(self, state: str, message: str) -> None:
-        """Record the node's state (call with the lock held)."""
-        self._state = state
-        self._state_message = message
-
-    def _publish_status(self) -> None:
-        with self._lock:
-            if self._journal is not None:
-                # Whatever this status counts is in the journal file first (acknowledged).
-                self._journal.flush()
-            acc = self._accumulator
-            msg = CalibrationStatus()
-            msg.header.stamp = self.get_clock().now().to_msg()
-            msg.header.frame_id = acc.frame_id
-            msg.steps_seen = acc.steps_seen
-            msg.steps_expected = acc.step_count
-            msg.samples = acc.counts.used
-            msg.samples_rejected = acc.counts.rejected
-            msg.temperature_readings = acc.counts.temperature
-            msg.scalar_readings = acc.counts.scalar
-            msg.coverage = coverage(np.array([s.reference for s in acc.samples]).reshape(-1, 3))
-            msg.running_residual = (float(self._result.residual_rms)
-                                    if self._result is not None else 0.0)
-            msg.state = self._state
-            counts = acc.counts
-            msg.message = (f'{self._state_message} (readings {counts.readings}: used '
-                           f'{counts.used}, settling {counts.settling}, outliers '
-                           f'{counts.outliers}, late {counts.stale}, before the sequence '
-                           f'{counts.before_sequence}, other frame {counts.other_frame}, '
-                           f'non-finite {counts.nonfinite}, duplicate {counts.duplicate}, '
-                           f'time jump {counts.time_jump})')
-            msg.message = self._mode_status(msg, msg.message)
-        self._status_pub.publish(msg)
-
-    def _publish_diagnostics(self) -> None:
-        with self._lock:
-            acc = self._accumulator
-            level, message, values = calibration_node_status(
-                self._state, self._state_message, acc.steps_seen, acc.step_count,
-                coverage(np.array([s.reference for s in acc.samples]).reshape(-1, 3)),
-                self._result, self._committed,
-                None if self._committed_wall is None
-                else time.monotonic() - self._committed_wall,
-                self._correction is not None)
-        self._diagnostics.publish(level, message, values, hardware_id=acc.frame_id)
-
-    def create_service_node(self) -> Node:
-        """Return a node that serves this node's services (see :func:`main` for why).
-
-        The services keep this node's names: ``<namespace>/<this node>/get_calibration``, etc.
-        """
-        # Without the process's global arguments: a `-r __node:=...` remap would otherwise
-        # give this node the calibration node's name too.
-        services = Node(f'{self.get_name()}_services', namespace=self.get_namespace(),
-                        context=self.context, use_global_arguments=False)
-        group = ReentrantCallbackGroup()
-        prefix = self.get_name()
-        services.create_service(GetCalibration, f'{prefix}/get_calibration',
-                                self._on_get_calibration, callback_group=group)
-        services.create_service(Trigger, f'{prefix}/reset', self._on_reset,
-                                callback_group=group)
-        services.create_service(SaveCalibration, f'{prefix}/save_calibration', self._on_save,
-                                callback_group=group)
-        services.create_service(SetMethod, f'{prefix}/set_method', self._on_set_method,
-                                callback_group=group)
-        return services
-
     def destroy_node(self) -> None:
         """Stop the fit worker, then the node."""
         self._fitter.shutdown(wait=False, cancel_futures=True)
@@ -748,12 +546,6 @@ class CalibrationNode(FreeModeMixin, Node):
                 self._journal.close()
                 self._journal = None
         super().destroy_node()
-
-
-def _plain_file_name(name: str) -> bool:
-    """Whether ``name`` is a file name with no directory part (so it stays in output_dir)."""
-    return bool(name) and name not in ('.', '..') and os.path.basename(name) == name \
-        and '\0' not in name
 
 
 def main(args=None) -> None:

@@ -44,16 +44,19 @@ def declare_table(node: Node, table: Sequence[tuple], read_only: bool = True
                   ) -> Callable[[str], Any]:
     """Declare the parameters of ``table`` on ``node``; return ``get(name) -> value``.
 
-    Each row is ``(name, default, description)`` or ``(name, default, description, range)``
-    with ``range`` a ``(low, high)`` pair of floats (or of ints, for an integer parameter), in
-    the shape of rclpy's ``declare_parameters``, with a descriptor for every parameter.
+    Each row is ``(name, default, description)``, ``(name, default, description, range)``
+    or ``(name, default, description, range, read_only)``, with ``range`` a ``(low, high)``
+    pair of floats (or of ints, for an integer parameter) or None, and ``read_only``
+    overriding the table's for that row; in the shape of rclpy's ``declare_parameters``,
+    with a descriptor for every parameter.
     """
     for row in table:
         name, default, description = row[:3]
         bounds = row[3] if len(row) > 3 else None
+        row_read_only = row[4] if len(row) > 4 else read_only
         integer = bounds is not None and all(isinstance(v, int) for v in bounds)
         node.declare_parameter(name, default, descriptor(
-            description, read_only=read_only,
+            description, read_only=row_read_only,
             float_range=None if bounds is None or integer else bounds,
             int_range=bounds if integer else None))
 

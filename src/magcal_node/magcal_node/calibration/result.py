@@ -12,6 +12,7 @@ from numpy.typing import ArrayLike, NDArray
 from .errors import InputDataError
 from .frames import polar_split
 from .models import is_orsted, orsted_calibrate, orsted_full, OrstedInputs
+from .warning_codes import FitWarning
 
 
 @dataclasses.dataclass
@@ -68,9 +69,14 @@ class CalibrationResult:
     created: Optional[str] = None
     #: The reference (coil) frame a vector fit's ``matrix`` maps into ('' when unknown).
     reference_frame_id: str = ''
-    #: The code of each of the fit's own ``warnings``, in order (:mod:`.warning_codes`):
-    #: warnings added after the fit (by a node) have none, nor a result read from a file.
+    #: The code of each of the ``warnings``, in order (:mod:`.warning_codes`); a result read
+    #: from a file has none.
     warning_codes: list[str] = dataclasses.field(default_factory=list)
+
+    def add_warning(self, item: FitWarning) -> None:
+        """Append a warning found after the fit (its text and its code)."""
+        self.warnings.append(item.text)
+        self.warning_codes.append(item.code)
 
     def parameter(self, name: str) -> float:
         """Return the value of the parameter ``name``."""

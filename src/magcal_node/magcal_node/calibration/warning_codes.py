@@ -23,6 +23,17 @@ WARNING_MESSAGES: dict[str, str] = {
                       'intervals)'),
     'low_coverage': 'field directions cover only {percent:.0f} % of the sphere',
     'many_rejected': '{rejected} of {total} samples rejected as outliers',
+    # What the calibration node's step accumulator left out (appended to the fit's own).
+    'scalar_silent_steps': ('the scalar reference sent nothing during {count} steps (first: '
+                            'step {first}): they are left out'),
+    'short_steps': ('{count} settled steps had fewer than {minimum} readings (first: step '
+                    '{first}) and are left out: readings were lost on the way, or the dwell '
+                    'is too short'),
+    'other_frame': ('{count} readings of another sensor frame than {frame!r} were left out '
+                    '(did the frame_id change mid-run?)'),
+    'time_jump': ('{count} readings were left out: the sensor clock jumped from {before:.3f} s '
+                  'to {after:.3f} s'),
+    'duplicate_stamps': '{count} readings repeated the stamp of another and were left out',
 }
 
 

@@ -30,6 +30,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..calibration import CalibrationData
+from ..calibration.warning_codes import FitWarning, warning
 
 #: A temperature this close [s] to a step stands for the step when none falls inside it.
 TEMPERATURE_NEAREST_S = 10.0
@@ -521,3 +522,30 @@ class StepAccumulator:
             reference_frame_id=self.reference_frame_id if reference == 'vector' else '',
             units=units,
         )
+
+
+def left_out_warnings(counts: AccumulatorCounts, first_time_jump: Optional[tuple[float, float]],
+                      steps_short: Sequence[int], steps_without_scalar: Sequence[int],
+                      min_readings_per_step: int, frame_id: str,
+                      scalar_reference: bool) -> list[FitWarning]:
+    """Return the warnings of what an accumulator left out, for the fit made of its steps.
+
+    Takes a snapshot of the accumulator (its counts and lists), so that the node can fit
+    outside its lock; ``scalar_reference`` says whether the fit is against the scalar
+    reference (steps it did not cover are then left out).
+    """
+    found = []
+    if scalar_reference and steps_without_scalar:
+        found.append(warning('scalar_silent_steps', count=len(steps_without_scalar),
+                             first=steps_without_scalar[0]))
+    if steps_short:
+        found.append(warning('short_steps', count=len(steps_short),
+                             minimum=min_readings_per_step, first=steps_short[0]))
+    if counts.other_frame:
+        found.append(warning('other_frame', count=counts.other_frame, frame=frame_id))
+    if counts.time_jump and first_time_jump is not None:
+        found.append(warning('time_jump', count=counts.time_jump, before=first_time_jump[0],
+                             after=first_time_jump[1]))
+    if counts.duplicate:
+        found.append(warning('duplicate_stamps', count=counts.duplicate))
+    return found
