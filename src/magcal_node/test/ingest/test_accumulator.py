@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 from numpy.testing import assert_allclose
 
-from magcal_node.ingest.accumulator import FieldCommandEvent, StepAccumulator, robust_mean
+from magcal_node.ingest.accumulator import (FieldCommandEvent, left_out_warnings,
+                                            robust_mean, StepAccumulator)
 
 SETTLE = 0.2
 DWELL = 0.5
@@ -99,6 +100,11 @@ class TestPairingByStamp:
         assert acc.complete
         assert [s.step_index for s in acc.samples] == [0, 3]
         assert acc.steps_short == [1, 2]
+        found = left_out_warnings(acc.counts, acc.first_time_jump, acc.steps_short,
+                                  acc.steps_without_scalar, acc.min_readings_per_step, 'mag',
+                                  scalar_reference=False)
+        assert [w.code for w in found] == ['short_steps']
+        assert '2 settled steps had fewer than 3 readings (first: step 1)' in found[0].text
 
 
 class TestRobustReduction:
