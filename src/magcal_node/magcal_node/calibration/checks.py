@@ -103,19 +103,16 @@ def prepare(data: CalibrationData, model: str, method: str, robust: bool, field,
     if data.time is not None and tref_t is None:
         tref_t = float(data.time[0])
     units_check(data, field_value, warnings)
-    reference_raw_std = None
+    reference_std_t = None
     if (method != 'vector' and field is None and data.raw_std is not None
             and data.reference_scalar is not None and data.reference_std is not None):
-        # The reference's std in raw units: tesla, or counts by the data's own scale.
-        raw_per_tesla = 1.0 if not data.is_counts else float(
-            np.median(np.linalg.norm(data.raw - data.raw.mean(axis=0), axis=1)) / field_value)
-        reference_raw_std = data.reference_std * raw_per_tesla
+        reference_std_t = data.reference_std
     return FitContext(data=data, model=model, method=method, robust=bool(robust),
                       field=field_arr, field_value=field_value, noise_std=noise_std,
                       prior=prior_dict, rcond=float(rcond), max_iterations=int(max_iterations),
                       tolerance=float(tolerance), tref_sensor=float(tref_s),
                       tref_electronics=float(tref_a), tref_time=tref_t, intervals=intervals,
-                      warnings=warnings, reference_raw_std=reference_raw_std,
+                      warnings=warnings, reference_std_T=reference_std_t,
                       field_given=field is not None)
 
 

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Optional
+from typing import Any, Callable, Optional
 
 import numpy as np
 from numpy.typing import NDArray
@@ -39,24 +39,42 @@ class FitContext:
     tref_time: Optional[float]
     intervals: Any
     warnings: list[FitWarning]
-    #: Per-sample std of the scalar reference in raw units, when it adds to ``raw_std``.
-    reference_raw_std: Optional[NDArray[np.float64]] = None
+    #: Per-sample std [T] of the scalar reference, when it adds to ``raw_std``'s noise.
+    reference_std_T: Optional[NDArray[np.float64]] = None
     #: True when the modulus is the constant ``field`` argument, not per-sample references.
     field_given: bool = False
 
     @property
     def rel(self) -> NDArray[np.float64]:
-        """Per-sample residual noise std up to the common level (``raw_std`` or ones).
-
-        With ``raw_std`` and a scalar reference of known std, both noises: the reference's
-        enters a modulus residual with gain 1, the raw noise with a gain near 1.
-        """
+        """Per-sample raw noise std up to the common level (``raw_std``, or ones)."""
         d = self.data
         if d.raw_std is None:
             return np.ones(d.n_samples)
-        if self.reference_raw_std is None:
-            return d.raw_std
-        return np.sqrt(d.raw_std ** 2 + self.reference_raw_std ** 2)
+        return d.raw_std
+
+    def modulus_gain(self, gain: NDArray[np.float64],
+                     rows: slice = slice(None)) -> NDArray[np.float64]:
+        """Return ``gain`` with the scalar reference's noise folded in (``rows`` of the data).
+
+        A modulus residual ``|B| - F`` takes the raw noise through the sensor's gain ``g``
+        [T per raw unit] and the reference's with gain 1, so its std is
+        ``sqrt((g raw_std)^2 + ref_std^2) = rel * sqrt(g^2 + (ref_std / raw_std)^2)``: the
+        estimators' ``rel * gain`` is then the residual's std, whatever the sensor's gains.
+        """
+        if self.reference_std_T is None:
+            return gain
+        ratio = self.reference_std_T[rows] / self.data.raw_std[rows]
+        return np.sqrt(gain ** 2 + ratio ** 2)
+
+    def with_reference_noise(self, fun: Callable) -> Callable:
+        """Wrap a modulus residual ``fun(m, jac) -> (r, J, g)`` to return :meth:`modulus_gain`."""
+        if self.reference_std_T is None:
+            return fun
+
+        def wrapped(m, jac):
+            r, j, g = fun(m, jac)
+            return r, j, self.modulus_gain(g)
+        return wrapped
 
     @property
     def rounding_floor(self) -> float:

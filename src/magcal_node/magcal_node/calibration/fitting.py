@@ -128,7 +128,8 @@ def _screened(ctx: FitContext) -> CalibrationResult:
     calibrated = first.calibrate(d.raw, d.time, d.temperature_sensor,
                                  d.temperature_electronics)
     gain = math.sqrt(float(np.sum(np.asarray(first.matrix) ** 2)) / 3.0)
-    noise_t = first.noise_std * gain * ctx.rel
+    noise_t = first.noise_std * ctx.rel * (gain if vector else ctx.modulus_gain(
+        np.full(d.n_samples, gain)))
     cut = rejection_cut(d.n_samples * (3 if vector else 1))
     if vector:
         found = screening.screen_vectors(calibrated, d.reference_vector, noise_t, cut)
@@ -141,8 +142,7 @@ def _screened(ctx: FitContext) -> CalibrationResult:
     keep = ~found.contradicted
     return _dispatch(dataclasses.replace(
         ctx, data=d.subset(keep), field=None if ctx.field is None else ctx.field[keep],
-        reference_raw_std=(None if ctx.reference_raw_std is None
-                           else ctx.reference_raw_std[keep]),
+        reference_std_T=(None if ctx.reference_std_T is None else ctx.reference_std_T[keep]),
         warnings=ctx.warnings + found.fit_warnings()))
 
 

@@ -108,6 +108,7 @@ def fit_orsted(ctx: FitContext, vector: bool) -> Estimate:
         else:
             def fun(m, jac):
                 return orsted_scalar_residual(m, names, raw, ctx.field, inputs, jac)
+            return ctx.with_reference_noise(fun)
         return fun
 
     def fisher_of(names, m):

@@ -200,6 +200,7 @@ def fit_scalar(ctx: FitContext) -> Estimate:
     # observability at the start, on at most ~20000 samples (geometry, not precision)
     step = max(1, d.n_samples // 20000)
     _, j0, g0 = scalar_linear_residual(m0, raw_t[:, ::step], field[::step], transposed=True)
+    g0 = ctx.modulus_gain(g0, slice(None, None, step))
     w0 = (1.0 if base is None else base[::step]) / (rel[::step] * g0) ** 2
     fisher = obs.normalized_fisher(j0, np.broadcast_to(w0, g0.shape), scales,
                                    ctx.field_value)
@@ -228,7 +229,7 @@ def fit_scalar(ctx: FitContext) -> Estimate:
         def residual(m, jac):
             return scalar_linear_residual(m, raw_t, field, jac, transposed=True, out=buffer)
     outcome = robust_gauss_newton(
-        residual, m0,
+        ctx.with_reference_noise(residual), m0,
         relative_std=None if d.raw_std is None else rel, noise_std=ctx.absolute_noise,
         base_weights=base, robust=ctx.robust, prior_mean=prior_mean,
         prior_weight=prior_weight, max_iterations=ctx.max_iterations,

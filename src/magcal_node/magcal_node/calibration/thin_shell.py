@@ -222,6 +222,7 @@ def fit_thin_shell(ctx: FitContext) -> Estimate:
     matrix = b_mat
     params = linear_parameters(matrix, offset)
     jac, gain = full_linear_scalar_jacobian(matrix, offset, raw)
+    gain = ctx.modulus_gain(gain)
     rel = ctx.rel
     resid = np.linalg.norm((raw - offset) @ matrix.T, axis=1) - field
     z = resid / (gain * rel)

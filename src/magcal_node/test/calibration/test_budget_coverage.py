@@ -152,12 +152,13 @@ THERMAL_SWING = 15.0
 
 
 def _orsted_sensor(rng) -> np.ndarray:
-    """Return the 24 Ørsted parameters (seed eq. 7) of a fluxgate whose output is in tesla.
+    """Return the 24 Ørsted parameters (seed eq. 7) of a sensor whose output is in tesla.
 
-    Sensitivities within 5 % of one (the summary prints ``S0 - 1`` in ppm), the envelope's
-    offsets and angles, and temperature and time coefficients of a few times a real one's.
+    The README's envelope: sensitivities 0.2 to 5 (where the reference's noise and the
+    sensor's weigh very differently in a modulus residual), offsets up to 3x the field and
+    angles up to 5 degrees; temperature and time coefficients of a few times a real one's.
     """
-    sens = 1.0 + rng.uniform(-0.05, 0.05, 3)
+    sens = np.exp(rng.uniform(np.log(0.2), np.log(5.0), 3))
     return np.concatenate([
         rng.uniform(-3.0, 3.0, 3) * FIELD, sens, np.radians(rng.uniform(-5.0, 5.0, 3)),
         rng.uniform(-1.0, 1.0, 3) * 0.5e-9,          # bA [T/degC]
