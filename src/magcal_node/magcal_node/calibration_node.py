@@ -194,9 +194,11 @@ class CalibrationNode(CalibrationServices, CalibrationStatusMixin, FreeModeMixin
         self.create_subscription(FieldCommand, 'field_command', self._on_command, command_qos)
         self.create_subscription(ScalarField, 'scalar_field', self._on_scalar, command_qos)
         for which in ('sensor', 'electronics'):
-            self.create_subscription(
-                Temperature, f'temperature/{which}',
-                lambda msg, which=which: self._on_temperature(which, msg), mag_qos)
+            # In batches too: one message per executor cycle would fall behind the readings'
+            # batches, and a fit would find the last steps' temperatures not yet taken.
+            batch_subscription(
+                self, Temperature, f'temperature/{which}',
+                lambda msgs, which=which: self._on_temperatures(which, msgs), mag_qos)
         self._calibration_pub = self.create_publisher(Calibration, '~/calibration', latched)
         self._status_pub = self.create_publisher(CalibrationStatus, '~/status', 10)
         self._corrected_pub = self.create_publisher(
@@ -360,13 +362,14 @@ class CalibrationNode(CalibrationServices, CalibrationStatusMixin, FreeModeMixin
             self._accumulator.add_scalar(stamp, msg.field, msg.variance)
         self._autofit_if_complete()
 
-    def _on_temperature(self, which: str, msg: Temperature) -> None:
+    def _on_temperatures(self, which: str, msgs: list) -> None:
         with self._lock:
-            stamp = stamp_to_seconds(msg.header.stamp)
-            if self._journal is not None:
-                self._journal.temperature(which, stamp, msg.temperature)
-            self._accumulator.add_temperature(which, stamp, msg.temperature)
-            self._temperatures.update(which, stamp, msg.temperature)
+            for msg in msgs:
+                stamp = stamp_to_seconds(msg.header.stamp)
+                if self._journal is not None:
+                    self._journal.temperature(which, stamp, msg.temperature)
+                self._accumulator.add_temperature(which, stamp, msg.temperature)
+                self._temperatures.update(which, stamp, msg.temperature)
         self._autofit_if_complete()
 
     def _publish_corrected(self, msgs: list, stamps, raw, covariance, keep,

@@ -103,9 +103,9 @@ class MagnetometerCorrector(Node):
                   if self._param('reliable_input') else qos_profile_sensor_data)
         batch_subscription(self, MagneticField, 'magnetic_field', self._on_readings, in_qos)
         for which in TEMPERATURES:
-            self.create_subscription(
-                Temperature, f'temperature/{which}',
-                lambda msg, which=which: self._on_temperature(which, msg), in_qos)
+            batch_subscription(
+                self, Temperature, f'temperature/{which}',
+                lambda msgs, which=which: self._on_temperatures(which, msgs), in_qos)
         self._pub = self.create_publisher(
             MagneticField, 'magnetic_field/calibrated',
             QoSProfile(depth=RELIABLE_DEPTH, reliability=ReliabilityPolicy.RELIABLE))
@@ -129,8 +129,10 @@ class MagnetometerCorrector(Node):
 
     # -- stream -----------------------------------------------------------------------------
 
-    def _on_temperature(self, which: str, msg: Temperature) -> None:
-        self._temperatures.update(which, stamp_to_seconds(msg.header.stamp), msg.temperature)
+    def _on_temperatures(self, which: str, msgs: list) -> None:
+        for msg in msgs:
+            self._temperatures.update(which, stamp_to_seconds(msg.header.stamp),
+                                      msg.temperature)
 
     def _on_readings(self, msgs: list) -> None:
         """Correct a batch of readings (see :func:`~magcal_node.node_main.batch_subscription`)."""
