@@ -65,6 +65,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--json', action='store_true',
                         help="print one JSON object (the fit's, plus heading_error_deg and "
                              'coverage)')
+    parser.add_argument('--topic-wait', type=float, default=TOPIC_WAIT_S,
+                        help='wall seconds to wait for --topic to appear on the graph '
+                             f'(default {TOPIC_WAIT_S:g}; longer when the sensor starts too)')
     parser.add_argument('--timeout', type=float, default=1800.0,
                         help='fit with what it has after this many wall seconds (default 1800)')
     parser.add_argument('--log-dir', type=pathlib.Path,
@@ -100,6 +103,8 @@ def _validate(args: argparse.Namespace) -> tuple[float, Optional[float], Optiona
         raise MagcalError(f'--coverage must be in (0, 1], got {args.coverage}')
     if not args.timeout > 0.0:
         raise MagcalError(f'--timeout must be positive, got {args.timeout}')
+    if not args.topic_wait > 0.0:
+        raise MagcalError(f'--topic-wait must be positive, got {args.topic_wait}')
     out_dir = args.out.resolve().parent
     if not out_dir.is_dir():
         raise MagcalError(f'--out {args.out}: directory {out_dir} does not exist')
@@ -198,7 +203,7 @@ def run(args: argparse.Namespace) -> int:
         params['inclination_deg'] = float(inclination)
     ns = '/' + args.namespace.strip('/') if args.namespace.strip('/') else ''
     with client_node('magcal_calibrate_client') as node:
-        check_topic(node, args.topic)
+        check_topic(node, args.topic, args.topic_wait)
         names = {f'{n_ns.rstrip("/")}/{n}' for n, n_ns in node.get_node_names_and_namespaces()}
         if f'{ns}/{NODE}' in names:
             raise MagcalError(f'a node {ns}/{NODE} is already running on this domain: give '

@@ -32,6 +32,8 @@ from .ros_graph import GraphError, NodeProcess, ros_args, terminate_as_interrupt
 TUMBLE_SPEED = 5.0
 #: Default sim time the robot is turned for [s].
 TUMBLE_DURATION_S = 45.0
+#: Wall seconds the robot, started beside ``magcal calibrate``, may take to show its topic.
+ROBOT_START_S = 60.0
 #: Wall seconds ``magcal calibrate`` may take to finish after the robot stopped [s].
 CALIBRATE_GRACE_S = 5.0
 
@@ -78,7 +80,10 @@ def calibrate_command(args: argparse.Namespace) -> list[str]:
     command = [sys.executable, '-m', 'magcal_node.cli', 'calibrate', '--topic', '/imu/mag',
                '--field', 'igrf', '--site',
                f'{site.latitude_deg!r},{site.longitude_deg!r},{site.altitude_m!r}',
-               '--out', str(args.out.resolve()), '--json']
+               '--out', str(args.out.resolve()), '--json',
+               # the robot starts at the same time: on a loaded machine its topic may take
+               # longer than a user's running robot to appear on the graph
+               '--topic-wait', str(ROBOT_START_S)]
     if args.date_value is not None:
         command += ['--date', args.date_value.isoformat()]
     return command
