@@ -19,6 +19,7 @@ import pytest
 import yaml
 
 from magcal_node.sensor_model import calibration_truth, SensorConfig
+from test_live_session import SENSOR as LIVE_SENSOR
 
 #: Every test here runs nodes on the graph.
 pytestmark = pytest.mark.ros
@@ -30,20 +31,8 @@ CERTIFICATE = REPO / 'src' / 'magcal_node' / 'config' / 'coil_certificate.yaml'
 STEPS = 100
 SPEED = ('--speed', '5')
 
-#: A linear sensor with known errors (the 12-parameter model is exact, the truth known).
-SENSOR = {
-    'offset_T': [212.0e-9, -148.0e-9, 75.0e-9],
-    'sensitivity': [1.0021, 0.9978, 1.0009],
-    'nonorthogonality_rad': [1.5e-3, -0.9e-3, 0.6e-3],
-    'misalignment_rad': [0.8e-3, -1.2e-3, 2.0e-3],
-    'noise_T': 0.5e-9,
-    'nonlinearity_T': 0.0,
-    'quantization_T': 0.0,
-    'offset_tempco_T_per_C': [0.0, 0.0, 0.0],
-    'sensitivity_tempco_per_C': [0.0, 0.0, 0.0],
-    'sensitivity_tempco_electronics_per_C': [0.0, 0.0, 0.0],
-    'temperature_noise_C': 0.0,
-}
+#: The live-session tests' linear sensor (the 12-parameter model is exact, the truth known).
+SENSOR = LIVE_SENSOR
 
 #: The coil's errors, each within 1.1 standard uncertainties of the certificate (100 ppm,
 #: 2e-4 rad, 4 nT, a drift of 2e-11 T/s: this sinusoid's fastest is 2.1e-11 T/s), none equal

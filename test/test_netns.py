@@ -120,12 +120,17 @@ class Lab:
 
 @pytest.fixture
 def lab():
-    if os.geteuid() != 0 or shutil.which('ip') is None:
+    missing = [what for what, absent in (('root', os.geteuid() != 0),
+                                         ("iproute2's ip", shutil.which('ip') is None))
+               if absent]
+    if missing:
         # A developer's unprivileged make test cannot create hosts. CI runs as root and
         # .ci/run installs iproute2, so there a missing one is a failure, not a skip.
         if os.environ.get('CI'):
-            pytest.fail('CI: network namespaces need root and iproute2 (.ci/run installs it)')
-        pytest.skip('network namespaces need root and iproute2 (run as root to test them)')
+            pytest.fail(f'CI: the four-host test needs {" and ".join(missing)} '
+                        '(.ci/run installs iproute2)')
+        pytest.skip(f'the four-host network-namespace test needs {" and ".join(missing)} '
+                    '(run ./.ci/run, or make test as root with iproute2 installed)')
     lab = Lab(str(os.getpid() % 100_000))
     try:
         try:

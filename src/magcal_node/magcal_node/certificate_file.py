@@ -16,9 +16,8 @@ import yaml
 
 from .calibration import CalibrationData, CalibrationResult
 from .calibration.budget import Budget, build_budget
-from .calibration.models import AXES, is_orsted
 from .calibration.result import relative_note
-from .calibration.summary import derived_budget, derived_quantities
+from .calibration.summary import derived_budget, labelled_quantities
 from .calibration.certificate import Certificate, certificate_from_mapping
 from .ingest.files import check_readable_file
 from .calibration.errors import CertificateError, InputDataError
@@ -82,12 +81,7 @@ def quantity_budget(result: CalibrationResult, budget: Budget) -> dict[str, dict
     values, lines = derived_budget(result, budget)
     combined = np.sqrt(sum(std ** 2 for std in lines.values()))
     out: dict[str, dict[str, Any]] = {}
-    for label, unit, start, count in derived_quantities(result):
-        axes: tuple[str, ...] = AXES if count == 3 else tuple(str(i) for i in range(count))
-        if label.startswith('non-orthogonality ('):
-            label, axes = 'non-orthogonality', ('xy', 'xz', 'yz')
-        elif is_orsted(result.model):
-            axes = ('1', '2', '3')
+    for label, unit, start, axes in labelled_quantities(result):
         factor, si_unit = _SI_UNITS.get(unit, (1.0, unit))
         for i, axis in enumerate(axes):
             j = start + i

@@ -13,7 +13,7 @@ the identity gets a ``mounting:`` line; a modulus fit has no observable rotation
 from __future__ import annotations
 
 import math
-from typing import Callable, Optional, TYPE_CHECKING
+from typing import Callable, Iterator, Optional, TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
@@ -280,6 +280,22 @@ def derived_budget(result: CalibrationResult, budget: 'Budget'
                      for line, cov in budget.contributions.items()}
 
 
+def labelled_quantities(result: CalibrationResult
+                        ) -> Iterator[tuple[str, str, int, tuple[str, ...]]]:
+    """Yield (label, unit, first index, axis names) of each group of derived quantities.
+
+    The labels a budget prints and saves: ``offset x``, ``non-orthogonality xy``, and for an
+    Ørsted model the terms' own axes ``1 2 3``.
+    """
+    for label, unit, start, count in derived_quantities(result):
+        axes: tuple[str, ...] = AXES if count == 3 else tuple(str(i) for i in range(count))
+        if label.startswith('non-orthogonality ('):
+            label, axes = 'non-orthogonality', ('xy', 'xz', 'yz')
+        elif is_orsted(result.model):
+            axes = ('1', '2', '3')
+        yield label, unit, start, axes
+
+
 def format_budget(result: CalibrationResult, budget: 'Budget') -> list[str]:
     """Return one human line per derived quantity: each budget line, then k=1 and k=k.
 
@@ -290,12 +306,8 @@ def format_budget(result: CalibrationResult, budget: 'Budget') -> list[str]:
     combined = np.sqrt(sum(std ** 2 for std in parts.values()))
     k = budget.coverage_factor
     lines = []
-    for label, unit, start, count in derived_quantities(result):
-        axes: tuple[str, ...] = AXES if count == 3 else tuple(str(i) for i in range(count))
-        if label.startswith('non-orthogonality ('):
-            label, axes = 'non-orthogonality', ('xy', 'xz', 'yz')
-        elif is_orsted(result.model):
-            axes = ('1', '2', '3')
+    for label, unit, start, axes in labelled_quantities(result):
+        count = len(axes)
         factor = 1.0
         if unit == 'arcsec':
             factor, unit = angle_unit(values[start:start + count])
