@@ -13,6 +13,9 @@ try:
     import magcal_node  # noqa: F401
 except ImportError:  # running from a source checkout without the workspace installed
     sys.path.insert(0, _PACKAGE_ROOT)
+# The fit tests import the design module beside them (noisy_design.py); with
+# --import-mode=importlib pytest does not put this directory on sys.path itself.
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 #: Repository root (src/magcal_node/test/calibration -> four levels up).
 REPO_ROOT = os.path.dirname(os.path.dirname(_PACKAGE_ROOT))

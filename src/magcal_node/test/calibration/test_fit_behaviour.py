@@ -11,16 +11,7 @@ import pytest
 from magcal_node.calibration import (
     CalibrationData, cramer_rao_bound, fit, InputDataError, METHODS, MODELS)
 from magcal_node.calibration.thin_shell import EQ1_NAMES
-
-FIELD = 50e-6
-NOISE = 1e-9
-
-
-def _raw(directions, linear_truth, seed=0):
-    matrix, offset = linear_truth
-    rng = np.random.default_rng(seed)
-    clean = FIELD * directions @ np.linalg.inv(matrix).T + offset
-    return clean + NOISE * rng.standard_normal(clean.shape)
+from noisy_design import FIELD, NOISE, noisy_raw
 
 
 class TestArguments:
@@ -37,17 +28,17 @@ class TestArguments:
         ({'prior': {'M_xx': (1.0, 0.0)}}, 'std > 0'),
     ])
     def test_bad_arguments(self, sphere_directions, linear_truth, kwargs, match):
-        data = CalibrationData(_raw(sphere_directions, linear_truth))
+        data = CalibrationData(noisy_raw(sphere_directions, linear_truth))
         kwargs.setdefault('field', FIELD)
         with pytest.raises(InputDataError, match=match):
             fit(data, **kwargs)
 
     def test_no_reference(self, sphere_directions, linear_truth):
         with pytest.raises(InputDataError, match='no reference'):
-            fit(CalibrationData(_raw(sphere_directions, linear_truth)))
+            fit(CalibrationData(noisy_raw(sphere_directions, linear_truth)))
 
     def test_too_few_samples(self, sphere_directions, linear_truth):
-        data = CalibrationData(_raw(sphere_directions[:9], linear_truth))
+        data = CalibrationData(noisy_raw(sphere_directions[:9], linear_truth))
         with pytest.raises(InputDataError, match='too few samples: 9'):
             fit(data, field=FIELD)
 
@@ -62,7 +53,7 @@ class TestUndetermined:
     def test_plane_vector(self, linear_truth):
         phi = np.linspace(0, 2 * np.pi, 60, endpoint=False)
         dirs = np.stack([np.cos(phi), np.sin(phi), 0 * phi], axis=1)
-        data = CalibrationData(_raw(dirs, linear_truth), reference_vector=FIELD * dirs)
+        data = CalibrationData(noisy_raw(dirs, linear_truth), reference_vector=FIELD * dirs)
         result = fit(data)
         assert not result.success
         assert 'response to a field along' in result.message and 'z' in result.message
@@ -71,7 +62,7 @@ class TestUndetermined:
     def test_plane_scalar(self, linear_truth):
         phi = np.linspace(0, 2 * np.pi, 60, endpoint=False)
         dirs = np.stack([np.cos(phi), np.sin(phi), 0 * phi], axis=1)
-        result = fit(CalibrationData(_raw(dirs, linear_truth)), field=FIELD)
+        result = fit(CalibrationData(noisy_raw(dirs, linear_truth)), field=FIELD)
         assert not result.success
         assert 'scale of axis z' in result.unobservable
         assert result.message.startswith('cannot determine')
@@ -80,7 +71,7 @@ class TestUndetermined:
     def test_small_cap(self, fibonacci, linear_truth, method):
         dirs = fibonacci(4000)
         dirs = dirs[dirs[:, 2] > np.cos(np.radians(10))]
-        data = CalibrationData(_raw(dirs, linear_truth),
+        data = CalibrationData(noisy_raw(dirs, linear_truth),
                                reference_vector=FIELD * dirs if method == 'vector' else None)
         result = fit(data, method=method, field=FIELD)
         assert not result.success
@@ -88,13 +79,13 @@ class TestUndetermined:
         assert np.all(np.isnan(result.parameters))
 
     def test_scalar_names_rotations(self, sphere_directions, linear_truth):
-        result = fit(CalibrationData(_raw(sphere_directions, linear_truth)), field=FIELD)
+        result = fit(CalibrationData(noisy_raw(sphere_directions, linear_truth)), field=FIELD)
         assert result.success
         assert result.unobservable == ['rotation about x', 'rotation about y',
                                        'rotation about z']
 
     def test_not_converged(self, sphere_directions, linear_truth):
-        result = fit(CalibrationData(_raw(sphere_directions, linear_truth)), field=FIELD,
+        result = fit(CalibrationData(noisy_raw(sphere_directions, linear_truth)), field=FIELD,
                      max_iterations=1, tolerance=1e-30)
         assert not result.success and result.status == 0 and not result.converged
 
@@ -105,7 +96,7 @@ class TestOrstedTerms:
     def test_constant_sensor_temperature_drops_ss(self, sphere_directions, linear_truth):
         n = len(sphere_directions)
         rng = np.random.default_rng(1)
-        data = CalibrationData(_raw(sphere_directions, linear_truth),
+        data = CalibrationData(noisy_raw(sphere_directions, linear_truth),
                                temperature_sensor=np.full(n, 25.0),
                                temperature_electronics=20 + 10 * rng.standard_normal(n))
         result = fit(data, model='orsted', field=FIELD)
@@ -117,13 +108,13 @@ class TestOrstedTerms:
         assert 'temperature coefficient of S_2 (SS_2)' in result.unobservable
 
     def test_no_columns_gives_orsted9(self, sphere_directions, linear_truth):
-        result = fit(CalibrationData(_raw(sphere_directions, linear_truth)), model='orsted',
+        result = fit(CalibrationData(noisy_raw(sphere_directions, linear_truth)), model='orsted',
                      field=FIELD)
         assert result.success and result.model == 'orsted9'
         assert len(result.parameter_names) == 9
 
     def test_auto_with_orsted_and_reference_vectors(self, sphere_directions, linear_truth):
-        data = CalibrationData(_raw(sphere_directions, linear_truth),
+        data = CalibrationData(noisy_raw(sphere_directions, linear_truth),
                                reference_vector=FIELD * sphere_directions)
         result = fit(data, model='orsted9')
         assert result.success and result.method == 'vector'
@@ -166,7 +157,7 @@ class TestPrior:
 
     def test_prior_combines_with_data(self, sphere_directions, linear_truth):
         """A prior as tight as the data moves b_x half-way: the Gaussian posterior mean."""
-        data = CalibrationData(_raw(sphere_directions, linear_truth))
+        data = CalibrationData(noisy_raw(sphere_directions, linear_truth))
         free = fit(data, field=FIELD, noise_std=NOISE, robust=False)
         sigma_data = free.crlb_std[6]
         target = free.parameter('b_x') + 10 * sigma_data
@@ -177,7 +168,7 @@ class TestPrior:
         assert_allclose(both.crlb_std[6], sigma_data / np.sqrt(2), rtol=1e-6)
 
     def test_weak_prior_changes_nothing(self, sphere_directions, linear_truth):
-        data = CalibrationData(_raw(sphere_directions, linear_truth))
+        data = CalibrationData(noisy_raw(sphere_directions, linear_truth))
         free = fit(data, field=FIELD, noise_std=NOISE)
         weak = fit(data, field=FIELD, noise_std=NOISE, prior={'b_x': (0.0, 1.0)})
         assert_allclose(weak.parameters, free.parameters, rtol=1e-9, atol=1e-15)
@@ -187,7 +178,7 @@ class TestThinShell:
     """The seed's F'SATI bisection reaches the Gauss-Newton optimum of eq. 2."""
 
     def test_sigma_within_one_percent_of_gauss_newton(self, sphere_directions, linear_truth):
-        data = CalibrationData(_raw(sphere_directions, linear_truth, seed=11))
+        data = CalibrationData(noisy_raw(sphere_directions, linear_truth, seed=11))
         gn = fit(data, field=FIELD)
         ts = fit(data, field=FIELD, method='thin_shell_bisection')
         assert ts.success, ts.message
@@ -199,7 +190,7 @@ class TestThinShell:
         assert 'rotation about z' in ts.unobservable
 
     def test_intervals_checked_and_escape_warned(self, sphere_directions, linear_truth):
-        data = CalibrationData(_raw(sphere_directions, linear_truth))
+        data = CalibrationData(noisy_raw(sphere_directions, linear_truth))
         with pytest.raises(InputDataError, match='unknown parameters'):
             fit(data, field=FIELD, method='thin_shell_bisection', intervals={'B_q': (0, 1)})
         narrow = {'A_x': (0.0, 1e-9)}
@@ -212,7 +203,7 @@ class TestUnits:
     """Tesla readings that look like microtesla get a warning."""
 
     def test_microtesla_read_as_tesla(self, sphere_directions, linear_truth):
-        raw = _raw(sphere_directions, linear_truth) * 1e6
+        raw = noisy_raw(sphere_directions, linear_truth) * 1e6
         result = fit(CalibrationData(raw), field=FIELD)
         assert any('looks like uT' in w for w in result.warnings)
         assert_allclose(np.linalg.norm(result.calibrate(raw), axis=1), FIELD, rtol=1e-3)

@@ -6,16 +6,7 @@ import numpy as np
 
 from magcal_node.calibration import CalibrationData, fit
 from magcal_node.calibration.warning_codes import WARNING_MESSAGES
-
-FIELD = 50e-6
-NOISE = 1e-9
-
-
-def _raw(directions, linear_truth, seed=0):
-    matrix, offset = linear_truth
-    rng = np.random.default_rng(seed)
-    clean = FIELD * directions @ np.linalg.inv(matrix).T + offset
-    return clean + NOISE * rng.standard_normal(clean.shape)
+from noisy_design import FIELD, noisy_raw
 
 
 def _coded(result) -> dict[str, str]:
@@ -24,19 +15,19 @@ def _coded(result) -> dict[str, str]:
 
 
 def test_microtesla_read_as_tesla_has_the_units_code(sphere_directions, linear_truth):
-    raw = _raw(sphere_directions, linear_truth) * 1e6
+    raw = noisy_raw(sphere_directions, linear_truth) * 1e6
     coded = _coded(fit(CalibrationData(raw), field=FIELD))
     assert 'read as tesla looks like uT' in coded['units_suspect']
 
 
 def test_tesla_readings_have_no_units_code(sphere_directions, linear_truth):
-    result = fit(CalibrationData(_raw(sphere_directions, linear_truth)), field=FIELD)
+    result = fit(CalibrationData(noisy_raw(sphere_directions, linear_truth)), field=FIELD)
     assert 'units_suspect' not in result.warning_codes
 
 
 def test_each_warning_has_its_code_in_order_and_in_the_json(sphere_directions, linear_truth):
     cap = sphere_directions[sphere_directions[:, 2] > 0.8]
-    raw = _raw(cap, linear_truth) * 1e6
+    raw = noisy_raw(cap, linear_truth) * 1e6
     data = CalibrationData(raw, reference_vector=FIELD * cap,
                            reference_scalar=np.full(len(cap), FIELD))
     result = fit(data, method='scalar', field=FIELD)
@@ -52,7 +43,7 @@ def test_each_warning_has_its_code_in_order_and_in_the_json(sphere_directions, l
 
 def test_a_sign_swapped_reference_has_the_code_of_its_kind(sphere_directions, linear_truth):
     commanded = FIELD * sphere_directions
-    raw = _raw(sphere_directions, linear_truth)
+    raw = noisy_raw(sphere_directions, linear_truth)
     swapped = [i for i in range(len(commanded)) if abs(commanded[i, 1]) > 0.3 * FIELD][:3]
     commanded[swapped, 1] *= -1.0
     coded = _coded(fit(CalibrationData(raw, reference_vector=commanded), method='vector'))
@@ -60,7 +51,7 @@ def test_a_sign_swapped_reference_has_the_code_of_its_kind(sphere_directions, li
 
 
 def test_dropped_orsted_terms_have_their_codes(sphere_directions, linear_truth):
-    raw = _raw(sphere_directions, linear_truth)
+    raw = noisy_raw(sphere_directions, linear_truth)
     data = CalibrationData(raw, temperature_sensor=np.full(len(raw), 20.0))
     result = fit(data, model='orsted', field=FIELD)
     _coded(result)
