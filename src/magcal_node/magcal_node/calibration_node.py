@@ -224,12 +224,11 @@ class CalibrationNode(CalibrationServices, CalibrationStatusMixin, FreeModeMixin
         self._journal = JournalWriter(path, header)
         resumed = self._journal.resumed
         if resumed is not None:
+            for _ in replay(resumed.records, acc if self._free is None else self._free):
+                pass
             if self._free is not None:
-                readings, kept = self._replay_free(resumed.records), (
-                    f'{len(self._free.samples)} samples kept')
+                readings, kept = self._free.readings, f'{len(self._free.samples)} samples kept'
             else:
-                for _ in replay(resumed.records, acc):
-                    pass
                 readings, kept = acc.counts.readings, f'{acc.steps_seen} steps'
             if readings:
                 self._set_state('accumulating', 'resumed from the journal')
@@ -282,8 +281,6 @@ class CalibrationNode(CalibrationServices, CalibrationStatusMixin, FreeModeMixin
         with self._lock:
             for msg, stamp, value in zip(msgs, stamps, raw):
                 frame_id = msg.header.frame_id
-                if not acc.frame_id and frame_id:
-                    acc.frame_id = frame_id
                 if self._journal is not None:
                     self._journal.reading(stamp, value, frame_id)
                 acc.add_reading(stamp, value, frame_id)
@@ -357,7 +354,7 @@ class CalibrationNode(CalibrationServices, CalibrationStatusMixin, FreeModeMixin
             if self._journal is not None:
                 self._journal.scalar(stamp, msg.field, msg.variance)
             if self._free is not None:
-                self._free.scalar.add(stamp, msg.field)
+                self._free.add_scalar(stamp, msg.field, msg.variance)
                 return
             self._accumulator.add_scalar(stamp, msg.field, msg.variance)
         self._autofit_if_complete()

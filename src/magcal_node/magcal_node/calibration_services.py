@@ -82,7 +82,7 @@ class CalibrationServices:
             with self._lock:
                 self._accumulator.reset()
                 if self._free is not None:
-                    self._free = self._make_free_samples()
+                    self._free.reset()
                 self._result = None
                 self._result_msg = None
                 self._committed = None

@@ -27,6 +27,7 @@ import numpy as np
 from .calibration import CalibrationData
 from .calibration.errors import InputDataError, MagcalError
 from .calibration.sample_set import SampleSet
+from .ingest.accumulator import take_frame
 
 #: Wall seconds of readings without any field_command publisher before the coil hint.
 COIL_HINT_AFTER_S = 10.0
@@ -122,18 +123,36 @@ class FreeSamples:
                  max_rate_rad_s: float = 2.0) -> None:
         """Keep samples of the readings of ``frame_id`` (empty: the first frame seen)."""
         self.reference = reference
-        self.samples = SampleSet(max_rate_rad_s=max_rate_rad_s, frame_id=frame_id)
+        self._frame_id = frame_id
+        self._max_rate_rad_s = max_rate_rad_s
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget every reading, sample and scalar reading (the reference stays)."""
+        self.samples = SampleSet(max_rate_rad_s=self._max_rate_rad_s, frame_id=self._frame_id)
         self.scalar = ScalarSeries()
         self.other_frame = 0
 
-    def add(self, raw: np.ndarray, stamp_s: float, frame_id: str) -> None:
-        """Take one reading (raw (3,) [T], header stamp [s], its frame)."""
-        if not self.samples.frame_id and frame_id:
-            self.samples.frame_id = frame_id
-        if frame_id and frame_id != self.samples.frame_id:
+    def add_reading(self, stamp_s: float, raw: np.ndarray, frame_id: str = '') -> None:
+        """Take one reading: header stamp [s], raw (3,) [T], its frame.
+
+        The journal's replay and the node's callback both call this, as they call a
+        StepAccumulator's ``add_reading``.
+        """
+        if not take_frame(self.samples, frame_id):
             self.other_frame += 1
             return
         self.samples.add(raw, stamp_s)
+
+    def add_scalar(self, stamp_s: float, field_T: float, variance_T2: float = math.nan) -> None:
+        """Take one scalar reference reading [T] (its variance [T^2] is not used here)."""
+        self.scalar.add(stamp_s, field_T)
+
+    def add_command(self, event) -> None:
+        """Ignore a coil announcement: free mode has no coil steps."""
+
+    def add_temperature(self, which: str, stamp_s: float, celsius: float) -> None:
+        """Ignore a temperature: the free-mode fit is the scalar linear12 one, with no terms."""
 
     @property
     def readings(self) -> int:

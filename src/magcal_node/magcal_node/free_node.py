@@ -75,27 +75,13 @@ class FreeModeMixin:
             for msg, stamp, value in zip(msgs, stamps, raw):
                 if self._journal is not None:
                     self._journal.reading(stamp, value, msg.header.frame_id)
-                self._free.add(value, stamp, msg.header.frame_id)
+                self._free.add_reading(stamp, value, msg.header.frame_id)
             correction = self._correction
             if self._state == 'waiting':
                 self._set_state('accumulating', 'readings arriving')
         if correction is not None:
             keep = np.isfinite(raw).all(axis=1)
             self._publish_corrected(msgs, stamps, raw, covariance, keep, correction)
-
-    def _replay_free(self, records) -> int:
-        """Take a journal's readings and scalar readings into the sample set; return readings.
-
-        The journal of a free-mode node holds every reading it took, so a restarted node
-        rebuilds the same set (the set is a function of the readings in order).
-        """
-        for record in records:
-            if record[0] == 'r':
-                _, stamp, x, y, z, frame_id = record
-                self._free.add(np.array([x, y, z], dtype=float), stamp, frame_id)
-            elif record[0] == 's':
-                self._free.scalar.add(record[1], record[2])
-        return self._free.readings
 
     def _fit_free(self, model: str, method: str) -> tuple[bool, str]:
         """Fit the kept samples against the modulus (worker thread)."""

@@ -10,6 +10,7 @@ import pytest
 from magcal_node.calibration import fit, MagcalError
 from magcal_node.free_mode import (CoilWatch, free_reference, FreeReference, FreeSamples,
                                    ScalarSeries)
+from magcal_node.ingest.journal import JournalWriter, read_journal, replay
 
 NAN = math.nan
 
@@ -49,12 +50,39 @@ def test_free_samples_fit_a_turned_sensor_at_its_offset():
                      np.sin(np.arange(4000) * 0.0011)]).T + 0.3 * path
     walk /= np.linalg.norm(walk, axis=1, keepdims=True)
     for k, v in enumerate(walk):
-        free.add(50e-6 * v + offset + rng.normal(scale=20e-9, size=3), 0.01 * k, 'imu')
-    free.add(np.zeros(3), 100.0, 'other')
+        free.add_reading(0.01 * k, 50e-6 * v + offset + rng.normal(scale=20e-9, size=3), 'imu')
+    free.add_reading(100.0, np.zeros(3), 'other')
     assert free.other_frame == 1 and free.missing() is None
     result = fit(free.data(), method='scalar', field=50e-6)
     assert np.allclose(result.offset, offset, atol=5 * max(result.std[-3:]))
     assert 'kept' in free.status_text()
+
+
+def test_a_free_mode_journal_replays_through_the_one_replay_and_honours_a_reset(tmp_path):
+    """A restarted free-mode node rebuilds its samples from the journal, as a coil one does.
+
+    Readings before a reset marker are forgotten; temperatures and coil announcements (which
+    free mode journals but does not use) are passed over; the first frame is adopted.
+    """
+    path = tmp_path / 'free.journal'
+    journal = JournalWriter(path)
+    for k in range(50):
+        journal.reading(0.01 * k, (1e-6 * k, 0.0, 50e-6), 'old')
+    journal.scalar(0.2, 50e-6)
+    journal.reset()
+    for k in range(30):
+        journal.reading(1.0 + 0.01 * k, (50e-6 * math.cos(0.1 * k), 50e-6 * math.sin(0.1 * k),
+                                         0.0), 'imu')
+        journal.temperature('sensor', 1.0 + 0.01 * k, 21.5)
+    journal.reading(2.0, (0.0, 0.0, 50e-6), 'other')
+    journal.scalar(1.1, 50.1e-6, 1e-18)
+    journal.close()
+    free = FreeSamples(FreeReference('scalar', 50e-6))
+    kinds = list(replay(read_journal(path).records, free))
+    assert kinds.count('x') == 1 and kinds.count('t') == 30
+    assert free.readings == 31 and free.other_frame == 1
+    assert free.samples.frame_id == 'imu'
+    assert free.scalar.count == 1
 
 
 def test_the_coil_hint_comes_after_readings_without_a_command_publisher():

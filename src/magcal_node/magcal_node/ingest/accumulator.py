@@ -134,6 +134,18 @@ def robust_mean(samples: NDArray[np.float64], outlier_cut: float = 4.5
     return mean, float(np.sqrt(np.mean(std ** 2) / n)), n
 
 
+def take_frame(holder, frame_id: str) -> bool:
+    """Apply the first-frame rule to ``holder.frame_id``; return whether ``frame_id`` is taken.
+
+    The one rule of every reading sink (the accumulator, the free-mode samples): an empty
+    ``holder.frame_id`` adopts the first non-empty sensor frame seen; after that, a reading of
+    another frame is refused, and a reading without a frame is always taken.
+    """
+    if not holder.frame_id and frame_id:
+        holder.frame_id = frame_id
+    return not frame_id or frame_id == holder.frame_id
+
+
 class StepAccumulator:
     """Pair readings with coil commands by stamp and reduce each settled step to one sample."""
 
@@ -271,14 +283,16 @@ class StepAccumulator:
     def add_reading(self, stamp: float, raw: Sequence[float], frame_id: str = '') -> bool:
         """Take one raw reading [T or counts] stamped ``stamp`` [s]; return whether it is kept.
 
-        A kept reading may still be discarded later as settling or as an outlier of its step.
+        The first frame seen is adopted when none is set (:func:`take_frame`). A kept reading
+        may still be discarded later as settling or as an outlier of its step.
         """
         self.counts.readings += 1
+        taken = take_frame(self, frame_id)
         value = np.asarray(raw, dtype=float).reshape(3)
         if not np.all(np.isfinite(value)) or not np.isfinite(stamp):
             self.counts.nonfinite += 1
             return False
-        if self.frame_id and frame_id and frame_id != self.frame_id:
+        if not taken:
             self.counts.other_frame += 1
             return False
         stamp = float(stamp)

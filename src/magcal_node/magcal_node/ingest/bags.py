@@ -371,8 +371,8 @@ def read_session(path: str | os.PathLike, topic: Optional[str] = None) -> Sessio
 class SessionFeeder:
     """Give a session's messages to a StepAccumulator one at a time, as the node's callbacks do.
 
-    For a FieldCommand ``add_command(field_command_event(msg))``; for a MagneticField the
-    node's first-frame rule, then ``add_reading(stamp, raw, frame_id)``; for a temperature
+    For a FieldCommand ``add_command(field_command_event(msg))``; for a MagneticField
+    ``add_reading(stamp, raw, frame_id)``; for a temperature
     ``add_temperature(which, stamp, celsius)``; for a ScalarField
     ``add_scalar(stamp, T, variance)``. The replay feeds its shadow accumulator through this
     too, so offline fit, replay and node share one path.
@@ -391,10 +391,8 @@ class SessionFeeder:
         """Take one item of :meth:`Session.ordered`."""
         accumulator = self.accumulator
         if kind == 'reading':
-            frame_id = self._frame_ids[item]
-            if not accumulator.frame_id and frame_id:
-                accumulator.frame_id = frame_id
-            accumulator.add_reading(self._stamps[item], self._field[item], frame_id)
+            accumulator.add_reading(self._stamps[item], self._field[item],
+                                    self._frame_ids[item])
         elif kind == 'command':
             accumulator.add_command(self._command_event(item.msg))
         elif kind == 'scalar':

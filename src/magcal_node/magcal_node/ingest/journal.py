@@ -251,9 +251,6 @@ def replay(records: Sequence, accumulator: StepAccumulator) -> Iterator[str]:
         kind = record[0]
         if kind == 'r':
             _, stamp, x, y, z, frame_id = record
-            # The node's first-frame rule (see CalibrationNode._on_reading).
-            if not accumulator.frame_id and frame_id:
-                accumulator.frame_id = frame_id
             accumulator.add_reading(stamp, (x, y, z), frame_id)
         elif kind == 'c':
             _, stamp, index, count, fx, fy, fz, settled, sequence = record[:9]
