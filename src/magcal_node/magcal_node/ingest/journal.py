@@ -53,6 +53,7 @@ from typing import Callable, Iterator, Optional, Sequence
 from .accumulator import FieldCommandEvent, StepAccumulator
 from .errors import JournalError
 from .files import check_readable_file
+from .messages import magnetic_field_unit
 
 MAGIC = 'magcal-journal'
 VERSION = 1
@@ -281,12 +282,7 @@ def load_journal(path: str | os.PathLike, units: str = 'T'):
     The accumulator is rebuilt with the options the node had; steps still open when the
     journal ends (a node that was killed) are reduced as if the sequence had ended there.
     """
-    from ..calibration.units import canonical_unit
-
-    unit = canonical_unit(units)
-    if unit not in ('T', 'counts'):
-        raise JournalError(f'{path}: a journal holds sensor_msgs/MagneticField values '
-                           f'(tesla): units {units!r} do not apply (use T, or counts)')
+    unit = magnetic_field_unit(units, path, JournalError)
     contents = read_journal(path)
     accumulator = StepAccumulator(**accumulator_options(contents.header))
     for _ in replay(contents.records, accumulator):

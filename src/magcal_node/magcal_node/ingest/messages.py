@@ -6,7 +6,9 @@ FieldCommand the same way without this module importing ROS.
 
 from __future__ import annotations
 
+from ..calibration.units import canonical_unit
 from .accumulator import FieldCommandEvent
+from .errors import SourceError
 
 
 def stamp_to_seconds(stamp) -> float:
@@ -22,3 +24,17 @@ def field_command_event(msg) -> FieldCommandEvent:
         field=(float(msg.field.x), float(msg.field.y), float(msg.field.z)),
         settled=bool(msg.settled), sequence_id=int(msg.sequence_id),
         frame_id=str(msg.header.frame_id))
+
+
+def magnetic_field_unit(units: str, path, error: type[SourceError]) -> str:
+    """Return the canonical unit of a source of MagneticField values: 'T' or 'counts'.
+
+    sensor_msgs/MagneticField carries tesla (or raw counts, from a driver that publishes
+    them in it); any other unit is refused with ``error`` naming ``path``. The one check of
+    the bag and journal readers.
+    """
+    unit = canonical_unit(units)
+    if unit not in ('T', 'counts'):
+        raise error(f'{path}: sensor_msgs/MagneticField is in tesla; units {units!r} do not '
+                    'apply (use T, or counts)')
+    return unit

@@ -20,6 +20,7 @@ from ..calibration.data import CalibrationData
 from ..calibration.units import canonical_unit, tesla_per_unit
 from .errors import BagError, CsvError, SourceError, TopicError
 from .files import check_readable_file
+from .messages import magnetic_field_unit
 
 
 #: Column names ``read_csv`` understands (lower case), by CalibrationData attribute.
@@ -119,10 +120,7 @@ def load_bag(path: str | os.PathLike, units: str = 'T', topic: Optional[str] = N
     from .bags import bag_topics, FIELD_COMMAND, read_session, session_accumulator
     from .free_bag import load_free_bag  # rosbags loads only for a bag
 
-    unit = canonical_unit(units)
-    if unit not in ('T', 'counts'):
-        raise BagError(f'{path}: sensor_msgs/MagneticField is in tesla; units {units!r} do not '
-                       'apply to a bag (use T, or counts)')
+    unit = magnetic_field_unit(units, path, BagError)
     if FIELD_COMMAND not in bag_topics(path).values():
         return load_free_bag(path, unit, topic)  # no coil steps: every reading is a sample
     session = read_session(path, topic)
