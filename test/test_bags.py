@@ -228,6 +228,33 @@ def _write_plain_rosbags_session(path: pathlib.Path, steps: int = 12) -> None:
                          store.serialize_cdr(msg, 'sensor_msgs/msg/MagneticField'))
 
 
+def _wait_for_line(proc, text: str, timeout: float) -> str:
+    """Read ``proc``'s stderr until it holds ``text``; return what was read.
+
+    Reads the pipe's descriptor itself (no buffering ahead of ``communicate``). Fails the
+    test when the process ends or ``timeout`` [s] passes first.
+    """
+    import selectors
+    import time
+
+    read = b''
+    fd = proc.stderr.fileno()
+    end = time.monotonic() + timeout
+    with selectors.DefaultSelector() as selector:
+        selector.register(fd, selectors.EVENT_READ)
+        while time.monotonic() < end and text.encode() not in read:
+            if selector.select(timeout=end - time.monotonic()):
+                chunk = os.read(fd, 65536)
+                if not chunk:
+                    break
+                read += chunk
+    if text.encode() in read:
+        return read.decode(errors='replace')
+    proc.kill()
+    raise AssertionError(f'no {text!r} from the process within {timeout:g} s: '
+                         + read.decode(errors='replace') + proc.communicate()[1])
+
+
 @pytest.mark.ros
 def test_a_bag_written_by_plain_rosbags_replays_into_a_running_node_and_fits(
         tmp_path, capsys):
@@ -251,6 +278,10 @@ def test_a_bag_written_by_plain_rosbags_replays_into_a_running_node_and_fits(
     recorder = subprocess.Popen([sys.executable, '-m', 'magcal_node.cli', 'record',
                                  str(recorded), '--storage', 'sqlite3'],
                                 stderr=subprocess.PIPE, text=True)
+    # The replay starts once the recorder says it records (its Ctrl-C handler is set by
+    # then): on a busy machine its start-up can outlast both replays, and a SIGINT during
+    # its imports is an interrupted start (exit 130), not a recording that ends.
+    recorder_start = _wait_for_line(recorder, 'magcal record: recording into', 120.0)
     try:
         results = []
         for rate in ('0', '4'):
@@ -263,7 +294,7 @@ def test_a_bag_written_by_plain_rosbags_replays_into_a_running_node_and_fits(
             results.append(json.loads(captured.out))
     finally:
         recorder.send_signal(signal.SIGINT)
-        recorder_err = recorder.communicate(timeout=30)[1]
+        recorder_err = recorder_start + recorder.communicate(timeout=30)[1]
         node.stop()
     for replayed in results:
         assert _relative(replayed['matrix'], offline['matrix']) < SAME
