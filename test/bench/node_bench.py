@@ -91,10 +91,21 @@ def _kill(proc: subprocess.Popen) -> None:
             proc.wait()
 
 
-def bare_subscriber(count: int) -> dict[str, Any]:
+#: A receiver's rate is a measurement of the receiver only when its publisher ran at least
+#: this many times faster (else the run measured the publisher, or DDS flow control).
+PUBLISHER_MARGIN = 1.5
+
+
+def publisher_limited(pub_report: dict[str, Any], rate: float) -> bool:
+    """Return whether a receiver's ``rate`` [msg/s] may be its publisher's, not its own."""
+    return not pub_report.get('publish_rate', 0.0) >= PUBLISHER_MARGIN * rate
+
+
+def bare_subscriber(count: int, executor: str = 'single') -> dict[str, Any]:
     """Measure the bare subscriber's ingestion of ``count`` readings published flat out."""
     sub = subprocess.Popen([sys.executable, str(PEERS / 'bare_subscriber.py'),
-                            '--count', str(count + 1)], stdout=subprocess.PIPE,
+                            '--count', str(count + 1), '--executor', executor],
+                           stdout=subprocess.PIPE,
                            stderr=subprocess.PIPE, text=True, env=_env(_domain('node')),
                            start_new_session=True)
     pub = _publisher(['--count', str(count), '--steps', '100'])
@@ -104,11 +115,13 @@ def bare_subscriber(count: int) -> dict[str, Any]:
     finally:
         _kill(pub)
         _kill(sub)
-    out: dict[str, Any] = {'publisher': pub_report, 'subscriber': sub_report}
+    out: dict[str, Any] = {'publisher': pub_report, 'subscriber': sub_report,
+                           'executor': executor}
     if 'received' in sub_report and sub_report['received'] > 1:
         span = sub_report['last_wall'] - sub_report['first_wall']
         out['received'] = sub_report['received']
         out['rate'] = (sub_report['received'] - 1) / span
+        out['publisher_limited'] = publisher_limited(pub_report, out['rate'])
         if 'start_wall' in pub_report:
             out['end_to_end_rate'] = sub_report['received'] / (
                 sub_report['last_wall'] - pub_report['start_wall'])
@@ -129,6 +142,7 @@ class _Client:
         rclpy.init()
         self.node = rclpy.create_node('bench_client')
         self.status: list[tuple[float, int, int]] = []
+        self.messages: list[tuple[float, str]] = []
         self._service_client = None
         self.node.create_subscription(
             CalibrationStatus, f'/{NODE}/status', self._on_status,
@@ -137,6 +151,7 @@ class _Client:
     def _on_status(self, msg) -> None:
         stamp = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
         self.status.append((stamp, int(msg.samples), int(msg.samples_rejected)))
+        self.messages.append((stamp, msg.message))
 
     def accounted(self) -> int:
         """Return the readings the node accounted for (used + rejected) in its last status."""
@@ -255,6 +270,8 @@ def node_ingestion(client: _Client, count: int, log_dir: pathlib.Path) -> dict[s
         rate = _status_rate(client.status, count)
         out['ingestion'] = {'publisher': report, 'accounted': client.accounted(),
                             'expected': count, **rate}
+        if 'rate' in rate:
+            out['ingestion']['publisher_limited'] = publisher_limited(report, rate['rate'])
         if 'done_wall' in rate and 'start_wall' in report:
             out['ingestion']['end_to_end_rate'] = count / (rate['done_wall']
                                                            - report['start_wall'])
@@ -292,6 +309,77 @@ def node_loss(client: _Client, loss_seconds: float, log_dir: pathlib.Path) -> di
         accounted = client.accounted()
     return {'published': n_loss, 'accounted': accounted, 'lost': n_loss - accounted,
             'publisher': report, 'rate_hz': 1000, 'seconds': loss_seconds}
+
+
+def _free_readings(client: _Client) -> int:
+    """Return the readings a free-mode node counted in its last status ('readings N,')."""
+    import re
+    for _, message in reversed(client.messages):
+        found = re.search(r'free mode: readings (\d+),', message)
+        if found:
+            return int(found.group(1))
+    return 0
+
+
+def free_loss(client: _Client, seconds: float, log_dir: pathlib.Path) -> dict[str, Any]:
+    """Count the readings a free-mode node loses at 1 kHz for ``seconds`` (a turning sensor)."""
+    from magcal_node.cli.ros_graph import NodeProcess, ros_args
+
+    count = int(seconds * 1000)
+    proc = NodeProcess(NODE, 'magcal_node', 'calibration_node',
+                       ros_args(NODE, params={'reliable_input': True, 'steps': 'free',
+                                              'field_T': 50e-6, 'output_dir': str(log_dir)}),
+                       log_dir / 'free', env=_env(_domain('node')))
+    try:
+        client.wait_service()
+        client.messages.clear()
+        pub = _publisher(['--count', str(count), '--steps', '1', '--rate', '1000',
+                          '--turning'])
+        try:
+            report = _finish(pub, seconds + 300)
+            end = time.monotonic() + 60.0
+            while _free_readings(client) < count + 1 and time.monotonic() < end:
+                client.spin(0.5)
+        finally:
+            _kill(pub)
+        counted = _free_readings(client)
+        elapsed, success, message = client.get_calibration(True)
+        client.forget_service()
+    finally:
+        proc.stop()
+    return {'published': count + 1, 'counted': counted, 'lost': count + 1 - counted,
+            'publisher': report, 'rate_hz': 1000, 'seconds': seconds,
+            'fit_s': elapsed, 'fit_success': success, 'fit_message': message}
+
+
+def free_fit_times(quick: bool = False) -> list[dict[str, Any]]:
+    """Fit time of the free-mode sample set against the samples kept (``bands``, in process).
+
+    Each set is filled by a sensor turned through every direction at 1 kHz (with offsets and
+    20 nT noise), then fitted as the node does (``scalar`` against the 50 uT modulus).
+    """
+    import numpy as np
+
+    from magcal_node.calibration import fit
+    from magcal_node.calibration.sample_set import SampleSet
+
+    rng = np.random.default_rng(5)
+    n = 120_000
+    t = np.arange(n) * 1e-3
+    phase, tilt = 2 * np.pi * t / 30.0, np.pi * (0.5 + 0.48 * np.sin(2 * np.pi * t / 7.3))
+    field = 50e-6 * np.column_stack([np.sin(tilt) * np.cos(phase),
+                                     np.sin(tilt) * np.sin(phase), np.cos(tilt)])
+    raw = field + np.array([2e-6, -1e-6, 0.5e-6]) + 20e-9 * rng.standard_normal(field.shape)
+    rows = []
+    for bands in ((5, 20) if quick else (5, 10, 20, 40)):
+        samples = SampleSet(bands=bands)
+        samples.add_batch(raw, t)
+        data = samples.to_calibration_data()
+        median, _, result = common.median_time(
+            lambda: fit(data, method='scalar', field=50e-6), repeats=5)
+        rows.append({'bands': bands, 'capacity': samples.capacity, 'kept': len(samples),
+                     'fit_median_s': median, 'success': bool(result.success)})
+    return rows
 
 
 def bag_rate(workdir: pathlib.Path, quick: bool) -> dict[str, Any]:
@@ -359,12 +447,22 @@ def run(quick: bool = False) -> dict[str, Any]:
             print('  node: bare subscriber (after)', flush=True)
             bare_after = bare_subscriber(count)
             print(f"    bare rate {bare_after.get('rate', 0):.0f}/s", flush=True)
+            print('  node: bare subscriber on the events executor (diagnostic)', flush=True)
+            bare_events = bare_subscriber(count, executor='events')
+            print(f"    bare (events) rate {bare_events.get('rate', 0):.0f}/s", flush=True)
             print('  node: loss at 1 kHz', flush=True)
             loss = node_loss(client, loss_seconds, work)
             print(f"    lost {loss['lost']} of {loss['published']}", flush=True)
+            print('  node: free mode at 1 kHz', flush=True)
+            free = free_loss(client, loss_seconds, work)
+            print(f"    free mode lost {free['lost']} of {free['published']}", flush=True)
         finally:
             client.close()
-        out = {'bare': bare, 'bare_after': bare_after, **node, 'loss': loss}
+        out = {'bare': bare, 'bare_after': bare_after, 'bare_events': bare_events, **node,
+               'loss': loss, 'free_loss': free}
+        out['free_fit'] = free_fit_times(quick)
+        out['publisher_limited'] = any(
+            entry.get('publisher_limited', True) for entry in (bare, bare_after, ing))
         rates = [b['rate'] for b in (bare, bare_after) if 'rate' in b]
         if rates and 'rate' in ing:
             out['bare_mean_rate'] = statistics.mean(rates)

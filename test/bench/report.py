@@ -20,7 +20,8 @@ TARGETS = {
                'multiple of the input',
     'peers': 'held-out residual no worse than the best peer on every data set, >= 10x better '
              'than every peer with outliers',
-    'node': 'node ingestion >= 90 % of the bare subscriber; zero loss at 1 kHz',
+    'node': ('node ingestion >= 90 % of the bare subscriber, subscriber-limited; zero loss '
+             'at 1 kHz, coil steps and free mode'),
 }
 
 
@@ -281,7 +282,9 @@ def _node(sec: dict[str, Any]) -> list[str]:
     loss, lat = sec.get('loss', {}), sec.get('latency', {})
     bag, session = sec.get('bag', {}), sec.get('session', {})
     ratio = sec.get('ingestion_ratio', math.nan)
-    ok_rate = ratio >= 0.9
+    # a rate its publisher may have set is no measurement of the receiver (issue 14)
+    limited = sec.get('publisher_limited', True)
+    ok_rate = ratio >= 0.9 and not limited
     ok_loss = loss.get('lost', 1) == 0
     pub_b, pub_n = bare.get('publisher', {}), ing.get('publisher', {})
     late_s = loss.get('publisher', {}).get('max_lateness_s', math.nan)
@@ -303,7 +306,11 @@ def _node(sec: dict[str, Any]) -> list[str]:
         ['bare rclpy subscriber again, after the node', f"{_f(after.get('rate'), '.0f')} msg/s",
          f"{after.get('received', '-')} received; mean of both bare runs "
          f"{_f(sec.get('bare_mean_rate'), '.0f')} msg/s"],
-        ['node / mean bare (target >= 0.9)', _f(ratio, '.2f'), _verdict(ok_rate)],
+        ['node / mean bare (target >= 0.9)', _f(ratio, '.2f'),
+         ('**publisher-limited**: a publisher ran at less than 1.5x its receiver, so this is '
+          'no measurement' if limited else
+          'every publisher ran at >= 1.5x its receiver (subscriber-limited); '
+          + _verdict(ok_rate))],
         ['end to end (publish start to last accounted): bare, node',
          f"{_f(bare.get('end_to_end_rate'), '.0f')}, {_f(ing.get('end_to_end_rate'), '.0f')} "
          'msg/s', ''],
@@ -312,6 +319,28 @@ def _node(sec: dict[str, Any]) -> list[str]:
          f"{loss.get('accounted', '-')} of {loss.get('published', '-')} accounted; publisher "
          f'max lateness {late_ms} ms; {_verdict(ok_loss)}' + pacing],
     ]
+    events = sec.get('bare_events', {})
+    if events:
+        rows.append(["bare subscriber on rclpy's EventsExecutor (diagnostic)",
+                     f"{_f(events.get('rate'), '.0f')} msg/s",
+                     f"{events.get('received', '-')} received; publisher "
+                     f"{_f(events.get('publisher', {}).get('publish_rate'), '.0f')} msg/s"])
+    free = sec.get('free_loss', {})
+    if free:
+        ok_free = free.get('lost', 1) == 0
+        late = free.get('publisher', {}).get('max_lateness_s', math.nan) * 1e3
+        fit_ms = free.get('fit_s', math.nan) * 1e3
+        rows.append([f"free mode: loss at 1 kHz for {_f(free.get('seconds'), '.0f')} s "
+                     '(target 0)', str(free.get('lost', '-')),
+                     f"{free.get('counted', '-')} of {free.get('published', '-')} counted; "
+                     'publisher max lateness '
+                     f"{_f(late, '.1f')} ms; refit after it {_f(fit_ms, '.0f')} ms, "
+                     f"success {free.get('fit_success')}; {_verdict(ok_free)}"])
+    for entry in sec.get('free_fit', []):
+        rows.append([f"free mode: fit of {entry['kept']} kept samples (bands {entry['bands']}, "
+                     f"capacity {entry['capacity']})",
+                     f"{_f(entry['fit_median_s'] * 1e3, '.1f')} ms",
+                     f"median of 5, in process; success {entry['success']}"])
     for key in ('refit', 'cached'):
         entry = lat.get(key, {})
         ms = _f(entry.get('median_s', math.nan) * 1e3, '.1f')
@@ -343,16 +372,23 @@ def _node(sec: dict[str, Any]) -> list[str]:
                  f"{_f((session.get('residual_rms_T') or math.nan) * 1e9, '.3g')} nT"])
     lines = ['## 5. The node', '',
              'Processes: publisher (test/bench/ros_peers/flood_publisher.py) and receiver '
-             'separate, ROS_DOMAIN_ID 100 (session: 101), localhost discovery. Readings: 1e5 '
-             'in 100 coil steps, published flat out by a reliable KEEP_ALL writer into a '
-             'reliable KEEP_LAST depth-1e5 reader. Bare subscriber (run before and after the '
-             'node; the ratio is against their mean): arrivals between its first and last '
-             'message. Node: readings accounted for in `~/status` (samples + '
+             'separate, on a ROS domain of their own, localhost discovery. Readings: 1e5 '
+             'in 100 coil steps, serialized before the clock starts and published flat out '
+             '(`publish_raw`) by a reliable KEEP_LAST writer as deep as the run into a '
+             'reliable KEEP_LAST depth-1e5 reader, so that the writer never waits for the '
+             'reader. A receiver rate counts only when its publisher ran at >= 1.5x it '
+             '(else the row says publisher-limited). Bare subscriber (run before and after '
+             'the node; the ratio is against their mean): counts in its callback, spun by '
+             'one SingleThreadedExecutor, as the node is; arrivals between its first and '
+             'last message. Node: readings accounted for in `~/status` (samples + '
              'samples_rejected; the node reports them every 0.5 s, in whole steps of 1000) '
              'between its first status with readings and its first with all, over the status '
-             'stamps.', '',
-             f"Target: {TARGETS['node']} -> ingestion {_verdict(ok_rate)}, loss "
-             f'{_verdict(ok_loss)}.', '']
+             'stamps. Free mode: the node with `steps:=free`, a sensor turning through every '
+             'direction at 1 kHz; readings counted in its status.', '',
+             f"Target: {TARGETS['node']} -> ingestion "
+             + ('**publisher-limited** (no measurement)' if limited else _verdict(ok_rate))
+             + f', loss {_verdict(ok_loss)}, free-mode loss '
+             f"{_verdict(free.get('lost', 1) == 0) if free else 'not measured'}.", '']
     lines += _table(['what', 'figure', 'detail'], rows)
     return lines
 

@@ -2,8 +2,11 @@
 """The reference receiver: a bare rclpy subscriber of ``magnetic_field`` that only counts.
 
 Same QoS as the calibration node's reliable input (reliable, KEEP_LAST depth 1e5), spun by
-the single-threaded executor. Prints JSON when ``--count`` messages have arrived (or at the
-time-out): how many, and the wall times of the first and the last.
+one single-threaded executor for the whole run, as ``rclpy.spin`` spins the node (not by
+``rclpy.spin_once(node)``, which adds and removes the node on every call); ``--executor
+events`` spins rclpy's experimental EventsExecutor instead. Prints JSON when ``--count``
+messages have arrived (or at the time-out): how many, and the wall times of the first and the
+last.
 """
 
 from __future__ import annotations
@@ -19,9 +22,11 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument('--count', type=int, required=True)
     parser.add_argument('--timeout', type=float, default=300.0)
+    parser.add_argument('--executor', choices=('single', 'events'), default='single')
     args = parser.parse_args()
 
     import rclpy
+    from rclpy.executors import SingleThreadedExecutor
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import MagneticField
 
@@ -38,11 +43,17 @@ def main() -> int:
 
     node.create_subscription(MagneticField, 'magnetic_field', on_message,
                              QoSProfile(depth=100_000, reliability=ReliabilityPolicy.RELIABLE))
+    if args.executor == 'events':
+        from rclpy.experimental import EventsExecutor
+        executor = EventsExecutor()
+    else:
+        executor = SingleThreadedExecutor()
+    executor.add_node(node)
     end = time.monotonic() + args.timeout
     while state['n'] < args.count and time.monotonic() < end:
-        rclpy.spin_once(node, timeout_sec=0.1)
+        executor.spin_once(timeout_sec=0.1)
     print(json.dumps({'received': state['n'], 'first_wall': state['first'],
-                      'last_wall': state['last']}), flush=True)
+                      'last_wall': state['last'], 'executor': args.executor}), flush=True)
     node.destroy_node()
     rclpy.try_shutdown()
     return 0

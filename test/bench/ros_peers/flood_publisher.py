@@ -3,14 +3,18 @@
 
 The coil commands (one settled announcement per step and the end-of-sequence marker, reliable
 and transient local as the coil publishes them) go out first; then ``count`` readings on
-``magnetic_field`` (reliable, KEEP_ALL: the publisher waits for the reader instead of
-dropping), stamped on a 1 ms grid so that ``count / steps`` of them fall in each step, plus one
-closing reading at the marker's stamp. When DDS refuses a reading because the writer's
-history is full (Fast DDS: "cannot publish data" after its blocking time), the publisher
-waits 1 ms and publishes the same reading again, and counts the retries. ``--rate 0``
-publishes as fast as rclpy can, a positive rate paces the readings by the monotonic
-clock. Readings are
-``inv(M) B + b + noise`` of the commanded field B, so a fit of them succeeds.
+``magnetic_field``, stamped on a 1 ms grid so that ``count / steps`` of them fall in each step,
+plus one closing reading at the marker's stamp. Every reading is built and serialized before
+the clock starts, and the loop publishes the bytes (``publish_raw``), so that the publisher
+costs as little per message as rclpy allows and outpaces the receiver it measures.
+The writer is reliable KEEP_LAST with a depth of every reading, so it never waits for a slow
+reader (a reliable reader with a history as deep keeps all of them): flat out, the publisher
+runs at its own rate and the receiver drains at its own. When DDS refuses a reading anyway,
+the publisher waits 1 ms and publishes the same bytes again, and counts the retries.
+``--rate 0`` publishes as fast as it can, a positive rate paces the readings by the
+monotonic clock. Readings are ``inv(M) B + b + noise`` of the commanded field B, so a fit of
+them succeeds; ``--turning`` makes them a sensor turned slowly through every direction in a
+constant 50 uT field instead (free mode: no coil commands needed).
 """
 
 from __future__ import annotations
@@ -31,19 +35,21 @@ def main() -> int:
     parser.add_argument('--rate', type=float, default=0.0)
     parser.add_argument('--subscribers', type=int, default=1)
     parser.add_argument('--commands', action='store_true')
+    parser.add_argument('--turning', action='store_true')
     args = parser.parse_args()
 
     import rclpy
     from geometry_msgs.msg import Vector3
     from rclpy._rclpy_pybind11 import RCLError
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+    from rclpy.serialization import serialize_message
     from sensor_msgs.msg import MagneticField
 
     from magcal_msgs.msg import FieldCommand
 
     rclpy.init()
     node = rclpy.create_node('bench_flood_publisher')
-    readings_qos = QoSProfile(depth=1, history=HistoryPolicy.KEEP_ALL,
+    readings_qos = QoSProfile(depth=args.count + 1, history=HistoryPolicy.KEEP_LAST,
                               reliability=ReliabilityPolicy.RELIABLE)
     pub = node.create_publisher(MagneticField, 'magnetic_field', readings_qos)
     cmd_pub = node.create_publisher(
@@ -71,7 +77,15 @@ def main() -> int:
     inverse = np.linalg.inv(np.array([[1.02, 0.004, -0.003], [0.0, 0.985, 0.006],
                                       [0.0, 0.0, 1.011]]))
     step_of = np.repeat(np.arange(steps), per_step)
-    raw = fields[step_of] @ inverse.T + np.array([2e-6, -1e-6, 0.5e-6])
+    if args.turning:
+        # one slow turn a minute through every direction (at 1 kHz), no coil
+        t = np.arange(count) * 1e-3
+        phase, tilt = 2 * np.pi * t / 60.0, np.pi * (0.5 + 0.45 * np.sin(2 * np.pi * t / 17.0))
+        turned = 50e-6 * np.column_stack([np.sin(tilt) * np.cos(phase),
+                                          np.sin(tilt) * np.sin(phase), np.cos(tilt)])
+        raw = turned @ inverse.T + np.array([2e-6, -1e-6, 0.5e-6])
+    else:
+        raw = fields[step_of] @ inverse.T + np.array([2e-6, -1e-6, 0.5e-6])
     raw += 1e-9 * rng.standard_normal(raw.shape)
     t0_ns = 1_000_000_000_000
     tick = 1_000_000                                  # 1 ms stamp grid
@@ -95,10 +109,16 @@ def main() -> int:
     msg = MagneticField()
     msg.header.frame_id = 'magnetometer'
     values = raw.tolist()
+    wire = []
+    for i in range(count + 1):
+        stamp(msg, t0_ns + i * tick)
+        x, y, zz = values[min(i, count - 1)]
+        msg.magnetic_field.x, msg.magnetic_field.y, msg.magnetic_field.z = x, y, zz
+        wire.append(serialize_message(msg))
     lateness = 0.0
     retries = 0
     start_wall, start = time.time(), time.monotonic()
-    for i in range(count + 1):
+    for i, data in enumerate(wire):
         if args.rate > 0.0:
             due = start + i / args.rate
             now = time.monotonic()
@@ -106,15 +126,12 @@ def main() -> int:
                 time.sleep(due - now)
             else:
                 lateness = max(lateness, now - due)
-        stamp(msg, t0_ns + i * tick)
-        x, y, zz = values[min(i, count - 1)]
-        msg.magnetic_field.x, msg.magnetic_field.y, msg.magnetic_field.z = x, y, zz
         while True:
             try:
-                pub.publish(msg)
+                pub.publish(data)
                 break
             except RCLError:
-                # Fast DDS gives up on a full KEEP_ALL history after its blocking time;
+                # Fast DDS refused the reading (its history full after its blocking time);
                 # waiting and publishing the same reading again keeps the flow control.
                 retries += 1
                 time.sleep(0.001)
