@@ -126,7 +126,9 @@ def sanity_check(data: CalibrationData) -> None:
     """Refuse raw data with a stuck (constant) axis or readings clipped at the sensor's range."""
     raw = data.raw
     n = data.n_samples
-    spread = np.ptp(raw, axis=0)
+    rows = np.ascontiguousarray(raw.T)      # per-axis passes over contiguous rows: fast
+    top, bottom = rows.max(axis=1), rows.min(axis=1)
+    spread = top - bottom
     # Without reference vectors that vary on every axis, a constant axis may be a planar
     # rotation: the fit then reports the axis unobservable.
     ref = data.reference_vector
@@ -140,9 +142,9 @@ def sanity_check(data: CalibrationData) -> None:
                     'sensor axis cannot be calibrated')
     limit = max(SATURATED_MIN, int(np.ceil(SATURATED_FRACTION * n)))
     for axis, name in enumerate('xyz'):
-        extremes = ((raw[:, axis].max(), 'largest'), (raw[:, axis].min(), 'smallest'))
+        extremes = ((top[axis], 'largest'), (bottom[axis], 'smallest'))
         for extreme, which in extremes:
-            count = int(np.count_nonzero(raw[:, axis] == extreme))
+            count = int(np.count_nonzero(rows[axis] == extreme))
             if count >= limit and spread[axis] > 0.0:
                 raise InputDataError(
                     f'{count} of {n} samples of axis {name} sit at exactly {extreme:.6g}, the '

@@ -85,7 +85,7 @@ class FitContext:
         fluxgate's 10 pT in 50 uT is 2e-7).
         """
         d = self.data
-        size = float(np.median(np.linalg.norm(d.raw, axis=1)))
+        size = float(np.median(np.sqrt(np.einsum('ij,ij->i', d.raw, d.raw))))
         if d.raw_std is None:
             return 1e-12 * size                  # rel is all ones: its median is exactly 1
         return 1e-12 * float(size / np.median(self.rel))

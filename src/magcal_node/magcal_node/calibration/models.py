@@ -210,6 +210,44 @@ def _scalar_linear_block(m, rows, field, modulus, g, jac) -> None:
     np.negative(r2, out=jac[8])
 
 
+def scalar_linear_normal(p: NDArray[np.float64], rows: NDArray[np.float64],
+                         field: NDArray[np.float64] | float,
+                         base: NDArray[np.float64] | float = 1.0,
+                         rel: NDArray[np.float64] | float = 1.0):
+    """Return ``(r, g, J^T U J, J^T U r)`` of :func:`scalar_linear_residual` in one sweep.
+
+    ``rows`` is raw as (3, N) rows; U is diagonal with the unit-noise weights
+    ``base / (g rel)^2`` (the solver's weights at unit noise level and unit robust weights).
+    Each block's Jacobian is formed and accumulated into the 9x9 normal equations while it
+    is in the CPU cache, so one pass over the data gives the residual, the gain and both
+    sums (the same values as a residual pass followed by :meth:`BlockScalarJacobian.normal`
+    with those weights, up to the order of summation).
+    """
+    m = np.asarray(p, dtype=float)
+    n = rows.shape[1]
+    r, g = np.empty(n), np.empty(n)
+    jac = np.empty((9, min(BLOCK, n)))
+    w = np.empty(jac.shape[1])
+    hessian, grad = np.zeros((9, 9)), np.zeros(9)
+    field_arr = np.asarray(field, dtype=float)
+    per_field = field_arr.ndim > 0
+    base_arr, rel_arr = np.asarray(base, dtype=float), np.asarray(rel, dtype=float)
+    for lo in range(0, n, BLOCK):
+        hi = min(lo + BLOCK, n)
+        k = hi - lo
+        block = jac[:, :k]
+        _scalar_linear_block(m, rows[:, lo:hi], field_arr[lo:hi] if per_field else field_arr,
+                             r[lo:hi], g[lo:hi], block)
+        u = w[:k]
+        np.multiply(g[lo:hi], rel_arr[lo:hi] if rel_arr.ndim else rel_arr, out=u)
+        np.square(u, out=u)
+        np.divide(base_arr[lo:hi] if base_arr.ndim else base_arr, u, out=u)
+        jw = block * u
+        hessian += jw @ block.T
+        grad += jw @ r[lo:hi]
+    return r, g, hessian, grad
+
+
 class BlockScalarJacobian:
     """The (N, 9) Jacobian of :func:`scalar_linear_residual`, never stored whole.
 
@@ -220,18 +258,22 @@ class BlockScalarJacobian:
     """
 
     def __init__(self, p: NDArray[np.float64], rows: NDArray[np.float64],
-                 field: NDArray[np.float64] | float, finite: bool) -> None:
+                 field: NDArray[np.float64] | float, finite: bool,
+                 unit_normal: Optional[tuple] = None) -> None:
         """Hold the parameters, the (3, N) raw rows and the field (scalar or (N,)).
 
         ``finite``: whether the Jacobian is finite, which the caller knows from the residual
         evaluation at the same point (J holds u d and M^T u: finite with finite
-        parameters and raw readings exactly when the gain |M^T u| is).
+        parameters and raw readings exactly when the gain |M^T u| is). ``unit_normal``:
+        ``(J^T U J, J^T U r)`` at unit-noise weights if already accumulated in the residual's
+        sweep (:func:`scalar_linear_normal`), which the solver then uses instead of a pass.
         """
         self.m = np.asarray(p, dtype=float)
         self.rows = rows
         self.field = np.asarray(field, dtype=float)
         self.shape = (rows.shape[1], 9)
         self.finite = bool(finite)
+        self.unit_normal = unit_normal
 
     def _blocks(self):
         n = self.shape[0]

@@ -22,7 +22,7 @@ from .crlb import crlb_from_info
 from .estimate import Estimate, failed, REJUDGE_MAX, std_of, STATUS_UNDETERMINED
 from .models import (
     BlockScalarJacobian, linear_from_parameters, linear_parameters, SCALAR_LINEAR_NAMES,
-    scalar_linear_residual, UPPER_INDEX)
+    scalar_linear_normal, scalar_linear_residual, UPPER_INDEX)
 from .robust import balance_weights, REJECT_K, robust_scale
 from .solver import robust_gauss_newton
 
@@ -126,11 +126,30 @@ def robust_ellipsoid_start(raw: NDArray[np.float64], field: NDArray[np.float64],
     is fit again (at most three times). On clean data nothing is beyond and the start is the
     plain one. ``kept`` marks the samples the start was fit on.
     """
+    return _robust_start(np.ascontiguousarray(raw.T), field, weights, start)[:2]
+
+
+def _relative_error(raw_t, candidate, field):
+    """Return (|M (raw - b)| / F - 1, M (raw - b) as (3, N) rows) of a start (M, b)."""
+    calibrated = rows_calibrated(raw_t, *candidate)
+    e = np.einsum('ij,ij->j', calibrated, calibrated)
+    np.sqrt(e, out=e)
+    e /= field
+    e -= 1.0
+    return e, calibrated
+
+
+def _robust_start(raw_t, field, weights, start):
+    """Return (start, kept, M (raw - b) rows of that start or None): see robust_ellipsoid_start.
+
+    ``raw_t`` is raw as (3, N) rows; the calibrated rows are returned so that the caller's
+    direction balance does not compute them again.
+    """
+    raw = raw_t.T
     field = np.broadcast_to(np.asarray(field, dtype=float), (raw.shape[0],))
 
     def spread(candidate):
-        e = np.linalg.norm((raw - candidate[1]) @ candidate[0].T, axis=1) / field - 1.0
-        return robust_scale(e)
+        return robust_scale(_relative_error(raw_t, candidate, field)[0])
 
     if np.ptp(field) > 0.0:
         # wrong moduli pull the plain quadric's scale to a compromise of both groups
@@ -138,11 +157,13 @@ def robust_ellipsoid_start(raw: NDArray[np.float64], field: NDArray[np.float64],
         if start is None or (median is not None and spread(median) < 0.5 * spread(start)):
             start = median
     keep = np.ones(raw.shape[0], dtype=bool)
+    calibrated = None
     for _ in range(REJUDGE_MAX):
         if start is None:
-            return None, keep
-        e = np.linalg.norm((raw - start[1]) @ start[0].T, axis=1) / field - 1.0
-        out = np.abs(e) > REJECT_K * max(robust_scale(e[keep]), 1e-12)
+            return None, keep, None
+        e, calibrated = _relative_error(raw_t, start, field)
+        np.abs(e, out=e)
+        out = e > REJECT_K * max(robust_scale(e if keep.all() else e[keep]), 1e-12)
         if np.array_equal(~out, keep) or np.count_nonzero(~out) < 10:
             break
         keep = ~out
@@ -150,8 +171,8 @@ def robust_ellipsoid_start(raw: NDArray[np.float64], field: NDArray[np.float64],
                                 None if weights is None else weights[keep])
         if again is None:
             break
-        start = again
-    return start, keep
+        start, calibrated = again, None
+    return start, keep, calibrated
 
 
 def _rough_start(raw, field_value):
@@ -181,9 +202,11 @@ def fit_scalar(ctx: FitContext) -> Estimate:
     weights0 = None if d.raw_std is None else 1.0 / rel ** 2
     start = ellipsoid_start(raw, field, weights0)
     if ctx.robust:
-        start, kept = robust_ellipsoid_start(raw, field, weights0, start)
+        start, kept, at_start = _robust_start(raw_t, field, weights0, start)
     if start is not None and ctx.robust:
-        balance = balance_weights(rows_calibrated(raw_t, *start).T)
+        balance = balance_weights((rows_calibrated(raw_t, *start) if at_start is None
+                                   else at_start).T)
+        at_start = None
         if np.any(balance < 1.0):
             start = ellipsoid_start(raw, field, balance * kept * (1.0 if weights0 is None
                                                                   else weights0)) or start
@@ -215,7 +238,24 @@ def fit_scalar(ctx: FitContext) -> Estimate:
         return failed(ctx, names, STATUS_UNDETERMINED, message,
                       rotations + undetermined, condition=condition)
     prior_mean, prior_weight = ctx.prior_arrays(names)
-    if d.n_samples > _STORED_JACOBIAN_MAX:
+    if d.n_samples > _STORED_JACOBIAN_MAX and ctx.reference_std_T is None:
+        # large N: one sweep gives the residual, the gain and the normal equations at
+        # unit-noise weights; the solver's trial point, once accepted, is not evaluated again
+        unit_base = 1.0 if base is None else base
+        unit_rel = 1.0 if d.raw_std is None else rel
+        last: dict = {}
+
+        def residual(m, jac):
+            key = np.asarray(m, dtype=float).tobytes()
+            if key not in last:
+                last.clear()
+                last[key] = scalar_linear_normal(m, raw_t, field, unit_base, unit_rel)
+            r, g, hessian, grad = last[key]
+            if not jac:
+                return r, None, g
+            finite = bool(np.all(np.isfinite(g)) and np.all(np.isfinite(m)))
+            return r, BlockScalarJacobian(m, raw_t, field, finite, (hessian, grad)), g
+    elif d.n_samples > _STORED_JACOBIAN_MAX:
         # large N: the Jacobian is evaluated block by block into the normal equations
         def residual(m, jac):
             r, _, g = scalar_linear_residual(m, raw_t, field, False, transposed=True)

@@ -157,7 +157,8 @@ def robust_gauss_newton(fun: Residual, m0: NDArray[np.float64], *,
         wd = base * robust_w
         wd /= noise_r
         del noise_r
-        data_h, data_g = weighted_normal(jac, wd, r)
+        fused = _fused_normal(jac, robust_w, sigma_now, base, rel, gain, r)
+        data_h, data_g = fused if fused is not None else weighted_normal(jac, wd, r)
         hessian = data_h + np.diag(prior_w)
         sigma_h, current = sigma_now, True
         grad = data_g + prior_w * (m - prior_m)
@@ -217,7 +218,9 @@ def robust_gauss_newton(fun: Residual, m0: NDArray[np.float64], *,
     factor = base * weights
     unit = 1.0 / (gain * rel) ** 2
     if not current:  # the loop left after a step: the normal matrix is at the old point
-        hessian = weighted_normal(jac, factor * unit / sigma_h ** 2)[0] + np.diag(prior_w)
+        fused = _fused_normal(jac, weights, sigma_h, base, rel, gain, r)
+        hessian = (fused[0] if fused is not None else
+                   weighted_normal(jac, factor * unit / sigma_h ** 2)[0]) + np.diag(prior_w)
     data_unit = (hessian - np.diag(prior_w)) * sigma_h ** 2
     # rows whose weight is not one (Huber, balance) correct the unit-noise Fisher
     # information and the sandwich's meat; on clean data they are few
@@ -266,6 +269,38 @@ def weighted_normal(jac: NDArray[np.float64], weights: NDArray[np.float64],
         if grad is not None:
             grad += jw.T @ r[lo:lo + NORMAL_BLOCK]
     return hessian, grad
+
+
+#: The unit-weight normal equations of a fused sweep are corrected row by row for the samples
+#: whose robust weight is not one while they are at most this fraction of all.
+FUSED_CORRECTION_MAX = 0.125
+
+
+def _fused_normal(jac, robust_w, sigma: float, base, rel, gain, r):
+    """Return ``(J^T W J, J^T W r)`` from the residual's fused sweep, or None without one.
+
+    The sweep (``jac.unit_normal``, see :func:`.models.scalar_linear_normal`) accumulated
+    them at the unit-noise weights ``U = base / (g rel)^2``; the solver's weights are
+    ``U robust_w / sigma^2``, so the few rows whose robust weight is not one are corrected
+    by ``(robust_w - 1) U`` on their own Jacobian rows and the sums divided by sigma^2.
+    """
+    unit = getattr(jac, 'unit_normal', None)
+    if unit is None:
+        return None
+    hessian, grad = unit
+    off = robust_w != 1.0
+    k = int(np.count_nonzero(off))
+    if k > FUSED_CORRECTION_MAX * off.size:
+        return None
+    if k:
+        js = jac.take_rows(off)
+        b = base[off] if np.ndim(base) else base
+        q = rel[off] if np.ndim(rel) else rel
+        jc = js * ((robust_w[off] - 1.0) * b / (gain[off] * q) ** 2)[:, None]
+        hessian = hessian + jc.T @ js
+        grad = grad + jc.T @ r[off]
+    s2 = sigma * sigma
+    return hessian / s2, grad / s2
 
 
 #: Times the inliers of the plain refit are re-judged on its own noise level at most.
