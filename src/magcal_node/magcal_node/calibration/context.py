@@ -43,6 +43,8 @@ class FitContext:
     reference_std_T: Optional[NDArray[np.float64]] = None
     #: True when the modulus is the constant ``field`` argument, not per-sample references.
     field_given: bool = False
+    #: Returns ``data.digest()``, possibly computed beside the fit (see ``fitting.fit``).
+    digest: Optional[Callable[[CalibrationData], str]] = None
 
     @property
     def rel(self) -> NDArray[np.float64]:

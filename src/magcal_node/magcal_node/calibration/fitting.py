@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import threading
 from typing import Mapping, Optional
 
 import numpy as np
@@ -92,7 +93,36 @@ def fit(data: CalibrationData, model: str = 'linear12', method: str = 'auto',
     ctx = prepare(data, model, method, robust, field, noise_std, prior, intervals,
                   reference_temperature_sensor, reference_temperature_electronics,
                   reference_time, rcond, max_iterations, tolerance)
+    if data.raw.nbytes >= BACKGROUND_DIGEST_BYTES:
+        ctx.digest = _BackgroundDigest(ctx.data)
     return _screened(ctx)
+
+
+#: Data of at least this size (raw bytes) are hashed in a thread beside the fit.
+BACKGROUND_DIGEST_BYTES = 1 << 22
+
+
+class _BackgroundDigest:
+    """``data.digest()`` computed in a thread while the fit runs (hashlib releases the GIL).
+
+    Called with the data it was started on, it waits for that thread; with other data (a
+    screened subset) it hashes them in the caller.
+    """
+
+    def __init__(self, data: CalibrationData) -> None:
+        self.data = data
+        self.value: Optional[str] = None
+        self.thread = threading.Thread(target=self._run, name='magcal-digest', daemon=True)
+        self.thread.start()
+
+    def _run(self) -> None:
+        self.value = self.data.digest()
+
+    def __call__(self, data: CalibrationData) -> str:
+        if data is not self.data:
+            return data.digest()
+        self.thread.join()
+        return self.value if self.value is not None else data.digest()
 
 
 def _dispatch(ctx: FitContext) -> CalibrationResult:
@@ -205,7 +235,7 @@ def _assemble(ctx: FitContext, est: Estimate) -> CalibrationResult:
         reference_temperature_sensor=ctx.tref_sensor,
         reference_temperature_electronics=ctx.tref_electronics,
         reference_time=ctx.tref_time, frame_id=d.frame_id, units=d.units,
-        data_hash=d.digest(), noise_std=float(sigma_raw),
+        data_hash=d.digest() if ctx.digest is None else ctx.digest(d), noise_std=float(sigma_raw),
         field=ctx.field_value if ctx.field is not None else None, n_dropped=d.n_dropped,
         evaluations=int(est.evaluations), source_units=d.source_units,
         time_span=d.span('time'), temperature_sensor_span=d.span('temperature_sensor'),

@@ -87,14 +87,27 @@ def direction_cells(directions: NDArray[np.float64]) -> NDArray[np.intp]:
 
 
 def _cells(directions: NDArray[np.float64]) -> NDArray[np.intp]:
+    # the expressions of the equal-area grid, evaluated in place (the same values)
     x, y, z = directions[:, 0], directions[:, 1], directions[:, 2]
-    norm = np.sqrt(x * x + y * y + z * z)
-    norm[norm == 0.0] = 1.0
-    z = np.clip(z / norm, -1.0, 1.0)
-    band = np.minimum(((z + 1.0) * 3.0).astype(np.intp), 5)
-    azimuth = np.arctan2(directions[:, 1], directions[:, 0])
-    sector = np.minimum(((azimuth + np.pi) * (4.0 / np.pi)).astype(np.intp), 7)
-    return band * 8 + sector
+    c = x * x
+    c += y * y
+    c += z * z
+    np.sqrt(c, out=c)
+    np.copyto(c, 1.0, where=c == 0.0)
+    np.divide(z, c, out=c)
+    np.clip(c, -1.0, 1.0, out=c)
+    c += 1.0
+    c *= 3.0
+    band = c.astype(np.intp)
+    np.minimum(band, 5, out=band)
+    np.arctan2(y, x, out=c)
+    c += np.pi
+    c *= 4.0 / np.pi
+    sector = c.astype(np.intp)
+    np.minimum(sector, 7, out=sector)
+    band *= 8
+    band += sector
+    return band
 
 
 def coverage(directions: NDArray[np.float64]) -> float:

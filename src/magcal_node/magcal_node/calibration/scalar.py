@@ -31,7 +31,8 @@ _QUADRIC_BLOCK = 8192
 
 
 def ellipsoid_start(raw: NDArray[np.float64], field: NDArray[np.float64],
-                    weights: Optional[NDArray[np.float64]] = None):
+                    weights: Optional[NDArray[np.float64]] = None,
+                    rows: Optional[NDArray[np.float64]] = None):
     """Return (M upper triangular, b) of a linear least-squares quadric fit, or None.
 
     On centred, scaled data fits ``x^T Q x + 2 g^T x = F^2`` (9 unknowns, linear; with a
@@ -39,20 +40,26 @@ def ellipsoid_start(raw: NDArray[np.float64], field: NDArray[np.float64],
     so that the quadric ``(x - b)^T Q (x - b)`` is F^2 at the data, and takes the Cholesky
     factor ``Q = M^T M``. None when Q is not positive definite. The normal equations are
     accumulated in blocks of samples, so memory stays a small multiple of the input.
+    ``rows``: raw as contiguous (3, N) rows, if the caller has them (else made here).
     """
     n = raw.shape[0]
-    centre = raw.mean(axis=0)
+    rows = np.ascontiguousarray(raw.T) if rows is None else rows
+    centre = rows.mean(axis=1)
     field = np.broadcast_to(np.asarray(field, dtype=float), (n,))
-    f0 = float(np.mean(field))
+    f_min, f_max = float(field.min()), float(field.max())
+    if f_min == f_max:                     # one modulus (the common case): no spread to judge
+        f0, varying = f_min, False
+    else:
+        f0 = float(np.mean(field))
+        varying = float(np.std(field)) > 1e-2 * f0
     w_all = None if weights is None else np.broadcast_to(weights, (n,))
-    varying = float(np.std(field)) > 1e-2 * f0
     k = 10 if varying else 9
     gram = np.zeros((k, k))
     rhs = np.zeros(k)
     blocks = range(0, n, _QUADRIC_BLOCK)
     sum_sq = 0.0
     for lo in blocks:
-        d = raw[lo:lo + _QUADRIC_BLOCK] - centre
+        d = rows[:, lo:lo + _QUADRIC_BLOCK] - centre[:, None]
         sum_sq += float(np.einsum('ij,ij->', d, d))
     scale = float(np.sqrt(sum_sq / n))
     if not (scale > 0.0 and f0 > 0.0):
@@ -62,7 +69,8 @@ def ellipsoid_start(raw: NDArray[np.float64], field: NDArray[np.float64],
     design = np.empty((k, min(n, _QUADRIC_BLOCK)))
     for lo in blocks:
         # one block of centred, scaled samples as contiguous (3, B) rows, in the CPU cache
-        x = np.ascontiguousarray(((raw[lo:lo + _QUADRIC_BLOCK] - centre) / scale).T)
+        x = rows[:, lo:lo + _QUADRIC_BLOCK] - centre[:, None]
+        x /= scale
         b = x.shape[1]
         f2 = (field[lo:lo + _QUADRIC_BLOCK] / f0) ** 2
         dsg = design[:, :b]
@@ -200,7 +208,7 @@ def fit_scalar(ctx: FitContext) -> Estimate:
     names = SCALAR_LINEAR_NAMES
     base = None
     weights0 = None if d.raw_std is None else 1.0 / rel ** 2
-    start = ellipsoid_start(raw, field, weights0)
+    start = ellipsoid_start(raw, field, weights0, rows=raw_t)
     if ctx.robust:
         start, kept, at_start = _robust_start(raw_t, field, weights0, start)
     if start is not None and ctx.robust:
@@ -209,7 +217,8 @@ def fit_scalar(ctx: FitContext) -> Estimate:
         at_start = None
         if np.any(balance < 1.0):
             start = ellipsoid_start(raw, field, balance * kept * (1.0 if weights0 is None
-                                                                  else weights0)) or start
+                                                                  else weights0),
+                                    rows=raw_t) or start
             base = balance_weights(rows_calibrated(raw_t, *start).T)
         balance = None
     if start is None:

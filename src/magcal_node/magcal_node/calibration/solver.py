@@ -324,7 +324,7 @@ def _estimate(z: NDArray[np.float64], weights: NDArray[np.float64], p: int) -> f
     n_acc = int(np.count_nonzero(accepted))
     if n_acc <= p:
         return float(np.sqrt(np.mean(z * z))) if z.size else 0.0
-    zz = z[accepted]
+    zz = z if n_acc == z.size else z[accepted]
     return float(np.sqrt(np.dot(zz, zz) / (n_acc - p)))
 
 
