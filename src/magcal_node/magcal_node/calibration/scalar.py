@@ -9,12 +9,10 @@ diagonal (the QR gauge); the three rotations are reported as unobservable.
 
 from __future__ import annotations
 
-import warnings as _warnings
 from typing import Optional
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy import linalg
 
 from . import observability as obs
 from .context import FitContext
@@ -96,28 +94,27 @@ def ellipsoid_start(raw: NDArray[np.float64], field: NDArray[np.float64],
             rhs += dw @ f2
             sum_w += float(np.sum(w))
             sum_wf2 += float(np.dot(w, f2))
-    # one warnings context for both solves (entering one costs as much as a 3x3 solve)
-    with _warnings.catch_warnings():
-        _warnings.simplefilter('ignore', linalg.LinAlgWarning)
-        try:
-            coef = linalg.solve(gram, rhs, assume_a='sym', check_finite=False)
-        except (linalg.LinAlgError, ValueError):
-            return None
-        if not np.all(np.isfinite(coef)):
-            return None
-        q = np.array([[coef[0], coef[3], coef[4]], [coef[3], coef[1], coef[5]],
-                      [coef[4], coef[5], coef[2]]])
-        try:
-            centre_n = -linalg.solve(q, coef[6:9])
-        except (linalg.LinAlgError, ValueError):
-            return None
+    # numpy's LAPACK drivers: the same factorizations as scipy's without its per-call
+    # checks and wrappers (a small fit's fixed cost); singular or non-finite gives None
+    try:
+        coef = np.linalg.solve(gram, rhs)
+    except np.linalg.LinAlgError:
+        return None
+    if not np.all(np.isfinite(coef)):
+        return None
+    q = np.array([[coef[0], coef[3], coef[4]], [coef[3], coef[1], coef[5]],
+                  [coef[4], coef[5], coef[2]]])
+    try:
+        centre_n = -np.linalg.solve(q, coef[6:9])
+    except np.linalg.LinAlgError:
+        return None
     mean_f2 = sum_wf2 / sum_w
     level = mean_f2 + centre_n @ q @ centre_n - (coef[9] if varying else 0.0)
     if not level > 0.0:
         return None
     try:
-        upper = linalg.cholesky(q * (mean_f2 / level), lower=False)
-    except linalg.LinAlgError:
+        upper = np.linalg.cholesky(q * (mean_f2 / level), upper=True)
+    except np.linalg.LinAlgError:
         return None
     return upper * (f0 / scale), centre + scale * centre_n
 

@@ -25,7 +25,6 @@ from typing import Callable, Optional
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy import linalg
 
 from .robust import huber_weights, rejection_cut, robust_scale
 
@@ -334,11 +333,12 @@ def _solve(matrix: NDArray[np.float64], rhs: NDArray[np.float64]):
     if not np.all(diag > 0.0) or not np.all(np.isfinite(matrix)):
         return None
     d = 1.0 / np.sqrt(diag)
+    scaled = matrix * np.outer(d, d)
     try:
-        factor = linalg.cho_factor(matrix * np.outer(d, d), check_finite=False)
-    except linalg.LinAlgError:
+        np.linalg.cholesky(scaled)          # positive definite, else singular (None)
+        return d * np.linalg.solve(scaled, d * rhs)
+    except np.linalg.LinAlgError:
         return None
-    return d * linalg.cho_solve(factor, d * rhs, check_finite=False)
 
 
 def pinv_scaled(matrix: NDArray[np.float64]) -> Optional[NDArray[np.float64]]:
@@ -348,7 +348,7 @@ def pinv_scaled(matrix: NDArray[np.float64]) -> Optional[NDArray[np.float64]]:
         return None
     d = 1.0 / np.sqrt(diag)
     try:
-        inv = linalg.inv(matrix * np.outer(d, d), check_finite=False)
-    except linalg.LinAlgError:
+        inv = np.linalg.inv(matrix * np.outer(d, d))
+    except np.linalg.LinAlgError:
         return None
     return inv * np.outer(d, d)
