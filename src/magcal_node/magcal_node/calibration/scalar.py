@@ -282,7 +282,7 @@ def fit_scalar(ctx: FitContext) -> Estimate:
         tolerance=ctx.tolerance, noise_floor=ctx.rounding_floor)
     # the Jacobian (9 N numbers, the largest array of the fit) is not needed any more
     residual = None
-    outcome.jac = None
+    outcome.jac = outcome.normalized = None
     m = outcome.m
     matrix, offset = linear_from_parameters(m, names)
     flip = np.sign(np.diag(matrix))

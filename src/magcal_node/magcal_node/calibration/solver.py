@@ -21,6 +21,7 @@ raises C is damped Levenberg-Marquardt style (``+ lambda diag``) before being ta
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Callable, Optional
 
 import numpy as np
@@ -52,6 +53,8 @@ class SolveOutcome:
     covariance: Optional[NDArray[np.float64]]
     sigma: float
     scale: float
+    #: ``resid / (gain * relative_std)``, the residuals in units of the noise level.
+    normalized: Optional[NDArray[np.float64]] = None
 
     @property
     def converged(self) -> bool:
@@ -93,7 +96,7 @@ def robust_gauss_newton(fun: Residual, m0: NDArray[np.float64], *,
             n_parameters_free=n_parameters_free, max_iterations=max_iterations,
             tolerance=tolerance, noise_floor=noise_floor)
         if plain.converged:
-            z = plain.resid / (plain.gain * (1.0 if relative_std is None else relative_std))
+            z = plain.normalized
             level = max(robust_scale(z), noise_floor)
             if np.all(np.abs(z) <= rejection_cut(z.size) * level):
                 return plain
@@ -161,7 +164,8 @@ def robust_gauss_newton(fun: Residual, m0: NDArray[np.float64], *,
         hessian = data_h + np.diag(prior_w)
         sigma_h, current = sigma_now, True
         grad = data_g + prior_w * (m - prior_m)
-        cost = float(np.dot(wd, r * r) + np.dot(prior_w, (m - prior_m) ** 2))
+        # the weighted sums of squares without an N-sized temporary
+        cost = float(np.einsum('i,i,i->', wd, r, r) + np.dot(prior_w, (m - prior_m) ** 2))
         step = _solve(hessian, -grad)
         if step is None:
             status, message = STATUS_SINGULAR, 'normal equations are singular'
@@ -187,8 +191,11 @@ def robust_gauss_newton(fun: Residual, m0: NDArray[np.float64], *,
         for _ in range(12):
             trial = m + step
             r_t = fun(trial, False)[0]
-            cost_t = (float(np.dot(wd, r_t * r_t) + np.dot(prior_w, (trial - prior_m) ** 2))
-                      if np.all(np.isfinite(r_t)) else np.inf)
+            # a non-finite residual makes the sum non-finite: the trial is refused
+            cost_t = float(np.einsum('i,i,i->', wd, r_t, r_t)
+                           + np.dot(prior_w, (trial - prior_m) ** 2))
+            if not math.isfinite(cost_t):
+                cost_t = np.inf
             del r_t
             if cost_t <= cost * (1.0 + 1e-12):
                 accepted = True
@@ -212,21 +219,24 @@ def robust_gauss_newton(fun: Residual, m0: NDArray[np.float64], *,
         del r, jac, gain, wd
         r, jac, gain = fun(m, True)
         current = False
-    z = r / (gain * rel)
+    noise_unit = gain * rel
+    z = r / noise_unit
     sigma = _estimate(z, weights, dof_p)
     factor = base * weights
-    unit = 1.0 / (gain * rel) ** 2
     if not current:  # the loop left after a step: the normal matrix is at the old point
         fused = _fused_normal(jac, weights, sigma_h, base, rel, gain, r)
-        hessian = (fused[0] if fused is not None else
-                   weighted_normal(jac, factor * unit / sigma_h ** 2)[0]) + np.diag(prior_w)
+        hessian = (fused[0] if fused is not None else weighted_normal(
+            jac, factor * (1.0 / noise_unit ** 2) / sigma_h ** 2)[0]) + np.diag(prior_w)
     data_unit = (hessian - np.diag(prior_w)) * sigma_h ** 2
     # rows whose weight is not one (Huber, balance) correct the unit-noise Fisher
-    # information and the sandwich's meat; on clean data they are few
+    # information and the sandwich's meat; on clean data they are few (and only they are
+    # evaluated)
     sel = (factor != 1.0) & (factor > 0.0)
     js = jac.take_rows(sel) if hasattr(jac, 'take_rows') else jac[sel]
-    fisher_unit = data_unit + (js * ((1.0 - factor) * unit)[sel][:, None]).T @ js
-    meat_unit = data_unit + (js * ((factor ** 2 - factor) * unit)[sel][:, None]).T @ js
+    f_sel = factor[sel]
+    unit_sel = 1.0 / noise_unit[sel] ** 2
+    fisher_unit = data_unit + (js * ((1.0 - f_sel) * unit_sel)[:, None]).T @ js
+    meat_unit = data_unit + (js * ((f_sel ** 2 - f_sel) * unit_sel)[:, None]).T @ js
     covariance = None
     if status == STATUS_CONVERGED:
         inv = pinv_scaled(hessian)
@@ -236,7 +246,7 @@ def robust_gauss_newton(fun: Residual, m0: NDArray[np.float64], *,
     return SolveOutcome(m=m, status=status, message=message, iterations=iterations,
                         resid=r, jac=jac, gain=gain, weights=weights, hessian=hessian,
                         fisher_unit=fisher_unit, covariance=covariance, sigma=sigma,
-                        scale=scale)
+                        scale=scale, normalized=z)
 
 
 #: Rows per block when accumulating the normal equations of a large problem.
