@@ -43,6 +43,8 @@ class FitContext:
     reference_std_T: Optional[NDArray[np.float64]] = None
     #: True when the modulus is the constant ``field`` argument, not per-sample references.
     field_given: bool = False
+    #: Returns ``data.digest()``, possibly computed beside the fit (see ``fitting.fit``).
+    digest: Optional[Callable[[CalibrationData], str]] = None
 
     @property
     def rel(self) -> NDArray[np.float64]:
@@ -85,7 +87,7 @@ class FitContext:
         fluxgate's 10 pT in 50 uT is 2e-7).
         """
         d = self.data
-        size = float(np.median(np.linalg.norm(d.raw, axis=1)))
+        size = float(np.median(np.sqrt(np.einsum('ij,ij->i', d.raw, d.raw))))
         if d.raw_std is None:
             return 1e-12 * size                  # rel is all ones: its median is exactly 1
         return 1e-12 * float(size / np.median(self.rel))

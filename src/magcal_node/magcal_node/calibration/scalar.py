@@ -9,12 +9,10 @@ diagonal (the QR gauge); the three rotations are reported as unobservable.
 
 from __future__ import annotations
 
-import warnings as _warnings
 from typing import Optional
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy import linalg
 
 from . import observability as obs
 from .context import FitContext
@@ -22,7 +20,7 @@ from .crlb import crlb_from_info
 from .estimate import Estimate, failed, REJUDGE_MAX, std_of, STATUS_UNDETERMINED
 from .models import (
     BlockScalarJacobian, linear_from_parameters, linear_parameters, SCALAR_LINEAR_NAMES,
-    scalar_linear_residual, UPPER_INDEX)
+    scalar_linear_normal, scalar_linear_residual, UPPER_INDEX)
 from .robust import balance_weights, REJECT_K, robust_scale
 from .solver import robust_gauss_newton
 
@@ -31,7 +29,8 @@ _QUADRIC_BLOCK = 8192
 
 
 def ellipsoid_start(raw: NDArray[np.float64], field: NDArray[np.float64],
-                    weights: Optional[NDArray[np.float64]] = None):
+                    weights: Optional[NDArray[np.float64]] = None,
+                    rows: Optional[NDArray[np.float64]] = None):
     """Return (M upper triangular, b) of a linear least-squares quadric fit, or None.
 
     On centred, scaled data fits ``x^T Q x + 2 g^T x = F^2`` (9 unknowns, linear; with a
@@ -39,20 +38,26 @@ def ellipsoid_start(raw: NDArray[np.float64], field: NDArray[np.float64],
     so that the quadric ``(x - b)^T Q (x - b)`` is F^2 at the data, and takes the Cholesky
     factor ``Q = M^T M``. None when Q is not positive definite. The normal equations are
     accumulated in blocks of samples, so memory stays a small multiple of the input.
+    ``rows``: raw as contiguous (3, N) rows, if the caller has them (else made here).
     """
     n = raw.shape[0]
-    centre = raw.mean(axis=0)
+    rows = np.ascontiguousarray(raw.T) if rows is None else rows
+    centre = rows.mean(axis=1)
     field = np.broadcast_to(np.asarray(field, dtype=float), (n,))
-    f0 = float(np.mean(field))
+    f_min, f_max = float(field.min()), float(field.max())
+    if f_min == f_max:                     # one modulus (the common case): no spread to judge
+        f0, varying = f_min, False
+    else:
+        f0 = float(np.mean(field))
+        varying = float(np.std(field)) > 1e-2 * f0
     w_all = None if weights is None else np.broadcast_to(weights, (n,))
-    varying = float(np.std(field)) > 1e-2 * f0
     k = 10 if varying else 9
     gram = np.zeros((k, k))
     rhs = np.zeros(k)
     blocks = range(0, n, _QUADRIC_BLOCK)
     sum_sq = 0.0
     for lo in blocks:
-        d = raw[lo:lo + _QUADRIC_BLOCK] - centre
+        d = rows[:, lo:lo + _QUADRIC_BLOCK] - centre[:, None]
         sum_sq += float(np.einsum('ij,ij->', d, d))
     scale = float(np.sqrt(sum_sq / n))
     if not (scale > 0.0 and f0 > 0.0):
@@ -62,7 +67,8 @@ def ellipsoid_start(raw: NDArray[np.float64], field: NDArray[np.float64],
     design = np.empty((k, min(n, _QUADRIC_BLOCK)))
     for lo in blocks:
         # one block of centred, scaled samples as contiguous (3, B) rows, in the CPU cache
-        x = np.ascontiguousarray(((raw[lo:lo + _QUADRIC_BLOCK] - centre) / scale).T)
+        x = rows[:, lo:lo + _QUADRIC_BLOCK] - centre[:, None]
+        x /= scale
         b = x.shape[1]
         f2 = (field[lo:lo + _QUADRIC_BLOCK] / f0) ** 2
         dsg = design[:, :b]
@@ -88,28 +94,27 @@ def ellipsoid_start(raw: NDArray[np.float64], field: NDArray[np.float64],
             rhs += dw @ f2
             sum_w += float(np.sum(w))
             sum_wf2 += float(np.dot(w, f2))
-    # one warnings context for both solves (entering one costs as much as a 3x3 solve)
-    with _warnings.catch_warnings():
-        _warnings.simplefilter('ignore', linalg.LinAlgWarning)
-        try:
-            coef = linalg.solve(gram, rhs, assume_a='sym', check_finite=False)
-        except (linalg.LinAlgError, ValueError):
-            return None
-        if not np.all(np.isfinite(coef)):
-            return None
-        q = np.array([[coef[0], coef[3], coef[4]], [coef[3], coef[1], coef[5]],
-                      [coef[4], coef[5], coef[2]]])
-        try:
-            centre_n = -linalg.solve(q, coef[6:9])
-        except (linalg.LinAlgError, ValueError):
-            return None
+    # numpy's LAPACK drivers: the same factorizations as scipy's without its per-call
+    # checks and wrappers (a small fit's fixed cost); singular or non-finite gives None
+    try:
+        coef = np.linalg.solve(gram, rhs)
+    except np.linalg.LinAlgError:
+        return None
+    if not np.all(np.isfinite(coef)):
+        return None
+    q = np.array([[coef[0], coef[3], coef[4]], [coef[3], coef[1], coef[5]],
+                  [coef[4], coef[5], coef[2]]])
+    try:
+        centre_n = -np.linalg.solve(q, coef[6:9])
+    except np.linalg.LinAlgError:
+        return None
     mean_f2 = sum_wf2 / sum_w
     level = mean_f2 + centre_n @ q @ centre_n - (coef[9] if varying else 0.0)
     if not level > 0.0:
         return None
     try:
-        upper = linalg.cholesky(q * (mean_f2 / level), lower=False)
-    except linalg.LinAlgError:
+        upper = np.linalg.cholesky(q * (mean_f2 / level), upper=True)
+    except np.linalg.LinAlgError:
         return None
     return upper * (f0 / scale), centre + scale * centre_n
 
@@ -126,11 +131,30 @@ def robust_ellipsoid_start(raw: NDArray[np.float64], field: NDArray[np.float64],
     is fit again (at most three times). On clean data nothing is beyond and the start is the
     plain one. ``kept`` marks the samples the start was fit on.
     """
+    return _robust_start(np.ascontiguousarray(raw.T), field, weights, start)[:2]
+
+
+def _relative_error(raw_t, candidate, field):
+    """Return (|M (raw - b)| / F - 1, M (raw - b) as (3, N) rows) of a start (M, b)."""
+    calibrated = rows_calibrated(raw_t, *candidate)
+    e = np.einsum('ij,ij->j', calibrated, calibrated)
+    np.sqrt(e, out=e)
+    e /= field
+    e -= 1.0
+    return e, calibrated
+
+
+def _robust_start(raw_t, field, weights, start):
+    """Return (start, kept, M (raw - b) rows of that start or None): see robust_ellipsoid_start.
+
+    ``raw_t`` is raw as (3, N) rows; the calibrated rows are returned so that the caller's
+    direction balance does not compute them again.
+    """
+    raw = raw_t.T
     field = np.broadcast_to(np.asarray(field, dtype=float), (raw.shape[0],))
 
     def spread(candidate):
-        e = np.linalg.norm((raw - candidate[1]) @ candidate[0].T, axis=1) / field - 1.0
-        return robust_scale(e)
+        return robust_scale(_relative_error(raw_t, candidate, field)[0])
 
     if np.ptp(field) > 0.0:
         # wrong moduli pull the plain quadric's scale to a compromise of both groups
@@ -138,11 +162,13 @@ def robust_ellipsoid_start(raw: NDArray[np.float64], field: NDArray[np.float64],
         if start is None or (median is not None and spread(median) < 0.5 * spread(start)):
             start = median
     keep = np.ones(raw.shape[0], dtype=bool)
+    calibrated = None
     for _ in range(REJUDGE_MAX):
         if start is None:
-            return None, keep
-        e = np.linalg.norm((raw - start[1]) @ start[0].T, axis=1) / field - 1.0
-        out = np.abs(e) > REJECT_K * max(robust_scale(e[keep]), 1e-12)
+            return None, keep, None
+        e, calibrated = _relative_error(raw_t, start, field)
+        np.abs(e, out=e)
+        out = e > REJECT_K * max(robust_scale(e if keep.all() else e[keep]), 1e-12)
         if np.array_equal(~out, keep) or np.count_nonzero(~out) < 10:
             break
         keep = ~out
@@ -150,8 +176,8 @@ def robust_ellipsoid_start(raw: NDArray[np.float64], field: NDArray[np.float64],
                                 None if weights is None else weights[keep])
         if again is None:
             break
-        start = again
-    return start, keep
+        start, calibrated = again, None
+    return start, keep, calibrated
 
 
 def _rough_start(raw, field_value):
@@ -179,14 +205,17 @@ def fit_scalar(ctx: FitContext) -> Estimate:
     names = SCALAR_LINEAR_NAMES
     base = None
     weights0 = None if d.raw_std is None else 1.0 / rel ** 2
-    start = ellipsoid_start(raw, field, weights0)
+    start = ellipsoid_start(raw, field, weights0, rows=raw_t)
     if ctx.robust:
-        start, kept = robust_ellipsoid_start(raw, field, weights0, start)
+        start, kept, at_start = _robust_start(raw_t, field, weights0, start)
     if start is not None and ctx.robust:
-        balance = balance_weights(rows_calibrated(raw_t, *start).T)
+        balance = balance_weights((rows_calibrated(raw_t, *start) if at_start is None
+                                   else at_start).T)
+        at_start = None
         if np.any(balance < 1.0):
             start = ellipsoid_start(raw, field, balance * kept * (1.0 if weights0 is None
-                                                                  else weights0)) or start
+                                                                  else weights0),
+                                    rows=raw_t) or start
             base = balance_weights(rows_calibrated(raw_t, *start).T)
         balance = None
     if start is None:
@@ -215,7 +244,24 @@ def fit_scalar(ctx: FitContext) -> Estimate:
         return failed(ctx, names, STATUS_UNDETERMINED, message,
                       rotations + undetermined, condition=condition)
     prior_mean, prior_weight = ctx.prior_arrays(names)
-    if d.n_samples > _STORED_JACOBIAN_MAX:
+    if d.n_samples > _STORED_JACOBIAN_MAX and ctx.reference_std_T is None:
+        # large N: one sweep gives the residual, the gain and the normal equations at
+        # unit-noise weights; the solver's trial point, once accepted, is not evaluated again
+        unit_base = 1.0 if base is None else base
+        unit_rel = 1.0 if d.raw_std is None else rel
+        last: dict = {}
+
+        def residual(m, jac):
+            key = np.asarray(m, dtype=float).tobytes()
+            if key not in last:
+                last.clear()
+                last[key] = scalar_linear_normal(m, raw_t, field, unit_base, unit_rel)
+            r, g, hessian, grad = last[key]
+            if not jac:
+                return r, None, g
+            finite = bool(np.all(np.isfinite(g)) and np.all(np.isfinite(m)))
+            return r, BlockScalarJacobian(m, raw_t, field, finite, (hessian, grad)), g
+    elif d.n_samples > _STORED_JACOBIAN_MAX:
         # large N: the Jacobian is evaluated block by block into the normal equations
         def residual(m, jac):
             r, _, g = scalar_linear_residual(m, raw_t, field, False, transposed=True)
@@ -236,7 +282,7 @@ def fit_scalar(ctx: FitContext) -> Estimate:
         tolerance=ctx.tolerance, noise_floor=ctx.rounding_floor)
     # the Jacobian (9 N numbers, the largest array of the fit) is not needed any more
     residual = None
-    outcome.jac = None
+    outcome.jac = outcome.normalized = None
     m = outcome.m
     matrix, offset = linear_from_parameters(m, names)
     flip = np.sign(np.diag(matrix))

@@ -21,11 +21,11 @@ raises C is damped Levenberg-Marquardt style (``+ lambda diag``) before being ta
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Callable, Optional
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy import linalg
 
 from .robust import huber_weights, rejection_cut, robust_scale
 
@@ -53,6 +53,8 @@ class SolveOutcome:
     covariance: Optional[NDArray[np.float64]]
     sigma: float
     scale: float
+    #: ``resid / (gain * relative_std)``, the residuals in units of the noise level.
+    normalized: Optional[NDArray[np.float64]] = None
 
     @property
     def converged(self) -> bool:
@@ -94,7 +96,7 @@ def robust_gauss_newton(fun: Residual, m0: NDArray[np.float64], *,
             n_parameters_free=n_parameters_free, max_iterations=max_iterations,
             tolerance=tolerance, noise_floor=noise_floor)
         if plain.converged:
-            z = plain.resid / (plain.gain * (1.0 if relative_std is None else relative_std))
+            z = plain.normalized
             level = max(robust_scale(z), noise_floor)
             if np.all(np.abs(z) <= rejection_cut(z.size) * level):
                 return plain
@@ -157,11 +159,13 @@ def robust_gauss_newton(fun: Residual, m0: NDArray[np.float64], *,
         wd = base * robust_w
         wd /= noise_r
         del noise_r
-        data_h, data_g = weighted_normal(jac, wd, r)
+        fused = _fused_normal(jac, robust_w, sigma_now, base, rel, gain, r)
+        data_h, data_g = fused if fused is not None else weighted_normal(jac, wd, r)
         hessian = data_h + np.diag(prior_w)
         sigma_h, current = sigma_now, True
         grad = data_g + prior_w * (m - prior_m)
-        cost = float(np.dot(wd, r * r) + np.dot(prior_w, (m - prior_m) ** 2))
+        # the weighted sums of squares without an N-sized temporary
+        cost = float(np.einsum('i,i,i->', wd, r, r) + np.dot(prior_w, (m - prior_m) ** 2))
         step = _solve(hessian, -grad)
         if step is None:
             status, message = STATUS_SINGULAR, 'normal equations are singular'
@@ -187,8 +191,11 @@ def robust_gauss_newton(fun: Residual, m0: NDArray[np.float64], *,
         for _ in range(12):
             trial = m + step
             r_t = fun(trial, False)[0]
-            cost_t = (float(np.dot(wd, r_t * r_t) + np.dot(prior_w, (trial - prior_m) ** 2))
-                      if np.all(np.isfinite(r_t)) else np.inf)
+            # a non-finite residual makes the sum non-finite: the trial is refused
+            cost_t = float(np.einsum('i,i,i->', wd, r_t, r_t)
+                           + np.dot(prior_w, (trial - prior_m) ** 2))
+            if not math.isfinite(cost_t):
+                cost_t = np.inf
             del r_t
             if cost_t <= cost * (1.0 + 1e-12):
                 accepted = True
@@ -212,19 +219,24 @@ def robust_gauss_newton(fun: Residual, m0: NDArray[np.float64], *,
         del r, jac, gain, wd
         r, jac, gain = fun(m, True)
         current = False
-    z = r / (gain * rel)
+    noise_unit = gain * rel
+    z = r / noise_unit
     sigma = _estimate(z, weights, dof_p)
     factor = base * weights
-    unit = 1.0 / (gain * rel) ** 2
     if not current:  # the loop left after a step: the normal matrix is at the old point
-        hessian = weighted_normal(jac, factor * unit / sigma_h ** 2)[0] + np.diag(prior_w)
+        fused = _fused_normal(jac, weights, sigma_h, base, rel, gain, r)
+        hessian = (fused[0] if fused is not None else weighted_normal(
+            jac, factor * (1.0 / noise_unit ** 2) / sigma_h ** 2)[0]) + np.diag(prior_w)
     data_unit = (hessian - np.diag(prior_w)) * sigma_h ** 2
     # rows whose weight is not one (Huber, balance) correct the unit-noise Fisher
-    # information and the sandwich's meat; on clean data they are few
+    # information and the sandwich's meat; on clean data they are few (and only they are
+    # evaluated)
     sel = (factor != 1.0) & (factor > 0.0)
     js = jac.take_rows(sel) if hasattr(jac, 'take_rows') else jac[sel]
-    fisher_unit = data_unit + (js * ((1.0 - factor) * unit)[sel][:, None]).T @ js
-    meat_unit = data_unit + (js * ((factor ** 2 - factor) * unit)[sel][:, None]).T @ js
+    f_sel = factor[sel]
+    unit_sel = 1.0 / noise_unit[sel] ** 2
+    fisher_unit = data_unit + (js * ((1.0 - f_sel) * unit_sel)[:, None]).T @ js
+    meat_unit = data_unit + (js * ((f_sel ** 2 - f_sel) * unit_sel)[:, None]).T @ js
     covariance = None
     if status == STATUS_CONVERGED:
         inv = pinv_scaled(hessian)
@@ -234,7 +246,7 @@ def robust_gauss_newton(fun: Residual, m0: NDArray[np.float64], *,
     return SolveOutcome(m=m, status=status, message=message, iterations=iterations,
                         resid=r, jac=jac, gain=gain, weights=weights, hessian=hessian,
                         fisher_unit=fisher_unit, covariance=covariance, sigma=sigma,
-                        scale=scale)
+                        scale=scale, normalized=z)
 
 
 #: Rows per block when accumulating the normal equations of a large problem.
@@ -268,6 +280,38 @@ def weighted_normal(jac: NDArray[np.float64], weights: NDArray[np.float64],
     return hessian, grad
 
 
+#: The unit-weight normal equations of a fused sweep are corrected row by row for the samples
+#: whose robust weight is not one while they are at most this fraction of all.
+FUSED_CORRECTION_MAX = 0.125
+
+
+def _fused_normal(jac, robust_w, sigma: float, base, rel, gain, r):
+    """Return ``(J^T W J, J^T W r)`` from the residual's fused sweep, or None without one.
+
+    The sweep (``jac.unit_normal``, see :func:`.models.scalar_linear_normal`) accumulated
+    them at the unit-noise weights ``U = base / (g rel)^2``; the solver's weights are
+    ``U robust_w / sigma^2``, so the few rows whose robust weight is not one are corrected
+    by ``(robust_w - 1) U`` on their own Jacobian rows and the sums divided by sigma^2.
+    """
+    unit = getattr(jac, 'unit_normal', None)
+    if unit is None:
+        return None
+    hessian, grad = unit
+    off = robust_w != 1.0
+    k = int(np.count_nonzero(off))
+    if k > FUSED_CORRECTION_MAX * off.size:
+        return None
+    if k:
+        js = jac.take_rows(off)
+        b = base[off] if np.ndim(base) else base
+        q = rel[off] if np.ndim(rel) else rel
+        jc = js * ((robust_w[off] - 1.0) * b / (gain[off] * q) ** 2)[:, None]
+        hessian = hessian + jc.T @ js
+        grad = grad + jc.T @ r[off]
+    s2 = sigma * sigma
+    return hessian / s2, grad / s2
+
+
 #: Times the inliers of the plain refit are re-judged on its own noise level at most.
 _REJUDGE_MAX = 3
 
@@ -289,7 +333,7 @@ def _estimate(z: NDArray[np.float64], weights: NDArray[np.float64], p: int) -> f
     n_acc = int(np.count_nonzero(accepted))
     if n_acc <= p:
         return float(np.sqrt(np.mean(z * z))) if z.size else 0.0
-    zz = z[accepted]
+    zz = z if n_acc == z.size else z[accepted]
     return float(np.sqrt(np.dot(zz, zz) / (n_acc - p)))
 
 
@@ -299,11 +343,12 @@ def _solve(matrix: NDArray[np.float64], rhs: NDArray[np.float64]):
     if not np.all(diag > 0.0) or not np.all(np.isfinite(matrix)):
         return None
     d = 1.0 / np.sqrt(diag)
+    scaled = matrix * np.outer(d, d)
     try:
-        factor = linalg.cho_factor(matrix * np.outer(d, d), check_finite=False)
-    except linalg.LinAlgError:
+        np.linalg.cholesky(scaled)          # positive definite, else singular (None)
+        return d * np.linalg.solve(scaled, d * rhs)
+    except np.linalg.LinAlgError:
         return None
-    return d * linalg.cho_solve(factor, d * rhs, check_finite=False)
 
 
 def pinv_scaled(matrix: NDArray[np.float64]) -> Optional[NDArray[np.float64]]:
@@ -313,7 +358,7 @@ def pinv_scaled(matrix: NDArray[np.float64]) -> Optional[NDArray[np.float64]]:
         return None
     d = 1.0 / np.sqrt(diag)
     try:
-        inv = linalg.inv(matrix * np.outer(d, d), check_finite=False)
-    except linalg.LinAlgError:
+        inv = np.linalg.inv(matrix * np.outer(d, d))
+    except np.linalg.LinAlgError:
         return None
     return inv * np.outer(d, d)
