@@ -36,7 +36,6 @@ from typing import Callable
 
 from geometry_msgs.msg import Vector3Stamped
 from magcal_msgs.msg import FieldCommand
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -47,15 +46,10 @@ from std_srvs.srv import Trigger
 from .coil_model import CoilErrors, CoilModel, ERROR_SCALAR_PARAMETERS, ERROR_VECTOR_PARAMETERS
 from .field_sequence import field_sequence
 from .session import CoilSession, CommandEvent, Timing
-from magcal_node.node_main import run_node
+from magcal_node.node_main import declare_table, run_node
 from .messages import field_command_msg, time_msg
 
 _DEFAULTS = CoilErrors()
-
-
-def _double_range(low: float, high: float) -> list[FloatingPointRange]:
-    """Return a closed floating point range for a descriptor."""
-    return [FloatingPointRange(from_value=low, to_value=high, step=0.0)]
 
 
 class HelmholtzCoil(Node):
@@ -114,65 +108,60 @@ class HelmholtzCoil(Node):
     def _declare_parameters(self) -> None:
         """Declare every parameter with its descriptor (SI units in the descriptions)."""
         d = _DEFAULTS
-        ro = True
-        params: list[tuple[str, object, str, dict]] = [
+        declare_table(self, [
             ('steps', 200, 'Number of field vectors in the sequence.',
-             {'integer_range': [IntegerRange(from_value=1, to_value=100000, step=1)]}),
+             (1, 100000)),
             ('field_T', 50e-6, 'Modulus of every commanded field vector [T].',
-             {'floating_point_range': _double_range(1e-9, 1e-2)}),
-            ('seed', 0, 'Seed of the sequence rotation and of the coil noise.', {}),
+             (1e-9, 1e-2)),
+            ('seed', 0, 'Seed of the sequence rotation and of the coil noise.'),
             ('include_axes_and_diagonals', True,
              'Put +-x, +-y, +-z and the 45 degree diagonals of each coordinate plane in the '
-             'sequence (they expose non-orthogonality most).', {}),
+             'sequence (they expose non-orthogonality most).'),
             ('settle_time_s', 0.2, 'Time from a command change to settled=true [s, sim].',
-             {'floating_point_range': _double_range(0.0, 3600.0)}),
+             (0.0, 3600.0)),
             ('dwell_time_s', 0.5, 'Time the settled field is held [s, sim].',
-             {'floating_point_range': _double_range(1e-6, 3600.0)}),
+             (1e-6, 3600.0)),
             ('tick_s', 0.01, 'Sim time step: sim/produced_field is published every tick [s].',
-             {'floating_point_range': _double_range(1e-5, 1.0)}),
+             (1e-5, 1.0)),
             ('speed', 10.0, 'Sim seconds per wall second (may be changed at run time).',
-             {'floating_point_range': _double_range(0.001, 1000.0), 'read_only': False}),
+             (0.001, 1000.0), False),
             ('wakeup_period_s', 0.005,
              'Wall time between two wakeups of the tick timer, and so between two /clock '
              'messages (at least tick_s / speed) [s, wall].',
-             {'floating_point_range': _double_range(1e-4, 1.0)}),
+             (1e-4, 1.0)),
             ('max_ticks_per_wakeup', 50,
              'Most ticks one timer wakeup runs to catch up with wall time; beyond that sim '
              'time slips behind speed.',
-             {'integer_range': [IntegerRange(from_value=1, to_value=100000, step=1)]}),
+             (1, 100000)),
             ('start_time_s', 0.0, 'Sim time of the first tick [s].',
-             {'floating_point_range': _double_range(0.0, 1e9)}),
+             (0.0, 1e9)),
             ('start_delay_s', 10.0,
              'Sim seconds from start (autostart: from the first tick) to the first step, so '
              'subscribers can connect [s, sim].',
-             {'floating_point_range': _double_range(0.0, 1e6)}),
-            ('autostart', True, 'Start the sequence when the node starts.', {}),
-            ('frame_id', 'coil', 'Frame of field_command and sim/produced_field.', {}),
-            ('ideal', False, 'Exact coil: no coil errors, residual field, noise or lag.', {}),
+             (0.0, 1e6)),
+            ('autostart', True, 'Start the sequence when the node starts.'),
+            ('frame_id', 'coil', 'Frame of field_command and sim/produced_field.'),
+            ('ideal', False, 'Exact coil: no coil errors, residual field, noise or lag.'),
             ('coil_constant_error_ppm', list(d.coil_constant_error_ppm),
-             'Coil constant error of the x, y, z axes [ppm].', {}),
+             'Coil constant error of the x, y, z axes [ppm].'),
             ('coil_nonorthogonality_rad', list(d.coil_nonorthogonality_rad),
-             'Coil axis angles u1, u2, u3 of the seed eq. 6 [rad].', {}),
+             'Coil axis angles u1, u2, u3 of the seed eq. 6 [rad].'),
             ('residual_field_T', list(d.residual_field_T),
-             'Residual Earth field after compensation, constant part, x y z [T].', {}),
+             'Residual Earth field after compensation, constant part, x y z [T].'),
             ('residual_drift_amplitude_T', list(d.residual_drift_amplitude_T),
-             'Amplitude of the sinusoidal drift of the residual field, x y z [T].', {}),
+             'Amplitude of the sinusoidal drift of the residual field, x y z [T].'),
             ('residual_drift_period_s', d.residual_drift_period_s,
              'Period of the residual field drift [s].',
-             {'floating_point_range': _double_range(1e-3, 1e9)}),
+             (1e-3, 1e9)),
             ('residual_random_walk_T_per_sqrt_s', d.residual_random_walk_T_per_sqrt_s,
              'Random walk of the residual field per axis [T/sqrt(s)].',
-             {'floating_point_range': _double_range(0.0, 1e-3)}),
+             (0.0, 1e-3)),
             ('field_noise_T', d.field_noise_T, 'White field noise, rms per axis per tick [T].',
-             {'floating_point_range': _double_range(0.0, 1e-3)}),
+             (0.0, 1e-3)),
             ('coil_time_constant_s', d.time_constant_s,
              'Time constant of the coil current loop [s] (0: instant).',
-             {'floating_point_range': _double_range(0.0, 100.0)}),
-        ]
-        for name, default, description, extra in params:
-            options = {'read_only': ro, **extra}
-            self.declare_parameter(name, default, ParameterDescriptor(
-                name=name, description=description, **options))
+             (0.0, 100.0)),
+        ])
 
     def _value(self, name: str) -> object:
         """Return the value of parameter ``name``."""

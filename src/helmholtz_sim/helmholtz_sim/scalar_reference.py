@@ -25,13 +25,12 @@ from geometry_msgs.msg import Vector3Stamped
 from magcal_msgs.msg import ScalarField
 import numpy as np
 from numpy.typing import ArrayLike
-from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.time import Time
 
 from magcal_node.sensor_model import SampleGrid
-from magcal_node.node_main import run_node
+from magcal_node.node_main import declare_table, run_node
 
 
 class ScalarReferenceModel:
@@ -64,23 +63,17 @@ class ScalarReference(Node):
         """Declare the parameters, subscribe to the site field, publish the readings."""
         super().__init__('scalar_reference')
 
-        def declare(name, default, description, low=None, high=None):
-            descriptor = ParameterDescriptor(name=name, description=description,
-                                             read_only=True)
-            if low is not None:
-                descriptor.floating_point_range = [
-                    FloatingPointRange(from_value=low, to_value=high, step=0.0)]
-            self.declare_parameter(name, default, descriptor)
-        declare('rate_hz', 4.0, 'Readings per second of sim time [Hz].', 0.001, 1000.0)
-        declare('noise_T', 0.1e-9, 'White noise of a reading, rms [T].', 0.0, 1e-6)
-        declare('offset_T', 0.0, 'Absolute error of the readings [T].', -1e-5, 1e-5)
-        declare('seed', 0, 'Seed of the reading noise.')
-        declare('frame_id', 'overhauser', 'frame_id of the readings.')
-        get = self.get_parameter
-        self._model = ScalarReferenceModel(float(get('noise_T').value),
-                                           float(get('offset_T').value), int(get('seed').value))
-        self._frame_id = str(get('frame_id').value)
-        self._grid = SampleGrid(int(round(1e9 / float(get('rate_hz').value))))
+        get = declare_table(self, [
+            ('rate_hz', 4.0, 'Readings per second of sim time [Hz].', (0.001, 1000.0)),
+            ('noise_T', 0.1e-9, 'White noise of a reading, rms [T].', (0.0, 1e-6)),
+            ('offset_T', 0.0, 'Absolute error of the readings [T].', (-1e-5, 1e-5)),
+            ('seed', 0, 'Seed of the reading noise.'),
+            ('frame_id', 'overhauser', 'frame_id of the readings.'),
+        ])
+        self._model = ScalarReferenceModel(float(get('noise_T')), float(get('offset_T')),
+                                           int(get('seed')))
+        self._frame_id = str(get('frame_id'))
+        self._grid = SampleGrid(int(round(1e9 / float(get('rate_hz')))))
         self._pub = self.create_publisher(
             ScalarField, 'scalar_field',
             QoSProfile(depth=10_000, reliability=ReliabilityPolicy.RELIABLE,
@@ -89,7 +82,7 @@ class ScalarReference(Node):
                                  QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
         self.readings = 0
         self.get_logger().info(
-            f'scalar reference: {get("rate_hz").value:g} Hz of sim time, noise '
+            f'scalar reference: {get("rate_hz"):g} Hz of sim time, noise '
             f'{self._model.noise_T * 1e9:g} nT rms')
 
     def _on_field(self, msg: Vector3Stamped) -> None:

@@ -20,13 +20,32 @@ import math
 from typing import Optional
 
 import numpy as np
-from rcl_interfaces.msg import ParameterDescriptor
 
 from .calibration.errors import MagcalError
 from .free_mode import CoilWatch, free_reference, FreeSamples
+from .node_main import declare_table
 
 #: Values of the ``steps`` parameter.
 STEPS = ('coil', 'free')
+
+#: The free-mode parameters (all read-only): (name, default, description), as declare_table.
+FREE_PARAMETERS = (
+    ('steps', 'coil',
+     "'coil': samples are coil steps (field_command); 'free': every reading of a sensor "
+     'turned by hand is a candidate sample, fitted against the modulus.'),
+    ('site_latitude_deg', math.nan,
+     'free mode: the site latitude [deg] for an IGRF-14 modulus (NaN: use field_T).'),
+    ('site_longitude_deg', math.nan,
+     'free mode: the site longitude [deg] for an IGRF-14 modulus.'),
+    ('site_altitude_m', 0.0, 'free mode: the site altitude [m].'),
+    ('date', '',
+     'free mode: the date of the IGRF-14 evaluation, YYYY-MM-DD (empty: today, UTC).'),
+    ('inclination_deg', math.nan,
+     'free mode with field_T: the inclination [deg, positive down] that names missing '
+     'directions up or down (NaN: unknown; with a site, IGRF gives it).'),
+    ('max_rate_rad_s', 2.0,
+     'free mode: readings taken while turning faster than this [rad/s] are left out.'),
+)
 
 
 class FreeModeMixin:
@@ -34,23 +53,7 @@ class FreeModeMixin:
 
     def _declare_free_parameters(self) -> None:
         """Declare ``steps`` and the site of an IGRF reference (read-only)."""
-        def ro(text: str) -> ParameterDescriptor:
-            return ParameterDescriptor(description=text, read_only=True)
-        self.declare_parameter('steps', 'coil', ro(
-            "'coil': samples are coil steps (field_command); 'free': every reading of a sensor "
-            'turned by hand is a candidate sample, fitted against the modulus.'))
-        self.declare_parameter('site_latitude_deg', math.nan, ro(
-            'free mode: the site latitude [deg] for an IGRF-14 modulus (NaN: use field_T).'))
-        self.declare_parameter('site_longitude_deg', math.nan, ro(
-            'free mode: the site longitude [deg] for an IGRF-14 modulus.'))
-        self.declare_parameter('site_altitude_m', 0.0, ro('free mode: the site altitude [m].'))
-        self.declare_parameter('date', '', ro(
-            'free mode: the date of the IGRF-14 evaluation, YYYY-MM-DD (empty: today, UTC).'))
-        self.declare_parameter('inclination_deg', math.nan, ro(
-            'free mode with field_T: the inclination [deg, positive down] that names missing '
-            'directions up or down (NaN: unknown; with a site, IGRF gives it).'))
-        self.declare_parameter('max_rate_rad_s', 2.0, ro(
-            'free mode: readings taken while turning faster than this [rad/s] are left out.'))
+        declare_table(self, FREE_PARAMETERS)
         self._coil_watch = CoilWatch()
 
     def _make_free_samples(self) -> Optional[FreeSamples]:

@@ -52,7 +52,6 @@ from typing import Sequence
 from builtin_interfaces.msg import Time as TimeMsg
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import Vector3Stamped
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import (DurabilityPolicy, qos_profile_sensor_data, QoSProfile,
@@ -65,7 +64,7 @@ from .diagnostics import DiagnosticsPublisher
 from .sensor_model import load_sensor_config, SampleGrid, SensorModel
 from .serial_port import SerialLineReader
 from .serial_protocol import ExponentialBackoff, LineFormat, LineParseError
-from .node_main import run_node
+from .node_main import declare_table, run_node
 
 BACKENDS = ('sim', 'serial')
 
@@ -77,17 +76,6 @@ _BAD_LINES_LOGGED = 5
 RATE_TOLERANCE = 0.9
 #: A period in which at least this fraction of the serial lines was rejected is an ERROR.
 REJECTED_ERROR_FRACTION = 0.5
-
-
-def _range(low: float, high: float) -> dict:
-    """Return descriptor options for a closed floating point range."""
-    return {'floating_point_range': [FloatingPointRange(from_value=low, to_value=high,
-                                                        step=0.0)]}
-
-
-def _int_range(low: int, high: int) -> dict:
-    """Return descriptor options for a closed integer range."""
-    return {'integer_range': [IntegerRange(from_value=low, to_value=high, step=1)]}
 
 
 class MagnetometerDriver(Node):
@@ -129,55 +117,51 @@ class MagnetometerDriver(Node):
 
     def _declare_parameters(self) -> None:
         """Declare every parameter with its descriptor (SI units in the descriptions)."""
-        params: list[tuple[str, object, str, dict]] = [
+        declare_table(self, [
             ('backend', 'sim', "Where readings come from: 'sim' (sim/produced_field through "
              "the sensor model) or 'serial' (a sensor on a serial port).",
-             {'additional_constraints': 'sim | serial'}),
-            ('frame_id', 'magnetometer', 'frame_id of the published messages.', {}),
+             'sim | serial'),
+            ('frame_id', 'magnetometer', 'frame_id of the published messages.'),
             ('reliable', False,
              'Publish with reliable QoS (keep last 100 000) instead of sensor-data QoS, for '
-             'lossless sessions with a reliable subscriber.', {}),
+             'lossless sessions with a reliable subscriber.'),
             ('diagnostics_period_s', 1.0, 'Period of /diagnostics [s, wall].',
-             _range(0.01, 3600.0)),
+             (0.01, 3600.0)),
             ('expected_rate_hz', 0.0,
              'Sample rate /diagnostics expects [Hz, by sample stamps]; 0: rate_hz for the '
-             'sim backend, not checked for serial.', _range(0.0, 100000.0)),
+             'sim backend, not checked for serial.', (0.0, 100000.0)),
             ('stale_timeout_s', 2.0,
              'No sample for this long [s, wall] is stale data on /diagnostics.',
-             _range(0.001, 3600.0)),
+             (0.001, 3600.0)),
             ('sensor_config', '',
              "sim: sensor YAML file (magcal_node/sensor_model.py keys); '' for the built-in "
-             'LEMI-011B-class defaults (= config/sensor_lemi011b.yaml).', {}),
+             'LEMI-011B-class defaults (= config/sensor_lemi011b.yaml).'),
             ('seed', -1, "sim: seed of the sensor noise; -1 keeps the sensor config's seed.",
-             _int_range(-1, 2 ** 31 - 1)),
+             (-1, 2 ** 31 - 1)),
             ('rate_hz', 100.0, 'sim: magnetic_field samples per second of sim time [Hz].',
-             _range(0.001, 100000.0)),
+             (0.001, 100000.0)),
             ('temperature_rate_hz', 10.0, 'sim: temperature samples per sim second [Hz].',
-             _range(0.001, 100000.0)),
-            ('port', '/dev/ttyUSB0', 'serial: device path (a stable symlink is fine).', {}),
-            ('baud', 115200, 'serial: baud rate [1/s].', _int_range(50, 4000000)),
+             (0.001, 100000.0)),
+            ('port', '/dev/ttyUSB0', 'serial: device path (a stable symlink is fine).'),
+            ('baud', 115200, 'serial: baud rate [1/s].', (50, 4000000)),
             ('fields', ['bx', 'by', 'bz'],
              'serial: meaning of each value of a line: bx, by, bz, temp_sensor, '
-             'temp_electronics, skip.', {}),
-            ('separator', ',', "serial: value separator, or 'whitespace'.", {}),
-            ('units', 'nT', 'serial: unit of bx, by, bz: T, mT, uT, nT, pT, G, mG or counts.',
-             {}),
+             'temp_electronics, skip.'),
+            ('separator', ',', "serial: value separator, or 'whitespace'."),
+            ('units', 'nT', 'serial: unit of bx, by, bz: T, mT, uT, nT, pT, G, mG or counts.'),
             ('counts_per_tesla', 0.0, 'serial: scale when units is counts [1/T].',
-             _range(0.0, 1e30)),
+             (0.0, 1e30)),
             ('measurement_noise_T', 0.0,
              'serial: noise rms per axis [T] for the covariance (0: unknown, zeros).',
-             _range(0.0, 1.0)),
+             (0.0, 1.0)),
             ('temperature_noise_C', 0.0,
              'serial: temperature noise rms [degC] for the variance (0: unknown).',
-             _range(0.0, 100.0)),
+             (0.0, 100.0)),
             ('reconnect_initial_s', 0.1, 'serial: first delay before reopening the port [s].',
-             _range(0.001, 3600.0)),
+             (0.001, 3600.0)),
             ('reconnect_max_s', 5.0, 'serial: cap of the doubling reopen delay [s].',
-             _range(0.001, 3600.0)),
-        ]
-        for name, default, description, extra in params:
-            self.declare_parameter(name, default, ParameterDescriptor(
-                name=name, description=description, read_only=True, **extra))
+             (0.001, 3600.0)),
+        ])
 
     def _value(self, name: str) -> object:
         """Return the value of parameter ``name``."""

@@ -28,9 +28,14 @@ STARTUP_ERRORS = (ValueError, MagcalError, ParameterException)
 
 def descriptor(description: str, *, read_only: bool = False,
                float_range: Optional[tuple[float, float]] = None,
-               int_range: Optional[tuple[int, int]] = None) -> ParameterDescriptor:
-    """Return a parameter descriptor with a description and an optional range."""
-    out = ParameterDescriptor(description=description, read_only=read_only)
+               int_range: Optional[tuple[int, int]] = None,
+               constraints: str = '') -> ParameterDescriptor:
+    """Return a parameter descriptor with a description and an optional range.
+
+    ``constraints`` is the descriptor's ``additional_constraints``: the allowed values in words.
+    """
+    out = ParameterDescriptor(description=description, read_only=read_only,
+                              additional_constraints=constraints)
     if float_range is not None:
         out.floating_point_range = [
             FloatingPointRange(from_value=float_range[0], to_value=float_range[1])]
@@ -46,19 +51,23 @@ def declare_table(node: Node, table: Sequence[tuple], read_only: bool = True
 
     Each row is ``(name, default, description)``, ``(name, default, description, range)``
     or ``(name, default, description, range, read_only)``, with ``range`` a ``(low, high)``
-    pair of floats (or of ints, for an integer parameter) or None, and ``read_only``
+    pair of floats (or of ints, for an integer parameter), a string (the allowed values in
+    words, the descriptor's ``additional_constraints``) or None, and ``read_only``
     overriding the table's for that row; in the shape of rclpy's ``declare_parameters``,
-    with a descriptor for every parameter.
+    with a descriptor for every parameter. A list default declares an array parameter.
     """
     for row in table:
         name, default, description = row[:3]
         bounds = row[3] if len(row) > 3 else None
         row_read_only = row[4] if len(row) > 4 else read_only
+        constraints = bounds if isinstance(bounds, str) else ''
+        if constraints:
+            bounds = None
         integer = bounds is not None and all(isinstance(v, int) for v in bounds)
         node.declare_parameter(name, default, descriptor(
             description, read_only=row_read_only,
             float_range=None if bounds is None or integer else bounds,
-            int_range=bounds if integer else None))
+            int_range=bounds if integer else None, constraints=constraints))
 
     def get(name: str) -> Any:
         return node.get_parameter(name).value
