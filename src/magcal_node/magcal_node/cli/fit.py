@@ -8,7 +8,7 @@ import sys
 from typing import Optional
 
 from ..calibration import (CalibrationData, CalibrationResult, fit, format_summary,
-                           save_calibration)
+                           METHODS, MODELS, save_calibration)
 from ..calibration.errors import InputDataError
 from ..calibration.units import TESLA_PER_UNIT
 from ..certificate_file import budget_outputs, load_certificate
@@ -24,12 +24,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         '[,ref_f][,temp_sensor,temp_electronics] columns, or a rosbag2 bag '
                         '(a coil session, or any bag with sensor_msgs/MagneticField and '
                         '--field)')
-    parser.add_argument('--model', choices=('linear12', 'orsted', 'orsted9'),
-                        default='linear12', help='calibration model (default linear12)')
-    parser.add_argument('--method', choices=('auto', 'vector', 'scalar',
-                                             'thin_shell_bisection', 'orsted'),
-                        default='auto', help='estimator (default auto: vector with reference '
-                        'vectors, else scalar)')
+    parser.add_argument('--model', choices=tuple(MODELS), default='linear12',
+                        help='calibration model (default linear12)')
+    parser.add_argument('--method', choices=METHODS, default='auto',
+                        help='estimator (default auto: vector with reference vectors, else '
+                        'scalar)')
     parser.add_argument('--units', default='T', help='unit of bx,by,bz: '
                         + '|'.join(TESLA_PER_UNIT) + ' (default T)')
     parser.add_argument('--field', metavar='VALUE|igrf', help=FIELD_HELP)
