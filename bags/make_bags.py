@@ -33,11 +33,11 @@ TRUTH_MATRIX = np.array([[1.02, 0.004, -0.003],
 TRUTH_OFFSET = np.array([120e-9, -75e-9, 40e-9])
 
 
-def directions(n: int, seed: int = 0) -> np.ndarray:
+def directions(n: int, rng_seed: int = 0) -> np.ndarray:
     """Return ``n`` unit vectors spread over the sphere (a Fibonacci lattice, rotated)."""
     k = np.arange(n) + 0.5
     z = 1.0 - 2.0 * k / n
-    phi = np.pi * (1.0 + 5 ** 0.5) * k + seed
+    phi = np.pi * (1.0 + 5 ** 0.5) * k + rng_seed
     r = np.sqrt(1.0 - z * z)
     return np.column_stack([r * np.cos(phi), r * np.sin(phi), z])
 
@@ -51,7 +51,7 @@ def _header(typestore, stamp_ns: int, frame_id: str):
 
 def write_synthetic_session(path: pathlib.Path, *, steps: int = 30, field: float = 50e-6,
                             rate: float = 100.0, settle: float = 0.2, dwell: float = 0.5,
-                            noise: float = 2e-9, seed: int = 0, storage: str = 'mcap',
+                            noise: float = 2e-9, rng_seed: int = 0, storage: str = 'mcap',
                             magnetic_topics: Sequence[str] = ('/magnetic_field',),
                             frame_id: str = 'magnetometer', with_commands: bool = True,
                             with_end_marker: bool = True, outlier_fraction: float = 0.0,
@@ -66,10 +66,10 @@ def write_synthetic_session(path: pathlib.Path, *, steps: int = 30, field: float
     from magcal_node.ingest.bags import (BagWriter, FIELD_COMMAND, MAGNETIC_FIELD,
                                          SCALAR_FIELD, TEMPERATURE, magcal_typestore)
 
-    rng = np.random.default_rng(seed)
+    rng = np.random.default_rng(rng_seed)
     typestore = typestore or magcal_typestore()
     types = typestore.types
-    fields = field * directions(steps, seed)
+    fields = field * directions(steps, rng_seed)
     inverse = np.linalg.inv(TRUTH_MATRIX)
     step_s = settle + dwell
     tick = int(round(1e9 / rate))
@@ -139,14 +139,14 @@ def write_synthetic_session(path: pathlib.Path, *, steps: int = 30, field: float
 #: The shipped sessions: ``magcal session`` options, spikes injected or not, the sensor and
 #: coil configs (None: defaults). Each bag is small: a couple of MB at most.
 SHIPPED = {
-    'helmholtz_default': {'options': ['--steps', '40', '--seed', '1', '--speed', '5'],
+    'helmholtz_default': {'options': ['--steps', '40', '--rng-seed', '1', '--speed', '5'],
                           'spikes': False, 'sensor': None, 'coil': None},
-    'outliers_drift': {'options': ['--steps', '40', '--seed', '2', '--speed', '5'],
+    'outliers_drift': {'options': ['--steps', '40', '--rng-seed', '2', '--speed', '5'],
                        'spikes': True, 'sensor': None,
                        'coil': HERE / 'configs' / 'drifting_coil.yaml'},
     'orsted_scalar': {'options': ['--scenario', 'orsted', '--attitudes', '24',
                                   '--plateau-settle', '5', '--date', '2026-12-14',
-                                  '--seed', '3', '--speed', '5'],
+                                  '--rng-seed', '3', '--speed', '5'],
                       'spikes': False, 'sensor': ORSTED_SENSOR, 'coil': None},
 }
 #: Every SPIKE_EVERY-th settled reading gets a spike reading 1 ms after it.
@@ -157,7 +157,7 @@ TRIM_S = 2.0
 
 
 def expected_fit(sensor_path: Optional[pathlib.Path], coil_path: Optional[pathlib.Path],
-                 seed: int, commands: Sequence, samples: Sequence) -> dict:
+                 rng_seed: int, commands: Sequence, samples: Sequence) -> dict:
     """Return what a linear12 fit against the (non-ideal) coil's commands should find.
 
     The session again without the sensor's noise: the coil model, seeded as the session's
@@ -182,7 +182,7 @@ def expected_fit(sensor_path: Optional[pathlib.Path], coil_path: Optional[pathli
     config = load_sensor_config(sensor_path) if sensor_path else SensorConfig()
     quiet = SensorModel(dataclasses.replace(config, noise_T=0.0, quantization_T=0.0))
     coil = CoilModel(CoilErrors.from_parameters(load_coil_config(coil_path) if coil_path
-                                                else {}), tick_ns * 1e-9, seed)
+                                                else {}), tick_ns * 1e-9, rng_seed)
     changes = sorted((c.stamp_ns, tuple(vector3(c.msg.field))) for c in commands
                      if not c.msg.settled)
     end_ns = max(int(round(s.last_stamp * 1e9)) for s in samples)
@@ -296,9 +296,9 @@ def rewrite_bag(src: pathlib.Path, dst: pathlib.Path, spikes: bool) -> int:
     return added
 
 
-def session_seed(options: Sequence[str]) -> int:
-    """Return the ``--seed`` of ``magcal session`` options (its default 0 if not given)."""
-    return int(options[list(options).index('--seed') + 1]) if '--seed' in options else 0
+def session_rng_seed(options: Sequence[str]) -> int:
+    """Return the ``--rng-seed`` of ``magcal session`` options (its default 0 if not given)."""
+    return int(options[list(options).index('--rng-seed') + 1]) if '--rng-seed' in options else 0
 
 
 def record_shipped(out: pathlib.Path, names: Sequence[str] = ()) -> None:
@@ -335,7 +335,7 @@ def record_shipped(out: pathlib.Path, names: Sequence[str] = ()) -> None:
         if session.reference == 'scalar':
             truth = orsted_truth(spec['sensor'], live['reference_time_s'])
         else:
-            truth = expected_fit(spec['sensor'], spec['coil'], session_seed(spec['options']),
+            truth = expected_fit(spec['sensor'], spec['coil'], session_rng_seed(spec['options']),
                                  session.commands, session_accumulator(session).samples)
         info = {'session': ' '.join(cmd[1:]).replace(str(work) + '/', '').replace(
                     str(HERE) + '/', 'bags/').replace(str(root) + '/', ''),

@@ -22,9 +22,9 @@ OFFSET_B = np.array([-3.1e-6, 2.2e-6, 1.4e-6])
 FIELD_T = 50e-6
 
 
-def directions(steps: int, seed: int = 0) -> np.ndarray:
+def directions(steps: int, rng_seed: int = 0) -> np.ndarray:
     """Return ``steps`` unit vectors spread over the sphere, in random order."""
-    rng = np.random.default_rng(seed)
+    rng = np.random.default_rng(rng_seed)
     v = rng.normal(size=(steps, 3))
     return v / np.linalg.norm(v, axis=1)[:, None]
 
@@ -56,7 +56,7 @@ class SyntheticSession:
     """
 
     def __init__(self, node, namespace: str = '', steps: int = 24, per_step: int = 20,
-                 offset=OFFSET_A, sequence_id: int = 1, seed: int = 0, t0: float = 1000.0,
+                 offset=OFFSET_A, sequence_id: int = 1, rng_seed: int = 0, t0: float = 1000.0,
                  dt: float = 0.001, settle: int = 4, frame_id: str = 'mag',
                  lazy: bool = False, turning: bool = False) -> None:
         """Create the publishers on ``node`` under ``namespace``.
@@ -77,9 +77,9 @@ class SyntheticSession:
         self.steps, self.per_step, self.settle = steps, per_step, settle
         self.offset = np.asarray(offset, dtype=float)
         self.sequence_id, self.t0, self.dt, self.frame_id = sequence_id, t0, dt, frame_id
-        self.refs = FIELD_T * directions(steps, seed)
+        self.refs = FIELD_T * directions(steps, rng_seed)
         self.turning = turning
-        self.rng = np.random.default_rng(seed + 1)
+        self.rng = np.random.default_rng(rng_seed + 1)
         commands = QoSProfile(depth=10_000, reliability=ReliabilityPolicy.RELIABLE,
                               durability=DurabilityPolicy.TRANSIENT_LOCAL)
         # Matches counted by the writers themselves: the graph keeps a reader killed with
@@ -223,7 +223,7 @@ def _main(argv=None) -> int:
     namespaces = args.namespace or ['']
     with client_node('synthetic_publisher') as node:
         sessions = [SyntheticSession(node, ns, steps=args.steps, per_step=args.per_step,
-                                     offset=OFFSET_A * (1 + i), seed=i, lazy=True,
+                                     offset=OFFSET_A * (1 + i), rng_seed=i, lazy=True,
                                      turning=args.turning)
                     for i, ns in enumerate(namespaces)]
         end = time.monotonic() + args.wait

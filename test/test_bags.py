@@ -285,7 +285,7 @@ def test_session_record_gives_a_bag_whose_offline_fit_is_the_live_fit(tmp_path, 
     bag = tmp_path / 'recorded'
     domain = str(int(os.environ['ROS_DOMAIN_ID']))
     # --speed 5: a busy machine can make the live node itself drop readings at 20x.
-    code = main(['session', '--steps', '8', '--seed', '5', '--speed', '5', '--record',
+    code = main(['session', '--steps', '8', '--rng-seed', '5', '--speed', '5', '--record',
                  str(bag), '--json', '--out', str(tmp_path / 'cal.yaml'), '--domain-id',
                  domain, '--log-dir', str(tmp_path / 'logs')])
     captured = capsys.readouterr()

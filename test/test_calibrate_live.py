@@ -32,8 +32,8 @@ RATE_HZ = 100.0
 class HandTurned:
     """Readings of a sensor turned by hand: smooth random angular velocity, pauses."""
 
-    def __init__(self, seed: int) -> None:
-        self.rng = np.random.default_rng(seed)
+    def __init__(self, rng_seed: int) -> None:
+        self.rng = np.random.default_rng(rng_seed)
         self.attitude = Rotation.identity()
         self.omega = np.zeros(3)
         self.t = 1000.0
@@ -72,7 +72,7 @@ def test_calibrate_commits_a_fit_of_a_hand_turned_hard_iron_sensor(tmp_path):
     domain = _free_domain()
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain))
     out = tmp_path / 'cal.yaml'
-    sensor = HandTurned(seed=7)
+    sensor = HandTurned(rng_seed=7)
     with client_node('hand_turned_sensor') as node:
         pub = node.create_publisher(MagneticField, '/imu/mag', 100)
         proc = _calibrate(['--topic', '/imu/mag', '--field', '50uT', '--inclination', '70',
@@ -142,7 +142,7 @@ def test_a_coil_mode_node_with_readings_but_no_coil_suggests_free_mode(node_grou
     from magcal_node.cli.ros_graph import client_node
 
     node_group.start('calibration_node', 'magcal_node', 'calibration_node')
-    sensor = HandTurned(seed=3)
+    sensor = HandTurned(rng_seed=3)
     statuses = []
     with client_node('no_coil_sensor') as node:
         pub = node.create_publisher(MagneticField, '/magnetic_field', 100)
@@ -176,7 +176,7 @@ def test_ctrl_c_fits_with_what_there_is_and_prints_the_heading_error(tmp_path):
 
     env = dict(os.environ, ROS_DOMAIN_ID=str(_free_domain()))
     out = tmp_path / 'cal.yaml'
-    sensor = HandTurned(seed=11)
+    sensor = HandTurned(rng_seed=11)
     with client_node('hand_turned_sensor') as node:
         pub = node.create_publisher(MagneticField, '/imu/mag', 100)
         kept = []

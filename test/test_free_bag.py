@@ -38,9 +38,9 @@ def _make_bags():
     return module
 
 
-def _readings(n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+def _readings(n: int, rng_seed: int) -> tuple[np.ndarray, np.ndarray]:
     """Return (stamps [ns], raw [T]) of the simulated sensor turned over the whole sphere."""
-    rng = np.random.default_rng(seed)
+    rng = np.random.default_rng(rng_seed)
     u = rng.standard_normal((n, 3))
     u /= np.linalg.norm(u, axis=1, keepdims=True)
     raw = (np.linalg.solve(MATRIX, (FIELD * u).T).T + OFFSET
@@ -49,7 +49,7 @@ def _readings(n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
     return stamps, raw
 
 
-def write_robot_bag(path: pathlib.Path, topics=('/imu/mag',), n: int = 600, seed: int = 0,
+def write_robot_bag(path: pathlib.Path, topics=('/imu/mag',), n: int = 600, rng_seed: int = 0,
                     storage: str = 'mcap', images: int = 0, variance: float = 0.0,
                     custom_topic: bool = False, frames=('imu_link',)) -> None:
     """Write a robot's bag with plain rosbags calls: MagneticField topics, maybe Images."""
@@ -69,7 +69,7 @@ def write_robot_bag(path: pathlib.Path, topics=('/imu/mag',), n: int = 600, seed
         messages = []
         for k, topic in enumerate(topics):
             conn = writer.add_connection(topic, bag_io.MAGNETIC_FIELD, typestore=typestore)
-            stamps, raw = _readings(n, seed + k)
+            stamps, raw = _readings(n, rng_seed + k)
             cov = np.diag([variance] * 3).ravel()
             for i, (stamp, (x, y, z)) in enumerate(zip(stamps.tolist(), raw.tolist())):
                 msg = types[bag_io.MAGNETIC_FIELD](

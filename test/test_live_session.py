@@ -114,7 +114,7 @@ class TestSession:
         names = default_parameter_names('linear12', 'vector')
         sigma = np.array([result['std'][n] for n in names])
         truth = truth_vector(SENSOR)
-        reference = field_sequence(STEPS, FIELD_T, seed=0)
+        reference = field_sequence(STEPS, FIELD_T, rng_seed=0)
         matrix, offset = truth[:9].reshape(3, 3), truth[9:]
         raw = np.linalg.solve(matrix, reference.T).T + offset
         design = CalibrationData(raw=raw, reference_vector=reference)

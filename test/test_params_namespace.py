@@ -16,10 +16,10 @@ pytestmark = pytest.mark.ros
 #: (package, executable = node name, a parameter, a value that is not its default).
 NODES = [
     ('magcal_node', 'calibration_node', 'outlier_cut', 5.25),
-    ('magcal_node', 'magnetometer_driver', 'seed', 7),
-    ('helmholtz_sim', 'helmholtz_coil', 'seed', 7),
-    ('helmholtz_sim', 'rotating_platform', 'seed', 7),
-    ('helmholtz_sim', 'scalar_reference', 'seed', 7),
+    ('magcal_node', 'magnetometer_driver', 'rng_seed', 7),
+    ('helmholtz_sim', 'helmholtz_coil', 'rng_seed', 7),
+    ('helmholtz_sim', 'rotating_platform', 'rng_seed', 7),
+    ('helmholtz_sim', 'scalar_reference', 'rng_seed', 7),
     ('magcal_node', 'magnetometer_corrector', 'temperature_timeout_s', 7.5),
 ]
 
@@ -80,9 +80,9 @@ def test_each_nodes_params_file_applies_in_a_namespace(tmp_path, node_group, rep
         procs.append(_start(node_group, package, node, path, '/ns1'))
     # The control: the same change under a bare key does not reach a namespaced node.
     bare = tmp_path / 'bare_scalar_reference.yaml'
-    bare.write_text(yaml.safe_dump({'scalar_reference': {'ros__parameters': {'seed': 7}}}))
+    bare.write_text(yaml.safe_dump({'scalar_reference': {'ros__parameters': {'rng_seed': 7}}}))
     procs.append(_start(node_group, 'helmholtz_sim', 'scalar_reference', bare, '/ns2'))
     with client_node('params_namespace_check') as client:
         for package, node, name, value in NODES:
             assert _get(client, f'/ns1/{node}', name, procs) == value, node
-        assert _get(client, '/ns2/scalar_reference', 'seed', procs) == 0
+        assert _get(client, '/ns2/scalar_reference', 'rng_seed', procs) == 0

@@ -370,7 +370,7 @@ def test_topic_messages_never_change_the_coefficients_in_use(client, nodes, tmp_
     # A flood of topic messages: a whole new coil sequence of a sensor with other errors. Its
     # automatic fit is published as the candidate; the coefficients in use stay.
     flood = SyntheticSession(client, ns, steps=30, offset=OFFSET_B, sequence_id=2, t0=3000.0,
-                             seed=5)
+                             rng_seed=5)
     run_session(client, flood, got, batch=50, proc=proc)
     wait_for(client, lambda: np.allclose(got['calibration'][-1].offset, OFFSET_B, atol=5e-10),
              120, 'the candidate fit of the flood', proc)

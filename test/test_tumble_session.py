@@ -54,7 +54,7 @@ def test_calibrate_runs_against_the_robot_on_the_site_with_igrf(tmp_path):
 def test_the_tumble_session_recovers_a_hard_iron_at_the_noise(tmp_path):
     out = subprocess.run(
         [sys.executable, '-m', 'magcal_node.cli', 'session', '--scenario', 'tumble',
-         '--sensor-config', str(HARD_IRON), '--seed', '4', '--duration', '20',
+         '--sensor-config', str(HARD_IRON), '--rng-seed', '4', '--duration', '20',
          '--out', str(tmp_path / 'cal.yaml'), '--domain-id', os.environ['ROS_DOMAIN_ID'],
          '--log-dir', str(tmp_path / 'logs')],
         capture_output=True, text=True, timeout=120, cwd=tmp_path)

@@ -106,8 +106,8 @@ def _problem(estimator: str, scenario: str):
 
 
 def _monte_carlo(make: Callable, truth, crlb, kwargs, to_params, to_sigma, seeds: int,
-                 seed: int) -> dict[str, Any]:
-    rng = np.random.default_rng(seed)
+                 rng_seed: int) -> dict[str, Any]:
+    rng = np.random.default_rng(rng_seed)
     errors, floors, sigmas, failures = [], [], [], 0
     for _ in range(seeds):
         result = fit(make(rng), **kwargs)

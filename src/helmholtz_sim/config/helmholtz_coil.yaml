@@ -12,7 +12,7 @@
     # Sequence: F'SATI-like, 200 vectors of 50 uT over the sphere, axes and diagonals in.
     steps: 200
     field_T: 50.0e-6
-    seed: 0
+    rng_seed: 0
     include_axes_and_diagonals: true
     # Timing [s of sim time]: each step settles, then dwells; 200 * 0.7 s = 140 s.
     settle_time_s: 0.2

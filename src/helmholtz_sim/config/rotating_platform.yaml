@@ -19,7 +19,7 @@
     time_of_day_s: 36000.0
     # Attitudes per plateau, spread over the sphere (the seed's 84), seeded.
     attitudes: 84
-    seed: 0
+    rng_seed: 0
     include_axes_and_diagonals: true
     # Chamber plateaus: the sensor head's zone and the electronics' zone [degC], one each per
     # plateau; back to 10 degC at the end so that drift and temperature separate.

@@ -8,5 +8,5 @@
     rate_hz: 4.0
     noise_T: 0.1e-9
     offset_T: 0.0
-    seed: 0
+    rng_seed: 0
     frame_id: overhauser

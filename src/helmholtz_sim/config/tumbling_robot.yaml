@@ -15,11 +15,11 @@
     diurnal_period_s: 86400.0
     time_of_day_s: 36000.0
     # The sensor: magcal_node's sensor YAML keys ('' = the LEMI-011B-class defaults); the
-    # seed of its noise (-1 = the sensor config's).
+    # RNG seed of its noise (-1 = the sensor config's).
     sensor_config: ''
-    sensor_seed: -1
-    # The hand: seed, how long, how fast (random walk rms, most, time constants), pauses.
-    seed: 0
+    sensor_rng_seed: -1
+    # The hand: RNG seed, how long, how fast (random walk rms, most, time constants), pauses.
+    rng_seed: 0
     duration_s: 45.0
     rate_hz: 100.0
     temperature_rate_hz: 1.0

@@ -21,7 +21,7 @@ The field produced at the sensor, in the coil frame, at sim time ``t`` [s] is::
   sinusoid of amplitude ``a`` [T] and period ``T_r`` [s] (phases 0, 2pi/3, 4pi/3 on x, y, z),
   and a random walk ``w`` of ``rho`` [T/sqrt(s)] that starts at zero.
 
-Noise and the random walk come from one ``numpy`` generator seeded by ``seed``, drawn in a
+Noise and the random walk come from one ``numpy`` generator seeded by ``rng_seed``, drawn in a
 fixed order per tick, so a run is reproducible tick by tick. :meth:`CoilErrors.ideal` is the
 exact coil: ``B(t) = command``.
 """
@@ -85,7 +85,7 @@ class CoilErrors:
         """Return the errors the coil node's parameters of these names give (others: default).
 
         The node's names are the field names, except ``coil_time_constant_s`` for
-        ``time_constant_s``; names of other parameters (timing, seed, ...) are ignored.
+        ``time_constant_s``; names of other parameters (timing, rng_seed, ...) are ignored.
         """
         names = {f.name for f in fields(cls)}
         chosen = {}
@@ -116,8 +116,8 @@ class CoilErrors:
 class CoilModel:
     """The coil stepped tick by tick: command in, field at the sensor out (see module doc)."""
 
-    def __init__(self, errors: CoilErrors, tick_s: float, seed: int = 0) -> None:
-        """Build the coil for ticks of ``tick_s`` [s], with noise seeded by ``seed``."""
+    def __init__(self, errors: CoilErrors, tick_s: float, rng_seed: int = 0) -> None:
+        """Build the coil for ticks of ``tick_s`` [s], with noise seeded by ``rng_seed``."""
         if not tick_s > 0.0:
             raise ValueError(f'tick_s must be positive, not {tick_s}')
         self.errors = errors
@@ -128,7 +128,7 @@ class CoilModel:
         self.matrix: NDArray[np.float64] = p_coil.T @ np.diag(gains)
         tau = errors.time_constant_s
         self._follow = 1.0 if tau == 0.0 else -np.expm1(-self.tick_s / tau)
-        self._rng = np.random.default_rng(seed)
+        self._rng = np.random.default_rng(rng_seed)
         self._walk = np.zeros(3)
         self._current = np.zeros(3)
         self._phases = np.array([0.0, 2.0, 4.0]) * np.pi / 3.0

@@ -5,8 +5,8 @@ The F'SATI calibration (seed paper, section 2) applies 200 field vectors of cons
 non-orthogonality errors most are among them. This module builds such a sequence:
 
 1. ``steps`` directions on a golden (Fibonacci) spiral, which is near-uniform on the sphere,
-   rotated by a random rotation drawn from ``seed`` (so two seeds give two different point
-   sets and one seed always gives the same one);
+   rotated by a random rotation drawn from ``rng_seed`` (so two seeds give two different point
+   sets and one always gives the same one);
 2. each of the 18 *special* directions (``+-x``, ``+-y``, ``+-z``, then the 45 degree
    diagonals of the xy, xz and yz planes) replaces the spiral point nearest to it, so the
    set keeps its near-uniform spacing;
@@ -58,9 +58,9 @@ def fibonacci_directions(count: int) -> NDArray[np.float64]:
     return np.column_stack((r * np.cos(phi), r * np.sin(phi), z))
 
 
-def direction_sequence(steps: int, seed: int = 0,
+def direction_sequence(steps: int, rng_seed: int = 0,
                        include_special: bool = True) -> NDArray[np.float64]:
-    """Return ``steps`` unit vectors, near-uniform on the sphere, deterministic in ``seed``.
+    """Return ``steps`` unit vectors, near-uniform on the sphere, deterministic in ``rng_seed``.
 
     See the module docstring for the construction. With ``include_special`` false the
     sequence is the rotated spiral alone. Shape (steps, 3).
@@ -70,7 +70,7 @@ def direction_sequence(steps: int, seed: int = 0,
     special = special_directions()
     if include_special and steps <= len(special):
         return special[:steps].copy()
-    rng = np.random.default_rng(seed)
+    rng = np.random.default_rng(rng_seed)
     rotation = Rotation.random(random_state=rng)
     points = rotation.apply(fibonacci_directions(steps))
     if include_special:
@@ -83,7 +83,7 @@ def direction_sequence(steps: int, seed: int = 0,
     return points
 
 
-def field_sequence(steps: int = 200, field_T: float = 50e-6, seed: int = 0,
+def field_sequence(steps: int = 200, field_T: float = 50e-6, rng_seed: int = 0,
                    include_special: bool = True) -> NDArray[np.float64]:
     """Return the commanded field vectors [T] of a calibration sequence, shape (steps, 3).
 
@@ -91,7 +91,7 @@ def field_sequence(steps: int = 200, field_T: float = 50e-6, seed: int = 0,
     """
     if not field_T > 0.0:
         raise ValueError(f'the field modulus must be positive, not {field_T} T')
-    return field_T * direction_sequence(steps, seed, include_special)
+    return field_T * direction_sequence(steps, rng_seed, include_special)
 
 
 def covering_angle(directions: NDArray[np.float64], probes: NDArray[np.float64]) -> float:

@@ -66,14 +66,14 @@ class HelmholtzCoil(Node):
         self._max_ticks = int(get('max_ticks_per_wakeup'))
         self._wakeup_s = float(get('wakeup_period_s'))
         steps = int(get('steps'))
-        seed = int(get('seed'))
-        sequence = field_sequence(steps, float(get('field_T')), seed,
+        rng_seed = int(get('rng_seed'))
+        sequence = field_sequence(steps, float(get('field_T')), rng_seed,
                                   bool(get('include_axes_and_diagonals')))
         errors = CoilErrors.ideal() if get('ideal') else CoilErrors.from_parameters(
             {name: get(name) for name in ERROR_VECTOR_PARAMETERS + ERROR_SCALAR_PARAMETERS})
         timing = Timing.from_seconds(self._tick_s, float(get('settle_time_s')),
                                      float(get('dwell_time_s')), float(get('start_delay_s')))
-        self._session = CoilSession(sequence, CoilModel(errors, self._tick_s, seed), timing,
+        self._session = CoilSession(sequence, CoilModel(errors, self._tick_s, rng_seed), timing,
                                     start_ns=int(round(float(get('start_time_s')) * 1e9)))
 
         command_qos = QoSProfile(depth=2 * steps + 16,
@@ -113,7 +113,7 @@ class HelmholtzCoil(Node):
              (1, 100000)),
             ('field_T', 50e-6, 'Modulus of every commanded field vector [T].',
              (1e-9, 1e-2)),
-            ('seed', 0, 'Seed of the sequence rotation and of the coil noise.'),
+            ('rng_seed', 0, 'RNG seed of the sequence rotation and of the coil noise.'),
             ('include_axes_and_diagonals', True,
              'Put +-x, +-y, +-z and the 45 degree diagonals of each coordinate plane in the '
              'sequence (they expose non-orthogonality most).'),

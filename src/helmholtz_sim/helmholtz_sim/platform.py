@@ -63,13 +63,13 @@ def _rotation_about(axis: NDArray[np.float64], angle: float) -> NDArray[np.float
     return Rotation.from_rotvec(np.asarray(axis, dtype=float) * angle).as_matrix()
 
 
-def attitudes(count: int, field_direction, seed: int = 0,
+def attitudes(count: int, field_direction, rng_seed: int = 0,
               include_special: bool = True) -> NDArray[np.float64]:
     """Return ``count`` rotations (count, 3, 3), site frame to platform frame (module doc)."""
     b = np.asarray(field_direction, dtype=float)
     b = b / np.linalg.norm(b)
-    directions = direction_sequence(count, seed, include_special)
-    rolls = np.random.default_rng(seed + 1).uniform(-np.pi, np.pi, count)
+    directions = direction_sequence(count, rng_seed, include_special)
+    rolls = np.random.default_rng(rng_seed + 1).uniform(-np.pi, np.pi, count)
     return np.array([_rotation_about(d, roll) @ _rotation_between(b, d)
                      for d, roll in zip(directions, rolls)])
 

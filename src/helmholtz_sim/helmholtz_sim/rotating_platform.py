@@ -51,7 +51,7 @@ from .messages import field_command_msg, time_msg
 PARAMETERS: list[tuple[str, object, str]] = [
     *SITE_PARAMETERS,
     ('attitudes', 84, 'Attitudes per plateau, spread over the sphere.'),
-    ('seed', 0, 'Seed of the attitude set (rotation of the spiral, rolls).'),
+    ('rng_seed', 0, 'RNG seed of the attitude set (rotation of the spiral, rolls).'),
     ('include_axes_and_diagonals', True,
      'Put the field along +-x, +-y, +-z and the plane diagonals among the attitudes.'),
     ('chamber_sensor_C', [10.0, 40.0, 25.0, 10.0],
@@ -106,7 +106,7 @@ class RotatingPlatform(Node):
             self._tick_s, float(get('settle_time_s')), float(get('dwell_time_s')),
             float(get('plateau_settle_s')), float(get('start_delay_s')), float(get('align_s')))
         self._session = PlatformSession(
-            attitudes(count, ambient.static_T, int(get('seed')),
+            attitudes(count, ambient.static_T, int(get('rng_seed')),
                       bool(get('include_axes_and_diagonals'))),
             ambient, plateaus, timing, start_ns=int(round(float(get('start_time_s')) * 1e9)))
         self._frame_id = str(get('frame_id'))

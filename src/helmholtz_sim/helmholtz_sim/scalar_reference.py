@@ -14,7 +14,7 @@ stamped with the grid's sim time, frame_id ``frame_id``. Run with ``use_sim_time
 Parameters: ``rate_hz`` (default 4 Hz of sim time: an Overhauser's 1-5 Hz), ``noise_T``
 (default 0.1 nT rms: an Overhauser's 0.01-0.1 nT sensitivity at that rate, with margin),
 ``offset_T`` (the reading's absolute error, e.g. the field difference between the two
-sensors' places; default 0), ``seed``, ``frame_id``.
+sensors' places; default 0), ``rng_seed``, ``frame_id``.
 """
 
 from __future__ import annotations
@@ -36,13 +36,13 @@ from magcal_node.node_main import declare_table, run_node
 class ScalarReferenceModel:
     """``F = |B| + offset + n``, ``n ~ N(0, noise^2)``, seeded: one draw per reading."""
 
-    def __init__(self, noise_T: float = 0.1e-9, offset_T: float = 0.0, seed: int = 0) -> None:
-        """Set the noise [T rms], the absolute offset [T] and the seed."""
+    def __init__(self, noise_T: float = 0.1e-9, offset_T: float = 0.0, rng_seed: int = 0) -> None:
+        """Set the noise [T rms], the absolute offset [T] and the RNG seed."""
         if not noise_T >= 0.0:
             raise ValueError(f'noise_T must not be negative, not {noise_T}')
         self.noise_T = float(noise_T)
         self.offset_T = float(offset_T)
-        self._rng = np.random.default_rng(seed)
+        self._rng = np.random.default_rng(rng_seed)
 
     @property
     def variance_T2(self) -> float:
@@ -67,11 +67,11 @@ class ScalarReference(Node):
             ('rate_hz', 4.0, 'Readings per second of sim time [Hz].', (0.001, 1000.0)),
             ('noise_T', 0.1e-9, 'White noise of a reading, rms [T].', (0.0, 1e-6)),
             ('offset_T', 0.0, 'Absolute error of the readings [T].', (-1e-5, 1e-5)),
-            ('seed', 0, 'Seed of the reading noise.'),
+            ('rng_seed', 0, 'RNG seed of the reading noise.'),
             ('frame_id', 'overhauser', 'frame_id of the readings.'),
         ])
         self._model = ScalarReferenceModel(float(get('noise_T')), float(get('offset_T')),
-                                           int(get('seed')))
+                                           int(get('rng_seed')))
         self._frame_id = str(get('frame_id'))
         self._grid = SampleGrid(int(round(1e9 / float(get('rate_hz')))))
         self._pub = self.create_publisher(

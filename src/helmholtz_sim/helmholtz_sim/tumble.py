@@ -49,8 +49,8 @@ from .tumble_motion import TumbleConfig, TumbleMotion
 PARAMETERS: list[tuple[str, object, str]] = [
     *SITE_PARAMETERS,
     ('sensor_config', '', "Sensor YAML file (magcal_node's keys; '': LEMI-011B defaults)."),
-    ('sensor_seed', -1, "Seed of the sensor's noise (-1: the sensor config's seed)."),
-    ('seed', 0, 'Seed of the motion (heading, random walk, pauses).'),
+    ('sensor_rng_seed', -1, "RNG seed of the sensor's noise (-1: the sensor config's rng_seed)."),
+    ('rng_seed', 0, 'RNG seed of the motion (heading, random walk, pauses).'),
     ('duration_s', 45.0, 'Sim time the robot is turned for [s].'),
     ('rate_hz', 100.0, 'Magnetometer readings per sim second [Hz].'),
     ('temperature_rate_hz', 1.0, 'Temperature readings per sim second [Hz].'),
@@ -91,14 +91,15 @@ class TumblingRobot(Node):
         field = site_field(get)
         self.ambient = field.ambient
         config = load_sensor_config(str(get('sensor_config')))
-        if int(get('sensor_seed')) >= 0:
-            config = replace(config, seed=int(get('sensor_seed')))
+        if int(get('sensor_rng_seed')) >= 0:
+            config = replace(config, rng_seed=int(get('sensor_rng_seed')))
         self.sensor = SensorModel(config)
         rate_hz, temp_hz = float(get('rate_hz')), float(get('temperature_rate_hz'))
         if not rate_hz > 0.0 or not temp_hz > 0.0:
             raise ValueError('rate_hz and temperature_rate_hz must be positive')
         self.motion = TumbleMotion(TumbleConfig(
-            tick_s=1.0 / rate_hz, duration_s=float(get('duration_s')), seed=int(get('seed')),
+            tick_s=1.0 / rate_hz, duration_s=float(get('duration_s')),
+            rng_seed=int(get('rng_seed')),
             rate_rad_s=float(get('rate_rad_s')), max_rate_rad_s=float(get('max_rate_rad_s')),
             walk_time_s=float(get('walk_time_s')), hand_time_s=float(get('hand_time_s')),
             turn_s=tuple(float(v) for v in get('turn_s')),

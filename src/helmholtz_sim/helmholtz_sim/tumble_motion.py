@@ -53,7 +53,7 @@ class TumbleConfig:
 
     tick_s: float = 0.01
     duration_s: float = 45.0
-    seed: int = 0
+    rng_seed: int = 0
     rate_rad_s: float = 1.0
     max_rate_rad_s: float = 1.8
     walk_time_s: float = 1.5
@@ -119,7 +119,7 @@ class TumbleMotion:
     def __init__(self, config: TumbleConfig = TumbleConfig()) -> None:
         """Start level at a seeded heading, still, at the start of a turn."""
         self.config = config
-        self._rng = np.random.default_rng(config.seed)
+        self._rng = np.random.default_rng(config.rng_seed)
         heading = self._rng.uniform(-math.pi, math.pi)
         #: Body to NED rotation matrix of the current tick.
         self.attitude = Rotation.from_euler('z', heading).as_matrix() @ LEVEL

@@ -11,7 +11,7 @@ COMMAND = np.array([30e-6, -25e-6, 28e-6])
 
 
 def test_ideal_coil_produces_the_command_exactly():
-    coil = CoilModel(CoilErrors.ideal(), tick_s=0.01, seed=1)
+    coil = CoilModel(CoilErrors.ideal(), tick_s=0.01, rng_seed=1)
     for n in range(5):
         assert_allclose(coil.step(COMMAND * (n + 1), 0.01 * n), COMMAND * (n + 1),
                         rtol=0, atol=0)
@@ -63,9 +63,9 @@ def test_current_loop_lags_a_new_command_exponentially():
 def test_noise_and_random_walk_are_seeded_and_of_the_stated_size():
     errors = CoilErrors(field_noise_T=1e-9, residual_random_walk_T_per_sqrt_s=0.0,
                         **_zero(exclude=('field_noise_T', 'residual_random_walk_T_per_sqrt_s')))
-    a = [CoilModel(errors, 0.01, seed=4).step(COMMAND, 0.0) for _ in range(2)]
+    a = [CoilModel(errors, 0.01, rng_seed=4).step(COMMAND, 0.0) for _ in range(2)]
     assert_allclose(a[0], a[1], rtol=0, atol=0)
-    coil = CoilModel(errors, 0.01, seed=4)
+    coil = CoilModel(errors, 0.01, rng_seed=4)
     noise = np.array([coil.step(COMMAND, 0.0) for _ in range(20000)]) - COMMAND
     assert_allclose(noise.std(axis=0), 1e-9, rtol=0.03)
     assert_allclose(noise.mean(axis=0), 0.0, atol=3e-11)
@@ -73,7 +73,7 @@ def test_noise_and_random_walk_are_seeded_and_of_the_stated_size():
     walk = CoilErrors(residual_random_walk_T_per_sqrt_s=1e-9,
                       **_zero(exclude='residual_random_walk_T_per_sqrt_s'))
     # After 100 s the walk has spread by 1e-9 * sqrt(100) = 1e-8 T: check over many seeds.
-    ends = np.array([_walk_end(walk, seed) for seed in range(300)])
+    ends = np.array([_walk_end(walk, rng_seed) for rng_seed in range(300)])
     assert_allclose(ends.std(axis=0), 1e-8, rtol=0.15)
 
 
@@ -93,8 +93,8 @@ def test_bad_coil_errors_raise(kwargs):
         CoilErrors(**kwargs)
 
 
-def _walk_end(errors: CoilErrors, seed: int) -> np.ndarray:
-    coil = CoilModel(errors, tick_s=1.0, seed=seed)
+def _walk_end(errors: CoilErrors, rng_seed: int) -> np.ndarray:
+    coil = CoilModel(errors, tick_s=1.0, rng_seed=rng_seed)
     for n in range(99):
         coil.step(np.zeros(3), float(n))
     return coil.step(np.zeros(3), 99.0)

@@ -34,16 +34,16 @@ def test_special_directions_are_the_axes_and_the_plane_diagonals():
     assert np.all(np.sum(np.abs(special[6:]) > 0, axis=1) == 2)
 
 
-@pytest.mark.parametrize('seed', [0, 1, 7])
-def test_sequence_contains_every_special_position(seed):
-    seq = field_sequence(200, 50e-6, seed)
+@pytest.mark.parametrize('rng_seed', [0, 1, 7])
+def test_sequence_contains_every_special_position(rng_seed):
+    seq = field_sequence(200, 50e-6, rng_seed)
     for direction in special_directions():
         assert _contains(seq, direction)
 
 
 def test_sequence_is_near_uniform_over_the_sphere():
     probes = fibonacci_directions(20000)
-    seq = direction_sequence(200, seed=3)
+    seq = direction_sequence(200, rng_seed=3)
     # A perfect 200-point covering leaves gaps of about 10 degrees; random points ~25.
     assert np.degrees(covering_angle(seq, probes)) < 14.0
     cos = seq @ seq.T
@@ -53,9 +53,9 @@ def test_sequence_is_near_uniform_over_the_sphere():
     assert np.linalg.norm(seq.mean(axis=0)) < 0.02
 
 
-def test_sequence_is_deterministic_by_seed():
-    assert_allclose(field_sequence(seed=5), field_sequence(seed=5), rtol=0, atol=0)
-    assert not np.allclose(field_sequence(seed=5), field_sequence(seed=6))
+def test_sequence_is_deterministic_by_rng_seed():
+    assert_allclose(field_sequence(rng_seed=5), field_sequence(rng_seed=5), rtol=0, atol=0)
+    assert not np.allclose(field_sequence(rng_seed=5), field_sequence(rng_seed=6))
 
 
 def test_short_sequence_is_the_axes_first():
@@ -64,7 +64,7 @@ def test_short_sequence_is_the_axes_first():
 
 
 def test_sequence_without_special_positions_is_a_rotated_spiral():
-    seq = direction_sequence(50, seed=2, include_special=False)
+    seq = direction_sequence(50, rng_seed=2, include_special=False)
     spiral = fibonacci_directions(50)
     # Same pairwise geometry as the spiral: a rotation of it.
     assert_allclose(seq @ seq.T, spiral @ spiral.T, atol=1e-12)

@@ -13,7 +13,7 @@ MAIN = (17.0e-6, 1.6e-6, 47.8e-6)
 
 
 def test_attitudes_are_rotations_that_spread_the_field_over_the_sphere():
-    rotations = attitudes(84, MAIN, seed=3)
+    rotations = attitudes(84, MAIN, rng_seed=3)
     assert rotations.shape == (84, 3, 3)
     for r in rotations:
         assert_allclose(r @ r.T, np.eye(3), atol=1e-12)

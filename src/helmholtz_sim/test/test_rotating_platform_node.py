@@ -90,4 +90,4 @@ def test_config_files_spell_out_every_default():
     assert params == {name: default for name, default, _ in PARAMETERS}
     reference = yaml.safe_load((config / 'scalar_reference.yaml').read_text())
     assert set(reference['/**/scalar_reference']['ros__parameters']) == {
-        'use_sim_time', 'rate_hz', 'noise_T', 'offset_T', 'seed', 'frame_id'}
+        'use_sim_time', 'rate_hz', 'noise_T', 'offset_T', 'rng_seed', 'frame_id'}

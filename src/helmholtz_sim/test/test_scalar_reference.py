@@ -15,12 +15,12 @@ def test_model_reads_the_modulus_with_the_stated_noise_and_offset():
     field = np.array([17e-6, 1.6e-6, 47.8e-6])
     exact = ScalarReferenceModel(noise_T=0.0, offset_T=2e-9)
     assert exact.read(field) == pytest.approx(np.linalg.norm(field) + 2e-9, abs=1e-18)
-    model = ScalarReferenceModel(noise_T=0.1e-9, seed=4)
+    model = ScalarReferenceModel(noise_T=0.1e-9, rng_seed=4)
     readings = np.array([model.read(field) for _ in range(4000)]) - np.linalg.norm(field)
     assert abs(readings.mean()) < 1e-11
     assert readings.std() == pytest.approx(0.1e-9, rel=0.05)
     assert model.variance_T2 == pytest.approx(1e-20)
-    again = ScalarReferenceModel(noise_T=0.1e-9, seed=4)
+    again = ScalarReferenceModel(noise_T=0.1e-9, rng_seed=4)
     assert again.read(field) - np.linalg.norm(field) == pytest.approx(readings[0], abs=1e-21)
     with pytest.raises(ValueError):
         ScalarReferenceModel(noise_T=-1.0)

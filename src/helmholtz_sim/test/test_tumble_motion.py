@@ -11,13 +11,13 @@ from scipy.spatial.transform import Rotation
 
 from helmholtz_sim.tumble_motion import _turn, TumbleConfig, TumbleMotion, trajectory, UP_NED
 
-SEEDS = (0, 1, 2)
+RNG_SEEDS = (0, 1, 2)
 
 
 @pytest.fixture(scope='module')
 def runs():
     """Return the default 45 s run of a few seeds."""
-    return {seed: trajectory(TumbleConfig(seed=seed)) for seed in SEEDS}
+    return {rng_seed: trajectory(TumbleConfig(rng_seed=rng_seed)) for rng_seed in RNG_SEEDS}
 
 
 def acceleration_bound(c: TumbleConfig) -> float:
@@ -57,8 +57,8 @@ def test_pauses_hold_the_robot_still_and_turning_resumes_after_them(runs):
 
 @pytest.mark.parametrize('gap_deg', [30.0, 60.0])
 def test_the_robot_is_never_turned_into_the_gap_but_comes_near_it(gap_deg):
-    for seed in range(4):
-        c = TumbleConfig(seed=seed, gap_half_angle_deg=gap_deg)
+    for rng_seed in range(4):
+        c = TumbleConfig(rng_seed=rng_seed, gap_half_angle_deg=gap_deg)
         run = trajectory(c)
         up_axis = np.einsum('nij,j->ni', run.attitudes, np.array(c.gap_axis))
         tilt = np.degrees(np.arccos(np.clip(up_axis @ UP_NED, -1.0, 1.0)))
@@ -68,14 +68,14 @@ def test_the_robot_is_never_turned_into_the_gap_but_comes_near_it(gap_deg):
 
 
 def test_another_gap_axis_keeps_that_axis_out_of_the_cap():
-    c = TumbleConfig(seed=4, gap_axis=(1.0, 0.0, 0.0), gap_half_angle_deg=45.0)
+    c = TumbleConfig(rng_seed=4, gap_axis=(1.0, 0.0, 0.0), gap_half_angle_deg=45.0)
     run = trajectory(c)
     axis = np.einsum('nij,j->ni', run.attitudes, np.array([1.0, 0.0, 0.0]))
     assert np.degrees(np.arccos(np.clip(axis @ UP_NED, -1, 1))).max() <= 135.01
 
 
 def test_the_same_seed_gives_the_same_motion_and_another_seed_another(runs):
-    again = trajectory(TumbleConfig(seed=1))
+    again = trajectory(TumbleConfig(rng_seed=1))
     assert_array_equal(again.attitudes, runs[1].attitudes)
     assert_array_equal(again.rates, runs[1].rates)
     assert again.pauses == runs[1].pauses
@@ -110,7 +110,7 @@ def test_a_bad_config_is_refused_naming_the_value(values, words):
 
 
 def test_the_motion_steps_like_the_trajectory():
-    c = TumbleConfig(duration_s=2.0, seed=9)
+    c = TumbleConfig(duration_s=2.0, rng_seed=9)
     motion = TumbleMotion(c)
     stepped = np.array([motion.advance() for _ in range(c.ticks)])
     assert_array_equal(stepped, trajectory(c).attitudes)
@@ -135,7 +135,7 @@ def test_a_tumble_of_a_hard_iron_sensor_determines_its_offsets_against_igrf():
     main = igrf_ned(DEFAULT_SITE, datetime.date(2026, 12, 14))
     ambient = AmbientField(tuple(main), (120e-9, -40e-9, 230e-9), (20e-9, 8e-9, -12e-9),
                            86400.0, 36000.0)
-    run = trajectory(TumbleConfig(seed=0))
+    run = trajectory(TumbleConfig(rng_seed=0))
     sensor = SensorModel(config)
     raw = np.array([sensor.raw(r.T @ ambient.at(t), t) for r, t in zip(run.attitudes, run.t_s)])
     result = fit(CalibrationData(raw=raw, time=run.t_s), method='scalar',

@@ -25,7 +25,7 @@ SENSOR = {'offset_T': [32.0e-6, -24.0e-6, 38.0e-6], 'sensitivity': [1.082, 0.915
 #: Sensor-data QoS (best effort, as the robot publishes) with a reader history deep enough that
 #: a loaded machine's late callbacks do not overwrite readings.
 BEST_EFFORT = QoSProfile(depth=10_000, reliability=ReliabilityPolicy.BEST_EFFORT)
-RUN = {'duration_s': 4.0, 'speed': 4.0, 'seed': 3, 'date': '2026-12-14',
+RUN = {'duration_s': 4.0, 'speed': 4.0, 'rng_seed': 3, 'date': '2026-12-14',
        'start_time_s': 1000.0, 'wait_for_subscribers': 1, 'diurnal_period_s': 60.0}
 
 
@@ -84,7 +84,7 @@ def test_robot_publishes_only_the_distorted_site_field_and_the_temperature(ros, 
     assert np.ptp(site_modulus) > 1e-9                            # the diurnal variation
     assert np.ptp(np.linalg.norm(raw, axis=1)) > 10e-6   # uncalibrated: hard and soft iron
     # and the field turns with the robot as the seeded motion says
-    motion = TumbleMotion(TumbleConfig(duration_s=4.0, seed=3))
+    motion = TumbleMotion(TumbleConfig(duration_s=4.0, rng_seed=3))
     attitudes = np.array([motion.advance() for _ in range(400)])[ticks]
     body = np.einsum('nji,nj->ni', attitudes, ambient.at(ticks * 0.01))
     assert_allclose(calibrated, body, atol=1e-13)

@@ -22,8 +22,8 @@
     # sim backend. sensor_config: a sensor YAML (see sensor_lemi011b.yaml, installed next to
     # this file); '' uses the same LEMI-011B-class values built in.
     sensor_config: ''
-    # Seed of the simulated noise; -1 keeps the seed of the sensor config.
-    seed: -1
+    # RNG seed of the simulated noise; -1 keeps the rng_seed of the sensor config.
+    rng_seed: -1
     rate_hz: 100.0
     temperature_rate_hz: 10.0
 

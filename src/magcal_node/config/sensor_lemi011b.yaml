@@ -39,4 +39,4 @@ electronics_temperature_time_constant_s: 0.0
 # Noise of the temperature readings, rms [degC].
 temperature_noise_C: 0.01
 # Seed of the noise generator.
-seed: 0
+rng_seed: 0

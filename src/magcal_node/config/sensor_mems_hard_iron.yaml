@@ -23,4 +23,4 @@ quantization_T: 14.6e-9
 offset_tempco_T_per_C: [5.0e-9, -4.0e-9, 3.0e-9]
 sensitivity_tempco_per_C: [50.0e-6, 40.0e-6, 60.0e-6]
 sensitivity_tempco_electronics_per_C: [0.0, 0.0, 0.0]
-seed: 7
+rng_seed: 7

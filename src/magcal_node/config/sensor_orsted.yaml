@@ -33,4 +33,4 @@ electronics_temperature_time_constant_s: 12.0
 temperature_drift_C_per_s: 0.0
 electronics_temperature_drift_C_per_s: 0.0
 temperature_noise_C: 0.01
-seed: 0
+rng_seed: 0

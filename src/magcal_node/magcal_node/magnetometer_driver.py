@@ -32,8 +32,8 @@ chamber (``rotating_platform``) drives them through ``sim/chamber_temperature``
 named by its frame_id (``sensor`` or ``electronics``) from its stamp on, and that zone's
 temperature follows it with the sensor config's time constant
 (:meth:`~magcal_node.sensor_model.SensorModel.set_chamber`). Run with
-``use_sim_time:=true``. The ``seed`` parameter, when not -1, replaces the sensor config's
-seed (one config, several noise realisations).
+``use_sim_time:=true``. The ``rng_seed`` parameter, when not -1, replaces the sensor config's
+rng_seed (one config, several noise realisations).
 
 ``backend:=serial`` reads lines from ``port`` on a reader thread (which owns the port and
 reopens it with capped exponential backoff when it goes away); each line is stamped with the
@@ -136,7 +136,8 @@ class MagnetometerDriver(Node):
             ('sensor_config', '',
              "sim: sensor YAML file (magcal_node/sensor_model.py keys); '' for the built-in "
              'LEMI-011B-class defaults (= config/sensor_lemi011b.yaml).'),
-            ('seed', -1, "sim: seed of the sensor noise; -1 keeps the sensor config's seed.",
+            ('rng_seed', -1,
+             "sim: RNG seed of the sensor noise; -1 keeps the sensor config's rng_seed.",
              (-1, 2 ** 31 - 1)),
             ('rate_hz', 100.0, 'sim: magnetic_field samples per second of sim time [Hz].',
              (0.001, 100000.0)),
@@ -240,9 +241,9 @@ class SimBackend:
         self._node = node
         path = str(node.get_parameter('sensor_config').value)
         config = load_sensor_config(path)
-        seed = int(node.get_parameter('seed').value)
-        if seed >= 0:
-            config = replace(config, seed=seed)
+        rng_seed = int(node.get_parameter('rng_seed').value)
+        if rng_seed >= 0:
+            config = replace(config, rng_seed=rng_seed)
         self.model = SensorModel(config)
         self._field_grid = SampleGrid(int(round(1e9 / node.get_parameter('rate_hz').value)))
         self._temp_grid = SampleGrid(

@@ -107,17 +107,17 @@ class SensorConfig:
     temperature_time_constant_s: float = 0.0
     electronics_temperature_time_constant_s: float = 0.0
     temperature_noise_C: float = 0.01
-    seed: int = 0
+    rng_seed: int = 0
 
     def __post_init__(self) -> None:
         """Check every value; raise :class:`SensorConfigError` naming the bad key."""
         for f in fields(self):
             value = getattr(self, f.name)
-            if f.name == 'seed':
+            if f.name == 'rng_seed':
                 if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-                    raise SensorConfigError(f'sensor config: seed must be an integer, '
+                    raise SensorConfigError(f'sensor config: rng_seed must be an integer, '
                                             f'not {value!r}')
-                object.__setattr__(self, 'seed', int(value))
+                object.__setattr__(self, 'rng_seed', int(value))
             elif isinstance(f.default, tuple):
                 object.__setattr__(self, f.name, _as_vector(f.name, value))
             else:
@@ -160,7 +160,7 @@ class SensorConfig:
             raise SensorConfigError(str(err).replace('sensor config', source, 1)) from None
 
     def ideal(self) -> SensorConfig:
-        """Return this config without noise, non-linearity and quantization (same seed)."""
+        """Return this config without noise, non-linearity and quantization (same rng_seed)."""
         return replace(self, noise_T=0.0, nonlinearity_T=0.0, quantization_T=0.0,
                        temperature_noise_C=0.0)
 
@@ -277,11 +277,11 @@ class SensorModel:
     """The forward model of the module docstring, with seeded noise."""
 
     def __init__(self, config: SensorConfig = DEFAULT_CONFIG) -> None:
-        """Precompute ``P R`` and seed the noise generator with ``config.seed``."""
+        """Precompute ``P R`` and seed the noise generator with ``config.rng_seed``."""
         self.config = config
         self._pr = (nonorthogonality_matrix(config.nonorthogonality_rad)
                     @ rotation_matrix_zyx(config.misalignment_rad))
-        self._rng = np.random.default_rng(config.seed)
+        self._rng = np.random.default_rng(config.rng_seed)
         c = config
         self._s0 = np.array(c.sensitivity)
         self._ss = np.array(c.sensitivity_tempco_per_C)

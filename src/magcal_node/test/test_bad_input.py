@@ -26,14 +26,14 @@ OFFSET = np.array([210e-9, -150e-9, 80e-9])
 FIELD = 50e-6
 
 
-def directions(n, seed=0):
-    rng = np.random.default_rng(seed)
+def directions(n, rng_seed=0):
+    rng = np.random.default_rng(rng_seed)
     v = rng.normal(size=(n, 3))
     return v / np.linalg.norm(v, axis=1)[:, None]
 
 
-def raw_of(ref, seed=1):
-    rng = np.random.default_rng(seed)
+def raw_of(ref, rng_seed=1):
+    rng = np.random.default_rng(rng_seed)
     return np.linalg.solve(MATRIX, ref.T).T + OFFSET + rng.normal(scale=1e-9, size=ref.shape)
 
 
@@ -147,7 +147,7 @@ def test_all_directions_in_one_plane_fail(tmp_path, capsys):
 
 
 def cap(n=100, half_angle_deg=30.0):
-    d = directions(4000, seed=3)
+    d = directions(4000, rng_seed=3)
     return d[d[:, 2] > np.cos(np.radians(half_angle_deg))][:n]
 
 

@@ -23,20 +23,20 @@ FIELD_T = 50e-6
 DRAWS = 20000
 
 
-def _directions(n: int, seed: int) -> np.ndarray:
-    v = np.random.default_rng(seed).normal(size=(n, 3))
+def _directions(n: int, rng_seed: int) -> np.ndarray:
+    v = np.random.default_rng(rng_seed).normal(size=(n, 3))
     return v / np.linalg.norm(v, axis=1)[:, None]
 
 
-def vector_fit(mount_deg: float = 0.0, seed: int = 7, noise_T: float = 2e-9):
+def vector_fit(mount_deg: float = 0.0, rng_seed: int = 7, noise_T: float = 2e-9):
     """Return a vector fit of a simulated sensor turned ``mount_deg`` about z in the coil."""
-    rng = np.random.default_rng(seed)
+    rng = np.random.default_rng(rng_seed)
     soft = np.array([[1.002, 0.0007, -0.0004], [0.0007, 0.9985, 0.0011],
                      [-0.0004, 0.0011, 1.0009]])
     mount = Rotation.from_euler('z', mount_deg, degrees=True).as_matrix()
     matrix = mount @ soft                     # raw (sensor) -> coil: M = R K
     offset = np.array([310e-9, -170e-9, 90e-9])
-    reference = FIELD_T * _directions(200, seed)
+    reference = FIELD_T * _directions(200, rng_seed)
     raw = np.linalg.solve(matrix, reference.T).T + offset
     raw += rng.normal(scale=noise_T, size=raw.shape)
     result = fit(CalibrationData(raw=raw, reference_vector=reference, frame_id='mag0'),

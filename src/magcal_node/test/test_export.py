@@ -21,8 +21,8 @@ OFFSET = np.array([1.2e-6, -2.3e-6, 0.4e-6])
 YAW_90 = rotation_matrix('YAW_90')
 
 
-def directions(n=200, seed=5):
-    d = np.random.default_rng(seed).normal(size=(n, 3))
+def directions(n=200, rng_seed=5):
+    d = np.random.default_rng(rng_seed).normal(size=(n, 3))
     return d / np.linalg.norm(d, axis=1)[:, None]
 
 
@@ -37,8 +37,8 @@ def vector_result(mounting=np.eye(3), units='T', gain=1.0, soft=SOFT):
     return result
 
 
-def raw_readings(n=50, seed=9):
-    return 60e-6 * np.random.default_rng(seed).normal(size=(n, 3))
+def raw_readings(n=50, rng_seed=9):
+    return 60e-6 * np.random.default_rng(rng_seed).normal(size=(n, 3))
 
 
 def sensor_frame_truth(result, raw):

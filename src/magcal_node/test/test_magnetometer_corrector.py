@@ -26,9 +26,9 @@ FIELD_T = 50e-6
 SIGMA_T2 = 1e-20
 
 
-def mounted_fit(mount_deg: float = 90.0, frame_id: str = 'mag0', seed: int = 4):
+def mounted_fit(mount_deg: float = 90.0, frame_id: str = 'mag0', rng_seed: int = 4):
     """Return a vector fit of a sensor turned ``mount_deg`` about z in the coil frame 'coil'."""
-    rng = np.random.default_rng(seed)
+    rng = np.random.default_rng(rng_seed)
     reference = rng.normal(size=(120, 3))
     reference *= FIELD_T / np.linalg.norm(reference, axis=1)[:, None]
     matrix = Rotation.from_euler('z', mount_deg, degrees=True).as_matrix() @ np.array(
@@ -154,8 +154,8 @@ def test_mounted_90_deg_sensor_frame_keeps_axes_reference_frame_gives_the_coil_f
 def test_load_calibration_refuses_bad_files_and_keeps_the_old_one(graph, tmp_path):
     from magcal_msgs.srv import LoadCalibration
 
-    first, second = mounted_fit(0.0, seed=4), mounted_fit(0.0, seed=5)
-    other_frame = mounted_fit(0.0, frame_id='mag1', seed=6)
+    first, second = mounted_fit(0.0, rng_seed=4), mounted_fit(0.0, rng_seed=5)
+    other_frame = mounted_fit(0.0, frame_id='mag1', rng_seed=6)
     paths = {}
     for name, result in (('first', first), ('second', second), ('other', other_frame)):
         paths[name] = tmp_path / f'{name}.yaml'

@@ -47,10 +47,10 @@ def test_sim_driver_samples_the_produced_field_through_the_sensor_model(
 
     config = SensorConfig(noise_T=0.3e-9, quantization_T=1e-11, temperature_noise_C=0.05,
                           temperature_C=15.0, temperature_time_constant_s=30.0,
-                          electronics_temperature_drift_C_per_s=0.2, seed=42)
+                          electronics_temperature_drift_C_per_s=0.2, rng_seed=42)
     path = tmp_path / 'sensor.yaml'
-    _write_config(path, replace(config, seed=3))  # the seed parameter overrides it
-    h = harness_factory({'use_sim_time': 'true', 'sensor_config': str(path), 'seed': '42',
+    _write_config(path, replace(config, rng_seed=3))  # the rng_seed parameter overrides it
+    h = harness_factory({'use_sim_time': 'true', 'sensor_config': str(path), 'rng_seed': '42',
                          'rate_hz': '50.0', 'temperature_rate_hz': '10.0',
                          'reliable': 'true', 'frame_id': 'mag0'})
     reliable = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)

@@ -50,9 +50,9 @@ def _fibonacci(n):
     return np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=1)
 
 
-def _columns(n=240, seed=5):
+def _columns(n=240, rng_seed=5):
     """Return synthetic columns: known M and b, 2 nT noise, time and two temperatures."""
-    rng = np.random.default_rng(seed)
+    rng = np.random.default_rng(rng_seed)
     field = FIELD * _fibonacci(n)[rng.permutation(n)]
     raw = field @ np.linalg.inv(MATRIX).T + OFFSET + NOISE * rng.standard_normal((n, 3))
     t = np.arange(n) * 0.5

@@ -110,12 +110,12 @@ def test_thermal_config_makes_the_eq_7_terms_separable():
 
 
 def test_noise_quantization_and_nonlinearity():
-    noisy = SensorModel(STATIC.__class__(**{**STATIC.__dict__, 'noise_T': 1e-9, 'seed': 3}))
+    noisy = SensorModel(STATIC.__class__(**{**STATIC.__dict__, 'noise_T': 1e-9, 'rng_seed': 3}))
     field = np.array([1e-5, 2e-5, -3e-5])
     clean = SensorModel(STATIC).raw(field, 0.0)
     samples = np.array([noisy.raw(field, 0.0) for _ in range(20000)])
     assert_allclose(samples.std(axis=0), 1e-9, rtol=0.03)
-    again = SensorModel(STATIC.__class__(**{**STATIC.__dict__, 'noise_T': 1e-9, 'seed': 3}))
+    again = SensorModel(STATIC.__class__(**{**STATIC.__dict__, 'noise_T': 1e-9, 'rng_seed': 3}))
     assert_allclose(again.raw(field, 0.0), samples[0], rtol=0, atol=0)
 
     quantized = SensorModel(SensorConfig(**{**STATIC.__dict__, 'quantization_T': 1e-9}))
@@ -134,7 +134,7 @@ def test_noise_quantization_and_nonlinearity():
 
 
 def test_temperature_readings_have_the_stated_noise():
-    model = SensorModel(SensorConfig(temperature_noise_C=0.5, seed=2))
+    model = SensorModel(SensorConfig(temperature_noise_C=0.5, rng_seed=2))
     readings = np.array([[r.sensor_C, r.electronics_C]
                          for r in (model.temperatures(0.0) for _ in range(20000))])
     assert_allclose(readings.mean(axis=0), 20.0, atol=0.02)
@@ -165,7 +165,7 @@ def test_every_key_is_optional():
     ('noise_T: fast\n', 'noise_T must be a number'),
     ('offset_T: [0, x, 0]\n', 'offset_T[1] must be a number'),
     ('noise_T: -1.0e-9\n', 'noise_T must not be negative'),
-    ('seed: 1.5\n', 'seed must be an integer'),
+    ('rng_seed: 1.5\n', 'rng_seed must be an integer'),
     ('sensitivity: [1.0, 0.0, 1.0]\n', 'blind'),
     ('nonorthogonality_rad: [0.0, 1.0, 1.0]\n', 'no room'),
     ('- 1\n- 2\n', 'expected a mapping'),

@@ -107,10 +107,10 @@ class _Session:
         params = {
             'helmholtz_coil': {'use_sim_time': False, 'steps': args.steps,
                                'field_T': float(self.field), 'speed': float(args.speed),
-                               'seed': args.seed, 'autostart': False,
+                               'rng_seed': args.rng_seed, 'autostart': False,
                                'ideal': bool(args.ideal_coil), **args.coil_params},
             'magnetometer_driver': {'use_sim_time': True, 'backend': 'sim', 'reliable': True,
-                                    'seed': args.seed + 1,
+                                    'rng_seed': args.rng_seed + 1,
                                     'sensor_config': str(args.sensor_config.resolve())
                                     if args.sensor_config else ''},
             'calibration_node': {'use_sim_time': False, 'model': args.model,
@@ -153,7 +153,7 @@ class _Session:
         args = self.args
         site = args.site_value
         sensor_c, electronics_c = args.plateau_values
-        platform = {'use_sim_time': False, 'speed': float(args.speed), 'seed': args.seed,
+        platform = {'use_sim_time': False, 'speed': float(args.speed), 'rng_seed': args.rng_seed,
                     'site_latitude_deg': float(site.latitude_deg),
                     'site_longitude_deg': float(site.longitude_deg),
                     'site_altitude_m': float(site.altitude_m),
@@ -174,7 +174,7 @@ class _Session:
             node.update(reference='field', field_T=float(self.field))
         else:
             node['reference'] = 'scalar'
-            out['scalar_reference'] = {'use_sim_time': True, 'seed': args.seed + 2}
+            out['scalar_reference'] = {'use_sim_time': True, 'rng_seed': args.rng_seed + 2}
         out['calibration_node'] = node
         return out
 

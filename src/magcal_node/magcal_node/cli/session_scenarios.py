@@ -81,7 +81,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='simulated seconds per wall second (default 10: what this '
                              'kind of 2-core machine sustains without losing samples; '
                              'tumble: 5)')
-    parser.add_argument('--seed', type=int, default=0, help='seed of the simulation noise')
+    parser.add_argument('--rng-seed', type=int, default=0, help='RNG seed of the simulation noise')
     parser.add_argument('--model', choices=list(MODELS), default='linear12')
     parser.add_argument('--method', choices=list(METHODS), default='auto')
     parser.add_argument('--ideal-coil', action='store_true',

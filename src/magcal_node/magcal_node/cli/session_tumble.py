@@ -70,8 +70,8 @@ def robot_parameters(args: argparse.Namespace) -> dict:
             'site_altitude_m': float(site.altitude_m),
             'date': args.date_value.isoformat() if args.date_value else '',
             'sensor_config': str(args.sensor_config.resolve()) if args.sensor_config else '',
-            'seed': args.seed, 'duration_s': float(args.duration), 'speed': float(args.speed),
-            'wait_for_subscribers': 1, 'exit_at_end': True}
+            'rng_seed': args.rng_seed, 'duration_s': float(args.duration),
+            'speed': float(args.speed), 'wait_for_subscribers': 1, 'exit_at_end': True}
 
 
 def calibrate_command(args: argparse.Namespace) -> list[str]:

@@ -25,12 +25,12 @@ FIELD = 50e-6
 NOISE = 0.2e-9
 
 
-def _coil_fit(directions, matrix, offset, constants, angles, residual, seed=3):
+def _coil_fit(directions, matrix, offset, constants, angles, residual, rng_seed=3):
     """Fit readings of a sensor (M, b) in a coil with these errors, same noise every time."""
     command = FIELD * directions
     produced = command @ coil_matrix(constants, angles).T + residual
     raw = produced @ np.linalg.inv(matrix).T + offset
-    raw = raw + NOISE * np.random.default_rng(seed).standard_normal(raw.shape)
+    raw = raw + NOISE * np.random.default_rng(rng_seed).standard_normal(raw.shape)
     result = fit(CalibrationData(raw, reference_vector=command), method='vector')
     assert result.success, result.message
     return result

@@ -49,7 +49,7 @@ def sensors(draw):
     reversed_axis = draw(st.sampled_from([None, 0, 1, 2]))
     counts = draw(st.booleans())
     noise_f = 10.0 ** draw(st.floats(-6.0, -3.5))
-    seed = draw(st.integers(0, 2 ** 31 - 1))
+    rng_seed = draw(st.integers(0, 2 ** 31 - 1))
     mounting = np.eye(3)[list(permutation)] @ Rotation.from_quat(quaternion).as_matrix()
     if reversed_axis is not None:
         mounting[reversed_axis] *= -1.0
@@ -60,12 +60,12 @@ def sensors(draw):
     per_count = 1.0
     if counts:
         per_count = 10.0 ** draw(st.floats(-9.0, -6.0))    # tesla per count
-    return forward / per_count, offset / per_count, noise / per_count, counts, seed
+    return forward / per_count, offset / per_count, noise / per_count, counts, rng_seed
 
 
 def _samples(sensor):
-    forward, offset, noise, counts, seed = sensor
-    rng = np.random.default_rng(seed)
+    forward, offset, noise, counts, rng_seed = sensor
+    rng = np.random.default_rng(rng_seed)
     ref = rng.normal(size=(N_SAMPLES, 3))
     ref *= FIELD / np.linalg.norm(ref, axis=1)[:, None]
     raw = ref @ forward.T + offset + rng.normal(scale=noise, size=ref.shape)

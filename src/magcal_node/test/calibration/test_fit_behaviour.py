@@ -178,7 +178,7 @@ class TestThinShell:
     """The seed's F'SATI bisection reaches the Gauss-Newton optimum of eq. 2."""
 
     def test_sigma_within_one_percent_of_gauss_newton(self, sphere_directions, linear_truth):
-        data = CalibrationData(noisy_raw(sphere_directions, linear_truth, seed=11))
+        data = CalibrationData(noisy_raw(sphere_directions, linear_truth, rng_seed=11))
         gn = fit(data, field=FIELD)
         ts = fit(data, field=FIELD, method='thin_shell_bisection')
         assert ts.success, ts.message
@@ -213,8 +213,8 @@ class TestRoughEdges:
     """Reported and fixed: each test failed before its fix."""
 
     @staticmethod
-    def _clean(seed=11, n=300):
-        rng = np.random.default_rng(seed)
+    def _clean(rng_seed=11, n=300):
+        rng = np.random.default_rng(rng_seed)
         ref = rng.normal(size=(n, 3))
         ref *= FIELD / np.linalg.norm(ref, axis=1)[:, None]
         forward = np.array([[1.01, 0.002, 0.0], [0.0, 0.99, -0.003], [0.001, 0.0, 1.02]])

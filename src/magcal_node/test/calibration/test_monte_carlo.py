@@ -29,8 +29,8 @@ def _scalar_truth(matrix, offset):
     return np.concatenate([upper.ravel()[list(UPPER_INDEX)], offset])
 
 
-def _mc(make_data, truth, runs, seed, **kwargs):
-    rng = np.random.default_rng(seed)
+def _mc(make_data, truth, runs, rng_seed, **kwargs):
+    rng = np.random.default_rng(rng_seed)
     errors, ratios = [], []
     for _ in range(runs):
         result = fit(make_data(rng), **kwargs)

@@ -188,8 +188,8 @@ def test_a_fit_of_the_kept_samples_is_at_the_crlb_for_those_samples():
     truth = _scalar_truth()
     runs = 40
     z, ratios = [], []
-    for seed in range(runs):
-        rng = np.random.default_rng(100 + seed)
+    for rng_seed in range(runs):
+        rng = np.random.default_rng(100 + rng_seed)
         stamps, field, _ = hand_turning(rng, 90.0, rate_hz=50.0)
         clean = _raw(field)
         samples = SampleSet()

@@ -19,8 +19,8 @@ FORWARD = np.array([[1.05, 0.012, -0.017], [0.0, 0.93, 0.015], [0.0, 0.0, 1.08]]
 OFFSET = np.array([32e-6, -24e-6, 38e-6])
 
 
-def _session(n=200, seed=0, forward=FORWARD, offset=OFFSET):
-    rng = np.random.default_rng(seed)
+def _session(n=200, rng_seed=0, forward=FORWARD, offset=OFFSET):
+    rng = np.random.default_rng(rng_seed)
     ref = rng.normal(size=(n, 3))
     ref *= FIELD / np.linalg.norm(ref, axis=1)[:, None]
     raw = ref @ forward.T + offset + rng.normal(scale=NOISE, size=ref.shape)

@@ -7,8 +7,8 @@ import numpy as np
 from magcal_node.calibration import CalibrationData, fit, format_summary
 
 
-def coil_data(nonlinearity_T: float, seed: int = 0) -> CalibrationData:
-    rng = np.random.default_rng(seed)
+def coil_data(nonlinearity_T: float, rng_seed: int = 0) -> CalibrationData:
+    rng = np.random.default_rng(rng_seed)
     directions = rng.standard_normal((200, 3))
     reference = 50e-6 * directions / np.linalg.norm(directions, axis=1, keepdims=True)
     noise = 0.05e-9

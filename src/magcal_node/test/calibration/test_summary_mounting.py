@@ -20,9 +20,9 @@ SOFT_IRON = np.array([[1.003, 2e-4, 0.0], [2e-4, 0.998, -1e-4], [0.0, -1e-4, 1.0
 PERMUTED_REVERSED = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
 
 
-def mounted_data(rotation, seed: int = 0) -> CalibrationData:
+def mounted_data(rotation, rng_seed: int = 0) -> CalibrationData:
     """Return vector data of a sensor mounted by ``rotation`` (sensor to reference) [T]."""
-    rng = np.random.default_rng(seed)
+    rng = np.random.default_rng(rng_seed)
     directions = rng.standard_normal((300, 3))
     # The field in the sensor's frame; the same readings for every mounting.
     sensed = FIELD * directions / np.linalg.norm(directions, axis=1, keepdims=True)

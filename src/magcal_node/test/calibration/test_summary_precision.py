@@ -19,9 +19,9 @@ FIELD = 50e-6    # T
 ESTIMATE = re.compile(r'(\w+) (-?\d+(?:\.(\d+))?) ± (\d+(?:\.(\d+))?)')
 
 
-def sensor_data(offset, skew_rad: float = 0.0, seed: int = 0) -> CalibrationData:
+def sensor_data(offset, skew_rad: float = 0.0, rng_seed: int = 0) -> CalibrationData:
     """Return modulus-only data of a sensor with ``offset`` [T] and an xy skew [rad]."""
-    rng = np.random.default_rng(seed)
+    rng = np.random.default_rng(rng_seed)
     directions = rng.standard_normal((300, 3))
     reference = FIELD * directions / np.linalg.norm(directions, axis=1, keepdims=True)
     forward = np.array([[1.002, 0.0, 0.0],

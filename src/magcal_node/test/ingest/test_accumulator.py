@@ -26,9 +26,9 @@ def coil_events(fields, sequence_id=1, t0=1.0):
     return events
 
 
-def readings(fields, gain=2.0, noise=0.0, seed=0, t0=1.0):
+def readings(fields, gain=2.0, noise=0.0, rng_seed=0, t0=1.0):
     """Return readings at RATE of a sensor with raw = gain * field (+ noise), and stamps."""
-    rng = np.random.default_rng(seed)
+    rng = np.random.default_rng(rng_seed)
     # The sensor runs on a little after the end of the sequence, as a real one does.
     stamps = np.arange(t0, t0 + len(fields) * (SETTLE + DWELL) + 0.1, 1.0 / RATE) + 1e-4
     step = ((stamps - t0) // (SETTLE + DWELL)).astype(int)
@@ -71,7 +71,7 @@ class TestPairingByStamp:
         assert acc.counts.used == int(np.count_nonzero(settled))
 
     def test_arrival_order_does_not_matter(self):
-        stamps, values, _, _ = readings(FIELDS, noise=1e-9, seed=3)
+        stamps, values, _, _ = readings(FIELDS, noise=1e-9, rng_seed=3)
         ordered = session(stamps, values)
         # Readings first, commands after, readings shuffled: the same samples.
         shuffled = StepAccumulator()
@@ -109,7 +109,7 @@ class TestPairingByStamp:
 
 class TestRobustReduction:
     def test_an_outlier_in_a_step_is_rejected_and_counted(self):
-        stamps, values, step, settled = readings(FIELDS, noise=1e-9, seed=5)
+        stamps, values, step, settled = readings(FIELDS, noise=1e-9, rng_seed=5)
         spike = np.flatnonzero((step == 1) & settled)[3]
         values[spike] += 1e-6
         acc = session(stamps, values)
@@ -152,7 +152,7 @@ class TestCompletion:
 
     def test_lagging_readings_still_make_whole_steps(self):
         # Every command arrives before any reading (readings lag by the whole sequence).
-        stamps, values, step, settled = readings(FIELDS, noise=1e-9, seed=4)
+        stamps, values, step, settled = readings(FIELDS, noise=1e-9, rng_seed=4)
         acc = session(stamps, values)
         assert acc.steps_seen == len(FIELDS)
         assert [s.n_used for s in acc.samples] == [
@@ -201,7 +201,7 @@ class TestSequenceLifecycle:
         assert acc.counts.other_frame == 1
 
     def test_to_calibration_data_carries_references_and_errors(self):
-        stamps, values, _, _ = readings(FIELDS, noise=1e-9, seed=2)
+        stamps, values, _, _ = readings(FIELDS, noise=1e-9, rng_seed=2)
         acc = session(stamps, values)
         data = acc.to_calibration_data(frame_id='mag')
         assert data.raw.shape == (4, 3)
@@ -218,7 +218,7 @@ class TestSequenceLifecycle:
 
         directions = np.vstack([np.eye(3), -np.eye(3), np.ones((1, 3)) / np.sqrt(3)])
         fields = [tuple(50e-6 * v) for v in directions]
-        stamps, values, _, _ = readings(fields, noise=1e-9, seed=3)
+        stamps, values, _, _ = readings(fields, noise=1e-9, rng_seed=3)
         acc = StepAccumulator()
         for e in coil_events(fields):
             sec, nanosec = divmod(round(e.stamp * 1e9), 10**9)
@@ -248,7 +248,7 @@ class TestSideChannels:
                 acc.add_scalar(stamp, 50e-6 + 1e-9 * stamp)
 
     def run(self, scalar_until=None):
-        stamps, values, _, _ = readings(FIELDS, noise=1e-9, seed=8)
+        stamps, values, _, _ = readings(FIELDS, noise=1e-9, rng_seed=8)
         return session(stamps, values,
                        side=lambda acc: self.side_channels(acc, scalar_until))
 
@@ -277,7 +277,7 @@ class TestSideChannels:
     def test_side_channel_values_arriving_after_their_step_closed_still_count(self):
         # The readings first, then temperatures and scalar readings (their own topics lag):
         # the result must equal that of the side channels arriving first.
-        stamps, values, _, _ = readings(FIELDS, noise=1e-9, seed=8)
+        stamps, values, _, _ = readings(FIELDS, noise=1e-9, rng_seed=8)
         late = session(stamps, values)
         self.side_channels(late)
         assert late.complete
@@ -290,7 +290,7 @@ class TestSideChannels:
     def test_the_scalar_reference_std_is_its_stated_noise_over_root_n(self):
         # Two readings of 0.1 nT noise inside each step's settled window (the readings run
         # from 0.2 s after a step's start to its end, 0.5 s later).
-        stamps, values, _, _ = readings(FIELDS, noise=1e-9, seed=8)
+        stamps, values, _, _ = readings(FIELDS, noise=1e-9, rng_seed=8)
 
         def two_per_step(acc, *variance):
             for k in range(len(FIELDS)):
@@ -305,7 +305,7 @@ class TestSideChannels:
         assert plain.to_calibration_data(reference='scalar').reference_std is None
 
     def test_complete_waits_for_lagging_side_channels_but_not_for_stopped_ones(self):
-        stamps, values, _, _ = readings(FIELDS, noise=1e-9, seed=8)
+        stamps, values, _, _ = readings(FIELDS, noise=1e-9, rng_seed=8)
         end = 1.0 + len(FIELDS) * (SETTLE + DWELL)
         early = np.arange(0.0, end - 1.0, 0.1)
         acc = session(stamps, values, side=lambda acc: [

@@ -42,7 +42,7 @@ def typestore():
 @pytest.fixture(scope='module')
 def session_bag(tmp_path_factory) -> tuple[pathlib.Path, dict]:
     path = tmp_path_factory.mktemp('bags') / 'session'
-    return path, make_bags.write_synthetic_session(path, steps=24, noise=1e-9, seed=4)
+    return path, make_bags.write_synthetic_session(path, steps=24, noise=1e-9, rng_seed=4)
 
 
 def _tree_digest(path: pathlib.Path) -> dict:
@@ -141,7 +141,7 @@ class TestOfflineFit:
 
     def test_a_bag_with_a_scalar_reference_fits_against_the_scalar(self, tmp_path):
         path = tmp_path / 'scalar_session'
-        truth = make_bags.write_synthetic_session(path, steps=30, noise=1e-9, seed=6,
+        truth = make_bags.write_synthetic_session(path, steps=30, noise=1e-9, rng_seed=6,
                                                   scalar_rate=4.0)
         session = bag_io.read_session(path)
         assert session.reference == 'scalar' and len(session.scalars) > 0
@@ -176,8 +176,8 @@ class TestOfflineFit:
 
     def test_sqlite3_and_mcap_bags_of_one_session_fit_alike(self, tmp_path):
         mcap, db3 = tmp_path / 'a', tmp_path / 'b'
-        make_bags.write_synthetic_session(mcap, steps=12, seed=2)
-        make_bags.write_synthetic_session(db3, steps=12, seed=2, storage='sqlite3')
+        make_bags.write_synthetic_session(mcap, steps=12, rng_seed=2)
+        make_bags.write_synthetic_session(db3, steps=12, rng_seed=2, storage='sqlite3')
         assert (db3 / 'b.db3').is_file()
         a, b = load_samples(mcap), load_samples(db3)
         assert_array_equal(a.raw, b.raw)

@@ -26,9 +26,9 @@ MATRIX = np.array([[1.002, 0.001, -0.002], [0.0, 0.998, 0.001], [0.0, 0.0, 1.001
 OFFSET = np.array([210e-9, -150e-9, 80e-9])
 
 
-def session_events(steps=24, per_step=20, seed=0, field=50e-6, sequence_id=7):
+def session_events(steps=24, per_step=20, rng_seed=0, field=50e-6, sequence_id=7):
     """Yield ('c', event) / ('r', stamp, raw, frame) / ('t', ...) / ('s', ...) of a session."""
-    rng = np.random.default_rng(seed)
+    rng = np.random.default_rng(rng_seed)
     directions = rng.normal(size=(steps, 3))
     directions /= np.linalg.norm(directions, axis=1)[:, None]
     t = 100.0
