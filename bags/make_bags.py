@@ -307,7 +307,7 @@ def record_shipped(out: pathlib.Path, names: Sequence[str] = ()) -> None:
     import shutil
     import tempfile
 
-    from magcal_node.ingest.bags import read_session, session_accumulator
+    from magcal_node.ingest.bags import read_recording, recording_accumulator
 
     root = HERE.parent
     for name, spec in SHIPPED.items():
@@ -331,12 +331,12 @@ def record_shipped(out: pathlib.Path, names: Sequence[str] = ()) -> None:
             raise SystemExit(f'{name}: session failed: {result.stderr.strip()}')
         spikes = rewrite_bag(recorded, target, spec['spikes'])
         live = json.loads(result.stdout)
-        session = read_session(target)
-        if session.reference == 'scalar':
+        recording = read_recording(target)
+        if recording.reference == 'scalar':
             truth = orsted_truth(spec['sensor'], live['reference_time_s'])
         else:
             truth = expected_fit(spec['sensor'], spec['coil'], session_rng_seed(spec['options']),
-                                 session.commands, session_accumulator(session).samples)
+                                 recording.commands, recording_accumulator(recording).samples)
         info = {'session': ' '.join(cmd[1:]).replace(str(work) + '/', '').replace(
                     str(HERE) + '/', 'bags/').replace(str(root) + '/', ''),
                 'sensor_config': spec['sensor'].name if spec['sensor'] else 'default',

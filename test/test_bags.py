@@ -110,7 +110,7 @@ class TestShippedBags:
     def test_the_injected_spikes_are_rejected_as_outliers(self, info):
         spikes = info['outliers_drift']['spikes_injected']
         assert spikes > 20
-        acc = bag_io.session_accumulator(bag_io.read_session(BAGS / 'outliers_drift'))
+        acc = bag_io.recording_accumulator(bag_io.read_recording(BAGS / 'outliers_drift'))
         assert acc.counts.outliers >= spikes
 
     def test_the_orsted_session_fits_its_24_parameters_within_4_sigma(self, info):
@@ -131,14 +131,14 @@ class TestShippedBags:
 
     @pytest.mark.parametrize('name', ['helmholtz_default', SCALAR_BAG])
     def test_offline_fit_equals_the_live_calibration_recorded_in_the_bag(self, name):
-        session = bag_io.read_session(BAGS / name)
-        assert len(session.calibrations) == 1
+        recording = bag_io.read_recording(BAGS / name)
+        assert len(recording.calibrations) == 1
         # The live node reduced exactly what the bag holds (its last recorded status).
-        acc = bag_io.session_accumulator(session)
+        acc = bag_io.recording_accumulator(recording)
         last = _last_status(BAGS / name)
         assert (last.steps_seen, last.samples, last.samples_rejected) == (
             acc.steps_seen, acc.counts.used, acc.counts.rejected)
-        live = calibration_from_msg(session.calibrations[0].msg)
+        live = calibration_from_msg(recording.calibrations[0].msg)
         result = _fit(BAGS / name)
         assert result.model == live.model
         assert_allclose(result.parameters, live.parameters, rtol=SAME, atol=0)
@@ -161,7 +161,7 @@ def test_replay_at_rate_0_loses_nothing_and_equals_offline_and_live(capsys):
     bag = BAGS / 'helmholtz_default'
     replayed = _lossless_replay(capsys, str(bag), '--namespace', 'replay0')
     offline = _fit(bag)
-    live = calibration_from_msg(bag_io.read_session(bag).calibrations[0].msg)
+    live = calibration_from_msg(bag_io.read_recording(bag).calibrations[0].msg)
     for result in (offline, live):
         assert _relative(replayed['matrix'], result.matrix) < SAME
         assert _relative(replayed['offset_T'], result.offset) < SAME
@@ -293,8 +293,8 @@ def test_session_record_gives_a_bag_whose_offline_fit_is_the_live_fit(tmp_path, 
     live = json.loads(captured.out)
     assert not [p for p in tmp_path.iterdir() if '.partial-' in p.name]
     # The recorder took every reading the live node reduced: same counts as its last status.
-    session = bag_io.read_session(bag)
-    acc = bag_io.session_accumulator(session)
+    recording = bag_io.read_recording(bag)
+    acc = bag_io.recording_accumulator(recording)
     status = _last_status(bag)
     assert (status.steps_seen, status.samples, status.samples_rejected) == (
         acc.steps_seen, acc.counts.used, acc.counts.rejected)
@@ -352,4 +352,4 @@ def test_a_killed_recorder_leaves_no_bag_under_the_final_name(tmp_path):
     recorder.communicate(timeout=10)
     assert not bag.exists()
     with pytest.raises(bag_io.NotABagError):
-        bag_io.read_session(bag)
+        bag_io.read_recording(bag)

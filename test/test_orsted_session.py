@@ -16,7 +16,7 @@ import pathlib
 import subprocess
 
 from helmholtz_sim.geomagnetic import AmbientField, DEFAULT_SITE, igrf_modulus, igrf_ned
-from helmholtz_sim.platform import attitudes, Plateau, PlatformSession, PlatformTiming
+from helmholtz_sim.platform import attitudes, Plateau, PlatformSchedule, PlatformTiming
 import numpy as np
 import pytest
 import yaml
@@ -79,20 +79,20 @@ def design(config, reference_time: float, plateaus=PLATEAUS) -> CalibrationData:
     main = igrf_ned(DEFAULT_SITE, DATE)
     ambient = AmbientField(tuple(main), CRUST, DIURNAL, 86400.0, 36000.0)
     timing = PlatformTiming.from_seconds(0.01, SETTLE, DWELL, PLATEAU_SETTLE, 0.0, 1.0)
-    session = PlatformSession(attitudes(ATTITUDES, ambient.static_T, 0), ambient, plateaus,
-                              timing, start_ns=first_ns)
-    session.start()
+    schedule = PlatformSchedule(attitudes(ATTITUDES, ambient.static_T, 0), ambient, plateaus,
+                                timing, start_ns=first_ns)
+    schedule.start()
     model = SensorModel(config.ideal())
-    for setpoint in session.setpoints:
+    for setpoint in schedule.setpoints:
         model.set_chamber(setpoint.zone, setpoint.stamp_ns * 1e-9, setpoint.celsius)
     rows = {name: [] for name in ('raw', 'ref', 'time', 'ts', 'ta')}
     settled_at = None
-    while not session.complete:
-        tick = session.advance()
+    while not schedule.complete:
+        tick = schedule.advance()
         for event in tick.events:
             if event.settled:
-                settled_at = (event.stamp_ns, session.field_at(event.step_index % ATTITUDES,
-                                                               event.stamp_ns * 1e-9))
+                settled_at = (event.stamp_ns, schedule.field_at(event.step_index % ATTITUDES,
+                                                                event.stamp_ns * 1e-9))
         if settled_at is None:
             continue
         stamp_ns, field = settled_at

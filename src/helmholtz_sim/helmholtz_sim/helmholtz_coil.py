@@ -1,7 +1,7 @@
 """ROS 2 node ``helmholtz_coil``: the simulated calibration lab and the source of sim time.
 
 Thin plumbing around the pure modules :mod:`.field_sequence` (which fields), :mod:`.coil_model`
-(what the coil makes of them) and :mod:`.session` (when). All quantities SI.
+(what the coil makes of them) and :mod:`.coil_schedule` (when). All quantities SI.
 
 Topics (published):
 - ``field_command`` (magcal_msgs/FieldCommand; reliable, transient local, depth
@@ -45,7 +45,7 @@ from std_srvs.srv import Trigger
 
 from .coil_model import CoilErrors, CoilModel, ERROR_SCALAR_PARAMETERS, ERROR_VECTOR_PARAMETERS
 from .field_sequence import field_sequence
-from .session import CoilSession, CommandEvent, Timing
+from .coil_schedule import CoilSchedule, CommandEvent, Timing
 from magcal_node.node_main import declare_table, run_node
 from .messages import field_command_msg, time_msg
 
@@ -56,7 +56,7 @@ class HelmholtzCoil(Node):
     """The simulated three-axis Helmholtz coil (see the module docstring)."""
 
     def __init__(self) -> None:
-        """Declare the parameters, build the session, create publishers, services, timer."""
+        """Declare the parameters, build the schedule, create publishers, services, timer."""
         super().__init__('helmholtz_coil')
         self._declare_parameters()
         get = self._value
@@ -73,8 +73,9 @@ class HelmholtzCoil(Node):
             {name: get(name) for name in ERROR_VECTOR_PARAMETERS + ERROR_SCALAR_PARAMETERS})
         timing = Timing.from_seconds(self._tick_s, float(get('settle_time_s')),
                                      float(get('dwell_time_s')), float(get('start_delay_s')))
-        self._session = CoilSession(sequence, CoilModel(errors, self._tick_s, rng_seed), timing,
-                                    start_ns=int(round(float(get('start_time_s')) * 1e9)))
+        start_ns = int(round(float(get('start_time_s')) * 1e9))
+        self._schedule = CoilSchedule(sequence, CoilModel(errors, self._tick_s, rng_seed),
+                                      timing, start_ns=start_ns)
 
         command_qos = QoSProfile(depth=2 * steps + 16,
                                  reliability=ReliabilityPolicy.RELIABLE,
@@ -101,7 +102,7 @@ class HelmholtzCoil(Node):
             f'{steps} steps of {get("field_T") * 1e6:g} uT, {"ideal" if get("ideal") else "real"}'
             f' coil, tick {self._tick_s:g} s at {self._speed:g}x wall time')
         if get('autostart'):
-            self._log_answer('autostart', *self._session.start())
+            self._log_answer('autostart', *self._schedule.start())
 
     # -- parameters ----------------------------------------------------------------------
 
@@ -202,7 +203,7 @@ class HelmholtzCoil(Node):
             todo = self._max_ticks
         stamp_ns = 0
         for _ in range(todo):
-            tick = self._session.advance()
+            tick = self._schedule.advance()
             self._ticks_done += 1
             stamp_ns = tick.stamp_ns
             for event in tick.events:
@@ -239,21 +240,21 @@ class HelmholtzCoil(Node):
     def _on_start(self, request: Trigger.Request, response: Trigger.Response
                   ) -> Trigger.Response:
         """Begin the sequence, or resume a stopped one."""
-        return self._answer('start', self._session.start, response)
+        return self._answer('start', self._schedule.start, response)
 
     def _on_stop(self, request: Trigger.Request, response: Trigger.Response
                  ) -> Trigger.Response:
         """Switch the coil off; start resumes the interrupted step."""
-        return self._answer('stop', self._session.stop, response)
+        return self._answer('stop', self._schedule.stop, response)
 
     def _on_restart(self, request: Trigger.Request, response: Trigger.Response
                     ) -> Trigger.Response:
         """Begin step 0 with a new sequence id."""
-        return self._answer('restart', self._session.restart, response)
+        return self._answer('restart', self._schedule.restart, response)
 
     def _answer(self, name: str, action: Callable[[], tuple[bool, str]],
                 response: Trigger.Response) -> Trigger.Response:
-        """Run a session request; never let it raise out of the service callback."""
+        """Run a schedule request; never let it raise out of the service callback."""
         try:
             response.success, response.message = action()
         except Exception as exc:  # a raising callback would take the node down

@@ -41,7 +41,7 @@ from scipy.spatial.transform import Rotation
 
 from .field_sequence import direction_sequence
 from .geomagnetic import AmbientField
-from .session import CommandEvent, Tick
+from .coil_schedule import CommandEvent, Tick
 
 #: The chamber zones, named as the driver's sim/chamber_temperature frame_id expects.
 ZONES = ('sensor', 'electronics')
@@ -93,7 +93,7 @@ class Setpoint:
 
 @dataclass(frozen=True)
 class PlatformTiming:
-    """Durations of the platform session in ticks (see :meth:`from_seconds`)."""
+    """Durations of the platform schedule in ticks (see :meth:`from_seconds`)."""
 
     tick_ns: int
     settle_ticks: int
@@ -124,13 +124,13 @@ class PlatformTiming:
                    start_delay_ticks=ticks(start_delay_s), align_ticks=max(1, ticks(align_s)))
 
 
-class PlatformSession:
+class PlatformSchedule:
     """The attitude and chamber sequence, tick by tick (see the module docstring)."""
 
     def __init__(self, rotations: NDArray[np.float64], ambient: AmbientField,
                  plateaus: list[Plateau], timing: PlatformTiming, start_ns: int = 0,
                  sequence_id: int = 1) -> None:
-        """Prepare the session, idle, at tick 0 (sim time ``start_ns`` [ns])."""
+        """Prepare the schedule, idle, at tick 0 (sim time ``start_ns`` [ns])."""
         rotations = np.asarray(rotations, dtype=float)
         if rotations.ndim != 3 or rotations.shape[1:] != (3, 3) or len(rotations) == 0:
             raise ValueError('rotations must be a non-empty (K, 3, 3) array')

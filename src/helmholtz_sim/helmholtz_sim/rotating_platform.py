@@ -43,7 +43,7 @@ from sensor_msgs.msg import Temperature
 from std_srvs.srv import Trigger
 
 from .geomagnetic import site_field, SITE_PARAMETERS
-from .platform import attitudes, Plateau, PlatformSession, PlatformTiming
+from .platform import attitudes, Plateau, PlatformSchedule, PlatformTiming
 from magcal_node.node_main import declare_table, run_node
 from .messages import field_command_msg, time_msg
 
@@ -88,7 +88,7 @@ class RotatingPlatform(Node):
     """The simulated platform, site and chamber (see the module docstring)."""
 
     def __init__(self) -> None:
-        """Declare parameters, build the session, create publishers, service and timer."""
+        """Declare parameters, build the schedule, create publishers, service and timer."""
         super().__init__('rotating_platform')
         get = declare_table(self, PARAMETERS)
         field = site_field(get)
@@ -105,7 +105,7 @@ class RotatingPlatform(Node):
         timing = PlatformTiming.from_seconds(
             self._tick_s, float(get('settle_time_s')), float(get('dwell_time_s')),
             float(get('plateau_settle_s')), float(get('start_delay_s')), float(get('align_s')))
-        self._session = PlatformSession(
+        self._schedule = PlatformSchedule(
             attitudes(count, ambient.static_T, int(get('rng_seed')),
                       bool(get('include_axes_and_diagonals'))),
             ambient, plateaus, timing, start_ns=int(round(float(get('start_time_s')) * 1e9)))
@@ -113,7 +113,7 @@ class RotatingPlatform(Node):
         self._site_every = max(1, int(round(float(get('site_field_period_s')) / self._tick_s)))
         self._speed = float(get('speed'))
         self._max_ticks = int(get('max_ticks_per_wakeup'))
-        steps = self._session.step_count
+        steps = self._schedule.step_count
         self._command_pub = self.create_publisher(
             FieldCommand, 'field_command',
             QoSProfile(depth=2 * steps + 16, reliability=ReliabilityPolicy.RELIABLE,
@@ -135,15 +135,15 @@ class RotatingPlatform(Node):
                           clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.get_logger().info(
             f'{field.describe()}; {count} attitudes x {len(plateaus)} plateaus, '
-            f'{self._session.duration_s():g} s of sim time at {self._speed:g}x')
+            f'{self._schedule.duration_s():g} s of sim time at {self._speed:g}x')
         if get('autostart'):
             self._start()
 
     def _start(self) -> tuple[bool, str]:
         """Schedule the run and publish the chamber program."""
-        ok, message = self._session.start()
+        ok, message = self._schedule.start()
         if ok:
-            for setpoint in self._session.setpoints:
+            for setpoint in self._schedule.setpoints:
                 msg = Temperature()
                 msg.header.stamp = time_msg(setpoint.stamp_ns)
                 msg.header.frame_id = setpoint.zone
@@ -179,7 +179,7 @@ class RotatingPlatform(Node):
         stamp_ns = 0
         for _ in range(todo):
             index = self._ticks_done
-            tick = self._session.advance()
+            tick = self._schedule.advance()
             self._ticks_done += 1
             stamp_ns = tick.stamp_ns
             for event in tick.events:
@@ -187,7 +187,7 @@ class RotatingPlatform(Node):
             self._field_pub.publish(_vector(stamp_ns, self._frame_id, tick.produced_field_T))
             if index % self._site_every == 0:
                 self._site_pub.publish(_vector(stamp_ns, 'ned',
-                                               self._session.ambient.at(stamp_ns * 1e-9)))
+                                               self._schedule.ambient.at(stamp_ns * 1e-9)))
         self._clock_pub.publish(ClockMsg(clock=time_msg(stamp_ns)))
 
     def _publish_command(self, event) -> None:
@@ -197,8 +197,8 @@ class RotatingPlatform(Node):
         if event.complete:
             self.get_logger().info(f'sequence {event.sequence_id} complete: '
                                    f'{event.step_count} steps ({self._slipped} ticks slipped)')
-        elif event.step_index % len(self._session.rotations) == 0 and not event.settled:
-            plateau = self._session.plateaus[event.step_index // len(self._session.rotations)]
+        elif event.step_index % len(self._schedule.rotations) == 0 and not event.settled:
+            plateau = self._schedule.plateaus[event.step_index // len(self._schedule.rotations)]
             self.get_logger().info(
                 f'plateau: chamber sensor {plateau.sensor_C:g} degC, electronics '
                 f'{plateau.electronics_C:g} degC at sim time {event.stamp_ns * 1e-9:.2f} s')

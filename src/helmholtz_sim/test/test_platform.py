@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from helmholtz_sim.field_sequence import covering_angle, fibonacci_directions
 from helmholtz_sim.geomagnetic import AmbientField
-from helmholtz_sim.platform import attitudes, Plateau, PlatformSession, PlatformTiming
+from helmholtz_sim.platform import attitudes, Plateau, PlatformSchedule, PlatformTiming
 import numpy as np
 from numpy.testing import assert_allclose
 import pytest
@@ -25,22 +25,22 @@ def test_attitudes_are_rotations_that_spread_the_field_over_the_sphere():
         assert np.max(directions @ axis) == pytest.approx(1.0)
 
 
-def _session(plateaus, count=4, start_delay_s=0.05, align_s=0.1):
+def _schedule(plateaus, count=4, start_delay_s=0.05, align_s=0.1):
     timing = PlatformTiming.from_seconds(0.01, 0.02, 0.03, 0.1, start_delay_s, align_s)
     ambient = AmbientField(MAIN, diurnal_amplitude_T=(10e-9, 0.0, 0.0), diurnal_period_s=50.0)
-    return PlatformSession(attitudes(count, MAIN), ambient, plateaus, timing)
+    return PlatformSchedule(attitudes(count, MAIN), ambient, plateaus, timing)
 
 
 def test_timeline_plateaus_settle_first_steps_and_align_to_the_grid():
-    session = _session([Plateau(10.0, 30.0), Plateau(40.0, 15.0)], count=3)
+    schedule = _schedule([Plateau(10.0, 30.0), Plateau(40.0, 15.0)], count=3)
     for _ in range(7):  # idle ticks: the field runs, nothing is announced
-        assert not session.advance().events
-    ok, message = session.start()
+        assert not schedule.advance().events
+    ok, message = schedule.start()
     assert ok and '6 steps in 2 plateaus' in message
-    assert not session.start()[0]
+    assert not schedule.start()[0]
     events, fields = [], []
-    while not session.complete:
-        tick = session.advance()
+    while not schedule.complete:
+        tick = schedule.advance()
         events += tick.events
         fields.append(tick.produced_field_T)
     ticks = [(e.step_index, e.settled, e.stamp_ns // 10_000_000) for e in events]
@@ -51,29 +51,29 @@ def test_timeline_plateaus_settle_first_steps_and_align_to_the_grid():
                      (4, False, 60), (4, True, 62), (5, False, 65), (5, True, 67),
                      (6, False, 70)]
     assert {e.step_count for e in events} == {6}
-    assert [(s.stamp_ns // 10_000_000, s.zone, s.celsius) for s in session.setpoints] == [
+    assert [(s.stamp_ns // 10_000_000, s.zone, s.celsius) for s in schedule.setpoints] == [
         (20, 'sensor', 10.0), (20, 'electronics', 30.0),
         (45, 'sensor', 40.0), (45, 'electronics', 15.0)]
-    assert session.duration_s() == pytest.approx(0.5)
+    assert schedule.duration_s() == pytest.approx(0.5)
     # the field keeps the site's modulus in every attitude; announcements carry it
     modulus = np.linalg.norm(np.array(fields), axis=1)
     assert_allclose(modulus, np.linalg.norm(MAIN), rtol=1e-3)
     step3 = [e for e in events if e.step_index == 3][0]
-    assert_allclose(step3.field_T, session.field_at(0, step3.stamp_ns * 1e-9))
+    assert_allclose(step3.field_T, schedule.field_at(0, step3.stamp_ns * 1e-9))
     assert_allclose(events[-1].field_T, 0.0)
 
 
 def test_each_step_holds_its_attitude_and_the_diurnal_variation_moves_the_field():
-    session = _session([Plateau(20.0, 20.0)], count=2, start_delay_s=0.0, align_s=0.01)
-    session.start()
-    ticks = [session.advance() for _ in range(30)]
-    b0 = session.rotations[0] @ session.ambient.at(0.0)
+    schedule = _schedule([Plateau(20.0, 20.0)], count=2, start_delay_s=0.0, align_s=0.01)
+    schedule.start()
+    ticks = [schedule.advance() for _ in range(30)]
+    b0 = schedule.rotations[0] @ schedule.ambient.at(0.0)
     assert_allclose(ticks[0].produced_field_T, b0)
-    b1 = session.rotations[1] @ session.ambient.at(0.15)
+    b1 = schedule.rotations[1] @ schedule.ambient.at(0.15)
     assert_allclose(ticks[15].produced_field_T, b1)  # step 1 begins at 2 + 10 + 3 ticks
     assert not np.allclose(ticks[14].produced_field_T, ticks[15].produced_field_T)
-    assert_allclose(ticks[14].produced_field_T, session.rotations[0] @ session.ambient.at(0.14))
-    assert_allclose(ticks[29].produced_field_T, session.rotations[1] @ session.ambient.at(0.29))
+    assert_allclose(ticks[14].produced_field_T, schedule.rotations[0] @ schedule.ambient.at(0.14))
+    assert_allclose(ticks[29].produced_field_T, schedule.rotations[1] @ schedule.ambient.at(0.29))
 
 
 def test_bad_inputs_are_refused():
@@ -82,4 +82,4 @@ def test_bad_inputs_are_refused():
     with pytest.raises(ValueError):
         PlatformTiming.from_seconds(0.01, -0.1, 0.1, 1.0)
     with pytest.raises(ValueError):
-        _session([])
+        _schedule([])

@@ -36,8 +36,8 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from .bag_recorder import message_class
 from .calibration.errors import MagcalError
 from .ingest.accumulator import StepAccumulator
-from .ingest.bags import (FIELD_COMMAND, MAGNETIC_FIELD, SCALAR_FIELD, TEMPERATURE, Session,
-                          SessionFeeder)
+from .ingest.bags import (FIELD_COMMAND, MAGNETIC_FIELD, SCALAR_FIELD, TEMPERATURE, Recording,
+                          RecordingFeeder)
 
 #: Readings the player may be ahead of the node at rate 0 (the node's reliable history of
 #: readings holds 100 000; a DDS shared-memory segment a few thousand).
@@ -170,9 +170,9 @@ def discover_topics(node, node_fqn: str, timeout: float = 10.0) -> TargetTopics:
 
 
 class BagPlayer:
-    """Publish a session into a calibration node (see the module docstring)."""
+    """Publish a recording into a calibration node (see the module docstring)."""
 
-    def __init__(self, node, session: Session, topics: TargetTopics,
+    def __init__(self, node, recording: Recording, topics: TargetTopics,
                  shadow: Optional[StepAccumulator] = None,
                  check: Optional[Callable[[], None]] = None) -> None:
         """Create the publishers on ``node`` and the status subscription.
@@ -183,10 +183,10 @@ class BagPlayer:
         from magcal_msgs.msg import CalibrationStatus
 
         self.node = node
-        self.session = session
+        self.recording = recording
         self.topics = topics
         self.shadow = shadow if shadow is not None else StepAccumulator()
-        self._feed = SessionFeeder(session, self.shadow)
+        self._feed = RecordingFeeder(recording, self.shadow)
         self._check = check or (lambda: None)
         reliable = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=DEPTH,
                               reliability=ReliabilityPolicy.RELIABLE)
@@ -198,7 +198,7 @@ class BagPlayer:
         self._cmd = node.create_publisher(message_class(FIELD_COMMAND), topics.field_command,
                                           latched)
         self._scalar = None
-        if session.scalars:
+        if recording.scalars:
             if not topics.scalar_field:
                 raise ReplayError(f'the bag holds a scalar reference, but {topics.node} '
                                   f'subscribes to no {SCALAR_FIELD} topic')
@@ -206,7 +206,7 @@ class BagPlayer:
             self._scalar = node.create_publisher(message_class(SCALAR_FIELD),
                                                  topics.scalar_field, latched)
         self._temp = {}
-        for which, messages in session.temperatures.items():
+        for which, messages in recording.temperatures.items():
             if messages and which in topics.temperatures:
                 self._temp[which] = node.create_publisher(
                     message_class(TEMPERATURE), topics.temperatures[which], reliable)
@@ -266,13 +266,13 @@ class BagPlayer:
                     f'{expected}: messages were lost')
 
     def play(self, rate: float) -> ReplayReport:
-        """Publish the whole session (``rate`` 0: flow-controlled); return the report."""
+        """Publish the whole recording (``rate`` 0: flow-controlled); return the report."""
         if rate < 0:
             raise ReplayError(f'--rate must be >= 0, got {rate}')
-        readings = self.session.readings.raw
-        log_ns = self.session.readings.log_ns
-        first_log = min([*log_ns[:1].tolist(), *(c.log_ns for c in self.session.commands[:1]),
-                         *(t.log_ns for ts in self.session.temperatures.values()
+        readings = self.recording.readings.raw
+        log_ns = self.recording.readings.log_ns
+        first_log = min([*log_ns[:1].tolist(), *(c.log_ns for c in self.recording.commands[:1]),
+                         *(t.log_ns for ts in self.recording.temperatures.values()
                            for t in ts[:1])])
         start = time.monotonic()
         published = 0
@@ -280,7 +280,7 @@ class BagPlayer:
         barriers: collections.deque = collections.deque()
         floor = Counts(0, 0, 0)
         n_readings = 0
-        for kind, item in self.session.ordered():
+        for kind, item in self.recording.ordered():
             if rate > 0:
                 log = int(log_ns[item]) if kind == 'reading' else item.log_ns
                 due = start + (log - first_log) * 1e-9 / rate

@@ -19,7 +19,7 @@ import sys
 import tempfile
 import time
 
-from ..ingest.bags import read_session
+from ..ingest.bags import read_recording
 from ..calibration import METHODS, MODELS, format_summary
 from ..calibration.errors import MagcalError
 from .ros_graph import GraphError, NodeProcess, call_service, client_node, ros_args
@@ -100,7 +100,7 @@ def run(args: argparse.Namespace) -> int:
 
     if args.rate < 0:
         raise MagcalError(f'--rate must be >= 0, got {args.rate}')
-    session = read_session(args.bag, args.topic)
+    recording = read_recording(args.bag, args.topic)
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     process = None
     if args.target is None:
@@ -109,7 +109,7 @@ def run(args: argparse.Namespace) -> int:
         log_dir = args.log_dir or pathlib.Path(tempfile.mkdtemp(prefix='magcal-replay-'))
         # A bag with a scalar reference (an Ørsted session) is fitted against it, as offline.
         params = {'use_sim_time': False, 'reliable_input': True, 'model': args.model,
-                  'method': args.method, 'reference': session.reference}
+                  'method': args.method, 'reference': recording.reference}
         process = NodeProcess('calibration_node', 'magcal_node', 'calibration_node',
                               ros_args('calibration_node', namespace=namespace, params=params),
                               log_dir, env=dict(os.environ))
@@ -133,7 +133,7 @@ def run(args: argparse.Namespace) -> int:
             else:
                 topics = default_topics(fqn)
                 shadow = None
-            player = BagPlayer(node, session, topics, shadow=shadow, check=check)
+            player = BagPlayer(node, recording, topics, shadow=shadow, check=check)
             player.wait_matched(args.timeout)
             report = player.play(args.rate)
             # A fit of everything the node took: its automatic fit may have come before the

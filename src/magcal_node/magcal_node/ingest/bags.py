@@ -8,7 +8,7 @@ schemas, or the ``message_definition`` column of sqlite3 bags).
 Bags are what Jazzy's rosbag2 writes: a directory with ``metadata.yaml`` (version 9) and one
 storage file, MCAP (default) or sqlite3. A single ``.mcap`` or ``.db3`` file is read too.
 
-Reading a session (:func:`read_session`) discovers the topics by type: one
+Reading a recording (:func:`read_recording`) discovers the topics by type: one
 ``sensor_msgs/MagneticField`` input (topics ending in ``/calibrated`` are the node's corrected
 output and are ignored), the ``magcal_msgs/FieldCommand`` coil steps, the
 ``sensor_msgs/Temperature`` topics ending in ``sensor`` / ``electronics``, and any
@@ -140,8 +140,8 @@ class Message:
 
 
 @dataclasses.dataclass
-class Session:
-    """What a bag holds of a calibration session (see :func:`read_session`)."""
+class Recording:
+    """A recording: what a bag holds of a calibration session (see :func:`read_recording`)."""
 
     path: pathlib.Path
     magnetic_topic: str
@@ -285,8 +285,8 @@ def bag_topics(path: str | os.PathLike) -> dict[str, str]:
         reader.close()
 
 
-def read_session(path: str | os.PathLike, topic: Optional[str] = None) -> Session:
-    """Read the calibration session a bag holds (``topic``: its MagneticField input).
+def read_recording(path: str | os.PathLike, topic: Optional[str] = None) -> Recording:
+    """Read the recording a bag holds (``topic``: its MagneticField input).
 
     Raises NotABagError, CorruptBagError, MissingDefinitionError or TopicError with a
     one-line message; never modifies the bag.
@@ -358,18 +358,18 @@ def read_session(path: str | os.PathLike, topic: Optional[str] = None) -> Sessio
             raise TopicError(f'{where}: topic {magnetic} has no messages')
         if not commands:
             raise TopicError(f'{where}: the {FIELD_COMMAND} topic has no messages')
-        return Session(path=path, magnetic_topic=magnetic,
-                       readings=Readings(sec, nanosec, field, frame_ids,
-                                         np.array(logs, dtype=np.int64), raws),
-                       commands=commands, temperatures=temperatures,
-                       calibrations=calibrations, topics=topics,
-                       message_count=int(reader.message_count), scalars=scalars)
+        return Recording(path=path, magnetic_topic=magnetic,
+                         readings=Readings(sec, nanosec, field, frame_ids,
+                                           np.array(logs, dtype=np.int64), raws),
+                         commands=commands, temperatures=temperatures,
+                         calibrations=calibrations, topics=topics,
+                         message_count=int(reader.message_count), scalars=scalars)
     finally:
         reader.close()
 
 
-class SessionFeeder:
-    """Give a session's messages to a StepAccumulator one at a time, as the node's callbacks do.
+class RecordingFeeder:
+    """Give a recording's messages to a StepAccumulator one at a time, as the node's callbacks do.
 
     For a FieldCommand ``add_command(field_command_event(msg))``; for a MagneticField
     ``add_reading(stamp, raw, frame_id)``; for a temperature
@@ -378,17 +378,17 @@ class SessionFeeder:
     too, so offline fit, replay and node share one path.
     """
 
-    def __init__(self, session: Session, accumulator: StepAccumulator) -> None:
-        """Feed ``accumulator`` from ``session``."""
+    def __init__(self, recording: Recording, accumulator: StepAccumulator) -> None:
+        """Feed ``accumulator`` from ``recording``."""
         self._command_event = field_command_event
         self._seconds = stamp_to_seconds
         self.accumulator = accumulator
-        self._stamps = session.readings.stamp_s.tolist()
-        self._field = session.readings.field
-        self._frame_ids = session.readings.frame_ids
+        self._stamps = recording.readings.stamp_s.tolist()
+        self._field = recording.readings.field
+        self._frame_ids = recording.readings.frame_ids
 
     def __call__(self, kind: str, item) -> None:
-        """Take one item of :meth:`Session.ordered`."""
+        """Take one item of :meth:`Recording.ordered`."""
         accumulator = self.accumulator
         if kind == 'reading':
             accumulator.add_reading(self._stamps[item], self._field[item],
@@ -403,17 +403,17 @@ class SessionFeeder:
                                         item.msg.temperature)
 
 
-def feed_accumulator(session: Session, accumulator: StepAccumulator) -> StepAccumulator:
-    """Give every message of the session to ``accumulator`` in header-stamp order."""
-    feed = SessionFeeder(session, accumulator)
-    for kind, item in session.ordered():
+def feed_accumulator(recording: Recording, accumulator: StepAccumulator) -> StepAccumulator:
+    """Give every message of the recording to ``accumulator`` in header-stamp order."""
+    feed = RecordingFeeder(recording, accumulator)
+    for kind, item in recording.ordered():
         feed(kind, item)
     return accumulator
 
 
-def session_accumulator(session: Session, **options) -> StepAccumulator:
-    """Return a StepAccumulator (node defaults, or ``options``) fed with the session."""
-    return feed_accumulator(session, StepAccumulator(**options))
+def recording_accumulator(recording: Recording, **options) -> StepAccumulator:
+    """Return a StepAccumulator (node defaults, or ``options``) fed with the recording."""
+    return feed_accumulator(recording, StepAccumulator(**options))
 
 
 # -- writing ---------------------------------------------------------------------------------

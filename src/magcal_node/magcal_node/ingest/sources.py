@@ -117,19 +117,19 @@ def load_bag(path: str | os.PathLike, units: str = 'T', topic: Optional[str] = N
     with coil steps gives data against the coil's commanded vectors; a bag without them
     gives every reading as a sample (:mod:`magcal_node.ingest.free_bag`).
     """
-    from .bags import bag_topics, FIELD_COMMAND, read_session, session_accumulator
+    from .bags import bag_topics, FIELD_COMMAND, read_recording, recording_accumulator
     from .free_bag import load_free_bag  # rosbags loads only for a bag
 
     unit = magnetic_field_unit(units, path, BagError)
     if FIELD_COMMAND not in bag_topics(path).values():
         return load_free_bag(path, unit, topic)  # no coil steps: every reading is a sample
-    session = read_session(path, topic)
-    accumulator = session_accumulator(session)
+    recording = read_recording(path, topic)
+    accumulator = recording_accumulator(recording)
     if accumulator.steps_seen == 0:
         raise TopicError(f'{path}: no settled coil step with readings in the bag '
-                         f'({len(session.readings)} readings on {session.magnetic_topic}, '
-                         f'{len(session.commands)} coil commands)')
-    return accumulator.to_calibration_data(reference=session.reference, units=unit)
+                         f'({len(recording.readings)} readings on {recording.magnetic_topic}, '
+                         f'{len(recording.commands)} coil commands)')
+    return accumulator.to_calibration_data(reference=recording.reference, units=unit)
 
 
 #: Loaders by file suffix (lower case). Files with another suffix are read as CSV.

@@ -99,12 +99,12 @@ class TestFastDecoder:
 
     def test_stamps_in_seconds_are_the_nodes_to_the_last_bit(self, session_bag, typestore):
         path, _ = session_bag
-        session = bag_io.read_session(path)
+        recording = bag_io.read_recording(path)
         from rosbags.rosbag2 import Reader
         with Reader(path) as reader:
             reference = [typestore.deserialize_cdr(d, c.msgtype).header.stamp
                          for c, _, d in reader.messages() if c.msgtype == bag_io.MAGNETIC_FIELD]
-        assert session.readings.stamp_s.tolist() == [stamp_to_seconds(s) for s in reference]
+        assert recording.readings.stamp_s.tolist() == [stamp_to_seconds(s) for s in reference]
 
 
 class TestOfflineFit:
@@ -143,8 +143,8 @@ class TestOfflineFit:
         path = tmp_path / 'scalar_session'
         truth = make_bags.write_synthetic_session(path, steps=30, noise=1e-9, rng_seed=6,
                                                   scalar_rate=4.0)
-        session = bag_io.read_session(path)
-        assert session.reference == 'scalar' and len(session.scalars) > 0
+        recording = bag_io.read_recording(path)
+        assert recording.reference == 'scalar' and len(recording.scalars) > 0
         data = load_samples(path)
         assert data.reference_vector is None
         assert_allclose(data.reference_scalar, 50e-6, rtol=0, atol=1e-15)
@@ -236,12 +236,12 @@ class TestTopics:
         make_bags.write_synthetic_session(path, steps=8,
                                           magnetic_topics=('/imu/mag', '/fluxgate/mag'))
         with pytest.raises(bag_io.TopicError) as err:
-            bag_io.read_session(path)
+            bag_io.read_recording(path)
         assert '/fluxgate/mag, /imu/mag' in str(err.value) and '--topic' in str(err.value)
-        assert len(bag_io.read_session(path, '/imu/mag').readings) > 0
+        assert len(bag_io.read_recording(path, '/imu/mag').readings) > 0
         with pytest.raises(bag_io.TopicError, match='no topic /nope.*MagneticField topics: '
                                                     '/fluxgate/mag, /imu/mag'):
-            bag_io.read_session(path, '/nope')
+            bag_io.read_recording(path, '/nope')
 
 
 def _corrupt_cases(tmp_path: pathlib.Path, typestore) -> dict[str, tuple[pathlib.Path, str]]:

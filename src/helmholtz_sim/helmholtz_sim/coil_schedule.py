@@ -1,7 +1,7 @@
-"""The coil's calibration session as a pure state machine stepped in sim-time ticks.
+"""The coil's calibration schedule as a pure state machine stepped in sim-time ticks.
 
 Sim time is ``t_n = start_ns + n * tick_ns`` for tick ``n = 0, 1, 2, ...`` (integer
-nanoseconds, so stamps never drift). Each call of :meth:`CoilSession.advance` processes the
+nanoseconds, so stamps never drift). Each call of :meth:`CoilSchedule.advance` processes the
 next tick and returns the field produced at the sensor and the command events of that tick.
 
 A sequence of ``N`` steps runs as::
@@ -37,7 +37,7 @@ from .coil_model import CoilModel
 
 
 class State(enum.Enum):
-    """Where the session is."""
+    """Where the schedule is."""
 
     IDLE = 'idle'
     WAITING = 'waiting'
@@ -75,7 +75,7 @@ class Tick:
 
 @dataclass(frozen=True)
 class Timing:
-    """Durations of a session in ticks (see :meth:`Timing.from_seconds`)."""
+    """Durations of a schedule in ticks (see :meth:`Timing.from_seconds`)."""
 
     tick_ns: int
     settle_ticks: int
@@ -103,12 +103,12 @@ class Timing:
         return self.settle_ticks + self.dwell_ticks
 
 
-class CoilSession:
+class CoilSchedule:
     """A run of a field sequence through a :class:`CoilModel` (see the module docstring)."""
 
     def __init__(self, sequence_T: NDArray[np.float64], coil: CoilModel, timing: Timing,
                  start_ns: int = 0, sequence_id: int = 1) -> None:
-        """Prepare the session, idle, at tick 0 (sim time ``start_ns`` [ns])."""
+        """Prepare the schedule, idle, at tick 0 (sim time ``start_ns`` [ns])."""
         sequence = np.asarray(sequence_T, dtype=float)
         if sequence.ndim != 2 or sequence.shape[1] != 3 or len(sequence) == 0:
             raise ValueError('the sequence must be a non-empty (N, 3) array of fields [T]')
@@ -161,12 +161,12 @@ class CoilSession:
     def stop(self) -> tuple[bool, str]:
         """Switch the coil off at the next tick; :meth:`start` resumes the current step."""
         if not self.running:
-            return False, f'nothing to stop: the session is {self.state.value}'
+            return False, f'nothing to stop: the schedule is {self.state.value}'
         was_waiting = self.state is State.WAITING
         self.state = State.STOPPED if not was_waiting else State.IDLE
         self._command = np.zeros(3)
         if was_waiting:
-            return True, 'start delay cancelled; the session is idle'
+            return True, 'start delay cancelled; the schedule is idle'
         self._pending.append(self._event(self.step_index, (0.0, 0.0, 0.0), False, self._tick))
         return True, f'sequence {self.sequence_id} stopped at step {self.step_index}'
 

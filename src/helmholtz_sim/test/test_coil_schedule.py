@@ -1,9 +1,9 @@
-"""The session state machine: step timing, settled flags, completion, start/stop/restart."""
+"""The schedule state machine: step timing, settled flags, completion, start/stop/restart."""
 
 from __future__ import annotations
 
 from helmholtz_sim.coil_model import CoilErrors, CoilModel
-from helmholtz_sim.session import CoilSession, State, Timing
+from helmholtz_sim.coil_schedule import CoilSchedule, State, Timing
 import numpy as np
 from numpy.testing import assert_allclose
 import pytest
@@ -12,14 +12,14 @@ TICK_NS = 10_000_000
 SEQ = np.array([[1e-5, 0, 0], [0, 2e-5, 0], [0, 0, 3e-5]])
 
 
-def _session(settle: int = 2, dwell: int = 3, delay: int = 0,
-             start_ns: int = 0) -> CoilSession:
+def _schedule(settle: int = 2, dwell: int = 3, delay: int = 0,
+              start_ns: int = 0) -> CoilSchedule:
     coil = CoilModel(CoilErrors.ideal(), tick_s=TICK_NS * 1e-9)
-    return CoilSession(SEQ, coil, Timing(TICK_NS, settle, dwell, delay), start_ns=start_ns)
+    return CoilSchedule(SEQ, coil, Timing(TICK_NS, settle, dwell, delay), start_ns=start_ns)
 
 
-def _run(session: CoilSession, ticks: int):
-    return [session.advance() for _ in range(ticks)]
+def _run(schedule: CoilSchedule, ticks: int):
+    return [schedule.advance() for _ in range(ticks)]
 
 
 def test_timing_rounds_seconds_to_ticks():
@@ -33,9 +33,9 @@ def test_timing_rounds_seconds_to_ticks():
 
 
 def test_full_sequence_events_and_produced_field():
-    session = _session(settle=2, dwell=3, delay=4, start_ns=1_000_000_000)
-    assert session.start()[0]
-    ticks = _run(session, 4 + 3 * 5 + 2)
+    schedule = _schedule(settle=2, dwell=3, delay=4, start_ns=1_000_000_000)
+    assert schedule.start()[0]
+    ticks = _run(schedule, 4 + 3 * 5 + 2)
     events = [e for t in ticks for e in t.events]
     stamps = [(e.stamp_ns - 1_000_000_000) // TICK_NS for e in events]
     assert stamps == [4, 6, 9, 11, 14, 16, 19]
@@ -44,7 +44,7 @@ def test_full_sequence_events_and_produced_field():
     assert all(e.step_count == 3 and e.sequence_id == 1 for e in events)
     assert events[-1].complete and events[-1].field_T == (0.0, 0.0, 0.0)
     assert_allclose(events[2].field_T, SEQ[1])
-    assert session.state is State.COMPLETE
+    assert schedule.state is State.COMPLETE
     # Ticks are contiguous in sim time and the ideal coil makes what is commanded.
     assert [t.stamp_ns for t in ticks] == [1_000_000_000 + n * TICK_NS for n in range(21)]
     produced = np.array([t.produced_field_T for t in ticks])
@@ -55,28 +55,28 @@ def test_full_sequence_events_and_produced_field():
 
 
 def test_zero_settle_time_emits_both_events_on_one_tick():
-    session = _session(settle=0, dwell=2)
-    session.start()
-    (first, *_) = _run(session, 3)
+    schedule = _schedule(settle=0, dwell=2)
+    schedule.start()
+    (first, *_) = _run(schedule, 3)
     assert [(e.step_index, e.settled, e.stamp_ns) for e in first.events] == [
         (0, False, 0), (0, True, 0)]
 
 
 def test_stop_switches_off_and_start_resumes_the_step():
-    session = _session(settle=2, dwell=3)
-    session.start()
-    _run(session, 7)  # step 1 began at tick 5, settling
-    assert session.step_index == 1 and session.state is State.SETTLING
-    ok, message = session.stop()
+    schedule = _schedule(settle=2, dwell=3)
+    schedule.start()
+    _run(schedule, 7)  # step 1 began at tick 5, settling
+    assert schedule.step_index == 1 and schedule.state is State.SETTLING
+    ok, message = schedule.stop()
     assert ok and 'step 1' in message
-    (tick,) = _run(session, 1)
+    (tick,) = _run(schedule, 1)
     assert [(e.step_index, e.settled, e.field_T, e.stamp_ns) for e in tick.events] == [
         (1, False, (0.0, 0.0, 0.0), 7 * TICK_NS)]
     assert_allclose(tick.produced_field_T, 0.0)
-    assert not session.stop()[0]
-    _run(session, 4)
-    assert session.start()[0]
-    ticks = _run(session, 3)
+    assert not schedule.stop()[0]
+    _run(schedule, 4)
+    assert schedule.start()[0]
+    ticks = _run(schedule, 3)
     events = [e for t in ticks for e in t.events]
     assert [(e.step_index, e.settled, e.stamp_ns // TICK_NS) for e in events] == [
         (1, False, 12), (1, True, 14)]
@@ -84,37 +84,37 @@ def test_stop_switches_off_and_start_resumes_the_step():
 
 
 def test_restart_begins_step_zero_with_a_new_sequence_id():
-    session = _session()
-    session.start()
-    _run(session, 8)
-    assert session.restart()[0]
-    (tick,) = _run(session, 1)
+    schedule = _schedule()
+    schedule.start()
+    _run(schedule, 8)
+    assert schedule.restart()[0]
+    (tick,) = _run(schedule, 1)
     assert [(e.step_index, e.settled, e.sequence_id) for e in tick.events] == [(0, False, 2)]
-    assert session.state is State.SETTLING
+    assert schedule.state is State.SETTLING
 
 
 def test_start_is_refused_while_running_and_after_completion():
-    session = _session(settle=0, dwell=1)
-    assert session.start()[0]
-    assert not session.start()[0]
-    _run(session, 5)
-    assert session.state is State.COMPLETE
-    ok, message = session.start()
+    schedule = _schedule(settle=0, dwell=1)
+    assert schedule.start()[0]
+    assert not schedule.start()[0]
+    _run(schedule, 5)
+    assert schedule.state is State.COMPLETE
+    ok, message = schedule.start()
     assert not ok and 'restart' in message
-    assert session.restart()[0]
+    assert schedule.restart()[0]
 
 
 def test_idle_session_commands_nothing():
-    session = _session()
-    ticks = _run(session, 5)
+    schedule = _schedule()
+    ticks = _run(schedule, 5)
     assert all(not t.events for t in ticks)
     assert_allclose([t.produced_field_T for t in ticks], 0.0)
-    assert not session.stop()[0]
+    assert not schedule.stop()[0]
 
 
 def test_bad_sequence_raises():
     coil = CoilModel(CoilErrors.ideal(), 0.01)
     with pytest.raises(ValueError):
-        CoilSession(np.zeros((0, 3)), coil, Timing(TICK_NS, 1, 1))
+        CoilSchedule(np.zeros((0, 3)), coil, Timing(TICK_NS, 1, 1))
     with pytest.raises(ValueError):
-        CoilSession(np.zeros((4, 2)), coil, Timing(TICK_NS, 1, 1))
+        CoilSchedule(np.zeros((4, 2)), coil, Timing(TICK_NS, 1, 1))
