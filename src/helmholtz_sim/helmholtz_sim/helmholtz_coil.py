@@ -1,7 +1,7 @@
 """ROS 2 node ``helmholtz_coil``: the simulated calibration lab and the source of sim time.
 
 Thin plumbing around the pure modules :mod:`.field_sequence` (which fields), :mod:`.coil_model`
-(what the coil makes of them) and :mod:`.session` (when). All quantities SI.
+(what the coil makes of them) and :mod:`.coil_schedule` (when). All quantities SI.
 
 Topics (published):
 - ``field_command`` (magcal_msgs/FieldCommand; reliable, transient local, depth
@@ -36,7 +36,6 @@ from typing import Callable
 
 from geometry_msgs.msg import Vector3Stamped
 from magcal_msgs.msg import FieldCommand
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -46,23 +45,18 @@ from std_srvs.srv import Trigger
 
 from .coil_model import CoilErrors, CoilModel, ERROR_SCALAR_PARAMETERS, ERROR_VECTOR_PARAMETERS
 from .field_sequence import field_sequence
-from .session import CoilSession, CommandEvent, Timing
-from magcal_node.node_main import run_node
+from .coil_schedule import CoilSchedule, CommandEvent, Timing
+from magcal_node.node_main import declare_table, run_node
 from .messages import field_command_msg, time_msg
 
 _DEFAULTS = CoilErrors()
-
-
-def _double_range(low: float, high: float) -> list[FloatingPointRange]:
-    """Return a closed floating point range for a descriptor."""
-    return [FloatingPointRange(from_value=low, to_value=high, step=0.0)]
 
 
 class HelmholtzCoil(Node):
     """The simulated three-axis Helmholtz coil (see the module docstring)."""
 
     def __init__(self) -> None:
-        """Declare the parameters, build the session, create publishers, services, timer."""
+        """Declare the parameters, build the schedule, create publishers, services, timer."""
         super().__init__('helmholtz_coil')
         self._declare_parameters()
         get = self._value
@@ -72,15 +66,16 @@ class HelmholtzCoil(Node):
         self._max_ticks = int(get('max_ticks_per_wakeup'))
         self._wakeup_s = float(get('wakeup_period_s'))
         steps = int(get('steps'))
-        seed = int(get('seed'))
-        sequence = field_sequence(steps, float(get('field_T')), seed,
+        rng_seed = int(get('rng_seed'))
+        sequence = field_sequence(steps, float(get('field_T')), rng_seed,
                                   bool(get('include_axes_and_diagonals')))
         errors = CoilErrors.ideal() if get('ideal') else CoilErrors.from_parameters(
             {name: get(name) for name in ERROR_VECTOR_PARAMETERS + ERROR_SCALAR_PARAMETERS})
         timing = Timing.from_seconds(self._tick_s, float(get('settle_time_s')),
                                      float(get('dwell_time_s')), float(get('start_delay_s')))
-        self._session = CoilSession(sequence, CoilModel(errors, self._tick_s, seed), timing,
-                                    start_ns=int(round(float(get('start_time_s')) * 1e9)))
+        start_ns = int(round(float(get('start_time_s')) * 1e9))
+        self._schedule = CoilSchedule(sequence, CoilModel(errors, self._tick_s, rng_seed),
+                                      timing, start_ns=start_ns)
 
         command_qos = QoSProfile(depth=2 * steps + 16,
                                  reliability=ReliabilityPolicy.RELIABLE,
@@ -107,72 +102,67 @@ class HelmholtzCoil(Node):
             f'{steps} steps of {get("field_T") * 1e6:g} uT, {"ideal" if get("ideal") else "real"}'
             f' coil, tick {self._tick_s:g} s at {self._speed:g}x wall time')
         if get('autostart'):
-            self._log_answer('autostart', *self._session.start())
+            self._log_answer('autostart', *self._schedule.start())
 
     # -- parameters ----------------------------------------------------------------------
 
     def _declare_parameters(self) -> None:
         """Declare every parameter with its descriptor (SI units in the descriptions)."""
         d = _DEFAULTS
-        ro = True
-        params: list[tuple[str, object, str, dict]] = [
+        declare_table(self, [
             ('steps', 200, 'Number of field vectors in the sequence.',
-             {'integer_range': [IntegerRange(from_value=1, to_value=100000, step=1)]}),
+             (1, 100000)),
             ('field_T', 50e-6, 'Modulus of every commanded field vector [T].',
-             {'floating_point_range': _double_range(1e-9, 1e-2)}),
-            ('seed', 0, 'Seed of the sequence rotation and of the coil noise.', {}),
+             (1e-9, 1e-2)),
+            ('rng_seed', 0, 'RNG seed of the sequence rotation and of the coil noise.'),
             ('include_axes_and_diagonals', True,
              'Put +-x, +-y, +-z and the 45 degree diagonals of each coordinate plane in the '
-             'sequence (they expose non-orthogonality most).', {}),
+             'sequence (they expose non-orthogonality most).'),
             ('settle_time_s', 0.2, 'Time from a command change to settled=true [s, sim].',
-             {'floating_point_range': _double_range(0.0, 3600.0)}),
+             (0.0, 3600.0)),
             ('dwell_time_s', 0.5, 'Time the settled field is held [s, sim].',
-             {'floating_point_range': _double_range(1e-6, 3600.0)}),
+             (1e-6, 3600.0)),
             ('tick_s', 0.01, 'Sim time step: sim/produced_field is published every tick [s].',
-             {'floating_point_range': _double_range(1e-5, 1.0)}),
+             (1e-5, 1.0)),
             ('speed', 10.0, 'Sim seconds per wall second (may be changed at run time).',
-             {'floating_point_range': _double_range(0.001, 1000.0), 'read_only': False}),
+             (0.001, 1000.0), False),
             ('wakeup_period_s', 0.005,
              'Wall time between two wakeups of the tick timer, and so between two /clock '
              'messages (at least tick_s / speed) [s, wall].',
-             {'floating_point_range': _double_range(1e-4, 1.0)}),
+             (1e-4, 1.0)),
             ('max_ticks_per_wakeup', 50,
              'Most ticks one timer wakeup runs to catch up with wall time; beyond that sim '
              'time slips behind speed.',
-             {'integer_range': [IntegerRange(from_value=1, to_value=100000, step=1)]}),
+             (1, 100000)),
             ('start_time_s', 0.0, 'Sim time of the first tick [s].',
-             {'floating_point_range': _double_range(0.0, 1e9)}),
+             (0.0, 1e9)),
             ('start_delay_s', 10.0,
              'Sim seconds from start (autostart: from the first tick) to the first step, so '
              'subscribers can connect [s, sim].',
-             {'floating_point_range': _double_range(0.0, 1e6)}),
-            ('autostart', True, 'Start the sequence when the node starts.', {}),
-            ('frame_id', 'coil', 'Frame of field_command and sim/produced_field.', {}),
-            ('ideal', False, 'Exact coil: no coil errors, residual field, noise or lag.', {}),
+             (0.0, 1e6)),
+            ('autostart', True, 'Start the sequence when the node starts.'),
+            ('frame_id', 'coil', 'Frame of field_command and sim/produced_field.'),
+            ('ideal', False, 'Exact coil: no coil errors, residual field, noise or lag.'),
             ('coil_constant_error_ppm', list(d.coil_constant_error_ppm),
-             'Coil constant error of the x, y, z axes [ppm].', {}),
+             'Coil constant error of the x, y, z axes [ppm].'),
             ('coil_nonorthogonality_rad', list(d.coil_nonorthogonality_rad),
-             'Coil axis angles u1, u2, u3 of the seed eq. 6 [rad].', {}),
+             'Coil axis angles u1, u2, u3 of the seed eq. 6 [rad].'),
             ('residual_field_T', list(d.residual_field_T),
-             'Residual Earth field after compensation, constant part, x y z [T].', {}),
+             'Residual Earth field after compensation, constant part, x y z [T].'),
             ('residual_drift_amplitude_T', list(d.residual_drift_amplitude_T),
-             'Amplitude of the sinusoidal drift of the residual field, x y z [T].', {}),
+             'Amplitude of the sinusoidal drift of the residual field, x y z [T].'),
             ('residual_drift_period_s', d.residual_drift_period_s,
              'Period of the residual field drift [s].',
-             {'floating_point_range': _double_range(1e-3, 1e9)}),
+             (1e-3, 1e9)),
             ('residual_random_walk_T_per_sqrt_s', d.residual_random_walk_T_per_sqrt_s,
              'Random walk of the residual field per axis [T/sqrt(s)].',
-             {'floating_point_range': _double_range(0.0, 1e-3)}),
+             (0.0, 1e-3)),
             ('field_noise_T', d.field_noise_T, 'White field noise, rms per axis per tick [T].',
-             {'floating_point_range': _double_range(0.0, 1e-3)}),
+             (0.0, 1e-3)),
             ('coil_time_constant_s', d.time_constant_s,
              'Time constant of the coil current loop [s] (0: instant).',
-             {'floating_point_range': _double_range(0.0, 100.0)}),
-        ]
-        for name, default, description, extra in params:
-            options = {'read_only': ro, **extra}
-            self.declare_parameter(name, default, ParameterDescriptor(
-                name=name, description=description, **options))
+             (0.0, 100.0)),
+        ])
 
     def _value(self, name: str) -> object:
         """Return the value of parameter ``name``."""
@@ -213,7 +203,7 @@ class HelmholtzCoil(Node):
             todo = self._max_ticks
         stamp_ns = 0
         for _ in range(todo):
-            tick = self._session.advance()
+            tick = self._schedule.advance()
             self._ticks_done += 1
             stamp_ns = tick.stamp_ns
             for event in tick.events:
@@ -250,21 +240,21 @@ class HelmholtzCoil(Node):
     def _on_start(self, request: Trigger.Request, response: Trigger.Response
                   ) -> Trigger.Response:
         """Begin the sequence, or resume a stopped one."""
-        return self._answer('start', self._session.start, response)
+        return self._answer('start', self._schedule.start, response)
 
     def _on_stop(self, request: Trigger.Request, response: Trigger.Response
                  ) -> Trigger.Response:
         """Switch the coil off; start resumes the interrupted step."""
-        return self._answer('stop', self._session.stop, response)
+        return self._answer('stop', self._schedule.stop, response)
 
     def _on_restart(self, request: Trigger.Request, response: Trigger.Response
                     ) -> Trigger.Response:
         """Begin step 0 with a new sequence id."""
-        return self._answer('restart', self._session.restart, response)
+        return self._answer('restart', self._schedule.restart, response)
 
     def _answer(self, name: str, action: Callable[[], tuple[bool, str]],
                 response: Trigger.Response) -> Trigger.Response:
-        """Run a session request; never let it raise out of the service callback."""
+        """Run a schedule request; never let it raise out of the service callback."""
         try:
             response.success, response.message = action()
         except Exception as exc:  # a raising callback would take the node down

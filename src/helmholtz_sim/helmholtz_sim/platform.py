@@ -41,7 +41,7 @@ from scipy.spatial.transform import Rotation
 
 from .field_sequence import direction_sequence
 from .geomagnetic import AmbientField
-from .session import CommandEvent, Tick
+from .coil_schedule import CommandEvent, Tick
 
 #: The chamber zones, named as the driver's sim/chamber_temperature frame_id expects.
 ZONES = ('sensor', 'electronics')
@@ -63,13 +63,13 @@ def _rotation_about(axis: NDArray[np.float64], angle: float) -> NDArray[np.float
     return Rotation.from_rotvec(np.asarray(axis, dtype=float) * angle).as_matrix()
 
 
-def attitudes(count: int, field_direction, seed: int = 0,
+def attitudes(count: int, field_direction, rng_seed: int = 0,
               include_special: bool = True) -> NDArray[np.float64]:
     """Return ``count`` rotations (count, 3, 3), site frame to platform frame (module doc)."""
     b = np.asarray(field_direction, dtype=float)
     b = b / np.linalg.norm(b)
-    directions = direction_sequence(count, seed, include_special)
-    rolls = np.random.default_rng(seed + 1).uniform(-np.pi, np.pi, count)
+    directions = direction_sequence(count, rng_seed, include_special)
+    rolls = np.random.default_rng(rng_seed + 1).uniform(-np.pi, np.pi, count)
     return np.array([_rotation_about(d, roll) @ _rotation_between(b, d)
                      for d, roll in zip(directions, rolls)])
 
@@ -93,7 +93,7 @@ class Setpoint:
 
 @dataclass(frozen=True)
 class PlatformTiming:
-    """Durations of the platform session in ticks (see :meth:`from_seconds`)."""
+    """Durations of the platform schedule in ticks (see :meth:`from_seconds`)."""
 
     tick_ns: int
     settle_ticks: int
@@ -124,13 +124,13 @@ class PlatformTiming:
                    start_delay_ticks=ticks(start_delay_s), align_ticks=max(1, ticks(align_s)))
 
 
-class PlatformSession:
+class PlatformSchedule:
     """The attitude and chamber sequence, tick by tick (see the module docstring)."""
 
     def __init__(self, rotations: NDArray[np.float64], ambient: AmbientField,
                  plateaus: list[Plateau], timing: PlatformTiming, start_ns: int = 0,
                  sequence_id: int = 1) -> None:
-        """Prepare the session, idle, at tick 0 (sim time ``start_ns`` [ns])."""
+        """Prepare the schedule, idle, at tick 0 (sim time ``start_ns`` [ns])."""
         rotations = np.asarray(rotations, dtype=float)
         if rotations.ndim != 3 or rotations.shape[1:] != (3, 3) or len(rotations) == 0:
             raise ValueError('rotations must be a non-empty (K, 3, 3) array')
