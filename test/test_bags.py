@@ -141,7 +141,12 @@ class TestShippedBags:
         live = calibration_from_msg(recording.calibrations[0].msg)
         result = _fit(BAGS / name)
         assert result.model == live.model
-        assert_allclose(result.parameters, live.parameters, rtol=SAME, atol=0)
+        # Equal to SAME of each value, and of each sigma for a value near zero (a drift term
+        # of 0.01 sigma moves by 1e-8 of itself when the linear algebra's rounding changes).
+        assert np.all(np.abs(result.parameters - live.parameters)
+                      <= SAME * (np.abs(live.parameters) + result.std)), (
+            dict(zip(result.parameter_names, (result.parameters - live.parameters)
+                     / result.std)))
 
 
 def _lossless_replay(capsys, *args) -> dict:
