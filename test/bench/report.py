@@ -156,13 +156,18 @@ def _seed(sec: dict[str, Any]) -> list[str]:
               f"Where the time goes: Gauss-Newton needs {gn['evaluations']} residual evaluations "
               f"against the bisection's {ts['evaluations']}, a ratio of "
               f"{ts['evaluations'] / max(gn['evaluations'], 1):.0f}; at 200 samples its wall "
-              'time is mostly fixed per-call work that the bisection does not do (the quadric '
-              'start, the observability check, the robust scale, the CRLB and covariance, the '
-              'result with its coverage and data hash): 1824 Python-level calls per robust fit '
-              'and 1177 per plain fit (cProfile, 2026-12-16; the robust fit adds the Huber '
-              'search and the plain refit of its inliers), mostly small numpy/scipy operations '
-              'of a few microseconds each. Times here are from a shared machine under load '
-              '(see Machine): the speed-up is a ratio of medians taken in the same run.',
+              'time is fixed per-call work that the bisection does not do, and that the result '
+              'reports: the quadric start, the observability analysis (an eigen-analysis at '
+              'the start and one at the end), the robust scale (medians), the CRLB and '
+              'covariance, the coverage and the data hash. After the fixed-cost work of 16 Dec '
+              '2026 (numpy LAPACK calls instead of scipy.linalg wrappers and warning contexts, '
+              'costs without temporaries, one evaluation per accepted step; 1.2x faster at '
+              '200 samples, measured in turns against the code before) a robust 200-sample fit '
+              'makes 1035 Python-level calls (was 1174), each tens of microseconds, with no '
+              'hot spot left: the 100x target is missed by the ratio in the table, and '
+              'reaching it would mean dropping figures the result reports (not done). Times '
+              'are from a shared machine (see Machine): the speed-up is a ratio of medians '
+              'taken in turns in the same run.',
               '']
     return lines
 
@@ -194,6 +199,23 @@ def _scaling(sec: dict[str, Any]) -> list[str]:
     lines += _table(['N', 'fit ms', 'einsum pass ms', 'fit / pass', 'sum ms', 'fit / sum',
                      'peak MB', 'peak / input', 'peak B/sample', 'maxrss growth MB',
                      'iterations'], rows)
+    if not ok_time:
+        lines += ['Why the time target is missed (cProfile of the 10^6 fit, 16 Dec 2026, after '
+                  'the fused sweep: 1.5-1.8x faster than the code before it, measured in turns; '
+                  'parameters equal to 3e-12): the two Gauss-Newton sweeps, each giving the '
+                  'residual, the gain and J^T W J, J^T W r of a block of 4096 samples in one go, '
+                  'cost about 10 einsum passes each (some 15 element-wise operations and two '
+                  "9-row products per block); the solver's own per-sample work (weights, "
+                  'cost, finiteness) about 8; the quadric start (a 9-row design and its Gram '
+                  'matrix) about 9; the direction cells, at the start (balance) and the end '
+                  '(coverage), about 5 (arctan2); the three median/MAD partitions about 4; the '
+                  "result's residual figures about 6; the sha256 of the data about 6 (computed "
+                  'in a thread beside the fit, so it costs wall time only when no core is '
+                  'free). Every one of these is a figure the result reports or a step of the '
+                  'estimator; with numpy alone they add to some 40-50 einsum passes. Reaching '
+                  '20x needs a compiled kernel for the sweep and the quadric (numba would '
+                  'qualify as a well-kept scientific-Python dependency; not tried, so not '
+                  'claimed).', '']
     return lines
 
 
@@ -456,12 +478,6 @@ NOTES = [
     'scalar fit, 10^6 samples): time 0.64 s -> 0.41 s on a quiet moment (1.5-2.6x across '
     'loaded moments), tracemalloc peak 362 MB -> 108 MB; parameters equal to 3e-11 of their '
     'CRLB; every calibration test passes unchanged.',
-    '- Still missed in section 3: the 10^6 fit is some 40x one einsum pass, not 20x. A '
-    'Gauss-Newton fit of this library makes about ten full passes over the data (quadric '
-    'start, direction balance, two residual and two Jacobian passes per iteration, the '
-    'robust scale, then the result: calibrated rows, coverage, a sha256 of the data) and '
-    'each pass is some 35 element-wise numpy operations; reaching 20x would need fused '
-    'kernels (compiled code) or dropping work the result reports (coverage, data hash).',
     '- Section 1 misses: with the Monte Carlo sampling error shown (an rms over k draws is '
     'uncertain by about 1/sqrt(2k)) and the max taken over 9 to 24 parameters, a max ratio '
     'a little above 1.1 is within sampling for the 100-draw rows (the Ørsted clean row at '
@@ -477,12 +493,6 @@ NOTES = [
     'estimators, with the noise estimated from each draw: rms/CRLB max 1.04, 1.07 and 1.17 '
     '(medians 1.02, 1.00, 1.00), reported sigma / CRLB 1.000, 0.999 and 1.001 (offsets, for '
     'the thin shell), residual / floor 1.00.',
-    '- Section 2 (run of 2026-12-16, machine under load, load average 12-15 on 2 cores): the '
-    "robust fit now ends at the plain fit's sigma (ratio 1.00000, was 1.00009) but takes "
-    "2.1x the plain fit's time (21.3 ms against 10.3 ms, medians taken in turns; 8 residual "
-    'evaluations against 2): the Huber search and the plain refit of its inliers. The '
-    'speed-up over the bisection is therefore 22x (robust) and 45x (plain), against 30x and '
-    '45x on 2026-12-14; absolute times of this run are 7-10x those of that quieter run.',
     '- Section 4 (run of 2026-12-16, after the estimator fixes): every leave-one-out fold of '
     'every set now fits; the hj2 fold 5 that ended "maximum number of iterations reached" '
     'converges and is scored (its held-out shot misses by about 9000 ppm for every method, '
@@ -496,15 +506,16 @@ NOTES = [
     '4898.9 ppm robust against 4630.3 plain (1.058x). The plain maximum-likelihood fit '
     'itself is 1.013x mag-cal on ai and 1.017x on hj2: what remains there is the cost '
     'function on 24 real shots whose residuals are thousands of ppm, not the robust fit.',
-    '- Section 5 measures the node as it was in the working tree at the time of the run '
-    '(other engineers were changing calibration_node.py and step_accumulator.py during this '
-    'session). Earlier runs of this session: 0.39, 0.48 and 0.67 of the bare rate with 10^5 '
-    'readings, and at 20:41 UTC a node that had accounted for only 9859 of 10^5 flat-out '
-    'readings when it stopped making progress, consistent with the end-of-sequence scan '
-    'over every command on every reading that commit a535b2d (20:48 UTC) removed; the '
-    'figures above come from a run started after that commit. The '
-    'publisher retried a reading only when DDS reported its KEEP_ALL history full '
-    "(`publish_retries`). Ingestion rates depend strongly on the machine's load: the bare "
-    'subscriber runs before and after the node and the ratio is against their mean.',
+    '- Section 5 (16 Dec 2026, evening): the node takes its readings in batches '
+    '(`node_main.batch_subscription`: one executor wake-up takes up to 101 waiting messages, '
+    'one lock and one vectorised correction per batch), which is why it outpaces the bare '
+    "subscriber that takes one message per wake-up of rclpy's SingleThreadedExecutor (the "
+    "wait set is rebuilt for every message). rclpy 7.1.5's experimental EventsExecutor is in "
+    'the Jazzy wheels: the diagnostic row shows a bare subscriber on it; the node does not '
+    'use it (its batches take messages from the reader themselves, which the events '
+    'executor, counting ready events, does not expect). Earlier runs of this section were '
+    'publisher-limited: a reliable KEEP_ALL writer that built each message in the loop ran '
+    'at 561-707 msg/s, about the bare rate, so they measured the publisher and DDS flow '
+    'control.',
     '',
 ]
