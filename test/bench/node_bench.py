@@ -408,6 +408,9 @@ def bag_rate(workdir: pathlib.Path, quick: bool) -> dict[str, Any]:
 
 def session_time(workdir: pathlib.Path) -> dict[str, Any]:
     """Wall time of the default ``./magcal session`` (one run: it takes about a minute)."""
+    import resource
+
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     domain = _domain('session')
     proc = subprocess.run([str(common.REPO_ROOT / 'magcal'), 'session', '--domain-id',
@@ -416,7 +419,10 @@ def session_time(workdir: pathlib.Path) -> dict[str, Any]:
                           capture_output=True, text=True, env=_env(domain),
                           timeout=900, cwd=workdir)
     elapsed = time.perf_counter() - t0
-    out: dict[str, Any] = {'wall_s': elapsed, 'exit': proc.returncode}
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    # CPU of the CLI and every node it started and waited for (user + system)
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    out: dict[str, Any] = {'wall_s': elapsed, 'cpu_s': cpu, 'exit': proc.returncode}
     try:
         result = json.loads(proc.stdout)
         out['success'] = result.get('success')

@@ -389,7 +389,8 @@ def _node(sec: dict[str, Any]) -> list[str]:
     else:
         rows.append(['offline bag read + fit', 'not measured', bag.get('reason', '')])
     rows.append(['default `./magcal session` wall time', f"{_f(session.get('wall_s'), '.1f')} s",
-                 f"one run; exit {session.get('exit')}, success "
+                 f"one run; CPU {_f(session.get('cpu_s'), '.0f')} s (the CLI and its nodes, "
+                 f"user + system); exit {session.get('exit')}, success "
                  f"{session.get('success')}, residual "
                  f"{_f((session.get('residual_rms_T') or math.nan) * 1e9, '.3g')} nT"])
     lines = ['## 5. The node', '',
