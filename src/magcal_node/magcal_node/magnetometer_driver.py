@@ -64,7 +64,7 @@ from .diagnostics import DiagnosticsPublisher
 from .sensor_model import load_sensor_config, SampleGrid, SensorModel
 from .serial_port import SerialLineReader
 from .serial_protocol import ExponentialBackoff, LineFormat, LineParseError
-from .node_main import declare_table, run_node
+from .node_main import batch_subscription, declare_table, run_node
 
 BACKENDS = ('sim', 'serial')
 
@@ -252,9 +252,11 @@ class SimBackend:
         # A deep reader history: DDS acknowledges a sample once it is in the history, so a
         # burst waits there for this (Python) callback instead of being overwritten, which
         # would leave a gap of samples (counted as lost input) on a loaded machine.
-        node.create_subscription(Vector3Stamped, 'sim/produced_field', self._on_field,
-                                 QoSProfile(depth=100_000,
-                                            reliability=ReliabilityPolicy.RELIABLE))
+        # In batches (node_main.batch_subscription): one executor wake-up per produced field
+        # cost more than the field itself, and at the coil's 1000 fields per wall second (10x)
+        # the driver fell behind and the whole session waited for it.
+        batch_subscription(node, Vector3Stamped, 'sim/produced_field', self._on_fields,
+                           QoSProfile(depth=100_000, reliability=ReliabilityPolicy.RELIABLE))
         node.create_subscription(
             Temperature, 'sim/chamber_temperature', self._on_chamber,
             QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
@@ -265,6 +267,11 @@ class SimBackend:
         node.get_logger().info(
             f'sim sensor {path or "(built-in LEMI-011B-class defaults)"}: '
             f'{node.get_parameter("rate_hz").value:g} Hz, noise {self.model.config.noise_T:g} T')
+
+    def _on_fields(self, msgs: list) -> None:
+        """Take a batch of produced fields, in arrival order."""
+        for msg in msgs:
+            self._on_field(msg)
 
     def _on_field(self, msg: Vector3Stamped) -> None:
         """Turn one produced field into the sensor samples whose grid times it completes."""
