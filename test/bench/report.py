@@ -507,6 +507,12 @@ NOTES = [
     '4898.9 ppm robust against 4630.3 plain (1.058x). The plain maximum-likelihood fit '
     'itself is 1.013x mag-cal on ai and 1.017x on hj2: what remains there is the cost '
     'function on 24 real shots whose residuals are thousands of ppm, not the robust fit.',
+    '- The default-session row of section 5 (135.6 s of wall time, 248 s of CPU) was '
+    'measured on 17dd20f, before commit f395e74: that run showed the sim driver taking one '
+    'produced field per executor wake-up and falling behind the coil, so that the session '
+    'waited some 100 s for it. With the driver taking its fields in batches, the same '
+    'default session took 37.2 s of wall time and 30.8 s of CPU (one run right after, same '
+    'idle machine; 141 s and 263 s for the code before it, in the run just before).',
     '- Section 5 (16 Dec 2026, evening): the node takes its readings in batches '
     '(`node_main.batch_subscription`: one executor wake-up takes up to 101 waiting messages, '
     'one lock and one vectorised correction per batch), which is why it outpaces the bare '
