@@ -254,6 +254,12 @@ def test_service_answers_before_data_and_after(graph, tmp_path):
 
         got = latched_calibrations(node, ['/calibration_node'])
         status = last_status(node, '/calibration_node')
+        # A refused fit before any reading leaves the node waiting: that state is what the
+        # harnesses wait on before they start the coil (an 'error' here let a coil start
+        # before the readings reached the node, and the fit lost its first steps).
+        spin_until(node, lambda: status, 30, 'a status')
+        assert status[-1].state == 'waiting', status[-1].message
+        assert 'no magnetometer readings' in status[-1].message
         graph.coil(steps=24)
         graph.driver(sensor=write_sensor(tmp_path / 'sensor.yaml'))
         start_coil(node)

@@ -525,7 +525,12 @@ class CalibrationNode(CalibrationServices, CalibrationStatusMixin, FreeModeMixin
     def _fit_failed(self, model: str, method: str, message: str) -> tuple[bool, str]:
         """Publish that a fit could not be made (the last good calibration stays in use)."""
         with self._lock:
-            self._set_state('error', message)
+            # Before any reading the node is still waiting, whatever a client asked: the
+            # state 'waiting' is what says "no readings yet" (a harness starts the coil only
+            # once it has left it), and the first readings move it to 'accumulating'.
+            readings = (self._free.readings if self._free is not None
+                        else self._accumulator.counts.readings)
+            self._set_state('error' if readings else 'waiting', message)
         # The latched ~/calibration keeps the last good calibration; the failure goes out on
         # ~/status and in the service answer.
         self._publish_status()
