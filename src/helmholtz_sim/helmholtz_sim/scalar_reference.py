@@ -34,7 +34,12 @@ from magcal_node.node_main import declare_table, run_node
 
 
 class ScalarReferenceModel:
-    """``F = |B| + offset + n``, ``n ~ N(0, noise^2)``, seeded: one draw per reading."""
+    """``F = |B| + offset + n``, ``n ~ N(0, noise^2)``.
+
+    The noise of a reading is the draw of ``rng_seed`` for its sim time: the same whenever that
+    time is read, whatever was read before (as the simulated magnetometer's,
+    :class:`~magcal_node.sensor_model.SensorModel`), so a session is reproducible.
+    """
 
     def __init__(self, noise_T: float = 0.1e-9, offset_T: float = 0.0, rng_seed: int = 0) -> None:
         """Set the noise [T rms], the absolute offset [T] and the RNG seed."""
@@ -42,17 +47,23 @@ class ScalarReferenceModel:
             raise ValueError(f'noise_T must not be negative, not {noise_T}')
         self.noise_T = float(noise_T)
         self.offset_T = float(offset_T)
-        self._rng = np.random.default_rng(rng_seed)
+        if rng_seed < 0:
+            raise ValueError(f'rng_seed must not be negative, not {rng_seed}')
+        self.rng_seed = int(rng_seed)
 
     @property
     def variance_T2(self) -> float:
         """Return the variance of a reading [T^2]."""
         return self.noise_T ** 2
 
-    def read(self, field_T: ArrayLike) -> float:
-        """Return one reading [T] of the modulus of ``field_T`` [T]."""
+    def read(self, field_T: ArrayLike, t_s: float) -> float:
+        """Return the reading [T] of the modulus of ``field_T`` [T] at sim time ``t_s`` [s]."""
         modulus = float(np.linalg.norm(np.asarray(field_T, dtype=float)))
-        noise = float(self._rng.normal(0.0, self.noise_T)) if self.noise_T > 0.0 else 0.0
+        noise = 0.0
+        if self.noise_T > 0.0:
+            stamp_ns = int(round(t_s * 1e9)) % (1 << 64)
+            rng = np.random.default_rng([self.rng_seed, stamp_ns])
+            noise = float(rng.normal(0.0, self.noise_T))
         return modulus + self.offset_T + noise
 
 
@@ -93,7 +104,7 @@ class ScalarReference(Node):
             out = ScalarField()
             out.header.stamp = Time(nanoseconds=grid_ns).to_msg()
             out.header.frame_id = self._frame_id
-            out.field = self._model.read(held)
+            out.field = self._model.read(held, grid_ns * 1e-9)
             out.variance = self._model.variance_T2
             self._pub.publish(out)
             self.readings += 1

@@ -14,16 +14,22 @@ from rclpy.time import Time
 def test_model_reads_the_modulus_with_the_stated_noise_and_offset():
     field = np.array([17e-6, 1.6e-6, 47.8e-6])
     exact = ScalarReferenceModel(noise_T=0.0, offset_T=2e-9)
-    assert exact.read(field) == pytest.approx(np.linalg.norm(field) + 2e-9, abs=1e-18)
+    assert exact.read(field, 0.0) == pytest.approx(np.linalg.norm(field) + 2e-9, abs=1e-18)
     model = ScalarReferenceModel(noise_T=0.1e-9, rng_seed=4)
-    readings = np.array([model.read(field) for _ in range(4000)]) - np.linalg.norm(field)
+    times = 0.25 * np.arange(4000)
+    readings = np.array([model.read(field, t) for t in times]) - np.linalg.norm(field)
     assert abs(readings.mean()) < 1e-11
     assert readings.std() == pytest.approx(0.1e-9, rel=0.05)
     assert model.variance_T2 == pytest.approx(1e-20)
+    # The noise is a function of the seed and the time, not of what was read before.
     again = ScalarReferenceModel(noise_T=0.1e-9, rng_seed=4)
-    assert again.read(field) - np.linalg.norm(field) == pytest.approx(readings[0], abs=1e-21)
+    assert again.read(field, times[9]) - np.linalg.norm(field) == readings[9]
+    other = ScalarReferenceModel(noise_T=0.1e-9, rng_seed=5)
+    assert other.read(field, times[9]) - np.linalg.norm(field) != readings[9]
     with pytest.raises(ValueError):
         ScalarReferenceModel(noise_T=-1.0)
+    with pytest.raises(ValueError):
+        ScalarReferenceModel(rng_seed=-1)
 
 
 @pytest.mark.ros

@@ -33,6 +33,11 @@ for ``S_i`` near 1 is the same as relative. The cubic non-linearity is ``nonline
 at a full-scale component. The temperature readings are ``T_S`` and ``T_A`` plus white noise
 of ``temperature_noise_C`` [degC] rms.
 
+The noise of a reading is a function of ``rng_seed`` and the reading's sim time: independent
+from one time to another, and the same whenever that time is read again. So what a driver
+publishes does not depend on when it joined the simulation or which readings it saw before,
+and a simulated session with a given seed is reproducible.
+
 Thermal chamber: :meth:`SensorModel.set_chamber` gives a zone (``'sensor'`` or
 ``'electronics'``) a program of chamber air setpoints, each from its stamp on. That zone's
 temperature then approaches the piecewise-constant air temperature with its time constant,
@@ -273,15 +278,21 @@ class Temperatures:
     electronics_C: float
 
 
+#: The noise streams of a sensor (the second word of their generators' keys).
+_FIELD_NOISE, _TEMPERATURE_NOISE = 0, 1
+
+
 class SensorModel:
     """The forward model of the module docstring, with seeded noise."""
 
     def __init__(self, config: SensorConfig = DEFAULT_CONFIG) -> None:
-        """Precompute ``P R`` and seed the noise generator with ``config.rng_seed``."""
+        """Precompute ``P R``; the noise is keyed by ``config.rng_seed`` (module docstring)."""
         self.config = config
         self._pr = (nonorthogonality_matrix(config.nonorthogonality_rad)
                     @ rotation_matrix_zyx(config.misalignment_rad))
-        self._rng = np.random.default_rng(config.rng_seed)
+        if config.rng_seed < 0:
+            raise SensorConfigError(f'sensor config: rng_seed must not be negative, not '
+                                    f'{config.rng_seed}')
         c = config
         self._s0 = np.array(c.sensitivity)
         self._ss = np.array(c.sensitivity_tempco_per_C)
@@ -348,7 +359,7 @@ class SensorModel:
     def raw(self, field_T: ArrayLike, t_s: float) -> NDArray[np.float64]:
         """Return one raw reading [T] of the field ``field_T`` [T] at sim time ``t_s`` [s].
 
-        Draws three noise values from the generator (when ``noise_T > 0``).
+        The noise (when ``noise_T > 0``) is the draw of ``rng_seed`` for time ``t_s``.
         """
         c = self.config
         y = self.sensitivity(t_s) * (self._pr @ np.asarray(field_T, dtype=float))
@@ -356,7 +367,7 @@ class SensorModel:
         if c.nonlinearity_T > 0.0:
             raw += c.nonlinearity_T * (y / c.full_scale_T) ** 3
         if c.noise_T > 0.0:
-            raw += self._rng.normal(0.0, c.noise_T, 3)
+            raw += self._noise(_FIELD_NOISE, t_s).normal(0.0, c.noise_T, 3)
         if c.quantization_T > 0.0:
             raw = c.quantization_T * np.round(raw / c.quantization_T)
         return raw
@@ -367,8 +378,13 @@ class SensorModel:
         sigma = self.config.temperature_noise_C
         if sigma == 0.0:
             return true
-        ns, na = self._rng.normal(0.0, sigma, 2)
+        ns, na = self._noise(_TEMPERATURE_NOISE, t_s).normal(0.0, sigma, 2)
         return Temperatures(true.sensor_C + float(ns), true.electronics_C + float(na))
+
+    def _noise(self, stream: int, t_s: float) -> np.random.Generator:
+        """Return the generator of ``stream``'s noise at sim time ``t_s`` [s] (to the ns)."""
+        stamp_ns = int(round(t_s * 1e9)) % (1 << 64)
+        return np.random.default_rng([self.config.rng_seed, stream, stamp_ns])
 
 
 def _approach(start: float, ambient: float, tau: float, t_s: float) -> float:

@@ -113,10 +113,17 @@ def test_noise_quantization_and_nonlinearity():
     noisy = SensorModel(STATIC.__class__(**{**STATIC.__dict__, 'noise_T': 1e-9, 'rng_seed': 3}))
     field = np.array([1e-5, 2e-5, -3e-5])
     clean = SensorModel(STATIC).raw(field, 0.0)
-    samples = np.array([noisy.raw(field, 0.0) for _ in range(20000)])
+    times = 0.01 * np.arange(20000)
+    samples = np.array([noisy.raw(field, t) for t in times])
     assert_allclose(samples.std(axis=0), 1e-9, rtol=0.03)
+    assert_allclose(samples.mean(axis=0), clean, rtol=0, atol=4.0 * 1e-9 / np.sqrt(20000))
+    # The noise is a function of the seed and the time: a reading read again, by another model
+    # of the same seed and in another order, is the same; another seed's is not.
     again = SensorModel(STATIC.__class__(**{**STATIC.__dict__, 'noise_T': 1e-9, 'rng_seed': 3}))
-    assert_allclose(again.raw(field, 0.0), samples[0], rtol=0, atol=0)
+    assert_allclose(again.raw(field, times[7]), samples[7], rtol=0, atol=0)
+    assert_allclose(noisy.raw(field, times[0]), samples[0], rtol=0, atol=0)
+    other = SensorModel(STATIC.__class__(**{**STATIC.__dict__, 'noise_T': 1e-9, 'rng_seed': 4}))
+    assert not np.allclose(other.raw(field, times[7]), samples[7], rtol=0, atol=1e-12)
 
     quantized = SensorModel(SensorConfig(**{**STATIC.__dict__, 'quantization_T': 1e-9}))
     raw = quantized.raw(field, 0.0)
@@ -136,7 +143,7 @@ def test_noise_quantization_and_nonlinearity():
 def test_temperature_readings_have_the_stated_noise():
     model = SensorModel(SensorConfig(temperature_noise_C=0.5, rng_seed=2))
     readings = np.array([[r.sensor_C, r.electronics_C]
-                         for r in (model.temperatures(0.0) for _ in range(20000))])
+                         for r in (model.temperatures(0.01 * k) for k in range(20000))])
     assert_allclose(readings.mean(axis=0), 20.0, atol=0.02)
     assert_allclose(readings.std(axis=0), 0.5, rtol=0.03)
     assert model.temperature_variance_C2 == 0.25
