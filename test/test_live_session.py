@@ -166,6 +166,44 @@ class TestHardIronSession:
         assert np.max(np.abs(product - np.eye(3))) < 300e-6, product - np.eye(3)
 
 
+def same_numbers(a, b, path=''):
+    """Return where JSON values ``a`` and ``b`` differ (numbers beyond 1e-12 relative)."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        if a.keys() != b.keys():
+            return [f'{path}: keys {sorted(a.keys() ^ b.keys())}']
+        return [d for k in a for d in same_numbers(a[k], b[k], f'{path}/{k}')]
+    if isinstance(a, list) and isinstance(b, list):
+        if len(a) != len(b):
+            return [f'{path}: lengths {len(a)} and {len(b)}']
+        return [d for i, (x, y) in enumerate(zip(a, b)) for d in same_numbers(x, y, f'{path}/{i}')]
+    if isinstance(a, (int, float)) and isinstance(b, (int, float)) and not isinstance(a, bool):
+        return [] if abs(a - b) <= 1e-12 * max(abs(a), abs(b)) else [f'{path}: {a!r} != {b!r}']
+    return [] if a == b else [f'{path}: {a!r} != {b!r}']
+
+
+def test_a_session_is_reproducible_from_its_seed(tmp_path):
+    """Two runs of one session with one seed give the same calibration (to 1e-12).
+
+    The realistic coil and sensor, so noise, coil drift and random walk are all in play; the
+    coil starts at a fixed sim time and the noise is keyed by sim time, so neither when the
+    nodes came up nor when the driver joined changes a reading.
+    """
+    results = []
+    for run in range(2):
+        tmp = tmp_path / f'run{run}'
+        tmp.mkdir()
+        out = subprocess.run(
+            [str(REPO / 'magcal'), 'session', '--steps', '24', '--rng-seed', '7', '--json',
+             '--out', str(tmp / 'cal.yaml'), '--domain-id', os.environ['ROS_DOMAIN_ID'],
+             '--log-dir', str(tmp / 'logs')],
+            capture_output=True, text=True, timeout=300, cwd=tmp)
+        assert out.returncode == 0, out.stderr[-2000:]
+        assert 'not reproducible' not in out.stderr, out.stderr[-2000:]
+        results.append(json.loads(out.stdout))
+    assert results[0]['success'] and results[0]['n_samples'] == 24
+    assert not same_numbers(results[0], results[1]), same_numbers(results[0], results[1])
+
+
 class Graph:
     """The coil, driver and calibration node processes of one test."""
 

@@ -141,16 +141,32 @@ class CoilSchedule:
         """Return whether the sequence is waiting to begin or in a step."""
         return self.state in (State.WAITING, State.SETTLING, State.DWELLING)
 
-    def start(self) -> tuple[bool, str]:
-        """Begin the sequence (idle), or resume the interrupted step (stopped)."""
+    def start(self, at_tick: int | None = None) -> tuple[bool, str]:
+        """Begin the sequence (idle), or resume the interrupted step (stopped).
+
+        From idle, step 0 begins ``start_delay`` ticks from now, or at tick ``at_tick`` when
+        that is later: a start at a given tick makes the timeline the same whenever the
+        request comes (a reproducible session). An ``at_tick`` already passed is said in the
+        message, and the delay holds.
+        """
         if self.state is State.IDLE:
-            if self.timing.start_delay_ticks > 0:
+            first = self._tick + self.timing.start_delay_ticks
+            late = ''
+            if at_tick is not None:
+                if at_tick >= first:
+                    first = int(at_tick)
+                else:
+                    late = (f' (tick {at_tick} asked for had passed: the timeline is not the '
+                            'requested one)')
+            if first > self._tick:
                 self.state = State.WAITING
-                self._state_tick = self._tick + self.timing.start_delay_ticks
-                delay = self.timing.start_delay_ticks * self.timing.tick_ns * 1e-9
-                return True, f'sequence {self.sequence_id} begins in {delay:g} s of sim time'
+                self._state_tick = first
+                delay = (first - self._tick) * self.timing.tick_ns * 1e-9
+                begin = (self.start_ns + first * self.timing.tick_ns) * 1e-9
+                return True, (f'sequence {self.sequence_id} begins in {delay:g} s of sim time, '
+                              f'at {begin:.3f} s{late}')
             self._pending.append(self._begin_step(0, self._tick))
-            return True, f'sequence {self.sequence_id} started'
+            return True, f'sequence {self.sequence_id} started{late}'
         if self.state is State.STOPPED:
             self._pending.append(self._begin_step(self.step_index, self._tick))
             return True, f'sequence {self.sequence_id} resumed at step {self.step_index}'

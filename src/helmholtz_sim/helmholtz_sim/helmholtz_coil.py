@@ -15,7 +15,9 @@ Topics (published):
 - ``/clock`` (rosgraph_msgs/Clock; reliable, depth 10): the sim time.
 
 Services (std_srvs/Trigger): ``~/start`` (begin, or resume a stopped step), ``~/stop`` (coil
-off, resumable), ``~/restart`` (step 0 now with a new sequence id).
+off, resumable), ``~/restart`` (step 0 now with a new sequence id). With ``start_at_s`` set,
+step 0 begins at that sim time when the start comes before it, so the timeline does not depend
+on when the request came; ``speed_until_start`` paces sim time until the start.
 
 Sim time: tick ``n`` is at ``start_time_s + n * tick_s``, and sim time runs at ``speed``
 times wall time. A steady (wall) timer wakes every ``wakeup_period_s`` (or every
@@ -97,12 +99,17 @@ class HelmholtzCoil(Node):
         self._ticks_done = 0
         self._wall_clock = Clock(clock_type=ClockType.STEADY_TIME)
         self._timer = None
-        self._set_pacing(self._speed)
+        start_at_s = float(get('start_at_s'))
+        self._start_at_tick = (int(round((start_at_s - float(get('start_time_s')))
+                                         / self._tick_s)) if start_at_s > 0.0 else None)
+        until_start = float(get('speed_until_start'))
+        self._set_pacing(until_start if until_start > 0.0 and not get('autostart')
+                         else self._speed)
         self.get_logger().info(
             f'{steps} steps of {get("field_T") * 1e6:g} uT, {"ideal" if get("ideal") else "real"}'
             f' coil, tick {self._tick_s:g} s at {self._speed:g}x wall time')
         if get('autostart'):
-            self._log_answer('autostart', *self._schedule.start())
+            self._log_answer('autostart', *self._schedule.start(self._start_at_tick))
 
     # -- parameters ----------------------------------------------------------------------
 
@@ -141,6 +148,16 @@ class HelmholtzCoil(Node):
              'subscribers can connect [s, sim].',
              (0.0, 1e6)),
             ('autostart', True, 'Start the sequence when the node starts.'),
+            ('start_at_s', 0.0,
+             'Sim time at which step 0 begins when the sequence is started, if that is later '
+             'than start_delay_s after the start; then the timeline, and with seeded noise '
+             'every reading, is the same whenever the start comes (0: start_delay_s after '
+             'the start) [s, sim].',
+             (0.0, 1e9)),
+            ('speed_until_start', 0.0,
+             'Sim seconds per wall second until the sequence is started, then speed; a slow '
+             'pace gives the other nodes wall time to come up before start_at_s (0: speed).',
+             (0.0, 1000.0)),
             ('frame_id', 'coil', 'Frame of field_command and sim/produced_field.'),
             ('ideal', False, 'Exact coil: no coil errors, residual field, noise or lag.'),
             ('coil_constant_error_ppm', list(d.coil_constant_error_ppm),
@@ -172,12 +189,12 @@ class HelmholtzCoil(Node):
         """Apply a new ``speed`` (the only parameter that may change at run time)."""
         for parameter in parameters:
             if parameter.name == 'speed':
-                self._set_pacing(float(parameter.value))
+                self._speed = float(parameter.value)
+                self._set_pacing(self._speed)
                 self.get_logger().info(f'speed set to {self._speed:g}x wall time')
 
     def _set_pacing(self, speed: float) -> None:
         """(Re)create the wall timer for ``speed``; the next tick is due now."""
-        self._speed = speed
         self._wall_tick = self._tick_s / speed
         self._wall_origin = time.monotonic() - self._ticks_done * self._wall_tick
         if self._timer is not None:
@@ -239,8 +256,12 @@ class HelmholtzCoil(Node):
 
     def _on_start(self, request: Trigger.Request, response: Trigger.Response
                   ) -> Trigger.Response:
-        """Begin the sequence, or resume a stopped one."""
-        return self._answer('start', self._schedule.start, response)
+        """Begin the sequence (at start_at_s if that is later), or resume a stopped one."""
+        response = self._answer('start', lambda: self._schedule.start(self._start_at_tick),
+                                response)
+        if response.success:
+            self._set_pacing(self._speed)
+        return response
 
     def _on_stop(self, request: Trigger.Request, response: Trigger.Response
                  ) -> Trigger.Response:

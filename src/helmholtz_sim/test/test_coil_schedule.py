@@ -54,6 +54,27 @@ def test_full_sequence_events_and_produced_field():
     assert_allclose(produced[19:], 0.0)
 
 
+def test_a_start_at_a_tick_gives_the_same_timeline_whenever_it_comes():
+    """Step 0 begins at the tick asked for, whether the start came at tick 3 or 10."""
+    timelines = []
+    for requested_at in (3, 10):
+        schedule = _schedule(settle=2, dwell=3, delay=4)
+        _run(schedule, requested_at)
+        ok, message = schedule.start(at_tick=20)
+        assert ok and 'at 0.200 s' in message, message
+        events = [(t.stamp_ns, e) for t in _run(schedule, 40 - requested_at) for e in t.events]
+        timelines.append(events)
+    assert timelines[0] == timelines[1]
+    assert timelines[0][0][1].stamp_ns == 20 * TICK_NS and timelines[0][0][1].step_index == 0
+    # Asked for a tick the delay has already passed: the delay holds, and the answer says so.
+    late = _schedule(settle=2, dwell=3, delay=4)
+    _run(late, 18)
+    ok, message = late.start(at_tick=20)
+    assert ok and 'had passed' in message
+    first = next(e for t in _run(late, 10) for e in t.events)
+    assert first.stamp_ns == 22 * TICK_NS
+
+
 def test_zero_settle_time_emits_both_events_on_one_tick():
     schedule = _schedule(settle=0, dwell=2)
     schedule.start()

@@ -108,6 +108,8 @@ class _Session:
             'helmholtz_coil': {'use_sim_time': False, 'steps': args.steps,
                                'field_T': float(self.field), 'speed': float(args.speed),
                                'rng_seed': args.rng_seed, 'autostart': False,
+                               'start_at_s': COIL_START_AT_S,
+                               'speed_until_start': COIL_SPEED_UNTIL_START,
                                'ideal': bool(args.ideal_coil), **args.coil_params},
             'magnetometer_driver': {'use_sim_time': True, 'backend': 'sim', 'reliable': True,
                                     'rng_seed': args.rng_seed + 1,
@@ -213,6 +215,13 @@ class _Session:
 #: How long [s] a domain is watched for other participants before a session takes it.
 DOMAIN_CHECK_S = 1.5
 
+#: The coil session's step 0 begins at this sim time [s], whenever the graph is up before it,
+#: and sim time runs at COIL_SPEED_UNTIL_START until the start: so a session's timeline, and
+#: with the seeded noise keyed by time every reading, is the same from run to run (30 s of
+#: wall time for the nodes to come up; they take 3 to 8 s here).
+COIL_START_AT_S = 30.0
+COIL_SPEED_UNTIL_START = 1.0
+
 
 def _nodes_on_domain(domain: int) -> list[str]:
     """Return the names of the nodes already on ROS domain ``domain`` (watched briefly)."""
@@ -315,7 +324,14 @@ def _drive(session: _Session) -> int:
     display = _Display(sys.stderr.isatty())
     with client_node('magcal_session') as node:
         latest = {}
-        node.create_subscription(FieldCommand, '/field_command', display.on_command,
+        first_step: list = []
+
+        def on_command(msg: FieldCommand) -> None:
+            display.on_command(msg)
+            if msg.step_index == 0 and not msg.settled and not first_step:
+                first_step.append(msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec)
+
+        node.create_subscription(FieldCommand, '/field_command', on_command,
                                  QoSProfile(depth=10_000, reliability=ReliabilityPolicy.RELIABLE,
                                             durability=DurabilityPolicy.TRANSIENT_LOCAL))
         node.create_subscription(CalibrationStatus, '/calibration_node/status',
@@ -338,6 +354,13 @@ def _drive(session: _Session) -> int:
         started = call_service(node, Trigger, f'/{source}/start', Trigger.Request())
         if not started.success:
             raise GraphError(f'the {source} did not start: {started.message}')
+        if source == 'helmholtz_coil':
+            spin_until(node, lambda: first_step, max(deadline - time.monotonic(), 0.0),
+                       'step 0', session.check_children)
+            if abs(first_step[0] - COIL_START_AT_S) > 1e-6:
+                print(f'magcal session: warning: the nodes came up after {COIL_START_AT_S:g} s '
+                      f'of sim time, so step 0 began at {first_step[0]:.2f} s: this session '
+                      'is not reproducible from its seed', file=sys.stderr)
         while 'calibration' not in latest:
             status = latest.get('status')
             if status is not None and status.state == 'error':
