@@ -101,17 +101,23 @@ def publisher_limited(pub_report: dict[str, Any], rate: float) -> bool:
     return not pub_report.get('publish_rate', 0.0) >= PUBLISHER_MARGIN * rate
 
 
+#: How long [s] a bare subscriber may take over its readings: at the 308 msg/s of the run of
+#: 16 Dec 2026, 10^5 readings take 325 s, and its old 300 s cut two runs short.
+BARE_TIMEOUT_S = 900.0
+
+
 def bare_subscriber(count: int, executor: str = 'single') -> dict[str, Any]:
     """Measure the bare subscriber's ingestion of ``count`` readings published flat out."""
     sub = subprocess.Popen([sys.executable, str(PEERS / 'bare_subscriber.py'),
-                            '--count', str(count + 1), '--executor', executor],
+                            '--count', str(count + 1), '--executor', executor,
+                            '--timeout', str(BARE_TIMEOUT_S)],
                            stdout=subprocess.PIPE,
                            stderr=subprocess.PIPE, text=True, env=_env(_domain('node')),
                            start_new_session=True)
     pub = _publisher(['--count', str(count), '--steps', '100'])
     try:
         pub_report = _finish(pub, 600)
-        sub_report = _finish(sub, 120)
+        sub_report = _finish(sub, BARE_TIMEOUT_S + 30.0)
     finally:
         _kill(pub)
         _kill(sub)
