@@ -109,6 +109,7 @@ class _Session:
                                'field_T': float(self.field), 'speed': float(args.speed),
                                'rng_seed': args.rng_seed, 'autostart': False,
                                'start_at_s': COIL_START_AT_S,
+                               'start_delay_s': COIL_START_DELAY_S,
                                'speed_until_start': COIL_SPEED_UNTIL_START,
                                'ideal': bool(args.ideal_coil), **args.coil_params},
             'magnetometer_driver': {'use_sim_time': True, 'backend': 'sim', 'reliable': True,
@@ -215,12 +216,15 @@ class _Session:
 #: How long [s] a domain is watched for other participants before a session takes it.
 DOMAIN_CHECK_S = 1.5
 
-#: The coil session's step 0 begins at this sim time [s], whenever the graph is up before it,
-#: and sim time runs at COIL_SPEED_UNTIL_START until the start: so a session's timeline, and
-#: with the seeded noise keyed by time every reading, is the same from run to run (30 s of
-#: wall time for the nodes to come up; they take 3 to 8 s here).
-COIL_START_AT_S = 30.0
-COIL_SPEED_UNTIL_START = 1.0
+#: The coil session's step 0 begins at this sim time [s] whenever the graph is up before it
+#: (its start then comes at least COIL_START_DELAY_S earlier), and sim time runs at
+#: COIL_SPEED_UNTIL_START until the start: so a session's timeline, and with the seeded noise
+#: keyed by time every reading, is the same from run to run. At 0.1x the nodes have 40 s of
+#: wall time to come up (they take 3 to 4 s here), readings still flow before the start, and
+#: little sim time is run for nothing (the coil used to run 30 to 40 s of it at 10x).
+COIL_START_AT_S = 5.0
+COIL_START_DELAY_S = 1.0
+COIL_SPEED_UNTIL_START = 0.1
 
 
 def _nodes_on_domain(domain: int) -> list[str]:
