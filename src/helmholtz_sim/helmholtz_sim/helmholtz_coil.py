@@ -257,11 +257,8 @@ class HelmholtzCoil(Node):
     def _on_start(self, request: Trigger.Request, response: Trigger.Response
                   ) -> Trigger.Response:
         """Begin the sequence (at start_at_s if that is later), or resume a stopped one."""
-        response = self._answer('start', lambda: self._schedule.start(self._start_at_tick),
-                                response)
-        if response.success:
-            self._set_pacing(self._speed)
-        return response
+        return self._running_at_speed(self._answer(
+            'start', lambda: self._schedule.start(self._start_at_tick), response))
 
     def _on_stop(self, request: Trigger.Request, response: Trigger.Response
                  ) -> Trigger.Response:
@@ -271,7 +268,13 @@ class HelmholtzCoil(Node):
     def _on_restart(self, request: Trigger.Request, response: Trigger.Response
                     ) -> Trigger.Response:
         """Begin step 0 with a new sequence id."""
-        return self._answer('restart', self._schedule.restart, response)
+        return self._running_at_speed(self._answer('restart', self._schedule.restart, response))
+
+    def _running_at_speed(self, response: Trigger.Response) -> Trigger.Response:
+        """Leave speed_until_start's pace for speed once a request began the sequence."""
+        if response.success:
+            self._set_pacing(self._speed)
+        return response
 
     def _answer(self, name: str, action: Callable[[], tuple[bool, str]],
                 response: Trigger.Response) -> Trigger.Response:

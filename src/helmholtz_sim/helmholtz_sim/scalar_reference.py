@@ -29,7 +29,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.time import Time
 
-from magcal_node.sensor_model import SampleGrid
+from magcal_node.sensor_model import noise_generator, SampleGrid, SCALAR_REFERENCE_NOISE
 from magcal_node.node_main import declare_table, run_node
 
 
@@ -61,8 +61,7 @@ class ScalarReferenceModel:
         modulus = float(np.linalg.norm(np.asarray(field_T, dtype=float)))
         noise = 0.0
         if self.noise_T > 0.0:
-            stamp_ns = int(round(t_s * 1e9)) % (1 << 64)
-            rng = np.random.default_rng([self.rng_seed, stamp_ns])
+            rng = noise_generator(self.rng_seed, SCALAR_REFERENCE_NOISE, t_s)
             noise = float(rng.normal(0.0, self.noise_T))
         return modulus + self.offset_T + noise
 

@@ -123,6 +123,28 @@ def test_coil_services_start_stop_restart(ros):
     assert 'speed set to 2x' in ros.output(coil)
 
 
+def test_coil_starts_at_start_at_s_and_runs_at_speed_once_started(ros):
+    """Step 0 lands on start_at_s; start and restart both leave the slow pre-start pace.
+
+    At speed_until_start 0.01x one sequence (90 ticks) would take 90 s of wall time; at the
+    speed of 5x it takes 0.2 s, so a sequence complete within 20 s shows the pace changed.
+    """
+    commands: list[FieldCommand] = []
+    ros.node.create_subscription(FieldCommand, 'field_command', commands.append, LATCHED)
+    slow = {**SHORT, 'speed_until_start': 0.01, 'start_at_s': 0.5}
+    for request, sequence_id in (('start', 1), ('restart', 2)):
+        commands.clear()
+        coil = ros.launch(COIL, slow)
+        assert ros.call(Trigger, f'/helmholtz_coil/{request}').success, ros.output(coil)
+        assert ros.spin_until(lambda: any(c.step_index == c.step_count for c in commands)), (
+            request, ros.output(coil))
+        first = next(c for c in commands if c.step_index == 0 and not c.settled)
+        assert first.sequence_id == sequence_id
+        if request == 'start':  # restart begins step 0 at the next tick, by design
+            assert Time.from_msg(first.header.stamp).nanoseconds == 500_000_000
+        assert ros.stop(coil) == 0
+
+
 def test_coil_drives_the_simulated_magnetometer(ros, tmp_path):
     config = SensorConfig(offset_T=(300e-9, -150e-9, 80e-9), sensitivity=(1.003, 0.998, 1.001),
                           nonorthogonality_rad=(2e-3, -1e-3, 1.5e-3),

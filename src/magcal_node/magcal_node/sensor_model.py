@@ -278,8 +278,19 @@ class Temperatures:
     electronics_C: float
 
 
-#: The noise streams of a sensor (the second word of their generators' keys).
-_FIELD_NOISE, _TEMPERATURE_NOISE = 0, 1
+#: The simulation's noise streams (the second word of their generators' keys): the
+#: magnetometer's field and temperature readings, and the scalar reference's.
+FIELD_NOISE, TEMPERATURE_NOISE, SCALAR_REFERENCE_NOISE = 0, 1, 2
+
+
+def noise_generator(rng_seed: int, stream: int, t_s: float) -> np.random.Generator:
+    """Return the generator of ``stream``'s noise at sim time ``t_s`` [s] (to the ns).
+
+    The one keying of the simulation's noise (module docstring): the same for the same seed,
+    stream and time, whatever was drawn before; independent from one time to another.
+    """
+    stamp_ns = int(round(t_s * 1e9)) % (1 << 64)
+    return np.random.default_rng([rng_seed, stream, stamp_ns])
 
 
 class SensorModel:
@@ -367,7 +378,7 @@ class SensorModel:
         if c.nonlinearity_T > 0.0:
             raw += c.nonlinearity_T * (y / c.full_scale_T) ** 3
         if c.noise_T > 0.0:
-            raw += self._noise(_FIELD_NOISE, t_s).normal(0.0, c.noise_T, 3)
+            raw += noise_generator(c.rng_seed, FIELD_NOISE, t_s).normal(0.0, c.noise_T, 3)
         if c.quantization_T > 0.0:
             raw = c.quantization_T * np.round(raw / c.quantization_T)
         return raw
@@ -378,13 +389,9 @@ class SensorModel:
         sigma = self.config.temperature_noise_C
         if sigma == 0.0:
             return true
-        ns, na = self._noise(_TEMPERATURE_NOISE, t_s).normal(0.0, sigma, 2)
+        rng = noise_generator(self.config.rng_seed, TEMPERATURE_NOISE, t_s)
+        ns, na = rng.normal(0.0, sigma, 2)
         return Temperatures(true.sensor_C + float(ns), true.electronics_C + float(na))
-
-    def _noise(self, stream: int, t_s: float) -> np.random.Generator:
-        """Return the generator of ``stream``'s noise at sim time ``t_s`` [s] (to the ns)."""
-        stamp_ns = int(round(t_s * 1e9)) % (1 << 64)
-        return np.random.default_rng([self.config.rng_seed, stream, stamp_ns])
 
 
 def _approach(start: float, ambient: float, tau: float, t_s: float) -> float:
