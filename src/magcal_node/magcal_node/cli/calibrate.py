@@ -32,8 +32,8 @@ from ..calibration.errors import MagcalError
 from ..calibration.heading import heading_error_deg, heading_noise_deg
 from ..coverage_map import AZIMUTH_EDGES_DEG, coverage_map_text, Z_EDGES
 from ..reference_field import add_site_arguments, FIELD_HELP, reference_modulus
-from .ros_graph import (call_service, client_node, GraphError, NodeProcess, ros_args,
-                        service_available, spin_for, spin_until, terminate_as_interrupt)
+from .ros_graph import (call_service, client_node, deferred_interrupts, GraphError, NodeProcess,
+                        ros_args, service_available, spin_for, spin_until)
 
 HELP = ("calibrate a robot's magnetometer live: turn it by hand in the Earth's field "
         '(no coil; any sensor_msgs/MagneticField topic)')
@@ -212,7 +212,7 @@ def run(args: argparse.Namespace) -> int:
                            ros_args(NODE, ns, params, {'magnetic_field': args.topic}),
                            log_dir, env=dict(os.environ))
         try:
-            with terminate_as_interrupt():
+            with deferred_interrupts():
                 status = _follow(node, proc, args, ns)
                 try:
                     result, saved = _commit(node, proc, ns, out)

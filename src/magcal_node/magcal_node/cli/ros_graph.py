@@ -73,7 +73,10 @@ def _die_with_parent() -> None:
 
 @contextlib.contextmanager
 def terminate_as_interrupt() -> Iterator[None]:
-    """Turn SIGTERM into KeyboardInterrupt meanwhile, so cleanup code runs on `kill`."""
+    """Turn SIGTERM into KeyboardInterrupt meanwhile, so cleanup code runs on `kill`.
+
+    For a process that makes no rclpy calls; one that does uses :func:`deferred_interrupts`.
+    """
     def interrupt(signum, frame):
         raise KeyboardInterrupt
 
@@ -82,6 +85,40 @@ def terminate_as_interrupt() -> Iterator[None]:
         yield
     finally:
         signal.signal(signal.SIGTERM, previous)
+
+
+#: The signal a :func:`deferred_interrupts` handler caught and no safe point has raised yet.
+_pending_signal: list = []
+
+
+@contextlib.contextmanager
+def deferred_interrupts() -> Iterator[None]:
+    """Meanwhile, Ctrl-C and SIGTERM raise KeyboardInterrupt at the next safe point.
+
+    A KeyboardInterrupt raised by the signal itself can land inside an rclpy call, whose
+    bindings then fail with a RuntimeError instead (seen: an internal error, exit 70, about
+    one Ctrl-C in six). So the handlers only note the signal, and the waiting loops of this
+    module (:func:`spin_for`, :func:`call_service`, :func:`wait_for_service`) raise it
+    between two rclpy calls; so does leaving this context, so that no signal is lost.
+    """
+    def note(signum, frame):
+        _pending_signal.append(signum)
+
+    previous = {sig: signal.signal(sig, note) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+        raise_pending_interrupt()
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+        _pending_signal.clear()
+
+
+def raise_pending_interrupt() -> None:
+    """Raise KeyboardInterrupt if a :func:`deferred_interrupts` handler caught a signal."""
+    if _pending_signal:
+        _pending_signal.clear()
+        raise KeyboardInterrupt
 
 
 class NodeProcess:
@@ -157,6 +194,7 @@ def spin_for(node, seconds: float) -> None:
     end = time.monotonic() + seconds
     while time.monotonic() < end:
         rclpy.spin_once(node, timeout_sec=min(0.05, max(0.0, end - time.monotonic())))
+        raise_pending_interrupt()
 
 
 def spin_until(node, predicate: Callable[[], bool], timeout: float, what: str,
@@ -273,6 +311,7 @@ def wait_for_service(node, client, name: str, timeout: float) -> None:
     """Wait until the service behind ``client`` is available, or raise GraphError."""
     end = time.monotonic() + timeout
     while not client.wait_for_service(timeout_sec=0.1):
+        raise_pending_interrupt()
         if time.monotonic() > end:
             raise GraphError(f'service {name} is not available after {timeout:.0f} s '
                              '(is the node running, on this ROS_DOMAIN_ID?)')
@@ -291,6 +330,7 @@ def call_service(node, srv_type, name: str, request, timeout: float = 10.0):
             if time.monotonic() > end:
                 raise GraphError(f'service {name} did not answer within {timeout:.0f} s')
             rclpy.spin_once(node, timeout_sec=0.05)
+            raise_pending_interrupt()
         return future.result()
     finally:
         node.destroy_client(client)

@@ -32,8 +32,8 @@ from ..calibration import format_summary
 from ..calibration.errors import MagcalError
 from ..certificate_file import budget_outputs
 from ..coverage_map import coverage_map_text
-from .ros_graph import (GraphError, Link, NodeProcess, call_service, client_node, ros_args,
-                        service_available, spin_for, spin_until, terminate_as_interrupt,
+from .ros_graph import (call_service, client_node, deferred_interrupts, GraphError, Link,
+                        NodeProcess, ros_args, service_available, spin_for, spin_until,
                         wait_for_links, wait_for_readings)
 from .session_scenarios import (add_arguments, COIL_DWELL_S, COIL_SETTLE_S,  # noqa: F401
                                 NODES, ORSTED_NODES, validate)
@@ -267,7 +267,7 @@ def run(args: argparse.Namespace) -> int:
     session = _Session(args, field)
     print(f'magcal session: ROS_DOMAIN_ID={domain}, logs in {session.log_dir}', file=sys.stderr)
     try:
-        with terminate_as_interrupt():
+        with deferred_interrupts():
             session.start_nodes()
             return _drive(session)
     except KeyboardInterrupt:
