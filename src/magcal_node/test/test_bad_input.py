@@ -262,10 +262,36 @@ def test_a_malicious_calibration_file_runs_nothing(tmp_path, sphere, capsys, pay
 # -- paths that are not data files (in a subprocess: a hang must fail, not block the run) ----
 
 
-def magcal_subprocess(*args, timeout=60):
-    return subprocess.run([sys.executable, '-m', 'magcal_node.cli', *args],
+#: Runs each command line of the JSON list in argv[1] through ``magcal``'s main in this one
+#: process, and prints a JSON list of [exit code, stderr] per command.
+RUN_EACH = """
+import contextlib, io, json, sys
+from magcal_node.cli import main
+done = []
+for argv in json.loads(sys.argv[1]):
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err):
+        try:
+            code = main(argv)
+        except SystemExit as exc:
+            code = exc.code
+    done.append([code, err.getvalue()])
+print(json.dumps(done))
+"""
+
+
+def magcal_each(commands, timeout=60):
+    """Run each of ``commands`` (argument lists of ``magcal``) in one child process.
+
+    A child, not this process, because opening a FIFO with no writer may block: the time-out
+    then fails the test rather than hanging the suite. One child for all of them, because
+    each start costs the imports (about two seconds here). Returns [(exit code, stderr)].
+    """
+    done = subprocess.run([sys.executable, '-c', RUN_EACH, json.dumps(commands)],
                           capture_output=True, text=True, timeout=timeout,
                           stdin=subprocess.DEVNULL)
+    assert done.returncode == 0, done.stderr[-2000:]
+    return [tuple(item) for item in json.loads(done.stdout)]
 
 
 def special_paths(tmp_path):
@@ -287,23 +313,26 @@ def special_paths(tmp_path):
 
 
 def test_fit_of_paths_that_are_no_data_files(tmp_path):
-    for what, path in special_paths(tmp_path).items():
-        done = magcal_subprocess('fit', path, '--field', '50uT')
-        assert done.returncode == 1, (what, done.stderr)
-        line = one_error_line(done.stderr)
-        assert 'Traceback' not in done.stderr, (what, done.stderr)
+    paths = special_paths(tmp_path)
+    done = magcal_each([['fit', path, '--field', '50uT'] for path in paths.values()])
+    for (what, path), (code, err) in zip(paths.items(), done, strict=True):
+        assert code == 1, (what, err)
+        line = one_error_line(err)
+        assert 'Traceback' not in err, (what, err)
         assert path in line, (what, line)
 
 
 def test_apply_with_paths_that_are_no_files(tmp_path, sphere, good_calibration):
     _, raw = sphere
     data = write_csv(tmp_path / 'in.csv', raw)
-    for what, path in special_paths(tmp_path).items():
-        for args in (['--calibration', path, data], ['--calibration', str(good_calibration),
-                                                     path]):
-            done = magcal_subprocess('apply', *args, '--out', str(tmp_path / 'out.csv'))
-            assert done.returncode == 1, (what, args, done.stderr)
-            one_error_line(done.stderr, 'apply')
+    cases = [(what, args) for what, path in special_paths(tmp_path).items()
+             for args in (['--calibration', path, data],
+                          ['--calibration', str(good_calibration), path])]
+    done = magcal_each([['apply', *args, '--out', str(tmp_path / 'out.csv')]
+                        for _, args in cases])
+    for (what, args), (code, err) in zip(cases, done, strict=True):
+        assert code == 1, (what, args, err)
+        one_error_line(err, 'apply')
     assert not (tmp_path / 'out.csv').exists()
     assert isinstance(pathlib.Path(data), pathlib.Path)
 
