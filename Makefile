@@ -12,7 +12,7 @@ NONE_SELECTED_OK := || [[ $$? -eq 5 ]]
 help:
 	@echo 'make build   bootstrap .venv and colcon build (only what changed)'
 	@echo 'make lint    flake8 at 99 columns with pep257 docstrings, as ament does; import contracts'
-	@echo 'make test    build, lint, then every test but the soak runs (pure ones on 2 workers; CI)'
+	@echo 'make test    build, lint, every test but the soak: 2 workers, then the serial ones (CI)'
 	@echo 'make test-fast  the pure tests: no ROS graph, nothing slow (a quick loop)'
 	@echo 'make soak    the long runs (marker slow: the ten-minute load test; CI)'
 	@echo 'make bench   the benchmarks: writes BENCHMARKS.md and bench-out/benchmarks.json'
@@ -27,13 +27,14 @@ lint: build
 	@$(ENV) python -m flake8 $(LINT_PATHS) && echo 'lint: flake8 + pep257 clean'
 	@$(ENV) lint-imports --no-cache --no-logo .importlinter
 
-# The pure tests on two workers (test files whole, --dist loadfile, so that a module's or a
-# class's fixture runs once), then the ROS-graph tests one at a time: two simulated sessions
-# at once on two cores fall behind their real-time rates (measured: sessions timed out and
-# the 1 kHz load test lost readings with -n 2).
+# Every test but the serial and slow ones on two workers (test files whole, --dist loadfile,
+# so that a module's or a class's fixture runs once; the ROS-graph files, collected first, get
+# the workers first), then the serial ones alone: the load tests' rates and latency bounds and
+# the stretches timed in wall seconds do not hold beside another session on two cores
+# (measured: 3 of 60 service calls of the 1 kHz test over 100 ms with -n 2).
 test: lint
-	@$(ENV) python -m pytest -m 'not ros and not slow' -n 2 --dist loadfile $(NONE_SELECTED_OK)
-	@$(ENV) python -m pytest -m 'ros and not slow' $(NONE_SELECTED_OK)
+	@$(ENV) python -m pytest -m 'not serial and not slow' -n 2 --dist loadfile $(NONE_SELECTED_OK)
+	@$(ENV) python -m pytest -m 'serial and not slow' $(NONE_SELECTED_OK)
 
 test-fast: build
 	@$(ENV) python -m pytest -m 'not ros and not slow' $(NONE_SELECTED_OK)

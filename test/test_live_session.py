@@ -61,28 +61,39 @@ def truth_vector(config: dict) -> np.ndarray:
 
 
 class TestSession:
-    """`./magcal session` with a known sensor and an ideal coil recovers the sensor's truth."""
+    """`./magcal session` with a known sensor and an ideal coil recovers the sensor's truth.
+
+    `make test` runs a session of 100 steps, `make soak` also the default 200: the same
+    assertions, each against the bound and noise floor of its own length.
+    """
+
+    @pytest.fixture(scope='class', params=[
+        pytest.param(100, id='100_steps'),
+        pytest.param(STEPS, id='default', marks=pytest.mark.slow)])
+    @classmethod
+    def steps(cls, request) -> int:
+        return request.param
 
     @pytest.fixture(scope='class')
     @classmethod
-    def session(cls, tmp_path_factory):
+    def session(cls, tmp_path_factory, steps):
         tmp = tmp_path_factory.mktemp('session')
         sensor = write_sensor(tmp / 'sensor.yaml')
         out = subprocess.run(
             [str(REPO / 'magcal'), 'session', '--sensor-config', str(sensor), '--ideal-coil',
-             '--steps', str(STEPS), '--json', '--out', str(tmp / 'cal.yaml'),
+             '--steps', str(steps), '--json', '--out', str(tmp / 'cal.yaml'),
              '--report', str(tmp / 'report'),
              '--domain-id', os.environ['ROS_DOMAIN_ID'], '--log-dir', str(tmp / 'logs')],
             capture_output=True, text=True, timeout=300, cwd=tmp)
         return out, tmp
 
-    def test_exits_zero_with_json_and_writes_the_file(self, session):
+    def test_exits_zero_with_json_and_writes_the_file(self, session, steps):
         out, tmp = session
         assert out.returncode == 0, out.stderr
         result = json.loads(out.stdout)
         assert result['success'] and result['model'] == 'linear12'
         assert result['method'] == 'vector'
-        assert result['n_samples'] == STEPS
+        assert result['n_samples'] == steps
         saved = yaml.safe_load((tmp / 'cal.yaml').read_text())
         assert saved['model'] == 'linear12'
 
@@ -109,12 +120,12 @@ class TestSession:
         error = np.abs(estimate - truth_vector(SENSOR))
         assert np.all(error <= 4.0 * sigma), dict(zip(names, error / sigma))
 
-    def test_reported_sigma_within_one_and_a_half_of_the_bound(self, session):
+    def test_reported_sigma_within_one_and_a_half_of_the_bound(self, session, steps):
         result = json.loads(session[0].stdout)
         names = default_parameter_names('linear12', 'vector')
         sigma = np.array([result['std'][n] for n in names])
         truth = truth_vector(SENSOR)
-        reference = field_sequence(STEPS, FIELD_T, rng_seed=0)
+        reference = field_sequence(steps, FIELD_T, rng_seed=0)
         matrix, offset = truth[:9].reshape(3, 3), truth[9:]
         raw = np.linalg.solve(matrix, reference.T).T + offset
         design = CalibrationData(raw=raw, reference_vector=reference)
@@ -123,10 +134,10 @@ class TestSession:
         ratio = sigma / bound
         assert np.all((ratio > 1 / 1.5) & (ratio < 1.5)), dict(zip(names, ratio))
 
-    def test_residual_matches_the_simulated_noise_floor(self, session):
+    def test_residual_matches_the_simulated_noise_floor(self, session, steps):
         result = json.loads(session[0].stdout)
         floor = (SENSOR['noise_T'] / np.sqrt(READINGS_PER_STEP)
-                 * np.sqrt(1.0 - 12.0 / (3.0 * STEPS)))
+                 * np.sqrt(1.0 - 12.0 / (3.0 * steps)))
         assert abs(result['residual_rms_T'] / floor - 1.0) < 0.2
 
 

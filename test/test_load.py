@@ -19,8 +19,8 @@ import time
 import numpy as np
 import pytest
 
-#: Every test here runs nodes or an rclpy context on the graph.
-pytestmark = pytest.mark.ros
+#: Every test here runs nodes on the graph and holds them to a rate and a latency: alone.
+pytestmark = [pytest.mark.ros, pytest.mark.serial]
 
 HERE = pathlib.Path(__file__).resolve().parent
 

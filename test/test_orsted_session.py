@@ -9,6 +9,7 @@ sensor thermal model), so it knows the CRLB of that design and the truth of ever
 
 from __future__ import annotations
 
+import dataclasses
 import datetime
 import json
 import os
@@ -67,19 +68,42 @@ def step_noise(config) -> float:
     return float(np.hypot(sensor, REFERENCE_NOISE / np.sqrt(REFERENCE_READINGS)))
 
 
-def design(config, reference_time: float, plateaus=PLATEAUS) -> CalibrationData:
+@dataclasses.dataclass(frozen=True)
+class Design:
+    """The platform program of a session: attitudes per plateau, thermal settling [s]."""
+
+    attitudes: int = ATTITUDES
+    plateau_settle_s: float = PLATEAU_SETTLE
+
+    def args(self) -> tuple[str, ...]:
+        """Return the ``magcal session`` options of this program."""
+        return ('--attitudes', str(self.attitudes),
+                '--plateau-settle', f'{self.plateau_settle_s:g}')
+
+
+#: `make test` runs the session's program shortened (about half the sim time: 192 steps, 10 s
+#: of settling), `make soak` also the default one (336 steps, 30 s): the same assertions, each
+#: against the bound of its own design. (With 96 steps the residual's 20 % bound would be only
+#: 2.4 sigma of its sampling spread, 72 degrees of freedom: a test that fails 1 run in 60.)
+DESIGNS = [pytest.param(Design(48, 10.0), id='short'),
+           pytest.param(Design(), id='default', marks=pytest.mark.slow)]
+
+
+def design(config, reference_time: float, plateaus=PLATEAUS,
+           program: Design = Design()) -> CalibrationData:
     """Rebuild the session's step samples without noise (the design of the CRLB).
 
     The session's first step began on a whole second; the fit's reference time is the mean
     stamp of step 0's readings, which fixes it. The chamber program and the sensor's thermal
     model then give every step's temperatures, as in the driver.
     """
-    first_s = reference_time - (PLATEAU_SETTLE + SETTLE + (READINGS - 1) * 0.005)
+    first_s = reference_time - (program.plateau_settle_s + SETTLE + (READINGS - 1) * 0.005)
     first_ns = int(round(first_s)) * 1_000_000_000
     main = igrf_ned(DEFAULT_SITE, DATE)
     ambient = AmbientField(tuple(main), CRUST, DIURNAL, 86400.0, 36000.0)
-    timing = PlatformTiming.from_seconds(0.01, SETTLE, DWELL, PLATEAU_SETTLE, 0.0, 1.0)
-    schedule = PlatformSchedule(attitudes(ATTITUDES, ambient.static_T, 0), ambient, plateaus,
+    timing = PlatformTiming.from_seconds(0.01, SETTLE, DWELL, program.plateau_settle_s, 0.0, 1.0)
+    schedule = PlatformSchedule(attitudes(program.attitudes, ambient.static_T, 0), ambient,
+                                plateaus,
                                 timing, start_ns=first_ns)
     schedule.start()
     model = SensorModel(config.ideal())
@@ -91,7 +115,8 @@ def design(config, reference_time: float, plateaus=PLATEAUS) -> CalibrationData:
         tick = schedule.advance()
         for event in tick.events:
             if event.settled:
-                settled_at = (event.stamp_ns, schedule.field_at(event.step_index % ATTITUDES,
+                settled_at = (event.stamp_ns, schedule.field_at(event.step_index
+                                                                % program.attitudes,
                                                                 event.stamp_ns * 1e-9))
         if settled_at is None:
             continue
@@ -117,24 +142,29 @@ def truth_at(config, names, reference_time: float) -> np.ndarray:
 
 @pytest.mark.ros
 class TestOrstedSession:
-    """The default Ørsted session recovers the 24 parameters at the bound of its design."""
+    """The Ørsted session recovers the 24 parameters at the bound of its design."""
+
+    @pytest.fixture(scope='class', params=DESIGNS)
+    @classmethod
+    def program(cls, request) -> Design:
+        return request.param
 
     @pytest.fixture(scope='class')
     @classmethod
-    def result(cls, tmp_path_factory):
-        return run_session(tmp_path_factory.mktemp('orsted'))
+    def result(cls, tmp_path_factory, program):
+        return run_session(tmp_path_factory.mktemp('orsted'), *program.args())
 
     @pytest.fixture(scope='class')
     @classmethod
     def config(cls):
         return load_sensor_config(SENSOR)
 
-    def test_fits_all_24_parameters_of_the_orsted_model(self, result, config):
+    def test_fits_all_24_parameters_of_the_orsted_model(self, result, config, program):
         assert result['success'] and result['model'] == 'orsted', result['message']
         assert len(result['parameters']) == 24 and not result['unobservable']
         assert result['reference_temperature_sensor'] == config.reference_temperature_C
-        # the scalar reference was heard in (almost) every step of the 336
-        assert result['n_samples'] >= 0.9 * ATTITUDES * len(PLATEAUS)
+        # the scalar reference was heard in (almost) every step (336 in the default program)
+        assert result['n_samples'] >= 0.9 * program.attitudes * len(PLATEAUS)
 
     def test_every_parameter_within_four_sigma_of_truth(self, result, config):
         names = list(result['parameters'])
@@ -143,11 +173,11 @@ class TestOrstedSession:
         error = estimate - truth_at(config, names, result['reference_time'])
         assert np.all(np.abs(error) <= 4.0 * sigma), dict(zip(names, error / sigma))
 
-    def test_reported_sigma_within_one_and_a_half_of_the_bound(self, result, config):
+    def test_reported_sigma_within_one_and_a_half_of_the_bound(self, result, config, program):
         names = list(result['parameters'])
         sigma = np.array([result['std'][n] for n in names])
         tref = result['reference_time']
-        data = design(config, tref)
+        data = design(config, tref, program=program)
         bound = cramer_rao_bound(data, 'orsted', 'orsted', truth_at(config, names, tref),
                                  noise_std=step_noise(config), parameter_names=names,
                                  reference_time=tref)

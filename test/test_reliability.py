@@ -483,6 +483,7 @@ BAD_STREAMS = {
 
 
 @pytest.mark.ros
+@pytest.mark.serial
 def test_a_scalar_reference_silent_for_a_stretch_leaves_those_steps_out(client, nodes):
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 

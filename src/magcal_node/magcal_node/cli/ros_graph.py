@@ -159,15 +159,32 @@ class NodeProcess:
 
     def stop(self, timeout: float = 5.0) -> None:
         """Stop the process: SIGINT, then SIGTERM, then SIGKILL."""
-        for sig, wait in ((signal.SIGINT, timeout), (signal.SIGTERM, 2.0),
-                          (signal.SIGKILL, 2.0)):
-            if self.process.poll() is not None:
-                break
-            with contextlib.suppress(ProcessLookupError):
-                os.killpg(self.process.pid, sig)
-            with contextlib.suppress(subprocess.TimeoutExpired):
-                self.process.wait(timeout=wait)
+        stop_all([self], timeout)
+
+    def close_log(self) -> None:
+        """Close this side's handle of the process's log file."""
         self._log.close()
+
+
+def stop_all(processes: Sequence[NodeProcess], timeout: float = 5.0) -> None:
+    """Stop ``processes`` together: SIGINT to each, then SIGTERM, then SIGKILL to those left.
+
+    Each escalation waits for all of them at once (SIGINT ``timeout`` [s], the others 2 s),
+    so stopping a graph takes as long as its slowest node, not the sum of them.
+    """
+    for sig, wait in ((signal.SIGINT, timeout), (signal.SIGTERM, 2.0), (signal.SIGKILL, 2.0)):
+        running = [proc for proc in processes if proc.process.poll() is None]
+        if not running:
+            break
+        for proc in running:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(proc.process.pid, sig)
+        end = time.monotonic() + wait
+        for proc in running:
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                proc.process.wait(timeout=max(0.0, end - time.monotonic()))
+    for proc in processes:
+        proc.close_log()
 
 
 @contextlib.contextmanager

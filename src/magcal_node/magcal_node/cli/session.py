@@ -34,7 +34,7 @@ from ..certificate_file import budget_outputs
 from ..coverage_map import coverage_map_text
 from .ros_graph import (call_service, client_node, deferred_interrupts, GraphError, Link,
                         NodeProcess, ros_args, service_available, spin_for, spin_until,
-                        wait_for_links, wait_for_readings)
+                        stop_all, wait_for_links, wait_for_readings)
 from .session_scenarios import (add_arguments, COIL_DWELL_S, COIL_SETTLE_S,  # noqa: F401
                                 NODES, ORSTED_NODES, validate)
 
@@ -206,8 +206,7 @@ class _Session:
         on for its full drain limit.
         """
         try:
-            for proc in reversed(self.processes):
-                proc.stop()
+            stop_all(self.processes)
         finally:
             if self.recorder is not None:
                 self.recorder.stop()
