@@ -192,26 +192,32 @@ def same_numbers(a, b, path=''):
     return [] if a == b else [f'{path}: {a!r} != {b!r}']
 
 
-def test_a_session_is_reproducible_from_its_seed(tmp_path):
+@pytest.mark.parametrize('scenario, steps', [
+    pytest.param(('--steps', '24'), 24, id='coil'),
+    pytest.param(('--scenario', 'orsted', '--date', '2026-12-14', '--attitudes', '24',
+                  '--plateaus', '25', '--plateau-settle', '2', '--model', 'orsted9',
+                  '--speed', '5'), 24, id='orsted')])
+def test_a_session_is_reproducible_from_its_seed(tmp_path, scenario, steps):
     """Two runs of one session with one seed give the same calibration (to 1e-12).
 
-    The realistic coil and sensor, so noise, coil drift and random walk are all in play; the
-    coil starts at a fixed sim time and the noise is keyed by sim time, so neither when the
-    nodes came up nor when the driver joined changes a reading.
+    The realistic coil and sensor, so noise, coil drift and random walk are all in play (for
+    the Ørsted scenario the site's diurnal variation and the scalar reference's noise); the
+    coil or platform starts at a fixed sim time and the noise is keyed by sim time, so neither
+    when the nodes came up nor when the driver joined changes a reading.
     """
     results = []
     for run in range(2):
         tmp = tmp_path / f'run{run}'
         tmp.mkdir()
         out = subprocess.run(
-            [str(REPO / 'magcal'), 'session', '--steps', '24', '--rng-seed', '7', '--json',
+            [str(REPO / 'magcal'), 'session', *scenario, '--rng-seed', '7', '--json',
              '--out', str(tmp / 'cal.yaml'), '--domain-id', os.environ['ROS_DOMAIN_ID'],
              '--log-dir', str(tmp / 'logs')],
             capture_output=True, text=True, timeout=300, cwd=tmp)
         assert out.returncode == 0, out.stderr[-2000:]
         assert 'not reproducible' not in out.stderr, out.stderr[-2000:]
         results.append(json.loads(out.stdout))
-    assert results[0]['success'] and results[0]['n_samples'] == 24
+    assert results[0]['success'] and results[0]['n_samples'] == steps, results[0]['message']
     assert not same_numbers(results[0], results[1]), same_numbers(results[0], results[1])
 
 

@@ -173,12 +173,25 @@ class PlatformSchedule:
                  + len(self.plateaus) * t.plateau_settle_ticks)
         return ticks * t.tick_ns * 1e-9
 
-    def start(self) -> tuple[bool, str]:
-        """Schedule the whole sequence from the next tick on; refuse a second start."""
+    def start(self, at_tick: int | None = None) -> tuple[bool, str]:
+        """Schedule the whole sequence from the next tick on; refuse a second start.
+
+        Step 0 begins ``start_delay`` ticks from now, on a multiple of ``align``, or at tick
+        ``at_tick`` when that is later (and aligned): a start at a given tick makes the
+        timeline the same whenever the request comes (a reproducible session). An
+        ``at_tick`` already passed is said in the message, and the delay holds.
+        """
         if self.started:
             return False, f'sequence {self.sequence_id} is already started (one run per node)'
         t = self.timing
         first = self._tick + t.start_delay_ticks
+        late = ''
+        if at_tick is not None:
+            if at_tick >= first:
+                first = int(at_tick)
+            else:
+                late = (f' (tick {at_tick} asked for had passed: the timeline is not the '
+                        'requested one)')
         first_abs = self.start_ns // t.tick_ns + first
         first += -first_abs % t.align_ticks
         n = first
@@ -196,9 +209,10 @@ class PlatformSchedule:
         self._events.setdefault(n, []).append((self.step_count, False))
         self.started = True
         delay = (first - self._tick) * t.tick_ns * 1e-9
+        begin = (self.start_ns + first * t.tick_ns) * 1e-9
         return True, (f'sequence {self.sequence_id}: {self.step_count} steps in '
-                      f'{len(self.plateaus)} plateaus begin in {delay:g} s of sim time and '
-                      f'last {self.duration_s():g} s')
+                      f'{len(self.plateaus)} plateaus begin in {delay:g} s of sim time, at '
+                      f'{begin:.3f} s, and last {self.duration_s():g} s{late}')
 
     def advance(self) -> Tick:
         """Process the next tick: turn the platform if a step begins, return the field."""

@@ -24,8 +24,11 @@ Topics (published), the coil's contract where the names are the same:
 Service ``~/start`` (std_srvs/Trigger): schedule the run (once per node).
 
 Sim time as in ``helmholtz_coil``: tick ``n`` is at ``start_time_s + n * tick_s``; a steady
-timer runs the ticks due by wall time at ``speed`` and publishes ``/clock`` once per wakeup;
-beyond ``max_ticks_per_wakeup`` ticks per wakeup sim time slips rather than stamps bending.
+timer runs the ticks due by wall time at ``speed`` (``speed_until_start`` before the start, if
+set) and publishes ``/clock`` once per wakeup; beyond ``max_ticks_per_wakeup`` ticks per wakeup
+sim time slips rather than stamps bending. With ``start_at_s`` step 0 begins at that sim time
+whenever the start comes early enough, so a session's timeline does not depend on when its
+nodes came up.
 """
 
 from __future__ import annotations
@@ -67,6 +70,9 @@ PARAMETERS: list[tuple[str, object, str]] = [
     ('site_field_period_s', 0.25,
      'Period of sim/site_field [s, sim] (the scalar reference samples it: 4 Hz by default).'),
     ('start_time_s', 0.0, 'Sim time of the first tick [s].'),
+    ('start_at_s', 0.0, 'Sim time step 0 begins at if the start comes at least '
+     'start_delay_s before it (0: start_delay_s after the start) [s].'),
+    ('speed_until_start', 0.0, 'Sim seconds per wall second until the start (0: speed).'),
     ('autostart', False, 'Start the run when the node starts.'),
     ('tick_s', 0.01, 'Sim time step: sim/produced_field is published every tick [s].'),
     ('speed', 10.0, 'Sim seconds per wall second.'),
@@ -128,21 +134,38 @@ class RotatingPlatform(Node):
         self._clock_pub = self.create_publisher(ClockMsg, '/clock', 10)
         self.create_service(Trigger, '~/start', self._on_start)
         self._ticks_done = 0
-        self._wall_tick = self._tick_s / self._speed
-        self._wall_origin = time.monotonic()
         self._slipped = 0
-        self.create_timer(max(self._wall_tick, float(get('wakeup_period_s'))), self._on_timer,
-                          clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self._wakeup_s = float(get('wakeup_period_s'))
+        self._wall_clock = Clock(clock_type=ClockType.STEADY_TIME)
+        self._timer = None
+        start_at_s = float(get('start_at_s'))
+        self._start_at_tick = (int(round((start_at_s - float(get('start_time_s')))
+                                         / self._tick_s)) if start_at_s > 0.0 else None)
+        until_start = float(get('speed_until_start'))
+        self._set_pacing(until_start if until_start > 0.0 and not get('autostart')
+                         else self._speed)
         self.get_logger().info(
             f'{field.describe()}; {count} attitudes x {len(plateaus)} plateaus, '
             f'{self._schedule.duration_s():g} s of sim time at {self._speed:g}x')
         if get('autostart'):
             self._start()
 
+    def _set_pacing(self, speed: float) -> None:
+        """(Re)create the wall timer for ``speed``; the next tick is due now."""
+        self._pace = speed
+        self._wall_tick = self._tick_s / speed
+        self._wall_origin = time.monotonic() - self._ticks_done * self._wall_tick
+        if self._timer is not None:
+            self.destroy_timer(self._timer)
+        self._timer = self.create_timer(max(self._wall_tick, self._wakeup_s), self._on_timer,
+                                        clock=self._wall_clock)
+
     def _start(self) -> tuple[bool, str]:
-        """Schedule the run and publish the chamber program."""
-        ok, message = self._schedule.start()
+        """Schedule the run (at start_at_s if that is later), publish the chamber program."""
+        ok, message = self._schedule.start(self._start_at_tick)
         if ok:
+            if self._pace != self._speed:
+                self._set_pacing(self._speed)
             for setpoint in self._schedule.setpoints:
                 msg = Temperature()
                 msg.header.stamp = time_msg(setpoint.stamp_ns)

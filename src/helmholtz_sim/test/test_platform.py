@@ -63,6 +63,32 @@ def test_timeline_plateaus_settle_first_steps_and_align_to_the_grid():
     assert_allclose(events[-1].field_T, 0.0)
 
 
+def _timeline(schedule, ticks):
+    """Return (stamp tick, step, settled) of every event of the next ``ticks`` ticks."""
+    return [(e.stamp_ns // 10_000_000, e.step_index, e.settled)
+            for _ in range(ticks) for e in schedule.advance().events]
+
+
+def test_a_start_at_a_tick_gives_one_timeline_whenever_the_request_comes():
+    timelines = []
+    for requested_at in (3, 10):
+        schedule = _schedule([Plateau(10.0, 30.0), Plateau(40.0, 15.0)], count=3)
+        _timeline(schedule, requested_at)
+        ok, message = schedule.start(at_tick=30)
+        assert ok and 'at 0.300 s' in message, message
+        timelines.append(_timeline(schedule, 100 - requested_at))
+        assert [s.stamp_ns // 10_000_000 for s in schedule.setpoints] == [30, 30, 55, 55]
+    assert timelines[0] == timelines[1]
+    assert timelines[0][0] == (30, 0, False)
+    # Asked for a tick the delay has already passed: the delay (and the alignment) holds, and
+    # the answer says so.
+    late = _schedule([Plateau(10.0, 30.0)], count=3)
+    _timeline(late, 28)
+    ok, message = late.start(at_tick=30)
+    assert ok and 'had passed' in message
+    assert _timeline(late, 20)[0] == (40, 0, False)
+
+
 def test_each_step_holds_its_attitude_and_the_diurnal_variation_moves_the_field():
     schedule = _schedule([Plateau(20.0, 20.0)], count=2, start_delay_s=0.0, align_s=0.01)
     schedule.start()

@@ -108,10 +108,7 @@ class _Session:
             'helmholtz_coil': {'use_sim_time': False, 'steps': args.steps,
                                'field_T': float(self.field), 'speed': float(args.speed),
                                'rng_seed': args.rng_seed, 'autostart': False,
-                               'start_at_s': COIL_START_AT_S,
-                               'start_delay_s': COIL_START_DELAY_S,
-                               'speed_until_start': COIL_SPEED_UNTIL_START,
-                               'ideal': bool(args.ideal_coil), **args.coil_params},
+                               **START, 'ideal': bool(args.ideal_coil), **args.coil_params},
             'magnetometer_driver': {'use_sim_time': True, 'backend': 'sim', 'reliable': True,
                                     'rng_seed': args.rng_seed + 1,
                                     'sensor_config': str(args.sensor_config.resolve())
@@ -163,7 +160,8 @@ class _Session:
                     'date': args.date_value.isoformat() if args.date_value else '',
                     'attitudes': args.attitudes, 'chamber_sensor_C': sensor_c,
                     'chamber_electronics_C': electronics_c,
-                    'plateau_settle_s': float(args.plateau_settle), 'autostart': False}
+                    'plateau_settle_s': float(args.plateau_settle), 'autostart': False,
+                    **START}
         driver = dict(params['magnetometer_driver'])
         if not args.sensor_config:
             driver['sensor_config'] = str(pathlib.Path(get_package_share_directory(
@@ -215,15 +213,18 @@ class _Session:
 #: How long [s] a domain is watched for other participants before a session takes it.
 DOMAIN_CHECK_S = 1.5
 
-#: The coil session's step 0 begins at this sim time [s] whenever the graph is up before it
-#: (its start then comes at least COIL_START_DELAY_S earlier), and sim time runs at
-#: COIL_SPEED_UNTIL_START until the start: so a session's timeline, and with the seeded noise
-#: keyed by time every reading, is the same from run to run. At 0.1x the nodes have 40 s of
-#: wall time to come up (they take 3 to 4 s here), readings still flow before the start, and
-#: little sim time is run for nothing (the coil used to run 30 to 40 s of it at 10x).
-COIL_START_AT_S = 5.0
-COIL_START_DELAY_S = 1.0
-COIL_SPEED_UNTIL_START = 0.1
+#: A session's step 0 (the coil's or the platform's) begins at this sim time [s] whenever
+#: the graph is up before it (its start then comes at least START_DELAY_S earlier), and sim
+#: time runs at SPEED_UNTIL_START until the start: so a session's timeline, and with the
+#: seeded noise keyed by time every reading, is the same from run to run. At 0.1x the nodes
+#: have 40 s of wall time to come up (they take 3 to 4 s here), readings still flow before the
+#: start, and little sim time is run for nothing (the coil used to run 30 to 40 s of it at 10x).
+START_AT_S = 5.0
+START_DELAY_S = 1.0
+SPEED_UNTIL_START = 0.1
+#: The parameters of the coil and of the platform that make that start.
+START = {'start_at_s': START_AT_S, 'start_delay_s': START_DELAY_S,
+         'speed_until_start': SPEED_UNTIL_START}
 
 
 def _nodes_on_domain(domain: int) -> list[str]:
@@ -357,13 +358,12 @@ def _drive(session: _Session) -> int:
         started = call_service(node, Trigger, f'/{source}/start', Trigger.Request())
         if not started.success:
             raise GraphError(f'the {source} did not start: {started.message}')
-        if source == 'helmholtz_coil':
-            spin_until(node, lambda: first_step, max(deadline - time.monotonic(), 0.0),
-                       'step 0', session.check_children)
-            if abs(first_step[0] - COIL_START_AT_S) > 1e-6:
-                print(f'magcal session: warning: the nodes came up after {COIL_START_AT_S:g} s '
-                      f'of sim time, so step 0 began at {first_step[0]:.2f} s: this session '
-                      'is not reproducible from its seed', file=sys.stderr)
+        spin_until(node, lambda: first_step, max(deadline - time.monotonic(), 0.0),
+                   'step 0', session.check_children)
+        if abs(first_step[0] - START_AT_S) > 1e-6:
+            print(f'magcal session: warning: the nodes came up after {START_AT_S:g} s '
+                  f'of sim time, so step 0 began at {first_step[0]:.2f} s: this session '
+                  'is not reproducible from its seed', file=sys.stderr)
         while 'calibration' not in latest:
             status = latest.get('status')
             if status is not None and status.state == 'error':
