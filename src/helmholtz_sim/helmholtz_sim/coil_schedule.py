@@ -34,6 +34,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .coil_model import CoilModel
+from .pacing import first_tick
 
 
 class State(enum.Enum):
@@ -150,14 +151,7 @@ class CoilSchedule:
         message, and the delay holds.
         """
         if self.state is State.IDLE:
-            first = self._tick + self.timing.start_delay_ticks
-            late = ''
-            if at_tick is not None:
-                if at_tick >= first:
-                    first = int(at_tick)
-                else:
-                    late = (f' (tick {at_tick} asked for had passed: the timeline is not the '
-                            'requested one)')
+            first, late = first_tick(self._tick + self.timing.start_delay_ticks, at_tick)
             if first > self._tick:
                 self.state = State.WAITING
                 self._state_tick = first

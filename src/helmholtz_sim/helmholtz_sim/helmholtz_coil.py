@@ -50,11 +50,12 @@ from .field_sequence import field_sequence
 from .coil_schedule import CoilSchedule, CommandEvent, Timing
 from magcal_node.node_main import declare_table, run_node
 from .messages import field_command_msg, time_msg
+from .pacing import pace_until_start, start_at_tick, TickPacing
 
 _DEFAULTS = CoilErrors()
 
 
-class HelmholtzCoil(Node):
+class HelmholtzCoil(TickPacing, Node):
     """The simulated three-axis Helmholtz coil (see the module docstring)."""
 
     def __init__(self) -> None:
@@ -99,12 +100,8 @@ class HelmholtzCoil(Node):
         self._ticks_done = 0
         self._wall_clock = Clock(clock_type=ClockType.STEADY_TIME)
         self._timer = None
-        start_at_s = float(get('start_at_s'))
-        self._start_at_tick = (int(round((start_at_s - float(get('start_time_s')))
-                                         / self._tick_s)) if start_at_s > 0.0 else None)
-        until_start = float(get('speed_until_start'))
-        self._set_pacing(until_start if until_start > 0.0 and not get('autostart')
-                         else self._speed)
+        self._start_at_tick = start_at_tick(get, self._tick_s)
+        self._set_pacing(pace_until_start(get, self._speed))
         self.get_logger().info(
             f'{steps} steps of {get("field_T") * 1e6:g} uT, {"ideal" if get("ideal") else "real"}'
             f' coil, tick {self._tick_s:g} s at {self._speed:g}x wall time')
@@ -192,15 +189,6 @@ class HelmholtzCoil(Node):
                 self._speed = float(parameter.value)
                 self._set_pacing(self._speed)
                 self.get_logger().info(f'speed set to {self._speed:g}x wall time')
-
-    def _set_pacing(self, speed: float) -> None:
-        """(Re)create the wall timer for ``speed``; the next tick is due now."""
-        self._wall_tick = self._tick_s / speed
-        self._wall_origin = time.monotonic() - self._ticks_done * self._wall_tick
-        if self._timer is not None:
-            self.destroy_timer(self._timer)
-        self._timer = self.create_timer(max(self._wall_tick, self._wakeup_s), self._on_timer,
-                                        clock=self._wall_clock)
 
     # -- ticks ---------------------------------------------------------------------------
 

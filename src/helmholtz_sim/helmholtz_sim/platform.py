@@ -42,6 +42,7 @@ from scipy.spatial.transform import Rotation
 from .field_sequence import direction_sequence
 from .geomagnetic import AmbientField
 from .coil_schedule import CommandEvent, Tick
+from .pacing import first_tick
 
 #: The chamber zones, named as the driver's sim/chamber_temperature frame_id expects.
 ZONES = ('sensor', 'electronics')
@@ -184,14 +185,7 @@ class PlatformSchedule:
         if self.started:
             return False, f'sequence {self.sequence_id} is already started (one run per node)'
         t = self.timing
-        first = self._tick + t.start_delay_ticks
-        late = ''
-        if at_tick is not None:
-            if at_tick >= first:
-                first = int(at_tick)
-            else:
-                late = (f' (tick {at_tick} asked for had passed: the timeline is not the '
-                        'requested one)')
+        first, late = first_tick(self._tick + t.start_delay_ticks, at_tick)
         first_abs = self.start_ns // t.tick_ns + first
         first += -first_abs % t.align_ticks
         n = first

@@ -49,6 +49,7 @@ from .geomagnetic import site_field, SITE_PARAMETERS
 from .platform import attitudes, Plateau, PlatformSchedule, PlatformTiming
 from magcal_node.node_main import declare_table, run_node
 from .messages import field_command_msg, time_msg
+from .pacing import pace_until_start, start_at_tick, TickPacing
 
 #: Parameters: name, default, description.
 PARAMETERS: list[tuple[str, object, str]] = [
@@ -90,7 +91,7 @@ def _vector(stamp_ns: int, frame_id: str, values) -> Vector3Stamped:
     return msg
 
 
-class RotatingPlatform(Node):
+class RotatingPlatform(TickPacing, Node):
     """The simulated platform, site and chamber (see the module docstring)."""
 
     def __init__(self) -> None:
@@ -138,27 +139,13 @@ class RotatingPlatform(Node):
         self._wakeup_s = float(get('wakeup_period_s'))
         self._wall_clock = Clock(clock_type=ClockType.STEADY_TIME)
         self._timer = None
-        start_at_s = float(get('start_at_s'))
-        self._start_at_tick = (int(round((start_at_s - float(get('start_time_s')))
-                                         / self._tick_s)) if start_at_s > 0.0 else None)
-        until_start = float(get('speed_until_start'))
-        self._set_pacing(until_start if until_start > 0.0 and not get('autostart')
-                         else self._speed)
+        self._start_at_tick = start_at_tick(get, self._tick_s)
+        self._set_pacing(pace_until_start(get, self._speed))
         self.get_logger().info(
             f'{field.describe()}; {count} attitudes x {len(plateaus)} plateaus, '
             f'{self._schedule.duration_s():g} s of sim time at {self._speed:g}x')
         if get('autostart'):
             self._start()
-
-    def _set_pacing(self, speed: float) -> None:
-        """(Re)create the wall timer for ``speed``; the next tick is due now."""
-        self._pace = speed
-        self._wall_tick = self._tick_s / speed
-        self._wall_origin = time.monotonic() - self._ticks_done * self._wall_tick
-        if self._timer is not None:
-            self.destroy_timer(self._timer)
-        self._timer = self.create_timer(max(self._wall_tick, self._wakeup_s), self._on_timer,
-                                        clock=self._wall_clock)
 
     def _start(self) -> tuple[bool, str]:
         """Schedule the run (at start_at_s if that is later), publish the chamber program."""
