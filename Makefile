@@ -41,8 +41,11 @@ test: lint
 test-fast: build
 	@$(ENV) python -m pytest -m 'not ros and not slow' $(NONE_SELECTED_OK)
 
+# The ten-minute load tests first, alone in a fresh pytest process as in every soak run that
+# passed, then the default-length sessions.
 soak: build
-	@$(ENV) python -m pytest -m slow $(NONE_SELECTED_OK)
+	@$(ENV) python -m pytest -m 'slow and serial' $(NONE_SELECTED_OK)
+	@$(ENV) python -m pytest -m 'slow and not serial' $(NONE_SELECTED_OK)
 
 bench: build
 	@$(ENV) python test/bench/run_benchmarks.py

@@ -580,6 +580,12 @@ def main(args=None) -> None:
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except Exception:
+        # As in node_main.run_node: a signal that shuts the context down in the middle of a
+        # take makes it fail (seen: pybind11's "Unable to convert call argument" after the
+        # fit, at the session's stop); that is a shutdown, not an error. Anything else is.
+        if rclpy.ok():
+            raise
     finally:
         service_executor.shutdown(timeout_sec=1.0)
         services.destroy_node()
