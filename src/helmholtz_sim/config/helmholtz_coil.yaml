@@ -21,9 +21,11 @@
     start_delay_s: 10.0
     autostart: true
     # A start at a fixed sim time (0: start_delay_s after the start), and the pace until then
-    # (0: speed); magcal session sets both, so that a session is reproducible.
+    # and from idle_after_s [s, sim] after the sequence completed (0: speed); magcal session
+    # sets both, so that a session is reproducible and idles once its sequence is done.
     start_at_s: 0.0
     speed_until_start: 0.0
+    idle_after_s: 2.0
     # Sim time: a 10 ms tick, 10 sim seconds per wall second (140 s sim in 14 s wall);
     # the tick timer wakes (and publishes /clock) every 5 ms of wall time.
     tick_s: 0.01

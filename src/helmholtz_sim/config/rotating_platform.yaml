@@ -35,9 +35,11 @@
     site_field_period_s: 0.25
     start_time_s: 0.0
     # A start at a fixed sim time (0: start_delay_s after the start), and the pace until then
-    # (0: speed); magcal session sets both, for a timeline that does not depend on wall time.
+    # and from idle_after_s [s, sim] after the run completed (0: speed); magcal session sets
+    # both, for a timeline that does not depend on wall time.
     start_at_s: 0.0
     speed_until_start: 0.0
+    idle_after_s: 2.0
     autostart: false
     # Sim time as the coil's: 10 ms ticks at 10x wall time.
     tick_s: 0.01

@@ -17,7 +17,8 @@ Topics (published):
 Services (std_srvs/Trigger): ``~/start`` (begin, or resume a stopped step), ``~/stop`` (coil
 off, resumable), ``~/restart`` (step 0 now with a new sequence id). With ``start_at_s`` set,
 step 0 begins at that sim time when the start comes before it, so the timeline does not depend
-on when the request came; ``speed_until_start`` paces sim time until the start.
+on when the request came; ``speed_until_start`` paces sim time until the start, and again
+from ``idle_after_s`` after the sequence completed.
 
 Sim time: tick ``n`` is at ``start_time_s + n * tick_s``, and sim time runs at ``speed``
 times wall time. A steady (wall) timer wakes every ``wakeup_period_s`` (or every
@@ -50,7 +51,7 @@ from .field_sequence import field_sequence
 from .coil_schedule import CoilSchedule, CommandEvent, Timing
 from magcal_node.node_main import declare_table, run_node
 from .messages import field_command_msg, time_msg
-from .pacing import pace_until_start, start_at_tick, TickPacing
+from .pacing import idle_pace, start_at_tick, TickPacing
 
 _DEFAULTS = CoilErrors()
 
@@ -101,7 +102,9 @@ class HelmholtzCoil(TickPacing, Node):
         self._wall_clock = Clock(clock_type=ClockType.STEADY_TIME)
         self._timer = None
         self._start_at_tick = start_at_tick(get, self._tick_s)
-        self._set_pacing(pace_until_start(get, self._speed))
+        self._idle_pace = idle_pace(get, self._speed)
+        self._idle_after_ticks = int(round(float(get('idle_after_s')) / self._tick_s))
+        self._set_pacing(self._idle_pace)
         self.get_logger().info(
             f'{steps} steps of {get("field_T") * 1e6:g} uT, {"ideal" if get("ideal") else "real"}'
             f' coil, tick {self._tick_s:g} s at {self._speed:g}x wall time')
@@ -152,9 +155,15 @@ class HelmholtzCoil(TickPacing, Node):
              'the start) [s, sim].',
              (0.0, 1e9)),
             ('speed_until_start', 0.0,
-             'Sim seconds per wall second until the sequence is started, then speed; a slow '
-             'pace gives the other nodes wall time to come up before start_at_s (0: speed).',
+             'Sim seconds per wall second while no sequence runs: until it is started, then '
+             'speed, and from idle_after_s after it completed until the next start or '
+             'restart. A slow pace gives the other nodes wall time to come up before '
+             'start_at_s, and costs little once the sequence is done (0: speed).',
              (0.0, 1000.0)),
+            ('idle_after_s', 2.0,
+             'Sim time the coil keeps speed after the sequence completed, for the last '
+             'temperatures to pass its end, before speed_until_start [s, sim].',
+             (0.0, 3600.0)),
             ('frame_id', 'coil', 'Frame of field_command and sim/produced_field.'),
             ('ideal', False, 'Exact coil: no coil errors, residual field, noise or lag.'),
             ('coil_constant_error_ppm', list(d.coil_constant_error_ppm),
@@ -195,17 +204,9 @@ class HelmholtzCoil(TickPacing, Node):
     def _on_timer(self) -> None:
         """Run the ticks due by wall time, publish their messages, then ``/clock`` once."""
         now = time.monotonic()
-        todo = int((now - self._wall_origin) / self._wall_tick) + 1 - self._ticks_done
+        todo = self._due()
         if todo <= 0:
             return
-        if todo > self._max_ticks:
-            if self._slipped_ticks == 0:
-                self.get_logger().warning(
-                    f'{todo} ticks due at once: sim time slips behind {self._speed:g}x wall '
-                    'time (machine too busy for this speed)')
-            self._slipped_ticks += todo - self._max_ticks
-            self._wall_origin += (todo - self._max_ticks) * self._wall_tick
-            todo = self._max_ticks
         stamp_ns = 0
         for _ in range(todo):
             tick = self._schedule.advance()
@@ -219,6 +220,7 @@ class HelmholtzCoil(TickPacing, Node):
             msg.vector.x, msg.vector.y, msg.vector.z = (float(v) for v in tick.produced_field_T)
             self._field_pub.publish(msg)
         self._clock_pub.publish(ClockMsg(clock=time_msg(stamp_ns)))
+        self._pace_after_ticks()
 
     def _publish_command(self, event: CommandEvent, wall_now: float) -> None:
         """Publish one FieldCommand and log the sequence's milestones."""
@@ -231,6 +233,7 @@ class HelmholtzCoil(TickPacing, Node):
             log.info(f'sequence {event.sequence_id}: step 0 at sim time '
                      f'{event.stamp_ns * 1e-9:.3f} s')
         elif event.complete:
+            self._sequence_completed()
             sim = (event.stamp_ns - self._run_stamp_ns) * 1e-9
             wall = max(wall_now - self._run_wall, 1e-9)
             log.info(f'sequence {event.sequence_id} complete: {event.step_count} steps, '

@@ -32,29 +32,78 @@ def start_at_tick(get: Callable[[str], Any], tick_s: float) -> Optional[int]:
     return int(round((start_at_s - float(get('start_time_s'))) / tick_s))
 
 
-def pace_until_start(get: Callable[[str], Any], speed: float) -> float:
-    """Return the pace [sim s per wall s] until the start: ``speed_until_start``, or ``speed``.
+def idle_pace(get: Callable[[str], Any], speed: float) -> float:
+    """Return the pace [sim s per wall s] while no sequence runs: ``speed_until_start``.
 
-    ``speed`` when that parameter is 0 or the node starts by itself (``autostart``).
+    That is before the start, and from ``idle_after_s`` after the sequence completed until a
+    new start. ``speed`` when that parameter is 0 or the node starts by itself
+    (``autostart``).
     """
-    until_start = float(get('speed_until_start'))
-    return until_start if until_start > 0.0 and not get('autostart') else speed
+    idle = float(get('speed_until_start'))
+    return idle if idle > 0.0 and not get('autostart') else speed
+
+
+def ticks_due(elapsed_ticks: float, done: int, max_ticks: int) -> tuple[int, int]:
+    """Return (the ticks to run now, those beyond ``max_ticks`` that slip).
+
+    ``elapsed_ticks`` is the wall time since the origin in ticks of wall time, ``done`` the
+    ticks run so far. What slips is not run: sim time falls behind the pace, and the caller
+    moves its origin by that many ticks (the stamps, from the tick counter, stay consistent).
+    """
+    todo = int(elapsed_ticks) + 1 - done
+    if todo > max_ticks:
+        return max_ticks, todo - max_ticks
+    return max(todo, 0), 0
 
 
 class TickPacing:
     """Mixed into a source node: the steady wall timer that runs its ticks at a pace.
 
-    The node has ``_tick_s`` [s], ``_ticks_done``, ``_wakeup_s`` [s], ``_wall_clock`` (a
-    steady clock), ``_timer`` (None at first) and ``_on_timer``, which runs the ticks due by
-    ``_wall_origin`` and ``_wall_tick`` [s of wall time].
+    The node has ``_tick_s`` [s], ``_ticks_done``, ``_wakeup_s`` [s], ``_max_ticks``,
+    ``_idle_pace`` and ``_idle_after_ticks`` (the ticks it keeps speed after its sequence
+    completed), ``_wall_clock`` (a steady clock), ``_timer`` (None at first) and ``_on_timer``,
+    which runs :meth:`_due` ticks.
     """
+
+    _slipped_ticks = 0
+    _idle_at_tick: Optional[int] = None
 
     def _set_pacing(self, speed: float) -> None:
         """(Re)create the wall timer for ``speed`` [sim s per wall s]; the next tick is due now."""
         self._pace = speed
+        self._idle_at_tick = None
         self._wall_tick = self._tick_s / speed
         self._wall_origin = time.monotonic() - self._ticks_done * self._wall_tick
         if self._timer is not None:
             self.destroy_timer(self._timer)
         self._timer = self.create_timer(max(self._wall_tick, self._wakeup_s), self._on_timer,
                                         clock=self._wall_clock)
+
+    def _due(self) -> int:
+        """Return the ticks due by wall time now; beyond ``_max_ticks`` sim time slips."""
+        todo, slipped = ticks_due((time.monotonic() - self._wall_origin) / self._wall_tick,
+                                  self._ticks_done, self._max_ticks)
+        if slipped:
+            if self._slipped_ticks == 0:
+                self.get_logger().warning(
+                    f'{todo + slipped} ticks due at once: sim time slips behind '
+                    f'{self._pace:g}x wall time (machine too busy for this speed)')
+            self._slipped_ticks += slipped
+            self._wall_origin += slipped * self._wall_tick
+        return todo
+
+    def _sequence_completed(self) -> None:
+        """Go to the idle pace ``_idle_after_ticks`` from now, if it is not the pace already.
+
+        The ticks at speed in between let the side channels (temperatures, the scalar
+        reference) pass the end of the sequence as quickly as its readings did. Then a session
+        that fits, saves and stops its nodes does not pay for a sequence's worth of ticks per
+        wall second that nothing uses; on a busy machine those ticks slowed the fit itself.
+        """
+        if self._idle_pace != self._pace:
+            self._idle_at_tick = self._ticks_done + self._idle_after_ticks
+
+    def _pace_after_ticks(self) -> None:
+        """Once the ticks after a completed sequence are done, run at the idle pace."""
+        if self._idle_at_tick is not None and self._ticks_done >= self._idle_at_tick:
+            self._set_pacing(self._idle_pace)

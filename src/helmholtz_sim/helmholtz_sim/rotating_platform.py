@@ -24,9 +24,10 @@ Topics (published), the coil's contract where the names are the same:
 Service ``~/start`` (std_srvs/Trigger): schedule the run (once per node).
 
 Sim time as in ``helmholtz_coil``: tick ``n`` is at ``start_time_s + n * tick_s``; a steady
-timer runs the ticks due by wall time at ``speed`` (``speed_until_start`` before the start, if
-set) and publishes ``/clock`` once per wakeup; beyond ``max_ticks_per_wakeup`` ticks per wakeup
-sim time slips rather than stamps bending. With ``start_at_s`` step 0 begins at that sim time
+timer runs the ticks due by wall time at ``speed`` (``speed_until_start``, if set, before the
+start and from ``idle_after_s`` after the run completed) and publishes ``/clock`` once per
+wakeup; beyond ``max_ticks_per_wakeup`` ticks per wakeup sim time slips rather than stamps
+bending. With ``start_at_s`` step 0 begins at that sim time
 whenever the start comes early enough, so a session's timeline does not depend on when its
 nodes came up.
 """
@@ -34,7 +35,6 @@ nodes came up.
 from __future__ import annotations
 
 import sys
-import time
 
 from geometry_msgs.msg import Vector3Stamped
 from magcal_msgs.msg import FieldCommand
@@ -49,7 +49,7 @@ from .geomagnetic import site_field, SITE_PARAMETERS
 from .platform import attitudes, Plateau, PlatformSchedule, PlatformTiming
 from magcal_node.node_main import declare_table, run_node
 from .messages import field_command_msg, time_msg
-from .pacing import pace_until_start, start_at_tick, TickPacing
+from .pacing import idle_pace, start_at_tick, TickPacing
 
 #: Parameters: name, default, description.
 PARAMETERS: list[tuple[str, object, str]] = [
@@ -73,7 +73,10 @@ PARAMETERS: list[tuple[str, object, str]] = [
     ('start_time_s', 0.0, 'Sim time of the first tick [s].'),
     ('start_at_s', 0.0, 'Sim time step 0 begins at if the start comes at least '
      'start_delay_s before it (0: start_delay_s after the start) [s].'),
-    ('speed_until_start', 0.0, 'Sim seconds per wall second until the start (0: speed).'),
+    ('speed_until_start', 0.0, 'Sim seconds per wall second while no run goes on: until the '
+     'start, and from idle_after_s after the run completed (0: speed).'),
+    ('idle_after_s', 2.0, 'Sim time the platform keeps speed after the run completed, for the '
+     'last temperatures and scalar readings to pass its end [s, sim].'),
     ('autostart', False, 'Start the run when the node starts.'),
     ('tick_s', 0.01, 'Sim time step: sim/produced_field is published every tick [s].'),
     ('speed', 10.0, 'Sim seconds per wall second.'),
@@ -135,12 +138,13 @@ class RotatingPlatform(TickPacing, Node):
         self._clock_pub = self.create_publisher(ClockMsg, '/clock', 10)
         self.create_service(Trigger, '~/start', self._on_start)
         self._ticks_done = 0
-        self._slipped = 0
         self._wakeup_s = float(get('wakeup_period_s'))
         self._wall_clock = Clock(clock_type=ClockType.STEADY_TIME)
         self._timer = None
         self._start_at_tick = start_at_tick(get, self._tick_s)
-        self._set_pacing(pace_until_start(get, self._speed))
+        self._idle_pace = idle_pace(get, self._speed)
+        self._idle_after_ticks = int(round(float(get('idle_after_s')) / self._tick_s))
+        self._set_pacing(self._idle_pace)
         self.get_logger().info(
             f'{field.describe()}; {count} attitudes x {len(plateaus)} plateaus, '
             f'{self._schedule.duration_s():g} s of sim time at {self._speed:g}x')
@@ -175,17 +179,9 @@ class RotatingPlatform(TickPacing, Node):
 
     def _on_timer(self) -> None:
         """Run the ticks due by wall time, publish their messages, then ``/clock`` once."""
-        todo = int((time.monotonic() - self._wall_origin) / self._wall_tick) + 1 \
-            - self._ticks_done
+        todo = self._due()
         if todo <= 0:
             return
-        if todo > self._max_ticks:
-            if self._slipped == 0:
-                self.get_logger().warning(f'{todo} ticks due at once: sim time slips behind '
-                                          f'{self._speed:g}x wall time')
-            self._slipped += todo - self._max_ticks
-            self._wall_origin += (todo - self._max_ticks) * self._wall_tick
-            todo = self._max_ticks
         stamp_ns = 0
         for _ in range(todo):
             index = self._ticks_done
@@ -199,14 +195,17 @@ class RotatingPlatform(TickPacing, Node):
                 self._site_pub.publish(_vector(stamp_ns, 'ned',
                                                self._schedule.ambient.at(stamp_ns * 1e-9)))
         self._clock_pub.publish(ClockMsg(clock=time_msg(stamp_ns)))
+        self._pace_after_ticks()
 
     def _publish_command(self, event) -> None:
         """Publish one FieldCommand; log the start and the end."""
         msg = field_command_msg(event, self._frame_id)
         self._command_pub.publish(msg)
         if event.complete:
+            self._sequence_completed()
             self.get_logger().info(f'sequence {event.sequence_id} complete: '
-                                   f'{event.step_count} steps ({self._slipped} ticks slipped)')
+                                   f'{event.step_count} steps ({self._slipped_ticks} ticks '
+                                   'slipped)')
         elif event.step_index % len(self._schedule.rotations) == 0 and not event.settled:
             plateau = self._schedule.plateaus[event.step_index // len(self._schedule.rotations)]
             self.get_logger().info(

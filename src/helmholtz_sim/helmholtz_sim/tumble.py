@@ -44,6 +44,7 @@ from magcal_node.node_main import declare_table, run_node
 from magcal_node.sensor_model import calibration_truth, load_sensor_config, SensorModel
 from .geomagnetic import site_field, SITE_PARAMETERS
 from .tumble_motion import TumbleConfig, TumbleMotion
+from .pacing import ticks_due
 
 #: Parameters: name, default, description.
 PARAMETERS: list[tuple[str, object, str]] = [
@@ -150,16 +151,16 @@ class TumblingRobot(Node):
             self.get_logger().info(f'turning begins at stamp {stamp0:.3f} s')
         tick_s = self.motion.config.tick_s
         wall0, stamp0 = self._origin
-        todo = int((time.monotonic() - wall0) * self._speed / tick_s) + 1 - self.motion.tick
-        if todo > self._max_ticks:
+        todo, slipped = ticks_due((time.monotonic() - wall0) * self._speed / tick_s,
+                                  self.motion.tick, self._max_ticks)
+        if slipped:
             if self._slipped == 0:
-                self.get_logger().warning(f'{todo} ticks due at once: sim time slips behind '
-                                          f'{self._speed:g}x wall time')
-            self._slipped += todo - self._max_ticks
-            self._origin = (wall0 + (todo - self._max_ticks) * tick_s / self._speed, stamp0)
-            todo = self._max_ticks
+                self.get_logger().warning(f'{todo + slipped} ticks due at once: sim time slips '
+                                          f'behind {self._speed:g}x wall time')
+            self._slipped += slipped
+            self._origin = (wall0 + slipped * tick_s / self._speed, stamp0)
         variance = self.sensor.field_variance_T2
-        for _ in range(max(todo, 0)):
+        for _ in range(todo):
             if self.motion.tick >= self.motion.config.ticks:
                 self._finish()
                 return

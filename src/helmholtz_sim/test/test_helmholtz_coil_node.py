@@ -128,20 +128,28 @@ def test_coil_starts_at_start_at_s_and_runs_at_speed_once_started(ros):
 
     At speed_until_start 0.01x one sequence (90 ticks) would take 90 s of wall time; at the
     speed of 5x it takes 0.2 s, so a sequence complete within 20 s shows the pace changed.
+    Once the sequence is complete the coil keeps speed for idle_after_s, then idles at the
+    slow pace again: a second of wall time then moves sim time by 0.01 s, not by 5 s.
     """
     commands: list[FieldCommand] = []
+    clock: list[int] = []
     ros.node.create_subscription(FieldCommand, 'field_command', commands.append, LATCHED)
-    slow = {**SHORT, 'speed_until_start': 0.01, 'start_at_s': 0.5}
+    ros.node.create_subscription(Clock, '/clock', lambda m: clock.append(_ns(m.clock)),
+                                 RELIABLE)
+    slow = {**SHORT, 'speed_until_start': 0.01, 'start_at_s': 0.5, 'idle_after_s': 0.2}
     for request, sequence_id in (('start', 1), ('restart', 2)):
         commands.clear()
         coil = ros.launch(COIL, slow)
         assert ros.call(Trigger, f'/helmholtz_coil/{request}').success, ros.output(coil)
-        assert ros.spin_until(lambda: any(c.step_index == c.step_count for c in commands)), (
-            request, ros.output(coil))
+        assert ros.spin_until(lambda: _complete(commands)), (request, ros.output(coil))
         first = next(c for c in commands if c.step_index == 0 and not c.settled)
         assert first.sequence_id == sequence_id
         if request == 'start':  # restart begins step 0 at the next tick, by design
             assert Time.from_msg(first.header.stamp).nanoseconds == 500_000_000
+            idle_ns = _ns(commands[-1].header.stamp) + 200_000_000
+            assert ros.spin_until(lambda: clock and clock[-1] >= idle_ns), ros.output(coil)
+            ros.spin_until(lambda: False, timeout_s=1.0)
+            assert clock[-1] < idle_ns + 100_000_000, (clock[-1] - idle_ns, ros.output(coil))
         assert ros.stop(coil) == 0
 
 

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.spatial.transform import Rotation
 
 
 def nonorthogonality_matrix(u: ArrayLike) -> NDArray[np.float64]:
@@ -27,5 +26,9 @@ def nonorthogonality_matrix(u: ArrayLike) -> NDArray[np.float64]:
 
 def rotation_matrix_zyx(angles: ArrayLike) -> NDArray[np.float64]:
     """Return R = Rz(rz) Ry(ry) Rx(rx) for ``angles = (rx, ry, rz)`` [rad]."""
+    # Imported here: scipy.spatial costs a node about 0.6 s of CPU at every start, and the
+    # simulated coil and driver need only the function above.
+    from scipy.spatial.transform import Rotation
+
     rx, ry, rz = np.asarray(angles, dtype=float).reshape(3)
     return Rotation.from_euler('ZYX', [rz, ry, rx]).as_matrix()
