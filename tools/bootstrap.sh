@@ -104,3 +104,11 @@ if [[ ! -f install/setup.bash || "$(cat .bootstrap-build-stamp 2>/dev/null || tr
   echo "$build_hash" > .bootstrap-build-stamp
   say "built in $((SECONDS - start)) s"
 fi
+
+# Byte-compile the workspace's own modules (--symlink-install runs them from src/). With
+# PYTHONDONTWRITEBYTECODE set, as on this machine, Python would otherwise compile them from
+# source in every process: about 0.2 s of CPU at each node start, and the tests start a few
+# hundred. compileall skips what is up to date, and a module edited later is compiled from
+# source again until the next build.
+"$venv/bin/python" -m compileall -q -j 0 src/magcal_node/magcal_node src/helmholtz_sim/helmholtz_sim \
+  > /dev/null || die 'python -m compileall of src/ failed'
