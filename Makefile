@@ -12,7 +12,8 @@ NONE_SELECTED_OK := || [[ $$? -eq 5 ]]
 help:
 	@echo 'make build   bootstrap .venv and colcon build (only what changed)'
 	@echo 'make lint    flake8 at 99 columns with pep257 docstrings, as ament does; import contracts'
-	@echo 'make test    build, lint, every test but the soak: 3 workers, then the serial ones (CI)'
+	@echo 'make test    build, lint, every test but the soak: ROS tests on 3 workers, then the serial'
+	@echo '            ones with the pure tests beside them (CI)'
 	@echo 'make test-fast  the pure tests: no ROS graph, nothing slow (a quick loop)'
 	@echo 'make soak    the long runs (marker slow: the ten-minute load test; CI)'
 	@echo 'make bench   the benchmarks: writes BENCHMARKS.md and bench-out/benchmarks.json'
@@ -27,25 +28,25 @@ lint: build
 	@$(ENV) python -m flake8 $(LINT_PATHS) && echo 'lint: flake8 + pep257 clean'
 	@$(ENV) lint-imports --no-cache --no-logo .importlinter
 
-# Every test but the serial and slow ones on three workers (test files whole, --dist loadfile,
-# so that a module's or a class's fixture runs once; the ROS-graph files, collected first, get
-# the workers first), then the serial ones alone: the load tests' rates and latency bounds and
-# the stretches timed in wall seconds do not hold beside another session on two cores
-# (measured: 3 of 60 service calls of the 1 kHz test over 100 ms with -n 2). Three workers on
-# two cores, because the sessions wait on sim time and start-up: two kept 1.5 cores busy
-# (661 s), three 1.9 (539 s), and every test passed with both (17 Dec 2026).
+# The tests run with one BLAS thread per process: numpy's OpenBLAS otherwise starts a thread per
+# core in each of them and spins it after each call, which on two cores busy with other
+# processes doubled the CPU of a Monte Carlo test (17 against 6 CPU-s) and cut the pure tests'
+# CPU by a quarter when set (17 Dec 2026). Every test passes both ways.
+TEST_ENV := $(ENV) export OPENBLAS_NUM_THREADS=1;
+
+# The ROS-graph tests on three workers, then the serial ones with the pure tests beside them
+# at the lowest priority (tools/run_tests.sh says why).
 test: lint
-	@$(ENV) python -m pytest -m 'not serial and not slow' -n 3 --dist loadfile $(NONE_SELECTED_OK)
-	@$(ENV) python -m pytest -m 'serial and not slow' $(NONE_SELECTED_OK)
+	@$(TEST_ENV) tools/run_tests.sh
 
 test-fast: build
-	@$(ENV) python -m pytest -m 'not ros and not slow' $(NONE_SELECTED_OK)
+	@$(TEST_ENV) python -m pytest -m 'not ros and not slow' $(NONE_SELECTED_OK)
 
 # The ten-minute load tests first, alone in a fresh pytest process as in every soak run that
 # passed, then the default-length sessions.
 soak: build
-	@$(ENV) python -m pytest -m 'slow and serial' $(NONE_SELECTED_OK)
-	@$(ENV) python -m pytest -m 'slow and not serial' $(NONE_SELECTED_OK)
+	@$(TEST_ENV) python -m pytest -m 'slow and serial' $(NONE_SELECTED_OK)
+	@$(TEST_ENV) python -m pytest -m 'slow and not serial' $(NONE_SELECTED_OK)
 
 bench: build
 	@$(ENV) python test/bench/run_benchmarks.py
