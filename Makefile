@@ -19,8 +19,11 @@ help:
 	@echo 'make bench   the benchmarks: writes BENCHMARKS.md and bench-out/benchmarks.json'
 	@echo 'make clean   remove build/, install/, log/ (keeps .venv)'
 
+# The bootstrap byte-compiles src/ when it builds; this compiles what was edited since.
 build:
 	@tools/bootstrap.sh
+	@.venv/bin/python -m compileall -q src/magcal_node/magcal_node src/helmholtz_sim/helmholtz_sim \
+	  > /dev/null
 
 # Then the import contracts of .importlinter: the layers cli -> nodes -> ingest -> calibration,
 # calibration a leaf, no cycles.

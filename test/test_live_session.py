@@ -228,9 +228,11 @@ class Graph:
         self.start = group.start
 
     def coil(self, steps):
+        # At 0.1x until the start and from 2 s of sim time after the end, as in a session:
+        # the coil does not spend the waits for discovery and for the fits at full speed.
         return self.start('helmholtz_coil', 'helmholtz_sim', 'helmholtz_coil', params={
             'steps': steps, 'ideal': True, 'autostart': False, 'speed': 10.0,
-            'start_delay_s': 1.0})
+            'start_delay_s': 1.0, 'speed_until_start': 0.1})
 
     def driver(self, namespace='', sensor=None):
         return self.start('magnetometer_driver', 'magcal_node', 'magnetometer_driver',

@@ -162,7 +162,7 @@ def test_a_session_across_four_hosts(lab, tmp_path):
     nodes = {
         'coil': ('helmholtz_sim', 'helmholtz_coil', {
             'steps': STEPS, 'ideal': True, 'autostart': False, 'speed': 20.0,
-            'start_delay_s': 1.0}),
+            'start_delay_s': 1.0, 'speed_until_start': 0.1}),
         'driver': ('magcal_node', 'magnetometer_driver', {
             'use_sim_time': True, 'reliable': True, 'sensor_config': str(sensor)}),
         'calib': ('magcal_node', 'calibration_node', {

@@ -35,17 +35,19 @@ if [[ $mode == wheels ]]; then
 else
   python=${MAGCAL_PYTHON:-/usr/bin/python3}
 fi
-"$python" -c 'import sys; assert sys.version_info >= (3, 10)' 2>/dev/null \
-  || die "$python is not a Python 3.10 or newer"
+# One call of the interpreter: behind pyenv's shim each costs about 0.3 s, and ./magcal
+# runs this script every time.
+python_version=$("$python" -c 'import sys; assert sys.version_info >= (3, 10); print(sys.version)' \
+                 2>/dev/null) || die "$python is not a Python 3.10 or newer"
 
 venv=$root/.venv
 venv_inputs=$(cat requirements/*.txt tools/bootstrap.sh tools/fix_wheel_cmake.py; echo "$mode";
-              "$python" -c 'import sys; print(sys.version)')
+              echo "$python_version")
 venv_hash=$(sha256sum <<<"$venv_inputs" | cut -c1-16)
 
 # The venv is made anew only when the interpreter or the mode changes; a change of the
 # requirements installs into the existing venv (pip skips what is already there).
-venv_kind="$mode $("$python" -c 'import sys; print(sys.version)')"
+venv_kind="$mode $python_version"
 if [[ "$(cat "$venv/.magcal-stamp" 2>/dev/null || true)" != "$venv_hash" ]]; then
   start=$SECONDS
   if [[ "$(cat "$venv/.magcal-kind" 2>/dev/null || true)" != "$venv_kind" ]]; then
@@ -101,14 +103,12 @@ if [[ ! -f install/setup.bash || "$(cat .bootstrap-build-stamp 2>/dev/null || tr
     colcon --log-base log build --symlink-install --base-paths src \
       --event-handlers console_direct- summary- > "$root/.bootstrap-build.log" 2>&1
   ) || { tail -30 "$root/.bootstrap-build.log" >&2; die 'colcon build failed (log: .bootstrap-build.log)'; }
+  # Byte-compile the workspace's own modules (--symlink-install runs them from src/). With
+  # PYTHONDONTWRITEBYTECODE set, as on this machine, Python would otherwise compile them
+  # from source in every process: about 0.2 s of CPU at each node start, and the tests start
+  # a few hundred. `make build` compiles again what was edited since.
+  "$venv/bin/python" -m compileall -q src/magcal_node/magcal_node src/helmholtz_sim/helmholtz_sim \
+    > /dev/null || die 'python -m compileall of src/ failed'
   echo "$build_hash" > .bootstrap-build-stamp
   say "built in $((SECONDS - start)) s"
 fi
-
-# Byte-compile the workspace's own modules (--symlink-install runs them from src/). With
-# PYTHONDONTWRITEBYTECODE set, as on this machine, Python would otherwise compile them from
-# source in every process: about 0.2 s of CPU at each node start, and the tests start a few
-# hundred. compileall skips what is up to date, and a module edited later is compiled from
-# source again until the next build.
-"$venv/bin/python" -m compileall -q -j 0 src/magcal_node/magcal_node src/helmholtz_sim/helmholtz_sim \
-  > /dev/null || die 'python -m compileall of src/ failed'
