@@ -34,8 +34,10 @@ lint: build
 # The tests run with one BLAS thread per process: numpy's OpenBLAS otherwise starts a thread per
 # core in each of them and spins it after each call, which on two cores busy with other
 # processes doubled the CPU of a Monte Carlo test (17 against 6 CPU-s) and cut the pure tests'
-# CPU by a quarter when set (17 Dec 2026). Every test passes both ways.
-TEST_ENV := $(ENV) export OPENBLAS_NUM_THREADS=1;
+# CPU by a quarter when set (17 Dec 2026). Every test passes both ways. And Python may write
+# its caches (PYTHONDONTWRITEBYTECODE, set on this machine, kept every pytest process from
+# caching the assertion rewrite of the test modules: 12 CPU-s of collection against 5).
+TEST_ENV := $(ENV) export OPENBLAS_NUM_THREADS=1; unset PYTHONDONTWRITEBYTECODE;
 
 # The ROS-graph tests on three workers, then the serial ones with the pure tests beside them
 # at the lowest priority (tools/run_tests.sh says why).

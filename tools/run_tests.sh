@@ -7,7 +7,9 @@
 #   2. The serial ones (the load tests' rates and latency bounds, the stretches timed in wall
 #      seconds) at normal priority, and beside them, at the lowest priority (nice 19), the pure
 #      tests (no ROS graph), on one process: they take the CPU the serial ones leave idle, and
-#      a nice-19 process yields at once to the node that wakes up.
+#      a nice-19 process yields at once to the node that wakes up. One process, not two: with
+#      one beside it the 1 kHz load test's service answered within 23 ms (p99; 27 ms at most),
+#      with two 221 ms, over its bound of 100 ms (17 Dec 2026).
 # Every phase runs even if one before it failed; the exit status is 1 if any failed.
 # pytest's exit status 5 ("no test selected") is not a failure.
 set -uo pipefail

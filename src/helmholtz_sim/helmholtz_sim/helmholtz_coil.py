@@ -51,7 +51,7 @@ from .field_sequence import field_sequence
 from .coil_schedule import CoilSchedule, CommandEvent, Timing
 from magcal_node.node_main import declare_table, run_node
 from .messages import field_command_msg, time_msg
-from .pacing import idle_pace, start_at_tick, TickPacing
+from .pacing import TickPacing
 
 _DEFAULTS = CoilErrors()
 
@@ -67,8 +67,6 @@ class HelmholtzCoil(TickPacing, Node):
         self._frame_id = str(get('frame_id'))
         self._tick_s = float(get('tick_s'))
         self._speed = float(get('speed'))
-        self._max_ticks = int(get('max_ticks_per_wakeup'))
-        self._wakeup_s = float(get('wakeup_period_s'))
         steps = int(get('steps'))
         rng_seed = int(get('rng_seed'))
         sequence = field_sequence(steps, float(get('field_T')), rng_seed,
@@ -98,13 +96,7 @@ class HelmholtzCoil(TickPacing, Node):
         self._run_wall = 0.0
         self._run_stamp_ns = 0
         self._slipped_ticks = 0
-        self._ticks_done = 0
-        self._wall_clock = Clock(clock_type=ClockType.STEADY_TIME)
-        self._timer = None
-        self._start_at_tick = start_at_tick(get, self._tick_s)
-        self._idle_pace = idle_pace(get, self._speed)
-        self._idle_after_ticks = int(round(float(get('idle_after_s')) / self._tick_s))
-        self._set_pacing(self._idle_pace)
+        self._start_pacing(get, Clock(clock_type=ClockType.STEADY_TIME))
         self.get_logger().info(
             f'{steps} steps of {get("field_T") * 1e6:g} uT, {"ideal" if get("ideal") else "real"}'
             f' coil, tick {self._tick_s:g} s at {self._speed:g}x wall time')

@@ -59,14 +59,28 @@ def ticks_due(elapsed_ticks: float, done: int, max_ticks: int) -> tuple[int, int
 class TickPacing:
     """Mixed into a source node: the steady wall timer that runs its ticks at a pace.
 
-    The node has ``_tick_s`` [s], ``_ticks_done``, ``_wakeup_s`` [s], ``_max_ticks``,
-    ``_idle_pace`` and ``_idle_after_ticks`` (the ticks it keeps speed after its sequence
-    completed), ``_wall_clock`` (a steady clock), ``_timer`` (None at first) and ``_on_timer``,
-    which runs :meth:`_due` ticks.
+    The node sets ``_tick_s`` [s] and ``_speed``, calls :meth:`_start_pacing` and has
+    ``_on_timer``, which runs :meth:`_due` ticks and then calls :meth:`_pace_after_ticks`.
     """
 
     _slipped_ticks = 0
     _idle_at_tick: Optional[int] = None
+
+    def _start_pacing(self, get: Callable[[str], Any], wall_clock: Any) -> None:
+        """Read the pacing parameters, then start the timer at the idle pace (tick 0 due now).
+
+        ``_tick_s`` [s] and ``_speed`` must be set; ``wall_clock`` is the steady clock the
+        timer runs on.
+        """
+        self._ticks_done = 0
+        self._max_ticks = int(get('max_ticks_per_wakeup'))
+        self._wakeup_s = float(get('wakeup_period_s'))
+        self._wall_clock = wall_clock
+        self._timer = None
+        self._start_at_tick = start_at_tick(get, self._tick_s)
+        self._idle_pace = idle_pace(get, self._speed)
+        self._idle_after_ticks = int(round(float(get('idle_after_s')) / self._tick_s))
+        self._set_pacing(self._idle_pace)
 
     def _set_pacing(self, speed: float) -> None:
         """(Re)create the wall timer for ``speed`` [sim s per wall s]; the next tick is due now."""

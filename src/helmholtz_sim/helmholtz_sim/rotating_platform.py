@@ -49,7 +49,7 @@ from .geomagnetic import site_field, SITE_PARAMETERS
 from .platform import attitudes, Plateau, PlatformSchedule, PlatformTiming
 from magcal_node.node_main import declare_table, run_node
 from .messages import field_command_msg, time_msg
-from .pacing import idle_pace, start_at_tick, TickPacing
+from .pacing import TickPacing
 
 #: Parameters: name, default, description.
 PARAMETERS: list[tuple[str, object, str]] = [
@@ -122,7 +122,6 @@ class RotatingPlatform(TickPacing, Node):
         self._frame_id = str(get('frame_id'))
         self._site_every = max(1, int(round(float(get('site_field_period_s')) / self._tick_s)))
         self._speed = float(get('speed'))
-        self._max_ticks = int(get('max_ticks_per_wakeup'))
         steps = self._schedule.step_count
         self._command_pub = self.create_publisher(
             FieldCommand, 'field_command',
@@ -137,14 +136,7 @@ class RotatingPlatform(TickPacing, Node):
                        durability=DurabilityPolicy.TRANSIENT_LOCAL))
         self._clock_pub = self.create_publisher(ClockMsg, '/clock', 10)
         self.create_service(Trigger, '~/start', self._on_start)
-        self._ticks_done = 0
-        self._wakeup_s = float(get('wakeup_period_s'))
-        self._wall_clock = Clock(clock_type=ClockType.STEADY_TIME)
-        self._timer = None
-        self._start_at_tick = start_at_tick(get, self._tick_s)
-        self._idle_pace = idle_pace(get, self._speed)
-        self._idle_after_ticks = int(round(float(get('idle_after_s')) / self._tick_s))
-        self._set_pacing(self._idle_pace)
+        self._start_pacing(get, Clock(clock_type=ClockType.STEADY_TIME))
         self.get_logger().info(
             f'{field.describe()}; {count} attitudes x {len(plateaus)} plateaus, '
             f'{self._schedule.duration_s():g} s of sim time at {self._speed:g}x')

@@ -26,8 +26,9 @@ def nonorthogonality_matrix(u: ArrayLike) -> NDArray[np.float64]:
 
 def rotation_matrix_zyx(angles: ArrayLike) -> NDArray[np.float64]:
     """Return R = Rz(rz) Ry(ry) Rx(rx) for ``angles = (rx, ry, rz)`` [rad]."""
-    # Imported here: scipy.spatial costs a node about 0.6 s of CPU at every start, and the
-    # simulated coil and driver need only the function above.
+    # Imported here: scipy.spatial costs a process about 0.6 s of CPU at its start, and the
+    # processes that need only the function above (the scalar reference, the corrector)
+    # should not pay for it.
     from scipy.spatial.transform import Rotation
 
     rx, ry, rz = np.asarray(angles, dtype=float).reshape(3)
