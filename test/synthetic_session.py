@@ -251,8 +251,17 @@ def _main(argv=None) -> int:
             delay = start + tick * period - time.monotonic()
             if delay > 0:
                 time.sleep(delay)
+        elapsed = time.monotonic() - start
+        # A reliable writer's samples are only kept while it lives: wait until the node has
+        # acknowledged every one before this process ends. The soak run counted 593 009 of
+        # 600 001 readings when it left after a fixed second, the node a few seconds behind.
+        from rclpy.duration import Duration
+
+        for s in sessions:
+            for publisher in (s.command_pub, s.reading_pub):
+                publisher.wait_for_all_acked(Duration(seconds=120))
         spin_for(node, 1.0)
-        print(json.dumps({'done': True, 'elapsed_s': time.monotonic() - start,
+        print(json.dumps({'done': True, 'elapsed_s': elapsed,
                           'readings': [s.readings_published for s in sessions],
                           'offsets': [list(s.offset) for s in sessions]}), flush=True)
     return 0
