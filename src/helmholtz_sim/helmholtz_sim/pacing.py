@@ -78,9 +78,12 @@ class TickPacing:
         self._wall_clock = wall_clock
         self._timer = None
         self._start_at_tick = start_at_tick(get, self._tick_s)
-        self._idle_pace = idle_pace(get, self._speed)
+        pace = idle_pace(get, self._speed)
+        # None: no slow pace of its own, so the node idles at whatever its speed is then
+        # (the speed may change at run time).
+        self._idle_pace = pace if pace != self._speed else None
         self._idle_after_ticks = int(round(float(get('idle_after_s')) / self._tick_s))
-        self._set_pacing(self._idle_pace)
+        self._set_pacing(pace)
 
     def _set_pacing(self, speed: float) -> None:
         """(Re)create the wall timer for ``speed`` [sim s per wall s]; the next tick is due now."""
@@ -114,7 +117,7 @@ class TickPacing:
         that fits, saves and stops its nodes does not pay for a sequence's worth of ticks per
         wall second that nothing uses; on a busy machine those ticks slowed the fit itself.
         """
-        if self._idle_pace != self._pace:
+        if self._idle_pace is not None and self._idle_pace != self._pace:
             self._idle_at_tick = self._ticks_done + self._idle_after_ticks
 
     def _pace_after_ticks(self) -> None:
