@@ -73,7 +73,7 @@ from .calibration_status import CalibrationStatusMixin
 from .correction import correct_stream, Correction, CorrectionError, LatestTemperatures
 from .diagnostics import DiagnosticsPublisher
 from .free_node import FreeModeMixin
-from .node_main import batch_subscription, declare_table
+from .node_main import batch_subscription, declare_table, init_holding_signals
 from .ingest.accumulator import left_out_warnings, StepAccumulator
 from .ingest.journal import JournalWriter, replay
 from .ingest.messages import field_command_event, stamp_to_seconds
@@ -562,7 +562,7 @@ def main(args=None) -> None:
     multi-threaded executor of their own on a second thread. A service call never stalls the
     ingestion, and two clients calling during a fit are both answered.
     """
-    rclpy.init(args=args)
+    held = init_holding_signals(args)
     try:
         node = CalibrationNode()
     except MagcalError as err:
@@ -571,6 +571,12 @@ def main(args=None) -> None:
         rclpy.try_shutdown()
         raise SystemExit(1) from None
     services = node.create_service_node()
+    if held.release():
+        # Stopped while it was built: before the services' thread runs, nothing to stop.
+        services.destroy_node()
+        node.destroy_node()
+        rclpy.try_shutdown()
+        return
     service_executor = MultiThreadedExecutor(num_threads=3)
     service_executor.add_node(services)
     service_thread = threading.Thread(target=service_executor.spin, name='services',
@@ -588,6 +594,10 @@ def main(args=None) -> None:
             raise
     finally:
         service_executor.shutdown(timeout_sec=1.0)
+        # Its thread out of rclpy's wait before the nodes and the context go: a process that
+        # exits with it still inside was aborted now and then ("terminate called without an
+        # active exception").
+        service_thread.join(timeout=2.0)
         services.destroy_node()
         node.destroy_node()
         rclpy.try_shutdown()

@@ -1,12 +1,14 @@
 """The Jazzy ``main()`` of a single-executor node and parameter descriptors, shared by the nodes.
 
-``rclpy.init()``; build the node (a configuration error is one fatal log line and exit 1);
-``rclpy.spin`` until Ctrl-C or an external shutdown; ``finally`` destroy the node and
-``rclpy.try_shutdown()``. (``with rclpy.init()`` is Rolling-only, so it is not used.)
+``rclpy.init()``; build the node with SIGINT and SIGTERM held (:class:`HeldSignals`; a
+configuration error is one fatal log line and exit 1); ``rclpy.spin`` until Ctrl-C or an
+external shutdown; ``finally`` destroy the node and ``rclpy.try_shutdown()``. (``with
+rclpy.init()`` is Rolling-only, so it is not used.)
 """
 
 from __future__ import annotations
 
+import signal
 from typing import Any, Callable, Optional, Sequence
 
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
@@ -15,12 +17,16 @@ from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
+from rclpy.signals import install_signal_handlers, SignalHandlerOptions
 from rclpy.subscription import Subscription
 
 from .calibration.errors import MagcalError
 
 #: Most messages one callback of a :func:`batch_subscription` takes after the one it was given.
 BATCH_MAX = 100
+
+#: The signals that stop a node: held while it is built, acted on once it spins.
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
 #: Errors a node's constructor raises for a bad configuration (parameters, config files).
 STARTUP_ERRORS = (ValueError, MagcalError, ParameterException)
@@ -106,10 +112,42 @@ def batch_subscription(node: Node, msg_type: Any, topic: str,
     return subscription
 
 
+class HeldSignals:
+    """SIGINT and SIGTERM recorded, not acted on, while a node is built.
+
+    rclpy's own handlers, run in the middle of a node's construction, shut the context down
+    under it: its next publisher or service then failed with a traceback, or the signal was
+    lost and the node never stopped (sent 2 s after a calibration node's start: 3 of 8
+    tracebacks with SIGTERM, with SIGINT one node of 8 hung, 17 Dec 2026). So a node is built
+    under handlers that only record a signal; :meth:`release` then gives the signals to rclpy.
+    (Blocking them is not enough: a thread started before, such as OpenBLAS's, takes them.)
+    """
+
+    def __init__(self) -> None:
+        """Replace the handlers of :data:`STOP_SIGNALS` by one that records the signal."""
+        self.signals: list[int] = []
+        self._previous = {sig: signal.getsignal(sig) for sig in STOP_SIGNALS}
+        for sig in STOP_SIGNALS:
+            signal.signal(sig, lambda signum, _frame: self.signals.append(signum))
+
+    def release(self) -> bool:
+        """Install rclpy's signal handlers; return whether a stop signal came while held."""
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
+        install_signal_handlers(SignalHandlerOptions.ALL)
+        return bool(self.signals)
+
+
+def init_holding_signals(args: Optional[Sequence[str]] = None) -> HeldSignals:
+    """``rclpy.init`` with the stop signals held (:class:`HeldSignals`) until released."""
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    return HeldSignals()
+
+
 def run_node(make_node: Callable[[], Node], name: str,
              args: Optional[Sequence[str]] = None) -> int:
     """Run the node ``make_node()`` builds until shutdown; return a process exit code."""
-    rclpy.init(args=args)
+    held = init_holding_signals(args)
     try:
         node = make_node()
     except STARTUP_ERRORS as exc:
@@ -117,7 +155,8 @@ def run_node(make_node: Callable[[], Node], name: str,
         rclpy.try_shutdown()
         return 1
     try:
-        rclpy.spin(node)
+        if not held.release():
+            rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except Exception:

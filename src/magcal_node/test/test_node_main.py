@@ -58,3 +58,26 @@ def test_a_read_only_parameter_refuses_a_change_and_a_writable_one_takes_it(node
                                           Parameter('speed', value=2.0)])
     assert not refused.successful and taken.successful
     assert get('rate_hz') == 100.0 and get('speed') == 2.0
+
+
+def test_a_stop_signal_while_a_node_is_built_is_held_then_reported():
+    import os
+    import signal
+
+    from rclpy.signals import uninstall_signal_handlers
+
+    from magcal_node.node_main import HeldSignals
+
+    before = signal.getsignal(signal.SIGTERM)
+    held = HeldSignals()
+    try:
+        os.kill(os.getpid(), signal.SIGTERM)
+        for _ in range(100):   # the handler runs between two bytecodes of this thread
+            if held.signals:
+                break
+        assert held.signals == [signal.SIGTERM]
+    finally:
+        came = held.release()
+        uninstall_signal_handlers()
+    assert came
+    assert signal.getsignal(signal.SIGTERM) == before
