@@ -571,19 +571,15 @@ def main(args=None) -> None:
         rclpy.try_shutdown()
         raise SystemExit(1) from None
     services = node.create_service_node()
-    if held.release():
-        # Stopped while it was built: before the services' thread runs, nothing to stop.
-        services.destroy_node()
-        node.destroy_node()
-        rclpy.try_shutdown()
-        return
     service_executor = MultiThreadedExecutor(num_threads=3)
     service_executor.add_node(services)
     service_thread = threading.Thread(target=service_executor.spin, name='services',
                                       daemon=True)
-    service_thread.start()
     try:
-        rclpy.spin(node)
+        # Stopped while it was built: neither thread runs, and the node exits at once.
+        if not held.release():
+            service_thread.start()
+            rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except Exception:
@@ -597,7 +593,8 @@ def main(args=None) -> None:
         # Its thread out of rclpy's wait before the nodes and the context go: a process that
         # exits with it still inside was aborted now and then ("terminate called without an
         # active exception").
-        service_thread.join(timeout=2.0)
+        if service_thread.ident is not None:
+            service_thread.join(timeout=2.0)
         services.destroy_node()
         node.destroy_node()
         rclpy.try_shutdown()

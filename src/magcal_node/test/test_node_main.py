@@ -64,7 +64,8 @@ def test_a_stop_signal_while_a_node_is_built_is_held_then_reported():
     import os
     import signal
 
-    from rclpy.signals import uninstall_signal_handlers
+    from rclpy.signals import (get_current_signal_handlers_options, SignalHandlerOptions,
+                               uninstall_signal_handlers)
 
     from magcal_node.node_main import HeldSignals
 
@@ -78,6 +79,8 @@ def test_a_stop_signal_while_a_node_is_built_is_held_then_reported():
         assert held.signals == [signal.SIGTERM]
     finally:
         came = held.release()
+        options = get_current_signal_handlers_options()
         uninstall_signal_handlers()
     assert came
+    assert options == SignalHandlerOptions.ALL
     assert signal.getsignal(signal.SIGTERM) == before
