@@ -195,8 +195,8 @@ def same_numbers(a, b, path=''):
 @pytest.mark.parametrize('scenario, steps', [
     pytest.param(('--steps', '24'), 24, id='coil'),
     pytest.param(('--scenario', 'orsted', '--date', '2026-12-14', '--attitudes', '24',
-                  '--plateaus', '25', '--plateau-settle', '2', '--model', 'orsted9',
-                  '--speed', '5'), 24, id='orsted')])
+                  '--plateaus', '25', '--plateau-settle', '2', '--model', 'orsted9'),
+                 24, id='orsted')])
 def test_a_session_is_reproducible_from_its_seed(tmp_path, scenario, steps):
     """Two runs of one session with one seed give the same calibration (to 1e-12).
 

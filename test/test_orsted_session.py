@@ -26,10 +26,11 @@ from magcal_node.calibration import CalibrationData, cramer_rao_bound
 from magcal_node.sensor_model import calibration_truth, load_sensor_config, SensorModel
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
-#: The platform, driver and scalar reference at 10x sim speed now slip behind real time on
-#: this 2-core machine (the node then sees a 66 s gap in the readings and the session never
-#: completes; it passed at 10x before this round of changes, cause not yet found): 5x.
-SPEED = ('--speed', '5')
+#: The session's default 10x. (It ran at 5x while the platform woke up every 5 ms of wall time,
+#: every 2.5 ticks at 10x: then the platform, driver and scalar reference slipped behind real
+#: time on this 2-core machine. A session's platform wakes up once per 25 ticks since, and the
+#: short session takes 34 CPU-s at 10x against 67 at 5x, 17 Dec 2026.)
+SPEED = ('--speed', '10')
 SENSOR = REPO / 'src' / 'magcal_node' / 'config' / 'sensor_orsted.yaml'
 DATE = datetime.date(2026, 12, 14)
 #: The session's defaults (magcal session --scenario orsted, rotating_platform parameters).

@@ -281,7 +281,7 @@ def test_session_with_a_child_killed_names_it_stops_the_rest_and_keeps_the_journ
     logs = tmp_path / 'logs'
     journal = logs / 'calibration_node.journal'
     proc = subprocess.Popen(
-        [str(REPO / 'magcal'), 'session', '--steps', '400', '--speed', '5', '--out',
+        [str(REPO / 'magcal'), 'session', '--steps', '400', '--out',
          str(tmp_path / 'cal.yaml'), '--domain-id', os.environ['ROS_DOMAIN_ID'],
          '--log-dir', str(logs)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         cwd=tmp_path)

@@ -108,7 +108,8 @@ class _Session:
             'helmholtz_coil': {'use_sim_time': False, 'steps': args.steps,
                                'field_T': float(self.field), 'speed': float(args.speed),
                                'rng_seed': args.rng_seed, 'autostart': False,
-                               **START, 'ideal': bool(args.ideal_coil), **args.coil_params},
+                               **START, **source_pacing(args.speed),
+                               'ideal': bool(args.ideal_coil), **args.coil_params},
             'magnetometer_driver': {'use_sim_time': True, 'backend': 'sim', 'reliable': True,
                                     'rng_seed': args.rng_seed + 1,
                                     'sensor_config': str(args.sensor_config.resolve())
@@ -161,7 +162,7 @@ class _Session:
                     'attitudes': args.attitudes, 'chamber_sensor_C': sensor_c,
                     'chamber_electronics_C': electronics_c,
                     'plateau_settle_s': float(args.plateau_settle), 'autostart': False,
-                    **START}
+                    **START, **source_pacing(args.speed)}
         driver = dict(params['magnetometer_driver'])
         if not args.sensor_config:
             driver['sensor_config'] = str(pathlib.Path(get_package_share_directory(
@@ -225,6 +226,23 @@ SPEED_UNTIL_START = 0.1
 #: The parameters of the coil and of the platform that make that start.
 START = {'start_at_s': START_AT_S, 'start_delay_s': START_DELAY_S,
          'speed_until_start': SPEED_UNTIL_START}
+
+#: Ticks (of 10 ms) a session's source (the coil, the platform) runs per wake-up of its timer.
+#: Every wake-up costs each node downstream an executor wake-up (a batch of produced fields,
+#: a /clock), which costs more than the messages: the nodes' default of 5 ms (5 ticks at 10x)
+#: made a default coil session take 27 CPU-s, 25 ticks about 22 (17 Dec 2026). The stamps come
+#: from the tick counter, so the readings, and the fit, are the same to the last digit.
+TICKS_PER_WAKEUP = 25
+#: Ticks a late wake-up may catch up before sim time slips: four wake-ups' worth, as the
+#: nodes' default (50 ticks) is ten of their own.
+MAX_TICKS_PER_WAKEUP = 100
+SOURCE_TICK_S = 0.01
+
+
+def source_pacing(speed: float) -> dict:
+    """Return the wake-up parameters of a session's source at ``speed`` [sim s per wall s]."""
+    return {'wakeup_period_s': max(0.005, TICKS_PER_WAKEUP * SOURCE_TICK_S / speed),
+            'max_ticks_per_wakeup': MAX_TICKS_PER_WAKEUP}
 
 
 def _nodes_on_domain(domain: int) -> list[str]:
