@@ -19,8 +19,8 @@ import time
 import numpy as np
 import pytest
 
-#: Every test here runs nodes on the graph and holds them to a rate and a latency: alone.
-pytestmark = [pytest.mark.ros, pytest.mark.serial]
+#: Every test here runs nodes on the graph.
+pytestmark = pytest.mark.ros
 
 HERE = pathlib.Path(__file__).resolve().parent
 
@@ -105,6 +105,8 @@ def finish(publisher):
     return json.loads(out.strip().splitlines()[-1])
 
 
+#: Held to a latency bound: run alone (marker serial).
+@pytest.mark.serial
 @pytest.mark.parametrize('mode, duration_s', [
     pytest.param('coil', SHORT_S, id='one_minute'),
     pytest.param('coil', SOAK_S, id='soak', marks=pytest.mark.slow),
@@ -198,6 +200,9 @@ def test_one_kilohertz_memory_flat_nothing_lost_service_prompt(tmp_path, mode, d
     assert latencies.max() < 1.0, report
 
 
+#: Not serial: nothing here is timed. Every reading is reliable, in histories deeper than a
+#: node's share (1e5 against 18 000), so a busy machine only makes the run longer, and every
+#: reading must still be counted.
 @pytest.mark.parametrize('sensors, rate, seconds', [(3, 300.0, 60.0)])
 def test_three_sensors_at_once_on_one_domain(tmp_path, sensors, rate, seconds):
     from magcal_node.cli.ros_graph import call_service, client_node
