@@ -41,3 +41,26 @@ def fresh_domain() -> Iterator[Callable[[], int]]:
     yield take
     for reservation in held:
         reservation.release()
+
+
+#: The test files that run longest (sessions and the three-sensor load), longest first:
+#: ``make test`` (tools/run_tests.sh) hands files to its workers in collection order, so these
+#: start first and the short files fill in around them. Measured 17 Dec 2026, in wall seconds
+#: on three workers: 143, 112, 97, 74, 62, 48, 46, 36, 32. A file missing here only runs later.
+LONGEST_FIRST = (
+    'test/test_live_session.py',
+    'test/test_orsted_session.py',
+    'test/test_reliability.py',
+    'test/test_load.py',
+    'test/test_calibrate_live.py',
+    'test/test_bags.py',
+    'test/test_tumble_session.py',
+    'src/helmholtz_sim/test/test_helmholtz_coil_node.py',
+    'test/test_corrector_restart.py',
+)
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list) -> None:
+    """Put the files of :data:`LONGEST_FIRST` first, in that order; keep the rest in order."""
+    rank = {path: i for i, path in enumerate(LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.nodeid.split('::')[0], len(rank)))
