@@ -28,6 +28,19 @@ def ros_private_domain(run_domain: int) -> int:
     return domain
 
 
+@pytest.fixture(autouse=True)
+def run_domain_kept(ros_private_domain: int):
+    """After each test, check that the environment still names this process's domain.
+
+    A test that leaves another domain there sends every later test of its worker onto a
+    domain nobody locked (it happened: "ROS domain 1 is in use by /test_harness_8284").
+    """
+    yield
+    assert os.environ.get('ROS_DOMAIN_ID') == str(ros_private_domain), (
+        f'the test left ROS_DOMAIN_ID={os.environ.get("ROS_DOMAIN_ID")} in the environment, '
+        f'not the run domain {ros_private_domain}')
+
+
 class NodeGroup:
     """Node processes one test starts (found as ``ros2 run`` finds them), stopped at teardown."""
 

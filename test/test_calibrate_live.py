@@ -51,10 +51,20 @@ class HandTurned:
         return self.t, raw
 
 
-def _free_domain() -> int:
-    from magcal_node.cli.session import _private_domain
+@pytest.fixture
+def own_domain(fresh_domain, monkeypatch) -> int:
+    """Return a ROS domain of this test's own (locked, checked free), put in the environment.
 
-    return _private_domain(None)
+    The test's own node (``client_node`` reads the environment) and the ``magcal calibrate``
+    it starts share it. The lock holds it until the test ends, and the worker's run domain is
+    back in the environment then. (The session's ``_private_domain``, used here before, locked
+    nothing and left its domain in the worker's environment: a later test of that worker then
+    ran its session on a domain another harness held, "ROS domain 1 is in use by
+    /test_harness_8284", 17 Dec 2026.)
+    """
+    domain = fresh_domain()
+    monkeypatch.setenv('ROS_DOMAIN_ID', str(domain))
+    return domain
 
 
 def _calibrate(args, env) -> subprocess.Popen:
@@ -63,14 +73,14 @@ def _calibrate(args, env) -> subprocess.Popen:
                             stdin=subprocess.DEVNULL, text=True)
 
 
+@pytest.mark.usefixtures('own_domain')
 def test_calibrate_commits_a_fit_of_a_hand_turned_hard_iron_sensor(tmp_path):
     import rclpy
     from sensor_msgs.msg import MagneticField
 
     from magcal_node.cli.ros_graph import client_node
 
-    domain = _free_domain()
-    env = dict(os.environ, ROS_DOMAIN_ID=str(domain))
+    env = dict(os.environ)
     out = tmp_path / 'cal.yaml'
     sensor = HandTurned(rng_seed=7)
     with client_node('hand_turned_sensor') as node:
@@ -109,6 +119,7 @@ def test_calibrate_commits_a_fit_of_a_hand_turned_hard_iron_sensor(tmp_path):
     assert np.allclose(load_calibration(out).offset, offset, rtol=0, atol=1e-15)
 
 
+@pytest.mark.usefixtures('own_domain')
 def test_a_topic_that_is_not_magnetic_field_gets_one_line_naming_those_there_are():
     import rclpy
     from sensor_msgs.msg import MagneticField
@@ -116,8 +127,7 @@ def test_a_topic_that_is_not_magnetic_field_gets_one_line_naming_those_there_are
 
     from magcal_node.cli.ros_graph import client_node
 
-    domain = _free_domain()
-    env = dict(os.environ, ROS_DOMAIN_ID=str(domain))
+    env = dict(os.environ)
     with client_node('other_topics') as node:
         node.create_publisher(String, '/imu/mag', 10)
         node.create_publisher(MagneticField, '/robot/mag', 10)
@@ -165,6 +175,7 @@ def test_a_coil_mode_node_with_readings_but_no_coil_suggests_free_mode(node_grou
     assert not any('steps:=free' in s.message for s in statuses[:10])   # not at once
 
 
+@pytest.mark.usefixtures('own_domain')
 def test_ctrl_c_fits_with_what_there_is_and_prints_the_heading_error(tmp_path):
     import signal
 
@@ -174,7 +185,7 @@ def test_ctrl_c_fits_with_what_there_is_and_prints_the_heading_error(tmp_path):
     from magcal_msgs.msg import CalibrationStatus
     from magcal_node.cli.ros_graph import client_node
 
-    env = dict(os.environ, ROS_DOMAIN_ID=str(_free_domain()))
+    env = dict(os.environ)
     out = tmp_path / 'cal.yaml'
     sensor = HandTurned(rng_seed=11)
     with client_node('hand_turned_sensor') as node:

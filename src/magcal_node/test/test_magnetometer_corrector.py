@@ -234,7 +234,7 @@ def test_diagnostics_name_the_node_and_say_a_missing_temperature_costs(
     ({'output_frame': 'reference'}, 'has none (reference_frame_id)'),
     ({'output_frame': 'body'}, 'output_frame must be one of sensor, reference'),
 ])
-def test_a_bad_configuration_is_one_line_and_exit_1(params, fragment, tmp_path):
+def test_a_bad_configuration_is_one_line_and_exit_1(params, fragment, tmp_path, run_domain):
     from magcal_node.cli.ros_graph import ros_args
 
     path = tmp_path / 'cal.yaml'
@@ -244,7 +244,8 @@ def test_a_bad_configuration_is_one_line_and_exit_1(params, fragment, tmp_path):
     out = subprocess.run([sys.executable, '-m', 'magcal_node.magnetometer_corrector',
                           *ros_args('magnetometer_corrector', params=params)],
                          capture_output=True, text=True, timeout=120,
-                         env=dict(os.environ, ROS_DOMAIN_ID=str(10 + os.getpid() % 90),
+                         # this process's own domain (locked), not one drawn from the pid
+                         env=dict(os.environ, ROS_DOMAIN_ID=str(run_domain),
                                   ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST'))
     assert out.returncode == 1
     lines = [line for line in (out.stdout + out.stderr).splitlines() if line.strip()]
