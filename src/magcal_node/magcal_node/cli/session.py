@@ -230,7 +230,7 @@ START = {'start_at_s': START_AT_S, 'start_delay_s': START_DELAY_S,
 #: Ticks (of 10 ms) a session's source (the coil, the platform) runs per wake-up of its timer.
 #: Every wake-up costs each node downstream an executor wake-up (a batch of produced fields,
 #: a /clock), which costs more than the messages: the nodes' default of 5 ms (5 ticks at 10x)
-#: made a default coil session take 27 CPU-s, 25 ticks about 22 (17 Dec 2026). The stamps come
+#: made a default coil session take 27 CPU-s, 25 ticks about 23 (17 Dec 2026). The stamps come
 #: from the tick counter, so the readings, and the fit, are the same to the last digit.
 TICKS_PER_WAKEUP = 25
 #: Ticks a late wake-up may catch up before sim time slips: four wake-ups' worth, as the
