@@ -26,9 +26,9 @@ candidate: it is published on ``~/calibration`` and in ``~/status``, and is what
 in use.
 
 Parameter ``journal`` (a path): every input is appended to a crash-safe journal
-(:mod:`magcal_node.ingest.journal`), flushed to the file before each ``~/status`` that counts
-it, so a node killed with SIGKILL and started again with the same journal resumes with every
-reading its last status acknowledged.
+(:mod:`magcal_node.ingest.journal`, kept by :mod:`magcal_node.calibration_journal`), flushed
+to the file before each ``~/status`` that counts it, so a node killed with SIGKILL and started
+again with the same journal resumes with every reading its last status acknowledged.
 
 Parameter ``reference_certificate`` (a path, ``''``: none): the reference's certificate
 (:mod:`magcal_node.calibration.certificate`); each fit gets its uncertainty budget, logged
@@ -68,6 +68,7 @@ from .calibration import METHODS, MODELS, CalibrationResult, fit
 from .calibration.errors import MagcalError
 from .calibration.summary import format_budget
 from .certificate_file import budget_file_keys, budget_outputs, load_certificate
+from .calibration_journal import CalibrationJournalMixin
 from .calibration_services import plain_file_name, CalibrationServices
 from .calibration_status import CalibrationStatusMixin
 from .correction import correct_stream, Correction, CorrectionError, LatestTemperatures
@@ -75,14 +76,9 @@ from .diagnostics import DiagnosticsPublisher
 from .free_node import FreeModeMixin
 from .node_main import batch_subscription, declare_table, init_holding_signals
 from .ingest.accumulator import left_out_warnings, StepAccumulator
-from .ingest.journal import JournalWriter, replay
+from .ingest.journal import JournalWriter
 from .ingest.messages import field_command_event, stamp_to_seconds
 from .ros_conversions import field_msg, field_readings, result_to_msg
-
-#: How often buffered journal records are written to the file [s] (and before every status).
-JOURNAL_FLUSH_PERIOD_S = 0.2
-#: How often the journal is fsynced [s] (on the journal's own thread, never the ingestion one).
-JOURNAL_SYNC_PERIOD_S = 1.0
 
 #: Reader history of reliable magnetometer input (messages; ~20 MB at most when full).
 INPUT_HISTORY_DEPTH = 100_000
@@ -139,7 +135,8 @@ PARAMETERS = (
 )
 
 
-class CalibrationNode(CalibrationServices, CalibrationStatusMixin, FreeModeMixin, Node):
+class CalibrationNode(CalibrationServices, CalibrationStatusMixin, CalibrationJournalMixin,
+                      FreeModeMixin, Node):
     """Accumulate samples, fit on completion or request, publish and serve the result."""
 
     def __init__(self, **kwargs) -> None:
@@ -211,45 +208,6 @@ class CalibrationNode(CalibrationServices, CalibrationStatusMixin, FreeModeMixin
             self._open_journal(self._param('journal'))
         self.create_timer(0.5, self._publish_status)
         self.get_logger().info('calibration node ready: waiting for readings and coil commands')
-
-    # -- journal ----------------------------------------------------------------------------
-
-    def _open_journal(self, path: str) -> None:
-        """Open the journal; replay what it holds into the accumulator (a restart resumes)."""
-        acc = self._accumulator
-        header = {'extra_settle_s': acc.extra_settle_s, 'outlier_cut': acc.outlier_cut,
-                  'min_readings_per_step': acc.min_readings_per_step,
-                  'frame_id': self._param('frame_id'),
-                  'node': self.get_fully_qualified_name()}
-        self._journal = JournalWriter(path, header)
-        resumed = self._journal.resumed
-        if resumed is not None:
-            for _ in replay(resumed.records, acc if self._free is None else self._free):
-                pass
-            if self._free is not None:
-                readings, kept = self._free.readings, f'{len(self._free.samples)} samples kept'
-            else:
-                readings, kept = acc.counts.readings, f'{acc.steps_seen} steps'
-            if readings:
-                self._set_state('accumulating', 'resumed from the journal')
-            torn = (f'; dropped {resumed.dropped_bytes} bytes of a frame cut short'
-                    if resumed.dropped_bytes else '')
-            self.get_logger().info(
-                f'resumed from journal {path}: {len(resumed.records)} records, '
-                f'{readings} readings, {kept}{torn}')
-        else:
-            self.get_logger().info(f'journal {path}: new')
-        self.create_timer(JOURNAL_FLUSH_PERIOD_S, self._flush_journal)
-        self._journal.start_syncing(JOURNAL_SYNC_PERIOD_S, self._journal_sync_failed)
-
-    def _flush_journal(self) -> None:
-        with self._lock:
-            if self._journal is not None:
-                self._journal.flush()
-
-    def _journal_sync_failed(self, err: OSError) -> None:
-        """Say that the journal's periodic fsync failed (its thread goes on)."""
-        self.get_logger().warning(f'journal fsync failed: {err}')
 
     # -- parameters -------------------------------------------------------------------------
 
