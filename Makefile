@@ -12,7 +12,7 @@ NONE_SELECTED_OK := || [[ $$? -eq 5 ]]
 help:
 	@echo 'make build   bootstrap .venv and colcon build (only what changed)'
 	@echo 'make lint    flake8 at 99 columns with pep257 docstrings, as ament does; import contracts'
-	@echo 'make test    build, lint, every test but the soak: 3 workers, then the serial ones (CI)'
+	@echo 'make test    build, lint, every test but the soak: 3 workers, the serial ones beside (CI)'
 	@echo 'make test-fast  the pure tests: no ROS graph, nothing slow (a quick loop)'
 	@echo 'make soak    the long runs (marker slow: the ten-minute load test; CI)'
 	@echo 'make bench   the benchmarks: writes BENCHMARKS.md and bench-out/benchmarks.json'
@@ -38,7 +38,8 @@ lint: build
 # caching the assertion rewrite of the test modules: 12 CPU-s of collection against 5).
 TEST_ENV := $(ENV) export OPENBLAS_NUM_THREADS=1; unset PYTHONDONTWRITEBYTECODE;
 
-# Every test but the serial ones on three workers, then the serial ones alone
+# Every test but the serial ones on three workers, and the serial ones beside them at real-time
+# priority (after them where this user may not set it)
 # (tools/run_tests.sh says why).
 test: lint
 	@$(TEST_ENV) tools/run_tests.sh
