@@ -236,12 +236,18 @@ TICKS_PER_WAKEUP = 25
 #: Ticks a late wake-up may catch up before sim time slips: four wake-ups' worth, as the
 #: nodes' default (50 ticks) is ten of their own.
 MAX_TICKS_PER_WAKEUP = 100
+#: The sim time step a session gives its source [s] (the nodes' default, set explicitly so
+#: that the wake-up period above is in ticks of the source the session runs).
 SOURCE_TICK_S = 0.01
 
 
 def source_pacing(speed: float) -> dict:
-    """Return the wake-up parameters of a session's source at ``speed`` [sim s per wall s]."""
-    return {'wakeup_period_s': max(0.005, TICKS_PER_WAKEUP * SOURCE_TICK_S / speed),
+    """Return the tick and wake-up parameters of a session's source at ``speed``.
+
+    ``speed`` is in sim seconds per wall second; the tick and the period are in seconds.
+    """
+    return {'tick_s': SOURCE_TICK_S,
+            'wakeup_period_s': max(0.005, TICKS_PER_WAKEUP * SOURCE_TICK_S / speed),
             'max_ticks_per_wakeup': MAX_TICKS_PER_WAKEUP}
 
 
