@@ -95,6 +95,16 @@ class TestShippedBags:
                 assert sum(1 for _ in reader.messages()) == count
         assert total < 5_000_000
 
+    def test_the_session_each_was_recorded_with_is_a_command_of_the_cli(self, info):
+        """The recorded command line runs again as it stands: its options are today's."""
+        from magcal_node.cli import build_parser
+
+        parser = build_parser()
+        for name in SHIPPED:
+            args = parser.parse_args(info[name]['session'].split())
+            assert args.command == 'session' and args.record == pathlib.Path(name), name
+            assert args.rng_seed > 0, name
+
     def test_each_coil_session_fits_its_truth_within_4_sigma(self, info):
         # The truth is the noise-free session (bags/make_bags.py expected_fit): the same coil
         # residual field, drift and random walk, the sensor's non-linearity, no sensor noise.
