@@ -197,8 +197,8 @@ def same_numbers(a, b, path=''):
     pytest.param(('--scenario', 'orsted', '--date', '2026-12-14', '--attitudes', '24',
                   '--plateaus', '25', '--plateau-settle', '2', '--model', 'orsted9'),
                  24, id='orsted')])
-def test_a_session_is_reproducible_from_its_seed(tmp_path, scenario, steps):
-    """Two runs of one session with one seed give the same calibration (to 1e-12).
+def test_a_session_is_reproducible_from_its_rng_seed(tmp_path, scenario, steps):
+    """Two runs of one session with one rng_seed give the same calibration (to 1e-12).
 
     The realistic coil and sensor, so noise, coil drift and random walk are all in play (for
     the Ørsted scenario the site's diurnal variation and the scalar reference's noise); the

@@ -1,6 +1,6 @@
 """Section 1: accuracy against the physical limit (Monte Carlo rms error / CRLB).
 
-Per estimator and scenario, ``seeds`` noise draws of the tests' 200-direction design (50 uT,
+Per estimator and scenario, ``DRAWS`` noise draws of the tests' 200-direction design (50 uT,
 1 nT white noise per raw axis, the tests' truths): rms over the draws of each parameter's
 error divided by its Cramér-Rao bound for the same design, and the mean of residual rms /
 noise floor. Scenarios: clean, 2 % outliers (the tests' 200 nT kicks, noise estimated, robust
@@ -29,7 +29,7 @@ from . import common
 
 #: Monte Carlo draws per estimator: the tests' 400 for the fast linear12 estimators, fewer
 #: for the 24-term Ørsted fit (tests: 300) and the bisection, to keep make bench short.
-SEEDS = {'vector linear12': 400, 'scalar linear12': 400, 'orsted (scalar, 24 terms)': 100,
+DRAWS = {'vector linear12': 400, 'scalar linear12': 400, 'orsted (scalar, 24 terms)': 100,
          'thin_shell_bisection': 100}
 SCENARIOS = ('clean', '2% outliers', 'half sphere', 'hard-iron MEMS')
 #: The sensor of the hard-iron scenario (its offsets, gains, skew, mounting and noise).
@@ -105,11 +105,11 @@ def _problem(estimator: str, scenario: str):
             dict(method=method, field=common.FIELD, noise_std=noise), to_params, to_sigma)
 
 
-def _monte_carlo(make: Callable, truth, crlb, kwargs, to_params, to_sigma, seeds: int,
+def _monte_carlo(make: Callable, truth, crlb, kwargs, to_params, to_sigma, draws: int,
                  rng_seed: int) -> dict[str, Any]:
     rng = np.random.default_rng(rng_seed)
     errors, floors, sigmas, failures = [], [], [], 0
-    for _ in range(seeds):
+    for _ in range(draws):
         result = fit(make(rng), **kwargs)
         if not result.success:
             failures += 1
@@ -119,7 +119,7 @@ def _monte_carlo(make: Callable, truth, crlb, kwargs, to_params, to_sigma, seeds
         sigma, bound = to_sigma(result)
         sigmas.append(np.asarray(sigma) / bound)
     if not errors:
-        return {'failures': failures, 'runs': seeds}
+        return {'failures': failures, 'runs': draws}
     rms = np.sqrt(np.mean(np.array(errors) ** 2, axis=0))
     ratio = rms / crlb
     # reported sigma / CRLB per parameter, mean over the draws, and the sampling error of
@@ -127,7 +127,7 @@ def _monte_carlo(make: Callable, truth, crlb, kwargs, to_params, to_sigma, seeds
     sigma_ratio = np.array(sigmas)
     sigma_mean = np.mean(sigma_ratio, axis=0)
     sigma_error = np.std(sigma_ratio, axis=0) / math.sqrt(len(sigmas))
-    return {'runs': seeds, 'failures': failures, 'ratio_max': float(np.max(ratio)),
+    return {'runs': draws, 'failures': failures, 'ratio_max': float(np.max(ratio)),
             'ratio_median': float(np.median(ratio)),
             'ratio_per_parameter': [float(v) for v in ratio],
             'residual_over_floor': float(np.mean(floors)),
@@ -142,11 +142,11 @@ def _monte_carlo(make: Callable, truth, crlb, kwargs, to_params, to_sigma, seeds
 def run(quick: bool = False) -> dict[str, Any]:
     """Return the accuracy table (one row per estimator and scenario)."""
     rows = []
-    for i, (estimator, seeds) in enumerate(SEEDS.items()):
+    for i, (estimator, draws) in enumerate(DRAWS.items()):
         for j, scenario in enumerate(SCENARIOS):
             if scenario == 'hard-iron MEMS' and estimator in NO_HARD_IRON:
                 continue
-            n = max(10, seeds // 5) if quick else seeds
+            n = max(10, draws // 5) if quick else draws
             t0 = time.perf_counter()
             make, truth, crlb, kwargs, to_params, to_sigma = _problem(estimator, scenario)
             row = _monte_carlo(make, truth, crlb, kwargs, to_params, to_sigma, n,

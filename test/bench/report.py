@@ -58,7 +58,7 @@ def _machine(fig: dict[str, Any]) -> list[str]:
         'section carries the date it was measured, and sections not re-run keep their figures '
         'from a run on a differently loaded machine)',
         f"- Whole run: {_f(fig.get('total_seconds', math.nan), '.0f')} s"
-        + (' (quick mode: fewer seeds and repeats)' if fig.get('quick') else ''), '']
+        + (' (quick mode: fewer draws and repeats)' if fig.get('quick') else ''), '']
 
 
 def _sigma_range(row: dict[str, Any]) -> str:
@@ -86,7 +86,8 @@ def _accuracy(sec: dict[str, Any]) -> list[str]:
                      _sigma_range(r), _f(r.get('residual_over_floor', math.nan), '.3f'),
                      _f(target), met])
     lines = ['## 1. Accuracy against the physical limit', '',
-             "Monte Carlo over seeds on the tests' design: 200 near-uniform directions at 50 uT, "
+             "Monte Carlo over noise draws on the tests' design: 200 near-uniform directions at "
+             '50 uT, '
              '1 nT white noise per raw axis, the realistic truths of the calibration tests '
              '(half sphere: 200 directions of the upper hemisphere). Hard-iron MEMS: the same '
              'directions, the linear part of config/sensor_mems_hard_iron.yaml (offsets 32/-24/38 '

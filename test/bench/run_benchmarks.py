@@ -44,7 +44,7 @@ def main(argv: list[str] | None = None) -> int:
     """Measure the chosen sections, merge into BENCHMARKS.json, render BENCHMARKS.md."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--quick', action='store_true',
-                        help='fewer seeds, repeats and messages (a smoke run)')
+                        help='fewer draws, repeats and messages (a smoke run)')
     parser.add_argument('--only', default=','.join(SECTIONS),
                         help=f'comma-separated sections of {", ".join(SECTIONS)}')
     parser.add_argument('--render', action='store_true',

@@ -15,10 +15,10 @@
     diurnal_period_s: 86400.0
     time_of_day_s: 36000.0
     # The sensor: magcal_node's sensor YAML keys ('' = the LEMI-011B-class defaults); the
-    # RNG seed of its noise (-1 = the sensor config's).
+    # rng_seed of its noise (-1 = the sensor config's).
     sensor_config: ''
     sensor_rng_seed: -1
-    # The hand: RNG seed, how long, how fast (random walk rms, most, time constants), pauses.
+    # The hand: rng_seed, how long, how fast (random walk rms, most, time constants), pauses.
     rng_seed: 0
     duration_s: 45.0
     rate_hz: 100.0

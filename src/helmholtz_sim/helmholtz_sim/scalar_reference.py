@@ -42,7 +42,7 @@ class ScalarReferenceModel:
     """
 
     def __init__(self, noise_T: float = 0.1e-9, offset_T: float = 0.0, rng_seed: int = 0) -> None:
-        """Set the noise [T rms], the absolute offset [T] and the RNG seed."""
+        """Set the noise [T rms], the absolute offset [T] and the rng_seed."""
         if not noise_T >= 0.0:
             raise ValueError(f'noise_T must not be negative, not {noise_T}')
         self.noise_T = float(noise_T)

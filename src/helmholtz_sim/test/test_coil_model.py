@@ -72,7 +72,7 @@ def test_noise_and_random_walk_are_seeded_and_of_the_stated_size():
 
     walk = CoilErrors(residual_random_walk_T_per_sqrt_s=1e-9,
                       **_zero(exclude='residual_random_walk_T_per_sqrt_s'))
-    # After 100 s the walk has spread by 1e-9 * sqrt(100) = 1e-8 T: check over many seeds.
+    # After 100 s the walk has spread by 1e-9 * sqrt(100) = 1e-8 T: check over many rng_seeds.
     ends = np.array([_walk_end(walk, rng_seed) for rng_seed in range(300)])
     assert_allclose(ends.std(axis=0), 1e-8, rtol=0.15)
 

@@ -21,7 +21,7 @@ def test_model_reads_the_modulus_with_the_stated_noise_and_offset():
     assert abs(readings.mean()) < 1e-11
     assert readings.std() == pytest.approx(0.1e-9, rel=0.05)
     assert model.variance_T2 == pytest.approx(1e-20)
-    # The noise is a function of the seed and the time, not of what was read before.
+    # The noise is a function of the rng_seed and the time, not of what was read before.
     again = ScalarReferenceModel(noise_T=0.1e-9, rng_seed=4)
     assert again.read(field, times[9]) - np.linalg.norm(field) == readings[9]
     other = ScalarReferenceModel(noise_T=0.1e-9, rng_seed=5)

@@ -16,7 +16,7 @@ RNG_SEEDS = (0, 1, 2)
 
 @pytest.fixture(scope='module')
 def runs():
-    """Return the default 45 s run of a few seeds."""
+    """Return the default 45 s run of a few rng_seeds."""
     return {rng_seed: trajectory(TumbleConfig(rng_seed=rng_seed)) for rng_seed in RNG_SEEDS}
 
 
@@ -74,7 +74,7 @@ def test_another_gap_axis_keeps_that_axis_out_of_the_cap():
     assert np.degrees(np.arccos(np.clip(axis @ UP_NED, -1, 1))).max() <= 135.01
 
 
-def test_the_same_seed_gives_the_same_motion_and_another_seed_another(runs):
+def test_the_same_rng_seed_gives_the_same_motion_and_another_rng_seed_another(runs):
     again = trajectory(TumbleConfig(rng_seed=1))
     assert_array_equal(again.attitudes, runs[1].attitudes)
     assert_array_equal(again.rates, runs[1].rates)

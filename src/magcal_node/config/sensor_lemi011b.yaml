@@ -38,5 +38,5 @@ temperature_time_constant_s: 0.0
 electronics_temperature_time_constant_s: 0.0
 # Noise of the temperature readings, rms [degC].
 temperature_noise_C: 0.01
-# Seed of the noise generator.
+# rng_seed of the noise generator.
 rng_seed: 0

@@ -36,7 +36,7 @@ of ``temperature_noise_C`` [degC] rms.
 The noise of a reading is a function of ``rng_seed`` and the reading's sim time: independent
 from one time to another, and the same whenever that time is read again. So what a driver
 publishes does not depend on when it joined the simulation or which readings it saw before,
-and a simulated session with a given seed is reproducible.
+and a simulated session with a given rng_seed is reproducible.
 
 Thermal chamber: :meth:`SensorModel.set_chamber` gives a zone (``'sensor'`` or
 ``'electronics'``) a program of chamber air setpoints, each from its stamp on. That zone's
@@ -286,7 +286,7 @@ FIELD_NOISE, TEMPERATURE_NOISE, SCALAR_REFERENCE_NOISE = 0, 1, 2
 def noise_generator(rng_seed: int, stream: int, t_s: float) -> np.random.Generator:
     """Return the generator of ``stream``'s noise at sim time ``t_s`` [s] (to the ns).
 
-    The one keying of the simulation's noise (module docstring): the same for the same seed,
+    The one keying of the simulation's noise (module docstring): the same for the same rng_seed,
     stream and time, whatever was drawn before; independent from one time to another.
     """
     stamp_ns = int(round(t_s * 1e9)) % (1 << 64)

@@ -117,7 +117,7 @@ def test_noise_quantization_and_nonlinearity():
     samples = np.array([noisy.raw(field, t) for t in times])
     assert_allclose(samples.std(axis=0), 1e-9, rtol=0.03)
     assert_allclose(samples.mean(axis=0), clean, rtol=0, atol=4.0 * 1e-9 / np.sqrt(20000))
-    # The noise is a function of the seed and the time: a reading read again, by another model
+    # The noise is a function of the rng_seed and the time: a reading read again, by another model
     # of the same seed and in another order, is the same; another seed's is not.
     again = SensorModel(STATIC.__class__(**{**STATIC.__dict__, 'noise_T': 1e-9, 'rng_seed': 3}))
     assert_allclose(again.raw(field, times[7]), samples[7], rtol=0, atol=0)

@@ -387,7 +387,7 @@ def _drive(session: _Session) -> int:
         if abs(first_step[0] - START_AT_S) > 1e-6:
             print(f'magcal session: warning: the nodes came up after {START_AT_S:g} s '
                   f'of sim time, so step 0 began at {first_step[0]:.2f} s: this session '
-                  'is not reproducible from its seed', file=sys.stderr)
+                  'is not reproducible from its rng_seed', file=sys.stderr)
         while 'calibration' not in latest:
             status = latest.get('status')
             if status is not None and status.state == 'error':
