@@ -30,8 +30,11 @@ def directions(steps: int, rng_seed: int = 0) -> np.ndarray:
 
 
 def status_readings(status) -> int:
-    """Return the readings a ~/status message counts (all of them, whatever became of them)."""
-    return int(re.search(r'readings (\d+):', status.message).group(1))
+    """Return the readings a ~/status message counts (all of them, whatever became of them).
+
+    Coil steps say ``readings N: ...``, the free mode ``free mode: readings N, ...``.
+    """
+    return int(re.search(r'readings (\d+)[:,]', status.message).group(1))
 
 
 #: Angular rates [rad/s] of the turning field's azimuth and elevation: below the free mode's

@@ -11,13 +11,14 @@ from __future__ import annotations
 import json
 import os
 import pathlib
-import re
 import subprocess
 import sys
 import time
 
 import numpy as np
 import pytest
+
+from synthetic_session import status_readings
 
 #: Every test here runs nodes on the graph.
 pytestmark = pytest.mark.ros
@@ -46,11 +47,6 @@ def rss_mb(pid: int) -> float:
         if line.startswith('VmRSS:'):
             return int(line.split()[1]) / 1024.0
     raise AssertionError(f'no VmRSS for {pid}')
-
-
-def readings_counted(status) -> int:
-    """Return the readings the node has counted (coil: 'readings N:', free: 'readings N,')."""
-    return int(re.search(r'readings (\d+)[:,]', status.message).group(1))
 
 
 #: The node's parameters per mode: coil steps, or free mode (every reading into the bounded
@@ -138,7 +134,7 @@ def test_one_kilohertz_memory_flat_nothing_lost_service_prompt(tmp_path, mode, d
 
             # The turning field of the free mode needs about 15 s to show every coefficient.
             first_steps = 100 if mode == 'coil' else 300
-            spin_until(node, lambda: readings_counted(latest['/calibration_node']) >= (
+            spin_until(node, lambda: status_readings(latest['/calibration_node']) >= (
                 first_steps * PER_STEP), 120, 'the first steps', [node_proc, publisher])
             _, first = call(True)
             assert first.success, first.message
@@ -163,7 +159,7 @@ def test_one_kilohertz_memory_flat_nothing_lost_service_prompt(tmp_path, mode, d
             done = finish(publisher)
             published = done['readings'][0]
             try:
-                spin_until(node, lambda: readings_counted(latest['/calibration_node']) >= (
+                spin_until(node, lambda: status_readings(latest['/calibration_node']) >= (
                     published), 300, 'every reading counted', [node_proc])
             finally:
                 final = latest['/calibration_node']
@@ -174,7 +170,7 @@ def test_one_kilohertz_memory_flat_nothing_lost_service_prompt(tmp_path, mode, d
             publisher.communicate()
         node_proc.stop()
     latencies = np.array(latencies)
-    report = {'published': published, 'counted': readings_counted(final),
+    report = {'published': published, 'counted': status_readings(final),
               'publisher_elapsed_s': round(done['elapsed_s'], 1),
               'rss_mb': {k: round(v, 1) for k, v in rss.items()},
               'calls': len(latencies),
@@ -184,7 +180,7 @@ def test_one_kilohertz_memory_flat_nothing_lost_service_prompt(tmp_path, mode, d
     print('load:', json.dumps(report))
     (tmp_path / 'load.json').write_text(json.dumps(report))
     # Nothing lost: every reading published is counted once (the session is one sequence).
-    assert readings_counted(final) == published == steps * PER_STEP + 1, report
+    assert status_readings(final) == published == steps * PER_STEP + 1, report
     if mode == 'coil':
         assert final.steps_seen == steps, report
     else:
@@ -222,7 +218,7 @@ def test_three_sensors_at_once_on_one_domain(tmp_path, sensors, rate, seconds):
                        'the publisher', procs)
             done = finish(publisher)
             spin_until(node, lambda: all(
-                name in latest and readings_counted(latest[name]) >= count
+                name in latest and status_readings(latest[name]) >= count
                 for name, count in zip(names, done['readings'])), 300, 'every reading', procs)
             answers = [call_service(node, GetCalibration, f'{name}/get_calibration',
                                     GetCalibration.Request(refit=False), timeout=120)
@@ -234,7 +230,7 @@ def test_three_sensors_at_once_on_one_domain(tmp_path, sensors, rate, seconds):
         for proc in procs:
             proc.stop()
     for name, count, offset, answer in zip(names, done['readings'], done['offsets'], answers):
-        assert readings_counted(latest[name]) == count == steps * PER_STEP + 1, name
+        assert status_readings(latest[name]) == count == steps * PER_STEP + 1, name
         assert answer.success, (name, answer.message)
         cal = answer.calibration
         assert cal.samples_used + cal.samples_rejected == steps, name

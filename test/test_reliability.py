@@ -193,8 +193,10 @@ def test_free_mode_node_killed_with_sigkill_resumes_its_sample_set(client, nodes
         session.publish(50)
         spin_for(client, 0.02)
         assert not session.done, 'the free-mode node never kept 40 samples'
-    # The status after the last reading published: what the node had taken when killed.
-    spin_for(client, 1.5)
+    # Killed once its status counts every reading published (a loaded machine may take a
+    # while): then the journal holds them all.
+    wait_for(client, lambda: status_readings(got['status'][-1]) == session.readings_published,
+             60, 'every reading published counted', proc)
     before = got['status'][-1]
     os.kill(proc.process.pid, signal.SIGKILL)
     proc.process.wait(timeout=30)
