@@ -39,8 +39,11 @@ HELP = ("calibrate a robot's magnetometer live: turn it by hand in the Earth's f
         '(no coil; any sensor_msgs/MagneticField topic)')
 
 MAGNETIC_FIELD = 'sensor_msgs/msg/MagneticField'
-#: Wall seconds the graph is watched for the topic before it is called missing.
-TOPIC_WAIT_S = 3.0
+#: Wall seconds the graph is watched for the topic before it is called missing. Discovery can
+#: take one announcement period of the publisher's participant (Fast DDS: 3 s) when its first
+#: announcements are missed, as on a loaded machine: 3 s once fell short here with four test
+#: workers on two cores (17 Dec 2026); 10 s is three periods.
+TOPIC_WAIT_S = 10.0
 #: Name of the calibration node this command starts.
 NODE = 'magcal_calibrate'
 
