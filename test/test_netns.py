@@ -120,17 +120,19 @@ class Lab:
 
 @pytest.fixture
 def lab():
-    missing = [what for what, absent in (('root', os.geteuid() != 0),
-                                         ("iproute2's ip", shutil.which('ip') is None))
-               if absent]
-    if missing:
-        # A developer's unprivileged make test cannot create hosts. CI runs as root and
-        # .ci/run installs iproute2, so there a missing one is a failure, not a skip.
-        if os.environ.get('CI'):
-            pytest.fail(f'CI: the four-host test needs {" and ".join(missing)} '
-                        '(.ci/run installs iproute2)')
-        pytest.skip(f'the four-host network-namespace test needs {" and ".join(missing)} '
-                    '(run ./.ci/run, or make test as root with iproute2 installed)')
+    # Network namespaces are made with iproute2's `ip`, as root. `make test` installs iproute2
+    # where it is root and it is missing (tools/run_tests.sh), so as root a missing `ip` is a
+    # failure. Only a developer's unprivileged run skips: no user but root may create hosts.
+    if os.geteuid() == 0 or os.environ.get('CI'):
+        missing = [what for what, absent in (('root', os.geteuid() != 0),
+                                             ("iproute2's ip", shutil.which('ip') is None))
+                   if absent]
+        if missing:
+            pytest.fail(f'the four-host test needs {" and ".join(missing)} (make test installs '
+                        'iproute2 as root with apt-get; elsewhere install it)')
+    else:
+        pytest.skip('the four-host network-namespace test creates network namespaces, which '
+                    'only root may do (run make test as root, or ./.ci/run)')
     lab = Lab(str(os.getpid() % 100_000))
     try:
         try:

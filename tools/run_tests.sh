@@ -27,6 +27,14 @@ RT_PRIORITY=20
 FIRST=(python -m pytest -m 'not serial and not slow' -n 3 --dist loadfile --no-loadscope-reorder)
 SERIAL=(python -m pytest -m 'serial and not slow')
 
+# The four-host netns test builds its hosts with iproute2's `ip`, as root: where this user is
+# root and `ip` is absent, install it (Debian and Ubuntu); without it, as root, that test fails.
+if [[ $(id -u) -eq 0 ]] && ! command -v ip > /dev/null && command -v apt-get > /dev/null; then
+  echo 'run_tests: installing iproute2 for the netns test (apt-get)'
+  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq iproute2 \
+    || echo 'run_tests: iproute2 did not install: the netns test will fail' >&2
+fi
+
 status=0
 note() {
   local rc=$1
