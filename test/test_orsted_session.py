@@ -16,13 +16,14 @@ import os
 import pathlib
 import subprocess
 
-from helmholtz_sim.geomagnetic import AmbientField, DEFAULT_SITE, igrf_modulus, igrf_ned
+from helmholtz_sim.geomagnetic import AmbientField
 from helmholtz_sim.platform import attitudes, Plateau, PlatformSchedule, PlatformTiming
 import numpy as np
 import pytest
 import yaml
 
 from magcal_node.calibration import CalibrationData, cramer_rao_bound
+from magcal_node.geomagnetic import DEFAULT_SITE, igrf_modulus, igrf_ned
 from magcal_node.sensor_model import calibration_truth, load_sensor_config, SensorModel
 
 REPO = pathlib.Path(__file__).resolve().parents[1]

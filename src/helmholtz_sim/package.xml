@@ -17,11 +17,11 @@
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>magcal_msgs</exec_depend>
-  <!-- magcal_node.calibration.geometry: the seed's eq. 6 matrix for the coil axes. -->
+  <!-- magcal_node: the seed's eq. 6 matrix for the coil axes (calibration.geometry), the
+       IGRF-14 field (geomagnetic) and the sensor model. -->
   <exec_depend>magcal_node</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
-  <!-- IGRF-14 (pip: ppigrf; requirements/requirements-extras.txt) -->
 
   <test_depend>python3-pytest</test_depend>
 

@@ -22,6 +22,11 @@
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-serial</exec_depend>
+  <!-- geomagnetic.py: the IGRF-14 main field (PyPI ppigrf; no rosdep key: pip). -->
+  <exec_depend>python3-ppigrf-pip</exec_depend>
+  <!-- launch/*.launch.py -->
+  <exec_depend>launch</exec_depend>
+  <exec_depend>launch_ros</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

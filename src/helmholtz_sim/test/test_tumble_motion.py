@@ -126,7 +126,8 @@ def test_a_tumble_of_a_hard_iron_sensor_determines_its_offsets_against_igrf():
     import datetime
     import pathlib
 
-    from helmholtz_sim.geomagnetic import AmbientField, DEFAULT_SITE, igrf_ned
+    from helmholtz_sim.geomagnetic import AmbientField
+    from magcal_node.geomagnetic import DEFAULT_SITE, igrf_ned
     from magcal_node.calibration import CalibrationData, fit
     from magcal_node.sensor_model import calibration_truth, load_sensor_config, SensorModel
 

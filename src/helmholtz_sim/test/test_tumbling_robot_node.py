@@ -12,8 +12,9 @@ from rclpy.time import Time
 from sensor_msgs.msg import MagneticField, Temperature
 import yaml
 
-from helmholtz_sim.geomagnetic import AmbientField, igrf_ned, Site
+from helmholtz_sim.geomagnetic import AmbientField
 from helmholtz_sim.tumble_motion import TumbleConfig, TumbleMotion
+from magcal_node.geomagnetic import igrf_ned, Site
 from magcal_node.sensor_model import calibration_truth, load_sensor_config
 
 #: A robot's MEMS compass with tens of uT of hard iron and about a degree of soft iron,

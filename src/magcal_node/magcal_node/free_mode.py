@@ -99,7 +99,7 @@ def free_reference(reference: str, field_T: float, latitude_deg: float, longitud
         raise MagcalError(f"free mode: reference {reference!r} must be 'field' or 'scalar'")
     if math.isfinite(latitude_deg) and math.isfinite(longitude_deg):
         from .reference_field import reference_modulus
-        from helmholtz_sim.geomagnetic import igrf_ned, parse_date, parse_site
+        from .geomagnetic import igrf_ned, parse_date, parse_site
 
         site = f'{latitude_deg},{longitude_deg},{altitude_m}'
         modulus, note = reference_modulus('igrf', site, date or None)

@@ -2,7 +2,7 @@
 
 Shared by the offline commands (``magcal fit``, ``magcal report``) and the calibration
 node's free mode. ``igrf`` is the IGRF-14
-main field's modulus at the site (``helmholtz_sim.geomagnetic``, ppigrf): good to ~1e-3 of
+main field's modulus at the site (:mod:`.geomagnetic`, ppigrf): good to ~1e-3 of
 the site's true field, ~1e-2 with its crustal field, so a fit against it gets the sensor's
 shape (offsets, non-orthogonality) and its scale only to that.
 """
@@ -61,7 +61,7 @@ def reference_modulus(field: Optional[str], site: Optional[str] = None,
         return (parse_field(field) if field is not None else None), None
     if site is None:
         raise MagcalError('--field igrf needs the site: --site LAT,LON[,ALT] (degrees, metres)')
-    from helmholtz_sim.geomagnetic import igrf_modulus, parse_date, parse_site
+    from .geomagnetic import igrf_modulus, parse_date, parse_site
 
     try:
         where = parse_site(site)

@@ -92,7 +92,7 @@ def _reference(args: argparse.Namespace) -> tuple[float, Optional[float], Option
     if note is not None:
         import datetime
 
-        from helmholtz_sim.geomagnetic import igrf_ned, parse_date, parse_site
+        from ..geomagnetic import igrf_ned, parse_date, parse_site
 
         when = (parse_date(args.date) if args.date
                 else datetime.datetime.now(datetime.timezone.utc).date())

@@ -130,7 +130,7 @@ def parse_plateaus(text: str) -> tuple[list[float], list[float]]:
 
 def _validate_orsted(args: argparse.Namespace) -> float:
     """Check the Ørsted options; return the constant reference modulus [T] (0: scalar)."""
-    from helmholtz_sim.geomagnetic import DEFAULT_SITE, igrf_modulus, parse_date, parse_site
+    from ..geomagnetic import DEFAULT_SITE, igrf_modulus, parse_date, parse_site
 
     try:
         args.site_value = parse_site(args.site) if args.site else DEFAULT_SITE
