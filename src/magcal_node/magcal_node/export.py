@@ -29,7 +29,6 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
-import re
 from pathlib import Path
 from typing import Any, Optional
 
@@ -43,6 +42,8 @@ from .calibration import CalibrationResult
 from .calibration.errors import MagcalError
 from .calibration.frames import polar_split
 from .calibration.models import LINEAR12_NAMES, ORSTED_STATIC
+from .calibration.orientations import (angle_between, ARDUPILOT_ROTATIONS, nearest_rotation,
+                                       PX4_ROTATIONS, rotation_matrix)
 
 FORMATS = ('ardupilot', 'px4', 'madgwick', 'ros-params')
 
@@ -54,25 +55,6 @@ GAUSS_PER_TESLA = 1e4
 STANDARD_ROTATION_TOLERANCE_DEG = 3.0
 #: Rotations smaller than this [rad] (1 arcsec) are not reported as left out.
 ROTATION_REPORT_FLOOR_RAD = math.radians(1.0 / 3600.0)
-
-# The autopilots' standard rotations, by enum value, as roll/pitch/yaw in degrees, read off
-# the enumerator names of ArduPilot's libraries/AP_Math/rotations.h and PX4's
-# src/lib/conversion/rotation.h (both mean R = Rz(yaw) Ry(pitch) Rx(roll), sensor to body).
-_SHARED_ROTATIONS = (
-    'NONE YAW_45 YAW_90 YAW_135 YAW_180 YAW_225 YAW_270 YAW_315 ROLL_180 ROLL_180_YAW_45 '
-    'ROLL_180_YAW_90 ROLL_180_YAW_135 PITCH_180 ROLL_180_YAW_225 ROLL_180_YAW_270 '
-    'ROLL_180_YAW_315 ROLL_90 ROLL_90_YAW_45 ROLL_90_YAW_90 ROLL_90_YAW_135 ROLL_270 '
-    'ROLL_270_YAW_45 ROLL_270_YAW_90 ROLL_270_YAW_135 PITCH_90 PITCH_270 PITCH_180_YAW_90 '
-    'PITCH_180_YAW_270 ROLL_90_PITCH_90 ROLL_180_PITCH_90 ROLL_270_PITCH_90 '
-    'ROLL_90_PITCH_180 ROLL_270_PITCH_180 ROLL_90_PITCH_270 ROLL_180_PITCH_270 '
-    'ROLL_270_PITCH_270 ROLL_90_PITCH_180_YAW_90 ROLL_90_YAW_270').split()
-#: ArduPilot's 38 is implemented apart from its name; it is left out here.
-ARDUPILOT_ROTATIONS = dict(enumerate(_SHARED_ROTATIONS)) | {
-    39: 'PITCH_315', 40: 'ROLL_90_PITCH_315', 41: 'PITCH_7'}
-PX4_ROTATIONS = dict(enumerate(_SHARED_ROTATIONS)) | {
-    38: 'ROLL_90_PITCH_68_YAW_293', 39: 'PITCH_315', 40: 'ROLL_90_PITCH_315',
-    41: 'ROLL_270_YAW_180', 42: 'ROLL_270_YAW_270', 43: 'PITCH_90_YAW_180',
-    44: 'PITCH_9_YAW_180', 45: 'PITCH_45', 46: 'ROLL_270_YAW_225', 47: 'ROLL_270_YAW_315'}
 
 
 class ExportError(MagcalError):
@@ -93,28 +75,6 @@ class Export:
     lost: list[str]
     #: What the user should know to use the file (one line each).
     notes: list[str]
-
-
-def rotation_matrix(name: str) -> NDArray[np.float64]:
-    """Return the matrix of a standard rotation named like ``ROLL_90_PITCH_180_YAW_90``."""
-    angles = {'ROLL': 0.0, 'PITCH': 0.0, 'YAW': 0.0}
-    for axis, degrees in re.findall(r'(ROLL|PITCH|YAW)_(\d+)', name):
-        angles[axis] = float(degrees)
-    return Rotation.from_euler('xyz', [angles['ROLL'], angles['PITCH'], angles['YAW']],
-                               degrees=True).as_matrix()
-
-
-def nearest_rotation(rotation: NDArray[np.float64], table: dict[int, str]
-                     ) -> tuple[int, str, float]:
-    """Return (enum value, name, angle away [deg]) of the standard rotation nearest it."""
-    best = min(table, key=lambda k: _angle_between(rotation, rotation_matrix(table[k])))
-    return best, table[best], math.degrees(_angle_between(rotation,
-                                                          rotation_matrix(table[best])))
-
-
-def _angle_between(a: NDArray[np.float64], b: NDArray[np.float64]) -> float:
-    cos = (np.trace(a.T @ b) - 1.0) / 2.0
-    return float(math.acos(min(1.0, max(-1.0, cos))))
 
 
 def heading_error_deg(soft_iron: NDArray[np.float64]) -> float:
@@ -210,7 +170,7 @@ def _orientation_note(frame: _SensorFrame, result: CalibrationResult, parameter:
                       table: dict[int, str]) -> None:
     if result.method != 'vector' or np.linalg.det(frame.rotation) < 0:
         return
-    if _angle_between(frame.rotation, np.eye(3)) < ROTATION_REPORT_FLOOR_RAD:
+    if angle_between(frame.rotation, np.eye(3)) < ROTATION_REPORT_FLOOR_RAD:
         return
     value, name, off = nearest_rotation(frame.rotation, table)
     if off <= STANDARD_ROTATION_TOLERANCE_DEG:
