@@ -11,6 +11,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from .errors import InputDataError
 from .frames import polar_split
+from .interference import InterferenceTerm
 from .models import is_orsted, orsted_calibrate, orsted_full, OrstedInputs
 from .warning_codes import FitWarning
 
@@ -72,6 +73,15 @@ class CalibrationResult:
     #: The code of each of the ``warnings``, in order (:mod:`.warning_codes`); a result read
     #: from a file has none.
     warning_codes: list[str] = dataclasses.field(default_factory=list)
+    #: The stray-field terms of a fit in operation (:mod:`.interference`), empty otherwise.
+    interference: list[InterferenceTerm] = dataclasses.field(default_factory=list)
+    #: A fit in operation's mounting (sensor to body): ``rotation``, ``rpy_deg``,
+    #: ``ardupilot_orient``, ``px4_rot``, ``name``, ``angle_off_deg``, ``confidence_ratio``.
+    mounting: Optional[dict[str, Any]] = None
+    #: A fit in operation's figures: held-out residuals [T] with and without the
+    #: interference, heading error before and after [deg], the attitude's and the field
+    #: model's share of the residual [T].
+    operation: Optional[dict[str, Any]] = None
 
     def add_warning(self, item: FitWarning) -> None:
         """Append a warning found after the fit (its text and its code)."""
