@@ -45,7 +45,7 @@ test: lint
 	@$(TEST_ENV) tools/run_tests.sh
 
 test-fast: build
-	@$(TEST_ENV) python -m pytest -m 'not ros and not slow' $(NONE_SELECTED_OK)
+	@$(TEST_ENV) python -m pytest -m 'not ros and not slow and not linter' $(NONE_SELECTED_OK)
 
 # The ten-minute load tests first, alone in a fresh pytest process as in every soak run that
 # passed, then the default-length sessions.

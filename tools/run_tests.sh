@@ -24,8 +24,8 @@ cd "$(dirname "${BASH_SOURCE[0]}")/.."
 
 #: The round-robin priority of the serial tests (1..99; well below the kernel's own threads).
 RT_PRIORITY=20
-FIRST=(python -m pytest -m 'not serial and not slow' -n 3 --dist loadfile --no-loadscope-reorder)
-SERIAL=(python -m pytest -m 'serial and not slow')
+FIRST=(python -m pytest -m 'not serial and not slow and not linter' -n 3 --dist loadfile --no-loadscope-reorder)
+SERIAL=(python -m pytest -m 'serial and not slow and not linter')
 
 # The four-host netns test builds its hosts with iproute2's `ip`, as root: where this user is
 # root and `ip` is absent, install it (Debian and Ubuntu); without it, as root, that test fails.

@@ -24,6 +24,10 @@
   <exec_depend>python3-scipy</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
+  <!-- test_flake8.py, test_pep257.py: ament's lint style (99 columns, pep257, single quotes) -->
+  <test_depend>python3-flake8</test_depend>
+  <test_depend>python3-flake8-docstrings</test_depend>
+  <test_depend>python3-flake8-quotes</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

@@ -29,6 +29,10 @@
   <exec_depend>launch_ros</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
+  <!-- test_flake8.py, test_pep257.py: ament's lint style (99 columns, pep257, single quotes) -->
+  <test_depend>python3-flake8</test_depend>
+  <test_depend>python3-flake8-docstrings</test_depend>
+  <test_depend>python3-flake8-quotes</test_depend>
 
   <export>
     <build_type>ament_python</build_type>
