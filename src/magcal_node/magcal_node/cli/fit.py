@@ -5,10 +5,11 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from typing import Optional
+from typing import Any, NamedTuple, Optional
 
 from ..calibration import (CalibrationData, CalibrationResult, fit, format_summary,
                            METHODS, MODELS, save_calibration)
+from ..calibration.budget import Budget
 from ..calibration.errors import InputDataError
 from ..calibration.units import TESLA_PER_UNIT
 from ..certificate_file import budget_outputs, load_certificate
@@ -16,6 +17,15 @@ from ..ingest import load_samples
 from ..reference_field import add_site_arguments, FIELD_HELP, reference_modulus
 
 HELP = 'fit a calibration offline to a CSV file or a recorded bag of raw samples'
+
+
+class FitOutcome(NamedTuple):
+    """What :func:`fit_file` gives: the samples, the result, its budget, the JSON object."""
+
+    data: CalibrationData
+    result: CalibrationResult
+    budget: Optional[Budget]
+    json: dict[str, Any]
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -82,8 +92,12 @@ def load_and_fit(file, units: str = 'T', field: Optional[str] = None,
     return data, fit(data, model=model, method=method, robust=robust, field=value)
 
 
-def run(args: argparse.Namespace) -> int:
-    """Fit, print the summary (or JSON), save on success; return 0 exactly on success."""
+def fit_file(args: argparse.Namespace) -> FitOutcome:
+    """Load and fit ``args.file`` with the options of ``magcal fit``; return the outcome.
+
+    The one function behind ``magcal fit`` and each task of ``magcal fleet``: its ``json``
+    is the object ``magcal fit --json`` prints (``to_json_dict`` plus the budget's keys).
+    """
     certificate = None
     if args.reference_certificate:
         certificate = load_certificate(args.reference_certificate)
@@ -91,12 +105,18 @@ def run(args: argparse.Namespace) -> int:
                                 not args.no_robust, args.topic, args.site, args.date)
     budget, keys = budget_outputs(result, certificate, args.reference_certificate or '',
                                   data=data)
+    return FitOutcome(data, result, budget, {**result.to_json_dict(), **keys})
+
+
+def run(args: argparse.Namespace) -> int:
+    """Fit, print the summary (or JSON), save on success; return 0 exactly on success."""
+    data, result, budget, obj = fit_file(args)
     saved = False
     if args.out and result.success:
         save_calibration(args.out, result)
         saved = True
     if args.json:
-        print(json.dumps({**result.to_json_dict(), **keys}, allow_nan=False))
+        print(json.dumps(obj, allow_nan=False))
     else:
         print(format_summary(result, budget))
         if saved:
