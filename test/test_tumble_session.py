@@ -42,7 +42,8 @@ def test_calibrate_runs_against_the_robot_on_the_site_with_igrf(tmp_path):
     from magcal_node.geomagnetic import parse_date, parse_site
 
     args = argparse.Namespace(site_value=parse_site('48.1,11.6,520'),
-                              date_value=parse_date('2026-06-01'), out=tmp_path / 'c.yaml')
+                              date_value=parse_date('2026-06-01'), out=tmp_path / 'c.yaml',
+                              json=True)
     command = calibrate_command(args)
     assert command[:4] == [sys.executable, '-m', 'magcal_node.cli', 'calibrate']
     text = ' '.join(command[4:])
@@ -50,10 +51,22 @@ def test_calibrate_runs_against_the_robot_on_the_site_with_igrf(tmp_path):
             and '--json' in text and '--date 2026-06-01' in text)
 
 
+def test_a_session_on_a_terminal_shows_what_calibrate_shows_a_user(tmp_path):
+    # Without --json the session's calibrate prints its human summary and draws its live map
+    # (it draws it where its stderr is a terminal, which it is only without --json).
+    import argparse
+
+    from magcal_node.geomagnetic import parse_site
+
+    args = argparse.Namespace(site_value=parse_site('48.1,11.6,520'), date_value=None,
+                              out=tmp_path / 'c.yaml', json=False)
+    assert '--json' not in calibrate_command(args)
+
+
 @pytest.mark.ros
 def test_the_tumble_session_recovers_a_hard_iron_at_the_noise(tmp_path):
     out = subprocess.run(
-        [sys.executable, '-m', 'magcal_node.cli', 'session', '--scenario', 'tumble',
+        [sys.executable, '-m', 'magcal_node.cli', 'session', '--scenario', 'tumble', '--json',
          '--sensor-config', str(HARD_IRON), '--rng-seed', '4', '--duration', '20',
          '--out', str(tmp_path / 'cal.yaml'), '--domain-id', os.environ['ROS_DOMAIN_ID'],
          '--log-dir', str(tmp_path / 'logs')],
@@ -80,10 +93,14 @@ def test_the_tumble_session_recovers_a_hard_iron_at_the_noise(tmp_path):
 def test_the_default_tumble_session_calibrates(tmp_path):
     # Its wall time (the issue asks under 60 s) is measured by make bench, not asserted here.
     out = subprocess.run(
-        [sys.executable, '-m', 'magcal_node.cli', 'session', '--scenario', 'tumble', '--json',
+        [sys.executable, '-m', 'magcal_node.cli', 'session', '--scenario', 'tumble',
          '--out', str(tmp_path / 'cal.yaml'), '--domain-id', os.environ['ROS_DOMAIN_ID'],
          '--log-dir', str(tmp_path / 'logs')],
         capture_output=True, text=True, timeout=120, cwd=tmp_path)
     assert out.returncode == 0, out.stderr[-3000:]
-    result = json.loads(out.stdout.strip().splitlines()[-1])
-    assert result['success'] is True and (tmp_path / 'cal.yaml').exists()
+    assert (tmp_path / 'cal.yaml').exists()
+    # Without --json, the human summary of magcal calibrate, not a JSON blob.
+    lines = out.stdout.strip().splitlines()
+    assert lines[0].startswith('calibration success: model linear12'), out.stdout
+    assert any(line.startswith('offset [nT]: x ') for line in lines), out.stdout
+    assert not any(line.lstrip().startswith('{') for line in lines), out.stdout

@@ -129,11 +129,6 @@ class CalibrationData:
         if self.reference_scalar is not None and not np.all(self.reference_scalar > 0.0):
             raise InputDataError('reference_scalar must be positive for every sample')
 
-    @classmethod
-    def from_arrays(cls, raw: ArrayLike, **columns) -> 'CalibrationData':
-        """Build from array-likes (lists, arrays); keyword names as the attributes."""
-        return cls(np.asarray(raw, dtype=float), **columns)
-
     @property
     def n_samples(self) -> int:
         """Number of (finite) samples kept."""

@@ -35,28 +35,15 @@ EXIT_USAGE = 2
 EXIT_INTERNAL = 70
 
 
-def _load(name: str):
-    try:
-        return importlib.import_module(f'{__name__}.{SUBCOMMANDS[name]}')
-    except ModuleNotFoundError as err:
-        if err.name == f'{__name__}.{SUBCOMMANDS[name]}':
-            return None
-        raise
-
-
 def build_parser() -> argparse.ArgumentParser:
-    """Return the parser of ``magcal`` with every subcommand that is built."""
+    """Return the parser of ``magcal`` with every subcommand."""
     parser = argparse.ArgumentParser(
         prog='magcal',
         description='Calibrate three-axis magnetometers: live sessions on a ROS 2 graph, '
                     'recorded bags and offline files.')
     subparsers = parser.add_subparsers(dest='command', metavar='COMMAND')
     for name in SUBCOMMANDS:
-        module = _load(name)
-        if module is None:
-            sub = subparsers.add_parser(name, help='(not built yet)')
-            sub.set_defaults(_not_built=name)
-            continue
+        module = importlib.import_module(f'{__name__}.{SUBCOMMANDS[name]}')
         sub = subparsers.add_parser(name, help=module.HELP, description=module.HELP)
         module.add_arguments(sub)
         sub.set_defaults(_run=module.run)
@@ -69,9 +56,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.command is None:
         parser.print_help()
-        return EXIT_USAGE
-    if getattr(args, '_not_built', None):
-        print(f'magcal {args.command}: this subcommand is not built yet', file=sys.stderr)
         return EXIT_USAGE
     try:
         return int(args._run(args))

@@ -4,11 +4,13 @@ Starts one node, ``tumbling_robot`` (helmholtz_sim), on a private ROS domain: a 
 IMU publishes only ``/imu/mag`` (sensor_msgs/MagneticField) and ``/temperature/sensor``, its
 sensor (``--sensor-config``, default the LEMI-011B-class defaults) turned by hand for
 ``--duration`` seconds of sim time at ``--site`` (IGRF-14, crustal field, diurnal variation).
-Then it runs ``magcal calibrate --topic /imu/mag --field igrf --site ... --json`` against it
-as a separate process on that domain, as a user runs it against a real robot: the robot waits
-for its subscriber before it begins to turn; when the robot has stopped, ``calibrate`` gets
+Then it runs ``magcal calibrate --topic /imu/mag --field igrf --site ...`` against it as a
+separate process on that domain, as a user runs it against a real robot: the robot waits for
+its subscriber before it begins to turn; when the robot has stopped, ``calibrate`` gets
 ``CALIBRATE_GRACE_S`` to finish on its own and is then interrupted (Ctrl-C: it fits with what
-it has). Its JSON line is printed and its exit status is the session's.
+it has). ``calibrate`` writes to the session's own terminal: its live map while the robot
+turns and its human summary at the end, as when a user runs it; with ``--json`` it prints one
+JSON object instead (the session passes ``--json`` on). Its exit status is the session's.
 
 Where ``magcal calibrate`` is not built, the robot runs for its duration and the session ends
 with the one-line error ``magcal calibrate is not available in this build`` (exit 1).
@@ -80,12 +82,14 @@ def calibrate_command(args: argparse.Namespace) -> list[str]:
     command = [sys.executable, '-m', 'magcal_node.cli', 'calibrate', '--topic', '/imu/mag',
                '--field', 'igrf', '--site',
                f'{site.latitude_deg!r},{site.longitude_deg!r},{site.altitude_m!r}',
-               '--out', str(args.out.resolve()), '--json',
+               '--out', str(args.out.resolve()),
                # the robot starts at the same time: on a loaded machine its topic may take
                # longer than a user's running robot to appear on the graph
                '--topic-wait', str(ROBOT_START_S)]
     if args.date_value is not None:
         command += ['--date', args.date_value.isoformat()]
+    if getattr(args, 'json', False):
+        command.append('--json')
     return command
 
 
@@ -101,9 +105,11 @@ def run(args: argparse.Namespace, domain: int) -> int:
             robot = NodeProcess('tumbling_robot', 'helmholtz_sim', 'tumbling_robot',
                                 ros_args('tumbling_robot', params=robot_parameters(args)),
                                 log_dir, env=dict(os.environ))
+            # Its stdout and stderr are the session's: the live map and the summary (or the
+            # JSON object) go where the user looks.
             calibrate = subprocess.Popen(
-                calibrate_command(args), stdout=subprocess.PIPE, text=True,
-                stdin=subprocess.DEVNULL, env=dict(os.environ))
+                calibrate_command(args), text=True, stdin=subprocess.DEVNULL,
+                env=dict(os.environ))
             _wait_for_robot(robot, calibrate, deadline)
             return _finish_calibrate(calibrate)
     except KeyboardInterrupt:
@@ -125,9 +131,6 @@ def _wait_for_robot(robot: NodeProcess, calibrate, deadline: float) -> None:
     """Wait until the robot has turned for its duration and exited; GraphError otherwise."""
     while robot.exited() is None:
         if calibrate is not None and calibrate.poll() is not None:
-            out = (calibrate.stdout.read() or '').strip()
-            if out:
-                print(out)
             raise GraphError(f'magcal calibrate ended with status {calibrate.returncode} '
                              'before the robot had been turned')
         if time.monotonic() > deadline:
@@ -138,18 +141,16 @@ def _wait_for_robot(robot: NodeProcess, calibrate, deadline: float) -> None:
 
 
 def _finish_calibrate(calibrate: subprocess.Popen) -> int:
-    """Let ``magcal calibrate`` end (Ctrl-C after the grace time); print its JSON."""
+    """Let ``magcal calibrate`` end (Ctrl-C after the grace time); return its status."""
     try:
-        out, _ = calibrate.communicate(timeout=CALIBRATE_GRACE_S)
+        calibrate.wait(timeout=CALIBRATE_GRACE_S)
     except subprocess.TimeoutExpired:
         calibrate.send_signal(signal.SIGINT)
         try:
-            out, _ = calibrate.communicate(timeout=60.0)
+            calibrate.wait(timeout=60.0)
         except subprocess.TimeoutExpired:
             calibrate.kill()
-            calibrate.communicate()
+            calibrate.wait()
             raise GraphError('magcal calibrate did not fit within 60 s of Ctrl-C') from None
-    if out.strip():
-        print(out.strip())
     code = calibrate.returncode
     return code if code >= 0 else 1
