@@ -17,6 +17,14 @@ sensor frame it includes how ``R`` moves with ``M``, from the derivative of the 
 decomposition). Ørsted terms take the temperatures [degC] and the time since the fit epoch
 [s]; a temperature that is missing is taken at its reference value, and the covariance grows
 by ``σ_T^2 (dy/dT)(dy/dT)^T`` with ``σ_T`` the stated temperature uncertainty.
+
+Interference (a fit in operation, ``result.interference``): the model is applied to
+``raw - sum_k c_k u_k(t - tau_k)``, the channels' values given per reading
+(:mod:`magcal_node.regressors` finds them at ``t - tau_k``). ``P`` then covers the
+coefficients ``c_<name>_x/y/z`` and the delays ``tau_<name>`` too, with
+``dy/dc_k = -G u_k`` and ``dy/dtau_k = G c_k du_k/dt`` (``G = dy/draw``). A channel that is
+stale or missing is taken at its term's ``reference_value`` and the covariance grows by
+``value_std^2 (G c_k)(G c_k)^T``, the share ``|c_k| value_std`` of its spread over the fit.
 """
 
 from __future__ import annotations
@@ -36,6 +44,7 @@ from .calibration.models import (is_orsted, LINEAR12_NAMES, nonorthogonality_der
                                  orsted_calibrate_jacobian, orsted_full, orsted_matrix,
                                  OrstedInputs)
 from .calibration.result import CalibrationResult
+from .regressors import LatestRegressors
 
 #: The output frames a correction can give.
 OUTPUT_FRAMES = ('sensor', 'reference')
@@ -57,11 +66,19 @@ class Corrected:
 
     field: NDArray[np.float64]
     covariance: NDArray[np.float64]
+    #: Per reading and interference term (N, K): whether the channel was stale or missing
+    #: (its reference value stood in); None without interference terms.
+    regressor_substituted: Optional[NDArray[np.bool_]] = None
+
+
+#: The fits whose reference is a vector (a coil's, or the attitude-rotated field model's):
+#: they measure the mounting rotation ``R``.
+VECTOR_METHODS = ('vector', 'attitude')
 
 
 def rotation_observable(result: CalibrationResult) -> bool:
     """Return whether a fit determines the mounting rotation ``R`` (a vector fit)."""
-    return result.method == 'vector' and not any(
+    return result.method in VECTOR_METHODS and not any(
         u.startswith('rotation about') for u in result.unobservable)
 
 
@@ -103,8 +120,8 @@ class Correction:
         self.result = result
         self.output_frame = output_frame
         self.temperature_std_C = float(temperature_std_C)
-        self._names = names
-        self._params = np.asarray(result.parameters, dtype=float)
+        self._prepare_interference(result, names)
+        names = self._names
         self._covariance = np.asarray(cov, dtype=float)
         self._orsted = is_orsted(result.model)
         self._p_inv = None
@@ -134,6 +151,41 @@ class Correction:
             f'{g}_{i}' in present for g in ('bt', 'St') for i in (1, 2, 3))
         if not self._orsted:
             self._prepare_linear()
+
+    def _prepare_interference(self, result: CalibrationResult, names: list[str]) -> None:
+        """Split the parameters into the model's and the interference terms' (their indices).
+
+        Raises CorrectionError for a term whose coefficients are not among the parameters
+        (no covariance to propagate).
+        """
+        self.terms = list(result.interference)
+        term_index, own = [], set()
+        for term in self.terms:
+            try:
+                c_index = [names.index(f'c_{term.name}_{a}') for a in 'xyz']
+            except ValueError:
+                raise CorrectionError(
+                    f'the interference term {term.name!r} has no parameters c_{term.name}_x/y/z '
+                    'in the calibration, so its covariance cannot be propagated') from None
+            tau = f'tau_{term.name}'
+            tau_index = names.index(tau) if tau in names else None
+            term_index.append((c_index, tau_index))
+            own.update(c_index + ([] if tau_index is None else [tau_index]))
+        self._all_names = names
+        self._model_index = np.array([i for i in range(len(names)) if i not in own], dtype=int)
+        self._term_index = term_index
+        self._names = [names[i] for i in self._model_index]
+        self._params = np.asarray(result.parameters, dtype=float)[self._model_index]
+        self._coefficients = np.array([t.coefficient for t in self.terms],
+                                      dtype=float).reshape(-1, 3)
+        self._delays = np.array([t.delay_s for t in self.terms], dtype=float)
+        self._references = np.array([t.reference_value for t in self.terms], dtype=float)
+        self._value_std = np.array([t.value_std for t in self.terms], dtype=float)
+
+    @property
+    def delays_s(self) -> list[float]:
+        """Return the delay [s] of each interference term, in order."""
+        return [float(d) for d in self._delays]
 
     def _prepare_linear(self) -> None:
         """Tabulate the linear model's output Jacobian, affine in d = raw - b.
@@ -183,19 +235,28 @@ class Correction:
     def correct(self, raw: ArrayLike, covariance: Optional[ArrayLike] = None,
                 time_s: Optional[ArrayLike] = None,
                 temperature_sensor_C: Optional[ArrayLike] = None,
-                temperature_electronics_C: Optional[ArrayLike] = None) -> Corrected:
+                temperature_electronics_C: Optional[ArrayLike] = None,
+                regressors: Optional[ArrayLike] = None,
+                regressor_slopes: Optional[ArrayLike] = None) -> Corrected:
         """Return the corrected field and covariance of readings ``raw`` (N, 3) [T].
 
         ``covariance`` (N, 3, 3) or (3, 3) [T^2] is the readings' (None: zero); ``time_s``
         their stamps [s]; a temperature given as None (or NaN for one reading) is missing:
         the reference value is used and the covariance widened (see the module docstring).
+        ``regressors`` (N, K) is each interference term's channel at its reading's
+        ``t - tau`` (in ``terms`` order), NaN where stale or missing, None for all missing;
+        ``regressor_slopes`` (N, K) their rates [unit/s] there (None: 0, the delays'
+        uncertainty then adds nothing).
         """
         raw = np.atleast_2d(np.asarray(raw, dtype=float))
-        n = raw.shape[0]
         if raw.ndim != 2 or raw.shape[1] != 3:
             raise CorrectionError(f'raw must have shape (N, 3), got {raw.shape}')
+        n = raw.shape[0]
+        channels = self._channels(n, regressors, regressor_slopes)
+        if channels is not None:
+            raw = raw - channels.value @ self._coefficients
         if not self._orsted:
-            return self._correct_linear(raw, covariance)
+            return self._correct_linear(raw, covariance, channels)
         sigma = (np.zeros((n, 3, 3)) if covariance is None
                  else np.broadcast_to(np.asarray(covariance, dtype=float), (n, 3, 3)))
         field, d_p, d_raw, d_temps = self._orsted_terms(
@@ -205,17 +266,22 @@ class Correction:
         if self._d_to_output is not None:
             jac += np.einsum('pab,nb->nap', self._d_to_output, field)
         gain = np.einsum('ab,nbc->nac', self._to_output, d_raw)
+        if channels is not None:
+            jac = self._full_jacobian(jac, gain, channels)
         cov = gain @ sigma @ gain.transpose(0, 2, 1)
         cov += jac @ self._covariance @ jac.transpose(0, 2, 1)
         for d_temp in d_temps:
             d_out = d_temp @ self._to_output.T
             cov += self.temperature_std_C ** 2 * d_out[:, :, None] * d_out[:, None, :]
-        return Corrected(out, 0.5 * (cov + cov.transpose(0, 2, 1)))
+        return self._finish(out, cov, gain, channels)
 
-    def _correct_linear(self, raw: NDArray[np.float64], covariance) -> Corrected:
+    def _correct_linear(self, raw: NDArray[np.float64], covariance,
+                        channels: Optional['_Channels']) -> Corrected:
         """Correct with the tabulated linear terms (see :meth:`_prepare_linear`)."""
         d = raw - self._offset
         jac = self._jac0 + np.einsum('apc,nc->nap', self._jac_d, d)
+        if channels is not None:
+            jac = self._full_jacobian(jac, self._gain, channels)
         n, p = d.shape[0], self._covariance.shape[0]
         spread = (jac.reshape(3 * n, p) @ self._covariance).reshape(n, 3, p)
         cov = np.einsum('nap,nbp->nab', spread, jac)
@@ -224,7 +290,54 @@ class Correction:
             gain = self._gain
             cov += (gain @ sigma @ gain.T if sigma.ndim == 2
                     else np.einsum('ab,nbc,dc->nad', gain, sigma, gain))
-        return Corrected(d @ self._gain.T, 0.5 * (cov + cov.transpose(0, 2, 1)))
+        return self._finish(d @ self._gain.T, cov, self._gain, channels)
+
+    def _channels(self, n: int, regressors, slopes) -> Optional['_Channels']:
+        """Return the channels' values at the readings, reference values where missing."""
+        if not self.terms:
+            return None
+        k = len(self.terms)
+        value = (np.full((n, k), np.nan) if regressors is None
+                 else np.asarray(regressors, dtype=float))
+        rate = np.zeros((n, k)) if slopes is None else np.asarray(slopes, dtype=float)
+        try:
+            value = np.broadcast_to(value, (n, k))
+            rate = np.broadcast_to(rate, (n, k))
+        except ValueError:
+            raise CorrectionError(f'regressors must have shape ({n}, {k}) (a column per '
+                                  f'interference term), got {np.shape(regressors)}') from None
+        missing = np.isnan(value)
+        value = np.where(missing, self._references, value)
+        rate = np.where(missing | np.isnan(rate), 0.0, rate)
+        return _Channels(value, rate, missing)
+
+    def _full_jacobian(self, jac: NDArray[np.float64], gain: NDArray[np.float64],
+                       channels: '_Channels') -> NDArray[np.float64]:
+        """Return dy/dp over all the parameters: the model's ``jac`` and the terms' columns.
+
+        ``dy/dc_k = -G u_k``, ``dy/dtau_k = G c_k du_k/dt`` with ``G = gain`` (3, 3) or
+        (N, 3, 3).
+        """
+        n = jac.shape[0]
+        full = np.zeros((n, 3, len(self._all_names)))
+        full[:, :, self._model_index] = jac
+        for k, (c_index, tau_index) in enumerate(self._term_index):
+            full[:, :, c_index] = -gain * channels.value[:, k, None, None]
+            if tau_index is not None:
+                full[:, :, tau_index] = ((gain @ self._coefficients[k])
+                                         * channels.slope[:, k, None])
+        return full
+
+    def _finish(self, out: NDArray[np.float64], cov: NDArray[np.float64],
+                gain: NDArray[np.float64], channels: Optional['_Channels']) -> Corrected:
+        """Widen ``cov`` for the stale or missing channels; return the symmetric result."""
+        if channels is None:
+            return Corrected(out, 0.5 * (cov + cov.transpose(0, 2, 1)))
+        for k in np.flatnonzero(channels.missing.any(axis=0)):
+            shift = np.broadcast_to(gain @ self._coefficients[k], out.shape)
+            weight = self._value_std[k] ** 2 * channels.missing[:, k]
+            cov = cov + weight[:, None, None] * shift[:, :, None] * shift[:, None, :]
+        return Corrected(out, 0.5 * (cov + cov.transpose(0, 2, 1)), channels.missing)
 
     def _linear_terms(self, raw):
         """Return B = M (raw - b), dB/dp, dB/draw and no temperature terms."""
@@ -269,6 +382,15 @@ class Correction:
         return terms.field, terms.parameters, terms.raw, d_temps
 
 
+@dataclasses.dataclass(frozen=True)
+class _Channels:
+    """The interference channels at the readings (N, K): values, rates [unit/s], missing."""
+
+    value: NDArray[np.float64]
+    slope: NDArray[np.float64]
+    missing: NDArray[np.bool_]
+
+
 class LatestTemperatures:
     """The latest temperature of each channel, and whether it is fresh for a reading."""
 
@@ -299,14 +421,17 @@ class LatestTemperatures:
 
 def correct_stream(correction: Correction, raw: NDArray[np.float64],
                    covariance: NDArray[np.float64], stamps: NDArray[np.float64],
-                   temperatures: LatestTemperatures
+                   temperatures: LatestTemperatures,
+                   regressors: Optional[LatestRegressors] = None
                    ) -> tuple[Corrected, NDArray[np.bool_]]:
     """Correct a batch of a stream's readings with the temperatures fresh at each stamp.
 
     ``raw`` (N, 3) [T], ``covariance`` (N, 3, 3) [T^2], ``stamps`` (N,) [s]. Return the
     corrected batch and, per reading, whether a temperature the model uses was missing (the
-    reference value stood in for it and the covariance is widened). One call for the batch:
-    the correction's cost is mostly per call, not per reading.
+    reference value stood in for it and the covariance is widened). The interference
+    terms' channels are taken from ``regressors`` at each ``stamp - tau`` (None, or a
+    channel not in it: missing; the result's ``regressor_substituted`` says where). One
+    call for the batch: the correction's cost is mostly per call, not per reading.
     """
     columns: dict[str, Optional[NDArray[np.float64]]] = dict.fromkeys(TEMPERATURES)
     substituted = np.zeros(len(stamps), dtype=bool)
@@ -316,9 +441,14 @@ def correct_stream(correction: Correction, raw: NDArray[np.float64],
             column = np.array([np.nan if t is None else t for t in fresh], dtype=float)
             columns[which] = column
             substituted |= np.isnan(column)
+    values = slopes = None
+    if correction.terms and regressors is not None:
+        values, slopes = regressors.values(stamps, [t.name for t in correction.terms],
+                                           correction.delays_s)
     out = correction.correct(raw, covariance, time_s=stamps,
                              temperature_sensor_C=columns['sensor'],
-                             temperature_electronics_C=columns['electronics'])
+                             temperature_electronics_C=columns['electronics'],
+                             regressors=values, regressor_slopes=slopes)
     return out, substituted
 
 

@@ -118,3 +118,49 @@ def orsted_calibration():
         offset=offset, reference_temperature_sensor=20.0,
         reference_temperature_electronics=25.0, reference_time=1000.0,
         parameter_units=[''] * 24, unobservable=[], reference_frame_id='')
+
+
+#: The interference channel of :func:`interference_calibration`, as a fit in operation names it.
+INTERFERENCE_SOURCE = '/battery_state:current'
+
+
+@pytest.fixture
+def interference_calibration():
+    """Return a fit in operation by hand: linear12 mounted 30 deg, a battery-current term.
+
+    Parameters: the linear12 ones, then ``c_battery_state_current_x/y/z`` [T/A] and
+    ``tau_battery_state_current`` [s], with a correlated covariance over all 16.
+    """
+    from scipy.spatial.transform import Rotation
+
+    from magcal_node.calibration import CalibrationData, fit
+    from magcal_node.calibration.interference import channel_name, InterferenceTerm
+
+    rng = np.random.default_rng(23)
+    mount = Rotation.from_euler('zyx', [30.0, 5.0, -3.0], degrees=True).as_matrix()
+    matrix = mount @ np.array([[1.02, 0.01, -0.004], [0.01, 0.985, 0.006],
+                               [-0.004, 0.006, 1.01]])
+    offset = np.array([2.1e-6, -1.3e-6, 0.6e-6])
+    reference = rng.normal(size=(200, 3))
+    reference *= 50e-6 / np.linalg.norm(reference, axis=1)[:, None]
+    noise = rng.normal(scale=2e-9, size=(200, 3))
+    raw = np.linalg.solve(matrix, reference.T).T + offset + noise
+    base = fit(CalibrationData(raw=raw, reference_vector=reference, frame_id='mag0',
+                               reference_frame_id='base_link'),
+               model='linear12', method='vector')
+    name = channel_name(INTERFERENCE_SOURCE)
+    coefficient = np.array([310e-9, -140e-9, 520e-9])       # [T/A]
+    delay = 0.05                                            # [s]
+    std = np.concatenate([base.std * 20.0, [3e-9, 3e-9, 4e-9, 0.01]])
+    a = rng.normal(size=(16, 16))
+    cov = np.corrcoef(a @ a.T + 16 * np.eye(16)) * np.outer(std, std)
+    names = list(base.parameter_names) + [f'c_{name}_{a}' for a in 'xyz'] + [f'tau_{name}']
+    term = InterferenceTerm(name=name, source=INTERFERENCE_SOURCE, unit='A',
+                            coefficient=coefficient, coefficient_std=std[12:15],
+                            delay_s=delay, delay_std_s=0.01, reference_value=12.0,
+                            value_std=7.5)
+    return dataclasses.replace(
+        base, method='attitude', parameter_names=names,
+        parameters=np.concatenate([base.parameters, coefficient, [delay]]),
+        parameter_units=list(base.parameter_units) + ['T/A'] * 3 + ['s'], covariance=cov,
+        std=std, crlb_std=std, interference=[term])
