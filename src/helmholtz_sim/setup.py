@@ -22,7 +22,7 @@ setup(
     maintainer_email='maintainers@magcal.dev',
     description='Simulated calibration labs: a three-axis Helmholtz coil, and a rotating '
                 "platform in the Earth's field with a scalar reference (Orsted), and a robot "
-                'turned by hand (tumbling_robot).',
+                'turned by hand (tumbling_robot), and a multirotor in flight (drone).',
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
@@ -30,6 +30,7 @@ setup(
             'rotating_platform = helmholtz_sim.rotating_platform:main',
             'scalar_reference = helmholtz_sim.scalar_reference:main',
             'tumbling_robot = helmholtz_sim.tumble:main',
+            'drone = helmholtz_sim.drone:main',
         ],
     },
 )
