@@ -6,7 +6,13 @@ the offset ``b`` and the symmetric soft iron ``K``, so that the format's own for
 raw reading into ``K (raw - b)``. The mounting rotation ``R`` is left to the format's own
 orientation parameter; the export says how large it is and names the nearest standard
 rotation. What a format cannot hold (Ørsted temperature and time terms, the soft iron for
-imu_filter_madgwick, counts) is listed in :attr:`Export.lost`.
+imu_filter_madgwick, counts, an interference term's delay, more than one interference
+channel, a channel that is neither a current nor a throttle) is listed in
+:attr:`Export.lost`.
+
+Interference (a fit in operation, ``raw = A B + b + c u``): the autopilots hold one channel,
+the battery current [A] or the throttle [0-1], with no delay; the export takes the term of
+the largest stray field (``|K c| value_std``) of those two kinds.
 
 Formats, with the formula each applies (the round-trip tests apply exactly these):
 
@@ -14,10 +20,20 @@ Formats, with the formula each applies (the round-trip tests apply exactly these
   ``AP_Compass_Backend::correct_field`` computes ``mat * ((mag + OFS) * SCALE)`` with
   ``mat = [[DIA_X, ODI_X, ODI_Y], [ODI_X, DIA_Y, ODI_Z], [ODI_Y, ODI_Z, DIA_Z]]``, after
   ``rotate_field`` has turned ``mag`` by COMPASS_ORIENT. The offset is added: ``OFS = -b``.
+  Then (COMPASS_MOT_ENABLED) ``mag += motor_offset`` with ``motor_offset = COMPASS_MOT * u``,
+  ``u`` the throttle 0-1 (``set_throttle``; COMPASS_MOTCT 1) or the battery monitor's current
+  [A] (``AP::battery().current_amps``; COMPASS_MOTCT 2): added after the matrix, in the
+  rotated frame and in corrected milligauss, so ``COMPASS_MOT = -Q K c`` (mGauss per A, or
+  per unit throttle).
 * ``px4`` (QGroundControl ``.params``, tab separated; gauss): ``calibration::Magnetometer::
   Correct`` computes ``rotation * (scale * (data - offset))``, with ``scale`` the symmetric
   matrix of CAL_MAG0_XSCALE.. on its diagonal and CAL_MAG0_XODIAG (xy), YODIAG (xz), ZODIAG
-  (yz) off it; the rotation (CAL_MAG0_ROT) comes last.
+  (yz) off it; the rotation (CAL_MAG0_ROT) comes last. The power compensation is inside:
+  ``rotation * (scale * ((data + power * CAL_MAG0_[XYZ]COMP) - offset))``, in the sensor
+  frame before the offset (although the parameters' description says body frame), with
+  ``power`` the throttle 0-1 (CAL_MAG_COMP_TYP 1) or ``battery_status.current_a * 0.001``
+  [kA] (CAL_MAG_COMP_TYP 2, battery instance 0), so ``COMP = -c`` in gauss per kA (or gauss
+  per unit throttle).
 * ``madgwick`` (ROS 2 params YAML; tesla): imu_filter_madgwick's ``imu_filter_ros.cpp``
   subtracts ``mag_bias_x/y/z`` from the MagneticField and nothing else.
 * ``ros-params`` (ROS 2 params YAML): the ``magnetometer_corrector`` node loads the whole
@@ -42,8 +58,10 @@ from .calibration import CalibrationResult
 from .calibration.errors import MagcalError
 from .calibration.frames import polar_split
 from .calibration.models import LINEAR12_NAMES, ORSTED_STATIC
+from .calibration.interference import InterferenceTerm
 from .calibration.orientations import (angle_between, ARDUPILOT_ROTATIONS, nearest_rotation,
                                        PX4_ROTATIONS, rotation_matrix)
+from .correction import VECTOR_METHODS
 
 FORMATS = ('ardupilot', 'px4', 'madgwick', 'ros-params')
 
@@ -55,6 +73,11 @@ GAUSS_PER_TESLA = 1e4
 STANDARD_ROTATION_TOLERANCE_DEG = 3.0
 #: Rotations smaller than this [rad] (1 arcsec) are not reported as left out.
 ROTATION_REPORT_FLOOR_RAD = math.radians(1.0 / 3600.0)
+#: An interference channel's unit -> its kind in the autopilots (battery current, throttle).
+CHANNEL_KINDS = {'A': 'current', '1': 'throttle'}
+#: COMPASS_MOTCT and CAL_MAG_COMP_TYP of each kind.
+ARDUPILOT_MOTCT = {'current': 2, 'throttle': 1}
+PX4_COMP_TYP = {'current': 2, 'throttle': 1}
 
 
 class ExportError(MagcalError):
@@ -116,6 +139,7 @@ class _SensorFrame:
     rotation: NDArray[np.float64]   # R
     lost: list[str]
     notes: list[str]
+    gain: float = 1.0               # tesla per raw unit (1 for tesla readings)
 
 
 def _sensor_frame(result: CalibrationResult, fmt: str) -> _SensorFrame:
@@ -131,6 +155,7 @@ def _sensor_frame(result: CalibrationResult, fmt: str) -> _SensorFrame:
     if not np.all(np.isfinite(offset)):
         raise ExportError('cannot export this calibration: its offset is not finite')
     soft, lost, notes = split.soft_iron, [], []
+    gain = 1.0
     if result.units == 'counts':
         gain = float(np.cbrt(np.linalg.det(soft)))
         soft, offset = soft / gain, offset * gain
@@ -138,8 +163,10 @@ def _sensor_frame(result: CalibrationResult, fmt: str) -> _SensorFrame:
                     f'converts counts with {gain * 1e9:.6g} nT per count (the mean gain '
                     'of the fit); with another driver gain the offsets and the scale are off by '
                     'the ratio')
+    own = {name for t in result.interference
+           for name in (f'c_{t.name}_x', f'c_{t.name}_y', f'c_{t.name}_z', f'tau_{t.name}')}
     variable = [n for n in result.parameter_names
-                if n not in ORSTED_STATIC and n not in LINEAR12_NAMES]
+                if n not in ORSTED_STATIC and n not in LINEAR12_NAMES and n not in own]
     if variable:
         when = (f'T_S = {result.reference_temperature_sensor:g} degC, T_A = '
                 f'{result.reference_temperature_electronics:g} degC'
@@ -148,7 +175,7 @@ def _sensor_frame(result: CalibrationResult, fmt: str) -> _SensorFrame:
         lost.append(f'the {result.model} temperature and time terms ({", ".join(variable)}) '
                     f'are not in {fmt}: it holds the model at {when}')
     angle = split.angle
-    if result.method != 'vector':
+    if result.method not in VECTOR_METHODS:
         notes.append(f'a {result.method} fit measures no mounting rotation (R is a gauge '
                      'choice): only b and K apply')
     elif not split.proper:
@@ -163,12 +190,12 @@ def _sensor_frame(result: CalibrationResult, fmt: str) -> _SensorFrame:
                      f'{result.frame_id or "frame"} to '
                      f'{result.reference_frame_id or "the reference frame"}); the readings '
                      'stay in the sensor frame')
-    return _SensorFrame(offset, soft, split.rotation, lost, notes)
+    return _SensorFrame(offset, soft, split.rotation, lost, notes, gain)
 
 
 def _orientation_note(frame: _SensorFrame, result: CalibrationResult, parameter: str,
                       table: dict[int, str]) -> None:
-    if result.method != 'vector' or np.linalg.det(frame.rotation) < 0:
+    if result.method not in VECTOR_METHODS or np.linalg.det(frame.rotation) < 0:
         return
     if angle_between(frame.rotation, np.eye(3)) < ROTATION_REPORT_FLOOR_RAD:
         return
@@ -179,6 +206,40 @@ def _orientation_note(frame: _SensorFrame, result: CalibrationResult, parameter:
     else:
         frame.notes.append(f'R is no standard {parameter} rotation (the nearest, {value} '
                            f'{name}, is {off:.1f} deg from it)')
+
+
+def _interference(result: CalibrationResult, frame: _SensorFrame, fmt: str,
+                  parameter: str) -> Optional[tuple[InterferenceTerm, str]]:
+    """Return the one interference term ``fmt`` can hold and its kind; name what is lost.
+
+    The format holds one channel, a current [A] or a throttle [1], without delay: the term
+    of those with the largest stray field ``|K c| value_std`` (``c`` [T per unit]).
+    """
+    kinds = [(t, CHANNEL_KINDS.get(t.unit)) for t in result.interference]
+    for term, kind in kinds:
+        if kind is None:
+            frame.lost.append(f'the interference term {term.name} ({term.source}, unit '
+                              f'{term.unit!r}) is neither a current [A] nor a throttle [1]: '
+                              f'not in {fmt}')
+    held = [(t, k) for t, k in kinds if k is not None]
+    if not held:
+        return None
+    size = [float(np.linalg.norm(frame.soft_iron @ t.coefficient)) * frame.gain * t.value_std
+            for t, _ in held]
+    best = int(np.argmax(size))
+    term, kind = held[best]
+    for i, (other, _) in enumerate(held):
+        if i != best:
+            frame.lost.append(f'the interference term {other.name} ({other.source}): {fmt} '
+                              f'holds one channel ({parameter}), given to {term.name}')
+    if term.delay_s != 0.0:
+        std = '' if not math.isfinite(term.delay_std_s) else f' +- {term.delay_std_s:.2g}'
+        frame.lost.append(f'the delay of {term.name}, {term.delay_s:.3g}{std} s: {fmt} '
+                          f'applies the latest {kind}')
+    what = 'battery current' if kind == 'current' else 'throttle (0-1)'
+    frame.notes.append(f'{parameter} ({kind}): the autopilot multiplies by the {what} it '
+                       f"measures; the fit's channel was {term.source}")
+    return term, kind
 
 
 def _symmetric(k: NDArray[np.float64]) -> tuple[list[float], list[float]]:
@@ -217,6 +278,14 @@ def export_ardupilot(result: CalibrationResult, orientation: Optional[int] = Non
     params['COMPASS_SCALE'] = 1.0
     if orientation is not None:
         params['COMPASS_ORIENT'] = int(orientation)
+    held = _interference(result, frame, 'ardupilot', 'COMPASS_MOTCT')
+    if held is not None:
+        term, kind = held
+        # Added after the matrix, in the rotated frame: the field's -Q K c u.
+        motor = -(q @ frame.soft_iron @ term.coefficient) * frame.gain * MILLIGAUSS_PER_TESLA
+        params['COMPASS_MOTCT'] = ARDUPILOT_MOTCT[kind]
+        for i, axis in enumerate('XYZ'):
+            params[f'COMPASS_MOT_{axis}'] = float(motor[i])
     frame.notes.append('ArduPilot applies COMPASS_ORIENT before these offsets and this '
                        'matrix: they hold for COMPASS_ORIENT '
                        f'{orientation or 0} (re-export with --orientation N for another)')
@@ -244,6 +313,15 @@ def export_px4(result: CalibrationResult, orientation: Optional[int] = None) -> 
         params[f'CAL_MAG0_{axis}ODIAG'] = off[i]
     if orientation is not None:
         params['CAL_MAG0_ROT'] = int(orientation)
+    held = _interference(result, frame, 'px4', 'CAL_MAG_COMP_TYP')
+    if held is not None:
+        term, kind = held
+        # Added to the raw reading, sensor frame: -c, per kA for a current.
+        per_unit = 1e3 if kind == 'current' else 1.0
+        compensation = -term.coefficient * frame.gain * GAUSS_PER_TESLA * per_unit
+        params['CAL_MAG_COMP_TYP'] = PX4_COMP_TYP[kind]
+        for i, axis in enumerate('XYZ'):
+            params[f'CAL_MAG0_{axis}COMP'] = float(compensation[i])
     frame.notes.append('PX4 applies CAL_MAG0_* to the magnetometer whose device id is '
                        "CAL_MAG0_ID: check it is your sensor's (the export cannot know it)")
     lines = ['# Onboard parameters for Vehicle 1', '#',

@@ -196,7 +196,7 @@ class CalibrationResult:
             notes.append('the rotation is improper (determinant -1: an axis is reversed '
                          'relative to the reference frame): it has no quaternion and no '
                          'roll/pitch/yaw')
-        if self.method != 'vector':
+        if self.method not in ('vector', 'attitude'):
             notes.append(f'a {self.method} fit does not determine the rotation: R is a gauge '
                          'choice, not the mounting')
         return {
