@@ -27,6 +27,7 @@ SUBCOMMANDS: dict[str, str] = {
     'replay': 'replay',
     'report': 'report',
     'export': 'export',
+    'fleet': 'fleet',
 }
 
 #: Exit status for bad input or a failed calibration, and for an internal error.
