@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 
@@ -277,3 +278,105 @@ class TestCommandLine:
     def test_formats_are_a_closed_list(self, tmp_path):
         with pytest.raises(ExportError, match='unknown format'):
             export(vector_result(), 'betaflight', tmp_path / 'cal.yaml')
+
+
+def in_operation(result, *terms):
+    """Return ``result`` as a fit in operation with the interference ``terms``.
+
+    Each term is (name, unit, coefficient (3,) [T per unit], delay [s], value_std).
+    """
+    from magcal_node.calibration.interference import InterferenceTerm
+
+    made, names, values = [], list(result.parameter_names), list(result.parameters)
+    for name, unit, coefficient, delay, spread in terms:
+        made.append(InterferenceTerm(
+            name=name, source=f'/{name}:value', unit=unit,
+            coefficient=np.asarray(coefficient, float), coefficient_std=np.full(3, 1e-9),
+            delay_s=delay, delay_std_s=0.01, reference_value=0.0, value_std=spread))
+        names += [f'c_{name}_{a}' for a in 'xyz'] + [f'tau_{name}']
+        values += list(coefficient) + [delay]
+    return dataclasses.replace(result, method='attitude', parameter_names=names,
+                               parameters=np.array(values), interference=made)
+
+
+CURRENT_C = np.array([310e-9, -140e-9, 520e-9])     # [T/A]
+THROTTLE_C = np.array([-4e-6, 2.5e-6, 9e-6])        # [T at full throttle]
+
+
+def ardupilot_motor(params, u):
+    """Return correct_field's motor_offset = COMPASS_MOT * u [mGauss], added after mat."""
+    return np.outer(u, [params[f'COMPASS_MOT_{a}'] for a in 'XYZ'])
+
+
+def px4_power(params, u, kind):
+    """Return power * COMP: VehicleMagnetometer's power is the throttle or current_a * 0.001."""
+    power = u * 0.001 if kind == 'current' else u
+    return np.outer(power, [params[f'CAL_MAG0_{a}COMP'] for a in 'XYZ'])
+
+
+class TestInterference:
+    @pytest.mark.parametrize('unit, coefficient, u, motct', [
+        ('A', CURRENT_C, np.linspace(0.0, 40.0, 50), 2),
+        ('1', THROTTLE_C, np.linspace(0.0, 1.0, 50), 1)])
+    def test_ardupilot_adds_compass_mot_after_the_matrix(self, tmp_path, unit, coefficient, u,
+                                                         motct):
+        result = in_operation(vector_result(YAW_90), ('load', unit, coefficient, 0.0, 10.0))
+        raw = raw_readings() + np.outer(u, coefficient)
+        for orientation, matrix in ((None, np.eye(3)), (2, YAW_90)):
+            out = export(result, 'ardupilot', tmp_path / 'cal.yaml', orientation=orientation)
+            params = ardupilot_params(out.text)
+            assert params['COMPASS_MOTCT'] == motct and out.lost == []
+            got = (ardupilot_apply(params, raw * 1e7, matrix)
+                   + ardupilot_motor(params, u)) / 1e7
+            shifted = raw - np.outer(u, coefficient)
+            want = (sensor_frame_truth(result, shifted) if orientation is None
+                    else result.calibrate(shifted))
+            assert_allclose(got, want, rtol=1e-9, atol=1e-18)
+        # mGauss per A (or at full throttle), the stray field's opposite through K
+        soft = polar_split(result.matrix).soft_iron
+        assert_allclose([params[f'COMPASS_MOT_{a}'] for a in 'XYZ'],
+                        -YAW_90 @ soft @ coefficient * 1e7, rtol=1e-9)
+
+    @pytest.mark.parametrize('unit, coefficient, u, kind, typ', [
+        ('A', CURRENT_C, np.linspace(0.0, 40.0, 50), 'current', 2),
+        ('1', THROTTLE_C, np.linspace(0.0, 1.0, 50), 'throttle', 1)])
+    def test_px4_adds_comp_to_the_raw_reading(self, tmp_path, unit, coefficient, u, kind, typ):
+        result = in_operation(vector_result(YAW_90), ('load', unit, coefficient, 0.0, 10.0))
+        raw = raw_readings() + np.outer(u, coefficient)
+        for orientation, matrix in ((None, np.eye(3)), (2, YAW_90)):
+            out = export(result, 'px4', tmp_path / 'cal.yaml', orientation=orientation)
+            params = px4_params(out.text)
+            assert params['CAL_MAG_COMP_TYP'] == typ and out.lost == []
+            data = raw * 1e4 + px4_power(params, u, kind)
+            got = px4_apply(params, data, matrix) / 1e4
+            shifted = raw - np.outer(u, coefficient)
+            want = (sensor_frame_truth(result, shifted) if orientation is None
+                    else result.calibrate(shifted))
+            assert_allclose(got, want, rtol=1e-9, atol=1e-18)
+        # gauss per kA (or at full throttle), sensor frame, the stray field's opposite
+        per_unit = 1e3 if kind == 'current' else 1.0
+        assert_allclose([params[f'CAL_MAG0_{a}COMP'] for a in 'XYZ'],
+                        -coefficient * 1e4 * per_unit, rtol=1e-12)
+
+    def test_a_delay_a_second_channel_and_another_kind_are_lost(self, tmp_path):
+        result = in_operation(
+            vector_result(YAW_90), ('battery', 'A', CURRENT_C, 0.08, 10.0),
+            ('throttle', '1', THROTTLE_C * 0.01, 0.0, 0.2),
+            ('heater', 'degC', CURRENT_C, 0.0, 3.0))
+        for fmt, parameter in (('ardupilot', 'COMPASS_MOTCT'), ('px4', 'CAL_MAG_COMP_TYP')):
+            out = export(result, fmt, tmp_path / 'cal.yaml')
+            assert out.parameters[parameter] == 2     # the battery's field is the larger
+            assert len(out.lost) == 3, out.lost
+            assert any('heater (/heater:value' in line and 'neither a current' in line
+                       for line in out.lost)
+            assert any(f'throttle (/throttle:value): {fmt} holds one channel ({parameter}), '
+                       'given to battery' in line for line in out.lost)
+            assert any('delay of battery, 0.08 +- 0.01 s' in line for line in out.lost)
+            assert any('/battery:value' in note for note in out.notes)
+
+    def test_a_fit_in_operation_measures_the_mounting(self, tmp_path):
+        result = in_operation(vector_result(YAW_90), ('load', 'A', CURRENT_C, 0.0, 10.0))
+        assert result.frames()['rotation_note'] == ''
+        notes = export(result, 'ardupilot', tmp_path / 'cal.yaml').notes
+        assert any('COMPASS_ORIENT = 2 (YAW_90)' in note for note in notes)
+        assert not any('measures no mounting rotation' in note for note in notes)
