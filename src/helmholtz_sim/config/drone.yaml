@@ -50,7 +50,7 @@
     # Range of the bank of a turn [deg].
     bank_deg: [20.0, 55.0]
     # Range of the pitch of a climb or dive [deg].
-    pitch_deg: [15.0, 35.0]
+    pitch_deg: [20.0, 45.0]
     # Throttle of level flight (0..1).
     hover_throttle: 0.45
     # Range of the throttle offset drawn per manoeuvre (the motors up and down).

@@ -99,7 +99,7 @@ class DroneConfig:
     transition_s: float = 1.0
     manoeuvre_weights: tuple[float, float, float, float, float] = (1.0, 3.0, 1.5, 1.5, 2.0)
     bank_deg: tuple[float, float] = (20.0, 55.0)
-    pitch_deg: tuple[float, float] = (15.0, 35.0)
+    pitch_deg: tuple[float, float] = (20.0, 45.0)
     hover_throttle: float = 0.45
     throttle_swing: tuple[float, float] = (-0.25, 0.35)
     motor_time_s: float = 0.15
@@ -136,9 +136,9 @@ class DroneConfig:
                 raise ValueError(f'{name} must be a range low <= high, not {value}')
         if not self.segment_s[0] > 0.0:
             raise ValueError(f'segment_s must be positive, not {self.segment_s}')
-        if not 0.0 <= self.bank_deg[0] and self.bank_deg[1] < 80.0:
+        if not (0.0 <= self.bank_deg[0] and self.bank_deg[1] < 80.0):
             raise ValueError(f'bank_deg must be within 0..80, not {self.bank_deg}')
-        if not 0.0 <= self.pitch_deg[0] and self.pitch_deg[1] < 80.0:
+        if not (0.0 <= self.pitch_deg[0] and self.pitch_deg[1] < 80.0):
             raise ValueError(f'pitch_deg must be within 0..80, not {self.pitch_deg}')
         weights = self.manoeuvre_weights
         if len(weights) != len(MANOEUVRES) or min(weights) < 0.0 or not sum(weights) > 0.0:
