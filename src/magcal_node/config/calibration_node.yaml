@@ -5,6 +5,7 @@
   ros__parameters:
     use_sim_time: false        # true when a simulator publishes /clock
     model: linear12            # linear12 | orsted
+    reference: vector          # vector | scalar | field | attitude (the vehicle's attitude)
     method: auto               # auto | vector | scalar | thin_shell_bisection | orsted
     robust: true               # Huber weights; rejected samples are counted and reported
     min_steps: 0               # settled steps before a fit (0: the method's minimum)
@@ -23,3 +24,15 @@
     # or the scalar_field topic (reference: scalar); inclination_deg [deg] names the missing
     # directions up or down for a constant field_T.
     max_rate_rad_s: 2.0        # free mode: readings turning faster [rad/s] are left out
+    # attitude mode (reference: attitude): readings against IGRF-14 rotated by the vehicle's
+    # attitude, its currents as stray-field terms (site_* and date as above, or a NavSatFix).
+    attitude_topic: imu/data   # Imu | QuaternionStamped | PoseStamped | Odometry
+    attitude_type: ''          # '' : found on the graph
+    position_topic: ''         # a sensor_msgs/NavSatFix topic ('' : the site_* parameters)
+    # current_topics: [/battery_state, '/esc/status:throttle']   # TOPIC or TOPIC:FIELD
+    attitude_std_deg: 0.3      # the attitude's 1-sigma error per axis [deg]
+    field_model_std_T: 1.0e-7  # the field model's 1-sigma error per component [T]
+    max_attitude_gap_s: 0.5    # readings in a longer gap of the attitude are left out [s]
+    max_delay_s: 1.0           # the longest delay of a channel's stray field [s]
+    estimate_delays: true
+    fit_period_s: 5.0          # fit what is held this often [wall s] for the guidance

@@ -29,10 +29,17 @@ class CalibrationJournalMixin:
                   'node': self.get_fully_qualified_name()}
         self._journal = JournalWriter(path, header)
         resumed = self._journal.resumed
+        if self._attitude is not None:
+            self._attitude.journal = self._journal
         if resumed is not None:
-            for _ in replay(resumed.records, acc if self._free is None else self._free):
-                pass
-            if self._free is not None:
+            if self._attitude is not None:
+                self._attitude.replay(resumed.records)
+            else:
+                for _ in replay(resumed.records, acc if self._free is None else self._free):
+                    pass
+            if self._attitude is not None:
+                readings, kept = self._attitude.readings, 'its attitude and channels'
+            elif self._free is not None:
                 readings, kept = self._free.readings, f'{len(self._free.samples)} samples kept'
             else:
                 readings, kept = acc.counts.readings, f'{acc.steps_seen} steps'

@@ -67,6 +67,7 @@ from magcal_msgs.msg import Calibration, CalibrationStatus, FieldCommand, Scalar
 from .calibration import METHODS, MODELS, CalibrationResult, fit
 from .calibration.errors import MagcalError
 from .calibration.summary import format_budget
+from .attitude_mode import AttitudeMode, declare_attitude_parameters
 from .certificate_file import budget_file_keys, budget_outputs, load_certificate
 from .calibration_journal import CalibrationJournalMixin
 from .calibration_services import plain_file_name, CalibrationServices
@@ -97,8 +98,9 @@ PARAMETERS = (
      f'Estimator: {", ".join(METHODS)}; auto = vector against the coil commands.', None, False),
     ('reference', 'vector',
      "What the readings are calibrated against: 'vector' (the coil's commanded field of each "
-     "step), 'scalar' (the scalar_field topic: an absolute scalar magnetometer) or 'field' (a "
-     'known constant modulus, field_T).'),
+     "step), 'scalar' (the scalar_field topic: an absolute scalar magnetometer), 'field' (a "
+     "known constant modulus, field_T) or 'attitude' (the vehicle's attitude and IGRF-14, "
+     'with its current channels: attitude_mode.py).'),
     ('field_T', 0.0, "The field modulus at the site [T] for reference 'field' (e.g. from IGRF).",
      (0.0, 1e-2)),
     ('robust', True, 'Huber-weight the fit and count rejected samples.', None, False),
@@ -144,6 +146,7 @@ class CalibrationNode(CalibrationServices, CalibrationStatusMixin, CalibrationJo
         super().__init__('calibration_node', **kwargs)
         declare_table(self, PARAMETERS)
         self._declare_free_parameters()
+        declare_attitude_parameters(self)
         self.add_on_set_parameters_callback(self._check_parameters)
         certificate_path = self._param('reference_certificate')
         self._certificate = load_certificate(certificate_path) if certificate_path else None
@@ -175,7 +178,10 @@ class CalibrationNode(CalibrationServices, CalibrationStatusMixin, CalibrationJo
         self._autofit_done_for: Optional[int] = None
         self._side_channel_timer = None
         self._wall = Clock(clock_type=ClockType.STEADY_TIME)
-        self._free = self._make_free_samples()
+        self._attitude = (AttitudeMode(self, self._lock, lambda: self._start_fit(None),
+                                       self._fit_running)
+                          if self._param('reference') == 'attitude' else None)
+        self._free = None if self._attitude else self._make_free_samples()
 
         command_qos = QoSProfile(depth=10_000, reliability=ReliabilityPolicy.RELIABLE,
                                  durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -235,9 +241,11 @@ class CalibrationNode(CalibrationServices, CalibrationStatusMixin, CalibrationJo
         if self._free is not None:
             self._on_free_readings(msgs, stamps, raw, covariance)
             return
+        if self._attitude is not None:   # it journals them and takes the lock itself
+            self._attitude.add_readings(msgs, stamps, raw)
         acc = self._accumulator
         with self._lock:
-            for msg, stamp, value in zip(msgs, stamps, raw):
+            for msg, stamp, value in zip(msgs, stamps, raw) if self._attitude is None else ():
                 frame_id = msg.header.frame_id
                 if self._journal is not None:
                     self._journal.reading(stamp, value, frame_id)
@@ -396,6 +404,8 @@ class CalibrationNode(CalibrationServices, CalibrationStatusMixin, CalibrationJo
         model = self._param('model')
         if self._free is not None:
             return self._fit_free(model, method)
+        if self._attitude is not None:
+            return self._fit_attitude(model)
         with self._lock:
             missing = self._missing(method)
             reference = self._param('reference')
@@ -446,6 +456,26 @@ class CalibrationNode(CalibrationServices, CalibrationStatusMixin, CalibrationJo
                                       self._accumulator.min_readings_per_step, data.frame_id,
                                       reference == 'scalar'):
             result.add_warning(item)
+        return self._keep_result(result, data)
+
+    def _fit_attitude(self, model: str) -> tuple[bool, str]:
+        """Fit the attitude mode's samples (worker thread); publish and keep the result."""
+        try:
+            data = self._attitude.data(model)
+            with self._lock:
+                self._set_state('fitting', f'fitting {model} against the attitude on '
+                                f'{len(data.time)} readings')
+            result = self._attitude.fit(data, model, self._param('robust'))
+        except MagcalError as err:
+            return self._fit_failed(model, 'attitude', str(err))
+        except Exception as err:  # noqa: BLE001 - a failed fit must not kill the node
+            self.get_logger().error(f'fit failed: {type(err).__name__}: {err}')
+            return self._fit_failed(model, 'attitude',
+                                    f'internal error in the fit: {type(err).__name__}: {err}')
+        return self._keep_result(result, None)
+
+    def _keep_result(self, result: CalibrationResult, data) -> tuple[bool, str]:
+        """Keep ``result`` as the candidate, with its budget; publish it (worker thread)."""
         budget_keys = self._budget_of(result, data)
         msg = result_to_msg(result, self.get_clock().now().to_msg())
         with self._lock:
@@ -486,14 +516,17 @@ class CalibrationNode(CalibrationServices, CalibrationStatusMixin, CalibrationJo
             # Before any reading the node is still waiting, whatever a client asked: the
             # state 'waiting' is what says "no readings yet" (a harness starts the coil only
             # once it has left it), and the first readings move it to 'accumulating'.
-            readings = (self._free.readings if self._free is not None
-                        else self._accumulator.counts.readings)
+            mode = self._free if self._free is not None else self._attitude
+            readings = mode.readings if mode is not None else self._accumulator.counts.readings
             self._set_state('error' if readings else 'waiting', message)
         # The latched ~/calibration keeps the last good calibration; the failure goes out on
         # ~/status and in the service answer.
         self._publish_status()
         self.get_logger().warning(f'no calibration: {message}')
         return False, message
+
+    def _fit_running(self) -> bool:
+        return self._fit_future is not None and not self._fit_future.done()
 
     def _wait(self, future: concurrent.futures.Future) -> tuple[bool, str]:
         try:

@@ -83,6 +83,8 @@ class CalibrationServices:
                 self._accumulator.reset()
                 if self._free is not None:
                     self._free.reset()
+                if self._attitude is not None:
+                    self._attitude.reset()
                 self._result = None
                 self._result_msg = None
                 self._committed = None

@@ -52,7 +52,10 @@ class CalibrationStatusMixin:
                            f'{counts.before_sequence}, other frame {counts.other_frame}, '
                            f'non-finite {counts.nonfinite}, duplicate {counts.duplicate}, '
                            f'time jump {counts.time_jump})')
-            msg.message = self._mode_status(msg, msg.message)
+            if self._attitude is not None:
+                msg.message = self._attitude.status(msg, self._state_message, self._result)
+            else:
+                msg.message = self._mode_status(msg, msg.message)
         self._status_pub.publish(msg)
 
     def _publish_diagnostics(self) -> None:

@@ -19,40 +19,30 @@ import json
 import math
 import os
 import pathlib
-import select
 import sys
 import tempfile
 import time
 from typing import Optional
 
-import numpy as np
-
 from ..calibration import format_summary
 from ..calibration.errors import MagcalError
 from ..calibration.heading import heading_error_deg, heading_noise_deg
-from ..coverage_map import AZIMUTH_EDGES_DEG, coverage_map_text, Z_EDGES
 from ..reference_field import add_site_arguments, FIELD_HELP, reference_modulus
-from .ros_graph import (call_service, client_node, deferred_interrupts, GraphError, NodeProcess,
-                        ros_args, service_available, spin_for, spin_until)
+from .calibrate_attitude import add_attitude_arguments, run_attitude
+from .live_view import check_topic, commit, Display, enter_pressed, NODE, TOPIC_WAIT_S
+from .ros_graph import (client_node, deferred_interrupts, GraphError, NodeProcess, ros_args,
+                        service_available, spin_for, spin_until)
 
 HELP = ("calibrate a robot's magnetometer live: turn it by hand in the Earth's field "
-        '(no coil; any sensor_msgs/MagneticField topic)')
-
-MAGNETIC_FIELD = 'sensor_msgs/msg/MagneticField'
-#: Wall seconds the graph is watched for the topic before it is called missing. Discovery can
-#: take one announcement period of the publisher's participant (Fast DDS: 3 s) when its first
-#: announcements are missed, as on a loaded machine: 3 s once fell short here with four test
-#: workers on two cores (17 Dec 2026); 10 s is three periods.
-TOPIC_WAIT_S = 10.0
-#: Name of the calibration node this command starts.
-NODE = 'magcal_calibrate'
+        "(no coil; any sensor_msgs/MagneticField topic), or a vehicle's in operation "
+        'against its attitude (--attitude)')
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the options of ``calibrate``."""
     parser.add_argument('--topic', default='/imu/mag',
                         help='the sensor_msgs/MagneticField topic (default /imu/mag)')
-    parser.add_argument('--field', help=FIELD_HELP + ' (required)')
+    parser.add_argument('--field', help=FIELD_HELP + ' (required, but with --attitude)')
     add_site_arguments(parser)
     parser.add_argument('--inclination', type=float, metavar='DEG',
                         help='with a constant --field: the inclination (dip) at the site '
@@ -76,6 +66,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--log-dir', type=pathlib.Path,
                         help="where the calibration node's log goes (default: a temporary "
                              'directory)')
+    add_attitude_arguments(parser)
 
 
 def _reference(args: argparse.Namespace) -> tuple[float, Optional[float], Optional[str]]:
@@ -115,86 +106,10 @@ def _validate(args: argparse.Namespace) -> tuple[float, Optional[float], Optiona
     return _reference(args)
 
 
-def check_topic(node, topic: str, wait_s: float = TOPIC_WAIT_S) -> None:
-    """Raise MagcalError (one line) unless ``topic`` is on the graph as MagneticField."""
-    end = time.monotonic() + wait_s
-    types: dict[str, list[str]] = {}
-    while True:
-        types = dict(node.get_topic_names_and_types())
-        if MAGNETIC_FIELD in types.get(topic, []) or time.monotonic() > end:
-            break
-        spin_for(node, 0.1)
-    if MAGNETIC_FIELD in types.get(topic, []):
-        return
-    seen = sorted(t for t, kinds in types.items() if MAGNETIC_FIELD in kinds)
-    listed = ', '.join(seen) if seen else 'none'
-    domain = os.environ.get('ROS_DOMAIN_ID', '0')
-    what = (f'is {", ".join(types[topic])}, not {MAGNETIC_FIELD}' if topic in types
-            else f'is not on the graph (ROS_DOMAIN_ID={domain})')
-    raise MagcalError(f'topic {topic} {what}; MagneticField topics seen: {listed}')
-
-
-def _cell_directions(cells) -> np.ndarray:
-    """Return one direction per kept sample at the centre of its cell of the 48-cell grid."""
-    z = 0.5 * (Z_EDGES[:-1] + Z_EDGES[1:])
-    az = np.radians(0.5 * (AZIMUTH_EDGES_DEG[:-1] + AZIMUTH_EDGES_DEG[1:]))
-    zz, aa = np.meshgrid(z, az, indexing='ij')
-    r = np.sqrt(1.0 - zz * zz)
-    centres = np.column_stack([(r * np.cos(aa)).ravel(), (r * np.sin(aa)).ravel(), zz.ravel()])
-    counts = np.asarray(list(cells), dtype=np.intp)
-    if counts.shape != (48,):
-        return np.zeros((0, 3))
-    return np.repeat(centres, counts, axis=0)
-
-
-def _next_turn(status) -> str:
-    return status.message.split('next: ', 1)[1] if 'next: ' in status.message else ''
-
-
-class _Display:
-    """The live coverage: a redrawn map and bar on a terminal, a line every 2 s otherwise."""
-
-    def __init__(self, interactive: bool, target: float) -> None:
-        self.interactive = interactive
-        self.target = target
-        self._lines = 0
-        self._last = 0.0
-
-    def show(self, status, force: bool = False) -> None:
-        now = time.monotonic()
-        if not force and now - self._last < (0.2 if self.interactive else 2.0):
-            return
-        self._last = now
-        done = min(status.coverage / self.target, 1.0)
-        bar = '#' * int(30 * done)
-        line = (f'coverage {100 * status.coverage:3.0f} % of {100 * self.target:.0f} % '
-                f'[{bar:<30}] samples {status.samples}  {status.state}')
-        turn = _next_turn(status)
-        if not self.interactive:
-            print(line + (f'; next: {turn}' if turn else ''), file=sys.stderr, flush=True)
-            return
-        text = (coverage_map_text(_cell_directions(status.coverage_cells)) + '\n' + line
-                + '\n' + (f'next: {turn}' if turn else 'every direction has samples')
-                + '\n(Enter: fit now; Ctrl-C: fit with what there is)')
-        up = f'\x1b[{self._lines}F' if self._lines else ''
-        print(up + '\n'.join(row + '\x1b[K' for row in text.splitlines()),
-              file=sys.stderr, flush=True)
-        self._lines = text.count('\n') + 1
-
-
-def _enter_pressed() -> bool:
-    """Whether a line was typed on a terminal's stdin (never blocks)."""
-    if not sys.stdin.isatty():
-        return False
-    ready, _, _ = select.select([sys.stdin], [], [], 0.0)
-    if ready:
-        sys.stdin.readline()
-        return True
-    return False
-
-
 def run(args: argparse.Namespace) -> int:
     """Run the live calibration; return 0 when a calibration was committed and written."""
+    if args.attitude is not None:
+        return run_attitude(args)
     field, inclination, note = _validate(args)
     if note and not args.json:
         print(f'magcal calibrate: {note}', file=sys.stderr)
@@ -218,7 +133,7 @@ def run(args: argparse.Namespace) -> int:
             with deferred_interrupts():
                 status = _follow(node, proc, args, ns)
                 try:
-                    result, saved = _commit(node, proc, ns, out)
+                    result, saved = commit(node, proc, ns, out)
                 except MagcalError as err:
                     if args.json:   # scripts get an object either way
                         print(json.dumps({'success': False, 'message': str(err)}))
@@ -243,7 +158,7 @@ def _follow(node, proc: NodeProcess, args: argparse.Namespace, ns: str):
     service = f'{ns}/{NODE}/get_calibration'
     spin_until(node, lambda: service_available(node, service), 30.0, service,
                proc.check_running)
-    display = _Display(sys.stderr.isatty() and not args.json, args.coverage)
+    display = Display(sys.stderr.isatty() and not args.json, args.coverage)
     deadline = time.monotonic() + args.timeout
     try:
         while time.monotonic() < deadline:
@@ -253,7 +168,7 @@ def _follow(node, proc: NodeProcess, args: argparse.Namespace, ns: str):
             if status is None:
                 continue
             display.show(status)
-            if status.coverage >= args.coverage - 1e-9 or _enter_pressed():
+            if status.coverage >= args.coverage - 1e-9 or enter_pressed():
                 break
     except KeyboardInterrupt:
         print('\nmagcal calibrate: fitting with the samples so far', file=sys.stderr)
@@ -261,23 +176,6 @@ def _follow(node, proc: NodeProcess, args: argparse.Namespace, ns: str):
     if status is not None:
         display.show(status, force=True)
     return status
-
-
-def _commit(node, proc: NodeProcess, ns: str, out: pathlib.Path):
-    """Fit and commit through ~/get_calibration, save the YAML; return (result, saved)."""
-    from magcal_msgs.srv import GetCalibration, SaveCalibration
-
-    from ..ros_conversions import calibration_from_msg
-
-    response = call_service(node, GetCalibration, f'{ns}/{NODE}/get_calibration',
-                            GetCalibration.Request(refit=True), timeout=120.0)
-    if not response.success or not response.calibration.parameter_names:
-        raise MagcalError(f'no calibration: {response.message}')
-    saved = call_service(node, SaveCalibration, f'{ns}/{NODE}/save_calibration',
-                         SaveCalibration.Request(filename=out.name), timeout=60.0)
-    if not saved.success:
-        raise MagcalError(f'the calibration was not saved: {saved.message}')
-    return calibration_from_msg(response.calibration), saved
 
 
 def _print(args, result, saved, status, field: float, inclination: Optional[float]) -> int:

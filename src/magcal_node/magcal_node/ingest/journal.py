@@ -24,7 +24,11 @@ The first frame holds one header record ``["magcal-journal", 1, {...}]``. Record
 - ``["t", which, stamp, celsius]`` a temperature (``which``: sensor or electronics),
 - ``["s", stamp, field, variance]`` a scalar reference reading [T] and its variance [T^2]
   (journals written before the variance was kept have ``["s", stamp, field]``),
-- ``["x"]`` a reset (the ``~/reset`` service): what came before is forgotten on replay.
+- ``["x"]`` a reset (the ``~/reset`` service): what came before is forgotten on replay,
+- the attitude mode's (:mod:`magcal_node.ingest.attitude_samples`, which replays them):
+  ``["q", stamp, x, y, z, w, frame_id]`` an attitude, ``["p", stamp, lat, lon, alt]`` a
+  position, ``["u", channel, stamp, value]`` a current channel's value; :func:`replay`
+  passes over them.
 
 Floats are written with ``repr`` (JSON), so they read back exactly. A frame is written with a
 single ``write`` of a whole line; a frame that a crash cut short (no newline, wrong CRC, or
@@ -182,6 +186,10 @@ class JournalWriter:
     def scalar(self, stamp: float, field: float, variance: float = float('nan')) -> None:
         """Buffer a scalar reference reading [T] and its variance [T^2]."""
         self._buffer.append(['s', stamp, float(field), float(variance)])
+
+    def record(self, kind: str, *values) -> None:
+        """Buffer a record of another mode's kind (``q``, ``p``, ``u``: the attitude mode)."""
+        self._buffer.append([kind, *values])
 
     def reset(self) -> None:
         """Buffer a reset marker and flush it."""
