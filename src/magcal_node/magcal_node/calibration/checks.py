@@ -16,6 +16,7 @@ from .context import FitContext
 from .data import CalibrationData
 from .errors import InputDataError
 from .models import default_parameter_names, is_orsted, METHODS, MODELS, ORSTED_STATIC
+from .robust import median
 from .units import parse_field
 from .warning_codes import FitWarning, warning
 
@@ -51,7 +52,8 @@ def prepare(data: CalibrationData, model: str, method: str, robust: bool, field,
         if not (math.isfinite(noise_std) and noise_std > 0.0):
             raise InputDataError(f'noise_std must be positive and finite, got {noise_std}')
     warnings: list[FitWarning] = []
-    sanity_check(data)
+    rows = np.ascontiguousarray(data.raw.T)  # per-axis passes over contiguous rows: fast
+    _sanity_check_rows(data, rows)
     n = data.n_samples
     field_arr: Optional[NDArray[np.float64]] = None
     if method != 'vector':
@@ -62,6 +64,7 @@ def prepare(data: CalibrationData, model: str, method: str, robust: bool, field,
             if data.reference_scalar is not None:
                 warnings.append(warning('field_overrides_reference'))
             field_arr = np.full(n, value)
+            field_value = value                  # the median of n equal values
         elif data.reference_scalar is not None:
             field_arr = data.reference_scalar
         elif has_vector:
@@ -69,9 +72,10 @@ def prepare(data: CalibrationData, model: str, method: str, robust: bool, field,
         else:
             raise InputDataError('no reference: give the field modulus (field=, e.g. 50uT) or '
                                  'reference_scalar or reference_vector columns')
-        field_value = float(np.median(field_arr))
+        if field is None:
+            field_value = median(field_arr)
     else:
-        field_value = float(np.median(np.linalg.norm(data.reference_vector, axis=1)))
+        field_value = median(np.linalg.norm(data.reference_vector, axis=1))
         if not field_value > 0.0:
             raise InputDataError('reference_vector is zero for most samples')
     if method == 'vector':
@@ -102,18 +106,22 @@ def prepare(data: CalibrationData, model: str, method: str, robust: bool, field,
             prior_dict[name] = (value, std)
     if data.time is not None and tref_t is None:
         tref_t = float(data.time[0])
-    units_check(data, field_value, warnings)
+    raw_median = _units_check(data, field_value, warnings)
     reference_std_t = None
     if (method != 'vector' and field is None and data.raw_std is not None
             and data.reference_scalar is not None and data.reference_std is not None):
         reference_std_t = data.reference_std
-    return FitContext(data=data, model=model, method=method, robust=bool(robust),
-                      field=field_arr, field_value=field_value, noise_std=noise_std,
-                      prior=prior_dict, rcond=float(rcond), max_iterations=int(max_iterations),
-                      tolerance=float(tolerance), tref_sensor=float(tref_s),
-                      tref_electronics=float(tref_a), tref_time=tref_t, intervals=intervals,
-                      warnings=warnings, reference_std_T=reference_std_t,
-                      field_given=field is not None)
+    ctx = FitContext(data=data, model=model, method=method, robust=bool(robust),
+                     field=field_arr, field_value=field_value, noise_std=noise_std,
+                     prior=prior_dict, rcond=float(rcond), max_iterations=int(max_iterations),
+                     tolerance=float(tolerance), tref_sensor=float(tref_s),
+                     tref_electronics=float(tref_a), tref_time=tref_t, intervals=intervals,
+                     warnings=warnings, reference_std_T=reference_std_t,
+                     field_given=field is not None)
+    ctx.cache['rows'] = (data.raw, rows)
+    if raw_median is not None:
+        ctx.cache['median'] = (data.raw, raw_median)
+    return ctx
 
 
 #: An axis whose spread is below this fraction of the largest axis spread is stuck.
@@ -124,9 +132,13 @@ SATURATED_MIN, SATURATED_FRACTION = 3, 0.02
 
 def sanity_check(data: CalibrationData) -> None:
     """Refuse raw data with a stuck (constant) axis or readings clipped at the sensor's range."""
+    _sanity_check_rows(data, np.ascontiguousarray(data.raw.T))
+
+
+def _sanity_check_rows(data: CalibrationData, rows: NDArray[np.float64]) -> None:
+    """Do :func:`sanity_check` with the raw readings as contiguous (3, N) rows."""
     raw = data.raw
     n = data.n_samples
-    rows = np.ascontiguousarray(raw.T)      # per-axis passes over contiguous rows: fast
     top, bottom = rows.max(axis=1), rows.min(axis=1)
     spread = top - bottom
     # Without reference vectors that vary on every axis, a constant axis may be a planar
@@ -157,11 +169,23 @@ def units_check(data: CalibrationData, field: float, warnings: list[FitWarning])
 
     ``field`` is the expected modulus [T].
     """
+    _units_check(data, field, warnings)
+
+
+def _units_check(data: CalibrationData, field: float,
+                 warnings: list[FitWarning]) -> Optional[float]:
+    """Do :func:`units_check`; return the median modulus of every raw reading if it took it.
+
+    (It takes every reading up to 19999 of them, and then the fit's rounding floor reuses
+    that median, see :meth:`.context.FitContext.raw_median`.)
+    """
     if data.units != 'T':
-        return
-    sample = data.raw[::max(1, data.n_samples // 10000)]
-    median = float(np.median(np.sqrt(np.einsum('ij,ij->i', sample, sample))))
+        return None
+    step = max(1, data.n_samples // 10000)
+    sample = data.raw[::step]
+    value = median(np.sqrt(np.einsum('ij,ij->i', sample, sample)))
     for low, high, unit in ((5.0, 1e3, 'uT'), (0.02, 5.0, 'G'), (2e3, 1e6, 'nT')):
-        if low <= median < high:
-            warnings.append(warning('units_suspect', median=median, unit=unit, field=field))
-            return
+        if low <= value < high:
+            warnings.append(warning('units_suspect', median=value, unit=unit, field=field))
+            break
+    return value if step == 1 else None

@@ -9,6 +9,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .data import CalibrationData
+from .robust import median
 from .warning_codes import FitWarning
 
 
@@ -45,6 +46,29 @@ class FitContext:
     field_given: bool = False
     #: Returns ``data.digest()``, possibly computed beside the fit (see ``fitting.fit``).
     digest: Optional[Callable[[CalibrationData], str]] = None
+    #: Figures of ``data.raw`` computed once per fit (:meth:`raw_rows`, :meth:`raw_median`),
+    #: each kept with the array it belongs to (a context replaced with other data, e.g. a
+    #: screened subset, computes its own).
+    cache: dict = dataclasses.field(default_factory=dict, repr=False, compare=False)
+
+    def _cached(self, key: str, compute: Callable[[], Any]) -> Any:
+        raw = self.data.raw
+        entry = self.cache.get(key)
+        if entry is None or entry[0] is not raw:
+            entry = (raw, compute())
+            self.cache[key] = entry
+        return entry[1]
+
+    def raw_rows(self) -> NDArray[np.float64]:
+        """Return ``data.raw`` as contiguous (3, N) rows (made once per fit; do not write)."""
+        return self._cached('rows', lambda: np.ascontiguousarray(self.data.raw.T))
+
+    def raw_median(self) -> float:
+        """Return the median modulus of the raw readings (raw units; computed once per fit)."""
+        def compute() -> float:
+            raw = self.data.raw
+            return median(np.sqrt(np.einsum('ij,ij->i', raw, raw)))
+        return self._cached('median', compute)
 
     @property
     def rel(self) -> NDArray[np.float64]:
@@ -87,7 +111,7 @@ class FitContext:
         fluxgate's 10 pT in 50 uT is 2e-7).
         """
         d = self.data
-        size = float(np.median(np.sqrt(np.einsum('ij,ij->i', d.raw, d.raw))))
+        size = self.raw_median()
         if d.raw_std is None:
             return 1e-12 * size                  # rel is all ones: its median is exactly 1
         return 1e-12 * float(size / np.median(self.rel))

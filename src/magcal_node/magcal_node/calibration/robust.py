@@ -15,6 +15,8 @@ with its full efficiency, and with outliers it is the plain fit of the clean sam
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 from numpy.typing import NDArray
 from scipy import special
@@ -44,6 +46,25 @@ def robust_scale(z: NDArray[np.float64]) -> float:
     return float(MAD_TO_STD * 0.5 * (a[half - 1] + a[half]))
 
 
+def median(values: NDArray[np.float64]) -> float:
+    """Return the median of the finite values of a 1-D array (``np.median``'s value).
+
+    Partitions a copy, as ``np.median`` does, and returns its middle element or the mean of
+    its two middle elements (``(a + b) / 2``, the same rounding), without ``np.median``'s
+    argument handling (tens of microseconds of a small fit's fixed cost).
+    """
+    a = np.array(values, dtype=float).ravel()
+    size = a.size
+    if size == 0:
+        return float(np.median(a))           # numpy's NaN (with its warning)
+    half = size // 2
+    if size % 2:
+        a.partition(half)
+        return float(a[half])
+    a.partition([half - 1, half])
+    return float((a[half - 1] + a[half]) / 2.0)
+
+
 def rejection_cut(n: int) -> float:
     """Return the final rejection cut, in noise standard deviations, for ``n`` residuals.
 
@@ -51,7 +72,12 @@ def rejection_cut(n: int) -> float:
     residuals falls beyond it stays below ``REJECT_ALPHA`` (5.0 up to about 10^4 residuals,
     5.7 at 3 10^6). A fit whose residuals all fall inside it is the plain fit.
     """
-    tail = float(-special.ndtri(REJECT_ALPHA / (2.0 * max(int(n), 1))))
+    return _rejection_cut(max(int(n), 1))
+
+
+@functools.lru_cache(maxsize=256)
+def _rejection_cut(n: int) -> float:
+    tail = float(-special.ndtri(REJECT_ALPHA / (2.0 * n)))
     return max(REJECT_K, tail)
 
 
@@ -128,6 +154,6 @@ def balance_weights(directions: NDArray[np.float64]) -> NDArray[np.float64]:
     cells = direction_cells(directions)
     counts = np.bincount(cells, minlength=48).astype(float)
     occupied = counts[counts > 0]
-    cap = BALANCE_CAP * float(np.median(occupied))
+    cap = BALANCE_CAP * median(occupied)
     factor = np.where(counts > cap, cap / np.maximum(counts, 1.0), 1.0)
     return factor[cells]

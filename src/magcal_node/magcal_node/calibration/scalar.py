@@ -201,7 +201,8 @@ def fit_scalar(ctx: FitContext) -> Estimate:
     """Fit linear12 (M upper triangular) to the modulus ``ctx.field`` [T]."""
     d = ctx.data
     raw, field, rel = d.raw, ctx.field, ctx.rel
-    raw_t = np.ascontiguousarray(raw.T)
+    raw_t = ctx.raw_rows()
+    unit_rel = d.raw_std is None           # rel is all ones: products with it are exact
     names = SCALAR_LINEAR_NAMES
     base = None
     weights0 = None if d.raw_std is None else 1.0 / rel ** 2
@@ -228,12 +229,25 @@ def fit_scalar(ctx: FitContext) -> Estimate:
     rotations = ['rotation about x', 'rotation about y', 'rotation about z']
     # observability at the start, on at most ~20000 samples (geometry, not precision)
     step = max(1, d.n_samples // 20000)
-    _, j0, g0 = scalar_linear_residual(m0, raw_t[:, ::step], field[::step], transposed=True)
-    g0 = ctx.modulus_gain(g0, slice(None, None, step))
-    w0 = (1.0 if base is None else base[::step]) / (rel[::step] * g0) ** 2
+    stored = d.n_samples <= _STORED_JACOBIAN_MAX
+    buffer = np.empty((9, d.n_samples)) if stored else None
+    first: dict = {}
+    if step == 1 and stored:
+        # the solver's first evaluation, at the same point: computed once, used twice
+        r0, j0, g0 = scalar_linear_residual(m0, raw_t, field, True, transposed=True,
+                                            out=buffer)
+        first[m0.tobytes()] = (r0, j0, g0)
+    else:
+        _, j0, g0 = scalar_linear_residual(m0, raw_t[:, ::step], field[::step],
+                                           transposed=True)
+    if ctx.reference_std_T is not None:
+        first.clear()                      # the solver's residual folds in the reference
+        g0 = ctx.modulus_gain(g0, slice(None, None, step))
+    w0 = (1.0 if base is None else base[::step]) / (g0 if unit_rel else rel[::step] * g0) ** 2
     fisher = obs.normalized_fisher(j0, np.broadcast_to(w0, g0.shape), scales,
                                    ctx.field_value)
-    fisher = fisher + ctx.prior_information(names)
+    if ctx.prior:
+        fisher = fisher + ctx.prior_information(names)
     _, _, null, condition = obs.eigen_analysis(fisher, ctx.rcond)
     if null.shape[1] or start is None:
         undetermined = obs.name_null_space(
@@ -270,9 +284,11 @@ def fit_scalar(ctx: FitContext) -> Estimate:
             finite = bool(np.all(np.isfinite(g)) and np.all(np.isfinite(m)))
             return r, BlockScalarJacobian(m, raw_t, field, finite), g
     else:
-        buffer = np.empty((9, d.n_samples))
-
         def residual(m, jac):
+            if first:
+                cached = first.popitem()   # valid once: later evaluations reuse the buffer
+                if jac and cached[0] == np.asarray(m, dtype=float).tobytes():
+                    return cached[1]
             return scalar_linear_residual(m, raw_t, field, jac, transposed=True, out=buffer)
     outcome = robust_gauss_newton(
         ctx.with_reference_noise(residual), m0,
@@ -281,7 +297,7 @@ def fit_scalar(ctx: FitContext) -> Estimate:
         prior_weight=prior_weight, max_iterations=ctx.max_iterations,
         tolerance=ctx.tolerance, noise_floor=ctx.rounding_floor)
     # the Jacobian (9 N numbers, the largest array of the fit) is not needed any more
-    residual = None
+    residual = buffer = j0 = first = None
     outcome.jac = outcome.normalized = None
     m = outcome.m
     matrix, offset = linear_from_parameters(m, names)
@@ -295,9 +311,10 @@ def fit_scalar(ctx: FitContext) -> Estimate:
     accepted = outcome.weights > 0.0
     fisher_unit = outcome.fisher_unit * flip2
     scales = obs.linear_scales(matrix, ctx.field_value, index)
-    unit_sum = float(np.sum(accepted / (rel * outcome.gain) ** 2))
-    fisher = (fisher_unit * np.outer(scales, scales) / ctx.field_value ** 2 / unit_sum
-              + ctx.prior_information(names))
+    unit_sum = float((accepted / (outcome.gain if unit_rel else rel * outcome.gain) ** 2).sum())
+    fisher = fisher_unit * np.outer(scales, scales) / ctx.field_value ** 2 / unit_sum
+    if ctx.prior:
+        fisher = fisher + ctx.prior_information(names)
     _, _, null, condition = obs.eigen_analysis(fisher, ctx.rcond)
     undetermined = obs.name_null_space(
         null, obs.linear12_candidates(matrix, scales, index)) if null.shape[1] else []
@@ -311,6 +328,7 @@ def fit_scalar(ctx: FitContext) -> Estimate:
         crlb = crlb_from_info(fisher_unit / noise ** 2, prior_weight)
     calibrated = rows_calibrated(raw_t, matrix, offset).T
     raw_t = None                           # the transposed copy of raw is not needed any more
+    ctx.cache.pop('rows', None)
     success = outcome.converged and not undetermined
     message = outcome.message if not undetermined else obs.undetermined_message(
         undetermined, calibrated)

@@ -102,8 +102,11 @@ def robust_gauss_newton(fun: Residual, m0: NDArray[np.float64], *,
                 return plain
     m = np.array(m0, dtype=float)
     p = m.size
+    # without a prior its terms are exact zeros: they are left out (the same sums)
+    has_prior = prior_weight is not None
     prior_w = np.zeros(p) if prior_weight is None else np.asarray(prior_weight, dtype=float)
     prior_m = np.zeros(p) if prior_mean is None else np.asarray(prior_mean, dtype=float)
+    prior_diag = np.diag(prior_w) if has_prior else None
     r, jac, gain = fun(m, True)
     n = r.size
     # absent per-residual factors are the scalar 1.0 (broadcast: same values, no N arrays)
@@ -125,7 +128,7 @@ def robust_gauss_newton(fun: Residual, m0: NDArray[np.float64], *,
     cut = rejection_cut(n)
     rejudged = 0
     for iterations in range(1, max_iterations + 1):
-        if not (np.all(np.isfinite(r)) and _all_finite(jac)):
+        if not (np.isfinite(r).all() and _all_finite(jac)):
             status, message = STATUS_NOT_FINITE, 'residuals became non-finite'
             break
         # N-sized temporaries are built in place (same values as the plain expressions)
@@ -161,11 +164,15 @@ def robust_gauss_newton(fun: Residual, m0: NDArray[np.float64], *,
         del noise_r
         fused = _fused_normal(jac, robust_w, sigma_now, base, rel, gain, r)
         data_h, data_g = fused if fused is not None else weighted_normal(jac, wd, r)
-        hessian = data_h + np.diag(prior_w)
         sigma_h, current = sigma_now, True
-        grad = data_g + prior_w * (m - prior_m)
         # the weighted sums of squares without an N-sized temporary
-        cost = float(np.einsum('i,i,i->', wd, r, r) + np.dot(prior_w, (m - prior_m) ** 2))
+        cost = float(np.einsum('i,i,i->', wd, r, r))
+        if has_prior:
+            hessian = data_h + prior_diag
+            grad = data_g + prior_w * (m - prior_m)
+            cost += float(np.dot(prior_w, (m - prior_m) ** 2))
+        else:
+            hessian, grad = data_h, data_g
         step = _solve(hessian, -grad)
         if step is None:
             status, message = STATUS_SINGULAR, 'normal equations are singular'
@@ -192,8 +199,9 @@ def robust_gauss_newton(fun: Residual, m0: NDArray[np.float64], *,
             trial = m + step
             r_t = fun(trial, False)[0]
             # a non-finite residual makes the sum non-finite: the trial is refused
-            cost_t = float(np.einsum('i,i,i->', wd, r_t, r_t)
-                           + np.dot(prior_w, (trial - prior_m) ** 2))
+            cost_t = float(np.einsum('i,i,i->', wd, r_t, r_t))
+            if has_prior:
+                cost_t += float(np.dot(prior_w, (trial - prior_m) ** 2))
             if not math.isfinite(cost_t):
                 cost_t = np.inf
             del r_t
@@ -226,22 +234,29 @@ def robust_gauss_newton(fun: Residual, m0: NDArray[np.float64], *,
     if not current:  # the loop left after a step: the normal matrix is at the old point
         fused = _fused_normal(jac, weights, sigma_h, base, rel, gain, r)
         hessian = (fused[0] if fused is not None else weighted_normal(
-            jac, factor * (1.0 / noise_unit ** 2) / sigma_h ** 2)[0]) + np.diag(prior_w)
-    data_unit = (hessian - np.diag(prior_w)) * sigma_h ** 2
+            jac, factor * (1.0 / noise_unit ** 2) / sigma_h ** 2)[0])
+        if has_prior:
+            hessian = hessian + prior_diag
+    data_unit = (hessian - prior_diag if has_prior else hessian) * sigma_h ** 2
     # rows whose weight is not one (Huber, balance) correct the unit-noise Fisher
     # information and the sandwich's meat; on clean data they are few (and only they are
     # evaluated)
     sel = (factor != 1.0) & (factor > 0.0)
-    js = jac.take_rows(sel) if hasattr(jac, 'take_rows') else jac[sel]
-    f_sel = factor[sel]
-    unit_sel = 1.0 / noise_unit[sel] ** 2
-    fisher_unit = data_unit + (js * ((1.0 - f_sel) * unit_sel)[:, None]).T @ js
-    meat_unit = data_unit + (js * ((f_sel ** 2 - f_sel) * unit_sel)[:, None]).T @ js
+    if sel.any():
+        js = jac.take_rows(sel) if hasattr(jac, 'take_rows') else jac[sel]
+        f_sel = factor[sel]
+        unit_sel = 1.0 / noise_unit[sel] ** 2
+        fisher_unit = data_unit + (js * ((1.0 - f_sel) * unit_sel)[:, None]).T @ js
+        meat_unit = data_unit + (js * ((f_sel ** 2 - f_sel) * unit_sel)[:, None]).T @ js
+    else:                                  # every weight one: no correction (zero sums)
+        fisher_unit = meat_unit = data_unit
     covariance = None
     if status == STATUS_CONVERGED:
         inv = pinv_scaled(hessian)
         if inv is not None:
-            meat = meat_unit * (sigma ** 2 / sigma_h ** 4) + np.diag(prior_w)
+            meat = meat_unit * (sigma ** 2 / sigma_h ** 4)
+            if has_prior:
+                meat = meat + prior_diag
             covariance = inv @ meat @ inv
     return SolveOutcome(m=m, status=status, message=message, iterations=iterations,
                         resid=r, jac=jac, gain=gain, weights=weights, hessian=hessian,
@@ -324,7 +339,7 @@ def _inside(z: NDArray[np.float64], limit: float) -> NDArray[np.float64]:
 def _all_finite(jac) -> bool:
     if hasattr(jac, 'all_finite'):
         return bool(jac.all_finite())
-    return bool(np.all(np.isfinite(jac)))
+    return bool(np.isfinite(jac).all())
 
 
 def _estimate(z: NDArray[np.float64], weights: NDArray[np.float64], p: int) -> float:
