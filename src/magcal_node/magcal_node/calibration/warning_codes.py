@@ -34,6 +34,19 @@ WARNING_MESSAGES: dict[str, str] = {
     'time_jump': ('{count} readings were left out: the sensor clock jumped from {before:.3f} s '
                   'to {after:.3f} s'),
     'duplicate_stamps': '{count} readings repeated the stamp of another and were left out',
+    # A fit in operation (:mod:`.operation`).
+    'channel_constant': ('channel {name} ({source}) {reason}: its coupling c_{name} is not '
+                         'determined and is left out'),
+    'delay_undetermined': ('the delay of channel {name} is not determined (its load does not '
+                           'change enough within +-{limit:g} s): held at 0 s'),
+    'attitude_geometry': 'the attitudes do not determine {names}',
+    'regressor_span': ('{count} readings were left out: channel {name} covers only '
+                       '{start:.3f} s to {end:.3f} s'),
+    'reference_std_exceeds_residual': (
+        'the attitude std ({attitude:.3g} rad) and field-model std ({model:.3g} T) alone '
+        'explain more than the residual: they are overstated, and the raw noise is floored'),
+    'mounting_ambiguous': ('the mounting is not clearly {name}: {other} fits nearly as well '
+                           '(confidence ratio {ratio:.3g}, below 2)'),
 }
 
 

@@ -1,0 +1,250 @@
+"""The fit in operation's iteration: weights, delays, robust weights, covariance and bound.
+
+:func:`estimate` runs :mod:`.operation_solver`'s pieces in order:
+
+1. a plain least-squares start (unit weights, no delays);
+2. the raw noise level, given or estimated from the residual less the reference's share
+   ``tr(A cov(B) A^T)``;
+3. the delays by a grid search per channel (:func:`.operation_solver.delay_scan`);
+4. the weighted fit, its weights and delays re-solved until they settle (Gauss-Newton on
+   the delays, variable projection);
+5. robust: Huber weights on each sample's Mahalanobis distance ``sqrt(r^T C^-1 r)``, then the
+   inliers refit plainly (0/1 weights), re-judged on the refit's own level (as
+   :mod:`.robust` does per component);
+6. the covariance ``s^2 F^-1`` (``s^2`` the weighted residual per degree of freedom, so a
+   residual above the noise model inflates it) and the Cramér-Rao bound ``F^-1`` with the
+   given noise (the estimated one without it), F the Fisher information of
+   (A, b, c, tau) for the Gaussian model of :mod:`.operation_solver`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Optional, Sequence
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy import stats
+
+from .operation_solver import (
+    accumulate, Channel, delay_normal, delay_scan, design, inverse_covariances,
+    mahalanobis2, Noise, Normal, residual_covariance_trace, residual_sum2, solve_linear,
+    solve_scaled)
+from .robust import REJECT_ALPHA, REJECT_K
+
+#: Huber threshold on the Mahalanobis distance (3 degrees of freedom, 95 %).
+HUBER_D = math.sqrt(float(stats.chi2.ppf(0.95, 3)))
+#: Median of the chi distribution with 3 degrees of freedom (robust scale of a distance).
+CHI3_MEDIAN = math.sqrt(float(stats.chi2.ppf(0.5, 3)))
+#: Gauss-Newton iterations of the weights and delays at most.
+MAX_ITERATIONS = 30
+#: Times the inliers are re-judged at most.
+REJUDGE_MAX = 3
+
+
+def distance_cut(n: int) -> float:
+    """Return the rejection cut of a Mahalanobis distance among ``n`` (3 degrees of freedom).
+
+    The chance that any of ``n`` clean samples falls beyond it is below ``REJECT_ALPHA``; at
+    least :data:`~.robust.REJECT_K`.
+    """
+    return max(REJECT_K, math.sqrt(float(stats.chi2.isf(REJECT_ALPHA / max(n, 1), 3))))
+
+
+@dataclasses.dataclass
+class Problem:
+    """The arrays of a fit: body-frame reference [T], raw, times, channels, block edges."""
+
+    ref: NDArray[np.float64]
+    raw: NDArray[np.float64]
+    time: NDArray[np.float64]
+    channels: list[Channel]
+    edges: list[int]
+    attitude_std: float
+    model_std: float
+    noise_std: Optional[float]
+    max_delay: float
+    delay_step: float
+
+
+@dataclasses.dataclass
+class Fit:
+    """One converged state of the iteration (internal order: ``theta[a, p]``, then delays)."""
+
+    theta: NDArray[np.float64]
+    delays: NDArray[np.float64]
+    estimated: NDArray[np.bool_]
+    noise: Noise
+    weight: NDArray[np.float64]
+    x: NDArray[np.float64]
+    winv: NDArray[np.float64]
+    normal: Normal
+    chi2: float
+    hess_inv: NDArray[np.float64]
+    iterations: int
+    converged: bool
+    noise_floored: bool = False
+
+    @property
+    def forward(self) -> NDArray[np.float64]:
+        """Return A (3, 3): raw = A B + ..."""
+        return self.theta[:, :3]
+
+
+def _noise_level(prob: Problem, x, theta, weight, p: int) -> tuple[float, bool]:
+    """Return the raw noise std [raw units] and whether it had to be floored.
+
+    Given: ``noise_std``. Estimated: the residual's mean square per component less the
+    reference's share, at least 1 % of the residual (the reference's share alone would
+    explain more: the attitude or field-model std is overstated).
+    """
+    if prob.noise_std is not None:
+        return float(prob.noise_std), False
+    total = residual_sum2(x, prob.raw, weight, theta)
+    noise = Noise(1.0, prob.attitude_std, prob.model_std)
+    share = float(weight @ residual_covariance_trace(theta[:, :3], prob.ref, noise))
+    dof = max(3.0 * float(np.sum(weight > 0)) - 3 * x.shape[1], 1.0)
+    level = (total - share) / dof
+    floor = 1e-4 * total / dof
+    if level < floor:
+        return math.sqrt(max(floor, 1e-300)), True
+    return math.sqrt(level), False
+
+
+def _iterate(prob: Problem, delays, estimated, weight, theta, iterations: int = MAX_ITERATIONS
+             ) -> Fit:
+    """Re-solve the weights, noise level and delays from ``theta`` until they settle."""
+    delays = np.array(delays, dtype=float)
+    p = 4 + len(prob.channels)
+    converged = False
+    floored = False
+    it = 0
+    for it in range(1, iterations + 1):
+        x = design(prob.ref, prob.channels, prob.time, delays)
+        level, floored = _noise_level(prob, x, theta, weight, p)
+        noise = Noise(level, prob.attitude_std, prob.model_std)
+        winv = inverse_covariances(theta[:, :3], prob.ref, noise)
+        normal = accumulate(x, prob.raw, winv, weight, prob.edges)
+        new_theta, hess_inv, chi2 = solve_linear(normal.total())
+        dof = max(3.0 * float(np.sum(weight > 0)) - 3 * p, 1.0)
+        spread = np.sqrt(np.diag(hess_inv) * max(chi2, 1e-300) / dof).reshape(3, -1)
+        change = float(np.max(np.abs(new_theta - theta) / np.maximum(spread, 1e-300)))
+        theta = new_theta
+        step_small = True
+        if np.any(estimated):
+            dn = delay_normal(x, prob.raw, winv, weight, theta, prob.channels, prob.time,
+                              delays)
+            idx = np.flatnonzero(estimated)
+            reduced = dn.jj - dn.jx @ hess_inv @ dn.jx.T
+            reduced = reduced[np.ix_(idx, idx)]
+            try:
+                step, red_inv = solve_scaled(reduced, dn.jr[idx])
+            except np.linalg.LinAlgError:
+                step, red_inv = np.zeros(idx.size), np.full((idx.size, idx.size), np.inf)
+            step = np.clip(step, -prob.delay_step, prob.delay_step)
+            new = np.clip(delays[idx] + step, -prob.max_delay, prob.max_delay)
+            sigma = np.sqrt(np.clip(np.diag(red_inv), 0.0, None))
+            step_small = bool(np.all(np.abs(new - delays[idx]) <= 1e-3 * sigma + 1e-9))
+            delays[idx] = new
+        if step_small and change < 1e-3:
+            converged = True
+            break
+    # the final state at the final delays and weights
+    x = design(prob.ref, prob.channels, prob.time, delays)
+    level, floored = _noise_level(prob, x, theta, weight, p)
+    noise = Noise(level, prob.attitude_std, prob.model_std)
+    winv = inverse_covariances(theta[:, :3], prob.ref, noise)
+    normal = accumulate(x, prob.raw, winv, weight, prob.edges)
+    theta, hess_inv, chi2 = solve_linear(normal.total())
+    return Fit(theta, delays, np.asarray(estimated, bool), noise, weight, x, winv, normal,
+               chi2, hess_inv, it, converged, floored)
+
+
+def start(prob: Problem, weight: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Return the unit-weight least-squares theta (3, P) with every delay zero."""
+    x = design(prob.ref, prob.channels, prob.time, np.zeros(len(prob.channels)))
+    unit = inverse_covariances(np.eye(3), prob.ref, Noise(1.0))
+    theta, _, _ = solve_linear(accumulate(x, prob.raw, unit, weight, [0, x.shape[0]]))
+    return theta
+
+
+def scan_delays(prob: Problem, theta, weight, estimated) -> NDArray[np.float64]:
+    """Return the delays of the grid search, with scalar weights ``tr(C^-1) / 3``."""
+    delays = np.zeros(len(prob.channels))
+    if not np.any(estimated):
+        return delays
+    x = design(prob.ref, prob.channels, prob.time, delays)
+    level, _ = _noise_level(prob, x, theta, weight, x.shape[1])
+    winv = inverse_covariances(theta[:, :3], prob.ref,
+                               Noise(level, prob.attitude_std, prob.model_std))
+    scalar = weight * (winv[:, 0] + winv[:, 3] + winv[:, 5]) / 3.0
+    grid = np.arange(-prob.max_delay, prob.max_delay + 0.5 * prob.delay_step, prob.delay_step)
+    channels = [ch for ch, on in zip(prob.channels, estimated) if on]
+    idx = np.flatnonzero(estimated)
+    # the scan replaces the columns of the estimated channels only
+    cols = [0, 1, 2, 3] + [4 + k for k in range(len(prob.channels)) if not estimated[k]] + [
+        4 + k for k in idx]
+    sub = x[:, cols]
+    found = delay_scan(sub, prob.raw, scalar, channels, prob.time, delays[idx], grid,
+                       first=len(cols) - idx.size)
+    delays[idx] = found
+    return delays
+
+
+def robust_fit(prob: Problem, fit: Fit) -> Fit:
+    """Return the plain fit of the inliers (Huber IRLS to find them, then 0/1 weights)."""
+    n = prob.raw.shape[0]
+    cut = distance_cut(n)
+    d = np.sqrt(mahalanobis2(fit.x, prob.raw, fit.winv, fit.theta))
+    scale = max(float(np.median(d)) / CHI3_MEDIAN, 1e-12)
+    if np.all(d <= cut * scale):
+        return fit
+    for _ in range(5):
+        a = d / scale
+        weight = np.where(a <= HUBER_D, 1.0, HUBER_D / np.maximum(a, 1e-300))
+        weight[a > REJECT_K] = 0.0
+        fit = _iterate(prob, fit.delays, fit.estimated, weight, fit.theta, iterations=8)
+        d = np.sqrt(mahalanobis2(fit.x, prob.raw, fit.winv, fit.theta))
+        scale = max(float(np.median(d)) / CHI3_MEDIAN, 1e-12)
+    weight = (d <= cut * scale).astype(float)
+    for _ in range(REJUDGE_MAX + 1):
+        fit = _iterate(prob, fit.delays, fit.estimated, weight, fit.theta)
+        d = np.sqrt(mahalanobis2(fit.x, prob.raw, fit.winv, fit.theta))
+        inl = weight > 0
+        level = math.sqrt(float(np.mean(d[inl] ** 2)) / 3.0) if np.any(inl) else 1.0
+        again = (d <= cut * max(level, 1e-12)).astype(float)
+        if np.array_equal(again, weight):
+            break
+        weight = again
+    return fit
+
+
+def fisher(prob: Problem, fit: Fit) -> NDArray[np.float64]:
+    """Return the Fisher information of (theta, estimated delays) in internal order."""
+    hess = np.linalg.inv(fit.hess_inv)
+    if not np.any(fit.estimated):
+        return hess
+    dn = delay_normal(fit.x, prob.raw, fit.winv, fit.weight, fit.theta, prob.channels,
+                      prob.time, fit.delays)
+    idx = np.flatnonzero(fit.estimated)
+    m = hess.shape[0]
+    out = np.zeros((m + idx.size, m + idx.size))
+    out[:m, :m] = hess
+    out[m:, :m] = dn.jx[idx]
+    out[:m, m:] = dn.jx[idx].T
+    out[m:, m:] = dn.jj[np.ix_(idx, idx)]
+    return out
+
+
+def estimate(prob: Problem, estimated: Sequence[bool], robust: bool) -> Fit:
+    """Run the whole iteration (see the module docstring) and return the final fit."""
+    n = prob.raw.shape[0]
+    weight = np.ones(n)
+    estimated = np.asarray(estimated, bool)
+    theta = start(prob, weight)
+    delays = scan_delays(prob, theta, weight, estimated)
+    fit = _iterate(prob, delays, estimated, weight, theta)
+    if robust:
+        fit = robust_fit(prob, fit)
+    return fit

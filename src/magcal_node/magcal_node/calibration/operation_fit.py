@@ -1,0 +1,411 @@
+"""``fit_operation``'s steps: validate, analyse what the data determine, fit, assemble.
+
+The front door and the model are in :mod:`.operation`; the iteration in
+:mod:`.operation_estimate`; the held-out residual, heading error and shares in
+:mod:`.operation_report`; the mounting's name in :mod:`.mounting`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Optional
+
+import numpy as np
+from numpy.typing import NDArray
+
+from . import observability as obs
+from .crlb import inversion_jacobian
+from .errors import InputDataError
+from .interference import InterferenceTerm
+from .models import LINEAR12_NAMES, linear_parameters
+from .mounting import name_mounting, sensor_convention
+from .operation import (body_reference, check_quaternions, finite_number, MIN_READINGS,
+                        OperationData)
+from .operation_estimate import estimate, Fit, fisher, Problem
+from .operation_report import operation_figures
+from .operation_solver import Channel
+from .result import CalibrationResult
+from .robust import coverage
+from .solver import STATUS_CONVERGED, STATUS_MAX_ITERATIONS
+from .thin_shell import sigma_eq2
+from .warning_codes import FitWarning, warning
+
+#: Status of a fit refused because the data do not determine the parameters.
+STATUS_UNDETERMINED = -3
+#: Normalized information below which a delay counts as undetermined.
+DELAY_RCOND = obs.RCOND
+
+
+@dataclasses.dataclass
+class Prepared:
+    """The validated arrays of a fit and what was left out on the way."""
+
+    raw: NDArray[np.float64]
+    time: NDArray[np.float64]
+    attitude: NDArray[np.float64]
+    field_world: NDArray[np.float64]
+    ref: NDArray[np.float64]
+    channels: list[Channel]
+    regressors: list
+    n_dropped: int
+    warnings: list[FitWarning]
+
+
+def _array(value, name: str, shape: tuple) -> NDArray[np.float64]:
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError) as err:
+        raise InputDataError(f'{name} must be numeric') from err
+    if arr.ndim != len(shape) or any(s is not None and a != s for a, s in zip(arr.shape, shape)):
+        raise InputDataError(f'{name} must have shape {shape}, got {arr.shape}'.replace(
+            'None', 'N'))
+    return arr
+
+
+def prepare(data: OperationData, interference: bool, max_delay: float,
+            estimate_delays: bool) -> Prepared:
+    """Validate ``data``; drop non-finite readings and those the channels do not cover."""
+    raw = _array(data.raw, 'raw', (None, 3))
+    n = raw.shape[0]
+    time = _array(data.time, 'time', (n,))
+    attitude = _array(data.attitude, 'attitude', (n, 4))
+    field_world = _array(data.field_world, 'field_world', (n, 3))
+    if data.units not in ('T', 'counts'):
+        raise InputDataError(f"units must be 'T' or 'counts', got {data.units!r}")
+    if not np.all(np.isfinite(time)):
+        raise InputDataError('reading times are not all finite')
+    if n > 1 and np.any(np.diff(time) < 0.0):
+        raise InputDataError('reading times are not in increasing order')
+    attitude = check_quaternions(attitude)
+    if not np.all(np.isfinite(field_world)):
+        raise InputDataError('field_world is not all finite (a position outside the '
+                             "field model's range?)")
+    keep = np.all(np.isfinite(raw), axis=1)
+    n_dropped = int(n - np.count_nonzero(keep))
+    if n_dropped > n // 2:
+        raise InputDataError(f'{n_dropped} of {n} readings are not finite')
+    warnings: list[FitWarning] = []
+    channels, regressors = [], []
+    if interference:
+        names = set()
+        for reg in data.regressors:
+            if reg.name in names:
+                raise InputDataError(f'two regressor channels are named {reg.name!r}')
+            names.add(reg.name)
+            t = np.asarray(reg.time, dtype=float)
+            v = np.asarray(reg.value, dtype=float)
+            if t.ndim != 1 or t.shape != v.shape or t.size < 2:
+                raise InputDataError(f'regressor {reg.name}: time and value must be 1-D of '
+                                     'one length, at least 2 samples')
+            good = np.isfinite(t) & np.isfinite(v)
+            t, v = t[good], v[good]
+            if t.size < 2 or np.any(np.diff(t) <= 0.0):
+                raise InputDataError(f'regressor {reg.name} ({reg.source}): its times are '
+                                     'not increasing, or fewer than 2 are finite')
+            margin = max_delay if estimate_delays else 0.0
+            covered = (time - margin >= t[0]) & (time + margin <= t[-1])
+            lost = int(np.count_nonzero(keep & ~covered))
+            if lost:
+                warnings.append(warning('regressor_span', count=lost, name=reg.name,
+                                        start=float(t[0]), end=float(t[-1])))
+            keep &= covered
+            channels.append(Channel.of(reg.name, t, v))
+            regressors.append(reg)
+    if np.count_nonzero(keep) < max(MIN_READINGS, n // 2):
+        raise InputDataError(f'only {int(np.count_nonzero(keep))} of {n} readings are finite '
+                             'and covered by every regressor channel (at least '
+                             f'{max(MIN_READINGS, n // 2)} are needed)')
+    raw, time, attitude, field_world = raw[keep], time[keep], attitude[keep], field_world[keep]
+    ref = body_reference(attitude, field_world)
+    if np.any(np.einsum('ij,ij->i', ref, ref) <= 0.0):
+        raise InputDataError('field_world is zero for some readings')
+    return Prepared(raw, time, attitude, field_world, ref, channels, regressors, n_dropped,
+                    warnings)
+
+
+def undetermined_channels(prep: Prepared, rcond: float) -> list[int]:
+    """Return the channels whose coupling the data do not determine (normalized Fisher).
+
+    Columns ``[B / F, 1, u_k / rms(u_k)]``; a channel's information after the other
+    columns (a Schur complement, pseudo-inverse for degenerate others) below ``rcond``.
+    """
+    f = float(np.median(np.linalg.norm(prep.ref, axis=1)))
+    dropped: list[int] = []
+    while True:
+        active = [k for k in range(len(prep.channels)) if k not in dropped]
+        if not active:
+            return dropped
+        cols = [prep.ref / f, np.ones((prep.ref.shape[0], 1))]
+        for k in active:
+            u = prep.channels[k].at(prep.time, 0.0)
+            rms = math.sqrt(float(np.mean(u * u)))
+            cols.append((u / rms if rms > 0 else u)[:, None])
+        x = np.concatenate(cols, axis=1)
+        gram = x.T @ x / x.shape[0]
+        info = []
+        for j in range(len(active)):
+            c = 4 + j
+            others = [i for i in range(x.shape[1]) if i != c]
+            g_oo = gram[np.ix_(others, others)]
+            g_o = gram[others, c]
+            info.append(float(gram[c, c] - g_o @ np.linalg.pinv(g_oo, rcond=1e-12) @ g_o))
+        worst = int(np.argmin(info))
+        if info[worst] >= rcond:
+            return dropped
+        dropped.append(active[worst])
+
+
+def _parameter_units(names, channels_unit: dict[str, str], counts: bool) -> list[str]:
+    raw = 'count' if counts else 'T'
+    out = []
+    for name in names:
+        if name.startswith('M_'):
+            out.append('T/count' if counts else '1')
+        elif name.startswith('b_'):
+            out.append(raw)
+        elif name.startswith('tau_'):
+            out.append('s')
+        else:
+            unit = channels_unit[name[2:-2]]
+            out.append(raw if unit == '1' else f'{raw}/{unit}')
+    return out
+
+
+def _failed(data: OperationData, prep: Optional[Prepared], message: str,
+            unobservable: list[str], warnings: list[FitWarning],
+            condition: float = math.inf) -> CalibrationResult:
+    names = list(LINEAR12_NAMES)
+    nan = np.full(12, math.nan)
+    n = prep.raw.shape[0] if prep is not None else data.n_samples
+    return CalibrationResult(
+        success=False, status=STATUS_UNDETERMINED, message=message, model='linear12',
+        method='attitude', parameter_names=names, parameters=nan,
+        parameter_units=_parameter_units(names, {}, data.units == 'counts'), covariance=None,
+        std=nan.copy(), crlb_std=nan.copy(), matrix=np.full((3, 3), math.nan),
+        offset=np.full(3, math.nan), residual_rms=math.nan, sigma_eq2=math.nan,
+        noise_floor=math.nan, n_samples=n, n_rejected=0, iterations=0, converged=False,
+        condition_number=condition, unobservable=unobservable,
+        coverage=coverage(prep.ref) if prep is not None else math.nan,
+        warnings=[w.text for w in warnings], warning_codes=[w.code for w in warnings],
+        frame_id=data.frame_id, units=data.units, data_hash=data.digest(),
+        reference_frame_id=data.reference_frame_id,
+        n_dropped=prep.n_dropped if prep is not None else 0)
+
+
+def geometry_unobservable(ref: NDArray[np.float64], rcond: float) -> tuple[list[str], float]:
+    """Return the named combinations and the linear12 parameters the attitudes leave open.
+
+    From the normalized design ``[B / F, 1]`` of each raw axis (:mod:`.observability`): a
+    near-null direction with weight on the offset column leaves the offsets open, one on a
+    field column the response to that body axis (the column of A, so the matching column
+    of M for a small mounting rotation).
+    """
+    f = float(np.median(np.linalg.norm(ref, axis=1)))
+    names, condition = obs.vector_design_analysis(ref, np.ones(ref.shape[0]), f, rcond)
+    if not names:
+        return [], condition
+    design = np.concatenate([ref / f, np.ones((ref.shape[0], 1))], axis=1)
+    values, vectors = np.linalg.eigh(design.T @ design / ref.shape[0])
+    null = vectors[:, values < rcond]
+    loads = np.sum(null ** 2, axis=1)
+    params = []
+    if loads[3] > 0.05:
+        params += ['b_x', 'b_y', 'b_z']
+    for i, axis in enumerate('xyz'):
+        if loads[i] > 0.05:
+            params += [f'M_x{axis}', f'M_y{axis}', f'M_z{axis}']
+    return names + params, condition
+
+
+def run(data: OperationData, *, model: str, robust: bool, estimate_delays: bool,
+        max_delay_s: float, interference: bool, blocks: int,
+        delay_step_s: Optional[float], mounting_convention: Optional[str],
+        rcond: float = obs.RCOND) -> CalibrationResult:
+    """Fit in operation (see :func:`.operation.fit_operation`)."""
+    if model != 'linear12':
+        raise InputDataError(f'model {model!r} is not available for fits in operation (only '
+                             "'linear12': the temperature and time terms are not yet fitted "
+                             'against an attitude)')
+    if not isinstance(data, OperationData):
+        raise InputDataError('fit_operation needs an OperationData')
+    max_delay = finite_number(max_delay_s, 'max_delay_s', positive=True)
+    attitude_std = finite_number(data.attitude_std_rad, 'attitude_std_rad')
+    model_std = finite_number(data.field_model_std_T, 'field_model_std_T')
+    noise_std = (None if data.noise_std is None
+                 else finite_number(data.noise_std, 'noise_std', positive=True))
+    blocks = int(blocks)
+    convention = mounting_convention or sensor_convention(data.frame_id)
+    if convention not in ('frd', 'flu'):
+        raise InputDataError(f"mounting_convention must be 'frd' or 'flu', got {convention!r}")
+    prep = prepare(data, interference, max_delay, estimate_delays)
+    warnings = list(prep.warnings)
+    unobservable: list[str] = []
+    for k in sorted(undetermined_channels(prep, rcond), reverse=True):
+        ch = prep.channels[k]
+        reg = prep.regressors[k]
+        std = float(np.std(ch.at(prep.time, 0.0)))
+        reason = 'does not vary' if std == 0.0 else 'does not vary apart from the other terms'
+        warnings.append(warning('channel_constant', name=ch.name, source=reg.source,
+                                reason=reason))
+        unobservable.append(f'c_{ch.name}')
+        del prep.channels[k]
+        del prep.regressors[k]
+    names_open, condition = geometry_unobservable(prep.ref, rcond)
+    if names_open:
+        warnings.append(warning('attitude_geometry', names=', '.join(names_open)))
+        message = obs.undetermined_message(names_open[:1], prep.ref) + (
+            ': the attitudes do not turn the field into enough body directions (a vehicle '
+            'that only yawed level leaves the offsets and the response to the vertical '
+            'field open)')
+        return _failed(data, prep, message, unobservable + names_open, warnings, condition)
+    k = len(prep.channels)
+    steps = [max(0.5 * float(np.median(np.diff(ch.time))), max_delay / 50.0)
+             for ch in prep.channels]
+    step = float(delay_step_s) if delay_step_s is not None else (min(steps) if steps else 0.1)
+    n = prep.raw.shape[0]
+    edges = [int(round(j * n / blocks)) for j in range(blocks + 1)] if blocks >= 2 else [0, n]
+    prob = Problem(prep.ref, prep.raw, prep.time, prep.channels, edges, attitude_std,
+                   model_std, noise_std, max_delay, step)
+    estimated = np.full(k, bool(estimate_delays))
+    try:
+        fit = estimate(prob, estimated, robust)
+        held = _undetermined_delays(prob, fit)
+        if held:
+            for j in held:
+                estimated[j] = False
+                warnings.append(warning('delay_undetermined', name=prep.channels[j].name,
+                                        limit=max_delay))
+                unobservable.append(f'tau_{prep.channels[j].name}')
+            fit = estimate(prob, estimated, robust)
+    except np.linalg.LinAlgError:
+        return _failed(data, prep, 'the normal equations are singular', unobservable,
+                       warnings)
+    return assemble(data, prep, prob, fit, warnings, unobservable, condition, blocks,
+                    convention)
+
+
+def _delay_information(prob: Problem, fit: Fit):
+    """Return (normalized information, sigma [s]) of each estimated delay."""
+    info = fisher(prob, fit)
+    m = 3 * fit.theta.shape[1]
+    idx = np.flatnonzero(fit.estimated)
+    dof = max(3.0 * float(np.sum(fit.weight > 0)) - info.shape[0], 1.0)
+    s2 = fit.chi2 / dof
+    inv = np.linalg.pinv(info)
+    sigma = np.sqrt(np.clip(np.diag(inv)[m:] * s2, 0.0, None))
+    # reduced information of each delay, normalized: the delay by max_delay, the residual
+    # by the field [raw units], the weights by their mean
+    hess = info[:m, :m]
+    reduced = info[m:, m:] - info[m:, :m] @ np.linalg.solve(hess, info[:m, m:])
+    winv = fit.winv
+    mean_w = float(fit.weight @ ((winv[:, 0] + winv[:, 3] + winv[:, 5]) / 3.0)) / max(
+        float(np.sum(fit.weight)), 1.0)
+    f_raw = float(np.median(np.linalg.norm(prob.ref @ fit.forward.T, axis=1)))
+    norm = np.diag(reduced) * prob.max_delay ** 2 / (
+        mean_w * f_raw ** 2 * max(float(np.sum(fit.weight)), 1.0))
+    return idx, norm, sigma
+
+
+def _undetermined_delays(prob: Problem, fit: Fit) -> list[int]:
+    """Return the channels whose delay the data do not determine (to be held at 0)."""
+    if not np.any(fit.estimated):
+        return []
+    idx, norm, sigma = _delay_information(prob, fit)
+    return [int(j) for j, a, s in zip(idx, norm, sigma)
+            if not (a >= DELAY_RCOND and s <= 0.5 * prob.max_delay)]
+
+
+def assemble(data: OperationData, prep: Prepared, prob: Problem, fit: Fit,
+             warnings: list[FitWarning], unobservable: list[str], condition: float,
+             blocks: int, convention: str) -> CalibrationResult:
+    """Return the CalibrationResult of a converged iteration."""
+    theta = fit.theta
+    p0 = theta.shape[1]
+    k = len(prep.channels)
+    forward = theta[:, :3]
+    matrix = np.linalg.inv(forward)
+    offset = theta[:, 3].copy()
+    coeff = theta[:, 4:].T                                   # (K, 3)
+    idx_est = np.flatnonzero(fit.estimated)
+    names = list(LINEAR12_NAMES)
+    perm = [a * p0 + j for a in range(3) for j in range(3)] + [a * p0 + 3 for a in range(3)]
+    for j, ch in enumerate(prep.channels):
+        names += [f'c_{ch.name}_{axis}' for axis in 'xyz']
+        perm += [a * p0 + 4 + j for a in range(3)]
+        if fit.estimated[j]:
+            names.append(f'tau_{ch.name}')
+            perm.append(3 * p0 + int(np.flatnonzero(idx_est == j)[0]))
+    info = fisher(prob, fit)
+    inv = np.linalg.inv(info)
+    dof = max(3.0 * float(np.sum(fit.weight > 0)) - info.shape[0], 1.0)
+    s2 = fit.chi2 / dof
+    transform = np.eye(len(names))
+    transform[:12, :12] = inversion_jacobian(matrix)
+    bound = transform @ inv[np.ix_(perm, perm)] @ transform.T
+    cov = s2 * bound
+    params = np.concatenate([linear_parameters(matrix, offset)] + [
+        np.concatenate([coeff[j], [fit.delays[j]] if fit.estimated[j] else []])
+        for j in range(k)])
+    accepted = fit.weight > 0
+    n_acc = int(np.count_nonzero(accepted))
+    # calibrated field [T]
+    interference_raw = fit.x[:, 4:] @ coeff if k else 0.0
+    calibrated = (prep.raw - offset - interference_raw) @ matrix.T
+    ref_acc = prep.ref[accepted]
+    cal_acc = calibrated[accepted]
+    residual_rms = float(np.sqrt(np.mean((cal_acc - ref_acc) ** 2)))
+    sig2 = sigma_eq2(cal_acc, np.linalg.norm(ref_acc, axis=1))
+    figures = operation_figures(prob, fit, matrix, calibrated, prep.attitude,
+                                prep.field_world, blocks)
+    gain2 = float(np.trace(matrix @ matrix.T)) / 3.0
+    floor_t = math.sqrt(fit.noise.raw ** 2 * gain2 + figures['attitude_share_T'] ** 2
+                        + figures['field_model_share_T'] ** 2)
+    floor = floor_t * math.sqrt(max(1.0 - len(names) / (3.0 * n_acc), 0.0))
+    if fit.noise_floored:
+        warnings.append(warning('reference_std_exceeds_residual',
+                                attitude=prob.attitude_std, model=prob.model_std))
+    cov_frac = coverage(prep.ref)
+    if math.isfinite(cov_frac) and cov_frac < 0.25:
+        warnings.append(warning('low_coverage', percent=100 * cov_frac))
+    n_rejected = prep.raw.shape[0] - n_acc
+    if n_rejected > 0.1 * prep.raw.shape[0]:
+        warnings.append(warning('many_rejected', rejected=n_rejected,
+                                total=prep.raw.shape[0]))
+    mounting = name_mounting(matrix, cal_acc, ref_acc, np.ones(n_acc), convention)
+    if mounting is not None and mounting['confidence_ratio'] < 2.0:
+        warnings.append(warning('mounting_ambiguous', name=mounting['name'],
+                                other=mounting['second_name'],
+                                ratio=mounting['confidence_ratio']))
+    std = np.sqrt(np.clip(np.diag(cov), 0.0, None))
+    crlb = np.sqrt(np.clip(np.diag(bound), 0.0, None))
+    terms = []
+    for j, (ch, reg) in enumerate(zip(prep.channels, prep.regressors)):
+        base = names.index(f'c_{ch.name}_x')
+        u = fit.x[accepted, 4 + j]
+        tau_std = (float(std[names.index(f'tau_{ch.name}')]) if fit.estimated[j]
+                   else math.nan)
+        terms.append(InterferenceTerm(
+            name=ch.name, source=reg.source, unit=reg.unit, coefficient=coeff[j].copy(),
+            coefficient_std=std[base:base + 3].copy(), delay_s=float(fit.delays[j]),
+            delay_std_s=tau_std, reference_value=float(np.mean(u)),
+            value_std=float(np.std(u))))
+    status = STATUS_CONVERGED if fit.converged else STATUS_MAX_ITERATIONS
+    message = ('converged' if fit.converged
+               else 'the weights and delays did not settle within the iterations')
+    units = {reg.name: reg.unit for reg in prep.regressors}
+    return CalibrationResult(
+        success=bool(fit.converged), status=status, message=message, model='linear12',
+        method='attitude', parameter_names=names, parameters=params,
+        parameter_units=_parameter_units(names, units, data.units == 'counts'),
+        covariance=cov, std=std, crlb_std=crlb, matrix=matrix, offset=offset,
+        residual_rms=residual_rms, sigma_eq2=sig2, noise_floor=floor,
+        n_samples=prep.raw.shape[0], n_rejected=n_rejected, iterations=fit.iterations,
+        converged=bool(fit.converged), condition_number=float(condition),
+        unobservable=unobservable, coverage=cov_frac, warnings=[w.text for w in warnings],
+        warning_codes=[w.code for w in warnings], frame_id=data.frame_id, units=data.units,
+        data_hash=data.digest(), noise_std=float(fit.noise.raw),
+        field=float(np.median(np.linalg.norm(prep.ref, axis=1))), n_dropped=prep.n_dropped,
+        time_span=(float(prep.time[0]), float(prep.time[-1])),
+        reference_frame_id=data.reference_frame_id, interference=terms, mounting=mounting,
+        operation=figures)

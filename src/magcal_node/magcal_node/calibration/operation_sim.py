@@ -1,0 +1,123 @@
+"""A simulated vehicle for fits in operation: attitudes, a field, a current and a sensor.
+
+:func:`simulate_operation` returns an :class:`~.operation.OperationData` and its truth. The
+vehicle turns over many attitudes (yaw turning, roll and pitch swinging by tens of degrees,
+or ``manoeuvre='level_yaw'``: yaw only), in a constant world field (ENU, IGRF-like by
+default), with a current that steps between load levels (``current='steps'``), ramps
+slowly (``'ramp'``: a delay it cannot determine) or stays constant (``'constant'``). The
+sensor is ``raw = A B_body + b + c u(t - tau) + noise`` with ``A = M^-1``, ``M = R K``, ``R``
+the mounting (an autopilot's standard orientation, in the ``'frd'`` convention of
+:mod:`.mounting`, turned a little further by ``misalignment_deg``). The current's logged
+samples (``current_rate_hz``) are the truth: the stray field is their linear interpolation at
+``t - tau``, as the fit models it. The logged attitude carries a white error of
+``attitude_std_rad`` per axis and, with ``attitude_bias_rad``, a constant bias. Pure numpy.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Optional
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.spatial.transform import Rotation
+
+from .interference import Regressor
+from .mounting import to_body
+from .operation import OperationData
+from .orientations import rotation_matrix
+
+#: A mid-latitude field in ENU [T] (east, north, up): 48 uT, inclination 65 deg.
+FIELD_ENU = np.array([0.3e-6, 20.3e-6, -43.5e-6])
+
+
+@dataclasses.dataclass
+class OperationTruth:
+    """The truth of a simulation: the calibration and the stray field's term."""
+
+    matrix: NDArray[np.float64]
+    offset: NDArray[np.float64]
+    coupling: NDArray[np.float64]
+    delay_s: float
+    mounting: NDArray[np.float64]
+    mounting_name: str
+    noise_std: float
+    attitude: NDArray[np.float64]
+
+    @property
+    def linear12(self) -> NDArray[np.float64]:
+        """Return the truth's linear12 parameters (M row-major, b)."""
+        return np.concatenate([self.matrix.ravel(), self.offset])
+
+
+def simulate_operation(n: int = 20000, rate_hz: float = 50.0, rng_seed: int = 1, *,
+                       noise_std: float = 100e-9, attitude_std_rad: float = 0.002,
+                       attitude_bias_rad: Optional[NDArray[np.float64]] = None,
+                       offset: NDArray[np.float64] = np.array([25e-6, -12e-6, 40e-6]),
+                       soft_iron: Optional[NDArray[np.float64]] = None,
+                       mounting_name: str = 'YAW_45', misalignment_deg: float = 1.5,
+                       coupling: NDArray[np.float64] = np.array([0.6e-6, -0.3e-6, 0.9e-6]),
+                       delay_s: float = 0.12, current: str = 'steps',
+                       current_rate_hz: float = 10.0, manoeuvre: str = 'tumble',
+                       field_enu: NDArray[np.float64] = FIELD_ENU,
+                       channel: str = 'battery_current', frame_id: str = 'sensor_mag/0'
+                       ) -> tuple[OperationData, OperationTruth]:
+    """Return (data, truth) of ``n`` readings at ``rate_hz`` (see the module docstring).
+
+    ``noise_std`` [T] per raw component; ``offset`` [T]; ``soft_iron`` K (default gains off
+    by a few percent with cross terms); ``coupling`` [T/A] in the sensor frame; ``delay_s``
+    [s]; ``attitude_std_rad`` per axis is also what the data say it is.
+    """
+    rng = np.random.default_rng(rng_seed)
+    t = np.arange(n) / rate_hz
+    span = t[-1] + 1.0 / rate_hz
+    if manoeuvre == 'tumble':
+        yaw = 2 * np.pi * t / 37.0 + 0.6 * np.sin(2 * np.pi * t / 53.0)
+        pitch = np.radians(65.0) * np.sin(2 * np.pi * t / 23.0 + 0.3)
+        roll = np.radians(80.0) * np.sin(2 * np.pi * t / 17.0 + 1.1)
+    elif manoeuvre == 'level_yaw':
+        yaw = 2 * np.pi * t / 37.0
+        pitch = roll = np.zeros(n)
+    else:
+        raise ValueError(f'unknown manoeuvre {manoeuvre!r}')
+    truth_att = Rotation.from_euler('ZYX', np.stack([yaw, pitch, roll], axis=1))
+    field_world = np.broadcast_to(np.asarray(field_enu, float), (n, 3)).copy()
+    body = truth_att.inv().apply(field_world)
+    # the current, logged at current_rate_hz from before the first to after the last reading
+    tc = np.arange(-2.0, span + 2.0, 1.0 / current_rate_hz)
+    if current == 'steps':
+        levels = rng.uniform(2.0, 35.0, size=int(np.ceil(tc.size / 20)) + 1)
+        raw_levels = np.repeat(levels, 20)[:tc.size]
+        kernel = np.exp(-np.arange(8) / 2.0)
+        value = np.convolve(raw_levels, kernel / kernel.sum(), mode='same')
+        value += rng.normal(0.0, 0.3, tc.size)
+    elif current == 'ramp':
+        value = 10.0 + 10.0 * (tc - tc[0]) / (tc[-1] - tc[0])
+    elif current == 'constant':
+        value = np.full(tc.size, 12.0)
+    else:
+        raise ValueError(f'unknown current {current!r}')
+    u = np.interp(t - delay_s, tc, value)
+    if soft_iron is None:
+        soft_iron = np.array([[1.03, 0.012, -0.008], [0.012, 0.975, 0.015],
+                              [-0.008, 0.015, 1.02]])
+    misalign = Rotation.from_rotvec(np.radians(misalignment_deg)
+                                    * np.array([0.6, -0.64, 0.48])).as_matrix()
+    mounting = misalign @ to_body(rotation_matrix(mounting_name), 'frd')
+    matrix = mounting @ soft_iron
+    forward = np.linalg.inv(matrix)
+    raw = (body @ forward.T + offset + u[:, None] * np.asarray(coupling)[None, :]
+           + rng.normal(0.0, noise_std, (n, 3)))
+    error = rng.normal(0.0, attitude_std_rad, (n, 3))
+    if attitude_bias_rad is not None:
+        error = error + np.asarray(attitude_bias_rad, float)
+    logged = truth_att * Rotation.from_rotvec(error)
+    data = OperationData(
+        raw=raw, time=t, attitude=logged.as_quat(), field_world=field_world,
+        regressors=[Regressor(channel, '/battery_state:current', 'A', tc, value)],
+        attitude_std_rad=attitude_std_rad, frame_id=frame_id)
+    truth = OperationTruth(matrix=matrix, offset=np.asarray(offset, float),
+                           coupling=np.asarray(coupling, float), delay_s=float(delay_s),
+                           mounting=mounting, mounting_name=mounting_name,
+                           noise_std=float(noise_std), attitude=truth_att.as_quat())
+    return data, truth
