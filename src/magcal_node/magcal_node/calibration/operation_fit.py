@@ -20,8 +20,8 @@ from .errors import InputDataError
 from .interference import InterferenceTerm
 from .models import LINEAR12_NAMES, linear_parameters
 from .mounting import name_mounting, sensor_convention
-from .operation import (body_reference, check_quaternions, finite_number, MIN_READINGS,
-                        OperationData)
+from .operation_data import (body_reference, check_quaternions, finite_number,
+                             MIN_READINGS, OperationData)
 from .operation_estimate import estimate, Fit, fisher, Problem
 from .operation_report import operation_figures
 from .operation_solver import Channel

@@ -24,7 +24,7 @@ from scipy.spatial.transform import Rotation
 
 from .interference import Regressor
 from .mounting import to_body
-from .operation import OperationData
+from .operation_data import OperationData
 from .orientations import rotation_matrix
 
 #: A mid-latitude field in ENU [T] (east, north, up): 48 uT, inclination 65 deg.
