@@ -318,7 +318,7 @@ class AttitudeMode:
         if self.error is not None:
             return f'{text}; error: {self.error}'
         missing = samples.missing()
-        guidance = samples.guidance(result if result is not None and result.success else None)
+        guidance = samples.guidance(result)
         if guidance:
             return f'{text}; next: {"; ".join(guidance)}'
         if missing is not None:

@@ -55,8 +55,6 @@ TURN = 'turn the vehicle through more attitudes (roll and pitch it, not only yaw
 LOAD = 'run the motors up and down'
 #: What the status says once the latest fit left nothing undetermined.
 READY = 'every attitude and load the fit needs is there'
-#: Words of the estimator's unobservable list and warnings that concern offsets or gains.
-LINEAR_WORDS = ('b_', 'offset', 'gain', 'M_', 'K_', 'scale', 'linear', 'attitude')
 
 
 class Buffer:
@@ -309,15 +307,15 @@ class AttitudeSamples:
         return (inside & (gap <= self.max_gap_s)) | exact
 
     def _channel_window(self) -> tuple[float, float]:
-        """Return the stamps [s] where every channel has values at t - tau for every tau."""
+        """Return the stamps [s] where every channel has values at t - tau, |tau| <= max."""
         lo, hi = -math.inf, math.inf
-        lead = self.max_delay_s if self.estimate_delays else 0.0
+        margin = self.max_delay_s if self.estimate_delays else 0.0
         for channel in self.channels:
             values = self._values[channel.name].view()
             if values.shape[0] < 2:
                 raise InputDataError(f'no values yet on the current channel {channel.source}')
-            lo = max(lo, float(values[:, 0].min()) + lead)
-            hi = min(hi, float(values[:, 0].max()))
+            lo = max(lo, float(values[:, 0].min()) + margin)
+            hi = min(hi, float(values[:, 0].max()) - margin)
         return lo, hi
 
     # -- fitting -----------------------------------------------------------------------------
@@ -439,33 +437,34 @@ class AttitudeSamples:
     def guidance(self, result: Any = None) -> list[str]:
         """Return what the vehicle should do next, most needed first ([] : nothing).
 
-        From ``result`` (the latest fit, if any): a channel whose coefficient ``c_<name>``
-        or delay ``tau_<name>`` its unobservable list or warnings name asks for the load to
-        vary; offsets or gains it names ask for more attitudes. Without a fit, from the data:
-        a channel that has not varied, and field directions in the body frame in fewer than
-        :data:`MIN_CELLS` of the 48 cells.
+        From ``result`` (the latest fit, if any, failed or not): offsets or gains its
+        unobservable list names (``b_*``, ``M_*``; the estimator's ``attitude_geometry``)
+        ask for more attitudes; a channel whose coupling ``c_<name>`` or delay
+        ``tau_<name>`` it names asks for the load to vary. Without a fit, from the data:
+        field directions in the body frame all in one band of the 48-cell grid (a vehicle
+        that only yawed level), or in fewer than :data:`MIN_CELLS` cells, and a channel
+        whose values have not varied.
         """
         out: list[str] = []
-        occupied = int(np.count_nonzero(self.coverage_cells()))
-        lines = []
         if result is not None:
-            lines = [str(s) for s in list(result.unobservable) + list(result.warnings)]
-        linear = [s for s in lines if any(w in s for w in LINEAR_WORDS)
-                  and not any(c.name in s for c in self.channels)]
-        if linear or (result is None and occupied < MIN_CELLS):
-            why = (linear[0] if linear else
-                   f'the field is seen from {occupied} of 48 directions in the body frame')
-            out.append(f'{TURN}: offsets or gains are still undetermined ({why})')
-        couplings, delays = [], []
-        for channel in self.channels:
-            named = [s for s in lines if channel.name in s or channel.source in s]
-            if result is None and self.channel_spread(channel.name) == 0.0:
-                couplings.append(channel.source)
-            elif any(f'c_{channel.name}' in s or 'coupling' in s or 'coefficient' in s
-                     for s in named):
-                couplings.append(channel.source)
-            elif named:
-                delays.append(channel.source)
+            open_ = [str(s) for s in result.unobservable]
+            linear = [s for s in open_ if s.startswith(('b_', 'M_'))]
+            if linear or 'attitude_geometry' in list(result.warning_codes):
+                shown = (', '.join(linear[:6]) + (', ...' if len(linear) > 6 else '')
+                         or 'the attitudes do not turn the field into enough body directions')
+                out.append(f'{TURN}: offsets or gains are still undetermined ({shown})')
+            couplings = [c.source for c in self.channels if f'c_{c.name}' in open_]
+            delays = [c.source for c in self.channels if f'tau_{c.name}' in open_]
+        else:
+            cells = self.coverage_cells()
+            occupied = np.flatnonzero(cells)
+            if occupied.size and (occupied.size < MIN_CELLS
+                                  or np.unique(occupied // 8).size < 2):
+                out.append(f'{TURN}: offsets or gains are still undetermined (the field is '
+                           f'seen from {occupied.size} of 48 directions in the body frame)')
+            couplings = [c.source for c in self.channels
+                         if len(self._values[c.name]) > 1 and self.channel_spread(c.name) == 0]
+            delays = []
         if couplings:
             out.append(f'{LOAD}: the coupling of {", ".join(couplings)} is still undetermined')
         if delays:
