@@ -15,6 +15,7 @@ from ..calibration.units import TESLA_PER_UNIT
 from ..certificate_file import budget_outputs, load_certificate
 from ..ingest import load_samples
 from ..reference_field import add_site_arguments, FIELD_HELP, reference_modulus
+from . import fit_operation
 
 HELP = 'fit a calibration offline to a CSV file or a recorded bag of raw samples'
 
@@ -49,6 +50,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_certificate_argument(parser)
     parser.add_argument('--out', metavar='CAL.yaml', help='write the calibration here')
     parser.add_argument('--json', action='store_true', help='print one JSON object')
+    fit_operation.add_arguments(parser)
 
 
 def add_certificate_argument(parser: argparse.ArgumentParser) -> None:
@@ -61,6 +63,10 @@ def add_certificate_argument(parser: argparse.ArgumentParser) -> None:
 
 def load_file(file, units: str = 'T', topic: Optional[str] = None) -> CalibrationData:
     """Load ``file`` (CSV, journal or bag); ``topic`` picks a bag's MagneticField topic."""
+    from ..ingest.vehicle_sources import is_vehicle_log
+
+    if is_vehicle_log(file):  # a PX4 .ulg or an ArduPilot .bin: its readings, no reference
+        return fit_operation.load_log_samples(file, topic)
     if topic is None:
         return load_samples(file, units)
     from ..ingest.bags import looks_like_bag
@@ -110,6 +116,8 @@ def fit_file(args: argparse.Namespace) -> FitOutcome:
 
 def run(args: argparse.Namespace) -> int:
     """Fit, print the summary (or JSON), save on success; return 0 exactly on success."""
+    if getattr(args, 'attitude', None):
+        return fit_operation.run(args)
     data, result, budget, obj = fit_file(args)
     saved = False
     if args.out and result.success:

@@ -203,6 +203,10 @@ class DataFlashLog(VehicleLog):
         candidate = f'{base}/{number}'
         return candidate if candidate in self._topics else topic
 
+    def default_topic(self, kind: str) -> Optional[str]:
+        """Return ``GPS/0`` for the position (ArduPilot's first GPS)."""
+        return 'GPS/0' if kind == 'position' and 'GPS/0' in self._topics else None
+
     def read_magnetometer(self, topic: str) -> Series:
         """Return the readings of ``MAG/N`` with ArduPilot's corrections undone [T]."""
         rows = self._rows(topic)

@@ -112,6 +112,14 @@ class ULogLog(VehicleLog):
                 self._data.setdefault(f'{data.name}/{data.multi_id}', data)
         return name
 
+    def default_topic(self, kind: str) -> Optional[str]:
+        """Return ``vehicle_attitude/0`` and the first GPS of :data:`POSITION_TOPICS`."""
+        names = {'attitude': ('vehicle_attitude',), 'position': POSITION_TOPICS}.get(kind, ())
+        for name in names:
+            if f'{name}/0' in self._data:
+                return f'{name}/0'
+        return None
+
     def _time(self, topic: str) -> np.ndarray:
         data = self._data[topic].data
         stamps = data.get('timestamp_sample')

@@ -1,7 +1,8 @@
 """What a vehicle records, as named time series: the common face of bags, ULogs and DataFlash.
 
 A rosbag2 bag (:mod:`.bag_series`), a PX4 ULog (:mod:`.ulog`) and an ArduPilot DataFlash log
-(:mod:`.dataflash`) each open as a :class:`VehicleLog` whose topics have names (a bag's
+(:mod:`.dataflash`) each open (:func:`.vehicle_sources.open_vehicle_log`) as a
+:class:`VehicleLog` whose topics have names (a bag's
 topics, ``sensor_mag/0``, ``MAG/0``), so that ``magcal fit SOURCE --topic --attitude
 --current --position`` mean the same for the three. Each reader returns :class:`Series`:
 
@@ -135,28 +136,13 @@ class VehicleLog(abc.ABC):
         """Return the log's name for ``topic`` (aliases such as ``MAG2`` -> ``MAG/1``)."""
         return topic
 
+    def default_topic(self, kind: str) -> Optional[str]:
+        """Return the topic of ``kind`` the autopilot itself uses, when it has several."""
+        return None
+
     def topics_of_kind(self, kind: str) -> list[str]:
         """Return the sorted topics that can give a series of ``kind``."""
         return sorted(name for name in self.topics() if kind in self.kind_of(name))
-
-
-def open_vehicle_log(path: str | os.PathLike) -> VehicleLog:
-    """Open a ULog (``.ulg``), a DataFlash log (``.bin``) or a rosbag2 bag by its form."""
-    path = pathlib.Path(path)
-    suffix = path.suffix.lower()
-    if suffix == '.ulg':
-        from .ulog import ULogLog
-        return ULogLog(path)
-    if suffix == '.bin':
-        from .dataflash import DataFlashLog
-        return DataFlashLog(path)
-    from .bag_series import BagLog
-    return BagLog(path)
-
-
-def is_vehicle_log(path: str | os.PathLike) -> bool:
-    """Whether ``path`` names a ULog or a DataFlash log by its suffix."""
-    return pathlib.Path(path).suffix.lower() in ('.ulg', '.bin')
 
 
 # -- choosing topics -------------------------------------------------------------------------
@@ -174,6 +160,8 @@ def _choose(log: VehicleLog, topic: Optional[str], kind: str, what: str, option:
             found = ', '.join(f'{n} ({t})' for n, t in sorted(log.topics().items()))
             raise LogTopicError(f'{log.where}: no {what} in the log (it has '
                                 f'{found or "no topics"})')
+        if len(candidates) > 1 and log.default_topic(kind) in candidates:
+            return str(log.default_topic(kind))
         if len(candidates) > 1:
             raise LogTopicError(f'{log.where}: several {what} topics: {_listed(candidates)}; '
                                 f'pick one with {option}')
