@@ -6,6 +6,7 @@ start-up errors run the executable as a process, as a robot would.
 
 from __future__ import annotations
 
+import csv
 import dataclasses
 import os
 import subprocess
@@ -18,12 +19,17 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from magcal_node.calibration import CalibrationData, fit, save_calibration
+from magcal_node.cli import main as magcal
 from magcal_node.correction import Correction
+from magcal_node.regressors import regressor_values
 
 pytestmark = pytest.mark.ros
 
 FIELD_T = 50e-6
 SIGMA_T2 = 1e-20
+#: The readings of the in-operation cases, and their rate [Hz].
+N = 120
+RATE_HZ = 50.0
 
 
 def mounted_fit(mount_deg: float = 90.0, frame_id: str = 'mag0', rng_seed: int = 4):
@@ -250,3 +256,166 @@ def test_a_bad_configuration_is_one_line_and_exit_1(params, fragment, tmp_path, 
     assert out.returncode == 1
     lines = [line for line in (out.stdout + out.stderr).splitlines() if line.strip()]
     assert len(lines) == 1 and fragment in lines[0], lines
+
+
+# -- a fit in operation: the interference applied live, as magcal apply does ---------------
+
+
+@pytest.fixture
+def calibration_file(tmp_path, interference_calibration, monkeypatch):
+    """Return the path of the fit in operation's calibration file, and the fit.
+
+    The node and ``magcal apply`` load that path; their loader hands them the fit itself
+    (with its interference terms), whatever the file's persistence keeps of it.
+    """
+    import magcal_node.cli.apply as apply_command
+    import magcal_node.magnetometer_corrector as corrector
+
+    path = tmp_path / 'cal.yaml'
+    save_calibration(path, interference_calibration)
+    loaded = {}
+
+    def load(name):
+        loaded[str(name)] = True
+        return interference_calibration
+
+    monkeypatch.setattr(corrector, 'load_calibration', load)
+    monkeypatch.setattr(apply_command, 'load_calibration', load)
+    yield path, interference_calibration
+    assert loaded == {str(path): True}
+
+
+def flight(result, rng_seed=7):
+    """Return stamps [s], raw readings [T] and the battery current [A] of a short flight."""
+    rng = np.random.default_rng(rng_seed)
+    (term,) = result.interference
+    stamps = 200.0 + np.arange(N) / RATE_HZ
+    current = 18.0 + 15.0 * np.sin(2.0 * (stamps - 200.0)) + rng.normal(scale=0.3, size=N)
+    # BatteryState carries float32: the same numbers in the CSV.
+    current = current.astype(np.float32).astype(float)
+    field = rng.normal(size=(N, 3))
+    field *= 48e-6 / np.linalg.norm(field, axis=1)[:, None]
+    raw = np.linalg.solve(result.matrix, field.T).T + result.offset
+    raw += np.outer(np.interp(stamps - term.delay_s, stamps, current), term.coefficient)
+    return stamps, raw, current
+
+
+def _stamp(msg, seconds):
+    msg.header.stamp.sec = int(seconds)
+    msg.header.stamp.nanosec = int(round((seconds - int(seconds)) * 1e9))
+
+
+def _publisher(graph, msg_type, topic):
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+    return graph.node.create_publisher(
+        msg_type, topic, QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
+
+
+def _corrected(graph, namespace):
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import MagneticField
+
+    got = []
+    graph.node.create_subscription(MagneticField, f'{namespace}/magnetic_field/calibrated',
+                                   got.append,
+                                   QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
+    return got
+
+
+def _reading(raw, stamp):
+    from sensor_msgs.msg import MagneticField
+
+    msg = MagneticField()
+    msg.header.frame_id = 'mag0'
+    _stamp(msg, stamp)
+    msg.magnetic_field.x, msg.magnetic_field.y, msg.magnetic_field.z = (float(v) for v in raw)
+    msg.magnetic_field_covariance = list((np.eye(3) * SIGMA_T2).ravel())
+    return msg
+
+
+def test_the_corrector_applies_the_battery_current_as_magcal_apply_does(
+        graph, tmp_path, calibration_file):
+    from sensor_msgs.msg import BatteryState, MagneticField
+
+    path, result = calibration_file
+    (term,) = result.interference
+    stamps, raw, current = flight(result)
+    # magcal apply: the current as a CSV column, at the rows' t
+    table = tmp_path / 'flight.csv'
+    with open(table, 'w', newline='') as handle:
+        writer = csv.writer(handle)
+        writer.writerow(['t', 'bx', 'by', 'bz', term.name])
+        for t, b, c in zip(stamps, raw, current):
+            writer.writerow([repr(float(v)) for v in (t, *b, c)])
+    out = tmp_path / 'out.csv'
+    assert magcal(['apply', '--calibration', str(path), str(table), '--out', str(out),
+                   '--output-frame', 'sensor']) == 0
+    with open(out, newline='') as handle:
+        applied = np.array([[float(r['cal_x']), float(r['cal_y']), float(r['cal_z'])]
+                            for r in csv.DictReader(handle)])
+
+    # the corrector: the current as BatteryState messages, at the same stamps
+    node = graph.corrector('/v', calibration_file=str(path), reliable_input=True)
+    battery = _publisher(graph, BatteryState, '/battery_state')
+    assert graph.spin_until(lambda: battery.get_subscription_count() == 1)
+    for t, c in zip(stamps, current):
+        msg = BatteryState()
+        _stamp(msg, t)
+        msg.current = float(c)
+        battery.publish(msg)
+    assert graph.spin_until(lambda: node._regressors.received[term.name] == N)
+    got = _corrected(graph, '/v')
+    mag = _publisher(graph, MagneticField, '/v/magnetic_field')
+    assert graph.spin_until(lambda: mag.get_subscription_count() == 1
+                            and graph.node.count_publishers('/v/magnetic_field/calibrated'))
+    for t, b in zip(stamps, raw):
+        mag.publish(_reading(b, t))
+    assert graph.spin_until(lambda: len(got) == N), len(got)
+    live = np.array([[m.magnetic_field.x, m.magnetic_field.y, m.magnetic_field.z] for m in got])
+    assert_allclose(live, applied, rtol=0, atol=1e-20)
+    # ... which is the model with the stray field at t - tau taken out, and its covariance
+    value, slope = regressor_values(stamps, current, stamps - term.delay_s, 1.0)
+    want = Correction(result, 'sensor').correct(raw, np.eye(3) * SIGMA_T2,
+                                                regressors=value[:, None],
+                                                regressor_slopes=slope[:, None])
+    assert_allclose(live, want.field, rtol=0, atol=1e-20)
+    assert_allclose([np.reshape(m.magnetic_field_covariance, (3, 3)) for m in got],
+                    want.covariance, rtol=1e-12)
+    # the first readings want the current before its first sample: the reference value
+    missing = np.isnan(value)
+    assert missing[:3].all() and not missing[3:].any()
+    assert node._counts['readings_regressor_substituted'] == 3
+
+
+def test_a_missing_channel_is_a_warning_and_the_reference_value(graph, calibration_file):
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+    from sensor_msgs.msg import MagneticField
+
+    path, result = calibration_file
+    graph.corrector('/m', calibration_file=str(path), reliable_input=True,
+                    diagnostics_period_s=0.2)
+    status = []
+    graph.node.create_subscription(DiagnosticArray, '/diagnostics',
+                                   lambda m: status.extend(m.status), 10)
+    got = _corrected(graph, '/m')
+    mag = _publisher(graph, MagneticField, '/m/magnetic_field')
+    assert graph.spin_until(lambda: mag.get_subscription_count() == 1
+                            and graph.node.count_publishers('/m/magnetic_field/calibrated'))
+    raw = np.array([20e-6, -30e-6, 33e-6])
+    mag.publish(_reading(raw, 300.0))
+    assert graph.spin_until(lambda: got and any('regressor' in s.message for s in status))
+    last = [s for s in status if 'regressor' in s.message][-1]
+    assert last.name == '/m/magnetometer_corrector' and last.level == DiagnosticStatus.WARN
+    (term,) = result.interference
+    share = np.linalg.norm(term.coefficient) * term.value_std * 1e9
+    assert (f'regressor {term.name} (/battery_state:current) missing, its topic not on the '
+            f'graph: reference 12 A used, covariance widened for {share:.3g} nT'
+            in last.message), last.message
+    values = {kv.key: kv.value for kv in last.values}
+    assert values[f'regressor_{term.name}_age_s'] == 'none received'
+    want = Correction(result, 'sensor').correct(raw, np.eye(3) * SIGMA_T2)
+    field = got[0].magnetic_field
+    assert_allclose([field.x, field.y, field.z], want.field[0], rtol=0, atol=1e-20)
+    assert_allclose(np.reshape(got[0].magnetic_field_covariance, (3, 3)),
+                    want.covariance[0], rtol=1e-12)
