@@ -15,7 +15,7 @@ from typing import Any
 
 from ..calibration.precision import format_value
 from ..fleet.discover import discover_logs, FleetError, VehicleRule
-from ..fleet.engine import fleet_client, RunStats, run_fleet
+from ..fleet.engine import CONNECT_TIMEOUT_S, fleet_client, RunStats, run_fleet
 from ..fleet.history import DEFAULT_THRESHOLD_SIGMA, find_changes, vehicle_histories
 from ..fleet.page import human, write_page
 from ..fleet.table import write_tables
@@ -50,6 +50,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                        'local cluster of processes for the run')
     where.add_argument('--workers', type=int, metavar='N',
                        help='worker processes of the local cluster (default: one per core)')
+    parser.add_argument('--connect-timeout', type=float, default=CONNECT_TIMEOUT_S,
+                        metavar='S', help='seconds to wait for the scheduler to answer '
+                        f'(default {CONNECT_TIMEOUT_S:g})')
     parser.add_argument('--out', metavar='DIR', default='fleet',
                         help='output folder (default fleet/): fleet.parquet, fleet.csv, '
                         'changes.csv, index.html, plots/, logs/<hash>.json; a rerun with the '
@@ -90,6 +93,8 @@ def run(args: argparse.Namespace) -> int:
     """Fit the fleet, write the tables and the page; 0 when every log was calibrated."""
     if args.workers is not None and args.workers < 1:
         raise FleetError(f'--workers must be at least 1, got {args.workers}')
+    if not args.connect_timeout > 0:
+        raise FleetError(f'--connect-timeout must be positive, got {args.connect_timeout}')
     if not args.flag_sigma > 0:
         raise FleetError(f'--flag-sigma must be positive, got {args.flag_sigma}')
     rule = VehicleRule(args.vehicle)
@@ -99,7 +104,8 @@ def run(args: argparse.Namespace) -> int:
     try:
         records, stats = run_fleet(
             logs, options, fit.fit_file, args.out,
-            functools.partial(fleet_client, args.scheduler, args.workers), progress)
+            functools.partial(fleet_client, args.scheduler, args.workers,
+                              args.connect_timeout), progress)
     finally:
         progress.close()
     for record in records:

@@ -127,8 +127,8 @@ class VehicleRule:
     """How a log's vehicle is known (``--vehicle``): a path pattern, a fit field, or the folder.
 
     ``{vehicle}`` in a path pattern captures one path component; the pattern must match the
-    end of the log's path. ``field:NAME`` takes the vehicle from the log's fit object after
-    the fit (:meth:`from_fit`).
+    end of the log's path (the shortest end that matches). ``field:NAME`` takes the vehicle
+    from the log's fit object after the fit (:meth:`from_fit`).
     """
 
     def __init__(self, pattern: Optional[str] = None) -> None:
@@ -147,7 +147,7 @@ class VehicleRule:
         if pattern.count('{vehicle}') != 1:
             raise FleetError(f'--vehicle {pattern}: a path pattern holds {{vehicle}} once '
                              '(e.g. {vehicle}/*.mcap), or use field:NAME')
-        self._regex = re.compile(r'(?:^|/)' + _pattern_regex(pattern.strip('/')) + r'$')
+        self._regex = re.compile(_pattern_regex(pattern.strip('/')))
 
     def from_path(self, path: str | os.PathLike) -> str:
         """Return the vehicle of the log at ``path`` ('' when it comes from the fit).
@@ -159,10 +159,12 @@ class VehicleRule:
         absolute = Path(os.path.abspath(path))
         if self._regex is None:
             return absolute.parent.name
-        match = self._regex.search(absolute.as_posix())
-        if match is None:
-            raise FleetError(f'--vehicle {self.pattern}: does not match the log {path}')
-        return match.group('vehicle')
+        parts = absolute.parts[1:]
+        for k in range(1, len(parts) + 1):  # the shortest tail of the path that matches
+            match = self._regex.fullmatch('/'.join(parts[-k:]))
+            if match is not None:
+                return match.group('vehicle')
+        raise FleetError(f'--vehicle {self.pattern}: does not match the log {path}')
 
     def from_fit(self, vehicle: str, fit: Optional[dict]) -> str:
         """Return the vehicle of a log given its fit object (for ``field:NAME``)."""

@@ -85,10 +85,11 @@ class ResultStore:
 
 
 @contextlib.contextmanager
-def fleet_client(scheduler: Optional[str] = None, workers: Optional[int] = None
-                 ) -> Iterator[Any]:
+def fleet_client(scheduler: Optional[str] = None, workers: Optional[int] = None,
+                 connect_timeout_s: float = CONNECT_TIMEOUT_S) -> Iterator[Any]:
     """Yield a ``dask.distributed.Client``: of ``scheduler``, or of a LocalCluster for the run.
 
+    ``connect_timeout_s`` [s] bounds the wait for the scheduler (or the local workers).
     The LocalCluster has ``workers`` processes (default: one per core) of one thread each,
     listens on 127.0.0.1 only, has no dashboard, and is closed on exit.
     """
@@ -96,11 +97,16 @@ def fleet_client(scheduler: Optional[str] = None, workers: Optional[int] = None
 
     if scheduler:
         try:
-            client = Client(scheduler, timeout=CONNECT_TIMEOUT_S)
+            client = Client(scheduler, timeout=connect_timeout_s)
         except (OSError, TimeoutError, ValueError) as err:
             raise FleetError(f'--scheduler {scheduler}: cannot connect: '
                              f'{one_line(str(err)) or type(err).__name__}') from err
         try:
+            try:
+                client.wait_for_workers(1, timeout=connect_timeout_s)
+            except (OSError, TimeoutError) as err:
+                raise FleetError(f'--scheduler {scheduler}: no worker joined within '
+                                 f'{connect_timeout_s:g} s') from err
             yield client
         finally:
             client.close()
@@ -112,7 +118,7 @@ def fleet_client(scheduler: Optional[str] = None, workers: Optional[int] = None
                            host='127.0.0.1', dashboard_address=None,
                            silence_logs=logging.ERROR)
     try:
-        client = Client(cluster, timeout=CONNECT_TIMEOUT_S)
+        client = Client(cluster, timeout=connect_timeout_s)
         try:
             yield client
         finally:
