@@ -74,7 +74,11 @@ class OperationData:
 
 
 def check_quaternions(quaternions: ArrayLike, what: str = 'attitude') -> NDArray[np.float64]:
-    """Return (M, 4) unit quaternions (renormalized), or raise naming the first bad one."""
+    """Return ``quaternions`` as an (M, 4) array, or raise naming the first bad one.
+
+    A norm within :data:`UNIT_TOLERANCE` of 1 is accepted as it is (scipy's rotations
+    normalize); a larger deviation or a non-finite component is refused.
+    """
     q = np.asarray(quaternions, dtype=float)
     if q.ndim != 2 or q.shape[1] != 4:
         raise InputDataError(f'{what} quaternions must have shape (M, 4) (x, y, z, w), '
@@ -89,7 +93,7 @@ def check_quaternions(quaternions: ArrayLike, what: str = 'attitude') -> NDArray
         first = int(np.flatnonzero(bad)[0])
         raise InputDataError(f'{what} quaternion {first} is not a unit quaternion (norm '
                              f'{norm[first]:.6g}; {int(np.count_nonzero(bad))} of {q.shape[0]})')
-    return q / norm[:, None]
+    return q
 
 
 def slerp_attitude(time_s: ArrayLike, quaternions_xyzw: ArrayLike, at_s: ArrayLike,
@@ -125,7 +129,7 @@ def slerp_attitude(time_s: ArrayLike, quaternions_xyzw: ArrayLike, at_s: ArrayLi
             f'({lo:.3f} s to {hi:.3f} s): a gap of {max(t[0] - lo, 0.0):.3f} s before and '
             f'{max(hi - t[-1], 0.0):.3f} s after')
     if t.size == 1:
-        return np.repeat(q, at.size, axis=0)
+        return np.repeat(Rotation.from_quat(q).as_quat(), at.size, axis=0)
     index = np.clip(np.searchsorted(t, at, side='right') - 1, 0, t.size - 2)
     gaps = t[index + 1] - t[index]
     inside = (at > t[index]) & (at < t[index + 1])

@@ -237,14 +237,74 @@ def fisher(prob: Problem, fit: Fit) -> NDArray[np.float64]:
     return out
 
 
-def estimate(prob: Problem, estimated: Sequence[bool], robust: bool) -> Fit:
-    """Run the whole iteration (see the module docstring) and return the final fit."""
-    n = prob.raw.shape[0]
-    weight = np.ones(n)
-    estimated = np.asarray(estimated, bool)
-    theta = start(prob, weight)
-    delays = scan_delays(prob, theta, weight, estimated)
+def delay_information(prob: Problem, fit: Fit):
+    """Return (indices, normalized information, sigma [s]) of the estimated delays.
+
+    The information of each delay after the linear parameters (a Schur complement),
+    normalized as :mod:`.observability` does: the delay scaled by ``max_delay``, the
+    residual by the field [raw units], the weights by their mean, per sample.
+    """
+    info = fisher(prob, fit)
+    m = 3 * fit.theta.shape[1]
+    idx = np.flatnonzero(fit.estimated)
+    dof = max(3.0 * float(np.sum(fit.weight > 0)) - info.shape[0], 1.0)
+    s2 = fit.chi2 / dof
+    inv = np.linalg.pinv(info)
+    sigma = np.sqrt(np.clip(np.diag(inv)[m:] * s2, 0.0, None))
+    hess = info[:m, :m]
+    reduced = info[m:, m:] - info[m:, :m] @ np.linalg.solve(hess, info[:m, m:])
+    winv = fit.winv
+    total = max(float(np.sum(fit.weight)), 1.0)
+    mean_w = float(fit.weight @ ((winv[:, 0] + winv[:, 3] + winv[:, 5]) / 3.0)) / total
+    f_raw = float(np.median(np.linalg.norm(prob.ref @ fit.forward.T, axis=1)))
+    norm = np.diag(reduced) * prob.max_delay ** 2 / (mean_w * f_raw ** 2 * total)
+    return idx, norm, sigma
+
+
+def undetermined_delays(prob: Problem, fit: Fit, rcond: float) -> list[int]:
+    """Return the channels whose delay the data do not determine (to be held at 0).
+
+    Undetermined: a normalized information below ``rcond``, or a sigma above half the
+    search range ``max_delay``.
+    """
+    if not np.any(fit.estimated):
+        return []
+    idx, norm, sigma = delay_information(prob, fit)
+    return [int(j) for j, a, s in zip(idx, norm, sigma)
+            if not (a >= rcond and s <= 0.5 * prob.max_delay)]
+
+
+def estimate(prob: Problem, estimated: Sequence[bool], robust: bool, rcond: float,
+             previous: Optional[Fit] = None) -> tuple[Fit, list[int]]:
+    """Run the whole iteration (see the module docstring); return the fit and held delays.
+
+    The delays the data do not determine (:func:`undetermined_delays`, judged at the
+    searched delays before they are refined, and again at the end) are held at 0 and their
+    channels returned. ``previous``: a fit to continue from (its parameters, weights and
+    delays), instead of the start and the delay search.
+    """
+    estimated = np.array(estimated, bool)
+    held: list[int] = []
+    if previous is None:
+        weight = np.ones(prob.raw.shape[0])
+        theta = start(prob, weight)
+        delays = scan_delays(prob, theta, weight, estimated)
+        if np.any(estimated):
+            fixed = _iterate(prob, delays, np.zeros_like(estimated), weight, theta,
+                             iterations=4)
+            held = undetermined_delays(prob, dataclasses.replace(fixed, estimated=estimated),
+                                       rcond)
+            estimated[held] = False
+            delays[held] = 0.0
+            theta = fixed.theta
+    else:
+        weight, theta = previous.weight, previous.theta
+        delays = np.where(estimated, previous.delays, 0.0)
     fit = _iterate(prob, delays, estimated, weight, theta)
-    if robust:
+    if robust and previous is None:
         fit = robust_fit(prob, fit)
-    return fit
+    more = undetermined_delays(prob, fit, rcond)
+    if more:
+        estimated[more] = False
+        fit, _ = estimate(prob, estimated, robust, rcond, previous=fit)
+    return fit, held + more

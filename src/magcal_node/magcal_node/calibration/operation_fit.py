@@ -116,7 +116,9 @@ def prepare(data: OperationData, interference: bool, max_delay: float,
         raise InputDataError(f'only {int(np.count_nonzero(keep))} of {n} readings are finite '
                              'and covered by every regressor channel (at least '
                              f'{max(MIN_READINGS, n // 2)} are needed)')
-    raw, time, attitude, field_world = raw[keep], time[keep], attitude[keep], field_world[keep]
+    if not np.all(keep):
+        raw, time = raw[keep], time[keep]
+        attitude, field_world = attitude[keep], field_world[keep]
     ref = body_reference(attitude, field_world)
     if np.any(np.einsum('ij,ij->i', ref, ref) <= 0.0):
         raise InputDataError('field_world is zero for some readings')
@@ -269,51 +271,16 @@ def run(data: OperationData, *, model: str, robust: bool, estimate_delays: bool,
                    model_std, noise_std, max_delay, step)
     estimated = np.full(k, bool(estimate_delays))
     try:
-        fit = estimate(prob, estimated, robust)
-        held = _undetermined_delays(prob, fit)
-        if held:
-            for j in held:
-                estimated[j] = False
-                warnings.append(warning('delay_undetermined', name=prep.channels[j].name,
-                                        limit=max_delay))
-                unobservable.append(f'tau_{prep.channels[j].name}')
-            fit = estimate(prob, estimated, robust)
+        fit, held = estimate(prob, estimated, robust, DELAY_RCOND)
     except np.linalg.LinAlgError:
         return _failed(data, prep, 'the normal equations are singular', unobservable,
                        warnings)
+    for j in sorted(held):
+        warnings.append(warning('delay_undetermined', name=prep.channels[j].name,
+                                limit=max_delay))
+        unobservable.append(f'tau_{prep.channels[j].name}')
     return assemble(data, prep, prob, fit, warnings, unobservable, condition, blocks,
                     convention)
-
-
-def _delay_information(prob: Problem, fit: Fit):
-    """Return (normalized information, sigma [s]) of each estimated delay."""
-    info = fisher(prob, fit)
-    m = 3 * fit.theta.shape[1]
-    idx = np.flatnonzero(fit.estimated)
-    dof = max(3.0 * float(np.sum(fit.weight > 0)) - info.shape[0], 1.0)
-    s2 = fit.chi2 / dof
-    inv = np.linalg.pinv(info)
-    sigma = np.sqrt(np.clip(np.diag(inv)[m:] * s2, 0.0, None))
-    # reduced information of each delay, normalized: the delay by max_delay, the residual
-    # by the field [raw units], the weights by their mean
-    hess = info[:m, :m]
-    reduced = info[m:, m:] - info[m:, :m] @ np.linalg.solve(hess, info[:m, m:])
-    winv = fit.winv
-    mean_w = float(fit.weight @ ((winv[:, 0] + winv[:, 3] + winv[:, 5]) / 3.0)) / max(
-        float(np.sum(fit.weight)), 1.0)
-    f_raw = float(np.median(np.linalg.norm(prob.ref @ fit.forward.T, axis=1)))
-    norm = np.diag(reduced) * prob.max_delay ** 2 / (
-        mean_w * f_raw ** 2 * max(float(np.sum(fit.weight)), 1.0))
-    return idx, norm, sigma
-
-
-def _undetermined_delays(prob: Problem, fit: Fit) -> list[int]:
-    """Return the channels whose delay the data do not determine (to be held at 0)."""
-    if not np.any(fit.estimated):
-        return []
-    idx, norm, sigma = _delay_information(prob, fit)
-    return [int(j) for j, a, s in zip(idx, norm, sigma)
-            if not (a >= DELAY_RCOND and s <= 0.5 * prob.max_delay)]
 
 
 def assemble(data: OperationData, prep: Prepared, prob: Problem, fit: Fit,
@@ -350,8 +317,10 @@ def assemble(data: OperationData, prep: Prepared, prob: Problem, fit: Fit,
     accepted = fit.weight > 0
     n_acc = int(np.count_nonzero(accepted))
     # calibrated field [T]
-    interference_raw = fit.x[:, 4:] @ coeff if k else 0.0
-    calibrated = (prep.raw - offset - interference_raw) @ matrix.T
+    calibrated = prep.raw - offset
+    if k:
+        calibrated -= fit.x[:, 4:] @ coeff
+    calibrated = calibrated @ matrix.T
     ref_acc = prep.ref[accepted]
     cal_acc = calibrated[accepted]
     residual_rms = float(np.sqrt(np.mean((cal_acc - ref_acc) ** 2)))
