@@ -301,8 +301,10 @@ class Correction:
                  else np.asarray(regressors, dtype=float))
         rate = np.zeros((n, k)) if slopes is None else np.asarray(slopes, dtype=float)
         try:
-            value = np.broadcast_to(value, (n, k))
-            rate = np.broadcast_to(rate, (n, k))
+            if value.shape != (n, k):
+                value = np.broadcast_to(value, (n, k))
+            if rate.shape != (n, k):
+                rate = np.broadcast_to(rate, (n, k))
         except ValueError:
             raise CorrectionError(f'regressors must have shape ({n}, {k}) (a column per '
                                   f'interference term), got {np.shape(regressors)}') from None

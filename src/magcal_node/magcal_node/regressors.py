@@ -130,6 +130,8 @@ class LatestRegressors:
         self._value: dict[str, list[float]] = {n: [] for n in self.names}
         self._sorted = dict.fromkeys(self.names, True)
         self._newest = dict.fromkeys(self.names, -math.inf)
+        #: The samples as arrays, made when asked for after an update.
+        self._arrays: dict[str, tuple[NDArray[np.float64], NDArray[np.float64]]] = {}
         #: Samples taken per channel (non-finite ones are not).
         self.received = dict.fromkeys(self.names, 0)
 
@@ -142,6 +144,7 @@ class LatestRegressors:
             self._sorted[name] = False
         times.append(float(stamp_s))
         values.append(float(value))
+        self._arrays.pop(name, None)
         self.received[name] += 1
         newest = self._newest[name] = max(self._newest[name], float(stamp_s))
         if len(times) > 64 and times[0] < newest - 2.0 * self.horizon_s:
@@ -163,8 +166,12 @@ class LatestRegressors:
 
     def samples(self, name: str) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Return channel ``name``'s buffered stamps [s] (increasing) and values."""
-        self._sort(name)
-        return np.array(self._time[name]), np.array(self._value[name])
+        cached = self._arrays.get(name)
+        if cached is None:
+            self._sort(name)
+            cached = self._arrays[name] = (np.array(self._time[name]),
+                                           np.array(self._value[name]))
+        return cached
 
     def values(self, stamps_s: ArrayLike, names: Sequence[str], delays_s: Sequence[float]
                ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
