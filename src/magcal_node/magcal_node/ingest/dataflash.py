@@ -31,7 +31,9 @@ logged offsets are used. Since ArduPilot 4.0 MAG instance N is the compass of pr
 What it cannot undo: the rotation into the body frame (the readings stay in ArduPilot's
 rotated frame, so a fitted mounting is the error of ``COMPASS_ORIENT``/``AHRS_ORIENTATION``,
 not the sensor's mounting on the board); the truncation of the logged field, offsets and
-motor terms to whole milligauss (100 nT); the averaging of the driver's samples between two
+motor terms to whole milligauss (100 nT: the reader takes each truncated value for the
+middle of its interval, which removes the 50 nT bias of the truncation and leaves its 29 nT
+rms); the averaging of the driver's samples between two
 log entries; a heater compensation (``HAL_HEATER_MAG_OFFSET`` boards); and firmware before
 about 3.6, which added the motor term before ``D`` (the order matters only when ``mot`` is not
 zero).
@@ -61,6 +63,15 @@ _GPS_EPOCH = datetime.date(1980, 1, 6)
 _KIND_BY_BASE = {'MAG': 'magnetometer', 'ATT': 'attitude', 'BAT': 'scalar', 'CURR': 'scalar',
                  'GPS': 'position'}
 _SKIP = {'FMT', 'FMTU', 'UNIT', 'MULT', 'PARM', 'MSG', 'FILE', 'ISBH', 'ISBD'}
+
+
+def untruncate(values: np.ndarray) -> np.ndarray:
+    """Return the mean of the values an ``(int16_t)`` cast truncated to ``values`` [mG].
+
+    C truncates toward zero, so a logged ``n != 0`` stands for ``n + 0.5 sign(n)`` on average
+    (a 50 nT bias per component if taken as is); a logged 0 stands for 0.
+    """
+    return values + 0.5 * np.sign(values)
 
 
 class DataFlashError(VehicleLogError):
@@ -213,14 +224,15 @@ class DataFlashLog(VehicleLog):
         time = self._time(rows)
         priority = int(topic.rsplit('/', 1)[1])
         suffix, state_note = self._state_suffix(priority, time)
-        logged = np.stack([rows['MagX'], rows['MagY'], rows['MagZ']], axis=1)
+        logged = untruncate(np.stack([rows['MagX'], rows['MagY'], rows['MagZ']], axis=1))
         mot_names = ('MOfsX', 'MOfsY', 'MOfsZ') if 'MOfsX' in rows else ('MOX', 'MOY', 'MOZ')
-        motor = np.stack([rows.get(c, np.zeros(len(time))) for c in mot_names], axis=1)
+        motor = untruncate(np.stack([rows.get(c, np.zeros(len(time))) for c in mot_names],
+                                    axis=1))
         offsets = np.stack([self.param(f'COMPASS_OFS{suffix}_{a}', time, 0.0) for a in 'XYZ'],
                            axis=1)
         logged_offsets = np.stack([rows['OfsX'], rows['OfsY'], rows['OfsZ']], axis=1)
         learnt = np.any(np.abs(np.trunc(offsets) - logged_offsets) > 1.0, axis=1)
-        offsets[learnt] = logged_offsets[learnt]
+        offsets[learnt] = untruncate(logged_offsets[learnt])
         diag = np.stack([self.param(f'COMPASS_DIA{suffix}_{a}', time, 1.0) for a in 'XYZ'],
                         axis=1)
         diag[np.all(diag == 0.0, axis=1)] = 1.0
