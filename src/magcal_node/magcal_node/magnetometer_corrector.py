@@ -386,9 +386,10 @@ class MagnetometerCorrector(Node):
         problems = []
         stamp = self._last_stamp
         for term, channel in zip(correction.terms, self._in_use.channels):
-            share = float(np.linalg.norm(term.coefficient)) * term.value_std
+            share = float(np.linalg.norm(term.coefficient)) * term.value_std * 1e9
+            shown = f'{share:.0f}' if share >= 100.0 else f'{share:.3g}'
             used = (f'reference {term.reference_value:g} {term.unit} used, covariance '
-                    f'widened for {share * 1e9:.3g} nT')
+                    f'widened for {shown} nT')
             if isinstance(channel, str):
                 problems.append(f'regressor {term.name}: {channel}; {used}')
                 continue

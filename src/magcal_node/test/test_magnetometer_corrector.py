@@ -336,6 +336,7 @@ def _reading(raw, stamp):
 
 def test_the_corrector_applies_the_battery_current_as_magcal_apply_does(
         graph, tmp_path, calibration_file):
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
     from sensor_msgs.msg import BatteryState, MagneticField
 
     path, result = calibration_file
@@ -355,9 +356,15 @@ def test_the_corrector_applies_the_battery_current_as_magcal_apply_does(
         applied = np.array([[float(r['cal_x']), float(r['cal_y']), float(r['cal_z'])]
                             for r in csv.DictReader(handle)])
 
-    # the corrector: the current as BatteryState messages, at the same stamps
-    node = graph.corrector('/v', calibration_file=str(path), reliable_input=True)
-    battery = _publisher(graph, BatteryState, '/battery_state')
+    # the corrector: the current as BatteryState messages, at the same stamps, on a topic
+    # of another name than the fit's (interference_sources)
+    node = graph.corrector('/v', calibration_file=str(path), reliable_input=True,
+                           diagnostics_period_s=0.2,
+                           interference_sources=[f'{term.name}=/pack/battery'])
+    status = []
+    graph.node.create_subscription(DiagnosticArray, '/diagnostics',
+                                   lambda m: status.extend(m.status), 10)
+    battery = _publisher(graph, BatteryState, '/pack/battery')
     assert graph.spin_until(lambda: battery.get_subscription_count() == 1)
     for t, c in zip(stamps, current):
         msg = BatteryState()
@@ -386,6 +393,18 @@ def test_the_corrector_applies_the_battery_current_as_magcal_apply_does(
     missing = np.isnan(value)
     assert missing[:3].all() and not missing[3:].any()
     assert node._counts['readings_regressor_substituted'] == 3
+    # a reading 3.02 s after the last current sample: stale, and /diagnostics says so
+    mag.publish(_reading(raw[-1], stamps[-1] + 3.02))
+    assert graph.spin_until(lambda: any('stale' in s.message for s in status))
+    last = [s for s in status if 'stale' in s.message][-1]
+    assert last.level == DiagnosticStatus.WARN
+    age = 3.02 - term.delay_s    # from the reading's t - tau back to the last sample
+    share = np.linalg.norm(term.coefficient) * term.value_std * 1e9
+    assert (f'regressor {term.name} (/pack/battery:current) stale ({age:.1f} s): reference '
+            f'12 A used, covariance widened for {share:.0f} nT' in last.message), last.message
+    values = {kv.key: kv.value for kv in last.values}
+    assert float(values[f'regressor_{term.name}_age_s']) == pytest.approx(age, abs=1e-6)
+    assert values['readings_regressor_substituted'] == '4'
 
 
 def test_a_missing_channel_is_a_warning_and_the_reference_value(graph, calibration_file):
@@ -410,7 +429,7 @@ def test_a_missing_channel_is_a_warning_and_the_reference_value(graph, calibrati
     (term,) = result.interference
     share = np.linalg.norm(term.coefficient) * term.value_std * 1e9
     assert (f'regressor {term.name} (/battery_state:current) missing, its topic not on the '
-            f'graph: reference 12 A used, covariance widened for {share:.3g} nT'
+            f'graph: reference 12 A used, covariance widened for {share:.0f} nT'
             in last.message), last.message
     values = {kv.key: kv.value for kv in last.values}
     assert values[f'regressor_{term.name}_age_s'] == 'none received'
