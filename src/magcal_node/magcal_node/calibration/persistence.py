@@ -24,6 +24,7 @@ import yaml
 
 from .atomic_file import write_text_atomic
 from .errors import CalibrationFileError
+from .interference import InterferenceTerm
 from .models import MODELS
 from .result import CalibrationResult
 
@@ -45,6 +46,8 @@ def _plain(value: Any) -> Any:
         return [_plain(v) for v in value.tolist()] if value.ndim else _plain(value.item())
     if isinstance(value, (list, tuple)):
         return [_plain(v) for v in value]
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
     if isinstance(value, np.generic):
         return value.item()
     return value
@@ -73,6 +76,8 @@ def calibration_to_dict(result: CalibrationResult) -> dict[str, Any]:
     for name in _SPANS:
         span = getattr(result, name)
         out[name] = None if span is None else [float(span[0]), float(span[1])]
+    # A fit in operation's keys (none for the other fits, whose files stay as they were).
+    out.update(_plain(result.operation_keys()))
     return out
 
 
@@ -198,4 +203,14 @@ def _from_dict(doc: dict[str, Any]) -> CalibrationResult:
         time_span=span('time_span'), temperature_sensor_span=span('temperature_sensor_span'),
         temperature_electronics_span=span('temperature_electronics_span'),
         created=opt('created', None, str),
-        reference_frame_id=str(opt('reference_frame_id', '')))
+        reference_frame_id=str(opt('reference_frame_id', '')),
+        interference=[InterferenceTerm.from_dict(term) for term in opt('interference', [])],
+        mounting=_mapping(doc, 'mounting'), operation=_mapping(doc, 'operation'))
+
+
+def _mapping(doc: dict[str, Any], key: str) -> Optional[dict[str, Any]]:
+    """Return the mapping ``doc[key]`` (None when absent); refuse another type."""
+    value = doc.get(key)
+    if value is not None and not isinstance(value, dict):
+        raise ValueError(f'{key} must be a mapping')
+    return value

@@ -97,17 +97,23 @@ class CalibrationResult:
 
     def calibrate(self, raw: ArrayLike, time: Optional[ArrayLike] = None,
                   temperature_sensor: Optional[ArrayLike] = None,
-                  temperature_electronics: Optional[ArrayLike] = None) -> NDArray[np.float64]:
+                  temperature_electronics: Optional[ArrayLike] = None,
+                  regressors: Optional[ArrayLike] = None) -> NDArray[np.float64]:
         """Return the calibrated field (N, 3) [T] of raw readings in the fit's raw units.
 
         For the Ørsted models, missing temperatures or times are taken at the reference values
-        (the temperature and time terms then contribute nothing).
+        (the temperature and time terms then contribute nothing). ``regressors`` (N, K) holds
+        each :attr:`interference` term's channel at its reading's ``t - delay_s`` (a column
+        per term, in order); ``raw - sum_k c_k u_k`` is then calibrated. A missing channel
+        (None, or NaN) is taken at its term's ``reference_value``.
         """
         raw = np.asarray(raw, dtype=float)
         single = raw.ndim == 1
         raw = np.atleast_2d(raw)
         if raw.ndim != 2 or raw.shape[1] != 3:
             raise InputDataError(f'raw must have shape (N, 3), got {np.shape(raw)}')
+        if self.interference:
+            raw = raw - self._stray_field(raw.shape[0], regressors)
         if not is_orsted(self.model):
             out = (raw - self.offset) @ np.asarray(self.matrix).T
             return out[0] if single else out
@@ -127,6 +133,20 @@ class CalibrationResult:
             self.reference_temperature_sensor, self.reference_time)
         out = orsted_calibrate(orsted_full(self.parameters, self.parameter_names), raw, inputs)
         return out[0] if single else out
+
+    def _stray_field(self, n: int, regressors: Optional[ArrayLike]) -> NDArray[np.float64]:
+        """Return ``sum_k c_k u_k`` (N, 3) [raw units] of the interference terms."""
+        k = len(self.interference)
+        reference = np.array([term.reference_value for term in self.interference])
+        value = (np.full((n, k), np.nan) if regressors is None
+                 else np.asarray(regressors, dtype=float))
+        if value.ndim == 1 and k == 1 and value.shape == (n,):
+            value = value[:, None]
+        if value.shape != (n, k):
+            raise InputDataError(f'regressors must have shape ({n}, {k}) (a column per '
+                                 f'interference term), got {value.shape}')
+        value = np.where(np.isnan(value), reference, value)
+        return value @ np.array([term.coefficient for term in self.interference])
 
     def to_json_dict(self) -> dict[str, Any]:
         """Return the ``magcal fit --json`` object (plain Python types, NaN as None).
@@ -173,7 +193,22 @@ class CalibrationResult:
             'frame_id': self.frame_id,
             'reference_frame_id': self.reference_frame_id,
             **self.frames(),
+            **{key: _finite_or_none(value) for key, value in self.operation_keys().items()},
         }
+
+    def operation_keys(self) -> dict[str, Any]:
+        """Return the keys ``interference``, ``mounting``, ``operation`` this result has.
+
+        A fit in operation has them; any other fit has none, so its files stay unchanged.
+        """
+        out: dict[str, Any] = {}
+        if self.interference:
+            out['interference'] = [term.to_dict() for term in self.interference]
+        if self.mounting is not None:
+            out['mounting'] = dict(self.mounting)
+        if self.operation is not None:
+            out['operation'] = dict(self.operation)
+        return out
 
     def frames(self) -> dict[str, Any]:
         """Return the polar split ``matrix = R K`` as the calibration file writes it.
@@ -209,6 +244,17 @@ class CalibrationResult:
         }
 
 
+def _finite_or_none(value: Any) -> Any:
+    """Return ``value`` with every non-finite float replaced by None (lists, dicts within)."""
+    if isinstance(value, dict):
+        return {k: _finite_or_none(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_finite_or_none(v) for v in value]
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
 def _num(value) -> Optional[float]:
     value = float(value)
     return value if math.isfinite(value) else None
@@ -230,7 +276,15 @@ def reference_kind(result: CalibrationResult) -> str:
     return 'scalar' if result.method in _MODULUS_METHODS else 'coil'
 
 
+#: What a fit in operation's coefficients are relative to.
+ATTITUDE_NOTE = ('scales and the mounting are relative to the field model (its error: '
+                 'crustal field, diurnal variation) and to the attitude (its bias); offsets '
+                 "include the vehicle's static field")
+
+
 def relative_note(result: CalibrationResult) -> str:
     """Return the plain statement of what an uncertified calibration is relative to."""
+    if result.method == 'attitude':
+        return 'the coefficients are relative to the reference: ' + ATTITUDE_NOTE
     return ('the coefficients are relative to the reference: '
             + RELATIVE_NOTE[reference_kind(result)])

@@ -25,6 +25,7 @@ from .models import AXES, is_orsted, linear_from_parameters, orsted_full
 from .precision import (angle_unit, estimate_parts, format_estimate, format_sigma, format_value,
                         NOT_AVAILABLE, PLUS_MINUS)
 from .result import CalibrationResult, relative_note
+from .summary_operation import operation_lines
 
 if TYPE_CHECKING:
     from .budget import Budget
@@ -236,6 +237,7 @@ def format_summary(result: CalibrationResult, budget: Optional['Budget'] = None)
         mounting = mounting_line(result)
         if mounting is not None:
             lines.append(mounting)
+    lines.extend(operation_lines(result))
     if math.isfinite(result.residual_rms):
         text = f'residual rms {_tesla(result.residual_rms)}'
         if math.isfinite(result.noise_floor):
