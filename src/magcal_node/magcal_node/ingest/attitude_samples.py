@@ -44,8 +44,6 @@ MIN_READINGS = 200
 UNIT_TOLERANCE = 1e-3
 #: The body-frame field directions the status and the guidance look at, at most.
 COVERAGE_SUBSAMPLE = 4000
-#: Fewer occupied cells of the 48 than this: the attitude is too uniform to go by.
-MIN_CELLS = 12
 #: Positions are rounded to this [deg] and [m] before IGRF is evaluated (a few tenths of a nT).
 POSITION_GRID_DEG = 1e-3
 ALTITUDE_GRID_M = 10.0
@@ -441,9 +439,9 @@ class AttitudeSamples:
         unobservable list names (``b_*``, ``M_*``; the estimator's ``attitude_geometry``)
         ask for more attitudes; a channel whose coupling ``c_<name>`` or delay
         ``tau_<name>`` it names asks for the load to vary. Without a fit, from the data:
-        field directions in the body frame all in one band of the 48-cell grid (a vehicle
-        that only yawed level), or in fewer than :data:`MIN_CELLS` cells, and a channel
-        whose values have not varied.
+        field directions in the body frame all in one band of the 48-cell grid (as a vehicle
+        that only yawed level gives; a drone that tilts little too, until its first fit
+        says), and a channel whose values have not varied.
         """
         out: list[str] = []
         if result is not None:
@@ -458,8 +456,7 @@ class AttitudeSamples:
         else:
             cells = self.coverage_cells()
             occupied = np.flatnonzero(cells)
-            if occupied.size and (occupied.size < MIN_CELLS
-                                  or np.unique(occupied // 8).size < 2):
+            if occupied.size and np.unique(occupied // 8).size < 2:
                 out.append(f'{TURN}: offsets or gains are still undetermined (the field is '
                            f'seen from {occupied.size} of 48 directions in the body frame)')
             couplings = [c.source for c in self.channels

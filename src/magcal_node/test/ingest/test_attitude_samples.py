@@ -3,7 +3,8 @@
 A synthetic vehicle (:class:`Flight`): IGRF-14 at a site rotated by an attitude that yaws,
 rolls and pitches, a hard-iron sensor mounted 30 deg off the body with soft iron, a battery
 current whose stray field comes ``TAU_S`` late, white noise; readings, attitude and current
-at their own rates and stamps, as a vehicle publishes them.
+at their own rates and stamps, as a vehicle publishes them. The current between its 10 Hz
+samples is their linear interpolation (what the model assumes), so the truth is exact.
 """
 
 from __future__ import annotations
@@ -60,7 +61,8 @@ class Flight:
         self.q_att = self.attitude(self.t_att - t0).as_quat()
         self.u = current(self.t_cur - t0, constant_load)
         body = self.attitude(self.t_mag - t0).inv().apply(field_world())
-        stray = np.outer(current(self.t_mag - t0 - TAU_S, constant_load), C_TRUE)
+        # The current between its samples is what the fit assumes: linear interpolation.
+        stray = np.outer(np.interp(self.t_mag - TAU_S, self.t_cur, self.u), C_TRUE)
         self.raw = (body @ A_TRUE.T + B_TRUE + stray
                     + rng.normal(scale=NOISE_T, size=body.shape))
 

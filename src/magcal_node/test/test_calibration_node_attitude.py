@@ -1,0 +1,246 @@
+"""The calibration node's attitude mode on a ROS graph: a vehicle's stream in, a calibration out.
+
+A short synthetic flight (the vehicle of ``test/ingest/test_attitude_samples.py``, smaller):
+``sensor_msgs/Imu`` at 100 Hz, ``sensor_msgs/MagneticField`` at 50 Hz and
+``sensor_msgs/BatteryState`` at 10 Hz, each with its own stamps, published by the test to a
+``calibration_node`` process started with ``reference:=attitude``; the fit comes through
+``~/get_calibration`` and is saved by ``~/save_calibration``.
+"""
+
+from __future__ import annotations
+
+import datetime
+import math
+import os
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from magcal_node.geomagnetic import igrf_ned, Site
+
+pytestmark = pytest.mark.ros
+
+SITE = Site(55.625, 11.672, 80.0)
+DATE = datetime.date(2026, 6, 1)
+MOUNTING = Rotation.from_euler('xyz', [4.0, -6.0, 25.0], degrees=True).as_matrix()
+A_TRUE = np.array([[1.03, 0.02, -0.01], [0.02, 0.96, 0.015], [-0.01, 0.015, 1.01]]) @ MOUNTING.T
+B_TRUE = np.array([9e-6, -14e-6, 6e-6])
+C_TRUE = np.array([300e-9, -200e-9, 500e-9])     # [T/A]
+TAU_S = 0.15
+NOISE_T = 30e-9
+T0 = 5000.0
+NAME = 'battery_state_current'
+SITE_PARAMS = {'site_latitude_deg': SITE.latitude_deg, 'site_longitude_deg': SITE.longitude_deg,
+               'site_altitude_m': SITE.altitude_m, 'date': DATE.isoformat()}
+
+
+def attitude(t: np.ndarray) -> Rotation:
+    """Return the attitude [s from the start]: yawing, rolling and pitching."""
+    return Rotation.from_euler('ZYX', np.column_stack([
+        0.6 * t, np.radians(45.0) * np.sin(0.5 * t + 1), np.radians(50.0) * np.sin(0.7 * t)]))
+
+
+def current(t: np.ndarray) -> np.ndarray:
+    """Return the battery current [A] (BatteryState: negative while discharging)."""
+    return -(12.0 + 8.0 * np.sin(2 * math.pi * t / 4.1) + 5.0 * (np.floor(t / 1.7) % 2))
+
+
+def flight(rng_seed: int, duration_s: float) -> list[tuple[float, str, np.ndarray]]:
+    """Return the messages (stamp [s], topic, values) of a flight, in stamp order."""
+    rng = np.random.default_rng(rng_seed)
+    field = igrf_ned(SITE, DATE)
+    world = np.array([field[1], field[0], -field[2]])
+    t_mag = np.arange(0.0, duration_s, 0.02)
+    t_att = np.arange(-0.5, duration_s + 0.5, 0.01) + 0.004
+    t_cur = np.arange(-2.0, duration_s + 2.0, 0.1) + 0.03
+    # BatteryState carries float32; between its samples the current is their linear
+    # interpolation, as the fit assumes.
+    u = current(t_cur).astype(np.float32).astype(float)
+    raw = (attitude(t_mag).inv().apply(world) @ A_TRUE.T + B_TRUE
+           + np.outer(np.interp(t_mag - TAU_S, t_cur, u), C_TRUE)
+           + rng.normal(scale=NOISE_T, size=(t_mag.size, 3)))
+    out = [(T0 + t, 'mag', v) for t, v in zip(t_mag, raw)]
+    out += [(T0 + t, 'imu', q) for t, q in zip(t_att, attitude(t_att).as_quat())]
+    out += [(T0 + t, 'battery', np.array([v])) for t, v in zip(t_cur, u)]
+    return sorted(out, key=lambda m: m[0])
+
+
+def _stamp(msg, t: float) -> None:
+    msg.header.stamp.sec = int(t)
+    msg.header.stamp.nanosec = int(round((t % 1.0) * 1e9)) % 1_000_000_000
+
+
+def publish(node, messages, rate_per_s: float = 1500.0) -> None:
+    """Publish ``messages`` (see :func:`flight`) at about ``rate_per_s`` [1/s wall]."""
+    import rclpy
+    from sensor_msgs.msg import BatteryState, Imu, MagneticField
+
+    pubs = {'mag': node.create_publisher(MagneticField, '/imu/mag', 100),
+            'imu': node.create_publisher(Imu, '/imu/data', 100),
+            'battery': node.create_publisher(BatteryState, '/battery_state', 100)}
+    time.sleep(1.0)      # discovery: the node's subscriptions match before the first message
+    start = time.monotonic()
+    for k, (t, kind, values) in enumerate(messages):
+        if kind == 'mag':
+            msg = MagneticField()
+            msg.header.frame_id = 'imu_link'
+            msg.magnetic_field.x, msg.magnetic_field.y, msg.magnetic_field.z = map(float, values)
+        elif kind == 'imu':
+            msg = Imu()
+            msg.header.frame_id = 'base_link'
+            o = msg.orientation
+            o.x, o.y, o.z, o.w = map(float, values)
+        else:
+            msg = BatteryState()
+            msg.current = float(values[0])
+        _stamp(msg, t)
+        pubs[kind].publish(msg)
+        ahead = start + k / rate_per_s - time.monotonic()
+        if ahead > 0:
+            time.sleep(ahead)
+        if k % 100 == 0:
+            rclpy.spin_once(node, timeout_sec=0.0)
+
+
+@pytest.fixture
+def own_domain(fresh_domain, monkeypatch) -> int:
+    """Return a locked ROS domain of this test's own, in the environment (localhost only)."""
+    domain = fresh_domain()
+    monkeypatch.setenv('ROS_DOMAIN_ID', str(domain))
+    monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    return domain
+
+
+def start_node(tmp_path, **params):
+    """Start a calibration node in attitude mode on /imu/mag; return its NodeProcess."""
+    from magcal_node.cli.ros_graph import NodeProcess, ros_args
+
+    params = {'reference': 'attitude', 'attitude_topic': '/imu/data', 'output_dir':
+              str(tmp_path), 'attitude_std_deg': 0.0, 'field_model_std_T': 0.0,
+              **SITE_PARAMS, **params}
+    return NodeProcess('calibration_node', 'magcal_node', 'calibration_node',
+                       ros_args('calibration_node', '', params, {'magnetic_field': '/imu/mag'}),
+                       tmp_path / 'logs', env=dict(os.environ))
+
+
+def wait_for_status(node, statuses, predicate, timeout_s: float):
+    from magcal_node.cli.ros_graph import spin_for
+
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        spin_for(node, 0.1)
+        if statuses and predicate(statuses[-1]):
+            return statuses[-1]
+    return statuses[-1] if statuses else None
+
+
+@pytest.mark.usefixtures('own_domain')
+def test_a_vehicle_stream_gives_its_offsets_coupling_and_delay_through_get_calibration(
+        tmp_path):
+    from magcal_msgs.msg import CalibrationStatus
+    from magcal_msgs.srv import GetCalibration, SaveCalibration
+    from magcal_node.calibration import load_calibration
+    from magcal_node.cli.ros_graph import call_service, client_node, service_available, \
+        spin_until
+
+    proc = start_node(tmp_path, current_topics=['/battery_state'], fit_period_s=0.0)
+    try:
+        with client_node('vehicle') as node:
+            statuses = []
+            node.create_subscription(CalibrationStatus, '/calibration_node/status',
+                                     statuses.append, 10)
+            spin_until(node, lambda: service_available(node, '/calibration_node/get_calibration'),
+                       30.0, 'get_calibration', proc.check_running)
+            messages = flight(rng_seed=3, duration_s=16.0)
+            publish(node, messages)
+            sent = sum(1 for m in messages if m[1] == 'mag')
+            # Sensor-data QoS (best effort) may drop some on a loaded machine: every reading
+            # that came is counted once the status stops changing.
+            status = wait_for_status(node, statuses, lambda s: s.samples == sent, 3.0)
+            assert status is not None and status.samples >= 0.5 * sent, \
+                status.message if status else 'no status'
+            assert 'attitude mode: readings' in status.message
+            response = call_service(node, GetCalibration, '/calibration_node/get_calibration',
+                                    GetCalibration.Request(refit=True), timeout=60.0)
+            saved = call_service(node, SaveCalibration, '/calibration_node/save_calibration',
+                                 SaveCalibration.Request(filename='cal.yaml'), timeout=30.0)
+    finally:
+        proc.stop()
+    assert response.success, response.message
+    cal = response.calibration
+    assert cal.method == 'attitude' and cal.header.frame_id == 'imu_link'
+    n = len(cal.parameter_names)
+    std = dict(zip(cal.parameter_names, np.sqrt(np.diag(np.reshape(cal.covariance, (n, n))))))
+    value = dict(zip(cal.parameter_names, cal.parameter_values))
+    for i, axis in enumerate('xyz'):
+        assert abs(value[f'b_{axis}'] - B_TRUE[i]) < 4 * std[f'b_{axis}'], axis
+        key = f'c_{NAME}_{axis}'
+        assert abs(value[key] - C_TRUE[i]) < 4 * std[key], key
+    assert abs(value[f'tau_{NAME}'] - TAU_S) < 4 * std[f'tau_{NAME}']
+    assert np.allclose(np.reshape(cal.matrix, (3, 3)), np.linalg.inv(A_TRUE), atol=2e-3)
+    assert saved.success, saved.message
+    loaded = load_calibration(saved.path)
+    assert loaded.method == 'attitude'
+    assert np.array_equal(loaded.parameters, np.array(cal.parameter_values))
+
+
+@pytest.mark.usefixtures('own_domain')
+def test_an_attitude_topic_of_another_type_is_named_with_the_types_there_are(tmp_path):
+    from std_msgs.msg import String
+
+    from magcal_msgs.msg import CalibrationStatus
+    from magcal_msgs.srv import GetCalibration
+    from magcal_node.cli.ros_graph import call_service, client_node, service_available, \
+        spin_until
+
+    proc = start_node(tmp_path)
+    try:
+        with client_node('wrong_attitude') as node:
+            node.create_publisher(String, '/imu/data', 10)
+            statuses = []
+            node.create_subscription(CalibrationStatus, '/calibration_node/status',
+                                     statuses.append, 10)
+            spin_until(node, lambda: service_available(node, '/calibration_node/get_calibration'),
+                       30.0, 'get_calibration', proc.check_running)
+            status = wait_for_status(node, statuses, lambda s: 'error: ' in s.message, 15.0)
+            response = call_service(node, GetCalibration, '/calibration_node/get_calibration',
+                                    GetCalibration.Request(refit=True), timeout=30.0)
+    finally:
+        proc.stop()
+    expected = ('attitude topic /imu/data is std_msgs/msg/String, not one of '
+                'sensor_msgs/msg/Imu, geometry_msgs/msg/QuaternionStamped, '
+                'geometry_msgs/msg/PoseStamped, nav_msgs/msg/Odometry')
+    assert status is not None and expected in status.message, status
+    assert not response.success and expected in response.message, response.message
+
+
+@pytest.mark.usefixtures('own_domain')
+def test_magcal_calibrate_refuses_an_attitude_topic_of_another_type_in_one_line():
+    import rclpy
+    from sensor_msgs.msg import Imu, MagneticField
+    from std_msgs.msg import String
+
+    from magcal_node.cli.ros_graph import client_node
+
+    with client_node('wrong_attitude_cli') as node:
+        node.create_publisher(MagneticField, '/imu/mag', 10)
+        node.create_publisher(String, '/imu/data', 10)
+        node.create_publisher(Imu, '/ahrs/imu', 10)
+        proc = subprocess.Popen(
+            [sys.executable, '-m', 'magcal_node.cli', 'calibrate', '--attitude', '/imu/data',
+             '--site', '55.6,11.7', '--topic-wait', '5'], stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE, stdin=subprocess.DEVNULL, text=True, env=dict(os.environ))
+        end = time.monotonic() + 30.0
+        while proc.poll() is None and time.monotonic() < end:
+            rclpy.spin_once(node, timeout_sec=0.1)
+        _, stderr = proc.communicate(timeout=10)
+    assert proc.returncode == 1
+    lines = stderr.strip().splitlines()
+    assert len(lines) == 1, stderr
+    assert ('attitude topic /imu/data is std_msgs/msg/String, not an attitude type '
+            '(sensor_msgs/msg/Imu, ') in lines[0]
+    assert lines[0].endswith('attitude topics seen: /ahrs/imu'), lines[0]
