@@ -54,6 +54,9 @@ class Estimate:
     unobservable: list[str]
     evaluations: int = 0
     warnings: list[FitWarning] = dataclasses.field(default_factory=list)
+    #: The coverage (0..1) of ``directions`` (the calibrated ones when None), if the
+    #: estimator already has it from the same directions; None: the result computes it.
+    coverage: Optional[float] = None
 
     @property
     def std(self) -> NDArray[np.float64]:
@@ -81,4 +84,4 @@ def std_of(cov: Optional[NDArray[np.float64]], p: int) -> NDArray[np.float64]:
     """Return the square roots of ``cov``'s diagonal (``p`` NaNs when ``cov`` is None)."""
     if cov is None:
         return np.full(p, math.nan)
-    return np.sqrt(np.clip(np.diag(cov), 0.0, None))
+    return np.sqrt(np.clip(cov.diagonal(), 0.0, None))

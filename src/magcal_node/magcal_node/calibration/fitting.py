@@ -176,6 +176,13 @@ def _screened(ctx: FitContext) -> CalibrationResult:
         warnings=ctx.warnings + found.fit_warnings()))
 
 
+def _mean_square(values: np.ndarray) -> float:
+    """Return ``np.mean(values ** 2)`` (the same sum and division; NaN for no values)."""
+    if values.size == 0:
+        return math.nan
+    return float((values * values).sum() / values.size)
+
+
 def _assemble(ctx: FitContext, est: Estimate) -> CalibrationResult:
     """Return the one result of an estimate: residuals [T], noise floor, coverage, warnings.
 
@@ -199,7 +206,9 @@ def _assemble(ctx: FitContext, est: Estimate) -> CalibrationResult:
             f = ctx.field if all_in else ctx.field[accepted]
             c0, c1, c2 = cal[:, 0], cal[:, 1], cal[:, 2]
             modulus2 = c0 * c0 + c1 * c1 + c2 * c2
-            residual_rms = float(np.sqrt(np.mean((np.sqrt(modulus2) - f) ** 2)))
+            dev = np.sqrt(modulus2)
+            dev -= f
+            residual_rms = math.sqrt(_mean_square(dev))
             e = modulus2 - f * f
             sig2 = float(np.sqrt(np.dot(e, e) / max(n_acc - 1, 1)))
         if directions is None:
@@ -211,10 +220,16 @@ def _assemble(ctx: FitContext, est: Estimate) -> CalibrationResult:
             sigma_t = sigma_raw * math.sqrt(float(np.mean(rel ** 2)) * gain2)
             floor = sigma_t * math.sqrt(max(1.0 - len(names) / (3.0 * n_acc), 0.0))
         else:
-            gain_acc = est.gain[accepted] * (ctx.rel[accepted] if d.raw_std is not None else 1.0)
-            sigma_t = sigma_raw * math.sqrt(float(np.mean(gain_acc ** 2)))
+            if d.raw_std is not None:
+                gain_acc = est.gain[accepted] * ctx.rel[accepted]
+            else:
+                gain_acc = est.gain if n_acc == d.n_samples else est.gain[accepted]
+            sigma_t = sigma_raw * math.sqrt(_mean_square(gain_acc))
             floor = sigma_t * math.sqrt(max(1.0 - len(names) / n_acc, 0.0))
-    cov_frac = coverage(directions) if directions is not None else math.nan
+    if est.coverage is not None:
+        cov_frac = est.coverage
+    else:
+        cov_frac = coverage(directions) if directions is not None else math.nan
     if math.isfinite(cov_frac) and cov_frac < 0.25:
         warnings.append(warning('low_coverage', percent=100 * cov_frac))
     n_rejected = d.n_samples - n_acc

@@ -22,6 +22,7 @@ Every function here is vectorized over samples (no Python loop over samples).
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple, Optional, Sequence
 
 import numpy as np
@@ -130,8 +131,17 @@ def linear_from_parameters(p: NDArray[np.float64], names: Sequence[str] = LINEAR
 def linear_parameters(matrix: NDArray[np.float64], offset: NDArray[np.float64],
                       names: Sequence[str] = LINEAR12_NAMES) -> NDArray[np.float64]:
     """Return the parameter vector of (M, b) in the order of ``names``."""
-    full = dict(zip(LINEAR12_NAMES, np.concatenate([np.ravel(matrix), np.ravel(offset)])))
-    return np.array([full[n] for n in names])
+    values = np.concatenate([np.ravel(matrix), np.ravel(offset)])
+    return values[_linear_index(tuple(names))]
+
+
+@functools.lru_cache(maxsize=32)
+def _linear_index(names: tuple[str, ...]) -> NDArray[np.intp]:
+    """Return where each of ``names`` sits among LINEAR12_NAMES (KeyError for another)."""
+    where = {name: i for i, name in enumerate(LINEAR12_NAMES)}
+    index = np.array([where[n] for n in names], dtype=np.intp)
+    index.flags.writeable = False
+    return index
 
 
 #: Samples per block of the vectorized residuals: the temporaries of one block (a few dozen

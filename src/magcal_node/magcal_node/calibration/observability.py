@@ -18,6 +18,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import linalg
 
+from . import dense
 from .models import AXES, describe_parameter, LINEAR12_NAMES
 
 #: Normalized-information eigenvalue below which a direction counts as undetermined.
@@ -36,7 +37,7 @@ def normalized_fisher(jac: NDArray[np.float64], weights: NDArray[np.float64],
 
 def eigen_analysis(fisher: NDArray[np.float64], rcond: float = RCOND):
     """Return (eigenvalues ascending, eigenvectors, near-null basis (p, k), condition)."""
-    values, vectors = np.linalg.eigh(fisher)
+    values, vectors = dense.eigh(fisher)
     null = vectors[:, values < rcond]
     condition = float(values[-1] / values[0]) if values[0] > 0 else float('inf')
     return values, vectors, null, condition

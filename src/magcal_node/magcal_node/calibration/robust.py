@@ -140,8 +140,14 @@ def coverage(directions: NDArray[np.float64]) -> float:
     """Return the fraction (0..1) of the 48 equal-area cells holding at least one direction."""
     if directions.shape[0] == 0:
         return 0.0
-    counts = np.bincount(direction_cells(directions), minlength=48)
-    return float(np.count_nonzero(counts)) / 48.0
+    return cell_coverage(direction_cells(directions))
+
+
+def cell_coverage(cells: NDArray[np.intp]) -> float:
+    """Return :func:`coverage` of directions from their cells (:func:`direction_cells`)."""
+    if cells.shape[0] == 0:
+        return 0.0
+    return float(np.count_nonzero(np.bincount(cells, minlength=48))) / 48.0
 
 
 def balance_weights(directions: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -151,9 +157,15 @@ def balance_weights(directions: NDArray[np.float64]) -> NDArray[np.float64]:
     samples down-weighted so that its total equals that cap. Near-uniform data never reaches
     the cap, so the weights are then all one (no cost on well-spread data).
     """
+    return balance_cells(directions)[0]
+
+
+def balance_cells(directions: NDArray[np.float64]
+                  ) -> tuple[NDArray[np.float64], NDArray[np.intp]]:
+    """Return (:func:`balance_weights`, :func:`direction_cells`) of the same directions."""
     cells = direction_cells(directions)
     counts = np.bincount(cells, minlength=48).astype(float)
     occupied = counts[counts > 0]
     cap = BALANCE_CAP * median(occupied)
     factor = np.where(counts > cap, cap / np.maximum(counts, 1.0), 1.0)
-    return factor[cells]
+    return factor[cells], cells

@@ -14,6 +14,7 @@ from typing import Optional
 import numpy as np
 from numpy.typing import NDArray
 
+from . import dense
 from . import observability as obs
 from .context import FitContext
 from .crlb import crlb_from_info
@@ -21,7 +22,7 @@ from .estimate import Estimate, failed, REJUDGE_MAX, std_of, STATUS_UNDETERMINED
 from .models import (
     BlockScalarJacobian, linear_from_parameters, linear_parameters, SCALAR_LINEAR_NAMES,
     scalar_linear_normal, scalar_linear_residual, UPPER_INDEX)
-from .robust import balance_weights, REJECT_K, robust_scale
+from .robust import balance_cells, balance_weights, cell_coverage, REJECT_K, robust_scale
 from .solver import robust_gauss_newton
 
 #: Samples per block of the quadric fit's normal equations.
@@ -56,9 +57,12 @@ def ellipsoid_start(raw: NDArray[np.float64], field: NDArray[np.float64],
     rhs = np.zeros(k)
     blocks = range(0, n, _QUADRIC_BLOCK)
     sum_sq = 0.0
+    centred = None                         # one block: its centred rows, reused below
     for lo in blocks:
         d = rows[:, lo:lo + _QUADRIC_BLOCK] - centre[:, None]
         sum_sq += float(np.einsum('ij,ij->', d, d))
+        if n <= _QUADRIC_BLOCK:
+            centred = d
     scale = float(np.sqrt(sum_sq / n))
     if not (scale > 0.0 and f0 > 0.0):
         return None
@@ -67,7 +71,7 @@ def ellipsoid_start(raw: NDArray[np.float64], field: NDArray[np.float64],
     design = np.empty((k, min(n, _QUADRIC_BLOCK)))
     for lo in blocks:
         # one block of centred, scaled samples as contiguous (3, B) rows, in the CPU cache
-        x = rows[:, lo:lo + _QUADRIC_BLOCK] - centre[:, None]
+        x = rows[:, lo:lo + _QUADRIC_BLOCK] - centre[:, None] if centred is None else centred
         x /= scale
         b = x.shape[1]
         f2 = (field[lo:lo + _QUADRIC_BLOCK] / f0) ** 2
@@ -97,7 +101,7 @@ def ellipsoid_start(raw: NDArray[np.float64], field: NDArray[np.float64],
     # numpy's LAPACK drivers: the same factorizations as scipy's without its per-call
     # checks and wrappers (a small fit's fixed cost); singular or non-finite gives None
     try:
-        coef = np.linalg.solve(gram, rhs)
+        coef = dense.solve(gram, rhs)
     except np.linalg.LinAlgError:
         return None
     if not np.all(np.isfinite(coef)):
@@ -105,7 +109,7 @@ def ellipsoid_start(raw: NDArray[np.float64], field: NDArray[np.float64],
     q = np.array([[coef[0], coef[3], coef[4]], [coef[3], coef[1], coef[5]],
                   [coef[4], coef[5], coef[2]]])
     try:
-        centre_n = -np.linalg.solve(q, coef[6:9])
+        centre_n = -dense.solve(q, coef[6:9])
     except np.linalg.LinAlgError:
         return None
     mean_f2 = sum_wf2 / sum_w
@@ -113,7 +117,7 @@ def ellipsoid_start(raw: NDArray[np.float64], field: NDArray[np.float64],
     if not level > 0.0:
         return None
     try:
-        upper = np.linalg.cholesky(q * (mean_f2 / level), upper=True)
+        upper = dense.cholesky(q * (mean_f2 / level), upper=True)
     except np.linalg.LinAlgError:
         return None
     return upper * (f0 / scale), centre + scale * centre_n
@@ -209,16 +213,22 @@ def fit_scalar(ctx: FitContext) -> Estimate:
     start = ellipsoid_start(raw, field, weights0, rows=raw_t)
     if ctx.robust:
         start, kept, at_start = _robust_start(raw_t, field, weights0, start)
+    stored = d.n_samples <= _STORED_JACOBIAN_MAX
+    # the start's (M, b), M (raw - b) rows and their direction cells, kept (small N) for the
+    # result when the solver ends where it started
+    at_first = None
     if start is not None and ctx.robust:
-        balance = balance_weights((rows_calibrated(raw_t, *start) if at_start is None
-                                   else at_start).T)
+        rows0 = rows_calibrated(raw_t, *start) if at_start is None else at_start
+        balance, cells0 = balance_cells(rows0.T)
         at_start = None
         if np.any(balance < 1.0):
             start = ellipsoid_start(raw, field, balance * kept * (1.0 if weights0 is None
                                                                   else weights0),
                                     rows=raw_t) or start
             base = balance_weights(rows_calibrated(raw_t, *start).T)
-        balance = None
+        elif stored:
+            at_first = (start, rows0, cells0)
+        balance = rows0 = cells0 = None
     if start is None:
         matrix0, offset0 = _rough_start(raw, ctx.field_value)
     else:
@@ -229,7 +239,6 @@ def fit_scalar(ctx: FitContext) -> Estimate:
     rotations = ['rotation about x', 'rotation about y', 'rotation about z']
     # observability at the start, on at most ~20000 samples (geometry, not precision)
     step = max(1, d.n_samples // 20000)
-    stored = d.n_samples <= _STORED_JACOBIAN_MAX
     buffer = np.empty((9, d.n_samples)) if stored else None
     first: dict = {}
     if step == 1 and stored:
@@ -326,7 +335,15 @@ def fit_scalar(ctx: FitContext) -> Estimate:
         crlb = std_of(cov, 9)
     else:
         crlb = crlb_from_info(fisher_unit / noise ** 2, prior_weight)
-    calibrated = rows_calibrated(raw_t, matrix, offset).T
+    cov_frac = None
+    if (at_first is not None and np.array_equal(matrix, at_first[0][0])
+            and np.array_equal(offset, at_first[0][1])):
+        calibrated = at_first[1].T         # the same (M, b): the same rows and cells
+        if d.reference_vector is None:
+            cov_frac = cell_coverage(at_first[2])
+    else:
+        calibrated = rows_calibrated(raw_t, matrix, offset).T
+    at_first = None
     raw_t = None                           # the transposed copy of raw is not needed any more
     ctx.cache.pop('rows', None)
     success = outcome.converged and not undetermined
@@ -341,7 +358,7 @@ def fit_scalar(ctx: FitContext) -> Estimate:
                     calibrated=calibrated, directions=d.reference_vector, vector=False,
                     sigma_raw=noise, gain=outcome.gain, iterations=outcome.iterations,
                     converged=outcome.converged, condition=condition,
-                    unobservable=rotations + undetermined)
+                    unobservable=rotations + undetermined, coverage=cov_frac)
 
 
 def rows_calibrated(raw_t, matrix, offset) -> NDArray[np.float64]:

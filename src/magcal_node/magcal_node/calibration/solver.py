@@ -27,6 +27,7 @@ from typing import Callable, Optional
 import numpy as np
 from numpy.typing import NDArray
 
+from . import dense
 from .robust import huber_weights, rejection_cut, robust_scale
 
 #: Status codes of :class:`SolveOutcome` (and of a CalibrationResult).
@@ -354,26 +355,28 @@ def _estimate(z: NDArray[np.float64], weights: NDArray[np.float64], p: int) -> f
 
 def _solve(matrix: NDArray[np.float64], rhs: NDArray[np.float64]):
     """Solve the symmetric positive system with Jacobi scaling; None when singular."""
-    diag = np.diag(matrix)
-    if not np.all(diag > 0.0) or not np.all(np.isfinite(matrix)):
+    diag = matrix.diagonal()
+    if not (diag > 0.0).all() or not np.isfinite(matrix).all():
         return None
     d = 1.0 / np.sqrt(diag)
-    scaled = matrix * np.outer(d, d)
+    scaled = matrix * (d[:, None] * d[None, :])  # np.outer's product
+    if not dense.is_positive_definite(scaled):
+        return None                         # positive definite, else singular (None)
     try:
-        np.linalg.cholesky(scaled)          # positive definite, else singular (None)
-        return d * np.linalg.solve(scaled, d * rhs)
+        return d * dense.solve(scaled, d * rhs)
     except np.linalg.LinAlgError:
         return None
 
 
 def pinv_scaled(matrix: NDArray[np.float64]) -> Optional[NDArray[np.float64]]:
     """Return the inverse of a symmetric positive matrix via Jacobi scaling (None if singular)."""
-    diag = np.diag(matrix)
-    if not np.all(diag > 0.0):
+    diag = matrix.diagonal()
+    if not (diag > 0.0).all():
         return None
     d = 1.0 / np.sqrt(diag)
+    outer = d[:, None] * d[None, :]         # np.outer's product
     try:
-        inv = np.linalg.inv(matrix * np.outer(d, d))
+        inv = dense.inv(matrix * outer)
     except np.linalg.LinAlgError:
         return None
-    return inv * np.outer(d, d)
+    return inv * outer

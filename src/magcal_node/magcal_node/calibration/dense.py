@@ -1,0 +1,80 @@
+"""Small dense factorizations (9x9, 3x3) through LAPACK with little per-call overhead.
+
+The estimators solve, invert and eigen-analyse matrices of 3 to 24 rows a few times per fit.
+``numpy.linalg``'s wrappers (type resolution, an error-state context, a copy into Fortran
+order) cost a few microseconds per call, more than the factorization itself; these call the
+same LAPACK drivers (``dgesv`` for solve and inverse, ``dpotrf``, ``dsyevd`` with the lower
+triangle, as numpy does) through ``scipy.linalg.lapack`` and raise
+``numpy.linalg.LinAlgError`` where numpy would. A matrix that is not finite goes to numpy
+itself, so that its behaviour there (NaN results or its error) is numpy's.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.linalg import lapack
+
+LinAlgError = np.linalg.LinAlgError
+
+
+def _finite(a: NDArray[np.float64]) -> bool:
+    return bool(np.isfinite(a).all())
+
+
+def solve(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Return the solution of ``a x = b`` by LU as numpy.linalg does (``dgesv``)."""
+    if not (_finite(a) and _finite(b)):
+        return np.linalg.solve(a, b)
+    _, _, x, info = lapack.dgesv(a, b)
+    if info > 0:
+        raise LinAlgError('Singular matrix')
+    if info < 0:
+        return np.linalg.solve(a, b)
+    return x
+
+
+def inv(a: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Return the inverse of ``a`` as numpy.linalg does (``dgesv`` of the identity)."""
+    if not _finite(a):
+        return np.linalg.inv(a)
+    _, _, x, info = lapack.dgesv(a, np.eye(a.shape[0]))
+    if info > 0:
+        raise LinAlgError('Singular matrix')
+    if info < 0:
+        return np.linalg.inv(a)
+    return x
+
+
+def cholesky(a: NDArray[np.float64], upper: bool = False) -> NDArray[np.float64]:
+    """Return the Cholesky factor as numpy.linalg does (``dpotrf``; the other triangle 0)."""
+    if not _finite(a):
+        return np.linalg.cholesky(a, upper=upper)
+    c, info = lapack.dpotrf(a, lower=not upper, clean=1)
+    if info > 0:
+        raise LinAlgError('Matrix is not positive definite')
+    if info < 0:
+        return np.linalg.cholesky(a, upper=upper)
+    return c
+
+
+def is_positive_definite(a: NDArray[np.float64]) -> bool:
+    """Return whether ``numpy.linalg.cholesky(a)`` succeeds (a finite ``a`` only)."""
+    _, info = lapack.dpotrf(a, lower=1, clean=0)
+    if info < 0:
+        try:
+            np.linalg.cholesky(a)
+        except LinAlgError:
+            return False
+        return True
+    return info == 0
+
+
+def eigh(a: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Return the eigenvalues (ascending) and eigenvectors as numpy.linalg does (``dsyevd``)."""
+    if not _finite(a):
+        return np.linalg.eigh(a)
+    w, v, info = lapack.dsyevd(a, compute_v=1, lower=1)
+    if info != 0:
+        return np.linalg.eigh(a)
+    return w, v
