@@ -1,9 +1,10 @@
 """The correction of a fit in operation: its interference terms applied, their covariance carried.
 
-The field is checked against the model written out (``M (raw - b - c u(t - tau))``), the
-covariance against seeded Monte Carlo runs that draw every parameter (the coefficients and
-the delay too), the readings' noise and, for a missing channel, its value about the
-reference value; the channel's values against :mod:`magcal_node.regressors`' rules.
+The field is checked against the model written out (``M (raw - b - c u(t - tau))``) and
+against ``CalibrationResult.calibrate(regressors=)``; the covariance against seeded Monte
+Carlo runs that draw every parameter (the coefficients and the delay too), the readings'
+noise and, for a missing channel, its value about the reference value; the channel's
+values against :mod:`magcal_node.regressors`' rules.
 """
 
 from __future__ import annotations
@@ -72,6 +73,10 @@ def test_the_field_is_the_model_with_the_stray_field_subtracted(
     if frame == 'sensor':
         field = field @ polar_split(result.matrix).rotation
     assert_allclose(got, field, rtol=0, atol=1e-18)
+    library = result.calibrate(raw, regressors=u)
+    if frame == 'sensor':
+        library = library @ polar_split(result.matrix).rotation
+    assert_allclose(got, library, rtol=0, atol=1e-18)
     # The stray field matters: without it the answer is microteslas off.
     without = Correction(result, frame).correct(raw, regressors=[[0.0], [0.0]]).field
     assert np.min(np.linalg.norm(without - got, axis=1)) > 1e-6
@@ -109,6 +114,8 @@ def test_a_missing_channel_takes_the_reference_value_and_its_spread(interference
     assert_allclose(missing.field, correction.correct(raw, regressors=[[12.0]]).field,
                     rtol=0, atol=0)
     assert_allclose(correction.correct(raw).field, missing.field, rtol=0, atol=0)
+    assert_allclose(result.calibrate(raw, regressors=[[np.nan]]), missing.field, rtol=0,
+                    atol=1e-18)
     rng = np.random.default_rng(31)
     draws = rng.multivariate_normal(result.parameters, result.covariance, size=DRAWS)
     u = term.reference_value + term.value_std * rng.normal(size=DRAWS)

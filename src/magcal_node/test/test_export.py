@@ -330,7 +330,7 @@ class TestInterference:
                    + ardupilot_motor(params, u)) / 1e7
             shifted = raw - np.outer(u, coefficient)
             want = (sensor_frame_truth(result, shifted) if orientation is None
-                    else result.calibrate(shifted))
+                    else result.calibrate(raw, regressors=u[:, None]))
             assert_allclose(got, want, rtol=1e-9, atol=1e-18)
         # mGauss per A (or at full throttle), the stray field's opposite through K
         soft = polar_split(result.matrix).soft_iron
@@ -351,7 +351,7 @@ class TestInterference:
             got = px4_apply(params, data, matrix) / 1e4
             shifted = raw - np.outer(u, coefficient)
             want = (sensor_frame_truth(result, shifted) if orientation is None
-                    else result.calibrate(shifted))
+                    else result.calibrate(raw, regressors=u[:, None]))
             assert_allclose(got, want, rtol=1e-9, atol=1e-18)
         # gauss per kA (or at full throttle), sensor frame, the stray field's opposite
         per_unit = 1e3 if kind == 'current' else 1.0

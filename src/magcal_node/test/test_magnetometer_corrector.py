@@ -18,7 +18,7 @@ from numpy.testing import assert_allclose
 import pytest
 from scipy.spatial.transform import Rotation
 
-from magcal_node.calibration import CalibrationData, fit, save_calibration
+from magcal_node.calibration import CalibrationData, fit, load_calibration, save_calibration
 from magcal_node.cli import main as magcal
 from magcal_node.correction import Correction
 from magcal_node.regressors import regressor_values
@@ -262,27 +262,14 @@ def test_a_bad_configuration_is_one_line_and_exit_1(params, fragment, tmp_path, 
 
 
 @pytest.fixture
-def calibration_file(tmp_path, interference_calibration, monkeypatch):
-    """Return the path of the fit in operation's calibration file, and the fit.
-
-    The node and ``magcal apply`` load that path; their loader hands them the fit itself
-    (with its interference terms), whatever the file's persistence keeps of it.
-    """
-    import magcal_node.cli.apply as apply_command
-    import magcal_node.magnetometer_corrector as corrector
-
+def calibration_file(tmp_path, interference_calibration):
+    """Return the path of the fit in operation's calibration file, and the fit."""
     path = tmp_path / 'cal.yaml'
     save_calibration(path, interference_calibration)
-    loaded = {}
-
-    def load(name):
-        loaded[str(name)] = True
-        return interference_calibration
-
-    monkeypatch.setattr(corrector, 'load_calibration', load)
-    monkeypatch.setattr(apply_command, 'load_calibration', load)
-    yield path, interference_calibration
-    assert loaded == {str(path): True}
+    kept = load_calibration(path).interference
+    assert [t.to_dict() for t in kept] == [t.to_dict()
+                                           for t in interference_calibration.interference]
+    return path, interference_calibration
 
 
 def flight(result, rng_seed=7):

@@ -98,10 +98,7 @@ def run(args: argparse.Namespace) -> int:
             temperature_electronics_C=columns['temperature_electronics'],
             regressors=values).field
     else:
-        if values is not None:
-            # The model applies to the reading less the stray field (as the corrector's).
-            raw = raw - values @ np.array([t.coefficient for t in cal.interference])
-        calibrated = cal.calibrate(raw, **columns)
+        calibrated = cal.calibrate(raw, **columns, regressors=values)
     modulus = np.linalg.norm(calibrated, axis=1)
     out = io.StringIO()
     writer = csv.writer(out, lineterminator='\n')
