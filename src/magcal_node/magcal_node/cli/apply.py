@@ -137,7 +137,7 @@ def channel_values(cal: CalibrationResult, args: argparse.Namespace, n_rows: int
                              f'term of that name (it has {", ".join(t.name for t in terms)})')
     log = None
     if args.channels is not None:
-        from ..ingest.vehicle_log import open_vehicle_log
+        from ..ingest.vehicle_sources import open_vehicle_log
 
         log = open_vehicle_log(args.channels)
     values = np.full((n_rows, len(terms)), np.nan)

@@ -103,3 +103,33 @@ def test_bad_channels_are_one_line_and_non_zero(tmp_path, calibration, capsys, c
                    str(tmp_path / 'out.csv'), *args]) == 1
     err = capsys.readouterr().err.strip()
     assert message in err and '\n' not in err and err.startswith('magcal apply: error:'), err
+
+
+def test_the_channel_of_a_bag_topic_is_read_by_its_source(tmp_path, calibration, capsys):
+    from magcal_node.ingest.vehicle_bag import write_vehicle_bag
+    from magcal_node.ingest.vehicle_log import scalar
+    from magcal_node.ingest.vehicle_sources import open_vehicle_log
+    from magcal_node.regressors import regressor_values
+
+    path, result = calibration
+    (term,) = result.interference
+    table, out = tmp_path / 'flight.csv', tmp_path / 'out.csv'
+    t, raw, _, field = write_flight(table, result, ('t', 'bx', 'by', 'bz'))
+    # the battery at 10 Hz from before the readings: every row has a fresh current
+    bag_time = 49.5 + 0.1 * np.arange(14)
+    bag_current = 20.0 + 12.0 * np.sin(3.0 * (bag_time - 50.0))
+    bag = write_vehicle_bag(tmp_path / 'flight_bag', magnetometer=('/mag', t, raw),
+                            currents=[('/battery_state', bag_time, bag_current)])
+    assert magcal(['apply', '--calibration', str(path), str(table), '--out', str(out),
+                   '--channels', str(bag)]) == 0
+    series = scalar(open_vehicle_log(bag), term.source)
+    u, _ = regressor_values(series.time, series.values, t - term.delay_s, 1.0)
+    assert not np.isnan(u).any()
+    assert_allclose(read_out(out), result.calibrate(raw, regressors=u[:, None]), rtol=0,
+                    atol=1e-18)
+    # the current at 10 Hz, interpolated: the field within what a straight line misses
+    # (h^2/8 |u''| = 0.01/8 * 108 A = 0.14 A), where the simulation knows the current
+    late = t - term.delay_s >= t[0]
+    error = np.linalg.norm(read_out(out)[late] - field[late], axis=1)
+    assert np.max(error) < 0.14 * np.linalg.norm(term.coefficient)
+    assert 'warning' not in capsys.readouterr().err
