@@ -170,9 +170,17 @@ def applied_field_mg(sim: Flight, params: dict = AP_PARAMS) -> tuple[np.ndarray,
     return np.trunc(logged), np.trunc(motor)
 
 
-def write_dataflash(path: str | os.PathLike, sim: Flight, params: dict = AP_PARAMS
-                    ) -> pathlib.Path:
-    """Write ``sim`` as a DataFlash log (format of ArduPilot 4.x: MAG with an instance)."""
+def write_dataflash(path: str | os.PathLike, sim: Flight, params: dict = AP_PARAMS,
+                    applied: dict | None = None,
+                    messages: tuple[str, ...] = ('MAG', 'ATT', 'BAT', 'GPS'),
+                    nan_attitude: tuple[int, ...] = ()) -> pathlib.Path:
+    """Write ``sim`` as a DataFlash log (format of ArduPilot 4.x: MAG with an instance).
+
+    ``params`` are logged as PARM; ``applied`` (default ``params``, with the names of the
+    first compass) is the calibration the autopilot applied to the logged MAG; only the
+    ``messages`` named are written; ATT ``Roll`` is NaN at the indices ``nan_attitude``.
+    """
+    applied = params if applied is None else applied
     out = bytearray(_fmt_record(128, 'FMT', 'BBnNZ', 'Type,Length,Name,Format,Columns'))
     out += _fmt_record(69, 'FMTU', 'QBNN', 'TimeUS,FmtType,UnitIds,MultIds')
     for name, (type_id, fmt, columns, _) in _FORMATS.items():
@@ -183,23 +191,26 @@ def write_dataflash(path: str | os.PathLike, sim: Flight, params: dict = AP_PARA
     start_us = int(sim.t0 * 1e6) - 500_000
     for key, value in params.items():
         out += _record('PARM', start_us, key.encode(), float(value), 0.0)
-    logged, motor = applied_field_mg(sim, params)
-    ofs = np.trunc([params[f'COMPASS_OFS_{a}'] for a in 'XYZ'])
+    logged, motor = applied_field_mg(sim, applied)
+    ofs = np.trunc([applied[f'COMPASS_OFS_{a}'] for a in 'XYZ'])
     items = []
     for t, field, mot in zip(sim.t_mag, logged.astype(int), motor.astype(int)):
-        items.append((t, _record('MAG', int(t * 1e6), 0, *field.tolist(),
-                                 *ofs.astype(int).tolist(), *mot.tolist(), 1, int(t * 1e6))))
+        record = _record('MAG', int(t * 1e6), 0, *field.tolist(), *ofs.astype(int).tolist(),
+                         *mot.tolist(), 1, int(t * 1e6))
+        items.append((t, 'MAG', record))
     yaw, pitch, roll = ned_frd(sim.q_enu).as_euler('ZYX', degrees=True).T
+    roll[list(nan_attitude)] = np.nan
     for t, r, p, y in zip(sim.t_att, roll, pitch, yaw % 360.0):
-        items.append((t, _record('ATT', int(t * 1e6), 0.0, r, 0.0, p, 0.0, y, 1)))
+        items.append((t, 'ATT', _record('ATT', int(t * 1e6), 0.0, r, 0.0, p, 0.0, y, 1)))
     for t, amps in zip(sim.t_bat, sim.current):
-        items.append((t, _record('BAT', int(t * 1e6), 0, 15.8, amps)))
+        items.append((t, 'BAT', _record('BAT', int(t * 1e6), 0, 15.8, amps)))
     for t in sim.t_gps:
-        items.append((t, _record('GPS', int(t * 1e6), 0, 3, 400_000, 2306,
-                                 int(round(SITE[0] * 1e7)), int(round(SITE[1] * 1e7)),
-                                 int(round(SITE[2] * 100)))))
+        record = _record('GPS', int(t * 1e6), 0, 3, 400_000, 2306, int(round(SITE[0] * 1e7)),
+                         int(round(SITE[1] * 1e7)), int(round(SITE[2] * 100)))
+        items.append((t, 'GPS', record))
     items.sort(key=lambda item: item[0])
-    for _, data in items:
-        out += data
+    for _, name, data in items:
+        if name in messages:
+            out += data
     pathlib.Path(path).write_bytes(bytes(out))
     return pathlib.Path(path)

@@ -50,7 +50,7 @@ import numpy as np
 
 from .files import check_readable_file
 from .vehicle_log import (
-    check_quaternions, enu_flu_from_euler_ned, LogTopicError, Series, sorted_series,
+    AttitudeError, check_quaternions, enu_flu_from_euler_ned, LogTopicError, Series, sorted_series,
     VehicleLog, VehicleLogError)
 
 #: Milligauss to tesla.
@@ -278,7 +278,10 @@ class DataFlashLog(VehicleLog):
         angles = np.stack([rows['Roll'], rows['Pitch'], rows['Yaw']], axis=1)
         bad = np.flatnonzero(~np.all(np.isfinite(angles), axis=1))
         if len(bad):
-            check_quaternions(np.full((len(time), 4), np.nan), time, f'{self.where}: {topic}')
+            i = int(bad[0])
+            raise AttitudeError(f'{self.where}: {topic}: a NaN attitude (Roll, Pitch, Yaw) at '
+                                f'sample {i} (t = {time[i]:.6f} s; {len(bad)} of {len(time)} '
+                                'bad)')
         quat = check_quaternions(enu_flu_from_euler_ned(*angles.T), time,
                                  f'{self.where}: {topic}')
         return sorted_series(Series(topic, 'attitude', time, quat, '1', f'{topic}:Roll,Pitch,Yaw',
