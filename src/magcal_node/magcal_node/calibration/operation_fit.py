@@ -18,7 +18,7 @@ from . import observability as obs
 from .crlb import inversion_jacobian
 from .errors import InputDataError
 from .interference import InterferenceTerm
-from .models import LINEAR12_NAMES, linear_parameters
+from .models import AXES, LINEAR12_NAMES, linear_parameters
 from .mounting import name_mounting, sensor_convention
 from .operation_data import (body_reference, check_quaternions, finite_number,
                              MIN_READINGS, OperationData)
@@ -195,13 +195,17 @@ def _failed(data: OperationData, prep: Optional[Prepared], message: str,
         n_dropped=prep.n_dropped if prep is not None else 0)
 
 
-def geometry_unobservable(ref: NDArray[np.float64], rcond: float) -> tuple[list[str], float]:
+def geometry_unobservable(ref: NDArray[np.float64], raw: NDArray[np.float64],
+                          rcond: float) -> tuple[list[str], float]:
     """Return the named combinations and the linear12 parameters the attitudes leave open.
 
-    From the normalized design ``[B / F, 1]`` of each raw axis (:mod:`.observability`): a
-    near-null direction with weight on the offset column leaves the offsets open, one on a
-    field column the response to that body axis (the column of A, so the matching column
-    of M for a small mounting rotation).
+    From the normalized design ``[B / F, 1]`` of each raw axis (:mod:`.observability`). A
+    near-null direction ``(v, v_1)`` leaves ``dA = w v^T, db = w v_1`` open for any ``w``
+    (the response to the body field along ``v``, against the offsets when ``v_1`` is not
+    small), so ``dM = -M dA M = -(M w)(v^T M)``: every row of the M columns where the row
+    ``v^T M`` is not small. That row is known even so: it is normal to ``A v_perp``, the
+    determined response to the fields normal to ``v``. With more than one near-null field
+    direction every M entry is open.
     """
     f = float(np.median(np.linalg.norm(ref, axis=1)))
     names, condition = obs.vector_design_analysis(ref, np.ones(ref.shape[0]), f, rcond)
@@ -210,13 +214,20 @@ def geometry_unobservable(ref: NDArray[np.float64], rcond: float) -> tuple[list[
     design = np.concatenate([ref / f, np.ones((ref.shape[0], 1))], axis=1)
     values, vectors = np.linalg.eigh(design.T @ design / ref.shape[0])
     null = vectors[:, values < rcond]
-    loads = np.sum(null ** 2, axis=1)
     params = []
-    if loads[3] > 0.05:
+    if np.any(np.abs(null[3]) > 0.2):
         params += ['b_x', 'b_y', 'b_z']
-    for i, axis in enumerate('xyz'):
-        if loads[i] > 0.05:
-            params += [f'M_x{axis}', f'M_y{axis}', f'M_z{axis}']
+    fields = null[:3][:, np.linalg.norm(null[:3], axis=0) > 0.2]
+    if fields.shape[1] == 1:
+        v = fields[:, 0] / np.linalg.norm(fields[:, 0])
+        forward = np.linalg.lstsq(design, raw, rcond=1e-6)[0][:3].T / f
+        perp = np.linalg.svd(np.eye(3) - np.outer(v, v))[0][:, :2]
+        row = np.cross(forward @ perp[:, 0], forward @ perp[:, 1])
+        row /= max(float(np.linalg.norm(row)), 1e-300)
+        columns = [j for j in range(3) if abs(row[j]) > 0.2]
+    else:
+        columns = [0, 1, 2] if fields.shape[1] else []
+    params = [f'M_{i}{AXES[j]}' for i in AXES for j in columns] + params
     return names + params, condition
 
 
@@ -253,7 +264,7 @@ def run(data: OperationData, *, model: str, robust: bool, estimate_delays: bool,
         unobservable.append(f'c_{ch.name}')
         del prep.channels[k]
         del prep.regressors[k]
-    names_open, condition = geometry_unobservable(prep.ref, rcond)
+    names_open, condition = geometry_unobservable(prep.ref, prep.raw, rcond)
     if names_open:
         warnings.append(warning('attitude_geometry', names=', '.join(names_open)))
         message = obs.undetermined_message(names_open[:1], prep.ref) + (
