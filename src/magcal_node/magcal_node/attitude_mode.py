@@ -26,6 +26,7 @@ from __future__ import annotations
 import importlib
 import math
 import threading
+import time
 from typing import Any, Callable, Optional
 
 import numpy as np
@@ -33,7 +34,7 @@ from rclpy.clock import Clock, ClockType
 from rclpy.exceptions import ParameterUninitializedException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import qos_profile_sensor_data
+from rclpy.qos import qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
 
 from .calibration.errors import MagcalError
 from .geomagnetic import parse_date, Site
@@ -73,6 +74,8 @@ ATTITUDE_PARAMETERS = (
 CURRENT_TOPICS = 'current_topics'
 #: Wall seconds between looks at the graph for the types of topics not subscribed yet.
 GRAPH_PERIOD_S = 0.5
+#: A periodic fit waits this many times the last fit's duration after it (wall time).
+FIT_DUTY = 4.0
 
 
 def _message_class(type_name: str) -> Any:
@@ -150,12 +153,17 @@ class AttitudeMode:
         self._pending: dict[str, Channel] = {}
         self._subscribed: list[Any] = []
         self._new_readings = 0
+        self._fit_ended = -math.inf
+        self._fit_took = 0.0
+        # reliable_input (a recorded session): every input kept, as the readings' are
+        self._qos = (QoSProfile(depth=100_000, reliability=ReliabilityPolicy.RELIABLE)
+                     if get('reliable_input') else qos_profile_sensor_data)
         if kind:
             self._subscribe_attitude(kind)
         if self.position_topic:
             self._subscribed.append(node.create_subscription(
                 _message_class(NAV_SAT_FIX), self.position_topic, self._on_position,
-                qos_profile_sensor_data))
+                self._qos))
         for channel in channels:
             if channel.type_name:
                 self._subscribe_channel(channel, channel.type_name)
@@ -173,7 +181,7 @@ class AttitudeMode:
     def _subscribe_attitude(self, kind: str) -> None:
         self.attitude_type = kind
         batch_subscription(self._node, _message_class(kind), self.attitude_topic,
-                           self._on_attitude, qos_profile_sensor_data)
+                           self._on_attitude, self._qos)
 
     def _subscribe_channel(self, channel: Channel, type_name: str) -> None:
         def on_message(msgs: list) -> None:
@@ -187,7 +195,7 @@ class AttitudeMode:
                     self.samples.add_value(channel.name, stamp, value)
 
         batch_subscription(self._node, _message_class(type_name), channel.topic, on_message,
-                           qos_profile_sensor_data)
+                           self._qos)
 
     def _look_at_graph(self) -> None:
         """Subscribe to the topics whose type the graph now shows; name the wrong types."""
@@ -264,10 +272,15 @@ class AttitudeMode:
             self._new_readings += len(msgs)
 
     def _fit_if_new(self) -> None:
-        """Ask for a fit when readings came since the last one and none is running."""
+        """Ask for a fit when readings came since the last one and none is running.
+
+        At most one fit per :data:`FIT_DUTY` times the last fit's duration, so that a long
+        flight's fits leave the ingestion most of the CPU.
+        """
         with self._lock:
             due = self._new_readings > 0 and self.samples.missing() is None
-        if due and not self._fit_running():
+            rested = time.monotonic() - self._fit_ended >= FIT_DUTY * self._fit_took
+        if due and rested and not self._fit_running():
             with self._lock:
                 self._new_readings = 0
             self._start_fit()
@@ -292,7 +305,13 @@ class AttitudeMode:
 
     def fit(self, data, model: str, robust: bool):
         """Fit ``data`` (worker thread, without the lock); return the CalibrationResult."""
-        return self.samples.fit(model, robust, data=data)
+        start = time.monotonic()
+        try:
+            return self.samples.fit(model, robust, data=data)
+        finally:
+            with self._lock:
+                self._fit_ended = time.monotonic()
+                self._fit_took = self._fit_ended - start
 
     def replay(self, records) -> int:
         """Take a journal's records (lock held); return how many were taken."""

@@ -18,13 +18,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import pathlib
 import sys
 import tempfile
 import time
-from typing import Optional
 
 from ..calibration import format_summary, load_calibration
 from ..calibration.errors import MagcalError
@@ -58,6 +56,12 @@ def add_attitude_arguments(parser: argparse.ArgumentParser) -> None:
                              '[nT] (default 100: IGRF-14 without the crustal field)')
     parser.add_argument('--max-delay', type=float, default=1.0, metavar='S',
                         help='with --attitude: the longest delay of a channel [s] (default 1)')
+    parser.add_argument('--until-stopped', action='store_true',
+                        help='with --attitude: fit on Enter, Ctrl-C or --timeout only, not once '
+                             'nothing is undetermined (the whole flight)')
+    parser.add_argument('--reliable', action='store_true',
+                        help='with --attitude: reliable QoS on every input (a recorded session: '
+                             'the fit holds every message the bag does)')
 
 
 def _validate(args: argparse.Namespace) -> dict:
@@ -80,7 +84,7 @@ def _validate(args: argparse.Namespace) -> dict:
     params = {'reference': 'attitude', 'attitude_topic': _topic(args.attitude),
               'attitude_std_deg': float(args.attitude_std),
               'field_model_std_T': float(args.field_model_std) * 1e-9,
-              'max_delay_s': float(args.max_delay),
+              'max_delay_s': float(args.max_delay), 'reliable_input': bool(args.reliable),
               'output_dir': str(out_dir), 'output_file': args.out.name}
     try:
         channels = [parse_channel(text) for text in args.current]
@@ -237,7 +241,7 @@ def _follow(node, proc: NodeProcess, args: argparse.Namespace, ns: str):
             if status is None:
                 continue
             display.show(status)
-            if ready(status) or enter_pressed():
+            if (ready(status) and not args.until_stopped) or enter_pressed():
                 break
     except KeyboardInterrupt:
         print('\nmagcal calibrate: fitting with the samples so far', file=sys.stderr)
@@ -248,10 +252,14 @@ def _follow(node, proc: NodeProcess, args: argparse.Namespace, ns: str):
 
 
 def _print(args: argparse.Namespace, saved, status) -> int:
-    """Print the saved calibration (human or JSON); return the exit code."""
+    """Print the saved calibration (human or JSON); return the exit code.
+
+    From the file the node saved, so that what is printed is what was written: its
+    interference terms, mounting and held-out figures included (the Calibration message
+    carries their parameters only).
+    """
     result = load_calibration(saved.path)
     guidance = next_turn(status).split('; ') if status is not None and next_turn(status) else []
-    operation = result.operation or {}
     if args.json:
         out = result.to_json_dict()
         cells = [] if status is None else [int(c) for c in status.coverage_cells]
@@ -259,22 +267,7 @@ def _print(args: argparse.Namespace, saved, status) -> int:
         print(json.dumps(out))
         return 0 if result.success else 1
     print(format_summary(result))
-    for term in result.interference:
-        sigma = max(float(s) for s in term.coefficient_std)
-        print(f'stray field of {term.source}: ' + ', '.join(
-            f'{1e9 * v:.1f}' for v in term.coefficient) + f' nT/{term.unit} '
-            f'(1-sigma {1e9 * sigma:.1f}), delay {term.delay_s:.3f} s'
-            + ('' if math.isnan(term.delay_std_s) else f' (1-sigma {term.delay_std_s:.3f})'))
-    if result.mounting:
-        mounting = result.mounting
-        print(f"mounting: {mounting.get('name', '')} (roll, pitch, yaw "
-              f"{', '.join(f'{v:.1f}' for v in mounting.get('rpy_deg', []))} deg; confidence "
-              f"ratio {mounting.get('confidence_ratio', float('nan')):.2g})")
-    before: Optional[float] = operation.get('heading_error_before_deg')
-    after: Optional[float] = operation.get('heading_error_after_deg')
-    if before is not None and after is not None:
-        print(f'heading error over the data: {before:.2f} deg before, {after:.2f} deg after')
     if guidance:
-        print('still undetermined: ' + '; '.join(guidance))
+        print('still undetermined when it was fitted: ' + '; '.join(guidance))
     print(saved.message)
     return 0 if result.success else 1
