@@ -16,7 +16,12 @@
     # The 1-sigma uncertainty [degC] of a stale or missing temperature about the reference
     # temperature; the covariance is widened by what it costs through the coefficients.
     temperature_std_C: 10.0
-    # Subscribe to magnetic_field and the temperatures with reliable QoS instead of
-    # sensor-data QoS.
+    # A fit in operation: an interference channel whose latest sample is older than this [s]
+    # at the reading's stamp minus the term's delay is stale; the term's reference value is
+    # used and the covariance widened. Each channel is its term's source, TOPIC:FIELD;
+    # interference_sources gives one another, e.g. ['battery_state_current=/bat:current'].
+    regressor_timeout_s: 1.0
+    # Subscribe to magnetic_field, the temperatures and the interference channels with
+    # reliable QoS instead of sensor-data QoS.
     reliable_input: false
     diagnostics_period_s: 1.0

@@ -12,7 +12,8 @@ shows the progress, waits for the sequence to finish and the node's automatic fi
 node for its coefficients through ``~/get_calibration``, has the node save the YAML file, and
 prints a summary (or ``--json``). Exit status 0 exactly when the fit succeeded.
 ``--scenario tumble`` (:mod:`.session_tumble`) starts only a robot turned by hand and runs
-``magcal calibrate`` against it.
+``magcal calibrate`` against it; ``--scenario drone`` (:mod:`.session_drone`) a multirotor in
+flight, and ``magcal calibrate --attitude --current`` against it.
 """
 
 from __future__ import annotations
@@ -288,6 +289,10 @@ def run(args: argparse.Namespace) -> int:
         from .session_tumble import run as run_tumble
 
         return run_tumble(args, domain)
+    if args.scenario == 'drone':
+        from .session_drone import run as run_drone
+
+        return run_drone(args, domain)
     session = _Session(args, field)
     print(f'magcal session: ROS_DOMAIN_ID={domain}, logs in {session.log_dir}', file=sys.stderr)
     try:

@@ -1,7 +1,7 @@
 """``magcal session``'s scenarios: their nodes, their arguments and how those are checked.
 
 The supervisor that starts the nodes and drives the session is :mod:`.session`; the
-``tumble`` scenario's is :mod:`.session_tumble`.
+``tumble`` scenario's is :mod:`.session_tumble`, the ``drone`` scenario's :mod:`.session_drone`.
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ from ..calibration.units import parse_field
 from ..certificate_file import load_certificate
 from .fit import add_certificate_argument
 
-SCENARIOS = ('helmholtz', 'orsted', 'tumble')
+SCENARIOS = ('helmholtz', 'orsted', 'tumble', 'drone')
 
 #: Names of the session's nodes (global namespace) and their packages and executables.
 NODES = {
@@ -54,7 +54,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--scenario', choices=SCENARIOS, default='helmholtz',
                         help='helmholtz (default): the coil session; orsted: the Orsted '
                              "scalar calibration on a rotating platform in the Earth's field; "
-                             'tumble: a robot turned by hand, calibrated by magcal calibrate')
+                             'tumble: a robot turned by hand, calibrated by magcal calibrate; '
+                             'drone: a multirotor in flight, calibrated in operation by magcal '
+                             'calibrate --attitude --current')
     parser.add_argument('--field',
                         help='helmholtz: modulus of the commanded field (default 50uT); '
                              'orsted: the scalar reference, default the simulated Overhauser '
@@ -62,10 +64,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              'constant (no scalar magnetometer; good to ~1e-3..1e-2 in '
                              'scale), or a constant modulus such as 50.2uT')
     parser.add_argument('--site', default=None, metavar='LAT,LON[,ALT]',
-                        help='orsted, tumble: the site, degrees and metres (default '
+                        help='orsted, tumble, drone: the site, degrees and metres (default '
                              '55.625,11.672,80: Brorfelde, Denmark)')
     parser.add_argument('--date', default=None, metavar='YYYY-MM-DD',
-                        help='orsted, tumble: date of the IGRF-14 evaluation (default today, UTC)')
+                        help='orsted, tumble, drone: date of the IGRF-14 evaluation (default '
+                             'today, UTC)')
     parser.add_argument('--attitudes', type=int, default=ORSTED_ATTITUDES,
                         help=f'orsted: platform attitudes per plateau (default '
                              f'{ORSTED_ATTITUDES})')
@@ -76,11 +79,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='orsted: thermal settling at each plateau [s of sim time] '
                              '(default 30)')
     parser.add_argument('--duration', type=float, metavar='S',
-                        help='tumble: sim time the robot is turned for [s] (default 45)')
+                        help='tumble: sim time the robot is turned for [s] (default 45); '
+                             'drone: of the flight (default 90)')
     parser.add_argument('--speed', type=float,
                         help='simulated seconds per wall second (default 10: what this '
                              'kind of 2-core machine sustains without losing samples; '
-                             'tumble: 5)')
+                             'tumble: 5; drone: 4)')
     parser.add_argument('--rng-seed', type=int, default=0, help='RNG seed of the simulation noise')
     parser.add_argument('--model', choices=list(MODELS), default='linear12')
     parser.add_argument('--method', choices=list(METHODS), default='auto')
@@ -194,15 +198,19 @@ def validate(args: argparse.Namespace) -> float:
         from .session_tumble import validate as validate_tumble
 
         validate_tumble(args)
+    elif args.scenario == 'drone':
+        from .session_drone import validate as validate_drone
+
+        validate_drone(args)
     elif args.duration is not None:
-        raise MagcalError('--duration belongs to --scenario tumble')
+        raise MagcalError('--duration belongs to --scenario tumble or drone')
     if args.speed is None:
         args.speed = 10.0
     if not args.speed > 0:
         raise MagcalError(f'--speed must be positive, got {args.speed}')
     if args.scenario == 'orsted':
         field = _validate_orsted(args)
-    elif args.scenario == 'tumble':
+    elif args.scenario in ('tumble', 'drone'):
         field = 0.0
     else:
         if args.steps < 6:
@@ -222,7 +230,7 @@ def validate(args: argparse.Namespace) -> float:
         args.coil_params = {}
     args.certificate = None
     if args.reference_certificate:
-        if args.scenario == 'tumble':
+        if args.scenario in ('tumble', 'drone'):
             raise MagcalError('--reference-certificate belongs to --scenario helmholtz or '
                               'orsted')
         args.certificate = load_certificate(args.reference_certificate)
