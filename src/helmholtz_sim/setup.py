@@ -27,6 +27,7 @@ setup(
     entry_points={
         'console_scripts': [
             'helmholtz_coil = helmholtz_sim.helmholtz_coil:main',
+            'orbit = helmholtz_sim.orbit:main',
             'rotating_platform = helmholtz_sim.rotating_platform:main',
             'scalar_reference = helmholtz_sim.scalar_reference:main',
             'tumbling_robot = helmholtz_sim.tumble:main',

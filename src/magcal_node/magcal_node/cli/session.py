@@ -284,6 +284,10 @@ def run(args: argparse.Namespace) -> int:
     """Run the session; return 0 when the calibration succeeded."""
     field = validate(args)
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    if args.scenario == 'orbit':
+        from .session_orbit import run as run_orbit
+
+        return run_orbit(args, None if args.bag else _private_domain(args.domain_id))
     domain = _private_domain(args.domain_id)
     if args.scenario == 'tumble':
         from .session_tumble import run as run_tumble

@@ -15,7 +15,7 @@ from ..calibration.units import parse_field
 from ..certificate_file import load_certificate
 from .fit import add_certificate_argument
 
-SCENARIOS = ('helmholtz', 'orsted', 'tumble', 'drone')
+SCENARIOS = ('helmholtz', 'orsted', 'tumble', 'drone', 'orbit')
 
 #: Names of the session's nodes (global namespace) and their packages and executables.
 NODES = {
@@ -97,6 +97,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              '[5e-9, -4e-9, 3e-9]; SI units, ppm for the constants); unset '
                              'ones keep their defaults')
     add_certificate_argument(parser)
+    from .session_orbit import add_arguments as add_orbit_arguments
+
+    add_orbit_arguments(parser)
     parser.add_argument('--out', type=pathlib.Path, default=pathlib.Path('calibration.yaml'),
                         help='calibration file to write (default calibration.yaml)')
     parser.add_argument('--json', action='store_true',
@@ -194,6 +197,14 @@ def load_coil_config(path: pathlib.Path) -> dict:
 
 def validate(args: argparse.Namespace) -> float:
     """Check the options; return the field modulus [T] (orsted: the constant reference)."""
+    if args.scenario == 'orbit':
+        from .session_orbit import validate as validate_orbit
+
+        validate_orbit(args)
+        return 0.0
+    if args.days is not None or args.tle or args.window or args.orbit_param or args.bag:
+        raise MagcalError('--days, --tle, --window, --orbit-param and --bag belong to '
+                          '--scenario orbit')
     if args.scenario == 'tumble':
         from .session_tumble import validate as validate_tumble
 
