@@ -296,7 +296,8 @@ def _field_value(msg, path: str, where: str) -> float:
     for part in path.split('.'):
         match = re.fullmatch(r'([A-Za-z_][A-Za-z0-9_]*)(?:\[(\d+)\])?', part)
         if not match or not hasattr(value, match.group(1)):
-            fields = ', '.join(getattr(value, '__dataclass_fields__', {})) or 'none'
+            fields = ', '.join(f for f in getattr(value, '__dataclass_fields__', {})
+                               if not f.startswith('__')) or 'none'
             raise LogTopicError(f'{where}: no field {part!r} (fields: {fields})')
         value = getattr(value, match.group(1))
         if match.group(2) is not None:
