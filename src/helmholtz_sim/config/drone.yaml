@@ -89,8 +89,12 @@
     reliable: false
     # Stamp of the first reading [s] (< 0: the wall clock then).
     start_time_s: -1.0
-    # Begin once this many subscribers match imu/mag.
+    # Begin once this many subscribers match each wait_topics.
     wait_for_subscribers: 0
+    # The topics whose subscribers wait_for_subscribers counts.
+    wait_topics: [imu/mag]
+    # Wall time from the subscribers matched to the flight (their DDS matching) [s].
+    start_delay_s: 0.0
     # Exit when the flight has run for duration_s.
     exit_at_end: true
     # Sim seconds per wall second.

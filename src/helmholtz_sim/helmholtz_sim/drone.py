@@ -25,8 +25,10 @@ Each tick publishes the attitude before the reading it covers. Stamps are ``star
 plus the sim time since the flight began (``start_time_s`` < 0: the wall clock then); the
 ticks run at ``speed`` sim seconds per wall second. Every random draw is seeded
 (``rng_seed``: the flight, the AHRS, the current and GPS noise; ``sensor_rng_seed``: the
-magnetometer's), so a flight is the same from run to run. The flight begins once
-``wait_for_subscribers`` subscribers match ``imu/mag`` and lasts ``duration_s``; then the node
+magnetometer's), so a flight is the same from run to run. The flight begins
+``start_delay_s`` of wall time after ``wait_for_subscribers`` subscribers are on the graph
+for each of ``wait_topics`` (a recorded session: the calibration and the recorder both
+have every message) and lasts ``duration_s``; then the node
 logs the end and, with ``exit_at_end``, exits (status 0). ``reliable``: reliable QoS (a
 recorded session: every message to every subscriber) instead of sensor-data QoS. The truth
 (:func:`.drone_motion.drone_truth`) is logged at start and written to ``truth_file``.
@@ -102,7 +104,10 @@ PARAMETERS: list[tuple[str, object, str]] = [
     ('truth_file', '', "Write the flight's truth here (YAML; '': only the log)."),
     ('reliable', False, 'Reliable QoS on every topic instead of sensor-data QoS.'),
     ('start_time_s', -1.0, 'Stamp of the first reading [s] (< 0: the wall clock then).'),
-    ('wait_for_subscribers', 0, 'Begin once this many subscribers match imu/mag.'),
+    ('wait_for_subscribers', 0, 'Begin once this many subscribers match each wait_topics.'),
+    ('wait_topics', ['imu/mag'], 'The topics whose subscribers wait_for_subscribers counts.'),
+    ('start_delay_s', 0.0,
+     'Wall time from the subscribers matched to the flight (their DDS matching) [s].'),
     ('exit_at_end', True, 'Exit when the flight has run for duration_s.'),
     ('speed', 1.0, 'Sim seconds per wall second.'),
     ('wakeup_period_s', 0.005, 'Wall time between two wakeups of the tick timer [s].'),
@@ -172,6 +177,9 @@ class Drone(Node):
             raise ValueError(f'speed must be positive, not {self._speed}')
         self._start_time_s = float(get('start_time_s'))
         self._wait_for = int(get('wait_for_subscribers'))
+        self._wait_topics = [str(t) for t in get('wait_topics')]
+        self._start_delay_s = float(get('start_delay_s'))
+        self._matched_at: float | None = None
         self._exit_at_end = bool(get('exit_at_end'))
         self._max_ticks = int(get('max_ticks_per_wakeup'))
         self._frames = (str(get('frame_id')), str(get('imu_frame_id')), str(get('gps_frame_id')))
@@ -232,7 +240,11 @@ class Drone(Node):
         if self.done:
             return
         if self._origin is None:
-            if self.count_subscribers('imu/mag') < self._wait_for:
+            if self._matched_at is None:
+                if any(self.count_subscribers(t) < self._wait_for for t in self._wait_topics):
+                    return
+                self._matched_at = time.monotonic()
+            if time.monotonic() - self._matched_at < self._start_delay_s:
                 return
             stamp0 = self._start_time_s if self._start_time_s >= 0.0 else time.time()
             self._origin = (time.monotonic(), stamp0)

@@ -1,0 +1,272 @@
+"""``magcal session --scenario drone``: a multirotor in flight, calibrated in operation.
+
+Starts one node, ``drone`` (helmholtz_sim), on a private ROS domain: a vehicle flying banked
+turns, climbs, dives and rolls for ``--duration`` seconds of sim time at ``--site`` (IGRF-14,
+crustal field, diurnal variation), whose magnetometer (``--sensor-config``, default the
+hard-iron MEMS compass ``config/sensor_mems_hard_iron.yaml``) is mounted 45 deg off the body
+axes and sees the stray field of the battery current, and whose autopilot publishes
+``/imu/mag``, ``/imu/data`` (the AHRS attitude, with its noise and slow bias),
+``/battery_state`` and ``/gps/fix``. Then it runs, as a separate process on that domain as a
+user runs it against a real vehicle::
+
+    magcal calibrate --topic /imu/mag --attitude /imu/data --current /battery_state
+        --position /gps/fix --site ... [--date ...] --json
+
+with ``--attitude-std`` and ``--field-model-std`` the drone's AHRS error and what IGRF leaves
+out of the site's field (the crustal field, the diurnal variation), ``--until-stopped`` (the
+whole flight) and ``--reliable``. The drone waits for the calibration (and the recorder,
+with ``--record``) to subscribe to every topic before it takes off, and publishes with
+reliable QoS, so the live fit and the bag hold the same messages. When the drone has landed
+and the calibration node holds every reading, ``calibrate`` is interrupted (Ctrl-C: it fits
+with what it has; at most ``CALIBRATE_GRACE_S`` of waiting for the readings). Its JSON line
+is printed and its exit status is the session's. The truth of the flight (matrix, offsets,
+mounting, the current's coefficient and delay) is in ``drone_truth.yaml`` in the log
+directory, and logged by the drone.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import pathlib
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+
+from ..calibration.errors import MagcalError
+from .ros_graph import GraphError, NodeProcess, ros_args, terminate_as_interrupt
+
+#: Sim seconds per wall second of the drone unless --speed says otherwise.
+DRONE_SPEED = 4.0
+#: Default sim time of the flight [s].
+DRONE_DURATION_S = 90.0
+#: Wall seconds the drone, started beside ``magcal calibrate``, may take to show its topics.
+DRONE_START_S = 60.0
+#: Wall seconds ``magcal calibrate``'s node may take, once the drone has landed, to hold every
+#: reading before it is asked to fit with what it has.
+CALIBRATE_GRACE_S = 20.0
+#: Wall seconds ``magcal calibrate`` may take to fit after Ctrl-C.
+FIT_TIMEOUT_S = 120.0
+#: The drone's topics (global names), as the calibration reads them.
+MAG, ATTITUDE, CURRENT, POSITION = '/imu/mag', '/imu/data', '/battery_state', '/gps/fix'
+#: Name of the calibration node ``magcal calibrate`` starts (its topics are under it).
+CALIBRATE_NODE = 'magcal_calibrate'
+#: The drone's name for the truth file in the log directory.
+TRUTH_FILE = 'drone_truth.yaml'
+#: Wall seconds the drone waits after its subscribers are on the graph (DDS matching).
+START_DELAY_S = 1.0
+
+
+def _error_budget() -> tuple[float, float]:
+    """Return the drone's AHRS error [deg] and the field model's error [T], 1-sigma.
+
+    What a user states from the AHRS's specification and from what IGRF leaves out: the rms
+    over the axes of the drone's attitude error (noise and bias), and the rms per component
+    of the site's crustal field and diurnal variation (helmholtz_sim's defaults).
+    """
+    import math
+
+    from helmholtz_sim.drone_motion import DroneConfig
+    from helmholtz_sim.geomagnetic import SITE_PARAMETERS
+
+    c = DroneConfig()
+    attitude = math.sqrt(sum(n * n + b * b for n, b in zip(c.ahrs_noise_deg, c.ahrs_bias_deg))
+                         / 3.0)
+    site = {name: value for name, value, _ in SITE_PARAMETERS}
+    field = math.sqrt(sum(v * v for v in site['crustal_field_T'])
+                      + 0.5 * sum(v * v for v in site['diurnal_amplitude_T'])) / math.sqrt(3.0)
+    return attitude, field
+
+
+ATTITUDE_STD_DEG, FIELD_MODEL_STD_T = _error_budget()
+
+
+def default_sensor_config() -> pathlib.Path:
+    """Return the hard-iron MEMS compass's sensor config (magcal_node's share directory)."""
+    from ament_index_python.packages import get_package_share_directory
+
+    return (pathlib.Path(get_package_share_directory('magcal_node')) / 'config'
+            / 'sensor_mems_hard_iron.yaml')
+
+
+def validate(args: argparse.Namespace) -> None:
+    """Check the drone scenario's options (MagcalError naming the bad one)."""
+    from ..geomagnetic import DEFAULT_SITE, parse_date, parse_site
+
+    try:
+        args.site_value = parse_site(args.site) if args.site else DEFAULT_SITE
+        args.date_value = parse_date(args.date) if args.date else None
+    except ValueError as err:
+        raise MagcalError(f'--site/--date: {err}') from None
+    if args.duration is None:
+        args.duration = DRONE_DURATION_S
+    if not 10.0 <= args.duration <= 3600.0:
+        raise MagcalError(f'--duration must be 10..3600 s, got {args.duration:g}')
+    if args.speed is None:
+        args.speed = DRONE_SPEED
+    if args.field is not None and args.field.strip().lower() != 'igrf':
+        raise MagcalError('--scenario drone calibrates against --field igrf at the GPS fix '
+                          f'(a vehicle has no other reference), not {args.field}')
+    for name in ('coil_config', 'report'):
+        if getattr(args, name) is not None:
+            raise MagcalError(f'--{name.replace("_", "-")} does not belong to --scenario '
+                              'drone')
+    if args.sensor_config is None:
+        args.sensor_config = default_sensor_config()
+    if args.record is not None and args.record.exists():
+        raise MagcalError(f'--record {args.record}: exists already (a bag is never '
+                          'overwritten)')
+
+
+def drone_parameters(args: argparse.Namespace, log_dir: pathlib.Path) -> dict:
+    """Return the drone node's parameters for the session's options."""
+    site = args.site_value
+    wait = [MAG, ATTITUDE, CURRENT, POSITION]
+    return {'site_latitude_deg': float(site.latitude_deg),
+            'site_longitude_deg': float(site.longitude_deg),
+            'site_altitude_m': float(site.altitude_m),
+            'date': args.date_value.isoformat() if args.date_value else '',
+            'sensor_config': str(pathlib.Path(args.sensor_config).resolve()),
+            'rng_seed': args.rng_seed, 'duration_s': float(args.duration),
+            'speed': float(args.speed), 'reliable': True,
+            'wait_for_subscribers': 2 if args.record is not None else 1,
+            'wait_topics': [t.lstrip('/') for t in wait], 'start_delay_s': START_DELAY_S,
+            'truth_file': str(log_dir / TRUTH_FILE), 'exit_at_end': True}
+
+
+def calibrate_command(args: argparse.Namespace, log_dir: pathlib.Path) -> list[str]:
+    """Return the ``magcal calibrate`` command the session runs against the drone.
+
+    Its calibration node logs into ``log_dir`` (the session's).
+    """
+    site = args.site_value
+    command = [sys.executable, '-m', 'magcal_node.cli', 'calibrate', '--topic', MAG,
+               '--attitude', ATTITUDE, '--current', CURRENT, '--position', POSITION,
+               '--site',
+               f'{site.latitude_deg!r},{site.longitude_deg!r},{site.altitude_m!r}',
+               '--attitude-std', f'{ATTITUDE_STD_DEG!r}',
+               '--field-model-std', f'{FIELD_MODEL_STD_T * 1e9!r}',
+               # the whole flight, every message as the bag has it
+               '--until-stopped', '--reliable',
+               '--out', str(args.out.resolve()), '--json', '--log-dir', str(log_dir),
+               # the drone starts at the same time: on a loaded machine its topics may take
+               # longer than a user's running vehicle to appear on the graph
+               '--topic-wait', str(DRONE_START_S)]
+    if args.date_value is not None:
+        command += ['--date', args.date_value.isoformat()]
+    return command
+
+
+def recorded_topics() -> tuple[str, ...]:
+    """Return what ``--record`` records: the drone's topics and the calibration's result."""
+    return (MAG, ATTITUDE, CURRENT, POSITION, f'/{CALIBRATE_NODE}/calibration',
+            f'/{CALIBRATE_NODE}/status')
+
+
+def run(args: argparse.Namespace, domain: int) -> int:
+    """Run the drone (and ``magcal calibrate`` against it) on ``domain``; return the status."""
+    log_dir = args.log_dir or pathlib.Path(tempfile.mkdtemp(prefix='magcal-session-'))
+    log_dir.mkdir(parents=True, exist_ok=True)
+    print(f'magcal session: ROS_DOMAIN_ID={domain}, logs in {log_dir}; the truth in '
+          f'{log_dir / TRUTH_FILE}', file=sys.stderr)
+    deadline = time.monotonic() + args.timeout
+    drone = calibrate = recorder = None
+    code = 1
+    try:
+        with terminate_as_interrupt():
+            if args.record is not None:
+                from .record import RecorderProcess
+
+                recorder = RecorderProcess(args.record, recorded_topics(), log_dir)
+            drone = NodeProcess('drone', 'helmholtz_sim', 'drone',
+                                ros_args('drone', params=drone_parameters(args, log_dir)),
+                                log_dir, env=dict(os.environ))
+            calibrate = subprocess.Popen(
+                calibrate_command(args, log_dir), stdout=subprocess.PIPE, text=True,
+                stdin=subprocess.DEVNULL, env=dict(os.environ))
+            readings = _wait_for_drone(drone, calibrate, deadline)
+            code = _finish_calibrate(calibrate, readings, deadline)
+    except KeyboardInterrupt:
+        print('\nmagcal session: interrupted: stopping every process it started',
+              file=sys.stderr)
+        code = 130
+    except (GraphError, MagcalError) as err:
+        print(f'magcal session: error: {err}', file=sys.stderr)
+        code = 1
+    finally:
+        if calibrate is not None and calibrate.poll() is None:
+            calibrate.kill()
+            calibrate.wait()
+        if drone is not None:
+            drone.stop()
+        if recorder is not None:
+            try:
+                recorder.stop()
+            except MagcalError as err:   # the bag was asked for: the session failed
+                print(f'magcal session: error: {err}', file=sys.stderr)
+                code = 1
+    return code
+
+
+def _wait_for_drone(drone: NodeProcess, calibrate, deadline: float) -> int:
+    """Wait until the drone has flown for its duration and exited; return its readings.
+
+    GraphError when ``magcal calibrate`` ends first (its output printed) or the drone fails.
+    """
+    while drone.exited() is None:
+        if calibrate.poll() is not None:
+            out = (calibrate.stdout.read() or '').strip()
+            if out:
+                print(out)
+            raise GraphError(f'magcal calibrate ended with status {calibrate.returncode} '
+                             'before the drone had landed')
+        if time.monotonic() > deadline:
+            raise GraphError('the drone did not land before --timeout')
+        time.sleep(0.1)
+    if drone.exited() != 0:
+        drone.check_running()
+    for line in reversed(drone.log_path.read_text(errors='replace').splitlines()):
+        if 'flight complete: ' in line:
+            return int(line.split('flight complete: ', 1)[1].split()[0])
+    raise GraphError(f'the drone exited without completing its flight (log {drone.log_path})')
+
+
+def _held_readings(wait_s: float, readings: int) -> None:
+    """Wait (at most ``wait_s``) until the calibration node's status counts ``readings``."""
+    from magcal_msgs.msg import CalibrationStatus
+
+    from .ros_graph import client_node, spin_for
+
+    latest = {}
+    with client_node('magcal_session_drone') as node:
+        node.create_subscription(CalibrationStatus, f'/{CALIBRATE_NODE}/status',
+                                 lambda m: latest.__setitem__('status', m), 10)
+        end = time.monotonic() + wait_s
+        while time.monotonic() < end:
+            spin_for(node, 0.2)
+            status = latest.get('status')
+            if status is not None and status.samples + status.samples_rejected >= readings:
+                return
+    print(f'magcal session: warning: after {wait_s:g} s the calibration node did not yet '
+          f'count all {readings} readings: it fits with what it has', file=sys.stderr)
+
+
+def _finish_calibrate(calibrate: subprocess.Popen, readings: int, deadline: float) -> int:
+    """Once the node holds every reading, Ctrl-C ``magcal calibrate``; print its JSON."""
+    if calibrate.poll() is None:
+        _held_readings(min(CALIBRATE_GRACE_S, max(deadline - time.monotonic(), 0.0)), readings)
+    if calibrate.poll() is None:
+        calibrate.send_signal(signal.SIGINT)
+    try:
+        out, _ = calibrate.communicate(timeout=FIT_TIMEOUT_S)
+    except subprocess.TimeoutExpired:
+        calibrate.kill()
+        calibrate.communicate()
+        raise GraphError(f'magcal calibrate did not fit within {FIT_TIMEOUT_S:g} s of '
+                         'Ctrl-C') from None
+    if out.strip():
+        print(out.strip())
+    code = calibrate.returncode
+    return code if code >= 0 else 1
