@@ -425,3 +425,40 @@ def test_a_missing_channel_is_a_warning_and_the_reference_value(graph, calibrati
     assert_allclose([field.x, field.y, field.z], want.field[0], rtol=0, atol=1e-20)
     assert_allclose(np.reshape(got[0].magnetic_field_covariance, (3, 3)),
                     want.covariance[0], rtol=1e-12)
+
+
+def test_a_calibration_loaded_at_run_time_brings_its_channels(graph, tmp_path,
+                                                              calibration_file):
+    from magcal_msgs.srv import LoadCalibration
+    from sensor_msgs.msg import BatteryState, MagneticField
+
+    path, result = calibration_file
+    (term,) = result.interference
+    plain = tmp_path / 'plain.yaml'
+    save_calibration(plain, mounted_fit(0.0))
+    node = graph.corrector('/w', calibration_file=str(plain), reliable_input=True)
+    battery = _publisher(graph, BatteryState, '/battery_state')
+    client = graph.node.create_client(LoadCalibration, '/w/magnetometer_corrector/'
+                                      'load_calibration')
+    assert graph.spin_until(client.service_is_ready)
+    future = client.call_async(LoadCalibration.Request(path=str(path)))
+    assert graph.spin_until(future.done) and future.result().success, future.result()
+    assert graph.spin_until(lambda: battery.get_subscription_count() == 1)
+    for stamp in 10.0 + 0.1 * np.arange(11):
+        msg = BatteryState()
+        _stamp(msg, stamp)
+        msg.current = 30.0
+        battery.publish(msg)
+    assert graph.spin_until(lambda: node._regressors.received[term.name] == 11)
+    got = _corrected(graph, '/w')
+    mag = _publisher(graph, MagneticField, '/w/magnetic_field')
+    assert graph.spin_until(lambda: mag.get_subscription_count() == 1
+                            and graph.node.count_publishers('/w/magnetic_field/calibrated'))
+    raw = np.array([20e-6, -30e-6, 33e-6])
+    mag.publish(_reading(raw, 11.0))
+    assert graph.spin_until(lambda: got)
+    want = Correction(result, 'sensor').correct(raw, np.eye(3) * SIGMA_T2, regressors=[[30.0]],
+                                                regressor_slopes=[[0.0]])
+    field = got[0].magnetic_field
+    assert_allclose([field.x, field.y, field.z], want.field[0], rtol=0, atol=1e-20)
+    assert node._counts['readings_regressor_substituted'] == 0
