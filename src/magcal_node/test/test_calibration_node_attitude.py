@@ -74,17 +74,20 @@ def _stamp(msg, t: float) -> None:
     msg.header.stamp.nanosec = int(round((t % 1.0) * 1e9)) % 1_000_000_000
 
 
-def publish(node, messages, rate_per_s: float = 1500.0) -> None:
-    """Publish ``messages`` (see :func:`flight`) at about ``rate_per_s`` [1/s wall]."""
-    import rclpy
-    from sensor_msgs.msg import BatteryState, Imu, MagneticField
+class Publishers:
+    """The vehicle's three publishers: /imu/mag, /imu/data and /battery_state."""
 
-    pubs = {'mag': node.create_publisher(MagneticField, '/imu/mag', 100),
-            'imu': node.create_publisher(Imu, '/imu/data', 100),
-            'battery': node.create_publisher(BatteryState, '/battery_state', 100)}
-    time.sleep(1.0)      # discovery: the node's subscriptions match before the first message
-    start = time.monotonic()
-    for k, (t, kind, values) in enumerate(messages):
+    def __init__(self, node) -> None:
+        from sensor_msgs.msg import BatteryState, Imu, MagneticField
+
+        self.pubs = {'mag': node.create_publisher(MagneticField, '/imu/mag', 100),
+                     'imu': node.create_publisher(Imu, '/imu/data', 100),
+                     'battery': node.create_publisher(BatteryState, '/battery_state', 100)}
+
+    def publish(self, t: float, kind: str, values: np.ndarray) -> None:
+        """Publish one message of :func:`flight` (stamp [s], topic, values)."""
+        from sensor_msgs.msg import BatteryState, Imu, MagneticField
+
         if kind == 'mag':
             msg = MagneticField()
             msg.header.frame_id = 'imu_link'
@@ -98,7 +101,18 @@ def publish(node, messages, rate_per_s: float = 1500.0) -> None:
             msg = BatteryState()
             msg.current = float(values[0])
         _stamp(msg, t)
-        pubs[kind].publish(msg)
+        self.pubs[kind].publish(msg)
+
+
+def publish(node, messages, rate_per_s: float = 1500.0) -> None:
+    """Publish ``messages`` (see :func:`flight`) at about ``rate_per_s`` [1/s wall]."""
+    import rclpy
+
+    sink = Publishers(node)
+    time.sleep(1.0)      # discovery: the node's subscriptions match before the first message
+    start = time.monotonic()
+    for k, (t, kind, values) in enumerate(messages):
+        sink.publish(t, kind, values)
         ahead = start + k / rate_per_s - time.monotonic()
         if ahead > 0:
             time.sleep(ahead)
@@ -244,3 +258,86 @@ def test_magcal_calibrate_refuses_an_attitude_topic_of_another_type_in_one_line(
     assert ('attitude topic /imu/data is std_msgs/msg/String, not an attitude type '
             '(sensor_msgs/msg/Imu, ') in lines[0]
     assert lines[0].endswith('attitude topics seen: /ahrs/imu'), lines[0]
+
+
+class Vehicle:
+    """The flight of :func:`flight` as a stream, its load held steady until ``varying``."""
+
+    def __init__(self, rng_seed: int) -> None:
+        self.rng = np.random.default_rng(rng_seed)
+        field = igrf_ned(SITE, DATE)
+        self.world = np.array([field[1], field[0], -field[2]])
+        self.k = 0
+        self.varying = False
+        self.u_t: list[float] = []
+        self.u_v: list[float] = []
+
+    def step(self) -> list[tuple[float, str, np.ndarray]]:
+        """Advance 10 ms; return the messages (stamp [s], topic, values) of that step."""
+        t = 0.01 * self.k
+        self.k += 1
+        out = [(T0 + t + 0.004, 'imu', attitude(np.array([t + 0.004])).as_quat()[0])]
+        if self.k % 10 == 4:
+            u = float(np.float32(current(np.array([t]))[0] if self.varying else -12.0))
+            self.u_t.append(t)
+            self.u_v.append(u)
+            out.append((T0 + t, 'battery', np.array([u])))
+        if self.k % 2 == 0 and self.u_t and t - TAU_S >= self.u_t[0]:
+            stray = np.interp(t - TAU_S, self.u_t, self.u_v) * C_TRUE
+            raw = (attitude(np.array([t])).inv().apply(self.world)[0] @ A_TRUE.T + B_TRUE
+                   + stray + self.rng.normal(scale=NOISE_T, size=3))
+            out.append((T0 + t, 'mag', raw))
+        return out
+
+
+@pytest.mark.usefixtures('own_domain')
+def test_magcal_calibrate_asks_for_the_load_to_vary_then_commits_once_nothing_is_open(
+        tmp_path):
+    """A steady load first: the guidance asks for the motors; once they vary, it commits."""
+    import json
+
+    import rclpy
+
+    from magcal_msgs.msg import CalibrationStatus
+    from magcal_node.cli.ros_graph import client_node
+    from magcal_node.ingest.attitude_samples import LOAD
+
+    out = tmp_path / 'cal.yaml'
+    vehicle = Vehicle(rng_seed=5)
+    with client_node('vehicle_stream') as node:
+        statuses = []
+        node.create_subscription(CalibrationStatus, '/magcal_calibrate/status',
+                                 statuses.append, 10)
+        sink = Publishers(node)
+        proc = subprocess.Popen(
+            [sys.executable, '-m', 'magcal_node.cli', 'calibrate', '--attitude', '/imu/data',
+             '--current', '/battery_state', '--site', '55.625,11.672,80', '--date',
+             DATE.isoformat(), '--attitude-std', '0', '--field-model-std', '0', '--json',
+             '--out', str(out), '--timeout', '50'], stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE, stdin=subprocess.DEVNULL, text=True, env=dict(os.environ))
+        asked = None
+        start = time.monotonic()
+        try:
+            while proc.poll() is None and time.monotonic() - start < 60.0:
+                for stamp, kind, values in vehicle.step():
+                    sink.publish(stamp, kind, values)
+                rclpy.spin_once(node, timeout_sec=0.004)
+                if asked is None and statuses and statuses[-1].running_residual > 0.0 \
+                        and f'next: {LOAD}' in statuses[-1].message:
+                    asked = statuses[-1].message   # a fit says so: the motors run now
+                    vehicle.varying = True
+            stdout, stderr = proc.communicate(timeout=30)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+    assert asked is not None and ('the coupling of /battery_state:current is still '
+                                  'undetermined') in asked, asked
+    assert proc.returncode == 0, stderr
+    result = json.loads(stdout)
+    assert result['success'] and result['method'] == 'attitude'
+    assert result['guidance'] == [] and f'c_{NAME}' not in result['unobservable']
+    for i, axis in enumerate('xyz'):
+        key = f'c_{NAME}_{axis}'
+        assert abs(result['parameters'][key] - C_TRUE[i]) < 4 * result['std'][key], key
+    assert [t['source'] for t in result['interference']] == ['/battery_state:current']
+    assert out.is_file() and result['path'] == str(out.resolve())
