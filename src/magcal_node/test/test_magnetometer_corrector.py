@@ -239,6 +239,8 @@ def test_diagnostics_name_the_node_and_say_a_missing_temperature_costs(
     ({}, 'calibration_file is not set'),
     ({'output_frame': 'reference'}, 'has none (reference_frame_id)'),
     ({'output_frame': 'body'}, 'output_frame must be one of sensor, reference'),
+    ({'interference_sources': ['battery']},
+     "interference_sources: 'battery' is no NAME=TOPIC[:FIELD]"),
 ])
 def test_a_bad_configuration_is_one_line_and_exit_1(params, fragment, tmp_path, run_domain):
     from magcal_node.cli.ros_graph import ros_args
