@@ -49,8 +49,13 @@ def current(t: np.ndarray) -> np.ndarray:
     return -(12.0 + 8.0 * np.sin(2 * math.pi * t / 4.1) + 5.0 * (np.floor(t / 1.7) % 2))
 
 
-def flight(rng_seed: int, duration_s: float) -> list[tuple[float, str, np.ndarray]]:
-    """Return the messages (stamp [s], topic, values) of a flight, in stamp order."""
+def flight(rng_seed: int, duration_s: float, fixes: bool = False
+           ) -> list[tuple[float, str, np.ndarray]]:
+    """Return the messages (stamp [s], topic, values) of a flight, in stamp order.
+
+    The battery's voltage [V] varies apart from its current and couples to nothing; with
+    ``fixes``, a NavSatFix at the site every second.
+    """
     rng = np.random.default_rng(rng_seed)
     field = igrf_ned(SITE, DATE)
     world = np.array([field[1], field[0], -field[2]])
@@ -65,7 +70,11 @@ def flight(rng_seed: int, duration_s: float) -> list[tuple[float, str, np.ndarra
            + rng.normal(scale=NOISE_T, size=(t_mag.size, 3)))
     out = [(T0 + t, 'mag', v) for t, v in zip(t_mag, raw)]
     out += [(T0 + t, 'imu', q) for t, q in zip(t_att, attitude(t_att).as_quat())]
-    out += [(T0 + t, 'battery', np.array([v])) for t, v in zip(t_cur, u)]
+    volts = 15.0 + 0.8 * np.sin(2 * math.pi * t_cur / 5.3 + 0.5)
+    out += [(T0 + t, 'battery', np.array([v, w])) for t, v, w in zip(t_cur, u, volts)]
+    if fixes:
+        site = np.array([SITE.latitude_deg, SITE.longitude_deg, SITE.altitude_m])
+        out += [(T0 + t, 'fix', site) for t in np.arange(-1.0, duration_s + 1.0, 1.0)]
     return sorted(out, key=lambda m: m[0])
 
 
@@ -78,15 +87,16 @@ class Publishers:
     """The vehicle's three publishers: /imu/mag, /imu/data and /battery_state."""
 
     def __init__(self, node) -> None:
-        from sensor_msgs.msg import BatteryState, Imu, MagneticField
+        from sensor_msgs.msg import BatteryState, Imu, MagneticField, NavSatFix
 
         self.pubs = {'mag': node.create_publisher(MagneticField, '/imu/mag', 100),
                      'imu': node.create_publisher(Imu, '/imu/data', 100),
-                     'battery': node.create_publisher(BatteryState, '/battery_state', 100)}
+                     'battery': node.create_publisher(BatteryState, '/battery_state', 100),
+                     'fix': node.create_publisher(NavSatFix, '/fix', 10)}
 
     def publish(self, t: float, kind: str, values: np.ndarray) -> None:
         """Publish one message of :func:`flight` (stamp [s], topic, values)."""
-        from sensor_msgs.msg import BatteryState, Imu, MagneticField
+        from sensor_msgs.msg import BatteryState, Imu, MagneticField, NavSatFix
 
         if kind == 'mag':
             msg = MagneticField()
@@ -97,9 +107,15 @@ class Publishers:
             msg.header.frame_id = 'base_link'
             o = msg.orientation
             o.x, o.y, o.z, o.w = map(float, values)
+        elif kind == 'fix':
+            msg = NavSatFix()
+            msg.status.status = msg.status.STATUS_FIX
+            msg.latitude, msg.longitude, msg.altitude = map(float, values)
         else:
             msg = BatteryState()
             msg.current = float(values[0])
+            if len(values) > 1:
+                msg.voltage = float(values[1])
         _stamp(msg, t)
         self.pubs[kind].publish(msg)
 
@@ -129,14 +145,14 @@ def own_domain(fresh_domain, monkeypatch) -> int:
     return domain
 
 
-def start_node(tmp_path, **params):
+def start_node(tmp_path, log: str = 'calibration_node', **params):
     """Start a calibration node in attitude mode on /imu/mag; return its NodeProcess."""
     from magcal_node.cli.ros_graph import NodeProcess, ros_args
 
     params = {'reference': 'attitude', 'attitude_topic': '/imu/data', 'output_dir':
               str(tmp_path), 'attitude_std_deg': 0.0, 'field_model_std_T': 0.0,
               **SITE_PARAMS, **params}
-    return NodeProcess('calibration_node', 'magcal_node', 'calibration_node',
+    return NodeProcess(log, 'magcal_node', 'calibration_node',
                        ros_args('calibration_node', '', params, {'magnetic_field': '/imu/mag'}),
                        tmp_path / 'logs', env=dict(os.environ))
 
@@ -341,3 +357,61 @@ def test_magcal_calibrate_asks_for_the_load_to_vary_then_commits_once_nothing_is
         assert abs(result['parameters'][key] - C_TRUE[i]) < 4 * result['std'][key], key
     assert [t['source'] for t in result['interference']] == ['/battery_state:current']
     assert out.is_file() and result['path'] == str(out.resolve())
+
+
+@pytest.mark.usefixtures('own_domain')
+def test_a_node_killed_mid_flight_resumes_from_its_journal_with_fixes_and_two_channels(
+        tmp_path):
+    """SIGKILL, then the same journal: every reading the last status counted is back.
+
+    The position comes from a NavSatFix topic (no site), and the second channel is a
+    ``TOPIC:FIELD`` (the battery's voltage, typed from the graph) that couples to nothing.
+    """
+    from magcal_msgs.msg import CalibrationStatus
+    from magcal_msgs.srv import GetCalibration
+    from magcal_node.cli.ros_graph import call_service, client_node, service_available, \
+        spin_until
+
+    params = dict(position_topic='/fix', journal=str(tmp_path / 'flight.journal'),
+                  current_topics=['/battery_state', '/battery_state:voltage'],
+                  fit_period_s=0.0, date=DATE.isoformat())
+    proc = start_node(tmp_path, **params)
+    service = '/calibration_node/get_calibration'
+    try:
+        with client_node('vehicle_journal') as node:
+            statuses = []
+            node.create_subscription(CalibrationStatus, '/calibration_node/status',
+                                     statuses.append, 10)
+            spin_until(node, lambda: service_available(node, service), 30.0, service,
+                       proc.check_running)
+            messages = flight(rng_seed=8, duration_s=16.0, fixes=True)
+            publish(node, messages)
+            sent = sum(1 for m in messages if m[1] == 'mag')
+            before = wait_for_status(node, statuses, lambda s: s.samples == sent, 3.0)
+            assert before is not None and before.samples >= 0.5 * sent, before
+            assert 'positions 0 ' not in before.message, before.message
+            proc.process.kill()
+            proc.process.wait(timeout=10)
+            proc.stop()
+            statuses.clear()
+            proc = start_node(tmp_path, log='calibration_node_again', **params)
+            spin_until(node, lambda: service_available(node, service), 30.0, service,
+                       proc.check_running)
+            after = wait_for_status(node, statuses, lambda s: True, 10.0)
+            response = call_service(node, GetCalibration, service,
+                                    GetCalibration.Request(refit=True), timeout=60.0)
+    finally:
+        proc.stop()
+    assert after is not None and after.samples >= before.samples, (before, after)
+    assert 'positions 0' not in after.message and '/battery_state:voltage 0 values' not in \
+        after.message, after.message
+    assert response.success, response.message
+    cal = response.calibration
+    n = len(cal.parameter_names)
+    std = dict(zip(cal.parameter_names, np.sqrt(np.diag(np.reshape(cal.covariance, (n, n))))))
+    value = dict(zip(cal.parameter_names, cal.parameter_values))
+    for i, axis in enumerate('xyz'):
+        key = f'c_{NAME}_{axis}'
+        assert abs(value[key] - C_TRUE[i]) < 4 * std[key], key
+        key = f'c_battery_state_voltage_{axis}'
+        assert abs(value[key]) < 4 * std[key], key

@@ -9,7 +9,7 @@ Duck-typed on the message fields (rclpy's messages, or the ones rosbags deserial
   ``nav_msgs/msg/Odometry``. Quaternions (x, y, z, w) map the body frame (``base_link``, FLU)
   into the world frame (ENU), REP-103/105.
 - Position: ``sensor_msgs/msg/NavSatFix`` (latitude and longitude [deg], altitude [m]; a
-  message whose status is ``STATUS_NO_FIX`` (-1) has none).
+  message whose status is ``STATUS_NO_FIX`` (-1) has none; a NaN altitude is taken as 0 m).
 - Regressor channels (:func:`parse_channel`): ``TOPIC`` (a ``sensor_msgs/msg/BatteryState``:
   its ``current`` [A], negative while discharging as the message defines it, kept as it is) or
   ``TOPIC:FIELD``, a numeric field of any message, dotted for a nested one
@@ -32,6 +32,8 @@ POSE_STAMPED = 'geometry_msgs/msg/PoseStamped'
 ODOMETRY = 'nav_msgs/msg/Odometry'
 NAV_SAT_FIX = 'sensor_msgs/msg/NavSatFix'
 BATTERY_STATE = 'sensor_msgs/msg/BatteryState'
+#: NavSatStatus.STATUS_NO_FIX.
+NO_FIX = -1
 
 
 class AttitudeTypeError(SourceError):
@@ -84,9 +86,13 @@ def attitude_of(msg, type_name: str) -> Optional[tuple[float, float, float, floa
 
 
 def position_of(msg) -> Optional[tuple[float, float, float]]:
-    """Return (latitude [deg], longitude [deg], altitude [m]) of a NavSatFix, or None."""
+    """Return (latitude [deg], longitude [deg], altitude [m]) of a NavSatFix, or None.
+
+    None for ``STATUS_NO_FIX`` (-1) or a NaN latitude or longitude; ``STATUS_UNKNOWN`` (-2,
+    Jazzy's default, left by drivers that do not fill it) with a position is taken.
+    """
     status = getattr(getattr(msg, 'status', None), 'status', 0)
-    if status < 0:
+    if status == NO_FIX:
         return None
     values = (float(msg.latitude), float(msg.longitude), float(msg.altitude))
     if not all(math.isfinite(v) for v in values[:2]):
@@ -129,8 +135,10 @@ def parse_channel(text: str) -> Channel:
     (:func:`magcal_node.regressors.parse_source`, the corrector's rule).
     """
     spec = str(text).strip()
-    _, sep, _ = spec.partition(':')
+    _, sep, given = spec.partition(':')
     try:
+        if sep and not given.strip():
+            raise RegressorSourceError(f'{spec!r} names no field after the colon')
         topic, field = parse_source(spec)
     except RegressorSourceError as err:
         raise SourceError(f'a current channel is TOPIC (a sensor_msgs/msg/BatteryState) or '
