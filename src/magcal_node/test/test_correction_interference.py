@@ -218,3 +218,34 @@ def test_sources_and_fields():
                             ('name', 'is no number')):
         with pytest.raises(RegressorSourceError, match=fragment):
             field_value(msg, field)
+
+
+def test_an_orsted_model_takes_the_stray_field_out_of_the_raw_reading(
+        orsted_calibration, interference_calibration):
+    (term,) = interference_calibration.interference
+    base = orsted_calibration
+    p = len(base.parameter_names)
+    cov = np.zeros((p + 4, p + 4))
+    cov[:p, :p] = base.covariance
+    cov[p:, p:] = interference_calibration.covariance[12:, 12:]
+    result = dataclasses.replace(
+        base, parameter_names=list(base.parameter_names)
+        + interference_calibration.parameter_names[12:],
+        parameters=np.concatenate([base.parameters, interference_calibration.parameters[12:]]),
+        covariance=cov, interference=[term])
+    raw = np.array([[20e-6, -35e-6, 30e-6], [-40e-6, 10e-6, 25e-6]])
+    time, t_s, t_a = np.array([4000.0, 9000.0]), np.array([31.0, 5.0]), np.array([40.0, 12.0])
+    u = np.array([[22.0], [np.nan]])
+    correction = Correction(result, 'sensor')
+    got = correction.correct(raw, time_s=time, temperature_sensor_C=t_s,
+                             temperature_electronics_C=t_a, regressors=u)
+    rotation = polar_split(result.matrix).rotation
+    want = result.calibrate(raw, time, t_s, t_a, regressors=u) @ rotation
+    assert_allclose(got.field, want, rtol=0, atol=1e-18)
+    # the term's own covariance adds to the model's: more than without the term
+    alone = Correction(base, 'sensor').correct(
+        raw - np.where(np.isnan(u), term.reference_value, u) * term.coefficient, time_s=time,
+        temperature_sensor_C=t_s, temperature_electronics_C=t_a)
+    assert_allclose(alone.field, got.field, rtol=0, atol=1e-18)
+    assert np.all(np.trace(got.covariance, axis1=1, axis2=2)
+                  > np.trace(alone.covariance, axis1=1, axis2=2))
