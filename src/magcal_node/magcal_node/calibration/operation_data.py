@@ -50,6 +50,9 @@ class OperationData:
     frame_id: str = ''
     reference_frame_id: str = 'base_link'
     units: str = 'T'
+    #: 1-sigma of a bias common to every attitude, per axis [rad]: the fit cannot tell it
+    #: from the mounting, so it widens the matrix's covariance (not its bound).
+    attitude_bias_std_rad: float = 0.0
 
     @property
     def n_samples(self) -> int:

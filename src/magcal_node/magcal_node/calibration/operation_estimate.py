@@ -28,7 +28,7 @@ from numpy.typing import NDArray
 from scipy import stats
 
 from .operation_solver import (
-    accumulate, Channel, delay_normal, delay_scan, design, inverse_covariances,
+    accumulate, block_scores, Channel, delay_normal, delay_scan, design, inverse_covariances,
     mahalanobis2, Noise, Normal, residual_covariance_trace, residual_sum2, solve_linear,
     solve_scaled)
 from .robust import REJECT_ALPHA, REJECT_K
@@ -41,6 +41,12 @@ CHI3_MEDIAN = math.sqrt(float(stats.chi2.ppf(0.5, 3)))
 MAX_ITERATIONS = 30
 #: Times the inliers are re-judged at most.
 REJUDGE_MAX = 3
+#: Consecutive time blocks of the residual-correlation check, and the fewest readings in one.
+CORRELATION_BLOCKS = 32
+CORRELATION_MIN_READINGS = 50
+#: Mean variance ratio (block sandwich over model covariance) above which the residuals
+#: count as correlated in time and the sandwich covariance is reported.
+CORRELATION_RATIO = 1.5
 
 
 def distance_cut(n: int) -> float:
@@ -308,3 +314,28 @@ def estimate(prob: Problem, estimated: Sequence[bool], robust: bool, rcond: floa
         estimated[more] = False
         fit, _ = estimate(prob, estimated, robust, rcond, previous=fit)
     return fit, held + more
+
+
+def correlation_check(prob: Problem, fit: Fit, info: NDArray[np.float64], s2: float
+                      ) -> tuple[float, Optional[NDArray[np.float64]]]:
+    """Return (ratio, sandwich covariance) of the residual's correlation in time.
+
+    The scores ``J^T W r`` summed over :data:`CORRELATION_BLOCKS` consecutive time blocks
+    estimate the information the residuals really carry (batch means): the sandwich
+    ``F^-1 (sum_b g_b g_b^T) F^-1`` is the covariance whatever their correlation within a
+    block. ``ratio`` is its mean variance over the model covariance's ``s^2 F^-1``, in the
+    whitened metric (``tr(F cov) / (p s^2)``, 1 for independent residuals); None and NaN
+    when the readings are too few for the blocks.
+    """
+    n = prob.raw.shape[0]
+    nb = CORRELATION_BLOCKS
+    if n < nb * CORRELATION_MIN_READINGS:
+        return math.nan, None
+    edges = [int(round(j * n / nb)) for j in range(nb + 1)]
+    scores = block_scores(fit.x, prob.raw, fit.winv, fit.weight, fit.theta, prob.channels,
+                          prob.time, fit.delays, fit.estimated, edges)
+    meat = scores.T @ scores
+    inv = np.linalg.inv(info)
+    sandwich = inv @ meat @ inv
+    ratio = float(np.trace(info @ sandwich)) / (info.shape[0] * max(s2, 1e-300))
+    return ratio, sandwich

@@ -22,7 +22,8 @@ from .models import AXES, LINEAR12_NAMES, linear_parameters
 from .mounting import name_mounting, sensor_convention
 from .operation_data import (body_reference, check_quaternions, finite_number,
                              MIN_READINGS, OperationData)
-from .operation_estimate import estimate, Fit, fisher, Problem
+from .operation_estimate import (correlation_check, CORRELATION_RATIO, estimate, Fit, fisher,
+                                 Problem)
 from .operation_report import operation_figures
 from .operation_solver import Channel
 from .result import CalibrationResult
@@ -322,6 +323,19 @@ def assemble(data: OperationData, prep: Prepared, prob: Problem, fit: Fit,
     transform[:12, :12] = inversion_jacobian(matrix)
     bound = transform @ inv[np.ix_(perm, perm)] @ transform.T
     cov = s2 * bound
+    ratio, sandwich = correlation_check(prob, fit, info, s2)
+    if sandwich is not None and ratio > CORRELATION_RATIO:
+        # residuals correlated in time (a drifting attitude bias, a field the model
+        # lacks): the blocks' scores, not the model, say what the data determine
+        cov = transform @ sandwich[np.ix_(perm, perm)] @ transform.T
+        warnings.append(warning('correlated_residual', ratio=ratio))
+    bias = finite_number(getattr(data, 'attitude_bias_std_rad', 0.0), 'attitude_bias_std_rad')
+    if bias > 0.0:
+        # a bias common to every attitude turns the body frame, dM = -[d]x M: the
+        # mounting cannot tell it from its own rotation (budget, not in the bound)
+        for axis in np.eye(3):
+            column = (-np.cross(axis, matrix.T).T).ravel()
+            cov[:9, :9] += bias ** 2 * np.outer(column, column)
     params = np.concatenate([linear_parameters(matrix, offset)] + [
         np.concatenate([coeff[j], [fit.delays[j]] if fit.estimated[j] else []])
         for j in range(k)])
@@ -338,6 +352,8 @@ def assemble(data: OperationData, prep: Prepared, prob: Problem, fit: Fit,
     sig2 = sigma_eq2(cal_acc, np.linalg.norm(ref_acc, axis=1))
     figures = operation_figures(prob, fit, matrix, calibrated, prep.attitude,
                                 prep.field_world, blocks)
+    figures['correlation_ratio'] = ratio
+    figures['attitude_bias_std_rad'] = bias
     gain2 = float(np.trace(matrix @ matrix.T)) / 3.0
     floor_t = math.sqrt(fit.noise.raw ** 2 * gain2 + figures['attitude_share_T'] ** 2
                         + figures['field_model_share_T'] ** 2)

@@ -10,7 +10,8 @@ the mounting (an autopilot's standard orientation, in the ``'frd'`` convention o
 :mod:`.mounting`, turned a little further by ``misalignment_deg``). The current's logged
 samples (``current_rate_hz``) are the truth: the stray field is their linear interpolation at
 ``t - tau``, as the fit models it. The logged attitude carries a white error of
-``attitude_std_rad`` per axis and, with ``attitude_bias_rad``, a constant bias. Pure numpy.
+``attitude_std_rad`` per axis and, with ``attitude_bias_rad`` [rad] per axis, a bias: constant,
+or with ``bias_period_s`` a slow sine of that amplitude and period. Pure numpy.
 """
 
 from __future__ import annotations
@@ -53,6 +54,7 @@ class OperationTruth:
 def simulate_operation(n: int = 20000, rate_hz: float = 50.0, rng_seed: int = 1, *,
                        noise_std: float = 100e-9, attitude_std_rad: float = 0.002,
                        attitude_bias_rad: Optional[NDArray[np.float64]] = None,
+                       bias_period_s: float = 0.0,
                        offset: NDArray[np.float64] = np.array([25e-6, -12e-6, 40e-6]),
                        soft_iron: Optional[NDArray[np.float64]] = None,
                        mounting_name: str = 'YAW_45', misalignment_deg: float = 1.5,
@@ -110,7 +112,12 @@ def simulate_operation(n: int = 20000, rate_hz: float = 50.0, rng_seed: int = 1,
            + rng.normal(0.0, noise_std, (n, 3)))
     error = rng.normal(0.0, attitude_std_rad, (n, 3))
     if attitude_bias_rad is not None:
-        error = error + np.asarray(attitude_bias_rad, float)
+        bias = np.broadcast_to(np.asarray(attitude_bias_rad, float), (3,))
+        if bias_period_s:
+            phase = np.array([0.0, 2.1, 4.2])
+            error = error + bias * np.sin(2 * np.pi * t[:, None] / bias_period_s + phase)
+        else:
+            error = error + bias
     logged = truth_att * Rotation.from_rotvec(error)
     data = OperationData(
         raw=raw, time=t, attitude=logged.as_quat(), field_world=field_world,

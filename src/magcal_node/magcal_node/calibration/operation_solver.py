@@ -347,3 +347,26 @@ def residual_sum2(x, raw, weight, theta) -> float:
         resid = raw[lo:hi] - x[lo:hi] @ theta.T
         total += float(weight[lo:hi] @ np.einsum('ij,ij->i', resid, resid))
     return total
+
+
+def block_scores(x, raw, winv, weight, theta, channels: Sequence[Channel], time, delays,
+                 estimated, edges: Sequence[int]) -> NDArray[np.float64]:
+    """Return each time block's score (nb, 3P + K_est): ``sum J^T W r`` over its samples.
+
+    The Jacobian columns are the design's (``e_a x_p``) and the estimated delays'
+    (``-c_k du_k/dt``), in the order of :func:`delay_normal` and :func:`normal_matrix`.
+    """
+    p = x.shape[1]
+    idx = [k for k in range(len(channels)) if estimated[k]]
+    out = np.zeros((len(edges) - 1, 3 * p + len(idx)))
+    coeff = theta[:, 4:].T
+    for j in range(len(edges) - 1):
+        for lo in range(edges[j], edges[j + 1], BLOCK):
+            hi = min(lo + BLOCK, edges[j + 1])
+            resid = raw[lo:hi] - x[lo:hi] @ theta.T
+            wr = _apply(winv[lo:hi] * weight[lo:hi, None], resid)
+            out[j, :3 * p] += (x[lo:hi].T @ wr).T.reshape(-1)
+            for m, k in enumerate(idx):
+                du = channels[k].rate_at(time[lo:hi], delays[k])
+                out[j, 3 * p + m] -= float(du @ (wr @ coeff[k]))
+    return out

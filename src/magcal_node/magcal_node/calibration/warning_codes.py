@@ -45,6 +45,10 @@ WARNING_MESSAGES: dict[str, str] = {
     'reference_std_exceeds_residual': (
         'the attitude std ({attitude:.3g} rad) and field-model std ({model:.3g} T) alone '
         'explain more than the residual: they are overstated, and the raw noise is floored'),
+    'correlated_residual': ("the residuals are correlated in time (the blocks' scores carry "
+                            '{ratio:.3g} x the variance the noise model gives: a drifting '
+                            'attitude bias, or a field the model lacks): the 1-sigma come '
+                            'from the blocks'),
     'mounting_ambiguous': ('the mounting is not clearly {name}: {other} fits nearly as well '
                            '(confidence ratio {ratio:.3g}, below 2)'),
 }
