@@ -28,7 +28,6 @@ PARAMETERS: list[tuple[str, object, str]] = [
     ('tle_file', '', 'A file holding the TLE (overrides tle when set).'),
     ('days', 1.0, 'Length of the session [days of sim time].'),
     ('period_s', 1.0, 'Reading period of every per-reading stream [s].'),
-    ('temperature_every', 10, 'Readings per temperature message (one in N).'),
     ('start_unix_s', 0.0, 'UTC Unix time of reading 0 [s] (0: the TLE epoch).'),
     ('attitude', 'spin', "Spacecraft attitude: 'nadir' or 'spin' (nadir turned about z)."),
     ('spin_period_s', 600.0, 'Spin period about the nadir axis [s] (attitude spin).'),

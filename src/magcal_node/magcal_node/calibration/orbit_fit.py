@@ -378,6 +378,23 @@ class OrbitWindowFit:
         """Return the window's mid time [s]."""
         return 0.5 * (self.start + self.stop)
 
+    def at_epoch(self, epoch: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Return every parameter and its 1-sigma with b0 and S0 referred to ``epoch`` [s].
+
+        ``b0_i + bt_i (epoch - t_ref)`` and ``S0_i + St_i (epoch - t_ref)``, their variance
+        from the scalar fit's covariance (correlations included).
+        """
+        values, std = self.values.copy(), self.std.copy()
+        cov = self.scalar.covariance
+        dt = float(epoch) - self.scalar.reference_time
+        names = self.scalar.names
+        for static, drift in (('b0', 'bt'), ('S0', 'St')):
+            for axis in '123':
+                i, k = names.index(f'{static}_{axis}'), names.index(f'{drift}_{axis}')
+                values[i] += dt * values[k]
+                std[i] = float(np.sqrt(cov[i, i] + dt * dt * cov[k, k] + 2 * dt * cov[i, k]))
+        return values, std
+
     def to_dict(self) -> dict:
         """Return the window as plain JSON/YAML types (SI units)."""
         return {'start_s': self.start, 'stop_s': self.stop, 'readings': self.n_readings,
@@ -400,8 +417,13 @@ def orbit_parameter_units(names: Sequence[str]) -> list[str]:
 
 def fit_orbit_window(data: OrbitData, reference_temperature_C: float = 20.0
                      ) -> OrbitWindowFit:
-    """Fit one window: the scalar fit (epoch: its first reading), then the vector fit."""
-    scalar = fit_orbit_scalar(data, reference_time=float(data.time[0]),
+    """Fit one window: the scalar fit (epoch: the window's mid time), then the vector fit.
+
+    At the mid time b0 and S0 are least correlated with their drifts bt and St, and a
+    trend over windows compares each window's parameters where they are best known.
+    """
+    mid = 0.5 * (float(data.time[0]) + float(data.time[-1]))
+    scalar = fit_orbit_scalar(data, reference_time=mid,
                               reference_temperature_C=reference_temperature_C)
     vector = fit_orbit_vector(data, scalar)
     return OrbitWindowFit(float(data.time[0]), float(data.time[-1]), len(data.time), scalar,

@@ -10,9 +10,12 @@ its own (:mod:`.orbit_fit` for the orbit scenario), and then, per parameter:
 - the **drift check**: a window whose value differs from the previous window's by more than
   ``threshold`` times their combined 1-sigma, ``|p_i - p_{i-1}| > k sqrt(s_i^2 +
   s_{i-1}^2)``, gets a ``parameter_drift`` warning naming the parameter, the windows and the
-  difference in sigmas. ``k`` is 4 by default: the tests' level for "within the
-  uncertainty", so that with tens of parameters an unchanged sensor is not flagged by
-  chance (at k = 1 a third of the parameters would be).
+  difference in sigmas. Parameters a model lets drift within a window (the Ørsted b0 and S0
+  with their bt and St) are compared where both windows' models meet, at their common
+  boundary (:func:`compare_windows`): there an unchanged sensor's two fits agree. ``k`` is
+  4 by default: the tests' level for "within the uncertainty", so that with tens of
+  parameters an unchanged sensor is not flagged by chance (at k = 1 a third of the
+  parameters would be).
 """
 
 from __future__ import annotations
@@ -117,16 +120,30 @@ class Drift:
                 f'{self.window} ({self.sigmas:.1f} combined sigma)')
 
 
+def compare_windows(names: Sequence[str], before: NDArray[np.float64],
+                    before_std: NDArray[np.float64], after: NDArray[np.float64],
+                    after_std: NDArray[np.float64], threshold: float = DRIFT_SIGMA
+                    ) -> list[Drift]:
+    """Return the drifts between consecutive windows, row i of ``before`` against ``after``.
+
+    Row i holds window i (``before``) and window i + 1 (``after``), each as the caller refers
+    them (e.g. both at their common boundary); a drift is reported for window i + 1.
+    """
+    before, after = np.asarray(before, dtype=float), np.asarray(after, dtype=float)
+    combined = np.sqrt(np.asarray(before_std, dtype=float) ** 2
+                       + np.asarray(after_std, dtype=float) ** 2)
+    out = []
+    for i in range(before.shape[0]):
+        diff = after[i] - before[i]
+        sigmas = np.abs(diff) / combined[i]
+        for j in np.flatnonzero(sigmas > threshold):
+            out.append(Drift(str(names[j]), i + 1, float(diff[j]), float(sigmas[j])))
+    return out
+
+
 def drift_check(names: Sequence[str], values: NDArray[np.float64], std: NDArray[np.float64],
                 threshold: float = DRIFT_SIGMA) -> list[Drift]:
     """Return the drifts of ``values`` (windows, parameters) beyond ``threshold`` sigmas."""
     values = np.asarray(values, dtype=float)
     std = np.asarray(std, dtype=float)
-    out = []
-    for w in range(1, values.shape[0]):
-        diff = values[w] - values[w - 1]
-        combined = np.sqrt(std[w] ** 2 + std[w - 1] ** 2)
-        sigmas = np.abs(diff) / combined
-        for j in np.flatnonzero(sigmas > threshold):
-            out.append(Drift(str(names[j]), w, float(diff[j]), float(sigmas[j])))
-    return out
+    return compare_windows(names, values[:-1], std[:-1], values[1:], std[1:], threshold)

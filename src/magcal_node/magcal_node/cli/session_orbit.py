@@ -31,7 +31,7 @@ from typing import Optional
 import numpy as np
 
 from ..calibration.errors import MagcalError
-from ..calibration.windows import drift_check, parse_window, split_windows, trend
+from ..calibration.windows import compare_windows, parse_window, split_windows, trend
 
 #: Sim seconds per wall second by default: a day in about 2.5 minutes.
 ORBIT_SPEED = 600.0
@@ -144,7 +144,17 @@ def fit_session(data, window_s) -> dict:
     mids = np.array([w.mid for w in windows])
     units = orbit_parameter_units(names)
     trends = [trend(n, mids, values[:, j], std[:, j]) for j, n in enumerate(names)]
-    drifts = drift_check(names, values, std)
+    # consecutive windows compared at their common boundary (b0, S0 referred there)
+    pairs = [(windows[i].at_epoch(0.5 * (windows[i].stop + windows[i + 1].start)),
+              windows[i + 1].at_epoch(0.5 * (windows[i].stop + windows[i + 1].start)))
+             for i in range(len(windows) - 1)]
+    if pairs:
+        drifts = compare_windows(names, np.array([a[0] for a, _ in pairs]),
+                                 np.array([a[1] for a, _ in pairs]),
+                                 np.array([b[0] for _, b in pairs]),
+                                 np.array([b[1] for _, b in pairs]))
+    else:
+        drifts = []
     unit_of = dict(zip(names, units))
     return {
         'success': all(w.scalar.converged for w in windows),
