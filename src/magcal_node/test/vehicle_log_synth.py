@@ -157,7 +157,11 @@ def _fmt_record(type_id: int, name: str, fmt: str, columns: str) -> bytes:
 
 
 def applied_field_mg(sim: Flight, params: dict = AP_PARAMS) -> tuple[np.ndarray, np.ndarray]:
-    """Return (logged MagX..Z, logged motor offsets) [mG] as AP_Compass computes them."""
+    """Return (logged MagX..Z, logged motor offsets) [mG] as AP_Compass computes them.
+
+    The current of the motor term is the BAT current last logged before the reading (the
+    battery monitor's latest value): the flight's t_bat must start before t_mag.
+    """
     raw_mg = sim.raw * 1e7
     ofs = np.array([params[f'COMPASS_OFS_{a}'] for a in 'XYZ'])
     dia = [params[f'COMPASS_DIA_{a}'] for a in 'XYZ']
@@ -165,7 +169,8 @@ def applied_field_mg(sim: Flight, params: dict = AP_PARAMS) -> tuple[np.ndarray,
     matrix = np.array([[dia[0], odi[0], odi[1]], [odi[0], dia[1], odi[2]],
                        [odi[1], odi[2], dia[2]]]) * params['COMPASS_SCALE']
     mot = np.array([params[f'COMPASS_MOT_{a}'] for a in 'XYZ'])
-    motor = np.interp(sim.t_mag, sim.t_bat, sim.current)[:, None] * mot
+    held = sim.current[np.searchsorted(sim.t_bat, sim.t_mag, side='right') - 1]
+    motor = held[:, None] * mot  # the battery monitor's latest current, as AP_Compass
     logged = (raw_mg + ofs) @ matrix.T + motor
     return np.trunc(logged), np.trunc(motor)
 

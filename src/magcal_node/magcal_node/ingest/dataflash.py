@@ -21,7 +21,9 @@ AP_Logger's ``Write_Compass_instance``: the logged ``MagX..Z`` is the driver's f
 ``mag = S D (m + ofs) + mot`` with ``ofs`` = ``COMPASS_OFSn_*``, ``S`` = ``COMPASS_SCALEn``
 (only when within 0.85..1.4, as ``have_scale_factor``), ``D`` the symmetric matrix of
 ``COMPASS_DIAn_*`` (diagonal; zero means 1) and ``COMPASS_ODIn_*`` (off-diagonal), and ``mot``
-the motor compensation logged as ``MOfsX..Z`` (``MOX..Z`` in newer logs). The reader returns
+the motor compensation logged as ``MOfsX..Z`` (``MOX..Z`` in newer logs; with
+``COMPASS_MOTCT`` 2 recomputed as ``COMPASS_MOTn`` times the BAT/0 current where that agrees
+with the logged whole milligauss). The reader returns
 ``m = (S D)^-1 (mag - mot) - ofs``, with each parameter's value at the reading's time (the
 ``PARM`` messages). The logged ``OfsX..Z`` (whole milligauss) are checked against the
 parameters; where they disagree (offsets learnt in flight without a ``PARM`` message) the
@@ -33,7 +35,8 @@ rotated frame, so a fitted mounting is the error of ``COMPASS_ORIENT``/``AHRS_OR
 not the sensor's mounting on the board); the truncation of the logged field, offsets and
 motor terms to whole milligauss (100 nT: the reader takes each truncated value for the
 middle of its interval, which removes the 50 nT bias of the truncation and leaves its 29 nT
-rms); the averaging of the driver's samples between two
+rms; a logged motor term it cannot recompute keeps, under a steady load, up to 50 nT of its
+truncation in the fitted offsets); the averaging of the driver's samples between two
 log entries; a heater compensation (``HAL_HEATER_MAG_OFFSET`` boards); and firmware before
 about 3.6, which added the motor term before ``D`` (the order matters only when ``mot`` is not
 zero).
@@ -226,8 +229,8 @@ class DataFlashLog(VehicleLog):
         suffix, state_note = self._state_suffix(priority, time)
         logged = untruncate(np.stack([rows['MagX'], rows['MagY'], rows['MagZ']], axis=1))
         mot_names = ('MOfsX', 'MOfsY', 'MOfsZ') if 'MOfsX' in rows else ('MOX', 'MOY', 'MOZ')
-        motor = untruncate(np.stack([rows.get(c, np.zeros(len(time))) for c in mot_names],
-                                    axis=1))
+        logged_motor = np.stack([rows.get(c, np.zeros(len(time))) for c in mot_names], axis=1)
+        motor, recomputed = self._motor_offsets(suffix, time, logged_motor)
         offsets = np.stack([self.param(f'COMPASS_OFS{suffix}_{a}', time, 0.0) for a in 'XYZ'],
                            axis=1)
         logged_offsets = np.stack([rows['OfsX'], rows['OfsY'], rows['OfsZ']], axis=1)
@@ -251,8 +254,43 @@ class DataFlashLog(VehicleLog):
                 'body-rotated frame of ArduPilot')
         if np.any(learnt):
             note += f'; {int(np.sum(learnt))} readings used the logged (learnt) offsets'
+        if np.any(recomputed):
+            note += (f'; the motor offsets of {int(np.sum(recomputed))} readings recomputed as '
+                     f'COMPASS_MOT{suffix} x the BAT/0 current')
         return sorted_series(Series(topic, 'magnetometer', time, raw * TESLA_PER_MILLIGAUSS,
                                     'T', f'{topic}:MagX,MagY,MagZ', topic, note))
+
+    def _motor_offsets(self, suffix: str, time: np.ndarray, logged: np.ndarray
+                       ) -> tuple[np.ndarray, np.ndarray]:
+        """Return (motor offsets [mG] at each reading, mask of those recomputed).
+
+        With ``COMPASS_MOTCT`` 2 (current) the offset is ``COMPASS_MOTn * current``, the
+        current the battery monitor last gave (BAT/0 held to the reading's time): that is
+        exact where its truncation equals the logged value (a steady current would otherwise
+        leave the truncation's error, up to 50 nT, in the offsets). Elsewhere (throttle or
+        per-motor compensation, a current logged out of step) the logged value is taken for
+        the middle of its milligauss.
+        """
+        motor = untruncate(logged)
+        recomputed = np.zeros(len(time), dtype=bool)
+        if 'BAT/0' not in self._topics or not np.any(logged):
+            return motor, recomputed
+        current_type = self.param('COMPASS_MOTCT', time, 0.0) == 2.0
+        if not np.any(current_type):
+            return motor, recomputed
+        battery = self._rows('BAT/0')
+        if 'Curr' not in battery or not len(battery['Curr']):
+            return motor, recomputed
+        bat_time = self._time(battery)
+        index = np.searchsorted(bat_time, time, side='right') - 1
+        held = np.where(index >= 0, battery['Curr'][index.clip(0)], np.nan)
+        factor = np.stack([self.param(f'COMPASS_MOT{suffix}_{a}', time, 0.0) for a in 'XYZ'],
+                          axis=1)
+        estimate = factor * held[:, None]
+        recomputed = current_type & np.all(np.abs(np.trunc(estimate) - logged) <= 0.0,
+                                           axis=1) & np.isfinite(held)
+        motor[recomputed] = estimate[recomputed]
+        return motor, recomputed
 
     def _state_suffix(self, priority: int, time: np.ndarray) -> tuple[str, str]:
         """Return the parameter suffix ('', '2', '3') of the compass of ``priority``."""

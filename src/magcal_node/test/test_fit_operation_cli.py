@@ -1,0 +1,146 @@
+"""``magcal fit SOURCE --attitude``: a ULog, a DataFlash log and a bag through one command."""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+
+import numpy as np
+import pytest
+
+_PACKAGE_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+try:
+    import magcal_node  # noqa: F401
+except ImportError:  # a source checkout without the workspace installed
+    sys.path.insert(0, _PACKAGE_ROOT)
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+from magcal_node.cli import main  # noqa: E402
+from magcal_node.ingest.bags import BagWriter  # noqa: E402
+from magcal_node.ingest.vehicle_bag import imu_messages, write_vehicle_bag  # noqa: E402
+import vehicle_log_synth as synth  # noqa: E402
+
+
+@pytest.fixture(scope='module')
+def flight():
+    return synth.flight(duration_s=120.0, rng_seed=11)
+
+
+def _bag(path, sim, *, attitude_time=None, quat=None, fixes=None):
+    time = sim.t_att if attitude_time is None else attitude_time
+    quat = sim.q_enu if quat is None else quat
+    fixes = np.tile(synth.SITE, (len(sim.t_gps), 1)) if fixes is None else fixes
+    return write_vehicle_bag(path, magnetometer=('/imu/mag', sim.t_mag, sim.raw, 'imu_link'),
+                             attitude=('/imu/data', time, quat),
+                             currents=[('/battery_state', sim.t_bat, sim.current)],
+                             position=('/gps/fix', sim.t_gps, fixes))
+
+
+def _fit(capsys, *args):
+    code = main(['fit', *map(str, args)])
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+@pytest.mark.parametrize('kind', ['ulog', 'dataflash', 'bag'])
+def test_one_flight_fits_through_the_same_command(kind, flight, tmp_path, capsys):
+    """The flight as a ULog, a DataFlash log and a bag: offsets and coupling within 4 sigma."""
+    if kind == 'ulog':
+        path, topics = synth.write_ulog(tmp_path / 'f.ulg', flight), ('vehicle_attitude',
+                                                                      'battery_status')
+    elif kind == 'dataflash':
+        path, topics = synth.write_dataflash(tmp_path / 'f.bin', flight), ('ATT', 'BAT')
+    else:
+        path, topics = _bag(tmp_path / 'f', flight), ('/imu/data', '/battery_state')
+    out_yaml = tmp_path / 'cal.yaml'
+    code, out, err = _fit(capsys, path, '--attitude', topics[0], '--current', topics[1],
+                          '--date', synth.DATE.isoformat(), '--json', '--out', out_yaml)
+    result = json.loads(out)
+    assert code == 0 and result['success'] and result['method'] == 'attitude', err
+    assert out_yaml.is_file()
+    assert 'IGRF-14 at' in err and '1200 readings' in err
+    std = result['std']
+    for axis, truth in zip('xyz', flight.offset):
+        value = result['offset'][('xyz').index(axis)]
+        assert abs(value - truth) < 4 * std[f'b_{axis}'], (axis, value, truth)
+    (term,) = result['interference']
+    for j in range(3):
+        assert abs(term['coefficient'][j] - flight.coupling[j]) < 4 * term['coefficient_std'][j]
+    assert result['operation']['heldout_rms_T'] < 0.2 * \
+        result['operation']['heldout_rms_without_interference_T']
+
+
+def test_real_ulog_fails_by_name_and_real_dataflash_in_one_line(capsys):
+    code, out, err = _fit(capsys, synth.ULOG_TEMPLATE, '--attitude', 'vehicle_attitude',
+                          '--json')
+    result = json.loads(out)
+    assert code == 1 and not result['success'] and result['method'] == 'attitude'
+    assert result['unobservable'], 'a level vehicle heading north determines no offsets'
+    assert 'Traceback' not in err
+    code, out, err = _fit(capsys, synth.ARDUPILOT_BIN, '--attitude', 'ATT', '--topic', 'MAG')
+    lines = err.strip().splitlines()
+    assert code == 1 and out == ''
+    assert lines[-1].startswith('magcal fit: error: ') and '8' in lines[-1]
+    assert 'undid COMPASS_OFS, DIA, ODI' in err
+
+
+def _one_line_error(capsys, *args):
+    code, out, err = _fit(capsys, *args)
+    assert code == 1 and out == '', (out, err)
+    last = err.strip().splitlines()[-1]
+    assert last.startswith('magcal fit: error: ') and 'Traceback' not in err
+    return last
+
+
+def test_attitude_gap_and_coverage_are_named(flight, tmp_path, capsys):
+    keep = (flight.t_att < flight.t0 + 40.0) | (flight.t_att > flight.t0 + 45.0)
+    path = _bag(tmp_path / 'gap', flight, attitude_time=flight.t_att[keep],
+                quat=flight.q_enu[keep])
+    line = _one_line_error(capsys, path, '--attitude', '/imu/data')
+    assert 'the attitude stamps do not cover the readings: a gap of 5.080 s from 1039.960 s ' \
+           'to 1045.040 s' in line and 'holds 51 readings' in line
+    late = flight.t_att >= flight.t0 + 100.0
+    path = _bag(tmp_path / 'late', flight, attitude_time=flight.t_att[late],
+                quat=flight.q_enu[late])
+    line = _one_line_error(capsys, path, '--attitude', '/imu/data')
+    assert 'the attitude stamps do not cover the readings: a gap of 99.987 s (the attitude ' \
+           'covers 1100.000 s to 1119.960 s, the readings 1000.013 s to 1119.913 s; 1000 of ' \
+           '1200 readings outside)' in line
+
+
+def test_bad_attitude_position_and_magnetometer_are_one_line(flight, tmp_path, capsys):
+    quat = flight.q_enu.copy()
+    quat[7] *= 0.9
+    path = _bag(tmp_path / 'nonunit', flight, quat=quat)
+    assert 'a non-unit (norm 0.9) quaternion at sample 7' in \
+        _one_line_error(capsys, path, '--attitude', '/imu/data')
+    good = _bag(tmp_path / 'good', flight)
+    assert 'a type that gives no attitude (the attitude topics: /imu/data)' in \
+        _one_line_error(capsys, good, '--attitude', '/gps/fix')
+    far = np.tile([95.0, 8.5, 400.0], (len(flight.t_gps), 1))
+    path = _bag(tmp_path / 'far', flight, fixes=far)
+    assert "latitude 95 deg (position 0) is outside IGRF's range -90..90 deg" in \
+        _one_line_error(capsys, path, '--attitude', '/imu/data')
+    assert 'latitude must be in -90..90 deg' in \
+        _one_line_error(capsys, good, '--attitude', '/imu/data', '--site', '95,8')
+    assert 'not both' in _one_line_error(capsys, good, '--attitude', '/imu/data', '--site',
+                                         '47,8', '--position', '/gps/fix')
+    assert '--field igrf (the default), not --field 50uT' in \
+        _one_line_error(capsys, good, '--attitude', '/imu/data', '--field', '50uT')
+    nomag = tmp_path / 'nomag'
+    with BagWriter(nomag) as writer:
+        writer.add_topic('/imu/data', 'sensor_msgs/msg/Imu')
+        for t, data in zip(flight.t_att[:50], imu_messages(flight.t_att[:50],
+                                                           flight.q_enu[:50], 'base')):
+            writer.write('/imu/data', int(t * 1e9), data)
+    assert 'no raw magnetometer data in the log (it has /imu/data (sensor_msgs/msg/Imu))' in \
+        _one_line_error(capsys, nomag, '--attitude', '/imu/data', '--site', '47,8')
+
+
+def test_a_ulog_without_attitude_fits_its_modulus(flight, tmp_path, capsys):
+    path = synth.write_ulog(tmp_path / 'f.ulg', flight)
+    code, out, err = _fit(capsys, path, '--field', 'igrf', '--site', '47.3977,8.5456,488',
+                          '--date', '2024-03-18', '--json')
+    result = json.loads(out)
+    assert result['method'] == 'scalar' and result['n_samples'] == len(flight.raw)
