@@ -233,9 +233,15 @@ def _interference(result: CalibrationResult, frame: _SensorFrame, fmt: str,
             frame.lost.append(f'the interference term {other.name} ({other.source}): {fmt} '
                               f'holds one channel ({parameter}), given to {term.name}')
     if term.delay_s != 0.0:
-        std = '' if not math.isfinite(term.delay_std_s) else f' +- {term.delay_std_s:.2g}'
-        frame.lost.append(f'the delay of {term.name}, {term.delay_s:.3g}{std} s: {fmt} '
-                          f'applies the latest {kind}')
+        sigma = term.delay_std_s
+        if math.isfinite(sigma) and sigma > 0.0:
+            # to the precision its 1-sigma supports
+            digits = max(0, 1 - math.floor(math.log10(sigma)))
+            delay = f'{term.delay_s:.{digits}f} +- {sigma:.2g}'
+        else:
+            delay = f'{term.delay_s:.3g}'
+        frame.lost.append(f'the delay of {term.name}, {delay} s: {fmt} applies the latest '
+                          f'{kind}')
     what = 'battery current' if kind == 'current' else 'throttle (0-1)'
     frame.notes.append(f'{parameter} ({kind}): the autopilot multiplies by the {what} it '
                        f"measures; the fit's channel was {term.source}")

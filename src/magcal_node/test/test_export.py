@@ -371,7 +371,7 @@ class TestInterference:
                        for line in out.lost)
             assert any(f'throttle (/throttle:value): {fmt} holds one channel ({parameter}), '
                        'given to battery' in line for line in out.lost)
-            assert any('delay of battery, 0.08 +- 0.01 s' in line for line in out.lost)
+            assert any('delay of battery, 0.080 +- 0.01 s' in line for line in out.lost)
             assert any('/battery:value' in note for note in out.notes)
 
     def test_a_fit_in_operation_measures_the_mounting(self, tmp_path):
