@@ -249,3 +249,26 @@ def test_an_orsted_model_takes_the_stray_field_out_of_the_raw_reading(
     assert_allclose(alone.field, got.field, rtol=0, atol=1e-18)
     assert np.all(np.trace(got.covariance, axis1=1, axis2=2)
                   > np.trace(alone.covariance, axis1=1, axis2=2))
+
+
+def test_the_estimators_fit_through_its_file_corrects_as_the_library(tmp_path):
+    from magcal_node.calibration import load_calibration, save_calibration
+    from magcal_node.calibration.operation import fit_operation
+    from magcal_node.calibration.operation_sim import simulate_operation
+
+    data, _ = simulate_operation(3000, rate_hz=50.0, rng_seed=5, noise_std=100e-9,
+                                 attitude_std_rad=0.003, mounting_name='YAW_135')
+    path = tmp_path / 'cal.yaml'
+    save_calibration(path, fit_operation(data))
+    result = load_calibration(path)
+    (term,) = result.interference
+    (channel,) = data.regressors
+    value, slope = regressor_values(channel.time, channel.value, data.time - term.delay_s, 1.0)
+    for frame in ('sensor', 'reference'):
+        got = Correction(result, frame).correct(data.raw, regressors=value[:, None],
+                                                regressor_slopes=slope[:, None])
+        want = result.calibrate(data.raw, regressors=value[:, None])
+        if frame == 'sensor':
+            want = want @ polar_split(result.matrix).rotation
+        assert_allclose(got.field, want, rtol=0, atol=1e-18)
+        assert np.all(np.isfinite(got.covariance))
