@@ -34,7 +34,7 @@ from scipy.spatial.transform import Rotation
 from ..calibration.errors import InputDataError
 from ..calibration.interference import Regressor
 from ..calibration.robust import direction_cells
-from ..geomagnetic import igrf_ned, Site
+from ..geomagnetic import igrf_enu, Site
 from .accumulator import take_frame
 from .attitude_messages import Channel
 
@@ -44,9 +44,6 @@ MIN_READINGS = 200
 UNIT_TOLERANCE = 1e-3
 #: The body-frame field directions the status and the guidance look at, at most.
 COVERAGE_SUBSAMPLE = 4000
-#: Positions are rounded to this [deg] and [m] before IGRF is evaluated (a few tenths of a nT).
-POSITION_GRID_DEG = 1e-3
-ALTITUDE_GRID_M = 10.0
 
 #: What the guidance asks for.
 TURN = 'turn the vehicle through more attitudes (roll and pitch it, not only yaw)'
@@ -136,7 +133,6 @@ class AttitudeSamples:
         self.estimate_delays = bool(estimate_delays)
         self.max_readings = int(max_readings)
         self._frame_id = frame_id
-        self._igrf: dict[tuple[float, float, float], NDArray[np.float64]] = {}
         self.reset()
 
     # -- taking messages ---------------------------------------------------------------------
@@ -262,15 +258,14 @@ class AttitudeSamples:
 
     # -- the reference ---------------------------------------------------------------------
 
-    def _field_enu(self, latitude: float, longitude: float, altitude: float
+    def _field_enu(self, latitude: ArrayLike, longitude: ArrayLike, altitude: ArrayLike
                    ) -> NDArray[np.float64]:
-        """Return IGRF-14 at a position rounded to the grid, in ENU [T] (cached)."""
-        key = (round(latitude / POSITION_GRID_DEG) * POSITION_GRID_DEG,
-               round(longitude / POSITION_GRID_DEG) * POSITION_GRID_DEG,
-               round(altitude / ALTITUDE_GRID_M) * ALTITUDE_GRID_M)
-        if key not in self._igrf:
-            self._igrf[key] = enu(igrf_ned(Site(*key), self.date))
-        return self._igrf[key]
+        """Return IGRF-14 at positions (N,) in ENU [T] (N, 3), as ``magcal fit`` has it.
+
+        :func:`magcal_node.geomagnetic.igrf_enu` (one evaluation per cell of its grid): the
+        live fit and the offline fit of its bag then have the same field to the last digit.
+        """
+        return igrf_enu(latitude, longitude, altitude, self.date)
 
     def field_world(self, time_s: NDArray[np.float64]) -> NDArray[np.float64]:
         """Return the field model in the world frame (ENU) [T] at ``time_s`` (N, 3).
@@ -284,10 +279,10 @@ class AttitudeSamples:
                 raise InputDataError('no position yet: give a NavSatFix topic with a fix, '
                                      'or a site (latitude, longitude)')
             field = self._field_enu(self.site.latitude_deg, self.site.longitude_deg,
-                                    self.site.altitude_m)
+                                    self.site.altitude_m)[0]
             return np.broadcast_to(field, (time_s.size, 3)).copy()
         fixes = self._positions.sorted()
-        field = np.array([self._field_enu(*row[1:]) for row in fixes])
+        field = self._field_enu(fixes[:, 1], fixes[:, 2], fixes[:, 3])
         if fixes.shape[0] == 1:
             return np.broadcast_to(field[0], (time_s.size, 3)).copy()
         return np.column_stack([np.interp(time_s, fixes[:, 0], field[:, k]) for k in range(3)])
