@@ -51,7 +51,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "sampled at the rows' t (default: the column named NAME); repeatable")
     parser.add_argument('--channels', default=None, metavar='SOURCE',
                         help="read each interference term's channel (its source, "
-                        'TOPIC[:FIELD]) from SOURCE: a rosbag2 bag, .ulg or DataFlash .bin')
+                        'TOPIC[:FIELD]) from SOURCE: a rosbag2 bag, .ulg or DataFlash .bin '
+                        '(a term given by --channel still takes its CSV column)')
     parser.add_argument('--regressor-timeout-s', type=float, default=REGRESSOR_TIMEOUT_S,
                         metavar='S', help='a channel whose latest sample is more than S '
                         "seconds older than t - tau is stale (the term's reference value is "
