@@ -183,7 +183,8 @@ def _units_check(data: CalibrationData, field: float,
         return None
     step = max(1, data.n_samples // 10000)
     sample = data.raw[::step]
-    value = median(np.sqrt(np.einsum('ij,ij->i', sample, sample)))
+    modulus = np.einsum('ij,ij->i', sample, sample)
+    value = median(np.sqrt(modulus, out=modulus), overwrite=True)
     for low, high, unit in ((5.0, 1e3, 'uT'), (0.02, 5.0, 'G'), (2e3, 1e6, 'nT')):
         if low <= value < high:
             warnings.append(warning('units_suspect', median=value, unit=unit, field=field))

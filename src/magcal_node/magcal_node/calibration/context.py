@@ -67,7 +67,8 @@ class FitContext:
         """Return the median modulus of the raw readings (raw units; computed once per fit)."""
         def compute() -> float:
             raw = self.data.raw
-            return median(np.sqrt(np.einsum('ij,ij->i', raw, raw)))
+            modulus = np.einsum('ij,ij->i', raw, raw)
+            return median(np.sqrt(modulus, out=modulus), overwrite=True)
         return self._cached('median', compute)
 
     @property

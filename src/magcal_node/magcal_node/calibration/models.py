@@ -91,6 +91,11 @@ def resolve_model_method(model: str, method: str, has_vector: bool) -> tuple[str
 
 def parameter_units(names: Sequence[str], counts: bool = False) -> list[str]:
     """Return the unit of each parameter name (raw in tesla, or in counts)."""
+    return list(_parameter_units(tuple(names), bool(counts)))
+
+
+@functools.lru_cache(maxsize=64)
+def _parameter_units(names: tuple[str, ...], counts: bool) -> tuple[str, ...]:
     raw = 'count' if counts else 'T'
     gain = 'T/count' if counts else '1'
     sens = 'count/T' if counts else '1'
@@ -98,7 +103,7 @@ def parameter_units(names: Sequence[str], counts: bool = False) -> list[str]:
              'bt': f'{raw}/s', 'SA': f'{sens}/degC' if counts else '1/degC',
              'SS': f'{sens}/degC' if counts else '1/degC',
              'St': f'{sens}/s' if counts else '1/s'}
-    return [table[name.split('_')[0]] for name in names]
+    return tuple(table[name.split('_')[0]] for name in names)
 
 
 def describe_parameter(name: str) -> str:

@@ -80,8 +80,10 @@ def linear_scales(matrix, field_value, index=None):
     The matrix entries scale as M's rms, the offsets as the field [T] over it (raw units).
     """
     s_m = float(np.sqrt(np.sum(matrix ** 2) / 3.0))
-    scales = np.concatenate([np.full(9, s_m), np.full(3, field_value / s_m)])
-    return scales if index is None else scales[list(index)]
+    scales = np.empty(12)
+    scales[:9] = s_m
+    scales[9:] = field_value / s_m
+    return scales if index is None else scales[np.asarray(index, dtype=np.intp)]
 
 
 def linear12_candidates(matrix: NDArray[np.float64], scales: NDArray[np.float64],

@@ -37,7 +37,16 @@ def robust_scale(z: NDArray[np.float64]) -> float:
     """Return the MAD-based standard deviation of ``z`` (about zero: residuals are centred)."""
     if z.size == 0:
         return 0.0
-    a = np.abs(z).ravel()                  # a fresh array: partitioned in place
+    return robust_scale_abs(np.abs(z).ravel())   # a fresh array: partitioned in place
+
+
+def robust_scale_abs(a: NDArray[np.float64]) -> float:
+    """Return :func:`robust_scale` of residuals from their absolute values ``a`` (1-D).
+
+    ``a`` is partitioned in place (its order is lost): pass a temporary.
+    """
+    if a.size == 0:
+        return 0.0
     half = a.size // 2
     if a.size % 2:
         a.partition(half)
@@ -46,14 +55,15 @@ def robust_scale(z: NDArray[np.float64]) -> float:
     return float(MAD_TO_STD * 0.5 * (a[half - 1] + a[half]))
 
 
-def median(values: NDArray[np.float64]) -> float:
+def median(values: NDArray[np.float64], overwrite: bool = False) -> float:
     """Return the median of the finite values of a 1-D array (``np.median``'s value).
 
     Partitions a copy, as ``np.median`` does, and returns its middle element or the mean of
     its two middle elements (``(a + b) / 2``, the same rounding), without ``np.median``'s
-    argument handling (tens of microseconds of a small fit's fixed cost).
+    argument handling (tens of microseconds of a small fit's fixed cost). ``overwrite``:
+    partition ``values`` itself (a temporary of the caller's, float64) instead of a copy.
     """
-    a = np.array(values, dtype=float).ravel()
+    a = values.ravel() if overwrite else np.array(values, dtype=float).ravel()
     size = a.size
     if size == 0:
         return float(np.median(a))           # numpy's NaN (with its warning)

@@ -22,7 +22,8 @@ from .estimate import Estimate, failed, REJUDGE_MAX, std_of, STATUS_UNDETERMINED
 from .models import (
     BlockScalarJacobian, linear_from_parameters, linear_parameters, SCALAR_LINEAR_NAMES,
     scalar_linear_normal, scalar_linear_residual, UPPER_INDEX)
-from .robust import balance_cells, balance_weights, cell_coverage, REJECT_K, robust_scale
+from .robust import (
+    balance_cells, balance_weights, cell_coverage, REJECT_K, robust_scale, robust_scale_abs)
 from .solver import robust_gauss_newton
 
 #: Samples per block of the quadric fit's normal equations.
@@ -43,7 +44,7 @@ def ellipsoid_start(raw: NDArray[np.float64], field: NDArray[np.float64],
     """
     n = raw.shape[0]
     rows = np.ascontiguousarray(raw.T) if rows is None else rows
-    centre = rows.mean(axis=1)
+    centre = rows.sum(axis=1) / n           # np.mean's sum and division
     field = np.broadcast_to(np.asarray(field, dtype=float), (n,))
     f_min, f_max = float(field.min()), float(field.max())
     if f_min == f_max:                     # one modulus (the common case): no spread to judge
@@ -172,8 +173,12 @@ def _robust_start(raw_t, field, weights, start):
             return None, keep, None
         e, calibrated = _relative_error(raw_t, start, field)
         np.abs(e, out=e)
-        out = e > REJECT_K * max(robust_scale(e if keep.all() else e[keep]), 1e-12)
-        if np.array_equal(~out, keep) or np.count_nonzero(~out) < 10:
+        all_kept = bool(keep.all())
+        # robust_scale of e (already absolute values) from a copy it may partition
+        out = e > REJECT_K * max(robust_scale_abs(e.copy() if all_kept else e[keep]), 1e-12)
+        if not out.any() if all_kept else np.array_equal(~out, keep):
+            break
+        if np.count_nonzero(~out) < 10:
             break
         keep = ~out
         again = ellipsoid_start(raw[keep], field[keep],

@@ -28,7 +28,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from . import dense
-from .robust import huber_weights, rejection_cut, robust_scale
+from .robust import huber_weights, rejection_cut, robust_scale, robust_scale_abs
 
 #: Status codes of :class:`SolveOutcome` (and of a CalibrationResult).
 STATUS_CONVERGED = 1
@@ -98,8 +98,12 @@ def robust_gauss_newton(fun: Residual, m0: NDArray[np.float64], *,
             tolerance=tolerance, noise_floor=noise_floor)
         if plain.converged:
             z = plain.normalized
-            level = max(robust_scale(z), noise_floor)
-            if np.all(np.abs(z) <= rejection_cut(z.size) * level):
+            a = np.abs(z).ravel()
+            # every |z| inside the cut <=> the largest is (NaN: neither); then the MAD
+            # partitions the same absolute values in place
+            largest = a.max() if a.size else -np.inf
+            level = max(robust_scale_abs(a), noise_floor)
+            if largest <= rejection_cut(z.size) * level:
                 return plain
     m = np.array(m0, dtype=float)
     p = m.size
