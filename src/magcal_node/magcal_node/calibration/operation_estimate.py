@@ -126,6 +126,7 @@ def _iterate(prob: Problem, delays, estimated, weight, theta, iterations: int = 
     converged = False
     floored = False
     it = 0
+    last = None
     for it in range(1, iterations + 1):
         x = design(prob.ref, prob.channels, prob.time, delays)
         level, floored = _noise_level(prob, x, theta, weight, p)
@@ -152,10 +153,17 @@ def _iterate(prob: Problem, delays, estimated, weight, theta, iterations: int = 
             new = np.clip(delays[idx] + step, -prob.max_delay, prob.max_delay)
             sigma = np.sqrt(np.clip(np.diag(red_inv), 0.0, None))
             step_small = bool(np.all(np.abs(new - delays[idx]) <= 1e-3 * sigma + 1e-9))
-            delays[idx] = new
+            if not (step_small and change < 1e-3):
+                delays[idx] = new
         if step_small and change < 1e-3:
+            # settled: the weights and design of this pass are those of its solution to
+            # within 1e-3 sigma, so it is the final state
             converged = True
+            last = Fit(theta, delays, np.asarray(estimated, bool), noise, weight, x, winv,
+                       normal, chi2, hess_inv, it, converged, floored)
             break
+    if last is not None:
+        return last
     # the final state at the final delays and weights
     x = design(prob.ref, prob.channels, prob.time, delays)
     level, floored = _noise_level(prob, x, theta, weight, p)

@@ -160,17 +160,22 @@ def accumulate(x: NDArray[np.float64], raw: NDArray[np.float64], winv: NDArray[n
     """
     p = x.shape[1]
     nb = len(edges) - 1
-    gram = np.zeros((nb, 6, p, p))
+    upper = list(zip(*np.triu_indices(p)))
+    packed = np.zeros((nb, len(upper), 6))
     rhs = np.zeros((nb, 3, p))
     rwr = np.zeros(nb)
     count = np.zeros(nb)
+    products = np.empty((len(upper), min(BLOCK, x.shape[0])))
     for j in range(nb):
         for lo in range(edges[j], edges[j + 1], BLOCK):
             hi = min(lo + BLOCK, edges[j + 1])
             xb, rb = x[lo:hi], raw[lo:hi]
             wb = winv[lo:hi] * weight[lo:hi, None]
-            for k in range(6):
-                gram[j, k] += (xb * wb[:, k:k + 1]).T @ xb
+            rows = np.ascontiguousarray(xb.T)
+            prod = products[:, :hi - lo]
+            for m, (a, b) in enumerate(upper):
+                np.multiply(rows[a], rows[b], out=prod[m])
+            packed[j] += prod @ wb
             wr = np.empty_like(rb)
             for a in range(3):
                 wr[:, a] = (wb[:, PAIR_INDEX[a, 0]] * rb[:, 0] + wb[:, PAIR_INDEX[a, 1]]
@@ -178,6 +183,10 @@ def accumulate(x: NDArray[np.float64], raw: NDArray[np.float64], winv: NDArray[n
             rhs[j] += (xb.T @ wr).T
             rwr[j] += float(np.einsum('ij,ij->', rb, wr))
             count[j] += float(np.count_nonzero(weight[lo:hi]))
+    gram = np.empty((nb, 6, p, p))
+    for m, (a, b) in enumerate(upper):
+        gram[:, :, a, b] = packed[:, m, :]
+        gram[:, :, b, a] = packed[:, m, :]
     return Normal(gram, rhs, rwr, count)
 
 
