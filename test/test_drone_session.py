@@ -77,16 +77,25 @@ def _offline(bag: pathlib.Path, out: pathlib.Path) -> dict:
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
-def _within(result: dict, name: str, truth: float, sigmas: float = 4.0) -> None:
+def _within(result: dict, name: str, truth: float, sigmas: float = 4.0) -> list[str]:
+    """Return what is wrong with parameter ``name`` of ``result`` against ``truth`` ([]: ok).
+
+    Within ``sigmas`` of its std of the truth, and its std within 1.5 times the bound (the
+    Cramer-Rao bound the result states, ``crlb``) either way.
+    """
     value, std, bound = (result[key][name] for key in ('parameters', 'std', 'crlb'))
-    assert abs(value - truth) < sigmas * std, (name, value, truth, std)
-    assert std <= 1.5 * bound, (name, std, bound)
+    wrong = []
+    if not abs(value - truth) < sigmas * std:
+        wrong.append(f'{name}: {(value - truth) / std:+.1f} sigma off the truth')
+    if not bound / 1.5 <= std <= 1.5 * bound:
+        wrong.append(f'{name}: std {std:.3g} is {std / bound:.2f} times the bound')
+    return wrong
 
 
-@pytest.mark.ros
-@pytest.mark.slow
-def test_the_drone_session_calibrates_in_operation_to_its_truth_and_its_bag_fits_offline(
-        tmp_path):
+@pytest.fixture(scope='module')
+def flight(tmp_path_factory):
+    """Run the default drone session once, recorded; return its paths, JSON and truth."""
+    tmp_path = tmp_path_factory.mktemp('drone')
     bag = tmp_path / 'flight'
     logs = tmp_path / 'logs'
     proc = subprocess.run(
@@ -94,43 +103,75 @@ def test_the_drone_session_calibrates_in_operation_to_its_truth_and_its_bag_fits
          '--record', str(bag), '--json', '--out', str(tmp_path / 'cal.yaml'),
          '--domain-id', os.environ['ROS_DOMAIN_ID'], '--log-dir', str(logs)],
         capture_output=True, text=True, timeout=300, cwd=tmp_path)
-    drone_log = (logs / 'drone.log').read_text()
-    assert 'flight complete: 9000 readings in 90 s of sim time' in drone_log, proc.stderr
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    live = json.loads(proc.stdout.strip().splitlines()[-1])
-    truth = yaml.safe_load((logs / 'drone_truth.yaml').read_text())
-    assert live['success'] is True and live['method'] == 'attitude'
-    # every reading of the flight went into the live fit
-    assert live['n_samples'] + live['n_rejected'] + live['n_dropped'] >= 0.99 * 9000
+    lines = proc.stdout.strip().splitlines()
+    return {'proc': proc, 'bag': bag, 'logs': logs, 'dir': tmp_path,
+            'live': json.loads(lines[-1]) if lines else None,
+            'truth': yaml.safe_load((logs / 'drone_truth.yaml').read_text())
+            if (logs / 'drone_truth.yaml').exists() else None}
 
-    # the 12 parameters (M = A^-1 and b) within 4 sigma of the truth, sigma at the bound
-    matrix = np.array(truth['matrix'])
-    for i, a in enumerate('xyz'):
-        _within(live, f'b_{a}', truth['offset_T'][i])
-        for j, b in enumerate('xyz'):
-            _within(live, f'M_{a}{b}', matrix[i, j])
-    # the stray field of the battery current, and its delay
-    term = truth['interference'][0]
-    name = term['name']
-    for i, a in enumerate('xyz'):
-        _within(live, f'c_{name}_{a}', term['coefficient'][i])
-    _within(live, f'tau_{name}', term['delay_s'])
-    # the mounting named, 45 deg to the left in FLU (ArduPilot's and PX4's YAW_315), with
-    # a confidence ratio that says the next standard orientation is far worse
-    mounting = live['mounting']
-    assert (mounting['name'], mounting['ardupilot_orient'], mounting['px4_rot']) == (
-        truth['mounting']['name'], truth['mounting']['ardupilot_orient'],
-        truth['mounting']['px4_rot'])
-    assert mounting['confidence_ratio'] > 2.0
-    assert abs(mounting['angle_off_deg'] - truth['mounting']['angle_off_deg']) < 0.5
 
-    # the bag holds what the live fit held: offline, the same coefficients to 1e-9
-    offline = _offline(bag, tmp_path)
-    names = list(live['parameters'])
-    assert list(offline['parameters']) == names
-    a = np.array([live['parameters'][n] for n in names])
-    b = np.array([offline['parameters'][n] for n in names])
-    scale = np.array([max(abs(live['std'][n]), 1e-300) for n in names])
-    assert np.max(np.abs(a - b) / np.abs(a).clip(min=scale)) < SAME, (
-        names[int(np.argmax(np.abs(a - b) / np.abs(a).clip(min=scale)))])
-    assert offline['n_samples'] == live['n_samples']
+@pytest.mark.ros
+@pytest.mark.slow
+class TestDroneSession:
+    def test_it_flies_the_whole_flight_and_calibrates_it_live(self, flight):
+        proc = flight['proc']
+        drone_log = (flight['logs'] / 'drone.log').read_text()
+        assert 'flight complete: 9000 readings in 90 s of sim time' in drone_log, proc.stderr
+        assert proc.returncode == 0, proc.stderr[-3000:]
+        live = flight['live']
+        assert live['success'] is True and live['method'] == 'attitude'
+        assert live['unobservable'] == []
+        # every reading where the current covers t - tau for every delay the fit searches
+        # (1 s either side): the fit held the whole flight
+        readings = np.arange(9000) * 0.01
+        current = readings[::10]
+        window = (readings >= current[0] + 1.0) & (readings <= current[-1] - 1.0)
+        assert live['n_samples'] + live['n_rejected'] == np.count_nonzero(window)
+
+    def test_the_mounting_is_named_with_its_confidence(self, flight):
+        # 45 deg to the left in FLU (ArduPilot's and PX4's YAW_315) plus the sensor's few
+        # degrees of misalignment; the next standard orientation fits far worse
+        mounting, truth = flight['live']['mounting'], flight['truth']['mounting']
+        assert (mounting['name'], mounting['ardupilot_orient'], mounting['px4_rot']) == (
+            truth['name'], truth['ardupilot_orient'], truth['px4_rot']) == ('YAW_315', 7, 7)
+        assert mounting['confidence_ratio'] > 2.0
+        assert abs(mounting['angle_off_deg'] - truth['angle_off_deg']) < 0.5
+
+    def test_the_current_terms_take_the_held_out_residual_from_microtesla_to_the_noise(
+            self, flight):
+        operation = flight['live']['operation']
+        sensor = flight['truth']['sensor_config']
+        noise = np.hypot(sensor['noise_T'], sensor['quantization_T'] / np.sqrt(12.0))
+        # at the noise plus the attitude's share (the field model's error is constant: the
+        # parameters take it, the residual does not show it)
+        expected = np.hypot(noise, operation['attitude_share_T'])
+        assert 0.7 * expected < operation['heldout_rms_T'] < 1.3 * expected, operation
+        assert operation['heldout_rms_without_interference_T'] > 5.0 * expected, operation
+
+    def test_its_bag_fits_offline_to_the_live_result(self, flight):
+        live = flight['live']
+        offline = _offline(flight['bag'], flight['dir'])
+        names = list(live['parameters'])
+        assert list(offline['parameters']) == names
+        assert offline['n_samples'] == live['n_samples']
+        a = np.array([live['parameters'][n] for n in names])
+        b = np.array([offline['parameters'][n] for n in names])
+        relative = np.abs(a - b) / np.abs(a)
+        assert relative.max() < SAME, dict(zip(names, relative))
+
+    def test_the_12_parameters_and_the_current_terms_are_within_4_sigma_of_the_truth(
+            self, flight):
+        live, truth = flight['live'], flight['truth']
+        matrix = np.array(truth['matrix'])
+        wrong = []
+        for i, a in enumerate('xyz'):
+            wrong += _within(live, f'b_{a}', truth['offset_T'][i])
+            for j, b in enumerate('xyz'):
+                wrong += _within(live, f'M_{a}{b}', matrix[i, j])
+        # the stray field of the battery current, and its delay
+        term = truth['interference'][0]
+        name = term['name']
+        for i, a in enumerate('xyz'):
+            wrong += _within(live, f'c_{name}_{a}', term['coefficient'][i])
+        wrong += _within(live, f'tau_{name}', term['delay_s'])
+        assert not wrong, '; '.join(wrong)

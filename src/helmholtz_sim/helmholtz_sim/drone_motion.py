@@ -207,7 +207,9 @@ class DroneMotion:
         self.segments = self._draw_segments()
         self._yaw = float(self._rng.uniform(-math.pi, math.pi))
         self._position = np.array([0.0, 0.0, c.altitude_m])
-        self._throttle = c.hover_throttle
+        # at the first manoeuvre's throttle: no step of the load at take-off
+        self._throttle = min(max(c.hover_throttle + self.segments[0].throttle_offset, 0.05),
+                             1.0)
         self._charge = 1.0
         self._index = 0
         #: The signed bank of each segment entered so far [rad].
