@@ -126,3 +126,26 @@ def test_a_drift_injected_in_the_second_window_is_flagged_and_its_trend_recovere
     expected = (true_b0[1] - true_b0[0]) / (mids[1] - mids[0])
     assert abs(line.slope - expected) < 4 * line.slope_std
     assert abs(line.slope - base) > 4 * line.slope_std     # the drift is seen in the trend
+
+
+def test_the_in_operation_fit_finds_the_same_camera_angles_on_the_scalar_calibrated_field():
+    """Issue 28's attitude-referenced fit (fit_operation) on B_s = P^-1 S^-1 (E - b - C I).
+
+    Its full matrix ``M = R_m K`` against the same camera attitude and field model gives the
+    mounting ``R_m = R^T`` (sensor to camera) and ``K`` ~ identity: the same angles as the
+    orbit's three-angle vector fit, within that fit's (correlation-aware) sigma.
+    """
+    from magcal_node.calibration.operation import fit_operation, OperationData
+
+    craft, r, data = readings(days=0.25, rng_seed=5)
+    fit = fit_orbit_window(data)
+    calibrated = fit.scalar.calibrate(data)
+    result = fit_operation(OperationData(calibrated, data.time, data.attitude,
+                                         data.field_model, attitude_std_rad=3.0 * 4.85e-6,
+                                         field_model_std_T=3.5e-9),
+                           robust=False, estimate_delays=False, interference=False, blocks=0)
+    assert result.success, result.message
+    mounting = np.asarray(result.mounting['rotation'])
+    angles = Rotation.from_matrix(mounting.T).as_euler('ZYX')[::-1]
+    assert np.all(np.abs(angles - fit.vector.angles) < 4 * fit.vector.std)
+    assert np.all(np.abs(angles - craft.sensor.misalignment_rad) < 4 * fit.vector.std)
