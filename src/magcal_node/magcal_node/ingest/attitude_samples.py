@@ -35,6 +35,7 @@ from ..calibration.errors import InputDataError
 from ..calibration.interference import Regressor
 from ..calibration.robust import direction_cells
 from ..geomagnetic import igrf_enu, Site
+from ..reference_field import stamp_date
 from .accumulator import take_frame
 from .attitude_messages import Channel
 
@@ -115,17 +116,19 @@ class AttitudeSamples:
         """Keep the readings of ``frame_id`` ('' : the first frame seen).
 
         ``site``: the field model's place when no position arrives (None: positions are
-        needed); ``date``: IGRF's date (None: today, UTC). ``attitude_std_rad`` [rad, per
-        axis] and ``field_model_std_T`` [T, per component] are the reference's 1-sigma errors
-        the fit weighs the samples with. ``max_gap_s`` [s]: the longest attitude gap a
-        reading is interpolated across; ``max_delay_s`` [s]: the longest channel delay.
+        needed); ``date``: IGRF's date (None: as ``magcal fit`` has it, the UTC date of the
+        first reading's stamp if the stamps are wall-clock time, else today).
+        ``attitude_std_rad`` [rad, per axis] and ``field_model_std_T`` [T, per component]
+        are the reference's 1-sigma errors the fit weighs the samples with. ``max_gap_s``
+        [s]: the longest attitude gap a reading is interpolated across; ``max_delay_s`` [s]:
+        the longest channel delay.
         """
         self.channels = list(channels)
         names = [c.name for c in self.channels]
         if len(set(names)) != len(names):
             raise InputDataError(f'two current channels share a name: {", ".join(names)}')
         self.site = site
-        self.date = date or datetime.datetime.now(datetime.timezone.utc).date()
+        self._date = date
         self.attitude_std_rad = float(attitude_std_rad)
         self.field_model_std_T = float(field_model_std_T)
         self.max_gap_s = float(max_gap_s)
@@ -146,6 +149,7 @@ class AttitudeSamples:
         self._positions = Buffer(4, self.max_readings)
         self._values = {c.name: Buffer(2, self.max_readings) for c in self.channels}
         self._temperatures = {w: Buffer(2, self.max_readings) for w in ('sensor', 'electronics')}
+        self._status_field: Optional[tuple] = None
         self.counts = {'readings': 0, 'other_frame': 0, 'non_finite': 0, 'full': 0,
                        'attitude': 0, 'no_orientation': 0, 'not_unit': 0, 'positions': 0,
                        'no_fix': 0, 'channel_non_finite': 0}
@@ -267,6 +271,15 @@ class AttitudeSamples:
         """
         return igrf_enu(latitude, longitude, altitude, self.date)
 
+    @property
+    def date(self) -> datetime.date:
+        """Return the date IGRF is evaluated on (see the constructor)."""
+        if self._date is not None:
+            return self._date
+        readings = self._readings.view()
+        first = stamp_date(readings[:, 0]) if readings.shape[0] else None
+        return first or datetime.datetime.now(datetime.timezone.utc).date()
+
     def field_world(self, time_s: NDArray[np.float64]) -> NDArray[np.float64]:
         """Return the field model in the world frame (ENU) [T] at ``time_s`` (N, 3).
 
@@ -286,6 +299,20 @@ class AttitudeSamples:
         if fixes.shape[0] == 1:
             return np.broadcast_to(field[0], (time_s.size, 3)).copy()
         return np.column_stack([np.interp(time_s, fixes[:, 0], field[:, k]) for k in range(3)])
+
+    def _latest_field(self) -> NDArray[np.float64]:
+        """Return the field model [T] (3,) at the site or the latest fix, for the status.
+
+        One IGRF evaluation per new fix, not one per fix every status: the directions of the
+        status need the field to a degree, not to the last digit.
+        """
+        if len(self._positions) == 0:
+            return self.field_world(np.zeros(1))[0]
+        last = self._positions.view()[-1]
+        key = (tuple(last[1:]), self.date)
+        if self._status_field is None or self._status_field[0] != key:
+            self._status_field = (key, self._field_enu(*last[1:])[0])
+        return self._status_field[1]
 
     def _covered(self, t: NDArray[np.float64], attitude_t: NDArray[np.float64]
                  ) -> NDArray[np.bool_]:
@@ -412,7 +439,7 @@ class AttitudeSamples:
         if t.size == 0:
             return np.zeros((0, 3))
         nearest = np.clip(np.searchsorted(attitude[:, 0], t), 0, attitude.shape[0] - 1)
-        body = Rotation.from_quat(attitude[nearest, 1:]).inv().apply(self.field_world(t))
+        body = Rotation.from_quat(attitude[nearest, 1:]).inv().apply(self._latest_field())
         return body / np.linalg.norm(body, axis=1, keepdims=True)
 
     def coverage_cells(self) -> NDArray[np.int64]:

@@ -227,3 +227,15 @@ def test_the_journal_replays_into_the_same_data_and_honours_a_reset(tmp_path):
     resumed.replay(read_journal(path).records)
     assert resumed.counts == live.counts
     assert resumed.data().digest() == live.data().digest()
+
+
+def test_igrf_is_evaluated_on_the_date_given_else_that_of_wall_clock_stamps_else_today():
+    wall = 1_780_000_000.0                                  # 2026-05-28 UTC
+    undated = AttitudeSamples([], site=SITE)
+    undated.add_reading(wall + 5.0, (1e-6, 0.0, 0.0))
+    undated.add_reading(wall, (1e-6, 0.0, 0.0))
+    assert undated.date == datetime.date(2026, 5, 28)
+    assert AttitudeSamples([], site=SITE, date=DATE).date == DATE
+    simulated = AttitudeSamples([], site=SITE)
+    simulated.add_reading(1000.0, (1e-6, 0.0, 0.0))         # sim time: no calendar date
+    assert simulated.date == datetime.datetime.now(datetime.timezone.utc).date()
