@@ -30,6 +30,9 @@ Parameter ``journal`` (a path): every input is appended to a crash-safe journal
 to the file before each ``~/status`` that counts it, so a node killed with SIGKILL and started
 again with the same journal resumes with every reading its last status acknowledged.
 
+Parameter ``reference: attitude``: the readings against IGRF-14 rotated by the vehicle's
+attitude, its currents as stray-field terms (:mod:`magcal_node.attitude_mode`, its own object).
+
 Parameter ``reference_certificate`` (a path, ``''``: none): the reference's certificate
 (:mod:`magcal_node.calibration.certificate`); each fit gets its uncertainty budget, logged
 line by line and written by ``~/save_calibration`` beside the statistical covariance
