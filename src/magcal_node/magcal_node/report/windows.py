@@ -2,7 +2,8 @@
 
 ``parameters_over_time.png``: one small panel per parameter, the windows' values against
 their mid times (days from the first) with 1-sigma error bars, the weighted trend as a line,
-and a red marker on every window the drift check flagged. ``index.html`` lists the windows,
+and a red marker on every window the drift check flagged; each panel relative to the first
+window's value (in its title; sensitivities as ppm off unity). ``index.html`` lists the windows,
 the trends and the warnings. Pure (matplotlib's object-oriented API on the Agg canvas).
 """
 
@@ -52,7 +53,7 @@ def figure_windows(result: dict) -> Figure:
         for w in range(len(windows)):
             if (name, w) in flagged:
                 axes.plot(days[w], values[w] - values[0], 'rx', ms=8)
-        axes.set_title(f'{name} - {values[0]:.4g} {label}', fontsize=7)
+        axes.set_title(f'{name} [{label}] from {values[0]:.6g}', fontsize=7)
         axes.tick_params(labelsize=6)
     figure.supxlabel('window mid time [days from the first]', fontsize=8)
     return figure
