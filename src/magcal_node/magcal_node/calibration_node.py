@@ -489,8 +489,12 @@ class CalibrationNode(CalibrationServices, CalibrationStatusMixin, CalibrationJo
         if result.success:
             self._calibration_pub.publish(msg)
         self._publish_status()
-        level = self.get_logger().info if result.success else self.get_logger().warning
-        level(f'fit {result.model}/{result.method}: {result.message}')
+        # one call site per severity: rclpy refuses a second severity at the same call site
+        # (a failed periodic fit in attitude mode, then a good one, raised ValueError)
+        if result.success:
+            self.get_logger().info(f'fit {result.model}/{result.method}: {result.message}')
+        else:
+            self.get_logger().warning(f'fit {result.model}/{result.method}: {result.message}')
         return result.success, result.message
 
     def _budget_of(self, result: CalibrationResult, data) -> Optional[dict]:
