@@ -249,16 +249,16 @@ class AttitudeMode:
                 q = attitude_of(msg, kind)
                 frame = (msg.child_frame_id if hasattr(msg, 'child_frame_id')
                          else msg.header.frame_id)
-                if self.journal is not None and q is not None:
-                    self.journal.record('q', stamp, *q, frame)
+                if self.journal is not None:
+                    self.journal.record('q', stamp, *(q or ()), frame)
                 self.samples.add_attitude(stamp, q, frame)
 
     def _on_position(self, msg) -> None:
         stamp = stamp_of(msg)
         position = position_of(msg)
         with self._lock:
-            if self.journal is not None and position is not None:
-                self.journal.record('p', stamp, *position)
+            if self.journal is not None:
+                self.journal.record('p', stamp, *(position or ()))
             self.samples.add_position(stamp, position)
 
     def add_readings(self, msgs: list, stamps: np.ndarray, raw: np.ndarray) -> None:

@@ -225,10 +225,11 @@ class AttitudeSamples:
     def replay(self, records: Sequence) -> int:
         """Take a journal's records as the node's callbacks did; return how many were taken.
 
-        Kinds: ``r`` reading, ``q`` attitude ``[q, stamp, x, y, z, w, frame]``, ``p``
-        position ``[p, stamp, lat, lon, alt]``, ``u`` channel value ``[u, name, stamp,
-        value]``, ``t`` temperature, ``x`` reset; others (coil steps, scalar readings) and
-        values of channels this node does not have are passed over.
+        Kinds: ``r`` reading, ``q`` attitude ``[q, stamp, x, y, z, w, frame]`` (``[q, stamp,
+        frame]``: a message without orientation), ``p`` position ``[p, stamp, lat, lon,
+        alt]`` (``[p, stamp]``: no fix), ``u`` channel value ``[u, name, stamp, value]``,
+        ``t`` temperature, ``x`` reset; others (coil steps, scalar readings) and values of
+        channels this node does not have are passed over. Every count comes back as it was.
         """
         taken = 0
         for record in records:
@@ -236,9 +237,10 @@ class AttitudeSamples:
             if kind == 'r':
                 self.add_reading(record[1], record[2:5], record[5])
             elif kind == 'q':
-                self.add_attitude(record[1], record[2:6], record[6])
+                self.add_attitude(record[1], record[2:6] if len(record) > 3 else None,
+                                  record[-1])
             elif kind == 'p':
-                self.add_position(record[1], record[2:5])
+                self.add_position(record[1], record[2:5] if len(record) > 2 else None)
             elif kind == 'u' and record[1] in self._values:
                 self.add_value(record[1], record[2], record[3])
             elif kind == 't':

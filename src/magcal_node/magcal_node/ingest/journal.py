@@ -26,9 +26,10 @@ The first frame holds one header record ``["magcal-journal", 1, {...}]``. Record
   (journals written before the variance was kept have ``["s", stamp, field]``),
 - ``["x"]`` a reset (the ``~/reset`` service): what came before is forgotten on replay,
 - the attitude mode's (:mod:`magcal_node.ingest.attitude_samples`, which replays them):
-  ``["q", stamp, x, y, z, w, frame_id]`` an attitude, ``["p", stamp, lat, lon, alt]`` a
-  position, ``["u", channel, stamp, value]`` a current channel's value; :func:`replay`
-  passes over them.
+  ``["q", stamp, x, y, z, w, frame_id]`` an attitude (``["q", stamp, frame_id]`` one without
+  orientation), ``["p", stamp, lat, lon, alt]`` a position (``["p", stamp]`` no fix),
+  ``["u", channel, stamp, value]`` a current channel's value; :func:`replay` passes over
+  them.
 
 Floats are written with ``repr`` (JSON), so they read back exactly. A frame is written with a
 single ``write`` of a whole line; a frame that a crash cut short (no newline, wrong CRC, or

@@ -222,10 +222,15 @@ def test_the_journal_replays_into_the_same_data_and_honours_a_reset(tmp_path):
         live.add_value(CURRENT.name, float(t), float(u))
     writer.record('p', 3.0, SITE.latitude_deg, SITE.longitude_deg, SITE.altitude_m)
     live.add_position(3.0, (SITE.latitude_deg, SITE.longitude_deg, SITE.altitude_m))
+    writer.record('p', 4.0)                                # no fix
+    live.add_position(4.0, None)
+    writer.record('q', 1007.0, 'base_link')                # an Imu without orientation
+    live.add_attitude(1007.0, None, 'base_link')
     writer.close()
     resumed = make()
     resumed.replay(read_journal(path).records)
     assert resumed.counts == live.counts
+    assert resumed.counts['no_fix'] == resumed.counts['no_orientation'] == 1
     assert resumed.data().digest() == live.data().digest()
 
 
