@@ -217,3 +217,16 @@ def test_readings_are_the_forward_model_of_the_truth():
     expected = sens * (cam @ pr.T) + offset + r.current @ craft.craft.coupling.T
     assert np.max(np.abs(r.raw - expected)) < 1e-15
     assert np.all(np.abs(r.current) <= 0.1) and np.ptp(r.current[:, 0]) > 0.0
+
+
+def test_the_shipped_tle_file_is_the_default_orbit():
+    import pathlib
+
+    path = pathlib.Path(__file__).resolve().parents[1] / 'config' / 'orbit_tle.txt'
+    from_file = build_spacecraft(defaults(days=0.01, tle_file=str(path)))
+    default = build_spacecraft(defaults(days=0.01))
+    assert from_file.start_unix_s == default.start_unix_s
+    a, b = from_file.readings_between(0, 100), default.readings_between(0, 100)
+    assert np.array_equal(a.raw, b.raw) and np.array_equal(a.attitude, b.attitude)
+    with pytest.raises(OrbitModelError, match='cannot read the TLE file'):
+        build_spacecraft(defaults(tle_file=str(path.with_name('missing.txt'))))
