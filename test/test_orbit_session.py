@@ -43,6 +43,7 @@ def session(tmp: pathlib.Path, *extra: str, timeout: float = 400.0):
     (['--orbit-param', 'days'], 'expected NAME=VALUE'),
     (['--tle', 'missing.tle'], 'no such file'),
     (['--bag', 'missing_bag'], 'no such bag'),
+    (['--days', '10'], 'give a --timeout above 1600 s'),
 ])
 def test_bad_orbit_options_are_one_line_errors_before_any_node_starts(extra, words, capsys,
                                                                       tmp_path, monkeypatch):
@@ -129,9 +130,10 @@ def test_one_simulated_day_recovers_every_parameter_at_its_bound(tmp_path):
 @pytest.mark.slow
 def test_a_drift_injected_on_day_two_is_flagged_and_the_trend_recovers_it(tmp_path):
     rate = 5e-9 / 86400.0                     # the x offset drifts 5 nT a day more
-    out = session(tmp_path, '--days', '2', '--window', '1d',
+    out = session(tmp_path, '--days', '2', '--window', '1d', '--timeout', '1200',
                   '--orbit-param', 'drift_start_s=86400.0',
-                  '--orbit-param', f'drift_offset_T_per_s=[{rate!r}, 0.0, 0.0]')
+                  '--orbit-param', f'drift_offset_T_per_s=[{rate!r}, 0.0, 0.0]',
+                  timeout=1300.0)
     assert out.returncode == 0, out.stderr[-3000:]
     result = json.loads(out.stdout)
     assert len(result['windows']) == 2

@@ -68,6 +68,11 @@ def validate(args: argparse.Namespace) -> None:
         args.speed = ORBIT_SPEED
     if not args.speed > 0:
         raise MagcalError(f'--speed must be positive, got {args.speed}')
+    needed = args.days * 86400.0 / args.speed
+    if args.bag is None and needed > 0.9 * args.timeout:
+        raise MagcalError(f'--days {args.days:g} at --speed {args.speed:g} takes at least '
+                          f'{needed:.0f} s of wall time: give a --timeout above '
+                          f'{needed / 0.9:.0f} s (now {args.timeout:g})')
     try:
         args.window_s = parse_window(args.window) if args.window else None
     except ValueError as err:
