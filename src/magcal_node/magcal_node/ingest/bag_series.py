@@ -63,7 +63,7 @@ class BagLog(VehicleLog):
     """A rosbag2 bag (directory, ``.mcap`` or ``.db3``) read topic by topic.
 
     :meth:`prefetch` reads several topics in one pass over the storage; a topic not
-    prefetched is read when asked for.
+    prefetched is read when asked for. The bytes of a topic are dropped once decoded.
     """
 
     format = 'bag'
@@ -114,8 +114,13 @@ class BagLog(VehicleLog):
             self._raw[conn.topic] = (raws[conn.topic], np.asarray(logs[conn.topic], np.int64))
 
     def _messages(self, topic: str) -> tuple[list[bytes], np.ndarray]:
+        """Return the serialized messages of ``topic`` and drop them from the cache.
+
+        A series is decoded once: holding a one-hour log's bytes after their decoding would
+        double its memory (a second read of the topic reads the storage again).
+        """
         self.prefetch([topic])
-        raws, logs = self._raw[topic]
+        raws, logs = self._raw.pop(topic)
         if not raws:
             raise LogTopicError(f'{self.where}: topic {topic} has no messages')
         return raws, logs
@@ -135,10 +140,11 @@ class BagLog(VehicleLog):
             raise CorruptBagError(f'{self.where}: a message of {topic} does not decode: '
                                   f'{_reason(err)}') from err
 
-    def _decode(self, topic: str, n_float64: int, reference):
+    def _decode(self, topic: str, n_float64: int, reference, take=None):
         raws, _ = self._messages(topic)
         try:
-            return decode_stamped(raws, n_float64, self._types[topic], reference, self._store())
+            return decode_stamped(raws, n_float64, self._types[topic], reference, self._store(),
+                                  take=take)
         except Exception as err:  # noqa: BLE001 - a corrupted payload raises several kinds
             raise CorruptBagError(f'{self.where}: a message of {topic} does not decode: '
                                   f'{_reason(err)}') from err
@@ -185,7 +191,8 @@ class BagLog(VehicleLog):
         if msgtype in _FAST_ATTITUDE:
             n_float64, cut = _FAST_ATTITUDE[msgtype]
             sec, nanosec, values, frame_ids = self._decode(topic, n_float64,
-                                                           _attitude_reference(msgtype))
+                                                           _attitude_reference(msgtype),
+                                                           take=min(cut.stop + 1, n_float64))
             time = sec.astype(np.float64) + nanosec.astype(np.float64) * 1e-9
             if msgtype == IMU and np.any(values[:, 4] == -1.0):
                 first = int(np.flatnonzero(values[:, 4] == -1.0)[0])

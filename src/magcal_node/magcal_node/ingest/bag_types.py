@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import pathlib
 from types import SimpleNamespace
-from typing import Callable, Sequence
+from typing import Callable, Optional, Sequence
 
 import numpy as np
 from numpy.typing import NDArray
@@ -127,20 +127,22 @@ def stamp_ns(msg) -> int:
 
 
 def decode_stamped(raws: Sequence[bytes], n_float64: int, msgtype: str,
-                   reference: Callable[[object], Sequence[float]], typestore=None
-                   ) -> tuple[NDArray, NDArray, NDArray, NDArray]:
+                   reference: Callable[[object], Sequence[float]], typestore=None,
+                   take: Optional[int] = None) -> tuple[NDArray, NDArray, NDArray, NDArray]:
     """Decode messages laid out as a std_msgs/Header then ``n_float64`` float64 values.
 
-    Returns (sec, nanosec, values (n, n_float64), frame_ids). Little-endian CDR messages are
+    Returns (sec, nanosec, values (n, take or n_float64), frame_ids): ``take`` keeps the
+    first values only (an Imu's orientation of its 37). Little-endian CDR messages are
     read through a numpy view of their bytes, grouped by size (the layout depends on the
     length of ``frame_id`` only); any other message (big-endian, inconsistent lengths) goes
     through ``typestore.deserialize_cdr`` and ``reference(msg)``, the reference path.
     """
     n = len(raws)
     tail = 8 * n_float64
+    kept = n_float64 if take is None else int(take)
     sec = np.zeros(n, dtype=np.int64)
     nanosec = np.zeros(n, dtype=np.int64)
-    values = np.zeros((n, n_float64), dtype=np.float64)
+    values = np.zeros((n, kept), dtype=np.float64)
     frame_ids = np.empty(n, dtype=object)
     sizes = np.fromiter(map(len, raws), dtype=np.int64, count=n)
     slow: list[int] = []
@@ -163,7 +165,7 @@ def decode_stamped(raws: Sequence[bytes], n_float64: int, msgtype: str,
         off = size - tail
         sec[index] = np.ascontiguousarray(block[:, 4:8]).view('<i4')[:, 0]
         nanosec[index] = np.ascontiguousarray(block[:, 8:12]).view('<u4')[:, 0]
-        values[index] = np.ascontiguousarray(block[:, off:]).view('<f8')
+        values[index] = np.ascontiguousarray(block[:, off:off + 8 * kept]).view('<f8')
         for length_value in np.unique(length).tolist():
             rows = np.flatnonzero(length == length_value)
             if length_value == 1:
@@ -182,7 +184,7 @@ def decode_stamped(raws: Sequence[bytes], n_float64: int, msgtype: str,
             msg = typestore.deserialize_cdr(raws[i], msgtype)
             sec[i] = msg.header.stamp.sec
             nanosec[i] = msg.header.stamp.nanosec
-            values[i] = reference(msg)
+            values[i] = tuple(reference(msg))[:kept]
             frame_ids[i] = msg.header.frame_id
     return sec, nanosec, values, frame_ids
 
