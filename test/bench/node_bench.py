@@ -412,16 +412,21 @@ def bag_rate(workdir: pathlib.Path, quick: bool) -> dict[str, Any]:
             'success': result.success}
 
 
-def session_time(workdir: pathlib.Path) -> dict[str, Any]:
-    """Wall time of the default ``./magcal session`` (one run: it takes about a minute)."""
+def session_time(workdir: pathlib.Path, options: tuple[str, ...] = ()) -> dict[str, Any]:
+    """Wall time of the default ``./magcal session`` (one run: it takes about a minute).
+
+    ``options`` are added to the command (``('--scenario', 'drone')``: the drone's).
+    """
     import resource
 
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     domain = _domain('session')
-    proc = subprocess.run([str(common.REPO_ROOT / 'magcal'), 'session', '--domain-id',
-                           str(domain), '--out', str(workdir / 'calibration.yaml'),
-                           '--log-dir', str(workdir / 'session-logs'), '--json'],
+    name = '-'.join(o.lstrip('-') for o in options) or 'default'
+    proc = subprocess.run([str(common.REPO_ROOT / 'magcal'), 'session', *options,
+                           '--domain-id', str(domain),
+                           '--out', str(workdir / f'calibration-{name}.yaml'),
+                           '--log-dir', str(workdir / f'session-logs-{name}'), '--json'],
                           capture_output=True, text=True, env=_env(domain),
                           timeout=900, cwd=workdir)
     elapsed = time.perf_counter() - t0
@@ -483,6 +488,8 @@ def run(quick: bool = False) -> dict[str, Any]:
         out['bag'] = bag_rate(work, quick)
         print('  node: ./magcal session', flush=True)
         out['session'] = session_time(work)
+        print('  node: ./magcal session --scenario drone', flush=True)
+        out['drone_session'] = session_time(work, ('--scenario', 'drone'))
     return out
 
 

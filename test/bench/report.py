@@ -304,6 +304,7 @@ def _node(sec: dict[str, Any]) -> list[str]:
     after = sec.get('bare_after', {})
     loss, lat = sec.get('loss', {}), sec.get('latency', {})
     bag, session = sec.get('bag', {}), sec.get('session', {})
+    drone = sec.get('drone_session', {})
     ratio = sec.get('ingestion_ratio', math.nan)
     # a rate its publisher may have set is no measurement of the receiver (issue 14)
     limited = sec.get('publisher_limited', True)
@@ -394,6 +395,14 @@ def _node(sec: dict[str, Any]) -> list[str]:
                  f"user + system); exit {session.get('exit')}, success "
                  f"{session.get('success')}, residual "
                  f"{_f((session.get('residual_rms_T') or math.nan) * 1e9, '.3g')} nT"])
+    if drone:
+        met = drone.get('success') is True and (drone.get('wall_s') or math.inf) <= 90.0
+        rows.append(['`./magcal session --scenario drone` wall time (target <= 90 s)',
+                     f"{_f(drone.get('wall_s'), '.1f')} s",
+                     f"one run, 90 s of flight at 4x; CPU {_f(drone.get('cpu_s'), '.0f')} s; "
+                     f"exit {drone.get('exit')}, success {drone.get('success')}, residual "
+                     f"{_f((drone.get('residual_rms_T') or math.nan) * 1e9, '.3g')} nT"
+                     + ('; **met**' if met else '')])
     lines = ['## 5. The node', '',
              'Processes: publisher (test/bench/ros_peers/flood_publisher.py) and receiver '
              'separate, on a ROS domain of their own, localhost discovery. Readings: 1e5 '
