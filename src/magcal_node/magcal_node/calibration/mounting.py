@@ -20,6 +20,7 @@ PX4 the summed distance to a reference magnetometer; here the field model is the
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import re
 from typing import Any, Optional
@@ -63,17 +64,23 @@ def orientation_costs(scatter: NDArray[np.float64], zz: float, bb: float,
 
 def name_mounting(matrix: NDArray[np.float64], soft_corrected: NDArray[np.float64],
                   reference: NDArray[np.float64], weight: NDArray[np.float64],
-                  convention: str) -> Optional[dict[str, Any]]:
+                  convention: str, rotation: Optional[NDArray[np.float64]] = None
+                  ) -> Optional[dict[str, Any]]:
     """Return the ``mounting`` mapping of a fit in operation (None for a singular matrix).
 
     ``soft_corrected`` (N, 3) holds ``M y_i`` (the calibrated field, body frame),
     ``reference`` the body-frame field model ``B_i`` [T], ``weight`` each sample's weight
-    (0 for a rejected one).
+    (0 for a rejected one). ``rotation``: the mounting in another gauge than the polar
+    split's (the Ørsted model's ``M = R P^-1 S^-1``), ``M = rotation K`` with K not
+    symmetric then.
     """
     try:
         split = polar_split(matrix)
     except ValueError:
         return None
+    if rotation is not None:
+        split = dataclasses.replace(split, rotation=np.asarray(rotation, float),
+                                    soft_iron=np.asarray(rotation, float).T @ matrix)
     rotation = split.rotation
     z = soft_corrected @ rotation           # K y = R^T M y, row-wise
     total = float(np.sum(weight))

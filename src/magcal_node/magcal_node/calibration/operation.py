@@ -49,11 +49,16 @@ def fit_operation(data: OperationData, *, model: str = 'linear12', robust: bool 
                   estimate_delays: bool = True, max_delay_s: float = 1.0,
                   interference: bool = True, blocks: int = 5,
                   delay_step_s: Optional[float] = None,
-                  mounting_convention: Optional[str] = None) -> CalibrationResult:
+                  mounting_convention: Optional[str] = None,
+                  reference_temperature_sensor: float = 20.0,
+                  reference_temperature_electronics: float = 20.0,
+                  reference_time: Optional[float] = None) -> CalibrationResult:
     """Fit the model of the module docstring to ``data``; return a CalibrationResult.
 
-    model : 'linear12' (the Ørsted temperature and time terms are not yet fitted in
-        operation: other models are refused).
+    model : 'linear12'; 'orsted': the seed's temperature and time terms with the
+        temperatures given (those absent or undetermined dropped and named), in the Ørsted
+        gauge with the mounting apart (:mod:`.operation_orsted`); 'orsted9': its static
+        part alone.
     robust : Huber weights on each reading's Mahalanobis distance, then the inliers refit.
     estimate_delays : search each channel's delay in [-max_delay_s, max_delay_s] [s] on a
         grid of ``delay_step_s`` (default: half the channel's median sample interval, at
@@ -63,11 +68,17 @@ def fit_operation(data: OperationData, *, model: str = 'linear12', robust: bool 
         below 2: none.
     mounting_convention : 'frd' or 'flu' (:mod:`.mounting`); None: from ``frame_id``.
 
-    Parameters: the linear12 names, then per channel ``c_<name>_x/y/z`` [raw unit per unit]
-    and, when its delay is estimated, ``tau_<name>`` [s]. Bad input raises
+    reference_temperature_sensor, reference_temperature_electronics : degC (Tref of eq. 7);
+    reference_time : s, default the first reading's time.
+
+    Parameters: the linear12 (or Ørsted) names, then per channel ``c_<name>_x/y/z`` [raw
+    unit per unit] and, when its delay is estimated, ``tau_<name>`` [s]. Bad input raises
     :class:`InputDataError`; data that do not determine the model give ``success=False``
     with the undetermined terms named.
     """
     return run(data, model=model, robust=robust, estimate_delays=estimate_delays,
                max_delay_s=max_delay_s, interference=interference, blocks=blocks,
-               delay_step_s=delay_step_s, mounting_convention=mounting_convention)
+               delay_step_s=delay_step_s, mounting_convention=mounting_convention,
+               reference_temperature_sensor=reference_temperature_sensor,
+               reference_temperature_electronics=reference_temperature_electronics,
+               reference_time=reference_time)

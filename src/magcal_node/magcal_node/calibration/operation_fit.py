@@ -51,6 +51,8 @@ class Prepared:
     regressors: list
     n_dropped: int
     warnings: list[FitWarning]
+    temperature_sensor: Optional[NDArray[np.float64]] = None
+    temperature_electronics: Optional[NDArray[np.float64]] = None
 
 
 def _array(value, name: str, shape: tuple) -> NDArray[np.float64]:
@@ -65,8 +67,12 @@ def _array(value, name: str, shape: tuple) -> NDArray[np.float64]:
 
 
 def prepare(data: OperationData, interference: bool, max_delay: float,
-            estimate_delays: bool) -> Prepared:
-    """Validate ``data``; drop non-finite readings and those the channels do not cover."""
+            estimate_delays: bool, temperatures: bool = False) -> Prepared:
+    """Validate ``data``; drop non-finite readings and those the channels do not cover.
+
+    ``temperatures``: keep the temperature columns given (a reading without a finite one
+    is dropped then).
+    """
     raw = _array(data.raw, 'raw', (None, 3))
     n = raw.shape[0]
     time = _array(data.time, 'time', (n,))
@@ -83,6 +89,13 @@ def prepare(data: OperationData, interference: bool, max_delay: float,
         raise InputDataError('field_world is not all finite (a position outside the '
                              "field model's range?)")
     keep = np.all(np.isfinite(raw), axis=1)
+    columns = {}
+    if temperatures:
+        for name in ('temperature_sensor', 'temperature_electronics'):
+            value = getattr(data, name)
+            if value is not None:
+                columns[name] = _array(value, name, (n,))
+                keep &= np.isfinite(columns[name])
     n_dropped = int(n - np.count_nonzero(keep))
     if n_dropped > n // 2:
         raise InputDataError(f'{n_dropped} of {n} readings are not finite')
@@ -120,11 +133,13 @@ def prepare(data: OperationData, interference: bool, max_delay: float,
     if not np.all(keep):
         raw, time = raw[keep], time[keep]
         attitude, field_world = attitude[keep], field_world[keep]
+        columns = {name: value[keep] for name, value in columns.items()}
     ref = body_reference(attitude, field_world)
     if np.any(np.einsum('ij,ij->i', ref, ref) <= 0.0):
         raise InputDataError('field_world is zero for some readings')
     return Prepared(raw, time, attitude, field_world, ref, channels, regressors, n_dropped,
-                    warnings)
+                    warnings, columns.get('temperature_sensor'),
+                    columns.get('temperature_electronics'))
 
 
 def undetermined_channels(prep: Prepared, rcond: float) -> list[int]:
@@ -235,12 +250,14 @@ def geometry_unobservable(ref: NDArray[np.float64], raw: NDArray[np.float64],
 def run(data: OperationData, *, model: str, robust: bool, estimate_delays: bool,
         max_delay_s: float, interference: bool, blocks: int,
         delay_step_s: Optional[float], mounting_convention: Optional[str],
+        reference_temperature_sensor: float = 20.0,
+        reference_temperature_electronics: float = 20.0,
+        reference_time: Optional[float] = None,
         rcond: float = obs.RCOND) -> CalibrationResult:
     """Fit in operation (see :func:`.operation.fit_operation`)."""
-    if model != 'linear12':
-        raise InputDataError(f'model {model!r} is not available for fits in operation (only '
-                             "'linear12': the temperature and time terms are not yet fitted "
-                             'against an attitude)')
+    if model not in ('linear12', 'orsted', 'orsted9'):
+        raise InputDataError(f'model {model!r} is not available for fits in operation '
+                             "('linear12', 'orsted' or 'orsted9')")
     if not isinstance(data, OperationData):
         raise InputDataError('fit_operation needs an OperationData')
     max_delay = finite_number(max_delay_s, 'max_delay_s', positive=True)
@@ -252,7 +269,8 @@ def run(data: OperationData, *, model: str, robust: bool, estimate_delays: bool,
     convention = mounting_convention or sensor_convention(data.frame_id)
     if convention not in ('frd', 'flu'):
         raise InputDataError(f"mounting_convention must be 'frd' or 'flu', got {convention!r}")
-    prep = prepare(data, interference, max_delay, estimate_delays)
+    prep = prepare(data, interference, max_delay, estimate_delays,
+                   temperatures=model == 'orsted')
     warnings = list(prep.warnings)
     unobservable: list[str] = []
     for k in sorted(undetermined_channels(prep, rcond), reverse=True):
@@ -291,6 +309,14 @@ def run(data: OperationData, *, model: str, robust: bool, estimate_delays: bool,
         warnings.append(warning('delay_undetermined', name=prep.channels[j].name,
                                 limit=max_delay))
         unobservable.append(f'tau_{prep.channels[j].name}')
+    if model != 'linear12':
+        trefs = (finite_reference(reference_temperature_sensor, 'reference_temperature_sensor'),
+                 finite_reference(reference_temperature_electronics,
+                                  'reference_temperature_electronics'),
+                 float(prep.time[0]) if reference_time is None
+                 else finite_reference(reference_time, 'reference_time'))
+        return orsted_result(data, prep, prob, fit, model, warnings, unobservable, condition,
+                             blocks, convention, trefs, rcond)
     return assemble(data, prep, prob, fit, warnings, unobservable, condition, blocks,
                     convention)
 
@@ -405,3 +431,52 @@ def assemble(data: OperationData, prep: Prepared, prob: Problem, fit: Fit,
         time_span=(float(prep.time[0]), float(prep.time[-1])),
         reference_frame_id=data.reference_frame_id, interference=terms, mounting=mounting,
         operation=figures)
+
+
+def finite_reference(value, name: str) -> float:
+    """Return a reference temperature [degC] or time [s] as a finite float, or raise."""
+    try:
+        out = float(value)
+    except (TypeError, ValueError) as err:
+        raise InputDataError(f'{name} must be a number, got {value!r}') from err
+    if not math.isfinite(out):
+        raise InputDataError(f'{name} must be finite, got {value!r}')
+    return out
+
+
+def orsted_result(data, prep: Prepared, prob: Problem, fit: Fit, model: str, warnings,
+                  unobservable: list[str], condition: float, blocks: int, convention: str,
+                  trefs: tuple[float, float, float], rcond: float) -> CalibrationResult:
+    """Fit the Ørsted model from the linear12 fit ``fit``; return its result."""
+    from .operation_orsted import (deviations, drop_warning, fit_thermal, GROUPS, LABEL,
+                                   undetermined_groups)
+    from .operation_orsted_result import assemble_orsted
+
+    dev = deviations(prep, prob, *trefs)
+    groups: list[str] = []
+    absent: dict[str, list[str]] = {}
+    for group, variable in GROUPS.items():
+        if model != 'orsted':
+            continue
+        if dev[variable] is None:
+            absent.setdefault(variable, []).extend(f'{group}_{i}' for i in (1, 2, 3))
+        else:
+            groups.append(group)
+    for variable, names in absent.items():
+        warnings.append(warning('variable_absent', variable=LABEL[variable],
+                                names=', '.join(names)))
+    while groups:
+        found = undetermined_groups(prob, fit, dev, groups, rcond)
+        if found is None:
+            break
+        group, reason = found
+        groups.remove(group)
+        warnings.append(drop_warning(group, reason))
+        unobservable.extend(obs.describe_parameter(f'{group}_{i}') for i in (1, 2, 3))
+    try:
+        thermal = fit_thermal(prob, fit, dev, groups)
+    except np.linalg.LinAlgError:
+        return _failed(data, prep, 'the normal equations of the Ørsted terms are singular',
+                       unobservable, warnings)
+    return assemble_orsted(data, prep, prob, fit, thermal, warnings, unobservable, condition,
+                           blocks, convention, dev, trefs)

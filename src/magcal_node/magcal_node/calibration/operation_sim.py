@@ -44,6 +44,8 @@ class OperationTruth:
     mounting_name: str
     noise_std: float
     attitude: NDArray[np.float64]
+    #: The Ørsted parameters (ORSTED_NAMES order) of a simulation with thermal terms.
+    orsted: Optional[NDArray[np.float64]] = None
 
     @property
     def linear12(self) -> NDArray[np.float64]:
@@ -62,13 +64,19 @@ def simulate_operation(n: int = 20000, rate_hz: float = 50.0, rng_seed: int = 1,
                        delay_s: float = 0.12, current: str = 'steps',
                        current_rate_hz: float = 10.0, manoeuvre: str = 'tumble',
                        field_enu: NDArray[np.float64] = FIELD_ENU,
-                       channel: str = 'battery_current', frame_id: str = 'sensor_mag/0'
+                       channel: str = 'battery_current', frame_id: str = 'sensor_mag/0',
+                       thermal: Optional[dict] = None
                        ) -> tuple[OperationData, OperationTruth]:
     """Return (data, truth) of ``n`` readings at ``rate_hz`` (see the module docstring).
 
     ``noise_std`` [T] per raw component; ``offset`` [T]; ``soft_iron`` K (default gains off
     by a few percent with cross terms); ``coupling`` [T/A] in the sensor frame; ``delay_s``
     [s]; ``attitude_std_rad`` per axis is also what the data say it is.
+
+    ``thermal``: the Ørsted temperature and time terms, ``{'bA': (3,) T/degC, 'bt': (3,)
+    T/s, 'SA', 'SS': (3,) relative per degC, 'St': (3,) relative per s}`` (any subset),
+    with temperatures swinging by 15 degC (sensor) and 10 degC (electronics) about 20 degC
+    over the run; ``truth.orsted`` then holds the Ørsted parameters (ORSTED_NAMES order).
     """
     rng = np.random.default_rng(rng_seed)
     t = np.arange(n) / rate_hz
@@ -108,7 +116,31 @@ def simulate_operation(n: int = 20000, rate_hz: float = 50.0, rng_seed: int = 1,
     mounting = misalign @ to_body(rotation_matrix(mounting_name), 'frd')
     matrix = mounting @ soft_iron
     forward = np.linalg.inv(matrix)
-    raw = (body @ forward.T + offset + u[:, None] * np.asarray(coupling)[None, :]
+    temperature_sensor = temperature_electronics = None
+    rows = body @ forward.T
+    extra = np.zeros((n, 3))
+    orsted = None
+    if thermal is not None:
+        temperature_sensor = 20.0 + 15.0 * np.sin(2 * np.pi * t / span - 0.5)
+        temperature_electronics = 20.0 + 10.0 * np.sin(2 * np.pi * t / span + 0.7)
+        dt = t - t[0]
+        zero = np.zeros(3)
+        groups = ('bA', 'bt', 'SA', 'SS', 'St')
+        coef = {g: np.asarray(thermal.get(g, zero), float) for g in groups}
+        d_a = temperature_electronics - 20.0
+        d_s = temperature_sensor - 20.0
+        rel = (d_a[:, None] * coef['SA'] + d_s[:, None] * coef['SS']
+               + dt[:, None] * coef['St'])
+        extra = rel * rows + d_a[:, None] * coef['bA'] + dt[:, None] * coef['bt']
+        from .operation_orsted import orsted_values
+        from .models import ORSTED_NAMES
+        phi = np.zeros((3, 9))
+        phi[:, :3] = forward
+        phi[:, 3] = offset
+        for j, g in enumerate(groups):
+            phi[:, 4 + j] = coef[g]
+        orsted, _ = orsted_values(phi, list(groups), list(ORSTED_NAMES))
+    raw = (rows + extra + offset + u[:, None] * np.asarray(coupling)[None, :]
            + rng.normal(0.0, noise_std, (n, 3)))
     error = rng.normal(0.0, attitude_std_rad, (n, 3))
     if attitude_bias_rad is not None:
@@ -122,9 +154,11 @@ def simulate_operation(n: int = 20000, rate_hz: float = 50.0, rng_seed: int = 1,
     data = OperationData(
         raw=raw, time=t, attitude=logged.as_quat(), field_world=field_world,
         regressors=[Regressor(channel, '/battery_state:current', 'A', tc, value)],
-        attitude_std_rad=attitude_std_rad, frame_id=frame_id)
+        attitude_std_rad=attitude_std_rad, frame_id=frame_id,
+        temperature_sensor=temperature_sensor, temperature_electronics=temperature_electronics)
     truth = OperationTruth(matrix=matrix, offset=np.asarray(offset, float),
                            coupling=np.asarray(coupling, float), delay_s=float(delay_s),
                            mounting=mounting, mounting_name=mounting_name,
-                           noise_std=float(noise_std), attitude=truth_att.as_quat())
+                           noise_std=float(noise_std), attitude=truth_att.as_quat(),
+                           orsted=orsted)
     return data, truth

@@ -92,10 +92,16 @@ def test_fit_refuses_a_nan_attitude(small):
         fit_operation(dataclasses.replace(small, attitude=attitude))
 
 
-def test_fit_refuses_an_orsted_model_in_one_line(small):
-    with pytest.raises(InputDataError, match="model 'orsted' is not available") as err:
-        fit_operation(small, model='orsted')
+def test_fit_refuses_an_unknown_model_in_one_line(small):
+    with pytest.raises(InputDataError, match="model 'quadratic' is not available") as err:
+        fit_operation(small, model='quadratic')
     assert '\n' not in str(err.value)
+
+
+def test_fit_refuses_a_temperature_column_of_another_length(small):
+    with pytest.raises(InputDataError, match=r'temperature_sensor must have shape \(2000,\)'):
+        fit_operation(dataclasses.replace(small, temperature_sensor=np.zeros(5)),
+                      model='orsted')
 
 
 def test_fit_refuses_a_field_model_outside_its_range(small):
