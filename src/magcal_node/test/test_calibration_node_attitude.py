@@ -177,7 +177,10 @@ def test_a_vehicle_stream_gives_its_offsets_coupling_and_delay_through_get_calib
     from magcal_node.cli.ros_graph import call_service, client_node, service_available, \
         spin_until
 
-    proc = start_node(tmp_path, current_topics=['/battery_state'], fit_period_s=0.0)
+    # Reliable input: every message the test publishes reaches the fit, however loaded the
+    # machine (sensor-data QoS drops them then: 236 of 800 readings once, at load 6 on 2 cores).
+    proc = start_node(tmp_path, current_topics=['/battery_state'], fit_period_s=0.0,
+                      reliable_input=True)
     try:
         with client_node('vehicle') as node:
             statuses = []
@@ -188,10 +191,8 @@ def test_a_vehicle_stream_gives_its_offsets_coupling_and_delay_through_get_calib
             messages = flight(rng_seed=3, duration_s=16.0)
             publish(node, messages)
             sent = sum(1 for m in messages if m[1] == 'mag')
-            # Sensor-data QoS (best effort) may drop some on a loaded machine: every reading
-            # that came is counted once the status stops changing.
-            status = wait_for_status(node, statuses, lambda s: s.samples == sent, 3.0)
-            assert status is not None and status.samples >= 0.5 * sent, \
+            status = wait_for_status(node, statuses, lambda s: s.samples == sent, 20.0)
+            assert status is not None and status.samples == sent, \
                 status.message if status else 'no status'
             assert 'attitude mode: readings' in status.message
             response = call_service(node, GetCalibration, '/calibration_node/get_calibration',
@@ -374,7 +375,7 @@ def test_a_node_killed_mid_flight_resumes_from_its_journal_with_fixes_and_two_ch
 
     params = dict(position_topic='/fix', journal=str(tmp_path / 'flight.journal'),
                   current_topics=['/battery_state', '/battery_state:voltage'],
-                  fit_period_s=0.0, date=DATE.isoformat())
+                  fit_period_s=0.0, date=DATE.isoformat(), reliable_input=True)
     proc = start_node(tmp_path, **params)
     service = '/calibration_node/get_calibration'
     try:
@@ -387,8 +388,8 @@ def test_a_node_killed_mid_flight_resumes_from_its_journal_with_fixes_and_two_ch
             messages = flight(rng_seed=8, duration_s=16.0, fixes=True)
             publish(node, messages)
             sent = sum(1 for m in messages if m[1] == 'mag')
-            before = wait_for_status(node, statuses, lambda s: s.samples == sent, 3.0)
-            assert before is not None and before.samples >= 0.5 * sent, before
+            before = wait_for_status(node, statuses, lambda s: s.samples == sent, 20.0)
+            assert before is not None and before.samples == sent, before
             assert 'positions 0 ' not in before.message, before.message
             proc.process.kill()
             proc.process.wait(timeout=10)
@@ -402,7 +403,7 @@ def test_a_node_killed_mid_flight_resumes_from_its_journal_with_fixes_and_two_ch
                                     GetCalibration.Request(refit=True), timeout=60.0)
     finally:
         proc.stop()
-    assert after is not None and after.samples >= before.samples, (before, after)
+    assert after is not None and after.samples == before.samples, (before, after)
     assert 'positions 0' not in after.message and '/battery_state:voltage 0 values' not in \
         after.message, after.message
     assert response.success, response.message
