@@ -265,7 +265,12 @@ def run(data: OperationData, *, model: str, robust: bool, estimate_delays: bool,
     model_std = finite_number(data.field_model_std_T, 'field_model_std_T')
     noise_std = (None if data.noise_std is None
                  else finite_number(data.noise_std, 'noise_std', positive=True))
-    blocks = int(blocks)
+    try:
+        blocks = int(blocks)
+    except (TypeError, ValueError) as err:
+        raise InputDataError(f'blocks must be an integer, got {blocks!r}') from err
+    if blocks < 0:
+        raise InputDataError(f'blocks must be 0 or more, got {blocks}')
     convention = mounting_convention or sensor_convention(data.frame_id)
     if convention not in ('frd', 'flu'):
         raise InputDataError(f"mounting_convention must be 'frd' or 'flu', got {convention!r}")
@@ -309,6 +314,10 @@ def run(data: OperationData, *, model: str, robust: bool, estimate_delays: bool,
         warnings.append(warning('delay_undetermined', name=prep.channels[j].name,
                                 limit=max_delay))
         unobservable.append(f'tau_{prep.channels[j].name}')
+    for j in np.flatnonzero(fit.estimated):
+        if abs(fit.delays[j]) >= max_delay - 0.5 * step:
+            warnings.append(warning('delay_at_limit', name=prep.channels[j].name,
+                                    delay=float(fit.delays[j]), limit=max_delay))
     if model != 'linear12':
         trefs = (finite_reference(reference_temperature_sensor, 'reference_temperature_sensor'),
                  finite_reference(reference_temperature_electronics,

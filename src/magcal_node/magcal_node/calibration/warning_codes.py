@@ -39,6 +39,9 @@ WARNING_MESSAGES: dict[str, str] = {
                          'determined and is left out'),
     'delay_undetermined': ('the delay of channel {name} is not determined (its load does not '
                            'change enough within +-{limit:g} s): held at 0 s'),
+    'delay_at_limit': ('the delay of channel {name} ended at {delay:.3g} s, the edge of the '
+                       'search (+-{limit:g} s): the true delay may lie beyond it (widen '
+                       'max_delay_s)'),
     'attitude_geometry': 'the attitudes do not determine {names}',
     'regressor_span': ('{count} readings were left out: channel {name} covers only '
                        '{start:.3f} s to {end:.3f} s'),

@@ -79,3 +79,14 @@ def test_a_level_yaw_with_a_tilted_sensor_opens_the_columns_it_tilts_into():
     assert not result.success
     open_m = {name for name in result.unobservable if name.startswith('M_')}
     assert open_m == {f'M_{i}{j}' for i in 'xyz' for j in 'xz'}
+
+
+def test_a_delay_beyond_the_search_is_flagged_at_its_edge():
+    data, truth = simulate_operation(6000, rng_seed=9, delay_s=0.8)
+    result = fit_operation(data, max_delay_s=0.5, blocks=0)
+    assert 'delay_at_limit' in result.warning_codes
+    assert result.interference[0].delay_s == 0.5
+    wide = fit_operation(data, blocks=0)
+    assert 'delay_at_limit' not in wide.warning_codes
+    term = wide.interference[0]
+    assert abs(term.delay_s - truth.delay_s) < 4 * term.delay_std_s
