@@ -68,7 +68,7 @@ def _array(value, name: str, shape: tuple) -> NDArray[np.float64]:
 
 def prepare(data: OperationData, interference: bool, max_delay: float,
             estimate_delays: bool, temperatures: bool = False) -> Prepared:
-    """Validate ``data``; drop non-finite readings and those the channels do not cover.
+    """Validate ``data``; drop non-finite readings and those outside a channel's span.
 
     ``temperatures``: keep the temperature columns given (a reading without a finite one
     is dropped then).
@@ -117,8 +117,9 @@ def prepare(data: OperationData, interference: bool, max_delay: float,
             if t.size < 2 or np.any(np.diff(t) <= 0.0):
                 raise InputDataError(f'regressor {reg.name} ({reg.source}): its times are '
                                      'not increasing, or fewer than 2 are finite')
-            margin = max_delay if estimate_delays else 0.0
-            covered = (time - margin >= t[0]) & (time + margin <= t[-1])
+            # a reading outside the channel's span is left out; within a delay of its ends
+            # the channel's first or last value is held (np.interp), a small error there
+            covered = (time >= t[0]) & (time <= t[-1])
             lost = int(np.count_nonzero(keep & ~covered))
             if lost:
                 warnings.append(warning('regressor_span', count=lost, name=reg.name,

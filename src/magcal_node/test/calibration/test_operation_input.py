@@ -125,8 +125,9 @@ def test_fit_leaves_out_the_readings_at_a_channel_s_ends(small):
     short = Regressor(reg.name, reg.source, reg.unit, reg.time[part], reg.value[part])
     result = fit_operation(dataclasses.replace(small, regressors=[short]), blocks=0)
     assert 'regressor_span' in result.warning_codes
-    # a reading needs the channel at t - tau for every delay searched (+-1 s)
-    assert result.n_samples == int(np.count_nonzero(small.time + 1.0 <= short.time[-1]))
+    # a reading outside the channel's span is left out (within a delay of its end the
+    # channel's last value is held)
+    assert result.n_samples == int(np.count_nonzero(small.time <= short.time[-1]))
     assert result.success
 
 
