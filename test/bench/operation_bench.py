@@ -9,7 +9,8 @@ reading ``A R(q)^T B_IGRF + b + c I + noise``. It is written once
 process of its own, so that its peak resident memory belongs to the measurement: the
 command's own path, :func:`magcal_node.cli.fit_operation.operation_data` (open the bag, read
 the four topics in one pass, decode, slerp the attitude at each reading, IGRF at each fix)
-then ``fit_operation``. Timing: the median of the repeats after a warm-up run; memory: the
+then ``fit_operation``. Timing: the median of the repeats after a warm-up run (wall time,
+and the child's CPU time, which the shared machine's load inflates less); memory: the
 growth of the peak resident memory (VmHWM) over all runs from after the imports, against the
 bag's bytes.
 
@@ -105,10 +106,10 @@ def measure(path: str, repeats: int) -> dict[str, Any]:
 
     args = _args(pathlib.Path(path))
     rss_before = peak_rss_bytes()
-    reads, fits, totals = [], [], []
+    reads, fits, totals, cpus = [], [], [], []
     result = None
     for k in range(repeats + 1):
-        start = time.perf_counter()
+        start, cpu = time.perf_counter(), time.process_time()
         data, _, _ = operation_data(args)
         read = time.perf_counter()
         result = fit_operation(data)
@@ -117,12 +118,14 @@ def measure(path: str, repeats: int) -> dict[str, Any]:
             reads.append(read - start)
             fits.append(end - read)
             totals.append(end - start)
+            cpus.append(time.process_time() - cpu)
         if k == 0:
             rss_first = peak_rss_bytes()
         del data
     rss_after = peak_rss_bytes()
     return {'read_median_s': statistics.median(reads), 'fit_median_s': statistics.median(fits),
             'total_median_s': statistics.median(totals), 'repeats': repeats,
+            'cpu_median_s': statistics.median(cpus),
             'peak_before_bytes': int(rss_before),
             'peak_growth_first_bytes': int(max(rss_first - rss_before, 0)),
             'peak_growth_bytes': int(max(rss_after - rss_before, 0)),

@@ -22,6 +22,8 @@ TARGETS = {
              'than every peer with outliers',
     'node': ('node ingestion >= 90 % of the bare subscriber, subscriber-limited; zero loss '
              'at 1 kHz, coil steps and free mode'),
+    'operation': ('a one-hour 100 Hz log (360 000 readings, attitude 100 Hz, current 10 Hz) '
+                  'read and fitted in operation in <= 10 s, memory <= 5x its input'),
 }
 
 
@@ -444,6 +446,37 @@ def _node_small(sec: dict[str, Any]) -> list[str]:
                 ['what', 'figure', 'detail'], rows)
 
 
+def _operation(sec: dict[str, Any]) -> list[str]:
+    """Section 6: the one-hour vehicle log read and fitted (test/bench/operation_bench.py)."""
+    if 'error' in sec:
+        return ['## 6. Calibration in operation', '', f"(failed: {sec['error']})", '']
+    ok_time, ok_mem = bool(sec.get('met_time')), bool(sec.get('met_memory'))
+    truth, fitted, std = sec['offset_T'], sec['fitted_offset_T'], sec['std_b']
+    off = ', '.join(_f((f - t) / s, '.2f') for f, t, s in zip(fitted, truth, std))
+    rows = [['log', f"{sec['duration_s'] / 3600:.2g} h: {sec['readings']:,} MagneticField, "
+             f"{sec['attitudes']:,} Imu, {sec['currents']:,} BatteryState, "
+             f"{sec['fixes']:,} NavSatFix", f"bag {_f(sec['bag_bytes'] / 1e6, '.0f')} MB (MCAP)"],
+            ['read (open, decode, slerp, IGRF)', f"{_f(sec['read_median_s'], '.2f')} s",
+             f"median of {sec['repeats']}"],
+            ['fit_operation', f"{_f(sec['fit_median_s'], '.2f')} s",
+             f"{sec['n_samples']:,} readings, success {sec['success']}"],
+            ['read + fit', f"{_f(sec['total_median_s'], '.2f')} s",
+             f"target {_f(sec['target_s'], 'g')} s: {_verdict(ok_time)}; CPU "
+             f"{_f(sec.get('cpu_median_s'), '.2f')} s"],
+            ['peak memory growth', f"{_f(sec['peak_growth_bytes'] / 1e6, '.0f')} MB",
+             f"{_f(sec['memory_over_input'], '.2f')}x the bag; target "
+             f"{_f(sec['target_memory'], 'g')}x: {_verdict(ok_mem)}"],
+            ['offsets - truth', f'{off} sigma', 'x, y, z']]
+    return ['## 6. Calibration in operation', '',
+            f"Target: {TARGETS['operation']}: time {_verdict(ok_time)}, memory "
+            f'{_verdict(ok_mem)}.', '',
+            '`magcal fit BAG --attitude /imu/data --position /gps/fix --current '
+            "/battery_state` on a synthetic one-hour bag, by the command's own path "
+            '(`cli.fit_operation.operation_data`, then `fit_operation`) in a child process; '
+            'memory: growth of its peak resident memory (VmHWM) from after the imports.',
+            ''] + _table(['what', 'figure', 'detail'], rows)
+
+
 def render(fig: dict[str, Any]) -> str:
     """Return BENCHMARKS.md for the figures."""
     sections = fig.get('sections', {})
@@ -471,6 +504,11 @@ def render(fig: dict[str, Any]) -> str:
                                  's._', '']
     if 'node_small' in sections and 'node' in renderers:
         body[-1:] = _node_small(sections['node_small']) + ['']
+    if 'operation' in sections:  # after the node and its small run
+        part = _operation(sections['operation'])
+        summary += [f'- {part[0].lstrip("# ")}: ' + line[len('Target: '):] for line in part
+                    if line.startswith('Target: ')]
+        body += part
     lines += ['## Targets at a glance', ''] + summary + ['']
     lines += _machine(fig) + body
     lines += NOTES
