@@ -20,11 +20,23 @@ projection), their sigma from the Jacobian column ``-c_k du_k/dt``.
 
 Caveat: an AHRS attitude's error is mostly a slow bias, and a field model's error (crustal
 field, diurnal variation) is correlated over the whole flight, so neither is independent from
-reading to reading as the weights assume. The weights are then an approximation; the
-covariance is inflated by the residual (``s^2`` per degree of freedom, as the other
-estimators), and what is common to every reading (a heading bias of the attitude, a field
-model's error) goes into the offsets and the mounting without showing in the residual: it
-belongs in the uncertainty budget, not in the 1-sigma of the fit.
+reading to reading as the weights assume. The weights are then an approximation, and the
+1-sigma say so in three ways:
+
+* the covariance is ``s^2 F^-1``, inflated by the residual (``s^2`` per degree of freedom,
+  as the other estimators), with F the Fisher information; the Cramér-Rao bound is ``F^-1``
+  at the given noise (``crlb_std``);
+* residuals correlated in time (a drifting bias) are found by the scores ``J^T W r`` of 32
+  consecutive time blocks: when their sandwich covariance is above 1.5 times the model's
+  (``operation['correlation_ratio']``) it is reported instead (warning
+  ``correlated_residual``), and the 1-sigma then exceed the bound, as they should;
+* what is common to every reading does not show in the residual at all: a constant attitude
+  bias turns the body frame, which the fit takes for the mounting (``attitude_bias_std_rad``
+  of the data widens the matrix's covariance by it, not the bound), and a constant error of
+  the field model goes into the offsets, gains and mounting. That belongs in the
+  uncertainty budget, not in the fit's 1-sigma.
+
+Model ``orsted`` fits the seed's temperature and time terms too (:mod:`.operation_orsted`).
 
 What the data cannot determine is named: a channel that does not vary apart from the other
 terms (its coupling is left out), a delay the load's changes do not determine (held at 0), and
