@@ -124,3 +124,23 @@ def name_mounting(matrix: NDArray[np.float64], soft_corrected: NDArray[np.float6
 def rpy_matrix(rpy_deg) -> NDArray[np.float64]:
     """Return the rotation of roll, pitch, yaw [deg] (ROS fixed axes xyz)."""
     return Rotation.from_euler('xyz', rpy_deg, degrees=True).as_matrix()
+
+
+def rotation_std_deg(matrix: NDArray[np.float64], covariance: NDArray[np.float64]
+                     ) -> list[float]:
+    """Return the 1-sigma [deg] of the polar split's rotation about each body axis.
+
+    ``covariance`` (9, 9) is that of ``matrix`` (row-major); the rotation's small turn
+    ``R0^T R(M)`` as a rotation vector, by central differences.
+    """
+    base = polar_split(matrix).rotation
+    scale = np.sqrt(np.clip(np.diag(covariance), 1e-300, None)) * 1e-2
+    jac = np.empty((3, 9))
+    for i in range(9):
+        step = np.zeros(9)
+        step[i] = scale[i]
+        turns = [Rotation.from_matrix(base.T @ polar_split(matrix + sign * step.reshape(3, 3))
+                                      .rotation).as_rotvec() for sign in (1.0, -1.0)]
+        jac[:, i] = (turns[0] - turns[1]) / (2.0 * scale[i])
+    cov = base @ (jac @ covariance @ jac.T) @ base.T      # about the body axes
+    return [float(math.degrees(math.sqrt(max(v, 0.0)))) for v in np.diag(cov)]

@@ -19,7 +19,7 @@ from .crlb import inversion_jacobian
 from .errors import InputDataError
 from .interference import InterferenceTerm
 from .models import AXES, LINEAR12_NAMES, linear_parameters
-from .mounting import name_mounting, sensor_convention
+from .mounting import name_mounting, rotation_std_deg, sensor_convention
 from .operation_data import (body_reference, check_quaternions, finite_number,
                              MIN_READINGS, OperationData)
 from .operation_estimate import (correlation_check, CORRELATION_RATIO, estimate, Fit, fisher,
@@ -405,6 +405,8 @@ def assemble(data: OperationData, prep: Prepared, prob: Problem, fit: Fit,
         warnings.append(warning('many_rejected', rejected=n_rejected,
                                 total=prep.raw.shape[0]))
     mounting = name_mounting(matrix, cal_acc, ref_acc, np.ones(n_acc), convention)
+    if mounting is not None and mounting['proper']:
+        mounting['rotation_std_deg'] = rotation_std_deg(matrix, cov[:9, :9])
     if mounting is not None and mounting['confidence_ratio'] < 2.0:
         warnings.append(warning('mounting_ambiguous', name=mounting['name'],
                                 other=mounting['second_name'],

@@ -125,8 +125,10 @@ def assemble_orsted(data, prep, prob: Problem, fit: Fit, thermal: Thermal, warni
     mounting = name_mounting(rotation @ matrix, body_acc, ref_acc, np.ones(n_acc), convention,
                              rotation=rotation)
     if mounting is not None:
+        # the turn is R0^T R about the sensor's axes; about the body's: R0 cov R0^T
+        turn_cov = rotation @ full_cov[np.ix_(turn, turn)] @ rotation.T
         mounting['rotation_std_deg'] = [
-            float(math.degrees(math.sqrt(max(full_cov[i, i], 0.0)))) for i in turn]
+            float(math.degrees(math.sqrt(max(v, 0.0)))) for v in np.diag(turn_cov)]
         if mounting['confidence_ratio'] < 2.0:
             warnings.append(warning('mounting_ambiguous', name=mounting['name'],
                                     other=mounting['second_name'],

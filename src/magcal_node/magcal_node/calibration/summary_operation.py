@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 from typing import TYPE_CHECKING
 
-from .precision import format_estimate, format_value, NOT_AVAILABLE
+from .precision import format_estimate, format_sigma, format_value, NOT_AVAILABLE
 
 if TYPE_CHECKING:
     from .result import CalibrationResult
@@ -43,6 +43,10 @@ def mounting_text(result: 'CalibrationResult') -> list[str]:
     if rpy is not None:
         parts.append('; roll, pitch, yaw ' + ', '.join(format_value(float(v), 4) for v in rpy)
                      + ' deg')
+    std = m.get('rotation_std_deg')
+    if std is not None:
+        parts.append(' (1-sigma about body x, y, z: '
+                     + ', '.join(format_sigma(float(v)) for v in std) + ' deg)')
     return [''.join(parts)]
 
 

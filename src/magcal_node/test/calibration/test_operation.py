@@ -163,3 +163,22 @@ def test_two_channels_are_separated():
     assert np.all(np.abs(z_c) < 4)
     assert abs(result.parameters[19]) < 4 * result.std[19]
     assert np.all(np.abs(result.parameters[12:15] - truth.coupling) < 4 * result.std[12:15])
+
+
+def test_the_mounting_sigma_matches_the_scatter_of_repeated_fits():
+    from scipy.spatial.transform import Rotation
+
+    from magcal_node.calibration.frames import polar_split
+
+    turns, sigmas = [], []
+    for seed in range(24):
+        data, truth = simulate_operation(3000, rng_seed=100 + seed, noise_std=NOISE,
+                                         attitude_std_rad=ATTITUDE)
+        result = fit_operation(data, blocks=0)
+        rotation = np.asarray(result.mounting['rotation'])
+        true = polar_split(truth.matrix).rotation
+        # the error as a small turn about the body axes
+        turns.append(true @ Rotation.from_matrix(true.T @ rotation).as_rotvec())
+        sigmas.append(result.mounting['rotation_std_deg'])
+    ratio = np.degrees(np.std(turns, axis=0)) / np.mean(sigmas, axis=0)
+    assert np.all((ratio > 0.6) & (ratio < 1.4)), ratio
