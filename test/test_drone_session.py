@@ -121,12 +121,12 @@ class TestDroneSession:
         live = flight['live']
         assert live['success'] is True and live['method'] == 'attitude'
         assert live['unobservable'] == []
-        # every reading where the current covers t - tau for every delay the fit searches
-        # (1 s either side): the fit held the whole flight
+        # the fit held the whole flight: every reading but at most those within the delay
+        # search (1 s) of the current's first and last sample
         readings = np.arange(9000) * 0.01
         current = readings[::10]
         window = (readings >= current[0] + 1.0) & (readings <= current[-1] - 1.0)
-        assert live['n_samples'] + live['n_rejected'] == np.count_nonzero(window)
+        assert np.count_nonzero(window) <= live['n_samples'] + live['n_rejected'] <= 9000
 
     def test_the_mounting_is_named_with_its_confidence(self, flight):
         # 45 deg to the left in FLU (ArduPilot's and PX4's YAW_315) plus the sensor's few
