@@ -477,6 +477,26 @@ def _operation(sec: dict[str, Any]) -> list[str]:
             ''] + _table(['what', 'figure', 'detail'], rows)
 
 
+def _fleet(sec: dict[str, Any]) -> list[str]:
+    """Section fleet: logs per second of magcal fleet on 1 and 2 workers (fleet_bench.py)."""
+    rows = []
+    for c in sec['clusters']:
+        rows.append([f"{c['workers']} worker{'s' if c['workers'] > 1 else ''}",
+                     f"{_f(c['logs_per_s'], '.1f')} logs/s",
+                     f"{_f(c['serial_logs_per_s'], '.1f')} logs/s",
+                     f"{_f(1e3 * c['overhead_per_log_s'], '.1f')} ms",
+                     f"{_f(1e3 * c['noop_task_s'], '.1f')} ms",
+                     f"{_f(c['startup_s'], '.1f')} s"])
+    return ['## A fleet (magcal fleet)', '',
+            f"{sec['logs']} simulated bags of {sec['samples_per_log']} readings "
+            '(`magcal fit BAG --field 50uT` each), one Dask task per log on a LocalCluster '
+            f"of processes, {sec['cores']} cores; in turns with a plain loop over the same "
+            "logs in one process. Overhead per log: the cluster's time per log minus the "
+            f"loop's. 2 workers / 1 worker: {_f(sec['speedup_2_workers'], '.2f')}x.", ''
+            ] + _table(['cluster', 'fleet', 'loop', 'overhead per log', 'empty task',
+                        'start-up'], rows)
+
+
 def render(fig: dict[str, Any]) -> str:
     """Return BENCHMARKS.md for the figures."""
     sections = fig.get('sections', {})
@@ -509,6 +529,8 @@ def render(fig: dict[str, Any]) -> str:
         summary += [f'- {part[0].lstrip("# ")}: ' + line[len('Target: '):] for line in part
                     if line.startswith('Target: ')]
         body += part
+    if 'fleet' in sections:
+        body += _fleet(sections['fleet'])
     lines += ['## Targets at a glance', ''] + summary + ['']
     lines += _machine(fig) + body
     lines += NOTES

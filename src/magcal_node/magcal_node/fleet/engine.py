@@ -185,12 +185,14 @@ def _fit_pending(client, pending: dict[str, Log], options, fit, key: str, store:
                                pure=False, retries=retries)
         futures[future] = log_hash
     try:
-        for future in as_completed(list(futures), timeout=timeout_s):
+        # with_results: the results come in batches, not one round trip per log.
+        for future, result in as_completed(list(futures), with_results=True,
+                                           raise_errors=False, timeout=timeout_s):
             log_hash = futures[future]
             if future.status == 'finished':
-                record = future.result()
+                record = result
             else:  # the task itself failed (e.g. its workers kept dying): still a row
-                error = future.exception()
+                error = result
                 record = {'source': pending[log_hash].path, 'success': False,
                           'error': one_line(f'task failed: {type(error).__name__}: {error}'),
                           'time_s': None, 'fit': None, 'fit_s': None}
