@@ -292,10 +292,15 @@ def run(data: OperationData, *, model: str, robust: bool, estimate_delays: bool,
     names_open, condition = geometry_unobservable(prep.ref, prep.raw, rcond)
     if names_open:
         warnings.append(warning('attitude_geometry', names=', '.join(names_open)))
-        message = obs.undetermined_message(names_open[:1], prep.ref) + (
-            ': the attitudes do not turn the field into enough body directions (a vehicle '
-            'that only yawed level leaves the offsets and the response to the vertical '
-            'field open)')
+        combos = [n for n in names_open if n[:2] not in ('M_', 'b_')]
+        if len(combos) == 1:
+            why = ('the attitudes turned the field about one body axis only (as a vehicle '
+                   'that only yawed level: the offsets and the response along that axis are '
+                   'left open); turn it through pitch and roll too')
+        else:
+            why = ('the attitudes hardly changed (the field stayed near one body direction): '
+                   'turn the vehicle through many attitudes')
+        message = obs.undetermined_message(combos[:1], prep.ref) + ': ' + why
         return _failed(data, prep, message, unobservable + names_open, warnings, condition)
     k = len(prep.channels)
     steps = [max(0.5 * float(np.median(np.diff(ch.time))), max_delay / 50.0)

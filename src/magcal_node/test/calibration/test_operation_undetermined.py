@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from magcal_node.calibration.interference import Regressor
@@ -65,7 +67,8 @@ def test_a_vehicle_that_only_yawed_level_leaves_offsets_and_vertical_gains_open(
     result = fit_operation(data)
     assert not result.success
     assert 'attitude_geometry' in result.warning_codes
-    assert 'only yawed level' in result.message
+    assert 'turned the field about one body axis only (as a vehicle that only yawed level' \
+        in result.message
     assert result.unobservable[0] == 'offsets vs. response to a field along +z'
     # sensor y is vertical (ROLL_90): the M column of sensor y, and every offset
     assert set(result.unobservable[1:]) == {'M_xy', 'M_yy', 'M_zy', 'b_x', 'b_y', 'b_z'}
@@ -90,3 +93,12 @@ def test_a_delay_beyond_the_search_is_flagged_at_its_edge():
     assert 'delay_at_limit' not in wide.warning_codes
     term = wide.interference[0]
     assert abs(term.delay_s - truth.delay_s) < 4 * term.delay_std_s
+
+
+def test_a_vehicle_that_did_not_turn_is_told_to():
+    data, _ = simulate_operation(3000, rng_seed=10, manoeuvre='level_yaw')
+    still = data.attitude[:1].repeat(data.n_samples, axis=0)
+    result = fit_operation(dataclasses.replace(data, attitude=still))
+    assert not result.success
+    assert 'the attitudes hardly changed' in result.message
+    assert {f'M_{i}{j}' for i in 'xyz' for j in 'xyz'} <= set(result.unobservable)
