@@ -130,6 +130,7 @@ _FORMATS = {
     'ATT': (66, 'QffffffB', 'TimeUS,DesRoll,Roll,DesPitch,Pitch,DesYaw,Yaw,AEKF', 's-------'),
     'BAT': (67, 'QBff', 'TimeUS,Inst,Volt,Curr', 's#--'),
     'GPS': (68, 'QBBIHLLe', 'TimeUS,I,Status,GMS,GWk,Lat,Lng,Alt', 's#------'),
+    'ESC': (70, 'QBf', 'TimeUS,Instance,Curr', 's#-'),
 }
 _STRUCT = {'Q': 'Q', 'B': 'B', 'h': 'h', 'I': 'I', 'f': 'f', 'H': 'H', 'L': 'i', 'e': 'i',
            'N': '16s', 'n': '4s', 'Z': '64s'}
@@ -183,7 +184,8 @@ def write_dataflash(path: str | os.PathLike, sim: Flight, params: dict = AP_PARA
 
     ``params`` are logged as PARM; ``applied`` (default ``params``, with the names of the
     first compass) is the calibration the autopilot applied to the logged MAG; only the
-    ``messages`` named are written; ATT ``Roll`` is NaN at the indices ``nan_attitude``.
+    ``messages`` named are written (``ESC``, two instances, on request); ATT ``Roll`` is NaN
+    at the indices ``nan_attitude``.
     """
     applied = params if applied is None else applied
     out = bytearray(_fmt_record(128, 'FMT', 'BBnNZ', 'Type,Length,Name,Format,Columns'))
@@ -213,6 +215,10 @@ def write_dataflash(path: str | os.PathLike, sim: Flight, params: dict = AP_PARA
         record = _record('GPS', int(t * 1e6), 0, 3, 400_000, 2306, int(round(SITE[0] * 1e7)),
                          int(round(SITE[1] * 1e7)), int(round(SITE[2] * 100)))
         items.append((t, 'GPS', record))
+    for t, amps in zip(sim.t_bat, sim.current):  # two ESCs, a quarter of the current each
+        for instance in (0, 1):
+            items.append((t, 'ESC', _record('ESC', int(t * 1e6), instance,
+                                            amps / 4 + instance)))
     items.sort(key=lambda item: item[0])
     for _, name, data in items:
         if name in messages:

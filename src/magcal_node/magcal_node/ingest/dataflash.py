@@ -210,7 +210,11 @@ class DataFlashLog(VehicleLog):
         """Return the topic name of ``MAG``, ``MAG2``, ``MAG[1]``, ``BAT``, ``GPS``."""
         match = re.fullmatch(r'([A-Z0-9_]+)\[(\d+)\]', topic)
         if match:
-            return f'{match.group(1)}/{match.group(2)}'
+            topic = f'{match.group(1)}/{match.group(2)}'
+        name, _, number = topic.partition('/')
+        if (topic not in self._topics and number.isdigit() and name in self._topics
+                and self._instance_field(name)):
+            self._topics[topic] = (name, int(number))  # an instance of another message
         if topic in self._topics or '/' in topic:
             return topic
         base, number = _split_numbered(topic)
@@ -325,9 +329,22 @@ class DataFlashLog(VehicleLog):
         return sorted_series(Series(topic, 'attitude', time, quat, '1', f'{topic}:Roll,Pitch,Yaw',
                                     'base_link', 'ArduPilot ATT NED/FRD Euler to ENU/FLU xyzw'))
 
+    def _instance_field(self, name: str) -> Optional[str]:
+        return getattr(self._df.formats[self._df.name_to_id[name]], 'instance_field', None)
+
     def read_scalar(self, topic: str, field: Optional[str]) -> Series:
-        """Return ``field`` of ``topic`` (default the battery current ``Curr`` [A])."""
+        """Return ``field`` of ``topic`` (default the battery current ``Curr`` [A]).
+
+        A message logged for several instances (``ESC``) needs one: ``ESC/2:Curr``.
+        """
         rows = self._rows(topic)
+        instance_field = self._instance_field(self._topics[topic][0])
+        if self._topics[topic][1] is None and instance_field:
+            instances = np.unique(rows[instance_field]).astype(int).tolist()
+            if len(instances) > 1:
+                raise LogTopicError(f'{self.where}: {topic} is logged for instances '
+                                    f'{", ".join(map(str, instances))}: name one, as '
+                                    f'{topic}/{instances[0]}:{field or "FIELD"}')
         field = field or 'Curr'
         if field not in rows or rows[field].dtype == object:
             numeric = [k for k, v in rows.items() if v.dtype != object and k != 'TimeUS']

@@ -151,3 +151,20 @@ def test_log_without_raw_magnetometer_data(tmp_path):
     path = synth.write_dataflash(tmp_path / 'nomag.bin', sim, messages=('ATT', 'BAT', 'GPS'))
     with pytest.raises(LogTopicError, match='no raw magnetometer data in the log'):
         magnetometer(open_vehicle_log(path), None)
+
+
+def test_any_field_of_one_instance(tmp_path):
+    sim = synth.flight(duration_s=4.0)
+    path = synth.write_dataflash(tmp_path / 'esc.bin', sim,
+                                 messages=('MAG', 'ATT', 'BAT', 'GPS', 'ESC'))
+    log = open_vehicle_log(path)
+    esc = scalar(log, 'ESC/1:Curr')
+    assert esc.source == 'ESC/1:Curr'
+    assert_allclose(esc.values, sim.current / 4 + 1, rtol=1e-6)
+    assert_allclose(scalar(log, 'ESC[0]:Curr').values, sim.current / 4, rtol=1e-6)
+    with pytest.raises(LogTopicError, match=r'ESC is logged for instances 0, 1: name one, '
+                                            r'as ESC/0:Curr'):
+        scalar(log, 'ESC:Curr')
+    with pytest.raises(LogTopicError, match=r'ATT has no numeric field Thr \(fields: '
+                                            r'DesRoll, Roll'):
+        scalar(log, 'ATT:Thr')
