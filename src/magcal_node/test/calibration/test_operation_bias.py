@@ -51,3 +51,13 @@ def test_a_constant_bias_turns_the_mounting_and_only_the_budget_can_say_so():
     assert np.count_nonzero(told.std[:9] > 10 * blind.std[:9]) == 8
     assert np.array_equal(told.std[9:], blind.std[9:])
     assert np.array_equal(told.crlb_std, blind.crlb_std)
+
+
+def test_an_overstated_attitude_std_is_named():
+    data, _ = simulate_operation(6000, rng_seed=12, attitude_std_rad=0.002)
+    data.attitude_std_rad = 0.02
+    result = fit_operation(data, blocks=0)
+    assert 'reference_std_exceeds_residual' in result.warning_codes
+    right = fit_operation(simulate_operation(6000, rng_seed=12, attitude_std_rad=0.002)[0],
+                          blocks=0)
+    assert 'reference_std_exceeds_residual' not in right.warning_codes
