@@ -214,9 +214,10 @@ def operation_data(args: argparse.Namespace):
     date, source = field_date(args, log, time)
     field, where = field_at_readings(args, log, time, date)
     modulus = float(np.mean(np.linalg.norm(field, axis=1)))
+    channels = ', '.join(f'{r.source} [{r.unit}]' for r in regressors) or 'none'
     notes.append(f'IGRF-14 at {where} on {date.isoformat()} ({source}): |B| = '
                  f'{modulus * 1e9:.1f} nT, {len(time)} readings of {mag.name}, attitude '
-                 f'{att.name}')
+                 f'{att.name}, regressors: {channels}')
     data = OperationData(raw=raw, time=time, attitude=quat, field_world=field,
                          regressors=tuple(regressors),
                          attitude_std_rad=math.radians(args.attitude_std),
