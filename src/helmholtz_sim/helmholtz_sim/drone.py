@@ -45,6 +45,7 @@ from builtin_interfaces.msg import Time as TimeMsg
 import numpy as np
 import rclpy
 from rclpy.clock import Clock, ClockType
+from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import BatteryState, Imu, MagneticField, NavSatFix, NavSatStatus
@@ -59,6 +60,8 @@ from .geomagnetic import site_field, SITE_PARAMETERS
 from .pacing import ticks_due
 
 _D = DroneConfig()
+#: Most wall seconds the node waits at the end for its reliable messages to be acknowledged.
+ACK_WAIT_S = 10.0
 
 #: Parameters: name, default, description.
 PARAMETERS: list[tuple[str, object, str]] = [
@@ -337,12 +340,21 @@ class Drone(Node):
         return msg
 
     def _finish(self) -> None:
-        """Log the end of the flight; exit if asked to."""
+        """Log the end of the flight; exit if asked to, once every subscriber has it all.
+
+        With reliable QoS the node waits (at most ``ACK_WAIT_S``) until every message is
+        acknowledged: a process that exits at once can take its last messages with it, and a
+        recorded session's bag and live fit must hold the same ones.
+        """
         self.done = True
         c = self.motion.config
+        acked = all(pub.wait_for_all_acked(Duration(seconds=ACK_WAIT_S))
+                    for pub in (self._imu_pub, self._mag_pub, self._battery_pub, self._gps_pub))
         self.get_logger().info(f'flight complete: {self.motion.tick} readings in '
                                f'{self.motion.tick * c.tick_s:g} s of sim time '
-                               f'({self._slipped} ticks slipped)')
+                               f'({self._slipped} ticks slipped)'
+                               + ('' if acked else f'; not every message was acknowledged '
+                                  f'within {ACK_WAIT_S:g} s'))
         if self._exit_at_end:
             rclpy.try_shutdown(context=self.context)
 
