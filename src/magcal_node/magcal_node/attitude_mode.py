@@ -13,6 +13,9 @@ read is an error the status and the fit's answer name. While readings arrive the
 the node for a fit every ``fit_period_s`` (a candidate, as the coil's automatic fit is), so
 the status can say what the vehicle must still do (:meth:`AttitudeSamples.guidance`).
 
+The node's corrected stream (``magnetic_field/calibrated``) subtracts a committed fit's stray
+field with the channels' latest values (:attr:`AttitudeMode.latest`).
+
 Every input goes into the node's journal when it has one (kinds ``r``, ``q``, ``p``, ``u``,
 see :mod:`magcal_node.ingest.journal`), and a node started again with it resumes.
 
@@ -43,6 +46,7 @@ from .ingest.attitude_messages import (ATTITUDE_TYPES, attitude_of, attitude_typ
                                        NAV_SAT_FIX, parse_channel, position_of, stamp_of)
 from .ingest.attitude_samples import AttitudeSamples, READY
 from .node_main import batch_subscription, declare_table, descriptor
+from .regressors import LatestRegressors
 
 #: The attitude-mode parameters (read-only): (name, default, description[, range]).
 ATTITUDE_PARAMETERS = (
@@ -146,6 +150,10 @@ class AttitudeMode:
             field_model_std_T=float(get('field_model_std_T')),
             max_gap_s=float(get('max_attitude_gap_s')), max_delay_s=float(get('max_delay_s')),
             estimate_delays=bool(get('estimate_delays')), frame_id=str(get('frame_id')))
+        #: The channels' recent values, for the node's corrected stream (the stray field
+        #: subtracted at ``stamp - tau``, as the magnetometer_corrector does).
+        self.latest = LatestRegressors([c.name for c in channels],
+                                       [self.samples.max_delay_s] * len(channels))
         self.attitude_topic = node.resolve_topic_name(str(get('attitude_topic')))
         self.attitude_type = kind
         self.journal: Any = None
@@ -193,6 +201,7 @@ class AttitudeMode:
                     if self.journal is not None:
                         self.journal.record('u', channel.name, stamp, value)
                     self.samples.add_value(channel.name, stamp, value)
+                    self.latest.update(channel.name, stamp, value)
 
         batch_subscription(self._node, _message_class(type_name), channel.topic, on_message,
                            self._qos)

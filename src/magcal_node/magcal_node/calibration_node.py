@@ -349,7 +349,7 @@ class CalibrationNode(CalibrationServices, CalibrationStatusMixin, CalibrationJo
             return
         index = np.flatnonzero(keep)
         out, _ = correct_stream(correction, raw[index], covariance[index], stamps[index],
-                                self._temperatures)
+                                self._temperatures, getattr(self._attitude, 'latest', None))
         for k, i in enumerate(index):
             header = msgs[i].header
             self._corrected_pub.publish(

@@ -49,12 +49,12 @@ def current(t: np.ndarray) -> np.ndarray:
     return -(12.0 + 8.0 * np.sin(2 * math.pi * t / 4.1) + 5.0 * (np.floor(t / 1.7) % 2))
 
 
-def flight(rng_seed: int, duration_s: float, fixes: bool = False
-           ) -> list[tuple[float, str, np.ndarray]]:
+def flight(rng_seed: int, duration_s: float, fixes: bool = False, steady: bool = False,
+           t0: float = T0) -> list[tuple[float, str, np.ndarray]]:
     """Return the messages (stamp [s], topic, values) of a flight, in stamp order.
 
     The battery's voltage [V] varies apart from its current and couples to nothing; with
-    ``fixes``, a NavSatFix at the site every second.
+    ``fixes``, a NavSatFix at the site every second; ``steady``: the current held at -12 A.
     """
     rng = np.random.default_rng(rng_seed)
     field = igrf_ned(SITE, DATE)
@@ -64,17 +64,18 @@ def flight(rng_seed: int, duration_s: float, fixes: bool = False
     t_cur = np.arange(-2.0, duration_s + 2.0, 0.1) + 0.03
     # BatteryState carries float32; between its samples the current is their linear
     # interpolation, as the fit assumes.
-    u = current(t_cur).astype(np.float32).astype(float)
+    u = (np.full(t_cur.size, -12.0) if steady else current(t_cur)).astype(np.float32)
+    u = u.astype(float)
     raw = (attitude(t_mag).inv().apply(world) @ A_TRUE.T + B_TRUE
            + np.outer(np.interp(t_mag - TAU_S, t_cur, u), C_TRUE)
            + rng.normal(scale=NOISE_T, size=(t_mag.size, 3)))
-    out = [(T0 + t, 'mag', v) for t, v in zip(t_mag, raw)]
-    out += [(T0 + t, 'imu', q) for t, q in zip(t_att, attitude(t_att).as_quat())]
+    out = [(t0 + t, 'mag', v) for t, v in zip(t_mag, raw)]
+    out += [(t0 + t, 'imu', q) for t, q in zip(t_att, attitude(t_att).as_quat())]
     volts = 15.0 + 0.8 * np.sin(2 * math.pi * t_cur / 5.3 + 0.5)
-    out += [(T0 + t, 'battery', np.array([v, w])) for t, v, w in zip(t_cur, u, volts)]
+    out += [(t0 + t, 'battery', np.array([v, w])) for t, v, w in zip(t_cur, u, volts)]
     if fixes:
         site = np.array([SITE.latitude_deg, SITE.longitude_deg, SITE.altitude_m])
-        out += [(T0 + t, 'fix', site) for t in np.arange(-1.0, duration_s + 1.0, 1.0)]
+        out += [(t0 + t, 'fix', site) for t in np.arange(-1.0, duration_s + 1.0, 1.0)]
     return sorted(out, key=lambda m: m[0])
 
 
@@ -171,6 +172,8 @@ def wait_for_status(node, statuses, predicate, timeout_s: float):
 @pytest.mark.usefixtures('own_domain')
 def test_a_vehicle_stream_gives_its_offsets_coupling_and_delay_through_get_calibration(
         tmp_path):
+    from sensor_msgs.msg import MagneticField
+
     from magcal_msgs.msg import CalibrationStatus
     from magcal_msgs.srv import GetCalibration, SaveCalibration
     from magcal_node.calibration import load_calibration
@@ -199,6 +202,16 @@ def test_a_vehicle_stream_gives_its_offsets_coupling_and_delay_through_get_calib
                                     GetCalibration.Request(refit=True), timeout=60.0)
             saved = call_service(node, SaveCalibration, '/calibration_node/save_calibration',
                                  SaveCalibration.Request(filename='cal.yaml'), timeout=30.0)
+            # The fit in use corrects the stream, its stray field subtracted with the latest
+            # current (a steady load here: a changing one's next sample may come after the
+            # reading, and the latest held until then is off by its change).
+            corrected = []
+            node.create_subscription(MagneticField, '/magnetic_field/calibrated',
+                                     corrected.append, 1000)
+            more = flight(rng_seed=4, duration_s=3.0, steady=True, t0=T0 + 30.0)
+            publish(node, more)
+            spin_until(node, lambda: len(corrected) >= 100, 10.0, 'corrected readings',
+                       proc.check_running)
     finally:
         proc.stop()
     assert response.success, response.message
@@ -217,6 +230,16 @@ def test_a_vehicle_stream_gives_its_offsets_coupling_and_delay_through_get_calib
     loaded = load_calibration(saved.path)
     assert loaded.method == 'attitude'
     assert np.array_equal(loaded.parameters, np.array(cal.parameter_values))
+    assert [t.source for t in loaded.interference] == ['/battery_state:current']
+    modulus = np.linalg.norm(igrf_ned(SITE, DATE))
+    field = np.array([[m.magnetic_field.x, m.magnetic_field.y, m.magnetic_field.z]
+                      for m in corrected])
+    error = np.abs(np.linalg.norm(field, axis=1) - modulus)
+    assert np.median(error) < 3 * NOISE_T, np.median(error)
+    # Without the stray field's subtraction (12 A) the same readings are far off.
+    raw = np.array([v for _, kind, v in more if kind == 'mag'])
+    plain = np.linalg.norm((raw - cal.offset) @ np.reshape(cal.matrix, (3, 3)).T, axis=1)
+    assert np.median(np.abs(plain - modulus)) > 10 * NOISE_T
 
 
 @pytest.mark.usefixtures('own_domain')
