@@ -102,8 +102,12 @@ def fit_file(args: argparse.Namespace) -> FitOutcome:
     """Load and fit ``args.file`` with the options of ``magcal fit``; return the outcome.
 
     The one function behind ``magcal fit`` and each task of ``magcal fleet``: its ``json``
-    is the object ``magcal fit --json`` prints (``to_json_dict`` plus the budget's keys).
+    is the object ``magcal fit --json`` prints (``to_json_dict`` plus the budget's keys;
+    with ``--attitude``, the fit in operation's ``to_json_dict``).
     """
+    if getattr(args, 'attitude', None):
+        data, result = fit_operation.fit_in_operation(args)
+        return FitOutcome(data, result, None, result.to_json_dict())
     certificate = None
     if args.reference_certificate:
         certificate = load_certificate(args.reference_certificate)

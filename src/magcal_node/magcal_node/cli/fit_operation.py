@@ -226,15 +226,24 @@ def operation_data(args: argparse.Namespace):
     return data, log, notes
 
 
-def run(args: argparse.Namespace) -> int:
-    """Fit in operation; print the summary (or JSON), save on success; 0 exactly on success."""
+def fit_in_operation(args: argparse.Namespace):
+    """Read the log and fit it in operation (notes on stderr); return (data, result).
+
+    What ``magcal fit --attitude`` fits, and so each task of ``magcal fleet --attitude``
+    (through ``fit.fit_file``).
+    """
     from ..calibration.operation import fit_operation
 
     _check_options(args)
     data, _, notes = operation_data(args)
     for note in notes:
         _note(note)
-    result = fit_operation(data, model=args.model, robust=not args.no_robust)
+    return data, fit_operation(data, model=args.model, robust=not args.no_robust)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Fit in operation; print the summary (or JSON), save on success; 0 exactly on success."""
+    data, result = fit_in_operation(args)
     saved = False
     if args.out and result.success:
         save_calibration(args.out, result)
