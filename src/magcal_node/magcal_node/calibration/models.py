@@ -185,26 +185,32 @@ def scalar_linear_residual(p: NDArray[np.float64], raw: NDArray[np.float64],
 
 
 def _scalar_linear_block(m, rows, field, modulus, g, jac) -> None:
-    """Fill modulus (the residual), g and, unless None, jac (9, B) for one block of rows."""
-    d0, d1, d2 = rows[0] - m[6], rows[1] - m[7], rows[2] - m[8]
-    y0 = m[0] * d0
+    """Fill modulus (the residual), g and, unless None, jac (9, B) for one block of rows.
+
+    Rows of the same operation are one (3, B) or (2, B) operation (element-wise: the same
+    values as row by row).
+    """
+    d = rows - m[6:9, None]
+    d0, d1, d2 = d
+    y = np.empty_like(d)
+    y0, y1, y2 = y
+    np.multiply(d0, m[0], out=y0)
     y0 += m[1] * d1
     y0 += m[2] * d2
-    y1 = m[3] * d1
+    np.multiply(d1, m[3], out=y1)
     y1 += m[4] * d2
-    y2 = m[5] * d2
+    np.multiply(d2, m[5], out=y2)
     np.multiply(y0, y0, out=modulus)
     modulus += y1 * y1
     modulus += y2 * y2
     np.sqrt(modulus, out=modulus)
-    inv = 1.0 / modulus
-    y0 *= inv                              # y now holds the unit direction u
-    y1 *= inv
-    y2 *= inv
-    r0 = m[0] * y0
-    r1 = m[1] * y0
+    y *= 1.0 / modulus                     # y now holds the unit direction u
+    rr = np.empty_like(d)                  # M^T u
+    r0, r1, r2 = rr
+    np.multiply(y0, m[0], out=r0)
+    np.multiply(y0, m[1], out=r1)
     r1 += m[3] * y1
-    r2 = m[2] * y0
+    np.multiply(y0, m[2], out=r2)
     r2 += m[4] * y1
     r2 += m[5] * y2
     np.multiply(r0, r0, out=g)
@@ -214,15 +220,10 @@ def _scalar_linear_block(m, rows, field, modulus, g, jac) -> None:
     modulus -= field
     if jac is None:
         return
-    np.multiply(y0, d0, out=jac[0])
-    np.multiply(y0, d1, out=jac[1])
-    np.multiply(y0, d2, out=jac[2])
-    np.multiply(y1, d1, out=jac[3])
-    np.multiply(y1, d2, out=jac[4])
+    np.multiply(y0, d, out=jac[0:3])
+    np.multiply(y1, d[1:3], out=jac[3:5])
     np.multiply(y2, d2, out=jac[5])
-    np.negative(r0, out=jac[6])
-    np.negative(r1, out=jac[7])
-    np.negative(r2, out=jac[8])
+    np.negative(rr, out=jac[6:9])
 
 
 def scalar_linear_normal(p: NDArray[np.float64], rows: NDArray[np.float64],

@@ -38,9 +38,29 @@ def normalized_fisher(jac: NDArray[np.float64], weights: NDArray[np.float64],
 def eigen_analysis(fisher: NDArray[np.float64], rcond: float = RCOND):
     """Return (eigenvalues ascending, eigenvectors, near-null basis (p, k), condition)."""
     values, vectors = dense.eigh(fisher)
-    null = vectors[:, values < rcond]
-    condition = float(values[-1] / values[0]) if values[0] > 0 else float('inf')
+    low = values < rcond
+    null = vectors[:, low] if low.any() else vectors[:, :0]
+    first, last = float(values[0]), float(values[-1])
+    condition = last / first if first > 0 else float('inf')
     return values, vectors, null, condition
+
+
+#: Margin (relative to rcond) by which :func:`clearly_determined` clears the threshold.
+CLEAR_MARGIN = 1e-6
+
+
+def clearly_determined(fisher: NDArray[np.float64], rcond: float = RCOND) -> bool:
+    """Return True when every eigenvalue of ``fisher`` is certainly above ``rcond``.
+
+    A Cholesky factorization of ``fisher - rcond (1 + CLEAR_MARGIN) I`` (a few times cheaper
+    than the eigen-analysis): it succeeds only when every eigenvalue clears the threshold by
+    far more than rounding, so :func:`eigen_analysis` would find no near-null direction.
+    False means "not certain": the caller does the eigen-analysis.
+    """
+    if not np.isfinite(fisher).all():
+        return False
+    shifted = fisher - (rcond * (1.0 + CLEAR_MARGIN)) * np.eye(fisher.shape[0])
+    return dense.is_positive_definite(shifted)
 
 
 def name_null_space(null: NDArray[np.float64],

@@ -45,7 +45,7 @@ def ellipsoid_start(raw: NDArray[np.float64], field: NDArray[np.float64],
     n = raw.shape[0]
     rows = np.ascontiguousarray(raw.T) if rows is None else rows
     centre = rows.sum(axis=1) / n           # np.mean's sum and division
-    field = np.broadcast_to(np.asarray(field, dtype=float), (n,))
+    field = _per_sample(field, n)
     f_min, f_max = float(field.min()), float(field.max())
     if f_min == f_max:                     # one modulus (the common case): no spread to judge
         f0, varying = f_min, False
@@ -124,6 +124,13 @@ def ellipsoid_start(raw: NDArray[np.float64], field: NDArray[np.float64],
     return upper * (f0 / scale), centre + scale * centre_n
 
 
+def _per_sample(field, n: int) -> NDArray[np.float64]:
+    """Return ``field`` as an (n,) float array (a read-only broadcast of a scalar)."""
+    if isinstance(field, np.ndarray) and field.shape == (n,) and field.dtype == np.float64:
+        return field
+    return np.broadcast_to(np.asarray(field, dtype=float), (n,))
+
+
 def robust_ellipsoid_start(raw: NDArray[np.float64], field: NDArray[np.float64],
                            weights: Optional[NDArray[np.float64]], start):
     """Return (start or None, kept): an ellipsoid start a few wrong moduli cannot spoil.
@@ -156,12 +163,12 @@ def _robust_start(raw_t, field, weights, start):
     direction balance does not compute them again.
     """
     raw = raw_t.T
-    field = np.broadcast_to(np.asarray(field, dtype=float), (raw.shape[0],))
+    field = _per_sample(field, raw.shape[0])
 
     def spread(candidate):
         return robust_scale(_relative_error(raw_t, candidate, field)[0])
 
-    if np.ptp(field) > 0.0:
+    if field.max() > field.min():          # np.ptp(field) > 0
         # wrong moduli pull the plain quadric's scale to a compromise of both groups
         median = ellipsoid_start(raw, float(np.median(field)), weights)
         if start is None or (median is not None and spread(median) < 0.5 * spread(start)):
@@ -262,7 +269,10 @@ def fit_scalar(ctx: FitContext) -> Estimate:
                                    ctx.field_value)
     if ctx.prior:
         fisher = fisher + ctx.prior_information(names)
-    _, _, null, condition = obs.eigen_analysis(fisher, ctx.rcond)
+    if start is not None and obs.clearly_determined(fisher, ctx.rcond):
+        null = np.empty((len(names), 0))   # the eigen-analysis would find no direction
+    else:
+        _, _, null, condition = obs.eigen_analysis(fisher, ctx.rcond)
     if null.shape[1] or start is None:
         undetermined = obs.name_null_space(
             null, obs.linear12_candidates(matrix0, scales, index)) if null.shape[1] else []

@@ -121,6 +121,10 @@ def robust_gauss_newton(fun: Residual, m0: NDArray[np.float64], *,
     status, message = STATUS_MAX_ITERATIONS, 'maximum number of iterations reached'
     iterations = 0
     weights = np.ones(n)
+    # Absent factors are exact ones, and so are the weights while no sample is down-weighted:
+    # the products and masks with them are left out (the same values, fewer passes).
+    plain_rel, plain_base = relative_std is None, base_weights is None
+    weights_one = True                     # every element of ``weights`` is 1.0
     scale = 1.0
     hessian = np.zeros((p, p))
     sigma_h = 1.0
@@ -137,9 +141,13 @@ def robust_gauss_newton(fun: Residual, m0: NDArray[np.float64], *,
             status, message = STATUS_NOT_FINITE, 'residuals became non-finite'
             break
         # N-sized temporaries are built in place (same values as the plain expressions)
-        z = gain * rel
-        np.divide(r, z, out=z)
-        sigma_now = noise_std if noise_std is not None else _estimate(z, weights, dof_p)
+        if plain_rel:
+            z = r / gain
+        else:
+            z = gain * rel
+            np.divide(r, z, out=z)
+        sigma_now = noise_std if noise_std is not None else _estimate(
+            z, None if weights_one else weights, dof_p)
         sigma_now = max(sigma_now, noise_floor)
         if not sigma_now > 0.0:
             sigma_now = 1.0
@@ -160,14 +168,21 @@ def robust_gauss_newton(fun: Residual, m0: NDArray[np.float64], *,
         else:
             robust_w = np.ones(n)
         weights = robust_w
-        noise_r = gain * rel
-        noise_r *= sigma_now
+        weights_one = not huber and inliers is None
+        if plain_rel:
+            noise_r = gain * sigma_now
+        else:
+            noise_r = gain * rel
+            noise_r *= sigma_now
         np.maximum(noise_r, 1e-300, out=noise_r)
         np.square(noise_r, out=noise_r)
-        wd = base * robust_w
-        wd /= noise_r
+        if plain_base and weights_one:
+            wd = np.divide(1.0, noise_r, out=noise_r)
+        else:
+            wd = base * robust_w
+            wd /= noise_r
         del noise_r
-        fused = _fused_normal(jac, robust_w, sigma_now, base, rel, gain, r)
+        fused = _fused_normal(jac, robust_w, sigma_now, base, rel, gain, r, weights_one)
         data_h, data_g = fused if fused is not None else weighted_normal(jac, wd, r)
         sigma_h, current = sigma_now, True
         # the weighted sums of squares without an N-sized temporary
@@ -232,12 +247,12 @@ def robust_gauss_newton(fun: Residual, m0: NDArray[np.float64], *,
         del r, jac, gain, wd
         r, jac, gain = fun(m, True)
         current = False
-    noise_unit = gain * rel
+    noise_unit = gain if plain_rel else gain * rel
     z = r / noise_unit
-    sigma = _estimate(z, weights, dof_p)
-    factor = base * weights
+    sigma = _estimate(z, None if weights_one else weights, dof_p)
+    factor = weights if plain_base else base * weights
     if not current:  # the loop left after a step: the normal matrix is at the old point
-        fused = _fused_normal(jac, weights, sigma_h, base, rel, gain, r)
+        fused = _fused_normal(jac, weights, sigma_h, base, rel, gain, r, weights_one)
         hessian = (fused[0] if fused is not None else weighted_normal(
             jac, factor * (1.0 / noise_unit ** 2) / sigma_h ** 2)[0])
         if has_prior:
@@ -246,8 +261,8 @@ def robust_gauss_newton(fun: Residual, m0: NDArray[np.float64], *,
     # rows whose weight is not one (Huber, balance) correct the unit-noise Fisher
     # information and the sandwich's meat; on clean data they are few (and only they are
     # evaluated)
-    sel = (factor != 1.0) & (factor > 0.0)
-    if sel.any():
+    sel = None if weights_one and plain_base else (factor != 1.0) & (factor > 0.0)
+    if sel is not None and sel.any():
         js = jac.take_rows(sel) if hasattr(jac, 'take_rows') else jac[sel]
         f_sel = factor[sel]
         unit_sel = 1.0 / noise_unit[sel] ** 2
@@ -305,22 +320,26 @@ def weighted_normal(jac: NDArray[np.float64], weights: NDArray[np.float64],
 FUSED_CORRECTION_MAX = 0.125
 
 
-def _fused_normal(jac, robust_w, sigma: float, base, rel, gain, r):
+def _fused_normal(jac, robust_w, sigma: float, base, rel, gain, r, ones: bool = False):
     """Return ``(J^T W J, J^T W r)`` from the residual's fused sweep, or None without one.
 
     The sweep (``jac.unit_normal``, see :func:`.models.scalar_linear_normal`) accumulated
     them at the unit-noise weights ``U = base / (g rel)^2``; the solver's weights are
     ``U robust_w / sigma^2``, so the few rows whose robust weight is not one are corrected
     by ``(robust_w - 1) U`` on their own Jacobian rows and the sums divided by sigma^2.
+    ``ones``: every robust weight is known to be one (no row to correct).
     """
     unit = getattr(jac, 'unit_normal', None)
     if unit is None:
         return None
     hessian, grad = unit
-    off = robust_w != 1.0
-    k = int(np.count_nonzero(off))
-    if k > FUSED_CORRECTION_MAX * off.size:
-        return None
+    if ones:
+        k = 0
+    else:
+        off = robust_w != 1.0
+        k = int(np.count_nonzero(off))
+        if k > FUSED_CORRECTION_MAX * off.size:
+            return None
     if k:
         js = jac.take_rows(off)
         b = base[off] if np.ndim(base) else base
@@ -347,10 +366,16 @@ def _all_finite(jac) -> bool:
     return bool(np.isfinite(jac).all())
 
 
-def _estimate(z: NDArray[np.float64], weights: NDArray[np.float64], p: int) -> float:
-    """Return the rms of the accepted normalized residuals with p degrees of freedom removed."""
-    accepted = weights > 0.0
-    n_acc = int(np.count_nonzero(accepted))
+def _estimate(z: NDArray[np.float64], weights: Optional[NDArray[np.float64]], p: int) -> float:
+    """Return the rms of the accepted normalized residuals with p degrees of freedom removed.
+
+    ``weights`` None: every residual is accepted (all weights one).
+    """
+    if weights is None:
+        accepted, n_acc = None, z.size
+    else:
+        accepted = weights > 0.0
+        n_acc = int(np.count_nonzero(accepted))
     if n_acc <= p:
         return float(np.sqrt(np.mean(z * z))) if z.size else 0.0
     zz = z if n_acc == z.size else z[accepted]
