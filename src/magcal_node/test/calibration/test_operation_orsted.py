@@ -112,3 +112,18 @@ def test_the_orsted_file_reads_back_exactly(thermal, tmp_path):
     assert np.array_equal(back.parameters, result.parameters)
     assert back.mounting == result.mounting
     assert back.reference_time == result.reference_time
+
+
+def test_the_orsted_bound_matches_the_scatter_of_repeated_fits():
+    """Monte Carlo: the 24 terms, coupling and delay, converted, are at their bound."""
+    estimates, bounds = [], []
+    for seed in range(40):
+        data, _ = simulate_operation(3000, rng_seed=300 + seed, thermal=THERMAL)
+        data.noise_std = 100e-9
+        result = fit_operation(data, model='orsted', blocks=0)
+        assert len(result.parameter_names) == 28
+        estimates.append(result.parameters)
+        bounds.append(result.crlb_std)
+    ratio = np.std(estimates, axis=0) / np.mean(bounds, axis=0)
+    assert np.all((ratio > 0.6) & (ratio < 1.45)), ratio
+    assert 0.85 < float(np.sqrt(np.mean(ratio ** 2))) < 1.15
