@@ -144,3 +144,51 @@ def test_a_ulog_without_attitude_fits_its_modulus(flight, tmp_path, capsys):
                           '--date', '2024-03-18', '--json')
     result = json.loads(out)
     assert result['method'] == 'scalar' and result['n_samples'] == len(flight.raw)
+
+
+def test_a_bag_of_px4s_bridge_fits(flight, tmp_path, capsys):
+    """PX4's VehicleAttitude (NED/FRD, PX4 boot-time stamps) beside a ROS MagneticField."""
+    from rosbags.typesys import get_types_from_msg
+    from scipy.spatial.transform import Rotation
+
+    from magcal_node.ingest.bag_types import magcal_typestore
+    from magcal_node.ingest.vehicle_bag import magnetic_field_messages
+
+    store = magcal_typestore()
+    store.register(get_types_from_msg('uint64 timestamp\nuint64 timestamp_sample\n'
+                                      'float32[4] q\nfloat32[4] delta_q_reset\n'
+                                      'uint8 quat_reset_counter\n',
+                                      'px4_msgs/msg/VehicleAttitude'))
+    cls = store.types['px4_msgs/msg/VehicleAttitude']
+    wxyz = synth.ned_frd(flight.q_enu).as_quat()[:, [3, 0, 1, 2]]
+    t0 = 1.7e9  # ROS wall-clock time of the flight's start; PX4 counts from its boot
+    path = tmp_path / 'bridge'
+    with BagWriter(path, typestore=store) as writer:
+        writer.add_topic('/fmu/out/vehicle_attitude', 'px4_msgs/msg/VehicleAttitude')
+        writer.add_topic('/mag', 'sensor_msgs/msg/MagneticField')
+        items = [(t, 'a', i) for i, t in enumerate(flight.t_att)]
+        items += [(t, 'm', i) for i, t in enumerate(flight.t_mag)]
+        mags = magnetic_field_messages(flight.t_mag + t0, flight.raw, 'sensor_mag')
+        for t, kind, i in sorted(items):
+            if kind == 'm':
+                writer.write('/mag', int((t + t0) * 1e9), mags[i])
+                continue
+            boot_us = int(t * 1e6)
+            msg = cls(timestamp=boot_us, timestamp_sample=boot_us,
+                      q=np.ascontiguousarray(wxyz[i], dtype=np.float32),
+                      delta_q_reset=np.zeros(4, np.float32), quat_reset_counter=0)
+            writer.write('/fmu/out/vehicle_attitude', int((t + t0) * 1e9),
+                         store.serialize_cdr(msg, 'px4_msgs/msg/VehicleAttitude'))
+    code, out, err = _fit(capsys, path, '--attitude', '/fmu/out/vehicle_attitude', '--site',
+                          ','.join(map(str, synth.SITE)), '--date', synth.DATE.isoformat(),
+                          '--json')
+    result = json.loads(out)
+    assert 'stamped by the receive time' in err
+    assert result['method'] == 'attitude'
+    # No current channel: the stray field c I(t) stays in the residual, but the attitude is
+    # the vehicle's: the sensor's FRD frame is the body's (PX4 rotation NONE), i.e. the
+    # sensor -> FLU body rotation is diag(1, -1, -1), within the soft iron's few degrees.
+    assert result['mounting']['name'] == 'NONE' and result['mounting']['angle_off_deg'] < 3.0
+    rotation = np.asarray(result['mounting']['rotation'])
+    off = Rotation.from_matrix(np.diag([1.0, -1.0, -1.0]) @ rotation).magnitude()
+    assert off < np.radians(3.0)
