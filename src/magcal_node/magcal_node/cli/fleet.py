@@ -124,9 +124,10 @@ def run(args: argparse.Namespace) -> int:
             'rows': [{k: r.get(k) for k in ('vehicle', 'time_s', 'source', 'hash', 'success',
                                             'error')} for r in records]}, allow_nan=False))
     else:
-        print(f'{stats.logs} logs of {len(histories)} vehicles: {stats.fitted} fitted '
-              f'({format_value(stats.logs_per_s, 3)} logs/s), {stats.reused} already in '
-              f'{args.out}, {stats.failed} not calibrated')
+        print(f'{stats.logs} logs of {len(histories)} vehicles: {stats.fitted} fitted in '
+              f'{format_value(stats.elapsed_s, 3)} s ({format_value(stats.logs_per_s, 3)} '
+              f'logs/s, start-up included), {stats.reused} already in {args.out}, '
+              f'{stats.failed} not calibrated')
         for record in records:
             if not record['success']:
                 where = '' if record['source'] in record['error'] else f'{record["source"]}: '

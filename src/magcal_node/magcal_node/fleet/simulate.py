@@ -180,3 +180,28 @@ def write_corrupted(out: Path, count: int, vehicles: int, rng: np.random.Generat
                                  bytes(typestore.serialize_cdr(msg, TEMPERATURE)))
         paths.append(str(path))
     return paths
+
+
+def main(argv: Optional[list[str]] = None) -> int:
+    """Write a simulated fleet: ``python -m magcal_node.fleet.simulate OUT [options]``."""
+    import argparse
+
+    parser = argparse.ArgumentParser(description=main.__doc__)
+    parser.add_argument('out', help='folder to write OUT/<vehicle>/log_<k>/ into')
+    parser.add_argument('--vehicles', type=int, default=5)
+    parser.add_argument('--logs', type=int, default=8, help='logs per vehicle')
+    parser.add_argument('--samples', type=int, default=240, help='readings per log')
+    parser.add_argument('--corrupted', type=int, default=4, help='bad logs (at most 4)')
+    parser.add_argument('--rng-seed', type=int, default=0)
+    args = parser.parse_args(argv)
+    fleet = write_fleet(args.out, vehicles=args.vehicles, logs=args.logs,
+                        samples=args.samples, corrupted=args.corrupted,
+                        rng_seed=args.rng_seed)
+    print(f'wrote {len(fleet.logs)} logs and {len(fleet.corrupted)} corrupted ones to '
+          f'{args.out}; {fleet.step_vehicle} steps in {fleet.step_parameter} from its log '
+          f'{fleet.step_at}')
+    return 0
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
