@@ -151,3 +151,20 @@ def test_a_drift_injected_on_day_two_is_flagged_and_the_trend_recovers_it(tmp_pa
     expected = (true_b0[1] - true_b0[0]) / (mids[1] - mids[0])
     (b0_trend,) = [tr for tr in result['trends'] if tr['name'] == 'b0_1']
     assert abs(b0_trend['slope_per_s'] - expected) < 4 * b0_trend['slope_std']
+
+
+def test_the_recorded_orbit_bag_fits_offline_to_its_live_result_and_truth(tmp_path):
+    """bags/orbit_short (0.1 day, recorded by the session's collector): no ROS needed."""
+    stored = json.loads((REPO / 'bags' / 'orbit_short.json').read_text())['live_result']
+    offline = subprocess.run(
+        [str(REPO / 'magcal'), 'session', '--scenario', 'orbit', '--bag',
+         str(REPO / 'bags' / 'orbit_short'), '--json', '--out', str(tmp_path / 'o.yaml')],
+        capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    assert offline.returncode == 0, offline.stderr[-2000:]
+    result = json.loads(offline.stdout)
+    live, again = stored['windows'][0], result['windows'][0]
+    for name in stored['names']:
+        assert abs(again['parameters'][name] - live['parameters'][name]) <= (
+            1e-9 * abs(live['parameters'][name]) + 1e-9 * live['std'][name]), name
+    assert result['counts'] == stored['counts']
+    check_done_when(result, 0.1)

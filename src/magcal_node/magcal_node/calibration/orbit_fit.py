@@ -165,8 +165,10 @@ def _solve(jac: NDArray[np.float64], r: NDArray[np.float64]):
         raise InputDataError('a parameter has no influence on the residual (a channel that '
                              'never varies, or a constant temperature)')
     js = jac / scale
-    normal = js.T @ js
-    step = -np.linalg.solve(normal, js.T @ r) / scale
+    # einsum, not BLAS: the sums over the readings in one fixed order, so a fit gives the
+    # same digits with one BLAS thread or many (a bag's offline fit equals the live one)
+    normal = np.einsum('ni,nj->ij', js, js)
+    step = -np.linalg.solve(normal, np.einsum('ni,n->i', js, r)) / scale
     return step, normal * np.outer(scale, scale)
 
 
@@ -262,9 +264,9 @@ def _whittle_sums(jac, y, spectrum):
     for c in range(n_comp):
         x = np.fft.fft(jac[:, c, :] * w_t[:, None], axis=0)
         xw = x.conj() * (1.0 / (n * spectrum[:, c]))[:, None]
-        info += np.real(xw.T @ x)
+        info += np.real(np.einsum('ni,nj->ij', xw, x))
         if y is not None:
-            rhs += np.real(xw.T @ np.fft.fft(y[:, c] * w_t))
+            rhs += np.real(np.einsum('ni,n->i', xw, np.fft.fft(y[:, c] * w_t)))
     return info, (rhs if y is not None else None)
 
 
