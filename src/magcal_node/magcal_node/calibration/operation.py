@@ -27,9 +27,10 @@ reading to reading as the weights assume. The weights are then an approximation,
   as the other estimators), with F the Fisher information; the Cramér-Rao bound is ``F^-1``
   at the given noise (``crlb_std``);
 * residuals correlated in time (a drifting bias) are found by the scores ``J^T W r`` of 32
-  consecutive time blocks: when their sandwich covariance is above 1.5 times the model's
-  (``operation['correlation_ratio']``) it is reported instead (warning
-  ``correlated_residual``), and the 1-sigma then exceed the bound, as they should;
+  consecutive time blocks (batch means): when the parameters' variances from them are on
+  average above 1.5 times the model's (``operation['correlation_ratio']``), each 1-sigma
+  is widened to its blocks' value (warning ``correlated_residual``), and the 1-sigma then
+  exceed the bound, as they should;
 * what is common to every reading does not show in the residual at all: a constant attitude
   bias turns the body frame, which the fit takes for the mounting (``attitude_bias_std_rad``
   of the data widens the matrix's covariance by it, not the bound), and a constant error of

@@ -324,16 +324,33 @@ def estimate(prob: Problem, estimated: Sequence[bool], robust: bool, rcond: floa
     return fit, held + more
 
 
+def sandwich_scales(info: NDArray[np.float64], scores: NDArray[np.float64], s2: float
+                    ) -> tuple[float, NDArray[np.float64]]:
+    """Return (mean variance ratio, per-parameter 1-sigma factors) of the block scores.
+
+    ``scores`` (nb, p) are the blocks' ``J^T W r``. Each parameter's variance from them,
+    ``sum_b (e_i^T F^-1 g_b)^2`` (batch means: the blocks' influences on it), over the
+    model's ``s^2 (F^-1)_ii``; a ratio per parameter, valid with fewer blocks than
+    parameters (the whole sandwich matrix would be singular then). The factors are
+    ``sqrt(max(ratio_i, 1))``: the covariance ``S (s^2 F^-1) S`` keeps the model's
+    correlations and takes the blocks' variances where they are larger.
+    """
+    inv = np.linalg.inv(info)
+    influence = scores @ inv                     # (nb, p)
+    blocks_var = np.sum(influence ** 2, axis=0)
+    model_var = np.clip(np.diag(inv), 1e-300, None) * max(s2, 1e-300)
+    ratios = blocks_var / model_var
+    return float(np.mean(ratios)), np.sqrt(np.maximum(ratios, 1.0))
+
+
 def correlation_check(prob: Problem, fit: Fit, info: NDArray[np.float64], s2: float
                       ) -> tuple[float, Optional[NDArray[np.float64]]]:
-    """Return (ratio, sandwich covariance) of the residual's correlation in time.
+    """Return (ratio, 1-sigma factors) of the residual's correlation in time.
 
     The scores ``J^T W r`` summed over :data:`CORRELATION_BLOCKS` consecutive time blocks
-    estimate the information the residuals really carry (batch means): the sandwich
-    ``F^-1 (sum_b g_b g_b^T) F^-1`` is the covariance whatever their correlation within a
-    block. ``ratio`` is its mean variance over the model covariance's ``s^2 F^-1``, in the
-    whitened metric (``tr(F cov) / (p s^2)``, 1 for independent residuals); None and NaN
-    when the readings are too few for the blocks.
+    estimate the information the residuals really carry (batch means,
+    :func:`sandwich_scales`); ``ratio`` is the mean of the parameters' variance ratios, 1
+    for independent residuals. NaN and None when the readings are too few for the blocks.
     """
     n = prob.raw.shape[0]
     nb = CORRELATION_BLOCKS
@@ -342,8 +359,4 @@ def correlation_check(prob: Problem, fit: Fit, info: NDArray[np.float64], s2: fl
     edges = [int(round(j * n / nb)) for j in range(nb + 1)]
     scores = block_scores(fit.x, prob.raw, fit.winv, fit.weight, fit.theta, prob.channels,
                           prob.time, fit.delays, fit.estimated, edges)
-    meat = scores.T @ scores
-    inv = np.linalg.inv(info)
-    sandwich = inv @ meat @ inv
-    ratio = float(np.trace(info @ sandwich)) / (info.shape[0] * max(s2, 1e-300))
-    return ratio, sandwich
+    return sandwich_scales(info, scores, s2)

@@ -364,11 +364,12 @@ def assemble(data: OperationData, prep: Prepared, prob: Problem, fit: Fit,
     transform[:12, :12] = inversion_jacobian(matrix)
     bound = transform @ inv[np.ix_(perm, perm)] @ transform.T
     cov = s2 * bound
-    ratio, sandwich = correlation_check(prob, fit, info, s2)
-    if sandwich is not None and ratio > CORRELATION_RATIO:
+    ratio, factors = correlation_check(prob, fit, info, s2)
+    if factors is not None and ratio > CORRELATION_RATIO:
         # residuals correlated in time (a drifting attitude bias, a field the model
         # lacks): the blocks' scores, not the model, say what the data determine
-        cov = transform @ sandwich[np.ix_(perm, perm)] @ transform.T
+        scaled = (s2 * inv) * np.outer(factors, factors)
+        cov = transform @ scaled[np.ix_(perm, perm)] @ transform.T
         warnings.append(warning('correlated_residual', ratio=ratio))
     bias = finite_number(getattr(data, 'attitude_bias_std_rad', 0.0), 'attitude_bias_std_rad')
     if bias > 0.0:

@@ -281,3 +281,57 @@ def drop_warning(group: str, reason: str) -> FitWarning:
     """Return the ``term_dropped`` warning of a dropped group (its three axes)."""
     term = ', '.join(obs.describe_parameter(f'{group}_{i}') for i in (1, 2, 3))
     return warning('term_dropped', term=term, reason=reason)
+
+
+def heldout(prob: Problem, fit: Fit, dev: dict, thermal: Thermal, matrix: NDArray[np.float64],
+            edges: list[int], interference: bool) -> float:
+    """Return the held-out calibrated residual rms [T] of the Ørsted fit over ``edges``.
+
+    Each block's fit on the others is one Gauss-Newton step from the whole fit, from the
+    blocks' normal equations at it (exact for the terms that enter linearly). Without
+    ``interference`` the couplings are set to 0 (their delays held) and the rest refitted
+    the same way. ``matrix`` takes a raw residual to the body frame [T per raw unit].
+    """
+    nb = len(edges) - 1
+    if nb < 2:
+        return math.nan
+    groups, phi, delays = thermal.groups, thermal.phi, thermal.delays
+    p1 = phi.shape[1]
+    k = len(prob.channels)
+    first_c = 4 + len(groups)
+    idx = np.flatnonzero(fit.estimated)
+    winv = inverse_covariances(phi[:, :3], prob.ref, thermal.noise)
+    hess, grad, _, _ = normal(prob, fit, dev, groups, phi, delays, fit.estimated, winv, edges)
+    dim = hess.shape[1]
+    coupling = [a * p1 + first_c + m for a in range(3) for m in range(k)]
+    dropped = coupling + [3 * p1 + t for t in range(idx.size)] if not interference else []
+    keep = [i for i in range(dim) if i not in dropped]
+    c_hat = np.zeros(dim)
+    c_hat[coupling] = phi[:, first_c:].ravel()
+    total, count = 0.0, 0.0
+    for j in range(nb):
+        h = hess.sum(axis=0) - hess[j]
+        g = grad.sum(axis=0) - grad[j]
+        if not interference:
+            g = g + h @ c_hat                  # the residual with the couplings removed
+        delta = np.zeros(dim)
+        delta[keep], _ = solve_scaled(h[np.ix_(keep, keep)], g[keep], inverse=False)
+        if not interference:
+            delta[coupling] = -c_hat[coupling]
+        for lo in range(edges[j], edges[j + 1], BLOCK):
+            hi = min(lo + BLOCK, edges[j + 1])
+            accepted = fit.weight[lo:hi] > 0
+            resid = np.empty((hi - lo, 3))
+            change = np.zeros((hi - lo, 3))
+            for a in range(3):
+                x, pred, _ = _columns(prob, dev, groups, phi[a], lo, hi, delays)
+                resid[:, a] = prob.raw[lo:hi, a] - pred
+                change[:, a] = x @ delta[a * p1:(a + 1) * p1]
+            coeff = phi[:, first_c:].T
+            for t, m in enumerate(idx):
+                du = prob.channels[m].rate_at(prob.time[lo:hi], delays[m])
+                change -= du[:, None] * coeff[m][None, :] * delta[3 * p1 + t]
+            cal = ((resid - change) @ matrix.T)[accepted]
+            total += float(np.sum(cal * cal))
+            count += 3.0 * float(np.count_nonzero(accepted))
+    return math.sqrt(total / count) if count else math.nan

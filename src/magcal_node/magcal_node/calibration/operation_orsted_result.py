@@ -7,8 +7,8 @@ every Ørsted result; ``reference_frame_id`` is then the sensor's frame, and ``m
 carries the rotation R from it to the body (with ``rotation_std_deg``, its 1-sigma about
 each body axis). Their covariance follows from the per-axis parameters' by the Jacobian of
 the conversion (central differences at a hundredth of each 1-sigma). The held-out residuals
-are the linear12 fit's (``operation.heldout_model``); the heading error is the Ørsted
-model's.
+are the Ørsted model's, each block's fit one Gauss-Newton step from the whole fit
+(:func:`.operation_orsted.heldout`).
 """
 
 from __future__ import annotations
@@ -21,9 +21,9 @@ from scipy.spatial.transform import Rotation
 from .interference import InterferenceTerm
 from .models import orsted_calibrate, orsted_full, orsted_matrix, OrstedInputs, parameter_units
 from .mounting import name_mounting
-from .operation_estimate import CORRELATION_BLOCKS, CORRELATION_MIN_READINGS, \
-    CORRELATION_RATIO, Fit, Problem
-from .operation_orsted import active_names, normal, orsted_values, Thermal
+from .operation_estimate import (CORRELATION_BLOCKS, CORRELATION_MIN_READINGS,
+                                 CORRELATION_RATIO, Fit, Problem, sandwich_scales)
+from .operation_orsted import active_names, heldout, normal, orsted_values, Thermal
 from .operation_report import operation_figures
 from .operation_solver import inverse_covariances
 from .result import CalibrationResult
@@ -88,10 +88,9 @@ def assemble_orsted(data, prep, prob: Problem, fit: Fit, thermal: Thermal, warni
         winv = inverse_covariances(thermal.phi[:, :3], prob.ref, thermal.noise)
         _, scores, _, _ = normal(prob, fit, dev, thermal.groups, thermal.phi, thermal.delays,
                                  fit.estimated, winv, edges)
-        sandwich = inv @ (scores.T @ scores) @ inv
-        ratio = float(np.trace(thermal.hessian @ sandwich)) / (z.size * max(s2, 1e-300))
+        ratio, factors = sandwich_scales(thermal.hessian, scores, s2)
         if ratio > CORRELATION_RATIO:
-            full_cov = jac @ sandwich @ jac.T
+            full_cov = jac @ ((s2 * inv) * np.outer(factors, factors)) @ jac.T
             warnings.append(warning('correlated_residual', ratio=ratio))
     cov = full_cov[np.ix_(order, order)]
     bound = full_bound[np.ix_(order, order)]
@@ -114,7 +113,14 @@ def assemble_orsted(data, prep, prob: Problem, fit: Fit, thermal: Thermal, warni
     residual_rms = float(np.sqrt(np.mean((body_acc - ref_acc) ** 2)))
     figures = operation_figures(prob, fit, rotation @ matrix, body, prep.attitude,
                                 prep.field_world, blocks)
-    figures['heldout_model'] = 'linear12'
+    if len(prob.edges) > 2:
+        # the Ørsted model's own held-out residual, from its blocks' normal equations
+        body_matrix = rotation @ matrix
+        figures['heldout_rms_T'] = heldout(prob, fit, dev, thermal, body_matrix, prob.edges,
+                                           True)
+        figures['heldout_rms_without_interference_T'] = (
+            heldout(prob, fit, dev, thermal, body_matrix, prob.edges, False) if k
+            else figures['heldout_rms_T'])
     figures['correlation_ratio'] = ratio
     figures['attitude_bias_std_rad'] = 0.0
     gain2 = float(np.trace(matrix @ matrix.T)) / 3.0
