@@ -127,3 +127,14 @@ def test_the_orsted_bound_matches_the_scatter_of_repeated_fits():
     ratio = np.std(estimates, axis=0) / np.mean(bounds, axis=0)
     assert np.all((ratio > 0.6) & (ratio < 1.45)), ratio
     assert 0.85 < float(np.sqrt(np.mean(ratio ** 2))) < 1.15
+
+
+def test_the_orsted_heldout_residual_is_at_the_noise_plus_attitude_share(thermal):
+    data, _, result = thermal
+    op = result.operation
+    share = np.hypot(op['noise_share_T'], op['attitude_share_T'])
+    assert share < op['heldout_rms_T'] < 1.05 * share
+    assert op['heldout_rms_without_interference_T'] > 5.0 * op['heldout_rms_T']
+    # the linear model's held-out residual keeps the temperature effect
+    linear = fit_operation(data)
+    assert linear.operation['heldout_rms_T'] > 1.3 * op['heldout_rms_T']
