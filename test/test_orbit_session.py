@@ -44,6 +44,7 @@ def session(tmp: pathlib.Path, *extra: str, timeout: float = 400.0):
     (['--tle', 'missing.tle'], 'no such file'),
     (['--bag', 'missing_bag'], 'no such bag'),
     (['--days', '10'], 'give a --timeout above 1600 s'),
+    (['--replay'], '--replay plays a --bag'),
 ])
 def test_bad_orbit_options_are_one_line_errors_before_any_node_starts(extra, words, capsys,
                                                                       tmp_path, monkeypatch):
@@ -168,3 +169,21 @@ def test_the_recorded_orbit_bag_fits_offline_to_its_live_result_and_truth(tmp_pa
             1e-9 * abs(live['parameters'][name]) + 1e-9 * live['std'][name]), name
     assert result['counts'] == stored['counts']
     check_done_when(result, 0.1)
+
+
+@pytest.mark.ros
+def test_the_recorded_orbit_bag_replayed_over_dds_fits_to_its_live_result(tmp_path):
+    """``--bag orbit_short --replay``: every message through DDS into the collector, then fit."""
+    stored = json.loads((REPO / 'bags' / 'orbit_short.json').read_text())['live_result']
+    out = subprocess.run(
+        [str(REPO / 'magcal'), 'session', '--scenario', 'orbit', '--bag',
+         str(REPO / 'bags' / 'orbit_short'), '--replay', '--json', '--out',
+         str(tmp_path / 'r.yaml'), '--domain-id', os.environ['ROS_DOMAIN_ID']],
+        capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    assert out.returncode == 0, out.stderr[-2000:]
+    result = json.loads(out.stdout)
+    live, again = stored['windows'][0], result['windows'][0]
+    for name in stored['names']:
+        assert abs(again['parameters'][name] - live['parameters'][name]) <= (
+            1e-9 * abs(live['parameters'][name]) + 1e-9 * live['std'][name]), name
+    assert result['counts'] == stored['counts']

@@ -287,7 +287,8 @@ def run(args: argparse.Namespace) -> int:
     if args.scenario == 'orbit':
         from .session_orbit import run as run_orbit
 
-        return run_orbit(args, None if args.bag else _private_domain(args.domain_id))
+        return run_orbit(args, None if args.bag and not args.replay
+                         else _private_domain(args.domain_id))
     domain = _private_domain(args.domain_id)
     if args.scenario == 'tumble':
         from .session_tumble import run as run_tumble

@@ -54,6 +54,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              'drift_start_s=86400.0); repeatable')
     parser.add_argument('--bag', type=pathlib.Path,
                         help='orbit: fit this recorded orbit session offline instead')
+    parser.add_argument('--replay', action='store_true',
+                        help='orbit, with --bag: play the bag over DDS into the collector '
+                             'first (as a live session takes it), then fit')
 
 
 def validate(args: argparse.Namespace) -> None:
@@ -83,6 +86,8 @@ def validate(args: argparse.Namespace) -> None:
         raise MagcalError(f'--sensor-config {args.sensor_config}: no such file')
     if args.bag is not None and not args.bag.exists():
         raise MagcalError(f'--bag {args.bag}: no such bag')
+    if args.replay and args.bag is None:
+        raise MagcalError('--replay plays a --bag: give the bag')
     params = {}
     for item in args.orbit_param:
         name, sep, text = item.partition('=')
@@ -295,10 +300,13 @@ class Collector:
 
 
 def run(args: argparse.Namespace, domain: Optional[int]) -> int:
-    """Run the orbit session on ``domain`` (or fit ``--bag``: None); 0 when every fit converged."""
+    """Run the orbit session on ``domain`` (``--bag``: None); 0 when every fit converged."""
     from ..ingest.errors import BagError
 
     try:
+        if args.bag is not None and args.replay:
+            data, counts = _replay(args, domain)
+            return _finish(args, data, counts)
         if args.bag is not None:
             from ..ingest.orbit_streams import read_orbit_bag
 
@@ -383,3 +391,56 @@ def _live(args: argparse.Namespace, domain: int):
             stop_all([node_proc])
         if writer is not None and not closed:
             writer.abort()
+
+
+def _replay(args: argparse.Namespace, domain: int):
+    """Play ``--bag`` over DDS into a collector (flow-controlled); return data and counts.
+
+    One process: publishers of the recorded bytes on the bag's topics, in recorded order,
+    at most :data:`MAX_LEAD` readings ahead of what the collector took.
+    """
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+    from ..bag_recorder import message_class
+    from ..ingest.orbit_streams import MAG, ORBIT_TOPICS, orbit_data, read_orbit_messages
+    from .ros_graph import client_node, deferred_interrupts
+
+    messages, typestore = read_orbit_messages(args.bag)
+    print(f'magcal session: ROS_DOMAIN_ID={domain}, replaying {args.bag} '
+          f'({len(messages)} messages)', file=sys.stderr)
+    deadline = time.monotonic() + args.timeout
+    with deferred_interrupts(), client_node('magcal_orbit_replay') as node:
+        collector = Collector(node)
+        qos = QoSProfile(depth=2000, reliability=ReliabilityPolicy.RELIABLE)
+        pubs = {t: node.create_publisher(message_class(ty), t, qos)
+                for t, ty in ORBIT_TOPICS.items()}
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        while not all(node.count_subscribers(t) > 0 for t in pubs):
+            if time.monotonic() > deadline:
+                raise MagcalError('the replay collector did not match its publishers')
+            executor.spin_once(timeout_sec=0.02)
+        sent = 0
+        for topic, data in messages:
+            if topic == MAG:
+                while sent - collector.readings >= MAX_LEAD:
+                    executor.spin_once(timeout_sec=0.001)
+                    collector.drain()
+                    if time.monotonic() > deadline:
+                        raise MagcalError(f'replay: {collector.readings} of {sent} readings '
+                                          'taken before --timeout')
+                sent += 1
+            pubs[topic].publish(data)
+            collector.drain()
+        quiet = time.monotonic()
+        total = len(messages)
+        while sum(map(len, collector.raws.values())) < total and \
+                time.monotonic() - quiet < 5.0:
+            executor.spin_once(timeout_sec=0.01)
+            if collector.drain():
+                quiet = time.monotonic()
+    taken = sum(map(len, collector.raws.values()))
+    if taken != total:
+        raise MagcalError(f'replay: {taken} of {total} messages arrived')
+    return orbit_data(collector.raws, typestore)

@@ -136,8 +136,8 @@ def orbit_data(raws: Mapping[str, Sequence[bytes]], typestore=None
     return data, counts
 
 
-def read_orbit_bag(path: str | os.PathLike) -> tuple[OrbitData, dict[str, int]]:
-    """Return the data set (and counts) of an orbit session's bag (BagError, one line)."""
+def read_orbit_messages(path: str | os.PathLike) -> tuple[list[tuple[str, bytes]], object]:
+    """Return an orbit bag's messages ``(topic, CDR bytes)`` in recorded order, and its types."""
     from .bags import _open_reader, check_bag_path
     from .bag_types import typestore_from_connections
 
@@ -147,9 +147,17 @@ def read_orbit_bag(path: str | os.PathLike) -> tuple[OrbitData, dict[str, int]]:
         connections = [c for c in reader.connections if c.topic in ORBIT_TOPICS]
         typestore = typestore_from_connections(reader.connections, str(bag)) \
             if connections else magcal_typestore()
-        raws: dict[str, list[bytes]] = {t: [] for t in ORBIT_TOPICS}
-        for conn, _, data in reader.messages(connections=connections):
-            raws[conn.topic].append(bytes(data))
+        messages = [(conn.topic, bytes(data))
+                    for conn, _, data in reader.messages(connections=connections)]
     finally:
         reader.close()
+    return messages, typestore
+
+
+def read_orbit_bag(path: str | os.PathLike) -> tuple[OrbitData, dict[str, int]]:
+    """Return the data set (and counts) of an orbit session's bag (BagError, one line)."""
+    messages, typestore = read_orbit_messages(path)
+    raws: dict[str, list[bytes]] = {t: [] for t in ORBIT_TOPICS}
+    for topic, data in messages:
+        raws[topic].append(data)
     return orbit_data(raws, typestore)
