@@ -234,6 +234,10 @@ class CalibrationResult:
         if self.method not in ('vector', 'attitude'):
             notes.append(f'a {self.method} fit does not determine the rotation: R is a gauge '
                          'choice, not the mounting')
+        if self.method == 'attitude' and is_orsted(self.model):
+            notes.append("an Ørsted fit in operation calibrates into the sensor's own "
+                         'orthogonal frame (R here is that gauge): the mounting to the body '
+                         'is the rotation under mounting')
         return {
             'soft_iron': [[_num(v) for v in row] for row in split.soft_iron],
             'rotation': [[_num(v) for v in row] for row in split.rotation],
