@@ -19,6 +19,7 @@ EXECUTABLES = [
     ('magcal_node', 'magnetometer_corrector'),
     ('magcal_node', 'magcal'),
     ('helmholtz_sim', 'helmholtz_coil'),
+    ('helmholtz_sim', 'orbit'),
     ('helmholtz_sim', 'rotating_platform'),
     ('helmholtz_sim', 'scalar_reference'),
     ('helmholtz_sim', 'tumbling_robot'),
