@@ -329,9 +329,14 @@ class AttitudeSamples:
         return (inside & (gap <= self.max_gap_s)) | exact
 
     def _channel_window(self) -> tuple[float, float]:
-        """Return the stamps [s] where every channel has values at t - tau, |tau| <= max."""
+        """Return the stamps [s] within every channel's span.
+
+        Only readings outside it are left out, as ``magcal fit`` leaves them: within a delay
+        of a channel's ends the fit holds its first or last value, so the live fit and the
+        offline fit of its bag hold the same readings.
+        """
         lo, hi = -math.inf, math.inf
-        margin = self.max_delay_s if self.estimate_delays else 0.0
+        margin = 0.0
         for channel in self.channels:
             values = self._values[channel.name].view()
             if values.shape[0] < 2:

@@ -125,12 +125,19 @@ def test_readings_the_attitude_or_the_current_does_not_cover_are_left_out():
     hole = (flight.t_att > 1010.0) & (flight.t_att < 1010.3)
     for t, q in zip(flight.t_att[~hole], flight.q_att[~hole]):
         samples.add_attitude(float(t), q)
-    # Readings before the attitude starts are left out; so are those within the largest
-    # delay (3 s) of either end of the current.
+    # The current stops 3 s before the readings do. Readings before the attitude starts are
+    # left out; so are those outside the current's span (within a delay of its ends the fit
+    # holds its first or last value, as magcal fit does: live and offline hold the same).
+    name = samples.channels[0].name
+    samples._values[name].clear()
+    stop = flight.t_mag[-1] - 3.0
+    for t, u in zip(flight.t_cur[flight.t_cur <= stop], flight.u[flight.t_cur <= stop]):
+        samples.add_value(name, float(t), float(u))
     samples.add_reading(990.0, flight.raw[0], 'imu_link')
     data = samples.data()
     in_hole = (flight.t_mag > 1010.0 - 0.01) & (flight.t_mag < 1010.3 + 0.01)
-    in_span = (flight.t_mag >= flight.t_cur[0] + 3.0) & (flight.t_mag <= flight.t_cur[-1] - 3.0)
+    last = flight.t_cur[flight.t_cur <= stop][-1]
+    in_span = (flight.t_mag >= flight.t_cur[0]) & (flight.t_mag <= last)
     assert np.count_nonzero(~in_span) > 100
     assert np.array_equal(data.time, flight.t_mag[in_span & ~in_hole])
     q_true = flight.attitude(data.time - 1000.0)
