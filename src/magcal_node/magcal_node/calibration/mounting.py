@@ -12,6 +12,8 @@ to theirs (``T = diag(1, -1, -1)`` between FLU and FRD):
 The cost of a candidate orientation is the fit's mean squared residual [T^2] with the
 rotation replaced by that orientation (the soft-iron part ``K``, offsets and interference
 kept): ``mean |R_s K y_i - B_i|^2`` with ``y_i`` the reading less offset and interference.
+``ardupilot_orient`` and ``px4_rot`` are each table's own nearest (with its
+``*_angle_off_deg``): the overall nearest, ``name``, may be in one table only.
 As ArduPilot's compass calibrator and PX4's rotation auto-detection do, the confidence is the
 second-best distinct orientation's cost over the best one's; both autopilots accept an
 orientation when it is at least 2 (ArduPilot compares the variance of the implied earth field,
@@ -107,17 +109,23 @@ def name_mounting(matrix: NDArray[np.float64], soft_corrected: NDArray[np.float6
     best, second = int(order[0]), int(order[1])
     best_cost = max(float(costs[best]), 1e-300)
     rpy = split.roll_pitch_yaw
+    # each autopilot's own nearest (the overall best may be in one table only)
+    ap_at = next(int(i) for i in order if names[int(i)][1] is not None)
+    px_at = next(int(i) for i in order if names[int(i)][2] is not None)
+    ardupilot, px4 = names[ap_at][1], names[px_at][2]
     return {
         'rotation': [[float(v) for v in row] for row in rotation],
         'rpy_deg': None if rpy is None else [float(v) for v in np.degrees(rpy)],
-        'ardupilot_orient': names[best][1],
-        'px4_rot': names[best][2],
+        'ardupilot_orient': ardupilot,
+        'px4_rot': px4,
         'name': names[best][0],
         'angle_off_deg': math.degrees(angle_between(rotation, mats[best])),
         'confidence_ratio': float(costs[second]) / best_cost,
         'second_name': names[second][0],
         'convention': convention,
         'proper': split.proper,
+        'ardupilot_angle_off_deg': math.degrees(angle_between(rotation, mats[ap_at])),
+        'px4_angle_off_deg': math.degrees(angle_between(rotation, mats[px_at])),
     }
 
 

@@ -100,3 +100,19 @@ def test_the_summary_names_mounting_terms_and_heldout_figures(fitted):
     assert 'held-out residual (5 time blocks): ' in text
     assert 'heading error (rms over the data): ' in text
     assert 'relative to the field model' in text
+
+
+@pytest.mark.parametrize('name, ardupilot, px4', [
+    ('ROLL_180_YAW_135', 11, 11),
+    ('ROLL_90_PITCH_68_YAW_293', 29, 38),     # PX4 only: ArduPilot's nearest is far off
+    ('PITCH_7', 41, 0),                       # ArduPilot only
+])
+def test_each_autopilot_gets_its_own_nearest_orientation(name, ardupilot, px4):
+    data, _ = simulate_operation(4000, rng_seed=24, mounting_name=name, misalignment_deg=0.5)
+    mounting = fit_operation(data, blocks=0).mounting
+    assert mounting['name'] == name
+    assert (mounting['ardupilot_orient'], mounting['px4_rot']) == (ardupilot, px4)
+    assert abs(mounting['angle_off_deg'] - 0.5) < 0.05
+    own = min(mounting['ardupilot_angle_off_deg'], mounting['px4_angle_off_deg'])
+    assert own == pytest.approx(mounting['angle_off_deg'])
+    assert mounting['confidence_ratio'] > 100.0
