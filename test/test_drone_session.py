@@ -21,7 +21,7 @@ import yaml
 
 from magcal_node.cli import main
 from magcal_node.cli.session_drone import (ATTITUDE_STD_DEG, calibrate_command,
-                                           FIELD_MODEL_STD_T, recorded_topics)
+                                           error_budget, FIELD_MODEL_STD_T, recorded_topics)
 
 #: Agreement asked of the live and the offline coefficients (relative to the largest entry).
 SAME = 1e-9
@@ -48,7 +48,8 @@ def test_calibrate_runs_in_operation_against_the_drone_topics_with_its_error_bud
     from magcal_node.geomagnetic import parse_date, parse_site
 
     args = argparse.Namespace(site_value=parse_site('48.1,11.6,520'),
-                              date_value=parse_date('2026-06-01'), out=tmp_path / 'c.yaml')
+                              date_value=parse_date('2026-06-01'), out=tmp_path / 'c.yaml',
+                              exact_reference=False)
     command = calibrate_command(args, tmp_path)
     assert command[:4] == [sys.executable, '-m', 'magcal_node.cli', 'calibrate']
     text = ' '.join(command[4:])
@@ -63,6 +64,17 @@ def test_calibrate_runs_in_operation_against_the_drone_topics_with_its_error_bud
     assert 100e-9 < FIELD_MODEL_STD_T < 200e-9
     assert set(recorded_topics()) >= {'/imu/mag', '/imu/data', '/battery_state', '/gps/fix',
                                       '/magcal_calibrate/calibration'}
+    # an exact reference: the AHRS's noise alone, no field model error
+    args.exact_reference = True
+    text = ' '.join(calibrate_command(args, tmp_path))
+    attitude, field = error_budget(exact=True)
+    assert f'--attitude-std {attitude!r}' in text and '--field-model-std 0.0' in text
+    assert 0.02 < attitude < ATTITUDE_STD_DEG and field == 0.0
+
+
+def test_exact_reference_belongs_to_the_drone(capsys):
+    assert main(['session', '--scenario', 'tumble', '--exact-reference']) == 1
+    assert '--exact-reference belongs to --scenario drone' in capsys.readouterr().err
 
 
 def _offline(bag: pathlib.Path, out: pathlib.Path) -> dict:
@@ -71,7 +83,7 @@ def _offline(bag: pathlib.Path, out: pathlib.Path) -> dict:
         [sys.executable, '-m', 'magcal_node.cli', 'fit', str(bag), '--topic', '/imu/mag',
          '--attitude', '/imu/data', '--current', '/battery_state', '--position', '/gps/fix',
          '--attitude-std', repr(ATTITUDE_STD_DEG),
-         '--field-model-std', repr(FIELD_MODEL_STD_T * 1e9), '--date', '2026-12-01',
+         '--field-model-std', repr(FIELD_MODEL_STD_T * 1e9), '--date', FLIGHT[-1],
          '--json'], capture_output=True, text=True, timeout=300, cwd=out)
     assert proc.returncode == 0, proc.stderr[-3000:]
     return json.loads(proc.stdout.strip().splitlines()[-1])
@@ -92,15 +104,13 @@ def _within(result: dict, name: str, truth: float, sigmas: float = 4.0) -> list[
     return wrong
 
 
-@pytest.fixture(scope='module')
-def flight(tmp_path_factory):
-    """Run the default drone session once, recorded; return its paths, JSON and truth."""
-    tmp_path = tmp_path_factory.mktemp('drone')
+def _session(tmp_path: pathlib.Path, *options: str) -> dict:
+    """Run a drone session, recorded; return its paths, JSON and truth."""
     bag = tmp_path / 'flight'
     logs = tmp_path / 'logs'
     proc = subprocess.run(
         [sys.executable, '-m', 'magcal_node.cli', 'session', '--scenario', 'drone', *FLIGHT,
-         '--record', str(bag), '--json', '--out', str(tmp_path / 'cal.yaml'),
+         *options, '--record', str(bag), '--json', '--out', str(tmp_path / 'cal.yaml'),
          '--domain-id', os.environ['ROS_DOMAIN_ID'], '--log-dir', str(logs)],
         capture_output=True, text=True, timeout=300, cwd=tmp_path)
     lines = proc.stdout.strip().splitlines()
@@ -108,6 +118,35 @@ def flight(tmp_path_factory):
             'live': json.loads(lines[-1]) if lines else None,
             'truth': yaml.safe_load((logs / 'drone_truth.yaml').read_text())
             if (logs / 'drone_truth.yaml').exists() else None}
+
+
+@pytest.fixture(scope='module')
+def flight(tmp_path_factory):
+    """Run the default drone session once (crustal field, diurnal variation, AHRS bias)."""
+    return _session(tmp_path_factory.mktemp('drone'))
+
+
+@pytest.fixture(scope='module')
+def exact_flight(tmp_path_factory):
+    """Run the drone session with an exact reference (IGRF is the field, no AHRS bias)."""
+    return _session(tmp_path_factory.mktemp('drone_exact'), '--exact-reference')
+
+
+def _truth_errors(live: dict, truth: dict) -> list[str]:
+    """Return what is wrong with the 12 parameters and the current terms ([]: nothing)."""
+    matrix = np.array(truth['matrix'])
+    wrong = []
+    for i, a in enumerate('xyz'):
+        wrong += _within(live, f'b_{a}', truth['offset_T'][i])
+        for j, b in enumerate('xyz'):
+            wrong += _within(live, f'M_{a}{b}', matrix[i, j])
+    # the stray field of the battery current, and its delay
+    term = truth['interference'][0]
+    name = term['name']
+    for i, a in enumerate('xyz'):
+        wrong += _within(live, f'c_{name}_{a}', term['coefficient'][i])
+    wrong += _within(live, f'tau_{name}', term['delay_s'])
+    return wrong
 
 
 @pytest.mark.ros
@@ -161,17 +200,25 @@ class TestDroneSession:
 
     def test_the_12_parameters_and_the_current_terms_are_within_4_sigma_of_the_truth(
             self, flight):
-        live, truth = flight['live'], flight['truth']
-        matrix = np.array(truth['matrix'])
-        wrong = []
-        for i, a in enumerate('xyz'):
-            wrong += _within(live, f'b_{a}', truth['offset_T'][i])
-            for j, b in enumerate('xyz'):
-                wrong += _within(live, f'M_{a}{b}', matrix[i, j])
-        # the stray field of the battery current, and its delay
-        term = truth['interference'][0]
-        name = term['name']
-        for i, a in enumerate('xyz'):
-            wrong += _within(live, f'c_{name}_{a}', term['coefficient'][i])
-        wrong += _within(live, f'tau_{name}', term['delay_s'])
+        # the issue's reading: the truth itself, though the field model misses the site's
+        # crustal field and diurnal variation and the AHRS has a slow bias
+        wrong = _truth_errors(flight['live'], flight['truth'])
+        assert not wrong, '; '.join(wrong)
+
+
+@pytest.mark.ros
+@pytest.mark.slow
+class TestDroneSessionExactReference:
+    def test_it_calibrates_and_names_the_mounting(self, exact_flight):
+        proc, live = exact_flight['proc'], exact_flight['live']
+        assert proc.returncode == 0, proc.stderr[-3000:]
+        assert live['success'] is True and live['unobservable'] == []
+        assert live['mounting']['name'] == exact_flight['truth']['mounting']['name']
+        assert live['mounting']['confidence_ratio'] > 2.0
+
+    def test_the_12_parameters_and_the_current_terms_are_within_4_sigma_of_the_truth(
+            self, exact_flight):
+        # relative to an exact reference (as the coil session's four-sigma test is to an
+        # ideal coil): the fit's own 1-sigma must cover its error
+        wrong = _truth_errors(exact_flight['live'], exact_flight['truth'])
         assert not wrong, '; '.join(wrong)

@@ -21,7 +21,9 @@ and the calibration node holds every reading, ``calibrate`` is interrupted (Ctrl
 with what it has; at most ``CALIBRATE_GRACE_S`` of waiting for the readings). Its JSON line
 is printed and its exit status is the session's. The truth of the flight (matrix, offsets,
 mounting, the current's coefficient and delay) is in ``drone_truth.yaml`` in the log
-directory, and logged by the drone.
+directory, and logged by the drone. ``--exact-reference`` takes the crustal field, the
+diurnal variation and the AHRS's bias away, so that the calibration's reference is exact but
+for the AHRS's noise.
 """
 
 from __future__ import annotations
@@ -57,14 +59,18 @@ CALIBRATE_NODE = 'magcal_calibrate'
 TRUTH_FILE = 'drone_truth.yaml'
 #: Wall seconds the drone waits after its subscribers are on the graph (DDS matching).
 START_DELAY_S = 1.0
+#: The drone's parameters of ``--exact-reference``: the site's field is IGRF, the AHRS unbiased.
+EXACT_REFERENCE = {'crustal_field_T': [0.0, 0.0, 0.0], 'diurnal_amplitude_T': [0.0, 0.0, 0.0],
+                   'ahrs_bias_deg': [0.0, 0.0, 0.0]}
 
 
-def _error_budget() -> tuple[float, float]:
+def error_budget(exact: bool = False) -> tuple[float, float]:
     """Return the drone's AHRS error [deg] and the field model's error [T], 1-sigma.
 
     What a user states from the AHRS's specification and from what IGRF leaves out: the rms
     over the axes of the drone's attitude error (noise and bias), and the rms per component
-    of the site's crustal field and diurnal variation (helmholtz_sim's defaults).
+    of the site's crustal field and diurnal variation (helmholtz_sim's defaults). ``exact``
+    (``--exact-reference``): the AHRS's noise alone, and no field model error.
     """
     import math
 
@@ -72,15 +78,26 @@ def _error_budget() -> tuple[float, float]:
     from helmholtz_sim.geomagnetic import SITE_PARAMETERS
 
     c = DroneConfig()
-    attitude = math.sqrt(sum(n * n + b * b for n, b in zip(c.ahrs_noise_deg, c.ahrs_bias_deg))
-                         / 3.0)
+    bias = (0.0, 0.0, 0.0) if exact else c.ahrs_bias_deg
+    attitude = math.sqrt(sum(n * n + b * b for n, b in zip(c.ahrs_noise_deg, bias)) / 3.0)
+    if exact:
+        return attitude, 0.0
     site = {name: value for name, value, _ in SITE_PARAMETERS}
     field = math.sqrt(sum(v * v for v in site['crustal_field_T'])
                       + 0.5 * sum(v * v for v in site['diurnal_amplitude_T'])) / math.sqrt(3.0)
     return attitude, field
 
 
-ATTITUDE_STD_DEG, FIELD_MODEL_STD_T = _error_budget()
+ATTITUDE_STD_DEG, FIELD_MODEL_STD_T = error_budget()
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add the drone scenario's own options."""
+    parser.add_argument('--exact-reference', action='store_true',
+                        help="drone: the site's field is IGRF-14 exactly (no crustal field, no "
+                             'diurnal variation) and the AHRS has no bias (its noise stays): '
+                             'the calibration is then relative to an exact reference, as with '
+                             '--ideal-coil')
 
 
 def default_sensor_config() -> pathlib.Path:
@@ -134,7 +151,8 @@ def drone_parameters(args: argparse.Namespace, log_dir: pathlib.Path) -> dict:
             'speed': float(args.speed), 'reliable': True,
             'wait_for_subscribers': 2 if args.record is not None else 1,
             'wait_topics': [t.lstrip('/') for t in wait], 'start_delay_s': START_DELAY_S,
-            'truth_file': str(log_dir / TRUTH_FILE), 'exit_at_end': True}
+            'truth_file': str(log_dir / TRUTH_FILE), 'exit_at_end': True,
+            **(EXACT_REFERENCE if args.exact_reference else {})}
 
 
 def calibrate_command(args: argparse.Namespace, log_dir: pathlib.Path) -> list[str]:
@@ -143,12 +161,13 @@ def calibrate_command(args: argparse.Namespace, log_dir: pathlib.Path) -> list[s
     Its calibration node logs into ``log_dir`` (the session's).
     """
     site = args.site_value
+    attitude_std, field_model_std = error_budget(args.exact_reference)
     command = [sys.executable, '-m', 'magcal_node.cli', 'calibrate', '--topic', MAG,
                '--attitude', ATTITUDE, '--current', CURRENT, '--position', POSITION,
                '--site',
                f'{site.latitude_deg!r},{site.longitude_deg!r},{site.altitude_m!r}',
-               '--attitude-std', f'{ATTITUDE_STD_DEG!r}',
-               '--field-model-std', f'{FIELD_MODEL_STD_T * 1e9!r}',
+               '--attitude-std', f'{attitude_std!r}',
+               '--field-model-std', f'{field_model_std * 1e9!r}',
                # the whole flight, every message as the bag has it
                '--until-stopped', '--reliable',
                '--out', str(args.out.resolve()), '--json', '--log-dir', str(log_dir),

@@ -97,8 +97,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              '[5e-9, -4e-9, 3e-9]; SI units, ppm for the constants); unset '
                              'ones keep their defaults')
     add_certificate_argument(parser)
+    from .session_drone import add_arguments as add_drone_arguments
     from .session_orbit import add_arguments as add_orbit_arguments
 
+    add_drone_arguments(parser)
     add_orbit_arguments(parser)
     parser.add_argument('--out', type=pathlib.Path, default=pathlib.Path('calibration.yaml'),
                         help='calibration file to write (default calibration.yaml)')
@@ -231,6 +233,8 @@ def validate(args: argparse.Namespace) -> float:
         field = parse_field(args.field if args.field is not None else '50uT')
         if not 0 < field < 1e-2:
             raise MagcalError(f'--field must be between 0 and 10 mT, got {args.field}')
+    if args.exact_reference and args.scenario != 'drone':
+        raise MagcalError('--exact-reference belongs to --scenario drone')
     if args.coil_config is not None:
         if args.scenario == 'orsted':
             raise MagcalError('--coil-config belongs to --scenario helmholtz')
