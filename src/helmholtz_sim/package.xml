@@ -22,6 +22,8 @@
   <exec_depend>magcal_node</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
+  <!-- orbit_model.py: the orbit from a TLE (PyPI sgp4; rosdep python3-sgp4-pip). -->
+  <exec_depend>python3-sgp4-pip</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
   <!-- test_flake8.py, test_pep257.py: ament's lint style (99 columns, pep257, single quotes) -->
