@@ -9,7 +9,9 @@ record with its one-line error.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import hashlib
+import io
 import json
 import math
 import time
@@ -48,13 +50,17 @@ def fit_log(path: str, options: Mapping[str, Any], fit: FitFunction) -> dict[str
 
     The record: ``source`` (the path), ``success`` (the fit's), ``error`` (one line, None on
     success), ``time_s`` (the first stamp [s]), ``fit`` (the ``magcal fit --json`` object,
-    None when the log could not be read or fitted) and ``fit_s`` (the task's wall time [s]).
+    None when the log could not be read or fitted), ``notes`` (what the fit says on stderr,
+    which is captured: a worker's progress bars would draw over the run's progress line) and
+    ``fit_s`` (the task's wall time [s]).
     """
     start = time.perf_counter()
     record: dict[str, Any] = {'source': path, 'success': False, 'error': None,
                               'time_s': None, 'fit': None}
+    notes = io.StringIO()  # the fit's notes (e.g. the IGRF modulus), and no progress bars
     try:
-        outcome = fit(argparse.Namespace(**options, file=path, out=None, json=True))
+        with contextlib.redirect_stderr(notes):
+            outcome = fit(argparse.Namespace(**options, file=path, out=None, json=True))
         # What `magcal fit --json` prints, read back: plain types, NaN refused as there.
         record['fit'] = json.loads(json.dumps(outcome.json, allow_nan=False))
         record['time_s'] = first_stamp(outcome.data)
@@ -66,5 +72,6 @@ def fit_log(path: str, options: Mapping[str, Any], fit: FitFunction) -> dict[str
         record['success'] = bool(record['fit'].get('success'))
         if not record['success']:
             record['error'] = one_line(f'the fit failed: {record["fit"].get("message")}')
+    record['notes'] = notes.getvalue().strip()
     record['fit_s'] = time.perf_counter() - start
     return record
