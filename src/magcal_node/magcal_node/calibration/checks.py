@@ -130,6 +130,10 @@ STUCK_FRACTION = 1e-6
 SATURATED_MIN, SATURATED_FRACTION = 3, 0.02
 
 
+#: Up to this many samples the saturation counts are taken for all axes at once.
+_SMALL_N = 4096
+
+
 def sanity_check(data: CalibrationData) -> None:
     """Refuse raw data with a stuck (constant) axis or readings clipped at the sensor's range."""
     _sanity_check_rows(data, np.ascontiguousarray(data.raw.T))
@@ -153,10 +157,16 @@ def _sanity_check_rows(data: CalibrationData, rows: NDArray[np.float64]) -> None
                     f'over all {n} samples while the others vary): a dead or disconnected '
                     'sensor axis cannot be calibrated')
     limit = max(SATURATED_MIN, int(np.ceil(SATURATED_FRACTION * n)))
+    if n <= _SMALL_N:                      # the six counts in two operations
+        at_top = (rows == top[:, None]).sum(axis=1)
+        at_bottom = (rows == bottom[:, None]).sum(axis=1)
     for axis, name in enumerate('xyz'):
-        extremes = ((top[axis], 'largest'), (bottom[axis], 'smallest'))
-        for extreme, which in extremes:
-            count = int(np.count_nonzero(rows[axis] == extreme))
+        extremes = ((top[axis], 'largest', 0), (bottom[axis], 'smallest', 1))
+        for extreme, which, end in extremes:
+            if n <= _SMALL_N:
+                count = int((at_top, at_bottom)[end][axis])
+            else:
+                count = int(np.count_nonzero(rows[axis] == extreme))
             if count >= limit and spread[axis] > 0.0:
                 raise InputDataError(
                     f'{count} of {n} samples of axis {name} sit at exactly {extreme:.6g}, the '

@@ -11,6 +11,8 @@ itself, so that its behaviour there (NaN results or its error) is numpy's.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.typing import NDArray
 from scipy.linalg import lapack
@@ -18,8 +20,28 @@ from scipy.linalg import lapack
 LinAlgError = np.linalg.LinAlgError
 
 
-def _finite(a: NDArray[np.float64]) -> bool:
-    return bool(np.isfinite(a).all())
+def all_finite(a: NDArray[np.float64]) -> bool:
+    """Return whether every element of ``a`` is finite (``np.isfinite(a).all()``).
+
+    A finite sum says so in one reduction (a NaN or an infinity makes the sum non-finite);
+    only a non-finite sum (which finite elements can also give, by overflow) is looked at
+    element by element.
+    """
+    return math.isfinite(float(a.sum())) or bool(np.isfinite(a).all())
+
+
+_finite = all_finite
+_EYE: dict[int, NDArray[np.float64]] = {}
+
+
+def _eye(n: int) -> NDArray[np.float64]:
+    """Return a read-only identity of size n (``dgesv`` copies its right-hand side)."""
+    eye = _EYE.get(n)
+    if eye is None:
+        eye = np.eye(n)
+        eye.flags.writeable = False
+        _EYE[n] = eye
+    return eye
 
 
 def solve(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -38,7 +60,7 @@ def inv(a: NDArray[np.float64]) -> NDArray[np.float64]:
     """Return the inverse of ``a`` as numpy.linalg does (``dgesv`` of the identity)."""
     if not _finite(a):
         return np.linalg.inv(a)
-    _, _, x, info = lapack.dgesv(a, np.eye(a.shape[0]))
+    _, _, x, info = lapack.dgesv(a, _eye(a.shape[0]))
     if info > 0:
         raise LinAlgError('Singular matrix')
     if info < 0:

@@ -57,7 +57,7 @@ def clearly_determined(fisher: NDArray[np.float64], rcond: float = RCOND) -> boo
     far more than rounding, so :func:`eigen_analysis` would find no near-null direction.
     False means "not certain": the caller does the eigen-analysis.
     """
-    if not np.isfinite(fisher).all():
+    if not dense.all_finite(fisher):
         return False
     shifted = fisher - (rcond * (1.0 + CLEAR_MARGIN)) * np.eye(fisher.shape[0])
     return dense.is_positive_definite(shifted)

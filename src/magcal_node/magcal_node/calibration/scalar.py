@@ -77,11 +77,8 @@ def ellipsoid_start(raw: NDArray[np.float64], field: NDArray[np.float64],
         b = x.shape[1]
         f2 = (field[lo:lo + _QUADRIC_BLOCK] / f0) ** 2
         dsg = design[:, :b]
-        np.multiply(x[0], x[0], out=dsg[0])
-        np.multiply(x[1], x[1], out=dsg[1])
-        np.multiply(x[2], x[2], out=dsg[2])
-        np.multiply(x[0], x[1], out=dsg[3])
-        np.multiply(x[0], x[2], out=dsg[4])
+        np.multiply(x, x, out=dsg[0:3])         # (element-wise: the same values as row by row)
+        np.multiply(x[0], x[1:3], out=dsg[3:5])
         np.multiply(x[1], x[2], out=dsg[5])
         dsg[3:6] *= 2.0
         np.multiply(x, 2.0, out=dsg[6:9])
@@ -91,7 +88,7 @@ def ellipsoid_start(raw: NDArray[np.float64], field: NDArray[np.float64],
             gram += dsg @ dsg.T
             rhs += dsg @ f2
             sum_w += float(b)
-            sum_wf2 += float(np.sum(f2))
+            sum_wf2 += float(f2.sum())
         else:
             w = w_all[lo:lo + _QUADRIC_BLOCK]
             dw = dsg * w
@@ -105,7 +102,7 @@ def ellipsoid_start(raw: NDArray[np.float64], field: NDArray[np.float64],
         coef = dense.solve(gram, rhs)
     except np.linalg.LinAlgError:
         return None
-    if not np.all(np.isfinite(coef)):
+    if not dense.all_finite(coef):
         return None
     q = np.array([[coef[0], coef[3], coef[4]], [coef[3], coef[1], coef[5]],
                   [coef[4], coef[5], coef[2]]])
@@ -206,7 +203,11 @@ def _rough_start(raw, field_value):
 
 def _scalar_index():
     """Return the indices of the scalar fit's nine parameters among linear12's twelve."""
-    return list(UPPER_INDEX) + [9, 10, 11]
+    return _SCALAR_INDEX
+
+
+_SCALAR_INDEX = np.array(list(UPPER_INDEX) + [9, 10, 11], dtype=np.intp)
+_SCALAR_INDEX.flags.writeable = False
 
 
 #: Largest N for which the scalar fit stores its (9, N) Jacobian (beyond: block operator).
@@ -297,7 +298,7 @@ def fit_scalar(ctx: FitContext) -> Estimate:
             r, g, hessian, grad = last[key]
             if not jac:
                 return r, None, g
-            finite = bool(np.all(np.isfinite(g)) and np.all(np.isfinite(m)))
+            finite = dense.all_finite(g) and dense.all_finite(np.asarray(m, dtype=float))
             return r, BlockScalarJacobian(m, raw_t, field, finite, (hessian, grad)), g
     elif d.n_samples > _STORED_JACOBIAN_MAX:
         # large N: the Jacobian is evaluated block by block into the normal equations
@@ -305,7 +306,7 @@ def fit_scalar(ctx: FitContext) -> Estimate:
             r, _, g = scalar_linear_residual(m, raw_t, field, False, transposed=True)
             if not jac:
                 return r, None, g
-            finite = bool(np.all(np.isfinite(g)) and np.all(np.isfinite(m)))
+            finite = dense.all_finite(g) and dense.all_finite(np.asarray(m, dtype=float))
             return r, BlockScalarJacobian(m, raw_t, field, finite), g
     else:
         def residual(m, jac):
@@ -327,13 +328,17 @@ def fit_scalar(ctx: FitContext) -> Estimate:
     matrix, offset = linear_from_parameters(m, names)
     flip = np.sign(np.diag(matrix))
     flip[flip == 0] = 1.0
-    matrix = flip[:, None] * matrix
-    m = linear_parameters(matrix, offset, names)
-    sign = np.concatenate([[flip[0]] * 3 + [flip[1]] * 2 + [flip[2]], np.ones(3)])
-    flip2 = np.outer(sign, sign)
-    cov = None if outcome.covariance is None else outcome.covariance * flip2
+    if (flip == 1.0).all():                # a positive diagonal: nothing to flip
+        m = np.array(m, dtype=float)
+        cov, fisher_unit = outcome.covariance, outcome.fisher_unit
+    else:
+        matrix = flip[:, None] * matrix
+        m = linear_parameters(matrix, offset, names)
+        sign = np.concatenate([[flip[0]] * 3 + [flip[1]] * 2 + [flip[2]], np.ones(3)])
+        flip2 = np.outer(sign, sign)
+        cov = None if outcome.covariance is None else outcome.covariance * flip2
+        fisher_unit = outcome.fisher_unit * flip2
     accepted = outcome.weights > 0.0
-    fisher_unit = outcome.fisher_unit * flip2
     scales = obs.linear_scales(matrix, ctx.field_value, index)
     unit_sum = float((accepted / (outcome.gain if unit_rel else rel * outcome.gain) ** 2).sum())
     fisher = fisher_unit * np.outer(scales, scales) / ctx.field_value ** 2 / unit_sum

@@ -137,7 +137,7 @@ def robust_gauss_newton(fun: Residual, m0: NDArray[np.float64], *,
     cut = rejection_cut(n)
     rejudged = 0
     for iterations in range(1, max_iterations + 1):
-        if not (np.isfinite(r).all() and _all_finite(jac)):
+        if not (dense.all_finite(r) and _all_finite(jac)):
             status, message = STATUS_NOT_FINITE, 'residuals became non-finite'
             break
         # N-sized temporaries are built in place (same values as the plain expressions)
@@ -363,7 +363,7 @@ def _inside(z: NDArray[np.float64], limit: float) -> NDArray[np.float64]:
 def _all_finite(jac) -> bool:
     if hasattr(jac, 'all_finite'):
         return bool(jac.all_finite())
-    return bool(np.isfinite(jac).all())
+    return dense.all_finite(jac)
 
 
 def _estimate(z: NDArray[np.float64], weights: Optional[NDArray[np.float64]], p: int) -> float:
@@ -385,7 +385,7 @@ def _estimate(z: NDArray[np.float64], weights: Optional[NDArray[np.float64]], p:
 def _solve(matrix: NDArray[np.float64], rhs: NDArray[np.float64]):
     """Solve the symmetric positive system with Jacobi scaling; None when singular."""
     diag = matrix.diagonal()
-    if not (diag > 0.0).all() or not np.isfinite(matrix).all():
+    if not (diag > 0.0).all() or not dense.all_finite(matrix):
         return None
     d = 1.0 / np.sqrt(diag)
     scaled = matrix * (d[:, None] * d[None, :])  # np.outer's product
