@@ -29,8 +29,8 @@ from scipy import stats
 
 from .operation_solver import (
     accumulate, block_scores, Channel, delay_normal, delay_scan, design, inverse_covariances,
-    mahalanobis2, Noise, Normal, residual_covariance_trace, residual_sum2, solve_linear,
-    solve_scaled)
+    mahalanobis2, Noise, Normal, normal_matrix, residual_covariance_trace, residual_sum2,
+    scaled_inverse, solve_linear, solve_scaled)
 from .robust import REJECT_ALPHA, REJECT_K
 
 #: Huber threshold on the Mahalanobis distance (3 degrees of freedom, 95 %).
@@ -236,7 +236,7 @@ def robust_fit(prob: Problem, fit: Fit) -> Fit:
 
 def fisher(prob: Problem, fit: Fit) -> NDArray[np.float64]:
     """Return the Fisher information of (theta, estimated delays) in internal order."""
-    hess = np.linalg.inv(fit.hess_inv)
+    hess, _, _ = normal_matrix(fit.normal.total())
     if not np.any(fit.estimated):
         return hess
     dn = delay_normal(fit.x, prob.raw, fit.winv, fit.weight, fit.theta, prob.channels,
@@ -263,10 +263,10 @@ def delay_information(prob: Problem, fit: Fit):
     idx = np.flatnonzero(fit.estimated)
     dof = max(3.0 * float(np.sum(fit.weight > 0)) - info.shape[0], 1.0)
     s2 = fit.chi2 / dof
-    inv = np.linalg.pinv(info)
+    inv = scaled_inverse(info, pseudo=True)
     sigma = np.sqrt(np.clip(np.diag(inv)[m:] * s2, 0.0, None))
     hess = info[:m, :m]
-    reduced = info[m:, m:] - info[m:, :m] @ np.linalg.solve(hess, info[:m, m:])
+    reduced = info[m:, m:] - info[m:, :m] @ solve_scaled(hess, info[:m, m:], inverse=False)[0]
     winv = fit.winv
     total = max(float(np.sum(fit.weight)), 1.0)
     mean_w = float(fit.weight @ ((winv[:, 0] + winv[:, 3] + winv[:, 5]) / 3.0)) / total
@@ -335,7 +335,7 @@ def sandwich_scales(info: NDArray[np.float64], scores: NDArray[np.float64], s2: 
     ``sqrt(max(ratio_i, 1))``: the covariance ``S (s^2 F^-1) S`` keeps the model's
     correlations and takes the blocks' variances where they are larger.
     """
-    inv = np.linalg.inv(info)
+    inv = scaled_inverse(info)
     influence = scores @ inv                     # (nb, p)
     blocks_var = np.sum(influence ** 2, axis=0)
     model_var = np.clip(np.diag(inv), 1e-300, None) * max(s2, 1e-300)

@@ -25,7 +25,7 @@ from .operation_data import (body_reference, check_quaternions, finite_number,
 from .operation_estimate import (correlation_check, CORRELATION_RATIO, estimate, Fit, fisher,
                                  Problem)
 from .operation_report import operation_figures
-from .operation_solver import Channel
+from .operation_solver import Channel, scaled_inverse
 from .result import CalibrationResult
 from .robust import coverage
 from .solver import STATUS_CONVERGED, STATUS_MAX_ITERATIONS
@@ -357,7 +357,7 @@ def assemble(data: OperationData, prep: Prepared, prob: Problem, fit: Fit,
             names.append(f'tau_{ch.name}')
             perm.append(3 * p0 + int(np.flatnonzero(idx_est == j)[0]))
     info = fisher(prob, fit)
-    inv = np.linalg.inv(info)
+    inv = scaled_inverse(info)
     dof = max(3.0 * float(np.sum(fit.weight > 0)) - info.shape[0], 1.0)
     s2 = fit.chi2 / dof
     transform = np.eye(len(names))

@@ -25,7 +25,7 @@ from .operation_estimate import (CORRELATION_BLOCKS, CORRELATION_MIN_READINGS,
                                  CORRELATION_RATIO, Fit, Problem, sandwich_scales)
 from .operation_orsted import active_names, heldout, normal, orsted_values, Thermal
 from .operation_report import operation_figures
-from .operation_solver import inverse_covariances
+from .operation_solver import inverse_covariances, scaled_inverse
 from .result import CalibrationResult
 from .robust import coverage
 from .solver import STATUS_CONVERGED, STATUS_MAX_ITERATIONS
@@ -57,7 +57,7 @@ def assemble_orsted(data, prep, prob: Problem, fit: Fit, thermal: Thermal, warni
     values, rotation = orsted_values(thermal.phi, thermal.groups, names_o)
     convert = _conversion(thermal, names_o, rotation, k, idx)
     z = np.concatenate([thermal.phi.ravel(), thermal.delays[idx]])
-    inv = np.linalg.inv(thermal.hessian)
+    inv = scaled_inverse(thermal.hessian)
     step = 1e-2 * np.sqrt(np.clip(np.diag(inv), 1e-300, None))
     jac = np.empty((convert(z).size, z.size))
     for i in range(z.size):

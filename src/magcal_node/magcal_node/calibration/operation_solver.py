@@ -224,6 +224,20 @@ def solve_scaled(hess: NDArray[np.float64], rhs: NDArray[np.float64], inverse: b
     return solution, linalg.cho_solve(factor, np.eye(scaled.shape[0])) / np.outer(d, d)
 
 
+def scaled_inverse(info: NDArray[np.float64], pseudo: bool = False) -> NDArray[np.float64]:
+    """Return the inverse of a symmetric information matrix, Jacobi scaled.
+
+    Its parameters span many orders of magnitude (gains near 1, offsets near 1e-5 T,
+    couplings near 1e-7 T/A), so it is inverted as ``D^-1 (D^-1 F D^-1)^-1 D^-1``.
+    ``pseudo``: the pseudo-inverse (a singular F gives large, not infinite, variances).
+    """
+    d = np.sqrt(np.clip(np.diag(info), 1e-300, None))
+    scaled = info / np.outer(d, d)
+    inner = np.linalg.pinv(scaled, rcond=1e-13, hermitian=True) if pseudo else \
+        np.linalg.inv(scaled)
+    return inner / np.outer(d, d)
+
+
 def solve_linear(normal: Normal, columns: Optional[Sequence[int]] = None):
     """Return (theta (3, P), H^-1, weighted residual sum r'Wr) of the linear model."""
     hess, rhs, rwr = normal_matrix(normal, columns)
