@@ -305,7 +305,8 @@ def run(data: OperationData, *, model: str, robust: bool, estimate_delays: bool,
     k = len(prep.channels)
     steps = [max(0.5 * float(np.median(np.diff(ch.time))), max_delay / 50.0)
              for ch in prep.channels]
-    step = float(delay_step_s) if delay_step_s is not None else (min(steps) if steps else 0.1)
+    step = (finite_number(delay_step_s, 'delay_step_s', positive=True)
+            if delay_step_s is not None else (min(steps) if steps else 0.1))
     n = prep.raw.shape[0]
     edges = [int(round(j * n / blocks)) for j in range(blocks + 1)] if blocks >= 2 else [0, n]
     prob = Problem(prep.ref, prep.raw, prep.time, prep.channels, edges, attitude_std,

@@ -149,6 +149,17 @@ def test_fit_refuses_bad_settings(small, field, value, message):
         fit_operation(dataclasses.replace(small, **{field: value}))
 
 
+@pytest.mark.parametrize('keyword, value, message', [
+    ('max_delay_s', 0.0, 'max_delay_s must be positive'),
+    ('delay_step_s', -0.1, 'delay_step_s must be positive'),
+    ('blocks', -1, 'blocks must be 0 or more'),
+    ('mounting_convention', 'ned', "mounting_convention must be 'frd' or 'flu'"),
+])
+def test_fit_refuses_bad_keywords(small, keyword, value, message):
+    with pytest.raises(InputDataError, match=message):
+        fit_operation(small, **{keyword: value})
+
+
 def test_fit_refuses_a_wrong_shape(small):
     with pytest.raises(InputDataError, match=r'attitude must have shape \(2000, 4\)'):
         fit_operation(dataclasses.replace(small, attitude=small.attitude[:, :3]))
