@@ -305,13 +305,13 @@ class AttitudeSamples:
     def _latest_field(self) -> NDArray[np.float64]:
         """Return the field model [T] (3,) at the site or the latest fix, for the status.
 
-        One IGRF evaluation per new fix, not one per fix every status: the directions of the
-        status need the field to a degree, not to the last digit.
+        One IGRF evaluation per 0.01 deg or 100 m the vehicle moves, not one per fix every
+        status: the directions of the status need the field to a degree, not to the last digit.
         """
         if len(self._positions) == 0:
             return self.field_world(np.zeros(1))[0]
         last = self._positions.view()[-1]
-        key = (tuple(last[1:]), self.date)
+        key = (round(last[1], 2), round(last[2], 2), round(last[3], -2), self.date)
         if self._status_field is None or self._status_field[0] != key:
             self._status_field = (key, self._field_enu(*last[1:])[0])
         return self._status_field[1]
