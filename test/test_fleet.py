@@ -60,6 +60,7 @@ def reference(fleet):
         status, out, err = magcal('fit', path, *FIT_OPTIONS, '--json')
         if status == 0:
             expected[path] = ('ok', json.loads(out))
+            assert json.dumps(expected[path][1], allow_nan=False) + '\n' == out
         else:
             assert out == '' and err.startswith('magcal fit: error: '), err
             expected[path] = ('error', err[len('magcal fit: error: '):].strip())
@@ -91,6 +92,9 @@ def check_rows(out: pathlib.Path, sim, reference) -> None:
         assert row['hash'] == record['hash']
         if kind == 'ok':
             assert record['fit'] == expected  # the magcal fit --json object, every digit
+            # and so the very bytes magcal fit --json prints (the reference checks its text)
+            assert json.dumps(record['fit'], allow_nan=False) == json.dumps(expected,
+                                                                            allow_nan=False)
             assert row['success'] and row['error'] == ''
             for name, value in expected['parameters'].items():
                 assert row[name] == value and row[f'{name}_std'] == expected['std'][name]
@@ -198,11 +202,12 @@ def test_a_worker_killed_mid_run_loses_no_log(fleet, reference, tmp_path):
     """SIGKILL one of two workers while it fits: every log still gets its record, once."""
     root, sim = fleet
     logs = discover_logs([str(root / 'logs')], VehicleRule(VEHICLE))
-    killed = {}
+    killed, arrived = {}, []
     with local_client(2) as client:
         pids = client.run(os.getpid)
 
         def kill_one(record, stats):
+            arrived.append(record['hash'])
             if killed or stats.fitted < 3:
                 return
             processing = client.processing()
@@ -218,6 +223,7 @@ def test_a_worker_killed_mid_run_loses_no_log(fleet, reference, tmp_path):
     assert killed and killed['keys'], 'the worker was not killed while fitting'
     assert killed['after'] < len(logs) - 10  # killed with most of the run still to go
     assert stats.fitted == len(logs) == 44 and stats.reused == 0
+    assert sorted(arrived) == sorted(log.hash for log in logs)  # each log's record once
     assert sorted(r['source'] for r in records) == sorted(reference)
     stored = records_of(tmp_path / 'out')
     assert len(list((tmp_path / 'out' / 'logs').glob('*.json'))) == len(logs)
