@@ -212,7 +212,8 @@ def test_a_worker_killed_mid_run_loses_no_log(fleet, reference, tmp_path):
                 return
             processing = client.processing()
             busy = [w for w, keys in processing.items() if keys and w in pids]
-            assert busy, f'no worker is fitting a log after {stats.fitted} records'
+            if not busy:  # between two tasks: try at the next record
+                return
             killed.update(worker=busy[0], keys=list(processing[busy[0]]),
                           after=stats.fitted)
             os.kill(pids[busy[0]], signal.SIGKILL)
