@@ -11,6 +11,8 @@
 * ``attitude_share_T``: the residual rms per component the attitude error alone leaves,
   ``sigma_att |B| sqrt(2/3)``; ``field_model_share_T`` the field model's, ``sigma_model``;
   ``noise_share_T`` the raw noise's through M.
+* ``attitude_std_from_residual_rad``: the attitude error the residual itself shows (its
+  variance across the field over that along it), a check of the ``attitude_std_rad`` given.
 """
 
 from __future__ import annotations
@@ -59,6 +61,26 @@ def heading_rms(body: NDArray[np.float64], attitude: NDArray[np.float64],
     return float(np.degrees(np.sqrt(np.mean(error ** 2))))
 
 
+def attitude_std_from_residual(calibrated: NDArray[np.float64],
+                               reference: NDArray[np.float64],
+                               noise_cov: NDArray[np.float64]) -> float:
+    """Return the attitude error per axis [rad] the residual's shape says, 0 if none.
+
+    An attitude error moves the reference across the field only, ``-d x B``; the raw noise
+    moves it every way (``noise_cov = sigma_n^2 M M^T`` [T^2] through the calibration). So
+    the residual's variance across the field less its variance along it, per component,
+    less the noise's own such difference, is ``sigma_att^2 |B|^2``.
+    """
+    resid = calibrated - reference
+    modulus2 = np.einsum('ij,ij->i', reference, reference)
+    along2 = np.einsum('ij,ij->i', resid, reference) ** 2 / modulus2
+    across = (np.einsum('ij,ij->i', resid, resid) - along2) / 2.0
+    noise_along = np.einsum('ij,jk,ik->i', reference, noise_cov, reference) / modulus2
+    noise_across = (float(np.trace(noise_cov)) - noise_along) / 2.0
+    excess = float(np.mean(across - along2) - np.mean(noise_across - noise_along))
+    return math.sqrt(excess / float(np.mean(modulus2))) if excess > 0.0 else 0.0
+
+
 def operation_figures(prob: Problem, fit: Fit, matrix: NDArray[np.float64],
                       calibrated: NDArray[np.float64], attitude: NDArray[np.float64],
                       field_world: NDArray[np.float64], blocks: int) -> dict[str, Any]:
@@ -80,4 +102,6 @@ def operation_figures(prob: Problem, fit: Fit, matrix: NDArray[np.float64],
         'attitude_share_T': prob.attitude_std * math.sqrt(2.0 * modulus2 / 3.0),
         'field_model_share_T': prob.model_std,
         'noise_share_T': fit.noise.raw * math.sqrt(gain2),
+        'attitude_std_from_residual_rad': attitude_std_from_residual(
+            calibrated[accepted], prob.ref[accepted], fit.noise.raw ** 2 * matrix @ matrix.T),
     }

@@ -84,9 +84,13 @@ def operation_text(result: 'CalibrationResult') -> list[str]:
     if before is not None and after is not None:
         lines.append(f'heading error (rms over the data): {format_value(float(before), 3)} '
                      f'deg before, {format_value(float(after), 3)} deg after calibration')
-    lines.append(f"residual shares: attitude {_nt(op.get('attitude_share_T'))}, field model "
-                 f"{_nt(op.get('field_model_share_T'))}, raw noise "
-                 f"{_nt(op.get('noise_share_T'))}")
+    text = (f"residual shares: attitude {_nt(op.get('attitude_share_T'))}, field model "
+            f"{_nt(op.get('field_model_share_T'))}, raw noise {_nt(op.get('noise_share_T'))}")
+    seen = op.get('attitude_std_from_residual_rad')
+    if seen is not None and math.isfinite(float(seen)):
+        text += (f'; the residual shows an attitude error of '
+                 f'{format_value(math.degrees(float(seen)), 2)} deg per axis')
+    lines.append(text)
     return lines
 
 

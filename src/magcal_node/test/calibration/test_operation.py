@@ -182,3 +182,11 @@ def test_the_mounting_sigma_matches_the_scatter_of_repeated_fits():
         sigmas.append(result.mounting['rotation_std_deg'])
     ratio = np.degrees(np.std(turns, axis=0)) / np.mean(sigmas, axis=0)
     assert np.all((ratio > 0.6) & (ratio < 1.4)), ratio
+
+
+def test_the_residual_shows_the_attitude_error(drone):
+    _, _, result = drone
+    seen = result.operation['attitude_std_from_residual_rad']
+    assert abs(seen / ATTITUDE - 1.0) < 0.1
+    exact, _ = simulate_operation(20000, rng_seed=11, attitude_std_rad=0.0)
+    assert fit_operation(exact, blocks=0).operation['attitude_std_from_residual_rad'] < 3e-4
