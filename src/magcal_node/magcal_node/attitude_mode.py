@@ -302,7 +302,11 @@ class AttitudeMode:
         return self.samples.readings
 
     def data(self, model: str):
-        """Return the estimator's data of what is held (takes the lock; MagcalError if not)."""
+        """Return the estimator's data of what is held (MagcalError if not enough).
+
+        A copy of the buffers is taken under the lock; the sorting, the slerp and IGRF run
+        outside it, so the ingestion does not wait for them.
+        """
         with self._lock:
             if self.error is not None:
                 raise AttitudeTypeError(self.error)
@@ -310,7 +314,8 @@ class AttitudeMode:
                 raise AttitudeTypeError(f'no attitude topic {self.attitude_topic} on the '
                                         'graph yet (attitude types: '
                                         f'{", ".join(ATTITUDE_TYPES)})')
-            return self.samples.data(temperatures=model != 'linear12')
+            held = self.samples.snapshot()
+        return held.data(temperatures=model != 'linear12')
 
     def fit(self, data, model: str, robust: bool):
         """Fit ``data`` (worker thread, without the lock); return the CalibrationResult."""

@@ -23,6 +23,7 @@ every channel has values at ``t - tau`` for any delay up to ``max_delay_s``.
 
 from __future__ import annotations
 
+import copy
 import datetime
 import math
 from typing import Any, Optional, Sequence
@@ -61,6 +62,13 @@ class Buffer:
         self.width = width
         self.max_rows = max_rows
         self.clear()
+
+    def copy(self) -> 'Buffer':
+        """Return a copy holding the same rows (and nothing shared)."""
+        out = Buffer(self.width, self.max_rows)
+        out._rows = self.view().copy() if self._n else out._rows
+        out._n = self._n
+        return out
 
     def clear(self) -> None:
         """Forget every row."""
@@ -153,6 +161,17 @@ class AttitudeSamples:
         self.counts = {'readings': 0, 'other_frame': 0, 'non_finite': 0, 'full': 0,
                        'attitude': 0, 'no_orientation': 0, 'not_unit': 0, 'positions': 0,
                        'no_fix': 0, 'channel_non_finite': 0}
+
+    def snapshot(self) -> 'AttitudeSamples':
+        """Return a copy of what is held (the buffers copied), to build the data from."""
+        out = copy.copy(self)
+        out._readings = self._readings.copy()
+        out._attitude = self._attitude.copy()
+        out._positions = self._positions.copy()
+        out._values = {name: buffer.copy() for name, buffer in self._values.items()}
+        out._temperatures = {name: buffer.copy() for name, buffer in self._temperatures.items()}
+        out.counts = dict(self.counts)
+        return out
 
     def add_reading(self, stamp_s: float, raw: ArrayLike, frame_id: str = '') -> None:
         """Take one reading: header stamp [s], raw (3,) [T], the sensor frame."""

@@ -210,6 +210,7 @@ def test_a_steady_load_in_a_turning_flight_asks_only_for_the_motors():
 
 
 def test_the_journal_replays_into_the_same_data_and_honours_a_reset(tmp_path):
+    """Also: a snapshot holds what was there when it was taken, whatever comes after."""
     flight = Flight(rng_seed=6, duration_s=20.0)
     path = tmp_path / 'attitude.journal'
     writer = JournalWriter(path, {'node': '/calibration_node'})
@@ -235,6 +236,12 @@ def test_the_journal_replays_into_the_same_data_and_honours_a_reset(tmp_path):
     live.add_attitude(1007.0, None, 'base_link')
     writer.close()
     resumed = make()
+    resumed.replay(read_journal(path).records)
+    held = resumed.snapshot()
+    resumed.add_reading(1030.0, (1e-6, 0.0, 0.0), 'imu_link')     # after the snapshot
+    assert held.kept == live.kept == resumed.kept - 1
+    resumed.reset()
+    assert held.data().digest() == live.data().digest()
     resumed.replay(read_journal(path).records)
     assert resumed.counts == live.counts
     assert resumed.counts['no_fix'] == resumed.counts['no_orientation'] == 1
