@@ -6,7 +6,9 @@ after it; with one, the run is a client of that scheduler. Each log is one task
 (``client.submit`` keyed by the log's content hash and the fit options, ``retries``); the
 scheduler moves the tasks of a worker that is lost to the others, so no log is lost. Results
 come back ``as_completed`` and each is written to ``OUT/logs/<hash>.json`` at once, so a run
-stopped halfway keeps what it fitted and a rerun with the same ``OUT`` fits only the rest.
+stopped halfway keeps what it fitted and a rerun with the same ``OUT`` fits only the rest (a
+log whose task itself failed, e.g. on workers that kept dying, is a row but is not stored:
+the rerun tries it again).
 """
 
 from __future__ import annotations
@@ -191,13 +193,14 @@ def _fit_pending(client, pending: dict[str, Log], options, fit, key: str, store:
             log_hash = futures[future]
             if future.status == 'finished':
                 record = result
-            else:  # the task itself failed (e.g. its workers kept dying): still a row
-                error = result
+            else:  # the task itself failed (e.g. its workers kept dying): still a row,
+                error = result  # not stored, so that a rerun tries the log again
                 record = {'source': pending[log_hash].path, 'success': False,
                           'error': one_line(f'task failed: {type(error).__name__}: {error}'),
-                          'time_s': None, 'fit': None, 'fit_s': None}
+                          'time_s': None, 'fit': None, 'notes': '', 'fit_s': None}
             record.update(hash=log_hash, options_key=key, version=RECORD_VERSION)
-            store.save(record)
+            if future.status == 'finished':
+                store.save(record)
             by_hash[log_hash] = record
             stats.fitted += 1
             stats.failed += 0 if record['success'] else 1
