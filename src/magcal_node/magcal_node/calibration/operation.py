@@ -65,7 +65,8 @@ def fit_operation(data: OperationData, *, model: str = 'linear12', robust: bool 
                   mounting_convention: Optional[str] = None,
                   reference_temperature_sensor: float = 20.0,
                   reference_temperature_electronics: float = 20.0,
-                  reference_time: Optional[float] = None) -> CalibrationResult:
+                  reference_time: Optional[float] = None,
+                  estimate_attitude_std: bool = True) -> CalibrationResult:
     """Fit the model of the module docstring to ``data``; return a CalibrationResult.
 
     model : 'linear12'; 'orsted': the seed's temperature and time terms with the
@@ -83,6 +84,9 @@ def fit_operation(data: OperationData, *, model: str = 'linear12', robust: bool 
 
     reference_temperature_sensor, reference_temperature_electronics : degC (Tref of eq. 7);
     reference_time : s, default the first reading's time.
+    estimate_attitude_std : when the residual shows clearly more attitude error than
+        ``data.attitude_std_rad`` (twice it, and a share above 0.3 of the noise's), refit
+        with the residual's (warning ``attitude_std_estimated``); False keeps the given one.
 
     Parameters: the linear12 (or Ørsted) names, then per channel ``c_<name>_x/y/z`` [raw
     unit per unit] and, when its delay is estimated, ``tau_<name>`` [s]. Bad input raises
@@ -94,4 +98,4 @@ def fit_operation(data: OperationData, *, model: str = 'linear12', robust: bool 
                delay_step_s=delay_step_s, mounting_convention=mounting_convention,
                reference_temperature_sensor=reference_temperature_sensor,
                reference_temperature_electronics=reference_temperature_electronics,
-               reference_time=reference_time)
+               reference_time=reference_time, estimate_attitude_std=estimate_attitude_std)

@@ -24,7 +24,7 @@ from .operation_data import (body_reference, check_quaternions, finite_number,
                              MIN_READINGS, OperationData)
 from .operation_estimate import (correlation_check, CORRELATION_RATIO, estimate, Fit, fisher,
                                  Problem)
-from .operation_report import operation_figures
+from .operation_report import attitude_std_from_residual, operation_figures
 from .operation_solver import Channel, scaled_inverse
 from .result import CalibrationResult
 from .robust import coverage
@@ -36,6 +36,19 @@ from .warning_codes import FitWarning, warning
 STATUS_UNDETERMINED = -3
 #: Normalized information below which a delay counts as undetermined.
 DELAY_RCOND = obs.RCOND
+#: The attitude std is taken from the residual when it shows more than this many times the
+#: one given, and its share of the residual is above this fraction of the noise's.
+ATTITUDE_UNDERSTATED = 2.0
+ATTITUDE_SIGNIFICANT = 0.3
+
+
+def seen_attitude_std(prob: Problem, fit: Fit) -> float:
+    """Return the attitude std [rad] the fit's residual shows (:mod:`.operation_report`)."""
+    accepted = fit.weight > 0
+    matrix = np.linalg.inv(fit.forward)
+    resid = (prob.raw[accepted] - fit.x[accepted] @ fit.theta.T) @ matrix.T
+    ref = prob.ref[accepted]
+    return attitude_std_from_residual(ref + resid, ref, fit.noise.raw ** 2 * matrix @ matrix.T)
 
 
 @dataclasses.dataclass
@@ -253,7 +266,7 @@ def run(data: OperationData, *, model: str, robust: bool, estimate_delays: bool,
         delay_step_s: Optional[float], mounting_convention: Optional[str],
         reference_temperature_sensor: float = 20.0,
         reference_temperature_electronics: float = 20.0,
-        reference_time: Optional[float] = None,
+        reference_time: Optional[float] = None, estimate_attitude_std: bool = True,
         rcond: float = obs.RCOND) -> CalibrationResult:
     """Fit in operation (see :func:`.operation.fit_operation`)."""
     if model not in ('linear12', 'orsted', 'orsted9'):
@@ -321,6 +334,20 @@ def run(data: OperationData, *, model: str, robust: bool, estimate_delays: bool,
         warnings.append(warning('delay_undetermined', name=prep.channels[j].name,
                                 limit=max_delay))
         unobservable.append(f'tau_{prep.channels[j].name}')
+    seen = seen_attitude_std(prob, fit) if estimate_attitude_std else 0.0
+    if seen > ATTITUDE_UNDERSTATED * attitude_std and (
+            seen * float(np.median(np.linalg.norm(prob.ref, axis=1)))
+            > ATTITUDE_SIGNIFICANT * fit.noise.raw * math.sqrt(
+                float(np.sum(np.linalg.inv(fit.forward) ** 2)) / 3.0)):
+        # the residual shows more attitude error than stated: weights that took the
+        # stated one would pretend the attitude more exact than it is
+        warnings.append(warning('attitude_std_estimated', given=attitude_std, seen=seen))
+        prob.attitude_std = seen
+        try:
+            fit, _ = estimate(prob, fit.estimated, robust, DELAY_RCOND, previous=fit)
+        except np.linalg.LinAlgError:
+            return _failed(data, prep, 'the normal equations are singular', unobservable,
+                           warnings)
     for j in np.flatnonzero(fit.estimated):
         if abs(fit.delays[j]) >= max_delay - 0.5 * step:
             warnings.append(warning('delay_at_limit', name=prep.channels[j].name,

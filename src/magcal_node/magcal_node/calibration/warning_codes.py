@@ -42,6 +42,9 @@ WARNING_MESSAGES: dict[str, str] = {
     'delay_at_limit': ('the delay of channel {name} ended at {delay:.3g} s, the edge of the '
                        'search (+-{limit:g} s): the true delay may lie beyond it (widen '
                        'max_delay_s)'),
+    'attitude_std_estimated': ('the residual shows an attitude error of {seen:.3g} rad per axis, '
+                               'more than the {given:.3g} rad given: the weights take the '
+                               "residual's"),
     'attitude_geometry': 'the attitudes do not determine {names}',
     'regressor_span': ('{count} readings were left out: channel {name} covers only '
                        '{start:.3f} s to {end:.3f} s'),

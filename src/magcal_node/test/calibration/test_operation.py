@@ -108,19 +108,28 @@ def test_the_bound_matches_the_scatter_of_repeated_fits():
     assert 0.85 < float(np.sqrt(np.mean(ratio ** 2))) < 1.15
 
 
-def test_weights_that_pretend_the_attitude_exact_understate_the_bound():
-    """The same Monte Carlo with attitude_std 0: the bound is then too small."""
-    estimates, bounds = [], []
+@pytest.mark.parametrize('estimate', [False, True])
+def test_weights_that_pretend_the_attitude_exact_understate_the_bound(estimate):
+    """The Monte Carlo with attitude_std 0 given: the bound too small, unless estimated.
+
+    With ``estimate_attitude_std`` the fit takes the attitude error its residual shows.
+    """
+    estimates, bounds, codes = [], [], []
     for seed in range(24):
         data, _ = simulate_operation(3000, rng_seed=seed, noise_std=NOISE,
                                      attitude_std_rad=ATTITUDE)
         data.noise_std = NOISE
         data.attitude_std_rad = 0.0
-        result = fit_operation(data, blocks=0)
+        result = fit_operation(data, blocks=0, estimate_attitude_std=estimate)
         estimates.append(result.parameters)
         bounds.append(result.crlb_std)
-    ratio = np.std(estimates, axis=0) / np.mean(bounds, axis=0)
-    assert float(np.sqrt(np.mean(ratio ** 2))) > 1.3
+        codes.append('attitude_std_estimated' in result.warning_codes)
+    ratio = float(np.sqrt(np.mean((np.std(estimates, axis=0)
+                                   / np.mean(bounds, axis=0)) ** 2)))
+    if estimate:
+        assert all(codes) and 0.85 < ratio < 1.15
+    else:
+        assert not any(codes) and ratio > 1.3
 
 
 def test_the_noise_is_estimated_when_not_given(drone):

@@ -61,3 +61,15 @@ def test_an_overstated_attitude_std_is_named():
     right = fit_operation(simulate_operation(6000, rng_seed=12, attitude_std_rad=0.002)[0],
                           blocks=0)
     assert 'reference_std_exceeds_residual' not in right.warning_codes
+
+
+def test_an_understated_attitude_std_is_taken_from_the_residual():
+    data, truth = simulate_operation(20000, rng_seed=13, attitude_std_rad=0.003)
+    data.attitude_std_rad = 0.0005
+    result = fit_operation(data, blocks=0)
+    assert 'attitude_std_estimated' in result.warning_codes
+    assert abs(result.operation['attitude_share_T']
+               / (0.003 * np.sqrt(2.0 / 3.0) * np.linalg.norm(data.field_world[0])) - 1) < 0.1
+    assert np.all(np.abs(_z(result, truth)) < 4.0)
+    kept = fit_operation(data, blocks=0, estimate_attitude_std=False)
+    assert 'attitude_std_estimated' not in kept.warning_codes
