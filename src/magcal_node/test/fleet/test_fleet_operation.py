@@ -20,6 +20,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 from magcal_node.cli import build_parser, main  # noqa: E402
 from magcal_node.cli.fit import fit_file  # noqa: E402
 from magcal_node.fleet.discover import discover_logs, VehicleRule  # noqa: E402
+from magcal_node.fleet.table import table_rows  # noqa: E402
 from magcal_node.fleet.tasks import fit_log  # noqa: E402
 import vehicle_log_synth as synth  # noqa: E402
 
@@ -60,3 +61,11 @@ def test_ulog_tasks_are_magcal_fit_in_operation(logs):
         assert record['fit'] == expected
         assert record['fit']['interference'], 'the current term is fitted'
         assert record['time_s'] == pytest.approx(synth.flight().t0, abs=1.0)  # first stamp
+        (row,), _ = table_rows([dict(record, vehicle='d', hash='h')])
+        heading = expected['operation']['heading_error_after_deg']
+        assert heading is not None and row['heading_error_deg'] == heading
+        coupling = [name for name in expected['parameters'] if name.startswith('c_')]
+        assert len(coupling) == 3  # the current's coefficient, a column each with its sigma
+        for name in coupling:
+            assert (row[name], row[f'{name}_std']) == (expected['parameters'][name],
+                                                       expected['std'][name])
