@@ -163,7 +163,7 @@ class TestDroneSession:
         # the fit held the whole flight: every reading but at most those within the delay
         # search (1 s) of the current's first and last sample
         readings = np.arange(9000) * 0.01
-        current = readings[::10]
+        current = readings[::2]                  # the session's BatteryState at 50 Hz
         window = (readings >= current[0] + 1.0) & (readings <= current[-1] - 1.0)
         assert np.count_nonzero(window) <= live['n_samples'] + live['n_rejected'] <= 9000
 

@@ -59,6 +59,11 @@ CALIBRATE_NODE = 'magcal_calibrate'
 TRUTH_FILE = 'drone_truth.yaml'
 #: Wall seconds the drone waits after its subscribers are on the graph (DDS matching).
 START_DELAY_S = 1.0
+#: The rate of the drone's BatteryState [Hz]. At 10 Hz (an autopilot log's usual rate) the
+#: linear interpolation of the current between samples misses the load's changes within a
+#: second: in a 90 s flight it biased the stray field's coefficient by about 5 sigma
+#: (measured on the flight with the true 100 Hz current: within 2.4 sigma).
+BATTERY_RATE_HZ = 50.0
 #: The drone's parameters of ``--exact-reference``: the site's field is IGRF, the AHRS unbiased.
 EXACT_REFERENCE = {'crustal_field_T': [0.0, 0.0, 0.0], 'diurnal_amplitude_T': [0.0, 0.0, 0.0],
                    'ahrs_bias_deg': [0.0, 0.0, 0.0]}
@@ -148,7 +153,7 @@ def drone_parameters(args: argparse.Namespace, log_dir: pathlib.Path) -> dict:
             'sensor_config': str(pathlib.Path(args.sensor_config).resolve()),
             'rng_seed': args.rng_seed, 'sensor_rng_seed': args.rng_seed + 1,
             'duration_s': float(args.duration),
-            'speed': float(args.speed), 'reliable': True,
+            'speed': float(args.speed), 'reliable': True, 'battery_rate_hz': BATTERY_RATE_HZ,
             'wait_for_subscribers': 2 if args.record is not None else 1,
             'wait_topics': [t.lstrip('/') for t in wait], 'start_delay_s': START_DELAY_S,
             'truth_file': str(log_dir / TRUTH_FILE), 'exit_at_end': True,
