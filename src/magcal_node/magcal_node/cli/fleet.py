@@ -41,9 +41,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         'for them, or glob patterns (** spans directories)')
     parser.add_argument('--vehicle', metavar='PATTERN',
                         help="how a log's vehicle is known: a path pattern such as "
-                        "'{vehicle}/*.mcap' matched against the end of the log's path, or "
-                        "field:NAME, a key of the log's magcal fit --json object (default: "
-                        "the name of the log's directory)")
+                        "'{vehicle}/*.mcap' matched against the end of the log's path; "
+                        "field:NAME, a key of the log's magcal fit --json object; or "
+                        "meta:NAME, a field of its metadata (a bag's custom_data, a ULog's "
+                        "sys_uuid...); default: the name of the log's directory")
     where = parser.add_mutually_exclusive_group()
     where.add_argument('--scheduler', metavar='ADDRESS',
                        help='a running Dask scheduler (e.g. tcp://10.0.0.5:8786); default: a '

@@ -4,11 +4,12 @@ A source is a log (a rosbag2 bag directory, an ``.mcap`` or ``.db3`` file, a CSV
 ``.ulg`` or DataFlash ``.bin`` log, a sample journal), a directory searched recursively for
 logs, or a glob pattern (``**`` spans directories). A log's vehicle comes from ``--vehicle``:
 a path pattern such as ``{vehicle}/*.mcap`` (``*`` and ``?`` within one path component,
-``**`` across them) matched against the end of the log's path, or ``field:NAME``, a key of
-the log's ``magcal fit --json`` object (e.g. ``field:frame_id``); by default it is the name
-of the directory that holds the log. The content hash (SHA-256 of the file, or of a bag
-directory's files with their names) keys the log's result, so a renamed log is not fitted
-again and an edited one is.
+``**`` across them) matched against the end of the log's path, ``field:NAME``, a key of
+the log's ``magcal fit --json`` object (e.g. ``field:frame_id``), or ``meta:NAME``, a field
+of the log's metadata (a bag's ``custom_data``, a PX4 ULog's ``sys_uuid``, ``ver_hw``...);
+by default it is the name of the directory that holds the log. The content hash (SHA-256
+of the file, or of a bag directory's files with their names) keys the log's result, so a
+renamed log is not fitted again and an edited one is.
 """
 
 from __future__ import annotations
@@ -28,8 +29,10 @@ from ..calibration.errors import MagcalError
 LOG_SUFFIXES = ('.mcap', '.db3', '.csv', '.ulg', '.bin', '.journal')
 #: The bytes read at a time while hashing.
 HASH_CHUNK = 1 << 20
-#: The ``--vehicle`` prefix that names a key of the fit's JSON object.
+#: The ``--vehicle`` prefixes that name a key of the fit's JSON object, or of the log's
+#: metadata (a bag's ``custom_data``, a ULog's information messages such as ``sys_uuid``).
 FIELD_PREFIX = 'field:'
+META_PREFIX = 'meta:'
 
 
 class FleetError(MagcalError):
@@ -128,13 +131,15 @@ class VehicleRule:
 
     ``{vehicle}`` in a path pattern captures one path component; the pattern must match the
     end of the log's path (the shortest end that matches). ``field:NAME`` takes the vehicle
-    from the log's fit object after the fit (:meth:`from_fit`).
+    from the log's fit object after the fit (:meth:`from_fit`), ``meta:NAME`` from its
+    metadata ('' for a log without that field).
     """
 
     def __init__(self, pattern: Optional[str] = None) -> None:
         """Parse ``pattern`` (None: the name of the log's directory)."""
         self.pattern = pattern
         self.field: Optional[str] = None
+        self.meta: Optional[str] = None
         self._regex: Optional[re.Pattern[str]] = None
         if pattern is None:
             return
@@ -144,9 +149,15 @@ class VehicleRule:
                 raise FleetError('--vehicle field: needs a key of the fit object, e.g. '
                                  'field:frame_id')
             return
+        if pattern.startswith(META_PREFIX):
+            self.meta = pattern[len(META_PREFIX):]
+            if not self.meta:
+                raise FleetError('--vehicle meta: needs a key of the metadata of the logs, '
+                                 'e.g. meta:sys_uuid')
+            return
         if pattern.count('{vehicle}') != 1:
             raise FleetError(f'--vehicle {pattern}: a path pattern holds {{vehicle}} once '
-                             '(e.g. {vehicle}/*.mcap), or use field:NAME')
+                             '(e.g. {vehicle}/*.mcap), or use field:NAME or meta:NAME')
         self._regex = re.compile(_pattern_regex(pattern.strip('/')))
 
     def from_path(self, path: str | os.PathLike) -> str:
@@ -156,6 +167,8 @@ class VehicleRule:
         """
         if self.field is not None:
             return ''
+        if self.meta is not None:
+            return log_metadata(Path(path)).get(self.meta, '')
         absolute = Path(os.path.abspath(path))
         if self._regex is None:
             return absolute.parent.name
@@ -172,6 +185,30 @@ class VehicleRule:
             return vehicle
         value = None if fit is None else fit.get(self.field)
         return '' if value is None else str(value)
+
+
+def log_metadata(path: Path) -> dict[str, str]:
+    """Return a log's metadata: a bag's ``custom_data``, a ULog's information messages.
+
+    Other logs, and logs whose metadata cannot be read (their task says why), have none.
+    """
+    try:
+        if is_bag_dir(path):
+            import yaml
+
+            with open(path / 'metadata.yaml', encoding='utf-8') as handle:
+                doc = yaml.safe_load(handle)
+            info = doc.get('rosbag2_bagfile_information', {}) if isinstance(doc, dict) else {}
+            custom = info.get('custom_data') if isinstance(info, dict) else None
+            return {str(k): str(v) for k, v in (custom or {}).items()}
+        if path.suffix.lower() == '.ulg':
+            from pyulog import ULog
+
+            return {str(k): str(v) for k, v in ULog(
+                str(path), message_name_filter_list=[]).msg_info_dict.items()}
+    except Exception:  # noqa: BLE001 - an unreadable log: its own task reports the error
+        return {}
+    return {}
 
 
 def _pattern_regex(pattern: str) -> str:

@@ -62,7 +62,14 @@ def test_vehicle_from_a_path_pattern_the_folder_or_a_fit_field(tmp_path):
     assert rule.from_path(tmp_path / 'x.csv') == ''
     assert rule.from_fit('', {'frame_id': 'drone7'}) == 'drone7'
     assert rule.from_fit('', None) == ''
-    for bad in ('vehicles/*.mcap', '{vehicle}/{vehicle}', 'field:'):
+    # meta:NAME: a bag's custom_data (rosbag2 metadata.yaml) names the vehicle.
+    bag = tmp_path / 'alpha' / 'day1' / 'log_a'
+    (bag / 'metadata.yaml').write_text(
+        'rosbag2_bagfile_information:\n  version: 9\n  custom_data:\n    robot: r2d2\n')
+    rule = VehicleRule('meta:robot')
+    assert [log.vehicle for log in discover_logs([str(tmp_path)], rule)] == [
+        'r2d2', '', '', '']
+    for bad in ('vehicles/*.mcap', '{vehicle}/{vehicle}', 'field:', 'meta:'):
         with pytest.raises(FleetError):
             VehicleRule(bad)
 

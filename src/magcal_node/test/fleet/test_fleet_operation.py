@@ -45,6 +45,9 @@ def test_ulog_tasks_are_magcal_fit_in_operation(logs):
     found = discover_logs([str(root)], VehicleRule('{vehicle}/*'))
     assert [(os.path.basename(log.path), log.vehicle) for log in found] == [
         ('flight.ulg', 'd1'), ('flight.bin', 'd2'), ('flight.ulg', 'd2')]
+    # meta:NAME: a ULog's information message (the template's hardware), none for DataFlash.
+    found = discover_logs([str(root)], VehicleRule('meta:ver_hw'))
+    assert [log.vehicle for log in found] == ['PX4_SITL', '', 'PX4_SITL']
     options = ['--attitude', 'vehicle_attitude', '--current', 'battery_status',
                '--date', synth.DATE.isoformat()]
     args = build_parser().parse_args(['fleet', str(root), *options])
