@@ -351,7 +351,7 @@ class AttitudeMode:
         if self.error is not None:
             return f'{text}; error: {self.error}'
         missing = samples.missing()
-        guidance = samples.guidance(result)
+        guidance = samples.guidance(result, cells)
         if guidance:
             return f'{text}; next: {"; ".join(guidance)}'
         if missing is not None:

@@ -328,11 +328,13 @@ class AttitudeSamples:
         status: the directions of the status need the field to a degree, not to the last digit.
         """
         if len(self._positions) == 0:
-            return self.field_world(np.zeros(1))[0]
-        last = self._positions.view()[-1]
-        key = (round(last[1], 2), round(last[2], 2), round(last[3], -2), self.date)
+            key: tuple = ('site', self.date)
+            where = (self.site.latitude_deg, self.site.longitude_deg, self.site.altitude_m)
+        else:
+            where = tuple(self._positions.view()[-1, 1:])
+            key = (round(where[0], 2), round(where[1], 2), round(where[2], -2), self.date)
         if self._status_field is None or self._status_field[0] != key:
-            self._status_field = (key, self._field_enu(*last[1:])[0])
+            self._status_field = (key, self._field_enu(*where)[0])
         return self._status_field[1]
 
     def _covered(self, t: NDArray[np.float64], attitude_t: NDArray[np.float64]
@@ -341,10 +343,10 @@ class AttitudeSamples:
         if attitude_t.size < 2:
             return np.zeros(t.shape, dtype=bool)
         after = np.searchsorted(attitude_t, t, side='left')
+        exact = attitude_t[np.minimum(after, attitude_t.size - 1)] == t
         inside = (after > 0) & (after < attitude_t.size)
         after = np.clip(after, 1, attitude_t.size - 1)
         gap = attitude_t[after] - attitude_t[after - 1]
-        exact = np.isin(t, attitude_t)
         return (inside & (gap <= self.max_gap_s)) | exact
 
     def _channel_window(self) -> tuple[float, float]:
@@ -460,7 +462,9 @@ class AttitudeSamples:
         readings = self._readings.view()
         step = max(1, readings.shape[0] // COVERAGE_SUBSAMPLE)
         t = np.sort(readings[::step, 0])
-        attitude = self._attitude.sorted()
+        attitude = self._attitude.view()
+        if np.any(np.diff(attitude[:, 0]) <= 0.0):     # out of order: sorted (a copy)
+            attitude = self._attitude.sorted()
         t = t[self._covered(t, attitude[:, 0])]
         if t.size == 0:
             return np.zeros((0, 3))
@@ -480,7 +484,8 @@ class AttitudeSamples:
         values = self._values[name].view()
         return float(np.std(values[:, 1])) if values.shape[0] > 1 else 0.0
 
-    def guidance(self, result: Any = None) -> list[str]:
+    def guidance(self, result: Any = None, cells: Optional[NDArray[np.int64]] = None
+                 ) -> list[str]:
         """Return what the vehicle should do next, most needed first ([] : nothing).
 
         From ``result`` (the latest fit, if any, failed or not): offsets or gains its
@@ -489,7 +494,8 @@ class AttitudeSamples:
         ``tau_<name>`` it names asks for the load to vary. Without a fit, from the data:
         field directions in the body frame all in one band of the 48-cell grid (as a vehicle
         that only yawed level gives; a drone that tilts little too, until its first fit
-        says), and a channel whose values have not varied.
+        says), and a channel whose values have not varied. ``cells``: the
+        :meth:`coverage_cells` when the caller has them.
         """
         out: list[str] = []
         if result is not None:
@@ -502,7 +508,7 @@ class AttitudeSamples:
             couplings = [c.source for c in self.channels if f'c_{c.name}' in open_]
             delays = [c.source for c in self.channels if f'tau_{c.name}' in open_]
         else:
-            cells = self.coverage_cells()
+            cells = self.coverage_cells() if cells is None else cells
             occupied = np.flatnonzero(cells)
             if occupied.size and np.unique(occupied // 8).size < 2:
                 out.append(f'{TURN}: offsets or gains are still undetermined (the field is '
