@@ -69,20 +69,23 @@ def figure_vehicle(vehicle: str, history: Sequence[dict[str, Any]],
     FigureCanvasAgg(figure)
     axes = figure.subplots(2, 1, sharex=True)
     x, label = _x(history, origin)
-    for ax, names, factor, offset, unit in ((axes[0], OFFSETS, NT, 0.0, 'offset change [nT]'),
-                                            (axes[1], SCALES, PPM, 1.0,
-                                             'scale change [ppm]')):
+    for ax, names, factor, offset, unit in ((axes[0], OFFSETS, NT, 0.0, 'nT'),
+                                            (axes[1], SCALES, PPM, 1.0, 'ppm')):
         for name in names:
             values = [r['fit']['parameters'].get(name) for r in history]
             if all(v is None for v in values):
                 continue
             stds = [r['fit']['std'].get(name) for r in history]
-            first = next(v for v in values if v is not None)
+            k = next(i for i, v in enumerate(values) if v is not None)
+            first, first_std = values[k], stds[k]
             y = [float('nan') if v is None else (v - first) * factor for v in values]
             err = [float('nan') if s is None else s * factor for s in stds]
+            text, sigma = estimate_parts((first - offset) * factor, float('nan')
+                                         if first_std is None else first_std * factor)
+            first_text = f'{text} ± {sigma}' if sigma else text
             ax.errorbar(x, y, yerr=err, marker='o', markersize=3, capsize=2,
-                        label=f'{name} (first {format_value((first - offset) * factor, 6)})')
-        ax.set_ylabel(unit)
+                        label=f'{name} (first {first_text} {unit})')
+        ax.set_ylabel(f'{"offset" if offset == 0.0 else "scale"} change [{unit}]')
         ax.legend(loc='best', fontsize='small')
         ax.grid(True, alpha=0.3)
     sources = [r['source'] for r in history]
