@@ -93,8 +93,9 @@ def declare_attitude_parameters(node: Node) -> None:
     declare_table(node, ATTITUDE_PARAMETERS)
     node.declare_parameter(CURRENT_TOPICS, Parameter.Type.STRING_ARRAY, descriptor(
         "attitude: the vehicle's current channels, each TOPIC (a sensor_msgs/msg/"
-        'BatteryState: its current [A]) or TOPIC:FIELD (a numeric field of any message), '
-        'regressors of the stray field.', read_only=True))
+        'BatteryState: its current [A]) or TOPIC:FIELD (a numeric field of any message; one '
+        "without a header is stamped with the node's clock on arrival), regressors of the "
+        'stray field.', read_only=True))
 
 
 def _current_topics(node: Node) -> list[str]:
