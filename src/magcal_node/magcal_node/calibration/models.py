@@ -152,6 +152,10 @@ def _linear_index(names: tuple[str, ...]) -> NDArray[np.intp]:
 #: Samples per block of the vectorized residuals: the temporaries of one block (a few dozen
 #: arrays of this length) stay in the CPU cache and in the allocator's reused memory.
 BLOCK = 4096
+#: Samples per block of the fused sweep (:func:`scalar_linear_normal`): larger, so that its
+#: per-block calls (some 30 element-wise operations and two small products) weigh less on a
+#: large N; its temporaries (a few MB) still fit the CPU's cache hierarchy.
+SWEEP_BLOCK = 16384
 
 
 def scalar_linear_residual(p: NDArray[np.float64], raw: NDArray[np.float64],
@@ -242,14 +246,14 @@ def scalar_linear_normal(p: NDArray[np.float64], rows: NDArray[np.float64],
     m = np.asarray(p, dtype=float)
     n = rows.shape[1]
     r, g = np.empty(n), np.empty(n)
-    jac = np.empty((9, min(BLOCK, n)))
+    jac = np.empty((9, min(SWEEP_BLOCK, n)))
     w = np.empty(jac.shape[1])
     hessian, grad = np.zeros((9, 9)), np.zeros(9)
     field_arr = np.asarray(field, dtype=float)
     per_field = field_arr.ndim > 0
     base_arr, rel_arr = np.asarray(base, dtype=float), np.asarray(rel, dtype=float)
-    for lo in range(0, n, BLOCK):
-        hi = min(lo + BLOCK, n)
+    for lo in range(0, n, SWEEP_BLOCK):
+        hi = min(lo + SWEEP_BLOCK, n)
         k = hi - lo
         block = jac[:, :k]
         _scalar_linear_block(m, rows[:, lo:hi], field_arr[lo:hi] if per_field else field_arr,

@@ -16,6 +16,8 @@ with its full efficiency, and with outliers it is the plain fit of the clean sam
 from __future__ import annotations
 
 import functools
+import math
+from typing import Optional
 
 import numpy as np
 from numpy.typing import NDArray
@@ -53,6 +55,38 @@ def robust_scale_abs(a: NDArray[np.float64]) -> float:
         return float(MAD_TO_STD * a[half])
     a.partition([half - 1, half])
     return float(MAD_TO_STD * 0.5 * (a[half - 1] + a[half]))
+
+
+#: Relative margin by which :func:`inside_cut` must clear its threshold to decide.
+CUT_MARGIN = 1e-9
+
+
+def inside_cut(a: NDArray[np.float64], factor: float, floor: float) -> Optional[bool]:
+    """Decide ``max(a) <= factor * max(robust_scale_abs(a), floor)`` by counting, or None.
+
+    ``a`` are absolute residuals (1-D, left unchanged). The MAD's median is not found by
+    partitioning: counting the values below ``max(a) / (factor MAD_TO_STD)`` (raised, then
+    lowered, by :data:`CUT_MARGIN`) tells on which side of it the median lies, which decides
+    the comparison whenever the median is not within the margin of it (on clean data it is
+    far above, with outliers far below). None when the count cannot tell (or ``a`` is empty
+    or not finite): the caller then takes the MAD itself.
+    """
+    if a.size == 0:
+        return None
+    largest = float(a.max())
+    if not math.isfinite(largest):
+        return None
+    if largest <= factor * floor:
+        return True
+    n, half = a.size, a.size // 2
+    t = largest / (factor * MAD_TO_STD)
+    # the median is at least t_hi when at most the lower middle rank is below it
+    if int(np.count_nonzero(a < t * (1.0 + CUT_MARGIN))) <= (half if n % 2 else half - 1):
+        return True
+    # and below t_lo when both middle ranks are
+    if int(np.count_nonzero(a < t * (1.0 - CUT_MARGIN))) >= half + 1:
+        return False
+    return None
 
 
 def median(values: NDArray[np.float64], overwrite: bool = False) -> float:

@@ -23,7 +23,8 @@ from .models import (
     BlockScalarJacobian, linear_from_parameters, linear_parameters, SCALAR_LINEAR_NAMES,
     scalar_linear_normal, scalar_linear_residual, UPPER_INDEX)
 from .robust import (
-    balance_cells, balance_weights, cell_coverage, REJECT_K, robust_scale, robust_scale_abs)
+    balance_cells, balance_weights, cell_coverage, inside_cut, REJECT_K, robust_scale,
+    robust_scale_abs)
 from .solver import robust_gauss_newton
 
 #: Samples per block of the quadric fit's normal equations.
@@ -178,6 +179,8 @@ def _robust_start(raw_t, field, weights, start):
         e, calibrated = _relative_error(raw_t, start, field)
         np.abs(e, out=e)
         all_kept = bool(keep.all())
+        if all_kept and inside_cut(e, REJECT_K, 1e-12):
+            break                          # nothing beyond the cut (decided by counting)
         # robust_scale of e (already absolute values) from a copy it may partition
         out = e > REJECT_K * max(robust_scale_abs(e.copy() if all_kept else e[keep]), 1e-12)
         if not out.any() if all_kept else np.array_equal(~out, keep):

@@ -28,7 +28,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from . import dense
-from .robust import huber_weights, rejection_cut, robust_scale, robust_scale_abs
+from .robust import (
+    huber_weights, inside_cut, rejection_cut, robust_scale, robust_scale_abs)
 
 #: Status codes of :class:`SolveOutcome` (and of a CalibrationResult).
 STATUS_CONVERGED = 1
@@ -99,11 +100,14 @@ def robust_gauss_newton(fun: Residual, m0: NDArray[np.float64], *,
         if plain.converged:
             z = plain.normalized
             a = np.abs(z).ravel()
-            # every |z| inside the cut <=> the largest is (NaN: neither); then the MAD
-            # partitions the same absolute values in place
-            largest = a.max() if a.size else -np.inf
-            level = max(robust_scale_abs(a), noise_floor)
-            if largest <= rejection_cut(z.size) * level:
+            cut_n = rejection_cut(z.size)
+            # every |z| inside the cut <=> the largest is (NaN: neither): decided by counting
+            # where it can be, else by the MAD (partitioning the same absolute values)
+            inside = inside_cut(a, cut_n, noise_floor)
+            if inside is None:
+                largest = a.max() if a.size else -np.inf
+                inside = bool(largest <= cut_n * max(robust_scale_abs(a), noise_floor))
+            if inside:
                 return plain
     m = np.array(m0, dtype=float)
     p = m.size
