@@ -494,7 +494,9 @@ def _fleet(sec: dict[str, Any]) -> list[str]:
             "logs in one process. Overhead per log: the cluster's time per log minus the "
             f"loop's. 2 workers / 1 worker: {_f(sec['speedup_2_workers'], '.2f')}x.", ''
             ] + _table(['cluster', 'fleet', 'loop', 'overhead per log', 'empty task',
-                        'start-up'], rows)
+                        'start-up'], rows)[:-1] + [
+                '', f"_Section measured {sec.get('measured', '?')} in "
+                f"{_f(sec.get('seconds', math.nan), '.0f')} s._", '']
 
 
 def render(fig: dict[str, Any]) -> str:
