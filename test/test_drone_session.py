@@ -72,6 +72,32 @@ def test_calibrate_runs_in_operation_against_the_drone_topics_with_its_error_bud
     assert 0.02 < attitude < ATTITUDE_STD_DEG and field == 0.0
 
 
+def test_the_drone_is_its_seed_and_its_date_stamped_from_the_date_s_ten_o_clock(tmp_path):
+    import datetime
+
+    from magcal_node.cli.session_drone import drone_parameters
+    from magcal_node.geomagnetic import parse_date, parse_site
+
+    args = argparse.Namespace(site_value=parse_site('48.1,11.6,520'),
+                              date_value=parse_date('2026-06-01'), sensor_config='s.yaml',
+                              rng_seed=5, duration=90.0, speed=4.0, record=None,
+                              exact_reference=False)
+    params = drone_parameters(args, tmp_path)
+    # wall-clock stamps the same in every run of the date (the noise is keyed by sim time),
+    # at the diurnal variation's phase (10:00 UTC)
+    assert params['start_time_s'] == datetime.datetime(
+        2026, 6, 1, 10, tzinfo=datetime.timezone.utc).timestamp()
+    assert (params['rng_seed'], params['sensor_rng_seed'], params['date']) == (
+        5, 6, '2026-06-01')
+    assert params['reliable'] is True and params['wait_for_subscribers'] == 1
+    assert set(params['wait_topics']) == {'imu/mag', 'imu/data', 'battery_state', 'gps/fix'}
+    assert 'crustal_field_T' not in params        # the site's own, unless --exact-reference
+    args.exact_reference, args.record = True, tmp_path / 'bag'
+    params = drone_parameters(args, tmp_path)
+    assert params['crustal_field_T'] == params['ahrs_bias_deg'] == [0.0, 0.0, 0.0]
+    assert params['wait_for_subscribers'] == 2     # the calibration and the recorder
+
+
 def test_exact_reference_belongs_to_the_drone(capsys):
     assert main(['session', '--scenario', 'tumble', '--exact-reference']) == 1
     assert '--exact-reference belongs to --scenario drone' in capsys.readouterr().err

@@ -142,6 +142,23 @@ def validate(args: argparse.Namespace) -> None:
                           'overwritten)')
 
 
+def start_stamp(args: argparse.Namespace) -> float:
+    """Return the stamp of the flight's first reading [s]: the date's 10:00 UTC.
+
+    Wall-clock stamps (a log's date can be read off them) at the diurnal variation's phase
+    (helmholtz_sim's ``time_of_day_s``), the same in every run of a date: with the seeded
+    noise keyed by sim time, a session is its ``--rng-seed`` and date to the last digit.
+    """
+    import datetime
+
+    from helmholtz_sim.geomagnetic import SITE_PARAMETERS
+
+    date = args.date_value or datetime.datetime.now(datetime.timezone.utc).date()
+    midnight = datetime.datetime(date.year, date.month, date.day,
+                                 tzinfo=datetime.timezone.utc).timestamp()
+    return midnight + dict((n, v) for n, v, _ in SITE_PARAMETERS)['time_of_day_s']
+
+
 def drone_parameters(args: argparse.Namespace, log_dir: pathlib.Path) -> dict:
     """Return the drone node's parameters for the session's options."""
     site = args.site_value
@@ -157,6 +174,7 @@ def drone_parameters(args: argparse.Namespace, log_dir: pathlib.Path) -> dict:
             'wait_for_subscribers': 2 if args.record is not None else 1,
             'wait_topics': [t.lstrip('/') for t in wait], 'start_delay_s': START_DELAY_S,
             'truth_file': str(log_dir / TRUTH_FILE), 'exit_at_end': True,
+            'start_time_s': start_stamp(args),
             **(EXACT_REFERENCE if args.exact_reference else {})}
 
 
