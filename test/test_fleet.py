@@ -305,3 +305,33 @@ def test_a_scheduler_and_two_workers_give_the_same_table(fleet, reference, local
     assert pq.read_table(out / 'fleet.parquet').equals(pq.read_table(local / 'fleet.parquet'))
     assert (out / 'fleet.csv').read_bytes() == (local / 'fleet.csv').read_bytes()
     assert (out / 'changes.csv').read_bytes() == (local / 'changes.csv').read_bytes()
+
+
+def test_a_log_that_kills_every_worker_is_a_row_and_is_tried_again(fleet, tmp_path):
+    """A log whose worker dies at every try: a row 'task failed: KilledWorker', not stored."""
+    import dask
+    from fleet_poison import fit_or_die
+
+    root, sim = fleet
+    poison = tmp_path / 'v09' / 'poison_000'
+    shutil.copytree(sim.logs[0].path, poison)
+    (tmp_path / 'v09' / 'poison_000' / 'metadata.yaml').write_text(
+        (poison / 'metadata.yaml').read_text() + '\n# another hash\n')
+    sources = [log.path for log in sim.logs[:4]] + [str(poison)]
+    logs = discover_logs(sources)
+    with dask.config.set({'distributed.scheduler.allowed-failures': 1}):
+        records, stats = run_fleet(logs, fit_options(), fit_or_die, tmp_path / 'out',
+                                   client_factory=lambda: local_client(2),
+                                   timeout_s=TIMEOUT_S)
+    by_source = {r['source']: r for r in records}
+    assert stats.fitted == 5 and stats.failed == 1
+    error = by_source[str(poison)]['error']
+    assert error.startswith('task failed: KilledWorker: ') and 'magcal-fit-' in error, error
+    assert '\n' not in error
+    assert all(by_source[log.path]['success'] for log in sim.logs[:4])
+    stored = records_of(tmp_path / 'out')
+    assert sorted(stored) == sorted(log.path for log in sim.logs[:4])  # the poison is not
+    # A rerun reuses the four and tries the poisoned log again (here with the real fit).
+    records, stats = run_fleet(logs, fit_options(), fit_file, tmp_path / 'out',
+                               client_factory=lambda: local_client(1), timeout_s=TIMEOUT_S)
+    assert (stats.fitted, stats.reused, stats.failed) == (1, 4, 0)

@@ -194,7 +194,9 @@ def _fit_pending(client, pending: dict[str, Log], options, fit, key: str, store:
             if future.status == 'finished':
                 record = result
             else:  # the task itself failed (e.g. its workers kept dying): still a row,
-                error = result  # not stored, so that a rerun tries the log again
+                # not stored, so that a rerun tries the log again. (raise_errors=False
+                # gives the error as (type, exception, traceback).)
+                error = result[1] if isinstance(result, tuple) and len(result) == 3 else result
                 record = {'source': pending[log_hash].path, 'success': False,
                           'error': one_line(f'task failed: {type(error).__name__}: {error}'),
                           'time_s': None, 'fit': None, 'notes': '', 'fit_s': None}
