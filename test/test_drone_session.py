@@ -49,7 +49,9 @@ def test_calibrate_runs_in_operation_against_the_drone_topics_with_its_error_bud
 
     args = argparse.Namespace(site_value=parse_site('48.1,11.6,520'),
                               date_value=parse_date('2026-06-01'), out=tmp_path / 'c.yaml',
-                              exact_reference=False)
+                              exact_reference=False, json=False)
+    assert '--json' not in calibrate_command(args, tmp_path)   # a person reads its summary
+    args.json = True
     command = calibrate_command(args, tmp_path)
     assert command[:4] == [sys.executable, '-m', 'magcal_node.cli', 'calibrate']
     text = ' '.join(command[4:])

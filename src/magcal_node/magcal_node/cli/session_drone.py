@@ -10,7 +10,7 @@ axes and sees the stray field of the battery current, and whose autopilot publis
 user runs it against a real vehicle::
 
     magcal calibrate --topic /imu/mag --attitude /imu/data --current /battery_state
-        --position /gps/fix --site ... [--date ...] --json
+        --position /gps/fix --site ... [--date ...] [--json]
 
 with ``--attitude-std`` and ``--field-model-std`` the drone's AHRS error and what IGRF leaves
 out of the site's field (the crustal field, the diurnal variation), ``--until-stopped`` (the
@@ -18,8 +18,9 @@ whole flight) and ``--reliable``. The drone waits for the calibration (and the r
 with ``--record``) to subscribe to every topic before it takes off, and publishes with
 reliable QoS, so the live fit and the bag hold the same messages. When the drone has landed
 and the calibration node holds every reading, ``calibrate`` is interrupted (Ctrl-C: it fits
-with what it has; at most ``CALIBRATE_GRACE_S`` of waiting for the readings). Its JSON line
-is printed and its exit status is the session's. The truth of the flight (matrix, offsets,
+with what it has; at most ``CALIBRATE_GRACE_S`` of waiting for the readings). What it
+prints (its summary, or with ``--json`` its JSON line) is the session's output, and its exit
+status the session's. The truth of the flight (matrix, offsets,
 mounting, the current's coefficient and delay) is in ``drone_truth.yaml`` in the log
 directory, and logged by the drone. ``--exact-reference`` takes the crustal field, the
 diurnal variation and the AHRS's bias away, so that the calibration's reference is exact but
@@ -193,12 +194,14 @@ def calibrate_command(args: argparse.Namespace, log_dir: pathlib.Path) -> list[s
                '--field-model-std', f'{field_model_std * 1e9!r}',
                # the whole flight, every message as the bag has it
                '--until-stopped', '--reliable',
-               '--out', str(args.out.resolve()), '--json', '--log-dir', str(log_dir),
+               '--out', str(args.out.resolve()), '--log-dir', str(log_dir),
                # the drone starts at the same time: on a loaded machine its topics may take
                # longer than a user's running vehicle to appear on the graph
                '--topic-wait', str(DRONE_START_S)]
     if args.date_value is not None:
         command += ['--date', args.date_value.isoformat()]
+    if args.json:
+        command.append('--json')
     return command
 
 
