@@ -335,3 +335,18 @@ def test_a_log_that_kills_every_worker_is_a_row_and_is_tried_again(fleet, tmp_pa
     records, stats = run_fleet(logs, fit_options(), fit_file, tmp_path / 'out',
                                client_factory=lambda: local_client(1), timeout_s=TIMEOUT_S)
     assert (stats.fitted, stats.reused, stats.failed) == (1, 4, 0)
+
+
+def test_a_run_past_its_timeout_is_one_error_and_keeps_what_arrived(fleet, tmp_path):
+    """timeout_s bounds the wait: a FleetError naming the logs missing; a rerun fits them."""
+    from magcal_node.fleet.discover import FleetError
+
+    root, sim = fleet
+    logs = discover_logs([log.path for log in sim.logs[:6]])
+    with pytest.raises(FleetError, match=r'logs not fitted within 0.001 s'):
+        run_fleet(logs, fit_options(), fit_file, tmp_path / 'out', timeout_s=0.001,
+                  client_factory=lambda: local_client(1))
+    kept = len(records_of(tmp_path / 'out'))
+    _, stats = run_fleet(logs, fit_options(), fit_file, tmp_path / 'out',
+                         timeout_s=TIMEOUT_S, client_factory=lambda: local_client(1))
+    assert (stats.reused, stats.fitted) == (kept, 6 - kept)
