@@ -18,6 +18,7 @@ EXECUTABLES = [
     ('magcal_node', 'magnetometer_driver'),
     ('magcal_node', 'magnetometer_corrector'),
     ('magcal_node', 'magcal'),
+    ('helmholtz_sim', 'drone'),
     ('helmholtz_sim', 'helmholtz_coil'),
     ('helmholtz_sim', 'orbit'),
     ('helmholtz_sim', 'rotating_platform'),
