@@ -53,7 +53,7 @@ def prepare(data: CalibrationData, model: str, method: str, robust: bool, field,
             raise InputDataError(f'noise_std must be positive and finite, got {noise_std}')
     warnings: list[FitWarning] = []
     rows = np.ascontiguousarray(data.raw.T)  # per-axis passes over contiguous rows: fast
-    _sanity_check_rows(data, rows)
+    extremes = _sanity_check_rows(data, rows)
     n = data.n_samples
     field_arr: Optional[NDArray[np.float64]] = None
     if method != 'vector':
@@ -119,6 +119,7 @@ def prepare(data: CalibrationData, model: str, method: str, robust: bool, field,
                      warnings=warnings, reference_std_T=reference_std_t,
                      field_given=field is not None)
     ctx.cache['rows'] = (data.raw, rows)
+    ctx.cache['extremes'] = (data.raw, extremes)
     if raw_median is not None:
         ctx.cache['median'] = (data.raw, raw_median)
     return ctx
@@ -139,8 +140,12 @@ def sanity_check(data: CalibrationData) -> None:
     _sanity_check_rows(data, np.ascontiguousarray(data.raw.T))
 
 
-def _sanity_check_rows(data: CalibrationData, rows: NDArray[np.float64]) -> None:
-    """Do :func:`sanity_check` with the raw readings as contiguous (3, N) rows."""
+def _sanity_check_rows(data: CalibrationData, rows: NDArray[np.float64]
+                       ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Do :func:`sanity_check` with the raw readings as (3, N) rows; return (top, bottom).
+
+    ``top`` and ``bottom`` are each axis's largest and smallest raw reading.
+    """
     raw = data.raw
     n = data.n_samples
     top, bottom = rows.max(axis=1), rows.min(axis=1)
@@ -172,6 +177,7 @@ def _sanity_check_rows(data: CalibrationData, rows: NDArray[np.float64]) -> None
                     f'{count} of {n} samples of axis {name} sit at exactly {extreme:.6g}, the '
                     f'{which} reading: saturated at the sensor range? Calibrate in a field '
                     'within the range, or leave those samples out')
+    return top, bottom
 
 
 def units_check(data: CalibrationData, field: float, warnings: list[FitWarning]) -> None:

@@ -117,6 +117,27 @@ class FitContext:
             return 1e-12 * size                  # rel is all ones: its median is exactly 1
         return 1e-12 * float(size / np.median(self.rel))
 
+    def lazy_rounding_floor(self):
+        """Return :attr:`rounding_floor` as a :class:`.solver.NoiseFloor` (computed if needed).
+
+        Its bound from above is 1e-12 of the largest raw modulus the axes' extremes allow
+        (over the smallest ``raw_std``), so the median modulus is taken only when a noise
+        level falls below that bound (noise-free data).
+        """
+        from .solver import NoiseFloor
+
+        extremes = self.cache.get('extremes')
+        if extremes is None or extremes[0] is not self.data.raw:
+            return NoiseFloor.known(self.rounding_floor)
+        top, bottom = extremes[1]
+        largest = float(np.sqrt(np.sum(np.maximum(top * top, bottom * bottom))))
+        if self.data.raw_std is not None:
+            largest /= float(np.min(self.rel))
+        upper = 1e-12 * largest * (1.0 + 1e-9)
+        if not (np.isfinite(upper) and upper > 0.0):
+            return NoiseFloor.known(self.rounding_floor)
+        return NoiseFloor(lambda: self.rounding_floor, upper)
+
     @property
     def absolute_noise(self) -> Optional[float]:
         """The common noise level when it is known (raw_std counts as known with level 1)."""

@@ -323,7 +323,7 @@ def fit_scalar(ctx: FitContext) -> Estimate:
         relative_std=None if d.raw_std is None else rel, noise_std=ctx.absolute_noise,
         base_weights=base, robust=ctx.robust, prior_mean=prior_mean,
         prior_weight=prior_weight, max_iterations=ctx.max_iterations,
-        tolerance=ctx.tolerance, noise_floor=ctx.rounding_floor)
+        tolerance=ctx.tolerance, noise_floor=ctx.lazy_rounding_floor())
     # the Jacobian (9 N numbers, the largest array of the fit) is not needed any more
     residual = buffer = j0 = first = None
     outcome.jac = outcome.normalized = None

@@ -67,6 +67,53 @@ class SolveOutcome:
 Residual = Callable[[NDArray[np.float64], bool], tuple]
 
 
+class NoiseFloor:
+    """A noise floor that is computed only when it can matter.
+
+    Every use of a floor is a maximum with it (or a comparison against it); a value at or
+    above ``upper`` (a bound of the floor from above) wins such a maximum whatever the
+    floor, so ``compute()`` (e.g. a median over every sample) runs only when a value falls
+    below the bound (exact, noise-free data). The results are those of the floor itself.
+    """
+
+    def __init__(self, compute: Callable[[], float], upper: float) -> None:
+        """Hold the floor's computation and an upper bound of its value (same units)."""
+        self._compute = compute
+        self._value: Optional[float] = None
+        self.upper = float(upper)
+
+    @classmethod
+    def known(cls, value: float) -> 'NoiseFloor':
+        """Return the floor of a value already known."""
+        floor = cls(lambda: value, value)
+        floor._value = float(value)
+        return floor
+
+    def value(self) -> float:
+        """Return the floor (computed once)."""
+        if self._value is None:
+            self._value = float(self._compute())
+        return self._value
+
+    def max(self, x: float) -> float:
+        """Return the larger of ``x`` and the floor (``x`` when equal)."""
+        if x >= self.upper:
+            return x
+        return max(x, self.value())
+
+    def max_over(self, x: float, sigma: float) -> float:
+        """Return ``max(x, floor / sigma)`` for ``sigma > 0``."""
+        if x >= self.upper / sigma:
+            return x
+        return max(x, self.value() / sigma)
+
+    def covers(self, largest: float, factor: float) -> bool:
+        """Return ``largest <= factor * floor``."""
+        if largest > factor * self.upper:
+            return False
+        return bool(largest <= factor * self.value())
+
+
 def robust_gauss_newton(fun: Residual, m0: NDArray[np.float64], *,
                         relative_std: Optional[NDArray[np.float64]] = None,
                         noise_std: Optional[float] = None,
@@ -76,7 +123,7 @@ def robust_gauss_newton(fun: Residual, m0: NDArray[np.float64], *,
                         prior_weight: Optional[NDArray[np.float64]] = None,
                         n_parameters_free: Optional[int] = None,
                         max_iterations: int = 50, tolerance: float = 1e-3,
-                        noise_floor: float = 0.0) -> SolveOutcome:
+                        noise_floor: float | NoiseFloor = 0.0) -> SolveOutcome:
     """Minimize the robust weighted cost of residuals ``fun(m, jacobian) -> (r, J, g)``.
 
     ``r`` (n,) is model minus data, ``J`` (n, p) its Jacobian (an array, or an operator as
@@ -88,25 +135,32 @@ def robust_gauss_newton(fun: Residual, m0: NDArray[np.float64], *,
     end). The iteration stops when the step's length in units of the parameters' standard
     deviations (sqrt(dm^T H dm / p)) is below ``tolerance``. ``noise_floor`` bounds the noise
     level (and the robust scale) from below, in the units of ``r / (g * relative_std)``:
-    residuals of exact data are rounding, and in units of rounding every step looks long.
+    residuals of exact data are rounding, and in units of rounding every step looks long;
+    a :class:`NoiseFloor` is computed only if it can bind.
     """
+    floor = noise_floor if isinstance(noise_floor, NoiseFloor) else NoiseFloor.known(
+        float(noise_floor))
     if robust:
         # Clean data cost nothing: the plain fit, kept when every residual is inside the cut.
         plain = robust_gauss_newton(
             fun, m0, relative_std=relative_std, noise_std=noise_std, base_weights=base_weights,
             robust=False, prior_mean=prior_mean, prior_weight=prior_weight,
             n_parameters_free=n_parameters_free, max_iterations=max_iterations,
-            tolerance=tolerance, noise_floor=noise_floor)
+            tolerance=tolerance, noise_floor=floor)
         if plain.converged:
             z = plain.normalized
             a = np.abs(z).ravel()
             cut_n = rejection_cut(z.size)
             # every |z| inside the cut <=> the largest is (NaN: neither): decided by counting
             # where it can be, else by the MAD (partitioning the same absolute values)
-            inside = inside_cut(a, cut_n, noise_floor)
-            if inside is None:
+            # (the floor's part, largest <= cut * floor, is judged apart: inside_cut's
+            # verdict on the MAD alone is final when True, and when False the floor decides)
+            inside = inside_cut(a, cut_n, 0.0)
+            if inside is False:
+                inside = floor.covers(float(a.max()), cut_n)
+            elif inside is None:
                 largest = a.max() if a.size else -np.inf
-                inside = bool(largest <= cut_n * max(robust_scale_abs(a), noise_floor))
+                inside = bool(largest <= cut_n * floor.max(robust_scale_abs(a)))
             if inside:
                 return plain
     m = np.array(m0, dtype=float)
@@ -152,12 +206,12 @@ def robust_gauss_newton(fun: Residual, m0: NDArray[np.float64], *,
             np.divide(r, z, out=z)
         sigma_now = noise_std if noise_std is not None else _estimate(
             z, None if weights_one else weights, dof_p)
-        sigma_now = max(sigma_now, noise_floor)
+        sigma_now = floor.max(sigma_now)
         if not sigma_now > 0.0:
             sigma_now = 1.0
         if huber:
             z_scaled = z / sigma_now
-            scale = max(robust_scale(z_scaled), noise_floor / sigma_now)
+            scale = floor.max_over(robust_scale(z_scaled), sigma_now)
             if not scale > 0.0:
                 scale = 1.0
             if iterations > huber_budget:
@@ -208,7 +262,7 @@ def robust_gauss_newton(fun: Residual, m0: NDArray[np.float64], *,
             del z
             continue
         if settled and inliers is not None and rejudged < _REJUDGE_MAX:
-            again = _inside(z, cut * max(_estimate(z, inliers, dof_p), noise_floor))
+            again = _inside(z, cut * floor.max(_estimate(z, inliers, dof_p)))
             if not np.array_equal(again, inliers):
                 inliers, rejudged = again, rejudged + 1
                 del z

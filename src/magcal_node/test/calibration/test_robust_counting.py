@@ -57,3 +57,24 @@ def test_median_is_numpys(n):
     assert median(values) == float(np.median(values))
     np.testing.assert_array_equal(values, kept)               # the input is not reordered
     assert median(values.copy(), overwrite=True) == float(np.median(values))
+
+
+def test_a_noise_floor_is_computed_only_when_it_can_bind():
+    """A noise floor gives the maximum with its value, computed only below its bound."""
+    from magcal_node.calibration.solver import NoiseFloor
+
+    calls = []
+
+    def compute():
+        calls.append(1)
+        return 2.0
+
+    floor = NoiseFloor(compute, upper=3.0)
+    assert floor.max(5.0) == 5.0 and floor.max_over(4.0, 1.0) == 4.0
+    assert not floor.covers(7.0, 2.0)
+    assert calls == []                                        # above the bound: not needed
+    assert floor.max(1.0) == 2.0 and floor.max(2.5) == 2.5
+    assert floor.max_over(0.5, 2.0) == 1.0 and floor.covers(4.0, 2.0)
+    assert calls == [1]                                       # computed once
+    known = NoiseFloor.known(1e-17)
+    assert known.max(0.0) == 1e-17 and known.max(1e-9) == 1e-9
