@@ -20,6 +20,7 @@ NODES = [
     ('helmholtz_sim', 'helmholtz_coil', 'rng_seed', 7),
     ('helmholtz_sim', 'rotating_platform', 'rng_seed', 7),
     ('helmholtz_sim', 'scalar_reference', 'rng_seed', 7),
+    ('helmholtz_sim', 'drone', 'rng_seed', 7),
     ('magcal_node', 'magnetometer_corrector', 'temperature_timeout_s', 7.5),
 ]
 
