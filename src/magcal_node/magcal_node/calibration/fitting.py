@@ -44,7 +44,7 @@ from .estimate import Estimate, STATUS_UNDETERMINED
 from .models import default_parameter_names, is_orsted, parameter_units, resolve_model_method
 from .orsted import fit_orsted
 from .result import CalibrationResult
-from .robust import coverage, rejection_cut
+from .robust import cell_coverage, coverage, direction_cells_of, rejection_cut
 from .scalar import ellipsoid_start, fit_scalar
 from .thin_shell import fit_thin_shell, sigma_eq2
 from .vector import fit_vector
@@ -195,6 +195,7 @@ def _assemble(ctx: FitContext, est: Estimate) -> CalibrationResult:
     n_acc = int(np.count_nonzero(accepted))
     warnings = list(ctx.warnings) + est.warnings
     residual_rms = sig2 = floor = math.nan
+    cov_cells = None
     if calibrated is not None:
         all_in = n_acc == d.n_samples
         cal = calibrated if all_in else calibrated[accepted]
@@ -206,9 +207,12 @@ def _assemble(ctx: FitContext, est: Estimate) -> CalibrationResult:
             f = ctx.field if all_in else ctx.field[accepted]
             c0, c1, c2 = cal[:, 0], cal[:, 1], cal[:, 2]
             modulus2 = c0 * c0 + c1 * c1 + c2 * c2
-            dev = np.sqrt(modulus2)
-            dev -= f
-            residual_rms = math.sqrt(_mean_square(dev))
+            mod = np.sqrt(modulus2)
+            residual_rms = math.sqrt(_mean_square(mod - f))
+            if all_in and directions is None and est.coverage is None:
+                # the coverage's direction cells from the same moduli (calibrated = cal)
+                cov_cells = direction_cells_of(calibrated, mod)
+            mod = None
             e = modulus2 - f * f
             sig2 = float(np.sqrt(np.dot(e, e) / max(n_acc - 1, 1)))
         if directions is None:
@@ -228,6 +232,8 @@ def _assemble(ctx: FitContext, est: Estimate) -> CalibrationResult:
             floor = sigma_t * math.sqrt(max(1.0 - len(names) / n_acc, 0.0))
     if est.coverage is not None:
         cov_frac = est.coverage
+    elif cov_cells is not None:
+        cov_frac = cell_coverage(cov_cells)
     else:
         cov_frac = coverage(directions) if directions is not None else math.nan
     if math.isfinite(cov_frac) and cov_frac < 0.25:

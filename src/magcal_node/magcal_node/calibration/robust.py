@@ -156,13 +156,34 @@ def direction_cells(directions: NDArray[np.float64]) -> NDArray[np.intp]:
     return cells
 
 
-def _cells(directions: NDArray[np.float64]) -> NDArray[np.intp]:
+def direction_cells_of(directions: NDArray[np.float64],
+                       modulus: NDArray[np.float64]) -> NDArray[np.intp]:
+    """Return :func:`direction_cells` given the directions' moduli, which it overwrites.
+
+    ``modulus`` must be ``np.sqrt(x * x + y * y + z * z)`` of the directions, evaluated in that
+    order (as a caller that has it, e.g. a result's residual figures, computed it).
+    """
+    n = directions.shape[0]
+    if n <= CELL_BLOCK:
+        return _cells(directions, modulus)
+    cells = np.empty(n, dtype=np.intp)
+    for lo in range(0, n, CELL_BLOCK):
+        cells[lo:lo + CELL_BLOCK] = _cells(directions[lo:lo + CELL_BLOCK],
+                                           modulus[lo:lo + CELL_BLOCK])
+    return cells
+
+
+def _cells(directions: NDArray[np.float64],
+           modulus: Optional[NDArray[np.float64]] = None) -> NDArray[np.intp]:
     # the expressions of the equal-area grid, evaluated in place (the same values)
     x, y, z = directions[:, 0], directions[:, 1], directions[:, 2]
-    c = x * x
-    c += y * y
-    c += z * z
-    np.sqrt(c, out=c)
+    if modulus is None:
+        c = x * x
+        c += y * y
+        c += z * z
+        np.sqrt(c, out=c)
+    else:
+        c = modulus
     np.copyto(c, 1.0, where=c == 0.0)
     np.divide(z, c, out=c)
     np.clip(c, -1.0, 1.0, out=c)

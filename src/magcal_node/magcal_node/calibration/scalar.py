@@ -343,7 +343,10 @@ def fit_scalar(ctx: FitContext) -> Estimate:
         fisher_unit = outcome.fisher_unit * flip2
     accepted = outcome.weights > 0.0
     scales = obs.linear_scales(matrix, ctx.field_value, index)
-    unit_sum = float((accepted / (outcome.gain if unit_rel else rel * outcome.gain) ** 2).sum())
+    unit_sq = outcome.gain * outcome.gain if unit_rel else (rel * outcome.gain) ** 2
+    np.divide(accepted, unit_sq, out=unit_sq)  # accepted / (rel g)^2, in place
+    unit_sum = float(unit_sq.sum())
+    unit_sq = None
     fisher = fisher_unit * np.outer(scales, scales) / ctx.field_value ** 2 / unit_sum
     if ctx.prior:
         fisher = fisher + ctx.prior_information(names)
