@@ -17,11 +17,14 @@
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>magcal_msgs</exec_depend>
+  <exec_depend>builtin_interfaces</exec_depend>
+  <exec_depend>ament_index_python</exec_depend>
   <!-- magcal_node: the seed's eq. 6 matrix for the coil axes (calibration.geometry), the
        IGRF-14 field (geomagnetic) and the sensor model. -->
   <exec_depend>magcal_node</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
+  <exec_depend>python3-yaml</exec_depend>
   <!-- orbit_model.py: the orbit from a TLE (PyPI sgp4; rosdep python3-sgp4-pip). -->
   <exec_depend>python3-sgp4-pip</exec_depend>
 

@@ -17,6 +17,9 @@
   <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
+  <exec_depend>builtin_interfaces</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>ament_index_python</exec_depend>
   <exec_depend>magcal_msgs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
@@ -24,6 +27,17 @@
   <exec_depend>python3-serial</exec_depend>
   <!-- geomagnetic.py: the IGRF-14 main field (PyPI ppigrf; no rosdep key: pip). -->
   <exec_depend>python3-ppigrf-pip</exec_depend>
+  <!-- ingest/ulog.py, ingest/dataflash.py: PX4 ULog and ArduPilot DataFlash logs (pip). -->
+  <exec_depend>python3-pyulog-pip</exec_depend>
+  <exec_depend>python3-pymavlink-pip</exec_depend>
+  <!-- fleet/: magcal fleet on a Dask cluster, its table in Parquet (pip). -->
+  <exec_depend>python3-dask-distributed-pip</exec_depend>
+  <exec_depend>python3-pyarrow-pip</exec_depend>
+  <!-- report/, fleet/page.py: figures. -->
+  <exec_depend>python3-matplotlib</exec_depend>
+  <!-- ingest/: rosbag2 bags without rosbag2 (pip). -->
+  <exec_depend>python3-rosbags-pip</exec_depend>
+  <exec_depend>python3-mcap-pip</exec_depend>
   <!-- launch/*.launch.py -->
   <exec_depend>launch</exec_depend>
   <exec_depend>launch_ros</exec_depend>
