@@ -232,5 +232,8 @@ def balance_cells(directions: NDArray[np.float64]
     counts = np.bincount(cells, minlength=48).astype(float)
     occupied = counts[counts > 0]
     cap = BALANCE_CAP * median(occupied)
-    factor = np.where(counts > cap, cap / np.maximum(counts, 1.0), 1.0)
+    over = counts > cap
+    if not over.any():                     # no cell over the cap: every weight is one
+        return np.ones(cells.shape[0]), cells
+    factor = np.where(over, cap / np.maximum(counts, 1.0), 1.0)
     return factor[cells], cells
