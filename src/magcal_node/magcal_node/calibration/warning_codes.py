@@ -23,6 +23,11 @@ WARNING_MESSAGES: dict[str, str] = {
                       'intervals)'),
     'low_coverage': 'field directions cover only {percent:.0f} % of the sphere',
     'many_rejected': '{rejected} of {total} samples rejected as outliers',
+    # Advice after a fit (:mod:`.advice`).
+    'model_suggested': ('the residual is {excess:.3g} x the noise floor, and {share:.0f} % of '
+                        'its variance follows the {variables}, which {model} does not model: '
+                        '--model {suggested} describes them (its terms alone leave about '
+                        '{left:.2g} T rms, noise floor {floor:.2g} T)'),
     # What the calibration node's step accumulator left out (appended to the fit's own).
     'scalar_silent_steps': ('the scalar reference sent nothing during {count} steps (first: '
                             'step {first}): they are left out'),
