@@ -79,7 +79,8 @@ def explained_share(data: CalibrationData, result: CalibrationResult,
 
     The share is that of the modulus residual's variance the static and the ``varying``
     terms explain together, over the samples within :data:`OUTLIER_MADS`; the rms is what
-    they leave. NaN, NaN when the residual cannot be formed (no reference modulus, too few samples).
+    they leave. NaN, NaN when the residual cannot be formed (no reference modulus, too few
+    samples).
     """
     modulus = _reference_modulus(data, result)
     if modulus is None:
