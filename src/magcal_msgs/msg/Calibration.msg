@@ -51,5 +51,18 @@ string[] unobservable
 # Warnings that do not stop the fit (e.g. units look like microtesla read as tesla).
 string[] warnings
 
+# The uncertainty budget (GUM, JCGM 100), when the reference has a certificate; every array
+# empty without one. budget_lines: the budget's lines (e.g. 'stat', 'model inadequacy',
+# 'coil constant', 'reference accuracy'); budget_std: each parameter's standard uncertainty
+# from each line, row-major, len(parameter_names) * len(budget_lines) entries, in the
+# parameter's unit; combined_std and expanded_uncertainty: one per parameter, same unit;
+# expanded_uncertainty = coverage_factor * combined_std (coverage_factor 0 without a budget).
+string[] budget_lines
+float64[] budget_std
+float64[] combined_std
+float64[] expanded_uncertainty
+float64 coverage_factor
+string[] budget_notes
+
 bool success
 string message
