@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Any, Callable, Optional
 
 import numpy as np
@@ -127,14 +128,17 @@ class FitContext:
         from .solver import NoiseFloor
 
         extremes = self.cache.get('extremes')
-        if extremes is None or extremes[0] is not self.data.raw:
-            return NoiseFloor.known(self.rounding_floor)
+        known = self.cache.get('median')
+        if (extremes is None or extremes[0] is not self.data.raw
+                or (known is not None and known[0] is self.data.raw)):
+            return NoiseFloor.known(self.rounding_floor)    # (cheap once the median is)
         top, bottom = extremes[1]
-        largest = float(np.sqrt(np.sum(np.maximum(top * top, bottom * bottom))))
+        largest = math.sqrt(sum(max(t * t, b * b) for t, b in zip(top.tolist(),
+                                                                  bottom.tolist())))
         if self.data.raw_std is not None:
             largest /= float(np.min(self.rel))
         upper = 1e-12 * largest * (1.0 + 1e-9)
-        if not (np.isfinite(upper) and upper > 0.0):
+        if not (math.isfinite(upper) and upper > 0.0):
             return NoiseFloor.known(self.rounding_floor)
         return NoiseFloor(lambda: self.rounding_floor, upper)
 

@@ -35,6 +35,25 @@ def normalized_fisher(jac: NDArray[np.float64], weights: NDArray[np.float64],
     return (jn * weights[:, None]).T @ jn / max(total, 1e-300)
 
 
+def gate_fisher(jac: NDArray[np.float64], weights: NDArray[np.float64],
+                scales: NDArray[np.float64], field: float) -> NDArray[np.float64]:
+    """Return :func:`normalized_fisher` up to rounding, for :func:`clearly_determined`.
+
+    ``J^T W J`` with one N-sized temporary (taken in the contiguous (p, N) layout when
+    ``jac`` is its transpose), scaled by ``s / F`` afterwards: several times cheaper than
+    scaling the Jacobian itself for a few thousand samples and more, where a second
+    temporary of that size costs fresh memory pages on every call.
+    """
+    total = float(np.sum(weights))
+    rows = jac.T
+    if rows.flags.c_contiguous:
+        gram = (rows * weights[None, :]) @ rows.T
+    else:
+        gram = (jac * weights[:, None]).T @ jac
+    c = scales / field
+    return gram * (c[:, None] * c[None, :]) / max(total, 1e-300)
+
+
 def eigen_analysis(fisher: NDArray[np.float64], rcond: float = RCOND):
     """Return (eigenvalues ascending, eigenvectors, near-null basis (p, k), condition)."""
     values, vectors = dense.eigh(fisher)

@@ -269,14 +269,20 @@ def fit_scalar(ctx: FitContext) -> Estimate:
         first.clear()                      # the solver's residual folds in the reference
         g0 = ctx.modulus_gain(g0, slice(None, None, step))
     w0 = (1.0 if base is None else base[::step]) / (g0 if unit_rel else rel[::step] * g0) ** 2
-    fisher = obs.normalized_fisher(j0, np.broadcast_to(w0, g0.shape), scales,
-                                   ctx.field_value)
+    w0 = np.broadcast_to(w0, g0.shape)
+    # the gate: a Fisher information equal up to rounding decides when the start is clearly
+    # determined; else the eigen-analysis of the normalized information itself
+    gate = obs.gate_fisher(j0, w0, scales, ctx.field_value)
     if ctx.prior:
-        fisher = fisher + ctx.prior_information(names)
-    if start is not None and obs.clearly_determined(fisher, ctx.rcond):
+        gate = gate + ctx.prior_information(names)
+    if start is not None and obs.clearly_determined(gate, ctx.rcond):
         null = np.empty((len(names), 0))   # the eigen-analysis would find no direction
     else:
+        fisher = obs.normalized_fisher(j0, w0, scales, ctx.field_value)
+        if ctx.prior:
+            fisher = fisher + ctx.prior_information(names)
         _, _, null, condition = obs.eigen_analysis(fisher, ctx.rcond)
+    gate = w0 = None
     if null.shape[1] or start is None:
         undetermined = obs.name_null_space(
             null, obs.linear12_candidates(matrix0, scales, index)) if null.shape[1] else []
