@@ -153,8 +153,9 @@ def _sanity_check_rows(data: CalibrationData, rows: NDArray[np.float64]
     # Without reference vectors that vary on every axis, a constant axis may be a planar
     # rotation: the fit then reports the axis unobservable.
     ref = data.reference_vector
-    ref_spread = np.ptp(ref, axis=0) if ref is not None and n >= 3 else np.zeros(3)
-    if n >= 3 and spread.max() > 0.0 and ref_spread.min() > 0.1 * ref_spread.max():
+    ref_spread = np.ptp(ref, axis=0) if ref is not None and n >= 3 else None
+    if (ref_spread is not None and spread.max() > 0.0
+            and ref_spread.min() > 0.1 * ref_spread.max()):
         for axis, name in enumerate('xyz'):
             if spread[axis] <= STUCK_FRACTION * spread.max():
                 raise InputDataError(
@@ -162,16 +163,14 @@ def _sanity_check_rows(data: CalibrationData, rows: NDArray[np.float64]
                     f'over all {n} samples while the others vary): a dead or disconnected '
                     'sensor axis cannot be calibrated')
     limit = max(SATURATED_MIN, int(np.ceil(SATURATED_FRACTION * n)))
-    if n <= _SMALL_N:                      # the six counts in two operations
-        at_top = (rows == top[:, None]).sum(axis=1)
-        at_bottom = (rows == bottom[:, None]).sum(axis=1)
+    # fewer samples at the three axes' extremes together than the limit: none is saturated
+    if n <= _SMALL_N and (np.count_nonzero(rows == top[:, None]) < limit
+                          and np.count_nonzero(rows == bottom[:, None]) < limit):
+        return top, bottom
     for axis, name in enumerate('xyz'):
-        extremes = ((top[axis], 'largest', 0), (bottom[axis], 'smallest', 1))
-        for extreme, which, end in extremes:
-            if n <= _SMALL_N:
-                count = int((at_top, at_bottom)[end][axis])
-            else:
-                count = int(np.count_nonzero(rows[axis] == extreme))
+        extremes = ((top[axis], 'largest'), (bottom[axis], 'smallest'))
+        for extreme, which in extremes:
+            count = int(np.count_nonzero(rows[axis] == extreme))
             if count >= limit and spread[axis] > 0.0:
                 raise InputDataError(
                     f'{count} of {n} samples of axis {name} sit at exactly {extreme:.6g}, the '

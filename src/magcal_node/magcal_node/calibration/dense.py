@@ -56,6 +56,20 @@ def solve(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]
     return x
 
 
+def solve_lapack(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Return :func:`solve` for a matrix the caller has checked (LAPACK's ``dgesv`` itself).
+
+    numpy.linalg.solve calls the same driver and, like it, returns what it returns for a
+    right-hand side that is not finite; only a singular matrix raises.
+    """
+    _, _, x, info = lapack.dgesv(a, b)
+    if info > 0:
+        raise LinAlgError('Singular matrix')
+    if info < 0:
+        return np.linalg.solve(a, b)
+    return x
+
+
 def inv(a: NDArray[np.float64]) -> NDArray[np.float64]:
     """Return the inverse of ``a`` as numpy.linalg does (``dgesv`` of the identity)."""
     if not _finite(a):

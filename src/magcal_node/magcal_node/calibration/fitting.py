@@ -217,9 +217,9 @@ def _assemble(ctx: FitContext, est: Estimate) -> CalibrationResult:
             sig2 = float(np.sqrt(np.dot(e, e) / max(n_acc - 1, 1)))
         if directions is None:
             directions = calibrated
-    rel = ctx.rel[accepted] if d.raw_std is not None else np.ones(1)
     if math.isfinite(sigma_raw) and calibrated is not None:
         if est.vector:
+            rel = ctx.rel[accepted] if d.raw_std is not None else np.ones(1)
             gain2 = np.trace(np.asarray(matrix) @ np.asarray(matrix).T) / 3.0
             sigma_t = sigma_raw * math.sqrt(float(np.mean(rel ** 2)) * gain2)
             floor = sigma_t * math.sqrt(max(1.0 - len(names) / (3.0 * n_acc), 0.0))

@@ -128,9 +128,23 @@ def describe_parameter(name: str) -> str:
 def linear_from_parameters(p: NDArray[np.float64], names: Sequence[str] = LINEAR12_NAMES
                            ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Return (M, b) from parameter values with the given linear12 names (others zero)."""
-    full = dict(zip(names, np.asarray(p, dtype=float)))
-    values = np.array([full.get(n, 0.0) for n in LINEAR12_NAMES])
+    p = np.asarray(p, dtype=float)
+    positions = _linear_positions(tuple(names))
+    if positions is None or p.shape != (len(names),):
+        full = dict(zip(names, p))
+        values = np.array([full.get(n, 0.0) for n in LINEAR12_NAMES])
+    else:                                  # the same values placed by a cached index
+        values = np.zeros(12)
+        values[positions] = p
     return values[:9].reshape(3, 3), values[9:].copy()
+
+
+@functools.lru_cache(maxsize=32)
+def _linear_positions(names: tuple[str, ...]) -> Optional[NDArray[np.intp]]:
+    """Return where each of ``names`` sits among LINEAR12_NAMES (None: not all, or repeated)."""
+    if len(set(names)) != len(names) or not set(names) <= set(LINEAR12_NAMES):
+        return None
+    return _linear_index(names)
 
 
 def linear_parameters(matrix: NDArray[np.float64], offset: NDArray[np.float64],

@@ -12,6 +12,7 @@ a direction the data do not determine. It is named in words by the candidate com
 
 from __future__ import annotations
 
+import math
 from typing import Optional, Sequence
 
 import numpy as np
@@ -118,7 +119,8 @@ def linear_scales(matrix, field_value, index=None):
 
     The matrix entries scale as M's rms, the offsets as the field [T] over it (raw units).
     """
-    s_m = float(np.sqrt(np.sum(matrix ** 2) / 3.0))
+    matrix = np.asarray(matrix)
+    s_m = math.sqrt(float((matrix * matrix).sum()) / 3.0)  # np.sum(matrix ** 2)
     scales = np.empty(12)
     scales[:9] = s_m
     scales[9:] = field_value / s_m

@@ -450,7 +450,7 @@ def _solve(matrix: NDArray[np.float64], rhs: NDArray[np.float64]):
     if not dense.is_positive_definite(scaled):
         return None                         # positive definite, else singular (None)
     try:
-        return d * dense.solve(scaled, d * rhs)
+        return d * dense.solve_lapack(scaled, d * rhs)
     except np.linalg.LinAlgError:
         return None
 
