@@ -12,7 +12,7 @@ import html
 import math
 import os
 from pathlib import Path
-from typing import Callable, Optional
+from typing import Callable, Optional, TYPE_CHECKING
 
 from matplotlib.figure import Figure
 import numpy as np
@@ -21,11 +21,15 @@ from ..calibration import atomic_file, CalibrationData, CalibrationResult, forma
 from ..calibration.models import is_orsted
 from ..calibration.precision import (angle_unit, estimate_parts, format_sigma, format_value,
                                      NOT_AVAILABLE)
-from ..calibration.summary import derived_quantities, derived_values
+from ..calibration.summary import (derived_budget, derived_quantities, derived_values,
+                                   labelled_quantities)
 from .analysis import (coefficient_rows, compute_residuals, NT, offset_field_equivalent,
                        ReportError, Residuals, TEMPERATURES, UT)
 from .figures import (DEFAULT_DPI, figure_correlation, figure_coverage, figure_modulus,
                       figure_residual_against, figure_residual_histogram, figure_sphere)
+
+if TYPE_CHECKING:
+    from ..calibration.budget import Budget
 
 #: Section title of each figure file on the page.
 TITLES = {
@@ -136,6 +140,43 @@ def _derived_table(result: CalibrationResult) -> str:
             + '</tbody></table>')
 
 
+def _budget_table(result: CalibrationResult, budget: Optional['Budget']) -> str:
+    """Return the uncertainty budget's table: per derived quantity, each line, k=1 and k=k.
+
+    The quantities, units and rounding of ``magcal fit``'s budget lines
+    (:func:`.calibration.summary.format_budget`); empty without a budget.
+    """
+    if budget is None or not np.all(np.isfinite(result.parameters)):
+        return ''
+    values, lines = derived_budget(result, budget)
+    combined = np.sqrt(sum(std ** 2 for std in lines.values()))
+    k = budget.coverage_factor
+    head = ('<tr><th class="name">quantity</th><th>value</th>'
+            + ''.join(f'<th>{html.escape(line)}</th>' for line in lines)
+            + f'<th>combined (k=1)</th><th>expanded (k={k:g})</th>'
+            '<th class="name">unit</th></tr>')
+    body = []
+    for label, unit, start, axes in labelled_quantities(result):
+        factor = 1.0
+        if unit == 'arcsec':
+            factor, unit = angle_unit(values[start:start + len(axes)])
+        for i, axis in enumerate(axes):
+            j = start + i
+            value_text, _ = estimate_parts(values[j] * factor, combined[j] * factor)
+            cells = ''.join(f'<td>{_dash(format_sigma(std[j] * factor))}</td>'
+                            for std in lines.values())
+            body.append(f'<tr><td class="name">{html.escape(f"{label} {axis}")}</td>'
+                        f'<td>{_dash(value_text)}</td>{cells}'
+                        f'<td>{_dash(format_sigma(combined[j] * factor))}</td>'
+                        f'<td>{_dash(format_sigma(k * combined[j] * factor))}</td>'
+                        f'<td class="name">{html.escape(unit)}</td></tr>')
+    notes = ''.join(f'<li>{html.escape(note)}</li>' for note in budget.notes)
+    return ('<h3>Uncertainty budget (GUM: the 1-sigma of each line, combined and expanded)'
+            '</h3>'
+            '<table><thead>' + head + '</thead><tbody>' + ''.join(body) + '</tbody></table>'
+            + (f'<ul>{notes}</ul>' if notes else ''))
+
+
 def _data_table(data: CalibrationData, residuals: Residuals) -> str:
     """List the samples and which optional columns the data has, with their ranges."""
     rows = [('samples', f'{data.n_samples} kept, {data.n_dropped} non-finite dropped'),
@@ -170,10 +211,13 @@ def _figure_block(name: str, caption: str, title: str) -> str:
 
 def render_html(data: CalibrationData, result: CalibrationResult, residuals: Residuals,
                 figures: dict[str, Optional[Figure]], captions: dict[str, str],
-                source: str = '', calibration_source: Optional[str] = None) -> str:
+                source: str = '', calibration_source: Optional[str] = None,
+                budget: Optional['Budget'] = None) -> str:
     """Return the HTML page (inline CSS, relative links to ``<name>.png`` of ``figures``).
 
     A figure that is None is shown as its caption in italics (e.g. a column not in the data).
+    With an uncertainty ``budget`` (:mod:`.calibration.budget`) the summary carries its lines
+    and the coefficients are followed by its table.
     """
     state = ('<span class="ok">success</span>' if result.success
              else '<span class="failed">FAILED</span>')
@@ -204,8 +248,10 @@ def render_html(data: CalibrationData, result: CalibrationResult, residuals: Res
         parts.append('<ul class="warnings">' + ''.join(
             f'<li>{html.escape(w)}</li>' for w in result.warnings) + '</ul>')
     parts.append(_data_table(data, residuals))
-    parts.append('<h2>Summary</h2><pre>' + html.escape(format_summary(result)) + '</pre>')
-    parts.append('<h2>Coefficients</h2>' + _table(result) + _derived_table(result))
+    parts.append('<h2>Summary</h2><pre>' + html.escape(format_summary(result, budget))
+                 + '</pre>')
+    parts.append('<h2>Coefficients</h2>' + _table(result) + _derived_table(result)
+                 + _budget_table(result, budget))
     parts.append('<h2>Figures</h2>')
     for name, figure in figures.items():
         title = TITLES.get(name, name.rsplit('.', 1)[0].replace('_', ' '))
@@ -221,10 +267,12 @@ def render_html(data: CalibrationData, result: CalibrationResult, residuals: Res
 
 def build_report(data: CalibrationData, result: CalibrationResult,
                  field: Optional[float] = None, source: str = '',
-                 calibration_source: Optional[str] = None) -> Report:
+                 calibration_source: Optional[str] = None,
+                 budget: Optional['Budget'] = None) -> Report:
     """Make every figure and the page for ``result`` applied to ``data`` (nothing written).
 
-    ``field`` [T] overrides the reference modulus (see :func:`compute_residuals`). Figures
+    ``field`` [T] overrides the reference modulus (see :func:`compute_residuals`); a
+    ``budget`` adds the uncertainty budget's table (:func:`render_html`). Figures
     whose column is absent are None and their caption says "not in this data".
     """
     residuals = compute_residuals(data, result, field)
@@ -288,7 +336,8 @@ def build_report(data: CalibrationData, result: CalibrationResult,
         'Correlation of the fitted parameters (from the covariance): values near +-1 mean '
         'the data cannot tell those parameters apart.' if has_cov else
         'Parameter correlation: no covariance in this calibration.')
-    page = render_html(data, result, residuals, figures, captions, source, calibration_source)
+    page = render_html(data, result, residuals, figures, captions, source, calibration_source,
+                       budget)
     return Report(figures, captions, page, residuals)
 
 
