@@ -74,7 +74,7 @@ def cases(large: bool) -> Iterator[tuple[str, Callable[[], Any]]]:
     """Yield (name, fit) for every case: fit() returns a CalibrationResult or a JSON dict."""
     import numpy as np
 
-    from bench import accuracy, common, peers, scaling, seed_method  # noqa: F401
+    from bench import common, peers, scaling
     from magcal_node.calibration import CalibrationData, fit
     from magcal_node.cli.fit import load_and_fit
     from magcal_node.ingest import load_samples
@@ -141,6 +141,7 @@ def cases(large: bool) -> Iterator[tuple[str, Callable[[], Any]]]:
     estimators = ('vector linear12', 'scalar linear12', 'orsted (scalar, 24 terms)',
                   'thin_shell_bisection')
     scenarios = ('clean', '2% outliers', 'half sphere', 'hard-iron MEMS')
+    from bench import accuracy
     for estimator in estimators:
         for scenario in scenarios:
             if estimator.startswith('orsted') and scenario == 'hard-iron MEMS':
@@ -192,6 +193,20 @@ def _more_cases() -> Iterator[tuple[str, Callable[[], Any]]]:
     p_raw = p_raw + common.NOISE * rng.standard_normal(p_raw.shape)
     yield 'planar scalar (undetermined)', lambda: fit(CalibrationData(p_raw),
                                                       field=common.FIELD)
+    # beyond 32768 samples (the Jacobian is not stored): per-sample noise, references
+    big = np.random.default_rng(32).standard_normal((40_000, 3))
+    big = common.FIELD * big / np.linalg.norm(big, axis=1)[:, None]
+    big_std = common.NOISE * np.random.default_rng(33).uniform(0.5, 2.0, len(big))
+    big_raw = common.raw_from_field(big, matrix, offset)
+    big_raw = big_raw + big_std[:, None] * np.random.default_rng(34).standard_normal(big.shape)
+    big_mod = common.FIELD + 0.2e-9 * np.random.default_rng(35).standard_normal(len(big))
+    yield 'raw_std scalar N=40000', lambda: fit(CalibrationData(big_raw, raw_std=big_std),
+                                                field=common.FIELD)
+    yield 'raw_std reference_std N=40000', lambda: fit(CalibrationData(
+        big_raw, raw_std=big_std, reference_scalar=big_mod,
+        reference_std=np.full(len(big), 0.2e-9)))
+    yield 'raw_std vector N=40000', lambda: fit(CalibrationData(big_raw, reference_vector=big,
+                                                                raw_std=big_std))
     heavy = clean + common.NOISE * rng.standard_normal(clean.shape)
     heavy[:30] += 5e-6
     yield 'scalar 15% outliers', lambda: fit(CalibrationData(heavy), field=common.FIELD)
@@ -210,10 +225,13 @@ def _cli(bag: str, kwargs: dict[str, Any]) -> dict[str, Any]:
     return {'json': json.loads(out.stdout), 'returncode': out.returncode}
 
 
-def run_cases(large: bool) -> dict[str, Any]:
-    """Fit every case; return {name: record} (an error is recorded as its text)."""
+def run_cases(large: bool, only: str = '') -> dict[str, Any]:
+    """Fit every case (whose name holds ``only``); return {name: record} (or an error's text)."""
     records: dict[str, Any] = {}
-    for name, call in cases(large):
+    found = _more_cases() if only.startswith('more:') else cases(large)
+    for name, call in found:
+        if only.removeprefix('more:') not in name:
+            continue
         try:
             result = call()
             records[name] = result if isinstance(result, dict) else _record(result)
@@ -317,12 +335,18 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--code', help='the magcal_node source tree to import (default: this)')
     parser.add_argument('--large', action='store_true', help='add the 10^6-sample fit')
     parser.add_argument('--rtol', type=float, default=1e-12)
+    parser.add_argument('--only', default='', help='only the cases whose name holds this text '
+                        '(more:TEXT: among the per-sample-noise and prior cases only)')
+    parser.add_argument('--merge', metavar='FILE',
+                        help='with --save: add the cases saved to those already in FILE')
     args = parser.parse_args(argv)
     _setup_path(args.code)
     import magcal_node
     print(f'magcal_node from {pathlib.Path(magcal_node.__file__).parent}', flush=True)
-    records = run_cases(args.large)
+    records = run_cases(args.large, args.only)
     if args.save:
+        if args.merge:
+            records = {**json.loads(pathlib.Path(args.merge).read_text()), **records}
         pathlib.Path(args.save).write_text(json.dumps(records, indent=0, allow_nan=True))
         print(f'saved {len(records)} cases to {args.save}')
         return 0
@@ -331,7 +355,8 @@ def main(argv: list[str] | None = None) -> int:
     overall = 0.0
     for name, ref in reference.items():
         if name not in records:
-            if not args.large and name.startswith('scaling N=1000000'):
+            if (not args.large and name.startswith('scaling N=1000000')) or (
+                    args.only.removeprefix('more:') not in name):
                 continue
             print(f'MISSING {name}')
             failures += 1

@@ -27,9 +27,10 @@ def all_finite(a: NDArray[np.float64]) -> bool:
     only a non-finite sum (which finite elements can also give, by overflow) is looked at
     element by element.
     """
-    return math.isfinite(float(a.sum())) or bool(np.isfinite(a).all())
+    return math.isfinite(float(_ADD(a, axis=None))) or bool(np.isfinite(a).all())
 
 
+_ADD = np.add.reduce
 _finite = all_finite
 _EYE: dict[int, NDArray[np.float64]] = {}
 

@@ -108,7 +108,7 @@ def ellipsoid_start(raw: NDArray[np.float64], field: NDArray[np.float64],
     q = np.array([[coef[0], coef[3], coef[4]], [coef[3], coef[1], coef[5]],
                   [coef[4], coef[5], coef[2]]])
     try:
-        centre_n = -dense.solve(q, coef[6:9])
+        centre_n = -dense.solve_lapack(q, coef[6:9])  # (coef is finite: checked above)
     except np.linalg.LinAlgError:
         return None
     mean_f2 = sum_wf2 / sum_w
@@ -220,9 +220,10 @@ _STORED_JACOBIAN_MAX = 32768
 def fit_scalar(ctx: FitContext) -> Estimate:
     """Fit linear12 (M upper triangular) to the modulus ``ctx.field`` [T]."""
     d = ctx.data
-    raw, field, rel = d.raw, ctx.field, ctx.rel
+    raw, field = d.raw, ctx.field
+    rel = None if d.raw_std is None else ctx.rel
     raw_t = ctx.raw_rows()
-    unit_rel = d.raw_std is None           # rel is all ones: products with it are exact
+    ones_rel = d.raw_std is None           # rel is all ones: products with it are exact
     names = SCALAR_LINEAR_NAMES
     base = None
     weights0 = None if d.raw_std is None else 1.0 / rel ** 2
@@ -268,7 +269,7 @@ def fit_scalar(ctx: FitContext) -> Estimate:
     if ctx.reference_std_T is not None:
         first.clear()                      # the solver's residual folds in the reference
         g0 = ctx.modulus_gain(g0, slice(None, None, step))
-    w0 = (1.0 if base is None else base[::step]) / (g0 if unit_rel else rel[::step] * g0) ** 2
+    w0 = (1.0 if base is None else base[::step]) / (g0 if ones_rel else rel[::step] * g0) ** 2
     w0 = np.broadcast_to(w0, g0.shape)
     # the gate: a Fisher information equal up to rounding decides when the start is clearly
     # determined; else the eigen-analysis of the normalized information itself
@@ -349,7 +350,7 @@ def fit_scalar(ctx: FitContext) -> Estimate:
         fisher_unit = outcome.fisher_unit * flip2
     accepted = outcome.weights > 0.0
     scales = obs.linear_scales(matrix, ctx.field_value, index)
-    unit_sq = outcome.gain * outcome.gain if unit_rel else (rel * outcome.gain) ** 2
+    unit_sq = outcome.gain * outcome.gain if ones_rel else (rel * outcome.gain) ** 2
     np.divide(accepted, unit_sq, out=unit_sq)  # accepted / (rel g)^2, in place
     unit_sum = float(unit_sq.sum())
     unit_sq = None

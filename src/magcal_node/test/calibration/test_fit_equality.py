@@ -1,9 +1,10 @@
 """Every figure of a fit equals the one the code gave before the speed-ups of issue 30.
 
 ``fit_equality.json`` (beside this file) holds the results of the cases below as the code
-of commit 3270949 computed them, every field of the :class:`CalibrationResult` and its
-``to_json_dict()``. Each case is fit again and compared to 1e-12 relative (numbers of an
-array against the largest of that array, a covariance entry against ``sqrt(C_ii C_jj)``);
+of commit 3270949 (before issue 30) computed them, every field of the
+:class:`CalibrationResult` and its ``to_json_dict()``. Each case is fit again and compared
+to 1e-12 relative (numbers of an array against the largest of that array, a covariance
+entry against ``sqrt(C_ii C_jj)``);
 texts, counts and flags must be equal. ``test/bench/equality.py`` makes the same check on
 every data set of the benchmark and the bags. Regenerate the fixture only from the code
 before a change: ``python test_fit_equality.py --save fit_equality.json`` run with that
@@ -77,6 +78,13 @@ def _cases() -> Iterator[tuple[str, Callable[[], Any]]]:
                                       prior={'b_x': (320e-9, 10e-9)})
     yield 'scalar raw_std reference_std', lambda: fit(CalibrationData(
         noisy, raw_std=std, reference_scalar=modulus, reference_std=np.full(len(raw), 0.2e-9)))
+    big = np.random.default_rng(32).standard_normal((40_000, 3))
+    big = FIELD * big / np.linalg.norm(big, axis=1)[:, None]
+    big_std = NOISE * np.random.default_rng(33).uniform(0.5, 2.0, len(big))
+    big_raw = big @ np.linalg.inv(matrix).T + offset
+    big_raw = big_raw + big_std[:, None] * np.random.default_rng(34).standard_normal(big.shape)
+    yield 'scalar raw_std beyond the stored Jacobian', lambda: fit(
+        CalibrationData(big_raw, raw_std=big_std), field=FIELD)
     yield 'vector robust', lambda: fit(CalibrationData(raw, reference_vector=ref))
     yield 'vector outliers', lambda: fit(CalibrationData(bad, reference_vector=ref))
     yield 'vector raw_std', lambda: fit(CalibrationData(noisy, reference_vector=ref,
