@@ -14,7 +14,8 @@ first order
 A modulus fit against a scalar reference that reads ``F + a`` scales every gain: ``dM = M a / F``
 (``linear12``), ``dS = -S a / F`` for the Ørsted sensitivities and their temperature and time
 coefficients; the offsets and angles do not move. The modulus difference between the scalar
-and the vector sensor positions (the gradient) acts the same way.
+and the vector sensor positions (the gradient) acts the same way, and so does the error of a
+field modulus given as the reference (a value or IGRF, the free mode: ``kind: modulus``).
 
 Each Type B quantity ``q`` of standard uncertainty ``u(q)`` adds ``u(q)^2 J J^T`` (``J =
 dp/dq``, closed form) to the parameters' covariance. The fit's own covariance (Type A) is split
@@ -37,7 +38,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .data import CalibrationData
-from .certificate import Certificate, CoilCertificate, ScalarCertificate
+from .certificate import Certificate, CoilCertificate, ModulusCertificate, ScalarCertificate
 from .errors import CertificateError
 from .geometry import nonorthogonality_matrix
 from .models import is_orsted, linear_from_parameters, nonorthogonality_derivative
@@ -54,6 +55,7 @@ COIL_RESIDUAL = 'coil residual field'
 COIL_DRIFT = 'coil residual drift'
 REFERENCE_ACCURACY = 'reference accuracy'
 REFERENCE_GRADIENT = 'reference gradient'
+FIELD_MODULUS = 'field modulus'
 
 
 @dataclasses.dataclass
@@ -153,8 +155,8 @@ def scalar_sensitivity(result: CalibrationResult) -> NDArray[np.float64]:
     """Return dp/da [1/T] of a modulus fit for a reference modulus read ``a`` too high."""
     field = result.field
     if field is None or not math.isfinite(field) or field <= 0.0:
-        raise CertificateError("a scalar certificate needs the fit's field modulus, and "
-                               'this calibration has none')
+        raise CertificateError("a scalar or modulus certificate needs the fit's field "
+                               'modulus, and this calibration has none')
     p = np.asarray(result.parameters, dtype=float)
     names = result.parameter_names
     if is_orsted(result.model):
@@ -184,11 +186,13 @@ def build_budget(result: CalibrationResult, certificate: Certificate,
     if not result.success or result.covariance is None:
         raise CertificateError('a budget needs a successful fit with a covariance')
     kind = reference_kind(result)
-    if kind != certificate.kind:
+    # A modulus fit is relative to a scalar magnetometer's readings or to a modulus given.
+    if kind != certificate.kind and not (kind == 'scalar' and certificate.kind == 'modulus'):
         fit_kind = 'vector' if kind == 'coil' else 'modulus'
+        wanted = 'scalar or modulus' if kind == 'scalar' else kind
         raise CertificateError(f'a {certificate.kind} certificate does not apply to a '
                                f'{fit_kind} fit (method {result.method}): give a '
-                               f'{kind} certificate')
+                               f'{wanted} certificate')
     cov = np.asarray(result.covariance, dtype=float)
     lines = dict(_type_a(result, cov))
     notes: list[str] = []
@@ -226,6 +230,9 @@ def build_budget(result: CalibrationResult, certificate: Certificate,
         for line, std in ((REFERENCE_ACCURACY, certificate.accuracy_std_T),
                           (REFERENCE_GRADIENT, certificate.gradient_std_T)):
             lines[line] = np.outer(jac, jac) * std ** 2
+    elif isinstance(certificate, ModulusCertificate):
+        jac = scalar_sensitivity(result)
+        lines[FIELD_MODULUS] = np.outer(jac, jac) * certificate.modulus_std_T ** 2
     return Budget(list(result.parameter_names), lines, coverage_factor, notes)
 
 

@@ -1,6 +1,7 @@
-"""A reference's certificate: the standard uncertainties of a coil or a scalar magnetometer.
+"""A reference's certificate: the standard uncertainties of a coil, a scalar sensor, a modulus.
 
-A vector calibration is relative to its coil, a modulus calibration to its scalar reference.
+A vector calibration is relative to its coil, a modulus calibration to its scalar reference
+or to the field modulus it was given (a value, or IGRF at the site: the free mode).
 The certificate states how well that reference itself is known (GUM Type B terms), so that
 :mod:`.budget` can carry them into the fitted parameters. Every number is a standard
 uncertainty (1-sigma) about the reference's nominal behaviour (the coil makes the field it is
@@ -17,6 +18,12 @@ commanded to, the scalar magnetometer reads the modulus at the vector sensor):
     ``accuracy_std_T`` [T], the absolute accuracy of the modulus;
     ``gradient_std_T`` [T], the modulus difference between the scalar and vector sensors;
     ``noise_T`` [T rms] (statistical: it is in the fit's residual, Type A).
+
+``kind: modulus``
+    ``modulus_std_T`` [T], how well the field modulus a fit was made against is known: a
+    value given (``--field 50uT``), or IGRF-14 at the site and date, whose error there is the
+    crustal field, the diurnal variation and the model's own (typically 100 to 300 nT, far
+    more near a magnetic anomaly or in a building).
 
 :func:`certificate_from_mapping` checks a mapping read from a file (the YAML reading is the
 caller's: this package imports numpy and scipy only) and raises :class:`CertificateError`
@@ -88,26 +95,41 @@ class ScalarCertificate:
     kind = 'scalar'
 
 
-Certificate = Union[CoilCertificate, ScalarCertificate]
+@dataclasses.dataclass(frozen=True)
+class ModulusCertificate:
+    """The standard uncertainty of a field modulus given as the reference (a value, IGRF) [T]."""
+
+    #: The field modulus's error, 1-sigma [T].
+    modulus_std_T: float
+
+    kind = 'modulus'
+
+
+Certificate = Union[CoilCertificate, ScalarCertificate, ModulusCertificate]
+#: The certificate kinds, each a reference a fit can be made against.
+KINDS = ('coil', 'scalar', 'modulus')
 
 _COIL_KEYS = {'coil_constant_std_ppm', 'nonorthogonality_std_rad', 'residual_field_std_T',
               'residual_drift_std_T_per_s', 'field_noise_T'}
 _SCALAR_KEYS = {'accuracy_std_T', 'gradient_std_T', 'noise_T'}
+_KEYS = {'coil': _COIL_KEYS, 'scalar': _SCALAR_KEYS, 'modulus': {'modulus_std_T'}}
 _OPTIONAL = {'field_noise_T', 'noise_T', 'residual_drift_std_T_per_s'}
 
 
 def certificate_from_mapping(doc: Any) -> Certificate:
-    """Return the certificate a mapping describes (``kind: coil`` or ``kind: scalar``).
+    """Return the certificate a mapping describes (``kind: coil``, ``scalar`` or ``modulus``).
 
     Raises :class:`CertificateError` (one line) for a non-mapping, an unknown kind, unknown
     or missing keys, and values that are not finite non-negative numbers of the right shape.
     """
     if not isinstance(doc, Mapping):
-        raise CertificateError('a certificate is a mapping with kind: coil or kind: scalar')
+        raise CertificateError('a certificate is a mapping with kind: coil, scalar or '
+                               'modulus')
     kind = doc.get('kind')
-    if kind not in ('coil', 'scalar'):
-        raise CertificateError(f'kind must be coil or scalar, not {kind!r}')
-    allowed = _COIL_KEYS if kind == 'coil' else _SCALAR_KEYS
+    if kind not in KINDS:
+        raise CertificateError(f'kind must be coil or scalar (an instrument) or modulus (a '
+                               f'field modulus given), not {kind!r}')
+    allowed = _KEYS[kind]
     keys = set(doc) - {'kind'}
     unknown = sorted(str(k) for k in keys - allowed)
     if unknown:
@@ -125,6 +147,8 @@ def certificate_from_mapping(doc: Any) -> Certificate:
             residual_field_std_T=_vector(doc['residual_field_std_T'], 'residual_field_std_T'),
             residual_drift_std_T_per_s=_vector(drift, 'residual_drift_std_T_per_s'),
             field_noise_T=_number(doc.get('field_noise_T', 0.0), 'field_noise_T'))
+    if kind == 'modulus':
+        return ModulusCertificate(modulus_std_T=_number(doc['modulus_std_T'], 'modulus_std_T'))
     return ScalarCertificate(
         accuracy_std_T=_number(doc['accuracy_std_T'], 'accuracy_std_T'),
         gradient_std_T=_number(doc['gradient_std_T'], 'gradient_std_T'),
