@@ -184,9 +184,11 @@ def _cells(directions: NDArray[np.float64],
         np.sqrt(c, out=c)
     else:
         c = modulus
-    np.copyto(c, 1.0, where=c == 0.0)
+    if not c.all():                        # a zero direction: its band from z / 1
+        np.copyto(c, 1.0, where=c == 0.0)
     np.divide(z, c, out=c)
-    np.clip(c, -1.0, 1.0, out=c)
+    np.maximum(c, -1.0, out=c)             # np.clip(c, -1, 1) without its wrapper
+    np.minimum(c, 1.0, out=c)
     c += 1.0
     c *= 3.0
     band = c.astype(np.intp)

@@ -224,7 +224,7 @@ def robust_gauss_newton(fun: Residual, m0: NDArray[np.float64], *,
         elif inliers is not None:
             robust_w = inliers
         else:
-            robust_w = np.ones(n)
+            robust_w = weights if weights_one else np.ones(n)  # (ones: the same values)
         weights = robust_w
         weights_one = not huber and inliers is None
         if plain_rel:
