@@ -175,7 +175,7 @@ def expected_fit(sensor_path: Optional[pathlib.Path], coil_path: Optional[pathli
     from helmholtz_sim.coil_model import CoilErrors, CoilModel
     from magcal_node.calibration import CalibrationData, fit
     from magcal_node.cli.session import load_coil_config
-    from magcal_node.sensor_model import (SensorConfig, SensorModel, calibration_truth,
+    from magcal_node.sensor.model import (SensorConfig, SensorModel, calibration_truth,
                                           load_sensor_config)
 
     tick_ns = 10_000_000
@@ -219,7 +219,7 @@ def vector3(v) -> np.ndarray:
 def orsted_truth(sensor_path: pathlib.Path, reference_time_s: float) -> dict:
     """Return the 24 eq. 8 parameters of the Ørsted sensor at the fit's reference epoch."""
     from magcal_node.calibration import default_parameter_names
-    from magcal_node.sensor_model import calibration_truth, load_sensor_config
+    from magcal_node.sensor.model import calibration_truth, load_sensor_config
 
     names = default_parameter_names('orsted', 'orsted')
     values = calibration_truth(load_sensor_config(sensor_path)).parameters_at(

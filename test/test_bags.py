@@ -22,7 +22,7 @@ from magcal_node.ingest import bags as bag_io
 from magcal_node.calibration import fit
 from magcal_node.ingest import load_samples
 from magcal_node.cli import main
-from magcal_node.ros_conversions import calibration_from_msg
+from magcal_node.ros.conversions import calibration_from_msg
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 BAGS = REPO / 'bags'

@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 import yaml
 
-from magcal_node.sensor_model import calibration_truth, SensorConfig
+from magcal_node.sensor.model import calibration_truth, SensorConfig
 from test_live_session import SENSOR as LIVE_SENSOR
 
 #: Every test here runs nodes on the graph.

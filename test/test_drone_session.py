@@ -45,7 +45,7 @@ def test_bad_drone_options_are_one_line_errors_before_any_node_starts(extra, wor
 
 
 def test_calibrate_runs_in_operation_against_the_drone_topics_with_its_error_budget(tmp_path):
-    from magcal_node.geomagnetic import parse_date, parse_site
+    from magcal_node.field.geomagnetic import parse_date, parse_site
 
     args = argparse.Namespace(site_value=parse_site('48.1,11.6,520'),
                               date_value=parse_date('2026-06-01'), out=tmp_path / 'c.yaml',
@@ -78,7 +78,7 @@ def test_the_drone_is_its_seed_and_its_date_stamped_from_the_date_s_ten_o_clock(
     import datetime
 
     from magcal_node.cli.session_drone import drone_parameters
-    from magcal_node.geomagnetic import parse_date, parse_site
+    from magcal_node.field.geomagnetic import parse_date, parse_site
 
     args = argparse.Namespace(site_value=parse_site('48.1,11.6,520'),
                               date_value=parse_date('2026-06-01'), sensor_config='s.yaml',

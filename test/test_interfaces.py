@@ -46,7 +46,7 @@ def test_a_calibration_crosses_the_message_and_back_unchanged():
     from builtin_interfaces.msg import Time
 
     from magcal_node.calibration import CalibrationData, fit
-    from magcal_node.ros_conversions import calibration_from_msg, result_to_msg
+    from magcal_node.ros.conversions import calibration_from_msg, result_to_msg
 
     rng = np.random.default_rng(3)
     directions = rng.standard_normal((60, 3))

@@ -19,7 +19,7 @@ import yaml
 
 from magcal_node.calibration import CalibrationData, cramer_rao_bound, default_parameter_names
 from magcal_node.cli.ros_graph import spin_until
-from magcal_node.sensor_model import SensorConfig, calibration_truth
+from magcal_node.sensor.model import SensorConfig, calibration_truth
 
 from helmholtz_sim.field_sequence import field_sequence
 

@@ -20,7 +20,7 @@ from magcal_node.calibration.geometry import rotation_matrix_zyx
 from magcal_node.calibration.models import ORSTED_NAMES
 from magcal_node.calibration.orbit_fit import fit_orbit_window, OrbitData
 from magcal_node.calibration.windows import compare_windows, split_windows, trend
-from magcal_node.sensor_model import calibration_truth
+from magcal_node.sensor.model import calibration_truth
 
 CHANNELS = ('mtq_x', 'mtq_y', 'mtq_z')
 

@@ -17,14 +17,14 @@ import pathlib
 import subprocess
 
 from helmholtz_sim.geomagnetic import AmbientField
-from helmholtz_sim.platform import attitudes, Plateau, PlatformSchedule, PlatformTiming
+from helmholtz_sim.platform_schedule import attitudes, Plateau, PlatformSchedule, PlatformTiming
 import numpy as np
 import pytest
 import yaml
 
 from magcal_node.calibration import CalibrationData, cramer_rao_bound
-from magcal_node.geomagnetic import DEFAULT_SITE, igrf_modulus, igrf_ned
-from magcal_node.sensor_model import calibration_truth, load_sensor_config, SensorModel
+from magcal_node.field.geomagnetic import DEFAULT_SITE, igrf_modulus, igrf_ned
+from magcal_node.sensor.model import calibration_truth, load_sensor_config, SensorModel
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 #: The session's default 10x. (It ran at 5x while the platform woke up every 5 ms of wall time,

@@ -350,8 +350,8 @@ def probe(client, session, outputs, raw) -> np.ndarray:
 
 @pytest.mark.ros
 def test_topic_messages_never_change_the_coefficients_in_use(client, nodes, tmp_path):
-    from magcal_node.correction import Correction
-    from magcal_node.ros_conversions import calibration_from_msg
+    from magcal_node.deploy.correction import Correction
+    from magcal_node.ros.conversions import calibration_from_msg
 
     out_dir = tmp_path / 'out'
     out_dir.mkdir()

@@ -39,7 +39,7 @@ def test_duration_belongs_to_the_tumble_scenario(capsys):
 def test_calibrate_runs_against_the_robot_on_the_site_with_igrf(tmp_path):
     import argparse
 
-    from magcal_node.geomagnetic import parse_date, parse_site
+    from magcal_node.field.geomagnetic import parse_date, parse_site
 
     args = argparse.Namespace(site_value=parse_site('48.1,11.6,520'),
                               date_value=parse_date('2026-06-01'), out=tmp_path / 'c.yaml',
@@ -56,7 +56,7 @@ def test_a_session_on_a_terminal_shows_what_calibrate_shows_a_user(tmp_path):
     # (it draws it where its stderr is a terminal, which it is only without --json).
     import argparse
 
-    from magcal_node.geomagnetic import parse_site
+    from magcal_node.field.geomagnetic import parse_site
 
     args = argparse.Namespace(site_value=parse_site('48.1,11.6,520'), date_value=None,
                               out=tmp_path / 'c.yaml', json=False)

@@ -30,7 +30,7 @@ setup(
             'orbit = helmholtz_sim.orbit:main',
             'rotating_platform = helmholtz_sim.rotating_platform:main',
             'scalar_reference = helmholtz_sim.scalar_reference:main',
-            'tumbling_robot = helmholtz_sim.tumble:main',
+            'tumbling_robot = helmholtz_sim.tumbling_robot:main',
             'drone = helmholtz_sim.drone:main',
         ],
     },

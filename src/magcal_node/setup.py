@@ -25,9 +25,9 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
-            'calibration_node = magcal_node.calibration_node:main',
-            'magnetometer_driver = magcal_node.magnetometer_driver:main',
-            'magnetometer_corrector = magcal_node.magnetometer_corrector:main',
+            'calibration_node = magcal_node.nodes.calibration_node.node:main',
+            'magnetometer_driver = magcal_node.nodes.magnetometer_driver:main',
+            'magnetometer_corrector = magcal_node.nodes.magnetometer_corrector:main',
             'magcal = magcal_node.cli:main',
         ],
     },

@@ -23,7 +23,7 @@ from typing import Any, Callable
 import numpy as np
 
 from magcal_node.calibration import CalibrationData, cramer_rao_bound, fit
-from magcal_node.sensor_model import calibration_truth, load_sensor_config
+from magcal_node.sensor.model import calibration_truth, load_sensor_config
 
 from . import common
 

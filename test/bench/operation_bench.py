@@ -48,7 +48,7 @@ def write_log(path: pathlib.Path, duration_s: float, rng_seed: int = 28) -> dict
 
     from scipy.spatial.transform import Rotation, Slerp
 
-    from magcal_node.geomagnetic import igrf_enu
+    from magcal_node.field.geomagnetic import igrf_enu
     from magcal_node.ingest.vehicle_bag import write_vehicle_bag
 
     rng = np.random.default_rng(rng_seed)

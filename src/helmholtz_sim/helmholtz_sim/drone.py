@@ -4,7 +4,7 @@ What a calibration in operation has of a vehicle (issue 28): its magnetometer, i
 attitude, its battery current and its GPS fix. Thin plumbing around :mod:`.drone_motion` (the
 manoeuvres, the load, the stray field of the current, the AHRS error), :mod:`.geomagnetic`
 (the site's field: IGRF-14, crustal field, diurnal variation) and the sensor error model of
-:mod:`magcal_node.sensor_model`. Per tick of ``1 / rate_hz``::
+:mod:`magcal_node.sensor.model`. Per tick of ``1 / rate_hz``::
 
     raw = sensor(Q^T (R^T B_site(t) + d I(t - tau)), t)     R: body (FLU) to world (ENU)
 
@@ -52,8 +52,8 @@ from sensor_msgs.msg import BatteryState, Imu, MagneticField, NavSatFix, NavSatS
 import yaml
 
 from magcal_node.calibration.atomic_file import write_text_atomic
-from magcal_node.node_main import declare_table, run_node
-from magcal_node.sensor_model import load_sensor_config, SensorModel
+from magcal_node.ros.node_support import declare_table, run_node
+from magcal_node.sensor.model import load_sensor_config, SensorModel
 from .drone_motion import (ahrs_attitude, DroneConfig, DroneMotion, drone_truth, geodetic,
                            ned_to_enu)
 from .geomagnetic import site_field, SITE_PARAMETERS

@@ -38,7 +38,7 @@ with the charge drawn from ``capacity_Ah``.
 ``stray_field_T_per_A``, body frame [T/A]; ``tau`` = ``stray_delay_s`` [s]: the readings of a
 change of load come that late after the current reported at the same stamp). With the
 magnetometer mounted by ``Q`` (sensor to body, ``mounting_rpy_deg``) its input is
-``Q^T (R^T B_world + d I(t - tau))``; :class:`~magcal_node.sensor_model.SensorModel` turns that
+``Q^T (R^T B_world + d I(t - tau))``; :class:`~magcal_node.sensor.model.SensorModel` turns that
 into a raw reading. In the contract's form ``raw = A B_body + b + c I(t - tau)``:
 ``A = S P R_mis Q^T``, ``M = A^-1``, ``c = A d`` (per ampere drawn; ``sensor_msgs/
 BatteryState`` reports a discharge as a negative current, so per unit of it ``-A d``).
@@ -63,7 +63,7 @@ from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
 if TYPE_CHECKING:
-    from magcal_node.sensor_model import SensorConfig
+    from magcal_node.sensor.model import SensorConfig
 
 #: Standard gravity [m/s^2].
 G = 9.80665

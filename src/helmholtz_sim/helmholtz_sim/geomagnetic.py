@@ -1,6 +1,6 @@
 """The Earth's field at a calibration site: IGRF main field, crustal anomaly, diurnal variation.
 
-The main field comes from the IGRF-14 model (:mod:`magcal_node.geomagnetic`, through
+The main field comes from the IGRF-14 model (:mod:`magcal_node.field.geomagnetic`, through
 ``ppigrf``). Everything here is SI and
 in the site's local North-East-Down (NED) frame::
 
@@ -25,7 +25,7 @@ import datetime
 import math
 from typing import Any, Callable
 
-from magcal_node.geomagnetic import DEFAULT_SITE, igrf_ned, parse_date, Site
+from magcal_node.field.geomagnetic import DEFAULT_SITE, igrf_ned, parse_date, Site
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 

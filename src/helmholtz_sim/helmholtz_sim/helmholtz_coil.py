@@ -49,7 +49,7 @@ from std_srvs.srv import Trigger
 from .coil_model import CoilErrors, CoilModel, ERROR_SCALAR_PARAMETERS, ERROR_VECTOR_PARAMETERS
 from .field_sequence import field_sequence
 from .coil_schedule import CoilSchedule, CommandEvent, Timing
-from magcal_node.node_main import declare_table, run_node
+from magcal_node.ros.node_support import declare_table, run_node
 from .messages import field_command_msg, time_msg
 from .pacing import TickPacing
 

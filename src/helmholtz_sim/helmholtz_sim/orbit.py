@@ -47,7 +47,7 @@ from sensor_msgs.msg import MagneticField, Temperature
 from std_msgs.msg import UInt64
 from std_srvs.srv import Trigger
 
-from magcal_node.node_main import declare_table, run_node
+from magcal_node.ros.node_support import declare_table, run_node
 from .messages import time_msg
 from .orbit_scenario import build_spacecraft, PARAMETERS as SCENARIO_PARAMETERS
 

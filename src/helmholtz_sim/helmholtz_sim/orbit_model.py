@@ -19,7 +19,7 @@ The frames, stated once:
   ``spin_period_s``).
 - **Sensor**: the fluxgate's orthonormal frame is the camera frame turned by the sensor
   config's ``misalignment_rad`` (the unknown magnetometer-to-camera rotation of the vector
-  fit), then eq. 3-7 of the seed (:mod:`magcal_node.sensor_model`) make its raw reading.
+  fit), then eq. 3-7 of the seed (:mod:`magcal_node.sensor.model`) make its raw reading.
 
 The Sun: the Astronomical Almanac's low-precision formula (mean longitude, mean anomaly,
 ecliptic longitude with the equation of centre, mean obliquity; about 0.01 deg from 1950 to
@@ -134,7 +134,7 @@ def geodetic_altitude_m(position_ef_m: NDArray[np.float64]) -> NDArray[np.float6
 def igrf_earth_fixed(position_ef_m: NDArray[np.float64], date: datetime.date
                      ) -> NDArray[np.float64]:
     """Return IGRF-14 (N, 3) [T] at Earth-fixed positions [m], Earth-fixed cartesian axes."""
-    from magcal_node.geomagnetic import igrf_geocentric
+    from magcal_node.field.geomagnetic import igrf_geocentric
 
     x, y, z = position_ef_m[:, 0], position_ef_m[:, 1], position_ef_m[:, 2]
     radius = np.sqrt(x * x + y * y + z * z)

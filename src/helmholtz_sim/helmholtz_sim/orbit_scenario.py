@@ -11,7 +11,7 @@ import datetime
 import pathlib
 from typing import Any, Callable, Mapping
 
-from magcal_node.sensor_model import load_sensor_config
+from magcal_node.sensor.model import load_sensor_config
 from .orbit_model import ModelErrorField, OrbitModel, OrbitModelError
 from .orbit_spacecraft import Spacecraft, SpacecraftConfig
 

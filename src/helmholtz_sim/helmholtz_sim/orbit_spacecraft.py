@@ -1,7 +1,7 @@
 """The spacecraft of the orbit scenario: its sensors' readings as pure functions (SI units).
 
 Built on :mod:`.orbit_model` (orbit, Sun, eclipses, field, attitude, frames) and on the
-sensor config of :mod:`magcal_node.sensor_model` (eq. 3-7 of the seed). At each reading
+sensor config of :mod:`magcal_node.sensor.model` (eq. 3-7 of the seed). At each reading
 ``k`` (time ``start + k * period``):
 
 - **Star camera**: the attitude, camera -> TEME, turned by a white rotation error of
@@ -40,7 +40,7 @@ from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
 from magcal_node.calibration.geometry import nonorthogonality_matrix, rotation_matrix_zyx
-from magcal_node.sensor_model import SensorConfig
+from magcal_node.sensor.model import SensorConfig
 from .orbit_model import OrbitModel
 
 #: Readings per block of seeded noise.

@@ -1,8 +1,8 @@
 """ROS 2 node ``rotating_platform``: the Ørsted calibration site and the source of sim time.
 
-Thin plumbing around :mod:`.platform` (attitudes, plateaus, timeline) and :mod:`.geomagnetic`
-(the site's field from IGRF-14, crustal field, diurnal variation). No coil: the sensor sits on
-a platform that turns it in the Earth's field, inside a two-zone thermal chamber.
+Thin plumbing around :mod:`.platform_schedule` (attitudes, plateaus, timeline) and
+:mod:`.geomagnetic` (the site's field from IGRF-14, crustal field, diurnal variation). No coil: the
+sensor sits on a platform that turns it in the Earth's field, inside a two-zone thermal chamber.
 
 Topics (published), the coil's contract where the names are the same:
 
@@ -46,8 +46,8 @@ from sensor_msgs.msg import Temperature
 from std_srvs.srv import Trigger
 
 from .geomagnetic import site_field, SITE_PARAMETERS
-from .platform import attitudes, Plateau, PlatformSchedule, PlatformTiming
-from magcal_node.node_main import declare_table, run_node
+from .platform_schedule import attitudes, Plateau, PlatformSchedule, PlatformTiming
+from magcal_node.ros.node_support import declare_table, run_node
 from .messages import field_command_msg, time_msg
 from .pacing import TickPacing
 

@@ -4,7 +4,7 @@ It stands at the site next to the platform and measures the modulus of the site'
 which turning the platform does not change. Input ``sim/site_field``
 (geometry_msgs/Vector3Stamped, reliable, depth 1000, from ``rotating_platform``): the true
 field at the site [T]. It is sampled on the sim-time grid ``k / rate_hz`` (each sample holds
-the latest site field stamped at or before it, :class:`~magcal_node.sensor_model.SampleGrid`;
+the latest site field stamped at or before it, :class:`~magcal_node.sensor.model.SampleGrid`;
 over lost input no sample), read through :class:`ScalarReferenceModel` and published.
 
 Output ``scalar_field`` (magcal_msgs/ScalarField, reliable, transient local, depth 10000, as
@@ -29,8 +29,8 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.time import Time
 
-from magcal_node.sensor_model import noise_generator, SampleGrid, SCALAR_REFERENCE_NOISE
-from magcal_node.node_main import declare_table, run_node
+from magcal_node.sensor.model import noise_generator, SampleGrid, SCALAR_REFERENCE_NOISE
+from magcal_node.ros.node_support import declare_table, run_node
 
 
 class ScalarReferenceModel:
@@ -38,7 +38,7 @@ class ScalarReferenceModel:
 
     The noise of a reading is the draw of ``rng_seed`` for its sim time: the same whenever that
     time is read, whatever was read before (as the simulated magnetometer's,
-    :class:`~magcal_node.sensor_model.SensorModel`), so a session is reproducible.
+    :class:`~magcal_node.sensor.model.SensorModel`), so a session is reproducible.
     """
 
     def __init__(self, noise_T: float = 0.1e-9, offset_T: float = 0.0, rng_seed: int = 0) -> None:

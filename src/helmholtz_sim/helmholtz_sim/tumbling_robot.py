@@ -4,7 +4,7 @@ What a user without a coil has: a robot whose IMU publishes its magnetometer, no
 Thin plumbing around :mod:`.tumble_motion` (the hand's smooth random motion, its pauses and
 the gap around upside down), :mod:`.geomagnetic` (the site's field: IGRF-14, crustal field,
 diurnal variation, as in the Ørsted scenario) and the sensor error model of
-:mod:`magcal_node.sensor_model` (hard and soft iron: offsets, sensitivities,
+:mod:`magcal_node.sensor.model` (hard and soft iron: offsets, sensitivities,
 non-orthogonality, misalignment; noise, non-linearity, quantization). Per tick::
 
     raw = sensor(R(t)^T B_site(t), t)          R: body (REP-103) to NED, B_site NED [T]
@@ -23,7 +23,7 @@ seconds per wall second, as in the other sim nodes. The motion begins once
 ``wait_for_subscribers`` subscribers match ``imu/mag`` and lasts ``duration_s``; then the node
 logs the end and, with ``exit_at_end``, exits (status 0). The truth (offsets, matrix) is
 logged at start; a test computes it from the sensor config
-(:func:`magcal_node.sensor_model.calibration_truth`).
+(:func:`magcal_node.sensor.model.calibration_truth`).
 """
 
 from __future__ import annotations
@@ -40,8 +40,8 @@ from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import MagneticField, Temperature
 
-from magcal_node.node_main import declare_table, run_node
-from magcal_node.sensor_model import calibration_truth, load_sensor_config, SensorModel
+from magcal_node.ros.node_support import declare_table, run_node
+from magcal_node.sensor.model import calibration_truth, load_sensor_config, SensorModel
 from .geomagnetic import site_field, SITE_PARAMETERS
 from .tumble_motion import TumbleConfig, TumbleMotion
 from .pacing import ticks_due

@@ -15,8 +15,8 @@ import yaml
 
 from helmholtz_sim.drone_motion import DroneConfig, drone_truth, flight, geodetic, ned_to_enu
 from helmholtz_sim.geomagnetic import AmbientField
-from magcal_node.geomagnetic import igrf_ned, Site
-from magcal_node.sensor_model import load_sensor_config, SensorModel
+from magcal_node.field.geomagnetic import igrf_ned, Site
+from magcal_node.sensor.model import load_sensor_config, SensorModel
 
 #: A MEMS compass with tens of uT of hard iron, ideal otherwise: the readings are exact.
 SENSOR = {'offset_T': [32.0e-6, -24.0e-6, 38.0e-6], 'sensitivity': [1.082, 0.915, 1.037],

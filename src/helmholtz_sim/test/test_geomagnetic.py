@@ -5,8 +5,8 @@ from __future__ import annotations
 import datetime
 
 from helmholtz_sim.geomagnetic import AmbientField
-from magcal_node.geomagnetic import (DEFAULT_SITE, igrf_modulus, igrf_ned, parse_date,
-                                     parse_site, Site)
+from magcal_node.field.geomagnetic import (DEFAULT_SITE, igrf_modulus, igrf_ned, parse_date,
+                                           parse_site, Site)
 import numpy as np
 from numpy.testing import assert_allclose
 import pytest

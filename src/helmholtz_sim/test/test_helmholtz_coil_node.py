@@ -5,7 +5,7 @@ from __future__ import annotations
 from geometry_msgs.msg import Vector3Stamped
 from helmholtz_sim.field_sequence import field_sequence
 from magcal_msgs.msg import FieldCommand
-from magcal_node.sensor_model import SensorConfig, SensorModel
+from magcal_node.sensor.model import SensorConfig, SensorModel
 import numpy as np
 from numpy.testing import assert_allclose
 import pytest
@@ -165,7 +165,7 @@ def test_coil_drives_the_simulated_magnetometer(ros, tmp_path):
     samples: list[MagneticField] = []
     ros.node.create_subscription(FieldCommand, 'field_command', commands.append, LATCHED)
     ros.node.create_subscription(MagneticField, 'magnetic_field', samples.append, RELIABLE)
-    driver = ros.launch('magcal_node.magnetometer_driver',
+    driver = ros.launch('magcal_node.nodes.magnetometer_driver',
                         {'use_sim_time': True, 'sensor_config': str(path), 'reliable': True})
     coil = ros.launch(COIL, SHORT)
     assert ros.spin_until(lambda: samples), ros.output(driver) + ros.output(coil)

@@ -15,7 +15,7 @@ import pytest
 from scipy.interpolate import CubicSpline
 from scipy.spatial.transform import Rotation
 
-from magcal_node.geomagnetic import igrf_ned, Site
+from magcal_node.field.geomagnetic import igrf_ned, Site
 
 DAY = 86400.0
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from helmholtz_sim.field_sequence import covering_angle, fibonacci_directions
 from helmholtz_sim.geomagnetic import AmbientField
-from helmholtz_sim.platform import attitudes, Plateau, PlatformSchedule, PlatformTiming
+from helmholtz_sim.platform_schedule import attitudes, Plateau, PlatformSchedule, PlatformTiming
 import numpy as np
 from numpy.testing import assert_allclose
 import pytest

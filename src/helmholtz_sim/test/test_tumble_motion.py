@@ -127,9 +127,9 @@ def test_a_tumble_of_a_hard_iron_sensor_determines_its_offsets_against_igrf():
     import pathlib
 
     from helmholtz_sim.geomagnetic import AmbientField
-    from magcal_node.geomagnetic import DEFAULT_SITE, igrf_ned
+    from magcal_node.field.geomagnetic import DEFAULT_SITE, igrf_ned
     from magcal_node.calibration import CalibrationData, fit
-    from magcal_node.sensor_model import calibration_truth, load_sensor_config, SensorModel
+    from magcal_node.sensor.model import calibration_truth, load_sensor_config, SensorModel
 
     config = load_sensor_config(pathlib.Path(__file__).resolve().parents[2] / 'magcal_node'
                                 / 'config' / 'sensor_mems_hard_iron.yaml')

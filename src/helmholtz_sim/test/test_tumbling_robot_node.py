@@ -14,8 +14,8 @@ import yaml
 
 from helmholtz_sim.geomagnetic import AmbientField
 from helmholtz_sim.tumble_motion import TumbleConfig, TumbleMotion
-from magcal_node.geomagnetic import igrf_ned, Site
-from magcal_node.sensor_model import calibration_truth, load_sensor_config
+from magcal_node.field.geomagnetic import igrf_ned, Site
+from magcal_node.sensor.model import calibration_truth, load_sensor_config
 
 #: A robot's MEMS compass with tens of uT of hard iron and about a degree of soft iron,
 #: ideal otherwise (no noise, non-linearity or quantization): the modulus is exact.
@@ -44,7 +44,7 @@ def test_robot_publishes_only_the_distorted_site_field_and_the_temperature(ros, 
                                  BEST_EFFORT)
     ros.node.create_subscription(Temperature, 'temperature/sensor', temps.append,
                                  BEST_EFFORT)
-    robot = ros.launch('helmholtz_sim.tumble', {**RUN, 'sensor_config': str(config_path)})
+    robot = ros.launch('helmholtz_sim.tumbling_robot', {**RUN, 'sensor_config': str(config_path)})
 
     def topics():
         names = ros.node.get_node_names_and_namespaces()
@@ -102,7 +102,7 @@ def test_robot_publishes_only_the_distorted_site_field_and_the_temperature(ros, 
 def test_the_config_file_spells_out_every_default():
     import pathlib
 
-    from helmholtz_sim.tumble import PARAMETERS
+    from helmholtz_sim.tumbling_robot import PARAMETERS
 
     config = pathlib.Path(__file__).resolve().parents[1] / 'config' / 'tumbling_robot.yaml'
     params = yaml.safe_load(config.read_text())['/**/tumbling_robot']['ros__parameters']

@@ -1,6 +1,6 @@
 # Simulated magnetometer: a LEMI-011B-class three-axis fluxgate (the F'SATI sensor of the
 # seed paper). These are exactly the driver's built-in defaults (sensor_config: '').
-# Forward model (magcal_node/sensor_model.py): raw = S P R B + b (+ non-linearity, noise,
+# Forward model (magcal_node/sensor/model.py): raw = S P R B + b (+ non-linearity, noise,
 # quantization), with S and b per the seed's eq. 7. SI units throughout; every key optional.
 
 # Offset b0 of each axis at the reference conditions [T].

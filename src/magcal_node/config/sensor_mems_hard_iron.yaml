@@ -1,7 +1,7 @@
 # Simulated magnetometer: a MEMS compass (LIS3MDL class, +-4 G range) mounted on a robot,
 # whose motors, battery and screws add tens of microtesla of hard iron. The sensor that the
 # first sessions refused ("every real sensor calibrates"); a live session with it is tested.
-# Forward model (magcal_node/sensor_model.py): raw = S P R B + b (+ non-linearity, noise,
+# Forward model (magcal_node/sensor/model.py): raw = S P R B + b (+ non-linearity, noise,
 # quantization). SI units throughout; keys left out keep the LEMI-011B defaults.
 
 # Hard iron: offsets of 20-40 uT [T].

@@ -26,7 +26,7 @@ class Harness:
         env = dict(os.environ, ROS_DOMAIN_ID=str(self.domain),
                    ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', PYTHONUNBUFFERED='1')
         os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-        args = [sys.executable, '-m', 'magcal_node.magnetometer_driver', '--ros-args',
+        args = [sys.executable, '-m', 'magcal_node.nodes.magnetometer_driver', '--ros-args',
                 *ros_args]
         for name, value in params.items():
             args += ['-p', f'{name}:={value}']

@@ -20,8 +20,8 @@ except ImportError:  # a source checkout without the workspace installed
 from magcal_node.calibration import fit  # noqa: E402
 from magcal_node.calibration.budget import coil_matrix  # noqa: E402
 from magcal_node.calibration.persistence import load_calibration, save_calibration  # noqa: E402
-from magcal_node.certificate_file import (budget_file_keys, budget_outputs,  # noqa: E402
-                                          load_certificate)
+from magcal_node.ingest.certificate_file import (budget_file_keys, budget_outputs,  # noqa: E402
+                                                 load_certificate)
 from magcal_node.ingest import load_samples  # noqa: E402
 from magcal_node.cli import main  # noqa: E402
 

@@ -29,10 +29,11 @@ LAUNCH_FILES = sorted((PACKAGE / 'launch').glob('*.launch.py'))
 #: The node class each executable runs (checked against its entry point below).
 NODE_CLASSES = {
     ('helmholtz_sim', 'helmholtz_coil'): 'helmholtz_sim.helmholtz_coil:HelmholtzCoil',
-    ('magcal_node', 'magnetometer_driver'): 'magcal_node.magnetometer_driver:MagnetometerDriver',
-    ('magcal_node', 'calibration_node'): 'magcal_node.calibration_node:CalibrationNode',
+    ('magcal_node', 'magnetometer_driver'):
+        'magcal_node.nodes.magnetometer_driver:MagnetometerDriver',
+    ('magcal_node', 'calibration_node'): 'magcal_node.nodes.calibration_node.node:CalibrationNode',
     ('magcal_node', 'magnetometer_corrector'):
-        'magcal_node.magnetometer_corrector:MagnetometerCorrector',
+        'magcal_node.nodes.magnetometer_corrector:MagnetometerCorrector',
 }
 
 

@@ -26,7 +26,7 @@ from magcal_node.ingest import load_samples  # noqa: E402
 from magcal_node.calibration import save_calibration  # noqa: E402
 from magcal_node.cli import main  # noqa: E402
 from magcal_node.report import page  # noqa: E402
-from magcal_node.coverage_map import cell_counts  # noqa: E402
+from magcal_node.display.coverage_map import cell_counts  # noqa: E402
 
 REALDATA = os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(_PACKAGE_ROOT))),
                         'shared', 'realdata')

@@ -21,7 +21,7 @@ import struct
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
-from magcal_node.geomagnetic import igrf_enu
+from magcal_node.field.geomagnetic import igrf_enu
 from magcal_node.ingest.vehicle_log import T_ENU_NED, T_FRD_FLU
 
 SITE = (47.3977, 8.5456, 488.0)

@@ -6,7 +6,7 @@ kept samples against the field's modulus:
 
 - ``reference: field``: a constant modulus, ``field_T`` [T], or IGRF-14 at the site
   (``site_latitude_deg``, ``site_longitude_deg``, ``site_altitude_m``, ``date``; computed once
-  by :func:`magcal_node.reference_field.reference_modulus`, as ``magcal fit --field igrf``
+  by :func:`magcal_node.field.reference_field.reference_modulus`, as ``magcal fit --field igrf``
   does), whose inclination then names the missing directions up/down.
 - ``reference: scalar``: the ``scalar_field`` topic; each kept sample takes the scalar
   reference interpolated at its stamp from :class:`ScalarSeries` (one mean per second, so its
@@ -24,10 +24,10 @@ from typing import Optional
 
 import numpy as np
 
-from .calibration import CalibrationData
-from .calibration.errors import InputDataError, MagcalError
-from .calibration.sample_set import SampleSet
-from .ingest.accumulator import take_frame
+from ..calibration import CalibrationData
+from ..calibration.errors import InputDataError, MagcalError
+from ..calibration.sample_set import SampleSet
+from ..ingest.accumulator import take_frame
 
 #: Wall seconds of readings without any field_command publisher before the coil hint.
 COIL_HINT_AFTER_S = 10.0
@@ -98,8 +98,8 @@ def free_reference(reference: str, field_T: float, latitude_deg: float, longitud
     if reference not in ('field', 'vector'):
         raise MagcalError(f"free mode: reference {reference!r} must be 'field' or 'scalar'")
     if math.isfinite(latitude_deg) and math.isfinite(longitude_deg):
-        from .reference_field import reference_modulus
-        from .geomagnetic import igrf_ned, parse_date, parse_site
+        from ..field.reference_field import reference_modulus
+        from ..field.geomagnetic import igrf_ned, parse_date, parse_site
 
         site = f'{latitude_deg},{longitude_deg},{altitude_m}'
         modulus, note = reference_modulus('igrf', site, date or None)

@@ -4,7 +4,7 @@ A fit in operation's interference terms take their channels from a CSV column (t
 name, or ``--channel NAME=COLUMN``: the channel sampled at each row's ``t``), or from a log
 (``--channels SOURCE``: a rosbag2 bag, a PX4 ULog or an ArduPilot DataFlash log, where each
 term's ``source`` ``TOPIC[:FIELD]`` is read). Either way a row stamped ``t`` takes the
-channel at ``t - tau`` by the corrector's rules (:mod:`magcal_node.regressors`:
+channel at ``t - tau`` by the corrector's rules (:mod:`magcal_node.deploy.regressors`:
 interpolated, the last sample held until ``--regressor-timeout-s``); a channel that is not
 given, stale or missing is taken at its term's reference value, and a warning says so.
 """
@@ -25,8 +25,8 @@ from ..calibration.atomic_file import write_text_atomic
 from ..calibration.errors import InputDataError
 from ..calibration.units import canonical_unit, tesla_per_unit
 from ..calibration.result import CalibrationResult
-from ..correction import Correction, OUTPUT_FRAMES
-from ..regressors import REGRESSOR_TIMEOUT_S, regressor_values
+from ..deploy.correction import Correction, OUTPUT_FRAMES
+from ..deploy.regressors import REGRESSOR_TIMEOUT_S, regressor_values
 from ..ingest.files import check_readable_file
 from ..ingest.sources import CSV_COLUMNS, read_csv_header
 

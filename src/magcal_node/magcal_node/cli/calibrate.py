@@ -27,7 +27,7 @@ from typing import Optional
 from ..calibration import format_summary
 from ..calibration.errors import MagcalError
 from ..calibration.heading import heading_error_deg, heading_noise_deg
-from ..reference_field import add_site_arguments, FIELD_HELP, reference_modulus
+from ..field.reference_field import add_site_arguments, FIELD_HELP, reference_modulus
 from .calibrate_attitude import add_attitude_arguments, run_attitude
 from .live_view import check_topic, commit, Display, enter_pressed, NODE, TOPIC_WAIT_S
 from .ros_graph import (client_node, deferred_interrupts, GraphError, NodeProcess, ros_args,
@@ -83,7 +83,7 @@ def _reference(args: argparse.Namespace) -> tuple[float, Optional[float], Option
     if note is not None:
         import datetime
 
-        from ..geomagnetic import igrf_ned, parse_date, parse_site
+        from ..field.geomagnetic import igrf_ned, parse_date, parse_site
 
         when = (parse_date(args.date) if args.date
                 else datetime.datetime.now(datetime.timezone.utc).date())

@@ -26,7 +26,7 @@ import time
 
 from ..calibration import format_summary, load_calibration
 from ..calibration.errors import MagcalError
-from ..geomagnetic import parse_date, parse_site
+from ..field.geomagnetic import parse_date, parse_site
 from ..ingest.attitude_messages import ATTITUDE_TYPES, BATTERY_STATE, NAV_SAT_FIX, parse_channel
 from ..ingest.attitude_samples import READY
 from .live_view import (cell_directions, check_topic, commit, Display, enter_pressed,
@@ -175,7 +175,7 @@ class _AttitudeDisplay(Display):
         if not self.interactive:
             print(f'{self.line(status)}; next: {turn}', file=sys.stderr, flush=True)
             return
-        from ..coverage_map import coverage_map_text
+        from ..display.coverage_map import coverage_map_text
 
         text = (coverage_map_text(cell_directions(status.coverage_cells)) + '\n'
                 + self.line(status) + f'\nnext: {turn}'

@@ -9,7 +9,7 @@ import sys
 
 from ..calibration import load_calibration
 from ..calibration.atomic_file import write_text_atomic
-from ..export import export, ExportError, FORMATS
+from ..deploy.export import export, ExportError, FORMATS
 
 HELP = ('export a calibration for ArduPilot, PX4, imu_filter_madgwick or the '
         'magnetometer_corrector node')

@@ -12,9 +12,9 @@ from ..calibration import (CalibrationData, CalibrationResult, fit, format_summa
 from ..calibration.budget import Budget
 from ..calibration.errors import InputDataError
 from ..calibration.units import TESLA_PER_UNIT
-from ..certificate_file import budget_outputs, load_certificate
+from ..ingest.certificate_file import budget_outputs, load_certificate
 from ..ingest import load_samples
-from ..reference_field import add_site_arguments, FIELD_HELP, reference_modulus
+from ..field.reference_field import add_site_arguments, FIELD_HELP, reference_modulus
 from . import fit_operation
 
 HELP = 'fit a calibration offline to a CSV file or a recorded bag of raw samples'

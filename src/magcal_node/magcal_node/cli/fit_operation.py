@@ -133,8 +133,8 @@ def cover_readings(reading_time: np.ndarray, attitude_time: np.ndarray, where: s
 
 def field_date(args: argparse.Namespace, log, time_s: np.ndarray) -> tuple[datetime.date, str]:
     """Return (date of the IGRF evaluation, where it came from)."""
-    from ..geomagnetic import parse_date
-    from ..reference_field import stamp_date
+    from ..field.geomagnetic import parse_date
+    from ..field.reference_field import stamp_date
 
     if args.date is not None:
         try:
@@ -154,7 +154,7 @@ def field_date(args: argparse.Namespace, log, time_s: np.ndarray) -> tuple[datet
 def field_at_readings(args: argparse.Namespace, log, time_s: np.ndarray,
                       date: datetime.date) -> tuple[np.ndarray, str]:
     """Return (IGRF-14 ENU field (N, 3) [T] at each reading, where it was evaluated)."""
-    from ..geomagnetic import igrf_enu, parse_site
+    from ..field.geomagnetic import igrf_enu, parse_site
     from ..ingest.vehicle_log import position
 
     if args.site is not None:

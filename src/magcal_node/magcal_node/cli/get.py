@@ -35,7 +35,7 @@ def run(args: argparse.Namespace) -> int:
     """Call the service and print the answer; return 0 exactly when it succeeded."""
     from magcal_msgs.srv import GetCalibration
 
-    from ..ros_conversions import calibration_from_msg
+    from ..ros.conversions import calibration_from_msg
 
     name = service_name(args.namespace, args.node)
     with client_node('magcal_get') as node:

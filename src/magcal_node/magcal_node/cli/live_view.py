@@ -15,7 +15,7 @@ import time
 import numpy as np
 
 from ..calibration.errors import MagcalError
-from ..coverage_map import AZIMUTH_EDGES_DEG, coverage_map_text, Z_EDGES
+from ..display.coverage_map import AZIMUTH_EDGES_DEG, coverage_map_text, Z_EDGES
 from .ros_graph import call_service, NodeProcess, spin_for
 
 MAGNETIC_FIELD = 'sensor_msgs/msg/MagneticField'
@@ -113,7 +113,7 @@ def commit(node, proc: NodeProcess, ns: str, out: pathlib.Path):
     """Fit and commit through ~/get_calibration, save the YAML; return (result, saved)."""
     from magcal_msgs.srv import GetCalibration, SaveCalibration
 
-    from ..ros_conversions import calibration_from_msg
+    from ..ros.conversions import calibration_from_msg
 
     response = call_service(node, GetCalibration, f'{ns}/{NODE}/get_calibration',
                             GetCalibration.Request(refit=True), timeout=120.0)

@@ -62,7 +62,7 @@ def run(args: argparse.Namespace) -> int:
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.signals import SignalHandlerOptions
 
-    from ..bag_recorder import BagRecorder
+    from ..nodes.bag_recorder import BagRecorder
 
     if args.duration is not None and not args.duration > 0:
         raise MagcalError(f'--duration must be positive, got {args.duration}')

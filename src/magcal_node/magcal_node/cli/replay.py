@@ -2,7 +2,7 @@
 
 Starts a calibration node as a child process (``--target NODE`` uses a running one instead,
 after resetting it), plays the bag into it over DDS (``--rate R`` scales the recorded timing;
-``--rate 0`` is flow-controlled and lossless, see :mod:`magcal_node.bag_player`), asks the
+``--rate 0`` is flow-controlled and lossless, see :mod:`magcal_node.nodes.bag_player`), asks the
 node's ``~/get_calibration`` and prints the result (``--json``: the same JSON object as
 ``magcal fit --json``). The node runs on wall time (``use_sim_time`` false): the calibration
 only uses the messages' header stamps, so no ``/clock`` is needed. Exit status 0 when the fit
@@ -95,8 +95,8 @@ def run(args: argparse.Namespace) -> int:
 
     from magcal_msgs.srv import GetCalibration
 
-    from ..bag_player import BagPlayer, default_topics, discover_topics
-    from ..ros_conversions import calibration_from_msg
+    from ..nodes.bag_player import BagPlayer, default_topics, discover_topics
+    from ..ros.conversions import calibration_from_msg
 
     if args.rate < 0:
         raise MagcalError(f'--rate must be >= 0, got {args.rate}')

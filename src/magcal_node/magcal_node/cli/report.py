@@ -12,7 +12,7 @@ from ..calibration import load_calibration, METHODS, MODELS
 from ..calibration.errors import MagcalError
 from ..calibration.units import TESLA_PER_UNIT
 from .fit import load_and_fit, load_file
-from ..reference_field import add_site_arguments, FIELD_HELP, reference_modulus
+from ..field.reference_field import add_site_arguments, FIELD_HELP, reference_modulus
 
 HELP = 'write PNG figures and an HTML page (index.html) of a calibration of a file'
 

@@ -31,8 +31,8 @@ import numpy as np
 
 from ..calibration import format_summary
 from ..calibration.errors import MagcalError
-from ..certificate_file import budget_outputs
-from ..coverage_map import coverage_map_text
+from ..ingest.certificate_file import budget_outputs
+from ..display.coverage_map import coverage_map_text
 from .ros_graph import (call_service, client_node, deferred_interrupts, GraphError, Link,
                         NodeProcess, ros_args, service_available, spin_for, spin_until,
                         stop_all, wait_for_links, wait_for_readings)
@@ -355,7 +355,7 @@ def _drive(session: _Session) -> int:
     from magcal_msgs.srv import GetCalibration, SaveCalibration
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
-    from ..ros_conversions import calibration_from_msg
+    from ..ros.conversions import calibration_from_msg
 
     args = session.args
     deadline = time.monotonic() + args.timeout

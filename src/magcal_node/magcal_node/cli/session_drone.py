@@ -116,7 +116,7 @@ def default_sensor_config() -> pathlib.Path:
 
 def validate(args: argparse.Namespace) -> None:
     """Check the drone scenario's options (MagcalError naming the bad one)."""
-    from ..geomagnetic import DEFAULT_SITE, parse_date, parse_site
+    from ..field.geomagnetic import DEFAULT_SITE, parse_date, parse_site
 
     try:
         args.site_value = parse_site(args.site) if args.site else DEFAULT_SITE

@@ -244,7 +244,7 @@ class Collector:
         from rclpy.qos import QoSProfile, ReliabilityPolicy
         from std_msgs.msg import UInt64
 
-        from ..bag_recorder import message_class
+        from ..nodes.bag_recorder import message_class
         from ..ingest.orbit_streams import ORBIT_TOPICS
 
         self.node = node
@@ -265,7 +265,7 @@ class Collector:
 
     def add_bag_topics(self) -> None:
         """Declare the topics in the bag with their publishers' offered QoS."""
-        from ..bag_recorder import _rosbags_qos
+        from ..nodes.bag_recorder import _rosbags_qos
 
         for topic, msgtype in self._types.items():
             offered = [i.qos_profile for i in self.node.get_publishers_info_by_topic(topic)]
@@ -402,7 +402,7 @@ def _replay(args: argparse.Namespace, domain: int):
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.qos import QoSProfile, ReliabilityPolicy
 
-    from ..bag_recorder import message_class
+    from ..nodes.bag_recorder import message_class
     from ..ingest.orbit_streams import MAG, ORBIT_TOPICS, orbit_data, read_orbit_messages
     from .ros_graph import client_node, deferred_interrupts
 

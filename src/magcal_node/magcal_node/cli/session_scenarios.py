@@ -12,7 +12,7 @@ import pathlib
 from ..calibration import METHODS, MODELS
 from ..calibration.errors import MagcalError
 from ..calibration.units import parse_field
-from ..certificate_file import load_certificate
+from ..ingest.certificate_file import load_certificate
 from .fit import add_certificate_argument
 
 SCENARIOS = ('helmholtz', 'orsted', 'tumble', 'drone', 'orbit')
@@ -139,7 +139,7 @@ def parse_plateaus(text: str) -> tuple[list[float], list[float]]:
 
 def _validate_orsted(args: argparse.Namespace) -> float:
     """Check the Ørsted options; return the constant reference modulus [T] (0: scalar)."""
-    from ..geomagnetic import DEFAULT_SITE, igrf_modulus, parse_date, parse_site
+    from ..field.geomagnetic import DEFAULT_SITE, igrf_modulus, parse_date, parse_site
 
     try:
         args.site_value = parse_site(args.site) if args.site else DEFAULT_SITE

@@ -42,7 +42,7 @@ CALIBRATE_GRACE_S = 5.0
 
 def validate(args: argparse.Namespace) -> None:
     """Check the tumble scenario's options (MagcalError naming the bad one)."""
-    from ..geomagnetic import DEFAULT_SITE, parse_date, parse_site
+    from ..field.geomagnetic import DEFAULT_SITE, parse_date, parse_site
 
     try:
         args.site_value = parse_site(args.site) if args.site else DEFAULT_SITE

@@ -20,7 +20,7 @@ by ``σ_T^2 (dy/dT)(dy/dT)^T`` with ``σ_T`` the stated temperature uncertainty.
 
 Interference (a fit in operation, ``result.interference``): the model is applied to
 ``raw - sum_k c_k u_k(t - tau_k)``, the channels' values given per reading
-(:mod:`magcal_node.regressors` finds them at ``t - tau_k``). ``P`` then covers the
+(:mod:`magcal_node.deploy.regressors` finds them at ``t - tau_k``). ``P`` then covers the
 coefficients ``c_<name>_x/y/z`` and the delays ``tau_<name>`` too, with
 ``dy/dc_k = -G u_k`` and ``dy/dtau_k = G c_k du_k/dt`` (``G = dy/draw``). A channel that is
 stale or missing is taken at its term's ``reference_value`` and the covariance grows by
@@ -37,13 +37,13 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy import linalg
 
-from .calibration.errors import MagcalError
-from .calibration.frames import polar_split
-from .calibration.geometry import nonorthogonality_matrix
-from .calibration.models import (is_orsted, LINEAR12_NAMES, nonorthogonality_derivative,
-                                 orsted_calibrate_jacobian, orsted_full, orsted_matrix,
-                                 OrstedInputs)
-from .calibration.result import CalibrationResult
+from ..calibration.errors import MagcalError
+from ..calibration.frames import polar_split
+from ..calibration.geometry import nonorthogonality_matrix
+from ..calibration.models import (is_orsted, LINEAR12_NAMES, nonorthogonality_derivative,
+                                  orsted_calibrate_jacobian, orsted_full, orsted_matrix,
+                                  OrstedInputs)
+from ..calibration.result import CalibrationResult
 from .regressors import LatestRegressors
 
 #: The output frames a correction can give.

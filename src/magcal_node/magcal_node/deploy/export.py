@@ -54,13 +54,13 @@ from scipy import optimize
 from scipy.spatial.transform import Rotation
 import yaml
 
-from .calibration import CalibrationResult
-from .calibration.errors import MagcalError
-from .calibration.frames import polar_split
-from .calibration.models import LINEAR12_NAMES, ORSTED_STATIC
-from .calibration.interference import InterferenceTerm
-from .calibration.orientations import (angle_between, ARDUPILOT_ROTATIONS, nearest_rotation,
-                                       PX4_ROTATIONS, rotation_matrix)
+from ..calibration import CalibrationResult
+from ..calibration.errors import MagcalError
+from ..calibration.frames import polar_split
+from ..calibration.models import LINEAR12_NAMES, ORSTED_STATIC
+from ..calibration.interference import InterferenceTerm
+from ..calibration.orientations import (angle_between, ARDUPILOT_ROTATIONS, nearest_rotation,
+                                        PX4_ROTATIONS, rotation_matrix)
 from .correction import VECTOR_METHODS
 
 FORMATS = ('ardupilot', 'px4', 'madgwick', 'ros-params')

@@ -12,7 +12,7 @@ its channel at ``t - tau`` (the term's delay): linear interpolation between the 
 either side, the latest sample held after the last one. The channel is *stale* there when
 the latest sample at or before ``t - tau`` is more than ``timeout_s`` older, and *missing*
 when there is none: the corrector then takes the term's ``reference_value`` and widens the
-covariance (:mod:`magcal_node.correction`).
+covariance (:mod:`magcal_node.deploy.correction`).
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ from typing import Any, Optional, Sequence
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .calibration.errors import MagcalError
+from ..calibration.errors import MagcalError
 
 #: Default: a channel whose latest sample is this much [s] older than the instant a reading
 #: needs it for is stale.

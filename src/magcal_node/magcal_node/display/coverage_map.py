@@ -23,7 +23,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .calibration.robust import direction_cells
+from ..calibration.robust import direction_cells
 
 #: Number of bands (rows, uniform in z) and azimuth sectors (columns) of the grid.
 N_BANDS = 6

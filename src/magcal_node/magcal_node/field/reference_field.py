@@ -15,8 +15,8 @@ from typing import Optional
 
 import numpy as np
 
-from .calibration.errors import MagcalError
-from .calibration.units import parse_field
+from ..calibration.errors import MagcalError
+from ..calibration.units import parse_field
 
 #: Header stamps after this [s since 1970] are read as wall-clock time (2000-01-01 UTC).
 EPOCH_STAMPS_FROM_S = 946684800.0

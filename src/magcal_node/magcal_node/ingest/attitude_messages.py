@@ -23,7 +23,7 @@ import math
 from typing import Any, Callable, Optional
 
 from ..calibration.interference import channel_name
-from ..regressors import field_value, parse_source, RegressorSourceError
+from ..deploy.regressors import field_value, parse_source, RegressorSourceError
 from .errors import SourceError
 
 IMU = 'sensor_msgs/msg/Imu'
@@ -120,7 +120,7 @@ class Channel:
     def value_of(self, msg) -> float:
         """Return the channel's value in ``msg`` (NaN when the field is not a number).
 
-        The corrector's reading of a field (:func:`magcal_node.regressors.field_value`).
+        The corrector's reading of a field (:func:`magcal_node.deploy.regressors.field_value`).
         """
         try:
             return field_value(msg, self.field)
@@ -132,7 +132,7 @@ def parse_channel(text: str) -> Channel:
     """Return the channel of ``TOPIC`` (a BatteryState's current) or ``TOPIC:FIELD``.
 
     Raise :class:`SourceError` (one line) for a source that is no ``TOPIC[:FIELD]``
-    (:func:`magcal_node.regressors.parse_source`, the corrector's rule).
+    (:func:`magcal_node.deploy.regressors.parse_source`, the corrector's rule).
     """
     spec = str(text).strip()
     _, sep, given = spec.partition(':')

@@ -1,7 +1,7 @@
 """The calibration node's attitude mode (``reference: attitude``), without ROS.
 
 A vehicle in operation knows its attitude (an AHRS or EKF orientation) and where it is (GPS,
-or a site): the field model (IGRF-14, :mod:`magcal_node.geomagnetic`) rotated by the
+or a site): the field model (IGRF-14, :mod:`magcal_node.field.geomagnetic`) rotated by the
 attitude into the body frame is then the reference vector of every reading, and the
 vehicle's own currents are regressor channels of the model (issue 28)::
 
@@ -35,8 +35,8 @@ from scipy.spatial.transform import Rotation
 from ..calibration.errors import InputDataError
 from ..calibration.interference import Regressor
 from ..calibration.robust import direction_cells
-from ..geomagnetic import igrf_enu, Site
-from ..reference_field import stamp_date
+from ..field.geomagnetic import igrf_enu, Site
+from ..field.reference_field import stamp_date
 from .accumulator import take_frame
 from .attitude_messages import Channel
 
@@ -287,7 +287,7 @@ class AttitudeSamples:
                    ) -> NDArray[np.float64]:
         """Return IGRF-14 at positions (N,) in ENU [T] (N, 3), as ``magcal fit`` has it.
 
-        :func:`magcal_node.geomagnetic.igrf_enu` (one evaluation per cell of its grid): the
+        :func:`magcal_node.field.geomagnetic.igrf_enu` (one evaluation per cell of its grid): the
         live fit and the offline fit of its bag then have the same field to the last digit.
         """
         return igrf_enu(latitude, longitude, altitude, self.date)

@@ -14,13 +14,13 @@ from typing import Any, Optional
 import numpy as np
 import yaml
 
-from .calibration import CalibrationData, CalibrationResult
-from .calibration.budget import Budget, build_budget
-from .calibration.result import relative_note
-from .calibration.summary import derived_budget, labelled_quantities
-from .calibration.certificate import Certificate, certificate_from_mapping
-from .ingest.files import check_readable_file
-from .calibration.errors import CertificateError, InputDataError
+from ..calibration import CalibrationData, CalibrationResult
+from ..calibration.budget import Budget, build_budget
+from ..calibration.result import relative_note
+from ..calibration.summary import derived_budget, labelled_quantities
+from ..calibration.certificate import Certificate, certificate_from_mapping
+from .files import check_readable_file
+from ..calibration.errors import CertificateError, InputDataError
 
 
 def load_certificate(path: str | os.PathLike) -> Certificate:

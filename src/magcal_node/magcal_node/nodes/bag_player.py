@@ -34,10 +34,10 @@ from typing import Callable, Optional
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from .bag_recorder import message_class
-from .calibration.errors import MagcalError
-from .ingest.accumulator import StepAccumulator
-from .ingest.bags import (FIELD_COMMAND, MAGNETIC_FIELD, SCALAR_FIELD, TEMPERATURE, Recording,
-                          RecordingFeeder)
+from ..calibration.errors import MagcalError
+from ..ingest.accumulator import StepAccumulator
+from ..ingest.bags import (FIELD_COMMAND, MAGNETIC_FIELD, SCALAR_FIELD, TEMPERATURE, Recording,
+                           RecordingFeeder)
 
 #: Readings the player may be ahead of the node at rate 0 (the node's reliable history of
 #: readings holds 100 000; a DDS shared-memory segment a few thousand).

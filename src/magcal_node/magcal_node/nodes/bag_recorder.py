@@ -18,8 +18,8 @@ from typing import Callable, Optional, Sequence
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from .ingest.bags import CALIBRATED_SUFFIX, RECORDED_TYPES, BagWriter
-from .ingest.errors import BagError
+from ..ingest.bags import CALIBRATED_SUFFIX, RECORDED_TYPES, BagWriter
+from ..ingest.errors import BagError
 
 #: History depth of the recorder's subscriptions: room for bursts while the bag is written.
 DEPTH = 1000

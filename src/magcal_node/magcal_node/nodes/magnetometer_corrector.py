@@ -1,6 +1,6 @@
 """ROS 2 node ``magnetometer_corrector``: a saved calibration applied to the live stream.
 
-What a robot runs every day. The math is :mod:`magcal_node.correction` (shared with the
+What a robot runs every day. The math is :mod:`magcal_node.deploy.correction` (shared with the
 calibration node and ``magcal apply``); this is the plumbing.
 
 - parameter ``calibration_file`` (read at start-up; a missing, malformed or unusable file is
@@ -19,7 +19,7 @@ calibration node and ``magcal apply``); this is the plumbing.
   subscribed once the graph shows the topic's type: a numeric field of any message type
   installed here (``[i]`` indexes an array, dots a nested message), stamped by its header
   (a message without one by this node's clock on arrival). Buffered; a reading stamped ``t``
-  takes it at ``t - tau`` (:mod:`magcal_node.regressors`). A channel stale by more than
+  takes it at ``t - tau`` (:mod:`magcal_node.deploy.regressors`). A channel stale by more than
   ``regressor_timeout_s`` or missing is taken at the term's reference value with a widened
   covariance, and ``/diagnostics`` says so (WARN), as for a stale temperature.
 - out ``magnetic_field/calibrated`` (sensor_msgs/MagneticField, reliable): corrected field
@@ -50,16 +50,17 @@ from sensor_msgs.msg import MagneticField, Temperature
 
 from magcal_msgs.srv import LoadCalibration
 
-from .calibration.errors import MagcalError
-from .calibration.persistence import load_calibration
-from .correction import (correct_stream, Correction, CorrectionError, LatestTemperatures,
-                         OUTPUT_FRAMES, TEMPERATURE_STD_C, TEMPERATURE_TIMEOUT_S, TEMPERATURES)
-from .diagnostics import age_s, describe_age, DiagnosticsPublisher, ERROR, OK, WARN
-from .node_main import batch_subscription, descriptor, run_node
-from .ingest.messages import stamp_to_seconds
-from .regressors import (field_value, LatestRegressors, parse_source, REGRESSOR_TIMEOUT_S,
-                         RegressorSourceError)
-from .ros_conversions import field_msg, field_readings
+from ..calibration.errors import MagcalError
+from ..calibration.persistence import load_calibration
+from ..deploy.correction import (correct_stream, Correction, CorrectionError, LatestTemperatures,
+                                 OUTPUT_FRAMES, TEMPERATURE_STD_C, TEMPERATURE_TIMEOUT_S,
+                                 TEMPERATURES)
+from ..ros.diagnostics import age_s, describe_age, DiagnosticsPublisher, ERROR, OK, WARN
+from ..ros.node_support import batch_subscription, descriptor, run_node
+from ..ingest.messages import stamp_to_seconds
+from ..deploy.regressors import (field_value, LatestRegressors, parse_source, REGRESSOR_TIMEOUT_S,
+                                 RegressorSourceError)
+from ..ros.conversions import field_msg, field_readings
 
 #: History of the reliable subscriptions and of the corrected stream [messages].
 RELIABLE_DEPTH = 1000
@@ -247,7 +248,10 @@ class MagnetometerCorrector(Node):
                                       msg.temperature)
 
     def _on_readings(self, msgs: list) -> None:
-        """Correct a batch of readings (see :func:`~magcal_node.node_main.batch_subscription`)."""
+        """Correct a batch of readings.
+
+        See :func:`~magcal_node.ros.node_support.batch_subscription`.
+        """
         stamps, raw, covariance = field_readings(msgs)
         correction = self._in_use.correction
         expected = correction.result.frame_id

@@ -1,7 +1,7 @@
 """ROS 2 node ``magnetometer_driver``: a three-axis magnetometer, simulated or on a serial port.
 
-Thin plumbing: the sensor physics is :mod:`magcal_node.sensor_model`, the line protocol
-:mod:`magcal_node.serial_protocol` and the port handling :mod:`magcal_node.serial_port`.
+Thin plumbing: the sensor physics is :mod:`magcal_node.sensor.model`, the line protocol
+:mod:`magcal_node.serial.protocol` and the port handling :mod:`magcal_node.serial.port`.
 
 Published topics (both backends), QoS ``qos_profile_sensor_data`` (best effort, keep last 5)
 or, with ``reliable:=true``, reliable keep-last 100 000 (lossless only if the subscriber asks for
@@ -22,7 +22,7 @@ QoS (keep last 5) lost 2-12 % of the samples, one with best effort and keep last
 ``backend:=sim`` subscribes ``sim/produced_field`` (geometry_msgs/Vector3Stamped, reliable,
 depth 1000, from ``helmholtz_coil``) and samples it on a sim-time grid: the sample at
 ``k / rate_hz`` holds the latest produced field stamped at or before it
-(:class:`~magcal_node.sensor_model.SampleGrid`), goes through the sensor model at that sim
+(:class:`~magcal_node.sensor.model.SampleGrid`), goes through the sensor model at that sim
 time and is stamped with it. Sampling is driven by the produced field's stamps, not by a
 timer, so no sample is late or doubled when /clock arrives irregularly; where produced fields
 were lost (an overloaded machine) the samples in the gap are left out, never filled with a
@@ -31,7 +31,7 @@ chamber (``rotating_platform``) drives them through ``sim/chamber_temperature``
 (sensor_msgs/Temperature, reliable, transient local): each message sets the air of the zone
 named by its frame_id (``sensor`` or ``electronics``) from its stamp on, and that zone's
 temperature follows it with the sensor config's time constant
-(:meth:`~magcal_node.sensor_model.SensorModel.set_chamber`). Run with
+(:meth:`~magcal_node.sensor.model.SensorModel.set_chamber`). Run with
 ``use_sim_time:=true``. The ``rng_seed`` parameter, when not -1, replaces the sensor config's
 rng_seed (one config, several noise realisations).
 
@@ -59,12 +59,12 @@ from rclpy.qos import (DurabilityPolicy, qos_profile_sensor_data, QoSProfile,
 from rclpy.time import Time
 from sensor_msgs.msg import MagneticField, Temperature
 
-from .calibration.errors import MagcalError
-from .diagnostics import DiagnosticsPublisher
-from .sensor_model import load_sensor_config, SampleGrid, SensorModel
-from .serial_port import SerialLineReader
-from .serial_protocol import ExponentialBackoff, LineFormat, LineParseError
-from .node_main import batch_subscription, declare_table, run_node
+from ..calibration.errors import MagcalError
+from ..ros.diagnostics import DiagnosticsPublisher
+from ..sensor.model import load_sensor_config, SampleGrid, SensorModel
+from ..serial.port import SerialLineReader
+from ..serial.protocol import ExponentialBackoff, LineFormat, LineParseError
+from ..ros.node_support import batch_subscription, declare_table, run_node
 
 BACKENDS = ('sim', 'serial')
 
@@ -134,7 +134,7 @@ class MagnetometerDriver(Node):
              'No sample for this long [s, wall] is stale data on /diagnostics.',
              (0.001, 3600.0)),
             ('sensor_config', '',
-             "sim: sensor YAML file (magcal_node/sensor_model.py keys); '' for the built-in "
+             "sim: sensor YAML file (magcal_node/sensor/model.py keys); '' for the built-in "
              'LEMI-011B-class defaults (= config/sensor_lemi011b.yaml).'),
             ('rng_seed', -1,
              "sim: RNG seed of the sensor noise; -1 keeps the sensor config's rng_seed.",
@@ -252,7 +252,7 @@ class SimBackend:
         # A deep reader history: DDS acknowledges a sample once it is in the history, so a
         # burst waits there for this (Python) callback instead of being overwritten, which
         # would leave a gap of samples (counted as lost input) on a loaded machine.
-        # In batches (node_main.batch_subscription): one executor wake-up per produced field
+        # In batches (ros.node_support.batch_subscription): one executor wake-up per produced field
         # cost more than the field itself, and at the coil's 1000 fields per wall second (10x)
         # the driver fell behind and the whole session waited for it.
         batch_subscription(node, Vector3Stamped, 'sim/produced_field', self._on_fields,

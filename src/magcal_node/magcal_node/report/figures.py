@@ -17,7 +17,7 @@ from matplotlib.lines import Line2D
 import numpy as np
 from numpy.typing import NDArray
 
-from .. import coverage_map
+from ..display import coverage_map
 from ..calibration import CalibrationData, CalibrationResult
 from ..calibration.robust import robust_scale
 from .analysis import correlation_matrix, NT, Residuals, UT

@@ -13,7 +13,7 @@ from typing import Sequence
 import numpy as np
 from numpy.typing import NDArray
 
-from .calibration import CalibrationResult
+from ..calibration import CalibrationResult
 
 
 def vector3_to_array(vector) -> NDArray[np.float64]:

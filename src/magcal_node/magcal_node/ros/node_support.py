@@ -20,7 +20,7 @@ from rclpy.qos import QoSProfile
 from rclpy.signals import install_signal_handlers, SignalHandlerOptions
 from rclpy.subscription import Subscription
 
-from .calibration.errors import MagcalError
+from ..calibration.errors import MagcalError
 
 #: Most messages one callback of a :func:`batch_subscription` takes after the one it was given.
 BATCH_MAX = 100

@@ -67,8 +67,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 import yaml
 
-from .calibration.errors import MagcalError
-from .calibration.geometry import nonorthogonality_matrix, rotation_matrix_zyx
+from ..calibration.errors import MagcalError
+from ..calibration.geometry import nonorthogonality_matrix, rotation_matrix_zyx
 
 Vector3 = tuple[float, float, float]
 

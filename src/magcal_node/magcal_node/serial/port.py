@@ -3,7 +3,7 @@ r"""A serial port read line by line in a background thread, reopened when it goe
 No ROS here: the driver node gives callbacks. The thread owns the port:
 
 - it opens ``port`` (a device or a stable symlink to one) with pyserial; when that fails it
-  waits :class:`~magcal_node.serial_protocol.ExponentialBackoff` delays (doubling, capped) and
+  waits :class:`~magcal_node.serial.protocol.ExponentialBackoff` delays (doubling, capped) and
   tries again, for ever, until :meth:`SerialLineReader.stop`;
 - it reads whatever bytes have arrived (``timeout`` bounds each wait, so a stop is seen
   within it), splits them on ``\n`` and hands every complete line to ``on_line`` as bytes
@@ -24,7 +24,7 @@ from typing import Callable
 
 import serial
 
-from .serial_protocol import ExponentialBackoff
+from .protocol import ExponentialBackoff
 
 LineCallback = Callable[[bytes], None]
 EventCallback = Callable[[str, str], None]

@@ -26,8 +26,8 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
-from .calibration.errors import InputDataError
-from .calibration.units import canonical_unit, tesla_per_unit
+from ..calibration.errors import InputDataError
+from ..calibration.units import canonical_unit, tesla_per_unit
 
 #: The names a ``fields`` entry may have.
 FIELD_NAMES = ('bx', 'by', 'bz', 'temp_sensor', 'temp_electronics', 'skip')

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from magcal_node.calibration import fit, MagcalError
-from magcal_node.free_mode import (CoilWatch, free_reference, FreeReference, FreeSamples,
-                                   ScalarSeries)
+from magcal_node.calibrator.free_mode import (CoilWatch, free_reference, FreeReference,
+                                              FreeSamples, ScalarSeries)
 from magcal_node.ingest.journal import JournalWriter, read_journal, replay
 
 NAN = math.nan

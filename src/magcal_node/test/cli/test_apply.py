@@ -109,7 +109,7 @@ def test_the_channel_of_a_bag_topic_is_read_by_its_source(tmp_path, calibration,
     from magcal_node.ingest.vehicle_bag import write_vehicle_bag
     from magcal_node.ingest.vehicle_log import scalar
     from magcal_node.ingest.vehicle_sources import open_vehicle_log
-    from magcal_node.regressors import regressor_values
+    from magcal_node.deploy.regressors import regressor_values
 
     path, result = calibration
     (term,) = result.interference

@@ -17,7 +17,7 @@ from scipy.spatial.transform import Rotation
 
 from magcal_node.calibration import CalibrationData, fit
 from magcal_node.calibration.frames import polar_split
-from magcal_node.correction import Correction, CorrectionError
+from magcal_node.deploy.correction import Correction, CorrectionError
 
 FIELD_T = 50e-6
 DRAWS = 20000
@@ -203,7 +203,7 @@ def test_unusable_calibrations_are_refused_saying_why(change, frame, fragment):
 
 def test_a_stream_batch_is_corrected_as_each_reading_with_its_fresh_temperatures(
         orsted_calibration):
-    from magcal_node.correction import correct_stream, LatestTemperatures
+    from magcal_node.deploy.correction import correct_stream, LatestTemperatures
 
     correction = Correction(orsted_calibration, 'sensor')
     rng = np.random.default_rng(3)

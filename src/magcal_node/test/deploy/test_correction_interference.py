@@ -4,7 +4,7 @@ The field is checked against the model written out (``M (raw - b - c u(t - tau))
 against ``CalibrationResult.calibrate(regressors=)``; the covariance against seeded Monte
 Carlo runs that draw every parameter (the coefficients and the delay too), the readings'
 noise and, for a missing channel, its value about the reference value; the channel's
-values against :mod:`magcal_node.regressors`' rules.
+values against :mod:`magcal_node.deploy.regressors`' rules.
 """
 
 from __future__ import annotations
@@ -16,10 +16,10 @@ from numpy.testing import assert_allclose
 import pytest
 
 from magcal_node.calibration.frames import polar_split
-from magcal_node.correction import correct_stream, Correction, CorrectionError, \
+from magcal_node.deploy.correction import correct_stream, Correction, CorrectionError, \
     LatestTemperatures
-from magcal_node.regressors import (field_value, LatestRegressors, parse_source,
-                                    regressor_values, RegressorSourceError)
+from magcal_node.deploy.regressors import (field_value, LatestRegressors, parse_source,
+                                           regressor_values, RegressorSourceError)
 
 DRAWS = 20000
 SIGMA_T2 = 4e-18

@@ -16,7 +16,7 @@ from magcal_node.calibration import CalibrationData, fit, load_calibration, save
 from magcal_node.calibration.frames import polar_split
 from magcal_node.cli import main as magcal
 from magcal_node.calibration.orientations import rotation_matrix
-from magcal_node.export import export, ExportError, heading_error_deg
+from magcal_node.deploy.export import export, ExportError, heading_error_deg
 
 SOFT = np.array([[1.004, 0.002, -0.001], [0.002, 0.997, 0.0015], [-0.001, 0.0015, 1.001]])
 OFFSET = np.array([1.2e-6, -2.3e-6, 0.4e-6])

@@ -8,14 +8,14 @@ import sys
 import numpy as np
 import pytest
 
-_PACKAGE_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+_PACKAGE_ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 try:
     import magcal_node  # noqa: F401
 except ImportError:  # a source checkout without the workspace installed
     sys.path.insert(0, _PACKAGE_ROOT)
 
 from magcal_node.calibration.robust import coverage, direction_cells  # noqa: E402
-from magcal_node.coverage_map import cell_counts, coverage_map_text  # noqa: E402
+from magcal_node.display.coverage_map import cell_counts, coverage_map_text  # noqa: E402
 
 
 def _fibonacci(n):

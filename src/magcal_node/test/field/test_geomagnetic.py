@@ -8,7 +8,7 @@ import numpy as np
 from numpy.testing import assert_allclose
 import pytest
 
-from magcal_node.geomagnetic import igrf_enu, igrf_ned, IGRF_GRID_DEG, Site
+from magcal_node.field.geomagnetic import igrf_enu, igrf_ned, IGRF_GRID_DEG, Site
 
 DATE = datetime.date(2025, 6, 1)
 

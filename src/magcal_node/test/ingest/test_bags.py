@@ -18,7 +18,7 @@ from magcal_node.calibration import fit
 from magcal_node.ingest import load_samples
 from magcal_node.cli import main
 from magcal_node.ingest.messages import field_command_event, stamp_to_seconds
-from magcal_node.ros_conversions import vector3_to_array
+from magcal_node.ros.conversions import vector3_to_array
 from magcal_node.ingest.accumulator import StepAccumulator
 
 REPO = pathlib.Path(__file__).resolve().parents[4]

@@ -10,7 +10,7 @@ from numpy.testing import assert_allclose, assert_array_equal
 import pytest
 from scipy.spatial.transform import Rotation
 
-from magcal_node.geomagnetic import igrf_enu
+from magcal_node.field.geomagnetic import igrf_enu
 from magcal_node.ingest.vehicle_log import (
     attitude, AttitudeError, enu_flu_from_euler_ned, enu_flu_from_ned_frd, enu_yaw_deg,
     LogTopicError, magnetometer, position, scalar)

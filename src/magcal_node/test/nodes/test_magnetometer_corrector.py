@@ -20,8 +20,8 @@ from scipy.spatial.transform import Rotation
 
 from magcal_node.calibration import CalibrationData, fit, load_calibration, save_calibration
 from magcal_node.cli import main as magcal
-from magcal_node.correction import Correction
-from magcal_node.regressors import regressor_values
+from magcal_node.deploy.correction import Correction
+from magcal_node.deploy.regressors import regressor_values
 
 pytestmark = pytest.mark.ros
 
@@ -67,7 +67,7 @@ class Graph:
     def corrector(self, namespace: str, **params):
         from rclpy.parameter import Parameter
 
-        from magcal_node.magnetometer_corrector import MagnetometerCorrector
+        from magcal_node.nodes.magnetometer_corrector import MagnetometerCorrector
 
         node = MagnetometerCorrector(
             context=self.context, namespace=namespace,
@@ -249,7 +249,7 @@ def test_a_bad_configuration_is_one_line_and_exit_1(params, fragment, tmp_path, 
     save_calibration(path, dataclasses.replace(mounted_fit(), reference_frame_id=''))
     if 'calibration_file' not in params and 'not set' not in fragment:
         params = {**params, 'calibration_file': str(path)}
-    out = subprocess.run([sys.executable, '-m', 'magcal_node.magnetometer_corrector',
+    out = subprocess.run([sys.executable, '-m', 'magcal_node.nodes.magnetometer_corrector',
                           *ros_args('magnetometer_corrector', params=params)],
                          capture_output=True, text=True, timeout=120,
                          # this process's own domain (locked), not one drawn from the pid

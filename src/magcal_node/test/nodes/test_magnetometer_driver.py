@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from dataclasses import replace
 
-from magcal_node.sensor_model import SampleGrid, SensorConfig, SensorModel
+from magcal_node.sensor.model import SampleGrid, SensorConfig, SensorModel
 import numpy as np
 from numpy.testing import assert_allclose
 import pytest

@@ -5,8 +5,8 @@ from __future__ import annotations
 import dataclasses
 import datetime
 
-from magcal_node.diagnostics import (age_s, calibration_node_status, describe_age, ERROR, OK,
-                                     WARN)
+from magcal_node.ros.diagnostics import (age_s, calibration_node_status, describe_age, ERROR, OK,
+                                         WARN)
 
 
 @dataclasses.dataclass

@@ -1,4 +1,4 @@
-"""node_main.declare_table: every row of a table becomes a parameter with its descriptor."""
+"""ros.node_support.declare_table: every row of a table becomes a parameter with its descriptor."""
 
 from __future__ import annotations
 
@@ -29,7 +29,7 @@ def node(run_domain):
 
 
 def test_every_row_gets_its_default_description_range_and_read_only_flag(node):
-    from magcal_node.node_main import declare_table
+    from magcal_node.ros.node_support import declare_table
 
     get = declare_table(node, TABLE)
     names = [row[0] for row in TABLE]
@@ -51,7 +51,7 @@ def test_every_row_gets_its_default_description_range_and_read_only_flag(node):
 def test_a_read_only_parameter_refuses_a_change_and_a_writable_one_takes_it(node):
     from rclpy.parameter import Parameter
 
-    from magcal_node.node_main import declare_table
+    from magcal_node.ros.node_support import declare_table
 
     get = declare_table(node, TABLE)
     refused, taken = node.set_parameters([Parameter('rate_hz', value=5.0),
@@ -67,7 +67,7 @@ def test_a_stop_signal_while_a_node_is_built_is_held_then_reported():
     from rclpy.signals import (get_current_signal_handlers_options, SignalHandlerOptions,
                                uninstall_signal_handlers)
 
-    from magcal_node.node_main import HeldSignals
+    from magcal_node.ros.node_support import HeldSignals
 
     before = signal.getsignal(signal.SIGTERM)
     held = HeldSignals()

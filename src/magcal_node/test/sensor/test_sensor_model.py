@@ -5,14 +5,14 @@ from __future__ import annotations
 import pathlib
 
 from magcal_node.calibration.errors import MagcalError
-from magcal_node.sensor_model import (calibration_truth, DEFAULT_CONFIG, load_sensor_config,
+from magcal_node.sensor.model import (calibration_truth, DEFAULT_CONFIG, load_sensor_config,
                                       SampleGrid, SensorConfig, SensorConfigError,
                                       SensorModel)
 import numpy as np
 from numpy.testing import assert_allclose
 import pytest
 
-CONFIG_DIR = pathlib.Path(__file__).resolve().parents[1] / 'config'
+CONFIG_DIR = pathlib.Path(__file__).resolve().parents[2] / 'config'
 
 #: A sensor without noise, non-linearity or quantization, with every static error set.
 STATIC = SensorConfig(offset_T=(200e-9, -100e-9, 50e-9), sensitivity=(1.01, 0.98, 1.002),

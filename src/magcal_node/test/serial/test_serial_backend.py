@@ -13,8 +13,8 @@ import time
 import tty
 
 from magcal_node.calibration.errors import InputDataError
-from magcal_node.serial_port import SerialLineReader
-from magcal_node.serial_protocol import (ExponentialBackoff, LineFormat, LineFormatError,
+from magcal_node.serial.port import SerialLineReader
+from magcal_node.serial.protocol import (ExponentialBackoff, LineFormat, LineFormatError,
                                          LineParseError)
 import numpy as np
 from numpy.testing import assert_allclose

@@ -39,14 +39,14 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
 
-from .calibration.errors import MagcalError
-from .geomagnetic import parse_date, Site
-from .ingest.attitude_messages import (ATTITUDE_TYPES, attitude_of, attitude_type,
-                                       AttitudeTypeError, BATTERY_STATE, Channel,
-                                       NAV_SAT_FIX, parse_channel, position_of, stamp_of)
-from .ingest.attitude_samples import AttitudeSamples, READY
-from .node_main import batch_subscription, declare_table, descriptor
-from .regressors import LatestRegressors
+from ...calibration.errors import MagcalError
+from ...field.geomagnetic import parse_date, Site
+from ...ingest.attitude_messages import (ATTITUDE_TYPES, attitude_of, attitude_type,
+                                         AttitudeTypeError, BATTERY_STATE, Channel,
+                                         NAV_SAT_FIX, parse_channel, position_of, stamp_of)
+from ...ingest.attitude_samples import AttitudeSamples, READY
+from ...ros.node_support import batch_subscription, declare_table, descriptor
+from ...deploy.regressors import LatestRegressors
 
 #: The attitude-mode parameters (read-only): (name, default, description[, range]).
 ATTITUDE_PARAMETERS = (

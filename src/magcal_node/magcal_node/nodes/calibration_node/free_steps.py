@@ -1,8 +1,8 @@
 """The calibration node's ``steps`` parameter: coil steps (default) or free readings.
 
-A mixin of :class:`magcal_node.calibration_node.CalibrationNode` (kept apart so the coil
+A mixin of :class:`magcal_node.nodes.calibration_node.node.CalibrationNode` (kept apart so the coil
 plumbing stays as it was). With ``steps:=free`` every MagneticField reading goes into a
-bounded sample set (:mod:`magcal_node.free_mode`), ``~/get_calibration`` fits the kept
+bounded sample set (:mod:`magcal_node.calibrator.free_mode`), ``~/get_calibration`` fits the kept
 samples with the ``scalar`` estimator against the modulus (``field_T``, IGRF-14 at the
 ``site_*`` parameters, or the ``scalar_field`` topic with ``reference:=scalar``), and
 ``~/status`` carries ``coverage_cells`` (kept samples per cell of the 48-cell grid) and
@@ -21,9 +21,9 @@ from typing import Optional
 
 import numpy as np
 
-from .calibration.errors import MagcalError
-from .free_mode import CoilWatch, free_reference, FreeSamples
-from .node_main import declare_table
+from ...calibration.errors import MagcalError
+from ...calibrator.free_mode import CoilWatch, free_reference, FreeSamples
+from ...ros.node_support import declare_table
 
 #: Values of the ``steps`` parameter.
 STEPS = ('coil', 'free')

@@ -1,15 +1,15 @@
 """The calibration node's journal: open it, replay what it holds, flush and fsync it.
 
-A mixin of :class:`magcal_node.calibration_node.CalibrationNode`. Every input is appended to
-a crash-safe journal (:mod:`magcal_node.ingest.journal`); buffered records are written to the
-file every :data:`JOURNAL_FLUSH_PERIOD_S` (and before every ``~/status``), and the file is
-fsynced every :data:`JOURNAL_SYNC_PERIOD_S` on the journal's own thread. A node started again
-with the same journal resumes with every record in it.
+A mixin of :class:`magcal_node.nodes.calibration_node.node.CalibrationNode`. Every input is
+appended to a crash-safe journal (:mod:`magcal_node.ingest.journal`); buffered records are written
+to the file every :data:`JOURNAL_FLUSH_PERIOD_S` (and before every ``~/status``), and the file is
+fsynced every :data:`JOURNAL_SYNC_PERIOD_S` on the journal's own thread. A node started again with
+the same journal resumes with every record in it.
 """
 
 from __future__ import annotations
 
-from .ingest.journal import JournalWriter, replay
+from ...ingest.journal import JournalWriter, replay
 
 #: How often buffered journal records are written to the file [s] (and before every status).
 JOURNAL_FLUSH_PERIOD_S = 0.2

@@ -2,7 +2,7 @@
 
 Thin ROS plumbing around :mod:`magcal_node.ingest.accumulator` (pairing readings with coil
 commands) and :mod:`magcal_node.calibration` (the fit). Messages are converted to plain numbers
-at this edge (:mod:`magcal_node.ros_conversions`).
+at this edge (:mod:`magcal_node.ros.conversions`).
 
 Topics (relative names, so the node works under a namespace; all remappable):
 
@@ -12,7 +12,7 @@ Topics (relative names, so the node works under a namespace; all remappable):
 - out ``~/calibration`` (magcal_msgs/Calibration, reliable, transient local): the latest fit.
 - out ``~/status`` (magcal_msgs/CalibrationStatus, reliable): progress.
 - out ``magnetic_field/calibrated`` (sensor_msgs/MagneticField, reliable): the live stream
-  corrected with the calibration in use by :mod:`magcal_node.correction`, as
+  corrected with the calibration in use by :mod:`magcal_node.deploy.correction`, as
   ``magnetometer_corrector`` with ``output_frame: sensor`` does (b and K, the readings' frame,
   the propagated covariance, Ørsted temperature terms).
 - out ``/diagnostics``: state, steps, coverage, residual against the noise floor, the age of
@@ -26,12 +26,13 @@ candidate: it is published on ``~/calibration`` and in ``~/status``, and is what
 in use.
 
 Parameter ``journal`` (a path): every input is appended to a crash-safe journal
-(:mod:`magcal_node.ingest.journal`, kept by :mod:`magcal_node.calibration_journal`), flushed
-to the file before each ``~/status`` that counts it, so a node killed with SIGKILL and started
-again with the same journal resumes with every reading its last status acknowledged.
+(:mod:`magcal_node.ingest.journal`, kept by :mod:`magcal_node.nodes.calibration_node.journal`),
+flushed to the file before each ``~/status`` that counts it, so a node killed with SIGKILL and
+started again with the same journal resumes with every reading its last status acknowledged.
 
 Parameter ``reference: attitude``: the readings against IGRF-14 rotated by the vehicle's
-attitude, its currents as stray-field terms (:mod:`magcal_node.attitude_mode`, its own object).
+attitude, its currents as stray-field terms (:mod:`magcal_node.nodes.calibration_node.attitude`,
+its own object).
 
 Parameter ``reference_certificate`` (a path, ``''``: none): the reference's certificate
 (:mod:`magcal_node.calibration.certificate`); each fit gets its uncertainty budget, logged
@@ -67,22 +68,22 @@ from sensor_msgs.msg import MagneticField, Temperature
 
 from magcal_msgs.msg import Calibration, CalibrationStatus, FieldCommand, ScalarField
 
-from .calibration import METHODS, MODELS, CalibrationResult, fit
-from .calibration.errors import MagcalError
-from .calibration.summary import format_budget
-from .attitude_mode import AttitudeMode, declare_attitude_parameters
-from .certificate_file import budget_file_keys, budget_outputs, load_certificate
-from .calibration_journal import CalibrationJournalMixin
-from .calibration_services import plain_file_name, CalibrationServices
-from .calibration_status import CalibrationStatusMixin
-from .correction import correct_stream, Correction, CorrectionError, LatestTemperatures
-from .diagnostics import DiagnosticsPublisher
-from .free_node import FreeModeMixin
-from .node_main import batch_subscription, declare_table, init_holding_signals
-from .ingest.accumulator import left_out_warnings, StepAccumulator
-from .ingest.journal import JournalWriter
-from .ingest.messages import field_command_event, stamp_to_seconds
-from .ros_conversions import field_msg, field_readings, result_to_msg
+from ...calibration import METHODS, MODELS, CalibrationResult, fit
+from ...calibration.errors import MagcalError
+from ...calibration.summary import format_budget
+from .attitude import AttitudeMode, declare_attitude_parameters
+from ...ingest.certificate_file import budget_file_keys, budget_outputs, load_certificate
+from .journal import CalibrationJournalMixin
+from .services import plain_file_name, CalibrationServices
+from .status import CalibrationStatusMixin
+from ...deploy.correction import correct_stream, Correction, CorrectionError, LatestTemperatures
+from ...ros.diagnostics import DiagnosticsPublisher
+from .free_steps import FreeModeMixin
+from ...ros.node_support import batch_subscription, declare_table, init_holding_signals
+from ...ingest.accumulator import left_out_warnings, StepAccumulator
+from ...ingest.journal import JournalWriter
+from ...ingest.messages import field_command_event, stamp_to_seconds
+from ...ros.conversions import field_msg, field_readings, result_to_msg
 
 #: Reader history of reliable magnetometer input (messages; ~20 MB at most when full).
 INPUT_HISTORY_DEPTH = 100_000
@@ -103,7 +104,7 @@ PARAMETERS = (
      "What the readings are calibrated against: 'vector' (the coil's commanded field of each "
      "step), 'scalar' (the scalar_field topic: an absolute scalar magnetometer), 'field' (a "
      "known constant modulus, field_T) or 'attitude' (the vehicle's attitude and IGRF-14, "
-     'with its current channels: attitude_mode.py).'),
+     'with its current channels: calibration_node/attitude.py).'),
     ('field_T', 0.0, "The field modulus at the site [T] for reference 'field' (e.g. from IGRF).",
      (0.0, 1e-2)),
     ('robust', True, 'Huber-weight the fit and count rejected samples.', None, False),
@@ -239,7 +240,10 @@ class CalibrationNode(CalibrationServices, CalibrationStatusMixin, CalibrationJo
     # -- subscriptions ----------------------------------------------------------------------
 
     def _on_readings(self, msgs: list) -> None:
-        """Take a batch of readings (see :func:`~magcal_node.node_main.batch_subscription`)."""
+        """Take a batch of readings.
+
+        See :func:`~magcal_node.ros.node_support.batch_subscription`.
+        """
         stamps, raw, covariance = field_readings(msgs)
         if self._free is not None:
             self._on_free_readings(msgs, stamps, raw, covariance)
@@ -581,7 +585,7 @@ def main(args=None) -> None:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except Exception:
-        # As in node_main.run_node: a signal that shuts the context down in the middle of a
+        # As in ros.node_support.run_node: a signal that shuts the context down in the middle of a
         # take makes it fail (seen: pybind11's "Unable to convert call argument" after the
         # fit, at the session's stop); that is a shutdown, not an error. Anything else is.
         if rclpy.ok():

@@ -1,9 +1,9 @@
 """The calibration node's services: get, reset, save and set_method.
 
-A mixin of :class:`magcal_node.calibration_node.CalibrationNode`, served by a node of their
-own on a multi-threaded executor (see :func:`magcal_node.calibration_node.main`), so a call
-that waits for a fit never stalls the ingestion. Every callback answers ``success: false``
-with a one-line message rather than raise.
+A mixin of :class:`magcal_node.nodes.calibration_node.node.CalibrationNode`, served by a node of
+their own on a multi-threaded executor (see :func:`magcal_node.nodes.calibration_node.node.main`),
+so a call that waits for a fit never stalls the ingestion. Every callback answers ``success:
+false`` with a one-line message rather than raise.
 """
 
 from __future__ import annotations
@@ -18,8 +18,8 @@ from std_srvs.srv import Trigger
 
 from magcal_msgs.srv import GetCalibration, SaveCalibration, SetMethod
 
-from .calibration import METHODS, save_calibration
-from .calibration.errors import MagcalError
+from ...calibration import METHODS, save_calibration
+from ...calibration.errors import MagcalError
 
 
 class CalibrationServices:

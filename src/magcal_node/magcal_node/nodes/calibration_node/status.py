@@ -1,7 +1,7 @@
 """The calibration node's state, ``~/status`` and ``/diagnostics``.
 
-A mixin of :class:`magcal_node.calibration_node.CalibrationNode`: the state and its message,
-the counts of the step accumulator (or of the free-mode sample set, through
+A mixin of :class:`magcal_node.nodes.calibration_node.node.CalibrationNode`: the state and its
+message, the counts of the step accumulator (or of the free-mode sample set, through
 ``_mode_status``) published every 0.5 s on ``~/status``, and the node's line on
 ``/diagnostics``.
 """
@@ -14,8 +14,8 @@ import numpy as np
 
 from magcal_msgs.msg import CalibrationStatus
 
-from .calibration.robust import coverage
-from .diagnostics import calibration_node_status
+from ...calibration.robust import coverage
+from ...ros.diagnostics import calibration_node_status
 
 
 class CalibrationStatusMixin:

@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from magcal_node.geomagnetic import igrf_ned, Site
+from magcal_node.field.geomagnetic import igrf_ned, Site
 
 pytestmark = pytest.mark.ros
 

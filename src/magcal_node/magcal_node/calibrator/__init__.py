@@ -1,0 +1,1 @@
+"""The calibration node without ROS: its modes of accumulating and fitting."""

@@ -1,0 +1,1 @@
+"""A calibration in service (no ROS): corrected readings, interference channels, exports."""

@@ -1,0 +1,1 @@
+"""Terminal presentation of a calibration in progress (no ROS)."""

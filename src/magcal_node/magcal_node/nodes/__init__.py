@@ -1,0 +1,1 @@
+"""The executables of magcal_node: one module (or folder) per ROS 2 node."""

@@ -1,0 +1,1 @@
+"""The ``calibration_node`` executable: the node and its parts."""

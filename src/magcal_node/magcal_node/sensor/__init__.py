@@ -1,0 +1,1 @@
+"""The simulated magnetometer the driver runs without hardware (no ROS)."""

@@ -1,0 +1,1 @@
+"""A serial magnetometer: its line protocol and the port read in a thread (no ROS)."""
