@@ -179,6 +179,7 @@ def robust_gauss_newton(fun: Residual, m0: NDArray[np.float64], *,
     status, message = STATUS_MAX_ITERATIONS, 'maximum number of iterations reached'
     iterations = 0
     weights = np.ones(n)
+    scratch = None                         # weighted_normal's copy of a stored Jacobian
     # Absent factors are exact ones, and so are the weights while no sample is down-weighted:
     # the products and masks with them are left out (the same values, fewer passes).
     plain_rel, plain_base = relative_std is None, base_weights is None
@@ -241,7 +242,10 @@ def robust_gauss_newton(fun: Residual, m0: NDArray[np.float64], *,
             wd /= noise_r
         del noise_r
         fused = _fused_normal(jac, robust_w, sigma_now, base, rel, gain, r, weights_one)
-        data_h, data_g = fused if fused is not None else weighted_normal(jac, wd, r)
+        if fused is None and scratch is None and isinstance(jac, np.ndarray):
+            scratch = np.empty_like(jac)
+        data_h, data_g = fused if fused is not None else weighted_normal(jac, wd, r,
+                                                                         out=scratch)
         sigma_h, current = sigma_now, True
         # the weighted sums of squares without an N-sized temporary
         cost = float(np.einsum('i,i,i->', wd, r, r))
@@ -347,20 +351,26 @@ NORMAL_BLOCK = 32768
 
 
 def weighted_normal(jac: NDArray[np.float64], weights: NDArray[np.float64],
-                    r: Optional[NDArray[np.float64]] = None):
+                    r: Optional[NDArray[np.float64]] = None, *,
+                    out: Optional[NDArray[np.float64]] = None):
     """Return ``(J^T W J, J^T W r)`` (the second None without ``r``) for diagonal W.
 
     Up to :data:`NORMAL_BLOCK` rows in one product; beyond, accumulated over blocks of rows
     so that the weighted copy of the Jacobian never exceeds one block (the sums then differ
     from the one-product ones by rounding only). ``jac`` may also be a Jacobian operator
     that is never stored whole (an object with ``normal(weights, r)``, ``take_rows(mask)``
-    and ``all_finite()``, e.g. :class:`.models.BlockScalarJacobian`).
+    and ``all_finite()``, e.g. :class:`.models.BlockScalarJacobian`). ``out``: a scratch
+    array like ``jac`` (``np.empty_like``) for the weighted copy, reused across calls (the
+    same values; a fresh array of that size costs new memory pages each time).
     """
     if hasattr(jac, 'normal'):
         return jac.normal(weights, r)
     n, p = jac.shape
     if n <= NORMAL_BLOCK:
-        jw = jac * weights[:, None]
+        if out is not None and out.shape == jac.shape and out.strides == jac.strides:
+            jw = np.multiply(jac, weights[:, None], out=out)
+        else:
+            jw = jac * weights[:, None]
         return jw.T @ jac, (None if r is None else jw.T @ r)
     hessian = np.zeros((p, p))
     grad = None if r is None else np.zeros(p)
