@@ -12,6 +12,10 @@ from typing import Any, Callable
 
 import pytest
 
+#: The Fast DDS profile the started nodes read: a service waits for its client's reply reader.
+SERVICE_REPLIES_PROFILE = os.path.join(os.path.dirname(os.path.abspath(__file__)),
+                                       'service_replies.xml')
+
 
 def _ros_value(value: Any) -> str:
     """Format a parameter value for ``--ros-args -p name:=value`` (floats keep a point)."""
@@ -33,8 +37,11 @@ class RosHarness:
         from rclpy.context import Context
 
         self.domain_id = domain_id
+        # A reply is not given up while the server learns of a new client (the profile's
+        # comment says why): each request of a test is answered or the node hung.
         self.env = dict(os.environ, ROS_DOMAIN_ID=str(domain_id),
-                        ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', PYTHONUNBUFFERED='1')
+                        ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', PYTHONUNBUFFERED='1',
+                        FASTRTPS_DEFAULT_PROFILES_FILE=SERVICE_REPLIES_PROFILE)
         os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
         self.context = Context()
         rclpy.init(context=self.context, domain_id=domain_id)
