@@ -12,30 +12,40 @@ throttle, any scalar) and ``tau_k`` its delay [s]. The result is the usual
 
 Estimator (:mod:`.operation_estimate`, :mod:`.operation_solver`): maximum likelihood with a
 weight per reading from its residual covariance ``C_i = sigma_n^2 I + A cov(B_i) A^T``, where
-the attitude's error ``sigma_att`` per axis gives ``cov(B_i) = sigma_att^2 (|B|^2 I - B B^T)``
-(small angles) and the field model adds ``sigma_model^2 I``: a reading's weight does not
-pretend that the attitude is exact. Given the delays the model is linear in (A, b, c) and is
-solved in closed form; the delays by a 1-D search per channel and Gauss-Newton (variable
-projection), their sigma from the Jacobian column ``-c_k du_k/dt``.
+the attitude's white error ``sigma_att`` per axis gives ``cov(B_i) = sigma_att^2 (|B|^2 I -
+B B^T)`` (small angles): a reading's weight does not pretend that the attitude is exact. Given
+the delays the model is linear in (A, b, c) and is solved in closed form; the delays by a 1-D
+search per channel and Gauss-Newton (variable projection), their sigma from the Jacobian
+column ``-c_k du_k/dt``.
 
-Caveat: an AHRS attitude's error is mostly a slow bias, and a field model's error (crustal
-field, diurnal variation) is correlated over the whole flight, so neither is independent from
-reading to reading as the weights assume. The weights are then an approximation, and the
-1-sigma say so in three ways:
+The reference's correlated errors (:mod:`.operation_nuisance`) are nuisance parameters with
+Gaussian priors, estimated jointly (MAP: Gauss-Newton with the linear parameters projected
+out, the knots' banded block eliminated):
 
-* the covariance is ``s^2 F^-1``, inflated by the residual (``s^2`` per degree of freedom,
-  as the other estimators), with F the Fisher information; the Cramér-Rao bound is ``F^-1``
-  at the given noise (``crlb_std``);
-* residuals correlated in time (a drifting bias) are found by the scores ``J^T W r`` of 32
-  consecutive time blocks (batch means): when the parameters' variances from them are on
-  average above 1.5 times the model's (``operation['correlation_ratio']``), each 1-sigma
-  is widened to its blocks' value (warning ``correlated_residual``), and the 1-sigma then
-  exceed the bound, as they should;
-* what is common to every reading does not show in the residual at all: a constant attitude
-  bias turns the body frame, which the fit takes for the mounting (``attitude_bias_std_rad``
-  of the data widens the matrix's covariance by it, not the bound), and a constant error of
-  the field model goes into the offsets, gains and mounting. That belongs in the
-  uncertainty budget, not in the fit's 1-sigma.
+* a constant world-frame (ENU) error ``dB_w`` of the field model (a crustal field it lacks),
+  prior ``field_model_std_T`` per component, ``B_i = R^T (B_world + dB_w)``. Its component
+  along the field is a scale of the reference, which an isotropic gain of A takes exactly:
+  a vector fit against a field model is only as good in scale as the model's modulus, so
+  only the prior bounds it (``operation['field_model_error_along_std_T']``, the gains'
+  sigma with it). Its part across the field turns with the attitudes and is determined by
+  them (``..._across_std_T``);
+* a slow attitude bias ``beta(t)`` (a Gauss-Markov process, ``attitude_bias_std_rad`` per
+  axis, time constant ``attitude_bias_time_s``, frame ``attitude_bias_frame``) on knots
+  with the process's prior: world frame by default (an AHRS's tilt relative to gravity and
+  its heading, as the drone simulator applies its bias), ``B_i = R^T exp([beta]) B_world``;
+  or body frame, ``exp([beta]) R^T B_world``. A constant body-frame bias is the mounting
+  as the AHRS defines the body: the fit cannot tell it from the mounting, so it widens the
+  matrix's covariance as a budget term (not the bound).
+
+The white parts stay in the weights. The covariance of the parameters of interest is the
+marginal of the inverse of ``J^T W J / s^2 + prior information`` (``s^2`` the weighted
+residual per degree of freedom), and the Cramér-Rao bound (``crlb_std``) the same Bayesian
+bound at the given noise and priors: an efficient estimator's sigma is at its bound. Residuals
+still correlated in time (an error not modelled) are found by the scores ``J^T W r`` of 32
+consecutive time blocks (batch means): when the parameters' variances from them are on
+average above 1.5 times the model's (``operation['correlation_ratio']``), each 1-sigma is
+widened to its blocks' value (warning ``correlated_residual``). ``estimate_reference_errors=
+False``: the field model's error white in the weights, a stated bias a budget term only.
 
 Model ``orsted`` fits the seed's temperature and time terms too (:mod:`.operation_orsted`).
 
@@ -66,7 +76,8 @@ def fit_operation(data: OperationData, *, model: str = 'linear12', robust: bool 
                   reference_temperature_sensor: float = 20.0,
                   reference_temperature_electronics: float = 20.0,
                   reference_time: Optional[float] = None,
-                  estimate_attitude_std: bool = True) -> CalibrationResult:
+                  estimate_attitude_std: bool = True,
+                  estimate_reference_errors: bool = True) -> CalibrationResult:
     """Fit the model of the module docstring to ``data``; return a CalibrationResult.
 
     model : 'linear12'; 'orsted': the seed's temperature and time terms with the
@@ -87,6 +98,11 @@ def fit_operation(data: OperationData, *, model: str = 'linear12', robust: bool 
     estimate_attitude_std : when the residual shows clearly more attitude error than
         ``data.attitude_std_rad`` (twice it, and a share above 0.3 of the noise's), refit
         with the residual's (warning ``attitude_std_estimated``); False keeps the given one.
+    estimate_reference_errors : estimate the reference's correlated errors with the rest (the
+        field model's constant error, prior ``data.field_model_std_T``; the attitude's slow
+        bias, prior ``data.attitude_bias_std_rad`` and ``attitude_bias_time_s``); False: the
+        field model's error is white in the weights and a stated bias widens the matrix's
+        covariance only, as a budget term.
 
     Parameters: the linear12 (or Ørsted) names, then per channel ``c_<name>_x/y/z`` [raw
     unit per unit] and, when its delay is estimated, ``tau_<name>`` [s]. Bad input raises
@@ -98,4 +114,5 @@ def fit_operation(data: OperationData, *, model: str = 'linear12', robust: bool 
                delay_step_s=delay_step_s, mounting_convention=mounting_convention,
                reference_temperature_sensor=reference_temperature_sensor,
                reference_temperature_electronics=reference_temperature_electronics,
-               reference_time=reference_time, estimate_attitude_std=estimate_attitude_std)
+               reference_time=reference_time, estimate_attitude_std=estimate_attitude_std,
+               estimate_reference_errors=estimate_reference_errors)

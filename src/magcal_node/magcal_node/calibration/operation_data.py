@@ -9,7 +9,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import math
-from typing import Optional, Sequence
+from typing import Optional, Sequence, Union
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -34,7 +34,9 @@ class OperationData:
     attitude (N, 4) x y z w, body to world, at each reading's stamp; field_world (N, 3)
     [T] ENU; regressors: raw channel series (interpolated at ``t - tau`` by the fit);
     temperature_sensor / temperature_electronics (N,) [degC]; attitude_std_rad [rad] per
-    axis; field_model_std_T [T] per component; noise_std raw units (None: estimated).
+    axis, the white part of its error (independent from reading to reading);
+    field_model_std_T [T] per component, the prior of a constant world-frame error of the
+    field model; noise_std raw units (None: estimated).
     """
 
     raw: NDArray[np.float64]
@@ -50,9 +52,14 @@ class OperationData:
     frame_id: str = ''
     reference_frame_id: str = 'base_link'
     units: str = 'T'
-    #: 1-sigma of a bias common to every attitude, per axis [rad]: the fit cannot tell it
-    #: from the mounting, so it widens the matrix's covariance (not its bound).
-    attitude_bias_std_rad: float = 0.0
+    #: The attitude's slow bias, a Gauss-Markov process estimated with the rest
+    #: (:mod:`.operation_nuisance`): its 1-sigma per axis [rad] (one value, or three: the
+    #: axes of ``attitude_bias_frame``; 0: none), its time constant [s] (inf: constant) and
+    #: its frame, 'world' (an AHRS's tilt and heading) or 'body'. A constant body-frame bias
+    #: cannot be told from the mounting: it widens the matrix's covariance (not its bound).
+    attitude_bias_std_rad: Union[float, Sequence[float]] = 0.0
+    attitude_bias_time_s: float = math.inf
+    attitude_bias_frame: str = 'world'
 
     @property
     def n_samples(self) -> int:

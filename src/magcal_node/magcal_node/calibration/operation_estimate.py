@@ -27,6 +27,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import stats
 
+from .operation_nuisance import BAND, eliminate, Nuisance, nuisance_normal, nuisance_scores
 from .operation_solver import (
     accumulate, block_scores, Channel, delay_normal, delay_scan, design, inverse_covariances,
     mahalanobis2, Noise, Normal, normal_matrix, residual_covariance_trace, residual_sum2,
@@ -72,6 +73,12 @@ class Problem:
     noise_std: Optional[float]
     max_delay: float
     delay_step: float
+    #: The reference's correlated errors, estimated with the rest (:mod:`.operation_nuisance`);
+    #: ``ref`` is the reference at its current values.
+    nuisance: Optional[Nuisance] = None
+    #: A bias common to every attitude that the fit cannot tell from the mounting, 1-sigma
+    #: per axis [rad]: a budget term of the matrix's covariance.
+    bias_budget: Optional[NDArray[np.float64]] = None
 
 
 @dataclasses.dataclass
@@ -91,6 +98,8 @@ class Fit:
     iterations: int
     converged: bool
     noise_floored: bool = False
+    #: The normal equations of every parameter at this state, when the iteration has them.
+    joint: Optional['Joint'] = None
 
     @property
     def forward(self) -> NDArray[np.float64]:
@@ -138,29 +147,16 @@ def _iterate(prob: Problem, delays, estimated, weight, theta, iterations: int = 
         spread = np.sqrt(np.diag(hess_inv) * max(chi2, 1e-300) / dof).reshape(3, -1)
         change = float(np.max(np.abs(new_theta - theta) / np.maximum(spread, 1e-300)))
         theta = new_theta
-        step_small = True
-        if np.any(estimated):
-            dn = delay_normal(x, prob.raw, winv, weight, theta, prob.channels, prob.time,
-                              delays)
-            idx = np.flatnonzero(estimated)
-            reduced = dn.jj - dn.jx @ hess_inv @ dn.jx.T
-            reduced = reduced[np.ix_(idx, idx)]
-            try:
-                step, red_inv = solve_scaled(reduced, dn.jr[idx])
-            except np.linalg.LinAlgError:
-                step, red_inv = np.zeros(idx.size), np.full((idx.size, idx.size), np.inf)
-            step = np.clip(step, -prob.delay_step, prob.delay_step)
-            new = np.clip(delays[idx] + step, -prob.max_delay, prob.max_delay)
-            sigma = np.sqrt(np.clip(np.diag(red_inv), 0.0, None))
-            step_small = bool(np.all(np.abs(new - delays[idx]) <= 1e-3 * sigma + 1e-9))
-            if not (step_small and change < 1e-3):
-                delays[idx] = new
+        step_small, system = True, None
+        if np.any(estimated) or prob.nuisance is not None:
+            step_small, system = _nonlinear_step(prob, x, winv, weight, theta, normal, delays,
+                                                 estimated, change)
         if step_small and change < 1e-3:
             # settled: the weights and design of this pass are those of its solution to
             # within 1e-3 sigma, so it is the final state
             converged = True
             last = Fit(theta, delays, np.asarray(estimated, bool), noise, weight, x, winv,
-                       normal, chi2, hess_inv, it, converged, floored)
+                       normal, chi2, hess_inv, it, converged, floored, system)
             break
     if last is not None:
         return last
@@ -173,6 +169,152 @@ def _iterate(prob: Problem, delays, estimated, weight, theta, iterations: int = 
     theta, hess_inv, chi2 = solve_linear(normal.total())
     return Fit(theta, delays, np.asarray(estimated, bool), noise, weight, x, winv, normal,
                chi2, hess_inv, it, converged, floored)
+
+
+@dataclasses.dataclass
+class Joint:
+    """The normal equations of every parameter but the knots, and the knots' (data only).
+
+    The parameters ``a``: theta (internal order), the estimated delays, dB_w (when
+    estimated); then the knots of the attitude bias, whose block is banded.
+    """
+
+    #: (m_a, m_a) J_a^T W J_a; (m_a,) the prior's information (zero but on dB_w)
+    dense: NDArray[np.float64]
+    prior: NDArray[np.float64]
+    #: (3K, m_a) J_k^T W J_a
+    cross: NDArray[np.float64]
+    #: the knots' J_k^T W J_k and prior information, banded (lower form)
+    band: NDArray[np.float64]
+    band_prior: NDArray[np.float64]
+    #: J^T W r of a (m_a,) and of the knots (3K,)
+    grad: NDArray[np.float64]
+    grad_knots: NDArray[np.float64]
+    #: the number of theta's and the delays' entries among a
+    m: int
+
+    def schur(self, scale: float = 1.0):
+        """Return (the information of a after the knots, their solver) at data ``scale``."""
+        return eliminate(self.dense / scale + np.diag(self.prior), self.cross / scale,
+                         self.band / scale + self.band_prior)
+
+    def marginal(self, scale: float = 1.0) -> NDArray[np.float64]:
+        """Return the marginal information of (theta, delays): data over ``scale``, priors.
+
+        The inverse of the posterior information ``J^T W J / scale + prior``, marginal for
+        theta and the delays, is this matrix's inverse (Schur complements).
+        """
+        info, _ = self.schur(scale)
+        m = self.m
+        if info.shape[0] == m:
+            return info
+        solved, _ = solve_scaled(info[m:, m:], info[m:, :m], inverse=False)
+        return info[:m, :m] - info[:m, m:] @ solved
+
+    def field_covariance(self, scale: float = 1.0) -> NDArray[np.float64]:
+        """Return dB_w's marginal covariance (nf, nf) [T^2]."""
+        info, _ = self.schur(scale)
+        return scaled_inverse(info)[self.m:, self.m:]
+
+
+def band_product(band: NDArray[np.float64], v: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Return ``K v`` for K symmetric in lower banded form."""
+    out = band[0] * v
+    for d in range(1, band.shape[0]):
+        out[d:] += band[d, :-d] * v[:-d]
+        out[:-d] += band[d, :-d] * v[d:]
+    return out
+
+
+def joint(prob: Problem, x, winv, weight, theta, hess, delays, estimated) -> Joint:
+    """Return the :class:`Joint` normal equations at (theta, delays, nuisance values).
+
+    ``hess`` is theta's block (``normal_matrix``), which the caller has.
+    """
+    idx = np.flatnonzero(estimated)
+    p3 = 3 * x.shape[1]
+    ke = idx.size
+    nuis = prob.nuisance
+    nf = nuis.n_field if nuis is not None else 0
+    nk3 = nuis.size - nf if nuis is not None else 0
+    m = p3 + ke
+    dense = np.zeros((m + nf, m + nf))
+    dense[:p3, :p3] = hess
+    grad = np.zeros(m + nf)
+    if ke:
+        dn = delay_normal(x, prob.raw, winv, weight, theta, prob.channels, prob.time, delays)
+        dense[p3:m, :p3] = dn.jx[idx]
+        dense[:p3, p3:m] = dn.jx[idx].T
+        dense[p3:m, p3:m] = dn.jj[np.ix_(idx, idx)]
+        grad[p3:m] = dn.jr[idx]
+    prior = np.zeros(m + nf)
+    if nuis is None:
+        empty = np.zeros((BAND + 1, 0))
+        return Joint(dense, prior, np.zeros((0, m)), empty, empty, grad, np.zeros(0), m)
+    nu = nuisance_normal(nuis, x, prob.raw, winv, weight, theta, prob.channels, prob.time,
+                         delays)
+    field_prior, band_prior = nuis.prior_information()
+    if nf:
+        dense[m:, :p3] = nu.nx[:nf]
+        dense[:p3, m:] = nu.nx[:nf].T
+        dense[m:, p3:m] = nu.nt[:nf, idx]
+        dense[p3:m, m:] = nu.nt[:nf, idx].T
+        dense[m:, m:] = nu.rows[:, :nf]
+        grad[m:] = nu.nr[:nf]
+        prior[m:] = field_prior
+    cross = np.concatenate([nu.nx[nf:], nu.nt[nf:][:, idx], nu.rows[:, nf:].T], axis=1)
+    return Joint(dense, prior, cross.reshape(nk3, m + nf), nu.band, band_prior, grad,
+                 nu.nr[nf:], m)
+
+
+def _nonlinear_step(prob: Problem, x, winv, weight, theta, normal: Normal, delays, estimated,
+                    change: float) -> tuple[bool, Joint]:
+    """Take one Gauss-Newton step of the delays and the nuisance (variable projection).
+
+    At theta's solution (its gradient zero) the joint step of every parameter is solved,
+    the knots eliminated by their banded block; the nuisance's prior enters as a MAP.
+    ``delays`` and the nuisance are updated in place (and ``prob.ref`` with them) unless the
+    step is small and ``change`` (the linear parameters' last change in sigma) below 1e-3.
+    Return whether the step is small (1e-3 of each parameter's sigma; a knot's its
+    conditional one), and the normal equations at the point it started from.
+    """
+    idx = np.flatnonzero(estimated)
+    nuis = prob.nuisance
+    hess, _, _ = normal_matrix(normal.total())
+    sys_ = joint(prob, x, winv, weight, theta, hess, delays, estimated)
+    p3, m = hess.shape[0], sys_.m
+    rhs = sys_.grad.copy()
+    rhs[:p3] = 0.0
+    rhs_k = sys_.grad_knots.copy()
+    if nuis is not None:
+        nf = nuis.n_field
+        rhs[m:] -= sys_.prior[m:] * nuis.values[:nf]
+        rhs_k -= band_product(sys_.band_prior, nuis.values[nf:])
+    try:
+        info, solve = sys_.schur()
+        eff = rhs if solve is None else rhs - sys_.cross.T @ solve(rhs_k)
+        step, inv = solve_scaled(info, eff)
+        sigma = np.sqrt(np.clip(np.diag(inv), 0.0, None))
+        step_k = (solve(rhs_k - sys_.cross @ step) if solve is not None else np.zeros(0))
+    except np.linalg.LinAlgError:
+        step, sigma = np.zeros(rhs.size), np.full(rhs.size, np.inf)
+        step_k = np.zeros(rhs_k.size)
+    new = np.clip(delays[idx] + np.clip(step[p3:m], -prob.delay_step, prob.delay_step),
+                  -prob.max_delay, prob.max_delay)
+    small = bool(np.all(np.abs(new - delays[idx]) <= 1e-3 * sigma[p3:m] + 1e-9))
+    if nuis is not None:
+        small = small and bool(np.all(np.abs(step[m:]) <= 1e-3 * sigma[m:] + 1e-300))
+        if step_k.size:
+            knot_sigma = 1.0 / np.sqrt(np.clip(sys_.band[0] + sys_.band_prior[0], 1e-300,
+                                               None))
+            small = small and bool(np.all(np.abs(step_k) <= 1e-3 * knot_sigma))
+    if not (small and change < 1e-3):
+        delays[idx] = new
+        if nuis is not None and np.all(np.isfinite(step[m:])) and np.all(
+                np.isfinite(step_k)):
+            nuis.values = nuis.values + np.concatenate([step[m:], step_k])
+            prob.ref = nuis.reference()
+    return small, sys_
 
 
 def start(prob: Problem, weight: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -251,6 +393,16 @@ def fisher(prob: Problem, fit: Fit) -> NDArray[np.float64]:
     return out
 
 
+def posterior(prob: Problem, fit: Fit) -> Joint:
+    """Return the :class:`Joint` information of a converged fit (its data and priors)."""
+    if fit.joint is not None and fit.joint.m == fit.theta.size + int(np.count_nonzero(
+            fit.estimated)):
+        return fit.joint
+    hess, _, _ = normal_matrix(fit.normal.total())
+    return joint(prob, fit.x, fit.winv, fit.weight, fit.theta, hess, fit.delays,
+                 fit.estimated)
+
+
 def delay_information(prob: Problem, fit: Fit):
     """Return (indices, normalized information, sigma [s]) of the estimated delays.
 
@@ -258,13 +410,14 @@ def delay_information(prob: Problem, fit: Fit):
     normalized as :mod:`.observability` does: the delay scaled by ``max_delay``, the
     residual by the field [raw units], the weights by their mean, per sample.
     """
-    info = fisher(prob, fit)
+    post = posterior(prob, fit)
+    info = post.marginal()
     m = 3 * fit.theta.shape[1]
     idx = np.flatnonzero(fit.estimated)
     dof = max(3.0 * float(np.sum(fit.weight > 0)) - info.shape[0], 1.0)
     s2 = fit.chi2 / dof
-    inv = scaled_inverse(info, pseudo=True)
-    sigma = np.sqrt(np.clip(np.diag(inv)[m:] * s2, 0.0, None))
+    inv = scaled_inverse(post.marginal(s2), pseudo=True)
+    sigma = np.sqrt(np.clip(np.diag(inv)[m:], 0.0, None))
     hess = info[:m, :m]
     reduced = info[m:, m:] - info[m:, :m] @ solve_scaled(hess, info[:m, m:], inverse=False)[0]
     winv = fit.winv
@@ -343,14 +496,17 @@ def sandwich_scales(info: NDArray[np.float64], scores: NDArray[np.float64], s2: 
     return float(np.mean(ratios)), np.sqrt(np.maximum(ratios, 1.0))
 
 
-def correlation_check(prob: Problem, fit: Fit, info: NDArray[np.float64], s2: float
+def correlation_check(prob: Problem, fit: Fit, post: Joint, s2: float
                       ) -> tuple[float, Optional[NDArray[np.float64]]]:
     """Return (ratio, 1-sigma factors) of the residual's correlation in time.
 
     The scores ``J^T W r`` summed over :data:`CORRELATION_BLOCKS` consecutive time blocks
     estimate the information the residuals really carry (batch means,
     :func:`sandwich_scales`); ``ratio`` is the mean of the parameters' variance ratios, 1
-    for independent residuals. NaN and None when the readings are too few for the blocks.
+    for independent residuals. With a nuisance model a block's influence on the parameters
+    of interest is that of the joint MAP (its nuisance scores through the nuisance's
+    information), and their model variance the posterior's, priors included. NaN and None
+    when the readings are too few for the blocks.
     """
     n = prob.raw.shape[0]
     nb = CORRELATION_BLOCKS
@@ -359,4 +515,18 @@ def correlation_check(prob: Problem, fit: Fit, info: NDArray[np.float64], s2: fl
     edges = [int(round(j * n / nb)) for j in range(nb + 1)]
     scores = block_scores(fit.x, prob.raw, fit.winv, fit.weight, fit.theta, prob.channels,
                           prob.time, fit.delays, fit.estimated, edges)
-    return sandwich_scales(info, scores, s2)
+    if prob.nuisance is None:
+        return sandwich_scales(post.dense, scores, s2)
+    scale = max(s2, 1e-300)
+    nf = prob.nuisance.n_field
+    nscores = nuisance_scores(prob.nuisance, fit.x, prob.raw, fit.winv, fit.weight,
+                              fit.theta, edges)
+    g_a = np.concatenate([scores, nscores[:, :nf]], axis=1) / scale
+    g_k = nscores[:, nf:] / scale
+    info, solve = post.schur(scale)
+    if solve is not None:
+        g_a = g_a - (post.cross.T @ solve(g_k.T)).T / scale
+    cov = scaled_inverse(info)
+    influence = (g_a @ cov)[:, :post.m]
+    ratios = np.sum(influence ** 2, axis=0) / np.clip(np.diag(cov)[:post.m], 1e-300, None)
+    return float(np.mean(ratios)), np.sqrt(np.maximum(ratios, 1.0))

@@ -22,8 +22,9 @@ from .models import AXES, LINEAR12_NAMES, linear_parameters
 from .mounting import name_mounting, rotation_std_deg, sensor_convention
 from .operation_data import (body_reference, check_quaternions, finite_number,
                              MIN_READINGS, OperationData)
-from .operation_estimate import (correlation_check, CORRELATION_RATIO, estimate, Fit, fisher,
-                                 Problem)
+from .operation_estimate import (correlation_check, CORRELATION_RATIO, estimate, Fit,
+                                 posterior, Problem)
+from .operation_nuisance import FRAMES, knot_spacing, Nuisance
 from .operation_report import attitude_std_from_residual, operation_figures
 from .operation_solver import Channel, scaled_inverse
 from .result import CalibrationResult
@@ -261,13 +262,65 @@ def geometry_unobservable(ref: NDArray[np.float64], raw: NDArray[np.float64],
     return names + params, condition
 
 
+def attitude_bias(data: OperationData) -> tuple[NDArray[np.float64], float, str]:
+    """Return the attitude bias's 1-sigma per axis (3,) [rad], time constant [s] and frame."""
+    value = getattr(data, 'attitude_bias_std_rad', 0.0)
+    try:
+        std = np.asarray(value, dtype=float).reshape(-1)
+    except (TypeError, ValueError) as err:
+        raise InputDataError(f'attitude_bias_std_rad must be numbers, got {value!r}') from err
+    if std.size not in (1, 3) or not np.all(np.isfinite(std)) or np.any(std < 0.0):
+        raise InputDataError('attitude_bias_std_rad must be one or three finite numbers '
+                             f'>= 0 [rad], got {value!r}')
+    time = getattr(data, 'attitude_bias_time_s', math.inf)
+    try:
+        time = float(time)
+    except (TypeError, ValueError) as err:
+        raise InputDataError(f'attitude_bias_time_s must be a number, got {time!r}') from err
+    if not time > 0.0:
+        raise InputDataError(f'attitude_bias_time_s must be positive (inf: a constant bias), '
+                             f'got {time!r}')
+    frame = getattr(data, 'attitude_bias_frame', 'world')
+    if frame not in FRAMES:
+        raise InputDataError(f"attitude_bias_frame must be 'world' or 'body', got {frame!r}")
+    return np.broadcast_to(std, (3,)).copy(), time, frame
+
+
+def reference_model(prob: Problem, prep: Prepared, bias_std: NDArray[np.float64],
+                    bias_time: float, bias_frame: str, estimate: bool) -> None:
+    """Set ``prob``'s nuisance model of the reference's correlated errors (in place).
+
+    ``estimate``: a constant field-model error with prior ``prob.model_std`` (then no longer
+    white in the weights) and the attitude bias, estimated with the rest; what the knots
+    of the bias cannot follow stays in the weights as white attitude error. A constant
+    body-frame bias, and every bias without ``estimate``, is a budget term of the matrix's
+    covariance instead (``prob.bias_budget``).
+    """
+    budget = not estimate or (bias_frame == 'body' and not math.isfinite(bias_time))
+    if np.any(bias_std > 0.0) and budget:
+        prob.bias_budget = bias_std
+    if not estimate:
+        return
+    bias = np.zeros(3) if budget else bias_std
+    spacing = (knot_spacing(prep.time, prep.raw, prep.ref, prob.noise_std, prob.attitude_std,
+                            bias, bias_time) if np.any(bias > 0.0) else math.inf)
+    nuis = Nuisance.of(prep.attitude, prep.field_world, prep.ref, prep.time, prob.model_std,
+                       bias, bias_time, bias_frame, spacing)
+    if nuis is None:
+        return
+    prob.nuisance = nuis
+    prob.model_std = 0.0
+    prob.attitude_std = math.sqrt(prob.attitude_std ** 2 + nuis.bridge_variance())
+
+
 def run(data: OperationData, *, model: str, robust: bool, estimate_delays: bool,
         max_delay_s: float, interference: bool, blocks: int,
         delay_step_s: Optional[float], mounting_convention: Optional[str],
         reference_temperature_sensor: float = 20.0,
         reference_temperature_electronics: float = 20.0,
         reference_time: Optional[float] = None, estimate_attitude_std: bool = True,
-        rcond: float = obs.RCOND) -> CalibrationResult:
+        estimate_reference_errors: bool = True, rcond: float = obs.RCOND
+        ) -> CalibrationResult:
     """Fit in operation (see :func:`.operation.fit_operation`)."""
     if model not in ('linear12', 'orsted', 'orsted9'):
         raise InputDataError(f'model {model!r} is not available for fits in operation '
@@ -277,6 +330,7 @@ def run(data: OperationData, *, model: str, robust: bool, estimate_delays: bool,
     max_delay = finite_number(max_delay_s, 'max_delay_s', positive=True)
     attitude_std = finite_number(data.attitude_std_rad, 'attitude_std_rad')
     model_std = finite_number(data.field_model_std_T, 'field_model_std_T')
+    bias_std, bias_time, bias_frame = attitude_bias(data)
     noise_std = (None if data.noise_std is None
                  else finite_number(data.noise_std, 'noise_std', positive=True))
     try:
@@ -324,6 +378,7 @@ def run(data: OperationData, *, model: str, robust: bool, estimate_delays: bool,
     edges = [int(round(j * n / blocks)) for j in range(blocks + 1)] if blocks >= 2 else [0, n]
     prob = Problem(prep.ref, prep.raw, prep.time, prep.channels, edges, attitude_std,
                    model_std, noise_std, max_delay, step)
+    reference_model(prob, prep, bias_std, bias_time, bias_frame, estimate_reference_errors)
     estimated = np.full(k, bool(estimate_delays))
     try:
         fit, held = estimate(prob, estimated, robust, DELAY_RCOND)
@@ -384,28 +439,31 @@ def assemble(data: OperationData, prep: Prepared, prob: Problem, fit: Fit,
         if fit.estimated[j]:
             names.append(f'tau_{ch.name}')
             perm.append(3 * p0 + int(np.flatnonzero(idx_est == j)[0]))
-    info = fisher(prob, fit)
-    inv = scaled_inverse(info)
-    dof = max(3.0 * float(np.sum(fit.weight > 0)) - info.shape[0], 1.0)
+    post = posterior(prob, fit)
+    m_info = post.m
+    dof = max(3.0 * float(np.sum(fit.weight > 0)) - m_info, 1.0)
     s2 = fit.chi2 / dof
     transform = np.eye(len(names))
     transform[:12, :12] = inversion_jacobian(matrix)
-    bound = transform @ inv[np.ix_(perm, perm)] @ transform.T
-    cov = s2 * bound
-    ratio, factors = correlation_check(prob, fit, info, s2)
+    # the bound: the posterior's at the noise model and the priors; the covariance the same
+    # with the data's information scaled by the residual (s^2 per degree of freedom)
+    bound = transform @ scaled_inverse(post.marginal())[np.ix_(perm, perm)] @ transform.T
+    marginal = scaled_inverse(post.marginal(max(s2, 1e-300)))
+    cov = transform @ marginal[np.ix_(perm, perm)] @ transform.T
+    ratio, factors = correlation_check(prob, fit, post, s2)
     if factors is not None and ratio > CORRELATION_RATIO:
         # residuals correlated in time (a drifting attitude bias, a field the model
         # lacks): the blocks' scores, not the model, say what the data determine
-        scaled = (s2 * inv) * np.outer(factors, factors)
+        scaled = marginal * np.outer(factors, factors)
         cov = transform @ scaled[np.ix_(perm, perm)] @ transform.T
         warnings.append(warning('correlated_residual', ratio=ratio))
-    bias = finite_number(getattr(data, 'attitude_bias_std_rad', 0.0), 'attitude_bias_std_rad')
-    if bias > 0.0:
+    bias = prob.bias_budget
+    if bias is not None:
         # a bias common to every attitude turns the body frame, dM = -[d]x M: the
         # mounting cannot tell it from its own rotation (budget, not in the bound)
-        for axis in np.eye(3):
+        for axis, std in zip(np.eye(3), bias):
             column = (-np.cross(axis, matrix.T).T).ravel()
-            cov[:9, :9] += bias ** 2 * np.outer(column, column)
+            cov[:9, :9] += std ** 2 * np.outer(column, column)
     params = np.concatenate([linear_parameters(matrix, offset)] + [
         np.concatenate([coeff[j], [fit.delays[j]] if fit.estimated[j] else []])
         for j in range(k)])
@@ -423,7 +481,10 @@ def assemble(data: OperationData, prep: Prepared, prob: Problem, fit: Fit,
     figures = operation_figures(prob, fit, matrix, calibrated, prep.attitude,
                                 prep.field_world, blocks)
     figures['correlation_ratio'] = ratio
-    figures['attitude_bias_std_rad'] = bias
+    figures['attitude_bias_std_rad'] = float(np.sqrt(np.mean(
+        (bias if bias is not None else prob.nuisance.bias_std if prob.nuisance is not None
+         else np.zeros(3)) ** 2)))
+    figures.update(reference_figures(prob.nuisance, post, s2))
     gain2 = float(np.trace(matrix @ matrix.T)) / 3.0
     floor_t = math.sqrt(fit.noise.raw ** 2 * gain2 + figures['attitude_share_T'] ** 2
                         + figures['field_model_share_T'] ** 2)
@@ -477,6 +538,31 @@ def assemble(data: OperationData, prep: Prepared, prob: Problem, fit: Fit,
         time_span=(float(prep.time[0]), float(prep.time[-1])),
         reference_frame_id=data.reference_frame_id, interference=terms, mounting=mounting,
         operation=figures)
+
+
+def reference_figures(nuis: Optional[Nuisance], post, s2: float) -> dict:
+    """Return the nuisance's estimates for ``operation``: dB_w [T] ENU, the bias [rad]."""
+    if nuis is None:
+        return {}
+    cov = post.field_covariance(max(s2, 1e-300)) if nuis.n_field else np.zeros((0, 0))
+    out: dict = {'attitude_bias_knots': int(nuis.knots.size),
+                 'attitude_bias_frame': nuis.frame}
+    if nuis.n_field:
+        out['field_model_error_T'] = nuis.field_error.tolist()
+        out['field_model_error_std_T'] = np.sqrt(np.clip(np.diag(cov), 0.0,
+                                                         None)).tolist()
+        # along the field it is a gain of the model's modulus: only its prior bounds it
+        mean = np.mean(nuis.field_world, axis=0)
+        unit = mean / max(float(np.linalg.norm(mean)), 1e-300)
+        along2 = float(unit @ cov @ unit)
+        out['field_model_error_along_std_T'] = math.sqrt(max(along2, 0.0))
+        out['field_model_error_across_std_T'] = math.sqrt(max(float(np.trace(cov)) - along2,
+                                                              0.0) / 2.0)
+    if nuis.knots.size:
+        out['attitude_bias_rms_rad'] = np.sqrt(np.mean(nuis.bias_knots ** 2,
+                                                       axis=0)).tolist()
+        out['attitude_bias_spacing_s'] = nuis.spacing()
+    return out
 
 
 def finite_reference(value, name: str) -> float:

@@ -10,13 +10,23 @@ the mounting (an autopilot's standard orientation, in the ``'frd'`` convention o
 :mod:`.mounting`, turned a little further by ``misalignment_deg``). The current's logged
 samples (``current_rate_hz``) are the truth: the stray field is their linear interpolation at
 ``t - tau``, as the fit models it. The logged attitude carries a white error of
-``attitude_std_rad`` per axis and, with ``attitude_bias_rad`` [rad] per axis, a bias: constant,
-or with ``bias_period_s`` a slow sine of that amplitude and period. Pure numpy.
+``attitude_std_rad`` per axis and, with ``attitude_bias_rad`` [rad] per axis, a body-frame
+bias: constant, or with ``bias_period_s`` a slow sine of that amplitude and period.
+
+The reference's correlated errors as a real flight has them (:mod:`.operation_nuisance`), each
+drawn from its prior and stated in the data as the fit's prior: ``field_error_std_T`` [T] a
+constant world-frame (ENU) error of the field model per component (the field the sensor sees
+is ``field_enu`` plus it, the data's field model ``field_enu``; ``field_error_T`` gives it
+instead of drawing it), and ``gauss_markov_bias_rad`` [rad] per world axis a slow attitude
+bias, an Ornstein-Uhlenbeck process of time constant ``gauss_markov_time_s`` [s] applied as
+the drone simulator applies its AHRS bias, ``exp([e]) R`` with ``e`` world-frame. Their draws
+come from a stream of their own, so a seed's other draws do not change. Pure numpy.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Optional
 
 import numpy as np
@@ -46,6 +56,10 @@ class OperationTruth:
     attitude: NDArray[np.float64]
     #: The Ørsted parameters (ORSTED_NAMES order) of a simulation with thermal terms.
     orsted: Optional[NDArray[np.float64]] = None
+    #: The field model's constant world-frame error (3,) [T] and the world-frame attitude
+    #: bias at each reading (N, 3) [rad].
+    field_error: Optional[NDArray[np.float64]] = None
+    attitude_bias: Optional[NDArray[np.float64]] = None
 
     @property
     def linear12(self) -> NDArray[np.float64]:
@@ -65,7 +79,10 @@ def simulate_operation(n: int = 20000, rate_hz: float = 50.0, rng_seed: int = 1,
                        current_rate_hz: float = 10.0, manoeuvre: str = 'tumble',
                        field_enu: NDArray[np.float64] = FIELD_ENU,
                        channel: str = 'battery_current', frame_id: str = 'sensor_mag/0',
-                       thermal: Optional[dict] = None
+                       thermal: Optional[dict] = None, field_error_std_T: float = 0.0,
+                       field_error_T: Optional[NDArray[np.float64]] = None,
+                       gauss_markov_bias_rad: Optional[NDArray[np.float64]] = None,
+                       gauss_markov_time_s: float = 30.0
                        ) -> tuple[OperationData, OperationTruth]:
     """Return (data, truth) of ``n`` readings at ``rate_hz`` (see the module docstring).
 
@@ -92,7 +109,10 @@ def simulate_operation(n: int = 20000, rate_hz: float = 50.0, rng_seed: int = 1,
         raise ValueError(f'unknown manoeuvre {manoeuvre!r}')
     truth_att = Rotation.from_euler('ZYX', np.stack([yaw, pitch, roll], axis=1))
     field_world = np.broadcast_to(np.asarray(field_enu, float), (n, 3)).copy()
-    body = truth_att.inv().apply(field_world)
+    errors = np.random.default_rng([rng_seed, 2])
+    field_error = (np.asarray(field_error_T, float) if field_error_T is not None
+                   else errors.normal(0.0, field_error_std_T, 3))
+    body = truth_att.inv().apply(field_world + field_error)
     # the current, logged at current_rate_hz from before the first to after the last reading
     tc = np.arange(-2.0, span + 2.0, 1.0 / current_rate_hz)
     if current == 'steps':
@@ -151,14 +171,30 @@ def simulate_operation(n: int = 20000, rate_hz: float = 50.0, rng_seed: int = 1,
         else:
             error = error + bias
     logged = truth_att * Rotation.from_rotvec(error)
+    world_bias = np.zeros((n, 3))
+    if gauss_markov_bias_rad is not None:
+        scale = np.broadcast_to(np.asarray(gauss_markov_bias_rad, float), (3,))
+        decay = np.exp(-np.diff(t, prepend=t[0]) / gauss_markov_time_s)
+        steps = errors.normal(0.0, 1.0, (n, 3))
+        world_bias[0] = scale * steps[0]
+        for i in range(1, n):
+            world_bias[i] = (decay[i] * world_bias[i - 1]
+                             + scale * np.sqrt(1.0 - decay[i] ** 2) * steps[i])
+        logged = Rotation.from_rotvec(world_bias) * logged
     data = OperationData(
         raw=raw, time=t, attitude=logged.as_quat(), field_world=field_world,
         regressors=[Regressor(channel, '/battery_state:current', 'A', tc, value)],
         attitude_std_rad=attitude_std_rad, frame_id=frame_id,
+        field_model_std_T=float(field_error_std_T),
+        attitude_bias_std_rad=(0.0 if gauss_markov_bias_rad is None
+                               else np.broadcast_to(np.asarray(gauss_markov_bias_rad, float),
+                                                    (3,)).copy()),
+        attitude_bias_time_s=(math.inf if gauss_markov_bias_rad is None
+                              else float(gauss_markov_time_s)),
         temperature_sensor=temperature_sensor, temperature_electronics=temperature_electronics)
     truth = OperationTruth(matrix=matrix, offset=np.asarray(offset, float),
                            coupling=np.asarray(coupling, float), delay_s=float(delay_s),
                            mounting=mounting, mounting_name=mounting_name,
                            noise_std=float(noise_std), attitude=truth_att.as_quat(),
-                           orsted=orsted)
+                           orsted=orsted, field_error=field_error, attitude_bias=world_bias)
     return data, truth

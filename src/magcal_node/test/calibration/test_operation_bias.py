@@ -41,7 +41,8 @@ def test_a_constant_bias_turns_the_mounting_and_only_the_budget_can_say_so():
     assert 'correlated_residual' not in blind.warning_codes
     assert blind.residual_rms < 1.05 * blind.noise_floor
     assert np.max(np.abs(_z(blind, truth)[:9])) > 50.0
-    data.attitude_bias_std_rad = BIAS
+    # the simulator's constant bias is body-frame: so stated, it is the budget's
+    data.attitude_bias_std_rad, data.attitude_bias_frame = BIAS, 'body'
     told = fit_operation(data, blocks=0)
     assert np.all(np.abs(_z(told, truth)) < 4.0)
     assert np.array_equal(told.parameters, blind.parameters)
