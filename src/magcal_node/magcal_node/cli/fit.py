@@ -9,6 +9,7 @@ from typing import Any, NamedTuple, Optional
 
 from ..calibration import (CalibrationData, CalibrationResult, fit, format_summary,
                            METHODS, MODELS, save_calibration)
+from ..calibration.advice import advise
 from ..calibration.budget import Budget
 from ..calibration.errors import InputDataError
 from ..calibration.units import TESLA_PER_UNIT
@@ -47,10 +48,54 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--no-robust', action='store_true',
                         help='plain least squares (no Huber weights or outlier rejection)')
     parser.add_argument('--topic', help='the MagneticField topic of a bag with several')
+    add_frame_arguments(parser)
     add_certificate_argument(parser)
     parser.add_argument('--out', metavar='CAL.yaml', help='write the calibration here')
     parser.add_argument('--json', action='store_true', help='print one JSON object')
     fit_operation.add_arguments(parser)
+
+
+def add_frame_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add ``--frame-id`` and ``--reference-frame-id`` (the frames a CSV cannot carry)."""
+    parser.add_argument('--frame-id', metavar='FRAME',
+                        help="the sensor frame of the raw readings (a CSV has none; a bag's "
+                             'must agree): the frame_id the corrector expects')
+    parser.add_argument('--reference-frame-id', metavar='FRAME',
+                        help='the frame of the reference vectors (ref_x,ref_y,ref_z), which '
+                             "a vector fit's matrix maps into: what the corrector's "
+                             "output_frame reference publishes in (a bag's must agree)")
+
+
+def name_frames(data: CalibrationData, frame_id: Optional[str] = None,
+                reference_frame_id: Optional[str] = None, file='') -> CalibrationData:
+    """Give ``data`` the frames named on the command line, where it has none; return it.
+
+    A frame the file names already (a bag's ``header.frame_id``, its coil's frame) is kept
+    and must agree: a calibration labelled with another frame than its readings' would be
+    refused by the corrector of the live stream, or put on the wrong sensor, so a mismatch is
+    an :class:`InputDataError` rather than an override. A reference frame needs reference
+    vectors: a modulus fit does not see the frame its field is in.
+    """
+    for option, value in (('--frame-id', frame_id),
+                          ('--reference-frame-id', reference_frame_id)):
+        if value is not None and (not value or value.startswith('/')
+                                  or any(c.isspace() for c in value)):
+            raise InputDataError(f'{option} must be a frame name without spaces or a leading '
+                                 f'"/" (as tf2 names frames), got {value!r}')
+    if reference_frame_id is not None and data.reference_vector is None:
+        raise InputDataError(f'--reference-frame-id names the frame of reference vectors, and '
+                             f'{file} has none (a modulus fit has no reference frame)')
+    for attr, option, value in (('frame_id', '--frame-id', frame_id),
+                                ('reference_frame_id', '--reference-frame-id',
+                                 reference_frame_id)):
+        if value is None:
+            continue
+        own = getattr(data, attr)
+        if own and own != value:
+            raise InputDataError(f'{option} {value}: {file} names its frame {own!r} already '
+                                 '(the option names the frames of a file that has none)')
+        setattr(data, attr, value)
+    return data
 
 
 def add_certificate_argument(parser: argparse.ArgumentParser) -> None:
@@ -80,22 +125,27 @@ def load_file(file, units: str = 'T', topic: Optional[str] = None) -> Calibratio
 def load_and_fit(file, units: str = 'T', field: Optional[str] = None,
                  model: str = 'linear12', method: str = 'auto', robust: bool = True,
                  topic: Optional[str] = None, site: Optional[str] = None,
-                 date: Optional[str] = None) -> tuple[CalibrationData, CalibrationResult]:
+                 date: Optional[str] = None, frame_id: Optional[str] = None,
+                 reference_frame_id: Optional[str] = None
+                 ) -> tuple[CalibrationData, CalibrationResult]:
     """Load ``file`` (CSV or bag) and fit it; return (data, result). Shared with ``report``.
 
     ``field`` is the text of ``--field`` (e.g. ``'50uT'``, or ``'igrf'`` with ``site`` and
     ``date``, whose modulus is said on stderr); ``topic`` picks the MagneticField topic of
-    a bag that has several. Data without reference columns and without ``field`` raise
-    :class:`InputDataError`.
+    a bag that has several; ``frame_id`` and ``reference_frame_id`` name the frames of a
+    file without them (:func:`name_frames`). Data without reference columns and without
+    ``field`` raise :class:`InputDataError`. A static model whose residual the temperatures
+    or time explain gets the ``model_suggested`` warning (:mod:`..calibration.advice`).
     """
-    data = load_file(file, units, topic)
+    data = name_frames(load_file(file, units, topic), frame_id, reference_frame_id, file)
     value, note = reference_modulus(field, site, date, data.time)
     if note:
         print(note, file=sys.stderr)
     if value is None and data.reference_vector is None and data.reference_scalar is None:
         raise InputDataError(f'{file}: no reference columns (ref_x,ref_y,ref_z or ref_f): '
                              'give the field modulus with --field (e.g. --field 50uT)')
-    return data, fit(data, model=model, method=method, robust=robust, field=value)
+    return data, advise(data, fit(data, model=model, method=method, robust=robust,
+                                  field=value))
 
 
 def fit_file(args: argparse.Namespace) -> FitOutcome:
@@ -105,6 +155,7 @@ def fit_file(args: argparse.Namespace) -> FitOutcome:
     is the object ``magcal fit --json`` prints (``to_json_dict`` plus the budget's keys;
     with ``--attitude``, the fit in operation's ``to_json_dict``).
     """
+    frames = _frames(args)
     if getattr(args, 'attitude', None):
         data, result = fit_operation.fit_in_operation(args)
         return FitOutcome(data, result, None, result.to_json_dict())
@@ -112,15 +163,25 @@ def fit_file(args: argparse.Namespace) -> FitOutcome:
     if args.reference_certificate:
         certificate = load_certificate(args.reference_certificate)
     data, result = load_and_fit(args.file, args.units, args.field, args.model, args.method,
-                                not args.no_robust, args.topic, args.site, args.date)
+                                not args.no_robust, args.topic, args.site, args.date, *frames)
     budget, keys = budget_outputs(result, certificate, args.reference_certificate or '',
                                   data=data)
     return FitOutcome(data, result, budget, {**result.to_json_dict(), **keys})
 
 
+def _frames(args: argparse.Namespace) -> tuple[Optional[str], Optional[str]]:
+    """Return the frames ``args`` names; refuse them with ``--attitude`` (the log's own)."""
+    frames = getattr(args, 'frame_id', None), getattr(args, 'reference_frame_id', None)
+    if getattr(args, 'attitude', None) and frames != (None, None):
+        raise InputDataError('--frame-id and --reference-frame-id name the frames of a file '
+                             'of samples; with --attitude the log names them')
+    return frames
+
+
 def run(args: argparse.Namespace) -> int:
     """Fit, print the summary (or JSON), save on success; return 0 exactly on success."""
     if getattr(args, 'attitude', None):
+        _frames(args)
         return fit_operation.run(args)
     data, result, budget, obj = fit_file(args)
     saved = False
