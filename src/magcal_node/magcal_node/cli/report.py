@@ -1,7 +1,9 @@
 """``magcal report``: figures and an HTML page of a calibration, for a file of samples.
 
 Without ``--calibration`` the file is fitted exactly as ``magcal fit`` fits it (same options,
-same defaults, :func:`load_and_fit`); with it, that calibration is applied to the file.
+same defaults, :func:`load_and_fit`); with it, that calibration is applied to the file. With
+``--reference-certificate`` the page carries the uncertainty budget, as ``magcal fit`` prints
+it.
 """
 
 from __future__ import annotations
@@ -11,7 +13,8 @@ import argparse
 from ..calibration import load_calibration, METHODS, MODELS
 from ..calibration.errors import MagcalError
 from ..calibration.units import TESLA_PER_UNIT
-from .fit import load_and_fit, load_file
+from ..ingest.certificate_file import budget_outputs, load_certificate
+from .fit import add_certificate_argument, load_and_fit, load_file
 from ..field.reference_field import add_site_arguments, FIELD_HELP, reference_modulus
 
 HELP = 'write PNG figures and an HTML page (index.html) of a calibration of a file'
@@ -42,6 +45,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--topic', help='the MagneticField topic of a bag with several')
     parser.add_argument('--no-robust', action='store_true',
                         help='plain least squares when fitting (as `magcal fit --no-robust`)')
+    add_certificate_argument(parser)
     parser.add_argument('--dpi', type=int, default=100,
                         help='resolution of the PNG figures (default 100)')
 
@@ -53,6 +57,8 @@ def run(args: argparse.Namespace) -> int:
     if args.dpi < 10 or args.dpi > 600:
         raise MagcalError(f'--dpi must be between 10 and 600, got {args.dpi}')
     report.check_output_dir(args.out)   # refuse a bad --out before the work
+    certificate = (load_certificate(args.reference_certificate)
+                   if args.reference_certificate else None)
     if args.calibration:
         if args.model is not None or args.method is not None or args.no_robust:
             raise MagcalError('--model, --method and --no-robust choose a fit: with '
@@ -66,8 +72,10 @@ def run(args: argparse.Namespace) -> int:
                                     args.method or DEFAULT_METHOD, not args.no_robust,
                                     args.topic, args.site, args.date)
         field, _ = reference_modulus(args.field, args.site, args.date, data.time)
+    budget, _ = budget_outputs(result, certificate, args.reference_certificate or '',
+                               data=data)
     built = report.build_report(data, result, field=field, source=str(args.file),
-                                calibration_source=args.calibration)
+                                calibration_source=args.calibration, budget=budget)
     written = report.write_report(built, args.out, dpi=args.dpi)
     for name, figure in built.figures.items():
         if figure is None:
