@@ -5,6 +5,8 @@ from __future__ import annotations
 import math
 from typing import Any
 
+from . import report_speed
+
 #: Relative difference of sigma (eq. 2) counted as equal (its own sampling error over 200
 #: samples is about 1/sqrt(2 N) = 5 %).
 SIGMA_EQUAL = 1e-3
@@ -156,21 +158,7 @@ def _seed(sec: dict[str, Any]) -> list[str]:
               'difference of cost functions, not of convergence '
               f"(thin-shell: {ts['evaluations']} evaluations, sigma {ts['sigma_eq2_T2']:.4e}).",
               '',
-              f"Where the time goes: Gauss-Newton needs {gn['evaluations']} residual evaluations "
-              f"against the bisection's {ts['evaluations']}, a ratio of "
-              f"{ts['evaluations'] / max(gn['evaluations'], 1):.0f}; at 200 samples its wall "
-              'time is fixed per-call work that the bisection does not do, and that the result '
-              'reports: the quadric start, the observability analysis (an eigen-analysis at '
-              'the start and one at the end), the robust scale (medians), the CRLB and '
-              'covariance, the coverage and the data hash. After the fixed-cost work of 16 Dec '
-              '2026 (numpy LAPACK calls instead of scipy.linalg wrappers and warning contexts, '
-              'costs without temporaries, one evaluation per accepted step; 1.2x faster at '
-              '200 samples, measured in turns against the code before) a robust 200-sample fit '
-              'makes 1035 Python-level calls (was 1174), each tens of microseconds, with no '
-              'hot spot left: the 100x target is missed by the ratio in the table, and '
-              'reaching it would mean dropping figures the result reports (not done). Times '
-              'are from a shared machine (see Machine): the speed-up is a ratio of medians '
-              'taken in turns in the same run.',
+              report_speed.seed_time(gn, ts),
               '']
     return lines
 
@@ -203,22 +191,7 @@ def _scaling(sec: dict[str, Any]) -> list[str]:
                      'peak MB', 'peak / input', 'peak B/sample', 'maxrss growth MB',
                      'iterations'], rows)
     if not ok_time:
-        lines += ['Why the time target is missed (cProfile of the 10^6 fit, 16 Dec 2026, after '
-                  'the fused sweep: 1.5-1.8x faster than the code before it, measured in turns; '
-                  'parameters equal to 3e-12): the two Gauss-Newton sweeps, each giving the '
-                  'residual, the gain and J^T W J, J^T W r of a block of 4096 samples in one go, '
-                  'cost about 10 einsum passes each (some 15 element-wise operations and two '
-                  "9-row products per block); the solver's own per-sample work (weights, "
-                  'cost, finiteness) about 8; the quadric start (a 9-row design and its Gram '
-                  'matrix) about 9; the direction cells, at the start (balance) and the end '
-                  '(coverage), about 5 (arctan2); the three median/MAD partitions about 4; the '
-                  "result's residual figures about 6; the sha256 of the data about 6 (computed "
-                  'in a thread beside the fit, so it costs wall time only when no core is '
-                  'free). Every one of these is a figure the result reports or a step of the '
-                  'estimator; with numpy alone they add to some 40-50 einsum passes. Reaching '
-                  '20x needs a compiled kernel for the sweep and the quadric (numba would '
-                  'qualify as a well-kept scientific-Python dependency; not tried, so not '
-                  'claimed).', '']
+        lines += [report_speed.scaling_why(), '']
     return lines
 
 
@@ -298,6 +271,7 @@ def _peers(sec: dict[str, Any]) -> list[str]:
               "peer's unless the peer's error is 10x the noise. With outliers the peers' "
               'residuals grow by their bias (and their offsets move by far more: the offset '
               'column), ours stays at the noise.', '']
+    lines += report_speed.peers_time(by_set, methods)
     return lines
 
 
@@ -596,5 +570,6 @@ NOTES = [
     'publisher-limited: a reliable KEEP_ALL writer that built each message in the loop ran '
     'at 561-707 msg/s, about the bare rate, so they measured the publisher and DDS flow '
     'control.',
+    *report_speed.notes(),
     '',
 ]

@@ -1,0 +1,160 @@
+"""The text of BENCHMARKS.md on the fit's speed (sections 2-4 and the notes of issue 30).
+
+Kept apart from :mod:`.report` (which renders the tables) so that neither file grows past
+600 lines; :mod:`.report` calls these functions where the sections say where the time goes.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+#: The changes of issue 30 (24 Dec 2026), each timed beside the code before it: every
+#: version imported side by side in one process and called in turns (median of 300 calls
+#: for the small sets, 6-60 for the large ones). Columns: 200 samples (section 2), 1000
+#: (MEMS clean), 1000 with 2 % outliers, 23 (cave ai fold), 11373 (QMC5883L training half),
+#: 10^5 and 10^6 (section 3). Each value is the speed-up of that change alone.
+STEPS = [
+    ('62c403a', 'the residual and Jacobian at the start, which the solver evaluated again at '
+     'the same point, the transposed raw rows and the median raw modulus computed once; medians '
+     'by partition', (1.36, 1.30, 1.20, 1.33, 1.08, 1.04, 1.04)),
+    ('234c3f5', 'the small factorizations through scipy.linalg.lapack (dgesv, dpotrf, '
+     "dsyevd: numpy.linalg's drivers without its wrappers); the start's calibrated rows and "
+     'direction cells reused for the coverage when the solver ends where it started',
+     (1.14, 1.09, 1.09, 1.10, 1.00, 1.01, 1.00)),
+    ('e7ff3e0', 'one absolute value per robust judgement; medians of temporaries in place',
+     (1.08, 1.06, 1.04, 1.07, 1.10, 1.00, 0.99)),
+    ('d51cbe3', 'no products with unit weights or unit noise factors in the solver; the '
+     'observability gate at the start by a Cholesky factorization clear of the threshold',
+     (1.06, 1.04, 1.02, 1.05, 1.00, 1.01, 0.94)),
+    ('72903a7', 'finiteness from one sum; no sign flip of a positive diagonal; the products '
+     'of the quadric in whole-block operations', (1.06, 1.04, 1.04, 1.06, 1.01, 1.00, 1.07)),
+    ('75bf65b', 'a robust judgement that finds nothing beyond the cut decided by counting '
+     'instead of partitioning for the MAD; the large-N sweep in blocks of 16384',
+     (1.02, 1.02, 1.01, 1.01, 1.01, 1.20, 1.02)),
+    ('7cc7a79', 'the rounding floor (a median over every raw modulus) only when a noise level '
+     'falls below its bound', (0.97, 0.98, 0.99, 0.98, 1.00, 1.11, 1.24)),
+    ('d418204', "the coverage's direction cells from the residual figures' moduli",
+     (1.01, 1.01, 1.00, 1.01, 1.01, 1.02, 0.80)),
+    ('5cd4bd7', 'unit balance weights without a factor table',
+     (1.01, 1.01, 1.01, 1.01, 1.00, 1.01, 1.11)),
+    ('952f215', 'the observability gate from J^T W J scaled afterwards (one N-sized temporary)',
+     (1.01, 1.01, 1.00, 1.01, 1.14, 1.00, 1.04)),
+    ('b65008b', "the saturation check's counts at once; dgesv for the Gauss-Newton step",
+     (1.05, 1.04, 1.03, 1.02, 1.00, 1.00, 1.09)),
+    ('6d16eb7', 'a fix (a fit beyond 32768 samples with raw_std raised since d418204); the '
+     "quadric's 3x3 solve by dgesv", (1.01, 1.01, 1.01, 1.02, 1.01, 1.00, 1.10)),
+    ('018c191', "unit weights allocated once; the cells' clip without its wrapper",
+     (1.01, 1.01, 1.01, 1.01, 1.01, 0.99, 0.98)),
+    ('f99788e', 'the weighted Jacobian in one scratch array per solve',
+     (1.00, 1.00, 1.00, 1.00, 0.96, 1.00, 1.02)),
+]
+#: Totals of the same run (base 3270949 -> f99788e), and of runs with the two versions only.
+STEPS_TOTAL = (2.06, 1.78, 1.51, 1.83, 1.35, 1.45, 1.41)
+PAIR_TOTAL = '1.71x (200 samples), 1.55x (1000), 1.39x (1000, 2 % outliers), 1.58x (24 ' \
+    'shots), 1.11-1.22x (11373), 1.38x (10^5), 1.39x (10^6)'
+
+
+def seed_time(gn: dict[str, Any], ts: dict[str, Any]) -> str:
+    """Return section 2's paragraph on where Gauss-Newton's time goes."""
+    evaluations = gn['evaluations']
+    return (f'Where the time goes: Gauss-Newton needs {evaluations} residual evaluation'
+            f"{'s' if evaluations != 1 else ''} (the start's, which the observability gate "
+            f"and the solver share) against the bisection's {ts['evaluations']}; at 200 "
+            'samples its wall time is the fixed per-call work behind the figures the result '
+            'reports: the quadric start, the robust start and the direction balance, the '
+            'observability gate and the final eigen-analysis, the covariance and the CRLB, '
+            'the coverage, the residual figures and the data hash. Issue 30 (24 Dec 2026) '
+            'cut it without dropping a figure: each computed once, LAPACK without '
+            "numpy.linalg's wrappers, no products with unit factors, robust judgements by "
+            'counting (see the notes, change by change); a robust 200-sample fit makes some '
+            '510 Python-level calls (was some 1040) and takes 1.7-2.1x less time than the code '
+            'before it, measured in turns in one process, every figure unchanged '
+            '(test/bench/equality.py). The ratio in the table is of medians taken in turns '
+            'in this run on a shared machine (see Machine); it moves by several percent with '
+            'the load.')
+
+
+def scaling_why() -> str:
+    """Return section 3's paragraph on why the 10^6 fit is above 20 einsum passes."""
+    return ('Why the time target is missed (cProfile of the 10^6 fit, 24 Dec 2026, after issue '
+            '30: 1.4x faster than the code before it, in turns in one process, results equal '
+            'to 2e-15): the two Gauss-Newton sweeps, each giving the residual, the gain and '
+            'J^T W J, J^T W r of a block of 16384 samples in one go, cost about 5 einsum '
+            'passes each (some 25 element-wise operations and two 9-row products per block); '
+            "the quadric start (a 9-row design and its Gram matrix) about 4; the start's "
+            'calibrated rows, relative errors and their robust judgement about 3 (counting, '
+            'no partition); the direction cells of the balance and of the coverage about 4 '
+            "(arctan2); the solver's own per-sample work (weights, cost, finiteness) about 4; "
+            "the result's calibrated rows and residual figures about 3; the sha256 of the "
+            'data in a thread beside the fit. A compiled kernel was measured and does not pay: '
+            'numba 0.68.1 (installed in a scratch directory, not a dependency) runs the fused '
+            "sweep as one loop in 61-79 ms against numpy's 21-23 ms at 10^6, and 62 ms when it "
+            'only fills each block for the same BLAS products (its scalar square roots and '
+            'divisions and the 45 accumulations do not vectorize); with fastmath it takes '
+            '65 ms and its residuals differ by 2.7e-12, which would break the equality of '
+            'the results. So the numpy path stays the only one and no dependency is added.')
+
+
+def peers_time(by_set: dict[str, dict[str, dict[str, Any]]], methods: list[str]) -> list[str]:
+    """Return section 4's lines on the time target of issue 30 (ours <= the fastest peer)."""
+    ratios = []
+    for name, group in by_set.items():
+        ours = group[methods[0]].get('time_median_s')
+        peers = [group[m].get('time_median_s') for m in methods[1:]]
+        peers = [t for t in peers if t is not None]
+        if ours is None or not peers:
+            continue
+        ratios.append((name, ours / min(peers)))
+    if not ratios:
+        return []
+    met = all(r <= 1.0 for _, r in ratios)
+    low = min(ratios, key=lambda item: item[1])
+    high = max(ratios, key=lambda item: item[1])
+    verdict = '**met**' if met else '**missed**'
+    return [f"Time (issue 30: every fit at most the fastest peer's time on the same data) -> "
+            f'{verdict}: ours / fastest peer {low[1]:.1f}x ({low[0]}) to {high[1]:.1f}x '
+            f"({high[0]}). circuitpython-mag-cal's fit_ellipsoid is one linear least-squares "
+            'solve and an eigen-decomposition (some 70 us for 24 shots); ours is a robust '
+            'Gauss-Newton fit whose result also carries the covariance, the CRLB, the '
+            'observability analysis, the coverage, the residual figures and the data hash, '
+            'a fixed cost of some 0.3 ms that issue 30 cut by 1.4-1.8x (notes) but not by '
+            'the 5-7x that tying would need, and the compiled kernel that might is measured '
+            'not to pay (section 3). Our times include building the CalibrationData.', '']
+
+
+def notes() -> list[str]:
+    """Return the notes on issue 30: each change's gain, the equality check, the node."""
+    cols = ('200', '1000', '1000 2 %', '23', '11373', '10^5', '10^6')
+    table = ['| change | what | ' + ' | '.join(cols) + ' |', '|' + '---|' * (2 + len(cols))]
+    for commit, what, gains in STEPS:
+        table.append(f'| {commit} | {what} | ' + ' | '.join(f'{g:.2f}' for g in gains) + ' |')
+    table.append('| all | base 3270949 -> f99788e | '
+                 + ' | '.join(f'{g:.2f}' for g in STEPS_TOTAL) + ' |')
+    return [
+        '- Issue 30 (24 Dec 2026), the speed of the fit with every figure kept. Each change timed '
+        'beside the code before it: all fifteen versions imported side by side in one process '
+        '(their calibration packages from git worktrees) and called in turns, so that each '
+        "saw the same machine load; a step below 1 is within that run's noise (the 10^6 "
+        'column, 6 calls each, moves by some 10 %). Samples: 200 (section 2), 1000 MEMS '
+        'clean and with 2 % outliers, a 23-shot cave fold, the QMC5883L training half, and '
+        f'the 10^5 and 10^6 of section 3. With only the two versions in turns: {PAIR_TOTAL}.',
+        '',
+        *table, '',
+        '- Equality of the results (issue 30): test/bench/equality.py fits the shipped bags '
+        '(in process and through `magcal fit BAG --json`), the QMC5883L and 24-shot real '
+        'data (whole, training halves, every leave-one-out fold), the synthetic sets of '
+        'sections 1-4 (10^6 included), per-sample noise, references with their own noise, priors, '
+        'Ørsted scalar and vector fits, a refused (undetermined) fit and heavy outliers: 318 '
+        'cases, every number of every field of the result and of its JSON (covariance, std '
+        'and CRLB included) within 1.9e-15 relative of the code before (3270949), every text, '
+        'count and flag equal; up to 75bf65b the results were equal bit for bit, since then '
+        'the 10^5 and 10^6 sweeps sum their blocks in another grouping. '
+        'src/magcal_node/test/calibration/test_fit_equality.py checks 15 of them in make test '
+        'against a fixture saved from the code before.',
+        '- The node (issue 30, in turns in one process, base 3270949 against f99788e): the '
+        'free-mode refit of the kept samples (the sample set of section 5, scalar against '
+        '50 uT) 0.62 -> 0.42 ms with 49 kept (1.48x), 0.68 -> 0.46 ms with 181 (1.49x), '
+        '0.81 -> 0.55 ms with 638 (1.49x), 0.92 -> 0.66 ms with 1435 (1.40x); the '
+        "corrector's per-reading cost is the same (its code is not the fit's: 9.2 and "
+        '9.3 us for one reading, 0.30 and 0.30 us per reading in batches of 101).',
+    ]
