@@ -8,7 +8,7 @@ messages to the accumulator's events in :mod:`magcal_node.ingest.messages`.
 from __future__ import annotations
 
 import math
-from typing import Sequence
+from typing import Any, Mapping, Optional, Sequence
 
 import numpy as np
 from numpy.typing import NDArray
@@ -54,8 +54,14 @@ def field_msg(stamp, frame_id: str, field: NDArray[np.float64],
     return msg
 
 
-def result_to_msg(result: CalibrationResult, stamp):
-    """Return a magcal_msgs/Calibration carrying ``result``, stamped ``stamp``."""
+def result_to_msg(result: CalibrationResult, stamp,
+                  budget: Optional[Mapping[str, Any]] = None):
+    """Return a magcal_msgs/Calibration carrying ``result``, stamped ``stamp``.
+
+    ``budget``: its uncertainty budget as the JSON and the calibration file carry it
+    (``Budget.to_json_dict()``'s keys ``budget``, ``combined_std``, ``expanded_uncertainty``,
+    ``coverage_factor``, ``budget_notes``; :func:`fill_budget`); None leaves them empty.
+    """
     from magcal_msgs.msg import Calibration
 
     msg = Calibration()
@@ -88,7 +94,43 @@ def result_to_msg(result: CalibrationResult, stamp):
     msg.warnings = list(result.warnings)
     msg.success = bool(result.success)
     msg.message = result.message
+    if budget is not None:
+        fill_budget(msg, budget)
     return msg
+
+
+def fill_budget(msg, budget: Mapping[str, Any]) -> None:
+    """Fill the budget fields of a magcal_msgs/Calibration whose parameters are filled.
+
+    ``budget_std`` holds each parameter's standard uncertainty from each budget line,
+    row-major (parameters in ``parameter_names`` order, lines in ``budget_lines`` order), in
+    the parameter's SI unit, as ``combined_std`` and ``expanded_uncertainty`` do.
+    """
+    names = list(msg.parameter_names)
+    per_parameter = budget['budget']
+    lines = list(per_parameter[names[0]]) if names else []
+    msg.budget_lines = lines
+    msg.budget_std = [float(per_parameter[n][line]) for n in names for line in lines]
+    msg.combined_std = [float(budget['combined_std'][n]) for n in names]
+    msg.expanded_uncertainty = [float(budget['expanded_uncertainty'][n]) for n in names]
+    msg.coverage_factor = float(budget['coverage_factor'])
+    msg.budget_notes = [str(note) for note in budget.get('budget_notes', [])]
+
+
+def budget_from_msg(msg) -> Optional[dict[str, Any]]:
+    """Return the budget a magcal_msgs/Calibration carries, in the JSON's form, or None."""
+    lines = list(getattr(msg, 'budget_lines', []))
+    names = list(msg.parameter_names)
+    if not lines or len(msg.budget_std) != len(names) * len(lines):
+        return None
+    std = np.asarray(msg.budget_std, dtype=float).reshape(len(names), len(lines))
+    return {'budget': {n: {line: float(std[i, j]) for j, line in enumerate(lines)}
+                       for i, n in enumerate(names)},
+            'combined_std': {n: float(v) for n, v in zip(names, msg.combined_std)},
+            'expanded_uncertainty': {n: float(v)
+                                     for n, v in zip(names, msg.expanded_uncertainty)},
+            'coverage_factor': float(msg.coverage_factor),
+            'budget_notes': list(msg.budget_notes)}
 
 
 def calibration_from_msg(msg) -> CalibrationResult:
