@@ -22,12 +22,13 @@ Every function here is vectorized over samples (no Python loop over samples).
 
 from __future__ import annotations
 
-import functools
 from typing import NamedTuple, Optional, Sequence
 
 import numpy as np
 from numpy.typing import NDArray
 from scipy import linalg
+
+from .indexing import positions
 
 from .geometry import nonorthogonality_matrix
 
@@ -91,11 +92,6 @@ def resolve_model_method(model: str, method: str, has_vector: bool) -> tuple[str
 
 def parameter_units(names: Sequence[str], counts: bool = False) -> list[str]:
     """Return the unit of each parameter name (raw in tesla, or in counts)."""
-    return list(_parameter_units(tuple(names), bool(counts)))
-
-
-@functools.lru_cache(maxsize=64)
-def _parameter_units(names: tuple[str, ...], counts: bool) -> tuple[str, ...]:
     raw = 'count' if counts else 'T'
     gain = 'T/count' if counts else '1'
     sens = 'count/T' if counts else '1'
@@ -103,7 +99,7 @@ def _parameter_units(names: tuple[str, ...], counts: bool) -> tuple[str, ...]:
              'bt': f'{raw}/s', 'SA': f'{sens}/degC' if counts else '1/degC',
              'SS': f'{sens}/degC' if counts else '1/degC',
              'St': f'{sens}/s' if counts else '1/s'}
-    return tuple(table[name.split('_')[0]] for name in names)
+    return [table[name.split('_')[0]] for name in names]
 
 
 def describe_parameter(name: str) -> str:
@@ -129,46 +125,31 @@ def linear_from_parameters(p: NDArray[np.float64], names: Sequence[str] = LINEAR
                            ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Return (M, b) from parameter values with the given linear12 names (others zero)."""
     p = np.asarray(p, dtype=float)
-    positions = _linear_positions(tuple(names))
-    if positions is None or p.shape != (len(names),):
+    index = positions(tuple(names), LINEAR12_NAMES)
+    if index is None or p.shape != (len(names),):
         full = dict(zip(names, p))
         values = np.array([full.get(n, 0.0) for n in LINEAR12_NAMES])
     else:                                  # the same values placed by a cached index
         values = np.zeros(12)
-        values[positions] = p
+        values[index] = p
     return values[:9].reshape(3, 3), values[9:].copy()
-
-
-@functools.lru_cache(maxsize=32)
-def _linear_positions(names: tuple[str, ...]) -> Optional[NDArray[np.intp]]:
-    """Return where each of ``names`` sits among LINEAR12_NAMES (None: not all, or repeated)."""
-    if len(set(names)) != len(names) or not set(names) <= set(LINEAR12_NAMES):
-        return None
-    return _linear_index(names)
 
 
 def linear_parameters(matrix: NDArray[np.float64], offset: NDArray[np.float64],
                       names: Sequence[str] = LINEAR12_NAMES) -> NDArray[np.float64]:
     """Return the parameter vector of (M, b) in the order of ``names``."""
     values = np.concatenate([np.ravel(matrix), np.ravel(offset)])
-    return values[_linear_index(tuple(names))]
-
-
-@functools.lru_cache(maxsize=32)
-def _linear_index(names: tuple[str, ...]) -> NDArray[np.intp]:
-    """Return where each of ``names`` sits among LINEAR12_NAMES (KeyError for another)."""
-    where = {name: i for i, name in enumerate(LINEAR12_NAMES)}
-    index = np.array([where[n] for n in names], dtype=np.intp)
-    index.flags.writeable = False
-    return index
+    index = positions(tuple(names), LINEAR12_NAMES)
+    if index is None:
+        full = dict(zip(LINEAR12_NAMES, values))
+        return np.array([full[n] for n in names])
+    return values[index]
 
 
 #: Samples per block of the vectorized residuals: the temporaries of one block (a few dozen
 #: arrays of this length) stay in the CPU cache and in the allocator's reused memory.
 BLOCK = 4096
-#: Samples per block of the fused sweep (:func:`scalar_linear_normal`): larger, so that its
-#: per-block calls (some 30 element-wise operations and two small products) weigh less on a
-#: large N; its temporaries (a few MB) still fit the CPU's cache hierarchy.
+#: Samples per block of the fused sweep (:func:`scalar_linear_normal`): fewer calls per sample.
 SWEEP_BLOCK = 16384
 
 
@@ -203,11 +184,7 @@ def scalar_linear_residual(p: NDArray[np.float64], raw: NDArray[np.float64],
 
 
 def _scalar_linear_block(m, rows, field, modulus, g, jac) -> None:
-    """Fill modulus (the residual), g and, unless None, jac (9, B) for one block of rows.
-
-    Rows of the same operation are one (3, B) or (2, B) operation (element-wise: the same
-    values as row by row).
-    """
+    """Fill modulus (the residual), g and, unless None, jac (9, B) for one block of rows."""
     d = rows - m[6:9, None]
     d0, d1, d2 = d
     y = np.empty_like(d)
