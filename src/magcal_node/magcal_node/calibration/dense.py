@@ -35,8 +35,8 @@ _finite = all_finite
 _EYE: dict[int, NDArray[np.float64]] = {}
 
 
-def _eye(n: int) -> NDArray[np.float64]:
-    """Return a read-only identity of size n (``dgesv`` copies its right-hand side)."""
+def identity(n: int) -> NDArray[np.float64]:
+    """Return a read-only identity of size n (cached: ``dgesv`` copies its right side)."""
     eye = _EYE.get(n)
     if eye is None:
         eye = np.eye(n)
@@ -75,7 +75,7 @@ def inv(a: NDArray[np.float64]) -> NDArray[np.float64]:
     """Return the inverse of ``a`` as numpy.linalg does (``dgesv`` of the identity)."""
     if not _finite(a):
         return np.linalg.inv(a)
-    _, _, x, info = lapack.dgesv(a, _eye(a.shape[0]))
+    _, _, x, info = lapack.dgesv(a, identity(a.shape[0]))
     if info > 0:
         raise LinAlgError('Singular matrix')
     if info < 0:

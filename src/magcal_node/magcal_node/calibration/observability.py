@@ -79,7 +79,7 @@ def clearly_determined(fisher: NDArray[np.float64], rcond: float = RCOND) -> boo
     """
     if not dense.all_finite(fisher):
         return False
-    shifted = fisher - (rcond * (1.0 + CLEAR_MARGIN)) * np.eye(fisher.shape[0])
+    shifted = fisher - (rcond * (1.0 + CLEAR_MARGIN)) * dense.identity(fisher.shape[0])
     return dense.is_positive_definite(shifted)
 
 

@@ -224,18 +224,21 @@ def balance_weights(directions: NDArray[np.float64]) -> NDArray[np.float64]:
     samples down-weighted so that its total equals that cap. Near-uniform data never reaches
     the cap, so the weights are then all one (no cost on well-spread data).
     """
-    return balance_cells(directions)[0]
+    return balance_cells(directions)[0]  # (the same weights)
 
 
 def balance_cells(directions: NDArray[np.float64]
-                  ) -> tuple[NDArray[np.float64], NDArray[np.intp]]:
-    """Return (:func:`balance_weights`, :func:`direction_cells`) of the same directions."""
+                  ) -> tuple[NDArray[np.float64], NDArray[np.intp], bool]:
+    """Return (:func:`balance_weights`, :func:`direction_cells`, whether a cell is capped).
+
+    The third is True exactly when some weight is below one.
+    """
     cells = direction_cells(directions)
     counts = np.bincount(cells, minlength=48).astype(float)
     occupied = counts[counts > 0]
     cap = BALANCE_CAP * median(occupied)
     over = counts > cap
     if not over.any():                     # no cell over the cap: every weight is one
-        return np.ones(cells.shape[0]), cells
+        return np.ones(cells.shape[0]), cells, False
     factor = np.where(over, cap / np.maximum(counts, 1.0), 1.0)
-    return factor[cells], cells
+    return factor[cells], cells, True

@@ -236,9 +236,9 @@ def fit_scalar(ctx: FitContext) -> Estimate:
     at_first = None
     if start is not None and ctx.robust:
         rows0 = rows_calibrated(raw_t, *start) if at_start is None else at_start
-        balance, cells0 = balance_cells(rows0.T)
+        balance, cells0, capped = balance_cells(rows0.T)
         at_start = None
-        if np.any(balance < 1.0):
+        if capped:                         # some weight below one
             start = ellipsoid_start(raw, field, balance * kept * (1.0 if weights0 is None
                                                                   else weights0),
                                     rows=raw_t) or start
@@ -270,7 +270,8 @@ def fit_scalar(ctx: FitContext) -> Estimate:
         first.clear()                      # the solver's residual folds in the reference
         g0 = ctx.modulus_gain(g0, slice(None, None, step))
     w0 = (1.0 if base is None else base[::step]) / (g0 if ones_rel else rel[::step] * g0) ** 2
-    w0 = np.broadcast_to(w0, g0.shape)
+    if np.shape(w0) != g0.shape:
+        w0 = np.broadcast_to(w0, g0.shape)
     # the gate: a Fisher information equal up to rounding decides when the start is clearly
     # determined; else the eigen-analysis of the normalized information itself
     gate = obs.gate_fisher(j0, w0, scales, ctx.field_value)
