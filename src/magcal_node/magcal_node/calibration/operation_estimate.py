@@ -27,7 +27,8 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import stats
 
-from .operation_nuisance import BAND, eliminate, Nuisance, nuisance_normal, nuisance_scores
+from .operation_nuisance import (BAND, eliminate, Nuisance, nuisance_normal, NuisanceNormal,
+                                 nuisance_scores)
 from .operation_solver import (
     accumulate, block_scores, Channel, delay_normal, delay_scan, design, inverse_covariances,
     mahalanobis2, Noise, Normal, normal_matrix, residual_covariance_trace, residual_sum2,
@@ -136,6 +137,7 @@ def _iterate(prob: Problem, delays, estimated, weight, theta, iterations: int = 
     floored = False
     it = 0
     last = None
+    stale = None
     for it in range(1, iterations + 1):
         x = design(prob.ref, prob.channels, prob.time, delays)
         level, floored = _noise_level(prob, x, theta, weight, p)
@@ -149,8 +151,19 @@ def _iterate(prob: Problem, delays, estimated, weight, theta, iterations: int = 
         theta = new_theta
         step_small, system = True, None
         if np.any(estimated) or prob.nuisance is not None:
+            # the nuisance's blocks of an earlier pass serve while the weights' scale (the
+            # noise level) has not moved since
+            reuse = stale[0] if stale is not None and abs(level / stale[1] - 1.0) < 0.01 \
+                else None
             step_small, system = _nonlinear_step(prob, x, winv, weight, theta, normal, delays,
-                                                 estimated, change)
+                                                 estimated, change, reuse)
+            if reuse is not None and step_small and change < 1e-3:
+                # settled with the nuisance's blocks of an earlier pass: settled only if
+                # the step is small with this state's own (the final normal equations)
+                step_small, system = _nonlinear_step(prob, x, winv, weight, theta, normal,
+                                                     delays, estimated, change)
+            if system is not None and system.fresh:
+                stale = (system.nuisance_normal, level)
         if step_small and change < 1e-3:
             # settled: the weights and design of this pass are those of its solution to
             # within 1e-3 sigma, so it is the final state
@@ -192,6 +205,9 @@ class Joint:
     grad_knots: NDArray[np.float64]
     #: the number of theta's and the delays' entries among a
     m: int
+    #: the nuisance's blocks, and whether they are this state's (not an earlier pass's)
+    nuisance_normal: Optional[NuisanceNormal] = None
+    fresh: bool = True
 
     def schur(self, scale: float = 1.0):
         """Return (the information of a after the knots, their solver) at data ``scale``."""
@@ -226,10 +242,12 @@ def band_product(band: NDArray[np.float64], v: NDArray[np.float64]) -> NDArray[n
     return out
 
 
-def joint(prob: Problem, x, winv, weight, theta, hess, delays, estimated) -> Joint:
+def joint(prob: Problem, x, winv, weight, theta, hess, delays, estimated,
+          stale: Optional[NuisanceNormal] = None) -> Joint:
     """Return the :class:`Joint` normal equations at (theta, delays, nuisance values).
 
-    ``hess`` is theta's block (``normal_matrix``), which the caller has.
+    ``hess`` is theta's block (``normal_matrix``), which the caller has; ``stale``: the
+    nuisance's blocks to use instead of this state's (its gradient is this state's).
     """
     idx = np.flatnonzero(estimated)
     p3 = 3 * x.shape[1]
@@ -252,7 +270,9 @@ def joint(prob: Problem, x, winv, weight, theta, hess, delays, estimated) -> Joi
         empty = np.zeros((BAND + 1, 0))
         return Joint(dense, prior, np.zeros((0, m)), empty, empty, grad, np.zeros(0), m)
     nu = nuisance_normal(nuis, x, prob.raw, winv, weight, theta, prob.channels, prob.time,
-                         delays)
+                         delays, gradient_only=stale is not None)
+    if stale is not None:
+        nu = dataclasses.replace(stale, nr=nu.nr)
     field_prior, band_prior = nuis.prior_information()
     if nf:
         dense[m:, :p3] = nu.nx[:nf]
@@ -264,24 +284,28 @@ def joint(prob: Problem, x, winv, weight, theta, hess, delays, estimated) -> Joi
         prior[m:] = field_prior
     cross = np.concatenate([nu.nx[nf:], nu.nt[nf:][:, idx], nu.rows[:, nf:].T], axis=1)
     return Joint(dense, prior, cross.reshape(nk3, m + nf), nu.band, band_prior, grad,
-                 nu.nr[nf:], m)
+                 nu.nr[nf:], m, nuisance_normal=nu, fresh=stale is None)
 
 
 def _nonlinear_step(prob: Problem, x, winv, weight, theta, normal: Normal, delays, estimated,
-                    change: float) -> tuple[bool, Joint]:
+                    change: float, stale: Optional[NuisanceNormal] = None
+                    ) -> tuple[bool, Optional[Joint]]:
     """Take one Gauss-Newton step of the delays and the nuisance (variable projection).
 
     At theta's solution (its gradient zero) the joint step of every parameter is solved,
     the knots eliminated by their banded block; the nuisance's prior enters as a MAP.
     ``delays`` and the nuisance are updated in place (and ``prob.ref`` with them) unless the
     step is small and ``change`` (the linear parameters' last change in sigma) below 1e-3.
-    Return whether the step is small (1e-3 of each parameter's sigma; a knot's its
-    conditional one), and the normal equations at the point it started from.
+    ``stale``: the nuisance's blocks of an earlier pass, reused with this pass's gradient
+    (the step's fixed point is the same; a pass of the readings for the gradient alone
+    costs a quarter of the blocks'). Return whether the step is small (1e-3 of each
+    parameter's sigma; a knot's its conditional one), and the normal equations at the
+    point it started from.
     """
     idx = np.flatnonzero(estimated)
     nuis = prob.nuisance
     hess, _, _ = normal_matrix(normal.total())
-    sys_ = joint(prob, x, winv, weight, theta, hess, delays, estimated)
+    sys_ = joint(prob, x, winv, weight, theta, hess, delays, estimated, stale)
     p3, m = hess.shape[0], sys_.m
     rhs = sys_.grad.copy()
     rhs[:p3] = 0.0
@@ -395,8 +419,8 @@ def fisher(prob: Problem, fit: Fit) -> NDArray[np.float64]:
 
 def posterior(prob: Problem, fit: Fit) -> Joint:
     """Return the :class:`Joint` information of a converged fit (its data and priors)."""
-    if fit.joint is not None and fit.joint.m == fit.theta.size + int(np.count_nonzero(
-            fit.estimated)):
+    if fit.joint is not None and fit.joint.fresh and fit.joint.m == fit.theta.size + int(
+            np.count_nonzero(fit.estimated)):
         return fit.joint
     hess, _, _ = normal_matrix(fit.normal.total())
     return joint(prob, fit.x, fit.winv, fit.weight, fit.theta, hess, fit.delays,
@@ -457,10 +481,15 @@ def estimate(prob: Problem, estimated: Sequence[bool], robust: bool, rcond: floa
         theta = start(prob, weight)
         delays = scan_delays(prob, theta, weight, estimated)
         if np.any(estimated):
-            fixed = _iterate(prob, delays, np.zeros_like(estimated), weight, theta,
-                             iterations=4)
-            held = undetermined_delays(prob, dataclasses.replace(fixed, estimated=estimated),
-                                       rcond)
+            # judged at the reference as given: the nuisance is estimated after
+            nuisance, prob.nuisance = prob.nuisance, None
+            try:
+                fixed = _iterate(prob, delays, np.zeros_like(estimated), weight, theta,
+                                 iterations=4)
+                held = undetermined_delays(prob, dataclasses.replace(
+                    fixed, estimated=estimated), rcond)
+            finally:
+                prob.nuisance = nuisance
             estimated[held] = False
             delays[held] = 0.0
             theta = fixed.theta

@@ -303,49 +303,32 @@ class Nuisance:
             knots[j[starts] + 1] += right
         return knots.reshape((-1,) + local.shape[2:])
 
-    def pair_sums(self, local: NDArray[np.float64], lo: int, hi: int
-                  ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """Return ``sum_i S_i^T Q_i S_i`` of per-reading ``Q_i`` (B, m, m), in two parts.
+    def band_sums(self, local: NDArray[np.float64], lo: int, hi: int) -> NDArray[np.float64]:
+        """Return the knots' block ``sum_i S_i^T Q_i S_i`` of per-reading ``Q_i`` (B, 3, 3).
 
-        ``S_i`` maps the nuisance onto (dB_w, beta_i). The rows of dB_w (nf, size) dense,
-        and the knots' block in lower banded form (:data:`BAND` + 1, 3K).
+        ``S_i`` maps the knots onto the bias at reading i; the block in lower banded form
+        (:data:`BAND` + 1, 3K).
         """
-        nf = self.n_field
         k = self.knots.size
-        rows = np.zeros((nf, self.size))
         band = np.zeros((BAND + 1, 3 * k))
-        if nf:
-            rows[:, :3] = local[:, :3, :3].sum(axis=0)
-        if k == 0:
-            return rows, band
-        fb = local[:, :nf, nf:]                         # (B, nf, 3)
-        bb = local[:, nf:, nf:]                         # (B, 3, 3)
         if k == 1:
-            sums = {(0, 0): bb.sum(axis=0)[None]}
-            ids = np.zeros(1, dtype=int)
-            fsums = {0: fb.sum(axis=0)[None]}
+            ids, sums = np.zeros(1, dtype=int), {(0, 0): local.sum(axis=0)[None]}
         else:
             j, w = self.interpolation(lo, hi)
             starts = np.concatenate([[0], np.flatnonzero(np.diff(j)) + 1])
             ids = j[starts]
             v = 1.0 - w
-            sums = {key: np.add.reduceat(bb * weight[:, None, None], starts, axis=0)
-                    for key, weight in (((0, 0), v * v), ((0, 1), v * w), ((1, 1), w * w))}
-            fsums = {a: np.add.reduceat(fb * weight[:, None, None], starts, axis=0)
-                     for a, weight in ((0, v), (1, w))}
+            stacked = local[:, None] * np.stack([v * v, v * w, w * w], axis=1)[:, :, None, None]
+            total = np.add.reduceat(stacked, starts, axis=0)
+            sums = {(0, 0): total[:, 0], (0, 1): total[:, 1], (1, 1): total[:, 2]}
         for (a, b), blocks in sums.items():
             # block (knot j + a, knot j + b) with a <= b: stored as its transpose's lower part
             for p in range(3):
                 for q in range(3):
                     d = 3 * (b - a) + p - q           # row 3(j+b)+p, column 3(j+a)+q
-                    if d < 0:
-                        continue
-                    band[d, 3 * (ids + a) + q] += blocks[:, q, p]
-        if nf:
-            for a, blocks in fsums.items():
-                for q in range(3):
-                    rows[:, nf + 3 * (ids + a) + q] += blocks[:, :, q].T
-        return rows, band
+                    if d >= 0:
+                        band[d, 3 * (ids + a) + q] += blocks[:, q, p]
+        return band
 
 
 @dataclasses.dataclass
@@ -363,47 +346,73 @@ class NuisanceNormal:
     nr: NDArray[np.float64]
 
 
+def _weights3(w6: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Return symmetric 3x3 matrices (B, 3, 3) stored as (B, 6) in PAIRS order."""
+    out = np.empty((w6.shape[0], 3, 3))
+    for k, (a, b) in enumerate(((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))):
+        out[:, a, b] = w6[:, k]
+        out[:, b, a] = w6[:, k]
+    return out
+
+
 def nuisance_normal(model: Nuisance, x, raw, winv, weight, theta,
-                    channels: Sequence[Channel], time, delays) -> NuisanceNormal:
+                    channels: Sequence[Channel], time, delays, gradient_only: bool = False
+                    ) -> NuisanceNormal:
     """Return the nuisance blocks of the normal equations at (theta, delays, values).
 
     The model's derivative by the nuisance is ``A dB_i / dn``; by ``tau_k`` ``-c_k du_k/dt``.
+    What the knots share is spread in one pass per block (:meth:`Nuisance.spread_bias`).
+    ``gradient_only``: ``J_n^T W r`` alone (the other blocks zero).
     """
     n = model.size
     p = x.shape[1]
     kk = len(channels)
+    nf = model.n_field
     forward = theta[:, :3]
     coeff = theta[:, 4:].T
-    rows = np.zeros((model.n_field, n))
+    rows = np.zeros((nf, n))
     band = np.zeros((BAND + 1, 3 * model.knots.size))
     nx = np.zeros((n, 3 * p))
     nt = np.zeros((n, kk))
     nr = np.zeros(n)
     for lo in range(0, x.shape[0], BLOCK):
         hi = min(lo + BLOCK, x.shape[0])
-        wb = winv[lo:hi] * weight[lo:hi, None]
-        ag = np.einsum('ab,nbm->nam', forward, model.jacobian(lo, hi))     # (B, 3, m)
-        v = np.stack([_apply(wb, ag[:, :, c]) for c in range(ag.shape[2])], axis=2)
-        r_b, b_b = model.pair_sums(np.einsum('nam,nal->nml', ag, v), lo, hi)
-        rows += r_b
-        band += b_b
+        nb = hi - lo
+        w3 = _weights3(winv[lo:hi] * weight[lo:hi, None])
+        ag = np.matmul(forward, model.jacobian(lo, hi))                    # (B, 3, m)
+        v = np.matmul(w3, ag)                                               # W A G
+        vt = v.transpose(0, 2, 1)                                           # (B, m, 3)
         xb = x[lo:hi]
-        nf = model.n_field
-        if nf:
-            # dB_w's rows: sum_i x_ip V_i[a, c], a matrix product
-            nx[:nf] += (xb.T @ v[:, :, :nf].reshape(hi - lo, 3 * nf)).reshape(
-                p, 3, nf).transpose(2, 1, 0).reshape(nf, 3 * p)
-        if model.knots.size:
-            # the bias's: (B, 3, 3, P) x_ip V_i[a, 3 + c], shared between two knots
-            local = (v[:, :, nf:].transpose(0, 2, 1)[:, :, :, None]
-                     * xb[:, None, None, :]).reshape(hi - lo, 3, 3 * p)
-            nx[nf:] += model.spread_bias(local, lo, hi)
         resid = raw[lo:hi] - xb @ theta.T
-        nr += model.spread(np.einsum('nam,na->nm', v, resid), lo, hi)
-        if kk:
-            jt = np.stack([-ch.rate_at(time[lo:hi], delays[k])[:, None] * coeff[k][None, :]
-                           for k, ch in enumerate(channels)], axis=2)       # (B, 3, K)
-            nt += model.spread(np.einsum('nam,nak->nmk', v, jt), lo, hi)
+        r_n = np.matmul(vt, resid[:, :, None])[:, :, 0]                     # (B, m)
+        if gradient_only:
+            nr[:nf] += r_n[:, :nf].sum(axis=0)
+            if model.knots.size:
+                nr[nf:] += model.spread_bias(r_n[:, nf:], lo, hi)
+            continue
+        q = np.matmul(vt, ag)                                               # (B, m, m)
+        t_n = (np.matmul(vt, np.stack([
+            -ch.rate_at(time[lo:hi], delays[k])[:, None] * coeff[k][None, :]
+            for k, ch in enumerate(channels)], axis=2)) if kk else np.zeros((nb, q.shape[1], 0)))
+        if nf:
+            rows[:, :nf] += q[:, :nf, :nf].sum(axis=0)
+            nx[:nf] += (xb.T @ v[:, :, :nf].reshape(nb, 3 * nf)).reshape(
+                p, 3, nf).transpose(2, 1, 0).reshape(nf, 3 * p)
+            nt[:nf] += t_n[:, :nf].sum(axis=0)
+            nr[:nf] += r_n[:, :nf].sum(axis=0)
+        if not model.knots.size:
+            continue
+        # per knot axis c: x_ip V_i[a, c] (3P), r (1), the delays' (K), dB_w's (nf)
+        local = np.concatenate([
+            (vt[:, nf:, :, None] * xb[:, None, None, :]).reshape(nb, 3, 3 * p),
+            r_n[:, nf:, None], t_n[:, nf:], q[:, nf:, :nf]], axis=2)
+        spread = model.spread_bias(local, lo, hi)
+        nx[nf:] += spread[:, :3 * p]
+        nr[nf:] += spread[:, 3 * p]
+        nt[nf:] += spread[:, 3 * p + 1:3 * p + 1 + kk]
+        if nf:
+            rows[:, nf:] += spread[:, 3 * p + 1 + kk:].T
+        band += model.band_sums(q[:, nf:, nf:], lo, hi)
     return NuisanceNormal(rows, band, nx, nt, nr)
 
 
