@@ -137,7 +137,10 @@ def notes() -> list[str]:
         "saw the same machine load; a step below 1 is within that run's noise (the 10^6 "
         'column, 6 calls each, moves by some 10 %). Samples: 200 (section 2), 1000 MEMS '
         'clean and with 2 % outliers, a 23-shot cave fold, the QMC5883L training half, and '
-        f'the 10^5 and 10^6 of section 3. With only the two versions in turns: {PAIR_TOTAL}.',
+        f'the 10^5 and 10^6 of section 3. With only the two versions in turns: {PAIR_TOTAL}. '
+        'Two later commits are not in the table (08e2118 keeps models.py near 600 lines, '
+        "3995373 saves a pass over the balance's weights); sections 2-4 above are measured "
+        'on 3995373.',
         '',
         *table, '',
         '- Equality of the results (issue 30): test/bench/equality.py fits the shipped bags '
