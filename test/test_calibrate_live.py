@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import pathlib
 import subprocess
 import sys
 import time
@@ -218,3 +219,74 @@ def test_ctrl_c_fits_with_what_there_is_and_prints_the_heading_error(tmp_path):
     assert 'fitting with the samples so far' in stderr
     assert 'heading error at inclination 60.0 deg:' in stdout
     assert out.is_file() and str(out.resolve()) in stdout
+
+
+@pytest.mark.usefixtures('own_domain')
+def test_a_modulus_certificate_gives_the_free_fit_its_budget(tmp_path):
+    """--reference-certificate: the node's free-mode fit has its budget, published and saved.
+
+    The field modulus given (50 uT) known to 200 nT scales every gain by 200 nT / 50 uT: the
+    budget's 'field modulus' line of M_ii is |M_ii| * 4e-3, in the JSON, in the YAML the
+    node wrote and in the Calibration message it published.
+    """
+    import signal
+
+    import rclpy
+    from sensor_msgs.msg import MagneticField
+    import yaml
+
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+    from magcal_msgs.msg import Calibration, CalibrationStatus
+    from magcal_node.cli.ros_graph import client_node
+    from magcal_node.ros.conversions import budget_from_msg
+
+    certificate = (pathlib.Path(__file__).resolve().parents[1] / 'src' / 'magcal_node'
+                   / 'config' / 'modulus_certificate.yaml')
+    out = tmp_path / 'cal.yaml'
+    sensor = HandTurned(rng_seed=13)
+    with client_node('hand_turned_sensor') as node:
+        pub = node.create_publisher(MagneticField, '/imu/mag', 100)
+        kept = []
+        node.create_subscription(CalibrationStatus, '/magcal_calibrate/status',
+                                 lambda m: kept.append(m.samples), 10)
+        published = []
+        node.create_subscription(Calibration, '/magcal_calibrate/calibration',
+                                 published.append, QoSProfile(
+                                     depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                                     durability=DurabilityPolicy.TRANSIENT_LOCAL))
+        proc = _calibrate(['--field', '50uT', '--coverage', '1.0', '--json', '--out', str(out),
+                           '--reference-certificate', str(certificate)], dict(os.environ))
+        interrupted = False
+        end = time.monotonic() + 55.0
+        try:
+            while proc.poll() is None and time.monotonic() < end:
+                if not interrupted and kept and kept[-1] >= 150:
+                    proc.send_signal(signal.SIGINT)
+                    interrupted = True
+                stamp, raw = sensor.next(SPEED / RATE_HZ)
+                msg = MagneticField()
+                msg.header.stamp.sec = int(stamp)
+                msg.header.stamp.nanosec = int((stamp % 1.0) * 1e9) % 1_000_000_000
+                msg.magnetic_field.x, msg.magnetic_field.y, msg.magnetic_field.z = (
+                    float(v) for v in raw)
+                pub.publish(msg)
+                rclpy.spin_once(node, timeout_sec=1.0 / RATE_HZ)
+            stdout, stderr = proc.communicate(timeout=30)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+    assert proc.returncode == 0, stderr
+    result = json.loads(stdout)
+    assert published, 'no Calibration message'
+    carried = budget_from_msg(published[-1])
+    assert carried is not None and list(published[-1].budget_lines) == [
+        'stat', 'model inadequacy', 'field modulus']
+    assert carried['budget'] == result['budget'] and carried['coverage_factor'] == 2.0
+    assert result['coverage_factor'] == 2.0 and 'modulus reference certificate' in result['note']
+    line = result['budget']['M_xx']['field modulus']
+    assert math.isclose(line, abs(result['parameters']['M_xx']) * 2e-7 / FIELD, rel_tol=1e-9)
+    assert result['budget']['b_x']['field modulus'] == 0.0
+    saved = yaml.safe_load(out.read_text(encoding='utf-8'))
+    assert math.isclose(saved['budget']['M_xx']['field modulus'], line, rel_tol=1e-12)
+    assert len(saved['combined_covariance']) == len(result['parameters'])

@@ -8,8 +8,10 @@ reaches ``--coverage``, on Enter, or on Ctrl-C with what it has; commits the fit
 ``~/get_calibration``, has the node save the YAML (``--out``) and prints the coefficients with
 their sigma and the expected heading error in degrees
 (:mod:`magcal_node.calibration.heading`) at the site's inclination (IGRF-14 at ``--site``, or
-``--inclination``; without either it cannot be given). Exit 0 exactly when a calibration was
-committed and written.
+``--inclination``; without either it cannot be given). With ``--reference-certificate`` (a
+``kind: modulus`` certificate for the ``--field`` given, or a scalar one) the node gives every
+fit its uncertainty budget, saved with the calibration, and the summary prints it. Exit 0
+exactly when a calibration was committed and written.
 """
 
 from __future__ import annotations
@@ -28,7 +30,9 @@ from ..calibration import format_summary
 from ..calibration.errors import MagcalError
 from ..calibration.heading import heading_error_deg, heading_noise_deg
 from ..field.reference_field import add_site_arguments, FIELD_HELP, reference_modulus
+from ..ingest.certificate_file import budget_outputs, load_certificate
 from .calibrate_attitude import add_attitude_arguments, run_attitude
+from .fit import add_certificate_argument
 from .live_view import check_topic, commit, Display, enter_pressed, NODE, TOPIC_WAIT_S
 from .ros_graph import (client_node, deferred_interrupts, GraphError, NodeProcess, ros_args,
                         service_available, spin_for, spin_until)
@@ -66,6 +70,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--log-dir', type=pathlib.Path,
                         help="where the calibration node's log goes (default: a temporary "
                              'directory)')
+    add_certificate_argument(parser)
     add_attitude_arguments(parser)
 
 
@@ -103,12 +108,29 @@ def _validate(args: argparse.Namespace) -> tuple[float, Optional[float], Optiona
     if not out_dir.is_dir():
         raise MagcalError(f'--out {args.out}: directory {out_dir} does not exist')
     args.topic = '/' + args.topic.strip().lstrip('/')
+    args.certificate = _certificate(args)
     return _reference(args)
+
+
+def _certificate(args: argparse.Namespace):
+    """Return the ``--reference-certificate`` (None without one); refuse a coil's."""
+    if not args.reference_certificate:
+        return None
+    certificate = load_certificate(args.reference_certificate)
+    if certificate.kind == 'coil':
+        raise MagcalError(f'--reference-certificate {args.reference_certificate}: a coil '
+                          'certificate is for a vector fit, and magcal calibrate fits against '
+                          'the field modulus: give a modulus certificate (or a scalar one)')
+    return certificate
 
 
 def run(args: argparse.Namespace) -> int:
     """Run the live calibration; return 0 when a calibration was committed and written."""
     if args.attitude is not None:
+        if args.reference_certificate:
+            raise MagcalError('--reference-certificate: a fit in operation (--attitude) has '
+                              'no certificate budget (its reference is the field model and '
+                              'the attitude)')
         return run_attitude(args)
     field, inclination, note = _validate(args)
     if note and not args.json:
@@ -119,6 +141,8 @@ def run(args: argparse.Namespace) -> int:
               'output_dir': str(out.parent), 'output_file': out.name}
     if inclination is not None:
         params['inclination_deg'] = float(inclination)
+    if args.certificate is not None:
+        params['reference_certificate'] = str(pathlib.Path(args.reference_certificate).resolve())
     ns = '/' + args.namespace.strip('/') if args.namespace.strip('/') else ''
     with client_node('magcal_calibrate_client') as node:
         check_topic(node, args.topic, args.topic_wait)
@@ -191,14 +215,15 @@ def _print(args, result, saved, status, field: float, inclination: Optional[floa
         except MagcalError as err:
             why = f'no heading error: {err}'
     cells = [int(c) for c in status.coverage_cells] if status is not None else []
+    budget, keys = budget_outputs(result, args.certificate, args.reference_certificate or '')
     if args.json:
-        out = result.to_json_dict()
+        out = {**result.to_json_dict(), **(keys if budget is not None else {})}
         out.update(heading_error_deg=heading, heading_noise_deg=noise,
                    inclination_deg=inclination, coverage_cells=cells, path=saved.path,
                    live_coverage=None if status is None else float(status.coverage))
         print(json.dumps(out))
     else:
-        print(format_summary(result))
+        print(format_summary(result, budget))
         if heading is not None:
             print(f'heading error at inclination {inclination:.1f} deg: {heading:.2f} deg '
                   f'(1-sigma, from the calibration; one reading scatters {noise:.2f} deg)')

@@ -99,11 +99,11 @@ def name_frames(data: CalibrationData, frame_id: Optional[str] = None,
 
 
 def add_certificate_argument(parser: argparse.ArgumentParser) -> None:
-    """Add ``--reference-certificate`` (shared with ``magcal session``)."""
+    """Add ``--reference-certificate`` (``magcal fit``, ``session``, ``report``, ``calibrate``)."""
     parser.add_argument('--reference-certificate', metavar='CERT.yaml',
-                        help="the reference's certificate (kind: coil or scalar; standard "
-                             'uncertainties, SI): adds the uncertainty budget, Type A and B, '
-                             'expanded at k=2')
+                        help="the reference's certificate (kind: coil, scalar or modulus; "
+                             'standard uncertainties, SI): adds the uncertainty budget, Type '
+                             'A and B, expanded at k=2')
 
 
 def load_file(file, units: str = 'T', topic: Optional[str] = None) -> CalibrationData:
