@@ -10,7 +10,9 @@ for each varying quantity ``v``, with the static terms beside them) and, when th
 most of the residual's variance, names the model with its expected residual.
 
 It does not refit: the fit's numbers stay as they are, and the advice is one warning
-(``model_suggested``) with its figures, which costs one pass over the samples.
+(``model_suggested``) with its figures. It costs one least-squares solve over at most
+:data:`MAX_SAMPLES` samples (evenly strided through a larger set), and nothing when the
+residual is at the noise.
 """
 
 from __future__ import annotations
@@ -34,6 +36,8 @@ MIN_EXPLAINED = 0.75
 #: Samples further than this many scaled MADs from the median residual are left out (outliers
 #: the robust fit rejected).
 OUTLIER_MADS = 8.0
+#: The regression takes at most this many samples, evenly spaced in the data's order.
+MAX_SAMPLES = 20000
 
 SUGGESTED_MODEL = 'orsted'
 
@@ -85,8 +89,13 @@ def explained_share(data: CalibrationData, result: CalibrationResult,
     modulus = _reference_modulus(data, result)
     if modulus is None:
         return float('nan'), float('nan')
-    calibrated = np.asarray(result.matrix) @ (np.asarray(data.raw, dtype=float)
-                                              - np.asarray(result.offset)).T
+    raw = np.asarray(data.raw, dtype=float)
+    pick = slice(None)
+    if raw.shape[0] > MAX_SAMPLES:
+        pick = np.linspace(0, raw.shape[0] - 1, MAX_SAMPLES).astype(int)
+    modulus = modulus[pick]
+    varying = [(name, values[pick], offset, scale) for name, values, offset, scale in varying]
+    calibrated = np.asarray(result.matrix) @ (raw[pick] - np.asarray(result.offset)).T
     size = np.linalg.norm(calibrated, axis=0)
     residual = size - modulus
     direction = calibrated / np.where(size > 0.0, size, 1.0)

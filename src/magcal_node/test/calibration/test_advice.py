@@ -83,3 +83,16 @@ def test_an_offset_drifting_in_time_names_the_time_terms():
     item = model_advice(data, result)
     assert item is not None and item.code == 'model_suggested'
     assert 'follows the time,' in item.text and 'temperature' not in item.text
+
+
+def test_a_large_set_is_judged_on_evenly_strided_samples(monkeypatch):
+    from magcal_node.calibration import advice
+
+    data = scalar_session(0.5e-9)
+    result = fit(data, method='scalar')
+    whole = advice.explained_share(data, result, advice._varying(data))
+    monkeypatch.setattr(advice, 'MAX_SAMPLES', 120)
+    strided = advice.explained_share(data, result, advice._varying(data))
+    assert whole[0] > advice.MIN_EXPLAINED and strided[0] > advice.MIN_EXPLAINED
+    assert abs(strided[1] - whole[1]) < 0.3 * whole[1]
+    assert model_advice(data, result).code == 'model_suggested'
