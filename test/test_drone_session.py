@@ -20,8 +20,9 @@ import pytest
 import yaml
 
 from magcal_node.cli import main
-from magcal_node.cli.session_drone import (ATTITUDE_STD_DEG, calibrate_command,
-                                           error_budget, FIELD_MODEL_STD_T, recorded_topics)
+from magcal_node.cli.session_drone import (ATTITUDE_STD_DEG, bias_arguments,
+                                           calibrate_command, error_budget, FIELD_MODEL_STD_T,
+                                           recorded_topics)
 
 #: Agreement asked of the live and the offline coefficients (relative to the largest entry).
 SAME = 1e-9
@@ -60,18 +61,21 @@ def test_calibrate_runs_in_operation_against_the_drone_topics_with_its_error_bud
                   '--until-stopped', '--reliable', '--json'):
         assert words in text, words
     assert '--field' not in command
-    # the drone's AHRS error (noise and bias, rms over the axes) and what IGRF leaves out
-    # of its site's field (crustal field and diurnal variation, rms per component)
-    assert f'--attitude-std {ATTITUDE_STD_DEG!r}' in text and 0.1 < ATTITUDE_STD_DEG < 0.3
+    # the drone's AHRS noise (rms over the axes), its slow bias per world axis with its time
+    # constant, and what IGRF leaves out of its site's field (crustal field and diurnal
+    # variation, rms per component)
+    assert f'--attitude-std {ATTITUDE_STD_DEG!r}' in text and 0.02 < ATTITUDE_STD_DEG < 0.1
+    assert '--attitude-bias-std 0.1,0.1,0.2 --attitude-bias-time 30.0' in text
     assert 100e-9 < FIELD_MODEL_STD_T < 200e-9
     assert set(recorded_topics()) >= {'/imu/mag', '/imu/data', '/battery_state', '/gps/fix',
                                       '/magcal_calibrate/calibration'}
-    # an exact reference: the AHRS's noise alone, no field model error
+    # an exact reference: the AHRS's noise alone, no bias, no field model error
     args.exact_reference = True
     text = ' '.join(calibrate_command(args, tmp_path))
     attitude, field = error_budget(exact=True)
     assert f'--attitude-std {attitude!r}' in text and '--field-model-std 0.0' in text
-    assert 0.02 < attitude < ATTITUDE_STD_DEG and field == 0.0
+    assert '--attitude-bias-std 0.0,0.0,0.0' in text
+    assert attitude == ATTITUDE_STD_DEG and field == 0.0
 
 
 def test_the_drone_is_its_seed_and_its_date_stamped_from_the_date_s_ten_o_clock(tmp_path):
@@ -111,7 +115,8 @@ def _offline(bag: pathlib.Path, out: pathlib.Path) -> dict:
         [sys.executable, '-m', 'magcal_node.cli', 'fit', str(bag), '--topic', '/imu/mag',
          '--attitude', '/imu/data', '--current', '/battery_state', '--position', '/gps/fix',
          '--attitude-std', repr(ATTITUDE_STD_DEG),
-         '--field-model-std', repr(FIELD_MODEL_STD_T * 1e9), '--date', FLIGHT[-1],
+         '--field-model-std', repr(FIELD_MODEL_STD_T * 1e9), *bias_arguments(),
+         '--date', FLIGHT[-1],
          '--json'], capture_output=True, text=True, timeout=300, cwd=out)
     assert proc.returncode == 0, proc.stderr[-3000:]
     return json.loads(proc.stdout.strip().splitlines()[-1])

@@ -138,9 +138,16 @@ def _iterate(prob: Problem, delays, estimated, weight, theta, iterations: int = 
     it = 0
     last = None
     stale = None
+    level = math.nan
+    memory: dict = {}
     for it in range(1, iterations + 1):
         x = design(prob.ref, prob.channels, prob.time, delays)
-        level, floored = _noise_level(prob, x, theta, weight, p)
+        fresh_level, fresh_floored = _noise_level(prob, x, theta, weight, p)
+        if not (floored and fresh_floored and prob.nuisance is not None):
+            # a floored level (the stated reference error explains the whole residual) is
+            # held once found when the nuisance is estimated: a floor that followed the
+            # residual would move the weights with every step of the nuisance
+            level, floored = fresh_level, fresh_floored
         noise = Noise(level, prob.attitude_std, prob.model_std)
         winv = inverse_covariances(theta[:, :3], prob.ref, noise)
         normal = accumulate(x, prob.raw, winv, weight, prob.edges)
@@ -156,12 +163,13 @@ def _iterate(prob: Problem, delays, estimated, weight, theta, iterations: int = 
             reuse = stale[0] if stale is not None and abs(level / stale[1] - 1.0) < 0.01 \
                 else None
             step_small, system = _nonlinear_step(prob, x, winv, weight, theta, normal, delays,
-                                                 estimated, change, reuse)
+                                                 estimated, change, reuse, memory)
             if reuse is not None and step_small and change < 1e-3:
                 # settled with the nuisance's blocks of an earlier pass: settled only if
                 # the step is small with this state's own (the final normal equations)
                 step_small, system = _nonlinear_step(prob, x, winv, weight, theta, normal,
-                                                     delays, estimated, change)
+                                                     delays, estimated, change,
+                                                     memory=memory)
             if system is not None and system.fresh:
                 stale = (system.nuisance_normal, level)
         if step_small and change < 1e-3:
@@ -288,8 +296,8 @@ def joint(prob: Problem, x, winv, weight, theta, hess, delays, estimated,
 
 
 def _nonlinear_step(prob: Problem, x, winv, weight, theta, normal: Normal, delays, estimated,
-                    change: float, stale: Optional[NuisanceNormal] = None
-                    ) -> tuple[bool, Optional[Joint]]:
+                    change: float, stale: Optional[NuisanceNormal] = None,
+                    memory: Optional[dict] = None) -> tuple[bool, Optional[Joint]]:
     """Take one Gauss-Newton step of the delays and the nuisance (variable projection).
 
     At theta's solution (its gradient zero) the joint step of every parameter is solved,
@@ -298,7 +306,8 @@ def _nonlinear_step(prob: Problem, x, winv, weight, theta, normal: Normal, delay
     step is small and ``change`` (the linear parameters' last change in sigma) below 1e-3.
     ``stale``: the nuisance's blocks of an earlier pass, reused with this pass's gradient
     (the step's fixed point is the same; a pass of the readings for the gradient alone
-    costs a quarter of the blocks'). Return whether the step is small (1e-3 of each
+    costs a quarter of the blocks'). ``memory``: the iteration's last step and damping
+    (a step reversing the last is damped). Return whether the step is small (1e-3 of each
     parameter's sigma; a knot's its conditional one), and the normal equations at the
     point it started from.
     """
@@ -332,6 +341,28 @@ def _nonlinear_step(prob: Problem, x, winv, weight, theta, normal: Normal, delay
             knot_sigma = 1.0 / np.sqrt(np.clip(sys_.band[0] + sys_.band_prior[0], 1e-300,
                                                None))
             small = small and bool(np.all(np.abs(step_k) <= 1e-3 * knot_sigma))
+        # or the step's predicted decrease of the objective (chi-square units) negligible:
+        # the direction only the prior bounds moves by rounding noise, not by 1e-3 sigma
+        decrease = 0.5 * float(step[p3:] @ rhs[p3:] + step_k @ rhs_k)
+        small = small or (decrease < 1e-6 and bool(np.all(
+            np.abs(new - delays[idx]) <= 1e-3 * sigma[p3:m] + 1e-9)))
+        if memory is not None:
+            # a step that reverses the last one (a two-cycle of the weights and the
+            # nuisance) is halved until it does not; the fixed point is the same
+            z = np.concatenate([step[p3:], step_k])
+            last = memory.get('step')
+            damp = memory.get('damp', 1.0)
+            if last is not None and float(z @ last) < -0.5 * float(
+                    np.linalg.norm(z) * np.linalg.norm(last)):
+                damp = max(0.5 * damp, 1.0 / 64.0)
+            else:
+                damp = min(1.0, 2.0 * damp)
+            if not small:
+                memory['step'], memory['damp'] = z * damp, damp
+            step, step_k = step * damp, step_k * damp
+            new = np.clip(delays[idx] + np.clip(step[p3:m], -prob.delay_step,
+                                                prob.delay_step), -prob.max_delay,
+                          prob.max_delay)
     if not (small and change < 1e-3):
         delays[idx] = new
         if nuis is not None and np.all(np.isfinite(step[m:])) and np.all(

@@ -390,6 +390,21 @@ def run(data: OperationData, *, model: str, robust: bool, estimate_delays: bool,
                                 limit=max_delay))
         unobservable.append(f'tau_{prep.channels[j].name}')
     seen = seen_attitude_std(prob, fit) if estimate_attitude_std else 0.0
+    if fit.noise_floored and prob.nuisance is not None and estimate_attitude_std \
+            and seen < prob.attitude_std:
+        # the stated white attitude error explains more than the residual: its weights,
+        # with the raw noise floored, are so anisotropic that they cycle with the
+        # nuisance's steps; the fit takes the residual's (the warning says it was
+        # overstated)
+        warnings.append(warning('reference_std_exceeds_residual', attitude=prob.attitude_std,
+                                model=prob.model_std))
+        prob.attitude_std = seen
+        try:
+            fit, _ = estimate(prob, fit.estimated, robust, DELAY_RCOND, previous=fit)
+        except np.linalg.LinAlgError:
+            return _failed(data, prep, 'the normal equations are singular', unobservable,
+                           warnings)
+        seen = prob.attitude_std
     if seen > ATTITUDE_UNDERSTATED * attitude_std and (
             seen * float(np.median(np.linalg.norm(prob.ref, axis=1)))
             > ATTITUDE_SIGNIFICANT * fit.noise.raw * math.sqrt(
@@ -489,7 +504,7 @@ def assemble(data: OperationData, prep: Prepared, prob: Problem, fit: Fit,
     floor_t = math.sqrt(fit.noise.raw ** 2 * gain2 + figures['attitude_share_T'] ** 2
                         + figures['field_model_share_T'] ** 2)
     floor = floor_t * math.sqrt(max(1.0 - len(names) / (3.0 * n_acc), 0.0))
-    if fit.noise_floored:
+    if fit.noise_floored and 'reference_std_exceeds_residual' not in [w.code for w in warnings]:
         warnings.append(warning('reference_std_exceeds_residual',
                                 attitude=prob.attitude_std, model=prob.model_std))
     cov_frac = coverage(prep.ref)

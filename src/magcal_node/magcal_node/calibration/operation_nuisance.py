@@ -50,6 +50,10 @@ MISSED_SHARE = 0.05
 MAX_KNOTS = 50000
 #: Lower bandwidth of the knots' information (three axes interleaved, neighbouring knots).
 BAND = 5
+#: What the command line and the node state for an AHRS's slow bias when a user states
+#: nothing: 0.2 deg per world axis (tilt and heading), 30 s time constant.
+DEFAULT_BIAS_STD_DEG = 0.2
+DEFAULT_BIAS_TIME_S = 30.0
 #: The frames a bias may be stated in.
 FRAMES = ('world', 'body')
 

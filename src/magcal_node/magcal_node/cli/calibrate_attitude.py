@@ -29,6 +29,7 @@ from ..calibration.errors import MagcalError
 from ..field.geomagnetic import parse_date, parse_site
 from ..ingest.attitude_messages import ATTITUDE_TYPES, BATTERY_STATE, NAV_SAT_FIX, parse_channel
 from ..ingest.attitude_samples import READY
+from .fit_operation import add_bias_arguments, bias_options
 from .live_view import (cell_directions, check_topic, commit, Display, enter_pressed,
                         next_turn, NODE)
 from .ros_graph import (client_node, deferred_interrupts, GraphError, NodeProcess, ros_args,
@@ -54,6 +55,7 @@ def add_attitude_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--field-model-std', type=float, default=100.0, metavar='NT',
                         help="with --attitude: the field model's 1-sigma error per component "
                              '[nT] (default 100: IGRF-14 without the crustal field)')
+    add_bias_arguments(parser)
     parser.add_argument('--max-delay', type=float, default=1.0, metavar='S',
                         help='with --attitude: the longest delay of a channel [s] (default 1)')
     parser.add_argument('--until-stopped', action='store_true',
@@ -78,6 +80,7 @@ def _validate(args: argparse.Namespace) -> dict:
             and 0.0 <= args.max_delay <= 60.0):
         raise MagcalError('--attitude-std is 0..90 deg, --field-model-std 0..1e6 nT, '
                           '--max-delay 0..60 s')
+    bias_std, bias_time = bias_options(args)
     out_dir = args.out.resolve().parent
     if not out_dir.is_dir():
         raise MagcalError(f'--out {args.out}: directory {out_dir} does not exist')
@@ -97,6 +100,10 @@ def _validate(args: argparse.Namespace) -> dict:
             params['date'] = parse_date(args.date).isoformat()
     except ValueError as err:
         raise MagcalError(str(err)) from err
+    if args.attitude_bias_std is not None:
+        params['attitude_bias_std_deg'] = [float(v) for v in bias_std]
+    if args.attitude_bias_time is not None:
+        params['attitude_bias_time_s'] = float(bias_time)
     if channels:
         params['current_topics'] = [_topic(c.topic) + ('' if c.type_name else f':{c.field}')
                                     for c in channels]

@@ -29,6 +29,7 @@ import numpy as np
 
 from ..calibration import CalibrationData, format_summary, save_calibration
 from ..calibration.errors import InputDataError, MagcalError
+from ..calibration.operation_nuisance import DEFAULT_BIAS_STD_DEG, DEFAULT_BIAS_TIME_S
 
 #: 1-sigma attitude error per axis of an AHRS/EKF [deg] (a few tenths of a degree).
 DEFAULT_ATTITUDE_STD_DEG = 0.3
@@ -58,12 +59,49 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                        '(current), battery_status, BAT, or any numeric field; repeatable')
     group.add_argument('--attitude-std', metavar='DEG', type=float,
                        default=DEFAULT_ATTITUDE_STD_DEG,
-                       help='1-sigma attitude error per axis, degrees (default '
+                       help='1-sigma white attitude error per axis, degrees (default '
                        f'{DEFAULT_ATTITUDE_STD_DEG:g})')
     group.add_argument('--field-model-std', metavar='NT', type=float,
                        default=DEFAULT_FIELD_MODEL_STD_NT,
                        help='1-sigma field-model error per component, nT (default '
-                       f'{DEFAULT_FIELD_MODEL_STD_NT:g}: IGRF plus a typical crustal field)')
+                       f'{DEFAULT_FIELD_MODEL_STD_NT:g}: IGRF plus a typical crustal field), '
+                       'the prior of its constant world-frame error, estimated with the rest')
+    add_bias_arguments(group)
+
+
+def add_bias_arguments(group) -> None:
+    """Add ``--attitude-bias-std`` and ``--attitude-bias-time`` (fit and calibrate)."""
+    group.add_argument('--attitude-bias-std', metavar='DEG[,DEG,DEG]', default=None,
+                       help="the attitude's slow bias, 1-sigma per world axis (east, north: "
+                       'tilt; up: heading) [deg], one value or three (default '
+                       f'{DEFAULT_BIAS_STD_DEG:g}; 0: none); --attitude-std is then its '
+                       'white part alone')
+    group.add_argument('--attitude-bias-time', metavar='S', type=float, default=None,
+                       help='time constant of the attitude bias (a Gauss-Markov process) [s] '
+                       f'(default {DEFAULT_BIAS_TIME_S:g}; inf: constant)')
+
+
+def bias_options(args: argparse.Namespace) -> tuple[list[float], float]:
+    """Return (the bias's 1-sigma per world axis [deg], its time constant [s]) of the options.
+
+    Their defaults when not given; MagcalError naming the option when bad.
+    """
+    text = getattr(args, 'attitude_bias_std', None)
+    time_s = getattr(args, 'attitude_bias_time', None)
+    try:
+        values = ([DEFAULT_BIAS_STD_DEG] if text is None
+                  else [float(v) for v in str(text).split(',')])
+    except ValueError:
+        values = []
+    if len(values) not in (1, 3) or not all(math.isfinite(v) and 0.0 <= v <= 90.0
+                                            for v in values):
+        raise MagcalError('--attitude-bias-std is one or three values 0..90 deg (comma '
+                          f'separated), not {text}')
+    time_s = DEFAULT_BIAS_TIME_S if time_s is None else float(time_s)
+    if not time_s > 0.0:
+        raise MagcalError(f'--attitude-bias-time must be positive [s] (inf: constant), not '
+                          f'{time_s:g}')
+    return (values * 3)[:3] if len(values) == 1 else values, time_s
 
 
 def _note(text: str) -> None:
@@ -90,6 +128,7 @@ def _check_options(args: argparse.Namespace) -> None:
                         ('--field-model-std', args.field_model_std)):
         if not (math.isfinite(value) and value >= 0.0):
             raise MagcalError(f'{name} must be a finite number >= 0, not {value:g}')
+    bias_options(args)
 
 
 def cover_readings(reading_time: np.ndarray, attitude_time: np.ndarray, where: str
@@ -218,10 +257,13 @@ def operation_data(args: argparse.Namespace):
     notes.append(f'IGRF-14 at {where} on {date.isoformat()} ({source}): |B| = '
                  f'{modulus * 1e9:.1f} nT, {len(time)} readings of {mag.name}, attitude '
                  f'{att.name}, regressors: {channels}')
+    bias = bias_options(args)
     data = OperationData(raw=raw, time=time, attitude=quat, field_world=field,
                          regressors=tuple(regressors),
                          attitude_std_rad=math.radians(args.attitude_std),
                          field_model_std_T=args.field_model_std * 1e-9,
+                         attitude_bias_std_rad=np.radians(bias[0]),
+                         attitude_bias_time_s=bias[1],
                          frame_id=mag.frame_id, reference_frame_id='base_link', units='T')
     return data, log, notes
 

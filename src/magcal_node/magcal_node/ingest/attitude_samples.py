@@ -34,6 +34,7 @@ from scipy.spatial.transform import Rotation
 
 from ..calibration.errors import InputDataError
 from ..calibration.interference import Regressor
+from ..calibration.operation_nuisance import DEFAULT_BIAS_STD_DEG, DEFAULT_BIAS_TIME_S
 from ..calibration.robust import direction_cells
 from ..field.geomagnetic import igrf_enu, Site
 from ..field.reference_field import stamp_date
@@ -118,7 +119,10 @@ class AttitudeSamples:
     def __init__(self, channels: Sequence[Channel] = (), site: Optional[Site] = None,
                  date: Optional[datetime.date] = None,
                  attitude_std_rad: float = math.radians(0.3),
-                 field_model_std_T: float = 100e-9, max_gap_s: float = 0.5,
+                 field_model_std_T: float = 100e-9,
+                 attitude_bias_std_rad: Sequence[float] = (
+                     math.radians(DEFAULT_BIAS_STD_DEG),) * 3,
+                 attitude_bias_time_s: float = DEFAULT_BIAS_TIME_S, max_gap_s: float = 0.5,
                  max_delay_s: float = 1.0, estimate_delays: bool = True,
                  frame_id: str = '', max_readings: int = 2_000_000) -> None:
         """Keep the readings of ``frame_id`` ('' : the first frame seen).
@@ -127,9 +131,12 @@ class AttitudeSamples:
         needed); ``date``: IGRF's date (None: as ``magcal fit`` has it, the UTC date of the
         first reading's stamp if the stamps are wall-clock time, else today).
         ``attitude_std_rad`` [rad, per axis] and ``field_model_std_T`` [T, per component]
-        are the reference's 1-sigma errors the fit weighs the samples with. ``max_gap_s``
-        [s]: the longest attitude gap a reading is interpolated across; ``max_delay_s`` [s]:
-        the longest channel delay.
+        are the reference's 1-sigma errors the fit weighs the samples with (the attitude's
+        white part; the field model's the prior of its constant error), and
+        ``attitude_bias_std_rad`` [rad, per world axis] and ``attitude_bias_time_s`` [s] the
+        prior of the attitude's slow bias (:mod:`~magcal_node.calibration.operation`).
+        ``max_gap_s`` [s]: the longest attitude gap a reading is interpolated across;
+        ``max_delay_s`` [s]: the longest channel delay.
         """
         self.channels = list(channels)
         names = [c.name for c in self.channels]
@@ -139,6 +146,8 @@ class AttitudeSamples:
         self._date = date
         self.attitude_std_rad = float(attitude_std_rad)
         self.field_model_std_T = float(field_model_std_T)
+        self.attitude_bias_std_rad = [float(v) for v in attitude_bias_std_rad]
+        self.attitude_bias_time_s = float(attitude_bias_time_s)
         self.max_gap_s = float(max_gap_s)
         self.max_delay_s = float(max_delay_s)
         self.estimate_delays = bool(estimate_delays)
@@ -430,6 +439,8 @@ class AttitudeSamples:
             raw=readings[:, 1:].copy(), time=t.copy(), attitude=q,
             field_world=self.field_world(t), regressors=regressors,
             attitude_std_rad=self.attitude_std_rad, field_model_std_T=self.field_model_std_T,
+            attitude_bias_std_rad=list(self.attitude_bias_std_rad),
+            attitude_bias_time_s=self.attitude_bias_time_s,
             frame_id=self.frame_id, reference_frame_id=self.body_frame_id or 'base_link',
             **extra)
 
