@@ -12,8 +12,10 @@ user runs it against a real vehicle::
     magcal calibrate --topic /imu/mag --attitude /imu/data --current /battery_state
         --position /gps/fix --site ... [--date ...] [--json]
 
-with ``--attitude-std`` and ``--field-model-std`` the drone's AHRS error and what IGRF leaves
-out of the site's field (the crustal field, the diurnal variation), ``--until-stopped`` (the
+with ``--attitude-std`` and ``--field-model-std`` the drone's AHRS noise and what IGRF leaves
+out of the site's field (the crustal field, the diurnal variation), ``--attitude-bias-std``
+and ``--attitude-bias-time`` its AHRS's slow bias per world axis (the fit estimates both as
+nuisance parameters with these priors), ``--until-stopped`` (the
 whole flight) and ``--reliable``. The drone waits for the calibration (and the recorder,
 with ``--record``) to subscribe to every topic before it takes off, and publishes with
 reliable QoS, so the live fit and the bag hold the same messages. When the drone has landed
@@ -71,12 +73,13 @@ EXACT_REFERENCE = {'crustal_field_T': [0.0, 0.0, 0.0], 'diurnal_amplitude_T': [0
 
 
 def error_budget(exact: bool = False) -> tuple[float, float]:
-    """Return the drone's AHRS error [deg] and the field model's error [T], 1-sigma.
+    """Return the drone's white AHRS error [deg] and the field model's error [T], 1-sigma.
 
     What a user states from the AHRS's specification and from what IGRF leaves out: the rms
-    over the axes of the drone's attitude error (noise and bias), and the rms per component
-    of the site's crustal field and diurnal variation (helmholtz_sim's defaults). ``exact``
-    (``--exact-reference``): the AHRS's noise alone, and no field model error.
+    over the axes of the drone's attitude noise (its slow bias is stated apart,
+    :func:`bias_budget`), and the rms per component of the site's crustal field and diurnal
+    variation (helmholtz_sim's defaults). ``exact`` (``--exact-reference``): no field model
+    error.
     """
     import math
 
@@ -84,8 +87,7 @@ def error_budget(exact: bool = False) -> tuple[float, float]:
     from helmholtz_sim.geomagnetic import SITE_PARAMETERS
 
     c = DroneConfig()
-    bias = (0.0, 0.0, 0.0) if exact else c.ahrs_bias_deg
-    attitude = math.sqrt(sum(n * n + b * b for n, b in zip(c.ahrs_noise_deg, bias)) / 3.0)
+    attitude = math.sqrt(sum(n * n for n in c.ahrs_noise_deg) / 3.0)
     if exact:
         return attitude, 0.0
     site = {name: value for name, value, _ in SITE_PARAMETERS}
@@ -94,7 +96,27 @@ def error_budget(exact: bool = False) -> tuple[float, float]:
     return attitude, field
 
 
+def bias_budget(exact: bool = False) -> tuple[tuple[float, float, float], float]:
+    """Return the drone's AHRS bias, 1-sigma per world axis [deg], and its time constant [s].
+
+    The world frame of the drone's (helmholtz_sim.drone_motion: tilt about east and north,
+    heading about up), which the fit's bias is stated in; ``exact``: none.
+    """
+    from helmholtz_sim.drone_motion import DroneConfig
+
+    c = DroneConfig()
+    return ((0.0, 0.0, 0.0) if exact else tuple(c.ahrs_bias_deg)), float(c.ahrs_bias_time_s)
+
+
 ATTITUDE_STD_DEG, FIELD_MODEL_STD_T = error_budget()
+ATTITUDE_BIAS_DEG, ATTITUDE_BIAS_TIME_S = bias_budget()
+
+
+def bias_arguments(exact: bool = False) -> list[str]:
+    """Return the ``--attitude-bias-std`` and ``--attitude-bias-time`` of the drone's AHRS."""
+    bias, time_s = bias_budget(exact)
+    return ['--attitude-bias-std', ','.join(repr(float(v)) for v in bias),
+            '--attitude-bias-time', repr(time_s)]
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -192,6 +214,7 @@ def calibrate_command(args: argparse.Namespace, log_dir: pathlib.Path) -> list[s
                f'{site.latitude_deg!r},{site.longitude_deg!r},{site.altitude_m!r}',
                '--attitude-std', f'{attitude_std!r}',
                '--field-model-std', f'{field_model_std * 1e9!r}',
+               *bias_arguments(args.exact_reference),
                # the whole flight, every message as the bag has it
                '--until-stopped', '--reliable',
                '--out', str(args.out.resolve()), '--log-dir', str(log_dir),
