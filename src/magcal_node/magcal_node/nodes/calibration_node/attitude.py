@@ -40,6 +40,7 @@ from rclpy.parameter import Parameter
 from rclpy.qos import qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
 
 from ...calibration.errors import MagcalError
+from ...calibration.operation_nuisance import DEFAULT_BIAS_STD_DEG, DEFAULT_BIAS_TIME_S
 from ...field.geomagnetic import parse_date, Site
 from ...ingest.attitude_messages import (ATTITUDE_TYPES, attitude_of, attitude_type,
                                          AttitudeTypeError, BATTERY_STATE, Channel,
@@ -64,6 +65,12 @@ ATTITUDE_PARAMETERS = (
     ('field_model_std_T', 1.0e-7,
      "attitude: the field model's 1-sigma error per component [T] (IGRF-14 with no crustal "
      'field: about 1e-7).', (0.0, 1e-3)),
+    ('attitude_bias_std_deg', [DEFAULT_BIAS_STD_DEG] * 3,
+     "attitude: the attitude's slow bias, 1-sigma per world axis (east, north: tilt; up: "
+     'heading) [deg], estimated with the rest (attitude_std_deg is then its white part).'),
+    ('attitude_bias_time_s', DEFAULT_BIAS_TIME_S,
+     'attitude: time constant of the attitude bias (a Gauss-Markov process) [s] (.inf: '
+     'constant).'),
     ('max_attitude_gap_s', 0.5,
      'attitude: readings in a gap of the attitude longer than this [s] are left out.',
      (1e-3, 3600.0)),
@@ -149,6 +156,8 @@ class AttitudeMode:
             channels, site=None if self.position_topic else site, date=date,
             attitude_std_rad=math.radians(float(get('attitude_std_deg'))),
             field_model_std_T=float(get('field_model_std_T')),
+            attitude_bias_std_rad=[math.radians(float(v)) for v in get('attitude_bias_std_deg')],
+            attitude_bias_time_s=float(get('attitude_bias_time_s')),
             max_gap_s=float(get('max_attitude_gap_s')), max_delay_s=float(get('max_delay_s')),
             estimate_delays=bool(get('estimate_delays')), frame_id=str(get('frame_id')))
         #: The channels' recent values, for the node's corrected stream (the stray field
