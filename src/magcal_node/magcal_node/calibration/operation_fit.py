@@ -489,7 +489,7 @@ def assemble(data: OperationData, prep: Prepared, prob: Problem, fit: Fit,
     if k:
         calibrated -= fit.x[:, 4:] @ coeff
     calibrated = calibrated @ matrix.T
-    ref_acc = prep.ref[accepted]
+    ref_acc = prob.ref[accepted]             # at the estimated nuisance
     cal_acc = calibrated[accepted]
     residual_rms = float(np.sqrt(np.mean((cal_acc - ref_acc) ** 2)))
     sig2 = sigma_eq2(cal_acc, np.linalg.norm(ref_acc, axis=1))

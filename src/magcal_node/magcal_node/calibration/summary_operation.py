@@ -91,6 +91,29 @@ def operation_text(result: 'CalibrationResult') -> list[str]:
         text += (f'; the residual shows an attitude error of '
                  f'{format_value(math.degrees(float(seen)), 2)} deg per axis')
     lines.append(text)
+    lines.extend(reference_error_lines(op))
+    return lines
+
+
+def reference_error_lines(op: dict) -> list[str]:
+    """Return the lines of the reference's errors the fit estimated (the nuisance)."""
+    lines = []
+    field = op.get('field_model_error_T')
+    if field is not None:
+        error = ', '.join(f'{_nt(v)}' for v in field)
+        lines.append(f'field model error estimated (east, north, up): {error}; '
+                     f"along the field ± {_nt(op.get('field_model_error_along_std_T'))} "
+                     "(only its prior bounds it: a gain of the model's modulus), across "
+                     f"± {_nt(op.get('field_model_error_across_std_T'))}")
+    bias = op.get('attitude_bias_rms_rad')
+    if bias is not None:
+        rms = ', '.join(format_value(math.degrees(float(v)), 2) for v in bias)
+        knots = int(op.get('attitude_bias_knots', 0))
+        spacing = float(op.get('attitude_bias_spacing_s', math.inf))
+        where = (f'on {knots} knots {format_value(spacing, 3)} s apart' if knots > 1
+                 else 'constant')
+        lines.append(f"attitude bias estimated ({op.get('attitude_bias_frame')} frame), rms "
+                     f'per axis {rms} deg, {where}')
     return lines
 
 
