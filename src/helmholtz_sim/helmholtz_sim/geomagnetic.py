@@ -26,6 +26,7 @@ import math
 from typing import Any, Callable
 
 from magcal_node.field.geomagnetic import DEFAULT_SITE, igrf_ned, parse_date, Site
+from magcal_node.ros.node_support import ParameterRow
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -62,17 +63,19 @@ class AmbientField:
 
 #: The site's parameters of a simulator node (name, default, description): where, when, and
 #: the field IGRF leaves out. :func:`site_field` builds the site's field from them.
-SITE_PARAMETERS: list[tuple[str, object, str]] = [
-    ('site_latitude_deg', DEFAULT_SITE.latitude_deg, 'Geodetic latitude of the site [deg].'),
-    ('site_longitude_deg', DEFAULT_SITE.longitude_deg, 'Longitude of the site [deg, east].'),
-    ('site_altitude_m', DEFAULT_SITE.altitude_m, 'Altitude of the site [m].'),
-    ('date', '', "Date of the IGRF evaluation, YYYY-MM-DD ('': today, UTC)."),
-    ('crustal_field_T', [120.0e-9, -40.0e-9, 230.0e-9],
-     'Crustal field of the site, not in IGRF, north east down [T].'),
-    ('diurnal_amplitude_T', [20.0e-9, 8.0e-9, -12.0e-9],
-     'Amplitude of the diurnal variation, north east down [T].'),
-    ('diurnal_period_s', 86400.0, 'Period of the diurnal variation [s].'),
-    ('time_of_day_s', 36000.0, 'Time of day at sim time 0 [s] (the diurnal phase).'),
+SITE_PARAMETERS: list[ParameterRow] = [
+    ParameterRow('site_latitude_deg', DEFAULT_SITE.latitude_deg,
+                 'Geodetic latitude of the site [deg].'),
+    ParameterRow('site_longitude_deg', DEFAULT_SITE.longitude_deg,
+                 'Longitude of the site [deg, east].'),
+    ParameterRow('site_altitude_m', DEFAULT_SITE.altitude_m, 'Altitude of the site [m].'),
+    ParameterRow('date', '', "Date of the IGRF evaluation, YYYY-MM-DD ('': today, UTC)."),
+    ParameterRow('crustal_field_T', [120.0e-9, -40.0e-9, 230.0e-9],
+                 'Crustal field of the site, not in IGRF, north east down [T].'),
+    ParameterRow('diurnal_amplitude_T', [20.0e-9, 8.0e-9, -12.0e-9],
+                 'Amplitude of the diurnal variation, north east down [T].'),
+    ParameterRow('diurnal_period_s', 86400.0, 'Period of the diurnal variation [s].'),
+    ParameterRow('time_of_day_s', 36000.0, 'Time of day at sim time 0 [s] (the diurnal phase).'),
 ]
 
 

@@ -49,7 +49,7 @@ from std_srvs.srv import Trigger
 from .coil_model import CoilErrors, CoilModel, ERROR_SCALAR_PARAMETERS, ERROR_VECTOR_PARAMETERS
 from .field_sequence import field_sequence
 from .coil_schedule import CoilSchedule, CommandEvent, Timing
-from magcal_node.ros.node_support import declare_table, run_node
+from magcal_node.ros.node_support import declare_table, ParameterRow, run_node
 from .messages import field_command_msg, time_msg
 from .pacing import TickPacing
 
@@ -63,7 +63,7 @@ class HelmholtzCoil(TickPacing, Node):
         """Declare the parameters, build the schedule, create publishers, services, timer."""
         super().__init__('helmholtz_coil')
         self._declare_parameters()
-        get = self._value
+        get = self.param
         self._frame_id = str(get('frame_id'))
         self._tick_s = float(get('tick_s'))
         self._speed = float(get('speed'))
@@ -108,80 +108,76 @@ class HelmholtzCoil(TickPacing, Node):
     def _declare_parameters(self) -> None:
         """Declare every parameter with its descriptor (SI units in the descriptions)."""
         d = _DEFAULTS
-        declare_table(self, [
-            ('steps', 200, 'Number of field vectors in the sequence.',
-             (1, 100000)),
-            ('field_T', 50e-6, 'Modulus of every commanded field vector [T].',
-             (1e-9, 1e-2)),
-            ('rng_seed', 0, 'RNG seed of the sequence rotation and of the coil noise.'),
-            ('include_axes_and_diagonals', True,
-             'Put +-x, +-y, +-z and the 45 degree diagonals of each coordinate plane in the '
-             'sequence (they expose non-orthogonality most).'),
-            ('settle_time_s', 0.2, 'Time from a command change to settled=true [s, sim].',
-             (0.0, 3600.0)),
-            ('dwell_time_s', 0.5, 'Time the settled field is held [s, sim].',
-             (1e-6, 3600.0)),
-            ('tick_s', 0.01, 'Sim time step: sim/produced_field is published every tick [s].',
-             (1e-5, 1.0)),
-            ('speed', 10.0, 'Sim seconds per wall second (may be changed at run time).',
-             (0.001, 1000.0), False),
-            ('wakeup_period_s', 0.005,
-             'Wall time between two wakeups of the tick timer, and so between two /clock '
-             'messages (at least tick_s / speed) [s, wall].',
-             (1e-4, 1.0)),
-            ('max_ticks_per_wakeup', 50,
-             'Most ticks one timer wakeup runs to catch up with wall time; beyond that sim '
-             'time slips behind speed.',
-             (1, 100000)),
-            ('start_time_s', 0.0, 'Sim time of the first tick [s].',
-             (0.0, 1e9)),
-            ('start_delay_s', 10.0,
-             'Sim seconds from start (autostart: from the first tick) to the first step, so '
-             'subscribers can connect [s, sim].',
-             (0.0, 1e6)),
-            ('autostart', True, 'Start the sequence when the node starts.'),
-            ('start_at_s', 0.0,
-             'Sim time at which step 0 begins when the sequence is started, if that is later '
-             'than start_delay_s after the start; then the timeline, and with seeded noise '
-             'every reading, is the same whenever the start comes (0: start_delay_s after '
-             'the start) [s, sim].',
-             (0.0, 1e9)),
-            ('speed_until_start', 0.0,
-             'Sim seconds per wall second while no sequence runs: until it is started, then '
-             'speed, and from idle_after_s after it completed until the next start or '
-             'restart. A slow pace gives the other nodes wall time to come up before '
-             'start_at_s, and costs little once the sequence is done (0: speed).',
-             (0.0, 1000.0)),
-            ('idle_after_s', 2.0,
-             'Sim time the coil keeps speed after the sequence completed, for the last '
-             'temperatures to pass its end, before speed_until_start [s, sim].',
-             (0.0, 3600.0)),
-            ('frame_id', 'coil', 'Frame of field_command and sim/produced_field.'),
-            ('ideal', False, 'Exact coil: no coil errors, residual field, noise or lag.'),
-            ('coil_constant_error_ppm', list(d.coil_constant_error_ppm),
-             'Coil constant error of the x, y, z axes [ppm].'),
-            ('coil_nonorthogonality_rad', list(d.coil_nonorthogonality_rad),
-             'Coil axis angles u1, u2, u3 of the seed eq. 6 [rad].'),
-            ('residual_field_T', list(d.residual_field_T),
-             'Residual Earth field after compensation, constant part, x y z [T].'),
-            ('residual_drift_amplitude_T', list(d.residual_drift_amplitude_T),
-             'Amplitude of the sinusoidal drift of the residual field, x y z [T].'),
-            ('residual_drift_period_s', d.residual_drift_period_s,
-             'Period of the residual field drift [s].',
-             (1e-3, 1e9)),
-            ('residual_random_walk_T_per_sqrt_s', d.residual_random_walk_T_per_sqrt_s,
-             'Random walk of the residual field per axis [T/sqrt(s)].',
-             (0.0, 1e-3)),
-            ('field_noise_T', d.field_noise_T, 'White field noise, rms per axis per tick [T].',
-             (0.0, 1e-3)),
-            ('coil_time_constant_s', d.time_constant_s,
-             'Time constant of the coil current loop [s] (0: instant).',
-             (0.0, 100.0)),
+        self.param = declare_table(self, [
+            ParameterRow('steps', 200,
+                         'Number of field vectors in the sequence.', range=(1, 100000)),
+            ParameterRow('field_T', 50e-6,
+                         'Modulus of every commanded field vector [T].', range=(1e-9, 1e-2)),
+            ParameterRow('rng_seed', 0,
+                         'RNG seed of the sequence rotation and of the coil noise.'),
+            ParameterRow('include_axes_and_diagonals', True,
+                         'Put +-x, +-y, +-z and the 45 degree diagonals of each coordinate '
+                         'plane in the sequence (they expose non-orthogonality most).'),
+            ParameterRow('settle_time_s', 0.2,
+                         'Time from a command change to settled=true [s, sim].',
+                         range=(0.0, 3600.0)),
+            ParameterRow('dwell_time_s', 0.5,
+                         'Time the settled field is held [s, sim].', range=(1e-6, 3600.0)),
+            ParameterRow('tick_s', 0.01,
+                         'Sim time step: sim/produced_field is published every tick [s].',
+                         range=(1e-5, 1.0)),
+            ParameterRow('speed', 10.0,
+                         'Sim seconds per wall second (may be changed at run time).',
+                         range=(0.001, 1000.0), read_only=False),
+            ParameterRow('wakeup_period_s', 0.005,
+                         'Wall time between two wakeups of the tick timer, and so between two '
+                         '/clock messages (at least tick_s / speed) [s, wall].',
+                         range=(1e-4, 1.0)),
+            ParameterRow('max_ticks_per_wakeup', 50,
+                         'Most ticks one timer wakeup runs to catch up with wall time; beyond '
+                         'that sim time slips behind speed.', range=(1, 100000)),
+            ParameterRow('start_time_s', 0.0, 'Sim time of the first tick [s].', range=(0.0, 1e9)),
+            ParameterRow('start_delay_s', 10.0,
+                         'Sim seconds from start (autostart: from the first tick) to the first '
+                         'step, so subscribers can connect [s, sim].', range=(0.0, 1e6)),
+            ParameterRow('autostart', True, 'Start the sequence when the node starts.'),
+            ParameterRow('start_at_s', 0.0,
+                         'Sim time at which step 0 begins when the sequence is started, if that '
+                         'is later than start_delay_s after the start; then the timeline, and '
+                         'with seeded noise every reading, is the same whenever the start comes '
+                         '(0: start_delay_s after the start) [s, sim].', range=(0.0, 1e9)),
+            ParameterRow('speed_until_start', 0.0,
+                         'Sim seconds per wall second while no sequence runs: until it is '
+                         'started, then speed, and from idle_after_s after it completed until '
+                         'the next start or restart. A slow pace gives the other nodes wall '
+                         'time to come up before start_at_s, and costs little once the sequence '
+                         'is done (0: speed).', range=(0.0, 1000.0)),
+            ParameterRow('idle_after_s', 2.0,
+                         'Sim time the coil keeps speed after the sequence completed, for the '
+                         'last temperatures to pass its end, before speed_until_start [s, sim].',
+                         range=(0.0, 3600.0)),
+            ParameterRow('frame_id', 'coil', 'Frame of field_command and sim/produced_field.'),
+            ParameterRow('ideal', False,
+                         'Exact coil: no coil errors, residual field, noise or lag.'),
+            ParameterRow('coil_constant_error_ppm', list(d.coil_constant_error_ppm),
+                         'Coil constant error of the x, y, z axes [ppm].'),
+            ParameterRow('coil_nonorthogonality_rad', list(d.coil_nonorthogonality_rad),
+                         'Coil axis angles u1, u2, u3 of the seed eq. 6 [rad].'),
+            ParameterRow('residual_field_T', list(d.residual_field_T),
+                         'Residual Earth field after compensation, constant part, x y z [T].'),
+            ParameterRow('residual_drift_amplitude_T', list(d.residual_drift_amplitude_T),
+                         'Amplitude of the sinusoidal drift of the residual field, x y z [T].'),
+            ParameterRow('residual_drift_period_s', d.residual_drift_period_s,
+                         'Period of the residual field drift [s].', range=(1e-3, 1e9)),
+            ParameterRow('residual_random_walk_T_per_sqrt_s', d.residual_random_walk_T_per_sqrt_s,
+                         'Random walk of the residual field per axis [T/sqrt(s)].',
+                         range=(0.0, 1e-3)),
+            ParameterRow('field_noise_T', d.field_noise_T,
+                         'White field noise, rms per axis per tick [T].', range=(0.0, 1e-3)),
+            ParameterRow('coil_time_constant_s', d.time_constant_s,
+                         'Time constant of the coil current loop [s] (0: instant).',
+                         range=(0.0, 100.0)),
         ])
-
-    def _value(self, name: str) -> object:
-        """Return the value of parameter ``name``."""
-        return self.get_parameter(name).value
 
     def _on_parameters_set(self, parameters: list[Parameter]) -> None:
         """Apply a new ``speed`` (the only parameter that may change at run time)."""

@@ -47,22 +47,23 @@ from sensor_msgs.msg import MagneticField, Temperature
 from std_msgs.msg import UInt64
 from std_srvs.srv import Trigger
 
-from magcal_node.ros.node_support import declare_table, run_node
+from magcal_node.ros.node_support import declare_table, ParameterRow, run_node
 from .messages import time_msg
 from .orbit_scenario import build_spacecraft, PARAMETERS as SCENARIO_PARAMETERS
 
 #: Readings computed at once (the field model's evaluation has a fixed cost per call).
 CHUNK = 1800
 
-PARAMETERS: list[tuple[str, object, str]] = [
+PARAMETERS: list[ParameterRow] = [
     *SCENARIO_PARAMETERS,
-    ('speed', 600.0, 'Sim seconds per wall second.'),
-    ('wakeup_period_s', 0.02, 'Wall time between two wakeups of the publishing timer [s].'),
-    ('max_per_wakeup', 200, 'Most readings one wakeup publishes.'),
-    ('autostart', False, 'Start publishing when the node starts.'),
-    ('slow_every', 10, 'Readings per field-model and temperature message (one in N).'),
-    ('flow_control', False, 'Stay at most max_lead readings ahead of orbit/received.'),
-    ('max_lead', 1000, 'Readings the node may be ahead of orbit/received.'),
+    ParameterRow('speed', 600.0, 'Sim seconds per wall second.'),
+    ParameterRow('wakeup_period_s', 0.02,
+                 'Wall time between two wakeups of the publishing timer [s].'),
+    ParameterRow('max_per_wakeup', 200, 'Most readings one wakeup publishes.'),
+    ParameterRow('autostart', False, 'Start publishing when the node starts.'),
+    ParameterRow('slow_every', 10, 'Readings per field-model and temperature message (one in N).'),
+    ParameterRow('flow_control', False, 'Stay at most max_lead readings ahead of orbit/received.'),
+    ParameterRow('max_lead', 1000, 'Readings the node may be ahead of orbit/received.'),
 ]
 
 #: Topics: name -> message type (for the session and the recorder).

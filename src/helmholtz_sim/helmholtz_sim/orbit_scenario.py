@@ -11,6 +11,7 @@ import datetime
 import pathlib
 from typing import Any, Callable, Mapping
 
+from magcal_node.ros.node_support import ParameterRow
 from magcal_node.sensor.model import load_sensor_config
 from .orbit_model import ModelErrorField, OrbitModel, OrbitModelError
 from .orbit_spacecraft import Spacecraft, SpacecraftConfig
@@ -23,40 +24,47 @@ DEFAULT_TLE = ('1 99901U 26001A   26358.00000000  .00000100  00000-0  25000-4 0 
 _CRAFT = SpacecraftConfig()
 
 #: Parameters: name, default, description (SI units).
-PARAMETERS: list[tuple[str, object, str]] = [
-    ('tle', DEFAULT_TLE, 'The orbit: a two-line element set (text; an optional name line).'),
-    ('tle_file', '', 'A file holding the TLE (overrides tle when set).'),
-    ('days', 1.0, 'Length of the session [days of sim time].'),
-    ('period_s', 1.0, 'Reading period of every per-reading stream [s].'),
-    ('start_unix_s', 0.0, 'UTC Unix time of reading 0 [s] (0: the TLE epoch).'),
-    ('attitude', 'spin', "Spacecraft attitude: 'nadir' or 'spin' (nadir turned about z)."),
-    ('spin_period_s', 600.0, 'Spin period about the nadir axis [s] (attitude spin).'),
-    ('sensor_config', '', "Fluxgate's sensor YAML ('': magcal_node's sensor_orbit.yaml)."),
-    ('crustal_rms_T', 3.0e-9, 'Crustal field IGRF lacks, rms per component [T].'),
-    ('external_rms_T', 2.0e-9, 'External field IGRF lacks, rms [T].'),
-    ('camera_noise_arcsec', _CRAFT.camera_noise_arcsec,
-     'Star camera attitude noise, rms per axis [arcsec].'),
-    ('scalar_noise_T', _CRAFT.scalar_noise_T, 'Overhauser noise rms [T].'),
-    ('magnetorquer_coupling_T_per_A', list(_CRAFT.magnetorquer_coupling_T_per_A),
-     'Stray field at the fluxgate per magnetorquer current, 3x3 row-major, column k '
-     'channel k [T/A].'),
-    ('magnetorquer_max_A', _CRAFT.magnetorquer_max_A, 'Largest magnetorquer current [A].'),
-    ('sunlit_sensor_C', _CRAFT.sunlit_sensor_C, "Sensor head zone's air in sunlight [degC]."),
-    ('eclipse_sensor_C', _CRAFT.eclipse_sensor_C, "Sensor head zone's air in eclipse [degC]."),
-    ('sunlit_electronics_C', _CRAFT.sunlit_electronics_C,
-     "Electronics zone's air in sunlight [degC]."),
-    ('eclipse_electronics_C', _CRAFT.eclipse_electronics_C,
-     "Electronics zone's air in eclipse [degC]."),
-    ('drift_start_s', 0.0, 'Session time an injected offset drift begins [s].'),
-    ('drift_offset_T_per_s', [0.0, 0.0, 0.0], 'Injected offset drift from drift_start_s '
-     '[T/s] (zero: none).'),
-    ('rng_seed', 0, 'Seed of every noise stream, the model-error field and the magnetorquers.'),
+PARAMETERS: list[ParameterRow] = [
+    ParameterRow('tle', DEFAULT_TLE,
+                 'The orbit: a two-line element set (text; an optional name line).'),
+    ParameterRow('tle_file', '', 'A file holding the TLE (overrides tle when set).'),
+    ParameterRow('days', 1.0, 'Length of the session [days of sim time].'),
+    ParameterRow('period_s', 1.0, 'Reading period of every per-reading stream [s].'),
+    ParameterRow('start_unix_s', 0.0, 'UTC Unix time of reading 0 [s] (0: the TLE epoch).'),
+    ParameterRow('attitude', 'spin',
+                 "Spacecraft attitude: 'nadir' or 'spin' (nadir turned about z)."),
+    ParameterRow('spin_period_s', 600.0, 'Spin period about the nadir axis [s] (attitude spin).'),
+    ParameterRow('sensor_config', '',
+                 "Fluxgate's sensor YAML ('': magcal_node's sensor_orbit.yaml)."),
+    ParameterRow('crustal_rms_T', 3.0e-9, 'Crustal field IGRF lacks, rms per component [T].'),
+    ParameterRow('external_rms_T', 2.0e-9, 'External field IGRF lacks, rms [T].'),
+    ParameterRow('camera_noise_arcsec', _CRAFT.camera_noise_arcsec,
+                 'Star camera attitude noise, rms per axis [arcsec].'),
+    ParameterRow('scalar_noise_T', _CRAFT.scalar_noise_T, 'Overhauser noise rms [T].'),
+    ParameterRow('magnetorquer_coupling_T_per_A', list(_CRAFT.magnetorquer_coupling_T_per_A),
+                 'Stray field at the fluxgate per magnetorquer current, 3x3 row-major, column k '
+                 'channel k [T/A].'),
+    ParameterRow('magnetorquer_max_A', _CRAFT.magnetorquer_max_A,
+                 'Largest magnetorquer current [A].'),
+    ParameterRow('sunlit_sensor_C', _CRAFT.sunlit_sensor_C,
+                 "Sensor head zone's air in sunlight [degC]."),
+    ParameterRow('eclipse_sensor_C', _CRAFT.eclipse_sensor_C,
+                 "Sensor head zone's air in eclipse [degC]."),
+    ParameterRow('sunlit_electronics_C', _CRAFT.sunlit_electronics_C,
+                 "Electronics zone's air in sunlight [degC]."),
+    ParameterRow('eclipse_electronics_C', _CRAFT.eclipse_electronics_C,
+                 "Electronics zone's air in eclipse [degC]."),
+    ParameterRow('drift_start_s', 0.0, 'Session time an injected offset drift begins [s].'),
+    ParameterRow('drift_offset_T_per_s', [0.0, 0.0, 0.0],
+                 'Injected offset drift from drift_start_s [T/s] (zero: none).'),
+    ParameterRow('rng_seed', 0,
+                 'Seed of every noise stream, the model-error field and the magnetorquers.'),
 ]
 
 
 def defaults(**overrides: Any) -> dict[str, Any]:
     """Return the parameters' defaults with ``overrides`` (unknown names: ValueError)."""
-    values = {name: default for name, default, _ in PARAMETERS}
+    values = {row.name: row.default for row in PARAMETERS}
     unknown = sorted(set(overrides) - set(values))
     if unknown:
         raise ValueError(f'unknown orbit parameter(s): {", ".join(unknown)}')

@@ -47,42 +47,48 @@ from std_srvs.srv import Trigger
 
 from .geomagnetic import site_field, SITE_PARAMETERS
 from .platform_schedule import attitudes, Plateau, PlatformSchedule, PlatformTiming
-from magcal_node.ros.node_support import declare_table, run_node
+from magcal_node.ros.node_support import declare_table, ParameterRow, run_node
 from .messages import field_command_msg, time_msg
 from .pacing import TickPacing
 
 #: Parameters: name, default, description.
-PARAMETERS: list[tuple[str, object, str]] = [
+PARAMETERS: list[ParameterRow] = [
     *SITE_PARAMETERS,
-    ('attitudes', 84, 'Attitudes per plateau, spread over the sphere.'),
-    ('rng_seed', 0, 'RNG seed of the attitude set (rotation of the spiral, rolls).'),
-    ('include_axes_and_diagonals', True,
-     'Put the field along +-x, +-y, +-z and the plane diagonals among the attitudes.'),
-    ('chamber_sensor_C', [10.0, 40.0, 25.0, 10.0],
-     "Chamber setpoints of the sensor head's zone, one per plateau [degC]."),
-    ('chamber_electronics_C', [30.0, 15.0, 40.0, 20.0],
-     "Chamber setpoints of the electronics' zone, one per plateau [degC]."),
-    ('plateau_settle_s', 30.0,
-     'Thermal settling at the start of each plateau, before its first step settles [s].'),
-    ('settle_time_s', 0.25, 'Time from a turn to settled=true [s, sim].'),
-    ('dwell_time_s', 0.5, 'Time an attitude is held once settled [s, sim].'),
-    ('start_delay_s', 5.0, 'Sim seconds from start to the first step (at least) [s].'),
-    ('align_s', 1.0, 'The first step begins on a whole multiple of this sim time [s].'),
-    ('site_field_period_s', 0.25,
-     'Period of sim/site_field [s, sim] (the scalar reference samples it: 4 Hz by default).'),
-    ('start_time_s', 0.0, 'Sim time of the first tick [s].'),
-    ('start_at_s', 0.0, 'Sim time step 0 begins at if the start comes at least '
-     'start_delay_s before it (0: start_delay_s after the start) [s].'),
-    ('speed_until_start', 0.0, 'Sim seconds per wall second while no run goes on: until the '
-     'start, and from idle_after_s after the run completed (0: speed).'),
-    ('idle_after_s', 2.0, 'Sim time the platform keeps speed after the run completed, for the '
-     'last temperatures and scalar readings to pass its end [s, sim].'),
-    ('autostart', False, 'Start the run when the node starts.'),
-    ('tick_s', 0.01, 'Sim time step: sim/produced_field is published every tick [s].'),
-    ('speed', 10.0, 'Sim seconds per wall second.'),
-    ('wakeup_period_s', 0.005, 'Wall time between two wakeups of the tick timer [s].'),
-    ('max_ticks_per_wakeup', 50, 'Most ticks one wakeup runs before sim time slips.'),
-    ('frame_id', 'platform', 'Frame of field_command and sim/produced_field.'),
+    ParameterRow('attitudes', 84, 'Attitudes per plateau, spread over the sphere.'),
+    ParameterRow('rng_seed', 0, 'RNG seed of the attitude set (rotation of the spiral, rolls).'),
+    ParameterRow('include_axes_and_diagonals', True,
+                 'Put the field along +-x, +-y, +-z and the plane diagonals among the attitudes.'),
+    ParameterRow('chamber_sensor_C', [10.0, 40.0, 25.0, 10.0],
+                 "Chamber setpoints of the sensor head's zone, one per plateau [degC]."),
+    ParameterRow('chamber_electronics_C', [30.0, 15.0, 40.0, 20.0],
+                 "Chamber setpoints of the electronics' zone, one per plateau [degC]."),
+    ParameterRow('plateau_settle_s', 30.0,
+                 'Thermal settling at the start of each plateau, before its first step settles '
+                 '[s].'),
+    ParameterRow('settle_time_s', 0.25, 'Time from a turn to settled=true [s, sim].'),
+    ParameterRow('dwell_time_s', 0.5, 'Time an attitude is held once settled [s, sim].'),
+    ParameterRow('start_delay_s', 5.0, 'Sim seconds from start to the first step (at least) [s].'),
+    ParameterRow('align_s', 1.0,
+                 'The first step begins on a whole multiple of this sim time [s].'),
+    ParameterRow('site_field_period_s', 0.25,
+                 'Period of sim/site_field [s, sim] (the scalar reference samples it: 4 Hz by '
+                 'default).'),
+    ParameterRow('start_time_s', 0.0, 'Sim time of the first tick [s].'),
+    ParameterRow('start_at_s', 0.0,
+                 'Sim time step 0 begins at if the start comes at least start_delay_s before it '
+                 '(0: start_delay_s after the start) [s].'),
+    ParameterRow('speed_until_start', 0.0,
+                 'Sim seconds per wall second while no run goes on: until the start, and from '
+                 'idle_after_s after the run completed (0: speed).'),
+    ParameterRow('idle_after_s', 2.0,
+                 'Sim time the platform keeps speed after the run completed, for the last '
+                 'temperatures and scalar readings to pass its end [s, sim].'),
+    ParameterRow('autostart', False, 'Start the run when the node starts.'),
+    ParameterRow('tick_s', 0.01, 'Sim time step: sim/produced_field is published every tick [s].'),
+    ParameterRow('speed', 10.0, 'Sim seconds per wall second.'),
+    ParameterRow('wakeup_period_s', 0.005, 'Wall time between two wakeups of the tick timer [s].'),
+    ParameterRow('max_ticks_per_wakeup', 50, 'Most ticks one wakeup runs before sim time slips.'),
+    ParameterRow('frame_id', 'platform', 'Frame of field_command and sim/produced_field.'),
 ]
 
 

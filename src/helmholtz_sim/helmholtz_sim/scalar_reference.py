@@ -30,7 +30,7 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.time import Time
 
 from magcal_node.sensor.model import noise_generator, SampleGrid, SCALAR_REFERENCE_NOISE
-from magcal_node.ros.node_support import declare_table, run_node
+from magcal_node.ros.node_support import declare_table, ParameterRow, run_node
 
 
 class ScalarReferenceModel:
@@ -74,11 +74,14 @@ class ScalarReference(Node):
         super().__init__('scalar_reference')
 
         get = declare_table(self, [
-            ('rate_hz', 4.0, 'Readings per second of sim time [Hz].', (0.001, 1000.0)),
-            ('noise_T', 0.1e-9, 'White noise of a reading, rms [T].', (0.0, 1e-6)),
-            ('offset_T', 0.0, 'Absolute error of the readings [T].', (-1e-5, 1e-5)),
-            ('rng_seed', 0, 'RNG seed of the reading noise.'),
-            ('frame_id', 'overhauser', 'frame_id of the readings.'),
+            ParameterRow('rate_hz', 4.0,
+                         'Readings per second of sim time [Hz].', range=(0.001, 1000.0)),
+            ParameterRow('noise_T', 0.1e-9,
+                         'White noise of a reading, rms [T].', range=(0.0, 1e-6)),
+            ParameterRow('offset_T', 0.0,
+                         'Absolute error of the readings [T].', range=(-1e-5, 1e-5)),
+            ParameterRow('rng_seed', 0, 'RNG seed of the reading noise.'),
+            ParameterRow('frame_id', 'overhauser', 'frame_id of the readings.'),
         ])
         self._model = ScalarReferenceModel(float(get('noise_T')), float(get('offset_T')),
                                            int(get('rng_seed')))

@@ -40,39 +40,44 @@ from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import MagneticField, Temperature
 
-from magcal_node.ros.node_support import declare_table, run_node
+from magcal_node.ros.node_support import declare_table, ParameterRow, run_node
 from magcal_node.sensor.model import calibration_truth, load_sensor_config, SensorModel
 from .geomagnetic import site_field, SITE_PARAMETERS
 from .tumble_motion import TumbleConfig, TumbleMotion
 from .pacing import ticks_due
 
 #: Parameters: name, default, description.
-PARAMETERS: list[tuple[str, object, str]] = [
+PARAMETERS: list[ParameterRow] = [
     *SITE_PARAMETERS,
-    ('sensor_config', '', "Sensor YAML file (magcal_node's keys; '': LEMI-011B defaults)."),
-    ('sensor_rng_seed', -1, "RNG seed of the sensor's noise (-1: the sensor config's rng_seed)."),
-    ('rng_seed', 0, 'RNG seed of the motion (heading, random walk, pauses).'),
-    ('duration_s', 45.0, 'Sim time the robot is turned for [s].'),
-    ('rate_hz', 100.0, 'Magnetometer readings per sim second [Hz].'),
-    ('temperature_rate_hz', 1.0, 'Temperature readings per sim second [Hz].'),
-    ('rate_rad_s', 1.0, 'Angular velocity of the random walk, rms per axis [rad/s].'),
-    ('max_rate_rad_s', 1.8, 'Most angular velocity of the hand [rad/s].'),
-    ('walk_time_s', 1.5, 'Time constant of the random walk [s].'),
-    ('hand_time_s', 0.25, 'Time constant of the hand following the walk [s].'),
-    ('turn_s', [3.0, 6.0], 'Range of the time turned between two pauses [s].'),
-    ('pause_s', [0.8, 1.6], 'Range of the length of a pause (held still) [s].'),
-    ('ramp_s', 0.4, 'Time to slow into a pause and to speed out of it [s].'),
-    ('gap_axis', [0.0, 0.0, 1.0], "Body axis that never points down (the robot's up)."),
-    ('gap_half_angle_deg', 30.0,
-     'Half-angle of the cap around down that gap_axis never enters [deg].'),
-    ('steer_margin_deg', 10.0, 'Tilt over which the hand turns back before the gap [deg].'),
-    ('start_time_s', -1.0, 'Stamp of the first reading [s] (< 0: the wall clock then).'),
-    ('wait_for_subscribers', 0, 'Begin once this many subscribers match imu/mag.'),
-    ('exit_at_end', True, 'Exit when the motion has run for duration_s.'),
-    ('speed', 1.0, 'Sim seconds per wall second.'),
-    ('wakeup_period_s', 0.005, 'Wall time between two wakeups of the tick timer [s].'),
-    ('max_ticks_per_wakeup', 50, 'Most ticks one wakeup runs before sim time slips.'),
-    ('frame_id', 'imu_link', 'frame_id of the published messages.'),
+    ParameterRow('sensor_config', '',
+                 "Sensor YAML file (magcal_node's keys; '': LEMI-011B defaults)."),
+    ParameterRow('sensor_rng_seed', -1,
+                 "RNG seed of the sensor's noise (-1: the sensor config's rng_seed)."),
+    ParameterRow('rng_seed', 0, 'RNG seed of the motion (heading, random walk, pauses).'),
+    ParameterRow('duration_s', 45.0, 'Sim time the robot is turned for [s].'),
+    ParameterRow('rate_hz', 100.0, 'Magnetometer readings per sim second [Hz].'),
+    ParameterRow('temperature_rate_hz', 1.0, 'Temperature readings per sim second [Hz].'),
+    ParameterRow('rate_rad_s', 1.0, 'Angular velocity of the random walk, rms per axis [rad/s].'),
+    ParameterRow('max_rate_rad_s', 1.8, 'Most angular velocity of the hand [rad/s].'),
+    ParameterRow('walk_time_s', 1.5, 'Time constant of the random walk [s].'),
+    ParameterRow('hand_time_s', 0.25, 'Time constant of the hand following the walk [s].'),
+    ParameterRow('turn_s', [3.0, 6.0], 'Range of the time turned between two pauses [s].'),
+    ParameterRow('pause_s', [0.8, 1.6], 'Range of the length of a pause (held still) [s].'),
+    ParameterRow('ramp_s', 0.4, 'Time to slow into a pause and to speed out of it [s].'),
+    ParameterRow('gap_axis', [0.0, 0.0, 1.0],
+                 "Body axis that never points down (the robot's up)."),
+    ParameterRow('gap_half_angle_deg', 30.0,
+                 'Half-angle of the cap around down that gap_axis never enters [deg].'),
+    ParameterRow('steer_margin_deg', 10.0,
+                 'Tilt over which the hand turns back before the gap [deg].'),
+    ParameterRow('start_time_s', -1.0,
+                 'Stamp of the first reading [s] (< 0: the wall clock then).'),
+    ParameterRow('wait_for_subscribers', 0, 'Begin once this many subscribers match imu/mag.'),
+    ParameterRow('exit_at_end', True, 'Exit when the motion has run for duration_s.'),
+    ParameterRow('speed', 1.0, 'Sim seconds per wall second.'),
+    ParameterRow('wakeup_period_s', 0.005, 'Wall time between two wakeups of the tick timer [s].'),
+    ParameterRow('max_ticks_per_wakeup', 50, 'Most ticks one wakeup runs before sim time slips.'),
+    ParameterRow('frame_id', 'imu_link', 'frame_id of the published messages.'),
 ]
 
 

@@ -129,4 +129,4 @@ def test_the_config_file_spells_out_every_default():
 
     config = pathlib.Path(__file__).resolve().parents[1] / 'config' / 'drone.yaml'
     params = yaml.safe_load(config.read_text())['/**/drone']['ros__parameters']
-    assert params == {name: default for name, default, _ in PARAMETERS}
+    assert params == {row.name: row.default for row in PARAMETERS}

@@ -87,7 +87,7 @@ def test_config_files_spell_out_every_default():
     config = pathlib.Path(__file__).resolve().parents[1] / 'config'
     values = yaml.safe_load((config / 'rotating_platform.yaml').read_text())
     params = values['/**/rotating_platform']['ros__parameters']
-    assert params == {name: default for name, default, _ in PARAMETERS}
+    assert params == {row.name: row.default for row in PARAMETERS}
     reference = yaml.safe_load((config / 'scalar_reference.yaml').read_text())
     assert set(reference['/**/scalar_reference']['ros__parameters']) == {
         'use_sim_time', 'rate_hz', 'noise_T', 'offset_T', 'rng_seed', 'frame_id'}

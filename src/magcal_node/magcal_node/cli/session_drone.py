@@ -90,7 +90,7 @@ def error_budget(exact: bool = False) -> tuple[float, float]:
     attitude = math.sqrt(sum(n * n for n in c.ahrs_noise_deg) / 3.0)
     if exact:
         return attitude, 0.0
-    site = {name: value for name, value, _ in SITE_PARAMETERS}
+    site = {row.name: row.default for row in SITE_PARAMETERS}
     field = math.sqrt(sum(v * v for v in site['crustal_field_T'])
                       + 0.5 * sum(v * v for v in site['diurnal_amplitude_T'])) / math.sqrt(3.0)
     return attitude, field
@@ -179,7 +179,7 @@ def start_stamp(args: argparse.Namespace) -> float:
     date = args.date_value or datetime.datetime.now(datetime.timezone.utc).date()
     midnight = datetime.datetime(date.year, date.month, date.day,
                                  tzinfo=datetime.timezone.utc).timestamp()
-    return midnight + dict((n, v) for n, v, _ in SITE_PARAMETERS)['time_of_day_s']
+    return midnight + dict((row.name, row.default) for row in SITE_PARAMETERS)['time_of_day_s']
 
 
 def drone_parameters(args: argparse.Namespace, log_dir: pathlib.Path) -> dict:

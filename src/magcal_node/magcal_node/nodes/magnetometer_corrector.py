@@ -56,7 +56,7 @@ from ..deploy.correction import (correct_stream, Correction, CorrectionError, La
                                  OUTPUT_FRAMES, TEMPERATURE_STD_C, TEMPERATURE_TIMEOUT_S,
                                  TEMPERATURES)
 from ..ros.diagnostics import age_s, describe_age, DiagnosticsPublisher, ERROR, OK, WARN
-from ..ros.node_support import batch_subscription, descriptor, run_node
+from ..ros.node_support import batch_subscription, declare_table, ParameterRow, run_node
 from ..ingest.messages import stamp_to_seconds
 from ..deploy.regressors import (field_value, LatestRegressors, parse_source, REGRESSOR_TIMEOUT_S,
                                  RegressorSourceError)
@@ -78,44 +78,47 @@ class InUse:
     channels: list[tuple[str, str] | str] = dataclasses.field(default_factory=list)
 
 
+#: The node's parameters (all read-only), as declare_table.
+PARAMETERS = (
+    ParameterRow('calibration_file', '',
+                 'The calibration YAML to apply (required; ~/load_calibration swaps it).'),
+    ParameterRow('output_frame', 'sensor',
+                 "'sensor': apply b and K (M = R K), keep the readings' frame_id and axes; "
+                 "'reference': apply all of M, stamp the calibration's reference_frame_id."),
+    ParameterRow('temperature_timeout_s', TEMPERATURE_TIMEOUT_S,
+                 'Ørsted: a temperature more than this [s] from the reading (message stamps) '
+                 'is stale; the reference temperature is used instead.', range=(0.0, 1e9)),
+    ParameterRow('temperature_std_C', TEMPERATURE_STD_C,
+                 'Ørsted: 1-sigma uncertainty [degC] of a stale or missing temperature about '
+                 'the reference temperature; widens the output covariance.',
+                 range=(0.0, 1000.0)),
+    ParameterRow('regressor_timeout_s', REGRESSOR_TIMEOUT_S,
+                 'Interference: a channel whose latest sample is more than this [s] older '
+                 "than the instant a reading needs it for (its stamp minus the term's delay) "
+                 'is stale; the reference value is used instead.', range=(0.0, 1e9)),
+    ParameterRow('interference_sources', Parameter.Type.STRING_ARRAY,
+                 "Interference: NAME=TOPIC[:FIELD] gives term NAME's channel another source "
+                 "than the calibration's (a log's channel has no topic); TOPIC alone is a "
+                 'sensor_msgs/BatteryState current.'),
+    ParameterRow('reliable_input', False,
+                 'Subscribe with reliable QoS instead of sensor-data QoS.'),
+    ParameterRow('diagnostics_period_s', 1.0, 'Period of /diagnostics [s, wall].',
+                 range=(0.01, 3600.0)),
+)
+
+
 class MagnetometerCorrector(Node):
     """The corrector node (see the module docstring)."""
 
     def __init__(self, **kwargs) -> None:
         """Declare parameters, load the calibration file, create topics and the service."""
         super().__init__('magnetometer_corrector', **kwargs)
-        self.declare_parameter('calibration_file', '', descriptor(
-            'The calibration YAML to apply (required; ~/load_calibration swaps it).',
-            read_only=True))
-        self.declare_parameter('output_frame', 'sensor', descriptor(
-            "'sensor': apply b and K (M = R K), keep the readings' frame_id and axes; "
-            "'reference': apply all of M, stamp the calibration's reference_frame_id.",
-            read_only=True))
-        self.declare_parameter('temperature_timeout_s', TEMPERATURE_TIMEOUT_S, descriptor(
-            'Ørsted: a temperature more than this [s] from the reading (message stamps) is '
-            'stale; the reference temperature is used instead.', read_only=True,
-            float_range=(0.0, 1e9)))
-        self.declare_parameter('temperature_std_C', TEMPERATURE_STD_C, descriptor(
-            'Ørsted: 1-sigma uncertainty [degC] of a stale or missing temperature about the '
-            'reference temperature; widens the output covariance.', read_only=True,
-            float_range=(0.0, 1000.0)))
-        self.declare_parameter('regressor_timeout_s', REGRESSOR_TIMEOUT_S, descriptor(
-            'Interference: a channel whose latest sample is more than this [s] older than '
-            "the instant a reading needs it for (its stamp minus the term's delay) is stale; "
-            'the reference value is used instead.', read_only=True, float_range=(0.0, 1e9)))
-        self.declare_parameter('interference_sources', Parameter.Type.STRING_ARRAY, descriptor(
-            "Interference: NAME=TOPIC[:FIELD] gives term NAME's channel another source than "
-            "the calibration's (a log's channel has no topic); TOPIC alone is a "
-            'sensor_msgs/BatteryState current.', read_only=True))
-        self.declare_parameter('reliable_input', False, descriptor(
-            'Subscribe with reliable QoS instead of sensor-data QoS.', read_only=True))
-        self.declare_parameter('diagnostics_period_s', 1.0, descriptor(
-            'Period of /diagnostics [s, wall].', read_only=True, float_range=(0.01, 3600.0)))
-        self._output_frame = str(self._param('output_frame'))
+        self.param = declare_table(self, PARAMETERS)
+        self._output_frame = str(self.param('output_frame'))
         if self._output_frame not in OUTPUT_FRAMES:
             raise CorrectionError(f'output_frame must be one of {", ".join(OUTPUT_FRAMES)}, '
                                   f'not {self._output_frame!r}')
-        path = str(self._param('calibration_file'))
+        path = str(self.param('calibration_file'))
         if not path:
             raise CorrectionError('the parameter calibration_file is not set (the '
                                   'calibration YAML to apply)')
@@ -126,11 +129,11 @@ class MagnetometerCorrector(Node):
         self._counts = {'readings_corrected': 0, 'readings_other_frame': 0,
                         'readings_nonfinite': 0, 'readings_temperature_substituted': 0,
                         'readings_regressor_substituted': 0}
-        self._temperatures = LatestTemperatures(float(self._param('temperature_timeout_s')))
+        self._temperatures = LatestTemperatures(float(self.param('temperature_timeout_s')))
         self._last_stamp: Optional[float] = None
 
         in_qos = (QoSProfile(depth=RELIABLE_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
-                  if self._param('reliable_input') else qos_profile_sensor_data)
+                  if self.param('reliable_input') else qos_profile_sensor_data)
         self._in_qos = in_qos
         self._regressors = self._buffer(self._in_use)
         self._channel_subscriptions: dict[str, Any] = {}
@@ -146,7 +149,7 @@ class MagnetometerCorrector(Node):
         self.create_service(LoadCalibration, '~/load_calibration', self._on_load)
         self._diagnostics = DiagnosticsPublisher(self)
         wall = Clock(clock_type=ClockType.STEADY_TIME)
-        self.create_timer(float(self._param('diagnostics_period_s')), self._publish_diagnostics,
+        self.create_timer(float(self.param('diagnostics_period_s')), self._publish_diagnostics,
                           clock=wall)
         if self._in_use.correction.terms:
             self._graph_timer = self.create_timer(GRAPH_PERIOD_S, self._look_at_graph,
@@ -156,9 +159,6 @@ class MagnetometerCorrector(Node):
         self.get_logger().info(
             f'correcting with {path} ({result.model}/{result.method}, frame '
             f'{result.frame_id or "(any)"}, output_frame {self._output_frame})')
-
-    def _param(self, name: str):
-        return self.get_parameter(name).value
 
     def _source_overrides(self) -> dict[str, str]:
         """Return ``interference_sources`` as term name -> source (raises MagcalError)."""
@@ -181,7 +181,7 @@ class MagnetometerCorrector(Node):
         """Load ``path`` and prepare it for the output frame (raises MagcalError)."""
         result = load_calibration(path)
         correction = Correction(result, self._output_frame,
-                                float(self._param('temperature_std_C')))
+                                float(self.param('temperature_std_C')))
         channels: list[tuple[str, str] | str] = []
         for term in correction.terms:
             source = self._overrides.get(term.name, term.source)
@@ -197,7 +197,7 @@ class MagnetometerCorrector(Node):
         """Return an empty buffer for the channels of ``in_use``."""
         terms = in_use.correction.terms
         return LatestRegressors([t.name for t in terms], [t.delay_s for t in terms],
-                                float(self._param('regressor_timeout_s')))
+                                float(self.param('regressor_timeout_s')))
 
     # -- interference channels ----------------------------------------------------------------
 

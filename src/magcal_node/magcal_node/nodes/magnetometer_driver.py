@@ -64,7 +64,7 @@ from ..ros.diagnostics import DiagnosticsPublisher
 from ..sensor.model import load_sensor_config, SampleGrid, SensorModel
 from ..serial.port import SerialLineReader
 from ..serial.protocol import ExponentialBackoff, LineFormat, LineParseError
-from ..ros.node_support import batch_subscription, declare_table, run_node
+from ..ros.node_support import batch_subscription, declare_table, ParameterRow, run_node
 
 BACKENDS = ('sim', 'serial')
 
@@ -85,12 +85,12 @@ class MagnetometerDriver(Node):
         """Declare parameters, create the publishers, start the chosen backend."""
         super().__init__('magnetometer_driver')
         self._declare_parameters()
-        self.backend = str(self._value('backend'))
+        self.backend = str(self.param('backend'))
         if self.backend not in BACKENDS:
             raise MagcalError(f'backend must be one of {", ".join(BACKENDS)}, '
                               f'not {self.backend!r}')
-        self.frame_id = str(self._value('frame_id'))
-        if self._value('reliable'):
+        self.frame_id = str(self.param('frame_id'))
+        if self.param('reliable'):
             # A deep writer history: a sample a starved reader missed can still be resent.
             qos = QoSProfile(depth=RELIABLE_HISTORY_DEPTH,
                              reliability=ReliabilityPolicy.RELIABLE)
@@ -112,61 +112,62 @@ class MagnetometerDriver(Node):
             self._impl: SimBackend | SerialBackend = SimBackend(self)
         else:
             self._impl = SerialBackend(self)
-        self.create_timer(float(self._value('diagnostics_period_s')), self._publish_diagnostics,
+        self.create_timer(float(self.param('diagnostics_period_s')), self._publish_diagnostics,
                           clock=self._wall)
 
     def _declare_parameters(self) -> None:
         """Declare every parameter with its descriptor (SI units in the descriptions)."""
-        declare_table(self, [
-            ('backend', 'sim', "Where readings come from: 'sim' (sim/produced_field through "
-             "the sensor model) or 'serial' (a sensor on a serial port).",
-             'sim | serial'),
-            ('frame_id', 'magnetometer', 'frame_id of the published messages.'),
-            ('reliable', False,
-             'Publish with reliable QoS (keep last 100 000) instead of sensor-data QoS, for '
-             'lossless sessions with a reliable subscriber.'),
-            ('diagnostics_period_s', 1.0, 'Period of /diagnostics [s, wall].',
-             (0.01, 3600.0)),
-            ('expected_rate_hz', 0.0,
-             'Sample rate /diagnostics expects [Hz, by sample stamps]; 0: rate_hz for the '
-             'sim backend, not checked for serial.', (0.0, 100000.0)),
-            ('stale_timeout_s', 2.0,
-             'No sample for this long [s, wall] is stale data on /diagnostics.',
-             (0.001, 3600.0)),
-            ('sensor_config', '',
-             "sim: sensor YAML file (magcal_node/sensor/model.py keys); '' for the built-in "
-             'LEMI-011B-class defaults (= config/sensor_lemi011b.yaml).'),
-            ('rng_seed', -1,
-             "sim: RNG seed of the sensor noise; -1 keeps the sensor config's rng_seed.",
-             (-1, 2 ** 31 - 1)),
-            ('rate_hz', 100.0, 'sim: magnetic_field samples per second of sim time [Hz].',
-             (0.001, 100000.0)),
-            ('temperature_rate_hz', 10.0, 'sim: temperature samples per sim second [Hz].',
-             (0.001, 100000.0)),
-            ('port', '/dev/ttyUSB0', 'serial: device path (a stable symlink is fine).'),
-            ('baud', 115200, 'serial: baud rate [1/s].', (50, 4000000)),
-            ('fields', ['bx', 'by', 'bz'],
-             'serial: meaning of each value of a line: bx, by, bz, temp_sensor, '
-             'temp_electronics, skip.'),
-            ('separator', ',', "serial: value separator, or 'whitespace'."),
-            ('units', 'nT', 'serial: unit of bx, by, bz: T, mT, uT, nT, pT, G, mG or counts.'),
-            ('counts_per_tesla', 0.0, 'serial: scale when units is counts [1/T].',
-             (0.0, 1e30)),
-            ('measurement_noise_T', 0.0,
-             'serial: noise rms per axis [T] for the covariance (0: unknown, zeros).',
-             (0.0, 1.0)),
-            ('temperature_noise_C', 0.0,
-             'serial: temperature noise rms [degC] for the variance (0: unknown).',
-             (0.0, 100.0)),
-            ('reconnect_initial_s', 0.1, 'serial: first delay before reopening the port [s].',
-             (0.001, 3600.0)),
-            ('reconnect_max_s', 5.0, 'serial: cap of the doubling reopen delay [s].',
-             (0.001, 3600.0)),
+        self.param = declare_table(self, [
+            ParameterRow('backend', 'sim',
+                         "Where readings come from: 'sim' (sim/produced_field through the "
+                         "sensor model) or 'serial' (a sensor on a serial port).",
+                         range='sim | serial'),
+            ParameterRow('frame_id', 'magnetometer', 'frame_id of the published messages.'),
+            ParameterRow('reliable', False,
+                         'Publish with reliable QoS (keep last 100 000) instead of sensor-data '
+                         'QoS, for lossless sessions with a reliable subscriber.'),
+            ParameterRow('diagnostics_period_s', 1.0,
+                         'Period of /diagnostics [s, wall].', range=(0.01, 3600.0)),
+            ParameterRow('expected_rate_hz', 0.0,
+                         'Sample rate /diagnostics expects [Hz, by sample stamps]; 0: rate_hz '
+                         'for the sim backend, not checked for serial.', range=(0.0, 100000.0)),
+            ParameterRow('stale_timeout_s', 2.0,
+                         'No sample for this long [s, wall] is stale data on /diagnostics.',
+                         range=(0.001, 3600.0)),
+            ParameterRow('sensor_config', '',
+                         "sim: sensor YAML file (magcal_node/sensor/model.py keys); '' for the "
+                         'built-in LEMI-011B-class defaults (= config/sensor_lemi011b.yaml).'),
+            ParameterRow('rng_seed', -1,
+                         "sim: RNG seed of the sensor noise; -1 keeps the sensor config's "
+                         'rng_seed.', range=(-1, 2 ** 31 - 1)),
+            ParameterRow('rate_hz', 100.0,
+                         'sim: magnetic_field samples per second of sim time [Hz].',
+                         range=(0.001, 100000.0)),
+            ParameterRow('temperature_rate_hz', 10.0,
+                         'sim: temperature samples per sim second [Hz].', range=(0.001, 100000.0)),
+            ParameterRow('port', '/dev/ttyUSB0',
+                         'serial: device path (a stable symlink is fine).'),
+            ParameterRow('baud', 115200, 'serial: baud rate [1/s].', range=(50, 4000000)),
+            ParameterRow('fields', ['bx', 'by', 'bz'],
+                         'serial: meaning of each value of a line: bx, by, bz, temp_sensor, '
+                         'temp_electronics, skip.'),
+            ParameterRow('separator', ',', "serial: value separator, or 'whitespace'."),
+            ParameterRow('units', 'nT',
+                         'serial: unit of bx, by, bz: T, mT, uT, nT, pT, G, mG or counts.'),
+            ParameterRow('counts_per_tesla', 0.0,
+                         'serial: scale when units is counts [1/T].', range=(0.0, 1e30)),
+            ParameterRow('measurement_noise_T', 0.0,
+                         'serial: noise rms per axis [T] for the covariance (0: unknown, zeros).',
+                         range=(0.0, 1.0)),
+            ParameterRow('temperature_noise_C', 0.0,
+                         'serial: temperature noise rms [degC] for the variance (0: unknown).',
+                         range=(0.0, 100.0)),
+            ParameterRow('reconnect_initial_s', 0.1,
+                         'serial: first delay before reopening the port [s].',
+                         range=(0.001, 3600.0)),
+            ParameterRow('reconnect_max_s', 5.0,
+                         'serial: cap of the doubling reopen delay [s].', range=(0.001, 3600.0)),
         ])
-
-    def _value(self, name: str) -> object:
-        """Return the value of parameter ``name``."""
-        return self.get_parameter(name).value
 
     # -- publishing, for the backends --------------------------------------------------
 
@@ -208,15 +209,15 @@ class MagnetometerDriver(Node):
         first, last, count = self._period
         self._period = [None, None, 0]
         rate = (count - 1) * 1e9 / (last - first) if count > 1 and last > first else None
-        expected = float(self._value('expected_rate_hz'))
+        expected = float(self.param('expected_rate_hz'))
         if not expected and self.backend == 'sim':
-            expected = float(self._value('rate_hz'))
+            expected = float(self.param('rate_hz'))
         values = {**self.counters, **values, 'rate_hz': '' if rate is None else rate,
                   'expected_rate_hz': expected or 'not checked'}
         if self._last_sample_wall_ns is not None:
             quiet = (self._wall.now().nanoseconds - self._last_sample_wall_ns) * 1e-9
             values['seconds_since_last_sample'] = quiet
-            if quiet > float(self._value('stale_timeout_s')):
+            if quiet > float(self.param('stale_timeout_s')):
                 problems.append(f'stale: no sample for {quiet:.1f} s')
                 level = max(level, DiagnosticStatus.WARN)
         if rate is not None and expected and rate < RATE_TOLERANCE * expected:

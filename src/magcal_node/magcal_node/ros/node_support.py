@@ -9,12 +9,13 @@ rclpy.init()`` is Rolling-only, so it is not used.)
 from __future__ import annotations
 
 import signal
-from typing import Any, Callable, Optional, Sequence
+import threading
+from typing import Any, Callable, NamedTuple, Optional, Sequence
 
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 import rclpy
 from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from rclpy.signals import install_signal_handlers, SignalHandlerOptions
@@ -51,27 +52,39 @@ def descriptor(description: str, *, read_only: bool = False,
     return out
 
 
-def declare_table(node: Node, table: Sequence[tuple], read_only: bool = True
+class ParameterRow(NamedTuple):
+    """One parameter of a node's table (see :func:`declare_table`).
+
+    ``range``: a ``(low, high)`` pair of floats (or of ints, for an integer parameter), a
+    string (the allowed values in words, the descriptor's ``additional_constraints``) or
+    None; ``read_only`` None takes the table's. A list ``default`` declares an array
+    parameter, a ``Parameter.Type`` one of that type with no value.
+    """
+
+    name: str
+    default: Any
+    description: str
+    range: Any = None
+    read_only: Optional[bool] = None
+
+
+def declare_table(node: Node, table: Sequence[ParameterRow], read_only: bool = True
                   ) -> Callable[[str], Any]:
     """Declare the parameters of ``table`` on ``node``; return ``get(name) -> value``.
 
-    Each row is ``(name, default, description)``, ``(name, default, description, range)``
-    or ``(name, default, description, range, read_only)``, with ``range`` a ``(low, high)``
-    pair of floats (or of ints, for an integer parameter), a string (the allowed values in
-    words, the descriptor's ``additional_constraints``) or None, and ``read_only``
-    overriding the table's for that row; in the shape of rclpy's ``declare_parameters``,
-    with a descriptor for every parameter. A list default declares an array parameter.
+    In the shape of rclpy's ``declare_parameters``, with a descriptor for every parameter;
+    ``read_only`` is the table's, which a row's ``read_only`` overrides. ``get`` reads any
+    parameter of the node: it is the one accessor the nodes use.
     """
     for row in table:
-        name, default, description = row[:3]
-        bounds = row[3] if len(row) > 3 else None
-        row_read_only = row[4] if len(row) > 4 else read_only
+        bounds = row.range
+        row_read_only = read_only if row.read_only is None else row.read_only
         constraints = bounds if isinstance(bounds, str) else ''
         if constraints:
             bounds = None
         integer = bounds is not None and all(isinstance(v, int) for v in bounds)
-        node.declare_parameter(name, default, descriptor(
-            description, read_only=row_read_only,
+        node.declare_parameter(row.name, row.default, descriptor(
+            row.description, read_only=row_read_only,
             float_range=None if bounds is None or integer else bounds,
             int_range=bounds if integer else None, constraints=constraints))
 
@@ -145,8 +158,17 @@ def init_holding_signals(args: Optional[Sequence[str]] = None) -> HeldSignals:
 
 
 def run_node(make_node: Callable[[], Node], name: str,
-             args: Optional[Sequence[str]] = None) -> int:
-    """Run the node ``make_node()`` builds until shutdown; return a process exit code."""
+             args: Optional[Sequence[str]] = None,
+             services: Optional[Callable[[Node], Node]] = None) -> int:
+    """Run the node ``make_node()`` builds until shutdown; return a process exit code.
+
+    A configuration error while it is built (:data:`STARTUP_ERRORS`) is one fatal log line
+    and exit code 1. ``services(node)``: a second node that serves the node's services on a
+    multi-threaded executor of its own, on a second thread (the calibration node's: rclpy's
+    multi-threaded executor ingests several times fewer messages per second than the
+    single-threaded one the node spins on, and a service that waits for a fit must never
+    stall the ingestion).
+    """
     held = init_holding_signals(args)
     try:
         node = make_node()
@@ -154,17 +176,35 @@ def run_node(make_node: Callable[[], Node], name: str,
         rclpy.logging.get_logger(name).fatal(f'cannot start: {exc}')
         rclpy.try_shutdown()
         return 1
+    server = services(node) if services is not None else None
+    executor = thread = None
+    if server is not None:
+        executor = MultiThreadedExecutor(num_threads=3)
+        executor.add_node(server)
+        thread = threading.Thread(target=executor.spin, name='services', daemon=True)
     try:
+        # Stopped while it was built: nothing spins, and the node exits at once.
         if not held.release():
+            if thread is not None:
+                thread.start()
             rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except Exception:
         # A signal that shuts the context down in the middle of a callback makes its
-        # publish or take fail; that is a shutdown, not an error. Anything else is.
+        # publish or take fail (seen: pybind11's "Unable to convert call argument" after a
+        # fit, at a session's stop); that is a shutdown, not an error. Anything else is.
         if rclpy.ok():
             raise
     finally:
+        if executor is not None:
+            executor.shutdown(timeout_sec=1.0)
+            # Its thread out of rclpy's wait before the nodes and the context go: a process
+            # that exits with it still inside was aborted now and then ("terminate called
+            # without an active exception").
+            if thread.ident is not None:
+                thread.join(timeout=2.0)
+            server.destroy_node()
         node.destroy_node()
         rclpy.try_shutdown()
     return 0

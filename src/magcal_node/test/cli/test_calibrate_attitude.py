@@ -1,7 +1,7 @@
 """``magcal calibrate --attitude``: its options become the node's parameters; bad ones, one line.
 
 No ROS here: the options are checked and turned into the attitude mode's parameters before any
-node starts (the graph checks and the run are in test_calibration_node_attitude.py).
+node starts (the graph checks and the run are in nodes/calibration_node/test_attitude.py).
 """
 
 from __future__ import annotations

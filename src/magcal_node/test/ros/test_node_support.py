@@ -6,13 +6,19 @@ import pytest
 
 pytestmark = pytest.mark.ros
 
-TABLE = (
-    ('rate_hz', 100.0, 'Samples per second [Hz].', (0.001, 1000.0)),
-    ('baud', 115200, 'Baud rate [1/s].', (50, 4000000)),
-    ('backend', 'sim', 'Where readings come from.', 'sim | serial'),
-    ('speed', 10.0, 'Sim seconds per wall second.', (0.001, 1000.0), False),
-    ('fields', ['bx', 'by', 'bz'], 'Meaning of each value of a line.'),
-)
+
+def table():
+    """Return the rows every test declares (rclpy loads only when a test runs)."""
+    from magcal_node.ros.node_support import ParameterRow
+
+    return (
+        ParameterRow('rate_hz', 100.0, 'Samples per second [Hz].', range=(0.001, 1000.0)),
+        ParameterRow('baud', 115200, 'Baud rate [1/s].', range=(50, 4000000)),
+        ParameterRow('backend', 'sim', 'Where readings come from.', range='sim | serial'),
+        ParameterRow('speed', 10.0, 'Sim seconds per wall second.', range=(0.001, 1000.0),
+                     read_only=False),
+        ParameterRow('fields', ['bx', 'by', 'bz'], 'Meaning of each value of a line.'),
+    )
 
 
 @pytest.fixture
@@ -31,12 +37,13 @@ def node(run_domain):
 def test_every_row_gets_its_default_description_range_and_read_only_flag(node):
     from magcal_node.ros.node_support import declare_table
 
+    TABLE = table()
     get = declare_table(node, TABLE)
-    names = [row[0] for row in TABLE]
+    names = [row.name for row in TABLE]
     rate, baud, backend, speed, fields = node.describe_parameters(names)
-    assert [get(name) for name in names] == [row[1] for row in TABLE]
+    assert [get(name) for name in names] == [row.default for row in TABLE]
     assert [d.description for d in (rate, baud, backend, speed, fields)] == [
-        row[2] for row in TABLE]
+        row.description for row in TABLE]
     assert [(r.from_value, r.to_value) for r in rate.floating_point_range] == [(0.001, 1000.0)]
     assert not rate.integer_range
     assert [(r.from_value, r.to_value, r.step) for r in baud.integer_range] == [
@@ -53,7 +60,7 @@ def test_a_read_only_parameter_refuses_a_change_and_a_writable_one_takes_it(node
 
     from magcal_node.ros.node_support import declare_table
 
-    get = declare_table(node, TABLE)
+    get = declare_table(node, table())
     refused, taken = node.set_parameters([Parameter('rate_hz', value=5.0),
                                           Parameter('speed', value=2.0)])
     assert not refused.successful and taken.successful
