@@ -39,8 +39,9 @@ its own object).
 Parameter ``reference_certificate`` (a path, ``''``: none): the reference's certificate
 (:mod:`magcal_node.calibration.certificate`); each fit gets its uncertainty budget, logged
 line by line and written by ``~/save_calibration`` beside the statistical covariance
-(``combined_covariance``, ``expanded_uncertainty``...). ``Calibration.msg`` is unchanged. A
-certificate that does not load stops the node at start with a one-line error.
+(``combined_covariance``, ``expanded_uncertainty``...) and carried by ``~/calibration``
+(``budget_lines``, ``budget_std``...). A certificate that does not load stops the node at
+start with a one-line error.
 
 Services: ``~/get_calibration`` (magcal_msgs/GetCalibration), ``~/reset`` (std_srvs/Trigger),
 ``~/save_calibration`` (magcal_msgs/SaveCalibration), ``~/set_method`` (magcal_msgs/SetMethod).
