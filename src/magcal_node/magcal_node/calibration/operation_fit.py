@@ -24,7 +24,8 @@ from .operation_data import (body_reference, check_quaternions, finite_number,
                              MIN_READINGS, OperationData)
 from .operation_estimate import (correlation_check, CORRELATION_RATIO, estimate, Fit,
                                  posterior, Problem)
-from .operation_nuisance import FRAMES, knot_spacing, Nuisance
+from .operation_reference import (attitude_bias, reference_figures, reference_model,
+                                  stated_white_exceeds)
 from .operation_report import attitude_std_from_residual, operation_figures
 from .operation_solver import Channel, scaled_inverse
 from .result import CalibrationResult
@@ -262,57 +263,6 @@ def geometry_unobservable(ref: NDArray[np.float64], raw: NDArray[np.float64],
     return names + params, condition
 
 
-def attitude_bias(data: OperationData) -> tuple[NDArray[np.float64], float, str]:
-    """Return the attitude bias's 1-sigma per axis (3,) [rad], time constant [s] and frame."""
-    value = getattr(data, 'attitude_bias_std_rad', 0.0)
-    try:
-        std = np.asarray(value, dtype=float).reshape(-1)
-    except (TypeError, ValueError) as err:
-        raise InputDataError(f'attitude_bias_std_rad must be numbers, got {value!r}') from err
-    if std.size not in (1, 3) or not np.all(np.isfinite(std)) or np.any(std < 0.0):
-        raise InputDataError('attitude_bias_std_rad must be one or three finite numbers '
-                             f'>= 0 [rad], got {value!r}')
-    time = getattr(data, 'attitude_bias_time_s', math.inf)
-    try:
-        time = float(time)
-    except (TypeError, ValueError) as err:
-        raise InputDataError(f'attitude_bias_time_s must be a number, got {time!r}') from err
-    if not time > 0.0:
-        raise InputDataError(f'attitude_bias_time_s must be positive (inf: a constant bias), '
-                             f'got {time!r}')
-    frame = getattr(data, 'attitude_bias_frame', 'world')
-    if frame not in FRAMES:
-        raise InputDataError(f"attitude_bias_frame must be 'world' or 'body', got {frame!r}")
-    return np.broadcast_to(std, (3,)).copy(), time, frame
-
-
-def reference_model(prob: Problem, prep: Prepared, bias_std: NDArray[np.float64],
-                    bias_time: float, bias_frame: str, estimate: bool) -> None:
-    """Set ``prob``'s nuisance model of the reference's correlated errors (in place).
-
-    ``estimate``: a constant field-model error with prior ``prob.model_std`` (then no longer
-    white in the weights) and the attitude bias, estimated with the rest; what the knots
-    of the bias cannot follow stays in the weights as white attitude error. A constant
-    body-frame bias, and every bias without ``estimate``, is a budget term of the matrix's
-    covariance instead (``prob.bias_budget``).
-    """
-    budget = not estimate or (bias_frame == 'body' and not math.isfinite(bias_time))
-    if np.any(bias_std > 0.0) and budget:
-        prob.bias_budget = bias_std
-    if not estimate:
-        return
-    bias = np.zeros(3) if budget else bias_std
-    spacing = (knot_spacing(prep.time, prep.raw, prep.ref, prob.noise_std, prob.attitude_std,
-                            bias, bias_time) if np.any(bias > 0.0) else math.inf)
-    nuis = Nuisance.of(prep.attitude, prep.field_world, prep.ref, prep.time, prob.model_std,
-                       bias, bias_time, bias_frame, spacing)
-    if nuis is None:
-        return
-    prob.nuisance = nuis
-    prob.model_std = 0.0
-    prob.attitude_std = math.sqrt(prob.attitude_std ** 2 + nuis.bridge_variance())
-
-
 def run(data: OperationData, *, model: str, robust: bool, estimate_delays: bool,
         max_delay_s: float, interference: bool, blocks: int,
         delay_step_s: Optional[float], mounting_convention: Optional[str],
@@ -380,6 +330,15 @@ def run(data: OperationData, *, model: str, robust: bool, estimate_delays: bool,
                    model_std, noise_std, max_delay, step)
     reference_model(prob, prep, bias_std, bias_time, bias_frame, estimate_reference_errors)
     estimated = np.full(k, bool(estimate_delays))
+    if prob.nuisance is not None and estimate_attitude_std:
+        seen_start = stated_white_exceeds(prob)
+        if seen_start is not None and seen_start < prob.attitude_std:
+            # the stated white attitude error explains more than the whole residual:
+            # weights that took it, the raw noise floored, would be so anisotropic that
+            # the nuisance's steps cycle with them; the residual's is taken instead
+            warnings.append(warning('reference_std_exceeds_residual',
+                                    attitude=prob.attitude_std, model=prob.model_std))
+            prob.attitude_std = seen_start
     try:
         fit, held = estimate(prob, estimated, robust, DELAY_RCOND)
     except np.linalg.LinAlgError:
@@ -553,31 +512,6 @@ def assemble(data: OperationData, prep: Prepared, prob: Problem, fit: Fit,
         time_span=(float(prep.time[0]), float(prep.time[-1])),
         reference_frame_id=data.reference_frame_id, interference=terms, mounting=mounting,
         operation=figures)
-
-
-def reference_figures(nuis: Optional[Nuisance], post, s2: float) -> dict:
-    """Return the nuisance's estimates for ``operation``: dB_w [T] ENU, the bias [rad]."""
-    if nuis is None:
-        return {}
-    cov = post.field_covariance(max(s2, 1e-300)) if nuis.n_field else np.zeros((0, 0))
-    out: dict = {'attitude_bias_knots': int(nuis.knots.size),
-                 'attitude_bias_frame': nuis.frame}
-    if nuis.n_field:
-        out['field_model_error_T'] = nuis.field_error.tolist()
-        out['field_model_error_std_T'] = np.sqrt(np.clip(np.diag(cov), 0.0,
-                                                         None)).tolist()
-        # along the field it is a gain of the model's modulus: only its prior bounds it
-        mean = np.mean(nuis.field_world, axis=0)
-        unit = mean / max(float(np.linalg.norm(mean)), 1e-300)
-        along2 = float(unit @ cov @ unit)
-        out['field_model_error_along_std_T'] = math.sqrt(max(along2, 0.0))
-        out['field_model_error_across_std_T'] = math.sqrt(max(float(np.trace(cov)) - along2,
-                                                              0.0) / 2.0)
-    if nuis.knots.size:
-        out['attitude_bias_rms_rad'] = np.sqrt(np.mean(nuis.bias_knots ** 2,
-                                                       axis=0)).tolist()
-        out['attitude_bias_spacing_s'] = nuis.spacing()
-    return out
 
 
 def finite_reference(value, name: str) -> float:
