@@ -154,11 +154,16 @@ def test_a_drift_injected_on_day_two_is_flagged_and_the_trend_recovers_it(tmp_pa
     assert abs(b0_trend['slope_per_s'] - expected) < 4 * b0_trend['slope_std']
 
 
-def test_the_recorded_orbit_bag_fits_offline_to_its_live_result_and_truth(tmp_path):
-    """bags/orbit_short (0.1 day, recorded by the session's collector): no ROS needed."""
+@pytest.mark.parametrize('command', [['session', '--scenario', 'orbit', '--bag'], ['fit']],
+                         ids=['session-bag', 'fit'])
+def test_the_recorded_orbit_bag_fits_offline_to_its_live_result_and_truth(tmp_path, command):
+    """bags/orbit_short (0.1 day, recorded by the session's collector): no ROS needed.
+
+    ``magcal fit BAG`` knows an orbit session's bag, as it knows the other sessions' bags.
+    """
     stored = json.loads((REPO / 'bags' / 'orbit_short.json').read_text())['live_result']
     offline = subprocess.run(
-        [str(REPO / 'magcal'), 'session', '--scenario', 'orbit', '--bag',
+        [str(REPO / 'magcal'), *command,
          str(REPO / 'bags' / 'orbit_short'), '--json', '--out', str(tmp_path / 'o.yaml')],
         capture_output=True, text=True, timeout=120, cwd=tmp_path)
     assert offline.returncode == 0, offline.stderr[-2000:]

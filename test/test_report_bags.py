@@ -17,6 +17,8 @@ FIGURES = ('sphere.png', 'modulus.png', 'residual_histogram.png', 'residual_time
 #: Shipped bags of free readings (no coil, no reference, no temperatures): their --field.
 FREE_FIELD = {'handheld_qmc5883l': '50uT'}
 TEMPERATURE_FIGURES = ('residual_temperature_sensor.png', 'residual_temperature_electronics.png')
+#: Shipped bags of an orbit session: their report is the parameters over the windows.
+ORBIT_FIGURES = {'orbit_short': ('parameters_over_time.png',)}
 
 
 class Links(HTMLParser):
@@ -38,7 +40,7 @@ def test_report_of_a_shipped_bag(bag, tmp_path, capsys):
     field = ['--field', FREE_FIELD[bag]] if bag in FREE_FIELD else []
     assert main(['report', str(BAGS / bag), '--out', str(out), '--dpi', '20', *field]) == 0
     printed = capsys.readouterr().out
-    figures = FIGURES
+    figures = ORBIT_FIGURES.get(bag, FIGURES)
     if bag in FREE_FIELD:
         figures = tuple(f for f in FIGURES if f not in TEMPERATURE_FIGURES)
         for name in TEMPERATURE_FIGURES:

@@ -50,6 +50,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--topic', help='the MagneticField topic of a bag with several')
     add_frame_arguments(parser)
     add_certificate_argument(parser)
+    parser.add_argument('--window', metavar='LEN',
+                        help="an orbit session's bag: fit per window of this length (e.g. 1d, "
+                             '12h; default the whole session), as magcal session --scenario '
+                             'orbit --bag')
     parser.add_argument('--out', metavar='CAL.yaml', help='write the calibration here')
     parser.add_argument('--json', action='store_true', help='print one JSON object')
     fit_operation.add_arguments(parser)
@@ -183,6 +187,8 @@ def run(args: argparse.Namespace) -> int:
     if getattr(args, 'attitude', None):
         _frames(args)
         return fit_operation.run(args)
+    if _orbit_bag(args.file):
+        return _run_orbit(args)
     data, result, budget, obj = fit_file(args)
     saved = False
     if args.out and result.success:
@@ -197,3 +203,26 @@ def run(args: argparse.Namespace) -> int:
         elif args.out:
             print(f'not saved: the fit failed ({args.out} left unchanged)')
     return 0 if result.success else 1
+
+
+def _orbit_bag(file) -> bool:
+    from ..ingest.orbit_streams import is_orbit_bag
+
+    return is_orbit_bag(file)
+
+
+def _run_orbit(args: argparse.Namespace) -> int:
+    """Fit an orbit session's bag as ``magcal session --scenario orbit --bag`` does."""
+    import yaml
+
+    from .session_orbit import fit_orbit_bag, format_result
+
+    result = fit_orbit_bag(args.file, args.window)
+    print(json.dumps(result) if args.json else format_result(result))
+    if args.out and result['success']:
+        from ..calibration.atomic_file import write_text_atomic
+
+        write_text_atomic(args.out, yaml.safe_dump(result, sort_keys=False))
+        if not args.json:
+            print(f'saved {args.out}')
+    return 0 if result['success'] else 1

@@ -57,6 +57,10 @@ def run(args: argparse.Namespace) -> int:
     if args.dpi < 10 or args.dpi > 600:
         raise MagcalError(f'--dpi must be between 10 and 600, got {args.dpi}')
     report.check_output_dir(args.out)   # refuse a bad --out before the work
+    from ..ingest.orbit_streams import is_orbit_bag
+
+    if is_orbit_bag(args.file):
+        return _orbit_report(args)
     certificate = (load_certificate(args.reference_certificate)
                    if args.reference_certificate else None)
     if args.calibration:
@@ -85,3 +89,14 @@ def run(args: argparse.Namespace) -> int:
         print(f'the calibration FAILED: {result.message}')
         return 1
     return 0
+
+
+def _orbit_report(args: argparse.Namespace) -> int:
+    """Report an orbit session's bag: its windows' parameters over time, with error bars."""
+    from ..report.windows import write_windows_report
+    from .session_orbit import fit_orbit_bag
+
+    result = fit_orbit_bag(args.file)
+    written = write_windows_report(result, args.out)
+    print(f'wrote {len(written)} files to {args.out}: open {written[-1]}')
+    return 0 if result['success'] else 1

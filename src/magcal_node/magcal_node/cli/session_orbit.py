@@ -234,6 +234,24 @@ def _finish(args: argparse.Namespace, data, counts: dict) -> int:
     return 0 if result['success'] else 1
 
 
+def fit_orbit_bag(path: pathlib.Path, window: Optional[str] = None) -> dict:
+    """Return the result of an orbit session's bag, as ``--scenario orbit --bag`` fits it."""
+    from ..ingest.errors import BagError
+    from ..ingest.orbit_streams import read_orbit_bag
+
+    try:
+        window_s = parse_window(window) if window else None
+    except ValueError as err:
+        raise MagcalError(f'--window: {err}') from None
+    try:
+        data, counts = read_orbit_bag(path)
+    except BagError as err:
+        raise MagcalError(str(err)) from None
+    result = fit_session(data, window_s)
+    result['counts'] = counts
+    return result
+
+
 # -- the live session ---------------------------------------------------------------------------
 
 class Collector:

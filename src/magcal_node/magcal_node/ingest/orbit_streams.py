@@ -161,3 +161,13 @@ def read_orbit_bag(path: str | os.PathLike) -> tuple[OrbitData, dict[str, int]]:
     for topic, data in messages:
         raws[topic].append(data)
     return orbit_data(raws, typestore)
+
+
+def is_orbit_bag(path: str | os.PathLike) -> bool:
+    """Return True for a bag of an orbit session (its star camera, field model and scalar)."""
+    from .bags import bag_topics, looks_like_bag
+
+    if not looks_like_bag(path):
+        return False
+    topics = bag_topics(path)
+    return all(topics.get(t) == ORBIT_TOPICS[t] for t in (MAG, SCALAR, CAMERA, MODEL))
