@@ -177,13 +177,19 @@ def test_the_recorded_orbit_bag_fits_offline_to_its_live_result_and_truth(tmp_pa
 
 
 @pytest.mark.ros
-def test_the_recorded_orbit_bag_replayed_over_dds_fits_to_its_live_result(tmp_path):
-    """``--bag orbit_short --replay``: every message through DDS into the collector, then fit."""
+@pytest.mark.parametrize('replay', ['session', 'replay'])
+def test_the_recorded_orbit_bag_replayed_over_dds_fits_to_its_live_result(tmp_path, replay):
+    """``--bag orbit_short --replay``: every message through DDS into the collector, then fit.
+
+    ``magcal replay BAG`` does the same on the caller's domain.
+    """
     stored = json.loads((REPO / 'bags' / 'orbit_short.json').read_text())['live_result']
+    bag = str(REPO / 'bags' / 'orbit_short')
+    command = (['session', '--scenario', 'orbit', '--bag', bag, '--replay', '--json', '--out',
+                str(tmp_path / 'r.yaml'), '--domain-id', os.environ['ROS_DOMAIN_ID']]
+               if replay == 'session' else ['replay', bag, '--json'])
     out = subprocess.run(
-        [str(REPO / 'magcal'), 'session', '--scenario', 'orbit', '--bag',
-         str(REPO / 'bags' / 'orbit_short'), '--replay', '--json', '--out',
-         str(tmp_path / 'r.yaml'), '--domain-id', os.environ['ROS_DOMAIN_ID']],
+        [str(REPO / 'magcal'), *command],
         capture_output=True, text=True, timeout=120, cwd=tmp_path)
     assert out.returncode == 0, out.stderr[-2000:]
     result = json.loads(out.stdout)

@@ -1,5 +1,8 @@
 """``magcal replay BAG``: play a recorded session into a calibration node and print its fit.
 
+An orbit session's bag is played into the session's own collector instead and fitted as
+``magcal session --scenario orbit --bag BAG --replay`` does.
+
 Starts a calibration node as a child process (``--target NODE`` uses a running one instead,
 after resetting it), plays the bag into it over DDS (``--rate R`` scales the recorded timing;
 ``--rate 0`` is flow-controlled and lossless, see :mod:`magcal_node.nodes.bag_player`), asks the
@@ -49,7 +52,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--json', action='store_true',
                         help='print the result as one JSON object (as magcal fit --json)')
     parser.add_argument('--timeout', type=float, default=60.0,
-                        help='wall seconds to wait for the node to come up (default 60)')
+                        help='wall seconds to wait for the node to come up (default 60; an '
+                             "orbit session's bag: for the whole replay, plus 10 ms a "
+                             'message)')
     parser.add_argument('--log-dir', type=pathlib.Path,
                         help="where the node's log goes (default: a temporary directory)")
 
@@ -100,6 +105,10 @@ def run(args: argparse.Namespace) -> int:
 
     if args.rate < 0:
         raise MagcalError(f'--rate must be >= 0, got {args.rate}')
+    from ..ingest.orbit_streams import is_orbit_bag
+
+    if is_orbit_bag(args.bag):
+        return _replay_orbit(args)
     recording = read_recording(args.bag, args.topic)
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     process = None
@@ -160,3 +169,17 @@ def run(args: argparse.Namespace) -> int:
     else:
         print(format_summary(result))
     return 0 if response.success and report.lossless else 1
+
+
+def _replay_orbit(args: argparse.Namespace) -> int:
+    """Play an orbit session's bag over DDS into the session's collector, then fit it."""
+    from .session_orbit import format_result, replay_orbit_bag
+
+    if args.target is not None:
+        raise MagcalError("--target: an orbit session's bag is fitted by its collector, not "
+                          'by a calibration node')
+    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    domain = int(os.environ.get('ROS_DOMAIN_ID', '0') or 0)
+    result = replay_orbit_bag(args.bag, domain, args.timeout)
+    print(json.dumps(result) if args.json else format_result(result))
+    return 0 if result['success'] else 1

@@ -252,6 +252,24 @@ def fit_orbit_bag(path: pathlib.Path, window: Optional[str] = None) -> dict:
     return result
 
 
+def replay_orbit_bag(path: pathlib.Path, domain: int, timeout_s: float) -> dict:
+    """Play an orbit session's bag over DDS into a collector on ``domain``; fit it whole.
+
+    The replay may take ``timeout_s`` plus 10 ms per message of the bag (a day's 297 000
+    messages took 145 s here).
+    """
+    from ..ingest.errors import BagError
+
+    try:
+        data, counts = _replay(argparse.Namespace(bag=path, timeout=timeout_s,
+                                                  per_message_s=0.01), domain)
+    except BagError as err:
+        raise MagcalError(str(err)) from None
+    result = fit_session(data, None)
+    result['counts'] = counts
+    return result
+
+
 # -- the live session ---------------------------------------------------------------------------
 
 class Collector:
@@ -427,7 +445,8 @@ def _replay(args: argparse.Namespace, domain: int):
     messages, typestore = read_orbit_messages(args.bag)
     print(f'magcal session: ROS_DOMAIN_ID={domain}, replaying {args.bag} '
           f'({len(messages)} messages)', file=sys.stderr)
-    deadline = time.monotonic() + args.timeout
+    deadline = time.monotonic() + args.timeout + getattr(args, 'per_message_s', 0.0) * len(
+        messages)
     with deferred_interrupts(), client_node('magcal_orbit_replay') as node:
         collector = Collector(node)
         qos = QoSProfile(depth=2000, reliability=ReliabilityPolicy.RELIABLE)
