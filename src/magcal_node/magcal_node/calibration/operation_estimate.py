@@ -238,11 +238,12 @@ def _nonlinear_step(prob: Problem, x, winv, weight, theta, normal: Normal, delay
             knot_sigma = 1.0 / np.sqrt(np.clip(sys_.band[0] + sys_.band_prior[0], 1e-300,
                                                None))
             small = small and bool(np.all(np.abs(step_k) <= 1e-3 * knot_sigma))
-        # or the step's predicted decrease of the objective (chi-square units) negligible:
-        # the direction only the prior bounds moves by rounding noise, not by 1e-3 sigma
+        # or the step's predicted decrease of the objective negligible (below 1e-4 in
+        # chi-square units: no parameter can move by more than 0.015 sigma with it): the
+        # direction only the prior bounds moves by rounding noise, and a delay known to
+        # tens of microseconds cycles by 1e-3 of it on the current's linear interpolation
         decrease = 0.5 * float(step[p3:] @ rhs[p3:] + step_k @ rhs_k)
-        small = small or (decrease < 1e-6 and bool(np.all(
-            np.abs(new - delays[idx]) <= 1e-3 * sigma[p3:m] + 1e-9)))
+        small = small or decrease < 1e-4
         if memory is not None:
             # a step that reverses the last one (a two-cycle of the weights and the
             # nuisance) is halved until it does not; the fixed point is the same
