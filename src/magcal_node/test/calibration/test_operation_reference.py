@@ -95,6 +95,20 @@ def test_a_constant_world_frame_bias_is_one_knot_and_estimated():
     assert np.all(np.abs(result.std / result.crlb_std - 1.0) < 0.5)
 
 
+def test_an_overstated_white_attitude_error_is_named_and_the_residual_s_taken(flights):
+    data, truth = flights[1]
+    told = type(data)(**{**vars(data), 'attitude_std_rad': math.radians(0.3)})
+    result = fit_operation(told)
+    assert result.success and 'reference_std_exceeds_residual' in result.warning_codes
+    # the white share the fit took is the residual's (0.04 deg and what the knots miss),
+    # not the 0.3 deg stated, and the 16 terms stay at their bound
+    white = result.operation['attitude_share_T'] / (
+        np.linalg.norm(data.field_world[0]) * math.sqrt(2.0 / 3.0))
+    assert math.radians(0.03) < white < math.radians(0.08)
+    assert np.all(np.abs((result.parameters - _truth(truth)) / result.std) < 4.0)
+    assert np.all(np.abs(result.std / result.crlb_std - 1.0) < 0.5)
+
+
 @pytest.mark.parametrize('field, value, words', [
     ('attitude_bias_std_rad', [0.1, 0.2], 'one or three finite numbers'),
     ('attitude_bias_std_rad', -0.1, 'one or three finite numbers'),
