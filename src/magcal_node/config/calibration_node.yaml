@@ -30,8 +30,10 @@
     attitude_type: ''          # '' : found on the graph
     position_topic: ''         # a sensor_msgs/NavSatFix topic ('' : the site_* parameters)
     # current_topics: [/battery_state, '/esc/status:throttle']   # TOPIC or TOPIC:FIELD
-    attitude_std_deg: 0.3      # the attitude's 1-sigma error per axis [deg]
-    field_model_std_T: 1.0e-7  # the field model's 1-sigma error per component [T]
+    attitude_std_deg: 0.3      # the attitude's white 1-sigma error per axis [deg]
+    field_model_std_T: 1.0e-7  # prior of the field model's constant error per component [T]
+    attitude_bias_std_deg: [0.2, 0.2, 0.2]   # the attitude's slow bias per world axis [deg]
+    attitude_bias_time_s: 30.0 # its time constant [s] (.inf: constant)
     max_attitude_gap_s: 0.5    # readings in a longer gap of the attitude are left out [s]
     max_delay_s: 1.0           # the longest delay of a channel's stray field [s]
     estimate_delays: true
