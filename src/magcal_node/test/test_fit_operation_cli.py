@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 import sys
 
@@ -91,6 +92,23 @@ def _one_line_error(capsys, *args):
     last = err.strip().splitlines()[-1]
     assert last.startswith('magcal fit: error: ') and 'Traceback' not in err
     return last
+
+
+def test_the_attitude_bias_options_state_the_nuisance_s_prior(flight, tmp_path, capsys):
+    good = _bag(tmp_path / 'good', flight)
+    for text in ('1,2', 'x', '-1'):
+        assert '--attitude-bias-std is one or three values 0..90 deg' in _one_line_error(
+            capsys, good, '--attitude', '/imu/data', '--attitude-bias-std', text)
+    assert '--attitude-bias-time must be positive' in _one_line_error(
+        capsys, good, '--attitude', '/imu/data', '--attitude-bias-time', '0')
+    code, out, _ = _fit(capsys, good, '--attitude', '/imu/data', '--current', '/battery_state',
+                        '--date', synth.DATE.isoformat(), '--attitude-bias-std', '0.1,0.1,0.3',
+                        '--attitude-bias-time', '20', '--json')
+    operation = json.loads(out)['operation']
+    assert code == 0 and operation['attitude_bias_frame'] == 'world'
+    assert abs(operation['attitude_bias_std_rad']
+               - math.radians(math.sqrt((0.01 + 0.01 + 0.09) / 3.0))) < 1e-12
+    assert operation['attitude_bias_knots'] > 1 and operation['attitude_bias_spacing_s'] <= 2.5
 
 
 def test_attitude_gap_and_coverage_are_named(flight, tmp_path, capsys):
