@@ -164,10 +164,18 @@ def read_orbit_bag(path: str | os.PathLike) -> tuple[OrbitData, dict[str, int]]:
 
 
 def is_orbit_bag(path: str | os.PathLike) -> bool:
-    """Return True for a bag of an orbit session (its star camera, field model and scalar)."""
-    from .bags import bag_topics, looks_like_bag
+    """Return True for a bag of an orbit session (its star camera, field model and scalar).
 
-    if not looks_like_bag(path):
+    Only a directory or a regular file is opened (a FIFO would block); a path that is no
+    readable bag is not one (its reader says why).
+    """
+    from .bags import bag_topics, looks_like_bag
+    from .errors import SourceError
+
+    if not looks_like_bag(path) or not (os.path.isdir(path) or os.path.isfile(path)):
         return False
-    topics = bag_topics(path)
+    try:
+        topics = bag_topics(path)
+    except SourceError:
+        return False
     return all(topics.get(t) == ORBIT_TOPICS[t] for t in (MAG, SCALAR, CAMERA, MODEL))
