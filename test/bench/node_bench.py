@@ -488,8 +488,19 @@ def run(quick: bool = False) -> dict[str, Any]:
         out['bag'] = bag_rate(work, quick)
         print('  node: ./magcal session', flush=True)
         out['session'] = session_time(work)
-        print('  node: ./magcal session --scenario drone', flush=True)
+    return out
+
+
+def run_sessions(quick: bool = False) -> dict[str, Any]:
+    """Wall time of the drone and the orbit scenarios' sessions (one run each)."""
+    del quick  # one run of each either way: a session is its own length
+    out: dict[str, Any] = {}
+    with tempfile.TemporaryDirectory(prefix='magcal-bench-sessions-') as tmp:
+        work = pathlib.Path(tmp)
+        print('  sessions: ./magcal session --scenario drone', flush=True)
         out['drone_session'] = session_time(work, ('--scenario', 'drone'))
+        print('  sessions: ./magcal session --scenario orbit (a day at 1 Hz)', flush=True)
+        out['orbit_session'] = session_time(work, ('--scenario', 'orbit'))
     return out
 
 

@@ -280,7 +280,6 @@ def _node(sec: dict[str, Any]) -> list[str]:
     after = sec.get('bare_after', {})
     loss, lat = sec.get('loss', {}), sec.get('latency', {})
     bag, session = sec.get('bag', {}), sec.get('session', {})
-    drone = sec.get('drone_session', {})
     ratio = sec.get('ingestion_ratio', math.nan)
     # a rate its publisher may have set is no measurement of the receiver (issue 14)
     limited = sec.get('publisher_limited', True)
@@ -371,14 +370,6 @@ def _node(sec: dict[str, Any]) -> list[str]:
                  f"user + system); exit {session.get('exit')}, success "
                  f"{session.get('success')}, residual "
                  f"{_f((session.get('residual_rms_T') or math.nan) * 1e9, '.3g')} nT"])
-    if drone:
-        met = drone.get('success') is True and (drone.get('wall_s') or math.inf) <= 90.0
-        rows.append(['`./magcal session --scenario drone` wall time (target <= 90 s)',
-                     f"{_f(drone.get('wall_s'), '.1f')} s",
-                     f"one run, 90 s of flight at 4x; CPU {_f(drone.get('cpu_s'), '.0f')} s; "
-                     f"exit {drone.get('exit')}, success {drone.get('success')}, residual "
-                     f"{_f((drone.get('residual_rms_T') or math.nan) * 1e9, '.3g')} nT"
-                     + ('; **met**' if met else '')])
     lines = ['## 5. The node', '',
              'Processes: publisher (test/bench/ros_peers/flood_publisher.py) and receiver '
              'separate, on a ROS domain of their own, localhost discovery. Readings: 1e5 '
@@ -473,6 +464,29 @@ def _fleet(sec: dict[str, Any]) -> list[str]:
                 f"{_f(sec.get('seconds', math.nan), '.0f')} s._", '']
 
 
+def _sessions(sec: dict[str, Any]) -> list[str]:
+    """Render the scenarios' sessions: wall time against each target, one run each."""
+    rows = []
+    for name, target, what in (('drone', 90.0, '90 s of flight at 4x'),
+                               ('orbit', 180.0, 'a day of orbit at 1 Hz (86 400 readings)')):
+        run = sec.get(f'{name}_session', {})
+        if not run:
+            continue
+        met = run.get('success') is True and (run.get('wall_s') or math.inf) <= target
+        residual = ('' if run.get('residual_rms_T') is None else
+                    f", residual {_f(run['residual_rms_T'] * 1e9, '.3g')} nT")
+        rows.append([f'`./magcal session --scenario {name}` (target <= {target:.0f} s)',
+                     f"{_f(run.get('wall_s'), '.1f')} s",
+                     f"one run, {what}; CPU {_f(run.get('cpu_s'), '.0f')} s (the CLI and its "
+                     f"nodes); exit {run.get('exit')}, success {run.get('success')}{residual}"
+                     + ('; **met**' if met else '; missed')])
+    return (["## 8. The scenarios' sessions", '',
+             'Wall time of one `./magcal session --scenario NAME --json` start to summary, on '
+             'a ROS domain of its own (test/bench/node_bench.py `run_sessions`).', '']
+            + _table(['session', 'wall time', 'detail'], rows)
+            + ['', f"_Section measured {sec.get('measured', '?')}._", ''])
+
+
 def render(fig: dict[str, Any]) -> str:
     """Return BENCHMARKS.md for the figures."""
     sections = fig.get('sections', {})
@@ -507,6 +521,8 @@ def render(fig: dict[str, Any]) -> str:
         body += part
     if 'fleet' in sections:
         body += _fleet(sections['fleet'])
+    if 'sessions' in sections:
+        body += _sessions(sections['sessions'])
     lines += ['## Targets at a glance', ''] + summary + ['']
     lines += _machine(fig) + body
     lines += NOTES

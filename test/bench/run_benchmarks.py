@@ -27,18 +27,20 @@ sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
 from bench import common, report  # noqa: E402
 
 SECTIONS = ('accuracy', 'seed_method', 'scaling', 'peers', 'node', 'node_small', 'operation',
-            'fleet')
+            'fleet', 'sessions')
 
 
 #: Section name -> module of test/bench that measures it.
 MODULES = {'accuracy': 'accuracy', 'seed_method': 'seed_method', 'scaling': 'scaling',
            'peers': 'peers', 'node': 'node_bench', 'node_small': 'node_bench',
-           'operation': 'operation_bench', 'fleet': 'fleet_bench'}
+           'operation': 'operation_bench', 'fleet': 'fleet_bench', 'sessions': 'node_bench'}
 
 
 def _section(name: str):
     if name == 'node_small':
         return importlib.import_module('bench.node_bench').run_small
+    if name == 'sessions':
+        return importlib.import_module('bench.node_bench').run_sessions
     return importlib.import_module(f'bench.{MODULES[name]}').run
 
 
