@@ -31,7 +31,7 @@
     position_topic: ''         # a sensor_msgs/NavSatFix topic ('' : the site_* parameters)
     # current_topics: [/battery_state, '/esc/status:throttle']   # TOPIC or TOPIC:FIELD
     attitude_std_deg: 0.3      # the attitude's white 1-sigma error per axis [deg]
-    field_model_std_T: 1.0e-7  # prior of the field model's constant error per component [T]
+    field_model_std_T: 1.5e-7  # prior of the field model's constant error per component [T]
     attitude_bias_std_deg: [0.2, 0.2, 0.2]   # the attitude's slow bias per world axis [deg]
     attitude_bias_time_s: 30.0 # its time constant [s] (.inf: constant)
     max_attitude_gap_s: 0.5    # readings in a longer gap of the attitude are left out [s]

@@ -54,6 +54,11 @@ BAND = 5
 #: nothing: 0.2 deg per world axis (tilt and heading), 30 s time constant.
 DEFAULT_BIAS_STD_DEG = 0.2
 DEFAULT_BIAS_TIME_S = 30.0
+#: ... and for the white attitude error per axis [deg] (a few tenths of a degree) and the
+#: field model's error per component [T]: IGRF's own tens of nT plus a typical crustal field
+#: of a hundred or more.
+DEFAULT_ATTITUDE_STD_DEG = 0.3
+DEFAULT_FIELD_MODEL_STD_T = 150e-9
 #: The frames a bias may be stated in.
 FRAMES = ('world', 'body')
 

@@ -29,7 +29,7 @@ from ..calibration.errors import MagcalError
 from ..field.geomagnetic import parse_date, parse_site
 from ..ingest.attitude_messages import ATTITUDE_TYPES, BATTERY_STATE, NAV_SAT_FIX, parse_channel
 from ..ingest.attitude_samples import READY
-from .fit_operation import add_bias_arguments, bias_options
+from .fit_operation import add_bias_arguments, bias_options, DEFAULT_FIELD_MODEL_STD_NT
 from .live_view import (cell_directions, check_topic, commit, Display, enter_pressed,
                         next_turn, NODE)
 from .ros_graph import (client_node, deferred_interrupts, GraphError, NodeProcess, ros_args,
@@ -52,9 +52,11 @@ def add_attitude_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--attitude-std', type=float, default=0.3, metavar='DEG',
                         help="with --attitude: the attitude's 1-sigma error per axis [deg] "
                              '(default 0.3)')
-    parser.add_argument('--field-model-std', type=float, default=100.0, metavar='NT',
+    parser.add_argument('--field-model-std', type=float, default=DEFAULT_FIELD_MODEL_STD_NT,
+                        metavar='NT',
                         help="with --attitude: the field model's 1-sigma error per component "
-                             '[nT] (default 100: IGRF-14 without the crustal field)')
+                             f'[nT] (default {DEFAULT_FIELD_MODEL_STD_NT:g}: IGRF-14 plus a '
+                             'typical crustal field)')
     add_bias_arguments(parser)
     parser.add_argument('--max-delay', type=float, default=1.0, metavar='S',
                         help='with --attitude: the longest delay of a channel [s] (default 1)')

@@ -29,13 +29,11 @@ import numpy as np
 
 from ..calibration import CalibrationData, format_summary, save_calibration
 from ..calibration.errors import InputDataError, MagcalError
-from ..calibration.operation_nuisance import DEFAULT_BIAS_STD_DEG, DEFAULT_BIAS_TIME_S
+from ..calibration.operation_nuisance import (DEFAULT_ATTITUDE_STD_DEG, DEFAULT_BIAS_STD_DEG,
+                                              DEFAULT_BIAS_TIME_S, DEFAULT_FIELD_MODEL_STD_T)
 
-#: 1-sigma attitude error per axis of an AHRS/EKF [deg] (a few tenths of a degree).
-DEFAULT_ATTITUDE_STD_DEG = 0.3
-#: 1-sigma error per component of IGRF at a site [nT]: its own tens of nT plus a typical
-#: crustal field of a hundred or more.
-DEFAULT_FIELD_MODEL_STD_NT = 150.0
+#: 1-sigma error per component of IGRF at a site [nT] (the library's default, in nT).
+DEFAULT_FIELD_MODEL_STD_NT = DEFAULT_FIELD_MODEL_STD_T * 1e9
 #: Shortest attitude gap [s] that is an error when readings fall in it.
 MAX_GAP_S = 0.5
 #: Most readings before the attitude starts or after it ends that may be left out silently

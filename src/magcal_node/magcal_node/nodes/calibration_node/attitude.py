@@ -35,7 +35,8 @@ from rclpy.parameter import Parameter
 from rclpy.qos import qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
 
 from ...calibration.errors import MagcalError
-from ...calibration.operation_nuisance import DEFAULT_BIAS_STD_DEG, DEFAULT_BIAS_TIME_S
+from ...calibration.operation_nuisance import (DEFAULT_ATTITUDE_STD_DEG, DEFAULT_BIAS_STD_DEG,
+                                               DEFAULT_BIAS_TIME_S, DEFAULT_FIELD_MODEL_STD_T)
 from ...calibrator.engine import CalibrationEngine
 from ...field.geomagnetic import parse_date, Site
 from ...ingest.attitude_messages import (ATTITUDE_TYPES, attitude_of, attitude_type,
@@ -55,12 +56,12 @@ ATTITUDE_PARAMETERS = (
     ParameterRow('position_topic', '',
                  "attitude: a sensor_msgs/msg/NavSatFix topic, IGRF-14 at each fix ('': at the "
                  'site, site_latitude_deg, site_longitude_deg, site_altitude_m).'),
-    ParameterRow('attitude_std_deg', 0.3,
+    ParameterRow('attitude_std_deg', DEFAULT_ATTITUDE_STD_DEG,
                  "attitude: the attitude's 1-sigma error per axis [deg] the fit weighs "
                  'readings with.', range=(0.0, 90.0)),
-    ParameterRow('field_model_std_T', 1.0e-7,
-                 "attitude: the field model's 1-sigma error per component [T] (IGRF-14 with "
-                 'no crustal field: about 1e-7).', range=(0.0, 1e-3)),
+    ParameterRow('field_model_std_T', DEFAULT_FIELD_MODEL_STD_T,
+                 "attitude: the field model's 1-sigma error per component [T] (IGRF-14's own "
+                 'and a typical crustal field: about 1.5e-7).', range=(0.0, 1e-3)),
     ParameterRow('attitude_bias_std_deg', [DEFAULT_BIAS_STD_DEG] * 3,
                  "attitude: the attitude's slow bias, 1-sigma per world axis (east, north: "
                  'tilt; up: heading) [deg], estimated with the rest (attitude_std_deg is then '
