@@ -72,6 +72,25 @@ def test_one_flight_fits_through_the_same_command(kind, flight, tmp_path, capsys
         result['operation']['heldout_rms_without_interference_T']
 
 
+@pytest.mark.parametrize('name, attitude, current', [
+    ('px4_ulog/sim_flight.ulg', 'vehicle_attitude', 'battery_status'),
+    ('ardupilot_bin/sim_flight.bin', 'ATT', 'BAT')])
+def test_the_shipped_simulator_logs_are_the_generators_and_fit(name, attitude, current, tmp_path,
+                                                               capsys):
+    """bags/*/sim_flight.*: written by vehicle_log_synth's default flight, fitted as shipped."""
+    shipped = synth.REPO / 'bags' / name
+    writer = synth.write_ulog if name.endswith('.ulg') else synth.write_dataflash
+    again = writer(tmp_path / shipped.name, synth.flight())
+    assert again.read_bytes() == shipped.read_bytes(), 'regenerate it (bags/README.md)'
+    code, out, err = _fit(capsys, shipped, '--attitude', attitude, '--current', current,
+                          '--json')
+    result = json.loads(out)
+    assert code == 0 and result['success'], err
+    truth = synth.flight()
+    for axis, value in zip('xyz', truth.offset):
+        assert abs(result['parameters'][f'b_{axis}'] - value) < 4 * result['std'][f'b_{axis}']
+
+
 def test_real_ulog_fails_by_name_and_real_dataflash_in_one_line(capsys):
     code, out, err = _fit(capsys, synth.ULOG_TEMPLATE, '--attitude', 'vehicle_attitude',
                           '--json')
