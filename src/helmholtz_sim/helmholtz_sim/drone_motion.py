@@ -54,13 +54,15 @@ sample).
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 import math
 from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
+
+from .config_checks import check_finite_numbers, check_positive
 
 if TYPE_CHECKING:
     from magcal_node.sensor.model import SensorConfig
@@ -117,16 +119,10 @@ class DroneConfig:
 
     def __post_init__(self) -> None:
         """Check the values; raise ValueError naming the bad one."""
-        for f in fields(self):
-            value = getattr(self, f.name)
-            for v in (value if isinstance(value, tuple) else (value,)):
-                if isinstance(v, bool) or not isinstance(v, (int, float)) \
-                        or not math.isfinite(v):
-                    raise ValueError(f'{f.name} must be finite numbers, not {value!r}')
-        for name in ('tick_s', 'duration_s', 'speed_m_s', 'home_radius_m', 'transition_s',
-                     'motor_time_s', 'capacity_Ah', 'ahrs_bias_time_s'):
-            if not getattr(self, name) > 0.0:
-                raise ValueError(f'{name} must be positive, not {getattr(self, name)}')
+        check_finite_numbers(self)
+        check_positive(self, ('tick_s', 'duration_s', 'speed_m_s', 'home_radius_m',
+                              'transition_s', 'motor_time_s', 'capacity_Ah',
+                              'ahrs_bias_time_s'))
         for name in ('idle_current_A', 'max_current_A', 'internal_ohm', 'stray_delay_s'):
             if not getattr(self, name) >= 0.0:
                 raise ValueError(f'{name} must not be negative, not {getattr(self, name)}')

@@ -34,12 +34,14 @@ How ``w`` moves (every term bounded, so the motion is smooth):
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 import math
 
 import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
+
+from .config_checks import check_finite_numbers, check_positive
 
 #: The site's up direction in North-East-Down.
 UP_NED = np.array([0.0, 0.0, -1.0])
@@ -67,16 +69,9 @@ class TumbleConfig:
 
     def __post_init__(self) -> None:
         """Check the values; raise ValueError naming the bad one."""
-        for f in fields(self):
-            value = getattr(self, f.name)
-            for v in (value if isinstance(value, tuple) else (value,)):
-                if isinstance(v, bool) or not isinstance(v, (int, float)) \
-                        or not math.isfinite(v):
-                    raise ValueError(f'{f.name} must be finite numbers, not {value!r}')
-        for name in ('tick_s', 'duration_s', 'max_rate_rad_s', 'walk_time_s', 'hand_time_s',
-                     'ramp_s'):
-            if not getattr(self, name) > 0.0:
-                raise ValueError(f'{name} must be positive, not {getattr(self, name)}')
+        check_finite_numbers(self)
+        check_positive(self, ('tick_s', 'duration_s', 'max_rate_rad_s', 'walk_time_s',
+                              'hand_time_s', 'ramp_s'))
         if not self.rate_rad_s >= 0.0:
             raise ValueError(f'rate_rad_s must not be negative, not {self.rate_rad_s}')
         for name in ('turn_s', 'pause_s'):
