@@ -57,7 +57,7 @@ from magcal_node.sensor.model import load_sensor_config, SensorModel
 from .drone_motion import (ahrs_attitude, DroneConfig, DroneMotion, drone_truth, geodetic,
                            ned_to_enu)
 from .geomagnetic import site_field, SITE_PARAMETERS
-from .pacing import ticks_due
+from .pacing import ticks_due_from
 
 _D = DroneConfig()
 #: Most wall seconds the node waits at the end for its reliable messages to be acknowledged.
@@ -263,16 +263,10 @@ class Drone(Node):
             stamp0 = self._start_time_s if self._start_time_s >= 0.0 else time.time()
             self._origin = (time.monotonic(), stamp0)
             self.get_logger().info(f'flight begins at stamp {stamp0:.3f} s')
-        tick_s = self.motion.config.tick_s
-        wall0, stamp0 = self._origin
-        todo, slipped = ticks_due((time.monotonic() - wall0) * self._speed / tick_s,
-                                  self.motion.tick, self._max_ticks)
-        if slipped:
-            if self._slipped == 0:
-                self.get_logger().warning(f'{todo + slipped} ticks due at once: sim time slips '
-                                          f'behind {self._speed:g}x wall time')
-            self._slipped += slipped
-            self._origin = (wall0 + slipped * tick_s / self._speed, stamp0)
+        todo, self._slipped, self._origin = ticks_due_from(
+            self._origin, self.motion.config.tick_s, self._speed, self.motion.tick,
+            self._max_ticks, self._slipped, self.get_logger().warning)
+        stamp0 = self._origin[1]
         for _ in range(todo):
             if self.motion.tick >= self.motion.config.ticks:
                 self._finish()

@@ -56,6 +56,27 @@ def ticks_due(elapsed_ticks: float, done: int, max_ticks: int) -> tuple[int, int
     return max(todo, 0), 0
 
 
+def ticks_due_from(origin: tuple[float, float], tick_s: float, speed: float, done: int,
+                   max_ticks: int, slipped_so_far: int, warn: Callable[[str], Any]
+                   ) -> tuple[int, int, tuple[float, float]]:
+    """Return (the ticks to run now, the ticks slipped so far, the origin after this slip).
+
+    ``origin`` is (the ``time.monotonic()`` wall time [s] of sim time 0, its stamp [s]); sim
+    time runs at ``speed`` times wall time in ticks of ``tick_s`` [s], ``done`` of them run so
+    far. The ticks beyond ``max_ticks`` slip (:func:`ticks_due`): the wall time of the origin
+    moves later by them, its stamp stays, and ``warn`` is told once, at the first slip.
+    """
+    wall0, stamp0 = origin
+    todo, slipped = ticks_due((time.monotonic() - wall0) * speed / tick_s, done, max_ticks)
+    if slipped:
+        if slipped_so_far == 0:
+            warn(f'{todo + slipped} ticks due at once: sim time slips '
+                 f'behind {speed:g}x wall time')
+        slipped_so_far += slipped
+        origin = (wall0 + slipped * tick_s / speed, stamp0)
+    return todo, slipped_so_far, origin
+
+
 class TickPacing:
     """Mixed into a source node: the steady wall timer that runs its ticks at a pace.
 

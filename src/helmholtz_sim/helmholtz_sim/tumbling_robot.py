@@ -44,7 +44,7 @@ from magcal_node.ros.node_support import declare_table, ParameterRow, run_node
 from magcal_node.sensor.model import calibration_truth, load_sensor_config, SensorModel
 from .geomagnetic import site_field, SITE_PARAMETERS
 from .tumble_motion import TumbleConfig, TumbleMotion
-from .pacing import ticks_due
+from .pacing import ticks_due_from
 
 #: Parameters: name, default, description.
 PARAMETERS: list[ParameterRow] = [
@@ -155,15 +155,10 @@ class TumblingRobot(Node):
             self._origin = (time.monotonic(), stamp0)
             self.get_logger().info(f'turning begins at stamp {stamp0:.3f} s')
         tick_s = self.motion.config.tick_s
-        wall0, stamp0 = self._origin
-        todo, slipped = ticks_due((time.monotonic() - wall0) * self._speed / tick_s,
-                                  self.motion.tick, self._max_ticks)
-        if slipped:
-            if self._slipped == 0:
-                self.get_logger().warning(f'{todo + slipped} ticks due at once: sim time slips '
-                                          f'behind {self._speed:g}x wall time')
-            self._slipped += slipped
-            self._origin = (wall0 + slipped * tick_s / self._speed, stamp0)
+        todo, self._slipped, self._origin = ticks_due_from(
+            self._origin, tick_s, self._speed, self.motion.tick, self._max_ticks,
+            self._slipped, self.get_logger().warning)
+        stamp0 = self._origin[1]
         variance = self.sensor.field_variance_T2
         for _ in range(todo):
             if self.motion.tick >= self.motion.config.ticks:

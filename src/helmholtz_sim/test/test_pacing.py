@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from helmholtz_sim.pacing import first_tick, idle_pace, start_at_tick, ticks_due
+from helmholtz_sim import pacing
+from helmholtz_sim.pacing import first_tick, idle_pace, start_at_tick, ticks_due, ticks_due_from
 
 
 def test_the_asked_for_tick_is_kept_when_the_delay_allows_it_and_said_when_not():
@@ -30,3 +31,18 @@ def test_ticks_due_by_wall_time_run_up_to_the_cap_and_the_rest_slips():
     assert ticks_due(3.5, 4, 50) == (0, 0)    # ahead of wall time: nothing
     assert ticks_due(1.0, 9, 50) == (0, 0)    # never negative
     assert ticks_due(120.2, 1, 50) == (50, 70)
+
+
+def test_ticks_due_from_an_origin_move_it_by_what_slips_and_warn_once(monkeypatch):
+    # sim time 0 at wall time 100 s, stamp 5 s; 0.1 s ticks at 2x: at wall 103.04 s 60.8 ticks
+    monkeypatch.setattr(pacing.time, 'monotonic', lambda: 103.04)
+    warnings = []
+    todo, slipped, origin = ticks_due_from((100.0, 5.0), 0.1, 2.0, 1, 50, 0, warnings.append)
+    assert (todo, slipped) == (50, 10)
+    assert origin == (100.0 + 10 * 0.1 / 2.0, 5.0)
+    assert warnings == ['60 ticks due at once: sim time slips behind 2x wall time']
+    # a later slip adds up and says nothing more; no slip leaves the origin as it is
+    todo, slipped, origin = ticks_due_from((100.0, 5.0), 0.1, 2.0, 1, 50, 7, warnings.append)
+    assert (todo, slipped, len(warnings)) == (50, 17, 1)
+    assert ticks_due_from((100.0, 5.0), 0.1, 2.0, 55, 50, 3, warnings.append) == (
+        6, 3, (100.0, 5.0))
