@@ -18,38 +18,21 @@ except ImportError:  # a source checkout without the workspace installed
     sys.path.insert(0, _PACKAGE_ROOT)
 
 from magcal_node.calibration import fit  # noqa: E402
-from magcal_node.calibration.budget import coil_matrix  # noqa: E402
 from magcal_node.calibration.persistence import load_calibration, save_calibration  # noqa: E402
 from magcal_node.ingest.certificate_file import (budget_file_keys, budget_outputs,  # noqa: E402
                                                  load_certificate)
 from magcal_node.ingest import load_samples  # noqa: E402
 from magcal_node.cli import main  # noqa: E402
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from coil_session import coil_csv, OFFSET  # noqa: E402 - beside conftest.py
 
 CONFIG = pathlib.Path(_PACKAGE_ROOT) / 'config'
 COIL_CERT = str(CONFIG / 'coil_certificate.yaml')
 SCALAR_CERT = str(CONFIG / 'scalar_certificate.yaml')
-OFFSET = np.array([150e-9, -90e-9, 60e-9])
-
-
-def _coil_csv(tmp_path) -> str:
-    """Write a coil session whose coil has the default simulated errors; return the path."""
-    i = np.arange(200) + 0.5
-    z = 1.0 - 2.0 * i / 200
-    phi = np.pi * (1.0 + 5.0 ** 0.5) * i
-    command = 50e-6 * np.stack([np.sqrt(1 - z * z) * np.cos(phi),
-                                np.sqrt(1 - z * z) * np.sin(phi), z], axis=1)
-    produced = (command @ coil_matrix(np.array([120e-6, -80e-6, 50e-6]),
-                                      np.array([2e-4, -1e-4, 1.5e-4])).T
-                + np.array([3e-9, -2e-9, 5e-9]))
-    raw = produced + OFFSET + 0.05e-9 * np.random.default_rng(4).standard_normal(produced.shape)
-    path = tmp_path / 'coil.csv'
-    rows = np.column_stack([0.7 * np.arange(200), raw, command])
-    np.savetxt(path, rows, delimiter=',', header='t,bx,by,bz,ref_x,ref_y,ref_z', comments='')
-    return str(path)
 
 
 def test_fit_json_budget_covers_the_truth(tmp_path, capsys):
-    assert main(['fit', _coil_csv(tmp_path), '--reference-certificate', COIL_CERT,
+    assert main(['fit', coil_csv(tmp_path), '--reference-certificate', COIL_CERT,
                  '--json']) == 0
     doc = json.loads(capsys.readouterr().out)
     assert doc['coverage_factor'] == 2.0
@@ -67,7 +50,7 @@ def test_fit_json_budget_covers_the_truth(tmp_path, capsys):
 
 def test_fit_json_quantities_cover_the_sensors_offsets_scales_and_angles(tmp_path, capsys):
     """The sensor is ideal but for its offset: true scale errors and angles are zero."""
-    assert main(['fit', _coil_csv(tmp_path), '--reference-certificate', COIL_CERT,
+    assert main(['fit', coil_csv(tmp_path), '--reference-certificate', COIL_CERT,
                  '--json']) == 0
     quantities = json.loads(capsys.readouterr().out)['quantities']
     assert len(quantities) == 9
@@ -86,7 +69,7 @@ def test_fit_json_quantities_cover_the_sensors_offsets_scales_and_angles(tmp_pat
 
 
 def test_fit_text_has_one_budget_line_per_quantity(tmp_path, capsys):
-    assert main(['fit', _coil_csv(tmp_path), '--reference-certificate', COIL_CERT]) == 0
+    assert main(['fit', coil_csv(tmp_path), '--reference-certificate', COIL_CERT]) == 0
     out = capsys.readouterr().out
     offset_y = next(line for line in out.splitlines() if line.startswith('offset y '))
     assert offset_y.endswith('(k=2)') and '(coil residual field)' in offset_y
@@ -94,7 +77,7 @@ def test_fit_text_has_one_budget_line_per_quantity(tmp_path, capsys):
 
 
 def test_fit_without_certificate_says_coefficients_are_relative(tmp_path, capsys):
-    path = _coil_csv(tmp_path)
+    path = coil_csv(tmp_path)
     wording = "offsets include the coil's residual field; scales are relative to the coil"
     assert main(['fit', path]) == 0
     assert wording in capsys.readouterr().out
@@ -111,18 +94,18 @@ def test_fit_without_certificate_says_coefficients_are_relative(tmp_path, capsys
 def test_bad_certificate_is_one_line_and_exit_1(tmp_path, capsys, text, message):
     cert = tmp_path / 'cert.yaml'
     cert.write_text(text)
-    assert main(['fit', _coil_csv(tmp_path), '--reference-certificate', str(cert)]) == 1
+    assert main(['fit', coil_csv(tmp_path), '--reference-certificate', str(cert)]) == 1
     err = capsys.readouterr().err.strip()
     assert message in err and len(err.splitlines()) == 1 and str(cert) in err
 
 
 def test_scalar_certificate_for_a_vector_fit_is_refused(tmp_path, capsys):
-    assert main(['fit', _coil_csv(tmp_path), '--reference-certificate', SCALAR_CERT]) == 1
+    assert main(['fit', coil_csv(tmp_path), '--reference-certificate', SCALAR_CERT]) == 1
     assert 'does not apply to a vector fit' in capsys.readouterr().err
 
 
 def test_calibration_file_carries_the_budget_and_reads_back_the_same(tmp_path):
-    data = load_samples(_coil_csv(tmp_path))
+    data = load_samples(coil_csv(tmp_path))
     result = fit(data, method='vector')
     budget, keys = budget_outputs(result, load_certificate(COIL_CERT), COIL_CERT, data=data)
     path = tmp_path / 'cal.yaml'

@@ -21,33 +21,16 @@ except ImportError:  # a source checkout without the workspace installed
 
 from magcal_node import report  # noqa: E402
 from magcal_node.calibration import fit  # noqa: E402
-from magcal_node.calibration.budget import coil_matrix  # noqa: E402
 from magcal_node.calibration.precision import format_sigma  # noqa: E402
 from magcal_node.calibration.summary import derived_budget, labelled_quantities  # noqa: E402
 from magcal_node.cli import main  # noqa: E402
 from magcal_node.ingest import load_samples  # noqa: E402
 from magcal_node.ingest.certificate_file import budget_outputs, load_certificate  # noqa: E402
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from coil_session import coil_csv  # noqa: E402 - beside conftest.py
 
 COIL_CERT = str(pathlib.Path(_PACKAGE_ROOT) / 'config' / 'coil_certificate.yaml')
 TITLE = 'Uncertainty budget'
-
-
-def _coil_csv(tmp_path) -> str:
-    """Write a coil session of 200 steps with coil errors; return its path."""
-    i = np.arange(200) + 0.5
-    z = 1.0 - 2.0 * i / 200
-    phi = np.pi * (1.0 + 5.0 ** 0.5) * i
-    command = 50e-6 * np.stack([np.sqrt(1 - z * z) * np.cos(phi),
-                                np.sqrt(1 - z * z) * np.sin(phi), z], axis=1)
-    produced = (command @ coil_matrix(np.array([120e-6, -80e-6, 50e-6]),
-                                      np.array([2e-4, -1e-4, 1.5e-4])).T
-                + np.array([3e-9, -2e-9, 5e-9]))
-    raw = (produced + np.array([150e-9, -90e-9, 60e-9])
-           + 0.05e-9 * np.random.default_rng(4).standard_normal(produced.shape))
-    path = tmp_path / 'coil.csv'
-    rows = np.column_stack([0.7 * np.arange(200), raw, command])
-    np.savetxt(path, rows, delimiter=',', header='t,bx,by,bz,ref_x,ref_y,ref_z', comments='')
-    return str(path)
 
 
 class _Tables(HTMLParser):
@@ -97,7 +80,7 @@ def budget_tables(page: str) -> list[list[list[str]]]:
 
 
 def test_the_page_tables_the_budget_line_by_line(tmp_path):
-    data = load_samples(_coil_csv(tmp_path))
+    data = load_samples(coil_csv(tmp_path))
     result = fit(data)
     budget, _ = budget_outputs(result, load_certificate(COIL_CERT), COIL_CERT, data=data)
     built = report.build_report(data, result, source='coil.csv', budget=budget)
@@ -125,13 +108,13 @@ def test_the_page_tables_the_budget_line_by_line(tmp_path):
 
 
 def test_no_budget_table_without_a_certificate(tmp_path):
-    data = load_samples(_coil_csv(tmp_path))
+    data = load_samples(coil_csv(tmp_path))
     built = report.build_report(data, fit(data), source='coil.csv')
     assert budget_tables(built.html) == []
 
 
 def test_magcal_report_takes_the_reference_certificate(tmp_path):
-    path, out = _coil_csv(tmp_path), tmp_path / 'report'
+    path, out = coil_csv(tmp_path), tmp_path / 'report'
     assert main(['report', path, '--reference-certificate', COIL_CERT, '--out', str(out),
                  '--dpi', '20']) == 0
     (table,) = budget_tables((out / 'index.html').read_text(encoding='utf-8'))
