@@ -38,6 +38,7 @@ from .ros_graph import (call_service, client_node, deferred_interrupts, GraphErr
                         stop_all, wait_for_links, wait_for_readings)
 from .session_scenarios import (add_arguments, COIL_DWELL_S, COIL_SETTLE_S,  # noqa: F401
                                 NODES, ORSTED_NODES, validate)
+from .session_site import site_parameters
 
 HELP = ('run a simulated calibration session: a Helmholtz coil, or the Orsted scalar '
         'calibration on a rotating platform (--scenario orsted)')
@@ -153,13 +154,9 @@ class _Session:
         from ament_index_python.packages import get_package_share_directory
 
         args = self.args
-        site = args.site_value
         sensor_c, electronics_c = args.plateau_values
         platform = {'use_sim_time': False, 'speed': float(args.speed), 'rng_seed': args.rng_seed,
-                    'site_latitude_deg': float(site.latitude_deg),
-                    'site_longitude_deg': float(site.longitude_deg),
-                    'site_altitude_m': float(site.altitude_m),
-                    'date': args.date_value.isoformat() if args.date_value else '',
+                    **site_parameters(args),
                     'attitudes': args.attitudes, 'chamber_sensor_C': sensor_c,
                     'chamber_electronics_C': electronics_c,
                     'plateau_settle_s': float(args.plateau_settle), 'autostart': False,

@@ -42,6 +42,7 @@ import time
 
 from ..calibration.errors import MagcalError
 from .ros_graph import GraphError, NodeProcess, ros_args, terminate_as_interrupt
+from .session_site import parse_site_and_date, site_parameters
 
 #: Sim seconds per wall second of the drone unless --speed says otherwise.
 DRONE_SPEED = 4.0
@@ -138,13 +139,7 @@ def default_sensor_config() -> pathlib.Path:
 
 def validate(args: argparse.Namespace) -> None:
     """Check the drone scenario's options (MagcalError naming the bad one)."""
-    from ..field.geomagnetic import DEFAULT_SITE, parse_date, parse_site
-
-    try:
-        args.site_value = parse_site(args.site) if args.site else DEFAULT_SITE
-        args.date_value = parse_date(args.date) if args.date else None
-    except ValueError as err:
-        raise MagcalError(f'--site/--date: {err}') from None
+    parse_site_and_date(args)
     if args.duration is None:
         args.duration = DRONE_DURATION_S
     if not 10.0 <= args.duration <= 3600.0:
@@ -184,12 +179,8 @@ def start_stamp(args: argparse.Namespace) -> float:
 
 def drone_parameters(args: argparse.Namespace, log_dir: pathlib.Path) -> dict:
     """Return the drone node's parameters for the session's options."""
-    site = args.site_value
     wait = [MAG, ATTITUDE, CURRENT, POSITION]
-    return {'site_latitude_deg': float(site.latitude_deg),
-            'site_longitude_deg': float(site.longitude_deg),
-            'site_altitude_m': float(site.altitude_m),
-            'date': args.date_value.isoformat() if args.date_value else '',
+    return {**site_parameters(args),
             'sensor_config': str(pathlib.Path(args.sensor_config).resolve()),
             'rng_seed': args.rng_seed, 'sensor_rng_seed': args.rng_seed + 1,
             'duration_s': float(args.duration),

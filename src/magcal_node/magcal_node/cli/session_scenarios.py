@@ -14,6 +14,7 @@ from ..calibration.errors import MagcalError
 from ..calibration.units import parse_field
 from ..ingest.certificate_file import load_certificate
 from .fit import add_certificate_argument
+from .session_site import parse_site_and_date
 
 SCENARIOS = ('helmholtz', 'orsted', 'tumble', 'drone', 'orbit')
 
@@ -139,13 +140,9 @@ def parse_plateaus(text: str) -> tuple[list[float], list[float]]:
 
 def _validate_orsted(args: argparse.Namespace) -> float:
     """Check the Ørsted options; return the constant reference modulus [T] (0: scalar)."""
-    from ..field.geomagnetic import DEFAULT_SITE, igrf_modulus, parse_date, parse_site
+    from ..field.geomagnetic import igrf_modulus
 
-    try:
-        args.site_value = parse_site(args.site) if args.site else DEFAULT_SITE
-        args.date_value = parse_date(args.date) if args.date else None
-    except ValueError as err:
-        raise MagcalError(f'--site/--date: {err}') from None
+    parse_site_and_date(args)
     if args.attitudes < 12:
         raise MagcalError(f'--attitudes must be at least 12, got {args.attitudes}')
     if not args.plateau_settle >= 0.0:

@@ -29,6 +29,7 @@ import time
 
 from ..calibration.errors import MagcalError
 from .ros_graph import GraphError, NodeProcess, ros_args, terminate_as_interrupt
+from .session_site import parse_site_and_date, site_parameters
 
 #: Sim seconds per wall second of the robot unless --speed says otherwise (100 Hz: 500/s).
 TUMBLE_SPEED = 5.0
@@ -42,13 +43,7 @@ CALIBRATE_GRACE_S = 5.0
 
 def validate(args: argparse.Namespace) -> None:
     """Check the tumble scenario's options (MagcalError naming the bad one)."""
-    from ..field.geomagnetic import DEFAULT_SITE, parse_date, parse_site
-
-    try:
-        args.site_value = parse_site(args.site) if args.site else DEFAULT_SITE
-        args.date_value = parse_date(args.date) if args.date else None
-    except ValueError as err:
-        raise MagcalError(f'--site/--date: {err}') from None
+    parse_site_and_date(args)
     if args.duration is None:
         args.duration = TUMBLE_DURATION_S
     if not 1.0 <= args.duration <= 3600.0:
@@ -66,11 +61,7 @@ def validate(args: argparse.Namespace) -> None:
 
 def robot_parameters(args: argparse.Namespace) -> dict:
     """Return the tumbling_robot node's parameters for the session's options."""
-    site = args.site_value
-    return {'site_latitude_deg': float(site.latitude_deg),
-            'site_longitude_deg': float(site.longitude_deg),
-            'site_altitude_m': float(site.altitude_m),
-            'date': args.date_value.isoformat() if args.date_value else '',
+    return {**site_parameters(args),
             'sensor_config': str(args.sensor_config.resolve()) if args.sensor_config else '',
             'rng_seed': args.rng_seed, 'duration_s': float(args.duration),
             'speed': float(args.speed), 'wait_for_subscribers': 1, 'exit_at_end': True}
