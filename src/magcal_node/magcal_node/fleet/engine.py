@@ -8,7 +8,9 @@ scheduler moves the tasks of a worker that is lost to the others, so no log is l
 come back ``as_completed`` and each is written to ``OUT/logs/<hash>.json`` at once, so a run
 stopped halfway keeps what it fitted and a rerun with the same ``OUT`` fits only the rest (a
 log whose task itself failed, e.g. on workers that kept dying, is a row but is not stored:
-the rerun tries it again).
+the rerun tries it again). A task that Dask gives up on because its workers died
+(``KilledWorker``) is submitted once more on a key of its own first: it may only have shared
+those workers with a log that kills its worker.
 """
 
 from __future__ import annotations
@@ -176,6 +178,12 @@ def run_fleet(logs: Sequence[Log], options: Mapping[str, Any], fit: FitFunction,
     return records, stats
 
 
+def _killed(result) -> bool:
+    """Return True for a task's error that is Dask's KilledWorker (its workers kept dying)."""
+    error = result[1] if isinstance(result, tuple) and len(result) == 3 else result
+    return type(error).__name__ == 'KilledWorker'
+
+
 def _fit_pending(client, pending: dict[str, Log], options, fit, key: str, store: ResultStore,
                  by_hash: dict, stats: RunStats, start: float, on_record, retries: int,
                  timeout_s: Optional[float]) -> None:
@@ -186,11 +194,24 @@ def _fit_pending(client, pending: dict[str, Log], options, fit, key: str, store:
         future = client.submit(fit_log, log.path, dict(options), fit, key=task_key(log, key),
                                pure=False, retries=retries)
         futures[future] = log_hash
+    again: set[str] = set()
     try:
         # with_results: the results come in batches, not one round trip per log.
-        for future, result in as_completed(list(futures), with_results=True,
-                                           raise_errors=False, timeout=timeout_s):
+        completed = as_completed(list(futures), with_results=True, raise_errors=False,
+                                 timeout=timeout_s)
+        for future, result in completed:
             log_hash = futures[future]
+            if future.status != 'finished' and log_hash not in again and _killed(result):
+                # The workers this task was on died: it may only have shared them with a
+                # log that kills its worker. Once more, on a key of its own.
+                again.add(log_hash)
+                log = pending[log_hash]
+                retry = client.submit(fit_log, log.path, dict(options), fit,
+                                      key=task_key(log, key) + '-again', pure=False,
+                                      retries=retries)
+                futures[retry] = log_hash
+                completed.add(retry)
+                continue
             if future.status == 'finished':
                 record = result
             else:  # the task itself failed (e.g. its workers kept dying): still a row,
