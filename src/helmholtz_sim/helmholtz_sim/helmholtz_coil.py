@@ -50,7 +50,7 @@ from .coil_model import CoilErrors, CoilModel, ERROR_SCALAR_PARAMETERS, ERROR_VE
 from .field_sequence import field_sequence
 from .coil_schedule import CoilSchedule, CommandEvent, Timing
 from magcal_node.ros.node_support import declare_table, ParameterRow, run_node
-from .messages import field_command_msg, time_msg
+from .messages import answer_trigger, field_command_msg, time_msg
 from .pacing import TickPacing
 
 _DEFAULTS = CoilErrors()
@@ -258,10 +258,7 @@ class HelmholtzCoil(TickPacing, Node):
     def _answer(self, name: str, action: Callable[[], tuple[bool, str]],
                 response: Trigger.Response) -> Trigger.Response:
         """Run a schedule request; never let it raise out of the service callback."""
-        try:
-            response.success, response.message = action()
-        except Exception as exc:  # a raising callback would take the node down
-            response.success, response.message = False, f'{name} failed: {exc}'
+        answer_trigger(name, action, response)
         self._log_answer(name, response.success, response.message)
         return response
 

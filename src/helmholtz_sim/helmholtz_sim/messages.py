@@ -1,6 +1,11 @@
-"""Messages the simulated lab's nodes publish, built from their pure state machines' events."""
+"""Messages the simulated lab's nodes publish, built from their pure state machines' events.
+
+And the answer of their ``std_srvs/Trigger`` services (:func:`answer_trigger`).
+"""
 
 from __future__ import annotations
+
+from typing import Any, Callable
 
 from builtin_interfaces.msg import Time as TimeMsg
 
@@ -27,3 +32,16 @@ def field_command_msg(event, frame_id: str) -> FieldCommand:
     msg.settled = event.settled
     msg.sequence_id = event.sequence_id
     return msg
+
+
+def answer_trigger(name: str, action: Callable[[], tuple[bool, str]], response: Any) -> Any:
+    """Fill a ``std_srvs/Trigger`` response with ``action()``'s (success, message); return it.
+
+    Never raises: a raising service callback would take the node down, so an exception of
+    ``action`` is the answer ``(False, '<name> failed: <exception>')``.
+    """
+    try:
+        response.success, response.message = action()
+    except Exception as exc:  # a raising callback would take the node down
+        response.success, response.message = False, f'{name} failed: {exc}'
+    return response

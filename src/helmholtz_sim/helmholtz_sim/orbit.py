@@ -48,7 +48,7 @@ from std_msgs.msg import UInt64
 from std_srvs.srv import Trigger
 
 from magcal_node.ros.node_support import declare_table, ParameterRow, run_node
-from .messages import time_msg
+from .messages import answer_trigger, time_msg
 from .orbit_scenario import build_spacecraft, PARAMETERS as SCENARIO_PARAMETERS
 
 #: Readings computed at once (the field model's evaluation has a fixed cost per call).
@@ -131,11 +131,7 @@ class Orbit(Node):
     def _on_start(self, request: Trigger.Request, response: Trigger.Response
                   ) -> Trigger.Response:
         """Start publishing (never raises out of the callback)."""
-        try:
-            response.success, response.message = self._start()
-        except Exception as exc:  # a raising callback would take the node down
-            response.success, response.message = False, f'start failed: {exc}'
-        return response
+        return answer_trigger('start', self._start, response)
 
     def _on_received(self, msg: UInt64) -> None:
         self._received = max(self._received, int(msg.data))

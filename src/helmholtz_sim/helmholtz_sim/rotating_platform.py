@@ -48,7 +48,7 @@ from std_srvs.srv import Trigger
 from .geomagnetic import site_field, SITE_PARAMETERS
 from .platform_schedule import attitudes, Plateau, PlatformSchedule, PlatformTiming
 from magcal_node.ros.node_support import declare_table, ParameterRow, run_node
-from .messages import field_command_msg, time_msg
+from .messages import answer_trigger, field_command_msg, time_msg
 from .pacing import TickPacing
 
 #: Parameters: name, default, description.
@@ -169,11 +169,7 @@ class RotatingPlatform(TickPacing, Node):
     def _on_start(self, request: Trigger.Request, response: Trigger.Response
                   ) -> Trigger.Response:
         """Start the run (never raises out of the callback)."""
-        try:
-            response.success, response.message = self._start()
-        except Exception as exc:  # a raising callback would take the node down
-            response.success, response.message = False, f'start failed: {exc}'
-        return response
+        return answer_trigger('start', self._start, response)
 
     def _on_timer(self) -> None:
         """Run the ticks due by wall time, publish their messages, then ``/clock`` once."""
