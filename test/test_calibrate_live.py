@@ -74,6 +74,39 @@ def _calibrate(args, env) -> subprocess.Popen:
                             stdin=subprocess.DEVNULL, text=True)
 
 
+def _turn_until_done(node, pub, sensor: HandTurned, proc: subprocess.Popen, kept: list,
+                     interrupt_at: int) -> tuple[str, str]:
+    """Publish ``sensor``'s readings on ``pub`` until ``proc`` ends (55 s of wall time at most).
+
+    Ctrl-C once, when the node's status (``kept``: its sample counts) reaches
+    ``interrupt_at`` samples; return ``proc``'s (stdout, stderr), killing it if it is left.
+    """
+    import signal
+
+    import rclpy
+    from sensor_msgs.msg import MagneticField
+
+    interrupted = False
+    end = time.monotonic() + 55.0
+    try:
+        while proc.poll() is None and time.monotonic() < end:
+            if not interrupted and kept and kept[-1] >= interrupt_at:    # Ctrl-C mid-way
+                proc.send_signal(signal.SIGINT)
+                interrupted = True
+            stamp, raw = sensor.next(SPEED / RATE_HZ)
+            msg = MagneticField()
+            msg.header.stamp.sec = int(stamp)
+            msg.header.stamp.nanosec = int((stamp % 1.0) * 1e9) % 1_000_000_000
+            msg.magnetic_field.x, msg.magnetic_field.y, msg.magnetic_field.z = (
+                float(v) for v in raw)
+            pub.publish(msg)
+            rclpy.spin_once(node, timeout_sec=1.0 / RATE_HZ)
+        return proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+
+
 @pytest.mark.usefixtures('own_domain')
 def test_calibrate_commits_a_fit_of_a_hand_turned_hard_iron_sensor(tmp_path):
     import rclpy
@@ -178,9 +211,6 @@ def test_a_coil_mode_node_with_readings_but_no_coil_suggests_free_mode(node_grou
 
 @pytest.mark.usefixtures('own_domain')
 def test_ctrl_c_fits_with_what_there_is_and_prints_the_heading_error(tmp_path):
-    import signal
-
-    import rclpy
     from sensor_msgs.msg import MagneticField
 
     from magcal_msgs.msg import CalibrationStatus
@@ -196,25 +226,7 @@ def test_ctrl_c_fits_with_what_there_is_and_prints_the_heading_error(tmp_path):
                                  lambda m: kept.append(m.samples), 10)
         proc = _calibrate(['--field', '50uT', '--inclination', '60', '--coverage', '1.0',
                            '--out', str(out)], env)
-        interrupted = False
-        end = time.monotonic() + 55.0
-        try:
-            while proc.poll() is None and time.monotonic() < end:
-                if not interrupted and kept and kept[-1] >= 100:    # Ctrl-C mid-way
-                    proc.send_signal(signal.SIGINT)
-                    interrupted = True
-                stamp, raw = sensor.next(SPEED / RATE_HZ)
-                msg = MagneticField()
-                msg.header.stamp.sec = int(stamp)
-                msg.header.stamp.nanosec = int((stamp % 1.0) * 1e9) % 1_000_000_000
-                msg.magnetic_field.x, msg.magnetic_field.y, msg.magnetic_field.z = (
-                    float(v) for v in raw)
-                pub.publish(msg)
-                rclpy.spin_once(node, timeout_sec=1.0 / RATE_HZ)
-            stdout, stderr = proc.communicate(timeout=30)
-        finally:
-            if proc.poll() is None:
-                proc.kill()
+        stdout, stderr = _turn_until_done(node, pub, sensor, proc, kept, 100)
     assert proc.returncode == 0, stderr
     assert 'fitting with the samples so far' in stderr
     assert 'heading error at inclination 60.0 deg:' in stdout
@@ -229,9 +241,6 @@ def test_a_modulus_certificate_gives_the_free_fit_its_budget(tmp_path):
     budget's 'field modulus' line of M_ii is |M_ii| * 4e-3, in the JSON, in the YAML the
     node wrote and in the Calibration message it published.
     """
-    import signal
-
-    import rclpy
     from sensor_msgs.msg import MagneticField
     import yaml
 
@@ -257,25 +266,7 @@ def test_a_modulus_certificate_gives_the_free_fit_its_budget(tmp_path):
                                      durability=DurabilityPolicy.TRANSIENT_LOCAL))
         proc = _calibrate(['--field', '50uT', '--coverage', '1.0', '--json', '--out', str(out),
                            '--reference-certificate', str(certificate)], dict(os.environ))
-        interrupted = False
-        end = time.monotonic() + 55.0
-        try:
-            while proc.poll() is None and time.monotonic() < end:
-                if not interrupted and kept and kept[-1] >= 150:
-                    proc.send_signal(signal.SIGINT)
-                    interrupted = True
-                stamp, raw = sensor.next(SPEED / RATE_HZ)
-                msg = MagneticField()
-                msg.header.stamp.sec = int(stamp)
-                msg.header.stamp.nanosec = int((stamp % 1.0) * 1e9) % 1_000_000_000
-                msg.magnetic_field.x, msg.magnetic_field.y, msg.magnetic_field.z = (
-                    float(v) for v in raw)
-                pub.publish(msg)
-                rclpy.spin_once(node, timeout_sec=1.0 / RATE_HZ)
-            stdout, stderr = proc.communicate(timeout=30)
-        finally:
-            if proc.poll() is None:
-                proc.kill()
+        stdout, stderr = _turn_until_done(node, pub, sensor, proc, kept, 150)
     assert proc.returncode == 0, stderr
     result = json.loads(stdout)
     assert published, 'no Calibration message'
