@@ -19,11 +19,9 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
 import pathlib
 import sys
 import tempfile
-import time
 from typing import Optional
 
 from ..calibration import format_summary
@@ -33,9 +31,7 @@ from ..field.reference_field import add_site_arguments, FIELD_HELP, reference_mo
 from ..ingest.certificate_file import budget_outputs, load_certificate
 from .calibrate_attitude import add_attitude_arguments, run_attitude
 from .fit import add_certificate_argument
-from .live_view import check_topic, commit, Display, enter_pressed, NODE, TOPIC_WAIT_S
-from .ros_graph import (client_node, deferred_interrupts, GraphError, NodeProcess, ros_args,
-                        service_available, spin_for, spin_until)
+from .live_view import Display, run_calibration_node, TOPIC_WAIT_S
 
 HELP = ("calibrate a robot's magnetometer live: turn it by hand in the Earth's field "
         "(no coil; any sensor_msgs/MagneticField topic), or a vehicle's in operation "
@@ -143,63 +139,13 @@ def run(args: argparse.Namespace) -> int:
         params['inclination_deg'] = float(inclination)
     if args.certificate is not None:
         params['reference_certificate'] = str(pathlib.Path(args.reference_certificate).resolve())
-    ns = '/' + args.namespace.strip('/') if args.namespace.strip('/') else ''
-    with client_node('magcal_calibrate_client') as node:
-        check_topic(node, args.topic, args.topic_wait)
-        names = {f'{n_ns.rstrip("/")}/{n}' for n, n_ns in node.get_node_names_and_namespaces()}
-        if f'{ns}/{NODE}' in names:
-            raise MagcalError(f'a node {ns}/{NODE} is already running on this domain: give '
-                              'another --namespace')
-        proc = NodeProcess(NODE, 'magcal_node', 'calibration_node',
-                           ros_args(NODE, ns, params, {'magnetic_field': args.topic}),
-                           log_dir, env=dict(os.environ))
-        try:
-            with deferred_interrupts():
-                status = _follow(node, proc, args, ns)
-                try:
-                    result, saved = commit(node, proc, ns, out)
-                except MagcalError as err:
-                    if args.json:   # scripts get an object either way
-                        print(json.dumps({'success': False, 'message': str(err)}))
-                    raise
-        except KeyboardInterrupt:
-            print('\nmagcal calibrate: interrupted: no calibration', file=sys.stderr)
-            return 130
-        except GraphError as err:
-            raise MagcalError(str(err)) from None
-        finally:
-            proc.stop()
+    ran = run_calibration_node(
+        args, params, log_dir, out, Display(sys.stderr.isatty() and not args.json, args.coverage),
+        lambda status: status.coverage >= args.coverage - 1e-9)
+    if ran is None:
+        return 130
+    status, result, saved = ran
     return _print(args, result, saved, status, field, inclination)
-
-
-def _follow(node, proc: NodeProcess, args: argparse.Namespace, ns: str):
-    """Show the coverage until it is reached, Enter, Ctrl-C or the time-out; return status."""
-    from magcal_msgs.msg import CalibrationStatus
-
-    latest = {}
-    node.create_subscription(CalibrationStatus, f'{ns}/{NODE}/status',
-                             lambda m: latest.__setitem__('status', m), 10)
-    service = f'{ns}/{NODE}/get_calibration'
-    spin_until(node, lambda: service_available(node, service), 30.0, service,
-               proc.check_running)
-    display = Display(sys.stderr.isatty() and not args.json, args.coverage)
-    deadline = time.monotonic() + args.timeout
-    try:
-        while time.monotonic() < deadline:
-            proc.check_running()
-            spin_for(node, 0.1)
-            status = latest.get('status')
-            if status is None:
-                continue
-            display.show(status)
-            if status.coverage >= args.coverage - 1e-9 or enter_pressed():
-                break
-    except KeyboardInterrupt:
-        print('\nmagcal calibrate: fitting with the samples so far', file=sys.stderr)
-    status = latest.get('status')
-    if status is not None:
-        display.show(status, force=True)
-    return status
 
 
 def _print(args, result, saved, status, field: float, inclination: Optional[float]) -> int:

@@ -30,10 +30,8 @@ from ..field.geomagnetic import parse_date, parse_site
 from ..ingest.attitude_messages import ATTITUDE_TYPES, BATTERY_STATE, NAV_SAT_FIX, parse_channel
 from ..ingest.attitude_samples import READY
 from .fit_operation import add_bias_arguments, bias_options, DEFAULT_FIELD_MODEL_STD_NT
-from .live_view import (cell_directions, check_topic, commit, Display, enter_pressed,
-                        next_turn, NODE)
-from .ros_graph import (client_node, deferred_interrupts, GraphError, NodeProcess, ros_args,
-                        service_available, spin_for, spin_until)
+from .live_view import cell_directions, Display, next_turn, run_calibration_node
+from .ros_graph import spin_for
 
 
 def add_attitude_arguments(parser: argparse.ArgumentParser) -> None:
@@ -200,64 +198,14 @@ def run_attitude(args: argparse.Namespace) -> int:
     params = _validate(args)
     log_dir = args.log_dir or pathlib.Path(tempfile.mkdtemp(prefix='magcal-calibrate-'))
     out = args.out.resolve()
-    ns = '/' + args.namespace.strip('/') if args.namespace.strip('/') else ''
-    with client_node('magcal_calibrate_client') as node:
-        check_topic(node, args.topic, args.topic_wait)
-        check_attitude_topics(node, params, args)
-        names = {f'{n_ns.rstrip("/")}/{n}' for n, n_ns in node.get_node_names_and_namespaces()}
-        if f'{ns}/{NODE}' in names:
-            raise MagcalError(f'a node {ns}/{NODE} is already running on this domain: give '
-                              'another --namespace')
-        proc = NodeProcess(NODE, 'magcal_node', 'calibration_node',
-                           ros_args(NODE, ns, params, {'magnetic_field': args.topic}),
-                           log_dir, env=dict(os.environ))
-        try:
-            with deferred_interrupts():
-                status = _follow(node, proc, args, ns)
-                try:
-                    _, saved = commit(node, proc, ns, out)
-                except MagcalError as err:
-                    if args.json:
-                        print(json.dumps({'success': False, 'message': str(err)}))
-                    raise
-        except KeyboardInterrupt:
-            print('\nmagcal calibrate: interrupted: no calibration', file=sys.stderr)
-            return 130
-        except GraphError as err:
-            raise MagcalError(str(err)) from None
-        finally:
-            proc.stop()
+    ran = run_calibration_node(
+        args, params, log_dir, out, _AttitudeDisplay(sys.stderr.isatty() and not args.json, 1.0),
+        lambda status: ready(status) and not args.until_stopped,
+        lambda node: check_attitude_topics(node, params, args))
+    if ran is None:
+        return 130
+    status, _, saved = ran
     return _print(args, saved, status)
-
-
-def _follow(node, proc: NodeProcess, args: argparse.Namespace, ns: str):
-    """Show the guidance until nothing is undetermined, Enter, Ctrl-C or the time-out."""
-    from magcal_msgs.msg import CalibrationStatus
-
-    latest = {}
-    node.create_subscription(CalibrationStatus, f'{ns}/{NODE}/status',
-                             lambda m: latest.__setitem__('status', m), 10)
-    service = f'{ns}/{NODE}/get_calibration'
-    spin_until(node, lambda: service_available(node, service), 30.0, service,
-               proc.check_running)
-    display = _AttitudeDisplay(sys.stderr.isatty() and not args.json, 1.0)
-    deadline = time.monotonic() + args.timeout
-    try:
-        while time.monotonic() < deadline:
-            proc.check_running()
-            spin_for(node, 0.1)
-            status = latest.get('status')
-            if status is None:
-                continue
-            display.show(status)
-            if (ready(status) and not args.until_stopped) or enter_pressed():
-                break
-    except KeyboardInterrupt:
-        print('\nmagcal calibrate: fitting with the samples so far', file=sys.stderr)
-    status = latest.get('status')
-    if status is not None:
-        display.show(status, force=True)
-    return status
 
 
 def _print(args: argparse.Namespace, saved, status) -> int:

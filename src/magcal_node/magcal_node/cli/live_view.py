@@ -1,22 +1,27 @@
 """The live view of ``magcal calibrate``, shared by its modes (turned by hand, in operation).
 
-The topic check, the redrawn coverage map and progress line, Enter to fit now, and the
-commit of a fit through the node's ``~/get_calibration`` and ``~/save_calibration``.
+The topic check, the redrawn coverage map and progress line, Enter to fit now, the commit
+of a fit through the node's ``~/get_calibration`` and ``~/save_calibration``, and the run of
+the node from its start to that commit (:func:`run_calibration_node`).
 """
 
 from __future__ import annotations
 
+import argparse
+import json
 import os
 import pathlib
 import select
 import sys
 import time
+from typing import Any, Callable, Optional
 
 import numpy as np
 
 from ..calibration.errors import MagcalError
 from ..display.coverage_map import AZIMUTH_EDGES_DEG, coverage_map_text, Z_EDGES
-from .ros_graph import call_service, NodeProcess, spin_for
+from .ros_graph import (call_service, client_node, deferred_interrupts, GraphError, NodeProcess,
+                        ros_args, service_available, spin_for, spin_until)
 
 MAGNETIC_FIELD = 'sensor_msgs/msg/MagneticField'
 #: Wall seconds the graph is watched for the topic before it is called missing. Discovery can
@@ -124,3 +129,77 @@ def commit(node, proc: NodeProcess, ns: str, out: pathlib.Path):
     if not saved.success:
         raise MagcalError(f'the calibration was not saved: {saved.message}')
     return calibration_from_msg(response.calibration), saved
+
+
+def run_calibration_node(args: argparse.Namespace, params: dict, log_dir: pathlib.Path,
+                         out: pathlib.Path, display: Display, done: Callable[[Any], bool],
+                         check_inputs: Optional[Callable[[Any], None]] = None):
+    """Run the calibration node on ``args.topic`` until a fit is committed and saved.
+
+    Checks the topic (and ``check_inputs(node)``, the mode's other inputs), starts
+    ``calibration_node`` as :data:`NODE` under ``args.namespace`` with ``params`` (logs in
+    ``log_dir``), shows its status on ``display`` until ``done(status)``, Enter, Ctrl-C or
+    ``args.timeout`` [s], then commits the fit and saves it as ``out``. Return (the last
+    CalibrationStatus or None, the CalibrationResult, the SaveCalibration response), or None
+    when interrupted while committing (the command then exits 130). MagcalError for a graph
+    error or a failed commit (with ``args.json`` its message is printed as a JSON object too).
+    """
+    ns = '/' + args.namespace.strip('/') if args.namespace.strip('/') else ''
+    with client_node('magcal_calibrate_client') as node:
+        check_topic(node, args.topic, args.topic_wait)
+        if check_inputs is not None:
+            check_inputs(node)
+        names = {f'{n_ns.rstrip("/")}/{n}' for n, n_ns in node.get_node_names_and_namespaces()}
+        if f'{ns}/{NODE}' in names:
+            raise MagcalError(f'a node {ns}/{NODE} is already running on this domain: give '
+                              'another --namespace')
+        proc = NodeProcess(NODE, 'magcal_node', 'calibration_node',
+                           ros_args(NODE, ns, params, {'magnetic_field': args.topic}),
+                           log_dir, env=dict(os.environ))
+        try:
+            with deferred_interrupts():
+                status = _follow(node, proc, args, ns, display, done)
+                try:
+                    result, saved = commit(node, proc, ns, out)
+                except MagcalError as err:
+                    if args.json:   # scripts get an object either way
+                        print(json.dumps({'success': False, 'message': str(err)}))
+                    raise
+        except KeyboardInterrupt:
+            print('\nmagcal calibrate: interrupted: no calibration', file=sys.stderr)
+            return None
+        except GraphError as err:
+            raise MagcalError(str(err)) from None
+        finally:
+            proc.stop()
+    return status, result, saved
+
+
+def _follow(node, proc: NodeProcess, args: argparse.Namespace, ns: str, display: Display,
+            done: Callable[[Any], bool]):
+    """Show the status until ``done(status)``, Enter, Ctrl-C or the time-out; return it."""
+    from magcal_msgs.msg import CalibrationStatus
+
+    latest = {}
+    node.create_subscription(CalibrationStatus, f'{ns}/{NODE}/status',
+                             lambda m: latest.__setitem__('status', m), 10)
+    service = f'{ns}/{NODE}/get_calibration'
+    spin_until(node, lambda: service_available(node, service), 30.0, service,
+               proc.check_running)
+    deadline = time.monotonic() + args.timeout
+    try:
+        while time.monotonic() < deadline:
+            proc.check_running()
+            spin_for(node, 0.1)
+            status = latest.get('status')
+            if status is None:
+                continue
+            display.show(status)
+            if done(status) or enter_pressed():
+                break
+    except KeyboardInterrupt:
+        print('\nmagcal calibrate: fitting with the samples so far', file=sys.stderr)
+    status = latest.get('status')
+    if status is not None:
+        display.show(status, force=True)
+    return status
