@@ -49,12 +49,7 @@ def solve(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]
     """Return the solution of ``a x = b`` by LU as numpy.linalg does (``dgesv``)."""
     if not (_finite(a) and _finite(b)):
         return np.linalg.solve(a, b)
-    _, _, x, info = lapack.dgesv(a, b)
-    if info > 0:
-        raise LinAlgError('Singular matrix')
-    if info < 0:
-        return np.linalg.solve(a, b)
-    return x
+    return solve_lapack(a, b)
 
 
 def solve_lapack(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
