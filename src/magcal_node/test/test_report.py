@@ -27,6 +27,8 @@ from magcal_node.calibration import save_calibration  # noqa: E402
 from magcal_node.cli import main  # noqa: E402
 from magcal_node.report import page  # noqa: E402
 from magcal_node.display.coverage_map import cell_counts  # noqa: E402
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from sphere_lattice import fibonacci  # noqa: E402 - beside conftest.py
 
 REALDATA = os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(_PACKAGE_ROOT))),
                         'shared', 'realdata')
@@ -42,18 +44,10 @@ FIGURES = ('sphere.png', 'modulus.png', 'residual_histogram.png', 'residual_time
            'coverage.png', 'correlation.png')
 
 
-def _fibonacci(n):
-    i = np.arange(n) + 0.5
-    z = 1.0 - 2.0 * i / n
-    phi = np.pi * (1.0 + 5.0 ** 0.5) * i
-    r = np.sqrt(1.0 - z * z)
-    return np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=1)
-
-
 def _columns(n=240, rng_seed=5):
     """Return synthetic columns: known M and b, 2 nT noise, time and two temperatures."""
     rng = np.random.default_rng(rng_seed)
-    field = FIELD * _fibonacci(n)[rng.permutation(n)]
+    field = FIELD * fibonacci(n)[rng.permutation(n)]
     raw = field @ np.linalg.inv(MATRIX).T + OFFSET + NOISE * rng.standard_normal((n, 3))
     t = np.arange(n) * 0.5
     return {'t': t, 'raw': raw, 'reference': field,

@@ -16,19 +16,13 @@ except ImportError:  # running from a source checkout without the workspace inst
 # The fit tests import the design module beside them (noisy_design.py); with
 # --import-mode=importlib pytest does not put this directory on sys.path itself.
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+# and the test tree's shared modules (sphere_lattice.py) one level up
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+from sphere_lattice import fibonacci as _fibonacci  # noqa: E402
 
 #: Repository root (src/magcal_node/test/calibration -> four levels up).
 REPO_ROOT = os.path.dirname(os.path.dirname(_PACKAGE_ROOT))
 REALDATA = os.path.join(os.path.dirname(REPO_ROOT), 'shared', 'realdata')
-
-
-def _fibonacci(n: int) -> np.ndarray:
-    """Return n near-uniform unit vectors (Fibonacci lattice), in index order of z."""
-    i = np.arange(n) + 0.5
-    z = 1.0 - 2.0 * i / n
-    phi = np.pi * (1.0 + 5.0 ** 0.5) * i
-    r = np.sqrt(1.0 - z * z)
-    return np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=1)
 
 
 @pytest.fixture

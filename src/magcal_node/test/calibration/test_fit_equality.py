@@ -27,6 +27,9 @@ from magcal_node.calibration import CalibrationData, fit
 from magcal_node.calibration.models import (
     nonorthogonality_matrix, orsted_sensitivity_offset, OrstedInputs)
 
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
+from sphere_lattice import fibonacci  # noqa: E402 - the test tree's, beside conftest.py
+
 FIXTURE = pathlib.Path(__file__).with_name('fit_equality.json')
 RTOL = 1e-12
 FIELD = 50e-6
@@ -37,20 +40,12 @@ ORSTED_TRUTH = np.concatenate([
     [30e-6, 25e-6, -20e-6], [1e-9, -1e-9, 2e-9]])
 
 
-def _fibonacci(n: int) -> np.ndarray:
-    i = np.arange(n) + 0.5
-    z = 1.0 - 2.0 * i / n
-    phi = np.pi * (1.0 + 5.0 ** 0.5) * i
-    r = np.sqrt(1.0 - z * z)
-    return np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=1)
-
-
 def _cases() -> Iterator[tuple[str, Callable[[], Any]]]:
     """Yield (name, fit) of representative fits: every estimator, robust and plain."""
     matrix = np.array([[1.0 + 1.2e-3, 0.8e-3, -0.5e-3], [-1.1e-3, 1.0 - 0.9e-3, 1.3e-3],
                        [0.6e-3, -0.7e-3, 1.0 + 0.4e-3]])
     offset = np.array([320e-9, -180e-9, 95e-9])
-    dirs = _fibonacci(200)[np.random.default_rng(2024).permutation(200)]
+    dirs = fibonacci(200)[np.random.default_rng(2024).permutation(200)]
     ref = FIELD * dirs
     clean = (ref @ np.linalg.inv(matrix).T) + offset
     rng = np.random.default_rng(30)
@@ -61,12 +56,12 @@ def _cases() -> Iterator[tuple[str, Callable[[], Any]]]:
     std = NOISE * rng.uniform(0.5, 2.0, len(raw))
     noisy = clean + std[:, None] * rng.standard_normal(clean.shape)
     modulus = FIELD + 0.2e-9 * rng.standard_normal(len(raw))
-    half = _fibonacci(400)
+    half = fibonacci(400)
     half = half[half[:, 2] > 0][:200]
     half_raw = FIELD * half @ np.linalg.inv(matrix).T + offset
     half_raw = half_raw + NOISE * rng.standard_normal(half_raw.shape)
     mems = np.array([[1.05, 0.02, -0.015], [0.0, 0.97, 0.025], [0.0, 0.0, 1.02]]) / 1e-7
-    counts = (FIELD * _fibonacci(500)) @ np.linalg.inv(mems).T + np.array([120., -70., 40.])
+    counts = (FIELD * fibonacci(500)) @ np.linalg.inv(mems).T + np.array([120., -70., 40.])
     counts = counts + 0.5 * rng.standard_normal(counts.shape)
     yield 'scalar robust', lambda: fit(CalibrationData(raw), field=FIELD)
     yield 'scalar plain', lambda: fit(CalibrationData(raw), field=FIELD, robust=False)

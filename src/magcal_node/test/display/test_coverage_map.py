@@ -16,14 +16,8 @@ except ImportError:  # a source checkout without the workspace installed
 
 from magcal_node.calibration.robust import coverage, direction_cells  # noqa: E402
 from magcal_node.display.coverage_map import cell_counts, coverage_map_text  # noqa: E402
-
-
-def _fibonacci(n):
-    i = np.arange(n) + 0.5
-    z = 1.0 - 2.0 * i / n
-    phi = np.pi * (1.0 + 5.0 ** 0.5) * i
-    r = np.sqrt(1.0 - z * z)
-    return np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=1)
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+from sphere_lattice import fibonacci  # noqa: E402 - the test tree's, beside conftest.py
 
 
 def _rows(text):
@@ -32,7 +26,7 @@ def _rows(text):
 
 
 def test_cell_counts_are_the_library_cells():
-    d = _fibonacci(500) * 48e-6          # any scale: only the direction counts
+    d = fibonacci(500) * 48e-6          # any scale: only the direction counts
     counts = cell_counts(d)
     assert counts.shape == (6, 8) and counts.sum() == 500
     assert np.array_equal(counts.ravel(), np.bincount(direction_cells(d), minlength=48))
@@ -52,14 +46,14 @@ def test_empty_map():
 
 
 def test_full_sphere_matches_the_fit_coverage():
-    d = _fibonacci(2000)
+    d = fibonacci(2000)
     text = coverage_map_text(d)
     assert _rows(text) == ['#' * 8] * 6
     assert text.splitlines()[-1] == f'coverage 48/48 cells ({100 * coverage(d):.0f} %)'
 
 
 def test_north_is_on_top_and_azimuth_runs_west_to_east():
-    d = _fibonacci(2000)
+    d = fibonacci(2000)
     north = coverage_map_text(d[d[:, 2] > 0], legend=False).splitlines()
     assert north == ['#' * 8] * 3 + ['.' * 8] * 3
     # +x: z = 0 is the lowest northern band (third row), azimuth 0 the fifth sector
@@ -80,7 +74,7 @@ def test_partial_cells_with_min_count():
 
 
 def test_width_16_doubles_each_cell():
-    d = _fibonacci(300)
+    d = fibonacci(300)
     d = d[d[:, 0] > 0]
     narrow = coverage_map_text(d, legend=False).splitlines()
     wide = coverage_map_text(d, width=16, legend=False).splitlines()
@@ -89,7 +83,7 @@ def test_width_16_doubles_each_cell():
 
 
 def test_legend_labels_the_bands():
-    lines = coverage_map_text(_fibonacci(100)).splitlines()
+    lines = coverage_map_text(fibonacci(100)).splitlines()
     assert len(lines) == 8
     assert lines[0].startswith('lat +42..+90') and lines[5].startswith('lat -90..-42')
     assert 'azimuth' in lines[6]
@@ -98,11 +92,11 @@ def test_legend_labels_the_bands():
 @pytest.mark.parametrize('width', [0, 4, 12, 8.0])
 def test_bad_width_is_refused(width):
     with pytest.raises(ValueError, match='multiple of 8'):
-        coverage_map_text(_fibonacci(10), width=width)
+        coverage_map_text(fibonacci(10), width=width)
 
 
 def test_bad_shape_and_min_count_are_refused():
     with pytest.raises(ValueError, match='shape'):
         coverage_map_text(np.ones((4, 2)))
     with pytest.raises(ValueError, match='min_count'):
-        coverage_map_text(_fibonacci(10), min_count=0)
+        coverage_map_text(fibonacci(10), min_count=0)
