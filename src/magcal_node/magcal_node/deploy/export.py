@@ -208,12 +208,25 @@ def _orientation_note(frame: _SensorFrame, result: CalibrationResult, parameter:
                            f'{name}, is {off:.1f} deg from it)')
 
 
+def discharging_sign(term: InterferenceTerm) -> float:
+    """Return -1 for a channel that is negative while the battery discharges, else +1.
+
+    The autopilots multiply by a current that is positive while discharging (ArduPilot's
+    ``current_amps``, PX4's ``battery_status.current_a``, as their logs' ``BAT.Curr`` and
+    ``current_a`` hold it). sensor_msgs/BatteryState's ``current`` is negative while
+    discharging, so a coupling fitted per amp of it is the opposite per amp of theirs.
+    """
+    field = term.source.rsplit(':', 1)[-1]
+    return -1.0 if term.unit == 'A' and field == 'current' else 1.0
+
+
 def _interference(result: CalibrationResult, frame: _SensorFrame, fmt: str,
                   parameter: str) -> Optional[tuple[InterferenceTerm, str]]:
     """Return the one interference term ``fmt`` can hold and its kind; name what is lost.
 
     The format holds one channel, a current [A] or a throttle [1], without delay: the term
-    of those with the largest stray field ``|K c| value_std`` (``c`` [T per unit]).
+    of those with the largest stray field ``|K c| value_std`` (``c`` [T per unit]), its
+    coupling per unit of the autopilot's channel (:func:`discharging_sign`).
     """
     kinds = [(t, CHANNEL_KINDS.get(t.unit)) for t in result.interference]
     for term, kind in kinds:
@@ -245,6 +258,11 @@ def _interference(result: CalibrationResult, frame: _SensorFrame, fmt: str,
     what = 'battery current' if kind == 'current' else 'throttle (0-1)'
     frame.notes.append(f'{parameter} ({kind}): the autopilot multiplies by the {what} it '
                        f"measures; the fit's channel was {term.source}")
+    if discharging_sign(term) < 0:
+        frame.notes.append(f'{term.source} is negative while discharging (sensor_msgs/'
+                           f"BatteryState), the autopilot's current positive: {parameter}'s "
+                           "coupling has the opposite sign of the fit's")
+        term = dataclasses.replace(term, coefficient=-term.coefficient)
     return term, kind
 
 

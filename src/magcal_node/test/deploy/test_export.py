@@ -358,6 +358,29 @@ class TestInterference:
         assert_allclose([params[f'CAL_MAG0_{a}COMP'] for a in 'XYZ'],
                         -coefficient * 1e4 * per_unit, rtol=1e-12)
 
+    @pytest.mark.parametrize('fmt', ['ardupilot', 'px4'])
+    def test_a_battery_state_current_is_turned_to_the_autopilots_sign(self, tmp_path, fmt):
+        # sensor_msgs/BatteryState's current is negative while discharging; the autopilots'
+        # is positive: the exported coupling times their current is the fit's stray field.
+        result = in_operation(vector_result(), ('battery', 'A', CURRENT_C, 0.0, 10.0))
+        term = dataclasses.replace(result.interference[0], source='/battery_state:current')
+        result = dataclasses.replace(result, interference=[term])
+        ros_current = -np.linspace(0.0, 40.0, 50)       # discharging
+        raw = raw_readings() + np.outer(ros_current, CURRENT_C)
+        out = export(result, fmt, tmp_path / 'cal.yaml')
+        autopilot_current = -ros_current
+        if fmt == 'ardupilot':
+            params = ardupilot_params(out.text)
+            got = (ardupilot_apply(params, raw * 1e7, np.eye(3))
+                   + ardupilot_motor(params, autopilot_current)) / 1e7
+        else:
+            params = px4_params(out.text)
+            data = raw * 1e4 + px4_power(params, autopilot_current, 'current')
+            got = px4_apply(params, data, np.eye(3)) / 1e4
+        want = sensor_frame_truth(result, raw - np.outer(ros_current, CURRENT_C))
+        assert_allclose(got, want, rtol=1e-9, atol=1e-18)
+        assert any('negative while discharging' in note for note in out.notes)
+
     def test_a_delay_a_second_channel_and_another_kind_are_lost(self, tmp_path):
         result = in_operation(
             vector_result(YAW_90), ('battery', 'A', CURRENT_C, 0.08, 10.0),
