@@ -171,11 +171,12 @@ def attitude_snapshot(samples: AttitudeSamples, error: Optional[str],
     """Return a copy of the attitude mode's buffers to fit (lock held).
 
     AttitudeTypeError when the node found its topics wrong (``error``), or readings came
-    while the attitude topic ``waiting_for`` has no known type yet.
+    while the attitude topic ``waiting_for`` has no known type yet and no attitude is held
+    (a node resumed from its journal holds its attitudes before it sees the topic again).
     """
     if error is not None:
         raise AttitudeTypeError(error)
-    if waiting_for is not None and samples.readings:
+    if waiting_for is not None and samples.readings and samples.attitudes < 2:
         raise AttitudeTypeError(f'no attitude topic {waiting_for} on the graph yet (attitude '
                                 f'types: {", ".join(ATTITUDE_TYPES)})')
     return samples.snapshot()

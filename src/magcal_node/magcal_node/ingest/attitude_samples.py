@@ -290,6 +290,11 @@ class AttitudeSamples:
         """Return the readings held for a fit."""
         return len(self._readings)
 
+    @property
+    def attitudes(self) -> int:
+        """Return the attitudes held (taken live or replayed from the journal)."""
+        return len(self._attitude)
+
     # -- the reference ---------------------------------------------------------------------
 
     def _field_enu(self, latitude: ArrayLike, longitude: ArrayLike, altitude: ArrayLike
