@@ -37,7 +37,7 @@ from ..ingest.journal import JournalWriter
 from . import fits, status as status_of
 from .free_mode import CoilWatch, FreeSamples
 from .fits import journal_header, replay_journal
-from .settings import (Answer, EngineSettings, Health, plain_file_name, QuietLog, SaveRefused,
+from .settings import (Answer, EngineSettings, Health, QuietLog, save_target, SaveRefused,
                        Status)
 
 #: How often buffered journal records should be written to the file [s] (the node's timer).
@@ -321,10 +321,7 @@ class CalibrationEngine:
         return False
 
     def start_fit(self, method: Optional[str] = None) -> concurrent.futures.Future:
-        """Submit a fit unless one is running; return the future of the running one.
-
-        The future's value is (success, message).
-        """
+        """Submit a fit unless one runs; return the running fit's future: (success, message)."""
         with self._lock:
             if self._fit_future is not None and not self._fit_future.done():
                 return self._fit_future
@@ -347,9 +344,6 @@ class CalibrationEngine:
         """Return (success, message) of a fit of what is held now, once it has run."""
         return self.wait(self.start_fit(method))
 
-    def _topic(self, name: str) -> str:
-        return self._topics.get(name, name)
-
     def _fit(self, method: Optional[str]) -> tuple[bool, str]:
         """Fit what is held (worker thread); keep and announce the result."""
         settings = self._settings
@@ -360,7 +354,8 @@ class CalibrationEngine:
         if self._attitude is not None:
             return self._fit_attitude(model)
         with self._lock:
-            job = fits.coil_job(self._accumulator, settings, method, self._topic)
+            job = fits.coil_job(self._accumulator, settings, method,
+                                lambda name: self._topics.get(name, name))
             if job.missing is None:
                 self._set_state('fitting', f'fitting {model} with {method}')
         if job.missing is not None:
@@ -519,19 +514,13 @@ class CalibrationEngine:
         SaveRefused for a name with a directory part, a symbolic link, or nothing in use;
         MagcalError or OSError when the file cannot be written.
         """
-        if not plain_file_name(name):
-            raise SaveRefused(f'{name!r} is not a plain file name: files are saved only in '
-                              "the node's output_dir")
+        path = save_target(directory, name)
         with self._lock:
             result = self._committed
             budget = self._budget
         if result is None:
             raise SaveRefused('no calibration in use to save yet: call ~/get_calibration '
                               'first (it puts the latest fit in use)')
-        path = pathlib.Path(directory) / name
-        if path.is_symlink():
-            raise SaveRefused(f'{name!r} is a symbolic link in the output_dir: not '
-                              'overwritten (files are saved only in the output_dir)')
         save_calibration(path, result,
                          budget[1] if budget is not None and budget[0] is result else None)
         return path.resolve(), result
@@ -591,24 +580,16 @@ class CalibrationEngine:
                                                 self._attitude)
                 if readings:
                     self._set_state('accumulating', 'resumed from the journal')
-        if resumed is not None:
-            torn = (f'; dropped {resumed.dropped_bytes} bytes of a frame cut short'
-                    if resumed.dropped_bytes else '')
-            self._log.info(f'resumed from journal {path}: {len(resumed.records)} records, '
-                           f'{readings} readings, {kept}{torn}')
-        else:
-            self._log.info(f'journal {path}: new')
-        journal.start_syncing(JOURNAL_SYNC_PERIOD_S, self._journal_sync_failed)
+        self._log.info(fits.journal_opened(path, resumed, readings, kept)
+                       if resumed is not None else f'journal {path}: new')
+        journal.start_syncing(JOURNAL_SYNC_PERIOD_S,
+                              lambda err: self._log.warning(f'journal fsync failed: {err}'))
 
     def flush_journal(self) -> None:
         """Write the buffered journal records to the file."""
         with self._lock:
             if self._journal is not None:
                 self._journal.flush()
-
-    def _journal_sync_failed(self, err: OSError) -> None:
-        """Say that the journal's periodic fsync failed (its thread goes on)."""
-        self._log.warning(f'journal fsync failed: {err}')
 
     def close(self) -> None:
         """Stop the fit worker (a running fit is abandoned) and close the journal."""

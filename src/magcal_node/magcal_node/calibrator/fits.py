@@ -180,3 +180,11 @@ def attitude_snapshot(samples: AttitudeSamples, error: Optional[str],
         raise AttitudeTypeError(f'no attitude topic {waiting_for} on the graph yet (attitude '
                                 f'types: {", ".join(ATTITUDE_TYPES)})')
     return samples.snapshot()
+
+
+def journal_opened(path: str, resumed, readings: int, kept: str) -> str:
+    """Return the line that says what a journal resumed (its records, readings, what is kept)."""
+    torn = (f'; dropped {resumed.dropped_bytes} bytes of a frame cut short'
+            if resumed.dropped_bytes else '')
+    return (f'resumed from journal {path}: {len(resumed.records)} records, '
+            f'{readings} readings, {kept}{torn}')

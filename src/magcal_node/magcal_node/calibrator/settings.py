@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import pathlib
 from typing import Any, Optional
 
 from ..calibration import CalibrationResult
@@ -103,6 +104,22 @@ def plain_file_name(name: str) -> bool:
 
 class SaveRefused(MagcalError):
     """A save request the engine refuses (no calibration in use, a bad name): one line."""
+
+
+def save_target(directory: os.PathLike | str, name: str) -> pathlib.Path:
+    """Return ``directory/name``; SaveRefused for a name with a directory part or a link.
+
+    Files are saved only in the node's output_dir, and a symbolic link there is not
+    overwritten (it could point anywhere).
+    """
+    if not plain_file_name(name):
+        raise SaveRefused(f'{name!r} is not a plain file name: files are saved only in '
+                          "the node's output_dir")
+    path = pathlib.Path(directory) / name
+    if path.is_symlink():
+        raise SaveRefused(f'{name!r} is a symbolic link in the output_dir: not '
+                          'overwritten (files are saved only in the output_dir)')
+    return path
 
 
 class QuietLog:

@@ -136,6 +136,10 @@ def test_save_refuses_before_a_calibration_is_in_use_then_writes_it(session, tmp
     with pytest.raises(SaveRefused, match='not a plain file name'):
         engine.save(tmp_path, '../cal.yaml')
     assert engine.get().success
+    (tmp_path / 'link.yaml').symlink_to(tmp_path / 'elsewhere.yaml')
+    with pytest.raises(SaveRefused, match='symbolic link'):
+        engine.save(tmp_path, 'link.yaml')
+    assert not (tmp_path / 'elsewhere.yaml').exists()
     path, saved = engine.save(tmp_path, 'cal.yaml')
     assert path == (tmp_path / 'cal.yaml').resolve() and saved is engine.in_use
     np.testing.assert_array_equal(load_calibration(path).matrix, saved.matrix)
