@@ -130,13 +130,36 @@ def test_the_attitude_bias_options_state_the_nuisance_s_prior(flight, tmp_path, 
     assert operation['attitude_bias_knots'] > 1 and operation['attitude_bias_spacing_s'] <= 2.5
 
 
-def test_attitude_gap_and_coverage_are_named(flight, tmp_path, capsys):
+def test_readings_in_an_attitude_gap_are_left_out_and_named(flight, tmp_path, capsys):
+    """A logger's dropout of the attitude: its readings are left out, as the node does."""
     keep = (flight.t_att < flight.t0 + 40.0) | (flight.t_att > flight.t0 + 45.0)
     path = _bag(tmp_path / 'gap', flight, attitude_time=flight.t_att[keep],
                 quat=flight.q_enu[keep])
+    code, out, err = _fit(capsys, path, '--attitude', '/imu/data', '--current',
+                          '/battery_state', '--date', synth.DATE.isoformat(), '--json')
+    assert code == 0, err
+    assert '51 of 1200 readings in 1 gap of the attitude longer than 0.5 s, the longest ' \
+           '5.080 s from 1039.960 s to 1045.040 s left out' in err
+    left_out = json.loads(out)['n_samples']
+    # slerped across when the user says the gap is short enough
+    code, out, err = _fit(capsys, path, '--attitude', '/imu/data', '--current',
+                          '/battery_state', '--date', synth.DATE.isoformat(), '--json',
+                          '--max-attitude-gap', '6')
+    assert code == 0 and 'gap' not in err and json.loads(out)['n_samples'] == left_out + 51
+    assert 'must be positive' in _one_line_error(capsys, path, '--attitude', '/imu/data',
+                                                 '--max-attitude-gap', '0')
+
+
+def test_attitude_gaps_and_coverage_holding_too_many_readings_are_named(flight, tmp_path,
+                                                                        capsys):
+    holes = np.zeros(len(flight.t_att), bool)
+    for start in (20.0, 50.0, 80.0):   # three dropouts of 10 s: 300 of 1200 readings
+        holes |= (flight.t_att > flight.t0 + start) & (flight.t_att < flight.t0 + start + 10.0)
+    path = _bag(tmp_path / 'gaps', flight, attitude_time=flight.t_att[~holes],
+                quat=flight.q_enu[~holes])
     line = _one_line_error(capsys, path, '--attitude', '/imu/data')
-    assert 'the attitude stamps do not cover the readings: a gap of 5.080 s from 1039.960 s ' \
-           'to 1045.040 s' in line and 'holds 51 readings' in line
+    assert 'the attitude stamps do not cover the readings: 3 gaps of the attitude longer ' \
+           'than 0.5 s, the longest' in line and 'of 1200 readings' in line
     late = flight.t_att >= flight.t0 + 100.0
     path = _bag(tmp_path / 'late', flight, attitude_time=flight.t_att[late],
                 quat=flight.q_enu[late])

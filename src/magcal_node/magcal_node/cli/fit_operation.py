@@ -11,9 +11,13 @@ stamps' date if they are wall-clock time, else today), in the world ENU frame; e
 :func:`magcal_node.calibration.operation.fit_operation`; the summary and JSON are the
 result's own (``format_summary``, ``to_json_dict``).
 
-Readings before the first or after the last attitude are left out (stderr says how many);
-a reading inside a gap of the attitude longer than :data:`MAX_GAP_S` (or 10 of its median
-intervals, if longer) is an error naming the gap.
+Readings before the first or after the last attitude are left out, and so are readings
+inside a gap of the attitude longer than ``--max-attitude-gap`` (default :data:`MAX_GAP_S`,
+or 10 of its median intervals, if longer), as the calibration node's attitude mode does
+(``max_attitude_gap_s``): a logger's dropout is common in real flight logs, and an attitude
+slerped across it is a guess. stderr says how many were left out and names the longest gap;
+when more than :data:`MAX_TRIMMED_SHARE` of the readings would be left out, the fit is refused
+naming the gap.
 """
 
 from __future__ import annotations
@@ -34,10 +38,10 @@ from ..calibration.operation_nuisance import (DEFAULT_ATTITUDE_STD_DEG, DEFAULT_
 
 #: 1-sigma error per component of IGRF at a site [nT] (the library's default, in nT).
 DEFAULT_FIELD_MODEL_STD_NT = DEFAULT_FIELD_MODEL_STD_T * 1e9
-#: Shortest attitude gap [s] that is an error when readings fall in it.
+#: Default longest attitude gap [s] a reading is slerped across (the node's default too).
 MAX_GAP_S = 0.5
-#: Most readings before the attitude starts or after it ends that may be left out silently
-#: but for a note (a share of the readings).
+#: Most readings outside the attitude (before, after or in its gaps) that may be left out
+#: with a note (a share of the readings); more is an error.
 MAX_TRIMMED_SHARE = 0.2
 
 
@@ -64,6 +68,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                        help='1-sigma field-model error per component, nT (default '
                        f'{DEFAULT_FIELD_MODEL_STD_NT:g}: IGRF plus a typical crustal field), '
                        'the prior of its constant world-frame error, estimated with the rest')
+    group.add_argument('--max-attitude-gap', metavar='S', type=float, default=MAX_GAP_S,
+                       help='readings in a gap of the attitude longer than this (or 10 of its '
+                       f'median intervals) are left out [s] (default {MAX_GAP_S:g})')
     add_bias_arguments(group)
 
 
@@ -126,16 +133,21 @@ def _check_options(args: argparse.Namespace) -> None:
                         ('--field-model-std', args.field_model_std)):
         if not (math.isfinite(value) and value >= 0.0):
             raise MagcalError(f'{name} must be a finite number >= 0, not {value:g}')
+    gap = getattr(args, 'max_attitude_gap', MAX_GAP_S)
+    if not gap > 0.0:
+        raise MagcalError(f'--max-attitude-gap must be positive [s] (inf: slerp across any '
+                          f'gap), not {gap:g}')
     bias_options(args)
 
 
-def cover_readings(reading_time: np.ndarray, attitude_time: np.ndarray, where: str
-                   ) -> tuple[np.ndarray, str]:
-    """Return (mask of the readings inside the attitude's span, a note or '').
+def cover_readings(reading_time: np.ndarray, attitude_time: np.ndarray, where: str,
+                   max_gap_s: float = MAX_GAP_S) -> tuple[np.ndarray, str]:
+    """Return (mask of the readings the attitude covers, a note or '').
 
-    Raises InputDataError when no reading is inside, or when more than
-    :data:`MAX_TRIMMED_SHARE` of them are outside, or when readings fall in an interior
-    gap of the attitude (the gap's start, end and length are named).
+    A reading is covered when it lies inside the attitude's span and not inside a gap of the
+    attitude longer than ``max_gap_s`` [s] (or 10 of its median intervals, if longer).
+    Raises InputDataError when no reading is covered, or when more than
+    :data:`MAX_TRIMMED_SHARE` of them are not (the span, or the longest gap, is named).
     """
     first, last = float(attitude_time[0]), float(attitude_time[-1])
     inside = (reading_time >= first) & (reading_time <= last)
@@ -149,23 +161,31 @@ def cover_readings(reading_time: np.ndarray, attitude_time: np.ndarray, where: s
         raise InputDataError(f'{where}: the attitude stamps do not cover the readings: a gap '
                              f'of {gap:.3f} s ({span}; {outside} of {len(reading_time)} '
                              'readings outside)')
+    notes = []
+    if outside:
+        notes.append(f'{outside} of {len(reading_time)} readings before or after the attitude '
+                     f'left out ({span})')
     if len(attitude_time) > 1:
         steps = np.diff(attitude_time)
-        limit = max(MAX_GAP_S, 10.0 * float(np.median(steps)))
+        limit = max(max_gap_s, 10.0 * float(np.median(steps)))
         index = np.clip(np.searchsorted(attitude_time, reading_time, side='right') - 1, 0,
                         len(steps) - 1)
         wide = inside & (steps[index] > limit) & (reading_time > attitude_time[index])
         if np.any(wide):
-            k = int(index[np.flatnonzero(wide)[0]])
-            raise InputDataError(
-                f'{where}: the attitude stamps do not cover the readings: a gap of '
-                f'{steps[k]:.3f} s from {attitude_time[k]:.3f} s to {attitude_time[k + 1]:.3f} s '
-                f'(longer than {limit:.3g} s) holds {int(np.count_nonzero(wide))} readings')
-    note = ''
-    if outside:
-        note = (f'{outside} of {len(reading_time)} readings before or after the attitude left '
-                f'out ({span})')
-    return inside, note
+            gaps = np.unique(index[wide])
+            k = int(gaps[np.argmax(steps[gaps])])
+            longest = (f'{len(gaps)} gap{"s" if len(gaps) > 1 else ""} of the attitude longer '
+                       f'than {limit:.3g} s, the longest {steps[k]:.3f} s from '
+                       f'{attitude_time[k]:.3f} s to {attitude_time[k + 1]:.3f} s')
+            held = int(np.count_nonzero(wide))
+            if outside + held > MAX_TRIMMED_SHARE * len(reading_time):
+                raise InputDataError(
+                    f'{where}: the attitude stamps do not cover the readings: {longest}, hold '
+                    f'{held} of {len(reading_time)} readings (--max-attitude-gap S slerps '
+                    'across shorter gaps)')
+            inside &= ~wide
+            notes.append(f'{held} of {len(reading_time)} readings in {longest} left out')
+    return inside, '; '.join(notes)
 
 
 def field_date(args: argparse.Namespace, log, time_s: np.ndarray) -> tuple[datetime.date, str]:
@@ -234,7 +254,8 @@ def operation_data(args: argparse.Namespace):
     for series in (mag, att):
         if series.note:
             notes.append(f'{series.name}: {series.note}')
-    inside, note = cover_readings(mag.time, att.time, log.where)
+    inside, note = cover_readings(mag.time, att.time, log.where,
+                                  getattr(args, 'max_attitude_gap', MAX_GAP_S))
     if note:
         notes.append(note)
     time = mag.time[inside]
