@@ -9,7 +9,10 @@ Topics are named ``<uORB topic>/<instance>`` (``sensor_mag/0``, ``sensor_mag/1``
   ``frame_id`` is the topic name.
 - a topic with ``q[0..3]`` (``vehicle_attitude``, ``vehicle_attitude_groundtruth``,
   ``estimator_attitude``): the attitude, ``q`` = (w, x, y, z) rotating FRD body vectors into
-  the NED world, converted to ENU/FLU (x, y, z, w) as :mod:`.vehicle_log` says.
+  the NED world, converted to ENU/FLU (x, y, z, w) as :mod:`.vehicle_log` says. Where the
+  estimator reset its attitude during the log (``quat_reset_counter`` steps; EKF2 does at a
+  yaw alignment or a heading reset), the series' note says when and by how much
+  (``delta_q_reset``): the attitude jumps there, which its slow bias model does not follow.
 - ``battery_status/N``: the current ``current_a`` [A] (any field as ``battery_status/0:F``).
 - ``vehicle_gps_position``, ``sensor_gps``, ``vehicle_global_position``: latitude and
   longitude [deg] and altitude (MSL) [m]: ``latitude_deg``/``longitude_deg``/
@@ -24,6 +27,7 @@ readings and the attitude are on the same clock (PX4's boot time).
 from __future__ import annotations
 
 import datetime
+import math
 import os
 from typing import Optional
 
@@ -41,6 +45,31 @@ MAG_TOPICS = ('sensor_mag',)
 CURRENT_TOPICS = {'battery_status': 'current_a'}
 POSITION_TOPICS = ('vehicle_gps_position', 'sensor_gps', 'vehicle_global_position')
 _QUATERNION = ('q[0]', 'q[1]', 'q[2]', 'q[3]')
+
+
+def reset_note(data: dict, time: np.ndarray) -> str:
+    """Return '' or '; ...' naming the attitude resets of a vehicle_attitude topic.
+
+    A reset is a step of ``quat_reset_counter``; its size is the angle of ``delta_q_reset``
+    (w, x, y, z) logged with it [deg]; ``time`` [s] are the samples' stamps.
+    """
+    counter = data.get('quat_reset_counter')
+    if counter is None or len(counter) < 2:
+        return ''
+    steps = np.flatnonzero(np.diff(np.asarray(counter, dtype=np.int64)) != 0) + 1
+    if not len(steps):
+        return ''
+    names = [f'delta_q_reset[{i}]' for i in range(4)]
+    if all(name in data for name in names):
+        w = np.abs(np.asarray(data[names[0]], dtype=np.float64)[steps])
+        angles = [f'{math.degrees(2.0 * math.acos(min(1.0, v))):.2f} deg' for v in w]
+    else:
+        angles = ['size not logged'] * len(steps)
+    shown = ', '.join(f'{time[k]:.3f} s ({a})' for k, a in list(zip(steps, angles))[:5])
+    more = f' and {len(steps) - 5} more' if len(steps) > 5 else ''
+    return (f'; the estimator reset its attitude {len(steps)} time'
+            f'{"s" if len(steps) > 1 else ""} (quat_reset_counter) at {shown}{more}: the '
+            'attitude jumps there, and readings near a reset may fit worse')
 
 
 class ULogError(VehicleLogError):
@@ -145,8 +174,9 @@ class ULogLog(VehicleLog):
         wxyz = np.stack([data[n] for n in names], axis=1).astype(np.float64)
         wxyz = check_quaternions(wxyz, time, f'{self.where}: {topic}')
         quat = enu_flu_from_ned_frd(wxyz[:, [1, 2, 3, 0]])
+        note = 'PX4 q (w,x,y,z) FRD->NED to ENU/FLU xyzw' + reset_note(data, time)
         return sorted_series(Series(topic, 'attitude', time, quat, '1', f'{topic}:q',
-                                    'base_link', 'PX4 q (w,x,y,z) FRD->NED to ENU/FLU xyzw'))
+                                    'base_link', note))
 
     def read_scalar(self, topic: str, field: Optional[str]) -> Series:
         """Return ``field`` of ``topic`` (default ``current_a`` of battery_status) as float."""

@@ -51,6 +51,26 @@ def test_attitude_is_pyulogs_q_turned_into_enu_flu(direct):
     assert_array_equal(att.time, data['timestamp_sample'] * 1e-6)
 
 
+def test_attitude_resets_of_the_estimator_are_named_with_their_time_and_size(direct):
+    data = direct.get_dataset('vehicle_attitude').data
+    steps = np.flatnonzero(np.diff(data['quat_reset_counter'].astype(int))) + 1
+    assert len(steps) == 2   # the real log: EKF2 reset its attitude twice
+    note = attitude(open_vehicle_log(REAL), 'vehicle_attitude').note
+    for k in steps:
+        size = np.degrees(2.0 * np.arccos(min(1.0, abs(float(data['delta_q_reset[0]'][k])))))
+        assert f'{data["timestamp_sample"][k] * 1e-6:.3f} s ({size:.2f} deg)' in note
+    assert 'reset its attitude 2 times (quat_reset_counter)' in note
+
+
+def test_a_log_without_attitude_resets_says_none():
+    from magcal_node.ingest.ulog import reset_note
+    time = np.arange(4.0)
+    assert reset_note({'quat_reset_counter': np.zeros(4, np.uint8)}, time) == ''
+    assert reset_note({}, time) == ''
+    note = reset_note({'quat_reset_counter': np.array([3, 3, 4, 4], np.uint8)}, time)
+    assert 'reset its attitude 1 time (quat_reset_counter) at 2.000 s (size not logged)' in note
+
+
 def test_current_and_position_are_pyulogs_fields(direct):
     log = open_vehicle_log(REAL)
     current = scalar(log, 'battery_status')
