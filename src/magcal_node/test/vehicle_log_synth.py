@@ -135,6 +135,8 @@ _FORMATS = {
 _STRUCT = {'Q': 'Q', 'B': 'B', 'h': 'h', 'I': 'I', 'f': 'f', 'H': 'H', 'L': 'i', 'e': 'i',
            'N': '16s', 'n': '4s', 'Z': '64s'}
 _HEAD = b'\xa3\x95'
+#: The type of the MSG records (written only when a log is given texts).
+_MSG_TYPE = 71
 
 #: The calibration the synthetic autopilot applies (milligauss, mG/A), its COMPASS_* values.
 AP_PARAMS = {'COMPASS_OFS_X': -120.4, 'COMPASS_OFS_Y': 80.7, 'COMPASS_OFS_Z': -40.2,
@@ -179,13 +181,15 @@ def applied_field_mg(sim: Flight, params: dict = AP_PARAMS) -> tuple[np.ndarray,
 def write_dataflash(path: str | os.PathLike, sim: Flight, params: dict = AP_PARAMS,
                     applied: dict | None = None,
                     messages: tuple[str, ...] = ('MAG', 'ATT', 'BAT', 'GPS'),
-                    nan_attitude: tuple[int, ...] = ()) -> pathlib.Path:
+                    nan_attitude: tuple[int, ...] = (),
+                    texts: tuple[tuple[float, str], ...] = ()) -> pathlib.Path:
     """Write ``sim`` as a DataFlash log (format of ArduPilot 4.x: MAG with an instance).
 
     ``params`` are logged as PARM; ``applied`` (default ``params``, with the names of the
     first compass) is the calibration the autopilot applied to the logged MAG; only the
     ``messages`` named are written (``ESC``, two instances, on request); ATT ``Roll`` is NaN
-    at the indices ``nan_attitude``.
+    at the indices ``nan_attitude``; ``texts`` are (time [s], text) MSG records (their
+    format is written only when there are some, so the default log's bytes stay the same).
     """
     applied = params if applied is None else applied
     out = bytearray(_fmt_record(128, 'FMT', 'BBnNZ', 'Type,Length,Name,Format,Columns'))
@@ -195,6 +199,8 @@ def write_dataflash(path: str | os.PathLike, sim: Flight, params: dict = AP_PARA
     for name, (type_id, fmt, _, units) in _FORMATS.items():
         out += _HEAD + bytes([69]) + struct.pack('<QB16s16s', 0, type_id, units.encode(),
                                                  b'-' * len(fmt))
+    if texts:
+        out += _fmt_record(_MSG_TYPE, 'MSG', 'QZ', 'TimeUS,Message')
     start_us = int(sim.t0 * 1e6) - 500_000
     for key, value in params.items():
         out += _record('PARM', start_us, key.encode(), float(value), 0.0)
@@ -219,6 +225,10 @@ def write_dataflash(path: str | os.PathLike, sim: Flight, params: dict = AP_PARA
         for instance in (0, 1):
             items.append((t, 'ESC', _record('ESC', int(t * 1e6), instance,
                                             amps / 4 + instance)))
+    for t, text in texts:
+        record = _HEAD + bytes([_MSG_TYPE]) + struct.pack('<Q64s', int(t * 1e6), text.encode())
+        items.append((t, 'MSG', record))
+    messages = (*messages, 'MSG')
     items.sort(key=lambda item: item[0])
     for _, name, data in items:
         if name in messages:

@@ -65,6 +65,10 @@ SCALE_RANGE = (0.85, 1.4)
 _GPS_EPOCH = datetime.date(1980, 1, 6)
 _KIND_BY_BASE = {'MAG': 'magnetometer', 'ATT': 'attitude', 'BAT': 'scalar', 'CURR': 'scalar',
                  'GPS': 'position'}
+#: The EKF's MSG texts that announce a jump of its attitude (a yaw alignment or reset, a
+#: lane switch), EKF2 and EKF3 alike.
+_ATTITUDE_EVENTS = re.compile(r'(EKF\d?|NavEKF\d).*(yaw align|yaw reset|lane switch)',
+                              re.IGNORECASE)
 _SKIP = {'FMT', 'FMTU', 'UNIT', 'MULT', 'PARM', 'MSG', 'FILE', 'ISBH', 'ISBD'}
 
 
@@ -326,8 +330,30 @@ class DataFlashLog(VehicleLog):
                                 'bad)')
         quat = check_quaternions(enu_flu_from_euler_ned(*angles.T), time,
                                  f'{self.where}: {topic}')
+        note = 'ArduPilot ATT NED/FRD Euler to ENU/FLU xyzw' + self._attitude_events()
         return sorted_series(Series(topic, 'attitude', time, quat, '1', f'{topic}:Roll,Pitch,Yaw',
-                                    'base_link', 'ArduPilot ATT NED/FRD Euler to ENU/FLU xyzw'))
+                                    'base_link', note))
+
+    def _attitude_events(self) -> str:
+        """Return '' or '; ...' naming the EKF's attitude jumps its MSG texts announce.
+
+        ArduPilot's EKF says so when it aligns or resets its yaw ("EKF3 IMU0 yaw aligned",
+        "... emergency yaw reset") and when it switches lanes ("EKF3 lane switch 1"): the
+        attitude it logs (ATT) jumps there.
+        """
+        if 'MSG' not in self._df.name_to_id:
+            return ''
+        rows = self._read('MSG')
+        events = [(t, str(text).strip()) for t, text in zip(self._time(rows).tolist(),
+                                                            rows['Message'].tolist())
+                  if _ATTITUDE_EVENTS.search(str(text))]
+        if not events:
+            return ''
+        shown = ', '.join(f'"{text}" at {t:.3f} s' for t, text in events[:5])
+        more = f' and {len(events) - 5} more' if len(events) > 5 else ''
+        return (f'; the EKF aligned, reset or switched its attitude {len(events)} time'
+                f'{"s" if len(events) > 1 else ""} (MSG: {shown}{more}): the attitude jumps '
+                'there, and readings near one may fit worse')
 
     def _instance_field(self, name: str) -> Optional[str]:
         return getattr(self._df.formats[self._df.name_to_id[name]], 'instance_field', None)

@@ -128,6 +128,21 @@ def test_yaw_90_to_the_east_is_enu_yaw_0(tmp_path):
                     atol=1e-4)
 
 
+def test_the_ekfs_attitude_jumps_its_texts_announce_are_named(tmp_path):
+    sim = synth.flight(duration_s=4.0)
+    texts = ((1000.5, 'EKF3 IMU0 tilt alignment complete'),
+             (1001.25, 'EKF3 IMU0 yaw aligned using GPS'), (1002.0, 'EKF3 lane switch 1'),
+             (1003.0, 'EKF3 IMU1 emergency yaw reset'), (1003.5, 'Mission: 1 WP'))
+    path = synth.write_dataflash(tmp_path / 'events.bin', sim, texts=texts)
+    note = attitude(open_vehicle_log(path), 'ATT').note
+    assert 'reset or switched its attitude 3 times (MSG: "EKF3 IMU0 yaw aligned using GPS" ' \
+           'at 1001.250 s, "EKF3 lane switch 1" at 1002.000 s, "EKF3 IMU1 emergency yaw ' \
+           'reset" at 1003.000 s)' in note
+    quiet = attitude(open_vehicle_log(synth.write_dataflash(tmp_path / 'quiet.bin', sim)),
+                     'ATT').note
+    assert 'switched' not in quiet
+
+
 def test_nan_attitude_is_named(tmp_path):
     sim = synth.flight(duration_s=4.0)
     path = synth.write_dataflash(tmp_path / 'nan.bin', sim, nan_attitude=(5,))
