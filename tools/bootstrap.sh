@@ -100,6 +100,9 @@ if [[ ! -f install/setup.bash || "$(cat .bootstrap-build-stamp 2>/dev/null || tr
     fi
     # shellcheck disable=SC1091
     . "$venv/bin/activate"
+    # A file moved or removed in src/ leaves its symlink in build/ and install/ dangling, and
+    # colcon's copy of the package's files then fails on it: drop dangling links first.
+    find build install -xtype l -delete 2>/dev/null || true
     colcon --log-base log build --symlink-install --base-paths src \
       --event-handlers console_direct- summary- > "$root/.bootstrap-build.log" 2>&1
   ) || { tail -30 "$root/.bootstrap-build.log" >&2; die 'colcon build failed (log: .bootstrap-build.log)'; }
