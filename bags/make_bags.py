@@ -173,8 +173,8 @@ def expected_fit(sensor_path: Optional[pathlib.Path], coil_path: Optional[pathli
     import dataclasses
 
     from helmholtz_sim.coil_model import CoilErrors, CoilModel
+    from helmholtz_sim.session.scenarios import load_coil_config
     from magcal_node.calibration import CalibrationData, fit
-    from magcal_node.cli.session import load_coil_config
     from magcal_node.sensor.model import (SensorConfig, SensorModel, calibration_truth,
                                           load_sensor_config)
 

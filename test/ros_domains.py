@@ -7,7 +7,7 @@ machine never share one:
 * a lock file per domain (``flock``, held while the domain is in use, dropped by the kernel
   when the process ends, even by SIGKILL) keeps the harnesses of this machine apart, also
   between tests, when a domain has no node on it;
-* the ``magcal session``'s own check (:func:`magcal_node.cli.session._nodes_on_domain`, a
+* the ``magcal session``'s own check (:func:`magcal_node.cli.ros_graph.nodes_on_domain`, a
   probe node that watches the domain for ``DOMAIN_CHECK_S``) refuses a domain where other
   nodes run: a session, a graph of someone else's.
 """
@@ -61,11 +61,11 @@ def _lock(domain: int) -> Optional[IO[str]]:
 
 def nodes_on_domain(domain: int) -> list[str]:
     """Return the nodes seen on ``domain`` by the session's check; the environment is kept."""
-    from magcal_node.cli.session import _nodes_on_domain
+    from magcal_node.cli.ros_graph import nodes_on_domain
 
     before = os.environ.get('ROS_DOMAIN_ID')
     try:
-        return _nodes_on_domain(domain)
+        return nodes_on_domain(domain)
     finally:
         if before is None:
             os.environ.pop('ROS_DOMAIN_ID', None)

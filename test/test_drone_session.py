@@ -15,14 +15,13 @@ import pathlib
 import subprocess
 import sys
 
+from helmholtz_sim.session.drone import (ATTITUDE_STD_DEG, bias_arguments, calibrate_command,
+                                         error_budget, FIELD_MODEL_STD_T, recorded_topics)
 import numpy as np
 import pytest
 import yaml
 
 from magcal_node.cli import main
-from magcal_node.cli.session_drone import (ATTITUDE_STD_DEG, bias_arguments,
-                                           calibrate_command, error_budget, FIELD_MODEL_STD_T,
-                                           recorded_topics)
 
 #: Agreement asked of the live and the offline coefficients (relative to the largest entry).
 SAME = 1e-9
@@ -81,7 +80,7 @@ def test_calibrate_runs_in_operation_against_the_drone_topics_with_its_error_bud
 def test_the_drone_is_its_seed_and_its_date_stamped_from_the_date_s_ten_o_clock(tmp_path):
     import datetime
 
-    from magcal_node.cli.session_drone import drone_parameters
+    from helmholtz_sim.session.drone import drone_parameters
     from magcal_node.field.geomagnetic import parse_date, parse_site
 
     args = argparse.Namespace(site_value=parse_site('48.1,11.6,520'),

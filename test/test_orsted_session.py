@@ -263,7 +263,7 @@ def test_igrf_modulus_as_reference_is_off_by_the_crustal_field(tmp_path, constan
 
 def test_session_options_of_the_orsted_scenario_are_checked_before_any_node_starts(tmp_path):
     from magcal_node.calibration.errors import MagcalError
-    from magcal_node.cli.session_scenarios import parse_plateaus
+    from helmholtz_sim.session.scenarios import parse_plateaus
 
     assert parse_plateaus('10/30,40/15, 25') == ([10.0, 40.0, 25.0], [30.0, 15.0, 25.0])
     for bad in ('10/20/30', 'warm', '500'):

@@ -8,11 +8,11 @@ import pathlib
 import subprocess
 import sys
 
+from helmholtz_sim.session.tumble import calibrate_command
 import numpy as np
 import pytest
 
 from magcal_node.cli import main
-from magcal_node.cli.session_tumble import calibrate_command
 
 HARD_IRON = (pathlib.Path(__file__).resolve().parents[1] / 'src' / 'magcal_node' / 'config'
              / 'sensor_mems_hard_iron.yaml')

@@ -5,7 +5,9 @@
   <version>0.1.0</version>
   <description>
     A simulated calibration lab: a three-axis Helmholtz coil with its errors, publishing
-    commanded and produced field vectors and the simulation clock.
+    commanded and produced field vectors and the simulation clock; a rotating platform, a robot
+    turned by hand, a multirotor and a satellite; the magcal session subcommand that runs them
+    (a plugin of magcal_node's command line) and the coil session's launch file.
   </description>
   <maintainer email="maintainers@magcal.dev">magcal maintainers</maintainer>
   <license>Apache-2.0</license>
@@ -20,7 +22,9 @@
   <exec_depend>builtin_interfaces</exec_depend>
   <exec_depend>ament_index_python</exec_depend>
   <!-- magcal_node: the seed's eq. 6 matrix for the coil axes (calibration.geometry), the
-       IGRF-14 field (geomagnetic) and the sensor model. -->
+       IGRF-14 field (geomagnetic) and the sensor model; for session/, the command line's
+       helpers (cli.ros_graph, cli.fit, cli.record), the orbit fit (cli.orbit_bag) and the
+       calibration node, driver and `magcal calibrate` a session starts. -->
   <exec_depend>magcal_node</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>

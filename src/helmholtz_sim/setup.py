@@ -33,5 +33,9 @@ setup(
             'tumbling_robot = helmholtz_sim.tumbling_robot:main',
             'drone = helmholtz_sim.drone:main',
         ],
+        # `magcal session`: a subcommand of magcal_node's command line, which finds it here.
+        'magcal.commands': [
+            'session = helmholtz_sim.session.command',
+        ],
     },
 )

@@ -215,7 +215,7 @@ def _run_orbit(args: argparse.Namespace) -> int:
     """Fit an orbit session's bag as ``magcal session --scenario orbit --bag`` does."""
     import yaml
 
-    from .session_orbit import fit_orbit_bag, format_result
+    from .orbit_bag import fit_orbit_bag, format_result
 
     result = fit_orbit_bag(args.file, args.window)
     print(json.dumps(result) if args.json else format_result(result))

@@ -173,7 +173,7 @@ def run(args: argparse.Namespace) -> int:
 
 def _replay_orbit(args: argparse.Namespace) -> int:
     """Play an orbit session's bag over DDS into the session's collector, then fit it."""
-    from .session_orbit import format_result, replay_orbit_bag
+    from .orbit_bag import format_result, replay_orbit_bag
 
     if args.target is not None:
         raise MagcalError("--target: an orbit session's bag is fitted by its collector, not "

@@ -94,7 +94,7 @@ def run(args: argparse.Namespace) -> int:
 def _orbit_report(args: argparse.Namespace) -> int:
     """Report an orbit session's bag: its windows' parameters over time, with error bars."""
     from ..report.windows import write_windows_report
-    from .session_orbit import fit_orbit_bag
+    from .orbit_bag import fit_orbit_bag
 
     result = fit_orbit_bag(args.file)
     written = write_windows_report(result, args.out)

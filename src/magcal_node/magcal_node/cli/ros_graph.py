@@ -204,6 +204,25 @@ def client_node(name: str) -> Iterator:
         rclpy.try_shutdown()
 
 
+#: How long [s] a domain is watched for other participants before a session takes it.
+DOMAIN_CHECK_S = 1.5
+
+
+def nodes_on_domain(domain: int) -> list[str]:
+    """Return the names of the nodes already on ROS domain ``domain`` (watched briefly).
+
+    The check ``magcal session`` makes before it takes a domain (and the tests' harness makes
+    before it reserves one): a probe node watches the domain for :data:`DOMAIN_CHECK_S`
+    seconds. It leaves ``ROS_DOMAIN_ID`` set to ``domain``.
+    """
+    os.environ['ROS_DOMAIN_ID'] = str(domain)
+    with client_node('magcal_session_probe') as node:
+        spin_for(node, DOMAIN_CHECK_S)
+        names = node.get_node_names_and_namespaces()
+    return sorted(f'{ns.rstrip("/")}/{name}' for name, ns in names
+                  if name != 'magcal_session_probe')
+
+
 def spin_for(node, seconds: float) -> None:
     """Process the node's callbacks for ``seconds`` [s] of wall time."""
     import rclpy

@@ -1,7 +1,8 @@
 """``magcal session``'s scenarios: their nodes, their arguments and how those are checked.
 
-The supervisor that starts the nodes and drives the session is :mod:`.session`; the
-``tumble`` scenario's is :mod:`.session_tumble`, the ``drone`` scenario's :mod:`.session_drone`.
+The supervisor that starts the nodes and drives the session is :mod:`.command`; the
+``tumble`` scenario's is :mod:`.tumble`, the ``drone`` scenario's :mod:`.drone`, the
+``orbit`` scenario's :mod:`.orbit`.
 """
 
 from __future__ import annotations
@@ -9,12 +10,13 @@ from __future__ import annotations
 import argparse
 import pathlib
 
-from ..calibration import METHODS, MODELS
-from ..calibration.errors import MagcalError
-from ..calibration.units import parse_field
-from ..ingest.certificate_file import load_certificate
-from .fit import add_certificate_argument
-from .session_site import parse_site_and_date
+from magcal_node.calibration import METHODS, MODELS
+from magcal_node.calibration.errors import MagcalError
+from magcal_node.calibration.units import parse_field
+from magcal_node.cli.fit import add_certificate_argument
+from magcal_node.ingest.certificate_file import load_certificate
+
+from .site import parse_site_and_date
 
 SCENARIOS = ('helmholtz', 'orsted', 'tumble', 'drone', 'orbit')
 
@@ -98,8 +100,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              '[5e-9, -4e-9, 3e-9]; SI units, ppm for the constants); unset '
                              'ones keep their defaults')
     add_certificate_argument(parser)
-    from .session_drone import add_arguments as add_drone_arguments
-    from .session_orbit import add_arguments as add_orbit_arguments
+    from .drone import add_arguments as add_drone_arguments
+    from .orbit import add_arguments as add_orbit_arguments
 
     add_drone_arguments(parser)
     add_orbit_arguments(parser)
@@ -140,7 +142,7 @@ def parse_plateaus(text: str) -> tuple[list[float], list[float]]:
 
 def _validate_orsted(args: argparse.Namespace) -> float:
     """Check the Ørsted options; return the constant reference modulus [T] (0: scalar)."""
-    from ..field.geomagnetic import igrf_modulus
+    from magcal_node.field.geomagnetic import igrf_modulus
 
     parse_site_and_date(args)
     if args.attitudes < 12:
@@ -165,8 +167,7 @@ def load_coil_config(path: pathlib.Path) -> dict:
     """Return the coil node parameters of a ``--coil-config`` file (checked as the coil does)."""
     import yaml
 
-    from helmholtz_sim.coil_model import (CoilErrors, ERROR_SCALAR_PARAMETERS,
-                                          ERROR_VECTOR_PARAMETERS)
+    from ..coil_model import CoilErrors, ERROR_SCALAR_PARAMETERS, ERROR_VECTOR_PARAMETERS
 
     try:
         loaded = yaml.safe_load(path.read_text())
@@ -197,7 +198,7 @@ def load_coil_config(path: pathlib.Path) -> dict:
 def validate(args: argparse.Namespace) -> float:
     """Check the options; return the field modulus [T] (orsted: the constant reference)."""
     if args.scenario == 'orbit':
-        from .session_orbit import validate as validate_orbit
+        from .orbit import validate as validate_orbit
 
         validate_orbit(args)
         return 0.0
@@ -205,11 +206,11 @@ def validate(args: argparse.Namespace) -> float:
         raise MagcalError('--days, --tle, --window, --orbit-param and --bag belong to '
                           '--scenario orbit')
     if args.scenario == 'tumble':
-        from .session_tumble import validate as validate_tumble
+        from .tumble import validate as validate_tumble
 
         validate_tumble(args)
     elif args.scenario == 'drone':
-        from .session_drone import validate as validate_drone
+        from .drone import validate as validate_drone
 
         validate_drone(args)
     elif args.duration is not None:
@@ -254,7 +255,7 @@ def validate(args: argparse.Namespace) -> float:
     if not out_dir.is_dir():
         raise MagcalError(f'--out {args.out}: directory {out_dir} does not exist')
     if args.report is not None:
-        from ..report import check_output_dir
+        from magcal_node.report import check_output_dir
 
         check_output_dir(args.report)   # refuse a bad --report before the session runs
     return field

@@ -40,9 +40,10 @@ import sys
 import tempfile
 import time
 
-from ..calibration.errors import MagcalError
-from .ros_graph import GraphError, NodeProcess, ros_args, terminate_as_interrupt
-from .session_site import parse_site_and_date, site_parameters
+from magcal_node.calibration.errors import MagcalError
+from magcal_node.cli.ros_graph import GraphError, NodeProcess, ros_args, terminate_as_interrupt
+
+from .site import parse_site_and_date, site_parameters
 
 #: Sim seconds per wall second of the drone unless --speed says otherwise.
 DRONE_SPEED = 4.0
@@ -84,8 +85,8 @@ def error_budget(exact: bool = False) -> tuple[float, float]:
     """
     import math
 
-    from helmholtz_sim.drone_motion import DroneConfig
-    from helmholtz_sim.geomagnetic import SITE_PARAMETERS
+    from ..drone_motion import DroneConfig
+    from ..geomagnetic import SITE_PARAMETERS
 
     c = DroneConfig()
     attitude = math.sqrt(sum(n * n for n in c.ahrs_noise_deg) / 3.0)
@@ -103,7 +104,7 @@ def bias_budget(exact: bool = False) -> tuple[tuple[float, float, float], float]
     The world frame of the drone's (helmholtz_sim.drone_motion: tilt about east and north,
     heading about up), which the fit's bias is stated in; ``exact``: none.
     """
-    from helmholtz_sim.drone_motion import DroneConfig
+    from ..drone_motion import DroneConfig
 
     c = DroneConfig()
     return ((0.0, 0.0, 0.0) if exact else tuple(c.ahrs_bias_deg)), float(c.ahrs_bias_time_s)
@@ -169,7 +170,7 @@ def start_stamp(args: argparse.Namespace) -> float:
     """
     import datetime
 
-    from helmholtz_sim.geomagnetic import SITE_PARAMETERS
+    from ..geomagnetic import SITE_PARAMETERS
 
     date = args.date_value or datetime.datetime.now(datetime.timezone.utc).date()
     midnight = datetime.datetime(date.year, date.month, date.day,
@@ -237,7 +238,7 @@ def run(args: argparse.Namespace, domain: int) -> int:
     try:
         with terminate_as_interrupt():
             if args.record is not None:
-                from .record import RecorderProcess
+                from magcal_node.cli.record import RecorderProcess
 
                 recorder = RecorderProcess(args.record, recorded_topics(), log_dir)
             drone = NodeProcess('drone', 'helmholtz_sim', 'drone',
@@ -297,7 +298,7 @@ def _held_readings(wait_s: float, readings: int) -> None:
     """Wait (at most ``wait_s``) until the calibration node's status counts ``readings``."""
     from magcal_msgs.msg import CalibrationStatus
 
-    from .ros_graph import client_node, spin_for
+    from magcal_node.cli.ros_graph import client_node, spin_for
 
     latest = {}
     with client_node('magcal_session_drone') as node:

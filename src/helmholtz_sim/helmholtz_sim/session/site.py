@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from ..calibration.errors import MagcalError
+from magcal_node.calibration.errors import MagcalError
 
 
 def parse_site_and_date(args: argparse.Namespace) -> None:
@@ -13,7 +13,7 @@ def parse_site_and_date(args: argparse.Namespace) -> None:
     No ``--site``: the default site; no ``--date``: None (today's, where the nodes need one).
     A bad value is a MagcalError naming both options.
     """
-    from ..field.geomagnetic import DEFAULT_SITE, parse_date, parse_site
+    from magcal_node.field.geomagnetic import DEFAULT_SITE, parse_date, parse_site
 
     try:
         args.site_value = parse_site(args.site) if args.site else DEFAULT_SITE

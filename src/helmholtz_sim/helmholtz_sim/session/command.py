@@ -11,9 +11,15 @@ constant reference; ``--field 50.1uT``: that constant). All run on simulated tim
 shows the progress, waits for the sequence to finish and the node's automatic fit, asks the
 node for its coefficients through ``~/get_calibration``, has the node save the YAML file, and
 prints a summary (or ``--json``). Exit status 0 exactly when the fit succeeded.
-``--scenario tumble`` (:mod:`.session_tumble`) starts only a robot turned by hand and runs
-``magcal calibrate`` against it; ``--scenario drone`` (:mod:`.session_drone`) a multirotor in
-flight, and ``magcal calibrate --attitude --current`` against it.
+``--scenario tumble`` (:mod:`.tumble`) starts only a robot turned by hand and runs
+``magcal calibrate`` against it; ``--scenario drone`` (:mod:`.drone`) a multirotor in
+flight, and ``magcal calibrate --attitude --current`` against it; ``--scenario orbit``
+(:mod:`.orbit`) a satellite for a day.
+
+The ``session`` subcommand of the ``magcal`` command line comes with helmholtz_sim, the
+simulated lab: this module is its entry point in the ``magcal.commands`` group (setup.py),
+with the contract of magcal_node's own subcommands (``HELP``, ``add_arguments(parser)``,
+``run(args) -> int``).
 """
 
 from __future__ import annotations
@@ -29,16 +35,18 @@ import time
 
 import numpy as np
 
-from ..calibration import format_summary
-from ..calibration.errors import MagcalError
-from ..ingest.certificate_file import budget_outputs
-from ..display.coverage_map import coverage_map_text
-from .ros_graph import (call_service, client_node, deferred_interrupts, GraphError, Link,
-                        NodeProcess, ros_args, service_available, spin_for, spin_until,
-                        stop_all, wait_for_links, wait_for_readings)
-from .session_scenarios import (add_arguments, COIL_DWELL_S, COIL_SETTLE_S,  # noqa: F401
-                                NODES, ORSTED_NODES, validate)
-from .session_site import site_parameters
+from magcal_node.calibration import format_summary
+from magcal_node.calibration.errors import MagcalError
+from magcal_node.cli.ros_graph import (call_service, client_node, deferred_interrupts,
+                                       GraphError, Link, NodeProcess, nodes_on_domain,
+                                       ros_args, service_available, spin_for, spin_until,
+                                       stop_all, wait_for_links, wait_for_readings)
+from magcal_node.display.coverage_map import coverage_map_text
+from magcal_node.ingest.certificate_file import budget_outputs
+
+from .scenarios import (add_arguments, COIL_DWELL_S, COIL_SETTLE_S,  # noqa: F401
+                        NODES, ORSTED_NODES, validate)
+from .site import site_parameters
 
 HELP = ('run a simulated calibration session: a Helmholtz coil, or the Orsted scalar '
         'calibration on a rotating platform (--scenario orsted)')
@@ -99,7 +107,7 @@ class _Session:
     def start_nodes(self) -> None:
         args = self.args
         if args.record is not None:
-            from .record import SESSION_TOPICS, RecorderProcess
+            from magcal_node.cli.record import SESSION_TOPICS, RecorderProcess
             topics = SESSION_TOPICS
             if args.scenario == 'orsted':
                 # The scalar reference is what an Ørsted session is calibrated against.
@@ -209,9 +217,6 @@ class _Session:
                 self.recorder.stop()
 
 
-#: How long [s] a domain is watched for other participants before a session takes it.
-DOMAIN_CHECK_S = 1.5
-
 #: A session's step 0 (the coil's or the platform's) begins at this sim time [s] whenever
 #: the graph is up before it (its start then comes at least START_DELAY_S earlier), and sim
 #: time runs at SPEED_UNTIL_START until the start: so a session's timeline, and with the
@@ -249,16 +254,6 @@ def source_pacing(speed: float) -> dict:
             'max_ticks_per_wakeup': MAX_TICKS_PER_WAKEUP}
 
 
-def _nodes_on_domain(domain: int) -> list[str]:
-    """Return the names of the nodes already on ROS domain ``domain`` (watched briefly)."""
-    os.environ['ROS_DOMAIN_ID'] = str(domain)
-    with client_node('magcal_session_probe') as node:
-        spin_for(node, DOMAIN_CHECK_S)
-        names = node.get_node_names_and_namespaces()
-    return sorted(f'{ns.rstrip("/")}/{name}' for name, ns in names
-                  if name != 'magcal_session_probe')
-
-
 def _private_domain(requested: int | None, attempts: int = 5) -> int:
     """Return a ROS domain with no other nodes on it and put it in the environment.
 
@@ -267,7 +262,7 @@ def _private_domain(requested: int | None, attempts: int = 5) -> int:
     """
     for _ in range(attempts):
         domain = requested if requested is not None else random.randint(1, 101)
-        others = _nodes_on_domain(domain)
+        others = nodes_on_domain(domain)
         if not others:
             return domain
         if requested is not None:
@@ -282,17 +277,17 @@ def run(args: argparse.Namespace) -> int:
     field = validate(args)
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     if args.scenario == 'orbit':
-        from .session_orbit import run as run_orbit
+        from .orbit import run as run_orbit
 
         return run_orbit(args, None if args.bag and not args.replay
                          else _private_domain(args.domain_id))
     domain = _private_domain(args.domain_id)
     if args.scenario == 'tumble':
-        from .session_tumble import run as run_tumble
+        from .tumble import run as run_tumble
 
         return run_tumble(args, domain)
     if args.scenario == 'drone':
-        from .session_drone import run as run_drone
+        from .drone import run as run_drone
 
         return run_drone(args, domain)
     session = _Session(args, field)
@@ -315,7 +310,7 @@ def _session_samples(session: _Session):
     """Return the samples of a coil session's journal for the budget's drift line, or None."""
     if session.args.certificate is None or session.args.scenario != 'helmholtz':
         return None
-    from ..ingest import load_samples
+    from magcal_node.ingest import load_samples
 
     try:
         return load_samples(session.journal)
@@ -335,8 +330,8 @@ def _sequence_length(args: argparse.Namespace) -> float | None:
 
 def _write_report(journal: pathlib.Path, result, out: pathlib.Path) -> None:
     """Write the report of the session's samples (its journal) and its calibration."""
-    from .. import report
-    from ..ingest import load_samples
+    from magcal_node import report
+    from magcal_node.ingest import load_samples
 
     data = load_samples(journal)
     built = report.build_report(data, result, source=str(journal))
@@ -352,7 +347,7 @@ def _drive(session: _Session) -> int:
     from magcal_msgs.srv import GetCalibration, SaveCalibration
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
-    from ..ros.conversions import calibration_from_msg
+    from magcal_node.ros.conversions import calibration_from_msg
 
     args = session.args
     deadline = time.monotonic() + args.timeout

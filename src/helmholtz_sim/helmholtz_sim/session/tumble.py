@@ -27,9 +27,10 @@ import sys
 import tempfile
 import time
 
-from ..calibration.errors import MagcalError
-from .ros_graph import GraphError, NodeProcess, ros_args, terminate_as_interrupt
-from .session_site import parse_site_and_date, site_parameters
+from magcal_node.calibration.errors import MagcalError
+from magcal_node.cli.ros_graph import GraphError, NodeProcess, ros_args, terminate_as_interrupt
+
+from .site import parse_site_and_date, site_parameters
 
 #: Sim seconds per wall second of the robot unless --speed says otherwise (100 Hz: 500/s).
 TUMBLE_SPEED = 5.0
