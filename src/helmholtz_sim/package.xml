@@ -31,6 +31,9 @@
   <exec_depend>python3-yaml</exec_depend>
   <!-- orbit_model.py: the orbit from a TLE (PyPI sgp4; rosdep python3-sgp4-pip). -->
   <exec_depend>python3-sgp4-pip</exec_depend>
+  <!-- launch/calibration.launch.py -->
+  <exec_depend>launch</exec_depend>
+  <exec_depend>launch_ros</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
   <!-- test_flake8.py, test_pep257.py: ament's lint style (99 columns, pep257, single quotes) -->

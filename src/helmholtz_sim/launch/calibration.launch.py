@@ -1,6 +1,6 @@
 """The coil session's graph: helmholtz_coil, magnetometer_driver and calibration_node.
 
-    ros2 launch magcal_node calibration.launch.py namespace:=mag0 backend:=sim \
+    ros2 launch helmholtz_sim calibration.launch.py namespace:=mag0 backend:=sim \
         sensor_config:=/path/to/sensor.yaml
 
 Every node runs in ``namespace`` (its topics and services are relative), with the installed
@@ -8,7 +8,8 @@ params files of ``config/`` and the arguments on top. The coil publishes ``/cloc
 driver stamps its readings with that sim time. Then start the sequence with
 ``ros2 service call /<namespace>/helmholtz_coil/start std_srvs/srv/Trigger``.
 Written for a ROS 2 Jazzy install; ``launch`` is not installable in this workspace, so this
-file is checked as text (tests/test_launch_files.py), not run.
+file is checked as text (test/test_launch_files.py), not run. It is helmholtz_sim's, not
+magcal_node's: it starts the simulated coil, and magcal_node depends on nothing of the lab.
 """
 
 from launch import LaunchDescription
