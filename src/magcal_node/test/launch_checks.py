@@ -6,7 +6,8 @@ package; every ``PathJoinSubstitution([FindPackageShare(P), 'config', F])`` an i
 config file of P whose parameters the node declares; every key of a parameter dict a
 parameter the node declares (asked of the node itself, built in this process); every
 ``LaunchConfiguration`` a declared launch argument. helmholtz_sim's tests load this module
-from here (``sys.path``), as they depend on magcal_node; magcal_node's never name the lab.
+from here (``sys.path``), as they depend on magcal_node; magcal_node's own test names only
+magcal_node's nodes.
 """
 
 from __future__ import annotations
