@@ -15,6 +15,7 @@ setup(
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
         ('share/' + package_name + '/config', glob('config/*.yaml')),
+        ('share/' + package_name + '/launch', glob('launch/*.launch.py')),
     ],
     install_requires=['setuptools'],
     zip_safe=True,
@@ -32,6 +33,10 @@ setup(
             'scalar_reference = helmholtz_sim.scalar_reference:main',
             'tumbling_robot = helmholtz_sim.tumbling_robot:main',
             'drone = helmholtz_sim.drone:main',
+        ],
+        # `magcal session`: a subcommand of magcal_node's command line, which finds it here.
+        'magcal.commands': [
+            'session = helmholtz_sim.session.command',
         ],
     },
 )
