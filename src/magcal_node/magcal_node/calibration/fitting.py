@@ -183,6 +183,41 @@ def _mean_square(values: np.ndarray) -> float:
     return float((values * values).sum() / values.size)
 
 
+def _modulus_figures(cal: np.ndarray, f, cells: bool):
+    """Return ((sum (|c| - F)^2, sum (|c|^2 - F^2)^2) [T^2, T^4], cells or None) of rows.
+
+    ``cells``: also the direction cells of the rows (from the same moduli).
+    """
+    c0, c1, c2 = cal[:, 0], cal[:, 1], cal[:, 2]
+    modulus2 = c0 * c0 + c1 * c1 + c2 * c2
+    mod = np.sqrt(modulus2)
+    resid = mod - f
+    sum_r = float((resid * resid).sum()) if resid.size else math.nan  # (_mean_square's)
+    out = direction_cells_of(cal, mod) if cells else None
+    e = modulus2 - f * f
+    return (sum_r, float(np.dot(e, e))), out
+
+
+#: Beyond this many accepted samples the residual figures are summed in blocks of it.
+FIGURE_BLOCK = 32768
+
+
+def _modulus_sums(cal: np.ndarray, f, cells: bool):
+    """Return :func:`_modulus_figures` summed over blocks (temporaries in the CPU cache)."""
+    n = cal.shape[0]
+    sum_r = sum_e = 0.0
+    out = np.empty(n, dtype=np.intp) if cells else None
+    per_sample = np.ndim(f) > 0
+    for lo in range(0, n, FIGURE_BLOCK):
+        hi = min(lo + FIGURE_BLOCK, n)
+        (r, e), c = _modulus_figures(cal[lo:hi], f[lo:hi] if per_sample else f, cells)
+        sum_r += r
+        sum_e += e
+        if cells:
+            out[lo:hi] = c
+    return (sum_r, sum_e), out
+
+
 def _assemble(ctx: FitContext, est: Estimate) -> CalibrationResult:
     """Return the one result of an estimate: residuals [T], noise floor, coverage, warnings.
 
@@ -205,16 +240,13 @@ def _assemble(ctx: FitContext, est: Estimate) -> CalibrationResult:
             sig2 = sigma_eq2(cal, np.sqrt(np.einsum('ij,ij->i', ref, ref)))
         else:
             f = ctx.field if all_in else ctx.field[accepted]
-            c0, c1, c2 = cal[:, 0], cal[:, 1], cal[:, 2]
-            modulus2 = c0 * c0 + c1 * c1 + c2 * c2
-            mod = np.sqrt(modulus2)
-            residual_rms = math.sqrt(_mean_square(mod - f))
-            if all_in and directions is None and est.coverage is None:
-                # the coverage's direction cells from the same moduli (calibrated = cal)
-                cov_cells = direction_cells_of(calibrated, mod)
-            mod = None
-            e = modulus2 - f * f
-            sig2 = float(np.sqrt(np.dot(e, e) / max(n_acc - 1, 1)))
+            cells = all_in and directions is None and est.coverage is None
+            if n_acc > FIGURE_BLOCK:
+                sums, cov_cells = _modulus_sums(cal, f, cells)
+            else:
+                sums, cov_cells = _modulus_figures(cal, f, cells)
+            residual_rms = math.sqrt(sums[0] / n_acc) if n_acc else math.nan
+            sig2 = float(np.sqrt(sums[1] / max(n_acc - 1, 1)))
         if directions is None:
             directions = calibrated
     if math.isfinite(sigma_raw) and calibrated is not None:

@@ -175,42 +175,49 @@ def scalar_linear_residual(p: NDArray[np.float64], raw: NDArray[np.float64],
     g = np.empty(n)
     field_arr = np.asarray(field, dtype=float)
     per_sample = field_arr.ndim > 0
+    work = np.empty((10, min(BLOCK, n)))
     for lo in range(0, n, BLOCK):
         hi = min(lo + BLOCK, n)
         _scalar_linear_block(m, rows[:, lo:hi], field_arr[lo:hi] if per_sample else field_arr,
                              modulus[lo:hi], g[lo:hi],
-                             None if jac is None else jac[:, lo:hi])
+                             None if jac is None else jac[:, lo:hi], work)
     return modulus, None if jac is None else jac.T, g
 
 
-def _scalar_linear_block(m, rows, field, modulus, g, jac) -> None:
-    """Fill modulus (the residual), g and, unless None, jac (9, B) for one block of rows."""
-    d = rows - m[6:9, None]
+def _scalar_linear_block(m, rows, field, modulus, g, jac, work=None) -> None:
+    """Fill modulus (the residual), g and, unless None, jac (9, B) for one block of rows.
+
+    ``work``: scratch of (10, >= B) for every temporary (reused across blocks, it costs no
+    fresh memory pages); the operations and their order are those of the plain expressions.
+    """
+    b = rows.shape[1]
+    work = np.empty((10, b)) if work is None else work
+    d, y, t = work[0:3, :b], work[3:6, :b], work[9, :b]
+    rr = work[6:9, :b] if jac is None else jac[6:9]   # M^T u
+    np.subtract(rows, m[6:9, None], out=d)
     d0, d1, d2 = d
-    y = np.empty_like(d)
     y0, y1, y2 = y
+    r0, r1, r2 = rr
     np.multiply(d0, m[0], out=y0)
-    y0 += m[1] * d1
-    y0 += m[2] * d2
+    y0 += np.multiply(d1, m[1], out=t)
+    y0 += np.multiply(d2, m[2], out=t)
     np.multiply(d1, m[3], out=y1)
-    y1 += m[4] * d2
+    y1 += np.multiply(d2, m[4], out=t)
     np.multiply(d2, m[5], out=y2)
     np.multiply(y0, y0, out=modulus)
-    modulus += y1 * y1
-    modulus += y2 * y2
+    modulus += np.multiply(y1, y1, out=t)
+    modulus += np.multiply(y2, y2, out=t)
     np.sqrt(modulus, out=modulus)
-    y *= 1.0 / modulus                     # y now holds the unit direction u
-    rr = np.empty_like(d)                  # M^T u
-    r0, r1, r2 = rr
+    y *= np.divide(1.0, modulus, out=t)    # y now holds the unit direction u
     np.multiply(y0, m[0], out=r0)
     np.multiply(y0, m[1], out=r1)
-    r1 += m[3] * y1
+    r1 += np.multiply(y1, m[3], out=t)
     np.multiply(y0, m[2], out=r2)
-    r2 += m[4] * y1
-    r2 += m[5] * y2
+    r2 += np.multiply(y1, m[4], out=t)
+    r2 += np.multiply(y2, m[5], out=t)
     np.multiply(r0, r0, out=g)
-    g += r1 * r1
-    g += r2 * r2
+    g += np.multiply(r1, r1, out=t)
+    g += np.multiply(r2, r2, out=t)
     np.sqrt(g, out=g)
     modulus -= field
     if jac is None:
@@ -218,7 +225,7 @@ def _scalar_linear_block(m, rows, field, modulus, g, jac) -> None:
     np.multiply(y0, d, out=jac[0:3])
     np.multiply(y1, d[1:3], out=jac[3:5])
     np.multiply(y2, d2, out=jac[5])
-    np.negative(rr, out=jac[6:9])
+    np.negative(rr, out=rr)
 
 
 def scalar_linear_normal(p: NDArray[np.float64], rows: NDArray[np.float64],
@@ -237,23 +244,26 @@ def scalar_linear_normal(p: NDArray[np.float64], rows: NDArray[np.float64],
     m = np.asarray(p, dtype=float)
     n = rows.shape[1]
     r, g = np.empty(n), np.empty(n)
-    jac = np.empty((9, min(SWEEP_BLOCK, n)))
-    w = np.empty(jac.shape[1])
-    hessian, grad = np.zeros((9, 9)), np.zeros(9)
     field_arr = np.asarray(field, dtype=float)
-    per_field = field_arr.ndim > 0
     base_arr, rel_arr = np.asarray(base, dtype=float), np.asarray(rel, dtype=float)
+    unit_rel = rel_arr.ndim == 0 and float(rel_arr) == 1.0
+    jac = np.empty((9, min(SWEEP_BLOCK, n)))
+    w, work, jw_all = np.empty(jac.shape[1]), np.empty((10, jac.shape[1])), np.empty(jac.shape)
+    hessian, grad = np.zeros((9, 9)), np.zeros(9)
     for lo in range(0, n, SWEEP_BLOCK):
         hi = min(lo + SWEEP_BLOCK, n)
         k = hi - lo
         block = jac[:, :k]
-        _scalar_linear_block(m, rows[:, lo:hi], field_arr[lo:hi] if per_field else field_arr,
-                             r[lo:hi], g[lo:hi], block)
+        _scalar_linear_block(m, rows[:, lo:hi], field_arr[lo:hi] if field_arr.ndim
+                             else field_arr, r[lo:hi], g[lo:hi], block, work)
         u = w[:k]
-        np.multiply(g[lo:hi], rel_arr[lo:hi] if rel_arr.ndim else rel_arr, out=u)
-        np.square(u, out=u)
+        if unit_rel:                       # (a product with 1.0 is the same number)
+            np.square(g[lo:hi], out=u)
+        else:
+            np.multiply(g[lo:hi], rel_arr[lo:hi] if rel_arr.ndim else rel_arr, out=u)
+            np.square(u, out=u)
         np.divide(base_arr[lo:hi] if base_arr.ndim else base_arr, u, out=u)
-        jw = block * u
+        jw = np.multiply(block, u, out=jw_all[:, :k])
         hessian += jw @ block.T
         grad += jw @ r[lo:hi]
     return r, g, hessian, grad
@@ -291,12 +301,13 @@ class BlockScalarJacobian:
         per_sample = self.field.ndim > 0
         jac = np.empty((9, min(BLOCK, n)))
         modulus, g = np.empty(jac.shape[1]), np.empty(jac.shape[1])
+        work = np.empty((10, jac.shape[1]))
         for lo in range(0, n, BLOCK):
             hi = min(lo + BLOCK, n)
             k = hi - lo
             _scalar_linear_block(self.m, self.rows[:, lo:hi],
                                  self.field[lo:hi] if per_sample else self.field,
-                                 modulus[:k], g[:k], jac[:, :k])
+                                 modulus[:k], g[:k], jac[:, :k], work)
             yield lo, hi, jac[:, :k]
 
     def normal(self, weights: NDArray[np.float64], r: Optional[NDArray[np.float64]] = None):

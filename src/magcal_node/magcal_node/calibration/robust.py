@@ -147,13 +147,7 @@ def direction_cells(directions: NDArray[np.float64]) -> NDArray[np.intp]:
 
     Six bands uniform in z (equal area on the sphere) times eight azimuth sectors.
     """
-    n = directions.shape[0]
-    if n <= CELL_BLOCK:
-        return _cells(directions)
-    cells = np.empty(n, dtype=np.intp)
-    for lo in range(0, n, CELL_BLOCK):
-        cells[lo:lo + CELL_BLOCK] = _cells(directions[lo:lo + CELL_BLOCK])
-    return cells
+    return _blocked_cells(directions, None)
 
 
 def direction_cells_of(directions: NDArray[np.float64],
@@ -163,24 +157,34 @@ def direction_cells_of(directions: NDArray[np.float64],
     ``modulus`` must be ``np.sqrt(x * x + y * y + z * z)`` of the directions, evaluated in that
     order (as a caller that has it, e.g. a result's residual figures, computed it).
     """
+    return _blocked_cells(directions, modulus)
+
+
+def _blocked_cells(directions, modulus) -> NDArray[np.intp]:
+    """Return the cells in blocks of :data:`CELL_BLOCK`, every temporary in one workspace."""
     n = directions.shape[0]
-    if n <= CELL_BLOCK:
-        return _cells(directions, modulus)
     cells = np.empty(n, dtype=np.intp)
+    k = min(n, CELL_BLOCK)
+    work = (np.empty(k), np.empty(k), np.empty(k, dtype=np.intp))
     for lo in range(0, n, CELL_BLOCK):
-        cells[lo:lo + CELL_BLOCK] = _cells(directions[lo:lo + CELL_BLOCK],
-                                           modulus[lo:lo + CELL_BLOCK])
+        hi = min(lo + CELL_BLOCK, n)
+        _cells(directions[lo:hi], None if modulus is None else modulus[lo:hi],
+               cells[lo:hi], work)
     return cells
 
 
-def _cells(directions: NDArray[np.float64],
-           modulus: Optional[NDArray[np.float64]] = None) -> NDArray[np.intp]:
-    # the expressions of the equal-area grid, evaluated in place (the same values)
+def _cells(directions, modulus, band, work) -> None:
+    """Write the cells of a block of directions into ``band`` (intp), with scratch ``work``.
+
+    The expressions of the equal-area grid, evaluated in place (the same values).
+    """
+    b = directions.shape[0]
     x, y, z = directions[:, 0], directions[:, 1], directions[:, 2]
+    s, sector = work[1][:b], work[2][:b]
     if modulus is None:
-        c = x * x
-        c += y * y
-        c += z * z
+        c = np.multiply(x, x, out=work[0][:b])
+        c += np.multiply(y, y, out=s)
+        c += np.multiply(z, z, out=s)
         np.sqrt(c, out=c)
     else:
         c = modulus
@@ -191,16 +195,15 @@ def _cells(directions: NDArray[np.float64],
     np.minimum(c, 1.0, out=c)
     c += 1.0
     c *= 3.0
-    band = c.astype(np.intp)
+    np.copyto(band, c, casting='unsafe')   # c.astype(np.intp): truncation
     np.minimum(band, 5, out=band)
     np.arctan2(y, x, out=c)
     c += np.pi
     c *= 4.0 / np.pi
-    sector = c.astype(np.intp)
+    np.copyto(sector, c, casting='unsafe')
     np.minimum(sector, 7, out=sector)
     band *= 8
     band += sector
-    return band
 
 
 def coverage(directions: NDArray[np.float64]) -> float:

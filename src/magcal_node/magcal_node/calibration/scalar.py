@@ -60,8 +60,10 @@ def ellipsoid_start(raw: NDArray[np.float64], field: NDArray[np.float64],
     blocks = range(0, n, _QUADRIC_BLOCK)
     sum_sq = 0.0
     centred = None                         # one block: its centred rows, reused below
+    work = np.empty((3, min(n, _QUADRIC_BLOCK)))  # (no fresh memory pages per block)
     for lo in blocks:
-        d = rows[:, lo:lo + _QUADRIC_BLOCK] - centre[:, None]
+        d = np.subtract(rows[:, lo:lo + _QUADRIC_BLOCK], centre[:, None],
+                        out=_contiguous(work, n - lo))
         sum_sq += float(np.einsum('ij,ij->', d, d))
         if n <= _QUADRIC_BLOCK:
             centred = d
@@ -71,12 +73,15 @@ def ellipsoid_start(raw: NDArray[np.float64], field: NDArray[np.float64],
     sum_w = 0.0
     sum_wf2 = 0.0
     design = np.empty((k, min(n, _QUADRIC_BLOCK)))
+    unit_f2 = np.ones(design.shape[1]) if f_min == f_max else None
     for lo in blocks:
         # one block of centred, scaled samples as contiguous (3, B) rows, in the CPU cache
-        x = rows[:, lo:lo + _QUADRIC_BLOCK] - centre[:, None] if centred is None else centred
+        x = centred if centred is not None else np.subtract(
+            rows[:, lo:lo + _QUADRIC_BLOCK], centre[:, None], out=_contiguous(work, n - lo))
         x /= scale
         b = x.shape[1]
-        f2 = (field[lo:lo + _QUADRIC_BLOCK] / f0) ** 2
+        # one modulus: every (F / f0)^2 is exactly 1
+        f2 = unit_f2[:b] if unit_f2 is not None else (field[lo:lo + _QUADRIC_BLOCK] / f0) ** 2
         dsg = design[:, :b]
         np.multiply(x, x, out=dsg[0:3])         # (element-wise: the same values as row by row)
         np.multiply(x[0], x[1:3], out=dsg[3:5])
@@ -89,7 +94,7 @@ def ellipsoid_start(raw: NDArray[np.float64], field: NDArray[np.float64],
             gram += dsg @ dsg.T
             rhs += dsg @ f2
             sum_w += float(b)
-            sum_wf2 += float(f2.sum())
+            sum_wf2 += float(b) if unit_f2 is not None else float(f2.sum())
         else:
             w = w_all[lo:lo + _QUADRIC_BLOCK]
             dw = dsg * w
@@ -120,6 +125,15 @@ def ellipsoid_start(raw: NDArray[np.float64], field: NDArray[np.float64],
     except np.linalg.LinAlgError:
         return None
     return upper * (f0 / scale), centre + scale * centre_n
+
+
+def _contiguous(work: NDArray[np.float64], left: int) -> NDArray[np.float64]:
+    """Return ``work`` for a whole block, else a fresh contiguous (3, left) array.
+
+    (A view of part of ``work`` is strided: numpy's reductions and BLAS would take its
+    elements in another order.)
+    """
+    return work if left >= work.shape[1] else np.empty((3, left))
 
 
 def _per_sample(field, n: int) -> NDArray[np.float64]:
@@ -349,7 +363,8 @@ def fit_scalar(ctx: FitContext) -> Estimate:
         flip2 = np.outer(sign, sign)
         cov = None if outcome.covariance is None else outcome.covariance * flip2
         fisher_unit = outcome.fisher_unit * flip2
-    accepted = outcome.weights > 0.0
+    accepted = (np.ones(d.n_samples, dtype=bool) if outcome.unit_weights
+                else outcome.weights > 0.0)
     scales = obs.linear_scales(matrix, ctx.field_value, index)
     unit_sq = outcome.gain * outcome.gain if ones_rel else (rel * outcome.gain) ** 2
     np.divide(accepted, unit_sq, out=unit_sq)  # accepted / (rel g)^2, in place
@@ -363,7 +378,7 @@ def fit_scalar(ctx: FitContext) -> Estimate:
         null, obs.linear12_candidates(matrix, scales, index)) if null.shape[1] else []
     noise = ctx.absolute_noise if ctx.absolute_noise is not None else outcome.sigma
     if (cov is not None and prior_weight is None and base is None and ctx.absolute_noise is None
-            and np.all(outcome.weights == 1.0)):
+            and (outcome.unit_weights or np.all(outcome.weights == 1.0))):
         # Unit weights at the estimated noise: the sandwich collapses to the inverse of the
         # Fisher information the bound inverts, so the bound is the covariance's diagonal.
         crlb = std_of(cov, 9)
@@ -405,7 +420,9 @@ def rows_calibrated(raw_t, matrix, offset) -> NDArray[np.float64]:
     if n <= _QUADRIC_BLOCK:
         return matrix @ (raw_t - offset[:, None])
     out = np.empty((3, n))
+    work = np.empty((3, _QUADRIC_BLOCK))   # (no fresh memory pages per block)
     for lo in range(0, n, _QUADRIC_BLOCK):
-        np.matmul(matrix, raw_t[:, lo:lo + _QUADRIC_BLOCK] - offset[:, None],
-                  out=out[:, lo:lo + _QUADRIC_BLOCK])
+        hi = min(lo + _QUADRIC_BLOCK, n)
+        np.matmul(matrix, np.subtract(raw_t[:, lo:hi], offset[:, None],
+                                      out=_contiguous(work, hi - lo)), out=out[:, lo:hi])
     return out

@@ -57,6 +57,8 @@ class SolveOutcome:
     scale: float
     #: ``resid / (gain * relative_std)``, the residuals in units of the noise level.
     normalized: Optional[NDArray[np.float64]] = None
+    #: True when every element of ``weights`` is known to be 1.0 (no sample down-weighted).
+    unit_weights: bool = False
 
     @property
     def converged(self) -> bool:
@@ -205,8 +207,16 @@ def robust_gauss_newton(fun: Residual, m0: NDArray[np.float64], *,
         else:
             z = gain * rel
             np.divide(r, z, out=z)
-        sigma_now = noise_std if noise_std is not None else _estimate(
-            z, None if weights_one else weights, dof_p)
+        # lean: the fused sweep's normal equations at unit weights, so that the cost is
+        # sum z^2 / sigma^2 and the weights ``wd`` are never formed (same sums up to rounding)
+        lean = (weights_one and plain_base and plain_rel and n > dof_p
+                and getattr(jac, 'unit_normal', None) is not None)
+        zz = float(np.dot(z, z)) if lean else math.nan
+        if noise_std is not None:
+            sigma_now = noise_std
+        else:                              # (_estimate's sum and division when lean)
+            sigma_now = (float(np.sqrt(zz / (n - dof_p))) if lean
+                         else _estimate(z, None if weights_one else weights, dof_p))
         sigma_now = floor.max(sigma_now)
         if not sigma_now > 0.0:
             sigma_now = 1.0
@@ -228,19 +238,24 @@ def robust_gauss_newton(fun: Residual, m0: NDArray[np.float64], *,
             robust_w = weights if weights_one else np.ones(n)  # (ones: the same values)
         weights = robust_w
         weights_one = not huber and inliers is None
-        if plain_rel:
-            noise_r = gain * sigma_now
+        # (the floor 1e-300 of the noise g sigma cannot bind: the lean cost is the same sum)
+        lean = lean and weights_one and float(gain.min()) * sigma_now >= 1e-300
+        if lean:
+            wd = None
         else:
-            noise_r = gain * rel
-            noise_r *= sigma_now
-        np.maximum(noise_r, 1e-300, out=noise_r)
-        np.square(noise_r, out=noise_r)
-        if plain_base and weights_one:
-            wd = np.divide(1.0, noise_r, out=noise_r)
-        else:
-            wd = base * robust_w
-            wd /= noise_r
-        del noise_r
+            if plain_rel:
+                noise_r = gain * sigma_now
+            else:
+                noise_r = gain * rel
+                noise_r *= sigma_now
+            np.maximum(noise_r, 1e-300, out=noise_r)
+            np.square(noise_r, out=noise_r)
+            if plain_base and weights_one:
+                wd = np.divide(1.0, noise_r, out=noise_r)
+            else:
+                wd = base * robust_w
+                wd /= noise_r
+            del noise_r
         fused = _fused_normal(jac, robust_w, sigma_now, base, rel, gain, r, weights_one)
         if fused is None and scratch is None and isinstance(jac, np.ndarray):
             scratch = np.empty_like(jac)
@@ -248,7 +263,7 @@ def robust_gauss_newton(fun: Residual, m0: NDArray[np.float64], *,
                                                                          out=scratch)
         sigma_h, current = sigma_now, True
         # the weighted sums of squares without an N-sized temporary
-        cost = float(np.einsum('i,i,i->', wd, r, r))
+        cost = zz / (sigma_now * sigma_now) if lean else float(np.einsum('i,i,i->', wd, r, r))
         if has_prior:
             hessian = data_h + prior_diag
             grad = data_g + prior_w * (m - prior_m)
@@ -281,7 +296,12 @@ def robust_gauss_newton(fun: Residual, m0: NDArray[np.float64], *,
             trial = m + step
             r_t = fun(trial, False)[0]
             # a non-finite residual makes the sum non-finite: the trial is refused
-            cost_t = float(np.einsum('i,i,i->', wd, r_t, r_t))
+            if lean:
+                z_t = r_t / gain           # (r_t may be cached by fun: not written)
+                cost_t = float(np.dot(z_t, z_t)) / (sigma_now * sigma_now)
+                del z_t
+            else:
+                cost_t = float(np.einsum('i,i,i->', wd, r_t, r_t))
             if has_prior:
                 cost_t += float(np.dot(prior_w, (trial - prior_m) ** 2))
             if not math.isfinite(cost_t):
@@ -343,7 +363,7 @@ def robust_gauss_newton(fun: Residual, m0: NDArray[np.float64], *,
     return SolveOutcome(m=m, status=status, message=message, iterations=iterations,
                         resid=r, jac=jac, gain=gain, weights=weights, hessian=hessian,
                         fisher_unit=fisher_unit, covariance=covariance, sigma=sigma,
-                        scale=scale, normalized=z)
+                        scale=scale, normalized=z, unit_weights=weights_one)
 
 
 #: Rows per block when accumulating the normal equations of a large problem.
