@@ -334,12 +334,29 @@ def fit_scalar(ctx: FitContext) -> Estimate:
             finite = dense.all_finite(g) and dense.all_finite(np.asarray(m, dtype=float))
             return r, BlockScalarJacobian(m, raw_t, field, finite), g
     else:
+        # a trial point is evaluated with its Jacobian, into the buffer the solver does not
+        # hold, so that its acceptance (the same point asked again) costs no evaluation
+        buffers, held, trial = [buffer, None], [0], {}
+
         def residual(m, jac):
+            key = np.asarray(m, dtype=float).tobytes()
             if first:
                 cached = first.popitem()   # valid once: later evaluations reuse the buffer
-                if jac and cached[0] == np.asarray(m, dtype=float).tobytes():
+                if jac and cached[0] == key:
                     return cached[1]
-            return scalar_linear_residual(m, raw_t, field, jac, transposed=True, out=buffer)
+            if trial:
+                cached_key, (cached, index) = trial.popitem()
+                if jac and cached_key == key:
+                    held[0] = index        # that buffer now holds the solver's Jacobian
+                    return cached
+            index = held[0] if jac else 1 - held[0]
+            if buffers[index] is None:
+                buffers[index] = np.empty((9, d.n_samples))
+            out = scalar_linear_residual(m, raw_t, field, True, transposed=True,
+                                         out=buffers[index])
+            if not jac:
+                trial[key] = (out, index)
+            return out
     outcome = robust_gauss_newton(
         ctx.with_reference_noise(residual), m0,
         relative_std=None if d.raw_std is None else rel, noise_std=ctx.absolute_noise,
@@ -347,7 +364,7 @@ def fit_scalar(ctx: FitContext) -> Estimate:
         prior_weight=prior_weight, max_iterations=ctx.max_iterations,
         tolerance=ctx.tolerance, noise_floor=ctx.lazy_rounding_floor())
     # the Jacobian (9 N numbers, the largest array of the fit) is not needed any more
-    residual = buffer = j0 = first = None
+    residual = buffer = buffers = j0 = first = None
     outcome.jac = outcome.normalized = None
     m = outcome.m
     matrix, offset = linear_from_parameters(m, names)
