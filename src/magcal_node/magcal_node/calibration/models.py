@@ -171,11 +171,9 @@ def scalar_linear_residual(p: NDArray[np.float64], raw: NDArray[np.float64],
     m = np.asarray(p, dtype=float)
     n = rows.shape[1]
     jac = (np.empty((9, n)) if out is None else out) if jacobian else None
-    modulus = np.empty(n)
-    g = np.empty(n)
+    modulus, g, work = np.empty(n), np.empty(n), np.empty((10, min(BLOCK, n)))
     field_arr = np.asarray(field, dtype=float)
     per_sample = field_arr.ndim > 0
-    work = np.empty((10, min(BLOCK, n)))
     for lo in range(0, n, BLOCK):
         hi = min(lo + BLOCK, n)
         _scalar_linear_block(m, rows[:, lo:hi], field_arr[lo:hi] if per_sample else field_arr,
@@ -195,9 +193,7 @@ def _scalar_linear_block(m, rows, field, modulus, g, jac, work=None) -> None:
     d, y, t = work[0:3, :b], work[3:6, :b], work[9, :b]
     rr = work[6:9, :b] if jac is None else jac[6:9]   # M^T u
     np.subtract(rows, m[6:9, None], out=d)
-    d0, d1, d2 = d
-    y0, y1, y2 = y
-    r0, r1, r2 = rr
+    (d0, d1, d2), (y0, y1, y2), (r0, r1, r2) = d, y, rr
     np.multiply(d0, m[0], out=y0)
     y0 += np.multiply(d1, m[1], out=t)
     y0 += np.multiply(d2, m[2], out=t)
@@ -257,11 +253,8 @@ def scalar_linear_normal(p: NDArray[np.float64], rows: NDArray[np.float64],
         _scalar_linear_block(m, rows[:, lo:hi], field_arr[lo:hi] if field_arr.ndim
                              else field_arr, r[lo:hi], g[lo:hi], block, work)
         u = w[:k]
-        if unit_rel:                       # (a product with 1.0 is the same number)
-            np.square(g[lo:hi], out=u)
-        else:
-            np.multiply(g[lo:hi], rel_arr[lo:hi] if rel_arr.ndim else rel_arr, out=u)
-            np.square(u, out=u)
+        np.square(g[lo:hi] if unit_rel else np.multiply(  # (a product with 1.0: the same)
+            g[lo:hi], rel_arr[lo:hi] if rel_arr.ndim else rel_arr, out=u), out=u)
         np.divide(base_arr[lo:hi] if base_arr.ndim else base_arr, u, out=u)
         jw = np.multiply(block, u, out=jw_all[:, :k])
         hessian += jw @ block.T
@@ -289,12 +282,9 @@ class BlockScalarJacobian:
         ``(J^T U J, J^T U r)`` at unit-noise weights if already accumulated in the residual's
         sweep (:func:`scalar_linear_normal`), which the solver then uses instead of a pass.
         """
-        self.m = np.asarray(p, dtype=float)
-        self.rows = rows
+        self.m, self.rows = np.asarray(p, dtype=float), rows
         self.field = np.asarray(field, dtype=float)
-        self.shape = (rows.shape[1], 9)
-        self.finite = bool(finite)
-        self.unit_normal = unit_normal
+        self.shape, self.finite, self.unit_normal = (rows.shape[1], 9), bool(finite), unit_normal
 
     def _blocks(self):
         n = self.shape[0]
@@ -498,11 +488,9 @@ def nonorthogonality_derivative(u: NDArray[np.float64]) -> list[NDArray[np.float
     u1, u2, u3 = u
     s2, s3 = np.sin(u2), np.sin(u3)
     root = np.sqrt(1.0 - s2 * s2 - s3 * s3)
-    d1 = np.zeros((3, 3))
+    d1, d2, d3 = np.zeros((3, 3)), np.zeros((3, 3)), np.zeros((3, 3))
     d1[1, 0], d1[1, 1] = -np.cos(u1), -np.sin(u1)
-    d2 = np.zeros((3, 3))
     d2[2, 0], d2[2, 2] = np.cos(u2), -s2 * np.cos(u2) / root
-    d3 = np.zeros((3, 3))
     d3[2, 1], d3[2, 2] = np.cos(u3), -s3 * np.cos(u3) / root
     return [d1, d2, d3]
 
@@ -597,10 +585,8 @@ def orsted_from_matrix(matrix: NDArray[np.float64], offset: NDArray[np.float64]
     lower = linalg.cholesky(linalg.inv(metric), lower=True)
     sens = np.linalg.norm(lower, axis=1)
     p_mat = lower / sens[:, None]
-    u1 = np.arcsin(np.clip(-p_mat[1, 0], -1, 1))
-    u2 = np.arcsin(np.clip(p_mat[2, 0], -1, 1))
-    u3 = np.arcsin(np.clip(p_mat[2, 1], -1, 1))
-    return np.concatenate([offset, sens, [u1, u2, u3]])
+    angles = np.arcsin(np.clip([-p_mat[1, 0], p_mat[2, 0], p_mat[2, 1]], -1, 1))  # u1, u2, u3
+    return np.concatenate([offset, sens, angles])
 
 
 def orsted_from_forward(forward: NDArray[np.float64], offset: NDArray[np.float64]
@@ -608,7 +594,5 @@ def orsted_from_forward(forward: NDArray[np.float64], offset: NDArray[np.float64
     """Return static orsted parameters from a forward matrix A (raw = A ref + b) ~ S P."""
     sens = np.linalg.norm(forward, axis=1)
     p_mat = forward / sens[:, None]
-    u1 = np.arcsin(np.clip(-p_mat[1, 0], -1, 1))
-    u2 = np.arcsin(np.clip(p_mat[2, 0], -1, 1))
-    u3 = np.arcsin(np.clip(p_mat[2, 1], -1, 1))
-    return np.concatenate([offset, sens, [u1, u2, u3]])
+    angles = np.arcsin(np.clip([-p_mat[1, 0], p_mat[2, 0], p_mat[2, 1]], -1, 1))  # u1, u2, u3
+    return np.concatenate([offset, sens, angles])
