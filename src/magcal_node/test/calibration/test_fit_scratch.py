@@ -61,7 +61,7 @@ def test_sweep_equals_residual_and_block_normal():
 
 
 def _reference_cells(d: np.ndarray) -> np.ndarray:
-    """The equal-area cells written out plainly (the grid's definition, one expression)."""
+    """Return the equal-area cells written out plainly (the definition, one expression)."""
     c = np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] + d[:, 2] * d[:, 2])
     c = np.where(c == 0.0, 1.0, c)
     band = np.minimum(((np.clip(d[:, 2] / c, -1.0, 1.0) + 1.0) * 3.0).astype(np.intp), 5)
