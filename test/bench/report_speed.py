@@ -54,6 +54,24 @@ PAIR_TOTAL = '1.71x (200 samples), 1.55x (1000), 1.39x (1000, 2 % outliers), 1.5
     'shots), 1.11-1.22x (11373), 1.38x (10^5), 1.39x (10^6)'
 
 
+#: The second round of issue 30 (24 Dec 2026, branch h-perf), each change timed beside the
+#: code before it: the three versions (182c605, e1d181b, b13c3db) imported side by side in one
+#: process and called in turns, twice (the two runs agreed to 0.02). Columns: 24 shots (cave
+#: ai), 100 and 100 with 2 % outliers (the fluxgate training halves of section 4), 500 and 500
+#: with 2 % outliers (the MEMS training halves), 11373 (QMC5883L training half), 10^5, 10^6.
+ROUND2 = [
+    ('e1d181b', "every block temporary in scratch reused across blocks (the sweep's, the "
+     "residual's, the quadric's, the calibrated rows', the direction cells'); residual figures "
+     'summed in blocks beyond 32768 samples; the lean solver cost (sum z^2 / sigma^2 from the '
+     "fused sweep's residuals: no weight array, no three-operand einsum); unit weights flagged "
+     'by the solver', (0.99, 1.00, 0.99, 1.00, 1.00, 1.01, 1.00, 1.06)),
+    ('b13c3db', 'a trial point evaluated with its Jacobian, into a second buffer, so that '
+     'its acceptance costs no second evaluation (up to 32768 samples)',
+     (1.05, 1.00, 1.06, 1.05, 1.09, 1.07, 0.98, 1.01)),
+]
+ROUND2_TOTAL = (1.04, 1.00, 1.05, 1.05, 1.10, 1.08, 1.02, 1.07)
+
+
 def seed_time(gn: dict[str, Any], ts: dict[str, Any]) -> str:
     """Return section 2's paragraph on where Gauss-Newton's time goes."""
     evaluations = gn['evaluations']
@@ -69,24 +87,34 @@ def seed_time(gn: dict[str, Any], ts: dict[str, Any]) -> str:
             'counting (see the notes, change by change); a robust 200-sample fit makes some '
             '510 Python-level calls (was some 1040) and takes 1.7-2.1x less time than the code '
             'before it, measured in turns in one process, every figure unchanged '
-            '(test/bench/equality.py). The ratio in the table is of medians taken in turns '
+            '(test/bench/equality.py); a second round (notes) took another 1.00-1.10x at 24 '
+            'to 11373 samples (a trial point evaluated once, with its Jacobian). The ratio in '
+            'the table is of medians taken in turns '
             'in this run on a shared machine (see Machine); it moves by several percent with '
             'the load.')
 
 
 def scaling_why() -> str:
     """Return section 3's paragraph on why the 10^6 fit is above 20 einsum passes."""
-    return ('Why the time target is missed (cProfile of the 10^6 fit, 24 Dec 2026, after issue '
-            '30: 1.4x faster than the code before it, in turns in one process, results equal '
-            'to 2e-15): the two Gauss-Newton sweeps, each giving the residual, the gain and '
-            'J^T W J, J^T W r of a block of 16384 samples in one go, cost about 5 einsum '
-            'passes each (some 25 element-wise operations and two 9-row products per block); '
-            "the quadric start (a 9-row design and its Gram matrix) about 4; the start's "
-            'calibrated rows, relative errors and their robust judgement about 3 (counting, '
-            'no partition); the direction cells of the balance and of the coverage about 4 '
-            "(arctan2); the solver's own per-sample work (weights, cost, finiteness) about 4; "
-            "the result's calibrated rows and residual figures about 3; the sha256 of the "
-            'data in a thread beside the fit. A compiled kernel was measured and does not pay: '
+    return ('Why the time target is missed (the stages of the 10^6 fit timed in one process, '
+            '24 Dec 2026, second round of issue 30; in einsum passes of that process, whose '
+            'load made the whole fit 27-31 of them): the two Gauss-Newton sweeps about 11 (each '
+            'gives the residual, the gain and J^T W J, J^T W r of a block of 16384 samples: '
+            'some 50 element-wise operations, 10.8 ns a sample in the CPU cache, and the 9x9 '
+            'Gram product, 8.6 ns a sample at some 19 GFlop/s); the quadric start 4.4 (its '
+            "9-row design and Gram product); the start's relative errors and robust judgement "
+            '1.8; the direction cells of the balance 2.2; the calibrated rows, residual figures '
+            "and coverage cells of the result 3; the input checks 1.3; the solver's and the "
+            "estimator's own per-sample work about 2; the sha256 of the data in a thread beside "
+            'the fit. 20 passes would leave some 9 for everything but the two sweeps and the '
+            "quadric's Gram product, whose arithmetic alone is some 11. Measured and not "
+            'kept, each beside the code it would replace: the sweep split between two threads '
+            '(numpy and BLAS release the GIL) takes 31.5 ms against 26.5 ms in one (40 ms of '
+            'CPU: the blocks contend for memory and the GIL between operations); the 3x3 '
+            'products of a block through BLAS (matmul) 213 us against 207 us per 16384 samples; '
+            "the Gram product by dsyrk 130 us against the 9x9 GEMM's 86 us per 8192; scratch "
+            'buffers instead of fresh temporaries gain 1.06x at 10^6 (kept, e1d181b). A compiled '
+            'kernel was measured and does not pay: '
             'numba 0.68.1 (installed in a scratch directory, not a dependency) runs the fused '
             "sweep as one loop in 61-79 ms against numpy's 21-23 ms at 10^6, and 62 ms when it "
             'only fills each block for the same BLAS products (its scalar square roots and '
@@ -117,9 +145,35 @@ def peers_time(by_set: dict[str, dict[str, dict[str, Any]]], methods: list[str])
             'solve and an eigen-decomposition (some 70 us for 24 shots); ours is a robust '
             'Gauss-Newton fit whose result also carries the covariance, the CRLB, the '
             'observability analysis, the coverage, the residual figures and the data hash, '
-            'a fixed cost of some 0.3 ms that issue 30 cut by 1.4-1.8x (notes) but not by '
-            'the 5-7x that tying would need, and the compiled kernel that might is measured '
-            'not to pay (section 3). Our times include building the CalibrationData.', '']
+            'a fixed cost of some 0.3 ms that issue 30 cut by 1.4-1.8x and its second round by '
+            'another 1.00-1.10x (notes) but not by the 3-5x that tying would need, and the '
+            'compiled kernel that might is measured not to pay (section 3). No figure is '
+            "computed lazily: the node's ~/calibration message (ros/conversions.py) reads every "
+            'figure of every refit, so laziness would move that cost, not save it, and the data '
+            "hash must be taken while the caller's arrays are as they were fitted. Our times "
+            'include building the CalibrationData.', '']
+
+
+def round2() -> list[str]:
+    """Return the notes on the second round of issue 30: each change beside the code before."""
+    cols = ('24', '100', '100 2 %', '500', '500 2 %', '11373', '10^5', '10^6')
+    table = ['| change | what | ' + ' | '.join(cols) + ' |', '|' + '---|' * (2 + len(cols))]
+    for commit, what, gains in ROUND2:
+        table.append(f'| {commit} | {what} | ' + ' | '.join(f'{g:.2f}' for g in gains) + ' |')
+    table.append('| all | 182c605 -> b13c3db | '
+                 + ' | '.join(f'{g:.2f}' for g in ROUND2_TOTAL) + ' |')
+    return [
+        '- Issue 30, second round (24 Dec 2026, branch h-perf): the three versions imported '
+        'side by side in one process and called in turns (400 calls each for the small sets, '
+        '30 and 12 for 10^5 and 10^6), two runs that agreed to 0.02; the training sets of '
+        "section 4 and the N of section 3. Results: the shipped bags' calibration files are "
+        'byte-identical apart from their timestamps, test/bench/equality.py finds its 318 '
+        'cases within 2.1e-16 of 182c605 (bit for bit but the 10^6 residual_rms, whose blocks '
+        'now sum apart), the fit-equality fixture holds. Sections 2-4 above are measured on '
+        "this round's code.",
+        '',
+        *table, '',
+    ]
 
 
 def notes() -> list[str]:
@@ -139,10 +193,10 @@ def notes() -> list[str]:
         'clean and with 2 % outliers, a 23-shot cave fold, the QMC5883L training half, and '
         f'the 10^5 and 10^6 of section 3. With only the two versions in turns: {PAIR_TOTAL}. '
         'Two later commits are not in the table (08e2118 keeps models.py near 600 lines, '
-        "3995373 saves a pass over the balance's weights); sections 2-4 above are measured "
-        'on 3995373.',
+        "3995373 saves a pass over the balance's weights).",
         '',
         *table, '',
+        *round2(),
         '- Equality of the results (issue 30): test/bench/equality.py fits the shipped bags '
         '(in process and through `magcal fit BAG --json`), the QMC5883L and 24-shot real '
         'data (whole, training halves, every leave-one-out fold), the synthetic sets of '
