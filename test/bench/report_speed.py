@@ -169,8 +169,12 @@ def round2() -> list[str]:
         "section 4 and the N of section 3. Results: the shipped bags' calibration files are "
         'byte-identical apart from their timestamps, test/bench/equality.py finds its 318 '
         'cases within 2.1e-16 of 182c605 (bit for bit but the 10^6 residual_rms, whose blocks '
-        'now sum apart), the fit-equality fixture holds. Sections 2-4 above are measured on '
-        "this round's code.",
+        "now sum apart), the fit-equality fixture holds. Measured and not kept: the start's "
+        'evaluation kept in a third Jacobian buffer for the robust restart at the start (one '
+        'evaluation fewer with outliers) gave 1.02-1.03x on the outlier sets but 0.84x on '
+        'the QMC5883L half (a third 0.8 MB buffer), in turns beside b13c3db. No figure is '
+        'computed lazily (section 4 says why). Sections 2-4 above are measured on this '
+        "round's code (b13c3db).",
         '',
         *table, '',
     ]
