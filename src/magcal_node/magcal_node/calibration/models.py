@@ -171,46 +171,49 @@ def scalar_linear_residual(p: NDArray[np.float64], raw: NDArray[np.float64],
     m = np.asarray(p, dtype=float)
     n = rows.shape[1]
     jac = (np.empty((9, n)) if out is None else out) if jacobian else None
-    modulus = np.empty(n)
-    g = np.empty(n)
+    modulus, g, work = np.empty(n), np.empty(n), np.empty((10, min(BLOCK, n)))
     field_arr = np.asarray(field, dtype=float)
     per_sample = field_arr.ndim > 0
     for lo in range(0, n, BLOCK):
         hi = min(lo + BLOCK, n)
         _scalar_linear_block(m, rows[:, lo:hi], field_arr[lo:hi] if per_sample else field_arr,
                              modulus[lo:hi], g[lo:hi],
-                             None if jac is None else jac[:, lo:hi])
+                             None if jac is None else jac[:, lo:hi], work)
     return modulus, None if jac is None else jac.T, g
 
 
-def _scalar_linear_block(m, rows, field, modulus, g, jac) -> None:
-    """Fill modulus (the residual), g and, unless None, jac (9, B) for one block of rows."""
-    d = rows - m[6:9, None]
-    d0, d1, d2 = d
-    y = np.empty_like(d)
-    y0, y1, y2 = y
+def _scalar_linear_block(m, rows, field, modulus, g, jac, work=None) -> None:
+    """Fill modulus (the residual), g and, unless None, jac (9, B) for one block of rows.
+
+    ``work``: scratch of (10, >= B) for every temporary (reused across blocks, it costs no
+    fresh memory pages); the operations and their order are those of the plain expressions.
+    """
+    b = rows.shape[1]
+    work = np.empty((10, b)) if work is None else work
+    d, y, t = work[0:3, :b], work[3:6, :b], work[9, :b]
+    rr = work[6:9, :b] if jac is None else jac[6:9]   # M^T u
+    np.subtract(rows, m[6:9, None], out=d)
+    (d0, d1, d2), (y0, y1, y2), (r0, r1, r2) = d, y, rr
     np.multiply(d0, m[0], out=y0)
-    y0 += m[1] * d1
-    y0 += m[2] * d2
+    y0 += np.multiply(d1, m[1], out=t)
+    y0 += np.multiply(d2, m[2], out=t)
     np.multiply(d1, m[3], out=y1)
-    y1 += m[4] * d2
+    y1 += np.multiply(d2, m[4], out=t)
     np.multiply(d2, m[5], out=y2)
     np.multiply(y0, y0, out=modulus)
-    modulus += y1 * y1
-    modulus += y2 * y2
+    modulus += np.multiply(y1, y1, out=t)
+    modulus += np.multiply(y2, y2, out=t)
     np.sqrt(modulus, out=modulus)
-    y *= 1.0 / modulus                     # y now holds the unit direction u
-    rr = np.empty_like(d)                  # M^T u
-    r0, r1, r2 = rr
+    y *= np.divide(1.0, modulus, out=t)    # y now holds the unit direction u
     np.multiply(y0, m[0], out=r0)
     np.multiply(y0, m[1], out=r1)
-    r1 += m[3] * y1
+    r1 += np.multiply(y1, m[3], out=t)
     np.multiply(y0, m[2], out=r2)
-    r2 += m[4] * y1
-    r2 += m[5] * y2
+    r2 += np.multiply(y1, m[4], out=t)
+    r2 += np.multiply(y2, m[5], out=t)
     np.multiply(r0, r0, out=g)
-    g += r1 * r1
-    g += r2 * r2
+    g += np.multiply(r1, r1, out=t)
+    g += np.multiply(r2, r2, out=t)
     np.sqrt(g, out=g)
     modulus -= field
     if jac is None:
@@ -218,7 +221,7 @@ def _scalar_linear_block(m, rows, field, modulus, g, jac) -> None:
     np.multiply(y0, d, out=jac[0:3])
     np.multiply(y1, d[1:3], out=jac[3:5])
     np.multiply(y2, d2, out=jac[5])
-    np.negative(rr, out=jac[6:9])
+    np.negative(rr, out=rr)
 
 
 def scalar_linear_normal(p: NDArray[np.float64], rows: NDArray[np.float64],
@@ -237,23 +240,23 @@ def scalar_linear_normal(p: NDArray[np.float64], rows: NDArray[np.float64],
     m = np.asarray(p, dtype=float)
     n = rows.shape[1]
     r, g = np.empty(n), np.empty(n)
-    jac = np.empty((9, min(SWEEP_BLOCK, n)))
-    w = np.empty(jac.shape[1])
-    hessian, grad = np.zeros((9, 9)), np.zeros(9)
     field_arr = np.asarray(field, dtype=float)
-    per_field = field_arr.ndim > 0
     base_arr, rel_arr = np.asarray(base, dtype=float), np.asarray(rel, dtype=float)
+    unit_rel = rel_arr.ndim == 0 and float(rel_arr) == 1.0
+    jac = np.empty((9, min(SWEEP_BLOCK, n)))
+    w, work, jw_all = np.empty(jac.shape[1]), np.empty((10, jac.shape[1])), np.empty(jac.shape)
+    hessian, grad = np.zeros((9, 9)), np.zeros(9)
     for lo in range(0, n, SWEEP_BLOCK):
         hi = min(lo + SWEEP_BLOCK, n)
         k = hi - lo
         block = jac[:, :k]
-        _scalar_linear_block(m, rows[:, lo:hi], field_arr[lo:hi] if per_field else field_arr,
-                             r[lo:hi], g[lo:hi], block)
+        _scalar_linear_block(m, rows[:, lo:hi], field_arr[lo:hi] if field_arr.ndim
+                             else field_arr, r[lo:hi], g[lo:hi], block, work)
         u = w[:k]
-        np.multiply(g[lo:hi], rel_arr[lo:hi] if rel_arr.ndim else rel_arr, out=u)
-        np.square(u, out=u)
+        np.square(g[lo:hi] if unit_rel else np.multiply(  # (a product with 1.0: the same)
+            g[lo:hi], rel_arr[lo:hi] if rel_arr.ndim else rel_arr, out=u), out=u)
         np.divide(base_arr[lo:hi] if base_arr.ndim else base_arr, u, out=u)
-        jw = block * u
+        jw = np.multiply(block, u, out=jw_all[:, :k])
         hessian += jw @ block.T
         grad += jw @ r[lo:hi]
     return r, g, hessian, grad
@@ -279,24 +282,22 @@ class BlockScalarJacobian:
         ``(J^T U J, J^T U r)`` at unit-noise weights if already accumulated in the residual's
         sweep (:func:`scalar_linear_normal`), which the solver then uses instead of a pass.
         """
-        self.m = np.asarray(p, dtype=float)
-        self.rows = rows
+        self.m, self.rows = np.asarray(p, dtype=float), rows
         self.field = np.asarray(field, dtype=float)
-        self.shape = (rows.shape[1], 9)
-        self.finite = bool(finite)
-        self.unit_normal = unit_normal
+        self.shape, self.finite, self.unit_normal = (rows.shape[1], 9), bool(finite), unit_normal
 
     def _blocks(self):
         n = self.shape[0]
         per_sample = self.field.ndim > 0
         jac = np.empty((9, min(BLOCK, n)))
         modulus, g = np.empty(jac.shape[1]), np.empty(jac.shape[1])
+        work = np.empty((10, jac.shape[1]))
         for lo in range(0, n, BLOCK):
             hi = min(lo + BLOCK, n)
             k = hi - lo
             _scalar_linear_block(self.m, self.rows[:, lo:hi],
                                  self.field[lo:hi] if per_sample else self.field,
-                                 modulus[:k], g[:k], jac[:, :k])
+                                 modulus[:k], g[:k], jac[:, :k], work)
             yield lo, hi, jac[:, :k]
 
     def normal(self, weights: NDArray[np.float64], r: Optional[NDArray[np.float64]] = None):
@@ -487,11 +488,9 @@ def nonorthogonality_derivative(u: NDArray[np.float64]) -> list[NDArray[np.float
     u1, u2, u3 = u
     s2, s3 = np.sin(u2), np.sin(u3)
     root = np.sqrt(1.0 - s2 * s2 - s3 * s3)
-    d1 = np.zeros((3, 3))
+    d1, d2, d3 = np.zeros((3, 3)), np.zeros((3, 3)), np.zeros((3, 3))
     d1[1, 0], d1[1, 1] = -np.cos(u1), -np.sin(u1)
-    d2 = np.zeros((3, 3))
     d2[2, 0], d2[2, 2] = np.cos(u2), -s2 * np.cos(u2) / root
-    d3 = np.zeros((3, 3))
     d3[2, 1], d3[2, 2] = np.cos(u3), -s3 * np.cos(u3) / root
     return [d1, d2, d3]
 
@@ -586,10 +585,8 @@ def orsted_from_matrix(matrix: NDArray[np.float64], offset: NDArray[np.float64]
     lower = linalg.cholesky(linalg.inv(metric), lower=True)
     sens = np.linalg.norm(lower, axis=1)
     p_mat = lower / sens[:, None]
-    u1 = np.arcsin(np.clip(-p_mat[1, 0], -1, 1))
-    u2 = np.arcsin(np.clip(p_mat[2, 0], -1, 1))
-    u3 = np.arcsin(np.clip(p_mat[2, 1], -1, 1))
-    return np.concatenate([offset, sens, [u1, u2, u3]])
+    angles = np.arcsin(np.clip([-p_mat[1, 0], p_mat[2, 0], p_mat[2, 1]], -1, 1))  # u1, u2, u3
+    return np.concatenate([offset, sens, angles])
 
 
 def orsted_from_forward(forward: NDArray[np.float64], offset: NDArray[np.float64]
@@ -597,7 +594,5 @@ def orsted_from_forward(forward: NDArray[np.float64], offset: NDArray[np.float64
     """Return static orsted parameters from a forward matrix A (raw = A ref + b) ~ S P."""
     sens = np.linalg.norm(forward, axis=1)
     p_mat = forward / sens[:, None]
-    u1 = np.arcsin(np.clip(-p_mat[1, 0], -1, 1))
-    u2 = np.arcsin(np.clip(p_mat[2, 0], -1, 1))
-    u3 = np.arcsin(np.clip(p_mat[2, 1], -1, 1))
-    return np.concatenate([offset, sens, [u1, u2, u3]])
+    angles = np.arcsin(np.clip([-p_mat[1, 0], p_mat[2, 0], p_mat[2, 1]], -1, 1))  # u1, u2, u3
+    return np.concatenate([offset, sens, angles])
