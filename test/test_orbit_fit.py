@@ -1,7 +1,7 @@
 """The in-flight calibration on the orbit scenario's readings, without ROS (seeded).
 
 The spacecraft of ``helmholtz_sim`` (the node's own pure model) makes the readings; the fits
-of ``magcal_node.calibration.orbit_fit`` must recover the sensor config's truth: every
+of ``magcal_node.calibration.operation.orbit`` must recover the sensor config's truth: every
 parameter within 4 sigma, sigma within 1.5 times its Cramér-Rao bound (the scalar fit's for
 the Overhauser and fluxgate noise; the angles' for the spectrum of the error the scenario put
 into the vector fit's reference), the scalar residual at the noise floor and the vector
@@ -16,10 +16,10 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from magcal_node.calibration.geometry import rotation_matrix_zyx
-from magcal_node.calibration.models import ORSTED_NAMES
-from magcal_node.calibration.orbit_fit import fit_orbit_window, OrbitData
-from magcal_node.calibration.windows import compare_windows, split_windows, trend
+from magcal_node.calibration.models.geometry import rotation_matrix_zyx
+from magcal_node.calibration.models.orsted import ORSTED_NAMES
+from magcal_node.calibration.operation.orbit import fit_orbit_window, OrbitData
+from magcal_node.calibration.operation.windows import compare_windows, split_windows, trend
 from magcal_node.sensor.model import calibration_truth
 
 CHANNELS = ('mtq_x', 'mtq_y', 'mtq_z')
@@ -84,7 +84,7 @@ def test_quarter_day_recovers_every_parameter_at_its_bound(seed):
 
 def test_without_the_coupling_columns_the_scalar_residual_is_far_above_the_noise():
     """The magnetorquers' stray field is what the interference columns take out."""
-    from magcal_node.calibration.orbit_fit import fit_orbit_scalar
+    from magcal_node.calibration.operation.orbit import fit_orbit_scalar
 
     craft, _, data = readings(days=0.1, rng_seed=3)
     bare = OrbitData(data.time, data.raw, data.scalar, data.attitude, data.field_model,
@@ -135,7 +135,7 @@ def test_the_in_operation_fit_finds_the_same_camera_angles_on_the_scalar_calibra
     mounting ``R_m = R^T`` (sensor to camera) and ``K`` ~ identity: the same angles as the
     orbit's three-angle vector fit, within that fit's (correlation-aware) sigma.
     """
-    from magcal_node.calibration.operation import fit_operation, OperationData
+    from magcal_node.calibration.operation.fit import fit_operation, OperationData
 
     craft, r, data = readings(days=0.25, rng_seed=5)
     fit = fit_orbit_window(data)

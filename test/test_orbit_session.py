@@ -20,7 +20,7 @@ from helmholtz_sim.orbit_scenario import build_spacecraft, defaults
 import numpy as np
 import pytest
 
-from magcal_node.calibration.orbit_fit import fit_orbit_window
+from magcal_node.calibration.operation.orbit import fit_orbit_window
 from magcal_node.cli import main
 from test_orbit_fit import CHANNELS, scalar_noise, truth_of, vector_error
 
@@ -72,7 +72,7 @@ def check_done_when(result: dict, days: float, **overrides) -> None:
     """Assert the issue's Done-when on the session's (single-window) result."""
     craft = build_spacecraft(defaults(days=days, **overrides))
     r = craft.readings_between(0, craft.readings)
-    from magcal_node.calibration.orbit_fit import OrbitData
+    from magcal_node.calibration.operation.orbit import OrbitData
 
     data = OrbitData(r.time, r.raw, r.scalar, r.attitude, r.field_model, r.temperature_sensor,
                      r.temperature_electronics, r.current, CHANNELS)

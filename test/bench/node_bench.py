@@ -367,7 +367,7 @@ def free_fit_times(quick: bool = False) -> list[dict[str, Any]]:
     import numpy as np
 
     from magcal_node.calibration import fit
-    from magcal_node.calibration.sample_set import SampleSet
+    from magcal_node.calibration.inputs.sample_set import SampleSet
 
     rng = np.random.default_rng(5)
     n = 120_000

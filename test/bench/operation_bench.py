@@ -101,7 +101,7 @@ def _args(path: pathlib.Path) -> argparse.Namespace:
 
 def measure(path: str, repeats: int) -> dict[str, Any]:
     """Read and fit the bag ``repeats`` times after a warm-up (the child process side)."""
-    from magcal_node.calibration.operation import fit_operation
+    from magcal_node.calibration.operation.fit import fit_operation
     from magcal_node.cli.fit_operation import operation_data
 
     args = _args(pathlib.Path(path))

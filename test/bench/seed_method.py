@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from magcal_node.calibration import CalibrationData, fit
-from magcal_node.calibration import scalar as scalar_module
+from magcal_node.calibration.estimators import scalar as scalar_module
 
 from . import common
 

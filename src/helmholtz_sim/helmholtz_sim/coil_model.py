@@ -11,7 +11,7 @@ The field produced at the sensor, in the coil frame, at sim time ``t`` [s] is::
 
 - ``e`` [ppm] are the coil-constant errors of the three axes: an axis commanded to 1 T
   makes ``1 + 1e-6 e`` T.
-- ``P_c`` is the seed's eq. 6 matrix (:func:`magcal_node.calibration.geometry.
+- ``P_c`` is the seed's eq. 6 matrix (:func:`magcal_node.calibration.models.geometry.
   nonorthogonality_matrix`) of the coil's small axis angles ``u_c`` [rad]. Its rows are the
   unit vectors of the three coil axes in the (orthonormal) coil frame, so a current pattern
   ``c`` makes ``P_c^T c``. The x axis defines the frame, the y axis lies in the xy plane.
@@ -34,7 +34,7 @@ from typing import Any, Mapping
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from magcal_node.calibration.geometry import nonorthogonality_matrix
+from magcal_node.calibration.models.geometry import nonorthogonality_matrix
 
 Vector3 = tuple[float, float, float]
 

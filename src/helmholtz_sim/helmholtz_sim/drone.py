@@ -51,7 +51,7 @@ from rclpy.qos import qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import BatteryState, Imu, MagneticField, NavSatFix, NavSatStatus
 import yaml
 
-from magcal_node.calibration.atomic_file import write_text_atomic
+from magcal_node.calibration.files.atomic_file import write_text_atomic
 from magcal_node.ros.node_support import declare_table, ParameterRow, run_node
 from magcal_node.sensor.model import load_sensor_config, SensorModel
 from .drone_motion import (ahrs_attitude, DroneConfig, DroneMotion, drone_truth, geodetic,

@@ -408,7 +408,7 @@ def flight(config: DroneConfig = DroneConfig()) -> Flight:
 #: FLU to FRD (and back): x stays, y and z flip.
 FLU_TO_FRD = np.diag([1.0, -1.0, -1.0])
 #: The regressor channel of the battery current as the calibration names it
-#: (:func:`magcal_node.calibration.interference.channel_name` of its source).
+#: (:func:`magcal_node.calibration.models.interference.channel_name` of its source).
 CURRENT_SOURCE = '/battery_state:current'
 
 
@@ -425,11 +425,12 @@ def drone_truth(config: DroneConfig, sensor: 'SensorConfig') -> dict:
     ``T = diag(1, -1, -1)``: a sensor turned 45 deg to the left (yaw +45 in FLU) is their
     ``YAW_315``.
     """
-    from magcal_node.calibration.frames import polar_split
-    from magcal_node.calibration.geometry import nonorthogonality_matrix, rotation_matrix_zyx
-    from magcal_node.calibration.interference import channel_name
-    from magcal_node.calibration.orientations import (ARDUPILOT_ROTATIONS, nearest_rotation,
-                                                      PX4_ROTATIONS)
+    from magcal_node.calibration.models.frames import polar_split
+    from magcal_node.calibration.models.geometry import (nonorthogonality_matrix,
+                                                         rotation_matrix_zyx)
+    from magcal_node.calibration.models.interference import channel_name
+    from magcal_node.calibration.models.orientations import (ARDUPILOT_ROTATIONS, nearest_rotation,
+                                                             PX4_ROTATIONS)
 
     a = (np.diag(sensor.sensitivity) @ nonorthogonality_matrix(sensor.nonorthogonality_rad)
          @ rotation_matrix_zyx(sensor.misalignment_rad) @ config.mounting.T)

@@ -39,7 +39,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
-from magcal_node.calibration.geometry import nonorthogonality_matrix, rotation_matrix_zyx
+from magcal_node.calibration.models.geometry import nonorthogonality_matrix, rotation_matrix_zyx
 from magcal_node.sensor.model import SensorConfig
 from .orbit_model import OrbitModel
 

@@ -12,7 +12,7 @@ from scipy.spatial.transform import Rotation
 
 from helmholtz_sim.drone_motion import (DroneConfig, drone_truth, flight, FLU_TO_FRD, geodetic,
                                         MANOEUVRES, ned_to_enu)
-from magcal_node.calibration.frames import polar_split
+from magcal_node.calibration.models.frames import polar_split
 from magcal_node.sensor.model import SensorConfig, SensorModel
 
 RNG_SEEDS = (0, 1, 2)

@@ -195,7 +195,8 @@ def test_readings_do_not_depend_on_the_chunks_they_are_asked_in():
 
 def test_readings_are_the_forward_model_of_the_truth():
     """Noise-free: raw = S P R R(q)^T B + b + C I, the Overhauser |B|, the camera exact."""
-    from magcal_node.calibration.geometry import nonorthogonality_matrix, rotation_matrix_zyx
+    from magcal_node.calibration.models.geometry import (nonorthogonality_matrix,
+                                                         rotation_matrix_zyx)
 
     craft = build_spacecraft(defaults(days=0.02, camera_noise_arcsec=0.0,
                                       scalar_noise_T=0.0))

@@ -6,7 +6,7 @@ import pathlib
 
 import numpy as np
 
-from magcal_node.calibration.budget import coil_matrix
+from magcal_node.calibration.metrology.budget import coil_matrix
 
 #: The sensor's offset in the session [T].
 OFFSET = np.array([150e-9, -90e-9, 60e-9])

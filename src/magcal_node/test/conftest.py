@@ -90,7 +90,7 @@ def harness_factory(fresh_domain):
 def orsted_calibration():
     """Return an Ørsted calibration with every eq. 7 term and a correlated covariance."""
     from magcal_node.calibration import CalibrationData, fit
-    from magcal_node.calibration.models import ORSTED_NAMES, orsted_matrix
+    from magcal_node.calibration.models.orsted import ORSTED_NAMES, orsted_matrix
 
     values = np.array([
         120e-9, -80e-9, 40e-9,            # b0 [T]
@@ -134,7 +134,7 @@ def interference_calibration():
     from scipy.spatial.transform import Rotation
 
     from magcal_node.calibration import CalibrationData, fit
-    from magcal_node.calibration.interference import channel_name, InterferenceTerm
+    from magcal_node.calibration.models.interference import channel_name, InterferenceTerm
 
     rng = np.random.default_rng(23)
     mount = Rotation.from_euler('zyx', [30.0, 5.0, -3.0], degrees=True).as_matrix()

@@ -18,11 +18,12 @@ except ImportError:  # a source checkout without the workspace installed
     sys.path.insert(0, _PACKAGE_ROOT)
 
 from magcal_node.calibration import fit  # noqa: E402
-from magcal_node.calibration.persistence import load_calibration, save_calibration  # noqa: E402
+from magcal_node.calibration.files.persistence import (load_calibration,  # noqa: E402
+                                                       save_calibration)
+from magcal_node.cli import main  # noqa: E402
+from magcal_node.ingest import load_samples  # noqa: E402
 from magcal_node.ingest.certificate_file import (budget_file_keys, budget_outputs,  # noqa: E402
                                                  load_certificate)
-from magcal_node.ingest import load_samples  # noqa: E402
-from magcal_node.cli import main  # noqa: E402
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from coil_session import coil_csv, OFFSET  # noqa: E402 - beside conftest.py
 

@@ -21,8 +21,9 @@ except ImportError:  # a source checkout without the workspace installed
 
 from magcal_node import report  # noqa: E402
 from magcal_node.calibration import fit  # noqa: E402
-from magcal_node.calibration.precision import format_sigma  # noqa: E402
-from magcal_node.calibration.summary import derived_budget, labelled_quantities  # noqa: E402
+from magcal_node.calibration.presentation.precision import format_sigma  # noqa: E402
+from magcal_node.calibration.presentation.summary import (derived_budget,  # noqa: E402
+                                                          labelled_quantities)
 from magcal_node.cli import main  # noqa: E402
 from magcal_node.ingest import load_samples  # noqa: E402
 from magcal_node.ingest.certificate_file import budget_outputs, load_certificate  # noqa: E402

@@ -8,8 +8,8 @@ the wire (raw, as a recorder does; with ``--record BAG`` it writes them into the
 so the bag holds exactly the bytes the fit used), tells the node how far it got (the node's
 flow control), and when the last reading is in, fits each ``--window`` (default the whole
 session): the scalar fit against the Overhauser, then the vector fit of the
-magnetometer-to-camera angles (:mod:`magcal_node.calibration.orbit_fit`), then the trends
-and the drift check (:mod:`magcal_node.calibration.windows`). It prints the summary (or
+magnetometer-to-camera angles (:mod:`magcal_node.calibration.operation.orbit`), then the trends
+and the drift check (:mod:`magcal_node.calibration.operation.windows`). It prints the summary (or
 ``--json``), writes ``--out`` (YAML) and, with ``--report DIR``, the parameters over time.
 
 ``--bag BAG`` fits a recorded orbit session offline instead (no ROS): the same arrays, so
@@ -29,7 +29,7 @@ import time
 from typing import Optional
 
 from magcal_node.calibration.errors import MagcalError
-from magcal_node.calibration.windows import parse_window
+from magcal_node.calibration.operation.windows import parse_window
 from magcal_node.cli.orbit_bag import (Collector, fit_session, format_result, MAX_LEAD,
                                        replay_bag)
 

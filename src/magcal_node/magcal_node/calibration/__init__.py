@@ -1,4 +1,16 @@
-"""The calibration library: models, estimators, bounds and files (numpy and scipy only).
+"""The calibration library (numpy and scipy only), grouped by role.
+
+At the root: :func:`fit` (:mod:`.fitting`, the front door), its result (:mod:`.result`), the
+errors, units and warning codes. Below it, each subpackage imports only those under it
+(``.importlinter``, contract ``calibration-layers``):
+
+* ``operation``, ``presentation``, ``files``: calibration in operation, in orbit and over
+  time; text for people; calibration files;
+* ``estimators``: vector, scalar, Ørsted, thin shell;
+* ``metrology``: Cramér-Rao bounds, observability, the budget, screening, heading error;
+* ``inputs``: the samples, the free-mode sample set, the input checks, the resolved request;
+* ``numerics`` and ``models``: factorizations, robust weights, least squares; the linear12
+  and Ørsted models, frames, orientations, interference terms.
 
 The names below are loaded on first use (PEP 562), so a process that needs one small module
 (the simulated coil needs :mod:`.geometry`, the driver :mod:`.errors`) does not pay for the
@@ -13,14 +25,14 @@ from typing import Any
 
 #: Each public name and the module of this package that defines it.
 _SOURCES = {
-    'CalibrationData': 'data',
+    'CalibrationData': 'inputs.data',
     'CalibrationFileError': 'errors', 'InputDataError': 'errors', 'MagcalError': 'errors',
     'UnitsError': 'errors',
     'cramer_rao_bound': 'fitting', 'default_parameter_names': 'fitting', 'fit': 'fitting',
-    'METHODS': 'models', 'MODELS': 'models',
-    'load_calibration': 'persistence', 'save_calibration': 'persistence',
+    'METHODS': 'models.catalog', 'MODELS': 'models.catalog',
+    'load_calibration': 'files.persistence', 'save_calibration': 'files.persistence',
     'CalibrationResult': 'result',
-    'format_summary': 'summary',
+    'format_summary': 'presentation.summary',
 }
 
 __all__ = sorted(_SOURCES)

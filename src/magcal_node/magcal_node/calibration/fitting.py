@@ -15,7 +15,7 @@ scalar (linear12)
     :mod:`.scalar`.
 orsted (scalar with an Ørsted model, or method ``orsted``)
     The linearized robust least squares of seed eq. 9-11, on the modulus or (method
-    ``vector``) on the reference vectors, :mod:`.orsted`.
+    ``vector``) on the reference vectors, :mod:`.estimators.orsted`.
 thin_shell_bisection
     The seed's F'SATI interval halving, :mod:`.thin_shell`.
 
@@ -33,21 +33,22 @@ from typing import Mapping, Optional
 
 import numpy as np
 
-from . import observability as obs
-from . import screening
-from .checks import check_arguments, prepare
-from .context import FitContext
-from .crlb import cramer_rao_bound
-from .data import CalibrationData
 from .errors import InputDataError
-from .estimate import Estimate, STATUS_UNDETERMINED
-from .models import default_parameter_names, is_orsted, parameter_units, resolve_model_method
-from .orsted import fit_orsted
+from .estimators.estimate import Estimate, STATUS_UNDETERMINED
+from .estimators.orsted import fit_orsted
+from .estimators.scalar import ellipsoid_start, fit_scalar
+from .estimators.thin_shell import fit_thin_shell, sigma_eq2
+from .estimators.vector import fit_vector
+from .inputs.checks import check_arguments, prepare
+from .inputs.context import FitContext
+from .inputs.data import CalibrationData
+from .metrology import observability as obs
+from .metrology import screening
+from .metrology.crlb import cramer_rao_bound
+from .models.catalog import (default_parameter_names, is_orsted, parameter_units,
+                             resolve_model_method)
+from .numerics.robust import cell_coverage, coverage, direction_cells_of, rejection_cut
 from .result import CalibrationResult
-from .robust import cell_coverage, coverage, direction_cells_of, rejection_cut
-from .scalar import ellipsoid_start, fit_scalar
-from .thin_shell import fit_thin_shell, sigma_eq2
-from .vector import fit_vector
 from .warning_codes import warning
 
 __all__ = ['cramer_rao_bound', 'default_parameter_names', 'ellipsoid_start', 'fit',

@@ -10,9 +10,10 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .errors import InputDataError
-from .frames import polar_split
-from .interference import InterferenceTerm
-from .models import is_orsted, orsted_calibrate, orsted_full, OrstedInputs
+from .models.catalog import is_orsted
+from .models.frames import polar_split
+from .models.interference import InterferenceTerm
+from .models.orsted import orsted_calibrate, orsted_full, OrstedInputs
 from .warning_codes import FitWarning
 
 

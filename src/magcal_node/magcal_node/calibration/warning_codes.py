@@ -39,7 +39,7 @@ WARNING_MESSAGES: dict[str, str] = {
     'time_jump': ('{count} readings were left out: the sensor clock jumped from {before:.3f} s '
                   'to {after:.3f} s'),
     'duplicate_stamps': '{count} readings repeated the stamp of another and were left out',
-    # A fit in operation (:mod:`.operation`).
+    # A fit in operation (:mod:`.operation.fit`).
     'channel_constant': ('channel {name} ({source}) {reason}: its coupling c_{name} is not '
                          'determined and is left out'),
     'delay_undetermined': ('the delay of channel {name} is not determined (its load does not '

@@ -27,16 +27,16 @@ from typing import Any, Callable, Iterable, Mapping, Optional, Sequence
 import numpy as np
 
 from ..calibration import CalibrationResult, save_calibration
-from ..calibration.certificate import Certificate
 from ..calibration.errors import MagcalError
+from ..calibration.metrology.certificate import Certificate
 from ..deploy.correction import correct_stream, Correction, CorrectionError, LatestTemperatures
 from ..deploy.regressors import LatestRegressors
 from ..ingest.accumulator import FieldCommandEvent, StepAccumulator
 from ..ingest.attitude_samples import AttitudeSamples
 from ..ingest.journal import JournalWriter
 from . import fits, status as status_of
-from .free_mode import CoilWatch, FreeSamples
 from .fits import journal_header, replay_journal
+from .free_mode import CoilWatch, FreeSamples
 from .settings import (Answer, EngineSettings, Health, QuietLog, save_target, SaveRefused,
                        Status)
 

@@ -12,9 +12,9 @@ import dataclasses
 from typing import Any, Callable, Optional
 
 from ..calibration import CalibrationResult, fit
-from ..calibration.certificate import Certificate
 from ..calibration.errors import MagcalError
-from ..calibration.summary import format_budget
+from ..calibration.metrology.certificate import Certificate
+from ..calibration.presentation.summary import format_budget
 from ..ingest.accumulator import left_out_warnings, StepAccumulator
 from ..ingest.attitude_messages import ATTITUDE_TYPES, AttitudeTypeError
 from ..ingest.attitude_samples import AttitudeSamples

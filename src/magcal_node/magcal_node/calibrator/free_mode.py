@@ -1,7 +1,7 @@
 """The calibration node's coil-free mode (``steps:=free``), without ROS.
 
 Every ``sensor_msgs/MagneticField`` reading goes into a bounded
-:class:`~magcal_node.calibration.sample_set.SampleSet`; the fit is the ``scalar`` one of the
+:class:`~magcal_node.calibration.inputs.sample_set.SampleSet`; the fit is the ``scalar`` one of the
 kept samples against the field's modulus:
 
 - ``reference: field``: a constant modulus, ``field_T`` [T], or IGRF-14 at the site
@@ -26,7 +26,7 @@ import numpy as np
 
 from ..calibration import CalibrationData
 from ..calibration.errors import InputDataError, MagcalError
-from ..calibration.sample_set import SampleSet
+from ..calibration.inputs.sample_set import SampleSet
 from ..ingest.accumulator import take_frame
 
 #: Wall seconds of readings without any field_command publisher before the coil hint.

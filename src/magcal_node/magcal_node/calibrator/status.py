@@ -11,7 +11,7 @@ from typing import Any, Optional
 
 import numpy as np
 
-from ..calibration.robust import coverage
+from ..calibration.numerics.robust import coverage
 from ..ingest.accumulator import StepAccumulator
 from ..ingest.attitude_samples import AttitudeSamples, READY
 from .free_mode import FreeSamples

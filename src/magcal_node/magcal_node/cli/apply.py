@@ -21,10 +21,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..calibration import load_calibration
-from ..calibration.atomic_file import write_text_atomic
 from ..calibration.errors import InputDataError
-from ..calibration.units import canonical_unit, tesla_per_unit
+from ..calibration.files.atomic_file import write_text_atomic
 from ..calibration.result import CalibrationResult
+from ..calibration.units import canonical_unit, tesla_per_unit
 from ..deploy.correction import Correction, OUTPUT_FRAMES
 from ..deploy.regressors import REGRESSOR_TIMEOUT_S, regressor_values
 from ..ingest.files import check_readable_file

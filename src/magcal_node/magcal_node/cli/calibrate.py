@@ -7,11 +7,11 @@ a terminal, plain lines otherwise) with the direction to turn next. It fits once
 reaches ``--coverage``, on Enter, or on Ctrl-C with what it has; commits the fit through
 ``~/get_calibration``, has the node save the YAML (``--out``) and prints the coefficients with
 their sigma and the expected heading error in degrees
-(:mod:`magcal_node.calibration.heading`) at the site's inclination (IGRF-14 at ``--site``, or
-``--inclination``; without either it cannot be given). With ``--reference-certificate`` (a
-``kind: modulus`` certificate for the ``--field`` given, or a scalar one) the node gives every
-fit its uncertainty budget, saved with the calibration, and the summary prints it. Exit 0
-exactly when a calibration was committed and written.
+(:mod:`magcal_node.calibration.metrology.heading`) at the site's inclination (IGRF-14 at
+``--site``, or ``--inclination``; without either it cannot be given). With
+``--reference-certificate`` (a ``kind: modulus`` certificate for the ``--field`` given, or a scalar
+one) the node gives every fit its uncertainty budget, saved with the calibration, and the summary
+prints it. Exit 0 exactly when a calibration was committed and written.
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ from typing import Optional
 
 from ..calibration import format_summary
 from ..calibration.errors import MagcalError
-from ..calibration.heading import heading_error_deg, heading_noise_deg
+from ..calibration.metrology.heading import heading_error_deg, heading_noise_deg
 from ..field.reference_field import add_site_arguments, FIELD_HELP, reference_modulus
 from ..ingest.certificate_file import budget_outputs, load_certificate
 from .calibrate_attitude import add_attitude_arguments, run_attitude

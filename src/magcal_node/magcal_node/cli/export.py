@@ -8,7 +8,7 @@ from pathlib import Path
 import sys
 
 from ..calibration import load_calibration
-from ..calibration.atomic_file import write_text_atomic
+from ..calibration.files.atomic_file import write_text_atomic
 from ..deploy.export import export, ExportError, FORMATS
 
 HELP = ('export a calibration for ArduPilot, PX4, imu_filter_madgwick or the '

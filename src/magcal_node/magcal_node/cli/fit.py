@@ -9,13 +9,13 @@ from typing import Any, NamedTuple, Optional
 
 from ..calibration import (CalibrationData, CalibrationResult, fit, format_summary,
                            METHODS, MODELS, save_calibration)
-from ..calibration.advice import advise
-from ..calibration.budget import Budget
 from ..calibration.errors import InputDataError
+from ..calibration.metrology.budget import Budget
+from ..calibration.presentation.advice import advise
 from ..calibration.units import TESLA_PER_UNIT
-from ..ingest.certificate_file import budget_outputs, load_certificate
-from ..ingest import load_samples
 from ..field.reference_field import add_site_arguments, FIELD_HELP, reference_modulus
+from ..ingest import load_samples
+from ..ingest.certificate_file import budget_outputs, load_certificate
 from . import fit_operation
 
 HELP = 'fit a calibration offline to a CSV file or a recorded bag of raw samples'
@@ -220,7 +220,7 @@ def _run_orbit(args: argparse.Namespace) -> int:
     result = fit_orbit_bag(args.file, args.window)
     print(json.dumps(result) if args.json else format_result(result))
     if args.out and result['success']:
-        from ..calibration.atomic_file import write_text_atomic
+        from ..calibration.files.atomic_file import write_text_atomic
 
         write_text_atomic(args.out, yaml.safe_dump(result, sort_keys=False))
         if not args.json:

@@ -8,7 +8,7 @@ convention) and with the IGRF-14 field at the vehicle's position (``--position T
 log's only GPS, or ``--site LAT,LON[,ALT]``) on ``--date`` (default: the log's GPS date, the
 stamps' date if they are wall-clock time, else today), in the world ENU frame; each
 ``--current TOPIC[:FIELD]`` is a regressor channel of the interference model. The fit is
-:func:`magcal_node.calibration.operation.fit_operation`; the summary and JSON are the
+:func:`magcal_node.calibration.operation.fit.fit_operation`; the summary and JSON are the
 result's own (``format_summary``, ``to_json_dict``).
 
 Readings before the first or after the last attitude are left out, and so are readings
@@ -33,7 +33,7 @@ import numpy as np
 
 from ..calibration import CalibrationData, format_summary, save_calibration
 from ..calibration.errors import InputDataError, MagcalError
-from ..calibration.operation_nuisance import (DEFAULT_ATTITUDE_STD_DEG, DEFAULT_BIAS_STD_DEG,
+from ..calibration.operation.nuisance import (DEFAULT_ATTITUDE_STD_DEG, DEFAULT_BIAS_STD_DEG,
                                               DEFAULT_BIAS_TIME_S, DEFAULT_FIELD_MODEL_STD_T)
 
 #: 1-sigma error per component of IGRF at a site [nT] (the library's default, in nT).
@@ -236,8 +236,8 @@ def field_at_readings(args: argparse.Namespace, log, time_s: np.ndarray,
 
 def operation_data(args: argparse.Namespace):
     """Read the log and return (OperationData, the log, the notes for stderr)."""
-    from ..calibration.interference import channel_name, Regressor
-    from ..calibration.operation import OperationData, slerp_attitude
+    from ..calibration.models.interference import channel_name, Regressor
+    from ..calibration.operation.fit import OperationData, slerp_attitude
     from ..ingest.vehicle_log import attitude, magnetometer, scalar, split_channel
     from ..ingest.vehicle_sources import open_vehicle_log
 
@@ -293,7 +293,7 @@ def fit_in_operation(args: argparse.Namespace):
     What ``magcal fit --attitude`` fits, and so each task of ``magcal fleet --attitude``
     (through ``fit.fit_file``).
     """
-    from ..calibration.operation import fit_operation
+    from ..calibration.operation.fit import fit_operation
 
     _check_options(args)
     data, _, notes = operation_data(args)

@@ -13,7 +13,7 @@ import json
 import sys
 from typing import Any
 
-from ..calibration.precision import format_value
+from ..calibration.presentation.precision import format_value
 from ..fleet.discover import discover_logs, FleetError, VehicleRule
 from ..fleet.engine import CONNECT_TIMEOUT_S, fleet_client, RunStats, run_fleet
 from ..fleet.history import DEFAULT_THRESHOLD_SIGMA, find_changes, vehicle_histories

@@ -2,8 +2,8 @@
 
 An orbit session (``magcal session --scenario orbit``, the simulated lab of helmholtz_sim)
 is fitted per window: the scalar fit against the Overhauser, then the vector fit of the
-magnetometer-to-camera angles (:mod:`magcal_node.calibration.orbit_fit`), then the trends and
-the drift check (:mod:`magcal_node.calibration.windows`). Its recorded bag is production
+magnetometer-to-camera angles (:mod:`magcal_node.calibration.operation.orbit`), then the trends and
+the drift check (:mod:`magcal_node.calibration.operation.windows`). Its recorded bag is production
 input: ``magcal fit`` and ``magcal report`` fit it offline (:func:`fit_orbit_bag`), ``magcal
 replay`` plays it over DDS into a :class:`Collector` first (:func:`replay_orbit_bag`); the
 live session's collector is the same class. The result is a dict of plain types; the fields
@@ -21,7 +21,7 @@ from typing import Optional
 import numpy as np
 
 from ..calibration.errors import MagcalError
-from ..calibration.windows import compare_windows, parse_window, split_windows, trend
+from ..calibration.operation.windows import compare_windows, parse_window, split_windows, trend
 
 #: Readings the node (or a replay) may publish ahead of what the collector took.
 MAX_LEAD = 1000
@@ -30,7 +30,7 @@ MAX_LEAD = 1000
 def fit_session(data, window_s) -> dict:
     """Return the session's result (plain types): every window's fit, trends, drifts."""
     # scipy.spatial (0.6 s of CPU to import) only when a session fits
-    from ..calibration.orbit_fit import fit_orbit_window, orbit_parameter_units
+    from ..calibration.operation.orbit import fit_orbit_window, orbit_parameter_units
 
     windows = []
     for start, stop in split_windows(data.time, window_s):

@@ -38,11 +38,12 @@ from numpy.typing import ArrayLike, NDArray
 from scipy import linalg
 
 from ..calibration.errors import MagcalError
-from ..calibration.frames import polar_split
-from ..calibration.geometry import nonorthogonality_matrix
-from ..calibration.models import (is_orsted, LINEAR12_NAMES, nonorthogonality_derivative,
-                                  orsted_calibrate_jacobian, orsted_full, orsted_matrix,
-                                  OrstedInputs)
+from ..calibration.models.catalog import is_orsted
+from ..calibration.models.frames import polar_split
+from ..calibration.models.geometry import nonorthogonality_matrix
+from ..calibration.models.linear12 import LINEAR12_NAMES
+from ..calibration.models.orsted import (nonorthogonality_derivative, orsted_calibrate_jacobian,
+                                         orsted_full, orsted_matrix, OrstedInputs)
 from ..calibration.result import CalibrationResult
 from .regressors import LatestRegressors
 

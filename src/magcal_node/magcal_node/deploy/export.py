@@ -1,12 +1,12 @@
 """Export a calibration to the parameter files that autopilots and ROS filters load.
 
 Pure conversion (numpy/scipy and the calibration library; no ROS). Each format's numbers are
-the sensor-frame part of the polar split ``M = R K`` (:mod:`magcal_node.calibration.frames`):
-the offset ``b`` and the symmetric soft iron ``K``, so that the format's own formula turns a
-raw reading into ``K (raw - b)``. The mounting rotation ``R`` is left to the format's own
-orientation parameter; the export says how large it is and names the nearest standard
-rotation. What a format cannot hold (Ørsted temperature and time terms, the soft iron for
-imu_filter_madgwick, counts, an interference term's delay, more than one interference
+the sensor-frame part of the polar split ``M = R K``
+(:mod:`magcal_node.calibration.models.frames`): the offset ``b`` and the symmetric soft iron ``K``,
+so that the format's own formula turns a raw reading into ``K (raw - b)``. The mounting rotation
+``R`` is left to the format's own orientation parameter; the export says how large it is and names
+the nearest standard rotation. What a format cannot hold (Ørsted temperature and time terms, the
+soft iron for imu_filter_madgwick, counts, an interference term's delay, more than one interference
 channel, a channel that is neither a current nor a throttle) is listed in
 :attr:`Export.lost`.
 
@@ -56,11 +56,12 @@ import yaml
 
 from ..calibration import CalibrationResult
 from ..calibration.errors import MagcalError
-from ..calibration.frames import polar_split
-from ..calibration.models import LINEAR12_NAMES, ORSTED_STATIC
-from ..calibration.interference import InterferenceTerm
-from ..calibration.orientations import (angle_between, ARDUPILOT_ROTATIONS, nearest_rotation,
-                                        PX4_ROTATIONS, rotation_matrix)
+from ..calibration.models.frames import polar_split
+from ..calibration.models.interference import InterferenceTerm
+from ..calibration.models.linear12 import LINEAR12_NAMES
+from ..calibration.models.orientations import (angle_between, ARDUPILOT_ROTATIONS,
+                                               nearest_rotation, PX4_ROTATIONS, rotation_matrix)
+from ..calibration.models.orsted import ORSTED_STATIC
 from .correction import VECTOR_METHODS
 
 FORMATS = ('ardupilot', 'px4', 'madgwick', 'ros-params')

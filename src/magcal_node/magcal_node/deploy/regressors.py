@@ -4,7 +4,7 @@ Shared by the ``magnetometer_corrector`` node (live, from its buffer of each cha
 messages) and ``magcal apply`` (offline, from a CSV column or a bag topic), so that both
 correct a reading with the same value of each channel (no ROS here).
 
-A term of a calibration (:class:`~magcal_node.calibration.interference.InterferenceTerm`)
+A term of a calibration (:class:`~magcal_node.calibration.models.interference.InterferenceTerm`)
 names its channel's ``source``: ``TOPIC`` (a ``sensor_msgs/BatteryState``, whose ``current``
 [A] is taken) or ``TOPIC:FIELD`` (a numeric field of any message, dotted for a nested one,
 ``[i]`` for an element of an array: ``/motors:current[2]``). A reading stamped ``t`` takes

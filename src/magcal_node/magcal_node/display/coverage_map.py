@@ -1,9 +1,9 @@
 """A coarse text map of how much of the sphere of field directions a data set covers.
 
 The map is the calibration library's 48-cell equal-area grid
-(:func:`magcal_node.calibration.robust.direction_cells`): six bands uniform in z (equal area on
-the sphere) times eight azimuth sectors of 45 degrees. It is drawn with the north band (z near
-+1) on top and azimuth -180 degrees on the left, for example::
+(:func:`magcal_node.calibration.numerics.robust.direction_cells`): six bands uniform in z (equal
+area on the sphere) times eight azimuth sectors of 45 degrees. It is drawn with the north band (z
+near +1) on top and azimuth -180 degrees on the left, for example::
 
     lat +42..+90  |##..####|
     lat +19..+42  |########|
@@ -23,7 +23,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ..calibration.robust import direction_cells
+from ..calibration.numerics.robust import direction_cells
 
 #: Number of bands (rows, uniform in z) and azimuth sectors (columns) of the grid.
 N_BANDS = 6
@@ -95,8 +95,8 @@ def coverage_map_text(directions: ArrayLike, width: int = 8, min_count: int = 1,
         ``coverage K/48 cells (P %)`` line (K counts cells with ``min_count`` directions).
 
     Returns the map as lines joined by newlines (no trailing newline), north band first. The
-    cells are those of :func:`magcal_node.calibration.robust.coverage`, so with ``min_count=1``
-    K/48 equals the ``coverage`` a fit reports for the same directions.
+    cells are those of :func:`magcal_node.calibration.numerics.robust.coverage`, so with
+    ``min_count=1`` K/48 equals the ``coverage`` a fit reports for the same directions.
     """
     if not isinstance(width, (int, np.integer)) or width < N_SECTORS or width % N_SECTORS:
         raise ValueError(f'width must be a positive multiple of {N_SECTORS}, got {width!r}')

@@ -24,7 +24,7 @@ import time
 from pathlib import Path
 from typing import Any, Callable, Iterator, Mapping, Optional, Sequence
 
-from ..calibration.atomic_file import write_text_atomic
+from ..calibration.files.atomic_file import write_text_atomic
 from .discover import FleetError, Log
 from .tasks import fit_log, FitFunction, one_line, options_key, RECORD_VERSION
 

@@ -5,8 +5,8 @@ where a parameter differs from the vehicle's previous calibration by more than `
 times their combined uncertainty ``sqrt(s1^2 + s2^2)`` (each fit's 1-sigma ``std``): it names
 the parameter, the difference (in the parameter's unit, SI) and how many sigma it is. The
 default threshold is the one the orbit's windows use for a drift (4 combined sigma,
-:data:`magcal_node.calibration.windows.DRIFT_SIGMA`): with a dozen parameters compared over
-hundreds of pairs of logs, one sigma would flag a third of the pairs and three several a week
+:data:`magcal_node.calibration.operation.windows.DRIFT_SIGMA`): with a dozen parameters compared
+over hundreds of pairs of logs, one sigma would flag a third of the pairs and three several a week
 from noise alone.
 """
 
@@ -16,7 +16,7 @@ import dataclasses
 import math
 from typing import Any, Iterable, Optional, Sequence
 
-from ..calibration.windows import DRIFT_SIGMA
+from ..calibration.operation.windows import DRIFT_SIGMA
 
 #: The default threshold of a change [combined sigma]: a window's drift's.
 DEFAULT_THRESHOLD_SIGMA = DRIFT_SIGMA

@@ -17,8 +17,8 @@ import re
 from pathlib import Path
 from typing import Any, Optional, Sequence
 
-from ..calibration.atomic_file import write_atomic, write_text_atomic
-from ..calibration.precision import estimate_parts, format_value
+from ..calibration.files.atomic_file import write_atomic, write_text_atomic
+from ..calibration.presentation.precision import estimate_parts, format_value
 from .discover import FleetError
 from .history import Change
 

@@ -22,7 +22,7 @@ import dataclasses
 import math
 from typing import Any, Callable, Optional
 
-from ..calibration.interference import channel_name
+from ..calibration.models.interference import channel_name
 from ..deploy.regressors import field_value, parse_source, RegressorSourceError
 from .errors import SourceError
 

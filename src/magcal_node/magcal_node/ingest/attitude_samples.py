@@ -10,8 +10,8 @@ vehicle's own currents are regressor channels of the model (issue 28)::
 :class:`AttitudeSamples` keeps the readings [T], the attitude quaternions (x, y, z, w; body
 to world, ENU/FLU), the positions (or a fixed site) and every regressor channel's values, as
 they arrive; :meth:`AttitudeSamples.data` builds the estimator's
-:class:`~magcal_node.calibration.operation.OperationData` of them and
-:meth:`AttitudeSamples.fit` calls :func:`~magcal_node.calibration.operation.fit_operation`.
+:class:`~magcal_node.calibration.operation.fit.OperationData` of them and
+:meth:`AttitudeSamples.fit` calls :func:`~magcal_node.calibration.operation.fit.fit_operation`.
 :meth:`AttitudeSamples.guidance` says what the vehicle should do next: turn through more
 attitudes while offsets or gains are undetermined, run the motors up and down while a
 coupling or a delay is.
@@ -33,9 +33,9 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.spatial.transform import Rotation
 
 from ..calibration.errors import InputDataError
-from ..calibration.interference import Regressor
-from ..calibration.operation_nuisance import DEFAULT_BIAS_STD_DEG, DEFAULT_BIAS_TIME_S
-from ..calibration.robust import direction_cells
+from ..calibration.models.interference import Regressor
+from ..calibration.numerics.robust import direction_cells
+from ..calibration.operation.nuisance import DEFAULT_BIAS_STD_DEG, DEFAULT_BIAS_TIME_S
 from ..field.geomagnetic import igrf_enu, Site
 from ..field.reference_field import stamp_date
 from .accumulator import take_frame
@@ -134,7 +134,7 @@ class AttitudeSamples:
         are the reference's 1-sigma errors the fit weighs the samples with (the attitude's
         white part; the field model's the prior of its constant error), and
         ``attitude_bias_std_rad`` [rad, per world axis] and ``attitude_bias_time_s`` [s] the
-        prior of the attitude's slow bias (:mod:`~magcal_node.calibration.operation`).
+        prior of the attitude's slow bias (:mod:`~magcal_node.calibration.operation.fit`).
         ``max_gap_s`` [s]: the longest attitude gap a reading is interpolated across;
         ``max_delay_s`` [s]: the longest channel delay.
         """
@@ -415,7 +415,7 @@ class AttitudeSamples:
         ``temperatures``: give the temperatures at the readings too (for a model with
         temperature terms; every kept reading needs them then).
         """
-        from ..calibration.operation import OperationData, slerp_attitude
+        from ..calibration.operation.fit import OperationData, slerp_attitude
 
         missing = self.missing()
         if missing is not None:
@@ -450,13 +450,13 @@ class AttitudeSamples:
             **extra)
 
     def fit(self, model: str = 'linear12', robust: bool = True, data: Any = None):
-        """Fit ``data`` or what is held (:func:`~magcal_node.calibration.operation.fit_operation`).
+        """Fit ``data`` or what is held (:func:`~.fit.fit_operation`).
 
         Return its CalibrationResult; InputDataError (one line) when the data are not enough.
         A caller that shares these buffers with other threads takes ``data()`` under its lock
         and fits outside it.
         """
-        from ..calibration.operation import fit_operation
+        from ..calibration.operation.fit import fit_operation
 
         if data is None:
             data = self.data(temperatures=model != 'linear12')

@@ -1,6 +1,6 @@
 """Read a reference certificate YAML file (``--reference-certificate``) into the library's type.
 
-The schema is :mod:`magcal_node.calibration.certificate`'s (examples in
+The schema is :mod:`magcal_node.calibration.metrology.certificate`'s (examples in
 ``config/coil_certificate.yaml`` and ``config/scalar_certificate.yaml``). YAML is read with
 ``safe_load``; every failure is one :class:`CertificateError` line naming the file.
 """
@@ -15,12 +15,12 @@ import numpy as np
 import yaml
 
 from ..calibration import CalibrationData, CalibrationResult
-from ..calibration.budget import Budget, build_budget
-from ..calibration.result import relative_note
-from ..calibration.summary import derived_budget, labelled_quantities
-from ..calibration.certificate import Certificate, certificate_from_mapping
-from .files import check_readable_file
 from ..calibration.errors import CertificateError, InputDataError
+from ..calibration.metrology.budget import Budget, build_budget
+from ..calibration.metrology.certificate import Certificate, certificate_from_mapping
+from ..calibration.presentation.summary import derived_budget, labelled_quantities
+from ..calibration.result import relative_note
+from .files import check_readable_file
 
 
 def load_certificate(path: str | os.PathLike) -> Certificate:

@@ -1,7 +1,7 @@
 """The orbit scenario's streams: serialized messages (live or from a bag) to one data set.
 
 The same function (:func:`orbit_data`) turns what a session's collector took off the wire
-and what a bag of that session holds into :class:`~magcal_node.calibration.orbit_fit.
+and what a bag of that session holds into :class:`~magcal_node.calibration.operation.orbit.
 OrbitData`, so an offline fit of the bag is the live fit (same bytes, same arrays). At
 the fluxgate's stamps:
 
@@ -22,7 +22,7 @@ from typing import Mapping, Sequence
 import numpy as np
 from numpy.typing import NDArray
 
-from ..calibration.orbit_fit import OrbitData
+from ..calibration.operation.orbit import OrbitData
 from .bag_types import decode_magnetic_field, decode_stamped, magcal_typestore
 from .errors import BagError
 

@@ -16,7 +16,7 @@ from typing import Callable, Optional
 
 import numpy as np
 
-from ..calibration.data import CalibrationData
+from ..calibration.inputs.data import CalibrationData
 from ..calibration.units import canonical_unit, tesla_per_unit
 from .errors import BagError, CsvError, SourceError, TopicError
 from .files import check_readable_file

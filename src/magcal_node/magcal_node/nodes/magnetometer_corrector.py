@@ -51,16 +51,16 @@ from sensor_msgs.msg import MagneticField, Temperature
 from magcal_msgs.srv import LoadCalibration
 
 from ..calibration.errors import MagcalError
-from ..calibration.persistence import load_calibration
+from ..calibration.files.persistence import load_calibration
 from ..deploy.correction import (correct_stream, Correction, CorrectionError, LatestTemperatures,
                                  OUTPUT_FRAMES, TEMPERATURE_STD_C, TEMPERATURE_TIMEOUT_S,
                                  TEMPERATURES)
-from ..ros.diagnostics import age_s, describe_age, DiagnosticsPublisher, ERROR, OK, WARN
-from ..ros.node_support import batch_subscription, declare_table, ParameterRow, run_node
-from ..ingest.messages import stamp_to_seconds
 from ..deploy.regressors import (field_value, LatestRegressors, parse_source, REGRESSOR_TIMEOUT_S,
                                  RegressorSourceError)
+from ..ingest.messages import stamp_to_seconds
 from ..ros.conversions import field_msg, field_readings
+from ..ros.diagnostics import age_s, describe_age, DiagnosticsPublisher, ERROR, OK, WARN
+from ..ros.node_support import batch_subscription, declare_table, ParameterRow, run_node
 
 #: History of the reliable subscriptions and of the corrected stream [messages].
 RELIABLE_DEPTH = 1000

@@ -17,8 +17,9 @@ from numpy.typing import NDArray
 
 from ..calibration import CalibrationData, CalibrationResult
 from ..calibration.errors import InputDataError, MagcalError
-from ..calibration.models import describe_parameter, linear_from_parameters
-from ..calibration.precision import angle_unit
+from ..calibration.models.catalog import describe_parameter
+from ..calibration.models.linear12 import linear_from_parameters
+from ..calibration.presentation.precision import angle_unit
 
 UT = 1e6   # uT per T
 NT = 1e9   # nT per T

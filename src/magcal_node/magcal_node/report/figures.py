@@ -17,9 +17,9 @@ from matplotlib.lines import Line2D
 import numpy as np
 from numpy.typing import NDArray
 
-from ..display import coverage_map
 from ..calibration import CalibrationData, CalibrationResult
-from ..calibration.robust import robust_scale
+from ..calibration.numerics.robust import robust_scale
+from ..display import coverage_map
 from .analysis import correlation_matrix, NT, Residuals, UT
 
 #: Samples drawn at most in the scatter figures (an even stride through the data beyond).

@@ -17,19 +17,20 @@ from typing import Callable, Optional, TYPE_CHECKING
 from matplotlib.figure import Figure
 import numpy as np
 
-from ..calibration import atomic_file, CalibrationData, CalibrationResult, format_summary
-from ..calibration.models import is_orsted
-from ..calibration.precision import (angle_unit, estimate_parts, format_sigma, format_value,
-                                     NOT_AVAILABLE)
-from ..calibration.summary import (derived_budget, derived_quantities, derived_values,
-                                   labelled_quantities)
+from ..calibration import CalibrationData, CalibrationResult, format_summary
+from ..calibration.files import atomic_file
+from ..calibration.models.catalog import is_orsted
+from ..calibration.presentation.precision import (angle_unit, estimate_parts, format_sigma,
+                                                  format_value, NOT_AVAILABLE)
+from ..calibration.presentation.summary import (derived_budget, derived_quantities, derived_values,
+                                                labelled_quantities)
 from .analysis import (coefficient_rows, compute_residuals, NT, offset_field_equivalent,
                        ReportError, Residuals, TEMPERATURES, UT)
 from .figures import (DEFAULT_DPI, figure_correlation, figure_coverage, figure_modulus,
                       figure_residual_against, figure_residual_histogram, figure_sphere)
 
 if TYPE_CHECKING:
-    from ..calibration.budget import Budget
+    from ..calibration.metrology.budget import Budget
 
 #: Section title of each figure file on the page.
 TITLES = {

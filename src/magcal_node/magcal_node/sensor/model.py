@@ -22,9 +22,9 @@ approach to the ambient; a time constant of 0 means none: the exponential term i
 constant start offset). Temperatures that are affine in ``t`` make ``dS``, ``dA`` and ``t``
 collinear, so to make the eq. 7 terms separable give the two time constants different values.
 Further, ``S = diag(S_1, S_2, S_3)`` (raw tesla per tesla, 1 is ideal), ``P`` the eq. 6 matrix of
-``nonorthogonality_rad`` = (u1, u2, u3) (:func:`~magcal_node.calibration.geometry.
+``nonorthogonality_rad`` = (u1, u2, u3) (:func:`~magcal_node.calibration.models.geometry.
 nonorthogonality_matrix`) and ``R = Rz(rz) Ry(ry) Rx(rx)`` of ``misalignment_rad`` =
-(rx, ry, rz) (:func:`~magcal_node.calibration.geometry.rotation_matrix_zyx`), which takes a
+(rx, ry, rz) (:func:`~magcal_node.calibration.models.geometry.rotation_matrix_zyx`), which takes a
 coil-frame vector into the sensor's orthonormal frame. ``SA`` is
 ``sensitivity_tempco_electronics_per_C``, ``SS`` ``sensitivity_tempco_per_C``, ``St``
 ``sensitivity_drift_per_s``, ``bA`` ``offset_tempco_T_per_C`` and ``bt``
@@ -68,7 +68,7 @@ from numpy.typing import ArrayLike, NDArray
 import yaml
 
 from ..calibration.errors import MagcalError
-from ..calibration.geometry import nonorthogonality_matrix, rotation_matrix_zyx
+from ..calibration.models.geometry import nonorthogonality_matrix, rotation_matrix_zyx
 
 Vector3 = tuple[float, float, float]
 

@@ -21,11 +21,12 @@ from hypothesis import given, HealthCheck, settings, strategies as st
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from magcal_node.calibration.data import CalibrationData
 from magcal_node.calibration.fitting import cramer_rao_bound, fit
-from magcal_node.calibration.geometry import nonorthogonality_matrix
-from magcal_node.calibration.models import (
-    LINEAR12_NAMES, linear_parameters, orsted_from_matrix, SCALAR_LINEAR_NAMES)
+from magcal_node.calibration.inputs.data import CalibrationData
+from magcal_node.calibration.models.geometry import nonorthogonality_matrix
+from magcal_node.calibration.models.linear12 import (LINEAR12_NAMES, linear_parameters,
+                                                     SCALAR_LINEAR_NAMES)
+from magcal_node.calibration.models.orsted import orsted_from_matrix
 
 FIELD = 50e-6
 N_SAMPLES = 200

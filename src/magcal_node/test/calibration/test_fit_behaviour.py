@@ -10,7 +10,7 @@ import pytest
 
 from magcal_node.calibration import (
     CalibrationData, cramer_rao_bound, fit, InputDataError, METHODS, MODELS)
-from magcal_node.calibration.thin_shell import EQ1_NAMES
+from magcal_node.calibration.estimators.thin_shell import EQ1_NAMES
 from noisy_design import FIELD, NOISE, noisy_raw
 
 

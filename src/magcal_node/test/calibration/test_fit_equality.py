@@ -24,8 +24,8 @@ import numpy as np
 import pytest
 
 from magcal_node.calibration import CalibrationData, fit
-from magcal_node.calibration.models import (
-    nonorthogonality_matrix, orsted_sensitivity_offset, OrstedInputs)
+from magcal_node.calibration.models.geometry import nonorthogonality_matrix
+from magcal_node.calibration.models.orsted import orsted_sensitivity_offset, OrstedInputs
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
 from sphere_lattice import fibonacci  # noqa: E402 - the test tree's, beside conftest.py

@@ -12,10 +12,11 @@ import math
 import numpy as np
 from numpy.testing import assert_allclose
 
-from magcal_node.calibration import fitting, robust
-from magcal_node.calibration.models import (
-    _scalar_linear_block, BlockScalarJacobian, scalar_linear_normal, scalar_linear_residual)
-from magcal_node.calibration.solver import robust_gauss_newton
+from magcal_node.calibration import fitting
+from magcal_node.calibration.models.linear12 import (_scalar_linear_block, BlockScalarJacobian,
+                                                     scalar_linear_normal, scalar_linear_residual)
+from magcal_node.calibration.numerics import robust
+from magcal_node.calibration.numerics.solver import robust_gauss_newton
 
 FIELD = 50e-6
 M0 = np.array([1.001, 0.0008, -0.0005, 0.9991, 0.0013, 1.0004, 320e-9, -180e-9, 95e-9])

@@ -10,7 +10,7 @@ import sys
 _PROBE = """
 import json, sys
 import magcal_node.calibration
-import magcal_node.calibration.fitting, magcal_node.calibration.persistence
+import magcal_node.calibration.fitting, magcal_node.calibration.files.persistence
 print(json.dumps(sorted(sys.modules)))
 """
 

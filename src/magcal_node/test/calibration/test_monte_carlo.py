@@ -9,9 +9,10 @@ import numpy as np
 from numpy.testing import assert_allclose
 
 from magcal_node.calibration import CalibrationData, cramer_rao_bound, fit
-from magcal_node.calibration.geometry import nonorthogonality_matrix
-from magcal_node.calibration.models import (
-    ORSTED_NAMES, orsted_sensitivity_offset, OrstedInputs, UPPER_INDEX)
+from magcal_node.calibration.models.geometry import nonorthogonality_matrix
+from magcal_node.calibration.models.linear12 import UPPER_INDEX
+from magcal_node.calibration.models.orsted import (ORSTED_NAMES, orsted_sensitivity_offset,
+                                                   OrstedInputs)
 
 FIELD = 50e-6
 NOISE = 1e-9

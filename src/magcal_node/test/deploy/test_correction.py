@@ -16,7 +16,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from magcal_node.calibration import CalibrationData, fit
-from magcal_node.calibration.frames import polar_split
+from magcal_node.calibration.models.frames import polar_split
 from magcal_node.deploy.correction import Correction, CorrectionError
 
 FIELD_T = 50e-6

@@ -15,7 +15,7 @@ import numpy as np
 from numpy.testing import assert_allclose
 import pytest
 
-from magcal_node.calibration.frames import polar_split
+from magcal_node.calibration.models.frames import polar_split
 from magcal_node.deploy.correction import correct_stream, Correction, CorrectionError, \
     LatestTemperatures
 from magcal_node.deploy.regressors import (field_value, LatestRegressors, parse_source,
@@ -253,8 +253,8 @@ def test_an_orsted_model_takes_the_stray_field_out_of_the_raw_reading(
 
 def test_the_estimators_fit_through_its_file_corrects_as_the_library(tmp_path):
     from magcal_node.calibration import load_calibration, save_calibration
-    from magcal_node.calibration.operation import fit_operation
-    from magcal_node.calibration.operation_sim import simulate_operation
+    from magcal_node.calibration.operation.fit import fit_operation
+    from magcal_node.calibration.operation.sim import simulate_operation
 
     data, _ = simulate_operation(3000, rate_hz=50.0, rng_seed=5, noise_std=100e-9,
                                  attitude_std_rad=0.003, mounting_name='YAW_135')

@@ -13,9 +13,9 @@ from scipy.spatial.transform import Rotation
 import yaml
 
 from magcal_node.calibration import CalibrationData, fit, load_calibration, save_calibration
-from magcal_node.calibration.frames import polar_split
+from magcal_node.calibration.models.frames import polar_split
+from magcal_node.calibration.models.orientations import rotation_matrix
 from magcal_node.cli import main as magcal
-from magcal_node.calibration.orientations import rotation_matrix
 from magcal_node.deploy.export import export, ExportError, heading_error_deg
 
 SOFT = np.array([[1.004, 0.002, -0.001], [0.002, 0.997, 0.0015], [-0.001, 0.0015, 1.001]])
@@ -285,7 +285,7 @@ def in_operation(result, *terms):
 
     Each term is (name, unit, coefficient (3,) [T per unit], delay [s], value_std).
     """
-    from magcal_node.calibration.interference import InterferenceTerm
+    from magcal_node.calibration.models.interference import InterferenceTerm
 
     made, names, values = [], list(result.parameter_names), list(result.parameters)
     for name, unit, coefficient, delay, spread in terms:

@@ -14,7 +14,7 @@ try:
 except ImportError:  # a source checkout without the workspace installed
     sys.path.insert(0, _PACKAGE_ROOT)
 
-from magcal_node.calibration.robust import coverage, direction_cells  # noqa: E402
+from magcal_node.calibration.numerics.robust import coverage, direction_cells  # noqa: E402
 from magcal_node.display.coverage_map import cell_counts, coverage_map_text  # noqa: E402
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 from sphere_lattice import fibonacci  # noqa: E402 - the test tree's, beside conftest.py

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from magcal_node.calibration.interference import channel_name
+from magcal_node.calibration.models.interference import channel_name
 from magcal_node.field.geomagnetic import igrf_ned, Site
 from magcal_node.ingest.attitude_messages import parse_channel
 from magcal_node.ingest.attitude_samples import (AttitudeSamples, enu, LOAD, MIN_READINGS,

@@ -2,7 +2,7 @@
 
 One object the node holds (not a mixin): it reads the mode's parameters into an
 :class:`~magcal_node.ingest.attitude_samples.AttitudeSamples` (which builds the estimator's
-data and fits, :func:`~magcal_node.calibration.operation.fit_operation`) that the node's
+data and fits, :func:`~magcal_node.calibration.operation.fit.fit_operation`) that the node's
 engine (:class:`~magcal_node.calibrator.engine.CalibrationEngine`) holds, subscribes to the
 attitude, the position and the current channels with sensor-data QoS, converts their
 messages at this edge (:mod:`magcal_node.ingest.attitude_messages`) and gives the numbers to
@@ -35,7 +35,7 @@ from rclpy.parameter import Parameter
 from rclpy.qos import qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
 
 from ...calibration.errors import MagcalError
-from ...calibration.operation_nuisance import (DEFAULT_ATTITUDE_STD_DEG, DEFAULT_BIAS_STD_DEG,
+from ...calibration.operation.nuisance import (DEFAULT_ATTITUDE_STD_DEG, DEFAULT_BIAS_STD_DEG,
                                                DEFAULT_BIAS_TIME_S, DEFAULT_FIELD_MODEL_STD_T)
 from ...calibrator.engine import CalibrationEngine
 from ...field.geomagnetic import parse_date, Site

@@ -37,8 +37,8 @@ attitude, its currents as stray-field terms (:mod:`magcal_node.nodes.calibration
 its own object).
 
 Parameter ``reference_certificate`` (a path, ``''``: none): the reference's certificate
-(:mod:`magcal_node.calibration.certificate`); each fit gets its uncertainty budget, logged
-line by line and written by ``~/save_calibration`` beside the statistical covariance
+(:mod:`magcal_node.calibration.metrology.certificate`); each fit gets its uncertainty budget,
+logged line by line and written by ``~/save_calibration`` beside the statistical covariance
 (``combined_covariance``, ``expanded_uncertainty``...) and carried by ``~/calibration``
 (``budget_lines``, ``budget_std``...). A certificate that does not load stops the node at
 start with a one-line error.

@@ -1,0 +1,1 @@
+"""Calibration files: YAML read and written exactly, atomic writes."""

@@ -1,0 +1,1 @@
+"""Text for people: the summary, numbers to their precision, advice."""
