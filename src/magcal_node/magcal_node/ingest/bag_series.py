@@ -38,8 +38,8 @@ from .bag_types import decode_stamped, MAGNETIC_FIELD, typestore_from_connection
 from .bags import _open_reader, _reason, CALIBRATED_SUFFIX, check_bag_path
 from .errors import CorruptBagError
 from .vehicle_log import (
-    AttitudeError, check_quaternions, enu_flu_from_ned_frd, LogTopicError, Series,
-    sorted_series, VehicleLog)
+    attitude_reset_note, AttitudeError, check_quaternions, enu_flu_from_ned_frd, LogTopicError,
+    Series, sorted_series, VehicleLog)
 
 IMU = 'sensor_msgs/msg/Imu'
 QUATERNION_STAMPED = 'geometry_msgs/msg/QuaternionStamped'
@@ -221,6 +221,11 @@ class BagLog(VehicleLog):
             wxyz = np.array([np.asarray(m.q, dtype=np.float64) for m in msgs]).reshape(-1, 4)
             wxyz = check_quaternions(wxyz, time, where)
             quat = enu_flu_from_ned_frd(wxyz[:, [1, 2, 3, 0]])
+            if msgs and hasattr(msgs[0], 'quat_reset_counter'):
+                note += attitude_reset_note(
+                    time, [int(m.quat_reset_counter) for m in msgs],
+                    [float(m.delta_q_reset[0]) for m in msgs]
+                    if hasattr(msgs[0], 'delta_q_reset') else None)
         quat = check_quaternions(quat, time, where)
         return sorted_series(Series(topic, 'attitude', time, quat, '1', f'{topic}:orientation',
                                     frame or 'base_link', note))

@@ -27,7 +27,6 @@ readings and the attitude are on the same clock (PX4's boot time).
 from __future__ import annotations
 
 import datetime
-import math
 import os
 from typing import Optional
 
@@ -35,8 +34,8 @@ import numpy as np
 
 from .files import check_readable_file
 from .vehicle_log import (
-    AttitudeError, check_quaternions, enu_flu_from_ned_frd, LogTopicError, Series,
-    sorted_series, VehicleLog, VehicleLogError)
+    attitude_reset_note, AttitudeError, check_quaternions, enu_flu_from_ned_frd, LogTopicError,
+    Series, sorted_series, VehicleLog, VehicleLogError)
 
 #: Gauss to tesla.
 TESLA_PER_GAUSS = 1e-4
@@ -45,31 +44,6 @@ MAG_TOPICS = ('sensor_mag',)
 CURRENT_TOPICS = {'battery_status': 'current_a'}
 POSITION_TOPICS = ('vehicle_gps_position', 'sensor_gps', 'vehicle_global_position')
 _QUATERNION = ('q[0]', 'q[1]', 'q[2]', 'q[3]')
-
-
-def reset_note(data: dict, time: np.ndarray) -> str:
-    """Return '' or '; ...' naming the attitude resets of a vehicle_attitude topic.
-
-    A reset is a step of ``quat_reset_counter``; its size is the angle of ``delta_q_reset``
-    (w, x, y, z) logged with it [deg]; ``time`` [s] are the samples' stamps.
-    """
-    counter = data.get('quat_reset_counter')
-    if counter is None or len(counter) < 2:
-        return ''
-    steps = np.flatnonzero(np.diff(np.asarray(counter, dtype=np.int64)) != 0) + 1
-    if not len(steps):
-        return ''
-    names = [f'delta_q_reset[{i}]' for i in range(4)]
-    if all(name in data for name in names):
-        w = np.abs(np.asarray(data[names[0]], dtype=np.float64)[steps])
-        angles = [f'{math.degrees(2.0 * math.acos(min(1.0, v))):.2f} deg' for v in w]
-    else:
-        angles = ['size not logged'] * len(steps)
-    shown = ', '.join(f'{time[k]:.3f} s ({a})' for k, a in list(zip(steps, angles))[:5])
-    more = f' and {len(steps) - 5} more' if len(steps) > 5 else ''
-    return (f'; the estimator reset its attitude {len(steps)} time'
-            f'{"s" if len(steps) > 1 else ""} (quat_reset_counter) at {shown}{more}: the '
-            'attitude jumps there, and readings near a reset may fit worse')
 
 
 class ULogError(VehicleLogError):
@@ -174,7 +148,8 @@ class ULogLog(VehicleLog):
         wxyz = np.stack([data[n] for n in names], axis=1).astype(np.float64)
         wxyz = check_quaternions(wxyz, time, f'{self.where}: {topic}')
         quat = enu_flu_from_ned_frd(wxyz[:, [1, 2, 3, 0]])
-        note = 'PX4 q (w,x,y,z) FRD->NED to ENU/FLU xyzw' + reset_note(data, time)
+        note = 'PX4 q (w,x,y,z) FRD->NED to ENU/FLU xyzw' + attitude_reset_note(
+            time, data.get('quat_reset_counter'), data.get('delta_q_reset[0]'))
         return sorted_series(Series(topic, 'attitude', time, quat, '1', f'{topic}:q',
                                     'base_link', note))
 

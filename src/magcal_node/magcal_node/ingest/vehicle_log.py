@@ -302,3 +302,28 @@ def enu_yaw_deg(quaternions_xyzw: ArrayLike) -> NDArray[np.float64]:
 def median_period(time: NDArray[np.float64]) -> float:
     """Return the median interval [s] of increasing stamps (NaN for fewer than two)."""
     return float(np.median(np.diff(time))) if len(time) > 1 else math.nan
+
+
+def attitude_reset_note(time: NDArray[np.float64], counter: Optional[ArrayLike],
+                        delta_w: Optional[ArrayLike] = None) -> str:
+    """Return '' or '; ...' naming the attitude resets of a PX4 estimator's attitude.
+
+    A reset is a step of ``counter`` (VehicleAttitude's ``quat_reset_counter``, one value
+    per sample of ``time`` [s]); its size is the angle of the rotation whose w is ``delta_w``
+    (``delta_q_reset[0]``, logged with it) [deg], where given.
+    """
+    if counter is None or len(counter) < 2:
+        return ''
+    steps = np.flatnonzero(np.diff(np.asarray(counter, dtype=np.int64)) != 0) + 1
+    if not len(steps):
+        return ''
+    if delta_w is not None:
+        w = np.abs(np.asarray(delta_w, dtype=np.float64)[steps])
+        angles = [f'{math.degrees(2.0 * math.acos(min(1.0, v))):.2f} deg' for v in w]
+    else:
+        angles = ['size not logged'] * len(steps)
+    shown = ', '.join(f'{time[k]:.3f} s ({a})' for k, a in list(zip(steps, angles))[:5])
+    more = f' and {len(steps) - 5} more' if len(steps) > 5 else ''
+    return (f'; the estimator reset its attitude {len(steps)} time'
+            f'{"s" if len(steps) > 1 else ""} (quat_reset_counter) at {shown}{more}: the '
+            'attitude jumps there, and readings near a reset may fit worse')

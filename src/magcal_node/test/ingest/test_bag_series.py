@@ -99,7 +99,23 @@ def test_px4_vehicle_attitude_is_ned_frd_and_stamped_by_receive_time(tmp_path):
     att = attitude(log, '/fmu/out/vehicle_attitude')
     assert_allclose(enu_yaw_deg(att.values), [90.0, 0.0, -90.0, 180.0], atol=1e-5)
     assert_allclose(att.time, receive * 1e-9, atol=1e-6)
-    assert 'receive time' in att.note
+    assert 'receive time' in att.note and 'reset' not in att.note
+
+
+def test_px4_vehicle_attitude_resets_in_a_bag_are_named(tmp_path):
+    store = _typestore_with_px4()
+    cls = store.types['px4_msgs/msg/VehicleAttitude']
+    jump = Rotation.from_euler('z', 3.0, degrees=True).as_quat()[[3, 0, 1, 2]]
+    msgs = [cls(timestamp=1000 + i, timestamp_sample=990 + i,
+                q=np.array([1.0, 0.0, 0.0, 0.0], np.float32),
+                delta_q_reset=(jump if i >= 2 else np.array([1.0, 0, 0, 0])).astype(np.float32),
+                quat_reset_counter=int(i >= 2)) for i in range(4)]
+    receive = (T0 + np.arange(4) * 0.1) * 1e9
+    _write(tmp_path / 'px4', store, '/fmu/out/vehicle_attitude',
+           'px4_msgs/msg/VehicleAttitude', msgs, receive)
+    note = attitude(BagLog(tmp_path / 'px4'), '/fmu/out/vehicle_attitude').note
+    assert f'reset its attitude 1 time (quat_reset_counter) at {T0 + 0.2:.3f} s (3.00 deg)' \
+        in note
 
 
 def test_quaternion_pose_and_odometry_attitudes(tmp_path):

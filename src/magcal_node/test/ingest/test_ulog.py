@@ -63,11 +63,11 @@ def test_attitude_resets_of_the_estimator_are_named_with_their_time_and_size(dir
 
 
 def test_a_log_without_attitude_resets_says_none():
-    from magcal_node.ingest.ulog import reset_note
+    from magcal_node.ingest.vehicle_log import attitude_reset_note
     time = np.arange(4.0)
-    assert reset_note({'quat_reset_counter': np.zeros(4, np.uint8)}, time) == ''
-    assert reset_note({}, time) == ''
-    note = reset_note({'quat_reset_counter': np.array([3, 3, 4, 4], np.uint8)}, time)
+    assert attitude_reset_note(time, np.zeros(4, np.uint8)) == ''
+    assert attitude_reset_note(time, None) == ''
+    note = attitude_reset_note(time, np.array([3, 3, 4, 4], np.uint8))
     assert 'reset its attitude 1 time (quat_reset_counter) at 2.000 s (size not logged)' in note
 
 
