@@ -43,7 +43,7 @@ import time
 from magcal_node.calibration.errors import MagcalError
 from magcal_node.cli.ros_graph import GraphError, NodeProcess, ros_args, terminate_as_interrupt
 
-from .site import parse_site_and_date, site_parameters
+from .site import check_vehicle_options, site_parameters
 
 #: Sim seconds per wall second of the drone unless --speed says otherwise.
 DRONE_SPEED = 4.0
@@ -140,20 +140,9 @@ def default_sensor_config() -> pathlib.Path:
 
 def validate(args: argparse.Namespace) -> None:
     """Check the drone scenario's options (MagcalError naming the bad one)."""
-    parse_site_and_date(args)
-    if args.duration is None:
-        args.duration = DRONE_DURATION_S
-    if not 10.0 <= args.duration <= 3600.0:
-        raise MagcalError(f'--duration must be 10..3600 s, got {args.duration:g}')
-    if args.speed is None:
-        args.speed = DRONE_SPEED
-    if args.field is not None and args.field.strip().lower() != 'igrf':
-        raise MagcalError('--scenario drone calibrates against --field igrf at the GPS fix '
-                          f'(a vehicle has no other reference), not {args.field}')
-    for name in ('coil_config', 'report'):
-        if getattr(args, name) is not None:
-            raise MagcalError(f'--{name.replace("_", "-")} does not belong to --scenario '
-                              'drone')
+    check_vehicle_options(args, 'drone', (DRONE_DURATION_S, 10.0), DRONE_SPEED,
+                          'at the GPS fix (a vehicle has no other reference)',
+                          ('coil_config', 'report'))
     if args.sensor_config is None:
         args.sensor_config = default_sensor_config()
     if args.record is not None and args.record.exists():

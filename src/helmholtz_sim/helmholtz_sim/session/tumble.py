@@ -27,10 +27,9 @@ import sys
 import tempfile
 import time
 
-from magcal_node.calibration.errors import MagcalError
 from magcal_node.cli.ros_graph import GraphError, NodeProcess, ros_args, terminate_as_interrupt
 
-from .site import parse_site_and_date, site_parameters
+from .site import check_vehicle_options, site_parameters
 
 #: Sim seconds per wall second of the robot unless --speed says otherwise (100 Hz: 500/s).
 TUMBLE_SPEED = 5.0
@@ -44,20 +43,9 @@ CALIBRATE_GRACE_S = 5.0
 
 def validate(args: argparse.Namespace) -> None:
     """Check the tumble scenario's options (MagcalError naming the bad one)."""
-    parse_site_and_date(args)
-    if args.duration is None:
-        args.duration = TUMBLE_DURATION_S
-    if not 1.0 <= args.duration <= 3600.0:
-        raise MagcalError(f'--duration must be 1..3600 s, got {args.duration:g}')
-    if args.speed is None:
-        args.speed = TUMBLE_SPEED
-    if args.field is not None and args.field.strip().lower() != 'igrf':
-        raise MagcalError('--scenario tumble calibrates against --field igrf at --site '
-                          f'(a robot has no other reference), not {args.field}')
-    for name in ('coil_config', 'record', 'report'):
-        if getattr(args, name) is not None:
-            raise MagcalError(f'--{name.replace("_", "-")} does not belong to --scenario '
-                              'tumble')
+    check_vehicle_options(args, 'tumble', (TUMBLE_DURATION_S, 1.0), TUMBLE_SPEED,
+                          'at --site (a robot has no other reference)',
+                          ('coil_config', 'record', 'report'))
 
 
 def robot_parameters(args: argparse.Namespace) -> dict:
