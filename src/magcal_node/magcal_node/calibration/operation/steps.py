@@ -336,11 +336,23 @@ def run(data: OperationData, *, model: str, robust: bool, estimate_delays: bool,
             warnings.append(warning('reference_std_exceeds_residual',
                                     attitude=prob.attitude_std, model=prob.model_std))
             prob.attitude_std = seen_start
-    try:
-        fit, held = estimate(prob, estimated, robust, DELAY_RCOND)
-    except np.linalg.LinAlgError:
+
+    def solved(previous=None):
+        """Return (fit, held) of the problem as it stands, or None if it is singular."""
+        try:
+            return estimate(prob, estimated if previous is None else previous.estimated,
+                            robust, DELAY_RCOND, previous=previous)
+        except np.linalg.LinAlgError:
+            return None
+
+    def singular():
         return _failed(data, prep, 'the normal equations are singular', unobservable,
                        warnings)
+
+    got = solved()
+    if got is None:
+        return singular()
+    fit, held = got
     for j in sorted(held):
         warnings.append(warning('delay_undetermined', name=prep.channels[j].name,
                                 limit=max_delay))
@@ -355,11 +367,10 @@ def run(data: OperationData, *, model: str, robust: bool, estimate_delays: bool,
         warnings.append(warning('reference_std_exceeds_residual', attitude=prob.attitude_std,
                                 model=prob.model_std))
         prob.attitude_std = seen
-        try:
-            fit, _ = estimate(prob, fit.estimated, robust, DELAY_RCOND, previous=fit)
-        except np.linalg.LinAlgError:
-            return _failed(data, prep, 'the normal equations are singular', unobservable,
-                           warnings)
+        got = solved(fit)
+        if got is None:
+            return singular()
+        fit = got[0]
         seen = prob.attitude_std
     if seen > ATTITUDE_UNDERSTATED * attitude_std and (
             seen * float(np.median(np.linalg.norm(prob.ref, axis=1)))
@@ -369,11 +380,10 @@ def run(data: OperationData, *, model: str, robust: bool, estimate_delays: bool,
         # stated one would pretend the attitude more exact than it is
         warnings.append(warning('attitude_std_estimated', given=attitude_std, seen=seen))
         prob.attitude_std = seen
-        try:
-            fit, _ = estimate(prob, fit.estimated, robust, DELAY_RCOND, previous=fit)
-        except np.linalg.LinAlgError:
-            return _failed(data, prep, 'the normal equations are singular', unobservable,
-                           warnings)
+        got = solved(fit)
+        if got is None:
+            return singular()
+        fit = got[0]
     for j in np.flatnonzero(fit.estimated):
         if abs(fit.delays[j]) >= max_delay - 0.5 * step:
             warnings.append(warning('delay_at_limit', name=prep.channels[j].name,
