@@ -24,6 +24,7 @@ from ..numerics import dense
 from ..numerics.robust import (balance_cells, balance_weights, cell_coverage, inside_cut, REJECT_K,
                                robust_scale, robust_scale_abs)
 from ..numerics.solver import robust_gauss_newton
+from ..scratch import scratch
 from .estimate import Estimate, failed, REJUDGE_MAX, std_of, STATUS_UNDETERMINED
 
 #: Samples per block of the quadric fit's normal equations.
@@ -59,7 +60,7 @@ def ellipsoid_start(raw: NDArray[np.float64], field: NDArray[np.float64],
     blocks = range(0, n, _QUADRIC_BLOCK)
     sum_sq = 0.0
     centred = None                         # one block: its centred rows, reused below
-    work = np.empty((3, min(n, _QUADRIC_BLOCK)))  # (no fresh memory pages per block)
+    work = scratch('quadric centred', (3, min(n, _QUADRIC_BLOCK)))  # (no fresh memory pages)
     for lo in blocks:
         d = np.subtract(rows[:, lo:lo + _QUADRIC_BLOCK], centre[:, None],
                         out=_contiguous(work, n - lo))
@@ -71,7 +72,7 @@ def ellipsoid_start(raw: NDArray[np.float64], field: NDArray[np.float64],
         return None
     sum_w = 0.0
     sum_wf2 = 0.0
-    design = np.empty((k, min(n, _QUADRIC_BLOCK)))
+    design = scratch('quadric design', (k, min(n, _QUADRIC_BLOCK)))
     unit_f2 = np.ones(design.shape[1]) if f_min == f_max else None
     for lo in blocks:
         # one block of centred, scaled samples as contiguous (3, B) rows, in the CPU cache
@@ -96,7 +97,7 @@ def ellipsoid_start(raw: NDArray[np.float64], field: NDArray[np.float64],
             sum_wf2 += float(b) if unit_f2 is not None else float(f2.sum())
         else:
             w = w_all[lo:lo + _QUADRIC_BLOCK]
-            dw = dsg * w
+            dw = np.multiply(dsg, w, out=scratch('quadric weighted', dsg.shape))
             gram += dw @ dsg.T
             rhs += dw @ f2
             sum_w += float(np.sum(w))
@@ -269,7 +270,7 @@ def fit_scalar(ctx: FitContext) -> Estimate:
     rotations = ['rotation about x', 'rotation about y', 'rotation about z']
     # observability at the start, on at most ~20000 samples (geometry, not precision)
     step = max(1, d.n_samples // 20000)
-    buffer = np.empty((9, d.n_samples)) if stored else None
+    buffer = scratch('scalar jacobian', (9, d.n_samples)) if stored else None
     first: dict = {}
     if step == 1 and stored:
         # the solver's first evaluation, at the same point: computed once, used twice
@@ -350,7 +351,7 @@ def fit_scalar(ctx: FitContext) -> Estimate:
                     return cached
             index = held[0] if jac else 1 - held[0]
             if buffers[index] is None:
-                buffers[index] = np.empty((9, d.n_samples))
+                buffers[index] = scratch('scalar jacobian trial', (9, d.n_samples))
             out = scalar_linear_residual(m, raw_t, field, True, transposed=True,
                                          out=buffers[index])
             if not jac:

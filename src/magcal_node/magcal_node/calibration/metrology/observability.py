@@ -22,6 +22,7 @@ from scipy import linalg
 from ..models.catalog import describe_parameter
 from ..models.linear12 import AXES, LINEAR12_NAMES
 from ..numerics import dense
+from ..scratch import scratch
 
 #: Normalized-information eigenvalue below which a direction counts as undetermined.
 RCOND = 1e-4
@@ -49,7 +50,8 @@ def gate_fisher(jac: NDArray[np.float64], weights: NDArray[np.float64],
     total = float(np.sum(weights))
     rows = jac.T
     if rows.flags.c_contiguous:
-        gram = (rows * weights[None, :]) @ rows.T
+        gram = np.multiply(rows, weights[None, :],
+                           out=scratch('weighted jacobian', rows.shape)) @ rows.T
     else:
         gram = (jac * weights[:, None]).T @ jac
     c = scales / field

@@ -17,6 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import linalg
 
+from ..scratch import scratch
 from .indexing import positions
 
 AXES = ('x', 'y', 'z')
@@ -80,7 +81,8 @@ def scalar_linear_residual(p: NDArray[np.float64], raw: NDArray[np.float64],
     m = np.asarray(p, dtype=float)
     n = rows.shape[1]
     jac = (np.empty((9, n)) if out is None else out) if jacobian else None
-    modulus, g, work = np.empty(n), np.empty(n), np.empty((10, min(BLOCK, n)))
+    modulus, g = np.empty(n), np.empty(n)
+    work = scratch('residual work', (10, min(BLOCK, n)))
     field_arr = np.asarray(field, dtype=float)
     per_sample = field_arr.ndim > 0
     for lo in range(0, n, BLOCK):
@@ -152,8 +154,9 @@ def scalar_linear_normal(p: NDArray[np.float64], rows: NDArray[np.float64],
     field_arr = np.asarray(field, dtype=float)
     base_arr, rel_arr = np.asarray(base, dtype=float), np.asarray(rel, dtype=float)
     unit_rel = rel_arr.ndim == 0 and float(rel_arr) == 1.0
-    jac = np.empty((9, min(SWEEP_BLOCK, n)))
-    w, work, jw_all = np.empty(jac.shape[1]), np.empty((10, jac.shape[1])), np.empty(jac.shape)
+    k = min(SWEEP_BLOCK, n)
+    jac, jw_all = scratch('sweep jacobian', (9, k)), scratch('sweep weighted', (9, k))
+    w, work = np.empty(k), scratch('residual work', (10, k))
     hessian, grad = np.zeros((9, 9)), np.zeros(9)
     for lo in range(0, n, SWEEP_BLOCK):
         hi = min(lo + SWEEP_BLOCK, n)

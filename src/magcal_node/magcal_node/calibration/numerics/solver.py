@@ -28,6 +28,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from . import dense
+from ..scratch import scratch_like
 from .robust import (
     huber_weights, inside_cut, rejection_cut, robust_scale, robust_scale_abs)
 
@@ -258,7 +259,7 @@ def robust_gauss_newton(fun: Residual, m0: NDArray[np.float64], *,
             del noise_r
         fused = _fused_normal(jac, robust_w, sigma_now, base, rel, gain, r, weights_one)
         if fused is None and scratch is None and isinstance(jac, np.ndarray):
-            scratch = np.empty_like(jac)
+            scratch = scratch_like('weighted jacobian', jac)
         data_h, data_g = fused if fused is not None else weighted_normal(jac, wd, r,
                                                                          out=scratch)
         sigma_h, current = sigma_now, True
