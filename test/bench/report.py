@@ -171,6 +171,7 @@ def _scaling(sec: dict[str, Any]) -> list[str]:
                      _f(r['pass_median_s'] * 1e3, '.3f'), _f(r['ratio_fit_over_pass'], '.1f'),
                      _f(r['sum_median_s'] * 1e3, '.3f'), _f(r['ratio_fit_over_sum'], '.0f'),
                      _f(r['tracemalloc_peak_bytes'] / 1e6, '.1f'),
+                     _f(r.get('scratch_kept_bytes', math.nan) / 1e6, '.1f'),
                      _f(r['peak_over_input'], '.1f'), _f(r['peak_bytes_per_sample'], '.0f'),
                      _f(r['maxrss_growth_bytes'] / 1e6, '.1f'), str(r['iterations'])])
     ok_time = last['ratio_fit_over_pass'] <= 20.0
@@ -180,15 +181,16 @@ def _scaling(sec: dict[str, Any]) -> list[str]:
              "(the tests' truth, 1 nT noise), each N in a subprocess of its own. Floor: one bare "
              "numpy pass over the same (N, 3) array, `np.einsum('ij,ij->i', raw, raw)` (reads "
              'every element once, writes one number per sample); `raw.sum()` (read only, no '
-             'output) for reference. Peak: tracemalloc peak of one fit (numpy allocations); '
-             'maxrss growth over the timed fits.', '',
+             'output) for reference. Peak: tracemalloc peak of one fit (numpy allocations) plus '
+             'the scratch it reuses from the fits before it (calibration/scratch.py, kept '
+             'per thread: the kept MB column); maxrss growth over the timed fits.', '',
              f"Target: {TARGETS['scaling']} -> time {_verdict(ok_time)} "
              f"({_f(last['ratio_fit_over_pass'], '.1f')}x the einsum pass at N = "
              f"{last['n']:,}), memory {_verdict(ok_mem)} "
              f"({_f(last['peak_over_input'], '.1f')}x the {last['input_bytes'] / 1e6:.0f} MB "
              f'input; "small multiple" read as <= {MEMORY_MULTIPLE:.0f}x).', '']
     lines += _table(['N', 'fit ms', 'einsum pass ms', 'fit / pass', 'sum ms', 'fit / sum',
-                     'peak MB', 'peak / input', 'peak B/sample', 'maxrss growth MB',
+                     'peak MB', 'kept MB', 'peak / input', 'peak B/sample', 'maxrss growth MB',
                      'iterations'], rows)
     if not ok_time:
         lines += [report_speed.scaling_why(), '']

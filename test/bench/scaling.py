@@ -42,6 +42,7 @@ def _data(n: int):
 def measure(n: int, repeats: int) -> dict[str, Any]:
     """Measure one N in this process (the subprocess side)."""
     from magcal_node.calibration import fit
+    from magcal_node.calibration.scratch import kept_bytes
 
     data = _data(n)
     raw = data.raw
@@ -52,15 +53,18 @@ def measure(n: int, repeats: int) -> dict[str, Any]:
          raw.sum], repeats=repeats, min_total=0.3)
     fit_times, result = times[0], results[0]
     rss_after = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    # the scratch the fit takes from earlier fits is its memory too, though not allocated in it
+    kept = kept_bytes()
     tracemalloc.start()
     fit(data, field=common.FIELD)
-    peak = tracemalloc.get_traced_memory()[1]
+    peak = tracemalloc.get_traced_memory()[1] + kept
     tracemalloc.stop()
     return {'n': n, 'fit_median_s': fit_median, 'fit_repeats': len(fit_times),
             'pass_median_s': pass_median, 'sum_median_s': sum_median,
             'ratio_fit_over_pass': fit_median / pass_median,
             'ratio_fit_over_sum': fit_median / sum_median,
             'input_bytes': int(raw.nbytes), 'tracemalloc_peak_bytes': int(peak),
+            'scratch_kept_bytes': int(kept),
             'peak_over_input': peak / raw.nbytes, 'peak_bytes_per_sample': peak / n,
             'maxrss_growth_bytes': int(max(rss_after - rss_before, 0) * 1024),
             'iterations': result.iterations, 'success': result.success,

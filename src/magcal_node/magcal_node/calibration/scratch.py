@@ -9,7 +9,8 @@ here, the next fit in the same thread writes into the pages the last one used.
 Only temporaries that never leave the function that takes them come from here (a result's
 arrays never do), and a name is used at one place, so that two holders of one name never
 overlap. At most :data:`KEEP_MAX` bytes are kept per name; larger arrays are made afresh and
-not kept, so that the memory held between fits stays a few megabytes per thread.
+not kept, so that the memory held between fits stays a few megabytes per thread. Arrays below
+:data:`KEEP_MIN` bytes are made afresh too (their memory is reused by the allocator anyway).
 """
 
 from __future__ import annotations
@@ -22,6 +23,10 @@ from numpy.typing import NDArray
 
 #: Largest scratch array kept between fits [bytes], per name (a (9, 32768) array fits).
 KEEP_MAX = 1 << 22
+#: Smaller arrays are made afresh [bytes]: the C allocator reuses such blocks without
+#: touching the kernel (glibc serves them from its heap below its 128 KiB threshold), and a
+#: fresh ``np.empty`` costs less than the lookup.
+KEEP_MIN = 1 << 17
 
 _LOCAL = threading.local()
 
@@ -30,9 +35,12 @@ def scratch(name: str, shape: tuple[int, ...]) -> NDArray[np.float64]:
     """Return an uninitialized C-contiguous float64 array of ``shape`` for temporary use.
 
     Its memory is that of the last array of the same ``name`` taken in this thread when that
-    was at least as large (its values are whatever was left in it), else fresh.
+    was at least as large (its values are whatever was left in it), else fresh (always fresh
+    below :data:`KEEP_MIN` bytes).
     """
     size = math.prod(shape)
+    if size < KEEP_MIN // 8:
+        return np.empty(shape)
     pool = getattr(_LOCAL, 'pool', None)
     if pool is None:
         pool = _LOCAL.pool = {}

@@ -42,23 +42,33 @@ def _fresh_pool() -> None:
 
 def test_scratch_reuses_the_memory_of_the_same_name():
     _fresh_pool()
-    first = pool.scratch('test a', (9, 500))
-    again = pool.scratch('test a', (9, 400))       # smaller: the same memory
-    other = pool.scratch('test b', (9, 400))
+    first = pool.scratch('test a', (9, 5000))
+    again = pool.scratch('test a', (9, 4000))      # smaller: the same memory
+    other = pool.scratch('test b', (9, 4000))
     assert np.shares_memory(first, again)
     assert not np.shares_memory(first, other)
-    assert again.shape == (9, 400) and again.flags.c_contiguous
-    larger = pool.scratch('test a', (9, 600))      # larger: fresh, and kept from now on
+    assert again.shape == (9, 4000) and again.flags.c_contiguous
+    larger = pool.scratch('test a', (9, 6000))     # larger: fresh, and kept from now on
     assert not np.shares_memory(first, larger)
-    assert np.shares_memory(larger, pool.scratch('test a', (9, 600)))
+    assert np.shares_memory(larger, pool.scratch('test a', (9, 6000)))
+
+
+def test_small_scratch_is_made_afresh_and_not_kept():
+    _fresh_pool()
+    n = pool.KEEP_MIN // 8 - 1
+    small = pool.scratch('test small', (n,))
+    assert small.shape == (n,)
+    assert pool.kept_bytes() == 0
+    assert not np.shares_memory(small, pool.scratch('test small', (n,)))
 
 
 def test_scratch_like_keeps_the_layout_of_a_transposed_array():
     _fresh_pool()
-    jac = np.empty((9, 300)).T                     # (300, 9), as the scalar fit holds J
+    jac = np.empty((9, 3000)).T                    # (3000, 9), as the scalar fit holds J
     out = pool.scratch_like('test t', jac)
     assert out.shape == jac.shape and out.strides == jac.strides
-    strided = np.empty((300, 18))[:, ::2]
+    assert np.shares_memory(out, pool.scratch_like('test t', jac))
+    strided = np.empty((3000, 18))[:, ::2]
     assert pool.scratch_like('test s', strided).shape == strided.shape
 
 
