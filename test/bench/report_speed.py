@@ -71,6 +71,29 @@ ROUND2 = [
 ]
 ROUND2_TOTAL = (1.04, 1.00, 1.05, 1.05, 1.10, 1.08, 1.02, 1.07)
 
+#: The third round of issue 30 (24 Dec 2026), timed by test/bench/versions.py: the code before
+#: it (1c92b7a) and after it each in child processes of their own, in turns, five rounds,
+#: median. Columns: 24, 200 and 1000 synthetic samples, 1000 with 2 % outliers, a 23-shot cave
+#: fold, 3000 (a fleet log's size), the QMC5883L training half (11373), 10^4, 10^5, 10^6.
+ROUND3_COLUMNS = ('24', '200', '1000', '1000 2 %', '23', '3000', '11373', '10^4', '10^5',
+                  '10^6')
+ROUND3 = [
+    ('3781352, d5c39e4', "the fit's large temporaries (the scalar Jacobian and the trial's, "
+     "their weighted copy, the quadric's design, centred rows and weighted copy, the blocks' "
+     'work of the residual and the sweep) kept per thread from one fit to the next '
+     '(calibration/scratch.py; arrays under 128 KiB are made afresh)',
+     (0.99, 0.99, 0.99, 0.98, 0.98, 1.50, 1.47, 1.62, 1.18, 0.96)),
+]
+
+#: The compiled probe (test/bench/compiled_probe.py, numba 0.68.1 installed apart), one run on
+#: section 4's training sets: (set, N, probe with CalibrationData / peer, ours / peer).
+PROBE = [('cave 24-shot folds', 23, '0.32-0.33', '4.2-4.3'),
+         ('synthetic fluxgate clean', 100, '0.62', '3.1'),
+         ('synthetic fluxgate 2 % outliers', 100, '1.04', '6.9'),
+         ('synthetic MEMS clean and half sphere', 500, '1.76-1.97', '3.0-3.3'),
+         ('synthetic MEMS 2 % outliers', 500, '3.19', '7.1'),
+         ('QMC5883L training halves', 11373, '4.68-4.73', '3.1-3.7')]
+
 
 def seed_time(gn: dict[str, Any], ts: dict[str, Any]) -> str:
     """Return section 2's paragraph on where Gauss-Newton's time goes."""
@@ -113,7 +136,9 @@ def scaling_why() -> str:
             'CPU: the blocks contend for memory and the GIL between operations); the 3x3 '
             'products of a block through BLAS (matmul) 213 us against 207 us per 16384 samples; '
             "the Gram product by dsyrk 130 us against the 9x9 GEMM's 86 us per 8192; scratch "
-            'buffers instead of fresh temporaries gain 1.06x at 10^6 (kept, e1d181b). A compiled '
+            'buffers instead of fresh temporaries gain 1.06x at 10^6 (kept, e1d181b), and kept '
+            'from one fit to the next 0.96-1.03x (kept, third round: it pays at 3000 to 10^5 '
+            'samples, notes). A compiled '
             'kernel was measured and does not pay: '
             'numba 0.68.1 (installed in a scratch directory, not a dependency) runs the fused '
             "sweep as one loop in 61-79 ms against numpy's 21-23 ms at 10^6, and 62 ms when it "
@@ -146,8 +171,13 @@ def peers_time(by_set: dict[str, dict[str, dict[str, Any]]], methods: list[str])
             'Gauss-Newton fit whose result also carries the covariance, the CRLB, the '
             'observability analysis, the coverage, the residual figures and the data hash, '
             'a fixed cost of some 0.3 ms that issue 30 cut by 1.4-1.8x and its second round by '
-            'another 1.00-1.10x (notes) but not by the 3-5x that tying would need, and the '
-            'compiled kernel that might is measured not to pay (section 3). No figure is '
+            'another 1.00-1.10x (notes) but not by the 3-5x that tying would need. Its third '
+            'round (scratch kept between fits, notes) took 1.5-1.9x off the fits of 3000 to '
+            '10^4 samples, where fresh memory pages had cost as much as the arithmetic, and '
+            'nothing off the fits of up to 1000, which are all fixed cost. A compiled kernel '
+            'of the same work pays only below some 100 samples (the compiled probe, notes): '
+            "0.33x the peer's time for 23 shots, 1.8-3.2x it at 500 samples and 4.7x it at "
+            "11373, where numpy's BLAS products outrun its scalar loops. No figure is "
             "computed lazily: the node's ~/calibration message (ros/conversions.py) reads every "
             'figure of every refit, so laziness would move that cost, not save it, and the data '
             "hash must be taken while the caller's arrays are as they were fitted. Our times "
@@ -180,6 +210,49 @@ def round2() -> list[str]:
     ]
 
 
+def round3() -> list[str]:
+    """Return the notes on the third round of issue 30 and on the compiled probe."""
+    table = ['| change | what | ' + ' | '.join(ROUND3_COLUMNS) + ' |',
+             '|' + '---|' * (2 + len(ROUND3_COLUMNS))]
+    for commit, what, gains in ROUND3:
+        table.append(f'| {commit} | {what} | ' + ' | '.join(f'{g:.2f}' for g in gains) + ' |')
+    probe = ['| data set | N | probe / peer | ours / peer |', '|---|---|---|---|']
+    probe += [f'| {name} | {n} | {a} | {b} |' for name, n, a, b in PROBE]
+    return [
+        '- Issue 30, third round (24 Dec 2026): fresh memory pages. A fit of some thousands of '
+        "samples made its (9, N) Jacobians, their weighted copy and the quadric's design "
+        "afresh on every call; above glibc's 128 KiB threshold each is memory the kernel faults "
+        'in page by page, and the same fit of the QMC5883L half ran in 2.6 ms instead of '
+        '4.6 ms with MALLOC_TOP_PAD_ set (one process each). Kept per thread from '
+        'one fit to the next (calibration/scratch.py, at most 4 MB per name), they cost no '
+        'faults; every result is bit for bit what it was (test/bench/equality.py, 318 cases, '
+        "largest relative difference 0). Section 3's peak now counts the scratch a fit reuses "
+        '(the kept MB column). Measured in processes, not in turns in one process: two versions '
+        'in one process share its heap, whose memory the kept scratch holds, and in turns the '
+        'code before this change ran as fast as the code after it (2564 and 2568 us at 11373 '
+        'samples). Repeated runs moved the 11373 column between 1.47 and 1.87 and the 10^6 '
+        'column between 0.96 and 1.03. The free-mode refits of section 5 (49-1435 kept '
+        'samples) are below the size where this matters and cost what they did (the 24-1000 '
+        "columns), as does the corrector, whose code is not the fit's.",
+        '',
+        *table, '',
+        '- The compiled probe (issue 30, 24 Dec 2026): does a compiled kernel pay where the fit '
+        'is all fixed cost? test/bench/compiled_probe.py does in numba loops (numba 0.68.1, '
+        'installed apart, no fastmath) the work of our default fit: the quadric start, the '
+        "start's MAD, the balance cells, Gauss-Newton with its trial points, Huber IRLS and "
+        'the refit of the inliers where there are outliers, the covariance, the eigen-analysis, '
+        'the coverage and the residual figures; on the clean sets its parameters agree with ours '
+        "to 1e-16 to 1e-15 of the largest (it does not reproduce the balance's weighted "
+        'restart, so on the half sphere and the QMC5883L halves it differs by 1e-4). Timed in '
+        "turns in one process with ours and the peer, on section 4's training sets (the probe's "
+        "time includes building the CalibrationData): it beats the peer's time only on the "
+        'smallest sets, so a compiled path alone would not meet the target at 500 samples and '
+        'beyond, and the numpy path stays the only one.',
+        '',
+        *probe, '',
+    ]
+
+
 def notes() -> list[str]:
     """Return the notes on issue 30: each change's gain, the equality check, the node."""
     cols = ('200', '1000', '1000 2 %', '23', '11373', '10^5', '10^6')
@@ -201,6 +274,7 @@ def notes() -> list[str]:
         '',
         *table, '',
         *round2(),
+        *round3(),
         '- Equality of the results (issue 30): test/bench/equality.py fits the shipped bags '
         '(in process and through `magcal fit BAG --json`), the QMC5883L and 24-shot real '
         'data (whole, training halves, every leave-one-out fold), the synthetic sets of '
