@@ -78,7 +78,7 @@ ROUND2_TOTAL = (1.04, 1.00, 1.05, 1.05, 1.10, 1.08, 1.02, 1.07)
 ROUND3_COLUMNS = ('24', '200', '1000', '1000 2 %', '23', '3000', '11373', '10^4', '10^5',
                   '10^6')
 ROUND3 = [
-    ('3781352, d5c39e4', "the fit's large temporaries (the scalar Jacobian and the trial's, "
+    ('3781352, 08d04dc', "the fit's large temporaries (the scalar Jacobian and the trial's, "
      "their weighted copy, the quadric's design, centred rows and weighted copy, the blocks' "
      'work of the residual and the sweep) kept per thread from one fit to the next '
      '(calibration/scratch.py; arrays under 128 KiB are made afresh)',
