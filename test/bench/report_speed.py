@@ -242,8 +242,9 @@ def round3() -> list[str]:
         "start's MAD, the balance cells, Gauss-Newton with its trial points, Huber IRLS and "
         'the refit of the inliers where there are outliers, the covariance, the eigen-analysis, '
         'the coverage and the residual figures; on the clean sets its parameters agree with ours '
-        "to 1e-16 to 1e-15 of the largest (it does not reproduce the balance's weighted "
-        'restart, so on the half sphere and the QMC5883L halves it differs by 1e-4). Timed in '
+        'within 7e-16 of the largest, with outliers within 2e-11 (it does not reproduce the '
+        "balance's weighted restart, so on the half sphere and the QMC5883L halves they differ "
+        'by 1e-4). Timed in '
         "turns in one process with ours and the peer, on section 4's training sets (the probe's "
         "time includes building the CalibrationData): it beats the peer's time only on the "
         'smallest sets, so a compiled path alone would not meet the target at 500 samples and '
