@@ -9,7 +9,8 @@ here, the next fit in the same thread writes into the pages the last one used.
 Only temporaries that never leave the function that takes them come from here (a result's
 arrays never do), and a name is used at one place, so that two holders of one name never
 overlap. At most :data:`KEEP_MAX` bytes are kept per name; larger arrays are made afresh and
-not kept, so that the memory held between fits stays a few megabytes per thread. Arrays below
+not kept, so that the memory held between fits stays within some 14 MB per thread (the
+names in use, each at its largest). Arrays below
 :data:`KEEP_MIN` bytes are made afresh too (their memory is reused by the allocator anyway).
 """
 
