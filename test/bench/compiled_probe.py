@@ -223,8 +223,8 @@ def main() -> None:
         f = spec['field']
         ours = fit(CalibrationData(train, units=units), field=f)
         probe = kernel(np.ascontiguousarray(train), f)
-        index = [0, 1, 2, 4, 5, 8, 9, 10, 11] if ours.parameters.size == 12 else slice(None)
-        diff = float(np.max(np.abs(probe[0] - ours.parameters[index]))
+        # (both in the scalar fit's nine terms: M upper triangular, then the offset)
+        diff = float(np.max(np.abs(probe[0] - ours.parameters))
                      / np.max(np.abs(ours.parameters)))
         peer_in, _ = peers._peer_input(train, units)
         (t_probe, t_data, t_ours, t_peer) = _median_times([

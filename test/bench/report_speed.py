@@ -184,14 +184,20 @@ def peers_time(by_set: dict[str, dict[str, dict[str, Any]]], methods: list[str])
             'include building the CalibrationData.', '']
 
 
+def _gains(columns, changes, total: tuple[str, tuple] | None = None) -> list[str]:
+    """Return a markdown table of changes (commit, what, speed-ups) and a total row."""
+    rows = [('change', 'what', *columns), ('---',) * (2 + len(columns))]
+    rows += [(commit, what, *(f'{g:.2f}' for g in gains)) for commit, what, gains in changes]
+    if total is not None:
+        rows.append(('all', total[0], *(f'{g:.2f}' for g in total[1])))
+    return ['| ' + ' | '.join(row) + ' |' if row[0] != '---' else '|' + '---|' * len(row)
+            for row in rows]
+
+
 def round2() -> list[str]:
     """Return the notes on the second round of issue 30: each change beside the code before."""
-    cols = ('24', '100', '100 2 %', '500', '500 2 %', '11373', '10^5', '10^6')
-    table = ['| change | what | ' + ' | '.join(cols) + ' |', '|' + '---|' * (2 + len(cols))]
-    for commit, what, gains in ROUND2:
-        table.append(f'| {commit} | {what} | ' + ' | '.join(f'{g:.2f}' for g in gains) + ' |')
-    table.append('| all | 182c605 -> b13c3db | '
-                 + ' | '.join(f'{g:.2f}' for g in ROUND2_TOTAL) + ' |')
+    table = _gains(('24', '100', '100 2 %', '500', '500 2 %', '11373', '10^5', '10^6'),
+                   ROUND2, ('182c605 -> b13c3db', ROUND2_TOTAL))
     return [
         '- Issue 30, second round (24 Dec 2026, branch h-perf): the three versions imported '
         'side by side in one process and called in turns (400 calls each for the small sets, '
@@ -212,10 +218,7 @@ def round2() -> list[str]:
 
 def round3() -> list[str]:
     """Return the notes on the third round of issue 30 and on the compiled probe."""
-    table = ['| change | what | ' + ' | '.join(ROUND3_COLUMNS) + ' |',
-             '|' + '---|' * (2 + len(ROUND3_COLUMNS))]
-    for commit, what, gains in ROUND3:
-        table.append(f'| {commit} | {what} | ' + ' | '.join(f'{g:.2f}' for g in gains) + ' |')
+    table = _gains(ROUND3_COLUMNS, ROUND3)
     probe = ['| data set | N | probe / peer | ours / peer |', '|---|---|---|---|']
     probe += [f'| {name} | {n} | {a} | {b} |' for name, n, a, b in PROBE]
     return [
@@ -256,12 +259,8 @@ def round3() -> list[str]:
 
 def notes() -> list[str]:
     """Return the notes on issue 30: each change's gain, the equality check, the node."""
-    cols = ('200', '1000', '1000 2 %', '23', '11373', '10^5', '10^6')
-    table = ['| change | what | ' + ' | '.join(cols) + ' |', '|' + '---|' * (2 + len(cols))]
-    for commit, what, gains in STEPS:
-        table.append(f'| {commit} | {what} | ' + ' | '.join(f'{g:.2f}' for g in gains) + ' |')
-    table.append('| all | base 3270949 -> f99788e | '
-                 + ' | '.join(f'{g:.2f}' for g in STEPS_TOTAL) + ' |')
+    table = _gains(('200', '1000', '1000 2 %', '23', '11373', '10^5', '10^6'), STEPS,
+                   ('base 3270949 -> f99788e', STEPS_TOTAL))
     return [
         '- Issue 30 (24 Dec 2026), the speed of the fit with every figure kept. Each change timed '
         'beside the code before it: all fifteen versions imported side by side in one process '
