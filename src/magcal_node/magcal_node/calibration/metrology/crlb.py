@@ -135,13 +135,7 @@ def crlb_from_info(info, prior_weight=None) -> NDArray[np.float64]:
 
 def scalar_crlb(jac, noise, prior_weight=None) -> NDArray[np.float64]:
     """Return the bound of residuals with Jacobian ``jac`` and per-row noise ``noise``."""
-    info = (jac / noise[:, None] ** 2).T @ jac
-    if prior_weight is not None:
-        info = info + np.diag(prior_weight)
-    inv = pinv_scaled(info)
-    if inv is None:
-        return np.full(jac.shape[1], math.inf)
-    return np.sqrt(np.clip(np.diag(inv), 0.0, None))
+    return crlb_from_info((jac / noise[:, None] ** 2).T @ jac, prior_weight)
 
 
 def pinv_gauge(info: NDArray[np.float64]) -> NDArray[np.float64]:
