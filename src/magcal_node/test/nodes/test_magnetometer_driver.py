@@ -127,8 +127,10 @@ def test_params_file_defaults_sensor_data_qos_and_waiting_diagnostics(harness_fa
         values = yaml.safe_load(stream)['/**/magnetometer_driver']['ros__parameters']
     h = harness_factory({'diagnostics_period_s': '0.1'}, ros_args=('--params-file', path))
     status: list = []
-    h.node.create_subscription(DiagnosticArray, '/diagnostics',
-                               lambda m: status.append(m.status[0]), 10)
+    # the driver's own status (by its node name: /diagnostics is shared by every node)
+    h.node.create_subscription(
+        DiagnosticArray, '/diagnostics',
+        lambda m: status.extend(s for s in m.status if s.name == '/magnetometer_driver'), 10)
     assert h.spin_until(lambda: bool(status)), h.output()
     assert status[-1].level == DiagnosticStatus.WARN
     assert 'waiting for sim/produced_field' in status[-1].message
