@@ -94,6 +94,17 @@ PROBE = [('cave 24-shot folds', 23, '0.32-0.33', '4.2-4.3'),
          ('synthetic MEMS 2 % outliers', 500, '3.19', '7.1'),
          ('QMC5883L training halves', 11373, '4.68-4.73', '3.1-3.7')]
 
+#: The work counted (test/bench/work_count.py), one run on section 4's training sets, 24 Dec
+#: 2026 (d764f9b): (set, N, our quadric starts, our model evaluations, our Python-level calls,
+#: the peer's, section 4's time ratio ours / fastest peer of the 15:03 run).
+WORK = [('cave 24-shot folds', 23, 1, 2, 602, 208, '3.9-4.4'),
+        ('synthetic fluxgate clean', 100, 1, 1, 529, 208, '3.3'),
+        ('synthetic fluxgate 2 % outliers', 100, 2, 4, 932, 208, '6.8'),
+        ('synthetic MEMS clean and half sphere', 500, 1, 2, 587, 208, '3.3-3.4'),
+        ('synthetic MEMS 2 % outliers', 500, 2, 6, 1053, 208, '6.3'),
+        ('QMC5883L filtered half', 11373, 2, 3, 859, 208, '1.4'),
+        ('QMC5883L noisy half', 11372, 2, 4, 926, 208, '1.6')]
+
 
 def seed_time(gn: dict[str, Any], ts: dict[str, Any]) -> str:
     """Return section 2's paragraph on where Gauss-Newton's time goes."""
@@ -254,6 +265,34 @@ def round3() -> list[str]:
         'beyond, and the numpy path stays the only one.',
         '',
         *probe, '',
+        *work(),
+    ]
+
+
+def work() -> list[str]:
+    """Return the note on the work a fit does beside the fastest peer's (issue 30)."""
+    rows = ['| data set | N | quadric starts | model evaluations | our calls | peer calls '
+            '| calls ours / peer | time ours / peer |', '|---|---|---|---|---|---|---|---|']
+    rows += [f'| {name} | {n} | {q} | {e} | {ours} | {peer} | {ours / peer:.2f} | {t} |'
+             for name, n, q, e, ours, peer, t in WORK]
+    return [
+        '- The work counted (issue 30, 24 Dec 2026): why the time target of section 4 is missed. '
+        'test/bench/work_count.py counts, on the training sets, the passes over the data that '
+        'our estimate needs (the quadric start, which is the whole estimate of the peer, and '
+        'the evaluations of the residual and Jacobian of the model) and the Python-level calls '
+        'of one fit, ours and those of circuitpython-mag-cal (functions and C functions, '
+        'sys.setprofile). The peer makes one least-squares solve, an eigen-decomposition and '
+        'its uniformity figure in 208 calls. Our fit makes the same quadric start, then one or '
+        'two Gauss-Newton evaluations to reach the maximum-likelihood estimate that section 1 '
+        'scores against the CRLB, with outliers the Huber iterations and the refit of the '
+        'inliers (4-6 evaluations and a second start), and the figures the peer does not '
+        'report. Where the data are small every call costs about the same whoever makes it, '
+        'and the time ratio follows the call ratio; at 11373 samples the passes over the data '
+        'decide it. Section 4 is therefore missed by design as much as by code: tying the peer '
+        'means fewer calls than it makes (a third of ours) for two to eight times its passes '
+        'over the data.',
+        '',
+        *rows, '',
     ]
 
 
