@@ -1,4 +1,4 @@
-"""The input checks of :func:`~.fitting.fit`: arguments, stuck or clipped axes, units.
+"""The input checks of :func:`~.fitting.fit`: arguments, frozen, stuck or clipped data, units.
 
 :func:`prepare` turns a request whose model and method are resolved into the
 :class:`~.context.FitContext` an estimator works on, or raises :class:`InputDataError`.
@@ -128,6 +128,10 @@ def prepare(data: CalibrationData, model: str, method: str, robust: bool, field,
 
 #: An axis whose spread is below this fraction of the largest axis spread is stuck.
 STUCK_FRACTION = 1e-6
+#: The largest raw reading's size must lie in this range (any unit): beyond it no sensor
+#: reads, and the fit's products of squares overflow or underflow (it works from 1e-60 to
+#: 1e55 times a reading in tesla; it fails at 1e-90 and 1e85).
+READING_RANGE = (1e-50, 1e50)
 #: This many samples (or this fraction of them) at exactly an axis's extreme is saturation.
 SATURATED_MIN, SATURATED_FRACTION = 3, 0.02
 
@@ -137,7 +141,11 @@ _SMALL_N = 4096
 
 
 def sanity_check(data: CalibrationData) -> None:
-    """Refuse raw data with a stuck (constant) axis or readings clipped at the sensor's range."""
+    """Refuse raw readings that never change, beyond any sensor's range, stuck or clipped.
+
+    Stuck: an axis constant while the references vary; clipped: many readings at exactly an
+    axis's extreme, the sensor's range.
+    """
     _sanity_check_rows(data, np.ascontiguousarray(data.raw.T))
 
 
@@ -151,14 +159,26 @@ def _sanity_check_rows(data: CalibrationData, rows: NDArray[np.float64]
     n = data.n_samples
     top, bottom = rows.max(axis=1), rows.min(axis=1)
     spread = top - bottom
+    widest = float(spread.max()) if n else 0.0
+    if n > 1 and not widest > 0.0:
+        raise InputDataError(
+            f'all {n} raw readings are the same vector ({raw[0, 0]:.6g}, {raw[0, 1]:.6g}, '
+            f'{raw[0, 2]:.6g}) {data.units}: the sensor did not turn, or its output is '
+            'frozen; there is nothing to calibrate')
+    largest = max(float(top.max()), -float(bottom.min())) if n else 0.0   # the largest |x|
+    if n and not READING_RANGE[0] <= largest <= READING_RANGE[1]:
+        raise InputDataError(
+            f'the raw readings reach {largest:.3g} {data.units} at most: outside the range '
+            f'of any sensor ({READING_RANGE[0]:.0e} to {READING_RANGE[1]:.0e}); check the '
+            'units and the file')
     # Without reference vectors that vary on every axis, a constant axis may be a planar
     # rotation: the fit then reports the axis unobservable.
     ref = data.reference_vector
     ref_spread = np.ptp(ref, axis=0) if ref is not None and n >= 3 else None
-    if (ref_spread is not None and spread.max() > 0.0
+    if (ref_spread is not None and widest > 0.0
             and ref_spread.min() > 0.1 * ref_spread.max()):
         for axis, name in enumerate('xyz'):
-            if spread[axis] <= STUCK_FRACTION * spread.max():
+            if spread[axis] <= STUCK_FRACTION * widest:
                 raise InputDataError(
                     f'axis {name} of the raw readings is stuck at {raw[0, axis]:.6g} (constant '
                     f'over all {n} samples while the others vary): a dead or disconnected '

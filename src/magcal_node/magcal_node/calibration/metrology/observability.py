@@ -59,7 +59,14 @@ def gate_fisher(jac: NDArray[np.float64], weights: NDArray[np.float64],
 
 
 def eigen_analysis(fisher: NDArray[np.float64], rcond: float = RCOND):
-    """Return (eigenvalues ascending, eigenvectors, near-null basis (p, k), condition)."""
+    """Return (eigenvalues ascending, eigenvectors, near-null basis (p, k), condition).
+
+    Information that is not finite (the data give no finite derivatives at the point, e.g.
+    readings that all sit at the offset) determines nothing: every direction is near-null.
+    """
+    if not dense.all_finite(fisher):
+        p = fisher.shape[0]
+        return np.full(p, np.nan), np.eye(p), np.eye(p), math.inf
     values, vectors = dense.eigh(fisher)
     low = values < rcond
     null = vectors[:, low] if low.any() else vectors[:, :0]

@@ -142,3 +142,14 @@ def test_describe_geometry_names_a_cap_a_plane_or_nothing(fibonacci):
     assert describe_geometry(ring) in ('field directions lie in a plane normal to +z',
                                        'field directions lie in a plane normal to -z')
     assert describe_geometry(np.zeros((5, 3))) == 'no field directions'
+
+
+def test_information_that_is_not_finite_determines_nothing():
+    # (readings at the start's offset give 0/0 directions): no LinAlgError, every direction
+    # near-null, an infinite condition
+    fisher = np.eye(9)
+    fisher[2, 2] = np.nan
+    values, vectors, null, condition = eigen_analysis(fisher)
+    assert np.isnan(values).all() and condition == np.inf
+    np.testing.assert_array_equal(null, np.eye(9))
+    np.testing.assert_array_equal(vectors, np.eye(9))
