@@ -110,6 +110,51 @@ def test_a_stuck_axis_without_references_fails_as_unobservable(tmp_path, sphere,
     assert code == 1 and not result['success'] and 'scale of axis y' in result['unobservable']
 
 
+@pytest.mark.parametrize('value', [0.0, 30e-6])
+def test_readings_that_never_change_are_refused(tmp_path, capsys, value):
+    # a sensor that did not turn, or a frozen output (every row alike, zeros included): the
+    # fit once reached an eigen-analysis of NaN information and ended in an internal error
+    raw = np.full((100, 3), value)
+    code, _, err = run(['fit', write_csv(tmp_path / 'frozen.csv', raw), '--field', '50uT'],
+                       capsys)
+    assert code == 1 and 'all 100 raw readings are the same vector' in one_error_line(err)
+
+
+def test_readings_on_a_line_through_their_middle_fail_as_undetermined(
+        tmp_path, capsys, recwarn):
+    # the start's offset is the middle reading: its direction is 0/0, the information NaN;
+    # the fit once ended in an internal error (LinAlgError) with numpy's warnings around it
+    raw = 40e-6 * np.linspace(-1.0, 1.0, 101)[:, None] * np.array([0.6, 0.3, 0.74])
+    code, out, err = run(['fit', write_csv(tmp_path / 'line.csv', raw), '--field', '50uT',
+                          '--json'], capsys)
+    result = json.loads(out)
+    assert code == 1 and not result['success'] and err == ''
+    assert {'offset along x', 'scale of axis z'} <= set(result['unobservable'])
+    assert not [w for w in recwarn if issubclass(w.category, RuntimeWarning)]  # no noise
+
+
+@pytest.mark.parametrize('scale', [1e100, 1e-60])
+def test_readings_beyond_any_sensor_range_are_refused(tmp_path, sphere, capsys, scale):
+    # numbers whose squares overflow (the fit divided by zero) or underflow: wrong units or a
+    # corrupt column, said so instead of an internal error
+    _, raw = sphere
+    code, _, err = run(['fit', write_csv(tmp_path / 'huge.csv', raw, scale=scale),
+                        '--field', '50uT'], capsys)
+    line = one_error_line(err)
+    assert code == 1 and 'outside the range of any sensor' in line and 'check the units' in line
+
+
+@pytest.mark.parametrize('scale', [1e-40, 1e40])
+def test_readings_at_the_ends_of_the_range_are_fitted(tmp_path, sphere, capsys, scale):
+    # the range refuses only what the fit cannot compute: inside it, the same offsets
+    _, raw = sphere
+    code, out, _ = run(['fit', write_csv(tmp_path / 'far.csv', raw, scale=scale), '--field',
+                        '50uT', '--units', 'counts', '--json'], capsys)
+    result = json.loads(out)
+    assert code == 0 and result['success']
+    np.testing.assert_allclose(np.array(result['offset']) / scale, OFFSET, atol=2e-9)
+
+
 @pytest.mark.parametrize('with_reference', [True, False])
 def test_readings_clipped_at_the_range_limit_are_refused(tmp_path, sphere, capsys,
                                                          with_reference):

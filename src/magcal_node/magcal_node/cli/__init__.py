@@ -18,6 +18,7 @@ import importlib
 import importlib.metadata
 import os
 import sys
+import warnings
 from typing import Sequence
 
 from ..calibration.errors import MagcalError
@@ -148,6 +149,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.command is None:
         parser.print_help()
         return EXIT_USAGE
+    with warnings.catch_warnings():
+        if not os.environ.get('MAGCAL_DEBUG'):
+            # Degenerate data (readings at the offset, on a line) meet 0/0 in the fit's
+            # arithmetic; the result says what the data do not determine, and numpy's warnings
+            # about the same would be noise on the user's terminal (MAGCAL_DEBUG=1 shows them).
+            warnings.filterwarnings('ignore', category=RuntimeWarning,
+                                    module=r'magcal_node\.calibration')
+        return _run(args)
+
+
+def _run(args: argparse.Namespace) -> int:
+    """Run the parsed command; turn every error into one line and an exit status."""
     try:
         return int(args._run(args))
     except MagcalError as err:
