@@ -40,10 +40,10 @@ from scipy import linalg
 from ..calibration.errors import MagcalError
 from ..calibration.models.catalog import is_orsted
 from ..calibration.models.frames import polar_split
-from ..calibration.models.geometry import nonorthogonality_matrix
 from ..calibration.models.linear12 import LINEAR12_NAMES
-from ..calibration.models.orsted import (nonorthogonality_derivative, orsted_calibrate_jacobian,
-                                         orsted_full, orsted_matrix, OrstedInputs)
+from ..calibration.models.orsted import (nonorthogonality_derivative, nonorthogonality_inverse,
+                                         orsted_calibrate_jacobian, orsted_full, orsted_matrix,
+                                         OrstedInputs)
 from ..calibration.result import CalibrationResult
 from .regressors import LatestRegressors
 
@@ -128,8 +128,10 @@ class Correction:
         self._p_inv = None
         if self._orsted:
             u = orsted_full(self._params, names)[6:9]
-            self._p_inv = linalg.solve_triangular(nonorthogonality_matrix(u), np.eye(3),
-                                                  lower=True)
+            self._p_inv = nonorthogonality_inverse(u)
+            if not np.isfinite(self._p_inv).all():
+                raise CorrectionError('the non-orthogonality angles (u1, u2, u3) of the '
+                                      'calibration give no sensor axes: not a usable one')
         matrix = (orsted_matrix(orsted_full(self._params, names))[0] if self._orsted
                   else np.asarray(result.matrix, dtype=float))
         try:

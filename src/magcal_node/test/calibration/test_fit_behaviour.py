@@ -33,6 +33,21 @@ class TestArguments:
         with pytest.raises(InputDataError, match=match):
             fit(data, **kwargs)
 
+    @pytest.mark.parametrize('seed', [0, 2])
+    def test_an_orsted_fit_of_readings_mostly_noise_fails_without_raising(self, seed):
+        # its Gauss-Newton trials reached angles with no sensor axes (sqrt of a negative in
+        # P): the triangular solve once raised ValueError out of fit()
+        rng = np.random.default_rng(seed)
+        d = rng.standard_normal((200, 3))
+        d /= np.linalg.norm(d, axis=1)[:, None]
+        rng.standard_normal((200, 3))
+        raw = FIELD * d + 40e-6 * rng.standard_normal((200, 3))
+        temperature = np.full(200, 20.0)
+        result = fit(CalibrationData(raw, temperature_sensor=temperature,
+                                     temperature_electronics=temperature),
+                     field=FIELD, model='orsted')
+        assert not result.success and result.message
+
     def test_no_reference(self, sphere_directions, linear_truth):
         with pytest.raises(InputDataError, match='no reference'):
             fit(CalibrationData(noisy_raw(sphere_directions, linear_truth)))

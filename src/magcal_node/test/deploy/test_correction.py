@@ -224,3 +224,12 @@ def test_a_stream_batch_is_corrected_as_each_reading_with_its_fresh_temperatures
         assert substituted[i] == (None in fresh.values())
     # the electronics temperature is fresh for every reading, the sensor's for the last two
     assert substituted.tolist() == [True] * 4 + [False] * 2
+
+
+def test_an_orsted_calibration_whose_angles_give_no_axes_is_refused(orsted_calibration):
+    # sin^2 u2 + sin^2 u3 > 1: no sensor has such axes (P's square root of a negative)
+    names = list(orsted_calibration.parameter_names)
+    parameters = np.array(orsted_calibration.parameters, dtype=float)
+    parameters[names.index('u_2')] = parameters[names.index('u_3')] = 1.0
+    with pytest.raises(CorrectionError, match='give no sensor axes'):
+        Correction(dataclasses.replace(orsted_calibration, parameters=parameters), 'sensor')

@@ -90,10 +90,24 @@ def orsted_sensitivity_offset(m24: NDArray[np.float64], inputs: OrstedInputs):
     return sens, offset
 
 
+def nonorthogonality_inverse(u: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Return P^-1 of the angles ``u`` [rad] (eq. 6), NaN where they leave the model's domain.
+
+    Outside it (sin^2 u2 + sin^2 u3 > 1, or a zero on P's diagonal) no sensor has such axes:
+    the NaNs make a solver's trial point there non-finite, and so refused, instead of an
+    exception from the triangular solve.
+    """
+    p_mat = nonorthogonality_matrix(u)
+    diagonal = p_mat.diagonal()
+    if not (np.isfinite(p_mat).all() and diagonal.all()):
+        return np.full((3, 3), np.nan)
+    return linalg.solve_triangular(p_mat, np.eye(3), lower=True, check_finite=False)
+
+
 def orsted_matrix(m24: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Return (M, b) = (P^-1 S0^-1, b0) of the orsted model at the reference conditions."""
     groups = m24.reshape(8, 3)
-    p_inv = linalg.solve_triangular(nonorthogonality_matrix(groups[2]), np.eye(3), lower=True)
+    p_inv = nonorthogonality_inverse(groups[2])
     return p_inv / groups[1][None, :], groups[0].copy()
 
 
@@ -102,7 +116,7 @@ def orsted_calibrate(m24: NDArray[np.float64], raw: NDArray[np.float64],
     """Return B = P^-1 S^-1 (E - b) [T] for each row of ``raw``."""
     sens, offset = orsted_sensitivity_offset(m24, inputs)
     z = (raw - offset) / sens
-    p_inv = linalg.solve_triangular(nonorthogonality_matrix(m24[6:9]), np.eye(3), lower=True)
+    p_inv = nonorthogonality_inverse(m24[6:9])
     return z @ p_inv.T
 
 
@@ -137,8 +151,7 @@ def orsted_calibrate_jacobian(p: NDArray[np.float64], names: Sequence[str],
     z = (raw - offset) / sens
     u_angles = m24[6:9]
     if p_inv is None:
-        p_inv = linalg.solve_triangular(nonorthogonality_matrix(u_angles), np.eye(3),
-                                        lower=True)
+        p_inv = nonorthogonality_inverse(u_angles)
     field_b = z @ p_inv.T
     d_raw = p_inv[None, :, :] / sens[:, None, :]          # [sample, B axis, E axis i]
     d_offset = -d_raw
@@ -200,8 +213,7 @@ def orsted_scalar_residual(p: NDArray[np.float64], names: Sequence[str],
     y = raw - offset
     z = y / sens
     u_angles = m24[6:9]
-    p_mat = nonorthogonality_matrix(u_angles)
-    p_inv = linalg.solve_triangular(p_mat, np.eye(3), lower=True)
+    p_inv = nonorthogonality_inverse(u_angles)
     field_b = z @ p_inv.T
     modulus = np.sqrt(np.einsum('ij,ij->i', field_b, field_b))
     u = field_b / modulus[:, None]

@@ -9,7 +9,8 @@ from magcal_node.calibration.models.geometry import nonorthogonality_matrix
 from magcal_node.calibration.models.linear12 import (linear_parameters, SCALAR_LINEAR_NAMES,
                                                      scalar_linear_residual,
                                                      vector_forward_jacobian)
-from magcal_node.calibration.models.orsted import (orsted_calibrate, orsted_from_matrix,
+from magcal_node.calibration.models.orsted import (nonorthogonality_inverse, orsted_calibrate,
+                                                   orsted_from_matrix,
                                                    orsted_full, orsted_matrix, ORSTED_NAMES,
                                                    orsted_scalar_residual,
                                                    orsted_sensitivity_offset,
@@ -92,3 +93,25 @@ class TestConversions:
         rotation = np.linalg.qr(np.random.default_rng(5).standard_normal((3, 3)))[0]
         back = orsted_from_matrix(rotation @ matrix, offset)
         assert_allclose(back, M24[:9], rtol=1e-10, atol=1e-15)
+
+
+def test_the_nonorthogonality_inverse_is_nan_outside_the_models_domain():
+    # inside: P^-1 itself; outside (sin^2 u2 + sin^2 u3 > 1, or = 1: a zero on P's diagonal,
+    # or angles that are not numbers) no sensor has such axes, and the NaNs make a solver's
+    # trial there non-finite instead of raising
+    u = np.array([1e-3, -2e-3, 1.5e-3])
+    assert_allclose(nonorthogonality_inverse(u) @ nonorthogonality_matrix(u), np.eye(3),
+                    atol=1e-15)
+    for outside in ([0.0, 1.0, 1.0], [0.0, np.pi / 2, 0.0], [np.nan, 0.0, 0.0]):
+        assert np.isnan(nonorthogonality_inverse(np.array(outside))).all()
+
+
+def test_the_orsted_residual_at_angles_outside_the_domain_is_not_finite():
+    # a Gauss-Newton trial point there: its cost is refused, the fit does not raise
+    rng = np.random.default_rng(2)
+    raw = rng.standard_normal((20, 3)) * 5e-5
+    inputs = _inputs(20, rng)
+    m24 = M24.copy()
+    m24[7:9] = 1.0
+    r, _, g = orsted_scalar_residual(m24, ORSTED_NAMES, raw, 5e-5, inputs, jacobian=False)
+    assert np.isnan(r).all() and np.isnan(g).all()
