@@ -22,6 +22,9 @@ class TestArguments:
         ({'method': 'magic'}, 'method must be one of'),
         ({'noise_std': -1.0}, 'noise_std must be positive'),
         ({'field': 0.0}, 'field must be positive'),
+        # sizes whose squares overflow: noise_std once raised OverflowError out of fit()
+        ({'noise_std': 1e200}, 'noise_std must be positive and finite, from 1e-50'),
+        ({'field': 1e200}, 'field must be positive and finite, from 1e-50'),
         ({'field': '50 furlongs'}, 'unknown unit'),
         ({'method': 'vector'}, "method 'vector' needs reference vectors"),
         ({'prior': {'M_zx': (0.0, 1.0)}}, "prior: 'M_zx' is not a parameter"),

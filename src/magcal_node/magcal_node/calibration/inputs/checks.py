@@ -22,6 +22,13 @@ from .context import FitContext
 from .data import CalibrationData
 
 
+#: The sizes the fit computes with: the largest raw reading (any unit), the field modulus
+#: [T] and the noise level (raw units) must each lie in this range. Beyond it no sensor reads,
+#: and the fit's products of squares overflow or underflow (it works from 1e-60 to 1e55
+#: times readings in tesla, and fails at 1e-90 and 1e85).
+VALUE_RANGE = (1e-50, 1e50)
+
+
 def check_arguments(data, model: str, method: str) -> None:
     """Refuse arguments of the wrong kind with an error naming the argument."""
     if not isinstance(data, CalibrationData):
@@ -48,10 +55,12 @@ def prepare(data: CalibrationData, model: str, method: str, robust: bool, field,
     if method == 'vector' and not has_vector:
         raise InputDataError("method 'vector' needs reference vectors "
                              '(reference_vector, or ref_x,ref_y,ref_z columns)')
+    low, high = VALUE_RANGE
     if noise_std is not None:
         noise_std = float(noise_std)
-        if not (math.isfinite(noise_std) and noise_std > 0.0):
-            raise InputDataError(f'noise_std must be positive and finite, got {noise_std}')
+        if not low <= noise_std <= high:   # (NaN and infinities are outside)
+            raise InputDataError(f'noise_std must be positive and finite, from {low:.0e} to '
+                                 f'{high:.0e} raw units, got {noise_std}')
     warnings: list[FitWarning] = []
     rows = np.ascontiguousarray(data.raw.T)  # per-axis passes over contiguous rows: fast
     extremes = _sanity_check_rows(data, rows)
@@ -60,8 +69,9 @@ def prepare(data: CalibrationData, model: str, method: str, robust: bool, field,
     if method != 'vector':
         if field is not None:
             value = parse_field(field) if isinstance(field, str) else float(field)
-            if not (math.isfinite(value) and value > 0.0):
-                raise InputDataError(f'field must be positive and finite, got {field!r}')
+            if not low <= value <= high:
+                raise InputDataError(f'field must be positive and finite, from {low:.0e} to '
+                                     f'{high:.0e} T, got {field!r}')
             if data.reference_scalar is not None:
                 warnings.append(warning('field_overrides_reference'))
             field_arr = np.full(n, value)
@@ -128,10 +138,6 @@ def prepare(data: CalibrationData, model: str, method: str, robust: bool, field,
 
 #: An axis whose spread is below this fraction of the largest axis spread is stuck.
 STUCK_FRACTION = 1e-6
-#: The largest raw reading's size must lie in this range (any unit): beyond it no sensor
-#: reads, and the fit's products of squares overflow or underflow (it works from 1e-60 to
-#: 1e55 times a reading in tesla; it fails at 1e-90 and 1e85).
-READING_RANGE = (1e-50, 1e50)
 #: This many samples (or this fraction of them) at exactly an axis's extreme is saturation.
 SATURATED_MIN, SATURATED_FRACTION = 3, 0.02
 
@@ -166,10 +172,10 @@ def _sanity_check_rows(data: CalibrationData, rows: NDArray[np.float64]
             f'{raw[0, 2]:.6g}) {data.units}: the sensor did not turn, or its output is '
             'frozen; there is nothing to calibrate')
     largest = max(float(top.max()), -float(bottom.min())) if n else 0.0   # the largest |x|
-    if n and not READING_RANGE[0] <= largest <= READING_RANGE[1]:
+    if n and not VALUE_RANGE[0] <= largest <= VALUE_RANGE[1]:
         raise InputDataError(
             f'the raw readings reach {largest:.3g} {data.units} at most: outside the range '
-            f'of any sensor ({READING_RANGE[0]:.0e} to {READING_RANGE[1]:.0e}); check the '
+            f'of any sensor ({VALUE_RANGE[0]:.0e} to {VALUE_RANGE[1]:.0e}); check the '
             'units and the file')
     # Without reference vectors that vary on every axis, a constant axis may be a planar
     # rotation: the fit then reports the axis unobservable.
