@@ -29,6 +29,42 @@ from .data import CalibrationData
 VALUE_RANGE = (1e-50, 1e50)
 
 
+def check_value(value: float, name: str, unit: str) -> float:
+    """Return ``value`` if it lies in :data:`VALUE_RANGE`, else raise InputDataError naming it."""
+    low, high = VALUE_RANGE
+    if not low <= value <= high:           # (NaN and the infinities are outside)
+        raise InputDataError(f'{name} must be positive and finite, from {low:.0e} to '
+                             f'{high:.0e} {unit}, got {value!r}')
+    return value
+
+
+def check_readings(rows: NDArray[np.float64], units: str
+                   ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Refuse finite raw readings, as (3, N) rows, that never change or are beyond any sensor.
+
+    Returns each axis's largest and smallest reading. Beyond :data:`VALUE_RANGE` the fit's
+    squares overflow or underflow; readings that never change determine nothing (the fit
+    would divide by their zero spread).
+    """
+    n = rows.shape[1]
+    if n == 0:
+        return np.zeros(3), np.zeros(3)
+    top, bottom = rows.max(axis=1), rows.min(axis=1)
+    if n > 1 and not float((top - bottom).max()) > 0.0:
+        first = rows[:, 0]
+        raise InputDataError(
+            f'all {n} raw readings are the same vector ({first[0]:.6g}, {first[1]:.6g}, '
+            f'{first[2]:.6g}) {units}: the sensor did not turn, or its output is frozen; '
+            'there is nothing to calibrate')
+    largest = max(float(top.max()), -float(bottom.min()))   # the largest |x|
+    if not VALUE_RANGE[0] <= largest <= VALUE_RANGE[1]:
+        raise InputDataError(
+            f'the raw readings reach {largest:.3g} {units} at most: outside the range of any '
+            f'sensor ({VALUE_RANGE[0]:.0e} to {VALUE_RANGE[1]:.0e}); check the units and the '
+            'file')
+    return top, bottom
+
+
 def check_arguments(data, model: str, method: str) -> None:
     """Refuse arguments of the wrong kind with an error naming the argument."""
     if not isinstance(data, CalibrationData):
@@ -55,12 +91,8 @@ def prepare(data: CalibrationData, model: str, method: str, robust: bool, field,
     if method == 'vector' and not has_vector:
         raise InputDataError("method 'vector' needs reference vectors "
                              '(reference_vector, or ref_x,ref_y,ref_z columns)')
-    low, high = VALUE_RANGE
     if noise_std is not None:
-        noise_std = float(noise_std)
-        if not low <= noise_std <= high:   # (NaN and infinities are outside)
-            raise InputDataError(f'noise_std must be positive and finite, from {low:.0e} to '
-                                 f'{high:.0e} raw units, got {noise_std}')
+        noise_std = check_value(float(noise_std), 'noise_std', 'raw units')
     warnings: list[FitWarning] = []
     rows = np.ascontiguousarray(data.raw.T)  # per-axis passes over contiguous rows: fast
     extremes = _sanity_check_rows(data, rows)
@@ -69,9 +101,7 @@ def prepare(data: CalibrationData, model: str, method: str, robust: bool, field,
     if method != 'vector':
         if field is not None:
             value = parse_field(field) if isinstance(field, str) else float(field)
-            if not low <= value <= high:
-                raise InputDataError(f'field must be positive and finite, from {low:.0e} to '
-                                     f'{high:.0e} T, got {field!r}')
+            check_value(value, 'field', 'T')
             if data.reference_scalar is not None:
                 warnings.append(warning('field_overrides_reference'))
             field_arr = np.full(n, value)
@@ -163,20 +193,9 @@ def _sanity_check_rows(data: CalibrationData, rows: NDArray[np.float64]
     """
     raw = data.raw
     n = data.n_samples
-    top, bottom = rows.max(axis=1), rows.min(axis=1)
+    top, bottom = check_readings(rows, data.units)
     spread = top - bottom
     widest = float(spread.max()) if n else 0.0
-    if n > 1 and not widest > 0.0:
-        raise InputDataError(
-            f'all {n} raw readings are the same vector ({raw[0, 0]:.6g}, {raw[0, 1]:.6g}, '
-            f'{raw[0, 2]:.6g}) {data.units}: the sensor did not turn, or its output is '
-            'frozen; there is nothing to calibrate')
-    largest = max(float(top.max()), -float(bottom.min())) if n else 0.0   # the largest |x|
-    if n and not VALUE_RANGE[0] <= largest <= VALUE_RANGE[1]:
-        raise InputDataError(
-            f'the raw readings reach {largest:.3g} {data.units} at most: outside the range '
-            f'of any sensor ({VALUE_RANGE[0]:.0e} to {VALUE_RANGE[1]:.0e}); check the '
-            'units and the file')
     # Without reference vectors that vary on every axis, a constant axis may be a planar
     # rotation: the fit then reports the axis unobservable.
     ref = data.reference_vector

@@ -16,6 +16,7 @@ from numpy.typing import NDArray
 
 from ..errors import InputDataError
 from ..estimators.thin_shell import sigma_eq2
+from ..inputs.checks import check_readings, check_value
 from ..metrology import observability as obs
 from ..metrology.crlb import inversion_jacobian
 from ..models.interference import InterferenceTerm
@@ -39,6 +40,11 @@ DELAY_RCOND = obs.RCOND
 #: one given, and its share of the residual is above this fraction of the noise's.
 ATTITUDE_UNDERSTATED = 2.0
 ATTITUDE_SIGNIFICANT = 0.3
+#: The most delays the search grid may hold (the default step makes at most 101): each is a
+#: fit of the channels' terms, and a step of nanoseconds would make billions.
+MAX_DELAY_GRID = 10001
+#: The most time blocks of the held-out residual (each is a refit without it; default 5).
+MAX_BLOCKS = 100
 
 
 def seen_attitude_std(prob: Problem, fit: Fit) -> float:
@@ -147,6 +153,7 @@ def prepare(data: OperationData, interference: bool, max_delay: float,
         raw, time = raw[keep], time[keep]
         attitude, field_world = attitude[keep], field_world[keep]
         columns = {name: value[keep] for name, value in columns.items()}
+    check_readings(np.ascontiguousarray(raw.T), data.units)
     ref = body_reference(attitude, field_world)
     if np.any(np.einsum('ij,ij->i', ref, ref) <= 0.0):
         raise InputDataError('field_world is zero for some readings')
@@ -278,19 +285,22 @@ def run(data: OperationData, *, model: str, robust: bool, estimate_delays: bool,
     attitude_std = finite_number(data.attitude_std_rad, 'attitude_std_rad')
     model_std = finite_number(data.field_model_std_T, 'field_model_std_T')
     bias_std, bias_time, bias_frame = attitude_bias(data)
-    noise_std = (None if data.noise_std is None
-                 else finite_number(data.noise_std, 'noise_std', positive=True))
+    noise_std = (None if data.noise_std is None else check_value(
+        finite_number(data.noise_std, 'noise_std', positive=True), 'noise_std', 'raw units'))
     try:
         blocks = int(blocks)
     except (TypeError, ValueError) as err:
         raise InputDataError(f'blocks must be an integer, got {blocks!r}') from err
-    if blocks < 0:
-        raise InputDataError(f'blocks must be 0 or more, got {blocks}')
+    if not 0 <= blocks <= MAX_BLOCKS:
+        raise InputDataError(f'blocks must be from 0 to {MAX_BLOCKS}, got {blocks}')
     convention = mounting_convention or sensor_convention(data.frame_id)
     if convention not in ('frd', 'flu'):
         raise InputDataError(f"mounting_convention must be 'frd' or 'flu', got {convention!r}")
     prep = prepare(data, interference, max_delay, estimate_delays,
                    temperatures=model == 'orsted')
+    if blocks > prep.raw.shape[0]:
+        raise InputDataError(f'blocks {blocks} is more than the {prep.raw.shape[0]} readings: '
+                             'each block of the held-out residual needs readings of its own')
     warnings = list(prep.warnings)
     unobservable: list[str] = []
     for k in sorted(undetermined_channels(prep, rcond), reverse=True):
@@ -321,6 +331,11 @@ def run(data: OperationData, *, model: str, robust: bool, estimate_delays: bool,
              for ch in prep.channels]
     step = (finite_number(delay_step_s, 'delay_step_s', positive=True)
             if delay_step_s is not None else (min(steps) if steps else 0.1))
+    if 2.0 * max_delay / step + 1.0 > MAX_DELAY_GRID:
+        raise InputDataError(
+            f'delay_step_s {step:g} s makes a grid of {2.0 * max_delay / step + 1.0:.3g} '
+            f'delays over +-{max_delay:g} s: at most {MAX_DELAY_GRID} (a step of at least '
+            f'{2.0 * max_delay / (MAX_DELAY_GRID - 1):.3g} s)')
     n = prep.raw.shape[0]
     edges = [int(round(j * n / blocks)) for j in range(blocks + 1)] if blocks >= 2 else [0, n]
     prob = Problem(prep.ref, prep.raw, prep.time, prep.channels, edges, attitude_std,

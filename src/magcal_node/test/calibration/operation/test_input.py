@@ -143,6 +143,8 @@ def test_fit_drops_non_finite_readings_and_counts_them(small):
     ('attitude_std_rad', -1.0, 'attitude_std_rad must be non-negative'),
     ('noise_std', 0.0, 'noise_std must be positive'),
     ('units', 'gauss', "units must be 'T' or 'counts'"),
+    # once an OverflowError out of the fit
+    ('noise_std', 1e200, 'noise_std must be positive and finite, from 1e-50 to 1e'),
 ])
 def test_fit_refuses_bad_settings(small, field, value, message):
     with pytest.raises(InputDataError, match=message):
@@ -152,7 +154,10 @@ def test_fit_refuses_bad_settings(small, field, value, message):
 @pytest.mark.parametrize('keyword, value, message', [
     ('max_delay_s', 0.0, 'max_delay_s must be positive'),
     ('delay_step_s', -0.1, 'delay_step_s must be positive'),
-    ('blocks', -1, 'blocks must be 0 or more'),
+    ('blocks', -1, 'blocks must be from 0 to 100'),
+    # each block is a refit, each delay of the grid a fit: these once ran for hours
+    ('blocks', 100000, 'blocks must be from 0 to 100'),
+    ('delay_step_s', 1e-9, r'makes a grid of 2e\+09 delays over \+-1 s: at most 10001'),
     ('mounting_convention', 'ned', "mounting_convention must be 'frd' or 'flu'"),
 ])
 def test_fit_refuses_bad_keywords(small, keyword, value, message):
@@ -163,3 +168,16 @@ def test_fit_refuses_bad_keywords(small, keyword, value, message):
 def test_fit_refuses_a_wrong_shape(small):
     with pytest.raises(InputDataError, match=r'attitude must have shape \(2000, 4\)'):
         fit_operation(dataclasses.replace(small, attitude=small.attitude[:, :3]))
+
+
+def test_fit_refuses_more_blocks_than_readings():
+    data, _ = simulate_operation(60, rng_seed=3)
+    with pytest.raises(InputDataError, match='blocks 80 is more than the 60 readings'):
+        fit_operation(data, blocks=80)
+
+
+def test_fit_refuses_readings_that_never_change(small):
+    # a frozen sensor output: the mounting's rotation once raised ValueError (a null frame)
+    frozen = np.tile(small.raw[0], (small.raw.shape[0], 1))
+    with pytest.raises(InputDataError, match='all 2000 raw readings are the same vector'):
+        fit_operation(dataclasses.replace(small, raw=frozen))
