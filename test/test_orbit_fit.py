@@ -11,11 +11,14 @@ residual at the model-error floor. A quarter of a day here (fast); the one-day s
 
 from __future__ import annotations
 
+import dataclasses
+
 from helmholtz_sim.orbit_scenario import build_spacecraft, defaults
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from magcal_node.calibration.errors import InputDataError
 from magcal_node.calibration.models.geometry import rotation_matrix_zyx
 from magcal_node.calibration.models.orsted import ORSTED_NAMES
 from magcal_node.calibration.operation.orbit import fit_orbit_window, OrbitData
@@ -149,3 +152,38 @@ def test_the_in_operation_fit_finds_the_same_camera_angles_on_the_scalar_calibra
     angles = Rotation.from_matrix(mounting.T).as_euler('ZYX')[::-1]
     assert np.all(np.abs(angles - fit.vector.angles) < 4 * fit.vector.std)
     assert np.all(np.abs(angles - craft.sensor.misalignment_rad) < 4 * fit.vector.std)
+
+
+@pytest.fixture(scope='module')
+def short_window():
+    """Return the OrbitData of a short seeded session (about an hour of readings)."""
+    return readings(days=0.05, rng_seed=3)[2]
+
+
+def _frozen(data):
+    return np.tile(data.raw[0], (len(data.time), 1))
+
+
+# Each once fitted silently (a frozen sensor, a zero or negative reference, times reversed) or
+# ended in an exception from numpy or scipy instead of the one line that names the column.
+@pytest.mark.parametrize('change, message', [
+    (lambda d: {'raw': _frozen(d)}, 'raw readings are the same vector'),
+    (lambda d: {'raw': d.raw * 1e80}, 'outside the range of any sensor'),
+    (lambda d: {'scalar': np.zeros_like(d.scalar)}, 'must be positive'),
+    (lambda d: {'scalar': -d.scalar}, 'must be positive'),
+    (lambda d: {'attitude': np.zeros_like(d.attitude)}, 'is not a unit quaternion'),
+    (lambda d: {'field_model': np.zeros_like(d.field_model)}, 'field_model is zero'),
+    (lambda d: {'temperature_sensor': np.full_like(d.time, 1e200)}, 'outside -273.15 to 1000'),
+    (lambda d: {'regressors': d.regressors * 1e200}, 'regressors hold values beyond'),
+    (lambda d: {'time': d.time[::-1].copy()}, 'not in increasing order'),
+])
+def test_bad_orbit_data_is_refused_naming_the_column(short_window, change, message):
+    with pytest.raises(InputDataError, match=message):
+        fit_orbit_window(dataclasses.replace(short_window, **change(short_window)))
+
+
+def test_a_constant_regressor_channel_is_refused_as_undetermined(short_window):
+    # collinear with the offsets: the normal equations are singular (was a LinAlgError)
+    constant = np.ones_like(short_window.regressors)
+    with pytest.raises(InputDataError, match='do not determine the orbit fit'):
+        fit_orbit_window(dataclasses.replace(short_window, regressors=constant))

@@ -42,11 +42,15 @@ from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
 from ..errors import InputDataError
+from ..inputs.checks import check_readings, check_value, VALUE_RANGE
 from ..models.geometry import rotation_matrix_zyx
 from ..models.orsted import ORSTED_NAMES, orsted_calibrate, orsted_scalar_residual, OrstedInputs
+from .data import check_quaternions
 
 #: The vector fit's parameters: the magnetometer-to-camera angles [rad].
 ANGLE_NAMES = ('rx', 'ry', 'rz')
+#: Temperatures [degC] a spacecraft's sensor or electronics can report; beyond: corrupt.
+TEMPERATURE_RANGE_C = (-273.15, 1000.0)
 
 
 @dataclasses.dataclass
@@ -86,6 +90,26 @@ class OrbitData:
                                  f'{len(self.channels)} channel names')
         if n < 100:
             raise InputDataError(f'{n} readings: an orbit fit needs at least 100')
+        if np.any(np.diff(self.time) < 0.0):
+            raise InputDataError('reading times are not in increasing order')
+        check_readings(np.ascontiguousarray(self.raw.T), 'T')
+        if not np.all(self.scalar > 0.0):
+            raise InputDataError('scalar (the reference modulus) must be positive: '
+                                 f'{int(np.count_nonzero(self.scalar <= 0.0))} of {n} are not')
+        check_value(float(self.scalar.max()), 'scalar (the reference modulus)', 'T')
+        check_quaternions(self.attitude)
+        modulus = np.sqrt(np.einsum('ij,ij->i', self.field_model, self.field_model))
+        if not np.all(modulus > 0.0):
+            raise InputDataError('field_model is zero for some readings')
+        check_value(float(modulus.max()), 'field_model', 'T')
+        for name in ('temperature_sensor', 'temperature_electronics'):
+            value = getattr(self, name)
+            if not np.all((value >= TEMPERATURE_RANGE_C[0]) & (value <= TEMPERATURE_RANGE_C[1])):
+                raise InputDataError(f'{name} holds values outside {TEMPERATURE_RANGE_C[0]} to '
+                                     f'{TEMPERATURE_RANGE_C[1]:g} degC: a corrupt column?')
+        if self.regressors.size and float(np.abs(self.regressors).max()) > VALUE_RANGE[1]:
+            raise InputDataError(f'regressors hold values beyond {VALUE_RANGE[1]:.0e}: a corrupt '
+                                 'column?')
 
     def take(self, index) -> 'OrbitData':
         """Return the readings selected by ``index`` (a slice or an index array)."""
@@ -425,8 +449,13 @@ def fit_orbit_window(data: OrbitData, reference_temperature_C: float = 20.0
     trend over windows compares each window's parameters where they are best known.
     """
     mid = 0.5 * (float(data.time[0]) + float(data.time[-1]))
-    scalar = fit_orbit_scalar(data, reference_time=mid,
-                              reference_temperature_C=reference_temperature_C)
-    vector = fit_orbit_vector(data, scalar)
+    try:
+        scalar = fit_orbit_scalar(data, reference_time=mid,
+                                  reference_temperature_C=reference_temperature_C)
+        vector = fit_orbit_vector(data, scalar)
+    except np.linalg.LinAlgError as err:
+        raise InputDataError('the readings do not determine the orbit fit (its normal '
+                             'equations are singular): a channel constant or collinear with '
+                             'another term, or an attitude that never turns') from err
     return OrbitWindowFit(float(data.time[0]), float(data.time[-1]), len(data.time), scalar,
                           vector)
