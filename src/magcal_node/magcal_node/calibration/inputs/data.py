@@ -174,6 +174,8 @@ class CalibrationData:
 
 
 def _as_float(value: ArrayLike, name: str) -> NDArray[np.float64]:
+    if np.iscomplexobj(value):             # (numpy would drop the imaginary parts, warning)
+        raise InputDataError(f'{name} must be real numbers, got complex ones')
     try:
         return np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError) as err:

@@ -60,6 +60,9 @@ class TestCalibrationData:
         ({'raw': np.zeros((5, 3)), 'raw_std': np.zeros(5)}, 'raw_std must be positive'),
         ({'raw': np.zeros((5, 3)), 'units': 'uT'}, "units must be 'T' or 'counts'"),
         ({'raw': [['a', 'b', 'c']]}, 'raw must be numeric'),
+        # numpy would drop the imaginary parts (with a warning only)
+        ({'raw': np.ones((5, 3)) * (1 + 2j)}, 'raw must be real numbers, got complex'),
+        ({'raw': np.ones((5, 3)), 'time': np.arange(5) * 1j}, 'time must be real numbers'),
     ])
     def test_bad_input_named(self, kwargs, match):
         with pytest.raises(InputDataError, match=match):
