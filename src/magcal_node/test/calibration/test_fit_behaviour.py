@@ -43,7 +43,7 @@ class TestArguments:
         rng = np.random.default_rng(seed)
         d = rng.standard_normal((200, 3))
         d /= np.linalg.norm(d, axis=1)[:, None]
-        rng.standard_normal((200, 3))
+        rng.standard_normal((200, 3))      # (the draw of the case before it in the search)
         raw = FIELD * d + 40e-6 * rng.standard_normal((200, 3))
         temperature = np.full(200, 20.0)
         result = fit(CalibrationData(raw, temperature_sensor=temperature,

@@ -40,15 +40,13 @@ def check_value(value: float, name: str, unit: str) -> float:
 
 def check_readings(rows: NDArray[np.float64], units: str
                    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Refuse finite raw readings, as (3, N) rows, that never change or are beyond any sensor.
+    """Refuse finite raw readings, as (3, N >= 1) rows, that never change or are beyond any sensor.
 
     Returns each axis's largest and smallest reading. Beyond :data:`VALUE_RANGE` the fit's
     squares overflow or underflow; readings that never change determine nothing (the fit
-    would divide by their zero spread).
+    would divide by their zero spread). (Every caller has refused empty data before.)
     """
     n = rows.shape[1]
-    if n == 0:
-        return np.zeros(3), np.zeros(3)
     top, bottom = rows.max(axis=1), rows.min(axis=1)
     if n > 1 and not float((top - bottom).max()) > 0.0:
         first = rows[:, 0]
@@ -195,7 +193,7 @@ def _sanity_check_rows(data: CalibrationData, rows: NDArray[np.float64]
     n = data.n_samples
     top, bottom = check_readings(rows, data.units)
     spread = top - bottom
-    widest = float(spread.max()) if n else 0.0
+    widest = float(spread.max())
     # Without reference vectors that vary on every axis, a constant axis may be a planar
     # rotation: the fit then reports the axis unobservable.
     ref = data.reference_vector
